@@ -1,0 +1,215 @@
+"""The effect program API (DESIGN.md §5).
+
+An effect program receives the fragments of one object (tao.soa.Fragments, a struct of numpy
+arrays) plus an EffectContext and returns Emitted: which fragments it emits, with what color,
+coverage and depth.  Programs are vectorised over fragments.
+
+Each effect type is declared once (EffectDecl with its Params).  That declaration is the single
+source for the Blender properties, the panel layout and the node sockets (ui/ generates them), and
+for parameter validation here.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Optional
+
+import numpy as np
+
+
+class EffectParamError(ValueError):
+    """A parameter value outside its declared type or range; the message names effect and parameter."""
+
+
+@dataclass(frozen=True)
+class Param:
+    """One declared effect parameter.
+
+    kind: 'FLOAT', 'INT', 'BOOL', 'ENUM', 'COLOR' (RGB), 'VECTOR' (3 floats), 'CURVE' (list of
+    (x, y) control points), 'INT_LIST' (e.g. seed vertex indices), 'STRING', 'IMAGE' (texture path
+    or None).  min/max bound FLOAT and INT (and every component of COLOR/VECTOR); items lists the
+    stable ENUM identifiers as (identifier, label, description).
+    """
+
+    name: str
+    kind: str
+    default: Any
+    doc: str
+    min: Optional[float] = None
+    max: Optional[float] = None
+    unit: str = ""          # '', 'FRAMES', 'PIXELS', 'LENGTH', 'ANGLE', 'FACTOR'
+    items: tuple = ()
+    label: str = ""
+
+    def validate(self, effect: str, value):
+        """Return value converted to its canonical Python type, or raise EffectParamError."""
+        k = self.kind
+
+        def bad(msg):
+            raise EffectParamError(f"effect '{effect}', parameter '{self.name}': {msg}")
+
+        def check_range(x):
+            if not np.isfinite(x):
+                bad(f"must be finite, got {x}")
+            if self.min is not None and x < self.min:
+                bad(f"must be >= {self.min}, got {x}")
+            if self.max is not None and x > self.max:
+                bad(f"must be <= {self.max}, got {x}")
+
+        if k == "FLOAT":
+            try:
+                x = float(value)
+            except (TypeError, ValueError):
+                bad(f"must be a number, got {value!r}")
+            check_range(x)
+            return x
+        if k == "INT":
+            if isinstance(value, bool) or int(value) != value:
+                bad(f"must be an integer, got {value!r}")
+            x = int(value)
+            check_range(x)
+            return x
+        if k == "BOOL":
+            return bool(value)
+        if k == "ENUM":
+            ids = [it[0] for it in self.items]
+            if value not in ids:
+                bad(f"must be one of {ids}, got {value!r}")
+            return value
+        if k in ("COLOR", "VECTOR"):
+            v = np.asarray(value, dtype=np.float64).ravel()
+            if v.shape != (3,):
+                bad(f"must have 3 components, got {value!r}")
+            for x in v:
+                check_range(float(x))
+            return tuple(float(x) for x in v)
+        if k == "CURVE":
+            pts = np.asarray(value, dtype=np.float64)
+            if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 1:
+                bad("must be a list of (x, y) control points")
+            if not np.all(np.isfinite(pts)):
+                bad("control points must be finite")
+            if pts.shape[0] > 1 and not np.all(np.diff(pts[:, 0]) >= 0):
+                bad("control points must be sorted by x")
+            return tuple((float(a), float(b)) for a, b in pts)
+        if k == "INT_LIST":
+            try:
+                return tuple(int(x) for x in value)
+            except (TypeError, ValueError):
+                bad(f"must be a list of integers, got {value!r}")
+        if k in ("STRING", "IMAGE"):
+            return "" if value is None else str(value)
+        bad(f"unknown parameter kind {k!r}")
+
+
+@dataclass
+class EffectContext:
+    """What an effect program may read besides the fragments.
+
+    current_time  the frame being rendered (float frames)
+    window        (start, end) absolute time range of this effect: current - past .. current + future
+    params        validated parameter values by name
+    shade         callable(fragments) -> (n, 3) scene-linear RGB: the object's SHADE
+    camera        tao.camera.Camera
+    seeds         callable(times (m,)) -> (m, k, 3) world positions of the object's k seed points at
+                  those times (for speed lines), or None
+    textures      callable(name, uv (n, 2)) -> (n, 3 or 4) for image inputs, or None
+    dt            trace sampling distance (frames)
+    obj_index     object index
+    rng_seed      deterministic seed for this object and effect
+    extra         free-form read-only data (e.g. object info) for scripted programs
+    """
+
+    current_time: float
+    window: tuple
+    params: dict
+    shade: Callable
+    camera: Any = None
+    seeds: Optional[Callable] = None
+    textures: Optional[Callable] = None
+    dt: float = 0.1
+    obj_index: int = 0
+    rng_seed: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass
+class Emitted:
+    """What an effect program returns: one row per emitted fragment.
+
+    index     (m,) int64 index into the input fragments (the pixel sample is taken from there)
+    color     (m, 3) float64 scene-linear RGB (not premultiplied)
+    coverage  (m,) float64 in [0, 1]
+    depth     (m,) float64 depth used for front-to-back compositing
+    """
+
+    index: np.ndarray
+    color: np.ndarray
+    coverage: np.ndarray
+    depth: np.ndarray
+
+    @classmethod
+    def empty(cls) -> "Emitted":
+        return cls(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0), np.zeros(0))
+
+
+@dataclass(frozen=True)
+class EffectDecl:
+    """The single declaration of one effect type.
+
+    type_id   stable identifier ('INSTANT', 'MOTION_BLUR', 'SPEED_LINES', 'STROBOSCOPIC', 'TIME_SHIFT',
+              or a registered custom id)
+    label     UI label; doc one-line description
+    params    tuple of Param
+    program   callable(fragments, ctx) -> Emitted; a *modifier* (Time Shift) instead returns new
+              Fragments and has modifies_time = True
+    layer     name of its render pass / layer
+    """
+
+    type_id: str
+    label: str
+    doc: str
+    params: tuple
+    program: Callable
+    layer: str
+    modifies_time: bool = False
+
+    def param(self, name: str) -> Param:
+        for p in self.params:
+            if p.name == name:
+                return p
+        raise KeyError(f"effect '{self.type_id}' has no parameter '{name}'")
+
+    def resolve(self, values: dict | None) -> dict:
+        """Defaults filled in, every value validated; unknown names are an error."""
+        values = dict(values or {})
+        unknown = set(values) - {p.name for p in self.params}
+        if unknown:
+            raise EffectParamError(f"effect '{self.type_id}': unknown parameter(s) {sorted(unknown)}")
+        return {p.name: p.validate(self.type_id, values.get(p.name, p.default)) for p in self.params}
+
+
+_REGISTRY: dict = {}
+
+
+def register_effect(decl: EffectDecl) -> EffectDecl:
+    """Register an effect type (built-ins and other add-ons use this).  Re-registering an id replaces it."""
+    if not isinstance(decl, EffectDecl):
+        raise TypeError("register_effect expects an EffectDecl")
+    _REGISTRY[decl.type_id] = decl
+    return decl
+
+
+def unregister_effect(type_id: str) -> None:
+    _REGISTRY.pop(type_id, None)
+
+
+def get_effect(type_id: str) -> EffectDecl:
+    try:
+        return _REGISTRY[type_id]
+    except KeyError:
+        raise KeyError(f"unknown effect type '{type_id}'; known: {sorted(_REGISTRY)}") from None
+
+
+def effect_types() -> list:
+    """All registered declarations, built-ins first in their declared order."""
+    return list(_REGISTRY.values())

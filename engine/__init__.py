@@ -1,0 +1,1 @@
+"""The Blender side: the RenderEngine and the depsgraph reader.  The only package that reads Blender data."""

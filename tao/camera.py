@@ -1,0 +1,196 @@
+"""Camera: pixel samples and the camera-space frame the trace kernel works in (DESIGN.md §3).
+
+The kernel works in camera space, which is camera-relative by construction: a world point v maps to
+R^T (v - C) in float64, so huge world coordinates cancel before anything else is computed.
+
+Homogeneous convention shared by both projections: a pixel sample is a direction D = (u, v, -1) and a
+vertex is H = (x, y, z) in camera space for a perspective camera, H = (x, y, -1) for an orthographic
+one.  The ray passes inside a triangle exactly when the three edge functions D . (H_j x H_k) share a
+sign, and a triangle lying on the plane z = -1 gives identical edge functions under both projections.
+Depth is planar camera depth (-z), the same for both.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Camera:
+    """A pinhole (PERSP) or orthographic (ORTHO) camera.
+
+    matrix_world  (4, 4) camera-to-world transform, Blender convention (looks down local -Z, +Y up);
+                  any scale in it is removed
+    width, height resolution in pixels; row 0 is the bottom row (Blender's render result order)
+    frame         (u0, v0, u1, v1): the view rectangle on the image plane z = -1 (PERSP) or in
+                  camera-space x, y units (ORTHO); lens shift is already included
+    clip_start, clip_end  planar depth range; nothing at depth <= clip_start is ever hit
+    samples       pixel samples per pixel (1 = the pixel centre exactly)
+    seed          seed of the stratified jitter when samples > 1
+    """
+
+    matrix_world: np.ndarray
+    width: int
+    height: int
+    frame: tuple
+    projection: str = "PERSP"
+    clip_start: float = 0.1
+    clip_end: float = 1000.0
+    samples: int = 1
+    seed: int = 0
+
+    def __post_init__(self):
+        m = np.array(self.matrix_world, dtype=np.float64).reshape(4, 4)
+        r = m[:3, :3]
+        scale = np.linalg.norm(r, axis=0)
+        if np.any(scale <= 0) or not np.all(np.isfinite(m)):
+            raise ValueError("camera: matrix_world must be a finite, non-degenerate transform")
+        self.rotation = r / scale  # columns: camera x, y, z axes in world space
+        self.origin = m[:3, 3].copy()
+        self.matrix_world = m
+        if self.projection not in ("PERSP", "ORTHO"):
+            raise ValueError(f"camera: projection must be 'PERSP' or 'ORTHO', got {self.projection!r}")
+        if int(self.width) < 1 or int(self.height) < 1:
+            raise ValueError(f"camera: resolution must be at least 1x1, got {self.width}x{self.height}")
+        if int(self.samples) < 1:
+            raise ValueError(f"camera: samples per pixel must be >= 1, got {self.samples}")
+        u0, v0, u1, v1 = (float(x) for x in self.frame)
+        if not (u1 > u0 and v1 > v0):
+            raise ValueError(f"camera: frame must have u1 > u0 and v1 > v0, got {self.frame}")
+        if not (0.0 <= self.clip_start < self.clip_end):
+            raise ValueError("camera: need 0 <= clip_start < clip_end")
+        self.frame = (u0, v0, u1, v1)
+        self.width = int(self.width)
+        self.height = int(self.height)
+        self.samples = int(self.samples)
+
+    @property
+    def is_ortho(self) -> bool:
+        return self.projection == "ORTHO"
+
+    @property
+    def n_pixel_samples(self) -> int:
+        return self.width * self.height * self.samples
+
+    # -- transforms -------------------------------------------------------------------------------
+    def to_camera(self, world: np.ndarray) -> np.ndarray:
+        """World points (..., 3) -> camera space, float64; subtract the origin first (exact for nearby
+        large coordinates, Sterbenz), then rotate."""
+        rel = np.asarray(world, dtype=np.float64) - self.origin
+        return rel @ self.rotation
+
+    def to_homogeneous(self, cam: np.ndarray) -> np.ndarray:
+        """Camera-space points -> the kernel's homogeneous vertices H (see module doc)."""
+        cam = np.asarray(cam, dtype=np.float64)
+        if not self.is_ortho:
+            return cam
+        h = cam.copy()
+        h[..., 2] = -1.0
+        return h
+
+    def project(self, cam: np.ndarray) -> np.ndarray:
+        """Camera-space points (..., 3) -> continuous pixel coordinates (..., 2) (x right, y up).
+        Points at or behind the eye (PERSP) give non-finite values; callers clip."""
+        cam = np.asarray(cam, dtype=np.float64)
+        if self.is_ortho:
+            u, v = cam[..., 0], cam[..., 1]
+        else:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                w = -cam[..., 2]
+                u = np.where(w > 0, cam[..., 0] / w, np.nan)
+                v = np.where(w > 0, cam[..., 1] / w, np.nan)
+        u0, v0, u1, v1 = self.frame
+        px = (u - u0) / (u1 - u0) * self.width
+        py = (v - v0) / (v1 - v0) * self.height
+        return np.stack([px, py], axis=-1)
+
+    # -- pixel samples ----------------------------------------------------------------------------
+    def sample_offsets(self) -> np.ndarray:
+        """(H*W, S, 2) sub-pixel offsets in [0, 1)^2.  S = 1 gives the pixel centre exactly;
+        otherwise stratified jitter on a ceil(sqrt(S)) grid with a fixed seed (deterministic)."""
+        n_pix = self.width * self.height
+        s = self.samples
+        if s == 1:
+            return np.full((n_pix, 1, 2), 0.5)
+        m = int(np.ceil(np.sqrt(s)))
+        rows = int(np.ceil(s / m))
+        k = np.arange(s)
+        cell = np.stack([(k % m) / m, (k // m) / rows], axis=1)
+        rng = np.random.default_rng(self.seed)
+        jitter = rng.random((n_pix, s, 2)) * np.array([1.0 / m, 1.0 / rows])
+        return cell[None, :, :] + jitter
+
+    def sample_positions(self) -> np.ndarray:
+        """(P, 2) continuous pixel coordinates of every pixel sample; sample index
+        p = (row * width + column) * samples + s."""
+        ys, xs = np.mgrid[0:self.height, 0:self.width]
+        base = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float64)
+        pos = base[:, None, :] + self.sample_offsets()
+        return pos.reshape(-1, 2)
+
+    def sample_directions(self, positions: np.ndarray | None = None) -> np.ndarray:
+        """(P, 3) kernel directions D = (u, v, -1) of the pixel samples (camera space)."""
+        if positions is None:
+            positions = self.sample_positions()
+        u0, v0, u1, v1 = self.frame
+        d = np.empty((positions.shape[0], 3))
+        d[:, 0] = u0 + positions[:, 0] / self.width * (u1 - u0)
+        d[:, 1] = v0 + positions[:, 1] / self.height * (v1 - v0)
+        d[:, 2] = -1.0
+        return d
+
+    def world_rays(self, positions: np.ndarray | None = None):
+        """(origins (P, 3), unit directions (P, 3)) in world space, for closest-hit ray casting."""
+        d = self.sample_directions(positions)
+        if self.is_ortho:
+            o_cam = d.copy()
+            o_cam[:, 2] = 0.0
+            dirs_cam = np.broadcast_to(np.array([0.0, 0.0, -1.0]), d.shape)
+        else:
+            o_cam = np.zeros_like(d)
+            dirs_cam = d / np.linalg.norm(d, axis=1, keepdims=True)
+        origins = o_cam @ self.rotation.T + self.origin
+        dirs = dirs_cam @ self.rotation.T
+        return origins, dirs
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """A camera matrix_world looking from eye at target (Blender convention: local -Z forward)."""
+    eye = np.asarray(eye, dtype=np.float64)
+    f = np.asarray(target, dtype=np.float64) - eye
+    f /= np.linalg.norm(f)
+    up = np.asarray(up, dtype=np.float64)
+    x = np.cross(f, up)
+    if np.linalg.norm(x) < 1e-12:
+        x = np.cross(f, np.array([0.0, 1.0, 0.0]))
+    x /= np.linalg.norm(x)
+    y = np.cross(x, f)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, -f, eye
+    return m
+
+
+def perspective_frame(width: int, height: int, lens_mm: float = 50.0, sensor_mm: float = 36.0,
+                      fit: str = "AUTO", shift=(0.0, 0.0)) -> tuple:
+    """Blender's view rectangle on z = -1 for a perspective camera (sensor fit, lens shift)."""
+    half = 0.5 * sensor_mm / lens_mm
+    return _fit_frame(width, height, half, fit, shift)
+
+
+def ortho_frame(width: int, height: int, ortho_scale: float, fit: str = "AUTO", shift=(0.0, 0.0)) -> tuple:
+    """Blender's view rectangle in camera-space units for an orthographic camera."""
+    return _fit_frame(width, height, 0.5 * ortho_scale, fit, shift)
+
+
+def _fit_frame(width, height, half, fit, shift):
+    if fit == "AUTO":
+        fit = "HORIZONTAL" if width >= height else "VERTICAL"
+    if fit == "HORIZONTAL":
+        hx, hy = half, half * height / width
+    else:
+        hx, hy = half * width / height, half
+    # Blender: shift is in units of the larger of the two frame dimensions
+    big = 2.0 * max(hx, hy)
+    sx, sy = shift[0] * big, shift[1] * big
+    return (-hx + sx, -hy + sy, hx + sx, hy + sy)

@@ -1,0 +1,136 @@
+"""Struct-of-arrays containers for trace segments and fragments (DESIGN.md §3-4).
+
+Every field is a numpy array with the same leading length n.  They are plain data: the kernel fills
+Segments, resampling turns them into Fragments, and effect programs read Fragments.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+
+class _SoA:
+    def __len__(self) -> int:
+        return int(getattr(self, fields(self)[0].name).shape[0])
+
+    def take(self, index):
+        """A new container holding the rows selected by index (a boolean mask or integer array)."""
+        return type(self)(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+
+    @classmethod
+    def concat(cls, parts):
+        parts = list(parts)
+        if not parts:
+            return cls.empty(0)
+        return cls(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)})
+
+    def nbytes(self) -> int:
+        return int(sum(getattr(self, f.name).nbytes for f in fields(self)))
+
+
+# Crossing kinds: how a segment starts or ends.
+CROSS_SAMPLE = 0   # at a TAO sample time (tau = 0 or 1): continues on the same face in the next interval
+CROSS_EDGE = 1     # at a root of an edge quadratic: continues on the face across that edge
+CROSS_WINDOW = 2   # clipped by the requested time window: the trace is cut there
+
+
+@dataclass
+class Segments(_SoA):
+    """Trace segments: maximal time intervals during which a pixel sample's ray is inside one TVE.
+
+    sample      (n,) int64   pixel sample index (see Camera.sample_positions)
+    obj         (n,) int32   object index in the scene
+    face        (n,) int32   face index within the object
+    interval    (n,) int32   TAO interval i: [t_i, t_{i+1}]
+    tau0, tau1  (n,) float64 local parameter in [0, 1] at the ends (exact roots, abutting exactly)
+    t0, t1      (n,) float64 absolute times in frames: t_i + tau * (t_{i+1} - t_i)
+    bary0, bary1 (n, 3) float64 barycentrics at the ends
+    depth0, depth1 (n,) float64 planar camera depth at the ends
+    facing      (n,) int8    +1 front-facing, -1 back-facing (sign of the edge-function sum)
+    kind0, kind1 (n,) int8   CROSS_* of the start and of the end
+    edge0, edge1 (n,) int32  object edge index crossed at the start / end, -1 if not an edge crossing
+    trace       (n,) int64   connected-trace id (segments meeting at the same crossing share it); -1 unset
+    """
+
+    sample: np.ndarray
+    obj: np.ndarray
+    face: np.ndarray
+    interval: np.ndarray
+    tau0: np.ndarray
+    tau1: np.ndarray
+    t0: np.ndarray
+    t1: np.ndarray
+    bary0: np.ndarray
+    bary1: np.ndarray
+    depth0: np.ndarray
+    depth1: np.ndarray
+    facing: np.ndarray
+    kind0: np.ndarray
+    kind1: np.ndarray
+    edge0: np.ndarray
+    edge1: np.ndarray
+    trace: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int = 0) -> "Segments":
+        f8, i4 = np.float64, np.int32
+        return cls(sample=np.zeros(n, np.int64), obj=np.zeros(n, i4), face=np.zeros(n, i4),
+                   interval=np.zeros(n, i4), tau0=np.zeros(n, f8), tau1=np.zeros(n, f8),
+                   t0=np.zeros(n, f8), t1=np.zeros(n, f8), bary0=np.zeros((n, 3), f8),
+                   bary1=np.zeros((n, 3), f8), depth0=np.zeros(n, f8), depth1=np.zeros(n, f8),
+                   facing=np.zeros(n, np.int8), kind0=np.zeros(n, np.int8), kind1=np.zeros(n, np.int8),
+                   edge0=np.full(n, -1, i4), edge1=np.full(n, -1, i4), trace=np.full(n, -1, np.int64))
+
+
+@dataclass
+class Fragments(_SoA):
+    """Trace fragments: segments resampled on the scene-wide time grid of spacing dt (DESIGN.md §4).
+
+    A fragment is the part of one segment inside one time bin [k*dt, (k+1)*dt); its time is the
+    midpoint of that part and its duration the part's length.  Nothing is deleted: effects decide.
+
+    sample      (n,) int64   pixel sample index
+    obj         (n,) int32   object index
+    face        (n,) int32   face index
+    segment     (n,) int64   index of the source segment
+    trace       (n,) int64   connected-trace id
+    bin         (n,) int64   time bin k
+    time        (n,) float64 fragment time (frames)
+    duration    (n,) float64 length of time it stands for (frames)
+    bary        (n, 3) float64 barycentrics at `time`, exact from the edge functions
+    depth       (n,) float64 planar camera depth
+    position    (n, 3) float64 world position
+    normal      (n, 3) float64 world unit shading normal (interpolated, or geometric when flat)
+    uv          (n, 2) float64 UV (0 when the object has none)
+    velocity    (n, 3) float64 world velocity in units per frame (from the TAO samples)
+    facing      (n,) int8    +1 front, -1 back
+    visible     (n,) bool    nearest surface of its pixel sample in its time bin, across objects
+    """
+
+    sample: np.ndarray
+    obj: np.ndarray
+    face: np.ndarray
+    segment: np.ndarray
+    trace: np.ndarray
+    bin: np.ndarray
+    time: np.ndarray
+    duration: np.ndarray
+    bary: np.ndarray
+    depth: np.ndarray
+    position: np.ndarray
+    normal: np.ndarray
+    uv: np.ndarray
+    velocity: np.ndarray
+    facing: np.ndarray
+    visible: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int = 0) -> "Fragments":
+        f8 = np.float64
+        return cls(sample=np.zeros(n, np.int64), obj=np.zeros(n, np.int32), face=np.zeros(n, np.int32),
+                   segment=np.zeros(n, np.int64), trace=np.zeros(n, np.int64), bin=np.zeros(n, np.int64),
+                   time=np.zeros(n, f8), duration=np.zeros(n, f8), bary=np.zeros((n, 3), f8),
+                   depth=np.zeros(n, f8), position=np.zeros((n, 3), f8), normal=np.zeros((n, 3), f8),
+                   uv=np.zeros((n, 2), f8), velocity=np.zeros((n, 3), f8), facing=np.zeros(n, np.int8),
+                   visible=np.zeros(n, bool))

@@ -1,0 +1,1 @@
+"""Properties, panels, operators and the node tree (Blender UI)."""
