@@ -63,7 +63,11 @@ class Param:
             check_range(x)
             return x
         if k == "INT":
-            if isinstance(value, bool) or int(value) != value:
+            try:
+                ok = not isinstance(value, bool) and int(value) == value
+            except (TypeError, ValueError, OverflowError):
+                ok = False
+            if not ok:
                 bad(f"must be an integer, got {value!r}")
             x = int(value)
             check_range(x)
@@ -90,12 +94,24 @@ class Param:
                 bad("control points must be finite")
             if pts.shape[0] > 1 and not np.all(np.diff(pts[:, 0]) >= 0):
                 bad("control points must be sorted by x")
+            # Curves live on the normalised domain x in [0, 1]; min/max bound the y values.
+            if pts[:, 0].min() < 0.0 or pts[:, 0].max() > 1.0:
+                bad(f"control point x must lie in [0, 1], got {pts[:, 0].min()}..{pts[:, 0].max()}")
+            for y in pts[:, 1]:
+                check_range(float(y))
             return tuple((float(a), float(b)) for a, b in pts)
         if k == "INT_LIST":
             try:
-                return tuple(int(x) for x in value)
-            except (TypeError, ValueError):
+                items = tuple(value)
+            except TypeError:
                 bad(f"must be a list of integers, got {value!r}")
+            out = []
+            for x in items:
+                if isinstance(x, bool) or not isinstance(x, (int, np.integer, float, np.floating)) or int(x) != x:
+                    bad(f"must be a list of integers, got element {x!r}")
+                check_range(int(x))
+                out.append(int(x))
+            return tuple(out)
         if k in ("STRING", "IMAGE"):
             return "" if value is None else str(value)
         bad(f"unknown parameter kind {k!r}")
