@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# Sets up .venv with the pinned dependencies (first run only) and runs the whole test suite.
+# The whole test suite (README command).  Sets up .venv with the pinned dependencies on first use.
+# Extra arguments go to pytest instead of the default `tests` (e.g. tests/test_demo.py -x).
+# Exit code is pytest's: 0 all passed, 1 failures, 5 no tests collected, ...
 set -euo pipefail
-here="$(cd "$(dirname "$0")/.." && pwd)"
-cd "$here"
+cd "$(dirname "$0")/.."
 source tools/venv.sh
-python -m pytest -q tests "$@"
+if [ "$#" -eq 0 ]; then set -- tests; fi
+exec python -m pytest -q "$@"

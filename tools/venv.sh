@@ -1,12 +1,25 @@
-# Sourced: creates .venv (Python 3.11) with requirements-test.txt on first use, then activates it.
-py="${PYTHON:-python3.11}"
-if ! command -v "$py" >/dev/null 2>&1; then py=python3; fi
-stamp=".venv/.requirements-test.txt"
-if [ ! -x .venv/bin/python ] || ! cmp -s requirements-test.txt "$stamp"; then
-  "$py" -m venv .venv
-  .venv/bin/python -m pip install -q --upgrade pip
+# Sourced (`source tools/venv.sh` from the repository root): creates .venv with Python 3.11 and the
+# pinned requirements-test.txt on first use (or when that file changes), then activates it.
+# Python 3.11 because the bpy 5.0 module (and Blender 4.2-5.0 itself) is CPython 3.11 only.
+_me_py="${PYTHON:-python3.11}"
+if ! command -v "$_me_py" >/dev/null 2>&1; then _me_py=python3; fi
+if ! "$_me_py" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' 2>/dev/null; then
+  echo "tools/venv.sh: need Python 3.11 (bpy 5.0 is built for it); '$_me_py' is $("$_me_py" --version 2>&1)." \
+       "Install python3.11 or set PYTHON=/path/to/python3.11." >&2
+  return 1 2>/dev/null || exit 1
+fi
+_me_stamp=".venv/.requirements-test.txt"
+if [ ! -x .venv/bin/python ] || ! cmp -s requirements-test.txt "$_me_stamp"; then
+  _me_t0=$(date +%s)
+  echo "tools/venv.sh: installing requirements-test.txt into .venv (first run only) ..." >&2
+  "$_me_py" -m venv .venv
+  # The stamp is written only after a complete install, so an interrupted one is redone next time.
   .venv/bin/python -m pip install -q -r requirements-test.txt
-  cp requirements-test.txt "$stamp"
+  cp requirements-test.txt "$_me_stamp"
+  echo "tools/venv.sh: .venv ready in $(( $(date +%s) - _me_t0 )) s" >&2
 fi
 source .venv/bin/activate
+# numba's on-disk cache (cache=True kernels) must be writable; the package directory may not be.
 export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$PWD/.venv/numba-cache}"
+mkdir -p "$NUMBA_CACHE_DIR"
+unset _me_py _me_stamp _me_t0
