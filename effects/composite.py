@@ -1,0 +1,180 @@
+"""Compositing of emitted fragments (DESIGN.md §6, paper §4.6).
+
+Per pixel sample, all emitted fragments (of every object and effect, plus the instant render of the
+objects without effects) are taken front to back by depth; coverage accumulates and is clamped at 1
+by trimming the fragment that crosses 1; colour = sum coverage * colour (premultiplied), alpha =
+sum coverage.
+
+Order independence.  The sort key is (sample, depth, then the layer, object, time, coverage and
+colour of the fragment): every field that can change the result.  Two fragments that agree on all
+keys are interchangeable, so any permutation of the input gives a bit-identical result.  The sort is
+one numpy lexsort; the running sums per sample are one compiled sequential pass over the sorted
+rows, so each sample's sum is accumulated exactly as a per-sample loop would (a global cumsum minus
+group offsets would lose ~eps * total coverage, far above the 1e-9 the analytic tests need).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+
+class CompositeError(ValueError):
+    """Emitted fragments that cannot be composited; the message names the producer and the fix."""
+
+
+@dataclass
+class EmittedSet:
+    """All emitted fragments of a frame, flattened: one row per fragment.
+
+    sample   (n,) int64 pixel sample index
+    depth    (n,) float64 compositing depth
+    coverage (n,) float64 in [0, 1]
+    color    (n, 3) float64 scene-linear RGB (not premultiplied)
+    layer    (n,) int32 index into `layer_names` (the effect layer that emitted it)
+    obj      (n,) int32 object index
+    time     (n,) float64 fragment time (a tie-break key only)
+    """
+
+    sample: np.ndarray
+    depth: np.ndarray
+    coverage: np.ndarray
+    color: np.ndarray
+    layer: np.ndarray
+    obj: np.ndarray
+    time: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.sample.shape[0])
+
+    @classmethod
+    def empty(cls) -> "EmittedSet":
+        return cls(np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros((0, 3)),
+                   np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0))
+
+    @classmethod
+    def concat(cls, parts) -> "EmittedSet":
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return cls.empty()
+        return cls(*(np.concatenate([getattr(p, f) for p in parts])
+                     for f in ("sample", "depth", "coverage", "color", "layer", "obj", "time")))
+
+    def check(self, n_samples: int, what: str = "emitted fragments") -> None:
+        n = len(self)
+        for name in ("depth", "coverage", "layer", "obj", "time"):
+            if getattr(self, name).shape != (n,):
+                raise CompositeError(f"{what}: '{name}' must have shape ({n},), got {getattr(self, name).shape}")
+        if self.color.shape != (n, 3):
+            raise CompositeError(f"{what}: 'color' must have shape ({n}, 3), got {self.color.shape}")
+        if n == 0:
+            return
+        if self.sample.min() < 0 or self.sample.max() >= n_samples:
+            raise CompositeError(f"{what}: pixel sample indices must lie in [0, {n_samples})")
+        for name in ("depth", "coverage", "time"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise CompositeError(f"{what}: '{name}' contains NaN or inf; the effect program must emit finite values")
+        if not np.all(np.isfinite(self.color)):
+            raise CompositeError(f"{what}: 'color' contains NaN or inf; check the material and lights")
+        if self.coverage.min() < 0.0 or self.coverage.max() > 1.0:
+            raise CompositeError(f"{what}: coverage must lie in [0, 1], found "
+                                 f"{self.coverage.min():g}..{self.coverage.max():g}")
+
+
+def front_to_back_order(em: EmittedSet) -> np.ndarray:
+    """The permutation sorting by (sample, depth) with the value tie-break described in the module doc."""
+    c = em.color
+    # np.lexsort: the last key is the primary one
+    return np.lexsort((c[:, 2], c[:, 1], c[:, 0], em.coverage, em.time, em.obj, em.layer, em.depth, em.sample))
+
+
+@njit(cache=True)
+def _scan(sample, coverage, color, depth, include, contribute, n_samples):
+    rgb = np.zeros((n_samples, 3))
+    alpha = np.zeros(n_samples)
+    acc = np.zeros(n_samples)          # coverage accumulated, contributing or not (holdout)
+    nearest = np.full(n_samples, np.inf)
+    for i in range(sample.shape[0]):
+        if not include[i]:
+            continue
+        p = sample[i]
+        room = 1.0 - acc[p]
+        if room <= 0.0:
+            continue
+        c = coverage[i]
+        if c <= 0.0:
+            continue
+        if c >= room:
+            c = room        # the fragment that crosses 1 is trimmed: the sample is now full
+            acc[p] = 1.0
+        else:
+            acc[p] += c
+        if contribute[i]:
+            alpha[p] += c
+            rgb[p, 0] += c * color[i, 0]
+            rgb[p, 1] += c * color[i, 1]
+            rgb[p, 2] += c * color[i, 2]
+            if nearest[p] == np.inf:
+                nearest[p] = depth[i]
+    # a + (1 - a) can round to 1 + ulp; coverage never exceeds 1
+    for p in range(n_samples):
+        if alpha[p] > 1.0:
+            alpha[p] = 1.0
+    return rgb, alpha, nearest
+
+
+class Compositor:
+    """Sorts the emitted fragments of a frame once and composites any subset of them."""
+
+    def __init__(self, emitted: EmittedSet, n_samples: int):
+        emitted.check(n_samples)
+        self.n_samples = int(n_samples)
+        order = front_to_back_order(emitted)
+        self.sample = np.ascontiguousarray(emitted.sample[order], dtype=np.int64)
+        self.coverage = np.ascontiguousarray(emitted.coverage[order], dtype=np.float64)
+        self.color = np.ascontiguousarray(emitted.color[order], dtype=np.float64)
+        self.depth = np.ascontiguousarray(emitted.depth[order], dtype=np.float64)
+        self.layer = emitted.layer[order]
+
+    def composite(self, include: np.ndarray | None = None, contribute: np.ndarray | None = None):
+        """(rgb (P, 3) premultiplied, alpha (P,), nearest depth (P,) with inf where nothing).
+
+        include: rows taking part (default all).  contribute: rows whose colour and alpha count;
+        included rows that do not contribute still take up coverage (a holdout)."""
+        n = self.sample.shape[0]
+        inc = np.ones(n, bool) if include is None else np.ascontiguousarray(include, dtype=bool)
+        con = np.ones(n, bool) if contribute is None else np.ascontiguousarray(contribute, dtype=bool)
+        return _scan(self.sample, self.coverage, self.color, self.depth, inc, con, self.n_samples)
+
+    def layer_composite(self, layer_index: int, holdout: bool = False):
+        """The composite restricted to one layer's fragments; with holdout, every other fragment in
+        front still blocks coverage but adds nothing."""
+        mine = self.layer == layer_index
+        if holdout:
+            return self.composite(include=None, contribute=mine)
+        return self.composite(include=mine, contribute=mine)
+
+
+def composite(emitted: EmittedSet, n_samples: int):
+    """One-shot composite of all fragments: (rgb (P, 3), alpha (P,), nearest depth (P,))."""
+    return Compositor(emitted, n_samples).composite()
+
+
+def over_background(rgb: np.ndarray, alpha: np.ndarray, world_color, transparent: bool) -> np.ndarray:
+    """(P, 4) premultiplied RGBA: the world colour fills the remaining coverage with alpha 1, or the
+    background stays empty (alpha 0) when the film is transparent."""
+    out = np.empty((rgb.shape[0], 4))
+    if transparent:
+        out[:, :3] = rgb
+        out[:, 3] = alpha
+    else:
+        rest = 1.0 - alpha
+        out[:, :3] = rgb + rest[:, None] * np.asarray(world_color, dtype=np.float64)
+        out[:, 3] = 1.0
+    return out
+
+
+def rgba(rgb: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """(P, 4) premultiplied RGBA of a layer without background."""
+    return np.concatenate([rgb, alpha[:, None]], axis=1)

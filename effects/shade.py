@@ -1,0 +1,146 @@
+"""SHADE: the object's surface evaluated at fragments (DESIGN.md §5, paper §4.5).
+
+Output is scene-linear RGB radiance toward the camera; Blender's colour management applies later.
+
+Light units (Blender's, documented here because every number in a comparison depends on them):
+- POINT and SPOT: power P in watts is spread uniformly over the sphere, radiant intensity
+  I = P / (4 pi) W/sr, so irradiance at distance d and incidence angle theta is I cos(theta) / d^2.
+  SPOT multiplies by its cone mask: 0 outside the half angle spot_size / 2, smoothstep over the
+  inner fraction spot_blend of (1 - cos(half angle)) as in Cycles; the cone does not change I.
+- SUN: strength is irradiance in W/m^2 on a surface facing it: E = S cos(theta).
+- AREA: a one-sided emitter facing `direction`, at distances large against its size; radiance
+  P / (4 A) over its area A, hence I(phi) = P cos(phi) / 4 at angle phi off its axis.
+  (A small-source approximation; no Cycles comparison has been made for area lights.)
+Lights are unshadowed (no occlusion rays).
+
+Surface: Lambert with albedo = base colour (or image texture by UV), BRDF albedo / pi, plus a simple
+specular lobe: normalised Blinn-Phong, specular * (k + 8) / (8 pi) * (n.h)^k with k = 2 / r^4 - 2
+(r = roughness, the usual alpha = r^2 mapping), uncoloured; plus the world colour as a uniform,
+unoccluded environment of radiance W, whose diffuse reflection is exactly albedo * W; plus
+emission * emission_strength.
+
+Emission-only (material.emission_only): exactly emission * emission_strength, like a pure Emission
+shader in Cycles, for comparisons with Cycles.
+
+Shading is two-sided: a normal facing away from the viewer is flipped, as Blender does for back faces.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .textures import TextureCache, TextureError
+
+_FOUR_PI = 4.0 * np.pi
+
+
+def _unit(v: np.ndarray) -> tuple:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = np.where(n > 0, v / np.where(n > 0, n, 1.0), 0.0)
+    return u, n[..., 0]
+
+
+def view_directions(positions: np.ndarray, camera) -> np.ndarray:
+    """Unit vectors from surface points toward the eye (perspective) or along +view axis (ortho)."""
+    if camera is None:
+        raise ValueError("shade: a camera is needed for view-dependent shading")
+    if camera.is_ortho:
+        return np.broadcast_to(camera.rotation[:, 2], positions.shape).copy()
+    v, _ = _unit(camera.origin - positions)
+    return v
+
+
+def base_colors(frags, material, textures: TextureCache | None = None, warnings: list | None = None) -> np.ndarray:
+    """(n, 3) albedo: the image texture by UV when set and readable, else the constant base colour.
+
+    An unreadable texture falls back to the base colour and appends a message naming the file to
+    `warnings` (or raises TextureError when warnings is None)."""
+    n = len(frags)
+    base = np.broadcast_to(np.asarray(material.base_color, dtype=np.float64), (n, 3)).copy()
+    path = material.base_color_texture
+    if path and n:
+        tex = textures if textures is not None else TextureCache()
+        try:
+            base = tex.rgb(path, frags.uv)
+        except TextureError as err:
+            if warnings is None:
+                raise
+            warnings.append(f"{err}; using the material's base colour instead")
+    return base
+
+
+def spot_mask(light, l_to_surface: np.ndarray) -> np.ndarray:
+    """Cycles' spot cone: smoothstep over the blend region inside the cone of full angle spot_size."""
+    axis, _ = _unit(np.asarray(light.direction, dtype=np.float64))
+    cos_a = l_to_surface @ axis
+    cos_half = np.cos(0.5 * float(light.spot_size))
+    smooth = (1.0 - cos_half) * float(light.spot_blend)
+    t = cos_a - cos_half
+    if smooth > 0:
+        x = np.clip(t / smooth, 0.0, 1.0)
+        m = x * x * (3.0 - 2.0 * x)
+    else:
+        m = np.ones_like(t)
+    return np.where(t > 0, m, 0.0)
+
+
+def light_irradiance(light, positions: np.ndarray, normals: np.ndarray):
+    """Per point: (E (n, 3) irradiance on the surface incl. cos theta, l (n, 3) unit direction to light)."""
+    typ = light.type
+    color = np.asarray(light.color, dtype=np.float64) * float(light.energy)
+    if typ == "SUN":
+        l, _ = _unit(-np.asarray(light.direction, dtype=np.float64))
+        l = np.broadcast_to(l, positions.shape)
+        cos = np.maximum(np.einsum("ij,ij->i", normals, l), 0.0)
+        return cos[:, None] * color, l
+    if typ not in ("POINT", "SPOT", "AREA"):
+        raise ValueError(f"light type must be 'POINT', 'SUN', 'SPOT' or 'AREA', got {typ!r}")
+    to_light = np.asarray(light.position, dtype=np.float64) - positions
+    l, dist = _unit(to_light)
+    d2 = dist * dist
+    cos = np.maximum(np.einsum("ij,ij->i", normals, l), 0.0)
+    if typ == "AREA":
+        axis, _ = _unit(np.asarray(light.direction, dtype=np.float64))
+        intensity = 0.25 * np.maximum(-(l @ axis), 0.0)
+    else:
+        intensity = np.full(positions.shape[0], 1.0 / _FOUR_PI)
+        if typ == "SPOT":
+            intensity = intensity * spot_mask(light, -l)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e = np.where(d2 > 0, intensity * cos / np.where(d2 > 0, d2, 1.0), 0.0)
+    return e[:, None] * color, l
+
+
+def shade(frags, material, lights, world_color, camera, textures: TextureCache | None = None,
+          warnings: list | None = None) -> np.ndarray:
+    """(n, 3) scene-linear radiance of fragments (tao.soa.Fragments or anything with position,
+    normal, uv) under `lights` with the world colour as ambient.  See the module doc for units."""
+    n = len(frags)
+    emission = np.asarray(material.emission, dtype=np.float64) * float(material.emission_strength)
+    if material.emission_only:
+        return np.broadcast_to(emission, (n, 3)).copy()
+    if n == 0:
+        return np.zeros((0, 3))
+    albedo = base_colors(frags, material, textures, warnings)
+    p = np.asarray(frags.position, dtype=np.float64)
+    nrm, _ = _unit(np.asarray(frags.normal, dtype=np.float64))
+    v = view_directions(p, camera)
+    flip = np.einsum("ij,ij->i", nrm, v) < 0
+    nrm[flip] *= -1.0
+
+    out = albedo * np.asarray(world_color, dtype=np.float64)
+    diffuse = np.zeros((n, 3))
+    specular = np.zeros((n, 3))
+    ks = float(material.specular)
+    r = max(float(material.roughness), 1e-3)
+    k = 2.0 / r ** 4 - 2.0
+    norm = (k + 8.0) / (8.0 * np.pi)
+    for light in lights:
+        e, l = light_irradiance(light, p, nrm)
+        diffuse += e
+        if ks > 0:
+            h, _ = _unit(l + v)
+            nh = np.maximum(np.einsum("ij,ij->i", nrm, h), 0.0)
+            specular += e * (ks * norm * nh ** k)[:, None]
+    out += albedo * diffuse / np.pi + specular + emission
+    return out

@@ -1,0 +1,137 @@
+"""Compositing (paper §4.6) and the pixel filter."""
+import numpy as np
+import pytest
+
+from motion_effects.effects.composite import (CompositeError, Compositor, EmittedSet, composite,
+                                              over_background)
+from motion_effects.effects.filter import blackman_harris, blackman_harris_filter, box_filter, pixel_filter
+from motion_effects.tao.camera import Camera, look_at, perspective_frame
+
+
+def _set(sample, depth, coverage, color, layer=None, obj=None, time=None):
+    n = len(sample)
+    return EmittedSet(np.asarray(sample, np.int64), np.asarray(depth, float), np.asarray(coverage, float),
+                      np.asarray(color, float).reshape(n, 3),
+                      np.zeros(n, np.int32) if layer is None else np.asarray(layer, np.int32),
+                      np.zeros(n, np.int32) if obj is None else np.asarray(obj, np.int32),
+                      np.zeros(n) if time is None else np.asarray(time, float))
+
+
+def test_opaque_front_fragment_hides_the_rest():
+    em = _set([0, 0, 0], [5.0, 1.0, 3.0], [0.5, 1.0, 0.7], [[1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    rgb, alpha, near = composite(em, 1)
+    assert np.array_equal(rgb[0], [0.0, 1.0, 0.0])
+    assert alpha[0] == 1.0 and near[0] == 1.0
+
+
+def test_last_fragment_is_trimmed_and_coverage_never_exceeds_one():
+    em = _set([0, 0, 0], [1.0, 2.0, 3.0], [0.5, 0.25, 0.5], [[1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    rgb, alpha, _ = composite(em, 1)
+    np.testing.assert_allclose(rgb[0], [0.5, 0.25, 0.25], rtol=0, atol=0)
+    assert alpha[0] == 1.0
+    rng = np.random.default_rng(3)
+    n = 20000
+    em = _set(rng.integers(0, 50, n), rng.random(n), rng.random(n), rng.random((n, 3)))
+    _, alpha, _ = composite(em, 50)
+    assert np.all(alpha <= 1.0) and np.all(alpha >= 0.0)
+    np.testing.assert_allclose(alpha, 1.0, atol=1e-15)  # ~400 fragments of mean 0.5 per sample
+
+
+def test_composite_does_not_depend_on_fragment_order():
+    rng = np.random.default_rng(7)
+    n = 5000
+    depth = np.round(rng.random(n) * 8) / 8  # many exact depth ties
+    em = _set(rng.integers(0, 40, n), depth, rng.random(n) * 0.3, rng.random((n, 3)),
+              layer=rng.integers(0, 3, n), obj=rng.integers(0, 2, n), time=np.round(rng.random(n) * 4))
+    ref = composite(em, 40)
+    for seed in range(3):
+        perm = np.random.default_rng(seed).permutation(n)
+        shuffled = EmittedSet(*(getattr(em, f)[perm] for f in
+                                ("sample", "depth", "coverage", "color", "layer", "obj", "time")))
+        got = composite(shuffled, 40)
+        for a, b in zip(ref, got):
+            assert np.array_equal(a, b)
+
+
+def test_empty_background_alpha():
+    em = _set([1], [2.0], [0.25], [[1.0, 1.0, 1.0]])
+    rgb, alpha, near = composite(em, 3)
+    assert np.array_equal(alpha, [0.0, 0.25, 0.0])
+    assert near[0] == np.inf and near[1] == 2.0
+    world = (0.1, 0.2, 0.4)
+    opaque = over_background(rgb, alpha, world, transparent=False)
+    np.testing.assert_allclose(opaque[0], [0.1, 0.2, 0.4, 1.0], rtol=0)
+    np.testing.assert_allclose(opaque[1], [0.25 + 0.75 * 0.1, 0.25 + 0.75 * 0.2, 0.25 + 0.75 * 0.4, 1.0], rtol=1e-15)
+    clear = over_background(rgb, alpha, world, transparent=True)
+    assert np.array_equal(clear[0], [0, 0, 0, 0]) and np.array_equal(clear[1], [0.25, 0.25, 0.25, 0.25])
+
+
+def test_layer_alone_and_held_out():
+    # layer 1 (red, depth 1, coverage 0.5) in front of layer 0 (green, depth 2, opaque)
+    em = _set([0, 0], [2.0, 1.0], [1.0, 0.5], [[0, 1, 0], [1, 0, 0]], layer=[0, 1])
+    c = Compositor(em, 1)
+    rgb, alpha, _ = c.layer_composite(0)
+    assert np.array_equal(rgb[0], [0, 1, 0]) and alpha[0] == 1.0
+    rgb, alpha, _ = c.layer_composite(0, holdout=True)
+    assert np.array_equal(rgb[0], [0, 0.5, 0]) and alpha[0] == 0.5
+    rgb, alpha, _ = c.layer_composite(1, holdout=True)
+    assert np.array_equal(rgb[0], [0.5, 0, 0]) and alpha[0] == 0.5
+
+
+def test_zero_coverage_fragment_does_not_set_depth():
+    em = _set([0, 0], [1.0, 2.0], [0.0, 0.5], [[1, 1, 1], [1, 1, 1]])
+    assert composite(em, 1)[2][0] == 2.0
+
+
+def test_bad_emitted_values_are_reported():
+    with pytest.raises(CompositeError, match="coverage"):
+        composite(_set([0], [1.0], [1.5], [[1, 1, 1]]), 1)
+    with pytest.raises(CompositeError, match="depth"):
+        composite(_set([0], [np.nan], [0.5], [[1, 1, 1]]), 1)
+    with pytest.raises(CompositeError, match="sample"):
+        composite(_set([4], [1.0], [0.5], [[1, 1, 1]]), 2)
+
+
+def _camera(w=5, h=3, spp=4):
+    return Camera(look_at((0, 0, 5), (0, 0, 0), up=(0, 1, 0)), w, h, perspective_frame(w, h), samples=spp, seed=2)
+
+
+def test_box_filter_over_4spp_is_the_mean():
+    cam = _camera()
+    vals = np.random.default_rng(0).random((cam.n_pixel_samples, 4))
+    out = pixel_filter(vals, cam, "BOX")
+    assert out.shape == (3, 5, 4)
+    expect = vals.reshape(3, 5, 4, 4).mean(axis=2)
+    np.testing.assert_allclose(out, expect, rtol=1e-15)
+    # pixel (row 1, col 2) takes samples ((1 * 5 + 2) * 4 + s)
+    np.testing.assert_allclose(out[1, 2], vals[28:32].mean(axis=0), rtol=1e-15)
+
+
+def test_blackman_harris_window_and_normalised_weights():
+    assert blackman_harris(0.0, 1.5) == pytest.approx(1.0, abs=1e-15)
+    assert blackman_harris(0.75, 1.5) == 0.0
+    assert blackman_harris(0.7499999, 1.5) < 1e-4
+    np.testing.assert_allclose(blackman_harris(np.array([-0.3]), 2.0), blackman_harris(np.array([0.3]), 2.0))
+    cam = _camera(spp=9)
+    # a constant image stays exactly constant (weights normalised, also at the borders)
+    const = np.tile([0.2, 0.4, 0.6, 1.0], (cam.n_pixel_samples, 1))
+    np.testing.assert_allclose(blackman_harris_filter(const, cam, 1.5), const[:15].reshape(3, 5, 4), rtol=1e-14)
+    # and a pixel is the weighted mean of the samples that reach it
+    vals = np.random.default_rng(1).random((cam.n_pixel_samples, 1))
+    pos = cam.sample_positions()
+    out = blackman_harris_filter(vals, cam, 2.0)
+    cx, cy = 2.5, 1.5
+    wt = blackman_harris(cx - pos[:, 0], 2.0) * blackman_harris(cy - pos[:, 1], 2.0)
+    assert np.count_nonzero(wt) > 9  # neighbours contribute
+    np.testing.assert_allclose(out[1, 2, 0], (wt @ vals[:, 0]) / wt.sum(), rtol=1e-13)
+
+
+def test_single_centre_sample_filters_to_itself():
+    cam = _camera(spp=1)
+    vals = np.random.default_rng(4).random((cam.n_pixel_samples, 3))
+    np.testing.assert_allclose(blackman_harris_filter(vals, cam, 1.5), box_filter(vals, cam), rtol=1e-15)
+
+
+def test_unknown_filter_is_named():
+    with pytest.raises(ValueError, match="GAUSSIAN"):
+        pixel_filter(np.zeros((60, 1)), _camera(), "GAUSSIAN")

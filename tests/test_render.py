@@ -1,0 +1,116 @@
+"""Instant render (Embree), EXR/PNG output and the pure render entry point."""
+import numpy as np
+import pytest
+
+from motion_effects.effects.exr import to_display, write_exr, write_png
+from motion_effects.effects.instant import instant_fragments
+from motion_effects.tao.camera import Camera, look_at, ortho_frame, perspective_frame
+from motion_effects.tao.motion import MotionData
+
+
+def _square(x0, x1, y0, y1, z=0.0, times=(0.0,), dx=0.0, name="square"):
+    base = np.array([[x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z]], float)
+    pos = np.stack([base + [dx * t, 0, 0] for t in times])
+    uvs = np.array([[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]], float)
+    return MotionData(name, np.array([[0, 1, 2], [0, 2, 3]]), np.array(times, float), pos, uvs=uvs)
+
+
+def _ortho_camera(w=8, h=8, scale=8.0, z=10.0, clip_start=0.1):
+    # pixel (col i, row j) centre at x = -4 + i + 0.5, y = -4 + j + 0.5
+    return Camera(look_at((0, 0, z), (0, 0, 0), up=(0, 1, 0)), w, h, ortho_frame(w, h, scale),
+                  projection="ORTHO", clip_start=clip_start)
+
+
+def test_instant_square_exact_coverage_and_depth():
+    cam = _ortho_camera()
+    sq = _square(-2.0, 1.0, -1.0, 3.0, z=0.25)  # covers columns 2..4, rows 3..6
+    fr = instant_fragments([(3, sq)], cam, 0.0)
+    cov = np.zeros(64)
+    cov[fr.sample] = 1
+    cols, rows = np.meshgrid(np.arange(8), np.arange(8))
+    cx, cy = cols.ravel() - 3.5, rows.ravel() - 3.5
+    expect = (cx > -2) & (cx < 1) & (cy > -1) & (cy < 3)
+    assert np.array_equal(cov.astype(bool), expect)
+    assert np.all(fr.depth == 9.75)
+    assert np.all(fr.obj == 3) and np.all(fr.visible) and np.all(fr.facing == 1)
+    np.testing.assert_allclose(fr.position[:, 2], 0.25, rtol=0, atol=0)
+    # UV is the linear map of the square: u = (x + 2) / 3, v = (y + 1) / 4
+    np.testing.assert_allclose(fr.uv[:, 0], (fr.position[:, 0] + 2) / 3, atol=1e-14)
+    np.testing.assert_allclose(fr.uv[:, 1], (fr.position[:, 1] + 1) / 4, atol=1e-14)
+
+
+def test_instant_perspective_depth_and_time():
+    cam = Camera(look_at((0, 0, 4), (0, 0, 0), up=(0, 1, 0)), 16, 9, perspective_frame(16, 9))
+    sq = _square(-10, 10, -10, 10, times=(0.0, 2.0), dx=1.0)
+    fr = instant_fragments([(0, sq)], cam, 1.0)
+    assert len(fr) == 16 * 9
+    np.testing.assert_allclose(fr.depth, 4.0, rtol=1e-15)
+    np.testing.assert_allclose(fr.velocity, np.broadcast_to([1.0, 0, 0], (len(fr), 3)), rtol=1e-15)
+    assert np.all(fr.time == 1.0)
+
+
+def test_instant_respects_clip_start_and_nearest_object():
+    cam = _ortho_camera(clip_start=1.0)
+    near = _square(-4, 0, -4, 4, z=9.5, name="behind_near_plane")  # depth 0.5 < clip_start
+    mid = _square(-4, 4, -4, 4, z=2.0, name="mid")
+    far = _square(-4, 4, -4, 4, z=-3.0, name="far")
+    fr = instant_fragments([(0, near), (1, mid), (2, far)], cam, 0.0)
+    assert len(fr) == 64 and np.all(fr.obj == 1) and np.all(fr.depth == 8.0)
+
+
+def test_huge_world_coordinates():
+    off = 2.0 ** 27
+    cam = Camera(look_at((off, off, 10), (off, off, 0), up=(0, 1, 0)), 8, 8, ortho_frame(8, 8, 8.0),
+                 projection="ORTHO")
+    sq = _square(off - 2.0, off + 1.0, off - 1.0, off + 3.0)
+    fr = instant_fragments([(0, sq)], cam, 0.0)
+    # camera-relative arithmetic: depth keeps full precision (one rounding of the barycentric sum),
+    # where world-space float64 would leave ~2^27 * eps = 3e-8 and float32 Embree ~16
+    assert len(fr) == 12
+    np.testing.assert_allclose(fr.depth, 10.0, rtol=1e-15)
+
+
+def test_exr_round_trip(tmp_path):
+    import OpenImageIO as oiio
+    rng = np.random.default_rng(5)
+    layers = {"Combined": rng.random((3, 5, 4)).astype(np.float32),
+              "Depth": rng.random((3, 5, 1)).astype(np.float32) * 100,
+              "SpeedLines": rng.random((3, 5, 4)).astype(np.float32)}
+    layers["Depth"][0, 0, 0] = 1e10
+    path = tmp_path / "out.exr"
+    write_exr(layers, path)
+    inp = oiio.ImageInput.open(str(path))
+    spec = inp.spec()
+    names = list(spec.channelnames)
+    data = inp.read_image("float")
+    inp.close()
+    assert names[:5] == ["Combined.R", "Combined.G", "Combined.B", "Combined.A", "Depth.Z"]
+    assert "SpeedLines.A" in names
+    data = data[::-1]  # file top row first, layers bottom row first
+    for name, arr in layers.items():
+        letters = "RGBA" if arr.shape[2] == 4 else "Z"
+        for c, letter in enumerate(letters):
+            assert np.array_equal(data[:, :, names.index(f"{name}.{letter}")], arr[:, :, c]), (name, letter)
+
+
+def test_exr_rejects_mismatched_layers(tmp_path):
+    with pytest.raises(ValueError, match="Depth"):
+        write_exr({"Combined": np.zeros((2, 2, 4)), "Depth": np.zeros((3, 2, 1))}, tmp_path / "x.exr")
+
+
+def test_png_view_transform(tmp_path):
+    import OpenImageIO as oiio
+    img = np.zeros((2, 1, 4))
+    img[0, 0] = (0.5 * 0.5, 0.0, 2.0 * 0.5, 0.5)  # bottom row, premultiplied by alpha 0.5
+    img[1, 0] = (0.0031308, 1.0, 0.0, 1.0)
+    disp = to_display(img)
+    np.testing.assert_allclose(disp[1, 0], [0.5 ** (1 / 2.4) * 1.055 - 0.055, 0, 1, 0.5], rtol=1e-12)
+    np.testing.assert_allclose(disp[0, 0], [0.0031308 * 12.92, 1, 0, 1], rtol=1e-12)
+    path = tmp_path / "c.png"
+    write_png(img, path)
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)  # read the file's straight alpha as stored
+    inp = oiio.ImageInput.open(str(path), config)
+    px = inp.read_image("uint8")
+    inp.close()
+    assert px.shape == (2, 1, 4) and tuple(px[1, 0]) == (188, 0, 255, 128)

@@ -1,0 +1,133 @@
+"""SHADE and image textures: exact values where the answer is known."""
+import numpy as np
+import pytest
+
+from motion_effects.effects.scene import Light, Material
+from motion_effects.effects.shade import shade, spot_mask
+from motion_effects.effects.textures import TextureCache, TextureError, srgb_to_linear
+from motion_effects.tao.camera import Camera, look_at, perspective_frame
+from motion_effects.tao.soa import Fragments
+
+
+def _camera(eye=(0.0, 0.0, 5.0)):
+    return Camera(look_at(eye, (0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0)), 4, 4, perspective_frame(4, 4))
+
+
+def _frags(positions, normals, uv=None):
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    f = Fragments.empty(p.shape[0])
+    f.position = p
+    f.normal = np.broadcast_to(np.asarray(normals, dtype=np.float64), p.shape).copy()
+    if uv is not None:
+        f.uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    return f
+
+
+def test_emission_only_is_exactly_emission_times_strength():
+    f = _frags([[0, 0, 0], [1, 2, 3]], [0, 0, 1])
+    m = Material(base_color=(0.9, 0.1, 0.3), emission=(0.25, 0.5, 2.0), emission_strength=3.0, emission_only=True)
+    lights = [Light("SUN", direction=(0, 0, -1), energy=5.0)]
+    out = shade(f, m, lights, (0.7, 0.7, 0.7), _camera())
+    assert np.array_equal(out, np.array([[0.75, 1.5, 6.0]] * 2))
+
+
+def test_sun_lambert_at_normal_incidence():
+    f = _frags([[0, 0, 0]], [0, 0, 1])
+    m = Material(base_color=(0.5, 0.25, 1.0), specular=0.0)
+    out = shade(f, m, [Light("SUN", direction=(0, 0, -1), energy=3.0, color=(1.0, 0.5, 2.0))], (0, 0, 0), _camera())
+    np.testing.assert_allclose(out[0], np.array([0.5, 0.25 * 0.5, 1.0 * 2.0]) * 3.0 / np.pi, rtol=1e-15)
+
+
+def test_sun_cosine_and_world_ambient_and_emission_add():
+    f = _frags([[0, 0, 0]], [0, 0, 1])
+    m = Material(base_color=(0.5, 0.5, 0.5), specular=0.0, emission=(0.1, 0.2, 0.3), emission_strength=2.0)
+    d = np.array([0.0, -np.sin(np.pi / 3), -np.cos(np.pi / 3)])  # 60 degrees off the normal
+    out = shade(f, m, [Light("SUN", direction=tuple(d), energy=2.0)], (0.2, 0.4, 0.6), _camera())
+    expect = 0.5 * 2.0 * 0.5 / np.pi + 0.5 * np.array([0.2, 0.4, 0.6]) + np.array([0.2, 0.4, 0.6])
+    np.testing.assert_allclose(out[0], expect, rtol=1e-14)
+
+
+def test_point_light_inverse_square_in_blender_watts():
+    f = _frags([[0, 0, 0]], [0, 0, 1])
+    m = Material(base_color=(1.0, 1.0, 1.0), specular=0.0)
+    out = shade(f, m, [Light("POINT", position=(0, 0, 2.0), energy=100.0)], (0, 0, 0), _camera())
+    # I = P / 4 pi, E = I / d^2, L = E / pi
+    np.testing.assert_allclose(out[0], 100.0 / (4 * np.pi) / 4.0 / np.pi, rtol=1e-14)
+
+
+def test_back_face_is_shaded_like_the_front():
+    m = Material(base_color=(1.0, 1.0, 1.0), specular=0.0)
+    sun = [Light("SUN", direction=(0, 0, -1), energy=1.0)]
+    front = shade(_frags([[0, 0, 0]], [0, 0, 1]), m, sun, (0, 0, 0), _camera())
+    back = shade(_frags([[0, 0, 0]], [0, 0, -1]), m, sun, (0, 0, 0), _camera())
+    assert np.array_equal(front, back)
+
+
+def test_spot_cone_mask():
+    spot = Light("SPOT", position=(0, 0, 0), direction=(0, 0, -1), spot_size=np.pi / 2, spot_blend=0.0)
+    dirs = np.array([[0, 0, -1.0], [np.sin(0.7), 0, -np.cos(0.7)], [np.sin(0.9), 0, -np.cos(0.9)]])
+    assert np.array_equal(spot_mask(spot, dirs), [1.0, 1.0, 0.0])  # half angle pi/4 = 0.785
+
+
+def test_unknown_light_type_is_named():
+    with pytest.raises(ValueError, match="'LAMP'"):
+        shade(_frags([[0, 0, 0]], [0, 0, 1]), Material(), [Light("LAMP")], (0, 0, 0), _camera())
+
+
+def _write(path, pixels_top_first, fmt="float"):
+    import OpenImageIO as oiio
+    h, w, c = pixels_top_first.shape
+    out = oiio.ImageOutput.create(str(path))
+    assert out.open(str(path), oiio.ImageSpec(w, h, c, fmt))
+    assert out.write_image(np.ascontiguousarray(pixels_top_first))
+    out.close()
+
+
+def test_texture_texel_centres_and_v_flip(tmp_path):
+    # 4 x 2 image; file row 0 is the TOP row.  Texel (i, j) from the bottom-left has value i + 10 j.
+    w, h = 4, 2
+    img = np.zeros((h, w, 3), np.float32)
+    for j in range(h):
+        for i in range(w):
+            img[h - 1 - j, i] = (i + 10 * j, 0.5, 0.25)
+    path = tmp_path / "grid.exr"
+    _write(path, img)
+    tex = TextureCache()
+    ii, jj = np.meshgrid(np.arange(w), np.arange(h))
+    uv = np.stack([(ii.ravel() + 0.5) / w, (jj.ravel() + 0.5) / h], axis=1)
+    got = tex.rgb(str(path), uv)
+    np.testing.assert_allclose(got[:, 0], ii.ravel() + 10 * jj.ravel(), atol=1e-5)
+    np.testing.assert_allclose(got[:, 1:], np.broadcast_to([0.5, 0.25], (uv.shape[0], 2)), atol=1e-6)
+    # periodic wrap (Blender's REPEAT)
+    np.testing.assert_allclose(tex.rgb(str(path), uv + 1.0)[:, 0], got[:, 0], atol=1e-4)
+
+
+def test_8bit_texture_is_decoded_from_srgb(tmp_path):
+    img = np.full((2, 2, 3), 128, np.uint8)
+    path = tmp_path / "grey.png"
+    _write(path, img, "uint8")
+    got = TextureCache().rgb(str(path), np.array([[0.25, 0.25]]))
+    np.testing.assert_allclose(got[0], srgb_to_linear(np.full(3, 128 / 255.0)), atol=1e-6)
+
+
+def test_shade_uses_texture_by_uv(tmp_path):
+    img = np.zeros((1, 2, 3), np.float32)
+    img[0, 0] = (1.0, 0.0, 0.0)
+    img[0, 1] = (0.0, 0.0, 1.0)
+    path = tmp_path / "two.exr"
+    _write(path, img)
+    m = Material(base_color=(0.3, 0.3, 0.3), base_color_texture=str(path), specular=0.0)
+    f = _frags([[0, 0, 0], [0, 0, 0]], [0, 0, 1], uv=[[0.25, 0.5], [0.75, 0.5]])
+    out = shade(f, m, [], (1.0, 1.0, 1.0), _camera())
+    np.testing.assert_allclose(out, [[1, 0, 0], [0, 0, 1]], atol=1e-6)
+
+
+def test_missing_texture_names_the_file_and_falls_back(tmp_path):
+    missing = str(tmp_path / "nope.png")
+    with pytest.raises(TextureError, match="nope.png"):
+        TextureCache().rgb(missing, np.zeros((1, 2)))
+    m = Material(base_color=(0.3, 0.6, 0.9), base_color_texture=missing, specular=0.0)
+    warnings = []
+    out = shade(_frags([[0, 0, 0]], [0, 0, 1]), m, [], (1.0, 1.0, 1.0), _camera(), warnings=warnings)
+    np.testing.assert_allclose(out[0], [0.3, 0.6, 0.9], rtol=1e-15)
+    assert len(warnings) == 1 and "nope.png" in warnings[0]
