@@ -1,0 +1,116 @@
+"""A final render (F12 / bpy.ops.render.render): read the scene, call the pure renderer, write passes.
+
+One error boundary: any error reaches the user through report({'ERROR'}, ...) with the traceback
+printed to the console; a cancel (test_break) stops quietly; the frame is restored in every case
+(engine/depsgraph.read_scene) and the result is always ended.
+"""
+from __future__ import annotations
+
+import time
+import traceback
+
+import bpy
+from bpy.app.handlers import persistent
+
+from . import depsgraph as dg
+from . import passes
+from .sampling import JOB_CACHE, ReadCancelled
+
+# Filled by the last render: what the benchmark and the tests read (read_scene stats + timings).
+LAST_STATS = {}
+
+
+def _cancelled_types():
+    types = [ReadCancelled]
+    try:
+        from ..tao.kernel import TraceCancelled
+        types.append(TraceCancelled)
+    except ImportError:
+        pass   # the kernel is not importable: only the read can be cancelled
+    return tuple(types)
+
+
+def register_passes(engine, scene, view_layer):
+    passes.register_passes(engine, scene, view_layer)
+
+
+def render(engine, depsgraph):
+    from ..effects.render import render as render_snapshot
+
+    scene = depsgraph.scene
+    view_layer = depsgraph.view_layer
+    t0 = time.perf_counter()
+    stats = {}
+    LAST_STATS.clear()
+    try:
+        engine.update_stats("", "Motion Effects: reading the scene")
+        engine.update_progress(0.0)
+
+        def read_progress(f):
+            engine.update_progress(0.2 * f)
+
+        snapshot, warnings, read_stats = dg.read_scene(
+            depsgraph, engine.frame_set, camera_override=engine.camera_override, cache=JOB_CACHE,
+            should_cancel=engine.test_break, progress=read_progress)
+        for w in warnings:
+            engine.report({"WARNING"}, w)
+        LAST_STATS.update(read_stats)
+        LAST_STATS["read_seconds"] = time.perf_counter() - t0
+        n_tao = sum(1 for o in snapshot.objects if o.motion.n_samples > 1)
+        engine.update_stats("", f"Motion Effects: {len(snapshot.objects)} objects, {n_tao} TAOs, "
+                                f"{read_stats['frame_sets']} depsgraph evaluations")
+        engine.update_progress(0.2)
+        if engine.test_break():
+            return
+
+        def progress(fraction, message=""):
+            engine.update_progress(0.2 + 0.75 * float(fraction))
+            line = f"Motion Effects: {message}" if message else "Motion Effects: tracing"
+            counts = ", ".join(f"{k} {v}" for k, v in stats.items() if isinstance(v, (int, float)))
+            engine.update_stats("", line + (f" ({counts})" if counts else ""))
+
+        layers = render_snapshot(snapshot, progress=progress, should_cancel=engine.test_break, stats=stats)
+        LAST_STATS["render"] = dict(stats)
+        passes.add_passes(engine, view_layer)
+        cam = snapshot.camera
+        passes.write_result(engine, view_layer, layers, cam.width, cam.height)
+        engine.update_progress(1.0)
+        LAST_STATS["seconds"] = time.perf_counter() - t0
+    except _cancelled_types():
+        LAST_STATS["cancelled"] = True
+    except Exception as e:   # the one error boundary: tell the user, keep Blender alive
+        traceback.print_exc()
+        LAST_STATS["error"] = str(e)
+        engine.report({"ERROR"}, f"Motion Effects: {e}")
+    finally:
+        engine.update_stats("", "")
+
+
+# -- the sample cache lives for one render job (a still or a whole animation) -------------------
+
+@persistent
+def _job_start(*_):
+    JOB_CACHE.clear()
+
+
+@persistent
+def _job_end(*_):
+    JOB_CACHE.clear()
+
+
+_HANDLERS = (("render_init", _job_start), ("render_complete", _job_end), ("render_cancel", _job_end))
+
+
+def register_handlers():
+    for name, fn in _HANDLERS:
+        lst = getattr(bpy.app.handlers, name)
+        if fn not in lst:
+            lst.append(fn)
+
+
+def unregister_handlers():
+    for name, fn in _HANDLERS:
+        lst = getattr(bpy.app.handlers, name)
+        while fn in lst:
+            lst.remove(fn)
+    JOB_CACHE.clear()
