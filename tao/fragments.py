@@ -1,0 +1,332 @@
+"""Trace fragments: segments resampled on the scene-wide time grid (DESIGN.md §4, paper §4.3).
+
+Bin k of the grid covers [k*dt, (k+1)*dt) in absolute frames.  A fragment is the part of one segment
+(clipped to the object's windows) inside one bin; its time is the part's midpoint and its duration the
+part's length.  Bin edges are computed once as k*dt, so the two fragments meeting at an edge read the
+same float and the durations of a segment telescope to t1 - t0 up to one rounding per fragment.
+
+Attributes at a fragment's time are exact for the TVE's linear motion: barycentrics come from the
+three edge functions e_c = D . (H_j(tau) x H_k(tau)) at that tau (the kernel's own polynomial, in the
+canonical edge order with the face's signs from edges_of), normalised by their sum -- not from
+interpolating between the segment's ends, which is wrong as soon as the triangle moves in depth.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from .camera import Camera
+from .motion import MotionData, edges_of
+from .soa import Fragments, Segments
+
+# refuse grids that would need more fragments than this (memory: ~180 bytes each)
+MAX_FRAGMENTS = 200_000_000
+
+
+def interpolate_positions(motion: MotionData, times: np.ndarray) -> np.ndarray:
+    """(m, V, 3) world positions at `times`: linear between samples, clamped to the first/last."""
+    return _interpolate(motion.times, motion.positions, times)
+
+
+def _interpolate(st: np.ndarray, data: np.ndarray, times) -> np.ndarray:
+    times = np.atleast_1d(np.asarray(times, dtype=np.float64))
+    if not np.all(np.isfinite(times)):
+        raise ValueError("interpolate_positions: times contain NaN or inf")
+    if st.shape[0] == 1:
+        return np.repeat(data[:1], times.shape[0], axis=0)
+    i = np.clip(np.searchsorted(st, times, side="right") - 1, 0, st.shape[0] - 2)
+    t0 = st[i]
+    t1 = st[i + 1]
+    w = np.clip((times - t0) / (t1 - t0), 0.0, 1.0)[:, None, None]
+    a = data[i]
+    return a + w * (data[i + 1] - a)
+
+
+def _directions(camera: Camera, samples: np.ndarray) -> np.ndarray:
+    """Kernel directions D of the given pixel samples, bit-identical to camera.sample_directions()."""
+    if camera.samples == 1:
+        # the pixel centre: exactly the sample_positions() value, without building all of them
+        pix = samples
+        pos = np.empty((samples.shape[0], 2))
+        pos[:, 0] = (pix % camera.width).astype(np.float64) + 0.5
+        pos[:, 1] = (pix // camera.width).astype(np.float64) + 0.5
+        return camera.sample_directions(pos)
+    return camera.sample_directions(camera.sample_positions()[samples])
+
+
+def _bins(a: np.ndarray, b: np.ndarray, dt: float):
+    """Per piece [a, b]: first and last bin index touched (a part of zero length only when a == b)."""
+    klo = np.floor(a / dt)
+    # the division may round across an edge: make k*dt <= a < (k+1)*dt hold for the products we use
+    klo -= (klo * dt > a)
+    klo += ((klo + 1.0) * dt <= a)
+    khi = np.ceil(b / dt) - 1.0
+    khi += ((khi + 1.0) * dt < b)
+    khi -= (khi * dt >= b)
+    khi = np.maximum(khi, klo)
+    return klo, khi
+
+
+def _pieces(segments: Segments, windows, n_obj: int):
+    """Segments clipped to their object's windows: (segment index, a, b) per piece."""
+    t0, t1 = segments.t0, segments.t1
+    if windows is None:
+        idx = np.arange(len(segments), dtype=np.int64)
+        return idx, t0.copy(), t1.copy()
+    from .sampling import merge_windows
+    if len(windows) < n_obj:
+        raise ValueError(f"make_fragments: windows has {len(windows)} entries but segments reference "
+                         f"object {n_obj - 1}; give one entry (or None) per object")
+    parts_i, parts_a, parts_b = [], [], []
+    obj = segments.obj
+    for o in range(n_obj):
+        mask = obj == o
+        if not mask.any():
+            continue
+        sel = np.nonzero(mask)[0]
+        if windows[o] is None:
+            parts_i.append(sel), parts_a.append(t0[sel]), parts_b.append(t1[sel])
+            continue
+        for lo, hi in merge_windows(windows[o]):
+            s0, s1 = t0[sel], t1[sel]
+            keep = (s1 > lo) & (s0 < hi) | ((s0 == s1) & (s0 >= lo) & (s0 <= hi)) | ((lo == hi) & (s0 <= lo) & (s1 >= lo))
+            k = sel[keep]
+            parts_i.append(k)
+            parts_a.append(np.maximum(t0[k], lo))
+            parts_b.append(np.minimum(t1[k], hi))
+    if not parts_i:
+        return np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
+    idx = np.concatenate(parts_i).astype(np.int64)
+    a = np.concatenate(parts_a)
+    b = np.concatenate(parts_b)
+    order = np.lexsort((a, idx))       # fragments come out in segment order, then time
+    return idx[order], a[order], b[order]
+
+
+@njit(cache=True, inline="always")
+def _lerp(arr, i0, i1, v, x, tau):
+    a = arr[i0, v, x]
+    return a + tau * (arr[i1, v, x] - a)
+
+
+@njit(cache=True, inline="always")
+def _edge(cam, i0, i1, va, vb, tau, ortho, dx, dy, dz):
+    """Canonical edge function D . (H_j x H_k), j < k, at tau (the kernel's polynomial, DESIGN.md §3)."""
+    j = min(va, vb)
+    k = max(va, vb)
+    hj0 = _lerp(cam, i0, i1, j, 0, tau)
+    hj1 = _lerp(cam, i0, i1, j, 1, tau)
+    hk0 = _lerp(cam, i0, i1, k, 0, tau)
+    hk1 = _lerp(cam, i0, i1, k, 1, tau)
+    if ortho:
+        hj2 = -1.0
+        hk2 = -1.0
+    else:
+        hj2 = _lerp(cam, i0, i1, j, 2, tau)
+        hk2 = _lerp(cam, i0, i1, k, 2, tau)
+    return dx * (hj1 * hk2 - hj2 * hk1) + dy * (hj2 * hk0 - hj0 * hk2) + dz * (hj0 * hk1 - hj1 * hk0)
+
+
+@njit(parallel=True, cache=True)
+def _attributes(rows, fseg, ftime, seg_face, seg_interval, seg_tau0, seg_tau1, seg_dir,
+                times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs,
+                bary, depth, position, normal, uv, velocity):
+    n_t = times.shape[0]
+    for q in prange(rows.shape[0]):
+        r = rows[q]
+        s = fseg[r]
+        f = seg_face[s]
+        if n_t == 1:
+            i0 = 0
+            i1 = 0
+            tau = 0.0
+            span = 0.0
+        else:
+            i0 = seg_interval[s]
+            i1 = i0 + 1
+            span = times[i1] - times[i0]
+            tau = (ftime[r] - times[i0]) / span
+            lo = min(seg_tau0[s], seg_tau1[s])
+            hi = max(seg_tau0[s], seg_tau1[s])
+            # rounding may put tau a hair outside the segment, where an edge function changes sign
+            if tau < lo:
+                tau = lo
+            if tau > hi:
+                tau = hi
+        dx = seg_dir[s, 0]
+        dy = seg_dir[s, 1]
+        dz = seg_dir[s, 2]
+        v0 = faces[f, 0]
+        v1 = faces[f, 1]
+        v2 = faces[f, 2]
+        # corner c's edge is the one opposite it, (v[c+1], v[c+2]), with the face's sign
+        e0 = signs[f, 0] * _edge(cam, i0, i1, v1, v2, tau, ortho, dx, dy, dz)
+        e1 = signs[f, 1] * _edge(cam, i0, i1, v2, v0, tau, ortho, dx, dy, dz)
+        e2 = signs[f, 2] * _edge(cam, i0, i1, v0, v1, tau, ortho, dx, dy, dz)
+        esum = e0 + e1 + e2
+        if esum != 0.0:
+            b0 = e0 / esum
+            b1 = e1 / esum
+            b2 = e2 / esum
+        else:
+            # edge-on: the kernel yields no such segment; the centroid keeps it finite
+            b0 = 1.0 / 3.0
+            b1 = 1.0 / 3.0
+            b2 = 1.0 / 3.0
+        bary[r, 0] = b0
+        bary[r, 1] = b1
+        bary[r, 2] = b2
+        depth[r] = -(b0 * _lerp(cam, i0, i1, v0, 2, tau) + b1 * _lerp(cam, i0, i1, v1, 2, tau)
+                     + b2 * _lerp(cam, i0, i1, v2, 2, tau))
+        for x in range(3):
+            p0 = _lerp(world, i0, i1, v0, x, tau)
+            p1 = _lerp(world, i0, i1, v1, x, tau)
+            p2 = _lerp(world, i0, i1, v2, x, tau)
+            position[r, x] = b0 * p0 + b1 * p1 + b2 * p2
+            if span > 0.0:
+                velocity[r, x] = (b0 * (world[i1, v0, x] - world[i0, v0, x])
+                                  + b1 * (world[i1, v1, x] - world[i0, v1, x])
+                                  + b2 * (world[i1, v2, x] - world[i0, v2, x])) / span
+            else:
+                velocity[r, x] = 0.0
+        if has_normals:
+            n0 = b0 * _lerp(normals, i0, i1, v0, 0, tau) + b1 * _lerp(normals, i0, i1, v1, 0, tau) \
+                + b2 * _lerp(normals, i0, i1, v2, 0, tau)
+            n1 = b0 * _lerp(normals, i0, i1, v0, 1, tau) + b1 * _lerp(normals, i0, i1, v1, 1, tau) \
+                + b2 * _lerp(normals, i0, i1, v2, 1, tau)
+            n2 = b0 * _lerp(normals, i0, i1, v0, 2, tau) + b1 * _lerp(normals, i0, i1, v1, 2, tau) \
+                + b2 * _lerp(normals, i0, i1, v2, 2, tau)
+        else:
+            # geometric normal of the face at tau, winding v0 -> v1 -> v2
+            ax = _lerp(world, i0, i1, v0, 0, tau)
+            ay = _lerp(world, i0, i1, v0, 1, tau)
+            az = _lerp(world, i0, i1, v0, 2, tau)
+            ux = _lerp(world, i0, i1, v1, 0, tau) - ax
+            uy = _lerp(world, i0, i1, v1, 1, tau) - ay
+            uz = _lerp(world, i0, i1, v1, 2, tau) - az
+            wx = _lerp(world, i0, i1, v2, 0, tau) - ax
+            wy = _lerp(world, i0, i1, v2, 1, tau) - ay
+            wz = _lerp(world, i0, i1, v2, 2, tau) - az
+            n0 = uy * wz - uz * wy
+            n1 = uz * wx - ux * wz
+            n2 = ux * wy - uy * wx
+        ln = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if ln > 0.0:
+            normal[r, 0] = n0 / ln
+            normal[r, 1] = n1 / ln
+            normal[r, 2] = n2 / ln
+        else:
+            normal[r, 0] = 0.0
+            normal[r, 1] = 0.0
+            normal[r, 2] = 0.0
+        if has_uvs:
+            uv[r, 0] = b0 * uvs[f, 0, 0] + b1 * uvs[f, 1, 0] + b2 * uvs[f, 2, 0]
+            uv[r, 1] = b0 * uvs[f, 0, 1] + b1 * uvs[f, 1, 1] + b2 * uvs[f, 2, 1]
+        else:
+            uv[r, 0] = 0.0
+            uv[r, 1] = 0.0
+
+
+def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
+                   windows: list | None = None) -> Fragments:
+    """Resample `segments` on the grid of spacing dt (frames); motions[o] is the MotionData of the
+    segments with obj == o, windows[o] an optional list of (lo, hi) ranges the fragments are clipped
+    to (None: the whole segment).  Visibility is marked across all objects (mark_visible)."""
+    dt = float(dt)
+    if not (np.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"make_fragments: the trace sampling distance dt must be a positive number of "
+                         f"frames, got {dt}")
+    n_seg = len(segments)
+    n_obj = int(segments.obj.max()) + 1 if n_seg else 0
+    if n_seg and int(segments.obj.min()) < 0:
+        raise ValueError("make_fragments: segments have a negative object index")
+    if len(motions) < n_obj:
+        raise ValueError(f"make_fragments: segments reference object {n_obj - 1} but only {len(motions)} "
+                         f"motions were given; give one MotionData per object index")
+    for o in range(n_obj):
+        m = motions[o]
+        sel = segments.obj == o
+        if not sel.any():
+            continue
+        if m is None:
+            raise ValueError(f"make_fragments: object {o} has segments but no MotionData")
+        iv, fc = segments.interval[sel], segments.face[sel]
+        top = max(m.n_samples - 1, 1)
+        if iv.min() < 0 or iv.max() >= top:
+            raise ValueError(f"make_fragments: object '{m.name}': segment interval {iv.max()} out of range "
+                             f"for {m.n_samples} samples")
+        if fc.min() < 0 or fc.max() >= m.n_faces:
+            raise ValueError(f"make_fragments: object '{m.name}': segment face {fc.max()} out of range "
+                             f"for {m.n_faces} faces")
+    if n_seg and not (np.all(np.isfinite(segments.t0)) and np.all(np.isfinite(segments.t1))
+                      and np.all(segments.t1 >= segments.t0)):
+        raise ValueError("make_fragments: segments need finite times with t1 >= t0")
+
+    idx, a, b = _pieces(segments, windows, n_obj)
+    klo, khi = _bins(a, b, dt)
+    cnt = (khi - klo).astype(np.int64) + 1
+    total = int(cnt.sum())
+    if total > MAX_FRAGMENTS:
+        raise ValueError(f"make_fragments: dt={dt:g} frames would make {total} fragments; raise the trace "
+                         f"sampling distance")
+    piece = np.repeat(np.arange(idx.shape[0]), cnt)
+    start = np.cumsum(cnt) - cnt
+    kf = klo[piece] + (np.arange(total) - start[piece])
+    lo = np.maximum(a[piece], kf * dt)
+    hi = np.minimum(b[piece], (kf + 1.0) * dt)
+    fseg = idx[piece]
+    del piece, start
+
+    fr = Fragments.empty(total)
+    fr.segment = fseg
+    fr.sample = segments.sample[fseg]
+    fr.obj = segments.obj[fseg]
+    fr.face = segments.face[fseg]
+    fr.trace = segments.trace[fseg]
+    fr.facing = segments.facing[fseg]
+    fr.bin = kf.astype(np.int64)
+    fr.time = 0.5 * (lo + hi)
+    fr.duration = hi - lo
+    del lo, hi, kf
+
+    if total:
+        seg_dir = _directions(camera, segments.sample)
+        ortho = camera.is_ortho
+        for o in range(n_obj):
+            rows = np.nonzero(fr.obj == o)[0]
+            if rows.shape[0] == 0:
+                continue
+            m = motions[o]
+            _, _, signs = edges_of(m.faces)
+            cam = camera.to_camera(m.positions)
+            normals = m.normals if m.normals is not None else np.zeros((1, 1, 3))
+            uvs = m.uvs if m.uvs is not None else np.zeros((1, 3, 2))
+            _attributes(rows, fr.segment, fr.time, segments.face, segments.interval, segments.tau0,
+                        segments.tau1, seg_dir, m.times, cam, m.positions, ortho, normals,
+                        m.normals is not None, uvs, m.uvs is not None, m.faces, signs,
+                        fr.bary, fr.depth, fr.position, fr.normal, fr.uv, fr.velocity)
+    mark_visible(fr)
+    return fr
+
+
+def mark_visible(frags: Fragments) -> None:
+    """frags.visible = the nearest (smallest depth) fragment of each (pixel sample, time bin), across
+    all objects: exactly one per pair; depth ties go to the lowest fragment index (stable sort)."""
+    n = len(frags)
+    vis = np.zeros(n, dtype=bool)
+    if n:
+        b = frags.bin - frags.bin.min()
+        nb = int(b.max()) + 1
+        key = frags.sample * nb + b if int(frags.sample.max()) < (2 ** 62) // nb else None
+        if key is None:
+            order = np.lexsort((frags.depth, b, frags.sample))
+            s, bb = frags.sample[order], b[order]
+            first = np.ones(n, dtype=bool)
+            first[1:] = (s[1:] != s[:-1]) | (bb[1:] != bb[:-1])
+        else:
+            order = np.lexsort((frags.depth, key))
+            k = key[order]
+            first = np.ones(n, dtype=bool)
+            first[1:] = k[1:] != k[:-1]
+        vis[order[first]] = True
+    frags.visible = vis

@@ -1,0 +1,246 @@
+"""Fragments: resampling trace segments on the time grid (DESIGN.md §4) with exact attributes.
+
+The analytic case: the square [-1,1]^2 at z = -5 (camera at the origin looking down -z) slides +4 in x
+over the interval t in [10, 12].  The ray through (1.5, 0.3, -5) is inside for tau in [0.125, 0.625]:
+on face 0 = (0,1,2) (below the diagonal y = x) while x_local = 1.5 - 4 tau >= 0.3, i.e. tau <= 0.3,
+then on face 1 = (0,2,3).  Every attribute at time t is known in closed form.
+"""
+import numpy as np
+import pytest
+
+from motion_effects.tao.camera import Camera, look_at
+from motion_effects.tao.fragments import _directions, interpolate_positions, make_fragments, mark_visible
+from motion_effects.tao.motion import MotionData
+from motion_effects.tao.soa import CROSS_EDGE, CROSS_WINDOW, Fragments, Segments
+
+SQ = np.array([[-1, -1, -5], [1, -1, -5], [1, 1, -5], [-1, 1, -5]], float)
+FACES = [[0, 1, 2], [0, 2, 3]]
+UVS = np.array([[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]], float)
+
+
+def ray_camera(u=0.3, v=0.06, ortho=False):
+    """1x1 camera at the origin whose only pixel sample has direction (u, v, -1)."""
+    return Camera(np.eye(4), 1, 1, (u - 0.1, v - 0.01, u + 0.1, v + 0.01),
+                  projection="ORTHO" if ortho else "PERSP")
+
+
+def sliding_square(z=-5.0, name="Square", uvs=True, normals=None):
+    p0 = SQ.copy()
+    p0[:, 2] = z
+    p1 = p0 + (4, 0, 0)
+    return MotionData(name, FACES, [10.0, 12.0], np.stack([p0, p1]), uvs=UVS if uvs else None, normals=normals)
+
+
+def segments(rows, obj=0, sample=0):
+    """rows: (face, interval, tau0, tau1, t0, t1)."""
+    s = Segments.empty(len(rows))
+    for n, (f, i, a, b, t0, t1) in enumerate(rows):
+        s.face[n], s.interval[n], s.tau0[n], s.tau1[n], s.t0[n], s.t1[n] = f, i, a, b, t0, t1
+    s.obj[:] = obj
+    s.sample[:] = sample
+    s.facing[:] = 1
+    s.kind0[:] = CROSS_EDGE
+    s.kind1[:] = CROSS_EDGE
+    s.trace[:] = 7
+    return s
+
+
+SQUARE_SEGS = [(0, 0, 0.125, 0.3, 10.25, 10.6), (1, 0, 0.3, 0.625, 10.6, 11.25)]
+
+
+def expected_square(t):
+    """Closed-form barycentrics (per face corner order) and uv of the ray point at time t."""
+    tau = (t - 10.0) / 2.0
+    x = 1.5 - 4 * tau
+    y = np.full_like(x, 0.3)
+    on0 = x >= y
+    bary = np.where(on0[:, None],
+                    np.stack([(1 - x) / 2, (x - y) / 2, (y + 1) / 2], 1),
+                    np.stack([(1 - y) / 2, (x + 1) / 2, (y - x) / 2], 1))
+    uv = np.stack([(x + 1) / 2, (y + 1) / 2], 1)
+    return bary, uv
+
+
+def test_square_fragment_times_durations_and_bins():
+    fr = make_fragments(segments(SQUARE_SEGS), [sliding_square()], ray_camera(), 0.25)
+    np.testing.assert_array_equal(fr.bin, [41, 42, 42, 43, 44])
+    np.testing.assert_array_equal(fr.segment, [0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(fr.face, [0, 0, 1, 1, 1])
+    np.testing.assert_allclose(fr.time, [10.375, 10.55, 10.675, 10.875, 11.125], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(fr.duration, [0.25, 0.1, 0.15, 0.25, 0.25], rtol=0, atol=1e-14)
+    assert abs(fr.duration.sum() - 1.0) < 1e-14
+    np.testing.assert_array_equal(fr.trace, 7)
+    np.testing.assert_array_equal(fr.facing, 1)
+    np.testing.assert_array_equal(fr.sample, 0)
+    # one object, one pixel sample: the visible one per bin is the first (equal depths in bin 42)
+    np.testing.assert_array_equal(fr.visible, [True, True, False, True, True])
+
+
+@pytest.mark.parametrize("ortho", [False, True])
+def test_square_attributes_are_exact(ortho):
+    cam = ray_camera(1.5, 0.3, ortho=True) if ortho else ray_camera()
+    fr = make_fragments(segments(SQUARE_SEGS), [sliding_square()], cam, 0.25)
+    bary, uv = expected_square(fr.time)
+    np.testing.assert_allclose(fr.bary, bary, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(fr.uv, uv, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(fr.position, np.tile([1.5, 0.3, -5.0], (5, 1)), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(fr.depth, 5.0, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(fr.velocity, np.tile([2.0, 0.0, 0.0], (5, 1)), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(fr.normal, np.tile([0.0, 0.0, 1.0], (5, 1)), rtol=0, atol=1e-15)
+
+
+def test_windows_clip_segments_and_drop_outside():
+    fr = make_fragments(segments(SQUARE_SEGS), [sliding_square()], ray_camera(), 0.25,
+                        windows=[[(10.4, 10.9)]])
+    np.testing.assert_array_equal(fr.bin, [41, 42, 42, 43])
+    np.testing.assert_allclose(fr.time, [10.45, 10.55, 10.675, 10.825], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(fr.duration, [0.1, 0.1, 0.15, 0.15], rtol=0, atol=1e-14)
+    # two ranges, one of them missing both segments
+    fr = make_fragments(segments(SQUARE_SEGS), [sliding_square()], ray_camera(), 0.25,
+                        windows=[[(0, 1), (11.0, 20.0), (10.3, 10.35)]])
+    np.testing.assert_allclose(fr.time, [10.325, 11.125], rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(fr.segment, [0, 1])
+    # None means the whole segment for that object
+    fr = make_fragments(segments(SQUARE_SEGS), [sliding_square()], ray_camera(), 0.25, windows=[None])
+    assert len(fr) == 5
+
+
+def test_barycentrics_are_exact_when_moving_in_depth():
+    """A tilted triangle moving toward the camera: the attributes match an independent ray-triangle
+    intersection at the fragment time (linear interpolation between segment ends would not)."""
+    p0 = np.array([[-2.0, -2.0, -6.0], [3.0, -1.0, -9.0], [0.0, 3.0, -7.0]])
+    p1 = p0 + (0.5, 0.2, 3.0)
+    times = [0.0, 1.0]
+    m = MotionData("Tri", [[0, 1, 2]], times, np.stack([p0, p1]),
+                   uvs=np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]]),
+                   normals=np.stack([np.tile([0.0, 0.0, 1.0], (3, 1)), np.tile([0.0, 1.0, 1.0], (3, 1))]))
+    cam = Camera(look_at((0.3, 0.1, 2.0), (0.2, 0.0, -5.0), (0, 1, 0)), 3, 2,
+                 (-0.05, -0.04, 0.05, 0.04))
+    segs = segments([(0, 0, 0.0, 1.0, 0.0, 1.0)] * 6)
+    segs.sample[:] = np.arange(6)
+    fr = make_fragments(segs, [m], cam, 0.125)
+    assert len(fr) == 6 * 8
+    orig, dirs = cam.world_rays()
+    for n in range(len(fr)):
+        t = fr.time[n]
+        a, b, c = interpolate_positions(m, np.array([t]))[0]
+        o, d = orig[fr.sample[n]], dirs[fr.sample[n]]
+        # Moller-Trumbore
+        e1, e2 = b - a, c - a
+        pv = np.cross(d, e2)
+        inv = 1.0 / np.dot(e1, pv)
+        tv = o - a
+        u = np.dot(tv, pv) * inv
+        qv = np.cross(tv, e1)
+        v = np.dot(d, qv) * inv
+        dist = np.dot(e2, qv) * inv
+        hit = o + dist * d
+        np.testing.assert_allclose(fr.bary[n], [1 - u - v, u, v], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(fr.position[n], hit, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(fr.depth[n], -cam.to_camera(hit)[2], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(fr.uv[n], [u, v], rtol=0, atol=1e-12)
+        nrm = np.array([0.0, t, 1.0]) / np.hypot(t, 1.0)
+        np.testing.assert_allclose(fr.normal[n], nrm, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(fr.velocity[n], [0.5, 0.2, 3.0], rtol=0, atol=1e-12)
+
+
+def test_geometric_normal_and_no_uv():
+    m = sliding_square(uvs=False)
+    fr = make_fragments(segments(SQUARE_SEGS), [m], ray_camera(), 0.25)
+    np.testing.assert_array_equal(fr.uv, 0.0)
+    np.testing.assert_allclose(fr.normal, np.tile([0, 0, 1.0], (5, 1)), atol=1e-15)
+
+
+def test_static_object_has_zero_velocity():
+    m = MotionData("Still", FACES, [3.0], SQ[None] + (1.0, 0, 0))
+    # ray (0.3, 0.06) hits (1.5, 0.3, -5): local x = 0.5 >= y = 0.3, face 0
+    fr = make_fragments(segments([(0, 0, 0.0, 0.0, 10.0, 10.5)]), [m], ray_camera(), 0.25)
+    np.testing.assert_array_equal(fr.bin, [40, 41])
+    np.testing.assert_array_equal(fr.velocity, 0.0)
+    np.testing.assert_allclose(fr.bary, np.tile([0.25, 0.1, 0.65], (2, 1)), atol=1e-13)
+    np.testing.assert_allclose(fr.depth, 5.0, atol=1e-13)
+
+
+def test_visibility_nearest_across_objects_exactly_one_per_bin():
+    near = sliding_square(z=-5.0, name="Near")
+    far = MotionData("Far", FACES, [0.0], (SQ * (3, 3, 1) + (0, 0, -1))[None])     # z = -6, covers the ray
+    s_near = segments(SQUARE_SEGS, obj=0)
+    s_far = segments([(0, 0, 0.0, 0.0, 10.0, 11.5)], obj=1)
+    s_far.trace[:] = 8
+    fr = make_fragments(Segments.concat([s_far, s_near]), [near, far], ray_camera(), 0.25)
+    for k in np.unique(fr.bin):
+        sel = fr.bin == k
+        assert fr.visible[sel].sum() == 1
+        vis = np.nonzero(sel & fr.visible)[0][0]
+        assert fr.depth[vis] == fr.depth[sel].min()
+    far_vis = fr.bin[(fr.obj == 1) & fr.visible]
+    np.testing.assert_array_equal(far_vis, [40, 45])
+    np.testing.assert_allclose(fr.depth[fr.obj == 1], 6.0, atol=1e-13)
+
+
+def test_mark_visible_tie_break_is_lowest_index():
+    fr = Fragments.empty(4)
+    fr.sample[:] = [0, 0, 1, 0]
+    fr.bin[:] = [2, 2, 2, 3]
+    fr.depth[:] = [1.0, 1.0, 0.5, 9.0]
+    mark_visible(fr)
+    np.testing.assert_array_equal(fr.visible, [True, False, True, True])
+    fr.depth[:] = [1.0, 0.999, 0.5, 9.0]
+    mark_visible(fr)
+    np.testing.assert_array_equal(fr.visible, [False, True, True, True])
+
+
+def test_durations_telescope_on_awkward_grids():
+    rng = np.random.default_rng(3)
+    n = 500
+    t0 = rng.uniform(0.0, 100.0, n)
+    t1 = t0 + rng.uniform(0.0, 3.0, n)
+    t1[:5] = t0[:5]                                     # zero-length segments keep one fragment
+    s = segments([(0, 0, 0.0, 0.0, a, b) for a, b in zip(t0, t1)])
+    m = MotionData("Still", FACES, [0.0], SQ[None])
+    for dt in (0.1, 1.0 / 3.0, 0.7, 5.0):
+        fr = make_fragments(s, [m], ray_camera(), dt)
+        total = np.bincount(fr.segment, weights=fr.duration, minlength=n)
+        np.testing.assert_allclose(total, t1 - t0, rtol=0, atol=1e-12)
+        assert np.all(fr.duration >= 0)
+        assert np.all(fr.time >= fr.bin * dt - 1e-12) and np.all(fr.time <= (fr.bin + 1) * dt + 1e-12)
+        assert np.bincount(fr.segment, minlength=n)[:5].tolist() == [1] * 5
+        # bins of one segment are consecutive and increasing
+        same = fr.segment[1:] == fr.segment[:-1]
+        assert np.all(np.diff(fr.bin)[same] == 1)
+
+
+def test_directions_match_the_camera_bitwise():
+    for spp in (1, 4):
+        cam = Camera(np.eye(4), 7, 5, (-0.4, -0.3, 0.4, 0.3), samples=spp, seed=5)
+        idx = np.array([0, 3, 34 * spp - 1, 17], dtype=np.int64)
+        np.testing.assert_array_equal(_directions(cam, idx), cam.sample_directions()[idx])
+
+
+def test_interpolate_positions_linear_and_clamped():
+    m = sliding_square()
+    p = interpolate_positions(m, np.array([9.0, 10.0, 10.5, 12.0, 13.0]))
+    np.testing.assert_allclose(p[:, 0, 0], [-1.0, -1.0, 0.0, 3.0, 3.0], rtol=0, atol=1e-15)
+    static = MotionData("S", FACES, [2.0], SQ[None])
+    np.testing.assert_array_equal(interpolate_positions(static, np.array([0.0, 5.0])), np.stack([SQ, SQ]))
+
+
+def test_bad_inputs_name_the_problem():
+    s = segments(SQUARE_SEGS)
+    with pytest.raises(ValueError, match="dt"):
+        make_fragments(s, [sliding_square()], ray_camera(), 0.0)
+    with pytest.raises(ValueError, match="one MotionData per object"):
+        make_fragments(s, [], ray_camera(), 0.25)
+    bad = segments([(5, 0, 0.0, 1.0, 10.0, 11.0)])
+    with pytest.raises(ValueError, match="'Square'.*face 5"):
+        make_fragments(bad, [sliding_square()], ray_camera(), 0.25)
+    bad = segments([(0, 3, 0.0, 1.0, 10.0, 11.0)])
+    with pytest.raises(ValueError, match="'Square'.*interval 3"):
+        make_fragments(bad, [sliding_square()], ray_camera(), 0.25)
+    with pytest.raises(ValueError, match="raise the trace sampling distance"):
+        make_fragments(segments([(0, 0, 0.0, 1.0, 0.0, 1e6)]), [sliding_square()], ray_camera(), 1e-3)
+
+
+def test_empty_segments_give_empty_fragments():
+    fr = make_fragments(Segments.empty(0), [], ray_camera(), 0.5)
+    assert len(fr) == 0 and fr.visible.shape == (0,)
