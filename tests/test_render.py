@@ -114,3 +114,54 @@ def test_png_view_transform(tmp_path):
     px = inp.read_image("uint8")
     inp.close()
     assert px.shape == (2, 1, 4) and tuple(px[1, 0]) == (188, 0, 255, 128)
+
+
+# -- render(): the pure entry point ---------------------------------------------------------------
+
+from motion_effects.effects import builtin  # noqa: E402,F401  (registers the built-in effects)
+from motion_effects.effects.passes import list_passes  # noqa: E402
+from motion_effects.effects.render import NO_DEPTH, RenderError, render  # noqa: E402
+from motion_effects.effects.scene import (EffectInstance, Material, ObjectSnapshot, RenderSettings,  # noqa: E402
+                                          SceneSnapshot)
+
+EMIT = Material(emission=(1.0, 0.5, 0.25), emission_strength=2.0, emission_only=True)
+
+
+def test_render_instant_only_scene_layers():
+    cam = _ortho_camera()
+    sq = ObjectSnapshot("sq", _square(-2.0, 1.0, -1.0, 3.0, z=0.25), material=EMIT)
+    world = (0.1, 0.2, 0.3)
+    stats = {}
+    calls = []
+    out = render(SceneSnapshot(cam, [sq], settings=RenderSettings(frame=0.0, world_color=world)),
+                 progress=lambda f, message="": calls.append(f), stats=stats)
+    assert list(out) == [p.name for p in list_passes()]
+    for p in list_passes():
+        assert out[p.name].shape == (8, 8, p.channels) and out[p.name].dtype == np.float32
+    cols, rows = np.meshgrid(np.arange(8), np.arange(8))
+    inside = (cols - 3.5 > -2) & (cols - 3.5 < 1) & (rows - 3.5 > -1) & (rows - 3.5 < 3)  # row 0 = bottom
+    comb = out["Combined"]
+    assert np.array_equal(comb[inside], np.tile(np.float32([2.0, 1.0, 0.5, 1.0]), (inside.sum(), 1)))
+    assert np.array_equal(comb[~inside], np.tile(np.float32(world + (1.0,)), ((~inside).sum(), 1)))
+    assert np.all(out["Depth"][inside] == 9.75) and np.all(out["Depth"][~inside] == np.float32(NO_DEPTH))
+    inst = out["Instant"]
+    assert np.array_equal(inst[inside], comb[inside]) and np.all(inst[~inside] == 0)
+    for name in ("MotionBlur", "SpeedLines", "Stroboscopic"):
+        assert np.all(out[name] == 0)
+    assert stats["objects_instant"] == 1 and stats["instant_hits"] == inside.sum()
+    assert calls[-1] == 1.0 and all(a <= b for a, b in zip(calls, calls[1:]))
+
+
+def test_render_transparent_film():
+    cam = _ortho_camera()
+    sq = ObjectSnapshot("sq", _square(-2.0, 1.0, -1.0, 3.0), material=EMIT)
+    out = render(SceneSnapshot(cam, [sq], settings=RenderSettings(transparent=True)))
+    assert out["Combined"][0, 0, 3] == 0.0 and np.all(out["Combined"][0, 0] == 0)
+    assert out["Combined"][4, 3, 3] == 1.0
+
+
+def test_render_rejects_unknown_effect_by_object_name():
+    cam = _ortho_camera()
+    sq = ObjectSnapshot("Cube.001", _square(-1, 1, -1, 1), effects=[EffectInstance("SPARKLES")])
+    with pytest.raises(RenderError, match="Cube.001.*SPARKLES"):
+        render(SceneSnapshot(cam, [sq]))

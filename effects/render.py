@@ -1,0 +1,295 @@
+"""The one pure render entry point (DESIGN.md §1): SceneSnapshot -> layers.
+
+Pipeline, per frame:
+  objects with enabled effects: required windows -> trace kernel -> segments -> fragments (all
+  objects together, so visibility is marked across objects) -> effect programs (run_object_effects)
+  -> emitted fragments;
+  objects without effects: the instant render at the current time (effects.instant, Embree);
+  all emitted fragments -> compositing (effects.composite) -> pixel filter (effects.filter) -> layers.
+
+Layers: every name of effects.passes.list_passes(), float32 (H, W, C), row 0 = bottom (Blender's
+order).  Combined is premultiplied RGBA over the world colour (or transparent).  Depth is, per pixel,
+the nearest depth over its samples of the nearest emitted fragment with coverage (unfiltered: a
+filtered depth mixes surfaces), 1e10 where there is none, as Blender writes it.  An effect layer is
+the composite of that effect type's fragments alone (all objects), on a transparent background;
+with holdout, every other emitted fragment in front takes up coverage without adding colour.  The
+instant render of objects without effects also goes to the Instant layer: it is the same effect.
+
+The RenderEngine (engine/) and the tests both call render().
+"""
+from __future__ import annotations
+
+import time as _time
+import zlib
+
+import numpy as np
+
+from .api import EffectContext, get_effect
+from .composite import Compositor, EmittedSet, over_background, rgba
+from .filter import pixel_filter
+from .instant import instant_fragments
+from .passes import COMBINED, DEPTH, list_passes
+from .scene import SceneSnapshot
+from .shade import shade
+from .textures import TextureCache
+from .windows import effect_window, required_windows
+from ..tao.motion import MotionData
+
+NO_DEPTH = 1.0e10   # Blender's depth for pixels where nothing was hit
+
+
+class RenderError(ValueError):
+    """A scene that cannot be rendered; the message names the object or setting and the fix."""
+
+
+class _Clock:
+    """Accumulates seconds per stage into a stats dict."""
+
+    def __init__(self, stats: dict):
+        self.stats = stats
+
+    def add(self, key: str, seconds: float):
+        self.stats[key] = self.stats.get(key, 0.0) + seconds
+
+
+def _cancelled(should_cancel):
+    if should_cancel is not None and should_cancel():
+        from ..tao.kernel import TraceCancelled
+        raise TraceCancelled("render cancelled")
+
+
+def _enabled_effects(obj) -> list:
+    effects = [e for e in (obj.effects or []) if getattr(e, "enabled", True)]
+    for e in effects:
+        try:
+            get_effect(e.type_id)
+        except KeyError as err:
+            raise RenderError(f"object '{obj.name}': {err.args[0]}") from None
+    return effects
+
+
+def _max_speed(motion: MotionData) -> float:
+    """Largest vertex speed (world units per frame) over the sampled motion; bounds time shifts."""
+    if motion.n_samples < 2:
+        return 0.0
+    step = np.linalg.norm(np.diff(motion.positions, axis=0), axis=2)
+    return float((step / np.diff(motion.times)[:, None]).max())
+
+
+def _check_scene(scene: SceneSnapshot):
+    if not isinstance(scene, SceneSnapshot):
+        raise RenderError(f"render: expected a SceneSnapshot, got {type(scene).__name__}")
+    s = scene.settings
+    if not (np.isfinite(s.frame)):
+        raise RenderError(f"render settings: frame must be finite, got {s.frame}")
+    if not (np.isfinite(s.dt) and s.dt > 0):
+        raise RenderError(f"render settings: trace sampling distance dt must be > 0 frames, got {s.dt}")
+    if s.filter not in ("BOX", "BLACKMAN_HARRIS"):
+        raise RenderError(f"render settings: pixel filter must be 'BOX' or 'BLACKMAN_HARRIS', got {s.filter!r}")
+    if s.filter == "BLACKMAN_HARRIS" and not (np.isfinite(s.filter_width) and s.filter_width > 0):
+        raise RenderError(f"render settings: filter width must be > 0 pixels, got {s.filter_width}")
+    for obj in scene.objects:
+        if not isinstance(obj.motion, MotionData):
+            raise RenderError(f"object '{obj.name}': has no valid motion data (got {type(obj.motion).__name__}); "
+                              f"the engine must build a MotionData for it or leave it out")
+        obj.motion.validate()
+
+
+def _rng_seed(obj_name: str, k: int, type_id: str) -> int:
+    return zlib.crc32(f"{obj_name}\0{k}\0{type_id}".encode())
+
+
+def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict | None = None,
+           layer_holdout: bool | None = None, dtype=np.float32) -> dict:
+    """Render one frame of `scene` into {pass name: float32 (H, W, C)} for every pass in list_passes().
+
+    progress(fraction, message) is called with the overall fraction done and the stage; should_cancel() is polled between
+    stages and inside the kernel (TraceCancelled is raised).  stats, when given, receives counts and
+    seconds per stage ('kernel', 'fragments', 'effect:<TYPE>', 'shading', 'instant', 'compositing',
+    'filter', 'total') and 'warnings' (a list of sentences).  layer_holdout: effect layers held out
+    by the rest (default: settings.layer_holdout when present, else False).  dtype: of the returned
+    arrays (float32 for Blender; float64 keeps the full precision of compositing for tests)."""
+    t_start = _time.perf_counter()
+    stats = {} if stats is None else stats
+    clock = _Clock(stats)
+    warnings = stats.setdefault("warnings", [])
+    _check_scene(scene)
+    settings = scene.settings
+    camera = scene.camera
+    frame, dt = float(settings.frame), float(settings.dt)
+    world = tuple(float(x) for x in settings.world_color)
+    if layer_holdout is None:
+        layer_holdout = bool(getattr(settings, "layer_holdout", False))
+    n_samples = camera.n_pixel_samples
+    report = progress if progress is not None else (lambda f, message='': None)
+    textures = TextureCache()
+
+    # effect layers: the pass list is the one source of names and order
+    layer_names = [p.name for p in list_passes() if p.name not in (COMBINED.name, DEPTH.name)]
+    layer_index = {name: i for i, name in enumerate(layer_names)}
+
+    traced, instant = [], []
+    windows = [None] * len(scene.objects)
+    for i, obj in enumerate(scene.objects):
+        effects = _enabled_effects(obj)
+        w = required_windows(effects, frame, max_speed=_max_speed(obj.motion), dt=dt) if effects else []
+        if effects and w:
+            traced.append((i, obj, effects))
+            windows[i] = w
+        else:
+            instant.append((i, obj))
+    stats["objects_traced"] = len(traced)
+    stats["objects_instant"] = len(instant)
+
+    if traced:
+        from ..tao.fragments import make_fragments
+        from ..tao.kernel import trace_object
+        from .builtin import run_object_effects
+
+    # -- trace kernel --------------------------------------------------------------------------
+    segs = []
+    kstats: dict = {}
+    t0 = _time.perf_counter()
+    for k, (i, obj, _) in enumerate(traced):
+        _cancelled(should_cancel)
+
+        def obj_progress(f, *_, k=k):
+            report(0.7 * (k + float(f)) / max(len(traced), 1), f"tracing object {k + 1} of {len(traced)}")
+
+        segs.append(trace_object(obj.motion, camera, obj_index=i, windows=windows[i],
+                                 should_cancel=should_cancel, progress=obj_progress, stats=kstats))
+    clock.add("kernel", _time.perf_counter() - t0)
+    stats["kernel_stats"] = kstats
+    report(0.7, "fragments")
+
+    # -- fragments -----------------------------------------------------------------------------
+    _cancelled(should_cancel)
+    parts = []
+    if traced:
+        from ..tao.soa import Segments
+        segments = Segments.concat(segs)
+        stats["segments"] = len(segments)
+        t0 = _time.perf_counter()
+        motions = [o.motion if windows[i] is not None else None for i, o in enumerate(scene.objects)]
+        frags = make_fragments(segments, motions, camera, dt, windows=windows)
+        clock.add("fragments", _time.perf_counter() - t0)
+        stats["fragments"] = len(frags)
+        report(0.75, "effects")
+
+        # -- effect programs -------------------------------------------------------------------
+        for k, (i, obj, effects) in enumerate(traced):
+            _cancelled(should_cancel)
+            fo = frags.take(frags.obj == i)
+            shade_time = [0.0]
+
+            def shade_fn(fr, obj=obj, shade_time=shade_time):
+                ts = _time.perf_counter()
+                out = shade(fr, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings)
+                shade_time[0] += _time.perf_counter() - ts
+                return out
+
+            marks = []  # (type_id, start time, shading seconds so far) per effect context made
+
+            def ctx_factory(inst, obj=obj, i=i, marks=marks, shade_fn=shade_fn, shade_time=shade_time):
+                marks.append((inst.type_id, _time.perf_counter(), shade_time[0]))
+                decl = get_effect(inst.type_id)
+                params = decl.resolve(inst.params)
+                seeds = None
+                if "seed_mode" in params:
+                    from .seeds import make_seed_fn
+                    seeds = make_seed_fn(obj.motion, params, seed_vertices=obj.seed_vertices)
+                pos = _position(obj.effects, inst)
+                return EffectContext(current_time=frame, window=effect_window(inst, frame, dt), params=params,
+                                     shade=shade_fn, camera=camera, seeds=seeds, textures=textures, dt=dt,
+                                     obj_index=i, rng_seed=_rng_seed(obj.name, pos, inst.type_id),
+                                     extra={"object_name": obj.name, "material": obj.material})
+
+            results = run_object_effects(fo, effects, ctx_factory)
+            t_end = _time.perf_counter()
+            ends = [m[1] for m in marks[1:]] + [t_end]
+            shade_ends = [m[2] for m in marks[1:]] + [shade_time[0]]
+            for (tid, ts, sh0), te, sh1 in zip(marks, ends, shade_ends):
+                clock.add(f"effect:{tid}", (te - ts) - (sh1 - sh0))
+            clock.add("shading", shade_time[0])
+
+            for inst, em in results:
+                m = int(np.asarray(em.index).shape[0])
+                if m == 0:
+                    continue
+                idx = np.asarray(em.index, dtype=np.int64)
+                if idx.min() < 0 or idx.max() >= len(fo):
+                    raise RenderError(f"object '{obj.name}', effect '{inst.name or inst.type_id}': emitted "
+                                      f"indices must point into its {len(fo)} fragments")
+                layer = layer_index.get(get_effect(inst.type_id).layer, -1)
+                parts.append(EmittedSet(
+                    sample=fo.sample[idx], depth=np.asarray(em.depth, dtype=np.float64),
+                    coverage=np.asarray(em.coverage, dtype=np.float64),
+                    color=np.asarray(em.color, dtype=np.float64).reshape(m, 3),
+                    layer=np.full(m, layer, np.int32), obj=np.full(m, i, np.int32), time=fo.time[idx]))
+                stats[f"emitted:{inst.type_id}"] = stats.get(f"emitted:{inst.type_id}", 0) + m
+    report(0.85, "instant render")
+
+    # -- instant render of objects without effects -------------------------------------------
+    _cancelled(should_cancel)
+    if instant:
+        t0 = _time.perf_counter()
+        fi = instant_fragments([(i, o.motion) for i, o in instant], camera, frame)
+        clock.add("instant", _time.perf_counter() - t0)
+        stats["instant_hits"] = len(fi)
+        inst_layer = layer_index.get(get_effect("INSTANT").layer, -1) if "INSTANT" in _registered() else -1
+        t0 = _time.perf_counter()
+        for i, obj in instant:
+            sel = np.flatnonzero(fi.obj == i)
+            if sel.size == 0:
+                continue
+            fo = fi.take(sel)
+            col = shade(fo, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings)
+            parts.append(EmittedSet(sample=fo.sample, depth=fo.depth, coverage=np.ones(sel.size), color=col,
+                                    layer=np.full(sel.size, inst_layer, np.int32),
+                                    obj=np.full(sel.size, i, np.int32), time=fo.time))
+        clock.add("shading", _time.perf_counter() - t0)
+
+    # -- compositing ---------------------------------------------------------------------------
+    _cancelled(should_cancel)
+    t0 = _time.perf_counter()
+    emitted = EmittedSet.concat(parts)
+    stats["emitted"] = len(emitted)
+    try:
+        comp = Compositor(emitted, n_samples)
+    except ValueError as err:
+        raise RenderError(f"compositing: {err}") from None
+    rgb, alpha, nearest = comp.composite()
+    planes = [over_background(rgb, alpha, world, settings.transparent)]
+    for li in range(len(layer_names)):
+        lr, la, _ = comp.layer_composite(li, holdout=layer_holdout)
+        planes.append(rgba(lr, la))
+    h, w, s = camera.height, camera.width, camera.samples
+    depth = nearest.reshape(h, w, s).min(axis=2)
+    depth[~np.isfinite(depth)] = NO_DEPTH
+    clock.add("compositing", _time.perf_counter() - t0)
+    report(0.95, "pixel filter")
+
+    # -- pixel filter --------------------------------------------------------------------------
+    _cancelled(should_cancel)
+    t0 = _time.perf_counter()
+    filtered = pixel_filter(np.concatenate(planes, axis=1), camera, settings.filter, settings.filter_width)
+    clock.add("filter", _time.perf_counter() - t0)
+
+    out = {COMBINED.name: filtered[:, :, 0:4].astype(dtype), DEPTH.name: depth[:, :, None].astype(dtype)}
+    for li, name in enumerate(layer_names):
+        out[name] = filtered[:, :, 4 * (li + 1):4 * (li + 2)].astype(dtype)
+    clock.add("total", _time.perf_counter() - t_start)
+    report(1.0, "done")
+    return out
+
+
+def _position(effects, inst) -> int:
+    for n, e in enumerate(effects):
+        if e is inst:
+            return n
+    return 0
+
+
+def _registered() -> set:
+    from .api import effect_types
+    return {d.type_id for d in effect_types()}
