@@ -42,13 +42,15 @@ class MotionData:
     matrices: Optional[np.ndarray] = None
 
     def __post_init__(self):
-        self.faces = np.ascontiguousarray(self.faces, dtype=np.int32)
+        self.faces = _face_indices(self.name, self.faces)
         self.times = np.ascontiguousarray(np.atleast_1d(self.times), dtype=np.float64)
         self.positions = np.ascontiguousarray(self.positions, dtype=np.float64)
         if self.uvs is not None:
             self.uvs = np.ascontiguousarray(self.uvs, dtype=np.float64)
         if self.normals is not None:
             self.normals = np.ascontiguousarray(self.normals, dtype=np.float64)
+        if self.matrices is not None:
+            self.matrices = np.ascontiguousarray(self.matrices, dtype=np.float64)
         self.validate()
 
     @property
@@ -79,11 +81,15 @@ class MotionData:
     def validate(self) -> None:
         n = self.name
         f, t, p = self.faces, self.times, self.positions
+        if f.size == 0:
+            raise MotionDataError(f"object '{n}': has no faces; give it a mesh with at least one face")
         if f.ndim != 2 or f.shape[1] != 3:
             raise MotionDataError(f"object '{n}': faces must be an (F, 3) array of triangles, got shape {f.shape}")
         if f.shape[0] == 0:
             raise MotionDataError(f"object '{n}': has no faces; give it a mesh with at least one face")
-        if t.ndim != 1 or t.shape[0] == 0:
+        if t.ndim != 1:
+            raise MotionDataError(f"object '{n}': sample times must be a 1-D array, got shape {t.shape}")
+        if t.shape[0] == 0:
             raise MotionDataError(f"object '{n}': needs at least one sample time")
         if not np.all(np.isfinite(t)):
             raise MotionDataError(f"object '{n}': sample times contain NaN or inf")
@@ -99,6 +105,8 @@ class MotionData:
             s, v = bad[0]
             raise MotionDataError(
                 f"object '{n}': position of vertex {v} at sample {s} (t={t[s]:g}) is NaN or inf")
+        if p.shape[1] == 0:
+            raise MotionDataError(f"object '{n}': positions hold no vertices; give it a mesh with at least one face")
         if f.min() < 0 or f.max() >= p.shape[1]:
             raise MotionDataError(
                 f"object '{n}': face indices must be in [0, {p.shape[1]}), found {f.min()}..{f.max()}")
@@ -112,6 +120,8 @@ class MotionData:
             raise MotionDataError(f"object '{n}': normals contain NaN or inf")
         if self.matrices is not None and self.matrices.shape != (t.shape[0], 4, 4):
             raise MotionDataError(f"object '{n}': matrices must be (N_t, 4, 4), got {self.matrices.shape}")
+        if self.matrices is not None and not np.all(np.isfinite(self.matrices)):
+            raise MotionDataError(f"object '{n}': matrices contain NaN or inf")
         for key, a in self.attributes.items():
             a = np.asarray(a)
             ok = (a.ndim == 2 and a.shape[0] == p.shape[1]) or (a.ndim == 3 and a.shape[:2] == p.shape[:2])
@@ -119,6 +129,19 @@ class MotionData:
                 raise MotionDataError(f"object '{n}': attribute '{key}' must be (V, k) or (N_t, V, k), got {a.shape}")
             if not np.all(np.isfinite(a)):
                 raise MotionDataError(f"object '{n}': attribute '{key}' contains NaN or inf")
+
+
+def _face_indices(name: str, faces) -> np.ndarray:
+    """Faces as int32 without silent damage: a plain cast would truncate 1.5 to 1 and wrap 2^31."""
+    a = np.asarray(faces)
+    if a.size and not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
+        raise MotionDataError(f"object '{name}': face indices must be integers, got dtype {a.dtype}")
+    if a.size and np.issubdtype(a.dtype, np.floating):
+        if not np.all(np.isfinite(a)) or not np.all(a == np.round(a)):
+            raise MotionDataError(f"object '{name}': face indices must be whole numbers")
+    if a.size and (a.max() > np.iinfo(np.int32).max or a.min() < np.iinfo(np.int32).min):
+        raise MotionDataError(f"object '{name}': face index {a.max()} does not fit in int32")
+    return np.ascontiguousarray(a, dtype=np.int32)
 
 
 def edges_of(faces: np.ndarray):
