@@ -47,6 +47,11 @@ class Camera:
         if np.any(scale <= 0) or not np.all(np.isfinite(m)):
             raise ValueError("camera: matrix_world must be a finite, non-degenerate transform")
         self.rotation = r / scale  # columns: camera x, y, z axes in world space
+        # Blender stores matrices in float32 (6e-8): anything far beyond that is a real shear, which
+        # no pinhole camera has and which would silently bend every ray
+        if np.abs(self.rotation.T @ self.rotation - np.eye(3)).max() > 1e-5:
+            raise ValueError("camera: matrix_world has shear (its axes are not perpendicular); "
+                             "remove the shear from the camera or its parents")
         self.origin = m[:3, 3].copy()
         self.matrix_world = m
         if self.projection not in ("PERSP", "ORTHO"):
@@ -55,9 +60,12 @@ class Camera:
             raise ValueError(f"camera: resolution must be at least 1x1, got {self.width}x{self.height}")
         if int(self.samples) < 1:
             raise ValueError(f"camera: samples per pixel must be >= 1, got {self.samples}")
-        u0, v0, u1, v1 = (float(x) for x in self.frame)
-        if not (u1 > u0 and v1 > v0):
-            raise ValueError(f"camera: frame must have u1 > u0 and v1 > v0, got {self.frame}")
+        frame = tuple(self.frame)
+        if len(frame) != 4:
+            raise ValueError(f"camera: frame must be (u0, v0, u1, v1), got {self.frame!r}")
+        u0, v0, u1, v1 = (float(x) for x in frame)
+        if not (np.all(np.isfinite([u0, v0, u1, v1])) and u1 > u0 and v1 > v0):
+            raise ValueError(f"camera: frame must be finite with u1 > u0 and v1 > v0, got {self.frame}")
         if not (0.0 <= self.clip_start < self.clip_end):
             raise ValueError("camera: need 0 <= clip_start < clip_end")
         self.frame = (u0, v0, u1, v1)
