@@ -22,7 +22,7 @@ emission * emission_strength.
 Emission-only (material.emission_only): exactly emission * emission_strength, like a pure Emission
 shader in Cycles, for comparisons with Cycles.
 
-Shading is two-sided: a normal facing away from the viewer is flipped, as Blender does for back faces.
+Shading is two-sided: on back faces (facing < 0) the normal is flipped, as Blender does.
 """
 from __future__ import annotations
 
@@ -125,7 +125,9 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
     p = np.asarray(frags.position, dtype=np.float64)
     nrm, _ = _unit(np.asarray(frags.normal, dtype=np.float64))
     v = view_directions(p, camera)
-    flip = np.einsum("ij,ij->i", nrm, v) < 0
+    # back faces (geometric facing, not the interpolated normal, which may dip away from the eye at
+    # silhouettes of front faces) are shaded with the flipped normal, as Blender does
+    flip = np.asarray(frags.facing) < 0
     nrm[flip] *= -1.0
 
     out = albedo * np.asarray(world_color, dtype=np.float64)

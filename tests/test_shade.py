@@ -16,6 +16,7 @@ def _camera(eye=(0.0, 0.0, 5.0)):
 def _frags(positions, normals, uv=None):
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     f = Fragments.empty(p.shape[0])
+    f.facing[:] = 1
     f.position = p
     f.normal = np.broadcast_to(np.asarray(normals, dtype=np.float64), p.shape).copy()
     if uv is not None:
@@ -59,7 +60,9 @@ def test_back_face_is_shaded_like_the_front():
     m = Material(base_color=(1.0, 1.0, 1.0), specular=0.0)
     sun = [Light("SUN", direction=(0, 0, -1), energy=1.0)]
     front = shade(_frags([[0, 0, 0]], [0, 0, 1]), m, sun, (0, 0, 0), _camera())
-    back = shade(_frags([[0, 0, 0]], [0, 0, -1]), m, sun, (0, 0, 0), _camera())
+    f = _frags([[0, 0, 0]], [0, 0, -1])
+    f.facing[:] = -1
+    back = shade(f, m, sun, (0, 0, 0), _camera())
     assert np.array_equal(front, back)
 
 

@@ -1,0 +1,77 @@
+"""Benchmark: the whole pure pipeline on the checkered ball with speed lines, strobe and blur together.
+
+    .venv/bin/python bench/bench_effects.py [--width 1280 --height 720] [--spp 1] [--runs 3]
+
+Prints the machine, then per stage (kernel, fragments, each effect, shading, instant, compositing,
+filter, total) the median seconds over --runs renders after one warm-up render (which also fills the
+numba cache), and the counts of the last run.  Numbers are printed, never asserted.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import platform
+import statistics
+import sys
+import tempfile
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tools"))
+import render_docs_images as docs  # noqa: E402  (sibling script: the ball scene)
+
+
+def machine() -> str:
+    cpu = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{platform.platform()}, Python {platform.python_version()}, {cpu}, {cores} cores available"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--width", type=int, default=1280)
+    ap.add_argument("--height", type=int, default=720)
+    ap.add_argument("--spp", type=int, default=1)
+    ap.add_argument("--runs", type=int, default=3)
+    args = ap.parse_args(argv)
+    docs.load_package()
+    from motion_effects.effects import builtin  # noqa: F401
+    from motion_effects.effects.render import render
+
+    print("machine:", machine())
+    effects = docs.docs_effects()["ball_all"]
+    print(f"scene: checkered ball (UV sphere 32x16, 49 samples over frames 0..24), {args.width}x{args.height}, "
+          f"{args.spp} spp, frame 16, dt 0.25; effects: " + ", ".join(
+              f"{e.type_id}[-{e.window_past:g}, +{e.window_future:g}]" for e in effects))
+    with tempfile.TemporaryDirectory() as tmp:
+        tex = docs.write_checker(str(pathlib.Path(tmp) / "checker.png"))
+        runs = []
+        for k in range(args.runs + 1):
+            scene = docs.ball_scene(args.width, args.height, effects, spp=args.spp, texture=tex)
+            stats = {}
+            render(scene, stats=stats)
+            if k > 0:  # the first render is a warm-up (numba compile / cache load, OIIO tile cache)
+                runs.append(stats)
+    keys = [k for k in runs[-1] if isinstance(runs[-1][k], float)]
+    print(f"\nseconds per stage, median of {len(runs)} runs:")
+    for key in keys:
+        vals = [r.get(key, 0.0) for r in runs]
+        print(f"  {key:28s} {statistics.median(vals):8.3f}   (runs: {', '.join(f'{v:.3f}' for v in vals)})")
+    print("\ncounts (last run):")
+    for key, v in runs[-1].items():
+        if isinstance(v, int):
+            print(f"  {key:28s} {v}")
+    ks = runs[-1].get("kernel_stats", {})
+    if ks:
+        print("kernel stats (last run):", {k: v for k, v in ks.items() if isinstance(v, (int, float))})
+
+
+if __name__ == "__main__":
+    main()
