@@ -22,6 +22,7 @@ import math
 import numpy as np
 
 from ..effects.api import EffectParamError, get_effect
+from ..effects.windows import required_windows
 from ..effects.scene import (EffectInstance, Light, Material, ObjectSnapshot, RenderSettings,
                              SceneSnapshot)
 from ..tao.camera import Camera, ortho_frame, perspective_frame
@@ -165,7 +166,7 @@ def read_material(ob, emission_only: bool) -> Material:
         mat = ob.material_slots[0].material
     if mat is None:
         return Material(emission_only=emission_only)
-    if not mat.use_nodes or mat.node_tree is None:
+    if mat.node_tree is None:   # (Material.use_nodes is deprecated in 5.0: node trees are always used)
         return Material(base_color=tuple(mat.diffuse_color[:3]), roughness=float(mat.roughness),
                         specular=float(mat.specular_intensity), emission_only=emission_only)
     nodes = mat.node_tree.nodes
@@ -227,27 +228,39 @@ def read_camera(cam_ob, scene, samples: int, seed: int) -> Camera:
     w, h = render_resolution(scene)
     # pixel aspect enters Blender's view plane through the aspect-scaled size, not the pixel count
     aw, ah = w * scene.render.pixel_aspect_x, h * scene.render.pixel_aspect_y
-    shift = (float(cam.shift_x), float(cam.shift_y))
     if cam.type == "PERSP":
         sensor = cam.sensor_height if cam.sensor_fit == "VERTICAL" else cam.sensor_width
-        frame = perspective_frame(aw, ah, lens_mm=float(cam.lens), sensor_mm=float(sensor),
-                                  fit=cam.sensor_fit, shift=shift)
+        frame = perspective_frame(aw, ah, lens_mm=float(cam.lens), sensor_mm=float(sensor), fit=cam.sensor_fit)
         projection = "PERSP"
     elif cam.type == "ORTHO":
-        frame = ortho_frame(aw, ah, float(cam.ortho_scale), fit=cam.sensor_fit, shift=shift)
+        frame = ortho_frame(aw, ah, float(cam.ortho_scale), fit=cam.sensor_fit)
         projection = "ORTHO"
     else:
         raise SceneReadError(f"camera '{cam_ob.name}' is {cam.type}; Motion Effects renders perspective "
                              "and orthographic cameras: set Camera > Lens > Type to one of them")
+    frame = _shifted(frame, cam.sensor_fit, aw, ah, float(cam.shift_x), float(cam.shift_y))
     return Camera(matrix_world=_matrix(cam_ob), width=w, height=h, frame=frame, projection=projection,
                   clip_start=float(cam.clip_start), clip_end=float(cam.clip_end), samples=samples, seed=seed)
+
+
+def _shifted(frame, fit, aw, ah, shift_x, shift_y):
+    """Lens shift as Blender applies it (BKE_camera_params_compute_viewplane): in units of the
+    *fitted* frame dimension (width for HORIZONTAL, height for VERTICAL, the larger for AUTO).
+    tao.camera's frame helpers scale it by the larger dimension, which differs for an explicit fit
+    against the image's orientation, so the shift is added here."""
+    u0, v0, u1, v1 = frame
+    if fit == "AUTO":
+        fit = "HORIZONTAL" if aw >= ah else "VERTICAL"
+    size = (u1 - u0) if fit == "HORIZONTAL" else (v1 - v0)
+    dx, dy = shift_x * size, shift_y * size
+    return (u0 + dx, v0 + dy, u1 + dx, v1 + dy)
 
 
 def read_world_color(scene):
     world = scene.world
     if world is None:
         return (0.0, 0.0, 0.0)
-    if world.use_nodes and world.node_tree is not None:
+    if world.node_tree is not None:
         bg = next((n for n in world.node_tree.nodes if n.bl_idname == "ShaderNodeBackground"), None)
         if bg is not None:
             c = bg.inputs["Color"].default_value
@@ -273,19 +286,13 @@ def read_effects(ob) -> list:
     return out
 
 
-def effect_windows(effects, frame: float):
-    """Absolute (lo, hi) time ranges the enabled effects need.  Uses effects.windows.required_windows
-    (which widens windows for time-shifting effects) when available."""
-    active = [e for e in effects if e.enabled]
-    if not active:
-        return []
+def effect_windows(effects, frame: float, dt: float, obj_name: str = ""):
+    """Absolute (lo, hi) time ranges the enabled effects need (Time Shift widens the ranges of the
+    effects after it by its max_shift; INSTANT needs its instant padded by dt)."""
     try:
-        from ..effects.windows import required_windows
-    except ImportError:
-        required_windows = None
-    if required_windows is not None:
-        return [tuple(map(float, w)) for w in required_windows(active, frame)]
-    return [(frame - e.window_past, frame + e.window_future) for e in active]
+        return [tuple(map(float, w)) for w in required_windows(effects, frame, dt=dt)]
+    except (KeyError, ValueError, EffectParamError) as e:
+        raise SceneReadError(f"object '{obj_name}': {e}") from None
 
 
 # -- the reader -------------------------------------------------------------------------------------
@@ -346,7 +353,7 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
     objs = []
     for ob in geo:
         o = _Obj(ob, read_effects(ob))
-        o.windows = effect_windows(o.effects, frame)
+        o.windows = effect_windows(o.effects, frame, float(st.trace_spacing), ob.name)
         if o.windows and st.tao_sampling == "UNIFORM":
             o.times = sampling.grid_times(o.windows, st.tao_samples_per_frame)
         s, topo = _read_geometry(ob.evaluated_get(depsgraph), topology=True, normals=True)
@@ -396,6 +403,7 @@ class _Evaluator:
     def __init__(self, depsgraph, scene, frame_set, cache, should_cancel):
         self.depsgraph, self.scene, self.frame_set = depsgraph, scene, frame_set
         self.cache, self.should_cancel = cache, should_cancel
+        self.frame = float(scene.frame_current) + float(scene.frame_subframe)   # before any frame_set
         self.frame_sets = 0
         self.hits = 0
         self.evaluated = set()
@@ -434,7 +442,7 @@ class _Evaluator:
         """(m, V, 3) world positions of o at times (cached samples; counts must match the topology)."""
         name = self.scene.name
         out = []
-        cur = self.cache.get(name, o.name, self.scene.frame_current + self.scene.frame_subframe)
+        cur = self.cache.get(name, o.name, self.frame)
         for t in times:
             s = self.cache.get(name, o.name, t)
             if s.n_vertices != o.topology.n_vertices:

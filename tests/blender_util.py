@@ -1,0 +1,151 @@
+"""Fixtures for headless Blender tests (mitsuba-blender style): the add-on registered once per session,
+every test starting from an empty factory file, and small scene builders."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import bpy  # noqa: E402  (conftest makes `motion_effects` importable first)
+import motion_effects  # noqa: E402
+
+_state = {"registered": False}
+
+
+@pytest.fixture(scope="session")
+def addon():
+    if not _state["registered"]:
+        motion_effects.register()
+        _state["registered"] = True
+    yield motion_effects
+
+
+@pytest.fixture
+def empty_scene(addon):
+    """An empty factory file with this engine selected and a tiny resolution."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.engine = "MOTION_EFFECTS"
+    scene.render.resolution_x = 32
+    scene.render.resolution_y = 24
+    scene.render.resolution_percentage = 100
+    scene.render.use_compositing = False
+    scene.render.use_sequencer = False
+    scene.frame_start = 1
+    scene.frame_end = 24
+    yield scene
+
+
+def add_camera(scene, location=(0.0, 0.0, 10.0), rotation=(0.0, 0.0, 0.0), ortho_scale=None,
+               lens=50.0, name="Camera"):
+    cam = bpy.data.cameras.new(name)
+    if ortho_scale is not None:
+        cam.type = "ORTHO"
+        cam.ortho_scale = ortho_scale
+    cam.lens = lens
+    cam.clip_start = 0.1
+    cam.clip_end = 100.0
+    ob = bpy.data.objects.new(name, cam)
+    scene.collection.objects.link(ob)
+    ob.location = location
+    ob.rotation_euler = rotation
+    scene.camera = ob
+    return ob
+
+
+def add_square(scene, name="Square", size=1.0, z=0.0):
+    """A unit square (two triangles) in the z plane, centred at the origin, facing +z."""
+    h = 0.5 * size
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata([(-h, -h, z), (h, -h, z), (h, h, z), (-h, h, z)], [], [(0, 1, 2, 3)])
+    mesh.update()
+    ob = bpy.data.objects.new(name, mesh)
+    scene.collection.objects.link(ob)
+    return ob
+
+
+def emission_material(name, color=(1.0, 1.0, 1.0), strength=1.0):
+    mat = bpy.data.materials.new(name)
+    nt = mat.node_tree
+    for n in list(nt.nodes):
+        nt.nodes.remove(n)
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    em = nt.nodes.new("ShaderNodeEmission")
+    em.inputs["Color"].default_value = (*color, 1.0)
+    em.inputs["Strength"].default_value = strength
+    nt.links.new(em.outputs["Emission"], out.inputs["Surface"])
+    return mat
+
+
+def linearize(id_data):
+    """Every keyframe of id_data's action LINEAR (keyframe_insert makes Bezier keys)."""
+    from bpy_extras import anim_utils
+
+    ad = id_data.animation_data
+    bag = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot)
+    for fc in bag.fcurves:
+        for kp in fc.keyframe_points:
+            kp.interpolation = "LINEAR"
+        fc.update()
+
+
+def key_location(ob, frames_locations):
+    for f, loc in frames_locations:
+        ob.location = loc
+        ob.keyframe_insert("location", frame=f)
+    linearize(ob)
+
+
+def add_effect(ob, type_id, past=0.0, future=0.0, **params):
+    from motion_effects.ui.properties import group_attr, set_curve
+    from motion_effects.effects.api import get_effect
+
+    e = ob.motion_effects.effects.add()
+    e.type = type_id
+    e.window_past = past
+    e.window_future = future
+    group = getattr(e, group_attr(type_id))
+    for k, v in params.items():
+        p = get_effect(type_id).param(k)
+        if p.kind == "CURVE":
+            set_curve(e, type_id, k, v)
+        elif p.kind == "INT_LIST":
+            setattr(group, k, ", ".join(str(int(x)) for x in v))
+        else:
+            setattr(group, k, v)
+    return e
+
+
+def scene_frame_set(scene):
+    return lambda f, sub: scene.frame_set(f, subframe=sub)
+
+
+def render_to_exr(scene, path):
+    """F12 through bpy.ops.render.render(write_still=True) into a 32-bit multilayer EXR; returns its
+    layers (read_exr_layers)."""
+    scene.render.image_settings.file_format = "OPEN_EXR_MULTILAYER"
+    scene.render.image_settings.color_depth = "32"
+    scene.render.image_settings.exr_codec = "ZIP"
+    scene.render.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
+    return read_exr_layers(path)
+
+
+def read_exr_layers(path):
+    """{pass name: (H, W, C) float32} from a multilayer EXR written by Blender, row 0 at the bottom
+    (Blender's order), read with OpenImageIO."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    assert inp is not None, oiio.geterror()
+    spec = inp.spec()
+    data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+    inp.close()
+    data = np.asarray(data)[::-1]   # EXR rows run top to bottom
+    names = list(spec.channelnames)
+    out = {}
+    for i, ch in enumerate(names):
+        parts = ch.split(".")
+        # 'ViewLayer.Combined.R' or 'ViewLayer.Depth.Z'
+        key = parts[-2] if len(parts) >= 2 else ch
+        out.setdefault(key, []).append(i)
+    return {k: data[:, :, idx] for k, idx in out.items()}

@@ -1,0 +1,359 @@
+"""The Blender side through the bpy module: registration, reading the depsgraph into a snapshot,
+the RenderEngine end to end (passes, compositor, frame restore, cancel, errors, fallbacks)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import bpy
+from blender_util import (add_camera, add_effect, add_square, addon, emission_material,  # noqa: F401
+                          empty_scene, key_location, linearize, scene_frame_set)
+
+from motion_effects.engine import depsgraph as dg
+from motion_effects.engine.sampling import ReadCancelled, SampleCache, grid_times, split_frame
+from motion_effects.tao.camera import ortho_frame, perspective_frame
+from motion_effects.ui import properties as props
+
+
+def read(scene, **kw):
+    return dg.read_scene(bpy.context.evaluated_depsgraph_get(), scene_frame_set(scene), **kw)
+
+
+def moving_cube(scene, name="Cube"):
+    """A 2x2x2 cube moving linearly x = t - 1 (frame 1 at x=0, frame 11 at x=10)."""
+    bpy.ops.mesh.primitive_cube_add(size=2.0)
+    ob = bpy.context.object
+    ob.name = name
+    key_location(ob, [(1, (0.0, 0.0, 0.0)), (11, (10.0, 0.0, 0.0))])
+    return ob
+
+
+# -- registration ------------------------------------------------------------------------------------
+
+def _registered_state():
+    from motion_effects.engine import COMPAT_PANELS
+    from motion_effects.engine.render_engine import MotionEffectsRenderEngine
+    return {
+        "scene_prop": hasattr(bpy.types.Scene, "motion_effects"),
+        "object_prop": hasattr(bpy.types.Object, "motion_effects"),
+        "view_layer_prop": hasattr(bpy.types.ViewLayer, "motion_effects"),
+        "engine": MotionEffectsRenderEngine.is_registered,
+        "panels": sorted(n for n in COMPAT_PANELS if getattr(bpy.types, n, None) is not None
+                         and "MOTION_EFFECTS" in getattr(bpy.types, n).COMPAT_ENGINES),
+        "our_types": sorted(n for n in dir(bpy.types) if n.startswith(("MOTIONEFFECTS_", "MotionEffects"))),
+        "ops": hasattr(bpy.ops.motion_effects, "effect_add") and "effect_add" in dir(bpy.ops.motion_effects),
+        "handlers": sum(1 for h in bpy.app.handlers.render_init if h.__module__.startswith("motion_effects")),
+    }
+
+
+def test_register_unregister_twice_is_clean(addon):
+    on = _registered_state()
+    assert on["scene_prop"] and on["object_prop"] and on["view_layer_prop"] and on["engine"]
+    assert "RENDER_PT_format" in on["panels"] and "RENDER_PT_color_management" in on["panels"]
+    assert "MOTIONEFFECTS_PT_object" in on["our_types"] and on["handlers"] == 1
+    for _ in range(2):
+        addon.unregister()
+        off = _registered_state()
+        assert off == {"scene_prop": False, "object_prop": False, "view_layer_prop": False, "engine": False,
+                       "panels": [], "our_types": [], "ops": False, "handlers": 0}, off
+        addon.register()
+        assert _registered_state() == on
+
+
+def test_properties_generated_from_declarations(empty_scene):
+    from motion_effects.effects.api import effect_types
+
+    ob = add_square(empty_scene)
+    e = ob.motion_effects.effects.add()
+    ids = [it[0] for it in props.type_items()]
+    assert ids[:5] == ["INSTANT", "MOTION_BLUR", "SPEED_LINES", "STROBOSCOPIC", "TIME_SHIFT"]
+    for decl in effect_types():
+        group = getattr(e, props.group_attr(decl.type_id))
+        for p in decl.params:
+            assert hasattr(group, props.param_attr(p)), (decl.type_id, p.name)
+            rna = group.bl_rna.properties[props.param_attr(p)]
+            if p.kind in ("FLOAT", "INT"):
+                assert rna.default == pytest.approx(p.default, rel=1e-6)
+                if p.min is not None:
+                    assert rna.hard_min == pytest.approx(p.min, rel=1e-6)
+            if p.kind == "ENUM":
+                assert [it.identifier for it in rna.enum_items] == [it[0] for it in p.items]
+        # every entry's params resolve to the declared defaults without edits
+        e.type = decl.type_id
+        got, want = decl.resolve(props.entry_params(e)), decl.resolve({})
+        assert got.keys() == want.keys()
+        for k in want:   # FloatProperty stores float32
+            assert got[k] == (pytest.approx(want[k], rel=1e-7) if isinstance(want[k], float) else want[k]), k
+    for spec_attr in ("use_pass_speed_lines", "use_pass_motion_blur", "use_pass_stroboscopic", "use_pass_depth"):
+        assert hasattr(empty_scene.view_layers[0].motion_effects, spec_attr)
+
+
+def test_curve_param_round_trip(empty_scene):
+    ob = add_square(empty_scene)
+    e = add_effect(ob, "MOTION_BLUR", past=2, weight="CUSTOM")
+    assert props.get_curve(e, "MOTION_BLUR", "curve") == ((0.0, 1.0), (1.0, 1.0))   # default, no node yet
+    pts = ((0.0, 0.0), (0.25, 1.0), (0.5, 0.5), (1.0, 2.0))
+    props.set_curve(e, "MOTION_BLUR", "curve", pts)
+    node = props.curve_node(e, "MOTION_BLUR", "curve")
+    assert node is not None and node.bl_idname == "ShaderNodeFloatCurve"
+    assert bpy.data.node_groups[props.CURVE_GROUP].use_fake_user
+    got = props.get_curve(e, "MOTION_BLUR", "curve")
+    assert np.allclose(got, pts, atol=1e-6)
+    # smooth handles: exported as samples of Blender's own curve evaluation
+    for pt in node.mapping.curves[0].points:
+        pt.handle_type = "AUTO"
+    node.mapping.update()
+    smooth = props.get_curve(e, "MOTION_BLUR", "curve")
+    assert len(smooth) == props.CURVE_EXPORT_SAMPLES
+    node.mapping.initialize()
+    for x, y in smooth[::16]:
+        assert y == pytest.approx(node.mapping.evaluate(node.mapping.curves[0], x), abs=1e-6)
+
+
+def test_int_list_param_error_names_object(empty_scene):
+    add_camera(empty_scene)
+    ob = add_square(empty_scene, name="Seeded")
+    e = add_effect(ob, "SPEED_LINES", past=3, seed_mode="VERTICES")
+    e.speed_lines.seed_vertices = "0, two"
+    with pytest.raises(dg.SceneReadError, match="Seeded.*seed_vertices.*comma-separated"):
+        read(empty_scene)
+
+
+# -- sample times --------------------------------------------------------------------------------------
+
+def test_grid_times_and_split_frame():
+    assert np.array_equal(grid_times([(4.0, 7.0)], 4), np.arange(16, 29) / 4)
+    # not grid aligned: the ends are kept exactly
+    assert np.array_equal(grid_times([(4.1, 5.0)], 2), [4.1, 4.5, 5.0])
+    assert np.array_equal(grid_times([(5.0, 5.0)], 4), [5.0])
+    assert np.array_equal(grid_times([(1.0, 2.0), (1.5, 3.0)], 1), [1.0, 2.0, 3.0])
+    assert split_frame(6.25) == (6, 0.25)
+    assert split_frame(-0.5) == (-1, 0.5)
+    assert split_frame(3.0) == (3, 0.0)
+
+
+def test_snapshot_rigid_cube_exact_positions(empty_scene):
+    add_camera(empty_scene)
+    ob = moving_cube(empty_scene)
+    add_effect(ob, "MOTION_BLUR", past=2.0, future=1.0)
+    empty_scene.motion_effects.tao_samples_per_frame = 4
+    empty_scene.frame_set(6)
+    snap, warnings, stats = read(empty_scene)
+    assert warnings == []
+    (o,) = snap.objects
+    times = np.arange(16, 29) / 4.0
+    assert np.array_equal(o.motion.times, times)
+    local = np.array([v.co for v in ob.data.vertices], dtype=np.float64)
+    expected = local[None] + np.stack([times - 1.0, 0 * times, 0 * times], axis=1)[:, None, :]
+    # float32 evaluation of the f-curve and matrix: |x| <= 10 gives errors below 1e-5
+    assert np.abs(o.motion.positions - expected).max() < 1e-5
+    assert stats["objects"]["Cube"] == "RIGID" and o.motion.matrices is not None
+    # 12 times besides the current one, + 1 restore
+    assert stats["frame_sets"] == 13
+    assert (empty_scene.frame_current, empty_scene.frame_subframe) == (6, 0.0)
+    assert o.effects[0].type_id == "MOTION_BLUR" and o.effects[0].window_past == 2.0
+    assert o.motion.faces.shape == (12, 3) and o.motion.uvs.shape == (12, 3, 2)
+
+
+def test_one_frame_set_per_time_for_all_objects(empty_scene):
+    add_camera(empty_scene)
+    a = moving_cube(empty_scene, "A")
+    b = moving_cube(empty_scene, "B")
+    add_effect(a, "MOTION_BLUR", past=2.0)
+    add_effect(b, "STROBOSCOPIC", past=1.0, future=1.0)
+    c = add_square(empty_scene, name="Still")          # no effects: read once, current frame
+    c.location = (0, 0, -3)
+    empty_scene.motion_effects.tao_samples_per_frame = 2
+    empty_scene.frame_set(5)
+    calls = []
+    snap, warnings, stats = dg.read_scene(bpy.context.evaluated_depsgraph_get(),
+                                          lambda f, s: (calls.append(f + s), empty_scene.frame_set(f, subframe=s)))
+    objs = {o.name: o for o in snap.objects}
+    assert np.array_equal(objs["A"].motion.times, [3, 3.5, 4, 4.5, 5])
+    assert np.array_equal(objs["B"].motion.times, [4, 4.5, 5, 5.5, 6])
+    assert objs["Still"].motion.n_samples == 1 and objs["Still"].effects == []
+    union = [3, 3.5, 4, 4.5, 5.5, 6]
+    assert calls == union + [5.0]               # each time once, in order, then the restore
+    assert stats["frame_sets"] == len(union) + 1
+
+
+def test_snapshot_deforming_shape_key(empty_scene):
+    add_camera(empty_scene)
+    ob = add_square(empty_scene, name="Wobble")
+    ob.shape_key_add(name="Basis")
+    k = ob.shape_key_add(name="Up")
+    k.data[2].co = (0.5, 0.5, 2.0)
+    k.value = 0.0
+    k.keyframe_insert("value", frame=1)
+    k.value = 1.0
+    k.keyframe_insert("value", frame=5)
+    linearize(ob.data.shape_keys)
+    add_effect(ob, "MOTION_BLUR", past=2.0)
+    empty_scene.motion_effects.tao_samples_per_frame = 1
+    empty_scene.frame_set(4)
+    snap, warnings, stats = read(empty_scene)
+    (o,) = snap.objects
+    assert stats["objects"]["Wobble"] == "DEFORMING" and o.motion.matrices is None
+    z = o.motion.positions[:, 2, 2]
+    assert np.allclose(z, 2.0 * (o.motion.times - 1) / 4, atol=1e-6)
+    assert np.allclose(o.motion.positions[:, 0], [-0.5, -0.5, 0.0], atol=1e-7)
+
+
+def test_adaptive_linear_motion_keeps_ends(empty_scene):
+    add_camera(empty_scene)
+    ob = moving_cube(empty_scene)
+    add_effect(ob, "MOTION_BLUR", past=3.0)
+    st = empty_scene.motion_effects
+    st.tao_sampling = "ADAPTIVE"
+    st.tao_samples_per_frame = 4
+    empty_scene.frame_set(7)
+    snap, warnings, stats = read(empty_scene)
+    (o,) = snap.objects
+    # straight-line motion: every interior candidate has turning angle ~0 and is dropped
+    assert np.array_equal(o.motion.times, [4.0, 7.0])
+    assert stats["frame_sets"] == 13 - 1 + 1      # 13 candidates, the current one cached, + restore
+    assert empty_scene.frame_current == 7
+
+
+def test_frame_and_subframe_restored_on_error_and_cancel(empty_scene):
+    add_camera(empty_scene)
+    ob = moving_cube(empty_scene)
+    add_effect(ob, "MOTION_BLUR", past=2.0)
+    empty_scene.frame_set(6, subframe=0.5)
+    n = {"calls": 0}
+
+    def failing(f, s):
+        n["calls"] += 1
+        if n["calls"] == 3:
+            raise RuntimeError("boom")
+        empty_scene.frame_set(f, subframe=s)
+
+    with pytest.raises(RuntimeError, match="boom"):
+        dg.read_scene(bpy.context.evaluated_depsgraph_get(), failing)
+    assert (empty_scene.frame_current, empty_scene.frame_subframe) == (6, 0.5)
+    k = {"n": 0}
+
+    def cancel_after_two():
+        k["n"] += 1
+        return k["n"] > 2
+
+    with pytest.raises(ReadCancelled):
+        read(empty_scene, should_cancel=cancel_after_two)
+    assert (empty_scene.frame_current, empty_scene.frame_subframe) == (6, 0.5)
+
+
+def test_changing_topology_warns_and_falls_back(empty_scene):
+    add_camera(empty_scene)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=4, y_subdivisions=4, size=2.0)
+    ob = bpy.context.object
+    ob.name = "Growing"
+    mod = ob.modifiers.new("Build", "BUILD")
+    mod.frame_start = 1
+    mod.frame_duration = 20
+    add_effect(ob, "SPEED_LINES", past=3.0)
+    still = moving_cube(empty_scene, "Fine")
+    add_effect(still, "MOTION_BLUR", past=1.0)
+    empty_scene.frame_set(10)
+    snap, warnings, stats = read(empty_scene)
+    objs = {o.name: o for o in snap.objects}
+    assert len(warnings) == 1 and "'Growing'" in warnings[0] and "vertex/face count changes" in warnings[0]
+    assert objs["Growing"].effects == [] and objs["Growing"].motion.n_samples == 1
+    assert objs["Growing"].motion.times[0] == 10.0
+    assert stats["objects"]["Growing"] == "INSTANT_FALLBACK"
+    assert objs["Fine"].effects and objs["Fine"].motion.n_samples > 1
+
+
+def test_sample_cache_reuse_across_frames(empty_scene):
+    add_camera(empty_scene)
+    ob = moving_cube(empty_scene)
+    add_effect(ob, "MOTION_BLUR", past=2.0)
+    empty_scene.motion_effects.tao_samples_per_frame = 2
+    cache = SampleCache()
+    empty_scene.frame_set(5)
+    _, _, s1 = read(empty_scene, cache=cache)
+    assert s1["frame_sets"] == 4 + 1           # 3, 3.5, 4, 4.5 (+ restore)
+    empty_scene.frame_set(6)
+    snap, _, s2 = read(empty_scene, cache=cache)
+    assert s2["frame_sets"] == 1 + 1           # only 5.5 is new (4 .. 5 cached, 6 current)
+    times = snap.objects[0].motion.times
+    assert np.array_equal(times, [4, 4.5, 5, 5.5, 6])
+    assert np.abs(snap.objects[0].motion.positions[:, :, 0].mean(axis=1) - (times - 1)).max() < 1e-5
+
+
+# -- camera, lights, materials ---------------------------------------------------------------------
+
+def _blender_view_frame(scene, cam_ob):
+    """Blender's own view rectangle (u0, v0, u1, v1) on z = -1 (persp) or in camera units (ortho)."""
+    corners = np.array([tuple(v) for v in cam_ob.data.view_frame(scene=scene)])
+    if cam_ob.data.type == "PERSP":
+        corners = corners[:, :2] / -corners[:, 2:3]
+    else:
+        corners = corners[:, :2]
+    return (corners[:, 0].min(), corners[:, 1].min(), corners[:, 0].max(), corners[:, 1].max())
+
+
+@pytest.mark.parametrize("kind,fit,shift,res", [
+    ("PERSP", "AUTO", (0.0, 0.0), (32, 24)),
+    ("PERSP", "VERTICAL", (0.1, -0.2), (32, 24)),
+    ("PERSP", "HORIZONTAL", (0.0, 0.3), (24, 32)),
+    ("ORTHO", "AUTO", (0.2, 0.0), (24, 32)),
+])
+def test_camera_matches_blender_view_frame(empty_scene, kind, fit, shift, res):
+    cam = add_camera(empty_scene, location=(1, 2, 3), rotation=(0.3, 0.1, 0.2),
+                     ortho_scale=5.0 if kind == "ORTHO" else None, lens=35.0)
+    cam.data.sensor_fit = fit
+    cam.data.sensor_width, cam.data.sensor_height = 36.0, 20.0
+    cam.data.shift_x, cam.data.shift_y = shift
+    empty_scene.render.resolution_x, empty_scene.render.resolution_y = res
+    add_square(empty_scene)
+    snap, _, _ = read(empty_scene)
+    c = snap.camera
+    assert c.projection == kind and (c.width, c.height) == res
+    assert np.allclose(c.frame, _blender_view_frame(empty_scene, cam), atol=1e-6)
+    assert np.allclose(c.matrix_world, np.array(cam.matrix_world), atol=1e-7)
+    assert (c.clip_start, c.clip_end) == (pytest.approx(0.1), pytest.approx(100.0))
+
+
+def test_lights_and_materials(empty_scene, tmp_path):
+    add_camera(empty_scene)
+    for t in ("POINT", "SUN", "SPOT", "AREA"):
+        la = bpy.data.lights.new(t, t)
+        la.energy = 7.0
+        lo = bpy.data.objects.new(t, la)
+        empty_scene.collection.objects.link(lo)
+        lo.location = (1, 2, 3)
+    bpy.data.lights["SPOT"].spot_size = 0.7
+    bpy.data.lights["AREA"].size = 2.5
+    a = add_square(empty_scene, "Emit")
+    a.data.materials.append(emission_material("E", (0.2, 0.4, 0.6), 3.0))
+    b = add_square(empty_scene, "Principled")
+    mat = bpy.data.materials.new("P")
+    bsdf = mat.node_tree.nodes["Principled BSDF"]
+    bsdf.inputs["Base Color"].default_value = (0.1, 0.2, 0.3, 1.0)
+    bsdf.inputs["Roughness"].default_value = 0.25
+    b.data.materials.append(mat)
+    c = add_square(empty_scene, "Textured")
+    mat2 = bpy.data.materials.new("T")
+    img = bpy.data.images.new("tex", 4, 4)
+    img.filepath_raw = str(tmp_path / "tex.png")
+    img.file_format = "PNG"
+    img.save()
+    tex = mat2.node_tree.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    mat2.node_tree.links.new(tex.outputs["Color"], mat2.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
+    c.data.materials.append(mat2)
+    empty_scene.motion_effects.emission_only = True
+    snap, _, _ = read(empty_scene)
+    lights = {l.type: l for l in snap.lights}
+    assert sorted(lights) == ["AREA", "POINT", "SPOT", "SUN"]
+    assert lights["SPOT"].spot_size == pytest.approx(0.7) and lights["AREA"].size == pytest.approx(2.5)
+    assert lights["POINT"].position == pytest.approx((1, 2, 3)) and lights["SUN"].energy == pytest.approx(7.0)
+    assert lights["SUN"].direction == pytest.approx((0.0, 0.0, -1.0))
+    m = {o.name: o.material for o in snap.objects}
+    assert m["Emit"].emission == pytest.approx((0.2, 0.4, 0.6)) and m["Emit"].emission_strength == 3.0
+    assert m["Emit"].base_color == (0.0, 0.0, 0.0)
+    assert m["Principled"].base_color == pytest.approx((0.1, 0.2, 0.3)) and m["Principled"].roughness == 0.25
+    assert m["Textured"].base_color_texture == str(tmp_path / "tex.png")
+    assert all(x.emission_only for x in m.values())
