@@ -1,0 +1,1102 @@
+"""The exact trace kernel (DESIGN.md §3): pixel rays against the TVEs of a TAO.
+
+A TVE is face f over interval [t_i, t_{i+1}] with every vertex moving linearly in tau in [0, 1].  For an
+edge (j, k) (canonical j < k) and a kernel direction d the edge function is the quadratic
+
+    E(tau) = d . (a_j(tau) x a_k(tau)) = c + b tau + a tau^2,
+    c = d . N0,  b = d . N1,  a = d . N2,
+    N0 = a_j x a_k,  N1 = a_j x D_k + D_j x a_k,  N2 = D_j x D_k          (a = H(t_i), D = H(t_{i+1}) - H(t_i))
+
+with H the camera-space homogeneous vertices (tao/camera.py).  N0, N1, N2 are computed once per (edge,
+interval) and shared by both faces of the edge, so the two faces read bit-identical polynomials and
+agree on every root.  E at tau = 1 is d . (a_j(t_{i+1}) x a_k(t_{i+1})) from the sample itself, which
+is exactly E at tau = 0 of the next interval: segments of consecutive intervals abut bit-exactly.
+
+Per pixel sample and edge the quadratic is reduced to a piecewise-constant sign over [0, 1]: the
+vertex tau_v = -b / 2a splits [0, 1] into monotone brackets, a bracket holds a root exactly when the
+signs at its ends differ strictly, and the root (cancellation-free quadratic formula, discriminant by
+an FMA difference of products) is clamped into its bracket.  The signs of a bracket come from its end
+values, never from evaluating E near a root, so both faces of an edge see the same sign on either side
+of the same root.  A face is hit on the pieces between the cuts where its three face-signed edge signs
+agree; adjacent hit pieces merge.  No depth sorting and no entry/exit pairing.
+
+Tie rule (E exactly 0 over a bracket, e.g. a ray on a shared edge of a static mesh): the edge takes the
+sign of d . N at the image-plane perturbation d + (eps, eps^2, 0), i.e. sign(N.x), else sign(N.y), with
+N the edge's normal at tau = 1/2.  The rule depends on the edge only, so one of the two faces claims
+the ray (never both, never neither), and, being one perturbation for all edges, one face of a fan
+claims a ray through a shared vertex.  A face seen edge-on has all three edges at 0 with mixed tie
+signs: no hit and no division.
+
+Near plane: the homogeneous test is for the whole line through the eye.  Depth at tau is
+sum_c e_c (w_c - near) / sum_c e_c + near with e_c the face-signed edge values, so inside a hit piece
+(sign sigma) depth > near  <=>  sigma * sum_c e_c(tau) (w_c(tau) - near) > 0, a cubic in tau.  Only TVEs
+with vertices on both sides of the near plane need it (convexity: otherwise all or none of the TVE is
+in front); there the cubic is cut at its roots (monotone brackets from its derivative, then bisection
+to full precision) and the cut ends are marked CROSS_WINDOW (the trace is clipped there).
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ._numba import difference_of_products, njit, prange
+from .camera import Camera
+from .motion import MotionData, edges_of
+from .soa import CROSS_EDGE, CROSS_SAMPLE, CROSS_WINDOW, Segments
+
+
+class TraceCancelled(Exception):
+    """Raised by trace_object / trace_scene when should_cancel() returned True."""
+
+
+# Work per chunk between cancel checks: ~2e7 pixel-TVE tests is well under a second on one core.
+_CHUNK_TESTS = 20_000_000
+# Edge coefficient memory per chunk (N at the samples, N1, N2: 9 float64 per edge and interval).
+_CHUNK_COEFF_BYTES = 128 * 1024 * 1024
+
+
+# ------------------------------------------------------------------------------------------------
+# per-edge sign structure
+# ------------------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _sgn(x):
+    if x > 0.0:
+        return 1
+    if x < 0.0:
+        return -1
+    return 0
+
+
+@njit(cache=True)
+def _root(a, b, c, lo, hi, which):
+    """The root of c + b t + a t^2 in the bracket [lo, hi] where the end signs differ.  which = -1 /
+    +1: the smaller / larger root (brackets left / right of the vertex), 0: the one nearest [lo, hi]
+    (monotone case).  q = -(b + sign(b) sqrt(D)) / 2, r1 = q / a, r2 = c / q never subtracts nearly
+    equal numbers; a root pushed just outside its bracket by rounding is clamped back in."""
+    if a == 0.0:
+        if b != 0.0:
+            r = -c / b
+        else:
+            r = 0.5 * (lo + hi)
+    else:
+        disc = difference_of_products(b, b, 4.0 * a, c)
+        if disc < 0.0:
+            disc = 0.0  # rounding below a double root: the two roots meet at the vertex
+        sq = math.sqrt(disc)
+        q = -0.5 * (b + math.copysign(sq, b))
+        r1 = q / a
+        r2 = c / q if q != 0.0 else r1
+        rlo = min(r1, r2)
+        rhi = max(r1, r2)
+        if which < 0:
+            r = rlo
+        elif which > 0:
+            r = rhi
+        else:
+            d1 = max(lo - rlo, rlo - hi, 0.0)
+            d2 = max(lo - rhi, rhi - hi, 0.0)
+            r = rlo if d1 <= d2 else rhi
+    if not r >= lo:  # also catches NaN
+        r = lo
+    if not r <= hi:
+        r = hi
+    return r
+
+
+@njit(cache=True, inline="always")
+def _edge_signs(a, b, c, e1, tie):
+    """Piecewise-constant sign of an edge function over [0, 1].  Returns (n, r0, r1, g0, g1, g2): n <= 2
+    sorted cut points r and the n+1 signs g between them.  c = E(0), e1 = E(1) are the exact sample
+    values; a sign 0 (E identically zero on a bracket) takes the edge's tie sign."""
+    sc = _sgn(c)
+    s1 = _sgn(e1)
+    if a != 0.0 and b != 0.0 and (a > 0.0) != (b > 0.0) and abs(b) < 2.0 * abs(a):
+        tv = -b / (2.0 * a)
+        ev = (a * tv + b) * tv + c
+        sv = _sgn(ev)
+        has_l = sc * sv < 0
+        if has_l:
+            ra = _root(a, b, c, 0.0, tv, -1)
+            l0 = sc
+            l1 = sv
+        else:
+            ra = 0.0
+            l0 = sc if sc != 0 else (sv if sv != 0 else tie)
+            l1 = l0
+        has_r = sv * s1 < 0
+        if has_r:
+            rb = _root(a, b, c, tv, 1.0, 1)
+            q0 = sv
+            q1 = s1
+        else:
+            rb = 0.0
+            q0 = sv if sv != 0 else (s1 if s1 != 0 else tie)
+            q1 = q0
+        n = 0
+        r0 = 0.0
+        r1 = 0.0
+        g0 = l0
+        g1 = 0
+        g2 = 0
+        last = l0
+        if has_l:
+            r0 = ra
+            g1 = l1
+            last = l1
+            n = 1
+        if q0 != last:
+            if n == 0:
+                r0 = tv
+                g1 = q0
+            else:
+                r1 = tv
+                g2 = q0
+            n += 1
+            last = q0
+        if has_r:
+            if n == 0:
+                r0 = rb
+                g1 = q1
+            else:
+                r1 = rb
+                g2 = q1
+            n += 1
+        return n, r0, r1, g0, g1, g2
+    if sc * s1 < 0:
+        return 1, _root(a, b, c, 0.0, 1.0, 0), 0.0, sc, s1, 0
+    s = sc if sc != 0 else (s1 if s1 != 0 else tie)
+    return 0, 0.0, 0.0, s, 0, 0
+
+
+# ------------------------------------------------------------------------------------------------
+# per (edge, interval) coefficients
+# ------------------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _cross(ax, ay, az, bx, by, bz):
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+
+@njit(parallel=True, cache=True)
+def _edge_coeffs(H, edges, s0, n_int, Ns, N1, N2, tie):
+    """Ns[s] = a_j x a_k at sample s0+s (both tau = 1 of interval s0+s-1 and tau = 0 of s0+s read it),
+    N1, N2 per interval, and the tie sign (perturbation rule, see module doc) per interval."""
+    ne = edges.shape[0]
+    for e in prange(ne):
+        j = edges[e, 0]
+        k = edges[e, 1]
+        for s in range(n_int + 1):
+            g = s0 + s
+            x, y, z = _cross(H[g, j, 0], H[g, j, 1], H[g, j, 2], H[g, k, 0], H[g, k, 1], H[g, k, 2])
+            Ns[s, e, 0] = x
+            Ns[s, e, 1] = y
+            Ns[s, e, 2] = z
+        for s in range(n_int):
+            g = s0 + s
+            ajx, ajy, ajz = H[g, j, 0], H[g, j, 1], H[g, j, 2]
+            akx, aky, akz = H[g, k, 0], H[g, k, 1], H[g, k, 2]
+            djx, djy, djz = H[g + 1, j, 0] - ajx, H[g + 1, j, 1] - ajy, H[g + 1, j, 2] - ajz
+            dkx, dky, dkz = H[g + 1, k, 0] - akx, H[g + 1, k, 1] - aky, H[g + 1, k, 2] - akz
+            p1x, p1y, p1z = _cross(ajx, ajy, ajz, dkx, dky, dkz)
+            p2x, p2y, p2z = _cross(djx, djy, djz, akx, aky, akz)
+            n1x, n1y, n1z = p1x + p2x, p1y + p2y, p1z + p2z
+            n2x, n2y, n2z = _cross(djx, djy, djz, dkx, dky, dkz)
+            N1[s, e, 0] = n1x
+            N1[s, e, 1] = n1y
+            N1[s, e, 2] = n1z
+            N2[s, e, 0] = n2x
+            N2[s, e, 1] = n2y
+            N2[s, e, 2] = n2z
+            mx = Ns[s, e, 0] + 0.5 * n1x + 0.25 * n2x
+            my = Ns[s, e, 1] + 0.5 * n1y + 0.25 * n2y
+            t = _sgn(mx)
+            if t == 0:
+                t = _sgn(my)
+            if t == 0:
+                t = _sgn(Ns[s, e, 0])
+            if t == 0:
+                t = _sgn(Ns[s, e, 1])
+            if t == 0:
+                t = _sgn(Ns[s + 1, e, 0])
+            if t == 0:
+                t = _sgn(Ns[s + 1, e, 1])
+            tie[s, e] = t
+
+
+# ------------------------------------------------------------------------------------------------
+# candidate pixels
+# ------------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _tve_bbox(H, w, faces, f, g, ortho, near, frame, width, height):
+    """Pixel box (c0, c1, r0, r1) of the part of TVE (f, g) in front of the near plane, and its
+    near-plane state: 0 all in front, 1 straddling, 2 all behind (then the box is empty).  A linearly
+    moving point projects to a segment while it stays in front, so the box of the six projected
+    vertices (plus, when straddling, the projected crossings of every vertex pair with the near plane)
+    holds the swept triangle."""
+    u0, v0, u1, v1 = frame[0], frame[1], frame[2], frame[3]
+    n_front = 0
+    for q in range(6):
+        s = g + q // 3
+        v = faces[f, q % 3]
+        if w[s, v] > near:
+            n_front += 1
+    if n_front == 0:
+        return 0, -1, 0, -1, 2
+    state = 0 if n_front == 6 else 1
+    umin = np.inf
+    umax = -np.inf
+    vmin = np.inf
+    vmax = -np.inf
+    full = False
+    for q in range(6):
+        s = g + q // 3
+        v = faces[f, q % 3]
+        if ortho:
+            x = H[s, v, 0]
+            y = H[s, v, 1]
+        else:
+            wq = w[s, v]
+            if not wq > near:
+                continue
+            x = H[s, v, 0] / wq
+            y = H[s, v, 1] / wq
+        umin = min(umin, x)
+        umax = max(umax, x)
+        vmin = min(vmin, y)
+        vmax = max(vmax, y)
+    if state == 1 and not ortho:
+        if near <= 0.0:
+            full = True
+        else:
+            for q in range(6):
+                sq = g + q // 3
+                vq = faces[f, q % 3]
+                wq = w[sq, vq]
+                if not wq > near:
+                    continue
+                for p in range(6):
+                    sp = g + p // 3
+                    vp = faces[f, p % 3]
+                    wp = w[sp, vp]
+                    if wp > near:
+                        continue
+                    lam = (wq - near) / (wq - wp)
+                    x = (H[sq, vq, 0] + lam * (H[sp, vp, 0] - H[sq, vq, 0])) / near
+                    y = (H[sq, vq, 1] + lam * (H[sp, vp, 1] - H[sq, vq, 1])) / near
+                    umin = min(umin, x)
+                    umax = max(umax, x)
+                    vmin = min(vmin, y)
+                    vmax = max(vmax, y)
+    if full:
+        return 0, width - 1, 0, height - 1, state
+    # pixel coordinates, padded for the rounding of both this projection and sample_directions
+    px0 = (umin - u0) / (u1 - u0) * width
+    px1 = (umax - u0) / (u1 - u0) * width
+    py0 = (vmin - v0) / (v1 - v0) * height
+    py1 = (vmax - v0) / (v1 - v0) * height
+    pad = 1e-6 + 1e-9 * max(abs(px0), abs(px1), abs(py0), abs(py1))
+    px0 -= pad
+    px1 += pad
+    py0 -= pad
+    py1 += pad
+    if not (px1 >= 0.0 and py1 >= 0.0 and px0 < width and py0 < height):
+        return 0, -1, 0, -1, state
+    c0 = int(math.floor(max(px0, 0.0)))
+    c1 = int(math.floor(min(px1, width - 0.5)))
+    r0 = int(math.floor(max(py0, 0.0)))
+    r1 = int(math.floor(min(py1, height - 0.5)))
+    return c0, c1, r0, r1, state
+
+
+@njit(parallel=True, cache=True)
+def _interval_tests(H, w, faces, ints, ortho, near, frame, width, height, spp, out):
+    """Pixel-TVE tests per listed interval (for chunking and progress)."""
+    nf = faces.shape[0]
+    n = ints.shape[0]
+    per = np.zeros(n * nf, np.int64)
+    for k in prange(n * nf):
+        g = ints[k // nf]
+        f = k % nf
+        c0, c1, r0, r1, st = _tve_bbox(H, w, faces, f, g, ortho, near, frame, width, height)
+        if c1 >= c0 and r1 >= r0:
+            per[k] = (c1 - c0 + 1) * (r1 - r0 + 1) * spp
+    for i in range(n):
+        s = 0
+        for f in range(nf):
+            s += per[i * nf + f]
+        out[i] = s
+
+
+# ------------------------------------------------------------------------------------------------
+# near-plane cubic
+# ------------------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _cubic(k3, k2, k1, k0, t):
+    return ((k3 * t + k2) * t + k1) * t + k0
+
+
+@njit(cache=True)
+def _bisect_cubic(k3, k2, k1, k0, lo, hi):
+    glo = _cubic(k3, k2, k1, k0, lo)
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if not (lo < mid < hi):
+            break
+        gm = _cubic(k3, k2, k1, k0, mid)
+        if gm == 0.0:
+            return mid
+        if (gm > 0.0) == (glo > 0.0):
+            lo = mid
+            glo = gm
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+@njit(cache=True)
+def _front_parts(k3, k2, k1, k0, p, q, out):
+    """Sub-intervals of [p, q] where the cubic is > 0, into out (rows lo, hi, lo_is_cut, hi_is_cut).
+    Returns their count (<= 2)."""
+    cuts = np.empty(6)
+    nc = 0
+    cuts[nc] = p
+    nc += 1
+    # critical points split [p, q] into monotone brackets
+    A = 3.0 * k3
+    B = 2.0 * k2
+    C = k1
+    crit = np.empty(2)
+    ncr = 0
+    if A != 0.0:
+        disc = difference_of_products(B, B, 4.0 * A, C)
+        if disc > 0.0:
+            sq = math.sqrt(disc)
+            qq = -0.5 * (B + math.copysign(sq, B))
+            c1 = qq / A
+            c2 = C / qq if qq != 0.0 else c1
+            crit[0] = min(c1, c2)
+            crit[1] = max(c1, c2)
+            ncr = 2
+    elif B != 0.0:
+        crit[0] = -C / B
+        ncr = 1
+    brk = np.empty(4)
+    nb = 0
+    brk[nb] = p
+    nb += 1
+    for m in range(ncr):
+        if p < crit[m] < q:
+            brk[nb] = crit[m]
+            nb += 1
+    brk[nb] = q
+    nb += 1
+    for m in range(nb - 1):
+        lo = brk[m]
+        hi = brk[m + 1]
+        glo = _cubic(k3, k2, k1, k0, lo)
+        ghi = _cubic(k3, k2, k1, k0, hi)
+        if (glo > 0.0 and ghi < 0.0) or (glo < 0.0 and ghi > 0.0):
+            cuts[nc] = _bisect_cubic(k3, k2, k1, k0, lo, hi)
+            nc += 1
+    cuts[nc] = q
+    nc += 1
+    n = 0
+    open_ = False
+    for m in range(nc - 1):
+        lo = cuts[m]
+        hi = cuts[m + 1]
+        if not hi > lo:
+            continue
+        pos = _cubic(k3, k2, k1, k0, 0.5 * (lo + hi)) > 0.0
+        if pos:
+            if open_:
+                out[n - 1, 1] = hi
+                out[n - 1, 3] = 1.0 if m + 1 < nc - 1 else 0.0
+            else:
+                out[n, 0] = lo
+                out[n, 1] = hi
+                out[n, 2] = 1.0 if m > 0 else 0.0
+                out[n, 3] = 1.0 if m + 1 < nc - 1 else 0.0
+                n += 1
+                open_ = True
+        else:
+            open_ = False
+    return n
+
+
+# ------------------------------------------------------------------------------------------------
+# the kernel
+# ------------------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _edge_value_at(fs, a, b, c, e1, tau):
+    if tau == 0.0:
+        return fs * c
+    if tau == 1.0:
+        return fs * e1
+    return fs * ((a * tau + b) * tau + c)
+
+
+@njit(parallel=True, cache=True)
+def _trace_chunk(fill, g0, n_int, f0, nf, D, spp, width, height, frame, ortho, near,
+                 faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie,
+                 clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi,
+                 counts, tests, offsets,
+                 o_sample, o_face, o_interval, o_tau0, o_tau1, o_t0, o_t1, o_bary0, o_bary1,
+                 o_depth0, o_depth1, o_facing, o_kind0, o_kind1, o_edge0, o_edge1):
+    """Count (fill = False) or write (fill = True) the segments of TVEs (f0 + f, g0 + s) for
+    s < n_int, f < nf.  Parallel over strided blocks of TVEs so that both threads get a mix of
+    cheap and expensive TVEs; the output order is fixed by the per-TVE offsets."""
+    ntve = n_int * nf
+    nblk = min(ntve, 256)
+    for blk in prange(nblk):
+        # per-TVE scratch (allocated per block, not per pixel)
+        A3 = np.empty(3)
+        B3 = np.empty(3)
+        C3 = np.empty(3)
+        E13 = np.empty(3)
+        nr = np.empty(3, np.int64)
+        rr = np.empty((3, 2))
+        sg = np.empty((3, 3), np.int64)
+        cuts = np.empty(8)
+        seg = np.empty((16, 4))      # lo, hi, corner_lo, corner_hi
+        segk = np.empty((16, 2), np.int64)
+        segs = np.empty(16, np.int64)
+        parts = np.empty((2, 4))
+        nv = np.empty((3, 12))       # per corner: N0 (3), Nsample1 (3), N1 (3), N2 (3)
+        fsg = np.empty(3)
+        tiec = np.empty(3, np.int64)
+        wv0 = np.empty(3)
+        wv1 = np.empty(3)
+        for k in range(blk, ntve, nblk):
+            s_loc = k // nf
+            f = f0 + k % nf
+            g = g0 + s_loc
+            cnt = 0
+            ntest = 0
+            cp0 = clip_ptr[g]
+            cp1 = clip_ptr[g + 1]
+            if cp1 > cp0:
+                c0, c1, r0, r1, state = _tve_bbox(H, w, faces, f, g, ortho, near, frame, width, height)
+                if c1 >= c0 and r1 >= r0:
+                    ntest = (c1 - c0 + 1) * (r1 - r0 + 1) * spp
+                    straddle = state == 1
+                    for c in range(3):
+                        e = face_edges[f, c]
+                        fsg[c] = face_sign[f, c]
+                        tiec[c] = tie[s_loc, e]
+                        for m in range(3):
+                            nv[c, m] = Ns[s_loc, e, m]
+                            nv[c, 3 + m] = Ns[s_loc + 1, e, m]
+                            nv[c, 6 + m] = N1[s_loc, e, m]
+                            nv[c, 9 + m] = N2[s_loc, e, m]
+                        v = faces[f, c]
+                        wv0[c] = w[g, v]
+                        wv1[c] = w[g + 1, v]
+                    tg0 = times[g]
+                    tg1 = times[g + 1]
+                    out = offsets[k] if fill else 0
+                    for row in range(r0, r1 + 1):
+                        for col in range(c0, c1 + 1):
+                            for smp in range(spp):
+                                p = (row * width + col) * spp + smp
+                                dx = D[p, 0]
+                                dy = D[p, 1]
+                                dz = D[p, 2]
+                                # --- edge sign structures, with early rejection on constant signs
+                                reject = False
+                                const_sign = 0
+                                any_roots = False
+                                for c in range(3):
+                                    cc = dx * nv[c, 0] + dy * nv[c, 1] + dz * nv[c, 2]
+                                    ce = dx * nv[c, 3] + dy * nv[c, 4] + dz * nv[c, 5]
+                                    cb = dx * nv[c, 6] + dy * nv[c, 7] + dz * nv[c, 8]
+                                    ca = dx * nv[c, 9] + dy * nv[c, 10] + dz * nv[c, 11]
+                                    n_, ra, rb, q0, q1, q2 = _edge_signs(ca, cb, cc, ce, tiec[c])
+                                    fs = int(fsg[c])
+                                    if n_ == 0:
+                                        sf = q0 * fs
+                                        if sf == 0 or (const_sign != 0 and sf != const_sign):
+                                            reject = True
+                                            break
+                                        const_sign = sf
+                                    else:
+                                        any_roots = True
+                                    A3[c] = ca
+                                    B3[c] = cb
+                                    C3[c] = cc
+                                    E13[c] = ce
+                                    nr[c] = n_
+                                    rr[c, 0] = ra
+                                    rr[c, 1] = rb
+                                    sg[c, 0] = q0 * fs
+                                    sg[c, 1] = q1 * fs
+                                    sg[c, 2] = q2 * fs
+                                if reject:
+                                    continue
+                                # --- hit pieces -> segments (lo, hi, kinds, crossing corners, sign)
+                                nseg = 0
+                                if not any_roots:
+                                    seg[0, 0] = 0.0
+                                    seg[0, 1] = 1.0
+                                    segs[0] = const_sign
+                                    nseg = 1
+                                else:
+                                    ncut = 1
+                                    cuts[0] = 0.0
+                                    for c in range(3):
+                                        for m in range(nr[c]):
+                                            x = rr[c, m]
+                                            j = ncut
+                                            while j > 1 and cuts[j - 1] > x:
+                                                cuts[j] = cuts[j - 1]
+                                                j -= 1
+                                            cuts[j] = x
+                                            ncut += 1
+                                    cuts[ncut] = 1.0
+                                    ncut += 1
+                                    open_ = False
+                                    cur = 0
+                                    for m in range(ncut - 1):
+                                        lo = cuts[m]
+                                        hi = cuts[m + 1]
+                                        if not hi > lo:
+                                            continue
+                                        sigma = 0
+                                        ok = True
+                                        for c in range(3):
+                                            idx = 0
+                                            for q in range(nr[c]):
+                                                if rr[c, q] <= lo:
+                                                    idx += 1
+                                            sc = sg[c, idx]
+                                            if c == 0:
+                                                sigma = sc
+                                            elif sc != sigma:
+                                                ok = False
+                                        if ok and sigma != 0:
+                                            if open_ and cur == sigma:
+                                                seg[nseg - 1, 1] = hi
+                                            else:
+                                                seg[nseg, 0] = lo
+                                                seg[nseg, 1] = hi
+                                                segs[nseg] = sigma
+                                                nseg += 1
+                                                open_ = True
+                                                cur = sigma
+                                        else:
+                                            open_ = False
+                                if nseg == 0:
+                                    continue
+                                # crossing kinds and corners at the ends
+                                for m in range(nseg):
+                                    for side in range(2):
+                                        x = seg[m, side]
+                                        corner = -1
+                                        if x == 0.0 or x == 1.0:
+                                            segk[m, side] = CROSS_SAMPLE
+                                            # a crossing exactly at the sample time: name the edge so
+                                            # connect_traces can follow it into the next interval
+                                            for c in range(3):
+                                                val = C3[c] if x == 0.0 else E13[c]
+                                                if val == 0.0 and corner < 0:
+                                                    corner = c
+                                        else:
+                                            segk[m, side] = CROSS_EDGE
+                                            first = -1
+                                            for c in range(3):
+                                                ib = 0
+                                                ia = 0
+                                                for q in range(nr[c]):
+                                                    if rr[c, q] < x:
+                                                        ib += 1
+                                                    if rr[c, q] <= x:
+                                                        ia += 1
+                                                if ia > ib:
+                                                    if first < 0:
+                                                        first = c
+                                                    if sg[c, ib] != sg[c, ia] and corner < 0:
+                                                        corner = c
+                                            if corner < 0:
+                                                corner = first
+                                        seg[m, 2 + side] = corner
+                                # --- near plane (straddling TVEs only): keep depth > near
+                                if straddle:
+                                    nk = 0
+                                    # at most 4 hit segments, each split into at most 2 parts
+                                    tmp_n = nseg
+                                    for m in range(tmp_n):
+                                        seg[8 + m, 0] = seg[m, 0]
+                                        seg[8 + m, 1] = seg[m, 1]
+                                        seg[8 + m, 2] = seg[m, 2]
+                                        seg[8 + m, 3] = seg[m, 3]
+                                        segk[8 + m, 0] = segk[m, 0]
+                                        segk[8 + m, 1] = segk[m, 1]
+                                        segs[8 + m] = segs[m]
+                                    for m in range(tmp_n):
+                                        src = 8 + m
+                                        sgm = segs[src]
+                                        k3 = 0.0
+                                        k2 = 0.0
+                                        k1 = 0.0
+                                        k0 = 0.0
+                                        for c in range(3):
+                                            fs = fsg[c] * sgm
+                                            W0 = wv0[c] - near
+                                            V0 = wv1[c] - wv0[c]
+                                            k3 += fs * A3[c] * V0
+                                            k2 += fs * (A3[c] * W0 + B3[c] * V0)
+                                            k1 += fs * (B3[c] * W0 + C3[c] * V0)
+                                            k0 += fs * C3[c] * W0
+                                        npart = _front_parts(k3, k2, k1, k0, seg[src, 0], seg[src, 1], parts)
+                                        for q in range(npart):
+                                            seg[nk, 0] = parts[q, 0]
+                                            seg[nk, 1] = parts[q, 1]
+                                            if parts[q, 2] > 0.5:
+                                                segk[nk, 0] = CROSS_WINDOW
+                                                seg[nk, 2] = -1
+                                            else:
+                                                segk[nk, 0] = segk[src, 0]
+                                                seg[nk, 2] = seg[src, 2]
+                                            if parts[q, 3] > 0.5:
+                                                segk[nk, 1] = CROSS_WINDOW
+                                                seg[nk, 3] = -1
+                                            else:
+                                                segk[nk, 1] = segk[src, 1]
+                                                seg[nk, 3] = seg[src, 3]
+                                            segs[nk] = sgm
+                                            nk += 1
+                                    nseg = nk
+                                # --- window clip and output
+                                for m in range(nseg):
+                                    p_lo = seg[m, 0]
+                                    p_hi = seg[m, 1]
+                                    for ci in range(cp0, cp1):
+                                        wlo = clip_lo[ci]
+                                        whi = clip_hi[ci]
+                                        if whi > wlo:
+                                            lo = max(p_lo, wlo)
+                                            hi = min(p_hi, whi)
+                                            if not hi > lo:
+                                                continue
+                                        else:
+                                            # a point window: half-open so one face claims a crossing
+                                            if not ((p_lo <= wlo < p_hi) or (wlo == 1.0 and p_hi == 1.0)):
+                                                continue
+                                            lo = wlo
+                                            hi = wlo
+                                        if fill:
+                                            kl = segk[m, 0]
+                                            kh = segk[m, 1]
+                                            el = int(seg[m, 2])
+                                            eh = int(seg[m, 3])
+                                            tl = 0.0
+                                            th = 0.0
+                                            from_win_lo = (wlo >= p_lo and clip_klo[ci] == CROSS_WINDOW) or wlo > p_lo
+                                            from_win_hi = (whi <= p_hi and clip_khi[ci] == CROSS_WINDOW) or whi < p_hi
+                                            if from_win_lo:
+                                                kl = CROSS_WINDOW
+                                                el = -1
+                                                tl = clip_tlo[ci]
+                                            elif lo == 0.0:
+                                                tl = tg0
+                                            elif lo == 1.0:
+                                                tl = tg1
+                                            else:
+                                                tl = tg0 + lo * (tg1 - tg0)
+                                            if from_win_hi:
+                                                kh = CROSS_WINDOW
+                                                eh = -1
+                                                th = clip_thi[ci]
+                                            elif hi == 1.0:
+                                                th = tg1
+                                            elif hi == 0.0:
+                                                th = tg0
+                                            else:
+                                                th = tg0 + hi * (tg1 - tg0)
+                                            o = out + cnt
+                                            o_sample[o] = p
+                                            o_face[o] = f
+                                            o_interval[o] = g
+                                            o_tau0[o] = lo
+                                            o_tau1[o] = hi
+                                            o_t0[o] = tl
+                                            o_t1[o] = th
+                                            o_facing[o] = -segs[m]
+                                            o_kind0[o] = kl
+                                            o_kind1[o] = kh
+                                            o_edge0[o] = face_edges[f, el] if el >= 0 else -1
+                                            o_edge1[o] = face_edges[f, eh] if eh >= 0 else -1
+                                            for side in range(2):
+                                                tau = lo if side == 0 else hi
+                                                crossed = (el if kl == CROSS_EDGE else -1) if side == 0 else \
+                                                    (eh if kh == CROSS_EDGE else -1)
+                                                e0v = 0.0
+                                                e1v = 0.0
+                                                e2v = 0.0
+                                                for c in range(3):
+                                                    val = _edge_value_at(fsg[c], A3[c], B3[c], C3[c], E13[c], tau)
+                                                    val = val * segs[m]  # all of sign sigma inside: make them positive
+                                                    if c == crossed or not val > 0.0:
+                                                        val = 0.0
+                                                    if c == 0:
+                                                        e0v = val
+                                                    elif c == 1:
+                                                        e1v = val
+                                                    else:
+                                                        e2v = val
+                                                ssum = e0v + e1v + e2v
+                                                if ssum > 0.0 and math.isfinite(ssum):
+                                                    b0 = e0v / ssum
+                                                    b1 = e1v / ssum
+                                                    b2 = e2v / ssum
+                                                else:
+                                                    b0 = 1.0 / 3.0
+                                                    b1 = 1.0 / 3.0
+                                                    b2 = 1.0 / 3.0
+                                                if tau == 0.0:
+                                                    d0, d1, d2 = wv0[0], wv0[1], wv0[2]
+                                                elif tau == 1.0:
+                                                    d0, d1, d2 = wv1[0], wv1[1], wv1[2]
+                                                else:
+                                                    d0 = wv0[0] + tau * (wv1[0] - wv0[0])
+                                                    d1 = wv0[1] + tau * (wv1[1] - wv0[1])
+                                                    d2 = wv0[2] + tau * (wv1[2] - wv0[2])
+                                                depth = b0 * d0 + b1 * d1 + b2 * d2
+                                                if side == 0:
+                                                    o_bary0[o, 0] = b0
+                                                    o_bary0[o, 1] = b1
+                                                    o_bary0[o, 2] = b2
+                                                    o_depth0[o] = depth
+                                                else:
+                                                    o_bary1[o, 0] = b0
+                                                    o_bary1[o, 1] = b1
+                                                    o_bary1[o, 2] = b2
+                                                    o_depth1[o] = depth
+                                        cnt += 1
+            counts[k] = cnt
+            tests[k] = ntest
+
+
+# ------------------------------------------------------------------------------------------------
+# Python driver: windows, chunks, progress, cancel
+# ------------------------------------------------------------------------------------------------
+def _merge_windows(windows, name):
+    out = []
+    for w in windows:
+        try:
+            lo, hi = (float(x) for x in w)
+        except (TypeError, ValueError):
+            raise ValueError(f"object '{name}': each window must be a (t_lo, t_hi) pair of frame numbers, got {w!r}")
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ValueError(f"object '{name}': window {w!r} is not finite; give finite frame numbers")
+        if hi < lo:
+            raise ValueError(f"object '{name}': window {w!r} ends before it starts; swap t_lo and t_hi")
+        out.append((lo, hi))
+    out.sort()
+    merged = []
+    for lo, hi in out:
+        if merged and lo <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], hi)
+        else:
+            merged.append([lo, hi])
+    return [(a, b) for a, b in merged]
+
+
+def _clip_ranges(times, windows):
+    """Per interval the tau ranges to keep (CSR), with the kind and absolute time at each end: a
+    window end is CROSS_WINDOW at exactly the window's time, a sample inside a window CROSS_SAMPLE."""
+    n_int = times.shape[0] - 1
+    rows = [[] for _ in range(n_int)]
+    t_first, t_last = float(times[0]), float(times[-1])
+    for lo, hi in windows:
+        lo = max(lo, t_first)
+        hi = min(hi, t_last)
+        if lo > hi:
+            continue
+        if lo == hi:
+            g = int(np.searchsorted(times, lo, side="right") - 1)
+            g = min(max(g, 0), n_int - 1)
+            tau = (lo - times[g]) / (times[g + 1] - times[g])
+            tau = 1.0 if lo == times[g + 1] else (0.0 if lo == times[g] else tau)
+            rows[g].append((tau, tau, CROSS_WINDOW, CROSS_WINDOW, lo, lo))
+            continue
+        g_lo = int(np.searchsorted(times, lo, side="right") - 1)
+        g_hi = int(np.searchsorted(times, hi, side="left"))
+        for g in range(max(g_lo, 0), min(g_hi, n_int)):
+            a, b = float(times[g]), float(times[g + 1])
+            if b <= lo or a >= hi:
+                continue
+            if lo > a:
+                tlo, klo, wl = (lo - a) / (b - a), CROSS_WINDOW, lo
+            else:
+                tlo, klo, wl = 0.0, (CROSS_WINDOW if lo == a else CROSS_SAMPLE), a
+            if hi < b:
+                thi, khi, wh = (hi - a) / (b - a), CROSS_WINDOW, hi
+            else:
+                thi, khi, wh = 1.0, (CROSS_WINDOW if hi == b else CROSS_SAMPLE), b
+            rows[g].append((tlo, thi, klo, khi, wl, wh))
+    ptr = np.zeros(n_int + 1, np.int64)
+    ptr[1:] = np.cumsum([len(r) for r in rows])
+    flat = [x for r in rows for x in r]
+    arr = np.array(flat, dtype=np.float64).reshape(-1, 6)
+    return (ptr, arr[:, 0].copy(), arr[:, 1].copy(), arr[:, 2].astype(np.int64), arr[:, 3].astype(np.int64),
+            arr[:, 4].copy(), arr[:, 5].copy())
+
+
+def _empty_out(n):
+    return dict(sample=np.empty(n, np.int64), face=np.empty(n, np.int32), interval=np.empty(n, np.int32),
+                tau0=np.empty(n), tau1=np.empty(n), t0=np.empty(n), t1=np.empty(n),
+                bary0=np.empty((n, 3)), bary1=np.empty((n, 3)), depth0=np.empty(n), depth1=np.empty(n),
+                facing=np.empty(n, np.int8), kind0=np.empty(n, np.int8), kind1=np.empty(n, np.int8),
+                edge0=np.empty(n, np.int32), edge1=np.empty(n, np.int32))
+
+
+class _Progress:
+    def __init__(self, total, progress, should_cancel):
+        self.total = max(int(total), 1)
+        self.done = 0
+        self.progress = progress
+        self.should_cancel = should_cancel
+
+    def check(self):
+        if self.should_cancel is not None and self.should_cancel():
+            raise TraceCancelled("trace cancelled")
+
+    def advance(self, n):
+        self.done += int(n)
+        if self.progress is not None:
+            self.progress(min(1.0, self.done / self.total))
+
+
+class _Prepared:
+    """Everything the kernel needs for one object, in camera space."""
+
+    def __init__(self, motion: MotionData, camera: Camera, obj_index, windows):
+        self.motion = motion
+        self.obj = int(obj_index)
+        self.static = motion.n_samples == 1
+        cam = camera.to_camera(motion.positions)
+        H = camera.to_homogeneous(cam)
+        w = -cam[..., 2]
+        times = motion.times
+        if windows is None:
+            windows = [(float(times[0]), float(times[-1]))]
+        self.windows = _merge_windows(windows, motion.name)
+        if self.static:
+            # one virtual interval with two bit-identical samples: every hit lasts the whole interval
+            H = np.concatenate([H, H], axis=0)
+            w = np.concatenate([w, w], axis=0)
+            times = np.array([0.0, 1.0])
+            clip = _clip_ranges(times, [(0.0, 1.0)] if self.windows else [])
+        else:
+            clip = _clip_ranges(times, self.windows)
+        self.H = np.ascontiguousarray(H)
+        self.w = np.ascontiguousarray(w)
+        self.times = times
+        self.clip = clip
+        self.edges, self.face_edges, self.face_sign = edges_of(motion.faces)
+        self.face_sign = self.face_sign.astype(np.int64)
+        self.faces = motion.faces
+        self.ints = np.nonzero(np.diff(clip[0]) > 0)[0].astype(np.int64)
+        self.frame = np.array(camera.frame, dtype=np.float64)
+        self.ortho = bool(camera.is_ortho)
+        self.near = float(camera.clip_start)
+        self.width, self.height, self.spp = camera.width, camera.height, camera.samples
+        self.per_int = np.zeros(self.ints.shape[0], np.int64)
+        if self.ints.shape[0]:
+            _interval_tests(self.H, self.w, self.faces, self.ints, self.ortho, self.near, self.frame,
+                            self.width, self.height, self.spp, self.per_int)
+
+    def chunks(self):
+        """(first interval, n intervals, first face, n faces) of consecutive listed intervals with about
+        _CHUNK_TESTS tests each; a single heavy interval is split by faces."""
+        nf = self.faces.shape[0]
+        ne = self.edges.shape[0]
+        max_int = max(1, _CHUNK_COEFF_BYTES // max(1, ne * 80))
+        ints, per = self.ints, self.per_int
+        m = 0
+        while m < ints.shape[0]:
+            g0 = int(ints[m])
+            if per[m] > 2 * _CHUNK_TESTS and nf > 1:
+                parts = int(min(nf, -(-per[m] // _CHUNK_TESTS)))
+                bounds = np.linspace(0, nf, parts + 1).astype(np.int64)
+                for a, b in zip(bounds[:-1], bounds[1:]):
+                    if b > a:
+                        yield g0, 1, int(a), int(b - a), int(per[m]) * (b - a) / nf
+                m += 1
+                continue
+            n = 1
+            acc = int(per[m])
+            while (m + n < ints.shape[0] and int(ints[m + n]) == g0 + n and n < max_int
+                   and acc + per[m + n] <= _CHUNK_TESTS):
+                acc += int(per[m + n])
+                n += 1
+            yield g0, n, 0, nf, acc
+            m += n
+
+
+def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_acc: dict):
+    parts = []
+    coeff_cache = (None, None)
+    for g0, n_int, f0, nf, est in prep.chunks():
+        prog.check()
+        t_a = time.perf_counter()
+        key = (g0, n_int)
+        if coeff_cache[0] != key:
+            ne = prep.edges.shape[0]
+            Ns = np.empty((n_int + 1, ne, 3))
+            N1 = np.empty((n_int, ne, 3))
+            N2 = np.empty((n_int, ne, 3))
+            tie = np.empty((n_int, ne), np.int64)
+            _edge_coeffs(prep.H, prep.edges, g0, n_int, Ns, N1, N2, tie)
+            coeff_cache = (key, (Ns, N1, N2, tie))
+        Ns, N1, N2, tie = coeff_cache[1]
+        ntve = n_int * nf
+        counts = np.zeros(ntve, np.int64)
+        tests = np.zeros(ntve, np.int64)
+        offsets = np.zeros(ntve, np.int64)
+        dummy = _empty_out(0)
+        args_head = (g0, n_int, f0, nf, D, prep.spp, prep.width, prep.height, prep.frame, prep.ortho,
+                     prep.near, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.w, prep.times,
+                     Ns, N1, N2, tie) + tuple(prep.clip)
+        order = ("sample", "face", "interval", "tau0", "tau1", "t0", "t1", "bary0", "bary1",
+                 "depth0", "depth1", "facing", "kind0", "kind1", "edge0", "edge1")
+        _trace_chunk(False, *args_head, counts, tests, offsets, *(dummy[o] for o in order))
+        total = int(counts.sum())
+        if ntve:
+            np.cumsum(counts[:-1], out=offsets[1:])
+        out = _empty_out(total)
+        if total:
+            _trace_chunk(True, *args_head, counts, tests, offsets, *(out[o] for o in order))
+            parts.append(out)
+        stats_acc["tests"] += int(tests.sum())
+        stats_acc["tves"] += int(np.count_nonzero(tests))
+        stats_acc["time_kernel"] += time.perf_counter() - t_a
+        prog.advance(est)
+    if not parts:
+        out = _empty_out(0)
+    elif len(parts) == 1:
+        out = parts[0]
+    else:
+        out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    n = out["sample"].shape[0]
+    seg = Segments(obj=np.full(n, prep.obj, np.int32), trace=np.full(n, -1, np.int64), **out)
+    if prep.static:
+        seg = _expand_static(seg, prep.windows)
+    return seg
+
+
+def _expand_static(seg: Segments, windows):
+    """A static object's hits last each whole window: one segment per hit and window."""
+    if not windows or len(seg) == 0:
+        return seg.take(np.zeros(0, np.int64))
+    parts = []
+    for lo, hi in windows:
+        s = seg.take(np.arange(len(seg)))
+        s.interval[:] = 0
+        s.tau0[:] = 0.0
+        s.tau1[:] = 1.0
+        s.t0[:] = lo
+        s.t1[:] = hi
+        s.kind0[:] = CROSS_WINDOW
+        s.kind1[:] = CROSS_WINDOW
+        s.edge0[:] = -1
+        s.edge1[:] = -1
+        parts.append(s)
+    return Segments.concat(parts)
+
+
+def _new_stats():
+    return {"tests": 0, "tves": 0, "segments": 0, "time_setup": 0.0, "time_kernel": 0.0,
+            "time_connect": 0.0}
+
+
+def _check_inputs(motion, camera, obj_index):
+    if not isinstance(motion, MotionData):
+        raise TypeError(f"trace: object {obj_index} must be a MotionData, got {type(motion).__name__}")
+    if not isinstance(camera, Camera):
+        raise TypeError(f"trace: camera must be a tao.camera.Camera, got {type(camera).__name__}")
+
+
+def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows: list | None = None,
+                 should_cancel=None, progress=None, stats: dict | None = None) -> Segments:
+    """All trace segments of one object's TAO for every pixel sample of the camera.
+
+    windows: absolute (t_lo, t_hi) frame ranges (merged; clamped to the sampled range of a moving
+    object); None = all sampled time.  A static object (one sample) is hit for each whole window (None:
+    the single instant times[0]).  Segments carry obj = obj_index and connected-trace ids.
+    should_cancel() is polled between chunks (TraceCancelled); progress(fraction) after each chunk.
+    stats (if given) receives 'tests', 'tves', 'segments' and 'time_setup'/'time_kernel'/'time_connect'
+    in seconds."""
+    from .traces import connect_traces
+
+    _check_inputs(motion, camera, obj_index)
+    acc = _new_stats()
+    t0 = time.perf_counter()
+    D = np.ascontiguousarray(camera.sample_directions())
+    if windows is None and motion.n_samples == 1:
+        windows = [(float(motion.times[0]), float(motion.times[0]))]
+    prep = _Prepared(motion, camera, obj_index, windows)
+    acc["time_setup"] += time.perf_counter() - t0
+    prog = _Progress(prep.per_int.sum(), progress, should_cancel)
+    seg = _trace_prepared(prep, camera, D, prog, acc)
+    t1 = time.perf_counter()
+    seg.trace = connect_traces(seg)
+    acc["time_connect"] += time.perf_counter() - t1
+    acc["segments"] = len(seg)
+    if stats is not None:
+        stats.update(acc)
+    return seg
+
+
+def trace_scene(motions: list, camera: Camera, windows: list, should_cancel=None, progress=None,
+                stats=None) -> Segments:
+    """trace_object for every object (obj = its index in motions), with trace ids unique scene-wide.
+
+    windows: None (all sampled time for every object), a list of (t_lo, t_hi) pairs for all objects,
+    or one entry per object (each None or a list of pairs)."""
+    from .traces import connect_traces
+
+    motions = list(motions)
+    per_obj = _per_object_windows(windows, len(motions))
+    acc = _new_stats()
+    t0 = time.perf_counter()
+    D = np.ascontiguousarray(camera.sample_directions())
+    preps = []
+    for k, m in enumerate(motions):
+        _check_inputs(m, camera, k)
+        win = per_obj[k]
+        if win is None and m.n_samples == 1:
+            win = [(float(m.times[0]), float(m.times[0]))]
+        preps.append(_Prepared(m, camera, k, win))
+    acc["time_setup"] += time.perf_counter() - t0
+    prog = _Progress(sum(int(p.per_int.sum()) for p in preps), progress, should_cancel)
+    segs = [_trace_prepared(p, camera, D, prog, acc) for p in preps]
+    seg = Segments.concat(segs)
+    t1 = time.perf_counter()
+    seg.trace = connect_traces(seg)
+    acc["time_connect"] += time.perf_counter() - t1
+    acc["segments"] = len(seg)
+    if stats is not None:
+        stats.update(acc)
+    return seg
+
+
+def _is_pair(x):
+    try:
+        return len(x) == 2 and all(isinstance(float(v), float) for v in x) and not hasattr(x[0], "__len__")
+    except (TypeError, ValueError):
+        return False
+
+
+def _per_object_windows(windows, n):
+    if windows is None:
+        return [None] * n
+    windows = list(windows)
+    if windows and all(_is_pair(w) for w in windows):
+        return [windows] * n
+    if len(windows) != n:
+        raise ValueError(f"trace_scene: windows must be None, a list of (t_lo, t_hi) pairs, or one entry "
+                         f"per object ({n} objects), got {len(windows)} entries")
+    return [None if w is None else list(w) for w in windows]

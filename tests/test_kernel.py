@@ -1,0 +1,135 @@
+"""The exact trace kernel (DESIGN.md §3) and connected traces (§4): analytic scenes with known answers."""
+import numpy as np
+import pytest
+
+from motion_effects.tao.camera import Camera, look_at
+from motion_effects.tao.kernel import TraceCancelled, trace_object, trace_scene
+from motion_effects.tao.motion import MotionData
+from motion_effects.tao.soa import CROSS_EDGE, CROSS_SAMPLE, CROSS_WINDOW
+from motion_effects.tao.traces import connect_traces
+
+SQUARE = np.array([[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [1.0, 1.0, 0.0], [-1.0, 1.0, 0.0]])
+SQUARE_FACES = np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def pixel_camera(dirs_xy, origin=(0.0, 0.0, 0.0), **kw):
+    """A 1-pixel-high camera at origin looking down -Z whose pixel centres have exactly the given
+    kernel directions (u, v, -1) when they are dyadic; otherwise to within an ulp."""
+    m = np.eye(4)
+    m[:3, 3] = origin
+    (u, v), = dirs_xy
+    h = 0.25
+    return Camera(m, 1, 1, (u - h, v - h, u + h, v + h), **kw)
+
+
+def grid_camera(n, half=1.0, origin=(0.0, 0.0, 0.0), **kw):
+    """n x n pixels over [-half, half]^2 on z = -1: directions -half + (i + 0.5) * 2 half / n."""
+    m = np.eye(4)
+    m[:3, 3] = origin
+    return Camera(m, n, n, (-half, -half, half, half), **kw)
+
+
+def square_motion(offsets, times, z=-5.0, name="square", base=SQUARE):
+    pos = np.stack([base + np.array([0.0, 0.0, z]) + np.asarray(o, float) for o in offsets])
+    return MotionData(name, SQUARE_FACES, np.asarray(times, float), pos)
+
+
+def trace_intervals(seg, sample=0):
+    """Union of the connected traces of one sample: sorted list of (t0, t1) per trace id."""
+    out = {}
+    m = seg.sample == sample
+    for tid in np.unique(seg.trace[m]):
+        k = m & (seg.trace == tid)
+        out[int(tid)] = (seg.t0[k].min(), seg.t1[k].max(), float(np.sum(seg.t1[k] - seg.t0[k])))
+    return sorted(out.values())
+
+
+# ------------------------------------------------------------------------------------------------
+def test_static_square_whole_window():
+    m = square_motion([(0, 0, 0)], [3.0])
+    cam = pixel_camera([(0.05, 0.03)])
+    seg = trace_object(m, cam, windows=[(2.0, 7.5)])
+    assert len(seg) == 1
+    assert seg.t0[0] == 2.0 and seg.t1[0] == 7.5
+    assert seg.kind0[0] == CROSS_WINDOW and seg.kind1[0] == CROSS_WINDOW
+    assert seg.depth0[0] == pytest.approx(5.0, abs=1e-14)
+    assert seg.facing[0] == 1
+    assert np.allclose(seg.bary0.sum(axis=1), 1.0)
+    # two disjoint windows: two segments, separate traces; no window: the single instant
+    seg = trace_object(m, cam, windows=[(0.0, 1.0), (4.0, 5.0)])
+    assert sorted(zip(seg.t0, seg.t1)) == [(0.0, 1.0), (4.0, 5.0)]
+    assert len(set(seg.trace)) == 2
+    seg = trace_object(m, cam)
+    assert len(seg) == 1 and seg.t0[0] == 3.0 and seg.t1[0] == 3.0
+
+
+def test_slide_in_plane_exact_trace():
+    # unit square [-1,1]^2 at distance 5 sliding +4 in x over one interval; the ray through
+    # (1.5, 0.3, -5) is inside while -1 + 4t <= 1.5 <= 1 + 4t: t in [0.125, 0.625]
+    m = square_motion([(0, 0, 0), (4, 0, 0)], [0.0, 1.0])
+    cam = pixel_camera([(0.3, 0.06)])
+    seg = trace_object(m, cam)
+    assert len(seg) == 2  # crosses the diagonal, so two faces
+    assert len(set(seg.trace)) == 1
+    (t0, t1, total), = trace_intervals(seg)
+    assert abs(t0 - 0.125) < 1e-15 and abs(t1 - 0.625) < 1e-15
+    assert abs(total - 0.5) < 1e-15
+    order = np.argsort(seg.t0)
+    assert seg.t1[order[0]] == seg.t0[order[1]]  # the diagonal crossing is one exact root
+    assert seg.kind1[order[0]] == CROSS_EDGE and seg.kind0[order[1]] == CROSS_EDGE
+    assert seg.edge1[order[0]] == seg.edge0[order[1]]
+    assert np.allclose(seg.depth0, 5.0) and np.allclose(seg.depth1, 5.0)
+    assert np.all(seg.facing == 1)
+
+
+def test_slide_with_window_and_frames():
+    # same motion over frames 10..14 (4 frames), window 11..12.5
+    m = square_motion([(0, 0, 0), (4, 0, 0)], [10.0, 14.0])
+    cam = pixel_camera([(0.3, 0.06)])
+    seg = trace_object(m, cam, windows=[(11.0, 12.5)])
+    (t0, t1, total), = trace_intervals(seg)
+    assert t0 == 11.0 and abs(t1 - 12.5) < 1e-14
+    seg = trace_object(m, cam, windows=[(8.0, 30.0)])  # clamps to the sampled range
+    (t0, t1, total), = trace_intervals(seg)
+    assert abs(t0 - 10.5) < 1e-14 and abs(t1 - 12.5) < 1e-14
+    seg = trace_object(m, cam, windows=[(0.0, 5.0)])  # outside: nothing is tested
+    stats = {}
+    seg = trace_object(m, cam, windows=[(0.0, 5.0)], stats=stats)
+    assert len(seg) == 0 and stats["tests"] == 0
+
+
+def test_motion_toward_camera():
+    # depth 5 -> 3 over the window; the ray (0.25, 0, -1) meets x = 1 at depth 4: from t = 0.5 on
+    m = square_motion([(0, 0, 0), (0, 0, 2)], [0.0, 1.0])
+    cam = pixel_camera([(0.25, 0.0)])
+    seg = trace_object(m, cam)
+    (t0, t1, total), = trace_intervals(seg)
+    assert abs(t0 - 0.5) < 1e-15 and t1 == 1.0
+    first = np.argmin(seg.t0)
+    last = np.argmax(seg.t1)
+    assert abs(seg.depth0[first] - 4.0) < 1e-14 and abs(seg.depth1[last] - 3.0) < 1e-14
+    # the centre ray sees the whole window, depth 5 -> 3
+    cam = pixel_camera([(0.0, 0.125)])
+    seg = trace_object(m, cam)
+    (t0, t1, total), = trace_intervals(seg)
+    assert t0 == 0.0 and t1 == 1.0 and total == 1.0
+
+
+def test_cancel_and_progress():
+    m = square_motion([(0, 0, 0), (4, 0, 0)], [0.0, 1.0])
+    cam = grid_camera(8)
+    with pytest.raises(TraceCancelled):
+        trace_object(m, cam, should_cancel=lambda: True)
+    seen = []
+    trace_object(m, cam, progress=seen.append)
+    assert seen and seen[-1] == 1.0 and all(0.0 <= x <= 1.0 for x in seen)
+
+
+def test_trace_scene_two_objects_unique_trace_ids():
+    a = square_motion([(0, 0, 0), (4, 0, 0)], [0.0, 1.0], name="a")
+    b = square_motion([(0, 0, -1), (4, 0, -1)], [0.0, 1.0], name="b")
+    cam = pixel_camera([(0.3, 0.06)])
+    seg = trace_scene([a, b], cam, windows=None)
+    assert set(seg.obj) == {0, 1}
+    assert len(set(seg.trace[seg.obj == 0]) & set(seg.trace[seg.obj == 1])) == 0
+    assert np.array_equal(seg.trace, connect_traces(seg))
