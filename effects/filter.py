@@ -11,6 +11,7 @@ narrower than the sample spacing) falls back to the box average of its own sampl
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 _BH = (0.35875, 0.48829, 0.14128, 0.01168)
 
@@ -30,32 +31,54 @@ def box_filter(values: np.ndarray, camera) -> np.ndarray:
     return v.sum(axis=2) / s
 
 
+@njit(cache=True)
+def _bh(x, width):
+    if abs(x) >= 0.5 * width:
+        return 0.0
+    a = 2.0 * np.pi * x / width
+    return 0.35875 + 0.48829 * np.cos(a) + 0.14128 * np.cos(2.0 * a) + 0.01168 * np.cos(3.0 * a)
+
+
+@njit(cache=True)
+def _splat(vals, pos, h, w, width, reach):
+    nc = vals.shape[1]
+    num = np.zeros((h * w, nc))
+    den = np.zeros(h * w)
+    wx = np.empty(2 * reach + 1)
+    wy = np.empty(2 * reach + 1)
+    # one sequential pass in sample order: every pixel's sums are accumulated in the same order on
+    # every run (deterministic), at the cost of the 2 cores a parallel splat could use
+    for p in range(vals.shape[0]):
+        bx = int(np.floor(pos[p, 0]))
+        by = int(np.floor(pos[p, 1]))
+        for k in range(2 * reach + 1):
+            wx[k] = _bh(bx + (k - reach) + 0.5 - pos[p, 0], width)
+            wy[k] = _bh(by + (k - reach) + 0.5 - pos[p, 1], width)
+        for ky in range(2 * reach + 1):
+            py = by + ky - reach
+            if py < 0 or py >= h or wy[ky] == 0.0:
+                continue
+            for kx in range(2 * reach + 1):
+                px = bx + kx - reach
+                if px < 0 or px >= w or wx[kx] == 0.0:
+                    continue
+                wt = wx[kx] * wy[ky]
+                q = py * w + px
+                den[q] += wt
+                for c in range(nc):
+                    num[q, c] += wt * vals[p, c]
+    return num, den
+
+
 def blackman_harris_filter(values: np.ndarray, camera, width: float, positions: np.ndarray | None = None) -> np.ndarray:
     """(P, C) sample values -> (H, W, C), splatting with normalised Blackman-Harris weights."""
     if not (width > 0 and np.isfinite(width)):
         raise ValueError(f"pixel filter width must be a positive number of pixels, got {width}")
     h, w = camera.height, camera.width
-    vals = np.asarray(values, dtype=np.float64).reshape(h * w * camera.samples, -1)
-    pos = camera.sample_positions() if positions is None else positions
-    base = np.floor(pos).astype(np.int64)
+    vals = np.ascontiguousarray(np.asarray(values, dtype=np.float64).reshape(h * w * camera.samples, -1))
+    pos = np.ascontiguousarray(camera.sample_positions() if positions is None else positions, dtype=np.float64)
     reach = int(np.ceil(0.5 * width))
-    num = np.zeros((h * w, vals.shape[1]))
-    den = np.zeros(h * w)
-    for oy in range(-reach, reach + 1):
-        py = base[:, 1] + oy
-        wy = blackman_harris(py + 0.5 - pos[:, 1], width)
-        for ox in range(-reach, reach + 1):
-            px = base[:, 0] + ox
-            wx = blackman_harris(px + 0.5 - pos[:, 0], width)
-            wt = wx * wy
-            ok = (wt > 0) & (px >= 0) & (px < w) & (py >= 0) & (py < h)
-            if not ok.any():
-                continue
-            pix = py[ok] * w + px[ok]
-            wk = wt[ok]
-            den += np.bincount(pix, weights=wk, minlength=h * w)
-            for c in range(vals.shape[1]):
-                num[:, c] += np.bincount(pix, weights=wk * vals[ok, c], minlength=h * w)
+    num, den = _splat(vals, pos, h, w, float(width), reach)
     out = np.empty_like(num)
     has = den > 0
     out[has] = num[has] / den[has, None]

@@ -184,7 +184,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
 
             def shade_fn(fr, obj=obj, shade_time=shade_time):
                 ts = _time.perf_counter()
-                out = shade(fr, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings)
+                out = shade(fr, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings,
+                            motion=obj.motion)
                 shade_time[0] += _time.perf_counter() - ts
                 return out
 
@@ -243,7 +244,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             if sel.size == 0:
                 continue
             fo = fi.take(sel)
-            col = shade(fo, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings)
+            col = shade(fo, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings,
+                        motion=obj.motion)
             parts.append(EmittedSet(sample=fo.sample, depth=fo.depth, coverage=np.ones(sel.size), color=col,
                                     layer=np.full(sel.size, inst_layer, np.int32),
                                     obj=np.full(sel.size, i, np.int32), time=fo.time))

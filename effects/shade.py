@@ -50,7 +50,44 @@ def view_directions(positions: np.ndarray, camera) -> np.ndarray:
     return v
 
 
-def base_colors(frags, material, textures: TextureCache | None = None, warnings: list | None = None) -> np.ndarray:
+def uv_footprint(frags, motion, camera) -> np.ndarray | None:
+    """(n, 4) (du/dx, dv/dx, du/dy, dv/dy) per pixel sample at each fragment, for filtered texture
+    lookups: the affine map from screen to UV of the fragment's face, posed at the fragment's time
+    (linear between TAO samples) and projected; divided by sqrt(samples per pixel), the spacing of
+    the samples.  Faces seen edge-on get 0 (a finest-level lookup).  None without UVs."""
+    if motion is None or motion.uvs is None or len(frags) == 0:
+        return None
+    face = np.asarray(frags.face, dtype=np.int64)
+    if face.min() < 0 or face.max() >= motion.n_faces:
+        return None  # synthetic fragments not on the object's faces: no footprint
+    tri = motion.faces[face]
+    times = motion.times
+    t = np.asarray(frags.time, dtype=np.float64)
+    if times.shape[0] == 1:
+        corners = motion.positions[0][tri]
+    else:
+        i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, times.shape[0] - 2)
+        w = np.clip((t - times[i]) / (times[i + 1] - times[i]), 0.0, 1.0)[:, None, None]
+        a = motion.positions[i[:, None], tri]
+        corners = a + w * (motion.positions[i[:, None] + 1, tri] - a)
+    px = camera.project(camera.to_camera(corners))            # (n, 3, 2)
+    uvc = motion.uvs[face]                                      # (n, 3, 2)
+    dp = np.stack([px[:, 1] - px[:, 0], px[:, 2] - px[:, 0]], axis=2)    # columns: screen edges
+    du = np.stack([uvc[:, 1] - uvc[:, 0], uvc[:, 2] - uvc[:, 0]], axis=2)
+    det = dp[:, 0, 0] * dp[:, 1, 1] - dp[:, 0, 1] * dp[:, 1, 0]
+    ok = np.isfinite(det) & (np.abs(det) > 1e-12)
+    inv = np.zeros_like(dp)
+    d = np.where(ok, det, 1.0)
+    inv[:, 0, 0], inv[:, 0, 1] = dp[:, 1, 1] / d, -dp[:, 0, 1] / d
+    inv[:, 1, 0], inv[:, 1, 1] = -dp[:, 1, 0] / d, dp[:, 0, 0] / d
+    jac = np.einsum("nij,njk->nik", du, inv)                   # d(u, v) / d(x, y)
+    jac[~ok] = 0.0
+    jac /= np.sqrt(camera.samples)
+    return np.stack([jac[:, 0, 0], jac[:, 1, 0], jac[:, 0, 1], jac[:, 1, 1]], axis=1)
+
+
+def base_colors(frags, material, textures: TextureCache | None = None, warnings: list | None = None,
+                duv: np.ndarray | None = None) -> np.ndarray:
     """(n, 3) albedo: the image texture by UV when set and readable, else the constant base colour.
 
     An unreadable texture falls back to the base colour and appends a message naming the file to
@@ -61,7 +98,7 @@ def base_colors(frags, material, textures: TextureCache | None = None, warnings:
     if path and n:
         tex = textures if textures is not None else TextureCache()
         try:
-            base = tex.rgb(path, frags.uv)
+            base = tex.rgb(path, frags.uv, duv=duv)
         except TextureError as err:
             if warnings is None:
                 raise
@@ -112,16 +149,18 @@ def light_irradiance(light, positions: np.ndarray, normals: np.ndarray):
 
 
 def shade(frags, material, lights, world_color, camera, textures: TextureCache | None = None,
-          warnings: list | None = None) -> np.ndarray:
+          warnings: list | None = None, motion=None) -> np.ndarray:
     """(n, 3) scene-linear radiance of fragments (tao.soa.Fragments or anything with position,
-    normal, uv) under `lights` with the world colour as ambient.  See the module doc for units."""
+    normal, uv, facing) under `lights` with the world colour as ambient.  See the module doc for
+    units.  motion: the object's MotionData, which gives texture lookups their filter footprint."""
     n = len(frags)
     emission = np.asarray(material.emission, dtype=np.float64) * float(material.emission_strength)
     if material.emission_only:
         return np.broadcast_to(emission, (n, 3)).copy()
     if n == 0:
         return np.zeros((0, 3))
-    albedo = base_colors(frags, material, textures, warnings)
+    duv = uv_footprint(frags, motion, camera) if material.base_color_texture else None
+    albedo = base_colors(frags, material, textures, warnings, duv=duv)
     p = np.asarray(frags.position, dtype=np.float64)
     nrm, _ = _unit(np.asarray(frags.normal, dtype=np.float64))
     v = view_directions(p, camera)

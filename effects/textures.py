@@ -76,8 +76,13 @@ class TextureCache:
         self._info[path] = (int(spec.nchannels), bool(srgb))
         return self._info[path]
 
-    def lookup(self, path: str, uv: np.ndarray, nchannels: int | None = None) -> np.ndarray:
-        """Filtered lookup at Blender UVs (n, 2) -> (n, C) float64 scene-linear (alpha left as is)."""
+    def lookup(self, path: str, uv: np.ndarray, nchannels: int | None = None,
+               duv: np.ndarray | None = None) -> np.ndarray:
+        """Filtered lookup at Blender UVs (n, 2) -> (n, C) float64 scene-linear (alpha left as is).
+
+        duv: optional (n, 4) screen derivatives (du/dx, dv/dx, du/dy, dv/dy) of the UV per pixel
+        sample; they choose the MIP level and filter footprint.  None: magnification lookups at the
+        finest level."""
         path = os.fspath(path)
         ch, srgb = self.info(path)
         nc = ch if nchannels is None else int(nchannels)
@@ -87,10 +92,18 @@ class TextureCache:
         opt = self._opt
         s = uv[:, 0].tolist()
         t = (1.0 - uv[:, 1]).tolist()
-        # zero derivatives: a magnification lookup at the finest level.  OIIO's Python binding has no
-        # batched call; ~1.5 us per lookup, measured, is small next to tracing.
-        for k in range(uv.shape[0]):
-            out[k] = tex(path, opt, s[k], t[k], 0.0, 0.0, 0.0, 0.0, nc)
+        # OIIO's Python binding has no batched call; ~1.5 us per lookup, measured, is small next to
+        # tracing.
+        if duv is None:
+            for k in range(uv.shape[0]):
+                out[k] = tex(path, opt, s[k], t[k], 0.0, 0.0, 0.0, 0.0, nc)
+        else:
+            d = np.asarray(duv, dtype=np.float64).reshape(-1, 4)
+            d = np.where(np.isfinite(d), np.clip(d, -1.0, 1.0), 0.0)
+            # t = 1 - v: the v derivatives change sign
+            dsdx, dtdx, dsdy, dtdy = d[:, 0].tolist(), (-d[:, 1]).tolist(), d[:, 2].tolist(), (-d[:, 3]).tolist()
+            for k in range(uv.shape[0]):
+                out[k] = tex(path, opt, s[k], t[k], dsdx[k], dtdx[k], dsdy[k], dtdy[k], nc)
         if self._ts.has_error():
             raise TextureError(f"image texture '{path}': {self._ts.geterror()}")
         if srgb:
@@ -98,10 +111,10 @@ class TextureCache:
             out[:, :c] = srgb_to_linear(out[:, :c])
         return out
 
-    def rgb(self, path: str, uv: np.ndarray) -> np.ndarray:
+    def rgb(self, path: str, uv: np.ndarray, duv: np.ndarray | None = None) -> np.ndarray:
         """(n, 3) colour: grey images are broadcast, alpha is dropped."""
         ch, _ = self.info(path)
-        v = self.lookup(path, uv, nchannels=min(max(ch, 1), 3))
+        v = self.lookup(path, uv, nchannels=min(max(ch, 1), 3), duv=duv)
         if v.shape[1] == 1:
             v = np.repeat(v, 3, axis=1)
         elif v.shape[1] == 2:

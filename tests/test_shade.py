@@ -134,3 +134,37 @@ def test_missing_texture_names_the_file_and_falls_back(tmp_path):
     out = shade(_frags([[0, 0, 0]], [0, 0, 1]), m, [], (1.0, 1.0, 1.0), _camera(), warnings=warnings)
     np.testing.assert_allclose(out[0], [0.3, 0.6, 0.9], rtol=1e-15)
     assert len(warnings) == 1 and "nope.png" in warnings[0]
+
+
+def test_uv_footprint_of_a_square_seen_head_on():
+    from motion_effects.effects.shade import uv_footprint
+    from motion_effects.tao.camera import ortho_frame
+    from motion_effects.tao.motion import MotionData
+    base = np.array([[-2, -1, 0], [1, -1, 0], [1, 3, 0], [-2, 3, 0]], float)
+    uvs = np.array([[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]], float)
+    m = MotionData("sq", np.array([[0, 1, 2], [0, 2, 3]]), np.array([0.0, 1.0]),
+                   np.stack([base, base + [0.5, 0, 0]]), uvs=uvs)
+    for spp in (1, 4):
+        cam = Camera(look_at((0, 0, 10), (0, 0, 0), up=(0, 1, 0)), 8, 8, ortho_frame(8, 8, 8.0),
+                     projection="ORTHO", samples=spp)
+        f = Fragments.empty(2)
+        f.face[:] = (0, 1)
+        f.time[:] = (0.25, 0.75)
+        d = uv_footprint(f, m, cam)
+        # one pixel = one unit; u = (x + 2) / 3, v = (y + 1) / 4 on both faces, at any time
+        np.testing.assert_allclose(d, np.tile([1 / 3, 0, 0, 1 / 4], (2, 1)) / np.sqrt(spp), atol=1e-15)
+
+
+def test_minified_lookup_averages_texels(tmp_path):
+    n = 64
+    i = np.arange(n)
+    img = np.repeat((((i[:, None] + i[None, :]) % 2).astype(np.float32))[:, :, None], 3, axis=2)
+    path = tmp_path / "fine.exr"
+    _write(path, img)
+    tex = TextureCache()
+    uv = np.array([[0.5 / n, 0.5 / n], [0.37, 0.61]])
+    sharp = tex.rgb(str(path), uv)
+    # the bottom-left texel is file row n - 1, column 0: value (n - 1) % 2 = 1
+    np.testing.assert_allclose(sharp[0], 1.0, atol=1e-6)
+    wide = tex.rgb(str(path), uv, duv=np.tile([0.25, 0.0, 0.0, 0.25], (2, 1)))  # 16 texels per sample
+    np.testing.assert_allclose(wide, 0.5, atol=0.02)
