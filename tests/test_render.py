@@ -165,3 +165,35 @@ def test_render_rejects_unknown_effect_by_object_name():
     sq = ObjectSnapshot("Cube.001", _square(-1, 1, -1, 1), effects=[EffectInstance("SPARKLES")])
     with pytest.raises(RenderError, match="Cube.001.*SPARKLES"):
         render(SceneSnapshot(cam, [sq]))
+
+
+def _sliding_square_scene(effects, spp=1, filt="BOX"):
+    # a 2 x 2 square sliding along +x at 1 unit per frame in its own plane, x offset = t - 5, seen
+    # head-on by an orthographic camera whose pixel centres sit at x, y = -3.5 .. 3.5
+    times = np.arange(0.0, 10.5, 1.0)
+    base = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
+    pos = np.stack([base + [t - 5.0, 0, 0] for t in times])
+    motion = MotionData("slider", np.array([[0, 1, 2], [0, 2, 3]]), times, pos)
+    cam = Camera(look_at((0, 0, 10), (0, 0, 0), up=(0, 1, 0)), 8, 8, ortho_frame(8, 8, 8.0),
+                 projection="ORTHO", samples=spp)
+    obj = ObjectSnapshot("slider", motion, material=EMIT, effects=effects)
+    return SceneSnapshot(cam, [obj], settings=RenderSettings(frame=5.0, dt=0.25, filter=filt, transparent=True))
+
+
+def test_box_blur_of_sliding_square_is_time_inside_over_window():
+    blur = EffectInstance("MOTION_BLUR", window_past=2.0, window_future=2.0, params={"weight": "BOX"})
+    stats = {}
+    out = render(_sliding_square_scene([blur]), stats=stats, dtype=np.float64)
+    comb = out["Combined"].astype(np.float64)
+    for col in range(8):
+        cx = col - 3.5
+        lo, hi = max(cx + 4.0, 3.0), min(cx + 6.0, 7.0)  # inside while |cx - (t - 5)| < 1
+        cover = max(hi - lo, 0.0) / 4.0
+        for row in (3, 4):  # pixel centres y = -0.5, 0.5 lie inside the square's y range
+            assert abs(comb[row, col, 3] - cover) <= 1e-9, (col, comb[row, col, 3], cover)
+            np.testing.assert_allclose(comb[row, col, :3], cover * np.array([2.0, 1.0, 0.5]), rtol=0, atol=2e-9)
+        assert np.all(comb[[0, 1, 2, 5, 6, 7], col, 3] == 0)
+    assert np.array_equal(out["MotionBlur"], out["Combined"])
+    assert np.all(out["Depth"][3:5][comb[3:5, :, 3] > 0] == 10.0)
+    for key in ("kernel", "fragments", "effect:MOTION_BLUR", "compositing", "filter", "total"):
+        assert stats[key] >= 0.0
