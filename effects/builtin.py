@@ -12,7 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .api import EffectDecl, Param, register_effect
+from ..tao.soa import Fragments
+from . import curves, noise
+from .api import EffectContext, EffectDecl, EffectParamError, Emitted, Param, get_effect, register_effect
+from .seeds import make_seed_fn
+from .windows import effect_window
 
 # ---------------------------------------------------------------------------------------------
 # Shared parameter pieces.  Enum identifiers are stable: they are stored in .blend files.
@@ -148,25 +152,529 @@ TIME_SHIFT_PARAMS = (
 )
 
 
-def _not_yet(frags, ctx):
-    raise NotImplementedError("built-in effect programs land in the next commit")
+# ---------------------------------------------------------------------------------------------
+# Helpers shared by the programs.
 
+# Fragment ends are recomputed as time -+ duration/2 from the stored midpoint and length; that
+# differs from the generator's exact ends by a few ulp of the time, so containment of an instant q
+# is tested with a tolerance far above that rounding (1e-12 relative is ~4500 ulp) and far below
+# any meaningful time (a 1e-12 frame).  A q on the boundary of two abutting fragments then finds
+# both, and the nearest-per-sample rule picks one: never neither.
+_TIME_TOL = 1.0e-12
+
+
+def _tol(q) -> float:
+    return _TIME_TOL * max(1.0, float(np.max(np.abs(q))) if np.size(q) else 1.0)
+
+
+def _ends(frags: Fragments):
+    half = 0.5 * frags.duration
+    return frags.time - half, frags.time + half
+
+
+def _in_window(frags: Fragments, window) -> np.ndarray:
+    lo, hi = float(window[0]), float(window[1])
+    return (frags.time >= lo) & (frags.time <= hi)
+
+
+def _first_per_group(keys: np.ndarray, order_keys: tuple) -> np.ndarray:
+    """Positions (into keys) of the first element of each key group under lexsort(order_keys...)."""
+    if keys.shape[0] == 0:
+        return np.zeros(0, np.int64)
+    order = np.lexsort(order_keys + (keys,))
+    k = keys[order]
+    first = np.ones(k.shape[0], bool)
+    first[1:] = k[1:] != k[:-1]
+    return order[first]
+
+
+def fragments_at(frags: Fragments, q: float, candidates=None) -> np.ndarray:
+    """Indices of the surface seen at instant q: per pixel sample, the nearest fragment whose part
+    [time - duration/2, time + duration/2] contains q.  This is exact at q whatever dt is: a fragment
+    is a piece of a trace segment, and segments have exact end times (DESIGN.md §3)."""
+    a, b = _ends(frags)
+    tol = _tol(q)
+    mask = (a <= q + tol) & (b >= q - tol)
+    if candidates is not None:
+        mask &= candidates
+    idx = np.nonzero(mask)[0]
+    pick = _first_per_group(frags.sample[idx], (idx, frags.depth[idx]))
+    return np.sort(idx[pick])
+
+
+def _colors(frags: Fragments, idx: np.ndarray, p: dict, ctx: EffectContext, sub: Fragments = None):
+    n = idx.shape[0]
+    if p.get("color_mode", "SHADE") == "COLOR":
+        return np.tile(np.asarray(p["color"], dtype=np.float64), (n, 1))
+    if n == 0:
+        return np.zeros((0, 3))
+    sub = frags.take(idx) if sub is None else sub
+    c = np.asarray(ctx.shade(sub), dtype=np.float64)
+    if c.shape != (n, 3):
+        raise ValueError(f"SHADE returned shape {c.shape} for {n} fragments; it must return (n, 3) RGB")
+    return c
+
+
+def _emit(frags, idx, color, coverage) -> Emitted:
+    idx = np.asarray(idx, dtype=np.int64)
+    coverage = np.clip(np.asarray(coverage, dtype=np.float64), 0.0, 1.0)
+    keep = coverage > 0.0
+    idx, color, coverage = idx[keep], np.asarray(color, dtype=np.float64)[keep], coverage[keep]
+    order = np.argsort(idx, kind="stable")
+    idx = idx[order]
+    return Emitted(index=idx, color=color[order], coverage=coverage[order], depth=frags.depth[idx].copy())
+
+
+def _resolved(decl: EffectDecl, ctx: EffectContext) -> dict:
+    # Resolving is idempotent, so a factory may pass raw or already-resolved values.
+    return decl.resolve(ctx.params)
+
+
+def _trace_groups(frags: Fragments, idx: np.ndarray) -> np.ndarray:
+    """Group number per selected fragment: one group per (pixel sample, connected trace).  A
+    fragment without a trace id (-1) is its own group."""
+    tr = frags.trace[idx].astype(np.int64).copy()
+    unset = tr < 0
+    tr[unset] = -1 - np.arange(int(unset.sum()), dtype=np.int64)
+    _, inv = np.unique(np.stack([frags.sample[idx].astype(np.int64), tr], axis=1), axis=0, return_inverse=True)
+    return inv.ravel()
+
+
+# ---------------------------------------------------------------------------------------------
+# INSTANT
+
+
+def instant_program(frags: Fragments, ctx: EffectContext) -> Emitted:
+    """The surface at q = current + time_offset, coverage = opacity (1 hides what is behind).
+
+    ctx.window must contain q (effects.windows.effect_window gives (q - dt, q + dt), which also
+    contains the emitted fragments' times)."""
+    p = _resolved(INSTANT, ctx)
+    q = float(ctx.current_time) + p["time_offset"]
+    lo, hi = ctx.window
+    tol = _tol(q)
+    if not (lo - tol <= q <= hi + tol) or len(frags) == 0:
+        return Emitted.empty()
+    idx = fragments_at(frags, q, _in_window(frags, (lo, hi)))
+    return _emit(frags, idx, _colors(frags, idx, p, ctx), np.full(idx.shape[0], p["opacity"]))
+
+
+# ---------------------------------------------------------------------------------------------
+# MOTION_BLUR
+
+
+def weight_points(p: dict) -> np.ndarray:
+    """The continuous part of the weight curve (SPIKE: its flat floor; the spike is added apart)."""
+    w = p["weight"]
+    if w == "CUSTOM":
+        return curves.as_points(p["curve"])
+    if w == "SPIKE":
+        return curves.as_points(((0.0, p["spike_floor"]), (1.0, p["spike_floor"])))
+    return curves.preset(w)
+
+
+def motion_blur_program(frags: Fragments, ctx: EffectContext) -> Emitted:
+    """Weighted motion blur (paper §5.1).
+
+    Reference CURRENT: with the window [lo, hi] of length L and x = (t - lo) / L, a visible fragment
+    standing for times [a, b] gets coverage ∫_a^b w(x(t)) dt / L = ∫_{x(a)}^{x(b)} w(x) dx, exact for a
+    piecewise-linear w (effects.curves.integrate).  So a box blur of a pixel is (time inside) / L,
+    and the weight is not normalised unless `normalize` is set.  The part of a fragment outside the
+    window is cut off; fragments whose time lies outside the window are not emitted.
+
+    SPIKE adds spike_weight to the surface seen at the current time (the INSTANT selection), so a
+    spike on a zero floor is exactly an instant render.
+
+    Reference TRACE_END / TRACE_START (paper Fig. 7): per (pixel sample, trace), the curve is laid
+    over [r - Lr, r] (TRACE_END, r = the trace's latest time in the window, x = 1 at r) or
+    [r, r + Lr] (TRACE_START, r = its earliest time, x = 0 at r), with Lr = blur_length +
+    blur_growth * |current - r|: the longer ago the object passed a pixel, the longer (and fainter)
+    the blur there, so the trail's blur grows with its age.  A SPIKE then sits at r.
+    """
+    p = _resolved(MOTION_BLUR, ctx)
+    c = float(ctx.current_time)
+    lo, hi = float(ctx.window[0]), float(ctx.window[1])
+    pts = weight_points(p)
+    spike = p["spike_weight"] if p["weight"] == "SPIKE" else 0.0
+    scale = 1.0
+    if p["normalize"]:
+        total = float(curves.integrate(pts, 0.0, 1.0)) + spike
+        if not total > 0:
+            raise EffectParamError("effect 'MOTION_BLUR', parameter 'normalize': the weight curve integrates "
+                                   "to 0, so it cannot be normalised; raise the curve or turn normalize off")
+        scale = 1.0 / total
+    n = len(frags)
+    if n == 0:
+        return Emitted.empty()
+    cov = np.zeros(n)
+    a, b = _ends(frags)
+    sel = frags.visible & _in_window(frags, (lo, hi))
+
+    if p["reference"] == "CURRENT":
+        L = hi - lo
+        if L > 0:
+            ii = np.nonzero(sel)[0]
+            x0 = (np.maximum(a[ii], lo) - lo) / L
+            x1 = (np.minimum(b[ii], hi) - lo) / L
+            cov[ii] += np.maximum(curves.integrate(pts, x0, x1), 0.0) * scale
+        if spike > 0 and lo - _tol(c) <= c <= hi + _tol(c):
+            cov[fragments_at(frags, c, _in_window(frags, (lo, hi)))] += spike * scale
+    else:
+        ii = np.nonzero(sel)[0]
+        if ii.size:
+            g = _trace_groups(frags, ii)
+            ng = int(g.max()) + 1
+            aa, bb = np.maximum(a[ii], lo), np.minimum(b[ii], hi)
+            if p["reference"] == "TRACE_END":
+                r = np.full(ng, -np.inf)
+                np.maximum.at(r, g, bb)
+            else:
+                r = np.full(ng, np.inf)
+                np.minimum.at(r, g, aa)
+            rg = r[g]
+            Lr = p["blur_length"] + p["blur_growth"] * np.abs(c - rg)
+            if p["reference"] == "TRACE_END":
+                x0 = 1.0 - (rg - aa) / Lr
+                x1 = 1.0 - (rg - bb) / Lr
+            else:
+                x0 = (aa - rg) / Lr
+                x1 = (bb - rg) / Lr
+            x0, x1 = np.clip(x0, 0.0, 1.0), np.clip(x1, 0.0, 1.0)
+            cov[ii] += np.maximum(curves.integrate(pts, x0, x1), 0.0) * scale
+            if spike > 0:
+                # The fragment holding r: latest end (TRACE_END) or earliest start per group.
+                end = bb if p["reference"] == "TRACE_END" else -aa
+                at_r = _first_per_group(g, (frags.depth[ii], -end))
+                cov[ii[at_r]] += spike * scale
+    cov *= p["opacity"]
+    idx = np.nonzero(cov > 0)[0]
+    return _emit(frags, idx, _colors(frags, idx, p, ctx), cov[idx])
+
+
+# ---------------------------------------------------------------------------------------------
+# SPEED_LINES
+
+# Gradient noise has a standard deviation of about 0.11 around 0.5 (effects/noise.py); stretching
+# it by 4 about 0.5 spreads typical values over [0, 1] so that noise_amount = 1 can blank a line.
+_NOISE_CONTRAST = 4.0
+_SEED_CHUNK = 1 << 16
+
+
+def _nearest_seed(seeds, a, b, pos):
+    """Closest approach of each fragment's surface point to the seeds during its part [a, b].
+
+    The seed moves linearly between the two ends (the TAO's motion inside an interval, exact when
+    [a, b] lies in one interval, as a fragment of one bin nearly always does), and the ray's surface
+    point is taken as fixed over the part, so the closest approach is a point-segment distance.  This
+    is what makes a line's width independent of dt: sampling only the fragment times would find a
+    seed passing between two of them up to v*dt/2 away and break thin lines into dots.
+
+    Returns (seed index (n,), distance (n,), time of closest approach (n,), seed position there (n, 3)).
+    """
+    n = a.shape[0]
+    j = np.zeros(n, np.int64)
+    dist = np.zeros(n)
+    tstar = np.zeros(n)
+    spos = np.zeros((n, 3))
+    for s in range(0, n, _SEED_CHUNK):
+        e = min(n, s + _SEED_CHUNK)
+        Sa = np.asarray(seeds(a[s:e]), dtype=np.float64)
+        Sb = np.asarray(seeds(b[s:e]), dtype=np.float64)
+        if Sa.ndim != 3 or Sa.shape[0] != e - s or Sa.shape[2] != 3 or Sb.shape != Sa.shape:
+            raise ValueError(f"effect 'SPEED_LINES': ctx.seeds returned shape {Sa.shape}; it must be (m, k, 3)")
+        d = pos[s:e, None, :] - Sa
+        step = Sb - Sa
+        ee = np.einsum("mkd,mkd->mk", step, step)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            lam = np.where(ee > 0, np.einsum("mkd,mkd->mk", d, step) / np.where(ee > 0, ee, 1.0), 0.0)
+        lam = np.clip(lam, 0.0, 1.0)
+        closest = Sa + lam[:, :, None] * step
+        diff = pos[s:e, None, :] - closest
+        d2 = np.einsum("mkd,mkd->mk", diff, diff)
+        jj = np.argmin(d2, axis=1)
+        r = np.arange(e - s)
+        j[s:e] = jj
+        dist[s:e] = np.sqrt(d2[r, jj])
+        tstar[s:e] = a[s:e] + lam[r, jj] * (b[s:e] - a[s:e])
+        spos[s:e] = closest[r, jj]
+    return j, dist, tstar, spos
+
+
+def _normalized(v):
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.where(n > 0, v / np.where(n > 0, n, 1.0), 0.0)
+
+
+def speed_lines_program(frags: Fragments, ctx: EffectContext) -> Emitted:
+    """Speed lines (paper §5.1): a fragment lies on seed j's line when its surface point is within
+    the width of seed j's position at the fragment's own time.
+
+    The distance is the closest approach during the fragment's part of the line's time range (see
+    _nearest_seed), at time t*.  The line runs from its head at h = current - gap back to h - length
+    (cut to the window); along it u = (h - t*) / length goes 0 -> 1, the width is width * (1 + (width_tail - 1) u), and coverage
+    fades in over fade_head and out over fade_tail (fractions of the length), falls off over the
+    outer edge_softness of the width, and is attenuated by noise at the seed's UV and time.  Per
+    pixel sample and seed only the strongest fragment is emitted, so the result does not depend on
+    the trace sampling distance dt.  `tubular` bends the shading normal across the line (Fig. 6).
+    """
+    p = _resolved(SPEED_LINES, ctx)
+    if ctx.seeds is None:
+        raise ValueError("effect 'SPEED_LINES' needs seed points, but ctx.seeds is None; the renderer "
+                         "builds them with effects.seeds.make_seed_fn(motion, params)")
+    c = float(ctx.current_time)
+    lo, hi = float(ctx.window[0]), float(ctx.window[1])
+    head = c - p["gap"]
+    length = p["length"]
+    t_lo, t_hi = max(lo, head - length), min(hi, head)
+    if not (length > 0 and t_lo <= t_hi and p["width"] > 0) or len(frags) == 0:
+        return Emitted.empty()
+    fa, fb = _ends(frags)
+    # The part of each fragment on the line's time range; its own time must be in the window.
+    a, b = np.maximum(fa, t_lo), np.minimum(fb, t_hi)
+    sel = (a <= b) & _in_window(frags, (lo, hi))
+    if not p["use_hidden"]:
+        sel &= frags.visible
+    ii = np.nonzero(sel)[0]
+    if ii.size == 0:
+        return Emitted.empty()
+    pos = frags.position[ii]
+    j, dist, t, spos = _nearest_seed(ctx.seeds, a[ii], b[ii], pos)
+    u = np.clip((head - t) / length, 0.0, 1.0)
+    w = p["width"] * (1.0 + (p["width_tail"] - 1.0) * u)
+    on = dist < w
+    ii, t, pos, j, dist, spos, u, w = (x[on] for x in (ii, t, pos, j, dist, spos, u, w))
+    if ii.size == 0:
+        return Emitted.empty()
+    s = dist / w
+    cov = np.full(ii.shape[0], p["opacity"])
+    if p["edge_softness"] > 0:
+        cov *= np.clip((1.0 - s) / p["edge_softness"], 0.0, 1.0)
+    if p["fade_head"] > 0:
+        cov *= np.clip(u / p["fade_head"], 0.0, 1.0)
+    if p["fade_tail"] > 0:
+        cov *= np.clip((1.0 - u) / p["fade_tail"], 0.0, 1.0)
+    if p["noise_amount"] > 0:
+        uv = getattr(ctx.seeds, "uv", None)
+        seed_uv = np.asarray(uv, dtype=np.float64)[j] if uv is not None else np.zeros((ii.shape[0], 2))
+        # The seed index offsets the third coordinate so seeds sharing a UV still differ.
+        q = np.column_stack([seed_uv * p["noise_scale"], j * 17.0 + t * p["noise_speed"]])
+        nz = noise.noise3(q, 1.0, ctx.rng_seed)
+        nz = np.clip(0.5 + (nz - 0.5) * _NOISE_CONTRAST, 0.0, 1.0)
+        cov *= (1.0 - p["noise_amount"]) + p["noise_amount"] * nz
+    # One fragment per (pixel sample, seed): the strongest, ties to the one nearest the seed.
+    nseeds = int(j.max()) + 1
+    key = frags.sample[ii].astype(np.int64) * nseeds + j
+    pick = _first_per_group(key, (s, -cov))
+    ii, pos, spos, cov, s, w = ii[pick], pos[pick], spos[pick], cov[pick], s[pick], w[pick]
+    sub = None
+    if p["tubular"] and p["color_mode"] == "SHADE":
+        sub = frags.take(ii)
+        n = sub.normal
+        side = pos - spos
+        vhat = _normalized(sub.velocity)
+        side = side - np.einsum("nd,nd->n", side, vhat)[:, None] * vhat
+        side = side - np.einsum("nd,nd->n", side, n)[:, None] * n
+        side = _normalized(side)
+        k = np.clip(s, 0.0, 1.0) * p["tube_strength"]
+        sub.normal = _normalized(np.sqrt(1.0 - k * k)[:, None] * n + k[:, None] * side)
+    return _emit(frags, ii, _colors(frags, ii, p, ctx, sub), cov)
+
+
+# ---------------------------------------------------------------------------------------------
+# STROBOSCOPIC
+
+
+def strobe_numbers(current: float, window, spacing: float, include_current: bool = True,
+                   max_copies: int = 0) -> np.ndarray:
+    """The integers k with strobe time current + k * spacing inside the window: 0 first (if
+    included), then the others nearest first, past before future at equal distance, at most
+    max_copies of them when max_copies > 0."""
+    lo, hi = float(window[0]), float(window[1])
+    tol = _tol(np.array([lo, hi, current]))
+    k0 = int(np.ceil((lo - current - tol) / spacing))
+    k1 = int(np.floor((hi - current + tol) / spacing))
+    ks = np.arange(k0, k1 + 1, dtype=np.int64)
+    if not include_current:
+        ks = ks[ks != 0]
+    others = ks[ks != 0]
+    others = others[np.lexsort((others, np.abs(others)))]
+    if max_copies > 0:
+        others = others[:max_copies]
+    ks = np.concatenate([ks[ks == 0], others])
+    return ks
+
+
+def stroboscopic_program(frags: Fragments, ctx: EffectContext) -> Emitted:
+    """Stroboscopic images (paper §5.1): copies of the object at T_k = current + k * spacing inside
+    the window.  Copy k is the surface seen at T_k (per pixel sample, the nearest fragment holding
+    T_k: the INSTANT selection at T_k).  Its coverage is opacity times
+
+      time:    1 - time_falloff * |T_k - current| / (largest window extent)
+      angle:   1 - angle_falloff * (1 - (1 + n.v^) / 2): surfaces whose normal n points along the
+               motion v^ keep full opacity, those facing backwards (the trailing side) fade out
+               (angle_invert swaps the sides); a fragment at rest is not attenuated
+      texture: 1 - texture_falloff * (1 - luminance of ctx.textures(texture, uv))
+    """
+    p = _resolved(STROBOSCOPIC, ctx)
+    c = float(ctx.current_time)
+    lo, hi = float(ctx.window[0]), float(ctx.window[1])
+    sp = p["spacing"]
+    ks = strobe_numbers(c, (lo, hi), sp, p["include_current"], p["max_copies"])
+    if ks.size == 0 or len(frags) == 0:
+        return Emitted.empty()
+    if p["texture"] and ctx.textures is None:
+        raise EffectParamError(f"effect 'STROBOSCOPIC', parameter 'texture': image {p['texture']!r} is set but "
+                               f"no texture lookup is available; clear the texture or load the image")
+    a, b = _ends(frags)
+    tol = _tol(np.array([lo, hi, c]))
+    # Strobe numbers each fragment may hold, then the exact containment test per (fragment, k).
+    klo = np.maximum(np.ceil((a - c - tol) / sp), ks.min()).astype(np.int64)
+    khi = np.minimum(np.floor((b - c + tol) / sp), ks.max()).astype(np.int64)
+    count = np.maximum(khi - klo + 1, 0)
+    fi = np.repeat(np.arange(len(frags)), count)
+    kk = np.repeat(klo, count) + (np.arange(fi.shape[0]) - np.repeat(np.cumsum(count) - count, count))
+    T = c + kk * sp
+    tq = _TIME_TOL * np.maximum(1.0, np.abs(T))
+    ok = (a[fi] <= T + tq) & (b[fi] >= T - tq) & np.isin(kk, ks) & _in_window(frags, (lo, hi))[fi]
+    fi, kk = fi[ok], kk[ok]
+    # Per (pixel sample, strobe), the nearest surface.
+    kmin = int(ks.min())
+    key = frags.sample[fi].astype(np.int64) * (int(ks.max()) - kmin + 1) + (kk - kmin)
+    pick = _first_per_group(key, (fi, frags.depth[fi]))
+    fi, kk = fi[pick], kk[pick]
+    order = np.lexsort((kk, fi))
+    fi, kk = fi[order], kk[order]
+
+    extent = max(c - lo, hi - c)
+    age = np.abs(kk * sp) / extent if extent > 0 else np.zeros(fi.shape[0])
+    cov = p["opacity"] * (1.0 - p["time_falloff"] * np.clip(age, 0.0, 1.0))
+    if p["angle_falloff"] > 0:
+        vhat = _normalized(frags.velocity[fi])
+        cosang = np.einsum("nd,nd->n", frags.normal[fi], vhat)
+        if p["angle_invert"]:
+            cosang = -cosang
+        moving = np.linalg.norm(frags.velocity[fi], axis=1) > 0
+        f = np.where(moving, 0.5 * (1.0 + cosang), 1.0)
+        cov *= 1.0 - p["angle_falloff"] * (1.0 - f)
+    if p["texture"]:
+        tex = np.asarray(ctx.textures(p["texture"], frags.uv[fi]), dtype=np.float64)
+        if tex.ndim != 2 or tex.shape[0] != fi.shape[0] or tex.shape[1] not in (3, 4):
+            raise ValueError(f"texture lookup returned shape {tex.shape}; it must be (n, 3) or (n, 4)")
+        lum = tex[:, :3] @ np.array([0.2126, 0.7152, 0.0722])
+        if tex.shape[1] == 4:
+            lum = lum * tex[:, 3]
+        cov *= 1.0 - p["texture_falloff"] * (1.0 - np.clip(lum, 0.0, 1.0))
+    colors = _colors(frags, fi, p, ctx)
+    cov = np.clip(cov, 0.0, 1.0)
+    keep = cov > 0
+    fi, colors, cov = fi[keep], colors[keep], cov[keep]
+    # Already ordered by fragment index (then strobe); a fragment holding two strobe times (longer
+    # than the spacing) is emitted once per copy.
+    return Emitted(index=fi.astype(np.int64), color=colors, coverage=cov, depth=frags.depth[fi].copy())
+
+
+# ---------------------------------------------------------------------------------------------
+# TIME_SHIFT
+
+
+def time_shift_program(frags: Fragments, ctx: EffectContext) -> Fragments:
+    """Time shift (paper §5.1, Fig. 8): the effects after it see each fragment at time
+
+        t' = t - magnitude * |v|,   |magnitude * |v|| clamped to max_shift,
+
+    with v the fragment's world velocity (units per frame).  A NEGATIVE magnitude moves fast parts to
+    later times, so at the current frame they show where they were earlier: they lag behind (Fig.
+    8b); a positive one makes them lead.  Rows stay one-to-one with the input (same order), so the
+    followers' Emitted.index still addresses the original fragments.  bin is recomputed on the dt
+    grid and visible becomes the nearest fragment of this object per pixel sample and new bin
+    (occlusion by other objects is left to compositing, which sorts by depth).
+    """
+    p = _resolved(TIME_SHIFT, ctx)
+    out = frags.take(np.arange(len(frags)))
+    if len(frags) == 0:
+        return out
+    speed = np.linalg.norm(frags.velocity, axis=1)
+    shift = np.clip(-p["magnitude"] * speed, -p["max_shift"], p["max_shift"])
+    out.time = frags.time + shift
+    if ctx.dt and ctx.dt > 0:
+        out.bin = np.floor(out.time / float(ctx.dt)).astype(np.int64)
+        key_bins = out.bin
+    else:
+        key_bins = frags.bin
+    _, key = np.unique(np.stack([frags.sample.astype(np.int64), key_bins.astype(np.int64)], axis=1), axis=0,
+                       return_inverse=True)
+    first = _first_per_group(key.ravel(), (np.arange(len(frags)), frags.depth))
+    vis = np.zeros(len(frags), bool)
+    vis[first] = True
+    out.visible = vis
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Stacking
+
+
+def run_object_effects(frags: Fragments, effects, ctx_factory) -> list:
+    """Run one object's effect list in order: [(EffectInstance, Emitted)] for every emitting effect.
+
+    ctx_factory(effect_instance) -> EffectContext.  A modifier (modifies_time, e.g. TIME_SHIFT)
+    replaces the fragments the effects AFTER it see (so 'time shift + strobe' strobes the shifted
+    object, and a blur before the shift is unaffected).  Emitted.index always addresses rows of the
+    input `frags`, because modifiers keep rows one-to-one.  Disabled effects are skipped.
+    """
+    current = frags
+    out = []
+    for inst in effects:
+        if not getattr(inst, "enabled", True):
+            continue
+        decl = get_effect(inst.type_id)
+        ctx = ctx_factory(inst)
+        if decl.modifies_time:
+            shifted = decl.program(current, ctx)
+            if not isinstance(shifted, Fragments) or len(shifted) != len(current):
+                raise ValueError(f"effect '{inst.name or inst.type_id}': a time modifier must return Fragments "
+                                 f"with one row per input fragment ({len(current)}), got "
+                                 f"{type(shifted).__name__} of length {len(shifted) if hasattr(shifted, '__len__') else '?'}")
+            current = shifted
+        else:
+            em = decl.program(current, ctx)
+            if not isinstance(em, Emitted):
+                raise ValueError(f"effect '{inst.name or inst.type_id}': its program must return Emitted, got "
+                                 f"{type(em).__name__}")
+            out.append((inst, em))
+    return out
+
+
+def make_context(inst, frame: float, shade, dt: float = 0.1, camera=None, motion=None, seed_vertices=None,
+                 textures=None, obj_index: int = 0, extra=None) -> EffectContext:
+    """A ready EffectContext for one effect instance: resolved parameters, its window
+    (effects.windows.effect_window) and, for SPEED_LINES given the object's motion, its seeds."""
+    decl = get_effect(inst.type_id)
+    params = decl.resolve(inst.params)
+    seeds = None
+    if decl.type_id == "SPEED_LINES" and motion is not None:
+        seeds = make_seed_fn(motion, params, seed_vertices)
+    # A per-object, per-effect seed that does not depend on Python's salted str hash.
+    rng = (int(obj_index) * 1000003 + sum(ord(ch) * 31 ** i for i, ch in enumerate(decl.type_id))) & 0x7FFFFFFF
+    return EffectContext(current_time=float(frame), window=effect_window(inst, frame, dt), params=params,
+                         shade=shade, camera=camera, seeds=seeds, textures=textures, dt=float(dt),
+                         obj_index=int(obj_index), rng_seed=rng, extra=dict(extra or {}))
 
 INSTANT = register_effect(EffectDecl(
     "INSTANT", "Instant", "The object as it is at the current frame plus an offset", INSTANT_PARAMS,
-    _not_yet, "Instant"))
+    instant_program, "Instant"))
 MOTION_BLUR = register_effect(EffectDecl(
     "MOTION_BLUR", "Motion Blur", "Weighted motion blur: coverage = w(t) x time inside / window",
-    MOTION_BLUR_PARAMS, _not_yet, "MotionBlur"))
+    MOTION_BLUR_PARAMS, motion_blur_program, "MotionBlur"))
 SPEED_LINES = register_effect(EffectDecl(
     "SPEED_LINES", "Speed Lines", "Lines traced by surface seed points back in time", SPEED_LINES_PARAMS,
-    _not_yet, "SpeedLines"))
+    speed_lines_program, "SpeedLines"))
 STROBOSCOPIC = register_effect(EffectDecl(
     "STROBOSCOPIC", "Stroboscopic", "Copies of the object at regular times, fading with age",
-    STROBOSCOPIC_PARAMS, _not_yet, "Stroboscopic"))
+    STROBOSCOPIC_PARAMS, stroboscopic_program, "Stroboscopic"))
 # Time Shift emits nothing itself (its shifted fragments go to the effects after it), so it has no layer.
 TIME_SHIFT = register_effect(EffectDecl(
     "TIME_SHIFT", "Time Shift", "Shift fragment times by speed x magnitude for the effects after it",
-    TIME_SHIFT_PARAMS, _not_yet, "", modifies_time=True))
+    TIME_SHIFT_PARAMS, time_shift_program, "", modifies_time=True))
 
 BUILTIN_TYPE_IDS = ("INSTANT", "MOTION_BLUR", "SPEED_LINES", "STROBOSCOPIC", "TIME_SHIFT")

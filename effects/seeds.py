@@ -1,0 +1,160 @@
+"""Seed points of speed lines (paper §5.1): surface points followed through time.
+
+A seed is a point fixed on the surface: a face and barycentric coordinates.  Its position at any
+time follows the TAO's own motion model, linear between samples (DESIGN.md §2-3), so a seed moves
+exactly like the surface the trace kernel intersects, and the distance between a fragment and the
+seed at the fragment's time is measured between two points of the same piecewise-linear motion.
+
+Automatic seeds are a pure function of the MotionData and the seed number: area-weighted stratified
+candidates on the first sample's surface, thinned by farthest-point sampling so that the chosen
+points are well spread (no two lines bunch up on a small face).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..tao.motion import MotionData
+
+
+class SeedError(ValueError):
+    """Seed points that cannot be made; the message names the object and what to change."""
+
+
+def _face_areas(motion: MotionData, sample: int = 0) -> np.ndarray:
+    p = motion.positions[sample]
+    f = motion.faces
+    a, b, c = p[f[:, 0]], p[f[:, 1]], p[f[:, 2]]
+    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+
+
+def distribute_seeds(motion: MotionData, n: int, rng_seed: int = 0):
+    """n well-spread surface points: (faces (k,) int64, barys (k, 3) float64), k = n.
+
+    Candidates: 8n (at least 64) area-stratified points (one per equal-area stratum of the face CDF,
+    uniform inside the triangle by the square-root map), then greedy farthest-point selection in
+    world space at the first sample.  Deterministic for a given (motion, n, rng_seed).
+    """
+    n = int(n)
+    if n < 1:
+        raise SeedError(f"object '{motion.name}': seed count must be >= 1, got {n}")
+    areas = _face_areas(motion)
+    total = float(areas.sum())
+    if not total > 0:
+        raise SeedError(f"object '{motion.name}': its surface has zero area at the first sample, so no "
+                        f"seeds can be placed; give it non-degenerate faces or list seed vertices")
+    rng = np.random.default_rng([int(rng_seed) & 0xFFFFFFFF, 0x5EED])
+    m = max(8 * n, 64)
+    u = (np.arange(m) + rng.random(m)) / m
+    cdf = np.cumsum(areas) / total
+    faces = np.minimum(np.searchsorted(cdf, u, side="right"), len(areas) - 1)
+    # Zero-area faces have a flat CDF step and are never chosen by 'right' except at exact ties.
+    r1 = np.sqrt(rng.random(m))
+    r2 = rng.random(m)
+    barys = np.stack([1.0 - r1, r1 * (1.0 - r2), r1 * r2], axis=1)
+    pts = np.einsum("mk,mkd->md", barys, motion.positions[0][motion.faces[faces]])
+
+    chosen = np.empty(min(n, m), dtype=np.int64)
+    # Start at the candidate nearest the area-weighted centroid: independent of candidate order.
+    centroid = pts.mean(axis=0)
+    chosen[0] = int(np.argmin(np.einsum("md,md->m", pts - centroid, pts - centroid)))
+    d2 = np.einsum("md,md->m", pts - pts[chosen[0]], pts - pts[chosen[0]])
+    for i in range(1, len(chosen)):
+        j = int(np.argmax(d2))
+        chosen[i] = j
+        diff = pts - pts[j]
+        d2 = np.minimum(d2, np.einsum("md,md->m", diff, diff))
+    return faces[chosen].astype(np.int64), barys[chosen]
+
+
+def vertex_seeds(motion: MotionData, indices):
+    """Seeds at the given vertices: (faces (k,), barys (k, 3)), each a corner of a face using it."""
+    idx = np.asarray(list(indices), dtype=np.int64).ravel()
+    if idx.size == 0:
+        raise SeedError(f"object '{motion.name}': no seed vertices given; list vertex indices or use "
+                        f"automatic seeds")
+    nv = motion.n_vertices
+    bad = idx[(idx < 0) | (idx >= nv)]
+    if bad.size:
+        raise SeedError(f"object '{motion.name}': seed vertex {int(bad[0])} does not exist (the mesh has "
+                        f"{nv} vertices, indices 0..{nv - 1})")
+    f = motion.faces.astype(np.int64)
+    # First (face, corner) using each vertex.
+    flat = f.ravel()
+    order = np.argsort(flat, kind="stable")
+    pos = np.searchsorted(flat[order], idx)
+    found = (pos < flat.size) & (flat[order][np.minimum(pos, flat.size - 1)] == idx)
+    if not np.all(found):
+        v = int(idx[~found][0])
+        raise SeedError(f"object '{motion.name}': seed vertex {v} is not used by any face; pick a vertex "
+                        f"on the surface")
+    hit = order[pos]
+    faces = hit // 3
+    corner = hit % 3
+    barys = np.zeros((idx.size, 3))
+    barys[np.arange(idx.size), corner] = 1.0
+    return faces, barys
+
+
+def seed_positions(motion: MotionData, faces, barys, times) -> np.ndarray:
+    """World positions (m, k, 3) of k seeds at m times, linear between samples like the TAO.
+
+    Times outside [t_0, t_n] hold the end samples (the TAO has no motion data beyond them).
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    barys = np.asarray(barys, dtype=np.float64)
+    times = np.atleast_1d(np.asarray(times, dtype=np.float64))
+    # Seed world positions at every sample: (N_t, k, 3).
+    corners = motion.positions[:, motion.faces[faces]]          # (N_t, k, 3, 3)
+    at_samples = np.einsum("kc,tkcd->tkd", barys, corners)
+    ts = motion.times
+    if ts.shape[0] == 1:
+        return np.broadcast_to(at_samples[0], (times.shape[0],) + at_samples.shape[1:]).copy()
+    i = np.clip(np.searchsorted(ts, times, side="right") - 1, 0, ts.shape[0] - 2)
+    tau = np.clip((times - ts[i]) / (ts[i + 1] - ts[i]), 0.0, 1.0)[:, None, None]
+    # P_i + tau (P_{i+1} - P_i): the kernel's linear motion inside an interval.
+    return at_samples[i] + tau * (at_samples[i + 1] - at_samples[i])
+
+
+def seed_uvs(motion: MotionData, faces, barys) -> np.ndarray:
+    """UV (k, 2) of each seed from the per-corner UVs; zeros when the object has none."""
+    faces = np.asarray(faces, dtype=np.int64)
+    if motion.uvs is None:
+        return np.zeros((faces.shape[0], 2))
+    return np.einsum("kc,kcd->kd", np.asarray(barys, dtype=np.float64), motion.uvs[faces])
+
+
+class SeedFn:
+    """callable(times (m,)) -> (m, k, 3) seed positions; also carries faces, barys, uv (k, 2)."""
+
+    def __init__(self, motion: MotionData, faces, barys):
+        self.motion = motion
+        self.faces = np.asarray(faces, dtype=np.int64)
+        self.barys = np.asarray(barys, dtype=np.float64)
+        self.uv = seed_uvs(motion, self.faces, self.barys)
+
+    @property
+    def count(self) -> int:
+        return int(self.faces.shape[0])
+
+    def __call__(self, times) -> np.ndarray:
+        return seed_positions(self.motion, self.faces, self.barys, times)
+
+
+def make_seed_fn(motion: MotionData, params: dict, seed_vertices=None) -> SeedFn:
+    """The ctx.seeds of a SPEED_LINES effect from its (resolved) parameters.
+
+    seed_mode 'VERTICES' uses params['seed_vertices'], or, when that is empty, the object's own
+    seed_vertices (ObjectSnapshot.seed_vertices) passed here; 'AUTO' distributes seed_count points.
+    """
+    mode = params.get("seed_mode", "AUTO")
+    if mode == "VERTICES":
+        idx = tuple(params.get("seed_vertices", ()))
+        if not idx and seed_vertices is not None:
+            idx = tuple(int(v) for v in np.asarray(seed_vertices).ravel())
+        faces, barys = vertex_seeds(motion, idx)
+    elif mode == "AUTO":
+        faces, barys = distribute_seeds(motion, int(params.get("seed_count", 12)),
+                                        int(params.get("seed_random", 0)))
+    else:
+        raise SeedError(f"object '{motion.name}': unknown seed mode {mode!r}; use 'AUTO' or 'VERTICES'")
+    return SeedFn(motion, faces, barys)

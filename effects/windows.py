@@ -1,0 +1,92 @@
+"""Time ranges: each effect's own window, and what the engine must sample for an object.
+
+Each effect has its own time range (DESIGN.md §5: there is no scene-wide shutter).  For an
+EffectInstance at frame c the window is [c - window_past, c + window_future]; INSTANT's is the
+instant c + time_offset itself, padded by one trace sampling distance dt on both sides so that the
+fragment containing that instant (whose time is the midpoint of its part of a bin, at most dt away)
+lies inside it.
+
+A Time Shift maps real fragment times t to shifted times t + s with |s| <= S (DESIGN.md §5, paper
+§5.1), and the effects after it see shifted times.  To give them their window [lo, hi] of shifted
+time the engine must sample real times [lo - S, hi] when the shift is a lag (s >= 0, negative
+magnitude) or [lo, hi + S] when it is a lead.  S = min(max_shift, |magnitude| * max_speed) when the
+object's largest speed is known, else max_shift.
+"""
+from __future__ import annotations
+
+from . import api
+
+
+def get_effect(type_id):
+    # The built-ins register on import of effects.builtin, which itself imports this module, so it
+    # is imported here lazily rather than at the top.
+    from . import builtin  # noqa: F401
+    return api.get_effect(type_id)
+
+
+def effect_window(inst, frame: float, dt: float = 0.0) -> tuple:
+    """(lo, hi) absolute window of one effect instance at `frame` (frames), in its own time."""
+    decl = get_effect(inst.type_id)
+    past, future = float(inst.window_past), float(inst.window_future)
+    if past < 0 or future < 0:
+        raise ValueError(f"effect '{inst.name or inst.type_id}': window_past and window_future must be "
+                         f">= 0 frames, got {past} and {future}")
+    frame = float(frame)
+    if decl.type_id == "INSTANT":
+        q = frame + decl.resolve(inst.params)["time_offset"]
+        return (q - dt, q + dt)
+    return (frame - past, frame + future)
+
+
+def time_shift_extent(inst, max_speed=None) -> tuple:
+    """(lag, lead): how far back / forward in real time a TIME_SHIFT reaches for its followers."""
+    p = get_effect("TIME_SHIFT").resolve(inst.params)
+    bound = p["max_shift"]
+    if max_speed is not None:
+        bound = min(bound, abs(p["magnitude"]) * float(max_speed))
+    # Shifted time = t - magnitude * |v|: negative magnitude moves fragments later (a lag), so the
+    # followers need older real times.
+    if p["magnitude"] < 0:
+        return (bound, 0.0)
+    if p["magnitude"] > 0:
+        return (0.0, bound)
+    return (0.0, 0.0)
+
+
+def merge_ranges(ranges) -> list:
+    """Union of closed ranges (lo, hi), sorted and merged where they touch or overlap."""
+    rs = sorted((float(a), float(b)) for a, b in ranges)
+    out = []
+    for a, b in rs:
+        if out and a <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], b))
+        else:
+            out.append((a, b))
+    return out
+
+
+def required_windows(effects, frame: float, max_speed=None, dt: float = 0.0) -> list:
+    """The union of absolute time ranges the object's (enabled) effects need, as merged (lo, hi).
+
+    Time shifts widen the ranges of the effects after them (cumulatively for several shifts).  An
+    object whose effects all are disabled needs nothing (the engine renders it instantly instead).
+    """
+    ranges = []
+    lag = lead = 0.0
+    for inst in effects:
+        if not getattr(inst, "enabled", True):
+            continue
+        decl = get_effect(inst.type_id)
+        if decl.modifies_time:
+            if decl.type_id == "TIME_SHIFT":
+                a, b = time_shift_extent(inst, max_speed)
+            else:
+                # A custom time modifier declares its reach through a 'max_shift' parameter.
+                vals = decl.resolve(inst.params)
+                a = b = float(vals.get("max_shift", 0.0))
+            lag += a
+            lead += b
+            continue
+        lo, hi = effect_window(inst, frame, dt)
+        ranges.append((lo - lag, hi + lead))
+    return merge_ranges(ranges)

@@ -1,0 +1,601 @@
+"""Effect programs (paper §5.1): exact answers on hand-built fragments.
+
+The fragments come from a tiny synthetic generator (frags_from_segments): per pixel sample, time
+intervals during which a surface covers it, cut on the dt grid exactly like tao/fragments.py does
+(time = midpoint of the part of a bin, duration = its length), with attributes from callables.
+"""
+import math
+import re
+
+import numpy as np
+import pytest
+
+from motion_effects.effects import builtin, curves, seeds, windows
+from motion_effects.effects.api import EffectContext, EffectParamError, effect_types, get_effect
+from motion_effects.effects.builtin import fragments_at, make_context, run_object_effects
+from motion_effects.effects.scene import EffectInstance
+from motion_effects.tao.motion import MotionData
+from motion_effects.tao.soa import Fragments
+
+
+# ------------------------------------------------------------------------------------------------
+# Synthetic fragments
+
+def frags_from_segments(segs, dt, window=None):
+    """segs: dicts with sample, t0, t1 and optional depth, position(t), velocity(t), normal, uv, trace,
+    face.  Each is clipped to `window`, then cut at k*dt into fragments; visible = nearest per (sample,
+    bin)."""
+    rows = []
+    for i, s in enumerate(segs):
+        t0, t1 = float(s["t0"]), float(s["t1"])
+        if window is not None:
+            t0, t1 = max(t0, window[0]), min(t1, window[1])
+            if t1 < t0:
+                continue
+        k0, k1 = math.floor(t0 / dt), math.floor(t1 / dt)
+        for k in range(k0, k1 + 1):
+            a, b = max(t0, k * dt), min(t1, (k + 1) * dt)
+            if b <= a and t1 > t0:
+                continue
+            t = 0.5 * (a + b)
+            pos = s.get("position", lambda t: np.zeros(3))
+            vel = s.get("velocity", lambda t: np.zeros(3))
+            depth = s.get("depth", 1.0)
+            rows.append(dict(sample=s["sample"], obj=0, face=s.get("face", 0), segment=i,
+                             trace=s.get("trace", i), bin=k, time=t, duration=b - a,
+                             bary=np.array([1 / 3, 1 / 3, 1 / 3]),
+                             depth=depth(t) if callable(depth) else float(depth),
+                             position=np.asarray(pos(t), float), normal=np.asarray(s.get("normal", (0, 0, 1)), float),
+                             uv=np.asarray(s.get("uv", (0.0, 0.0)), float), velocity=np.asarray(vel(t), float),
+                             facing=1, visible=False))
+    if not rows:
+        return Fragments.empty(0)
+    f = Fragments(**{k: np.array([r[k] for r in rows]) for k in rows[0]})
+    f.sample = f.sample.astype(np.int64)
+    f.trace = f.trace.astype(np.int64)
+    f.bin = f.bin.astype(np.int64)
+    f.facing = f.facing.astype(np.int8)
+    key = f.sample * 10**6 + f.bin
+    order = np.lexsort((f.depth, key))
+    first = np.ones(len(order), bool)
+    first[1:] = key[order][1:] != key[order][:-1]
+    f.visible[order[first]] = True
+    return f
+
+
+def at(f, q, window, shift=0.0):
+    """The surface seen at q among fragments whose (shifted) time lies in the window."""
+    t = f.time + shift
+    return fragments_at(f, q - shift, (t >= window[0]) & (t <= window[1]))
+
+
+def shade_uvx(frags):
+    """A SHADE that depends on the fragment, so a wrong index shows up as a wrong color."""
+    return np.column_stack([frags.uv[:, 0], frags.uv[:, 1], frags.position[:, 0] * 0.1 + 0.5])
+
+
+def ctx_for(type_id, current, window, params=None, **kw):
+    return EffectContext(current_time=current, window=window, params=dict(params or {}), shade=shade_uvx, **kw)
+
+
+def run(type_id, frags, current, window, params=None, **kw):
+    return get_effect(type_id).program(frags, ctx_for(type_id, current, window, params, **kw))
+
+
+def coverage_per_sample(em, frags, n):
+    out = np.zeros(n)
+    np.add.at(out, frags.sample[em.index], em.coverage)
+    return out
+
+
+def sliding_square_pixel(dt, window, uv=(0.25, 0.75)):
+    """Unit square [-1,1]^2 at distance 5 sliding +4 in x over frames [0, 1]; the pixel ray through
+    (1.5, 0.3) is inside for tau in [0.125, 0.625] (DESIGN.md §8)."""
+    seg = dict(sample=0, t0=0.125, t1=0.625, depth=5.0, uv=uv,
+               position=lambda t: np.array([1.5, 0.3, -5.0]), velocity=lambda t: np.array([4.0, 0.0, 0.0]))
+    return frags_from_segments([seg], dt, window)
+
+
+# ------------------------------------------------------------------------------------------------
+# Declarations
+
+def test_builtins_registered_in_order_with_stable_ids_and_layers():
+    ids = [d.type_id for d in effect_types()][:5]
+    assert ids == ["INSTANT", "MOTION_BLUR", "SPEED_LINES", "STROBOSCOPIC", "TIME_SHIFT"]
+    layers = {d.type_id: d.layer for d in effect_types()}
+    assert layers["INSTANT"] == "Instant" and layers["MOTION_BLUR"] == "MotionBlur"
+    assert layers["SPEED_LINES"] == "SpeedLines" and layers["STROBOSCOPIC"] == "Stroboscopic"
+    assert layers["TIME_SHIFT"] == "" and get_effect("TIME_SHIFT").modifies_time
+
+
+def test_every_param_is_declared_completely():
+    for d in effect_types()[:5]:
+        names = [p.name for p in d.params]
+        assert len(names) == len(set(names)), d.type_id
+        for p in d.params:
+            assert re.fullmatch(r"[a-z][a-z0-9_]*", p.name), (d.type_id, p.name)
+            assert p.doc and p.kind in ("FLOAT", "INT", "BOOL", "ENUM", "COLOR", "VECTOR", "CURVE", "INT_LIST",
+                                        "STRING", "IMAGE")
+            assert p.unit in ("", "FRAMES", "PIXELS", "LENGTH", "ANGLE", "FACTOR")
+            if p.kind in ("FLOAT", "INT"):
+                assert p.min is not None and p.max is not None and p.min <= p.default <= p.max, (d.type_id, p.name)
+            if p.kind == "ENUM":
+                assert p.default in [it[0] for it in p.items] and all(len(it) == 3 for it in p.items)
+        d.resolve({})  # every default validates
+
+
+def _bad_values(p):
+    if p.kind in ("FLOAT", "INT"):
+        out = [p.min - 1, p.max + 1, float("nan"), "abc"]
+        if p.kind == "INT":
+            out.append(p.min + 0.5)
+        return out
+    if p.kind == "ENUM":
+        return ["NOT_AN_ITEM"]
+    if p.kind == "COLOR":
+        return [(1.0, 1.0), (-1.0, 0.0, 0.0)]
+    if p.kind == "CURVE":
+        return [((0.0, 1.0), (2.0, 1.0)), ((0.5, 1.0), (0.2, 1.0)), ((0.0, -1.0), (1.0, 1.0)), [1, 2, 3]]
+    if p.kind == "INT_LIST":
+        return [(1, -2), (1, 2.5), 7]
+    return []
+
+
+def test_every_param_range_is_enforced_with_a_message_naming_effect_and_parameter():
+    checked = 0
+    for d in effect_types()[:5]:
+        for p in d.params:
+            for v in _bad_values(p):
+                with pytest.raises(EffectParamError) as e:
+                    d.resolve({p.name: v})
+                msg = str(e.value)
+                assert d.type_id in msg and p.name in msg, msg
+                checked += 1
+            if p.kind in ("FLOAT", "INT"):
+                assert d.resolve({p.name: p.min})[p.name] == p.min
+                assert d.resolve({p.name: p.max})[p.name] == p.max
+    assert checked > 100
+    with pytest.raises(EffectParamError, match="unknown parameter"):
+        get_effect("INSTANT").resolve({"time_ofset": 1.0})
+
+
+# ------------------------------------------------------------------------------------------------
+# Curves
+
+def test_curve_integral_is_exact_for_piecewise_linear():
+    pts = ((0.0, 0.0), (0.25, 2.0), (0.25, 1.0), (1.0, 3.0))
+    assert curves.evaluate(pts, 0.125) == pytest.approx(1.0, abs=1e-15)
+    assert curves.evaluate(pts, 0.25) == 1.0  # right of the step
+    assert curves.evaluate(pts, [-1.0, 2.0]).tolist() == [0.0, 3.0]
+    # 0.25*2/2 + 0.75*(1+3)/2 = 0.25 + 1.5
+    assert curves.integrate(pts, 0.0, 1.0) == pytest.approx(1.75, abs=1e-15)
+    # int_0.1^0.25 8x dx + int_0.25^0.9 (1 + 8/3 (x - 0.25)) dx = 0.21 + 0.65 + 4/3 * 0.65^2
+    assert curves.integrate(pts, 0.1, 0.9) == pytest.approx(0.21 + 0.65 + 4.0 / 3.0 * 0.65**2, abs=1e-15)
+    assert curves.integrate(pts, 1.0, 1.5) == pytest.approx(1.5, abs=1e-15)  # constant extension
+    assert curves.integrate(curves.preset("RAMP"), 0.0, 1.0) == 1.0
+    assert curves.evaluate(((0.0, 0.0), (1.0, 1.0)), 0.25, smooth=True) == pytest.approx(0.15625)
+
+
+# ------------------------------------------------------------------------------------------------
+# Motion blur
+
+@pytest.mark.parametrize("dt", [0.1, 0.037, 1.0 / 64])
+@pytest.mark.parametrize("window", [(0.0, 1.0), (0.2, 0.9), (-0.3, 0.55)])
+def test_box_blur_is_time_inside_over_window(dt, window):
+    f = sliding_square_pixel(dt, window)
+    em = run("MOTION_BLUR", f, current=0.5, window=window)
+    inside = max(0.0, min(0.625, window[1]) - max(0.125, window[0]))
+    assert coverage_per_sample(em, f, 1)[0] == pytest.approx(inside / (window[1] - window[0]), abs=1e-9)
+    assert np.all((f.time[em.index] >= window[0]) & (f.time[em.index] <= window[1]))
+    assert np.array_equal(em.depth, f.depth[em.index])
+
+
+def test_ramp_and_custom_weights_are_integrated_exactly_and_normalize_scales():
+    f = sliding_square_pixel(0.1, (0.0, 1.0))
+    ramp = run("MOTION_BLUR", f, 0.5, (0.0, 1.0), {"weight": "RAMP"})
+    assert coverage_per_sample(ramp, f, 1)[0] == pytest.approx(0.625**2 - 0.125**2, abs=1e-12)
+    # Custom weight 3 everywhere: not normalised by default (coverage 1.5, clamped per fragment only)
+    c3 = run("MOTION_BLUR", f, 0.5, (0.0, 1.0), {"weight": "CUSTOM", "curve": ((0.0, 3.0), (1.0, 3.0))})
+    assert coverage_per_sample(c3, f, 1)[0] == pytest.approx(1.5, abs=1e-12)
+    n3 = run("MOTION_BLUR", f, 0.5, (0.0, 1.0),
+             {"weight": "CUSTOM", "curve": ((0.0, 3.0), (1.0, 3.0)), "normalize": True})
+    assert coverage_per_sample(n3, f, 1)[0] == pytest.approx(0.5, abs=1e-12)
+    half = run("MOTION_BLUR", f, 0.5, (0.0, 1.0), {"opacity": 0.5})
+    assert coverage_per_sample(half, f, 1)[0] == pytest.approx(0.25, abs=1e-12)
+    with pytest.raises(EffectParamError, match="normalize"):
+        run("MOTION_BLUR", f, 0.5, (0.0, 1.0), {"weight": "CUSTOM", "curve": ((0.0, 0.0), (1.0, 0.0)),
+                                                 "normalize": True})
+
+
+def _layered_scene(dt):
+    """Several pixel samples, two surfaces (near square moving, far static plane), partial bins."""
+    segs = []
+    for s in range(12):
+        start = 0.05 + 0.071 * s
+        segs.append(dict(sample=s, t0=start, t1=start + 0.33, depth=2.0, uv=(0.1 * s, 0.2),
+                         position=lambda t, s=s: np.array([s, t, 0.0])))
+        segs.append(dict(sample=s, t0=-1.0, t1=2.0, depth=7.0, uv=(0.5, 0.01 * s),
+                         position=lambda t, s=s: np.array([s, 0.0, -5.0])))
+    return frags_from_segments(segs, dt, (-1.0, 2.0))
+
+
+@pytest.mark.parametrize("current", [0.3, 0.5, 0.4, 0.777])
+def test_spike_on_zero_floor_reproduces_instant_exactly(current):
+    f = _layered_scene(0.1)
+    inst = run("INSTANT", f, current, (current - 0.1, current + 0.1))
+    spike = run("MOTION_BLUR", f, current, (current - 1.0, current + 0.5), {"weight": "SPIKE"})
+    for name in ("index", "color", "coverage", "depth"):
+        assert np.array_equal(getattr(inst, name), getattr(spike, name)), name
+    assert np.all(inst.coverage == 1.0)
+    # Exactly one surface per pixel sample, the nearest one covering it at `current`.
+    assert np.array_equal(np.sort(f.sample[inst.index]), np.arange(12))
+    for i in inst.index:
+        s = f.sample[i]
+        start = 0.05 + 0.071 * s
+        near_covers = start <= current <= start + 0.33
+        assert f.depth[i] == (2.0 if near_covers else 7.0)
+
+
+def test_spike_on_a_floor_adds_a_faint_box_blur():
+    f = sliding_square_pixel(0.1, (0.0, 1.0))
+    em = run("MOTION_BLUR", f, 0.3, (0.0, 1.0), {"weight": "SPIKE", "spike_floor": 0.2, "spike_weight": 0.5})
+    total = coverage_per_sample(em, f, 1)[0]
+    assert total == pytest.approx(0.2 * 0.5 + 0.5, abs=1e-12)
+
+
+def test_instant_at_a_time_not_covered_emits_nothing_and_offset_moves_the_instant():
+    f = sliding_square_pixel(0.1, (0.0, 1.0))
+    assert len(run("INSTANT", f, 0.7, (0.6, 0.8)).index) == 0
+    # The pixel is covered during [0.125, 0.625]: exactly at the ends too, not beyond (not bin-rounded)
+    for q, n in ((0.124, 0), (0.125, 1), (0.625, 1), (0.626, 0), (0.13, 1)):
+        em = run("INSTANT", f, 0.0, (q - 0.1, q + 0.1), {"time_offset": q})
+        assert len(em.index) == n, q
+    # Outside its window it emits nothing.
+    assert len(run("INSTANT", f, 0.0, (0.0, 0.1), {"time_offset": 0.3}).index) == 0
+
+
+def test_reference_time_blur_grows_with_the_trace_age():
+    # Three pixels passed by the object at different times: each is covered for 0.5 frames and left at
+    # r = 10, 7, 4 (ages 0, 3, 6 at current 10).  TRACE_END box: coverage = min(D, Lr) / Lr with
+    # Lr = blur_length + growth * age.
+    segs = [dict(sample=i, t0=r - 0.5, t1=r, depth=1.0) for i, r in enumerate((10.0, 7.0, 4.0))]
+    f = frags_from_segments(segs, 0.1, (0.0, 10.0))
+    em = run("MOTION_BLUR", f, 10.0, (0.0, 10.0), {"reference": "TRACE_END", "blur_length": 0.25,
+                                                  "blur_growth": 0.5})
+    got = coverage_per_sample(em, f, 3)
+    Lr = np.array([0.25, 0.25 + 1.5, 0.25 + 3.0])
+    assert got == pytest.approx(np.minimum(0.5, Lr) / Lr, abs=1e-12)
+    # A ramp anchored at the trace end: the weight x runs over [r - Lr, r]; for Lr = 2, D = 0.5 the part is
+    # x in [0.75, 1] of w = 2x -> 1 - 0.5625.
+    em = run("MOTION_BLUR", f, 10.0, (0.0, 10.0), {"reference": "TRACE_END", "blur_length": 2.0,
+                                                  "blur_growth": 0.0, "weight": "RAMP"})
+    assert coverage_per_sample(em, f, 3) == pytest.approx([0.4375] * 3, abs=1e-12)
+    # TRACE_START anchors at the earliest time: same box result by symmetry.
+    em = run("MOTION_BLUR", f, 10.0, (0.0, 10.0), {"reference": "TRACE_START", "blur_length": 0.25,
+                                                  "blur_growth": 0.5})
+    ages = np.abs(10.0 - np.array([9.5, 6.5, 3.5]))
+    Ls = 0.25 + 0.5 * ages
+    assert coverage_per_sample(em, f, 3) == pytest.approx(np.minimum(0.5, Ls) / Ls, abs=1e-12)
+    # SPIKE with a trace reference puts the spike on the fragment holding r.
+    em = run("MOTION_BLUR", f, 10.0, (0.0, 10.0), {"reference": "TRACE_END", "weight": "SPIKE"})
+    assert len(em.index) == 3 and np.all(em.coverage == 1.0)
+    assert np.allclose(f.time[em.index] + 0.5 * f.duration[em.index], [10.0, 7.0, 4.0])
+
+
+# ------------------------------------------------------------------------------------------------
+# Stroboscopic
+
+def _moving_bar(n_pix=80, speed=0.5, length=1.5, dt=0.1, window=(-10.0, 1.0)):
+    """A bar [x - length, x] with x = speed*t moving +x over pixels at x_p = 0.1 p - 4 (1D, ortho)."""
+    segs = []
+    for p in range(n_pix):
+        xp = 0.1 * p - 4.0
+        # covered while x(t) - length <= xp <= x(t)
+        segs.append(dict(sample=p, t0=xp / speed, t1=(xp + length) / speed, depth=3.0, uv=(0.01 * p, 0.5),
+                         position=lambda t, xp=xp: np.array([xp, 0.0, 0.0]),
+                         velocity=lambda t: np.array([speed, 0.0, 0.0])))
+    return frags_from_segments(segs, dt, window)
+
+
+def test_strobe_copies_sit_exactly_at_the_strobe_times():
+    f = _moving_bar()
+    em = run("STROBOSCOPIC", f, 0.0, (-8.0, 0.0), {"spacing": 2.5, "time_falloff": 0.5})
+    # Copies at 0, -2.5, -5, -7.5: each equals the instant render at that time, with coverage
+    # 1 - 0.5 * age / 8.
+    expect_idx, expect_cov = [], []
+    for k in range(4):
+        T = -2.5 * k
+        idx = at(f, T, (-8.0, 0.0))
+        expect_idx.append(idx)
+        expect_cov.append(np.full(idx.shape[0], 1.0 - 0.5 * (2.5 * k) / 8.0))
+        a, b = f.time[idx] - f.duration[idx] / 2, f.time[idx] + f.duration[idx] / 2
+        assert np.all((a <= T + 1e-12) & (b >= T - 1e-12))
+        # the bar covers exactly the pixels with x(T) - length <= xp <= x(T) (at T = 0 the leading edge
+        # x = 0 is only touched by the bin after the window's end, so it is left out)
+        xs = 0.1 * f.sample[idx] - 4.0
+        allx = 0.1 * np.arange(80) - 4.0
+        inside = (allx >= 0.5 * T - 1.5 - 1e-12) & (allx <= 0.5 * T + 1e-12)
+        if T == 0.0:
+            inside &= allx < -1e-9
+        assert np.array_equal(np.sort(xs), allx[inside])
+    idx = np.concatenate(expect_idx)
+    cov = np.concatenate(expect_cov)
+    order = np.lexsort((np.arange(idx.shape[0]), idx))
+    assert np.array_equal(em.index, idx[order])
+    assert np.allclose(em.coverage, cov[order], atol=1e-15)
+    assert np.array_equal(em.color, shade_uvx(f.take(em.index)))
+
+
+def test_strobe_options_current_max_copies_angle_and_texture():
+    f = _moving_bar()
+    w = (-8.0, 0.0)
+    no_cur = run("STROBOSCOPIC", f, 0.0, w, {"spacing": 2.5, "include_current": False, "time_falloff": 0.0})
+    assert not np.isin(no_cur.index, at(f, 0.0, w)).any()
+    one = run("STROBOSCOPIC", f, 0.0, w, {"spacing": 2.5, "max_copies": 1, "time_falloff": 0.0})
+    assert np.array_equal(one.index, np.sort(np.concatenate([at(f, 0.0, w), at(f, -2.5, w)])))
+    # Normals along +x face the motion: kept; along -x: faded by angle_falloff.
+    fwd = run("STROBOSCOPIC", f, 0.0, w, {"spacing": 2.5, "angle_falloff": 0.8, "time_falloff": 0.0})
+    assert np.allclose(fwd.coverage, 1.0 - 0.8 * 0.5)  # normal (0,0,1) is at 90 degrees: f = 1/2
+    f.normal[:] = (-1.0, 0.0, 0.0)
+    back = run("STROBOSCOPIC", f, 0.0, w, {"spacing": 2.5, "angle_falloff": 0.8, "time_falloff": 0.0})
+    assert np.allclose(back.coverage, 0.2)
+    inv = run("STROBOSCOPIC", f, 0.0, w, {"spacing": 2.5, "angle_falloff": 0.8, "time_falloff": 0.0,
+                                          "angle_invert": True})
+    assert np.allclose(inv.coverage, 1.0)
+    # Texture: luminance by UV; uv.x = 0.01 p.
+    tex = lambda name, uv: np.column_stack([uv[:, 0]] * 3)
+    t = run("STROBOSCOPIC", f, 0.0, w, {"spacing": 2.5, "texture": "stripes.png", "time_falloff": 0.0,
+                                        "texture_falloff": 1.0}, textures=tex)
+    assert np.allclose(t.coverage, np.clip(f.uv[t.index, 0], 0, 1)[t.coverage > 0])
+    with pytest.raises(EffectParamError, match="texture"):
+        run("STROBOSCOPIC", f, 0.0, w, {"texture": "stripes.png"})
+
+
+# ------------------------------------------------------------------------------------------------
+# Speed lines
+
+def _plane_under_seed(ys, xs, v=1.0, dt=0.05, window=(-10.0, 0.0)):
+    """A large plane moving +x at speed v covering every pixel sample (x, y) during the window; the
+    surface point under the pixel is (x, y, 0).  One seed on the plane passes x = 0 at t = 0."""
+    segs = []
+    pix = []
+    for y in ys:
+        for x in xs:
+            pix.append((x, y))
+            segs.append(dict(sample=len(pix) - 1, t0=window[0], t1=window[1], depth=4.0,
+                             position=lambda t, x=x, y=y: np.array([x, y, 0.0]),
+                             velocity=lambda t: np.array([v, 0.0, 0.0])))
+    f = frags_from_segments(segs, dt, window)
+    seed_fn = lambda times: np.stack([v * np.asarray(times), 0 * times, 0 * times], axis=1)[:, None, :]
+    return f, np.array(pix), seed_fn
+
+
+def test_speed_line_width_for_a_seed_moving_across_the_view():
+    ys = [0.0, 0.01, 0.019, 0.021, 0.03, -0.015, -0.025]
+    xs = [-0.5, -2.0, -4.5, -7.0, -9.0]
+    f, pix, seed_fn = _plane_under_seed(ys, xs)
+    params = {"width": 0.02, "length": 8.0, "fade_head": 0.0, "fade_tail": 0.0}
+    em = run("SPEED_LINES", f, 0.0, (-10.0, 0.0), params, seeds=seed_fn)
+    hit = np.zeros(len(pix), bool)
+    hit[f.sample[em.index]] = True
+    # The seed at time t sits at (t, 0, 0); it passes the pixel (x, y) at t = x at distance |y|, and the
+    # closest approach is found inside a fragment whatever dt is: exactly |y| < width, -8 <= x <= 0.
+    expected = (np.abs(pix[:, 1]) < 0.02) & (pix[:, 0] >= -8.0) & (pix[:, 0] <= 0.0)
+    assert np.array_equal(hit, expected)
+    # One fragment per pixel sample and seed, the one holding the closest approach at t = x.
+    assert len(np.unique(f.sample[em.index])) == len(em.index)
+    x_of = pix[f.sample[em.index], 0]
+    ends = f.time[em.index][:, None] + np.array([-0.5, 0.5]) * f.duration[em.index][:, None]
+    assert np.all((ends[:, 0] <= x_of + 1e-12) & (ends[:, 1] >= x_of - 1e-12))
+    assert np.all(em.coverage == 1.0)
+    # The same pixels for a coarse and a fine trace sampling distance.
+    for dt in (0.5, 0.013):
+        g, _, _ = _plane_under_seed(ys, xs, dt=dt)
+        em2 = run("SPEED_LINES", g, 0.0, (-10.0, 0.0), params, seeds=seed_fn)
+        hit2 = np.zeros(len(pix), bool)
+        hit2[g.sample[em2.index]] = True
+        assert np.array_equal(hit2, expected), dt
+
+
+def test_speed_line_tail_width_and_fades():
+    ys = [0.0, 0.015, 0.025, 0.035]
+    xs = [-0.5, -6.0]
+    f, pix, seed_fn = _plane_under_seed(ys, xs)
+    # width grows from 0.02 at the head to 0.04 at the tail (u = 1 at t = -8): at x = -6 (u = 0.75) the
+    # width is 0.035, so y = 0.025 is on the line there but not at x = -0.5 (width 0.02125).
+    em = run("SPEED_LINES", f, 0.0, (-10.0, 0.0),
+             {"width": 0.02, "width_tail": 2.0, "length": 8.0, "fade_head": 0.0, "fade_tail": 0.0},
+             seeds=seed_fn)
+    hits = {tuple(pix[s]) for s in f.sample[em.index]}
+    assert hits == {(-0.5, 0.0), (-0.5, 0.015), (-6.0, 0.0), (-6.0, 0.015), (-6.0, 0.025)}
+    # Fades: head over 0.25 of the length, tail over 0.5; at u = x/-8: -0.5 -> u=1/16 -> 0.25 fade-in,
+    # -6 -> u = 0.75 -> fade-out (1 - 0.75) / 0.5 = 0.5.  u is taken at the closest approach t = x.
+    em = run("SPEED_LINES", f, 0.0, (-10.0, 0.0),
+             {"width": 0.02, "length": 8.0, "fade_head": 0.25, "fade_tail": 0.5}, seeds=seed_fn)
+    for i, c in zip(em.index, em.coverage):
+        u = -pix[f.sample[i], 0] / 8.0
+        assert c == pytest.approx(min(1.0, u / 0.25) * min(1.0, (1 - u) / 0.5), abs=1e-12)
+    x_hit = sorted(set(pix[f.sample[em.index], 0]))
+    assert x_hit == [-6.0, -0.5]
+    # Gap: the head moves back by the gap, so x = -0.5 (t ~ -0.5) is before the head.
+    em = run("SPEED_LINES", f, 0.0, (-10.0, 0.0), {"width": 0.02, "length": 8.0, "gap": 1.0}, seeds=seed_fn)
+    assert set(pix[f.sample[em.index], 0]) == {-6.0}
+
+
+def test_speed_line_tubular_normal_noise_and_errors():
+    f, pix, seed_fn = _plane_under_seed([0.0, 0.01, -0.01], [-3.0])
+    seen = {}
+
+    def shade_normal(fr):
+        seen["n"] = fr.normal.copy()
+        return np.ones((len(fr), 3))
+
+    ctx = EffectContext(current_time=0.0, window=(-10.0, 0.0), shade=shade_normal, seeds=seed_fn,
+                        params={"width": 0.02, "length": 8.0, "tubular": True, "fade_head": 0, "fade_tail": 0})
+    em = builtin.speed_lines_program(f, ctx)
+    n = seen["n"]
+    ys = pix[f.sample[em.index], 1]
+    assert np.allclose(np.linalg.norm(n, axis=1), 1.0)
+    # Bent toward the side of the line the fragment is on, by s = distance / width (~0.5 at |y| = 0.01).
+    assert np.all(np.sign(n[ys != 0, 1]) == np.sign(ys[ys != 0]))
+    assert np.allclose(np.abs(n[ys != 0, 1]), np.abs(ys[ys != 0]) / 0.02, atol=0.07)
+    center = n[ys == 0]
+    assert np.allclose(center, [0, 0, 1], atol=0.1)
+    # Noise attenuates deterministically.
+    p = {"width": 0.02, "length": 8.0, "noise_amount": 1.0, "fade_head": 0, "fade_tail": 0}
+    a = run("SPEED_LINES", f, 0.0, (-10.0, 0.0), p, seeds=seed_fn)
+    b = run("SPEED_LINES", f, 0.0, (-10.0, 0.0), p, seeds=seed_fn)
+    assert np.array_equal(a.coverage, b.coverage) and np.all(a.coverage <= 1.0)
+    with pytest.raises(ValueError, match="seeds"):
+        run("SPEED_LINES", f, 0.0, (-10.0, 0.0), {})
+
+
+# ------------------------------------------------------------------------------------------------
+# Seeds
+
+def _grid_motion(n=6, times=(0.0, 1.0, 3.0), shift=(1.0, 0.5, 0.0)):
+    xs, ys = np.meshgrid(np.linspace(0, 1, n + 1), np.linspace(0, 1, n + 1))
+    v = np.column_stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)])
+    faces = []
+    for j in range(n):
+        for i in range(n):
+            a = j * (n + 1) + i
+            faces += [(a, a + 1, a + n + 2), (a, a + n + 2, a + n + 1)]
+    pos = np.stack([v + np.asarray(shift) * t for t in times])
+    uvs = v[np.array(faces)][:, :, :2]
+    return MotionData("grid", np.array(faces), np.array(times, float), pos, uvs=uvs)
+
+
+def test_distribute_seeds_is_deterministic_on_the_surface_and_well_spread():
+    m = _grid_motion()
+    f1, b1 = seeds.distribute_seeds(m, 16, rng_seed=3)
+    f2, b2 = seeds.distribute_seeds(m, 16, rng_seed=3)
+    assert np.array_equal(f1, f2) and np.array_equal(b1, b2)
+    assert f1.shape == (16,) and b1.shape == (16, 3)
+    assert np.all(b1 >= 0) and np.allclose(b1.sum(axis=1), 1.0)
+    p = seeds.seed_positions(m, f1, b1, [0.0])[0]
+    d = np.linalg.norm(p[:, None] - p[None], axis=2) + np.eye(16) * 9
+    # 16 points on the unit square: farthest-point sampling keeps them at least ~1/4 apart (a random
+    # pick of 16 gives typically ~0.05).
+    assert d.min() > 0.15
+    f3, _ = seeds.distribute_seeds(m, 16, rng_seed=4)
+    assert not np.array_equal(f1, f3)
+
+
+def test_seed_positions_follow_the_linear_motion_and_vertex_seeds():
+    m = _grid_motion()
+    faces, barys = seeds.vertex_seeds(m, [0, 48])
+    pos = seeds.seed_positions(m, faces, barys, [0.0, 0.5, 2.0, 5.0])
+    v0 = m.positions[0][[0, 48]]
+    # shift (1, .5, 0) per frame, held after the last sample t = 3
+    exp = np.stack([v0, v0 + [0.5, 0.25, 0], v0 + [2, 1, 0], v0 + [3, 1.5, 0]])
+    assert np.allclose(pos, exp, atol=1e-15)
+    fn = seeds.make_seed_fn(m, {"seed_mode": "VERTICES", "seed_vertices": (48,)})
+    assert fn.count == 1 and np.allclose(fn.uv, [[1.0, 1.0]]) and fn([0.5]).shape == (1, 1, 3)
+    fn = seeds.make_seed_fn(m, {"seed_mode": "VERTICES", "seed_vertices": ()}, seed_vertices=np.array([0]))
+    assert np.allclose(fn([0.0])[0, 0], [0, 0, 0])
+    with pytest.raises(seeds.SeedError, match="'grid'.*49 vertices"):
+        seeds.vertex_seeds(m, [49])
+    with pytest.raises(seeds.SeedError, match="no seed vertices"):
+        seeds.make_seed_fn(m, {"seed_mode": "VERTICES", "seed_vertices": ()})
+    assert seeds.make_seed_fn(m, get_effect("SPEED_LINES").resolve({"seed_count": 5})).count == 5
+
+
+# ------------------------------------------------------------------------------------------------
+# Time shift
+
+def _rotating_rod(omega, radii, angles, dt, window, half_width=0.02):
+    """A thin rod along the angle omega*t from the origin (top view).  Pixel sample at polar (rho, phi)
+    is covered while |phi - omega t| < asin(half_width / rho), its surface point moving at omega*rho."""
+    segs, pix = [], []
+    for rho in radii:
+        for phi in angles:
+            pix.append((rho, phi))
+            d = math.asin(half_width / rho)
+            pos = np.array([rho * math.cos(phi), rho * math.sin(phi), 0.0])
+            vel = omega * rho * np.array([-math.sin(phi), math.cos(phi), 0.0])
+            segs.append(dict(sample=len(pix) - 1, t0=(phi - d) / omega, t1=(phi + d) / omega, depth=5.0,
+                             position=lambda t, pos=pos: pos, velocity=lambda t, vel=vel: vel))
+    return frags_from_segments(segs, dt, window), np.array(pix)
+
+
+def test_time_shift_makes_the_tip_of_a_rotating_rod_lag():
+    omega, m = 0.1, -2.0
+    radii = [0.5, 1.0, 2.0]
+    angles = np.linspace(0.0, 1.5, 301)  # 0.005 rad apart
+    f, pix = _rotating_rod(omega, radii, angles, 0.1, (-5.0, 15.0))
+    shift_ctx = EffectContext(current_time=10.0, window=(-5.0, 15.0), params={"magnitude": m, "max_shift": 100.0},
+                              shade=shade_uvx, dt=0.1)
+    shifted = builtin.time_shift_program(f, shift_ctx)
+    assert len(shifted) == len(f)
+    # t' = t - m |v| = t + 2 * omega * rho: later for faster (outer) points
+    assert np.allclose(shifted.time - f.time, -m * omega * pix[f.sample, 0], atol=1e-15)
+    em = run("INSTANT", shifted, 10.0, (9.9, 10.1))
+    for rho in radii:
+        sel = pix[shifted.sample[em.index], 0] == rho
+        mean_angle = pix[shifted.sample[em.index][sel], 1].mean()
+        # Seen at real time 10 - 2 * omega * rho: angle omega * (10 - 0.2 rho) = 1 - 0.02 rho.
+        assert mean_angle == pytest.approx(omega * (10.0 + m * omega * rho), abs=0.003), rho
+    # max_shift clamps; positive magnitude leads.
+    clamp = builtin.time_shift_program(f, EffectContext(10.0, (-5, 15), {"magnitude": m, "max_shift": 0.1},
+                                                        shade_uvx, dt=0.1))
+    assert np.max(np.abs(clamp.time - f.time)) == pytest.approx(0.1)
+    lead = builtin.time_shift_program(f, EffectContext(10.0, (-5, 15), {"magnitude": 2.0}, shade_uvx, dt=0.1))
+    assert np.all(lead.time <= f.time)
+    # bins follow the new times; visibility is per (sample, new bin)
+    assert np.array_equal(shifted.bin, np.floor(shifted.time / 0.1).astype(np.int64))
+
+
+# ------------------------------------------------------------------------------------------------
+# Windows and stacking
+
+def test_effect_windows_and_required_windows():
+    E = EffectInstance
+    assert windows.effect_window(E("MOTION_BLUR", 2.0, 1.0), 10.0) == (8.0, 11.0)
+    assert windows.effect_window(E("INSTANT", params={"time_offset": -3.0}), 10.0, dt=0.1) == (6.9, 7.1)
+    fx = [E("MOTION_BLUR", 4.0, 0.0), E("TIME_SHIFT", params={"magnitude": -2.0, "max_shift": 5.0}),
+          E("STROBOSCOPIC", 6.0, 0.0), E("INSTANT", params={"time_offset": 5.0})]
+    # shift lag S = min(5, 2 * 1.5) = 3 widens the followers backwards
+    assert windows.required_windows(fx, 100.0, max_speed=1.5, dt=0.0) == [(91.0, 100.0), (102.0, 105.0)]
+    assert windows.required_windows(fx, 100.0, dt=0.0) == [(89.0, 100.0), (100.0, 105.0)] or \
+        windows.required_windows(fx, 100.0, dt=0.0) == [(89.0, 105.0)]
+    fx[0].enabled = False
+    lead = [E("TIME_SHIFT", params={"magnitude": 1.0, "max_shift": 2.0}), E("MOTION_BLUR", 1.0, 1.0)]
+    assert windows.required_windows(lead, 0.0) == [(-1.0, 3.0)]
+    assert windows.required_windows([E("MOTION_BLUR", 0, 0, enabled=False)], 0.0) == []
+    with pytest.raises(ValueError, match="window_past"):
+        windows.effect_window(E("MOTION_BLUR", -1.0, 0.0), 0.0)
+
+
+def test_stacking_blur_plus_crisp_instant_and_shift_plus_strobe():
+    f = _moving_bar(window=(-10.0, 1.0))
+    fx = [EffectInstance("MOTION_BLUR", 4.0, 0.0), EffectInstance("INSTANT"),
+          EffectInstance("TIME_SHIFT", params={"magnitude": -2.0}),
+          EffectInstance("STROBOSCOPIC", 8.0, 0.0, params={"spacing": 2.5, "time_falloff": 0.0})]
+    out = run_object_effects(f, fx, lambda inst: make_context(inst, 0.0, shade_uvx, dt=0.1))
+    assert [inst.type_id for inst, _ in out] == ["MOTION_BLUR", "INSTANT", "STROBOSCOPIC"]
+    blur, inst, strobe = (em for _, em in out)
+    assert np.array_equal(blur.index, run("MOTION_BLUR", f, 0.0, (-4.0, 0.0)).index)
+    assert np.array_equal(inst.index, fragments_at(f, 0.0))
+    # Every point moves at 0.5, so the shift is a constant +1 frame: the strobe copies are the real
+    # surfaces at T_k - 1.
+    expect = np.sort(np.concatenate([at(f, -2.5 * k, (-8.0, 0.0), shift=1.0) for k in range(4)]))
+    assert np.array_equal(strobe.index, expect)
+    # Effects before the shift are unaffected by it; disabling drops one.
+    fx[1].enabled = False
+    out = run_object_effects(f, fx, lambda inst: make_context(inst, 0.0, shade_uvx, dt=0.1))
+    assert [inst.type_id for inst, _ in out] == ["MOTION_BLUR", "STROBOSCOPIC"]
+
+
+def test_every_effect_emits_only_inside_its_window():
+    f = _moving_bar(window=(-10.0, 1.0))
+    seed_fn = lambda times: np.stack([0.5 * np.asarray(times) - 0.5, 0 * times, 0 * times], axis=1)[:, None, :]
+    cases = [("INSTANT", {"time_offset": -1.0}), ("MOTION_BLUR", {}), ("STROBOSCOPIC", {"spacing": 1.0}),
+             ("SPEED_LINES", {"width": 0.5, "length": 50.0})]
+    for tid, params in cases:
+        inst = EffectInstance(tid, 3.0, 0.5, params=params)
+        win = windows.effect_window(inst, 0.0, dt=0.1)
+        em = run(tid, f, 0.0, win, params, seeds=seed_fn)
+        assert len(em.index) > 0, tid
+        assert np.all((f.time[em.index] >= win[0]) & (f.time[em.index] <= win[1])), tid
+        assert em.color.shape == (len(em.index), 3) and np.all((em.coverage > 0) & (em.coverage <= 1))
