@@ -310,23 +310,34 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
 
 
 def mark_visible(frags: Fragments) -> None:
-    """frags.visible = the nearest (smallest depth) fragment of each (pixel sample, time bin), across
-    all objects: exactly one per pair; depth ties go to the lowest fragment index (stable sort)."""
+    """frags.visible = the nearest surface of each (pixel sample, time bin), across all objects.
+
+    The nearest fragment (smallest depth; ties to the lowest fragment index, a stable sort) picks the
+    winner; every fragment of the same pixel sample and bin on the winner's connected trace (same obj
+    and trace id; a segment with trace -1 is its own trace) is visible with it.  A trace that crosses
+    an edge or a TAO sample time inside a bin has several fragments there, and they tile its time:
+    marking only one would lose the rest of the bin's time (a box blur would no longer be exactly
+    time inside / window).  So exactly one surface per (sample, bin) is visible.
+    """
     n = len(frags)
     vis = np.zeros(n, dtype=bool)
     if n:
         b = frags.bin - frags.bin.min()
         nb = int(b.max()) + 1
-        key = frags.sample * nb + b if int(frags.sample.max()) < (2 ** 62) // nb else None
-        if key is None:
-            order = np.lexsort((frags.depth, b, frags.sample))
-            s, bb = frags.sample[order], b[order]
-            first = np.ones(n, dtype=bool)
-            first[1:] = (s[1:] != s[:-1]) | (bb[1:] != bb[:-1])
-        else:
+        if int(frags.sample.max()) < (2 ** 62) // nb:
+            key = frags.sample * nb + b
             order = np.lexsort((frags.depth, key))
             k = key[order]
             first = np.ones(n, dtype=bool)
             first[1:] = k[1:] != k[:-1]
-        vis[order[first]] = True
+        else:
+            order = np.lexsort((frags.depth, b, frags.sample))
+            s, bb = frags.sample[order], b[order]
+            first = np.ones(n, dtype=bool)
+            first[1:] = (s[1:] != s[:-1]) | (bb[1:] != bb[:-1])
+        gid = np.empty(n, dtype=np.int64)
+        gid[order] = np.cumsum(first) - 1
+        win = order[first]
+        surf = np.where(frags.trace >= 0, frags.trace, -1 - frags.segment)
+        vis = (frags.obj == frags.obj[win][gid]) & (surf == surf[win][gid])
     frags.visible = vis

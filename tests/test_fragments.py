@@ -72,8 +72,8 @@ def test_square_fragment_times_durations_and_bins():
     np.testing.assert_array_equal(fr.trace, 7)
     np.testing.assert_array_equal(fr.facing, 1)
     np.testing.assert_array_equal(fr.sample, 0)
-    # one object, one pixel sample: the visible one per bin is the first (equal depths in bin 42)
-    np.testing.assert_array_equal(fr.visible, [True, True, False, True, True])
+    # one surface (trace 7): both of its fragments in bin 42 are visible, they tile its time there
+    np.testing.assert_array_equal(fr.visible, True)
 
 
 @pytest.mark.parametrize("ortho", [False, True])
@@ -170,9 +170,11 @@ def test_visibility_nearest_across_objects_exactly_one_per_bin():
     fr = make_fragments(Segments.concat([s_far, s_near]), [near, far], ray_camera(), 0.25)
     for k in np.unique(fr.bin):
         sel = fr.bin == k
-        assert fr.visible[sel].sum() == 1
-        vis = np.nonzero(sel & fr.visible)[0][0]
-        assert fr.depth[vis] == fr.depth[sel].min()
+        vis = np.nonzero(sel & fr.visible)[0]
+        assert np.unique(fr.obj[vis]).size == 1 and np.unique(fr.trace[vis]).size == 1
+        assert fr.depth[vis].min() == fr.depth[sel].min()
+        # the visible surface's fragments tile the bin's time it covers
+        assert abs(fr.duration[vis].sum() - 0.25) < 1e-14
     far_vis = fr.bin[(fr.obj == 1) & fr.visible]
     np.testing.assert_array_equal(far_vis, [40, 45])
     np.testing.assert_allclose(fr.depth[fr.obj == 1], 6.0, atol=1e-13)
@@ -183,11 +185,32 @@ def test_mark_visible_tie_break_is_lowest_index():
     fr.sample[:] = [0, 0, 1, 0]
     fr.bin[:] = [2, 2, 2, 3]
     fr.depth[:] = [1.0, 1.0, 0.5, 9.0]
+    fr.trace[:] = [0, 1, 2, 3]
     mark_visible(fr)
     np.testing.assert_array_equal(fr.visible, [True, False, True, True])
     fr.depth[:] = [1.0, 0.999, 0.5, 9.0]
     mark_visible(fr)
     np.testing.assert_array_equal(fr.visible, [False, True, True, True])
+
+
+def test_mark_visible_whole_nearest_trace_in_the_bin():
+    fr = Fragments.empty(7)
+    fr.sample[:] = [0, 0, 0, 0, 0, 0, 0]
+    fr.bin[:] = [5, 5, 5, 5, 5, 5, 6]
+    fr.obj[:] = [0, 0, 1, 0, 1, 0, 1]
+    fr.trace[:] = [4, 4, 4, 9, -1, -1, 4]
+    fr.segment[:] = [0, 1, 2, 3, 4, 5, 6]
+    fr.depth[:] = [2.0, 2.5, 1.9, 3.0, 9.0, 9.0, 5.0]
+    mark_visible(fr)
+    # nearest in bin 5: object 1's trace 4 (depth 1.9), not object 0's trace 4 (same id, other object)
+    np.testing.assert_array_equal(fr.visible, [False, False, True, False, False, False, True])
+    fr.depth[2] = 2.1
+    mark_visible(fr)
+    np.testing.assert_array_equal(fr.visible, [True, True, False, False, False, False, True])
+    # trace -1: each segment is its own surface
+    fr.depth[:] = [9, 9, 9, 9, 1.0, 1.0, 5.0]
+    mark_visible(fr)
+    np.testing.assert_array_equal(fr.visible, [False, False, False, False, True, False, True])
 
 
 def test_durations_telescope_on_awkward_grids():
