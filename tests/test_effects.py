@@ -599,3 +599,58 @@ def test_every_effect_emits_only_inside_its_window():
         assert len(em.index) > 0, tid
         assert np.all((f.time[em.index] >= win[0]) & (f.time[em.index] <= win[1])), tid
         assert em.color.shape == (len(em.index), 3) and np.all((em.coverage > 0) & (em.coverage <= 1))
+
+
+# ------------------------------------------------------------------------------------------------
+# End to end through the trace kernel and the fragment resampler
+
+def _kernel_fragments(dt, window):
+    """The DESIGN.md §8 oracle: unit square [-1,1]^2 at distance 5 sliding +4 in x over frames [0, 1],
+    one pixel whose ray passes through (1.5, 0.3) on the square's plane: inside for tau in
+    [0.125, 0.625]."""
+    from motion_effects.tao.camera import Camera
+    from motion_effects.tao.fragments import make_fragments
+    from motion_effects.tao.kernel import trace_object
+
+    base = np.array([[-1, -1, -5], [1, -1, -5], [1, 1, -5], [-1, 1, -5]], float)
+    pos = np.stack([base, base + [4.0, 0.0, 0.0]])
+    uvs = np.array([[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]], float)
+    motion = MotionData("square", np.array([[0, 1, 2], [0, 2, 3]]), np.array([0.0, 1.0]), pos, uvs=uvs)
+    u, v, h = 1.5 / 5.0, 0.3 / 5.0, 1e-3
+    cam = Camera(np.eye(4), 1, 1, (u - h, v - h, u + h, v + h))
+    seg = trace_object(motion, cam, 0, windows=[window])
+    return make_fragments(seg, [motion], cam, dt, windows=[[window]]), motion
+
+
+@pytest.mark.parametrize("dt", [0.1, 0.037, 0.25])
+@pytest.mark.parametrize("window", [(0.0, 1.0), (0.2, 0.9), (0.3, 0.45)])
+def test_end_to_end_box_blur_of_the_sliding_square(dt, window):
+    f, _ = _kernel_fragments(dt, window)
+    em = run("MOTION_BLUR", f, 0.5, window)
+    inside = max(0.0, min(0.625, window[1]) - max(0.125, window[0]))
+    assert coverage_per_sample(em, f, 1)[0] == pytest.approx(inside / (window[1] - window[0]), abs=1e-9)
+    assert np.allclose(em.depth, 5.0, rtol=0, atol=1e-12)
+
+
+def test_end_to_end_spike_instant_and_strobe_on_the_sliding_square():
+    f, motion = _kernel_fragments(0.1, (0.0, 1.0))
+    for q, n in ((0.124, 0), (0.125, 1), (0.3, 1), (0.625, 1), (0.626, 0)):
+        em = run("INSTANT", f, q, (q - 0.1, q + 0.1))
+        assert len(em.index) == n, q
+        spike = run("MOTION_BLUR", f, q, (0.0, 1.0), {"weight": "SPIKE"})
+        for name in ("index", "color", "coverage", "depth"):
+            assert np.array_equal(getattr(em, name), getattr(spike, name)), (q, name)
+    # Strobe copies at 0.5 - 0.2k for k = 0..2 inside [0.125, 0.625]: 0.5, 0.3, (0.1 is outside): two.
+    em = run("STROBOSCOPIC", f, 0.5, (0.0, 0.5), {"spacing": 0.2, "time_falloff": 0.0})
+    assert len(em.index) == 2
+    a, b = f.time[em.index] - f.duration[em.index] / 2, f.time[em.index] + f.duration[em.index] / 2
+    assert np.all((a <= [0.3 + 1e-12, 0.5 + 1e-12]) & (b >= [0.3 - 1e-12, 0.5 - 1e-12]))
+    # A speed line from the vertex at (-1, 1): it passes y = 1, not the pixel's y = 0.3: nothing; a
+    # width of 0.75 reaches it (distance 0.7) while the seed sweeps past x = 1.5 at t = 0.625.
+    fn = seeds.make_seed_fn(motion, {"seed_mode": "VERTICES", "seed_vertices": (3,)})
+    p = {"seed_mode": "VERTICES", "seed_vertices": (3,), "length": 1.0, "fade_head": 0.0, "fade_tail": 0.0}
+    assert len(run("SPEED_LINES", f, 1.0, (0.0, 1.0), dict(p, width=0.5), seeds=fn).index) == 0
+    em = run("SPEED_LINES", f, 1.0, (0.0, 1.0), dict(p, width=0.75), seeds=fn)
+    assert len(em.index) == 1
+    i = em.index[0]
+    assert f.time[i] - f.duration[i] / 2 <= 0.625 + 1e-9 <= f.time[i] + f.duration[i] / 2 + 2e-9
