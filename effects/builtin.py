@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..tao.fragments import mark_visible
 from ..tao.soa import Fragments
 from . import curves, noise
 from .api import EffectContext, EffectDecl, EffectParamError, Emitted, Param, get_effect, register_effect
@@ -586,8 +587,9 @@ def time_shift_program(frags: Fragments, ctx: EffectContext) -> Fragments:
     later times, so at the current frame they show where they were earlier: they lag behind (Fig.
     8b); a positive one makes them lead.  Rows stay one-to-one with the input (same order), so the
     followers' Emitted.index still addresses the original fragments.  bin is recomputed on the dt
-    grid and visible becomes the nearest fragment of this object per pixel sample and new bin
-    (occlusion by other objects is left to compositing, which sorts by depth).
+    grid and visible is re-marked per pixel sample and new bin among this object's fragments
+    (tao.fragments.mark_visible; occlusion by other objects is left to compositing, which sorts by
+    depth).
     """
     p = _resolved(TIME_SHIFT, ctx)
     out = frags.take(np.arange(len(frags)))
@@ -598,15 +600,9 @@ def time_shift_program(frags: Fragments, ctx: EffectContext) -> Fragments:
     out.time = frags.time + shift
     if ctx.dt and ctx.dt > 0:
         out.bin = np.floor(out.time / float(ctx.dt)).astype(np.int64)
-        key_bins = out.bin
-    else:
-        key_bins = frags.bin
-    _, key = np.unique(np.stack([frags.sample.astype(np.int64), key_bins.astype(np.int64)], axis=1), axis=0,
-                       return_inverse=True)
-    first = _first_per_group(key.ravel(), (np.arange(len(frags)), frags.depth))
-    vis = np.zeros(len(frags), bool)
-    vis[first] = True
-    out.visible = vis
+    # The same rule as the resampler's: the nearest surface per (sample, new bin) with its whole
+    # connected trace, so a trace split inside a bin keeps all its time.
+    mark_visible(out)
     return out
 
 

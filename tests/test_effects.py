@@ -654,3 +654,32 @@ def test_end_to_end_spike_instant_and_strobe_on_the_sliding_square():
     assert len(em.index) == 1
     i = em.index[0]
     assert f.time[i] - f.duration[i] / 2 <= 0.625 + 1e-9 <= f.time[i] + f.duration[i] / 2 + 2e-9
+
+
+def test_time_shift_keeps_a_trace_split_inside_a_bin_visible_and_blur_unchanged_at_zero_magnitude():
+    # One pixel: a near trace crossing from face 0 to face 1 at t = 0.43 (inside bin 4 of dt = 0.1),
+    # and a far static surface.
+    segs = [dict(sample=0, t0=0.2, t1=0.43, depth=2.0, trace=7, face=0),
+            dict(sample=0, t0=0.43, t1=0.8, depth=2.0, trace=7, face=1),
+            dict(sample=0, t0=0.0, t1=1.0, depth=9.0, trace=8)]
+    f = frags_from_segments(segs, 0.1, (0.0, 1.0))
+    shifted = builtin.time_shift_program(f, EffectContext(0.5, (0.0, 1.0), {"magnitude": 0.0}, shade_uvx, dt=0.1))
+    in_bin4 = (shifted.bin == 4) & (shifted.depth == 2.0)
+    assert in_bin4.sum() == 2 and np.all(shifted.visible[in_bin4])
+    assert not np.any(shifted.visible[(shifted.bin == 4) & (shifted.depth == 9.0)])
+    blur = run("MOTION_BLUR", shifted, 0.5, (0.0, 1.0))
+    near = shifted.depth[blur.index] == 2.0
+    assert blur.coverage[near].sum() == pytest.approx(0.6, abs=1e-12)
+
+
+def test_make_context_builds_window_params_and_seeds():
+    m = _grid_motion()
+    inst = EffectInstance("SPEED_LINES", 3.0, 0.0, params={"seed_count": 7})
+    ctx = make_context(inst, 10.0, shade_uvx, dt=0.1, motion=m)
+    assert ctx.window == (7.0, 10.0) and ctx.params["seed_count"] == 7 and ctx.params["width"] == 0.02
+    assert ctx.seeds.count == 7 and ctx.seeds([9.0]).shape == (1, 7, 3)
+    again = make_context(inst, 10.0, shade_uvx, dt=0.1, motion=m)
+    assert ctx.rng_seed == again.rng_seed
+    assert np.array_equal(ctx.seeds.faces, again.seeds.faces)
+    with pytest.raises(EffectParamError, match="'SPEED_LINES', parameter 'seed_count'"):
+        make_context(EffectInstance("SPEED_LINES", params={"seed_count": 0}), 0.0, shade_uvx)
