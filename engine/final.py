@@ -30,6 +30,11 @@ def _cancelled_types():
     return tuple(types)
 
 
+def engine_test_break(engine) -> bool:
+    """The user pressed Esc (RenderEngine.test_break); one seam, so tests can simulate a cancel."""
+    return bool(engine.test_break())
+
+
 def register_passes(engine, scene, view_layer):
     passes.register_passes(engine, scene, view_layer)
 
@@ -42,6 +47,10 @@ def render(engine, depsgraph):
     t0 = time.perf_counter()
     stats = {}
     LAST_STATS.clear()
+
+    def should_cancel():
+        return engine_test_break(engine)
+
     try:
         engine.update_stats("", "Motion Effects: reading the scene")
         engine.update_progress(0.0)
@@ -51,16 +60,18 @@ def render(engine, depsgraph):
 
         snapshot, warnings, read_stats = dg.read_scene(
             depsgraph, engine.frame_set, camera_override=engine.camera_override, cache=JOB_CACHE,
-            should_cancel=engine.test_break, progress=read_progress)
+            should_cancel=should_cancel, progress=read_progress)
         for w in warnings:
             engine.report({"WARNING"}, w)
         LAST_STATS.update(read_stats)
+        LAST_STATS["warnings"] = list(warnings)
         LAST_STATS["read_seconds"] = time.perf_counter() - t0
         n_tao = sum(1 for o in snapshot.objects if o.motion.n_samples > 1)
         engine.update_stats("", f"Motion Effects: {len(snapshot.objects)} objects, {n_tao} TAOs, "
                                 f"{read_stats['frame_sets']} depsgraph evaluations")
         engine.update_progress(0.2)
-        if engine.test_break():
+        if should_cancel():
+            LAST_STATS["cancelled"] = True
             return
 
         def progress(fraction, message=""):
@@ -69,7 +80,7 @@ def render(engine, depsgraph):
             counts = ", ".join(f"{k} {v}" for k, v in stats.items() if isinstance(v, (int, float)))
             engine.update_stats("", line + (f" ({counts})" if counts else ""))
 
-        layers = render_snapshot(snapshot, progress=progress, should_cancel=engine.test_break, stats=stats)
+        layers = render_snapshot(snapshot, progress=progress, should_cancel=should_cancel, stats=stats)
         LAST_STATS["render"] = dict(stats)
         passes.add_passes(engine, view_layer)
         cam = snapshot.camera

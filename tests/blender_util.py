@@ -122,6 +122,7 @@ def scene_frame_set(scene):
 def render_to_exr(scene, path):
     """F12 through bpy.ops.render.render(write_still=True) into a 32-bit multilayer EXR; returns its
     layers (read_exr_layers)."""
+    scene.render.image_settings.media_type = "MULTI_LAYER_IMAGE"   # Blender 5.0: multilayer EXR
     scene.render.image_settings.file_format = "OPEN_EXR_MULTILAYER"
     scene.render.image_settings.color_depth = "32"
     scene.render.image_settings.exr_codec = "ZIP"
@@ -131,21 +132,23 @@ def render_to_exr(scene, path):
 
 
 def read_exr_layers(path):
-    """{pass name: (H, W, C) float32} from a multilayer EXR written by Blender, row 0 at the bottom
-    (Blender's order), read with OpenImageIO."""
+    """{pass name: (H, W, C) float32} from a multilayer EXR written by Blender (one part per pass,
+    channels 'ViewLayer.<pass>.<chan>'), row 0 at the bottom (Blender's order), via OpenImageIO."""
     import OpenImageIO as oiio
 
     inp = oiio.ImageInput.open(str(path))
     assert inp is not None, oiio.geterror()
-    spec = inp.spec()
-    data = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
-    inp.close()
-    data = np.asarray(data)[::-1]   # EXR rows run top to bottom
-    names = list(spec.channelnames)
     out = {}
-    for i, ch in enumerate(names):
-        parts = ch.split(".")
-        # 'ViewLayer.Combined.R' or 'ViewLayer.Depth.Z'
-        key = parts[-2] if len(parts) >= 2 else ch
-        out.setdefault(key, []).append(i)
-    return {k: data[:, :, idx] for k, idx in out.items()}
+    part = 0
+    while inp.seek_subimage(part, 0):
+        spec = inp.spec()
+        data = np.asarray(inp.read_image(part, 0, 0, spec.nchannels, oiio.FLOAT))[::-1]  # EXR rows run top down
+        groups = {}
+        for i, ch in enumerate(spec.channelnames):
+            parts = ch.split(".")
+            groups.setdefault(parts[-2] if len(parts) >= 2 else ch, []).append(i)
+        for key, idx in groups.items():
+            out[key] = np.ascontiguousarray(data[:, :, idx])
+        part += 1
+    inp.close()
+    return out

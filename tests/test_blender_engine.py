@@ -9,7 +9,8 @@ import pytest
 
 import bpy
 from blender_util import (add_camera, add_effect, add_square, addon, emission_material,  # noqa: F401
-                          empty_scene, key_location, linearize, scene_frame_set)
+                          empty_scene, key_location, linearize, render_to_exr,
+                          scene_frame_set)
 
 from motion_effects.engine import depsgraph as dg
 from motion_effects.engine.sampling import ReadCancelled, SampleCache, grid_times, split_frame
@@ -357,3 +358,177 @@ def test_lights_and_materials(empty_scene, tmp_path):
     assert m["Principled"].base_color == pytest.approx((0.1, 0.2, 0.3)) and m["Principled"].roughness == 0.25
     assert m["Textured"].base_color_texture == str(tmp_path / "tex.png")
     assert all(x.emission_only for x in m.values())
+
+
+# -- rendering through Blender (F12 path) -----------------------------------------------------------
+
+def sliding_square_scene(scene, past=4.0):
+    """A unit emissive square sliding in its own plane x = -2 .. 2 over frames 1 .. 11 under an
+    orthographic camera looking straight down: 0.25 units per pixel, x in [-4, 4], y in [-3, 3]."""
+    add_camera(scene, location=(0.0, 0.0, 10.0), ortho_scale=8.0)
+    sq = add_square(scene)
+    sq.data.materials.append(emission_material("White"))
+    key_location(sq, [(1, (-2.0, 0.0, 0.0)), (11, (2.0, 0.0, 0.0))])
+    add_effect(sq, "MOTION_BLUR", past=past)
+    scene.motion_effects.emission_only = True
+    scene.render.film_transparent = True
+    scene.frame_set(6)
+    return sq
+
+
+def analytic_box_blur(past=4.0, frame=6.0):
+    """(H, W) coverage of the sliding square: the time its unit extent covers each pixel centre inside
+    the window [frame - past, frame], divided by the window length (DESIGN.md §8 oracle)."""
+    xs = -4.0 + (np.arange(32) + 0.5) * 0.25
+    ys = -3.0 + (np.arange(24) + 0.5) * 0.25
+    t0, t1 = frame - past, frame
+    # centre c(t) = -2 + 0.4 (t - 1); covered while |x - c(t)| < 0.5
+    lo = np.maximum(t0, 1.0 + (xs - 0.5 + 2.0) / 0.4)
+    hi = np.minimum(t1, 1.0 + (xs + 0.5 + 2.0) / 0.4)
+    frac = np.clip(hi - lo, 0.0, None) / (t1 - t0)
+    return (np.abs(ys) < 0.5)[:, None] * frac[None, :]
+
+
+def test_f12_matches_pure_render_and_analytic_blur(empty_scene, tmp_path):
+    from motion_effects.effects.render import render
+
+    sliding_square_scene(empty_scene)
+    empty_scene.view_layers[0].motion_effects.use_pass_depth = True
+    layers = render_to_exr(empty_scene, tmp_path / "f12.exr")
+    assert (empty_scene.frame_current, empty_scene.frame_subframe) == (6, 0.0)
+    snap, _, _ = read(empty_scene)
+    pure = render(snap)
+    assert set(layers) == {"Combined", "Depth", "Instant", "MotionBlur", "SpeedLines", "Stroboscopic"}
+    for name, arr in pure.items():
+        assert np.array_equal(layers[name], arr), name    # 32-bit EXR: bit-identical
+    cov = analytic_box_blur()
+    assert np.abs(layers["MotionBlur"][:, :, 3] - cov).max() < 1e-6
+    assert np.abs(layers["Combined"][:, :, 3] - cov).max() < 1e-6
+    # emission 1, premultiplied: colour equals coverage
+    assert np.abs(layers["Combined"][:, :, 0] - cov).max() < 1e-6
+
+
+def test_compositor_reads_effect_pass(empty_scene, tmp_path):
+    import OpenImageIO as oiio
+
+    sliding_square_scene(empty_scene)
+    empty_scene.render.use_compositing = True
+    ng = bpy.data.node_groups.new("Comp", "CompositorNodeTree")   # Blender 5.0 compositor API
+    empty_scene.compositing_node_group = ng
+    rl = ng.nodes.new("CompositorNodeRLayers")
+    names = [s.name for s in rl.outputs if s.enabled]
+    for p in ("Image", "MotionBlur", "SpeedLines", "Stroboscopic", "Instant"):
+        assert p in names, names
+    out = ng.nodes.new("NodeGroupOutput")
+    ng.interface.new_socket("Image", in_out="OUTPUT", socket_type="NodeSocketColor")
+    ng.links.new(rl.outputs["MotionBlur"], out.inputs["Image"])
+    s = empty_scene.render.image_settings
+    s.media_type = "IMAGE"
+    s.file_format = "OPEN_EXR"
+    s.color_depth = "32"
+    empty_scene.render.filepath = str(tmp_path / "comp.exr")
+    bpy.ops.render.render(write_still=True)
+    inp = oiio.ImageInput.open(str(tmp_path / "comp.exr"))
+    img = np.asarray(inp.read_image(0, 0, 0, inp.spec().nchannels, oiio.FLOAT))[::-1]
+    inp.close()
+    cov = analytic_box_blur()
+    assert np.abs(img[:, :, 3] - cov).max() < 1e-6
+    assert np.abs(img[:, :, 0] - cov).max() < 1e-6
+
+
+def test_disabled_pass_not_in_result(empty_scene, tmp_path):
+    sliding_square_scene(empty_scene)
+    vl = empty_scene.view_layers[0].motion_effects
+    vl.use_pass_speed_lines = False
+    layers = render_to_exr(empty_scene, tmp_path / "p.exr")
+    assert "SpeedLines" not in layers and "MotionBlur" in layers and "Depth" not in layers
+
+
+def test_render_error_reported_and_frame_restored(empty_scene, tmp_path, monkeypatch, capsys):
+    from motion_effects.engine import final
+
+    sliding_square_scene(empty_scene)
+    empty_scene.frame_set(6, subframe=0.25)
+    real = dg._read_geometry
+    n = {"calls": 0}
+
+    def flaky(*a, **k):
+        n["calls"] += 1
+        if n["calls"] == 4:      # mid-sampling, after three frame_set calls
+            raise RuntimeError("evaluation failed")
+        return real(*a, **k)
+
+    # the square is rigid; force per-sample mesh reads so the failure lands inside the sampling loop
+    monkeypatch.setattr(dg, "_is_rigid_candidate", lambda ob: False)
+    monkeypatch.setattr(dg, "_read_geometry", flaky)
+    empty_scene.render.filepath = str(tmp_path / "err.exr")
+    with pytest.raises(RuntimeError, match="Motion Effects: evaluation failed"):
+        bpy.ops.render.render(write_still=False)
+    assert final.LAST_STATS["error"] == "evaluation failed"
+    assert (empty_scene.frame_current, empty_scene.frame_subframe) == (6, 0.25)
+    assert "Traceback" in capsys.readouterr().err
+
+
+def test_panoramic_camera_is_a_clear_error(empty_scene):
+    cam = add_camera(empty_scene)
+    cam.data.type = "PANO"
+    add_square(empty_scene)
+    with pytest.raises(RuntimeError, match="camera 'Camera' is PANO.*perspective and orthographic"):
+        bpy.ops.render.render()
+    with pytest.raises(dg.SceneReadError, match="no active camera"):
+        empty_scene.camera = None
+        read(empty_scene)
+
+
+@pytest.mark.parametrize("stage", ["read", "render"])
+def test_cancelled_render_stops(empty_scene, tmp_path, monkeypatch, stage):
+    """test_break True during the depsgraph sampling, or only once the pure renderer polls it
+    (between kernel chunks): either way the render stops, writes nothing and restores the frame."""
+    from motion_effects.engine import final
+
+    sliding_square_scene(empty_scene)
+    empty_scene.frame_set(6, subframe=0.5)
+    calls = {"after_read": 0}
+
+    def test_break(engine):
+        if stage == "read":
+            return True
+        if "frame_sets" in final.LAST_STATS:      # the read is done
+            calls["after_read"] += 1
+            return calls["after_read"] >= 2       # the 1st poll is the engine's own, between stages
+        return False
+
+    monkeypatch.setattr(final, "engine_test_break", test_break)
+    bpy.ops.render.render()
+    assert final.LAST_STATS.get("cancelled") is True
+    assert "seconds" not in final.LAST_STATS and "error" not in final.LAST_STATS
+    if stage == "read":
+        assert "frame_sets" not in final.LAST_STATS
+    else:
+        assert calls["after_read"] == 2 and "render" not in final.LAST_STATS
+    assert (empty_scene.frame_current, empty_scene.frame_subframe) == (6, 0.5)
+
+
+def test_render_with_changing_topology_warns_and_goes_on(empty_scene, tmp_path):
+    from motion_effects.engine import final
+
+    sliding_square_scene(empty_scene)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=4, y_subdivisions=4, size=1.0, location=(2.0, 1.5, 0.0))
+    grow = bpy.context.object
+    grow.name = "Growing"
+    grow.data.materials.append(emission_material("Red", (1.0, 0.0, 0.0)))
+    mod = grow.modifiers.new("Build", "BUILD")
+    mod.frame_start = 1
+    mod.frame_duration = 20
+    add_effect(grow, "SPEED_LINES", past=3.0)
+    empty_scene.frame_set(6)
+    layers = render_to_exr(empty_scene, tmp_path / "topo.exr")
+    warnings = final.LAST_STATS["warnings"]
+    assert len(warnings) == 1 and "'Growing'" in warnings[0]
+    assert final.LAST_STATS["objects"]["Growing"] == "INSTANT_FALLBACK"
+    # the rest of the render went on: the square's blur is still exact
+    assert np.abs(layers["MotionBlur"][:, :, 3] - analytic_box_blur()).max() < 1e-6
+    # the fallback object is in the image (red, instant) but in no effect layer
+    red = layers["Combined"][:, :, 0] - layers["Combined"][:, :, 1]
+    assert red.max() > 0.5
+    assert layers["SpeedLines"][:, :, 3].max() == 0.0
