@@ -104,9 +104,11 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     """Render one frame of `scene` into {pass name: float32 (H, W, C)} for every pass in list_passes().
 
     progress(fraction, message) is called with the overall fraction done and the stage; should_cancel() is polled between
-    stages and inside the kernel (TraceCancelled is raised).  stats, when given, receives counts and
-    seconds per stage ('kernel', 'fragments', 'effect:<TYPE>', 'shading', 'instant', 'compositing',
-    'filter', 'total') and 'warnings' (a list of sentences).  layer_holdout: effect layers held out
+    stages and inside the kernel (TraceCancelled is raised).  stats, when given, receives seconds
+    per stage ('kernel', 'fragments', 'effect:<TYPE>' without its shading, 'shading', 'instant',
+    'compositing', 'filter', 'total'), counts ('n_objects_traced', 'n_objects_instant',
+    'n_segments', 'n_fragments', 'n_emitted:<TYPE>', 'n_instant_hits', 'n_emitted'), the kernel's
+    own 'kernel_stats' and 'warnings' (a list of sentences).  layer_holdout: effect layers held out
     by the rest (default: settings.layer_holdout when present, else False).  dtype: of the returned
     arrays (float32 for Blender; float64 keeps the full precision of compositing for tests)."""
     t_start = _time.perf_counter()
@@ -138,8 +140,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             windows[i] = w
         else:
             instant.append((i, obj))
-    stats["objects_traced"] = len(traced)
-    stats["objects_instant"] = len(instant)
+    stats["n_objects_traced"] = len(traced)
+    stats["n_objects_instant"] = len(instant)
 
     if traced:
         from ..tao.fragments import make_fragments
@@ -168,12 +170,12 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     if traced:
         from ..tao.soa import Segments
         segments = Segments.concat(segs)
-        stats["segments"] = len(segments)
+        stats["n_segments"] = len(segments)
         t0 = _time.perf_counter()
         motions = [o.motion if windows[i] is not None else None for i, o in enumerate(scene.objects)]
         frags = make_fragments(segments, motions, camera, dt, windows=windows)
         clock.add("fragments", _time.perf_counter() - t0)
-        stats["fragments"] = len(frags)
+        stats["n_fragments"] = len(frags)
         report(0.75, "effects")
 
         # -- effect programs -------------------------------------------------------------------
@@ -227,7 +229,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                     coverage=np.asarray(em.coverage, dtype=np.float64),
                     color=np.asarray(em.color, dtype=np.float64).reshape(m, 3),
                     layer=np.full(m, layer, np.int32), obj=np.full(m, i, np.int32), time=fo.time[idx]))
-                stats[f"emitted:{inst.type_id}"] = stats.get(f"emitted:{inst.type_id}", 0) + m
+                stats[f"n_emitted:{inst.type_id}"] = stats.get(f"n_emitted:{inst.type_id}", 0) + m
     report(0.85, "instant render")
 
     # -- instant render of objects without effects -------------------------------------------
@@ -236,7 +238,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         t0 = _time.perf_counter()
         fi = instant_fragments([(i, o.motion) for i, o in instant], camera, frame)
         clock.add("instant", _time.perf_counter() - t0)
-        stats["instant_hits"] = len(fi)
+        stats["n_instant_hits"] = len(fi)
         inst_layer = layer_index.get(get_effect("INSTANT").layer, -1) if "INSTANT" in _registered() else -1
         t0 = _time.perf_counter()
         for i, obj in instant:
@@ -255,7 +257,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     _cancelled(should_cancel)
     t0 = _time.perf_counter()
     emitted = EmittedSet.concat(parts)
-    stats["emitted"] = len(emitted)
+    stats["n_emitted"] = len(emitted)
     try:
         comp = Compositor(emitted, n_samples)
     except ValueError as err:

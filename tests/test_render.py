@@ -148,7 +148,7 @@ def test_render_instant_only_scene_layers():
     assert np.array_equal(inst[inside], comb[inside]) and np.all(inst[~inside] == 0)
     for name in ("MotionBlur", "SpeedLines", "Stroboscopic"):
         assert np.all(out[name] == 0)
-    assert stats["objects_instant"] == 1 and stats["instant_hits"] == inside.sum()
+    assert stats["n_objects_instant"] == 1 and stats["n_instant_hits"] == inside.sum()
     assert calls[-1] == 1.0 and all(a <= b for a, b in zip(calls, calls[1:]))
 
 
@@ -195,5 +195,6 @@ def test_box_blur_of_sliding_square_is_time_inside_over_window():
         assert np.all(comb[[0, 1, 2, 5, 6, 7], col, 3] == 0)
     assert np.array_equal(out["MotionBlur"], out["Combined"])
     assert np.all(out["Depth"][3:5][comb[3:5, :, 3] > 0] == 10.0)
-    for key in ("kernel", "fragments", "effect:MOTION_BLUR", "compositing", "filter", "total"):
-        assert stats[key] >= 0.0
+    for key in ("kernel", "fragments", "effect:MOTION_BLUR", "shading", "compositing", "filter", "total"):
+        assert isinstance(stats[key], float) and stats[key] >= 0.0
+    assert stats["n_objects_traced"] == 1 and stats["n_emitted"] == stats["n_emitted:MOTION_BLUR"] > 0

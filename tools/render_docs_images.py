@@ -114,7 +114,7 @@ def docs_effects():
 
     return {
         "ball_instant": [],
-        "ball_motion_blur": [E("MOTION_BLUR", window_past=3.0, window_future=0.0, name="Blur")],
+        "ball_motion_blur": [E("MOTION_BLUR", window_past=1.5, window_future=0.0, name="Blur")],
         "ball_speed_lines": [E("SPEED_LINES", window_past=12.0, params={"length": 10.0, "width": 0.08,
                                                                        "seed_count": 24}, name="Lines"),
                              E("INSTANT", name="Ball")],
@@ -154,8 +154,8 @@ def main(argv=None):
             layers = render(scene, stats=stats)
             path = out_dir / f"{name}.png"
             write_png(layers["Combined"], path)
-            print(f"{path}: {time.perf_counter() - t0:.2f} s, {stats.get('fragments', 0)} fragments, "
-                  f"{stats.get('emitted', 0)} emitted", flush=True)
+            print(f"{path}: {time.perf_counter() - t0:.2f} s, {stats.get('n_fragments', 0)} fragments, "
+                  f"{stats.get('n_emitted', 0)} emitted", flush=True)
             for w in stats.get("warnings", []):
                 print("  warning:", w)
 
