@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from typing import Callable, Optional
 
 import bpy
+import importlib
+import importlib.util
 import math
 
 import numpy as np
@@ -286,6 +288,27 @@ def read_effects(ob) -> list:
     return out
 
 
+def _effects_of(ob, warnings) -> list:
+    """The object's effects: from its node tree or scripted entries (engine/nodes.py, the node
+    editor's reader) when it has them, else from its effect list."""
+    if _nodes_reader() is not None:
+        effects = _nodes_reader().effects_from_object(ob, lambda _types, msg: warnings.append(msg))
+        if effects is not None:
+            return effects
+    return read_effects(ob)
+
+
+_NODES = []
+
+
+def _nodes_reader():
+    """engine/nodes.py when it exists (it belongs to the node editor and may land after this file)."""
+    if not _NODES:
+        spec = importlib.util.find_spec(f"{__package__}.nodes")
+        _NODES.append(importlib.import_module(".nodes", __package__) if spec is not None else None)
+    return _NODES[0]
+
+
 def effect_windows(effects, frame: float, dt: float, obj_name: str = ""):
     """Absolute (lo, hi) time ranges the enabled effects need (Time Shift widens the ranges of the
     effects after it by its max_shift; INSTANT needs its instant padded by dt)."""
@@ -352,7 +375,7 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
     lights = [lt for lt in (read_light(o.evaluated_get(depsgraph)) for o in light_obs) if lt is not None]
     objs = []
     for ob in geo:
-        o = _Obj(ob, read_effects(ob))
+        o = _Obj(ob, _effects_of(ob, warnings))
         o.windows = effect_windows(o.effects, frame, float(st.trace_spacing), ob.name)
         if o.windows and st.tao_sampling == "UNIFORM":
             o.times = sampling.grid_times(o.windows, st.tao_samples_per_frame)

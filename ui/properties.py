@@ -25,14 +25,14 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
 
-from ..effects import builtin  # noqa: F401  (registers the built-in effect types on import)
+from ..effects import builtin, scripted  # noqa: F401  (register the built-in and SCRIPTED types on import)
 from ..effects.api import effect_types, get_effect
 from ..effects.passes import list_passes
 
 CURVE_GROUP = ".MotionEffects Curves"
 
 # Stable enum numbers for the built-in types: saved files store the number, so these never change.
-_BUILTIN_ORDER = ("INSTANT", "MOTION_BLUR", "SPEED_LINES", "STROBOSCOPIC", "TIME_SHIFT")
+_BUILTIN_ORDER = ("INSTANT", "MOTION_BLUR", "SPEED_LINES", "STROBOSCOPIC", "TIME_SHIFT", "SCRIPTED")
 
 
 def group_attr(type_id: str) -> str:
