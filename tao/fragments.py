@@ -13,7 +13,7 @@ interpolating between the segment's ends, which is wrong as soon as the triangle
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from ._numba import njit, prange
 
 from .camera import Camera
 from .motion import MotionData, edges_of

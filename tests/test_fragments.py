@@ -267,3 +267,90 @@ def test_bad_inputs_name_the_problem():
 def test_empty_segments_give_empty_fragments():
     fr = make_fragments(Segments.empty(0), [], ray_camera(), 0.5)
     assert len(fr) == 0 and fr.visible.shape == (0,)
+
+
+# -- end to end through the trace kernel ----------------------------------------------------------
+
+def test_kernel_square_fragments_match_the_closed_form():
+    from motion_effects.tao.kernel import trace_object
+    m = sliding_square()
+    cam = ray_camera()
+    seg = trace_object(m, cam, 0)
+    fr = make_fragments(seg, [m], cam, 0.25)
+    order = np.argsort(fr.time)
+    np.testing.assert_array_equal(fr.bin[order], [41, 42, 42, 43, 44])
+    np.testing.assert_allclose(fr.time[order], [10.375, 10.55, 10.675, 10.875, 11.125], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(fr.duration[order], [0.25, 0.1, 0.15, 0.25, 0.25], rtol=0, atol=1e-13)
+    assert abs(fr.duration.sum() - 1.0) < 1e-14
+    bary, uv = expected_square(fr.time)
+    np.testing.assert_allclose(fr.bary, bary, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fr.uv, uv, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fr.position, np.tile([1.5, 0.3, -5.0], (5, 1)), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fr.velocity, np.tile([2.0, 0.0, 0.0], (5, 1)), rtol=0, atol=1e-12)
+    assert np.all(fr.visible) and np.all(fr.facing == 1)
+    assert np.unique(fr.trace).size == 1
+    # at the segment ends the exact barycentrics agree with the kernel's own
+    for s in range(len(seg)):
+        one = segments([(seg.face[s], seg.interval[s], seg.tau0[s], seg.tau0[s], seg.t0[s], seg.t0[s])])
+        f0 = make_fragments(one, [m], cam, 0.25)
+        np.testing.assert_allclose(f0.bary[0], seg.bary0[s], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(f0.depth[0], seg.depth0[s], rtol=0, atol=1e-12)
+
+
+def test_kernel_box_blur_is_exactly_time_inside_over_window():
+    """Sliding square seen by a 16x16 grid: per pixel, the visible fragments' durations add up to
+    the analytic time inside, [(5u - 1)/s, (5u + 1)/s] clipped to the window, for |5v| < 1."""
+    from motion_effects.tao.kernel import trace_object
+    s_speed, t_end = 1.5, 2.0
+    p0 = SQ.copy()
+    m = MotionData("Slide", FACES, [0.0, 1.0, 2.0], np.stack([p0, p0 + (1.5, 0, 0), p0 + (3.0, 0, 0)]))
+    cam = Camera(np.eye(4), 16, 16, (-0.3, -0.3, 0.3, 0.3))
+    window = [(0.25, 1.75)]
+    seg = trace_object(m, cam, 0, window)
+    fr = make_fragments(seg, [m], cam, 0.1, windows=[window])
+    got = np.bincount(fr.sample, weights=fr.duration * fr.visible, minlength=cam.n_pixel_samples)
+    d = cam.sample_directions()
+    lo = np.clip((5 * d[:, 0] - 1) / s_speed, 0.25, 1.75)
+    hi = np.clip((5 * d[:, 0] + 1) / s_speed, 0.25, 1.75)
+    want = np.where(np.abs(5 * d[:, 1]) < 1, hi - lo, 0.0)
+    assert want.max() > 1.0 and (want == 0).sum() > 10
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert t_end == m.times[-1]
+
+
+def test_kernel_rotating_triangle_attributes_match_ray_casting():
+    """A triangle turning in depth over three samples: every fragment's barycentrics are inside the
+    triangle and its position/depth/uv equal an independent ray-triangle hit at the fragment time."""
+    from motion_effects.tao.kernel import trace_object
+    base = np.array([[-1.5, -1.0, 0.0], [1.5, -1.2, 0.3], [0.0, 1.6, -0.2]])
+    times = np.array([0.0, 1.0, 2.0])
+    pos = []
+    for t in times:
+        a = 0.6 * t
+        r = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+        pos.append(base @ r.T + (0.0, 0.0, -6.0))
+    m = MotionData("Turn", [[0, 1, 2]], times, np.stack(pos), uvs=np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]]))
+    cam = Camera(look_at((0.2, 0.1, 1.0), (0.0, 0.0, -6.0), (0, 1, 0)), 12, 10, (-0.25, -0.2, 0.25, 0.2))
+    seg = trace_object(m, cam, 0)
+    fr = make_fragments(seg, [m], cam, 0.1)
+    assert len(fr) > 200
+    assert np.all(fr.bary > -1e-9)
+    orig, dirs = cam.world_rays()
+    P = interpolate_positions(m, fr.time)
+    a, b, c = P[:, 0], P[:, 1], P[:, 2]
+    o, d = orig[fr.sample], dirs[fr.sample]
+    e1, e2 = b - a, c - a
+    pv = np.cross(d, e2)
+    inv = 1.0 / np.einsum("ij,ij->i", e1, pv)
+    tv = o - a
+    u = np.einsum("ij,ij->i", tv, pv) * inv
+    qv = np.cross(tv, e1)
+    v = np.einsum("ij,ij->i", d, qv) * inv
+    hit = o + (np.einsum("ij,ij->i", e2, qv) * inv)[:, None] * d
+    np.testing.assert_allclose(fr.bary, np.stack([1 - u - v, u, v], 1), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(fr.position, hit, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(fr.depth, -cam.to_camera(hit)[:, 2], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(fr.uv, np.stack([u, v], 1), rtol=0, atol=1e-10)
+    # durations of each segment telescope
+    total = np.bincount(fr.segment, weights=fr.duration, minlength=len(seg))
+    np.testing.assert_allclose(total, seg.t1 - seg.t0, rtol=0, atol=1e-13)
