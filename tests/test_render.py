@@ -198,3 +198,73 @@ def test_box_blur_of_sliding_square_is_time_inside_over_window():
     for key in ("kernel", "fragments", "effect:MOTION_BLUR", "shading", "compositing", "filter", "total"):
         assert isinstance(stats[key], float) and stats[key] >= 0.0
     assert stats["n_objects_traced"] == 1 and stats["n_emitted"] == stats["n_emitted:MOTION_BLUR"] > 0
+
+
+def _with_occluder(effects, holdout=None):
+    # an instant-rendered (no effects) green plate in front of the slider's left half: x < 0
+    scene = _sliding_square_scene(effects)
+    plate = _square(-4.0, 0.0, -4.0, 4.0, z=1.0, name="plate")
+    green = Material(emission=(0.0, 1.0, 0.0), emission_strength=1.0, emission_only=True)
+    scene.objects.append(ObjectSnapshot("plate", plate, material=green))
+    return scene
+
+
+def test_instant_object_occludes_blur_and_holdout_layers():
+    blur = EffectInstance("MOTION_BLUR", window_past=2.0, window_future=2.0)
+    scene = _with_occluder([blur])
+    out = render(scene, dtype=np.float64)
+    comb, mb, inst = out["Combined"], out["MotionBlur"], out["Instant"]
+    left, right = slice(0, 4), slice(4, 8)   # pixel centres x < 0 and x > 0
+    assert np.array_equal(comb[:, left], np.broadcast_to([0.0, 1.0, 0.0, 1.0], (8, 4, 4)))
+    assert np.all(out["Depth"][:, left] == 9.0)
+    # right of the plate the blur is as without it (column 4 is x = 0.5: 2 of 4 frames inside)
+    np.testing.assert_allclose(comb[3, 4], [1.0, 0.5, 0.25, 0.5], rtol=0, atol=1e-12)
+    # layers composited alone: the blur layer shows the blur behind the plate too
+    np.testing.assert_allclose(mb[3, 3, 3], 0.5, atol=1e-12)          # x = -0.5: t in (3.5, 5.5)
+    assert np.all(inst[:, left, 3] == 1.0) and np.all(inst[:, right] == 0)
+    held = render(scene, dtype=np.float64, layer_holdout=True)
+    assert np.all(held["MotionBlur"][:, left] == 0)
+    assert np.array_equal(held["MotionBlur"][:, right], mb[:, right])
+    assert np.array_equal(held["Combined"], comb)
+
+
+def test_render_layers_to_exr(tmp_path):
+    import OpenImageIO as oiio
+    blur = EffectInstance("MOTION_BLUR", window_past=2.0, window_future=2.0)
+    out = render(_sliding_square_scene([blur]))
+    path = tmp_path / "frame.exr"
+    write_exr(out, path)
+    inp = oiio.ImageInput.open(str(path))
+    names = list(inp.spec().channelnames)
+    data = inp.read_image("float")[::-1]
+    inp.close()
+    expect = []
+    for p in list_passes():
+        expect += [f"{p.name}.{c}" for c in p.chan_id]
+    assert names == expect
+    assert np.array_equal(data[:, :, names.index("MotionBlur.A")], out["MotionBlur"][:, :, 3])
+    assert np.array_equal(data[:, :, names.index("Depth.Z")], out["Depth"][:, :, 0])
+
+
+def test_render_blackman_harris_keeps_a_flat_field_flat():
+    cam = Camera(look_at((0, 0, 10), (0, 0, 0), up=(0, 1, 0)), 6, 4, ortho_frame(6, 4, 6.0), projection="ORTHO",
+                 samples=4)
+    plate = ObjectSnapshot("plate", _square(-10, 10, -10, 10), material=EMIT)
+    out = render(SceneSnapshot(cam, [plate], settings=RenderSettings(filter="BLACKMAN_HARRIS", filter_width=2.5)),
+                 dtype=np.float64)
+    np.testing.assert_allclose(out["Combined"], np.broadcast_to([2.0, 1.0, 0.5, 1.0], (4, 6, 4)), rtol=1e-14)
+
+
+def test_render_cancel_and_bad_motion():
+    from motion_effects.tao.kernel import TraceCancelled
+    blur = EffectInstance("MOTION_BLUR", window_past=2.0)
+    with pytest.raises(TraceCancelled):
+        render(_sliding_square_scene([blur]), should_cancel=lambda: True)
+    scene = _sliding_square_scene([blur])
+    scene.objects[0].motion = None
+    with pytest.raises(RenderError, match="slider"):
+        render(scene)
+    scene = _sliding_square_scene([blur])
+    scene.settings.dt = 0.0
+    with pytest.raises(RenderError, match="dt"):
+        render(scene)
