@@ -309,35 +309,74 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
     return fr
 
 
+# scratch bins per thread block in the compiled visibility pass; wider bin ranges use a sort instead
+_MAX_SCRATCH_BINS = 1 << 22
+
+
+@njit(parallel=True, cache=True)
+def _visible_compiled(sample, bin_rel, depth, obj, surf, n_samples, nb, vis):
+    """O(n) visibility: counting sort by pixel sample (stable, so fragment index order is kept within
+    a sample), then per sample the nearest fragment of each bin in a scratch row, then its surface."""
+    n = sample.shape[0]
+    start = np.zeros(n_samples + 1, np.int64)
+    for i in range(n):
+        start[sample[i] + 1] += 1
+    for k in range(n_samples):
+        start[k + 1] += start[k]
+    fill = start[:-1].copy()
+    order = np.empty(n, np.int64)
+    for i in range(n):
+        k = sample[i]
+        order[fill[k]] = i
+        fill[k] += 1
+    n_blocks = min(n_samples, 256)
+    for blk in prange(n_blocks):
+        best = np.full(nb, -1, np.int64)
+        s0 = blk * n_samples // n_blocks
+        s1 = (blk + 1) * n_samples // n_blocks
+        for smp in range(s0, s1):
+            a = start[smp]
+            b = start[smp + 1]
+            for q in range(a, b):
+                i = order[q]
+                j = best[bin_rel[i]]
+                # strict <: on equal depth the earlier (lower index) fragment stays
+                if j < 0 or depth[i] < depth[j]:
+                    best[bin_rel[i]] = i
+            for q in range(a, b):
+                i = order[q]
+                j = best[bin_rel[i]]
+                vis[i] = obj[i] == obj[j] and surf[i] == surf[j]
+            for q in range(a, b):
+                best[bin_rel[order[q]]] = -1
+
+
 def mark_visible(frags: Fragments) -> None:
     """frags.visible = the nearest surface of each (pixel sample, time bin), across all objects.
 
-    The nearest fragment (smallest depth; ties to the lowest fragment index, a stable sort) picks the
-    winner; every fragment of the same pixel sample and bin on the winner's connected trace (same obj
-    and trace id; a segment with trace -1 is its own trace) is visible with it.  A trace that crosses
-    an edge or a TAO sample time inside a bin has several fragments there, and they tile its time:
-    marking only one would lose the rest of the bin's time (a box blur would no longer be exactly
-    time inside / window).  So exactly one surface per (sample, bin) is visible.
+    The nearest fragment (smallest depth; ties to the lowest fragment index) picks the winner; every
+    fragment of the same pixel sample and bin on the winner's connected trace (same obj and trace id;
+    a segment with trace -1 is its own trace) is visible with it.  A trace that crosses an edge or a
+    TAO sample time inside a bin has several fragments there, and they tile its time: marking only
+    one would lose the rest of the bin's time (a box blur would no longer be exactly time inside /
+    window).  So exactly one surface per (sample, bin) is visible.
     """
     n = len(frags)
     vis = np.zeros(n, dtype=bool)
     if n:
         b = frags.bin - frags.bin.min()
         nb = int(b.max()) + 1
-        if int(frags.sample.max()) < (2 ** 62) // nb:
-            key = frags.sample * nb + b
-            order = np.lexsort((frags.depth, key))
-            k = key[order]
-            first = np.ones(n, dtype=bool)
-            first[1:] = k[1:] != k[:-1]
+        surf = np.where(frags.trace >= 0, frags.trace, -1 - frags.segment)
+        n_samples = int(frags.sample.max()) + 1
+        if nb <= _MAX_SCRATCH_BINS and n_samples <= 4 * n + (1 << 20) and int(frags.sample.min()) >= 0:
+            _visible_compiled(frags.sample, b, frags.depth, frags.obj, surf, n_samples, nb, vis)
         else:
             order = np.lexsort((frags.depth, b, frags.sample))
             s, bb = frags.sample[order], b[order]
             first = np.ones(n, dtype=bool)
             first[1:] = (s[1:] != s[:-1]) | (bb[1:] != bb[:-1])
-        gid = np.empty(n, dtype=np.int64)
-        gid[order] = np.cumsum(first) - 1
-        win = order[first]
-        surf = np.where(frags.trace >= 0, frags.trace, -1 - frags.segment)
-        vis = (frags.obj == frags.obj[win][gid]) & (surf == surf[win][gid])
+            gid = np.empty(n, dtype=np.int64)
+            gid[order] = np.cumsum(first) - 1
+            win = order[first]
+            vis = (frags.obj == frags.obj[win][gid]) & (surf == surf[win][gid])
     frags.visible = vis

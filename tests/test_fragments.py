@@ -354,3 +354,33 @@ def test_kernel_rotating_triangle_attributes_match_ray_casting():
     # durations of each segment telescope
     total = np.bincount(fr.segment, weights=fr.duration, minlength=len(seg))
     np.testing.assert_allclose(total, seg.t1 - seg.t0, rtol=0, atol=1e-13)
+
+
+def test_visibility_compiled_and_sorting_paths_agree():
+    import motion_effects.tao.fragments as F
+    rng = np.random.default_rng(9)
+    n = 5000
+    fr = Fragments.empty(n)
+    fr.sample[:] = rng.integers(0, 40, n)
+    fr.bin[:] = rng.integers(-5, 30, n)
+    fr.obj[:] = rng.integers(0, 3, n)
+    fr.trace[:] = rng.integers(-1, 4, n)
+    fr.segment[:] = np.arange(n)
+    fr.depth[:] = rng.integers(0, 6, n).astype(float)     # many exact ties
+    mark_visible(fr)
+    fast = fr.visible.copy()
+    old = F._MAX_SCRATCH_BINS
+    try:
+        F._MAX_SCRATCH_BINS = 0
+        mark_visible(fr)
+    finally:
+        F._MAX_SCRATCH_BINS = old
+    np.testing.assert_array_equal(fast, fr.visible)
+    # brute force
+    surf = np.where(fr.trace >= 0, fr.trace, -1 - fr.segment)
+    want = np.zeros(n, bool)
+    for key in set(zip(fr.sample.tolist(), fr.bin.tolist())):
+        idx = np.nonzero((fr.sample == key[0]) & (fr.bin == key[1]))[0]
+        w = idx[np.argmin(fr.depth[idx])]                  # argmin: first (lowest index) minimum
+        want[idx] = (fr.obj[idx] == fr.obj[w]) & (surf[idx] == surf[w])
+    np.testing.assert_array_equal(fast, want)
