@@ -437,345 +437,365 @@ def _edge_value_at(fs, a, b, c, e1, tau):
     return fs * ((a * tau + b) * tau + c)
 
 
+@njit(cache=True)
+def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, nv, fsg, tiec,
+         wv0, wv1):
+    """Segments of TVE k of the chunk: (number of segments, pixel-TVE tests).  fill: also write them
+    from offsets[k].  Kept out of the parallel loop, and its arguments packed in a few tuples, so that
+    numba's parfor pass stays small (first-call compile time)."""
+    g0, f0, nf, spp, width, height, ortho, near = P
+    D, frame, faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie = G
+    clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi, offsets = C
+    (o_sample, o_face, o_interval, o_tau0, o_tau1, o_t0, o_t1, o_bary0, o_bary1,
+     o_depth0, o_depth1, o_facing, o_kind0, o_kind1, o_edge0, o_edge1) = O
+    s_loc = k // nf
+    f = f0 + k % nf
+    g = g0 + s_loc
+    cnt = 0
+    ntest = 0
+    cp0 = clip_ptr[g]
+    cp1 = clip_ptr[g + 1]
+    if cp1 > cp0:
+        c0, c1, r0, r1, state = _tve_bbox(H, w, faces, f, g, ortho, near, frame, width, height)
+        if c1 >= c0 and r1 >= r0:
+            ntest = (c1 - c0 + 1) * (r1 - r0 + 1) * spp
+            straddle = state == 1
+            for c in range(3):
+                e = face_edges[f, c]
+                fsg[c] = face_sign[f, c]
+                tiec[c] = tie[s_loc, e]
+                for m in range(3):
+                    nv[c, m] = Ns[s_loc, e, m]
+                    nv[c, 3 + m] = Ns[s_loc + 1, e, m]
+                    nv[c, 6 + m] = N1[s_loc, e, m]
+                    nv[c, 9 + m] = N2[s_loc, e, m]
+                v = faces[f, c]
+                wv0[c] = w[g, v]
+                wv1[c] = w[g + 1, v]
+            tg0 = times[g]
+            tg1 = times[g + 1]
+            out = offsets[k] if fill else 0
+            for row in range(r0, r1 + 1):
+                for col in range(c0, c1 + 1):
+                    for smp in range(spp):
+                        p = (row * width + col) * spp + smp
+                        dx = D[p, 0]
+                        dy = D[p, 1]
+                        dz = D[p, 2]
+                        # --- edge sign structures, with early rejection on constant signs
+                        reject = False
+                        const_sign = 0
+                        any_roots = False
+                        for c in range(3):
+                            cc = dx * nv[c, 0] + dy * nv[c, 1] + dz * nv[c, 2]
+                            ce = dx * nv[c, 3] + dy * nv[c, 4] + dz * nv[c, 5]
+                            cb = dx * nv[c, 6] + dy * nv[c, 7] + dz * nv[c, 8]
+                            ca = dx * nv[c, 9] + dy * nv[c, 10] + dz * nv[c, 11]
+                            n_, ra, rb, q0, q1, q2 = _edge_signs(ca, cb, cc, ce, tiec[c])
+                            fs = int(fsg[c])
+                            if n_ == 0:
+                                sf = q0 * fs
+                                if sf == 0 or (const_sign != 0 and sf != const_sign):
+                                    reject = True
+                                    break
+                                const_sign = sf
+                            else:
+                                any_roots = True
+                            A3[c] = ca
+                            B3[c] = cb
+                            C3[c] = cc
+                            E13[c] = ce
+                            nr[c] = n_
+                            rr[c, 0] = ra
+                            rr[c, 1] = rb
+                            sg[c, 0] = q0 * fs
+                            sg[c, 1] = q1 * fs
+                            sg[c, 2] = q2 * fs
+                        if reject:
+                            continue
+                        # --- hit pieces -> segments (lo, hi, kinds, crossing corners, sign)
+                        nseg = 0
+                        if not any_roots:
+                            seg[0, 0] = 0.0
+                            seg[0, 1] = 1.0
+                            segs[0] = const_sign
+                            nseg = 1
+                        else:
+                            ncut = 1
+                            cuts[0] = 0.0
+                            for c in range(3):
+                                for m in range(nr[c]):
+                                    x = rr[c, m]
+                                    j = ncut
+                                    while j > 1 and cuts[j - 1] > x:
+                                        cuts[j] = cuts[j - 1]
+                                        j -= 1
+                                    cuts[j] = x
+                                    ncut += 1
+                            cuts[ncut] = 1.0
+                            ncut += 1
+                            open_ = False
+                            cur = 0
+                            for m in range(ncut - 1):
+                                lo = cuts[m]
+                                hi = cuts[m + 1]
+                                if not hi > lo:
+                                    continue
+                                sigma = 0
+                                ok = True
+                                for c in range(3):
+                                    idx = 0
+                                    for q in range(nr[c]):
+                                        if rr[c, q] <= lo:
+                                            idx += 1
+                                    sc = sg[c, idx]
+                                    if c == 0:
+                                        sigma = sc
+                                    elif sc != sigma:
+                                        ok = False
+                                if ok and sigma != 0:
+                                    if open_ and cur == sigma:
+                                        seg[nseg - 1, 1] = hi
+                                    else:
+                                        seg[nseg, 0] = lo
+                                        seg[nseg, 1] = hi
+                                        segs[nseg] = sigma
+                                        nseg += 1
+                                        open_ = True
+                                        cur = sigma
+                                else:
+                                    open_ = False
+                        if nseg == 0:
+                            continue
+                        # crossing kinds and corners at the ends
+                        for m in range(nseg):
+                            for side in range(2):
+                                x = seg[m, side]
+                                corner = -1
+                                if x == 0.0 or x == 1.0:
+                                    segk[m, side] = CROSS_SAMPLE
+                                    # a crossing exactly at the sample time: name the edge so
+                                    # connect_traces can follow it into the next interval
+                                    for c in range(3):
+                                        val = C3[c] if x == 0.0 else E13[c]
+                                        if val == 0.0 and corner < 0:
+                                            corner = c
+                                else:
+                                    segk[m, side] = CROSS_EDGE
+                                    first = -1
+                                    n_change = 0
+                                    for c in range(3):
+                                        ib = 0
+                                        ia = 0
+                                        for q in range(nr[c]):
+                                            if rr[c, q] < x:
+                                                ib += 1
+                                            if rr[c, q] <= x:
+                                                ia += 1
+                                        if ia > ib:
+                                            if first < 0:
+                                                first = c
+                                            if sg[c, ib] != sg[c, ia]:
+                                                n_change += 1
+                                                if corner < 0:
+                                                    corner = c
+                                    if corner < 0:
+                                        corner = first
+                                    if n_change > 1:
+                                        corner = -1  # through a vertex: no single edge crossed
+                                seg[m, 2 + side] = corner
+                        # --- near plane (straddling TVEs only): keep depth > near
+                        if straddle:
+                            nk = 0
+                            # at most 4 hit segments, each split into at most 2 parts
+                            tmp_n = nseg
+                            for m in range(tmp_n):
+                                seg[8 + m, 0] = seg[m, 0]
+                                seg[8 + m, 1] = seg[m, 1]
+                                seg[8 + m, 2] = seg[m, 2]
+                                seg[8 + m, 3] = seg[m, 3]
+                                segk[8 + m, 0] = segk[m, 0]
+                                segk[8 + m, 1] = segk[m, 1]
+                                segs[8 + m] = segs[m]
+                            for m in range(tmp_n):
+                                src = 8 + m
+                                sgm = segs[src]
+                                k3 = 0.0
+                                k2 = 0.0
+                                k1 = 0.0
+                                k0 = 0.0
+                                for c in range(3):
+                                    fs = fsg[c] * sgm
+                                    W0 = wv0[c] - near
+                                    V0 = wv1[c] - wv0[c]
+                                    k3 += fs * A3[c] * V0
+                                    k2 += fs * (A3[c] * W0 + B3[c] * V0)
+                                    k1 += fs * (B3[c] * W0 + C3[c] * V0)
+                                    k0 += fs * C3[c] * W0
+                                npart = _front_parts(k3, k2, k1, k0, seg[src, 0], seg[src, 1], parts)
+                                for q in range(npart):
+                                    seg[nk, 0] = parts[q, 0]
+                                    seg[nk, 1] = parts[q, 1]
+                                    if parts[q, 2] > 0.5:
+                                        segk[nk, 0] = CROSS_WINDOW
+                                        seg[nk, 2] = -1
+                                    else:
+                                        segk[nk, 0] = segk[src, 0]
+                                        seg[nk, 2] = seg[src, 2]
+                                    if parts[q, 3] > 0.5:
+                                        segk[nk, 1] = CROSS_WINDOW
+                                        seg[nk, 3] = -1
+                                    else:
+                                        segk[nk, 1] = segk[src, 1]
+                                        seg[nk, 3] = seg[src, 3]
+                                    segs[nk] = sgm
+                                    nk += 1
+                            nseg = nk
+                        # --- window clip and output
+                        for m in range(nseg):
+                            p_lo = seg[m, 0]
+                            p_hi = seg[m, 1]
+                            for ci in range(cp0, cp1):
+                                wlo = clip_lo[ci]
+                                whi = clip_hi[ci]
+                                if whi > wlo:
+                                    lo = max(p_lo, wlo)
+                                    hi = min(p_hi, whi)
+                                    if not hi > lo:
+                                        continue
+                                else:
+                                    # a point window: half-open so one face claims a crossing
+                                    if not ((p_lo <= wlo < p_hi) or (wlo == 1.0 and p_hi == 1.0)):
+                                        continue
+                                    lo = wlo
+                                    hi = wlo
+                                if fill:
+                                    kl = segk[m, 0]
+                                    kh = segk[m, 1]
+                                    el = int(seg[m, 2])
+                                    eh = int(seg[m, 3])
+                                    tl = 0.0
+                                    th = 0.0
+                                    from_win_lo = (wlo >= p_lo and clip_klo[ci] == CROSS_WINDOW) or wlo > p_lo
+                                    from_win_hi = (whi <= p_hi and clip_khi[ci] == CROSS_WINDOW) or whi < p_hi
+                                    if from_win_lo:
+                                        kl = CROSS_WINDOW
+                                        el = -1
+                                        tl = clip_tlo[ci]
+                                    elif lo == 0.0:
+                                        tl = tg0
+                                    elif lo == 1.0:
+                                        tl = tg1
+                                    else:
+                                        tl = tg0 + lo * (tg1 - tg0)
+                                    if from_win_hi:
+                                        kh = CROSS_WINDOW
+                                        eh = -1
+                                        th = clip_thi[ci]
+                                    elif hi == 1.0:
+                                        th = tg1
+                                    elif hi == 0.0:
+                                        th = tg0
+                                    else:
+                                        th = tg0 + hi * (tg1 - tg0)
+                                    o = out + cnt
+                                    o_sample[o] = p
+                                    o_face[o] = f
+                                    o_interval[o] = g
+                                    o_tau0[o] = lo
+                                    o_tau1[o] = hi
+                                    o_t0[o] = tl
+                                    o_t1[o] = th
+                                    o_facing[o] = -segs[m]
+                                    o_kind0[o] = kl
+                                    o_kind1[o] = kh
+                                    o_edge0[o] = face_edges[f, el] if el >= 0 else -1
+                                    o_edge1[o] = face_edges[f, eh] if eh >= 0 else -1
+                                    for side in range(2):
+                                        tau = lo if side == 0 else hi
+                                        crossed = (el if kl == CROSS_EDGE else -1) if side == 0 else \
+                                            (eh if kh == CROSS_EDGE else -1)
+                                        e0v = 0.0
+                                        e1v = 0.0
+                                        e2v = 0.0
+                                        for c in range(3):
+                                            val = _edge_value_at(fsg[c], A3[c], B3[c], C3[c], E13[c], tau)
+                                            val = val * segs[m]  # all of sign sigma inside: make them positive
+                                            if c == crossed or not val > 0.0:
+                                                val = 0.0
+                                            if c == 0:
+                                                e0v = val
+                                            elif c == 1:
+                                                e1v = val
+                                            else:
+                                                e2v = val
+                                        ssum = e0v + e1v + e2v
+                                        if ssum > 0.0 and math.isfinite(ssum):
+                                            b0 = e0v / ssum
+                                            b1 = e1v / ssum
+                                            b2 = e2v / ssum
+                                        else:
+                                            b0 = 1.0 / 3.0
+                                            b1 = 1.0 / 3.0
+                                            b2 = 1.0 / 3.0
+                                        if tau == 0.0:
+                                            d0, d1, d2 = wv0[0], wv0[1], wv0[2]
+                                        elif tau == 1.0:
+                                            d0, d1, d2 = wv1[0], wv1[1], wv1[2]
+                                        else:
+                                            d0 = wv0[0] + tau * (wv1[0] - wv0[0])
+                                            d1 = wv0[1] + tau * (wv1[1] - wv0[1])
+                                            d2 = wv0[2] + tau * (wv1[2] - wv0[2])
+                                        depth = b0 * d0 + b1 * d1 + b2 * d2
+                                        if side == 0:
+                                            o_bary0[o, 0] = b0
+                                            o_bary0[o, 1] = b1
+                                            o_bary0[o, 2] = b2
+                                            o_depth0[o] = depth
+                                        else:
+                                            o_bary1[o, 0] = b0
+                                            o_bary1[o, 1] = b1
+                                            o_bary1[o, 2] = b2
+                                            o_depth1[o] = depth
+                                cnt += 1
+    return cnt, ntest
+
+@njit(cache=True)
+def _block(fill, blk, nblk, ntve, P, G, C, O, counts, tests):
+    """TVEs blk, blk + nblk, ... of the chunk, with scratch allocated once per block."""
+    A3 = np.empty(3)
+    B3 = np.empty(3)
+    C3 = np.empty(3)
+    E13 = np.empty(3)
+    nr = np.empty(3, np.int64)
+    rr = np.empty((3, 2))
+    sg = np.empty((3, 3), np.int64)
+    cuts = np.empty(8)
+    seg = np.empty((16, 4))      # lo, hi, corner_lo, corner_hi
+    segk = np.empty((16, 2), np.int64)
+    segs = np.empty(16, np.int64)
+    parts = np.empty((2, 4))
+    nv = np.empty((3, 12))       # per corner: N0 (3), N at tau = 1 (3), N1 (3), N2 (3)
+    fsg = np.empty(3)
+    tiec = np.empty(3, np.int64)
+    wv0 = np.empty(3)
+    wv1 = np.empty(3)
+    for k in range(blk, ntve, nblk):
+        cnt, ntest = _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts,
+                          nv, fsg, tiec, wv0, wv1)
+        counts[k] = cnt
+        tests[k] = ntest
+
+
 @njit(parallel=True, cache=True)
-def _trace_chunk(fill, g0, n_int, f0, nf, D, spp, width, height, frame, ortho, near,
-                 faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie,
-                 clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi,
-                 counts, tests, offsets,
-                 o_sample, o_face, o_interval, o_tau0, o_tau1, o_t0, o_t1, o_bary0, o_bary1,
-                 o_depth0, o_depth1, o_facing, o_kind0, o_kind1, o_edge0, o_edge1):
-    """Count (fill = False) or write (fill = True) the segments of TVEs (f0 + f, g0 + s) for
-    s < n_int, f < nf.  Parallel over strided blocks of TVEs so that both threads get a mix of
-    cheap and expensive TVEs; the output order is fixed by the per-TVE offsets."""
-    ntve = n_int * nf
+def _trace_chunk(fill, n_int, P, G, C, O, counts, tests):
+    """Count (fill = False) or write (fill = True) the segments of the chunk's n_int * nf TVEs.
+    Parallel over strided blocks of TVEs so that both threads get a mix of cheap and expensive TVEs;
+    the output order is fixed by the per-TVE offsets, not by the schedule."""
+    ntve = n_int * P[2]
     nblk = min(ntve, 256)
     for blk in prange(nblk):
-        # per-TVE scratch (allocated per block, not per pixel)
-        A3 = np.empty(3)
-        B3 = np.empty(3)
-        C3 = np.empty(3)
-        E13 = np.empty(3)
-        nr = np.empty(3, np.int64)
-        rr = np.empty((3, 2))
-        sg = np.empty((3, 3), np.int64)
-        cuts = np.empty(8)
-        seg = np.empty((16, 4))      # lo, hi, corner_lo, corner_hi
-        segk = np.empty((16, 2), np.int64)
-        segs = np.empty(16, np.int64)
-        parts = np.empty((2, 4))
-        nv = np.empty((3, 12))       # per corner: N0 (3), Nsample1 (3), N1 (3), N2 (3)
-        fsg = np.empty(3)
-        tiec = np.empty(3, np.int64)
-        wv0 = np.empty(3)
-        wv1 = np.empty(3)
-        for k in range(blk, ntve, nblk):
-            s_loc = k // nf
-            f = f0 + k % nf
-            g = g0 + s_loc
-            cnt = 0
-            ntest = 0
-            cp0 = clip_ptr[g]
-            cp1 = clip_ptr[g + 1]
-            if cp1 > cp0:
-                c0, c1, r0, r1, state = _tve_bbox(H, w, faces, f, g, ortho, near, frame, width, height)
-                if c1 >= c0 and r1 >= r0:
-                    ntest = (c1 - c0 + 1) * (r1 - r0 + 1) * spp
-                    straddle = state == 1
-                    for c in range(3):
-                        e = face_edges[f, c]
-                        fsg[c] = face_sign[f, c]
-                        tiec[c] = tie[s_loc, e]
-                        for m in range(3):
-                            nv[c, m] = Ns[s_loc, e, m]
-                            nv[c, 3 + m] = Ns[s_loc + 1, e, m]
-                            nv[c, 6 + m] = N1[s_loc, e, m]
-                            nv[c, 9 + m] = N2[s_loc, e, m]
-                        v = faces[f, c]
-                        wv0[c] = w[g, v]
-                        wv1[c] = w[g + 1, v]
-                    tg0 = times[g]
-                    tg1 = times[g + 1]
-                    out = offsets[k] if fill else 0
-                    for row in range(r0, r1 + 1):
-                        for col in range(c0, c1 + 1):
-                            for smp in range(spp):
-                                p = (row * width + col) * spp + smp
-                                dx = D[p, 0]
-                                dy = D[p, 1]
-                                dz = D[p, 2]
-                                # --- edge sign structures, with early rejection on constant signs
-                                reject = False
-                                const_sign = 0
-                                any_roots = False
-                                for c in range(3):
-                                    cc = dx * nv[c, 0] + dy * nv[c, 1] + dz * nv[c, 2]
-                                    ce = dx * nv[c, 3] + dy * nv[c, 4] + dz * nv[c, 5]
-                                    cb = dx * nv[c, 6] + dy * nv[c, 7] + dz * nv[c, 8]
-                                    ca = dx * nv[c, 9] + dy * nv[c, 10] + dz * nv[c, 11]
-                                    n_, ra, rb, q0, q1, q2 = _edge_signs(ca, cb, cc, ce, tiec[c])
-                                    fs = int(fsg[c])
-                                    if n_ == 0:
-                                        sf = q0 * fs
-                                        if sf == 0 or (const_sign != 0 and sf != const_sign):
-                                            reject = True
-                                            break
-                                        const_sign = sf
-                                    else:
-                                        any_roots = True
-                                    A3[c] = ca
-                                    B3[c] = cb
-                                    C3[c] = cc
-                                    E13[c] = ce
-                                    nr[c] = n_
-                                    rr[c, 0] = ra
-                                    rr[c, 1] = rb
-                                    sg[c, 0] = q0 * fs
-                                    sg[c, 1] = q1 * fs
-                                    sg[c, 2] = q2 * fs
-                                if reject:
-                                    continue
-                                # --- hit pieces -> segments (lo, hi, kinds, crossing corners, sign)
-                                nseg = 0
-                                if not any_roots:
-                                    seg[0, 0] = 0.0
-                                    seg[0, 1] = 1.0
-                                    segs[0] = const_sign
-                                    nseg = 1
-                                else:
-                                    ncut = 1
-                                    cuts[0] = 0.0
-                                    for c in range(3):
-                                        for m in range(nr[c]):
-                                            x = rr[c, m]
-                                            j = ncut
-                                            while j > 1 and cuts[j - 1] > x:
-                                                cuts[j] = cuts[j - 1]
-                                                j -= 1
-                                            cuts[j] = x
-                                            ncut += 1
-                                    cuts[ncut] = 1.0
-                                    ncut += 1
-                                    open_ = False
-                                    cur = 0
-                                    for m in range(ncut - 1):
-                                        lo = cuts[m]
-                                        hi = cuts[m + 1]
-                                        if not hi > lo:
-                                            continue
-                                        sigma = 0
-                                        ok = True
-                                        for c in range(3):
-                                            idx = 0
-                                            for q in range(nr[c]):
-                                                if rr[c, q] <= lo:
-                                                    idx += 1
-                                            sc = sg[c, idx]
-                                            if c == 0:
-                                                sigma = sc
-                                            elif sc != sigma:
-                                                ok = False
-                                        if ok and sigma != 0:
-                                            if open_ and cur == sigma:
-                                                seg[nseg - 1, 1] = hi
-                                            else:
-                                                seg[nseg, 0] = lo
-                                                seg[nseg, 1] = hi
-                                                segs[nseg] = sigma
-                                                nseg += 1
-                                                open_ = True
-                                                cur = sigma
-                                        else:
-                                            open_ = False
-                                if nseg == 0:
-                                    continue
-                                # crossing kinds and corners at the ends
-                                for m in range(nseg):
-                                    for side in range(2):
-                                        x = seg[m, side]
-                                        corner = -1
-                                        if x == 0.0 or x == 1.0:
-                                            segk[m, side] = CROSS_SAMPLE
-                                            # a crossing exactly at the sample time: name the edge so
-                                            # connect_traces can follow it into the next interval
-                                            for c in range(3):
-                                                val = C3[c] if x == 0.0 else E13[c]
-                                                if val == 0.0 and corner < 0:
-                                                    corner = c
-                                        else:
-                                            segk[m, side] = CROSS_EDGE
-                                            first = -1
-                                            for c in range(3):
-                                                ib = 0
-                                                ia = 0
-                                                for q in range(nr[c]):
-                                                    if rr[c, q] < x:
-                                                        ib += 1
-                                                    if rr[c, q] <= x:
-                                                        ia += 1
-                                                if ia > ib:
-                                                    if first < 0:
-                                                        first = c
-                                                    if sg[c, ib] != sg[c, ia] and corner < 0:
-                                                        corner = c
-                                            if corner < 0:
-                                                corner = first
-                                        seg[m, 2 + side] = corner
-                                # --- near plane (straddling TVEs only): keep depth > near
-                                if straddle:
-                                    nk = 0
-                                    # at most 4 hit segments, each split into at most 2 parts
-                                    tmp_n = nseg
-                                    for m in range(tmp_n):
-                                        seg[8 + m, 0] = seg[m, 0]
-                                        seg[8 + m, 1] = seg[m, 1]
-                                        seg[8 + m, 2] = seg[m, 2]
-                                        seg[8 + m, 3] = seg[m, 3]
-                                        segk[8 + m, 0] = segk[m, 0]
-                                        segk[8 + m, 1] = segk[m, 1]
-                                        segs[8 + m] = segs[m]
-                                    for m in range(tmp_n):
-                                        src = 8 + m
-                                        sgm = segs[src]
-                                        k3 = 0.0
-                                        k2 = 0.0
-                                        k1 = 0.0
-                                        k0 = 0.0
-                                        for c in range(3):
-                                            fs = fsg[c] * sgm
-                                            W0 = wv0[c] - near
-                                            V0 = wv1[c] - wv0[c]
-                                            k3 += fs * A3[c] * V0
-                                            k2 += fs * (A3[c] * W0 + B3[c] * V0)
-                                            k1 += fs * (B3[c] * W0 + C3[c] * V0)
-                                            k0 += fs * C3[c] * W0
-                                        npart = _front_parts(k3, k2, k1, k0, seg[src, 0], seg[src, 1], parts)
-                                        for q in range(npart):
-                                            seg[nk, 0] = parts[q, 0]
-                                            seg[nk, 1] = parts[q, 1]
-                                            if parts[q, 2] > 0.5:
-                                                segk[nk, 0] = CROSS_WINDOW
-                                                seg[nk, 2] = -1
-                                            else:
-                                                segk[nk, 0] = segk[src, 0]
-                                                seg[nk, 2] = seg[src, 2]
-                                            if parts[q, 3] > 0.5:
-                                                segk[nk, 1] = CROSS_WINDOW
-                                                seg[nk, 3] = -1
-                                            else:
-                                                segk[nk, 1] = segk[src, 1]
-                                                seg[nk, 3] = seg[src, 3]
-                                            segs[nk] = sgm
-                                            nk += 1
-                                    nseg = nk
-                                # --- window clip and output
-                                for m in range(nseg):
-                                    p_lo = seg[m, 0]
-                                    p_hi = seg[m, 1]
-                                    for ci in range(cp0, cp1):
-                                        wlo = clip_lo[ci]
-                                        whi = clip_hi[ci]
-                                        if whi > wlo:
-                                            lo = max(p_lo, wlo)
-                                            hi = min(p_hi, whi)
-                                            if not hi > lo:
-                                                continue
-                                        else:
-                                            # a point window: half-open so one face claims a crossing
-                                            if not ((p_lo <= wlo < p_hi) or (wlo == 1.0 and p_hi == 1.0)):
-                                                continue
-                                            lo = wlo
-                                            hi = wlo
-                                        if fill:
-                                            kl = segk[m, 0]
-                                            kh = segk[m, 1]
-                                            el = int(seg[m, 2])
-                                            eh = int(seg[m, 3])
-                                            tl = 0.0
-                                            th = 0.0
-                                            from_win_lo = (wlo >= p_lo and clip_klo[ci] == CROSS_WINDOW) or wlo > p_lo
-                                            from_win_hi = (whi <= p_hi and clip_khi[ci] == CROSS_WINDOW) or whi < p_hi
-                                            if from_win_lo:
-                                                kl = CROSS_WINDOW
-                                                el = -1
-                                                tl = clip_tlo[ci]
-                                            elif lo == 0.0:
-                                                tl = tg0
-                                            elif lo == 1.0:
-                                                tl = tg1
-                                            else:
-                                                tl = tg0 + lo * (tg1 - tg0)
-                                            if from_win_hi:
-                                                kh = CROSS_WINDOW
-                                                eh = -1
-                                                th = clip_thi[ci]
-                                            elif hi == 1.0:
-                                                th = tg1
-                                            elif hi == 0.0:
-                                                th = tg0
-                                            else:
-                                                th = tg0 + hi * (tg1 - tg0)
-                                            o = out + cnt
-                                            o_sample[o] = p
-                                            o_face[o] = f
-                                            o_interval[o] = g
-                                            o_tau0[o] = lo
-                                            o_tau1[o] = hi
-                                            o_t0[o] = tl
-                                            o_t1[o] = th
-                                            o_facing[o] = -segs[m]
-                                            o_kind0[o] = kl
-                                            o_kind1[o] = kh
-                                            o_edge0[o] = face_edges[f, el] if el >= 0 else -1
-                                            o_edge1[o] = face_edges[f, eh] if eh >= 0 else -1
-                                            for side in range(2):
-                                                tau = lo if side == 0 else hi
-                                                crossed = (el if kl == CROSS_EDGE else -1) if side == 0 else \
-                                                    (eh if kh == CROSS_EDGE else -1)
-                                                e0v = 0.0
-                                                e1v = 0.0
-                                                e2v = 0.0
-                                                for c in range(3):
-                                                    val = _edge_value_at(fsg[c], A3[c], B3[c], C3[c], E13[c], tau)
-                                                    val = val * segs[m]  # all of sign sigma inside: make them positive
-                                                    if c == crossed or not val > 0.0:
-                                                        val = 0.0
-                                                    if c == 0:
-                                                        e0v = val
-                                                    elif c == 1:
-                                                        e1v = val
-                                                    else:
-                                                        e2v = val
-                                                ssum = e0v + e1v + e2v
-                                                if ssum > 0.0 and math.isfinite(ssum):
-                                                    b0 = e0v / ssum
-                                                    b1 = e1v / ssum
-                                                    b2 = e2v / ssum
-                                                else:
-                                                    b0 = 1.0 / 3.0
-                                                    b1 = 1.0 / 3.0
-                                                    b2 = 1.0 / 3.0
-                                                if tau == 0.0:
-                                                    d0, d1, d2 = wv0[0], wv0[1], wv0[2]
-                                                elif tau == 1.0:
-                                                    d0, d1, d2 = wv1[0], wv1[1], wv1[2]
-                                                else:
-                                                    d0 = wv0[0] + tau * (wv1[0] - wv0[0])
-                                                    d1 = wv0[1] + tau * (wv1[1] - wv0[1])
-                                                    d2 = wv0[2] + tau * (wv1[2] - wv0[2])
-                                                depth = b0 * d0 + b1 * d1 + b2 * d2
-                                                if side == 0:
-                                                    o_bary0[o, 0] = b0
-                                                    o_bary0[o, 1] = b1
-                                                    o_bary0[o, 2] = b2
-                                                    o_depth0[o] = depth
-                                                else:
-                                                    o_bary1[o, 0] = b0
-                                                    o_bary1[o, 1] = b1
-                                                    o_bary1[o, 2] = b2
-                                                    o_depth1[o] = depth
-                                        cnt += 1
-            counts[k] = cnt
-            tests[k] = ntest
+        _block(fill, blk, nblk, ntve, P, G, C, O, counts, tests)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -957,18 +977,19 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
         tests = np.zeros(ntve, np.int64)
         offsets = np.zeros(ntve, np.int64)
         dummy = _empty_out(0)
-        args_head = (g0, n_int, f0, nf, D, prep.spp, prep.width, prep.height, prep.frame, prep.ortho,
-                     prep.near, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.w, prep.times,
-                     Ns, N1, N2, tie) + tuple(prep.clip)
+        P = (g0, f0, nf, prep.spp, prep.width, prep.height, prep.ortho, prep.near)
+        G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.w, prep.times,
+             Ns, N1, N2, tie)
+        C = tuple(prep.clip) + (offsets,)
         order = ("sample", "face", "interval", "tau0", "tau1", "t0", "t1", "bary0", "bary1",
                  "depth0", "depth1", "facing", "kind0", "kind1", "edge0", "edge1")
-        _trace_chunk(False, *args_head, counts, tests, offsets, *(dummy[o] for o in order))
+        _trace_chunk(False, n_int, P, G, C, tuple(dummy[o] for o in order), counts, tests)
         total = int(counts.sum())
         if ntve:
             np.cumsum(counts[:-1], out=offsets[1:])
         out = _empty_out(total)
         if total:
-            _trace_chunk(True, *args_head, counts, tests, offsets, *(out[o] for o in order))
+            _trace_chunk(True, n_int, P, G, C, tuple(out[o] for o in order), counts, tests)
             parts.append(out)
         stats_acc["tests"] += int(tests.sum())
         stats_acc["tves"] += int(np.count_nonzero(tests))
