@@ -127,104 +127,138 @@ def _edge(cam, i0, i1, va, vb, tau, ortho, dx, dy, dz):
     return dx * (hj1 * hk2 - hj2 * hk1) + dy * (hj2 * hk0 - hj0 * hk2) + dz * (hj0 * hk1 - hj1 * hk0)
 
 
-@njit(parallel=True, cache=True)
-def _attributes(rows, fseg, ftime, seg_face, seg_interval, seg_tau0, seg_tau1, seg_dir,
+@njit(cache=True, inline="always")
+def _attributes(r, s, ftime, seg_face, seg_interval, seg_tau0, seg_tau1, seg_dir,
                 times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs,
                 bary, depth, position, normal, uv, velocity):
+    """All attributes of fragment row r (segment s) at time ftime."""
     n_t = times.shape[0]
-    for q in prange(rows.shape[0]):
-        r = rows[q]
-        s = fseg[r]
-        f = seg_face[s]
-        if n_t == 1:
-            i0 = 0
-            i1 = 0
-            tau = 0.0
-            span = 0.0
+    f = seg_face[s]
+    if n_t == 1:
+        i0 = 0
+        i1 = 0
+        tau = 0.0
+        span = 0.0
+    else:
+        i0 = seg_interval[s]
+        i1 = i0 + 1
+        span = times[i1] - times[i0]
+        tau = (ftime - times[i0]) / span
+        lo = min(seg_tau0[s], seg_tau1[s])
+        hi = max(seg_tau0[s], seg_tau1[s])
+        # rounding may put tau a hair outside the segment, where an edge function changes sign
+        if tau < lo:
+            tau = lo
+        if tau > hi:
+            tau = hi
+    dx = seg_dir[s, 0]
+    dy = seg_dir[s, 1]
+    dz = seg_dir[s, 2]
+    v0 = faces[f, 0]
+    v1 = faces[f, 1]
+    v2 = faces[f, 2]
+    # corner c's edge is the one opposite it, (v[c+1], v[c+2]), with the face's sign
+    e0 = signs[f, 0] * _edge(cam, i0, i1, v1, v2, tau, ortho, dx, dy, dz)
+    e1 = signs[f, 1] * _edge(cam, i0, i1, v2, v0, tau, ortho, dx, dy, dz)
+    e2 = signs[f, 2] * _edge(cam, i0, i1, v0, v1, tau, ortho, dx, dy, dz)
+    esum = e0 + e1 + e2
+    if esum != 0.0:
+        b0 = e0 / esum
+        b1 = e1 / esum
+        b2 = e2 / esum
+    else:
+        # edge-on: the kernel yields no such segment; the centroid keeps it finite
+        b0 = 1.0 / 3.0
+        b1 = 1.0 / 3.0
+        b2 = 1.0 / 3.0
+    bary[r, 0] = b0
+    bary[r, 1] = b1
+    bary[r, 2] = b2
+    depth[r] = -(b0 * _lerp(cam, i0, i1, v0, 2, tau) + b1 * _lerp(cam, i0, i1, v1, 2, tau)
+                 + b2 * _lerp(cam, i0, i1, v2, 2, tau))
+    for x in range(3):
+        p0 = _lerp(world, i0, i1, v0, x, tau)
+        p1 = _lerp(world, i0, i1, v1, x, tau)
+        p2 = _lerp(world, i0, i1, v2, x, tau)
+        position[r, x] = b0 * p0 + b1 * p1 + b2 * p2
+        if span > 0.0:
+            velocity[r, x] = (b0 * (world[i1, v0, x] - world[i0, v0, x])
+                              + b1 * (world[i1, v1, x] - world[i0, v1, x])
+                              + b2 * (world[i1, v2, x] - world[i0, v2, x])) / span
         else:
-            i0 = seg_interval[s]
-            i1 = i0 + 1
-            span = times[i1] - times[i0]
-            tau = (ftime[r] - times[i0]) / span
-            lo = min(seg_tau0[s], seg_tau1[s])
-            hi = max(seg_tau0[s], seg_tau1[s])
-            # rounding may put tau a hair outside the segment, where an edge function changes sign
-            if tau < lo:
-                tau = lo
-            if tau > hi:
-                tau = hi
-        dx = seg_dir[s, 0]
-        dy = seg_dir[s, 1]
-        dz = seg_dir[s, 2]
-        v0 = faces[f, 0]
-        v1 = faces[f, 1]
-        v2 = faces[f, 2]
-        # corner c's edge is the one opposite it, (v[c+1], v[c+2]), with the face's sign
-        e0 = signs[f, 0] * _edge(cam, i0, i1, v1, v2, tau, ortho, dx, dy, dz)
-        e1 = signs[f, 1] * _edge(cam, i0, i1, v2, v0, tau, ortho, dx, dy, dz)
-        e2 = signs[f, 2] * _edge(cam, i0, i1, v0, v1, tau, ortho, dx, dy, dz)
-        esum = e0 + e1 + e2
-        if esum != 0.0:
-            b0 = e0 / esum
-            b1 = e1 / esum
-            b2 = e2 / esum
-        else:
-            # edge-on: the kernel yields no such segment; the centroid keeps it finite
-            b0 = 1.0 / 3.0
-            b1 = 1.0 / 3.0
-            b2 = 1.0 / 3.0
-        bary[r, 0] = b0
-        bary[r, 1] = b1
-        bary[r, 2] = b2
-        depth[r] = -(b0 * _lerp(cam, i0, i1, v0, 2, tau) + b1 * _lerp(cam, i0, i1, v1, 2, tau)
-                     + b2 * _lerp(cam, i0, i1, v2, 2, tau))
-        for x in range(3):
-            p0 = _lerp(world, i0, i1, v0, x, tau)
-            p1 = _lerp(world, i0, i1, v1, x, tau)
-            p2 = _lerp(world, i0, i1, v2, x, tau)
-            position[r, x] = b0 * p0 + b1 * p1 + b2 * p2
-            if span > 0.0:
-                velocity[r, x] = (b0 * (world[i1, v0, x] - world[i0, v0, x])
-                                  + b1 * (world[i1, v1, x] - world[i0, v1, x])
-                                  + b2 * (world[i1, v2, x] - world[i0, v2, x])) / span
-            else:
-                velocity[r, x] = 0.0
-        if has_normals:
-            n0 = b0 * _lerp(normals, i0, i1, v0, 0, tau) + b1 * _lerp(normals, i0, i1, v1, 0, tau) \
-                + b2 * _lerp(normals, i0, i1, v2, 0, tau)
-            n1 = b0 * _lerp(normals, i0, i1, v0, 1, tau) + b1 * _lerp(normals, i0, i1, v1, 1, tau) \
-                + b2 * _lerp(normals, i0, i1, v2, 1, tau)
-            n2 = b0 * _lerp(normals, i0, i1, v0, 2, tau) + b1 * _lerp(normals, i0, i1, v1, 2, tau) \
-                + b2 * _lerp(normals, i0, i1, v2, 2, tau)
-        else:
-            # geometric normal of the face at tau, winding v0 -> v1 -> v2
-            ax = _lerp(world, i0, i1, v0, 0, tau)
-            ay = _lerp(world, i0, i1, v0, 1, tau)
-            az = _lerp(world, i0, i1, v0, 2, tau)
-            ux = _lerp(world, i0, i1, v1, 0, tau) - ax
-            uy = _lerp(world, i0, i1, v1, 1, tau) - ay
-            uz = _lerp(world, i0, i1, v1, 2, tau) - az
-            wx = _lerp(world, i0, i1, v2, 0, tau) - ax
-            wy = _lerp(world, i0, i1, v2, 1, tau) - ay
-            wz = _lerp(world, i0, i1, v2, 2, tau) - az
-            n0 = uy * wz - uz * wy
-            n1 = uz * wx - ux * wz
-            n2 = ux * wy - uy * wx
-        ln = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-        if ln > 0.0:
-            normal[r, 0] = n0 / ln
-            normal[r, 1] = n1 / ln
-            normal[r, 2] = n2 / ln
-        else:
-            normal[r, 0] = 0.0
-            normal[r, 1] = 0.0
-            normal[r, 2] = 0.0
-        if has_uvs:
-            uv[r, 0] = b0 * uvs[f, 0, 0] + b1 * uvs[f, 1, 0] + b2 * uvs[f, 2, 0]
-            uv[r, 1] = b0 * uvs[f, 0, 1] + b1 * uvs[f, 1, 1] + b2 * uvs[f, 2, 1]
-        else:
-            uv[r, 0] = 0.0
-            uv[r, 1] = 0.0
+            velocity[r, x] = 0.0
+    if has_normals:
+        n0 = b0 * _lerp(normals, i0, i1, v0, 0, tau) + b1 * _lerp(normals, i0, i1, v1, 0, tau) \
+            + b2 * _lerp(normals, i0, i1, v2, 0, tau)
+        n1 = b0 * _lerp(normals, i0, i1, v0, 1, tau) + b1 * _lerp(normals, i0, i1, v1, 1, tau) \
+            + b2 * _lerp(normals, i0, i1, v2, 1, tau)
+        n2 = b0 * _lerp(normals, i0, i1, v0, 2, tau) + b1 * _lerp(normals, i0, i1, v1, 2, tau) \
+            + b2 * _lerp(normals, i0, i1, v2, 2, tau)
+    else:
+        # geometric normal of the face at tau, winding v0 -> v1 -> v2
+        ax = _lerp(world, i0, i1, v0, 0, tau)
+        ay = _lerp(world, i0, i1, v0, 1, tau)
+        az = _lerp(world, i0, i1, v0, 2, tau)
+        ux = _lerp(world, i0, i1, v1, 0, tau) - ax
+        uy = _lerp(world, i0, i1, v1, 1, tau) - ay
+        uz = _lerp(world, i0, i1, v1, 2, tau) - az
+        wx = _lerp(world, i0, i1, v2, 0, tau) - ax
+        wy = _lerp(world, i0, i1, v2, 1, tau) - ay
+        wz = _lerp(world, i0, i1, v2, 2, tau) - az
+        n0 = uy * wz - uz * wy
+        n1 = uz * wx - ux * wz
+        n2 = ux * wy - uy * wx
+    ln = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    if ln > 0.0:
+        normal[r, 0] = n0 / ln
+        normal[r, 1] = n1 / ln
+        normal[r, 2] = n2 / ln
+    else:
+        normal[r, 0] = 0.0
+        normal[r, 1] = 0.0
+        normal[r, 2] = 0.0
+    if has_uvs:
+        uv[r, 0] = b0 * uvs[f, 0, 0] + b1 * uvs[f, 1, 0] + b2 * uvs[f, 2, 0]
+        uv[r, 1] = b0 * uvs[f, 0, 1] + b1 * uvs[f, 1, 1] + b2 * uvs[f, 2, 1]
+    else:
+        uv[r, 0] = 0.0
+        uv[r, 1] = 0.0
+
+
+
+@njit(parallel=True, cache=True)
+def _fill(prows, pseg, pa, pb, pklo, pstart, pcnt, dt,
+          seg_sample, seg_obj, seg_face, seg_trace, seg_facing, seg_interval, seg_tau0, seg_tau1, seg_dir,
+          times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs,
+          o_segment, o_sample, o_obj, o_face, o_trace, o_facing, o_bin, o_time, o_duration,
+          bary, depth, position, normal, uv, velocity):
+    """Every fragment of the listed pieces: bin part, time, duration, copied segment fields and
+    the exact attributes, written in place (one pass, no per-fragment temporaries)."""
+    for q in prange(prows.shape[0]):
+        p = prows[q]
+        s = pseg[p]
+        a = pa[p]
+        b = pb[p]
+        k0 = pklo[p]
+        for m in range(pcnt[p]):
+            r = pstart[p] + m
+            kf = k0 + m
+            # bin edges as k*dt: the same float on both sides of an edge, so durations telescope
+            lo = max(a, kf * dt)
+            hi = min(b, (kf + 1.0) * dt)
+            t = 0.5 * (lo + hi)
+            o_segment[r] = s
+            o_sample[r] = seg_sample[s]
+            o_obj[r] = seg_obj[s]
+            o_face[r] = seg_face[s]
+            o_trace[r] = seg_trace[s]
+            o_facing[r] = seg_facing[s]
+            o_bin[r] = np.int64(kf)
+            o_time[r] = t
+            o_duration[r] = hi - lo
+            _attributes(r, s, t, seg_face, seg_interval, seg_tau0, seg_tau1, seg_dir,
+                        times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs,
+                        bary, depth, position, normal, uv, velocity)
 
 
 def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
@@ -269,42 +303,36 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
     if total > MAX_FRAGMENTS:
         raise ValueError(f"make_fragments: dt={dt:g} frames would make {total} fragments; raise the trace "
                          f"sampling distance")
-    piece = np.repeat(np.arange(idx.shape[0]), cnt)
     start = np.cumsum(cnt) - cnt
-    kf = klo[piece] + (np.arange(total) - start[piece])
-    lo = np.maximum(a[piece], kf * dt)
-    hi = np.minimum(b[piece], (kf + 1.0) * dt)
-    fseg = idx[piece]
-    del piece, start
-
-    fr = Fragments.empty(total)
-    fr.segment = fseg
-    fr.sample = segments.sample[fseg]
-    fr.obj = segments.obj[fseg]
-    fr.face = segments.face[fseg]
-    fr.trace = segments.trace[fseg]
-    fr.facing = segments.facing[fseg]
-    fr.bin = kf.astype(np.int64)
-    fr.time = 0.5 * (lo + hi)
-    fr.duration = hi - lo
-    del lo, hi, kf
-
+    f8 = np.float64
+    fr = Fragments(sample=np.empty(total, np.int64), obj=np.empty(total, np.int32),
+                   face=np.empty(total, np.int32), segment=np.empty(total, np.int64),
+                   trace=np.empty(total, np.int64), bin=np.empty(total, np.int64),
+                   time=np.empty(total, f8), duration=np.empty(total, f8), bary=np.empty((total, 3), f8),
+                   depth=np.empty(total, f8), position=np.empty((total, 3), f8),
+                   normal=np.empty((total, 3), f8), uv=np.empty((total, 2), f8),
+                   velocity=np.empty((total, 3), f8), facing=np.empty(total, np.int8),
+                   visible=np.zeros(total, bool))
     if total:
         seg_dir = _directions(camera, segments.sample)
         ortho = camera.is_ortho
+        piece_obj = segments.obj[idx]
         for o in range(n_obj):
-            rows = np.nonzero(fr.obj == o)[0]
-            if rows.shape[0] == 0:
+            prows = np.nonzero(piece_obj == o)[0]
+            if prows.shape[0] == 0:
                 continue
             m = motions[o]
             _, _, signs = edges_of(m.faces)
             cam = camera.to_camera(m.positions)
             normals = m.normals if m.normals is not None else np.zeros((1, 1, 3))
             uvs = m.uvs if m.uvs is not None else np.zeros((1, 3, 2))
-            _attributes(rows, fr.segment, fr.time, segments.face, segments.interval, segments.tau0,
-                        segments.tau1, seg_dir, m.times, cam, m.positions, ortho, normals,
-                        m.normals is not None, uvs, m.uvs is not None, m.faces, signs,
-                        fr.bary, fr.depth, fr.position, fr.normal, fr.uv, fr.velocity)
+            _fill(prows, idx, a, b, klo, start, cnt, dt,
+                  segments.sample, segments.obj, segments.face, segments.trace, segments.facing,
+                  segments.interval, segments.tau0, segments.tau1, seg_dir,
+                  m.times, cam, m.positions, ortho, normals, m.normals is not None, uvs,
+                  m.uvs is not None, m.faces, signs,
+                  fr.segment, fr.sample, fr.obj, fr.face, fr.trace, fr.facing, fr.bin, fr.time,
+                  fr.duration, fr.bary, fr.depth, fr.position, fr.normal, fr.uv, fr.velocity)
     mark_visible(fr)
     return fr
 
@@ -313,8 +341,14 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
 _MAX_SCRATCH_BINS = 1 << 22
 
 
+@njit(cache=True, inline="always")
+def _surface(trace, segment, i):
+    # a segment with no trace id (-1) is a surface of its own
+    return trace[i] if trace[i] >= 0 else -1 - segment[i]
+
+
 @njit(parallel=True, cache=True)
-def _visible_compiled(sample, bin_rel, depth, obj, surf, n_samples, nb, vis):
+def _visible_compiled(sample, bins, bmin, depth, obj, trace, segment, n_samples, nb, vis):
     """O(n) visibility: counting sort by pixel sample (stable, so fragment index order is kept within
     a sample), then per sample the nearest fragment of each bin in a scratch row, then its surface."""
     n = sample.shape[0]
@@ -339,16 +373,17 @@ def _visible_compiled(sample, bin_rel, depth, obj, surf, n_samples, nb, vis):
             b = start[smp + 1]
             for q in range(a, b):
                 i = order[q]
-                j = best[bin_rel[i]]
+                k = bins[i] - bmin
+                j = best[k]
                 # strict <: on equal depth the earlier (lower index) fragment stays
                 if j < 0 or depth[i] < depth[j]:
-                    best[bin_rel[i]] = i
+                    best[k] = i
             for q in range(a, b):
                 i = order[q]
-                j = best[bin_rel[i]]
-                vis[i] = obj[i] == obj[j] and surf[i] == surf[j]
+                j = best[bins[i] - bmin]
+                vis[i] = obj[i] == obj[j] and _surface(trace, segment, i) == _surface(trace, segment, j)
             for q in range(a, b):
-                best[bin_rel[order[q]]] = -1
+                best[bins[order[q]] - bmin] = -1
 
 
 def mark_visible(frags: Fragments) -> None:
@@ -364,13 +399,15 @@ def mark_visible(frags: Fragments) -> None:
     n = len(frags)
     vis = np.zeros(n, dtype=bool)
     if n:
-        b = frags.bin - frags.bin.min()
-        nb = int(b.max()) + 1
-        surf = np.where(frags.trace >= 0, frags.trace, -1 - frags.segment)
+        bmin = int(frags.bin.min())
+        nb = int(frags.bin.max()) - bmin + 1
         n_samples = int(frags.sample.max()) + 1
         if nb <= _MAX_SCRATCH_BINS and n_samples <= 4 * n + (1 << 20) and int(frags.sample.min()) >= 0:
-            _visible_compiled(frags.sample, b, frags.depth, frags.obj, surf, n_samples, nb, vis)
+            _visible_compiled(frags.sample, frags.bin, bmin, frags.depth, frags.obj, frags.trace,
+                              frags.segment, n_samples, nb, vis)
         else:
+            b = frags.bin - bmin
+            surf = np.where(frags.trace >= 0, frags.trace, -1 - frags.segment)
             order = np.lexsort((frags.depth, b, frags.sample))
             s, bb = frags.sample[order], b[order]
             first = np.ones(n, dtype=bool)
