@@ -1072,7 +1072,10 @@ class _Compiler:
 
 
 def _ramp_value(node: str, raw):
-    """Color Ramp elements: ((position, (r, g, b, a)), ...), at least one, positions finite."""
+    """Color Ramp elements: ((position, (r, g, b, a)), ...), at least one, positions finite; '' is
+    Blender's default ramp (opaque black at 0 to opaque white at 1)."""
+    if raw in ("", None):
+        raw = ((0.0, (0.0, 0.0, 0.0, 1.0)), (1.0, (1.0, 1.0, 1.0, 1.0)))
     try:
         els = tuple((float(p), tuple(float(c) for c in rgba)) for p, rgba in raw)
     except (TypeError, ValueError):

@@ -19,6 +19,7 @@ naming the text block and the line.
 from __future__ import annotations
 
 import inspect
+from typing import Optional
 import traceback
 
 import numpy as np
@@ -187,4 +188,70 @@ def _scripted_program(frags, ctx):
 SCRIPTED = register_effect(EffectDecl(
     "SCRIPTED", "Scripted", "An effect program stored in a Text datablock (runs only in trusted files)",
     (Param("text", "STRING", "", "Name of the Text datablock holding def program(frags, ctx)", label="Program"),),
-    _scripted_program, "Scripted"))
+    # No layer of its own (Combined only), like Time Shift: a pass per Text name cannot be declared up
+    # front, and one shared "Scripted" pass would be a new pass in every file.
+    _scripted_program, ""))
+
+
+# ---------------------------------------------------------------------------------------------
+# When stored scripts may run: Blender's rule for drivers and registered Texts, as plain logic.
+
+def _cmdline_autoexec(argv) -> Optional[bool]:
+    """True for -y / --enable-autoexec, False for -Y / --disable-autoexec (the last one wins, as Blender
+    processes its arguments in order); None when neither is given.  Arguments after '--' are the
+    script's, not Blender's."""
+    state = None
+    for a in argv or ():
+        if a == "--":
+            break
+        if a in ("-y", "--enable-autoexec"):
+            state = True
+        elif a in ("-Y", "--disable-autoexec"):
+            state = False
+    return state
+
+
+def _excluded(blend_path: str, excluded, windows: bool) -> str:
+    """The excluded path (Preferences > Save & Load > Auto Run Python Scripts > Excluded Paths) that
+    matches blend_path, or ''.  Blender's BKE_autoexec_match: glob entries use fnmatch, others compare
+    as a path prefix; both case-insensitive on Windows."""
+    import fnmatch
+    import os
+    norm = (lambda s: s.lower()) if windows else (lambda s: s)
+    path = norm(blend_path)
+    dirpath = norm(os.path.dirname(blend_path) + os.sep) if blend_path else ""
+    for pattern, use_glob in excluded or ():
+        if not pattern:
+            continue
+        pat = norm(pattern)
+        if use_glob:
+            if fnmatch.fnmatchcase(path, pat) or (dirpath and fnmatch.fnmatchcase(dirpath, pat)):
+                return pattern
+        elif path.startswith(pat):
+            return pattern
+    return ""
+
+
+def scripts_allowed(*, use_auto_execute: bool, excluded=(), blend_path: str = "", argv=(),
+                    autoexec_fail: bool = False, autoexec_fail_message: str = "",
+                    windows: bool = False) -> tuple:
+    """(allowed, reason): may this file run its stored scripts, by the rule Blender applies to Python
+    drivers?  Blender runs them when --enable-autoexec was given, or when Auto Run Python Scripts is on
+    and the file is not under an excluded path (--disable-autoexec forbids); once it has blocked one
+    in this file (bpy.app.autoexec_fail) they stay blocked.  reason says what to change."""
+    if autoexec_fail:
+        what = f" ({autoexec_fail_message})" if autoexec_fail_message else ""
+        return False, (f"Blender blocked the scripts of this file{what}; reload it as trusted (File > Revert "
+                       "with 'Trusted Source') or enable Auto Run Python Scripts")
+    cmd = _cmdline_autoexec(argv)
+    if cmd is False:
+        return False, "Blender was started with --disable-autoexec (-Y); start it with -y to run scripts"
+    if cmd is True:
+        return True, "scripts enabled on the command line (--enable-autoexec)"
+    if not use_auto_execute:
+        return False, ("Auto Run Python Scripts is off (Preferences > Save & Load); enable it, or render "
+                       "with blender -y, to run scripted effects")
+    hit = _excluded(blend_path, excluded, windows)
+    if hit:
+        return False, f"this file is under the excluded path '{hit}' (Preferences > Save & Load > Auto Run)"
+    return True, "Auto Run Python Scripts is on"
