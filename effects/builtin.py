@@ -361,7 +361,83 @@ _NOISE_CONTRAST = 4.0
 _SEED_CHUNK = 1 << 16
 
 
-def _nearest_seed(seeds, a, b, pos):
+def _closest_on_chord(pos, Sa, Sb):
+    """Per row: parameter lam in [0, 1] of the point of chord Sa -> Sb nearest pos, and its squared
+    distance.  Shapes broadcast over leading axes; the last axis is xyz."""
+    d = pos - Sa
+    step = Sb - Sa
+    ee = np.einsum("...d,...d->...", step, step)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lam = np.where(ee > 0, np.einsum("...d,...d->...", d, step) / np.where(ee > 0, ee, 1.0), 0.0)
+    lam = np.clip(lam, 0.0, 1.0)
+    closest = Sa + lam[..., None] * step
+    diff = pos - closest
+    return lam, np.einsum("...d,...d->...", diff, diff), closest
+
+
+def _nearest_seed_brute(seeds, a, b, pos):
+    n = a.shape[0]
+    j = np.zeros(n, np.int64)
+    d2 = np.zeros(n)
+    lam = np.zeros(n)
+    spos = np.zeros((n, 3))
+    for s in range(0, n, _SEED_CHUNK):
+        e = min(n, s + _SEED_CHUNK)
+        Sa = np.asarray(seeds(a[s:e]), dtype=np.float64)
+        Sb = np.asarray(seeds(b[s:e]), dtype=np.float64)
+        if Sa.ndim != 3 or Sa.shape[0] != e - s or Sa.shape[2] != 3 or Sb.shape != Sa.shape:
+            raise ValueError(f"effect 'SPEED_LINES': ctx.seeds returned shape {Sa.shape}; it must be (m, k, 3)")
+        lam_k, d2_k, c_k = _closest_on_chord(pos[s:e, None, :], Sa, Sb)
+        jj = np.argmin(d2_k, axis=1)
+        r = np.arange(e - s)
+        j[s:e], d2[s:e], lam[s:e], spos[s:e] = jj, d2_k[r, jj], lam_k[r, jj], c_k[r, jj]
+    return j, d2, lam, spos
+
+
+def _nearest_seed_culled(seeds, a, b, pos, margin):
+    """The same answer as the brute force for every fragment with a seed closer than margin, from
+    (fragment, seed) pairs that survive a per-TAO-interval box test (seeds.SeedFn.interval_boxes);
+    fragments with no seed within margin get j = -1.  Cost: broadcast comparisons per interval
+    instead of n * k interpolations."""
+    n = a.shape[0]
+    j = np.full(n, -1, np.int64)
+    d2 = np.full(n, np.inf)
+    lam = np.zeros(n)
+    spos = np.zeros((n, 3))
+    ia, ib = seeds.interval_of(a), seeds.interval_of(b)
+    lo, hi = seeds.interval_boxes(margin)
+    pf, pj = [], []
+    for i in np.unique(ia):
+        rows = np.nonzero((ia == i) & (ib == i))[0]
+        if rows.size == 0:
+            continue
+        for s in range(0, rows.size, _SEED_CHUNK):
+            r = rows[s:s + _SEED_CHUNK]
+            p = pos[r][:, None, :]
+            inside = np.all((p >= lo[i][None]) & (p <= hi[i][None]), axis=2)
+            fr, sj = np.nonzero(inside)
+            pf.append(r[fr])
+            pj.append(sj)
+    # A fragment spanning a TAO sample time: its chord is checked against every seed.
+    span = np.nonzero(ia != ib)[0]
+    if span.size:
+        pf.append(np.repeat(span, seeds.count))
+        pj.append(np.tile(np.arange(seeds.count), span.size))
+    if not pf:
+        return j, d2, lam, spos
+    pf, pj = np.concatenate(pf), np.concatenate(pj)
+    if pf.size == 0:
+        return j, d2, lam, spos
+    Sa = seeds.positions_of(a[pf], pj)
+    Sb = seeds.positions_of(b[pf], pj)
+    lam_p, d2_p, c_p = _closest_on_chord(pos[pf], Sa, Sb)
+    best = _first_per_group(pf, (pj, d2_p))
+    f = pf[best]
+    j[f], d2[f], lam[f], spos[f] = pj[best], d2_p[best], lam_p[best], c_p[best]
+    return j, d2, lam, spos
+
+
+def _nearest_seed(seeds, a, b, pos, margin=None):
     """Closest approach of each fragment's surface point to the seeds during its part [a, b].
 
     The seed moves linearly between the two ends (the TAO's motion inside an interval, exact when
@@ -370,35 +446,15 @@ def _nearest_seed(seeds, a, b, pos):
     is what makes a line's width independent of dt: sampling only the fragment times would find a
     seed passing between two of them up to v*dt/2 away and break thin lines into dots.
 
-    Returns (seed index (n,), distance (n,), time of closest approach (n,), seed position there (n, 3)).
+    Returns (seed index (n,), distance (n,), time of closest approach (n,), the nearest point of the
+    seed's chord (n, 3)); with margin given and a seeds.SeedFn, fragments without a seed within margin get seed
+    index -1 and distance inf.
     """
-    n = a.shape[0]
-    j = np.zeros(n, np.int64)
-    dist = np.zeros(n)
-    tstar = np.zeros(n)
-    spos = np.zeros((n, 3))
-    for s in range(0, n, _SEED_CHUNK):
-        e = min(n, s + _SEED_CHUNK)
-        Sa = np.asarray(seeds(a[s:e]), dtype=np.float64)
-        Sb = np.asarray(seeds(b[s:e]), dtype=np.float64)
-        if Sa.ndim != 3 or Sa.shape[0] != e - s or Sa.shape[2] != 3 or Sb.shape != Sa.shape:
-            raise ValueError(f"effect 'SPEED_LINES': ctx.seeds returned shape {Sa.shape}; it must be (m, k, 3)")
-        d = pos[s:e, None, :] - Sa
-        step = Sb - Sa
-        ee = np.einsum("mkd,mkd->mk", step, step)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            lam = np.where(ee > 0, np.einsum("mkd,mkd->mk", d, step) / np.where(ee > 0, ee, 1.0), 0.0)
-        lam = np.clip(lam, 0.0, 1.0)
-        closest = Sa + lam[:, :, None] * step
-        diff = pos[s:e, None, :] - closest
-        d2 = np.einsum("mkd,mkd->mk", diff, diff)
-        jj = np.argmin(d2, axis=1)
-        r = np.arange(e - s)
-        j[s:e] = jj
-        dist[s:e] = np.sqrt(d2[r, jj])
-        tstar[s:e] = a[s:e] + lam[r, jj] * (b[s:e] - a[s:e])
-        spos[s:e] = closest[r, jj]
-    return j, dist, tstar, spos
+    if margin is not None and hasattr(seeds, "interval_boxes"):
+        j, d2, lam, spos = _nearest_seed_culled(seeds, a, b, pos, float(margin))
+    else:
+        j, d2, lam, spos = _nearest_seed_brute(seeds, a, b, pos)
+    return j, np.sqrt(d2), a + lam * (b - a), spos
 
 
 def _normalized(v):
@@ -439,7 +495,8 @@ def speed_lines_program(frags: Fragments, ctx: EffectContext) -> Emitted:
     if ii.size == 0:
         return Emitted.empty()
     pos = frags.position[ii]
-    j, dist, t, spos = _nearest_seed(ctx.seeds, a[ii], b[ii], pos)
+    w_max = p["width"] * max(1.0, p["width_tail"])
+    j, dist, t, spos = _nearest_seed(ctx.seeds, a[ii], b[ii], pos, margin=w_max)
     u = np.clip((head - t) / length, 0.0, 1.0)
     w = p["width"] * (1.0 + (p["width_tail"] - 1.0) * u)
     on = dist < w

@@ -124,20 +124,63 @@ def seed_uvs(motion: MotionData, faces, barys) -> np.ndarray:
 
 
 class SeedFn:
-    """callable(times (m,)) -> (m, k, 3) seed positions; also carries faces, barys, uv (k, 2)."""
+    """callable(times (m,)) -> (m, k, 3) seed positions; also carries faces, barys, uv (k, 2), the
+    seed positions at the motion's sample times (at_samples (N_t, k, 3)) and pair lookups."""
 
     def __init__(self, motion: MotionData, faces, barys):
         self.motion = motion
         self.faces = np.asarray(faces, dtype=np.int64)
         self.barys = np.asarray(barys, dtype=np.float64)
         self.uv = seed_uvs(motion, self.faces, self.barys)
+        corners = motion.positions[:, motion.faces[self.faces]]          # (N_t, k, 3, 3)
+        self.at_samples = np.einsum("kc,tkcd->tkd", self.barys, corners)
+        self.times = motion.times
 
     @property
     def count(self) -> int:
         return int(self.faces.shape[0])
 
+    def interval_of(self, times) -> np.ndarray:
+        """TAO interval index i (times[i] <= t < times[i+1], clamped; 0 for a static object)."""
+        ts = self.times
+        if ts.shape[0] == 1:
+            return np.zeros(np.shape(times), np.int64)
+        return np.clip(np.searchsorted(ts, times, side="right") - 1, 0, ts.shape[0] - 2)
+
+    def positions_of(self, times, seed_index) -> np.ndarray:
+        """(n, 3) position of seed seed_index[r] at times[r] (one pair per row)."""
+        times = np.asarray(times, dtype=np.float64)
+        seed_index = np.asarray(seed_index, dtype=np.int64)
+        P = self.at_samples
+        if self.times.shape[0] == 1:
+            return P[0, seed_index].copy()
+        i = self.interval_of(times)
+        ts = self.times
+        tau = np.clip((times - ts[i]) / (ts[i + 1] - ts[i]), 0.0, 1.0)[:, None]
+        a = P[i, seed_index]
+        return a + tau * (P[i + 1, seed_index] - a)
+
+    def interval_boxes(self, margin: float):
+        """(lo, hi) each (max(N_t - 1, 1), k, 3): per TAO interval, the box around every seed's path
+        over it, grown by margin.  A point farther than margin from a seed's path in interval i lies
+        outside that box, so the box test culls (fragment, seed) pairs without false negatives."""
+        P = self.at_samples
+        if P.shape[0] == 1:
+            return P - margin, P + margin
+        lo = np.minimum(P[:-1], P[1:]) - margin
+        hi = np.maximum(P[:-1], P[1:]) + margin
+        return lo, hi
+
     def __call__(self, times) -> np.ndarray:
-        return seed_positions(self.motion, self.faces, self.barys, times)
+        times = np.atleast_1d(np.asarray(times, dtype=np.float64))
+        P = self.at_samples
+        if self.times.shape[0] == 1:
+            return np.broadcast_to(P[0], (times.shape[0],) + P.shape[1:]).copy()
+        i = self.interval_of(times)
+        ts = self.times
+        tau = np.clip((times - ts[i]) / (ts[i + 1] - ts[i]), 0.0, 1.0)[:, None, None]
+        a = P[i]
+        return a + tau * (P[i + 1] - a)
 
 
 def make_seed_fn(motion: MotionData, params: dict, seed_vertices=None) -> SeedFn:
