@@ -404,22 +404,38 @@ def _nearest_seed_culled(seeds, a, b, pos, margin):
     d2 = np.full(n, np.inf)
     lam = np.zeros(n)
     spos = np.zeros((n, 3))
-    ia, ib = seeds.interval_of(a), seeds.interval_of(b)
+    ia = seeds.interval_of(0.5 * (a + b))
+    ts = seeds.times
+    if ts.shape[0] > 1:
+        # A part reaching past its interval's ends (beyond rounding) crosses a sample time, where the
+        # seed path bends; outside [t_0, t_n] positions are held, so the end intervals' boxes hold them.
+        tol = _tol(ts)
+        last = ts.shape[0] - 2
+        crosses = ((a < ts[ia] - tol) & (ia > 0)) | ((b > ts[ia + 1] + tol) & (ia < last))
+    else:
+        crosses = np.zeros(n, bool)
     lo, hi = seeds.interval_boxes(margin)
     pf, pj = [], []
-    for i in np.unique(ia):
-        rows = np.nonzero((ia == i) & (ib == i))[0]
+    order = np.argsort(ia, kind="stable")
+    bounds = np.searchsorted(ia[order], np.arange(lo.shape[0] + 1))
+    for i in range(lo.shape[0]):
+        rows = order[bounds[i]:bounds[i + 1]]
+        rows = rows[~crosses[rows]]
         if rows.size == 0:
             continue
         for s in range(0, rows.size, _SEED_CHUNK):
             r = rows[s:s + _SEED_CHUNK]
-            p = pos[r][:, None, :]
-            inside = np.all((p >= lo[i][None]) & (p <= hi[i][None]), axis=2)
-            fr, sj = np.nonzero(inside)
+            # x first on the full (rows, seeds) grid, then y and z on the survivors only.
+            px = pos[r, 0][:, None]
+            fr, sj = np.nonzero((px >= lo[i][None, :, 0]) & (px <= hi[i][None, :, 0]))
+            for ax in (1, 2):
+                v = pos[r[fr], ax]
+                keep = (v >= lo[i][sj, ax]) & (v <= hi[i][sj, ax])
+                fr, sj = fr[keep], sj[keep]
             pf.append(r[fr])
             pj.append(sj)
     # A fragment spanning a TAO sample time: its chord is checked against every seed.
-    span = np.nonzero(ia != ib)[0]
+    span = np.nonzero(crosses)[0]
     if span.size:
         pf.append(np.repeat(span, seeds.count))
         pj.append(np.tile(np.arange(seeds.count), span.size))
