@@ -73,7 +73,9 @@ class Param:
             check_range(x)
             return x
         if k == "BOOL":
-            return bool(value)
+            if isinstance(value, (bool, np.bool_)) or (isinstance(value, (int, np.integer)) and value in (0, 1)):
+                return bool(value)
+            bad(f"must be True or False, got {value!r}")
         if k == "ENUM":
             ids = [it[0] for it in self.items]
             if value not in ids:

@@ -136,6 +136,8 @@ def _bad_values(p):
         return [(1.0, 1.0), (-1.0, 0.0, 0.0)]
     if p.kind == "CURVE":
         return [((0.0, 1.0), (2.0, 1.0)), ((0.5, 1.0), (0.2, 1.0)), ((0.0, -1.0), (1.0, 1.0)), [1, 2, 3]]
+    if p.kind == "BOOL":
+        return ["yes", 2, None]
     if p.kind == "INT_LIST":
         return [(1, -2), (1, 2.5), 7]
     return []

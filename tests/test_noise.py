@@ -33,6 +33,13 @@ def test_noise_range_and_lattice_values():
         assert np.all((v >= 0.0) & (v <= 1.0))
         assert v.std() > 0.03  # it actually varies
         assert abs(v.mean() - 0.5) < 0.05
+    # The mapping to [0, 1] relies on the sqrt(N)/2 bound of unit-gradient noise: the raw signed
+    # noise must respect it (the final clip is only for rounding), and reach a good part of it.
+    for dim in (3, 4):
+        q = np.random.default_rng(dim).uniform(-30, 30, (50000, dim))
+        raw = noise._gradient_noise(q, 3)
+        assert np.max(np.abs(raw)) <= np.sqrt(dim) / 2
+        assert np.max(np.abs(raw)) > 0.5 * np.sqrt(dim) / 2
     # Gradient noise vanishes on the lattice: exactly 0.5 there.
     lattice = np.array([[0, 0, 0], [3, -2, 7], [-100, 5, 1]], float)
     assert np.array_equal(noise.noise3(lattice, 1.0, 9), [0.5, 0.5, 0.5])
