@@ -221,11 +221,9 @@ def _eval_rgb(ins, props, env):
 
 def _eval_object_info(ins, props, env):
     ctx = env.ctx
-    ex = ctx.extra or {}
     # A deterministic per-object random in [0, 1) from the effect's seed (same every render).
     rnd = np.random.default_rng(int(ctx.rng_seed)).random()
-    return {"index": float(ctx.obj_index), "random": float(rnd),
-            "location": _f(ex.get("location", (0.0, 0.0, 0.0)))}
+    return {"index": float(ctx.obj_index), "random": float(rnd)}
 
 
 # -- math nodes --------------------------------------------------------------------------------
@@ -520,8 +518,7 @@ STATIC_NODE_TYPES = (
              evaluate=_eval_rgb),
     NodeType("OBJECT_INFO", "Object Info", "INPUT", "The object the effect runs on",
              outputs=(_S("index", "FLOAT", doc="Object index in the scene"),
-                      _S("random", "FLOAT", doc="Deterministic random in [0, 1) per object and effect"),
-                      _S("location", "VECTOR", doc="Object origin at the current frame")),
+                      _S("random", "FLOAT", doc="Deterministic random in [0, 1) per object and effect")),
              evaluate=_eval_object_info),
     NodeType("MATH", "Math", "MATH", "Scalar math", inputs=_MATH_IN, outputs=(_S("value", "FLOAT"),),
              props=(_enum("operation", [(k, v[0]) for k, v in MATH_OPS.items()], "ADD", "Operation"),
@@ -1085,6 +1082,27 @@ def _ramp_value(node: str, raw):
         raise NodeGraphError(f"node '{node}' (Color Ramp): needs at least one element with an RGBA colour",
                              node, "elements")
     return tuple(sorted(els, key=lambda e: e[0]))
+
+
+_OVERRIDE: list = []
+
+
+def program_override_supported() -> bool:
+    """Does effects.builtin.run_object_effects run a ProgramInstance's own program?  Probed once by
+    running one on no fragments: the answer is what the renderer will actually do."""
+    if not _OVERRIDE:
+        from .builtin import make_context, run_object_effects
+        from ..tao.soa import Fragments
+        called = []
+
+        def probe(frags, ctx):
+            called.append(True)
+            return Emitted.empty()
+
+        inst = ProgramInstance("MOTION_BLUR", program=probe)
+        run_object_effects(Fragments.empty(0), [inst], lambda i: make_context(i, 0.0, lambda f: np.zeros((len(f), 3))))
+        _OVERRIDE.append(bool(called))
+    return _OVERRIDE[0]
 
 
 _CACHE: dict = {}
