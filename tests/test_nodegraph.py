@@ -455,3 +455,10 @@ def test_scripted_node_runs_loaded_program_and_skips_without_loader():
     scripted.unload_script("half.py")
     with pytest.raises(scripted.ScriptError, match="not loaded"):
         run(inst, fr)
+
+
+def test_every_node_type_is_documented():
+    import pathlib
+    doc = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "NODES.md").read_text()
+    missing = [t.type_id for t in ng.node_types().values() if f"#### {t.label} (`{t.type_id}`)" not in doc]
+    assert not missing, f"docs/NODES.md lacks {missing}"
