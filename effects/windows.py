@@ -70,6 +70,8 @@ def required_windows(effects, frame: float, max_speed=None, dt: float = 0.0) -> 
 
     Time shifts widen the ranges of the effects after them (cumulatively for several shifts).  An
     object whose effects all are disabled needs nothing (the engine renders it instantly instead).
+    INSTANT contributes its instant (q, q), not the dt-padded window its program reads; dt is
+    accepted for callers that pass it and does not change the result.
     """
     ranges = []
     lag = lead = 0.0
@@ -87,6 +89,9 @@ def required_windows(effects, frame: float, max_speed=None, dt: float = 0.0) -> 
             lag += a
             lead += b
             continue
-        lo, hi = effect_window(inst, frame, dt)
+        # Unpadded: INSTANT needs only its instant sampled (the kernel cuts segments there, and the
+        # fragment holding it then lies inside the padded ctx window); padding here would cost extra
+        # TAO samples, i.e. extra depsgraph evaluations.
+        lo, hi = effect_window(inst, frame, 0.0)
         ranges.append((lo - lag, hi + lead))
     return merge_ranges(ranges)

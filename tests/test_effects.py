@@ -559,8 +559,10 @@ def test_effect_windows_and_required_windows():
           E("STROBOSCOPIC", 6.0, 0.0), E("INSTANT", params={"time_offset": 5.0})]
     # shift lag S = min(5, 2 * 1.5) = 3 widens the followers backwards
     assert windows.required_windows(fx, 100.0, max_speed=1.5, dt=0.0) == [(91.0, 100.0), (102.0, 105.0)]
-    assert windows.required_windows(fx, 100.0, dt=0.0) == [(89.0, 100.0), (100.0, 105.0)] or \
-        windows.required_windows(fx, 100.0, dt=0.0) == [(89.0, 105.0)]
+    # without a known speed the lag is max_shift = 5; touching ranges merge
+    assert windows.required_windows(fx, 100.0) == [(89.0, 105.0)]
+    # INSTANT needs only its instant sampled, whatever dt: no extra TAO samples for the padding
+    assert windows.required_windows([E("INSTANT", params={"time_offset": 1.0})], 14.0, dt=0.1) == [(15.0, 15.0)]
     fx[0].enabled = False
     lead = [E("TIME_SHIFT", params={"magnitude": 1.0, "max_shift": 2.0}), E("MOTION_BLUR", 1.0, 1.0)]
     assert windows.required_windows(lead, 0.0) == [(-1.0, 3.0)]
