@@ -2,8 +2,10 @@
 
     .venv/bin/python bench/bench_tao_error.py [--width 96 --height 72] [--ref 4096] [--runs 3]
 
-A cube turns half a revolution about the vertical axis over frames [0, 4] with ease-in-out angular speed
-(slow at the ends, fast in the middle, so adaptive placement has something to do).  For each N_t,
+Two scenes: "ease", a cube turning half a revolution about the vertical axis over frames [0, 4] with
+ease-in-out angular speed; "burst", a cube sliding at constant speed over [0, 4] (exact under linear
+interpolation) that turns half a revolution only in [3, 4] (where adaptive placement should put its
+samples).  For each N_t,
 uniform and adaptive (tao.sampling), it prints the medians over --runs of the TAO build time (choosing
 times + evaluating the motion + building MotionData), the kernel time (trace_object) and the fragment
 time (make_fragments), and the error against a dense uniform reference of --ref samples:
@@ -61,17 +63,29 @@ CUBE_F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5,
                    [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
 
 
-def angle(t):
-    s = np.clip(np.asarray(t, dtype=np.float64) / T_END, 0.0, 1.0)
-    return math.pi * (3 * s * s - 2 * s ** 3)
+SCENES = {
+    "ease": "cube turning 180 deg about z over frames [0, 4], ease in-out angular speed",
+    "burst": "cube sliding in x at constant speed over [0, 4], turning 180 deg (ease in-out) only in [3, 4]",
+}
+SCENE = "ease"
+
+
+def _smooth(s):
+    s = np.clip(s, 0.0, 1.0)
+    return 3 * s * s - 2 * s ** 3
 
 
 def positions_at(t):
     t = np.atleast_1d(np.asarray(t, dtype=np.float64))
-    a = angle(t)
+    if SCENE == "ease":
+        a = math.pi * _smooth(t / T_END)
+        shift = np.zeros_like(t)
+    else:
+        a = math.pi * _smooth(t - 3.0)
+        shift = 0.4 * (t - 2.0)
     c, s = np.cos(a), np.sin(a)
     p = np.empty((t.shape[0], 8, 3))
-    p[:, :, 0] = c[:, None] * CUBE_V[:, 0] - s[:, None] * CUBE_V[:, 1]
+    p[:, :, 0] = c[:, None] * CUBE_V[:, 0] - s[:, None] * CUBE_V[:, 1] + shift[:, None]
     p[:, :, 1] = s[:, None] * CUBE_V[:, 0] + c[:, None] * CUBE_V[:, 1]
     p[:, :, 2] = CUBE_V[:, 2]
     return p
@@ -149,13 +163,23 @@ def main(argv=None):
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--dt", type=float, default=T_END / 256)
     ap.add_argument("--counts", default="4,8,16,32,64,128,256")
+    ap.add_argument("--scenes", default="ease,burst", help="comma list of: " + ", ".join(SCENES))
     args = ap.parse_args(argv)
     load_package()
     from motion_effects.tao._numba import thread_count
+    print("machine:", machine(), f"numba threads {thread_count()}")
+    for name in args.scenes.split(","):
+        run_scene(name, args)
+
+
+def run_scene(name, args):
+    global SCENE
+    if name not in SCENES:
+        raise SystemExit(f"unknown scene {name!r}; choose from {', '.join(SCENES)}")
+    SCENE = name
     from motion_effects.tao.sampling import adaptive_times, uniform_times
 
-    print("machine:", machine(), f"numba threads {thread_count()}")
-    print(f"scene: cube turning 180 deg about z over frames [0, {T_END:g}] (ease in-out), "
+    print(f"\nscene {name}: {SCENES[name]}, "
           f"{args.width}x{args.height}, 1 spp, dt {args.dt:g}; reference: {args.ref} uniform samples")
     cam = camera(args.width, args.height)
     n_pix = cam.n_pixel_samples
@@ -164,7 +188,7 @@ def main(argv=None):
     print(f"reference: {n_ref_seg} segments in {t_ref:.2f} s; mean covered time {ref_cover.mean():.4f} frames, "
           f"mean blur {ref_blur.mean():.4f}")
     print(f"{'mode':9s} {'N_t':>4s} {'build s':>9s} {'kernel s':>9s} {'frags s':>9s} {'segments':>9s} "
-          f"{'cover err':>10s} {'blur err':>10s}")
+          f"{'fragments':>10s} {'cover err':>10s} {'blur err':>10s}")
 
     def uniform(n):
         times = uniform_times([(0.0, T_END)], n)
@@ -189,7 +213,7 @@ def main(argv=None):
             cover = covered_time(seg, n_pix)
             blur = blur_image(fr, n_pix)
             print(f"{mode:9s} {motion.n_samples:4d} {statistics.median(tb):9.4f} {statistics.median(tk):9.4f} "
-                  f"{statistics.median(tf):9.4f} {len(seg):9d} {np.abs(cover - ref_cover).mean():10.3e} "
+                  f"{statistics.median(tf):9.4f} {len(seg):9d} {len(fr):10d} {np.abs(cover - ref_cover).mean():10.3e} "
                   f"{np.abs(blur - ref_blur).mean():10.3e}")
 
 
