@@ -5,7 +5,7 @@
 writes out/demo.png (frame 10), out/demo.exr (multi-layer EXR: Combined, Depth and one layer per
 effect, written by Blender from the render result), out/demo.blend (the scene, re-renderable with
 `blender -b out/demo.blend -E MOTION_EFFECTS -f 10` once the extension is installed) and
-out/demo_checker.png (the ball's texture, referenced relative to the .blend).
+out/demo_checker.png and out/demo_fox_*.png (the textures, referenced relative to the .blend).
 
 The scene: a checkered ball translating and rolling with speed lines, stroboscopic copies and a
 weighted motion blur; a spinning rod with time shift; the glTF Fox (CC-BY 4.0, see README) running
@@ -156,22 +156,22 @@ def build_scene(out_base: pathlib.Path, resolution=(960, 540), fox: pathlib.Path
     add_effect(ball, "MOTION_BLUR", window_past=3.0, weight="RAMP")
 
     # Spinning rod: 0.3 rad/frame about the view axis; time shift bends it (fast tips lag behind).
-    bpy.ops.mesh.primitive_cylinder_add(radius=0.12, depth=5.0, vertices=24, location=(5.2, 0.0, 4.0))
+    bpy.ops.mesh.primitive_cylinder_add(radius=0.18, depth=5.0, vertices=24, location=(5.2, 0.0, 4.0))
     rod = bpy.context.active_object
     rod.name = "Rod"
     rod.data.materials.append(_material("Rod", color=(0.15, 0.45, 0.9), roughness=0.3))
     _linear_keys(rod, "rotation_euler", [(0, (0.0, 0.0, 0.0)), (24, (0.0, 0.3 * 24, 0.0))])
-    add_effect(rod, "TIME_SHIFT", window_past=6.0, magnitude=-6.0, max_shift=6.0)
+    add_effect(rod, "TIME_SHIFT", window_past=6.0, magnitude=-3.0, max_shift=6.0)
     add_effect(rod, "INSTANT")
 
     if fox is not None:
-        _add_fox(scene, fox)
+        _add_fox(scene, fox, out_base)
 
     scene.frame_set(FRAME)
     return scene
 
 
-def _add_fox(scene, path: pathlib.Path):
+def _add_fox(scene, path: pathlib.Path, out_base: pathlib.Path):
     """The glTF Fox running ("Run" action) left to right along the ground line, with speed lines."""
     import bpy
     if not path.exists():
@@ -185,11 +185,23 @@ def _add_fox(scene, path: pathlib.Path):
         if o not in (arm, mesh):          # the importer's bone-shape helper
             bpy.data.objects.remove(o)
     arm.animation_data.action = bpy.data.actions["Run"]
-    arm.scale = (0.022, 0.022, 0.022)     # the asset is in centimetres (~140 long)
+    # The importer packs the texture into the file; the engine reads image textures from disk.
+    for img in {n.image for m in mesh.data.materials if m and m.node_tree for n in m.node_tree.nodes
+                if n.bl_idname == "ShaderNodeTexImage" and n.image is not None}:
+        if img.packed_file is not None:
+            tex = out_base.parent / f"{out_base.name}_fox_{bpy.path.clean_name(img.name)}.png"
+            img.file_format = "PNG"
+            img.save(filepath=str(tex))
+            img.filepath = str(tex)
+            img.unpack(method="REMOVE")
+    arm.scale = (0.028, 0.028, 0.028)     # the asset is ~140 units long: ~4 units here
     # The model faces -Y; +90 degrees about Z turns it to +X, the direction it runs.
+    arm.rotation_mode = "XYZ"             # the importer leaves it in quaternion mode
     arm.rotation_euler = (0.0, 0.0, math.radians(90.0))
-    _linear_keys(arm, "location", [(0, (-9.0, 1.0, 0.0)), (24, (-9.0 + 0.28 * 24, 1.0, 0.0))])
+    _linear_keys(arm, "location", [(0, (-5.0, 1.0, 0.0)), (24, (-5.0 + 0.3 * 24, 1.0, 0.0))])
     mesh.name = "Fox"
+    # An object with effects shows only what its effects emit: INSTANT draws the fox itself.
+    add_effect(mesh, "INSTANT")
     add_effect(mesh, "SPEED_LINES", window_past=8.0, seed_count=10, width=0.04, length=8.0)
 
 
@@ -199,20 +211,31 @@ def render(scene, out_base: pathlib.Path) -> dict:
     t0 = time.perf_counter()
     bpy.ops.render.render()
     t_render = time.perf_counter() - t0
+    from motion_effects.engine.final import LAST_STATS
+    if LAST_STATS.get("error"):
+        raise RuntimeError(f"demo: the render failed: {LAST_STATS['error']}")
     result = bpy.data.images["Render Result"]
     settings = scene.render.image_settings
     paths = {}
+    if hasattr(settings, "media_type"):
+        settings.media_type = "IMAGE"
     settings.file_format = "PNG"
     settings.color_mode = "RGBA"
     paths["png"] = out_base.with_suffix(".png")
     result.save_render(str(paths["png"]), scene=scene)
+    if hasattr(settings, "media_type"):      # Blender 5.0: multi-layer is a media type of its own
+        settings.media_type = "MULTI_LAYER_IMAGE"
     settings.file_format = "OPEN_EXR_MULTILAYER"
     settings.color_depth = "32"
     settings.exr_codec = "ZIP"
     paths["exr"] = out_base.with_suffix(".exr")
     result.save_render(str(paths["exr"]), scene=scene)
-    settings.file_format = "PNG"      # what F12 + Save in the saved file defaults to
-    return {"render_seconds": t_render, **{k: str(v) for k, v in paths.items()}}
+    if hasattr(settings, "media_type"):
+        settings.media_type = "IMAGE"
+    settings.file_format = "PNG"
+    timings = {k: float(v) for k, v in LAST_STATS.items() if k.endswith("seconds")}
+    return {"render_seconds": t_render, **{"engine_" + k: v for k, v in timings.items()},
+            **{k: str(v) for k, v in paths.items()}}
 
 
 def main(argv=None):
@@ -233,8 +256,9 @@ def main(argv=None):
     # Saved before rendering so the checker's '//' path resolves against the .blend's folder.
     blend = out_base.with_suffix(".blend")
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
-    img = bpy.data.images["Checker"]
-    img.filepath = bpy.path.relpath(img.filepath_raw)
+    for img in bpy.data.images:
+        if img.filepath and not img.filepath.startswith("//"):
+            img.filepath = bpy.path.relpath(img.filepath)
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     t_build = time.perf_counter() - t0
     info = {"blend": str(blend), "build_seconds": t_build}
