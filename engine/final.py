@@ -18,6 +18,8 @@ from .sampling import JOB_CACHE, ReadCancelled
 
 # Filled by the last render: what the benchmark and the tests read (read_scene stats + timings).
 LAST_STATS = {}
+# One entry per frame of the current render job: (frame, depsgraph evaluations, cache hits, seconds).
+JOB_LOG = []
 
 
 def _cancelled_types():
@@ -87,6 +89,8 @@ def render(engine, depsgraph):
         passes.write_result(engine, view_layer, layers, cam.width, cam.height)
         engine.update_progress(1.0)
         LAST_STATS["seconds"] = time.perf_counter() - t0
+        JOB_LOG.append((snapshot.settings.frame, read_stats["frame_sets"], read_stats["cache_hits"],
+                        LAST_STATS["seconds"]))
     except _cancelled_types():
         LAST_STATS["cancelled"] = True
     except Exception as e:   # the one error boundary: tell the user, keep Blender alive
@@ -102,6 +106,7 @@ def render(engine, depsgraph):
 @persistent
 def _job_start(*_):
     JOB_CACHE.clear()
+    JOB_LOG.clear()
 
 
 @persistent

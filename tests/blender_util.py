@@ -152,3 +152,29 @@ def read_exr_layers(path):
         part += 1
     inp.close()
     return out
+
+
+FOX = "/work/shared/assets/Fox.glb"
+
+
+def fox_scene(scene, action="Run", run_speed=6.0):
+    """The Fox (glTF import) playing `action`, carried forward along +y at run_speed units per frame
+    by a keyed parent empty (so the run cycle's own keys stay as imported), under a side-on
+    orthographic camera."""
+    bpy.ops.import_scene.gltf(filepath=FOX)
+    arm = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+    arm.animation_data.action = bpy.data.actions[action]
+    fox = next(o for o in bpy.data.objects if o.type == "MESH" and o.parent is arm)
+    for o in [o for o in bpy.data.objects if o.type == "MESH" and o is not fox]:
+        bpy.data.objects.remove(o)
+    mover = bpy.data.objects.new("Mover", None)
+    scene.collection.objects.link(mover)
+    arm.parent = mover
+    key_location(mover, [(0, (0.0, 0.0, 0.0)), (30, (0.0, run_speed * 30.0, 0.0))])
+    add_camera(scene, location=(600.0, 60.0, 40.0), rotation=(np.pi / 2, 0.0, np.pi / 2), ortho_scale=400.0)
+    scene.camera.data.clip_end = 2000.0
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    sun.data.energy = 3.0
+    sun.rotation_euler = (0.6, 0.3, 0.8)
+    scene.collection.objects.link(sun)
+    return fox, arm

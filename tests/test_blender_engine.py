@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import bpy
-from blender_util import (add_camera, add_effect, add_square, addon, emission_material,  # noqa: F401
+from blender_util import (add_camera, add_effect, add_square, addon, emission_material, fox_scene,  # noqa: F401,E501
                           empty_scene, key_location, linearize, render_to_exr,
                           scene_frame_set)
 
@@ -532,3 +532,45 @@ def test_render_with_changing_topology_warns_and_goes_on(empty_scene, tmp_path):
     red = layers["Combined"][:, :, 0] - layers["Combined"][:, :, 1]
     assert red.max() > 0.5
     assert layers["SpeedLines"][:, :, 3].max() == 0.0
+
+
+def test_fox_run_cycle_with_speed_lines(empty_scene, tmp_path):
+    """The skinned Fox (armature action 'Run', carried forward) renders with speed lines: the mesh is
+    read as DEFORMING (armature modifier) at every sample time, and the SpeedLines layer has lines
+    behind the fox (lower y = earlier positions) and nothing ahead of it."""
+    from motion_effects.engine import final
+
+    fox, arm = fox_scene(empty_scene)
+    empty_scene.render.resolution_x, empty_scene.render.resolution_y = 48, 24
+    empty_scene.render.film_transparent = True
+    add_effect(fox, "SPEED_LINES", past=8.0, seed_count=24, width=4.0, length=8.0,
+               color_mode="COLOR", color=(1.0, 0.5, 0.0))
+    add_effect(fox, "INSTANT")          # the fox itself, at the current frame, in front of its lines
+    empty_scene.motion_effects.tao_samples_per_frame = 2
+    empty_scene.frame_set(14)
+    layers = render_to_exr(empty_scene, tmp_path / "fox.exr")
+    assert final.LAST_STATS["objects"] == {"fox": "DEFORMING"}
+    assert final.LAST_STATS["warnings"] == []
+    assert empty_scene.frame_current == 14
+    snap, _, _ = read(empty_scene)
+    (o,) = snap.objects
+    assert np.array_equal(o.motion.times, np.arange(12, 29) / 2.0)
+    # the legs move relative to the body: local shape differs between run-cycle samples
+    rel = o.motion.positions - o.motion.positions.mean(axis=1, keepdims=True)
+    assert np.abs(rel[4] - rel[0]).max() > 1.0
+    lines = layers["SpeedLines"][:, :, 3]
+    assert lines.max() > 0.2
+    # camera looks down -x with +y to the right of the image: the fox runs right, lines trail left
+    cam = snap.camera
+    px = cam.project(cam.to_camera(o.motion.positions[-1]))[:, 0]
+    cols = np.nonzero(lines.max(axis=0) > 0.05)[0]
+    assert cols.min() < px.min() - 2 and cols.max() <= px.max() + 1
+    assert layers["Instant"][:, :, 3].max() == pytest.approx(1.0)
+    pure = read_layers_pure(snap)
+    for name in ("Combined", "SpeedLines", "Instant"):
+        assert np.array_equal(layers[name], pure[name]), name
+
+
+def read_layers_pure(snap):
+    from motion_effects.effects.render import render
+    return render(snap)
