@@ -79,8 +79,7 @@ def set_values(node, **values):
             continue
         p = t.prop(k)
         if p.kind == "CURVE":
-            h = un.helper(node, un.prop_attr(t, p))
-            props._write_points(h.mapping, v)
+            un.set_curve(node, k, v)
         else:
             setattr(node, un.prop_attr(t, p), v)
 

@@ -126,6 +126,16 @@ def _copy_ramp(src, dst):
         b.color = a.color
 
 
+def set_curve(node, setting: str, points) -> None:
+    """Set a node's curve setting (Float Curve 'curve', an effect's CURVE param) to the polyline through
+    points [(x, y), ...] (x sorted, in [0, 1]); the Python counterpart of editing its widget."""
+    t = node.me_type()
+    p = t.prop(setting)
+    pts = p.validate(t.label, points)
+    h = helper(node, prop_attr(t, p)) or _new_helper(node, t, p)
+    props._write_points(h.mapping, pts)
+
+
 # -- sockets, tree, nodes ---------------------------------------------------------------------------
 
 class MotionEffectSocketEffect(bpy.types.NodeSocket):
