@@ -234,11 +234,25 @@ def _resolved(decl: EffectDecl, ctx: EffectContext) -> dict:
 def _trace_groups(frags: Fragments, idx: np.ndarray) -> np.ndarray:
     """Group number per selected fragment: one group per (pixel sample, connected trace).  A
     fragment without a trace id (-1) is its own group."""
-    tr = frags.trace[idx].astype(np.int64).copy()
+    tr = frags.trace[idx].astype(np.int64)
     unset = tr < 0
-    tr[unset] = -1 - np.arange(int(unset.sum()), dtype=np.int64)
-    _, inv = np.unique(np.stack([frags.sample[idx].astype(np.int64), tr], axis=1), axis=0, return_inverse=True)
-    return inv.ravel()
+    if np.any(unset):
+        tr = tr.copy()
+        tr[unset] = -1 - np.arange(int(unset.sum()), dtype=np.int64)
+    sm = frags.sample[idx].astype(np.int64)
+    order = np.lexsort((tr, sm))
+    new = np.ones(idx.shape[0], bool)
+    new[1:] = (sm[order][1:] != sm[order][:-1]) | (tr[order][1:] != tr[order][:-1])
+    g = np.empty(idx.shape[0], np.int64)
+    g[order] = np.cumsum(new) - 1
+    return g
+
+
+def _group_reduce(ufunc, values, g, ng):
+    """ufunc.reduceat of values over groups 0..ng-1 (every group non-empty)."""
+    order = np.argsort(g, kind="stable")
+    starts = np.searchsorted(g[order], np.arange(ng))
+    return ufunc.reduceat(values[order], starts)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -327,11 +341,9 @@ def motion_blur_program(frags: Fragments, ctx: EffectContext) -> Emitted:
             ng = int(g.max()) + 1
             aa, bb = np.maximum(a[ii], lo), np.minimum(b[ii], hi)
             if p["reference"] == "TRACE_END":
-                r = np.full(ng, -np.inf)
-                np.maximum.at(r, g, bb)
+                r = _group_reduce(np.maximum, bb, g, ng)
             else:
-                r = np.full(ng, np.inf)
-                np.minimum.at(r, g, aa)
+                r = _group_reduce(np.minimum, aa, g, ng)
             rg = r[g]
             Lr = p["blur_length"] + p["blur_growth"] * np.abs(c - rg)
             if p["reference"] == "TRACE_END":
