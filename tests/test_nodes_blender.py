@@ -388,3 +388,61 @@ def test_linked_coverage_field_renders_or_is_refused_clearly(empty_scene, tmp_pa
     else:
         with pytest.raises(dg.SceneReadError, match=r"node\(s\) \['Motion Blur'\] use linked fields"):
             en.effects_from_object(sq)
+
+
+class _Layout:
+    """A stand-in for bpy.types.UILayout that checks every property a draw call names exists."""
+
+    def __init__(self, calls):
+        self.calls = calls
+
+    def _check(self, data, attr):
+        assert attr in data.bl_rna.properties, f"{data!r} has no property '{attr}'"
+
+    def prop(self, data, attr, **kw):
+        self._check(data, attr)
+        self.calls.append(("prop", attr))
+
+    def template_ID(self, data, attr, **kw):
+        self._check(data, attr)
+        self.calls.append(("template_ID", attr))
+
+    def template_curve_mapping(self, data, attr, **kw):
+        self._check(data, attr)
+        self.calls.append(("curve", data.name))
+
+    def template_color_ramp(self, data, attr, **kw):
+        self._check(data, attr)
+        self.calls.append(("ramp", data.name))
+
+    def label(self, text="", **kw):
+        self.calls.append(("label", text))
+
+    def column(self, **kw):
+        return self
+
+    row = column
+
+
+def test_node_buttons_and_panel_draw_name_real_properties(empty_scene, auto_run):
+    tree = bpy.data.node_groups.new("T", un.TREE_ID)
+    for tid in nodegraph.node_types():
+        calls = []
+        node = tree.nodes.new(un.node_idname(tid))
+        node.draw_buttons(bpy.context, _Layout(calls))
+        t = node.me_type()
+        shown = {c[1] for c in calls if c[0] in ("prop", "template_ID")}
+        want = {un.prop_attr(t, p) for p in t.props if p.kind != "CURVE" and not un.is_ramp(t, p)
+                and not (tid == "COLOR_RAMP" and p.name == "interpolation")}
+        assert shown == want, tid
+        assert sum(c[0] in ("curve", "ramp") for c in calls) == sum(p.kind == "CURVE" or un.is_ramp(t, p)
+                                                                   for p in t.props), tid
+    # The panel line for a scripted effect that will not run.
+    auto_run(False)
+    a = scripted_scene(empty_scene)
+    bpy.context.view_layer.objects.active = a
+    calls = []
+    panel = type("P", (), {"layout": _Layout(calls)})()
+    un.MOTIONEFFECTS_PT_object_nodes.draw(panel, type("C", (), {"object": a})())
+    assert ("label", "Scripted effect 'box_blur.py' will not run") in calls
+    assert any(c[0] == "label" and "Auto Run Python Scripts is off" in c[1] for c in calls)
