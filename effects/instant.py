@@ -14,18 +14,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..tao.fragments import interpolate_positions
 from ..tao.soa import Fragments
 
 
 def positions_at(motion, time: float) -> np.ndarray:
     """(V, 3) vertex positions at `time`, linear between TAO samples, held beyond the ends."""
-    try:
-        from ..tao.fragments import interpolate_positions
-    except ImportError:
-        interpolate_positions = None
-    if interpolate_positions is not None:
-        return np.asarray(interpolate_positions(motion, np.array([float(time)])), dtype=np.float64)[0]
-    return _lerp_samples(motion.times, motion.positions, float(time))
+    return np.asarray(interpolate_positions(motion, np.array([float(time)])), dtype=np.float64)[0]
 
 
 def _bracket(times: np.ndarray, t: float):

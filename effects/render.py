@@ -24,7 +24,12 @@ import zlib
 
 import numpy as np
 
+from ..tao.fragments import make_fragments
+from ..tao.kernel import TraceCancelled, trace_object
+from ..tao.motion import MotionData
+from ..tao.soa import Segments
 from .api import EffectContext, get_effect
+from .builtin import run_object_effects
 from .composite import Compositor, EmittedSet, over_background, rgba
 from .filter import pixel_filter
 from .instant import instant_fragments
@@ -33,7 +38,7 @@ from .scene import SceneSnapshot
 from .shade import shade
 from .textures import TextureCache
 from .windows import effect_window, required_windows
-from ..tao.motion import MotionData
+
 
 NO_DEPTH = 1.0e10   # Blender's depth for pixels where nothing was hit
 
@@ -54,7 +59,6 @@ class _Clock:
 
 def _cancelled(should_cancel):
     if should_cancel is not None and should_cancel():
-        from ..tao.kernel import TraceCancelled
         raise TraceCancelled("render cancelled")
 
 
@@ -143,11 +147,6 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     stats["n_objects_traced"] = len(traced)
     stats["n_objects_instant"] = len(instant)
 
-    if traced:
-        from ..tao.fragments import make_fragments
-        from ..tao.kernel import trace_object
-        from .builtin import run_object_effects
-
     # -- trace kernel --------------------------------------------------------------------------
     segs = []
     kstats: dict = {}
@@ -168,7 +167,6 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     _cancelled(should_cancel)
     parts = []
     if traced:
-        from ..tao.soa import Segments
         segments = Segments.concat(segs)
         stats["n_segments"] = len(segments)
         t0 = _time.perf_counter()
@@ -239,7 +237,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         fi = instant_fragments([(i, o.motion) for i, o in instant], camera, frame)
         clock.add("instant", _time.perf_counter() - t0)
         stats["n_instant_hits"] = len(fi)
-        inst_layer = layer_index.get(get_effect("INSTANT").layer, -1) if "INSTANT" in _registered() else -1
+        inst_layer = layer_index.get(get_effect("INSTANT").layer, -1)
         t0 = _time.perf_counter()
         for i, obj in instant:
             sel = np.flatnonzero(fi.obj == i)
@@ -293,7 +291,3 @@ def _position(effects, inst) -> int:
             return n
     return 0
 
-
-def _registered() -> set:
-    from .api import effect_types
-    return {d.type_id for d in effect_types()}
