@@ -524,7 +524,12 @@ def speed_lines_program(frags: Fragments, ctx: EffectContext) -> Emitted:
         return Emitted.empty()
     pos = frags.position[ii]
     w_max = p["width"] * max(1.0, p["width_tail"])
-    j, dist, t, spos = _nearest_seed(ctx.seeds, a[ii], b[ii], pos, margin=w_max)
+    # After a TIME_SHIFT the fragment shows the surface as it was at its source (real) time; the seed
+    # must be compared with it at that time, while the line's extent and age use the shifted time.
+    src = getattr(frags, "source_time", None)
+    offset = (frags.time[ii] - np.asarray(src)[ii]) if src is not None else 0.0
+    j, dist, t, spos = _nearest_seed(ctx.seeds, a[ii] - offset, b[ii] - offset, pos, margin=w_max)
+    t = t + offset
     u = np.clip((head - t) / length, 0.0, 1.0)
     w = p["width"] * (1.0 + (p["width_tail"] - 1.0) * u)
     on = dist < w
@@ -674,7 +679,8 @@ def time_shift_program(frags: Fragments, ctx: EffectContext) -> Fragments:
     followers' Emitted.index still addresses the original fragments.  bin is recomputed on the dt
     grid and visible is re-marked per pixel sample and new bin among this object's fragments
     (tao.fragments.mark_visible; occlusion by other objects is left to compositing, which sorts by
-    depth).
+    depth).  The result also carries `source_time`, the fragments' real times, for programs that
+    compare positions in time (speed lines evaluate their seeds there).
     """
     p = _resolved(TIME_SHIFT, ctx)
     out = frags.take(np.arange(len(frags)))
@@ -683,6 +689,10 @@ def time_shift_program(frags: Fragments, ctx: EffectContext) -> Fragments:
     speed = np.linalg.norm(frags.velocity, axis=1)
     shift = np.clip(-p["magnitude"] * speed, -p["max_shift"], p["max_shift"])
     out.time = frags.time + shift
+    # Real times ride along (not a Fragments field, so take() drops it): geometric programs such as
+    # speed lines compare positions at the time the surface was really there.  Stacked shifts keep
+    # the first source.
+    out.source_time = getattr(frags, "source_time", frags.time).copy()
     if ctx.dt and ctx.dt > 0:
         out.bin = np.floor(out.time / float(ctx.dt)).astype(np.int64)
     # The same rule as the resampler's: the nearest surface per (sample, new bin) with its whole

@@ -706,3 +706,20 @@ def test_culled_seed_search_equals_brute_force():
     assert np.allclose(d0[near], d1[near], rtol=0, atol=1e-13)
     assert np.allclose(t0[near], t1[near], rtol=0, atol=1e-13)
     assert np.allclose(s0[near], s1[near], rtol=0, atol=1e-12)
+
+
+def test_speed_lines_after_a_time_shift_compare_seeds_at_the_real_time():
+    # Everything moves at speed 1, so magnitude -2 shifts every fragment 2 frames later: the shifted
+    # object's lines at frame 0 are the unshifted lines at frame -2, fragment for fragment.
+    ys = [0.0, 0.01, 0.03]
+    xs = [-0.5, -2.5, -5.0, -9.5]
+    f, pix, seed_fn = _plane_under_seed(ys, xs)
+    shifted = builtin.time_shift_program(f, EffectContext(0.0, (-10, 0), {"magnitude": -2.0}, shade_uvx, dt=0.05))
+    assert np.allclose(shifted.source_time, f.time, rtol=0, atol=0)
+    p = {"width": 0.02, "length": 8.0}
+    got = run("SPEED_LINES", shifted, 0.0, (-10.0, 0.0), p, seeds=seed_fn)
+    ref = run("SPEED_LINES", f, -2.0, (-12.0, -2.0), p, seeds=seed_fn)
+    assert len(ref.index) > 0
+    assert np.array_equal(got.index, ref.index)
+    assert np.allclose(got.coverage, ref.coverage, rtol=0, atol=1e-12)
+    assert set(pix[f.sample[got.index], 0]) == {-2.5, -5.0, -9.5}
