@@ -384,3 +384,15 @@ def test_visibility_compiled_and_sorting_paths_agree():
         w = idx[np.argmin(fr.depth[idx])]                  # argmin: first (lowest index) minimum
         want[idx] = (fr.obj[idx] == fr.obj[w]) & (surf[idx] == surf[w])
     np.testing.assert_array_equal(fast, want)
+
+
+def test_objects_without_segments_may_have_no_motion_or_window():
+    """As the renderer calls it: motions[o] None and windows[o] None for objects that are not traced."""
+    s = segments(SQUARE_SEGS, obj=2)
+    fr = make_fragments(s, [None, None, sliding_square()], ray_camera(), 0.25, windows=[None, None, [(10.0, 11.0)]])
+    np.testing.assert_array_equal(fr.obj, 2)
+    np.testing.assert_allclose(fr.duration.sum(), 0.75, rtol=0, atol=1e-14)
+    with pytest.raises(ValueError, match="object 0 has segments but no MotionData"):
+        make_fragments(segments(SQUARE_SEGS, obj=0), [None], ray_camera(), 0.25)
+    with pytest.raises(ValueError, match="one entry \\(or None\\) per object"):
+        make_fragments(s, [None, None, sliding_square()], ray_camera(), 0.25, windows=[None])

@@ -217,3 +217,13 @@ def test_reduce_static_keeps_one_sample_and_leaves_moving_objects():
     moving[3, 0, 0] = 0.5
     m2 = MotionData("Moving", faces, [1.0, 2.0, 3.0, 4.0], moving)
     assert reduce_static(m2) is m2
+
+
+def test_adaptive_min_samples_stops_coarsening():
+    def linear(t):
+        p = np.zeros((t.shape[0], 1, 3))
+        p[:, 0, 0] = t
+        return p
+    t = adaptive_times([(0, 9)], linear, n_candidates=10, min_samples=6)
+    assert len(t) == 6 and t[0] == 0 and t[-1] == 9
+    assert np.all(np.isin(t, np.arange(10.0)))
