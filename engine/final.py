@@ -86,7 +86,8 @@ def render(engine, depsgraph):
         LAST_STATS["render"] = dict(stats)
         passes.add_passes(engine, view_layer)
         cam = snapshot.camera
-        passes.write_result(engine, view_layer, layers, cam.width, cam.height)
+        passes.write_result(engine, view_layer, layers, cam.width, cam.height,
+                            passes.border_rect(scene.render, cam.width, cam.height))
         engine.update_progress(1.0)
         LAST_STATS["seconds"] = time.perf_counter() - t0
         JOB_LOG.append((snapshot.settings.frame, read_stats["frame_sets"], read_stats["cache_hits"],

@@ -29,10 +29,23 @@ def add_passes(engine, view_layer):
             engine.add_pass(spec.name, spec.channels, spec.chan_id, layer=view_layer.name)
 
 
-def write_result(engine, view_layer, layers: dict, width: int, height: int):
-    """Copy the renderer's (H, W, C) float32 layers (row 0 bottom, Blender's order) into the result.
-    A layer the renderer did not produce is written as zeros (an effect type no object uses)."""
-    result = engine.begin_result(0, 0, width, height, layer=view_layer.name)
+def border_rect(render, width: int, height: int):
+    """(x0, y0, x1, y1) pixel rectangle of the render result: the border region when Render Region
+    is on (Blender truncates border * size to int), else the whole frame."""
+    if not render.use_border:
+        return 0, 0, width, height
+    x0, x1 = int(render.border_min_x * width), int(render.border_max_x * width)
+    y0, y1 = int(render.border_min_y * height), int(render.border_max_y * height)
+    return x0, y0, max(x1, x0 + 1), max(y1, y0 + 1)
+
+
+def write_result(engine, view_layer, layers: dict, width: int, height: int, rect=None):
+    """Copy the renderer's (H, W, C) float32 layers (row 0 bottom, Blender's order) into the result,
+    cropped to rect (border_rect) whose origin is the result's (0, 0).  A layer the renderer did not
+    produce is written as zeros (an effect type no object uses)."""
+    x0, y0, x1, y1 = rect if rect is not None else (0, 0, width, height)
+    w, h = x1 - x0, y1 - y0
+    result = engine.begin_result(0, 0, w, h, layer=view_layer.name)
     try:
         rl = result.layers[0]
         for spec in enabled_passes(view_layer):
@@ -42,7 +55,7 @@ def write_result(engine, view_layer, layers: dict, width: int, height: int):
             arr = layers.get(spec.name)
             if arr is None:
                 arr = np.zeros((height, width, spec.channels), dtype=np.float32)
-            arr = np.ascontiguousarray(np.asarray(arr, dtype=np.float32).reshape(height * width, spec.channels))
-            rp.rect.foreach_set(arr.ravel()) if hasattr(rp.rect, "foreach_set") else setattr(rp, "rect", arr)
+            arr = np.asarray(arr, dtype=np.float32).reshape(height, width, spec.channels)[y0:y1, x0:x1]
+            rp.rect.foreach_set(np.ascontiguousarray(arr).ravel())
     finally:
         engine.end_result(result)

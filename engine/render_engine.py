@@ -11,6 +11,7 @@ class MotionEffectsRenderEngine(bpy.types.RenderEngine):
     bl_use_postprocess = True       # compositor and sequencer run on our passes
     bl_use_shading_nodes_custom = False   # materials are Blender's shader nodes (Principled BSDF read)
     bl_use_image_save = True
+    bl_use_eevee_viewport = True    # no viewport renderer of its own: Material Preview / Rendered use EEVEE
 
     def render(self, depsgraph):
         final.render(self, depsgraph)

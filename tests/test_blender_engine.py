@@ -574,3 +574,25 @@ def test_fox_run_cycle_with_speed_lines(empty_scene, tmp_path):
 def read_layers_pure(snap):
     from motion_effects.effects.render import render
     return render(snap)
+
+
+@pytest.mark.parametrize("crop", [False, True])
+def test_render_region_border(empty_scene, tmp_path, crop):
+    add_camera(empty_scene, location=(0.0, 0.0, 10.0), ortho_scale=8.0)
+    sq = add_square(empty_scene)
+    sq.data.materials.append(emission_material("W"))
+    r = empty_scene.render
+    r.film_transparent = True
+    r.use_border, r.use_crop_to_border = True, crop
+    r.border_min_x, r.border_max_x, r.border_min_y, r.border_max_y = 0.25, 0.75, 0.5, 1.0
+    layers = render_to_exr(empty_scene, tmp_path / "b.exr")
+    alpha = layers["Combined"][:, :, 3]
+    # the unit square covers pixels x 14..17, y 10..13; the region is x 8..23, y 12..23
+    full = np.zeros((24, 32))
+    full[10:14, 14:18] = 1.0
+    inside = np.zeros((24, 32), dtype=bool)
+    inside[12:24, 8:24] = True
+    if crop:
+        assert alpha.shape == (12, 16) and np.array_equal(alpha, full[12:24, 8:24])
+    else:
+        assert alpha.shape == (24, 32) and np.array_equal(alpha, np.where(inside, full, 0.0))
