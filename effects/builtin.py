@@ -370,7 +370,13 @@ def motion_blur_program(frags: Fragments, ctx: EffectContext) -> Emitted:
 # Gradient noise has a standard deviation of about 0.11 around 0.5 (effects/noise.py); stretching
 # it by 4 about 0.5 spreads typical values over [0, 1] so that noise_amount = 1 can blank a line.
 _NOISE_CONTRAST = 4.0
-_SEED_CHUNK = 1 << 16
+# (fragment, seed) pairs handled at once: bounds the temporaries to ~2^21 * 3 float64 (~50 MB) each,
+# whatever the seed count.
+_PAIR_BUDGET = 1 << 21
+
+
+def _pair_chunk(k: int) -> int:
+    return max(1, _PAIR_BUDGET // max(int(k), 1))
 
 
 def _closest_on_chord(pos, Sa, Sb):
@@ -393,8 +399,11 @@ def _nearest_seed_brute(seeds, a, b, pos):
     d2 = np.zeros(n)
     lam = np.zeros(n)
     spos = np.zeros((n, 3))
-    for s in range(0, n, _SEED_CHUNK):
-        e = min(n, s + _SEED_CHUNK)
+    if n == 0:
+        return j, d2, lam, spos
+    chunk = _pair_chunk(np.asarray(seeds(a[:1])).shape[1])
+    for s in range(0, n, chunk):
+        e = min(n, s + chunk)
         Sa = np.asarray(seeds(a[s:e]), dtype=np.float64)
         Sb = np.asarray(seeds(b[s:e]), dtype=np.float64)
         if Sa.ndim != 3 or Sa.shape[0] != e - s or Sa.shape[2] != 3 or Sb.shape != Sa.shape:
@@ -435,8 +444,9 @@ def _nearest_seed_culled(seeds, a, b, pos, margin):
         rows = rows[~crosses[rows]]
         if rows.size == 0:
             continue
-        for s in range(0, rows.size, _SEED_CHUNK):
-            r = rows[s:s + _SEED_CHUNK]
+        chunk = _pair_chunk(seeds.count)
+        for s in range(0, rows.size, chunk):
+            r = rows[s:s + chunk]
             # x first on the full (rows, seeds) grid, then y and z on the survivors only.
             px = pos[r, 0][:, None]
             fr, sj = np.nonzero((px >= lo[i][None, :, 0]) & (px <= hi[i][None, :, 0]))
