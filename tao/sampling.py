@@ -112,6 +112,20 @@ def _turn_angle(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, tol: float) -> f
     return float(ang.max())
 
 
+def _turn_angles(ps: np.ndarray, tol: float) -> np.ndarray:
+    """alpha_i for every sample of one range (m, V, 3) at once; -1 at the two ends."""
+    m = ps.shape[0]
+    out = np.full(m, -1.0)
+    if m < 3:
+        return out
+    a = ps[1:-1] - ps[:-2]
+    b = ps[2:] - ps[1:-1]
+    ok = (np.linalg.norm(a, axis=-1) > tol) & (np.linalg.norm(b, axis=-1) > tol)
+    ang = np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.einsum("mvi,mvi->mv", a, b))
+    out[1:-1] = np.where(ok, ang, 0.0).max(axis=1)
+    return out
+
+
 def _eval(positions_at, times: np.ndarray, subset) -> np.ndarray:
     p = np.asarray(positions_at(np.asarray(times, dtype=np.float64)), dtype=np.float64)
     if p.ndim != 3 or p.shape[0] != times.shape[0] or p.shape[2] != 3:
@@ -144,7 +158,14 @@ def adaptive_times(windows: list, positions_at, n_candidates: int = 64, coarsen_
         raise ValueError(f"adaptive_times: n_candidates={n_candidates} exceeds max_samples={max_samples}")
     subset = None if vertex_subset is None else np.asarray(vertex_subset, dtype=np.int64)
     merged = merge_windows(windows)
-    times = uniform_times(merged, n_candidates)
+    if not merged:
+        raise ValueError("adaptive_times: windows is empty; give at least one (lo, hi) time range")
+    # at least both ends of every range, whatever the requested candidate density
+    need = sum(2 if hi > lo else 1 for lo, hi in merged)
+    if need > int(max_samples):
+        raise ValueError(f"adaptive_times: {len(merged)} time range(s) need {need} samples (both ends of "
+                         f"each) but max_samples={max_samples}; raise max_samples")
+    times = uniform_times(merged, max(int(n_candidates), need))
     pos = _eval(positions_at, times, subset)
     if pos.shape[1] == 0:
         raise ValueError("adaptive_times: the vertex subset is empty; give at least one vertex")
@@ -167,7 +188,7 @@ def adaptive_times(windows: list, positions_at, n_candidates: int = 64, coarsen_
         return _turn_angle(ps[i - 1], ps[i], ps[i + 1], tol)
 
     # coarsening: greedy, smallest alpha first; removing sample i only changes alpha of i-1 and i+1
-    alphas = [[alpha(r, i) for i in range(len(r[0]))] for r in ranges]
+    alphas = [list(_turn_angles(np.asarray(r[1]), tol)) for r in ranges]
     while total > int(min_samples):
         best = None
         for ri, al in enumerate(alphas):
@@ -210,7 +231,7 @@ def adaptive_times(windows: list, positions_at, n_candidates: int = 64, coarsen_
             ranges[ri][0].insert(j + 1, float(new_t[k]))
             ranges[ri][1].insert(j + 1, new_p[k])
         total += len(picks)
-        alphas = [[alpha(r, i) for i in range(len(r[0]))] for r in ranges]
+        alphas = [list(_turn_angles(np.asarray(r[1]), tol)) for r in ranges]
     return np.array([t for r in ranges for t in r[0]], dtype=np.float64)
 
 

@@ -227,3 +227,10 @@ def test_adaptive_min_samples_stops_coarsening():
     t = adaptive_times([(0, 9)], linear, n_candidates=10, min_samples=6)
     assert len(t) == 6 and t[0] == 0 and t[-1] == 9
     assert np.all(np.isin(t, np.arange(10.0)))
+
+
+def test_adaptive_too_few_candidates_still_gets_every_range_end():
+    t = adaptive_times([(0, 1), (3, 4), (6, 6)], circle(0.1), n_candidates=2)
+    np.testing.assert_array_equal(t, [0, 1, 3, 4, 6])
+    with pytest.raises(ValueError, match="raise max_samples"):
+        adaptive_times([(0, 1), (3, 4)], circle(0.1), n_candidates=2, max_samples=3, min_samples=2)
