@@ -9,7 +9,11 @@ wheels inside the zip are installed and importable.
 """
 from __future__ import annotations
 
+import json
+import os
 import pathlib
+import re
+import subprocess
 import sys
 import tomllib
 import zipfile
@@ -23,6 +27,9 @@ import fetch_wheels  # noqa: E402
 
 PLATFORM = "linux-x64"
 WHEEL_DISTS = {"numba", "llvmlite", "embreex", "openimageio"}
+# Top-level names of the venv's site-packages hidden from the install subprocess (the zip's wheels
+# must provide them).
+HIDDEN = ("numba", "llvmlite", "embreex", "OpenImageIO", "openimageio")
 
 
 def _manifest():
@@ -115,3 +122,106 @@ def test_zip_contents(built_zip):
 
 def test_built_zip_validates(built_zip):
     assert "Success" in build_extension.validate(built_zip)
+
+
+_INSTALL_AND_RENDER = r'''
+import json, os, sys
+import bpy
+import numpy as np
+
+zip_path, out_dir = sys.argv[-2], sys.argv[-1]
+for name in ("numba", "llvmlite", "embreex", "OpenImageIO"):
+    try:
+        __import__(name)
+    except ImportError:
+        pass
+    else:
+        raise SystemExit(f"test harness error: {name} importable before the install")
+
+ext_dir = bpy.utils.user_resource('EXTENSIONS')
+assert ext_dir.startswith(os.environ["BLENDER_USER_RESOURCES"]), ext_dir
+bpy.ops.extensions.package_install_files(filepath=zip_path, repo='user_default', enable_on_install=True)
+module = "bl_ext.user_default.motion_effects"
+report = {"enabled": module in bpy.context.preferences.addons}
+import numba, llvmlite, embreex, OpenImageIO
+report["wheel_modules"] = {m.__name__: m.__file__ for m in (numba, llvmlite, embreex, OpenImageIO)}
+report["engines"] = sorted(getattr(e, "bl_idname", "") for e in bpy.types.RenderEngine.__subclasses__())
+
+scene = bpy.context.scene
+scene.render.engine = 'MOTION_EFFECTS'
+scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 64, 48, 100
+scene.render.image_settings.file_format = 'PNG'
+scene.render.image_settings.color_mode = 'RGBA'
+scene.render.film_transparent = True
+bpy.context.preferences.edit.keyframe_new_interpolation_type = 'LINEAR'
+cube = bpy.data.objects["Cube"]
+cube.location = (-1.5, 0.0, 0.0)
+cube.keyframe_insert("location", frame=1)
+cube.location = (1.5, 0.0, 0.0)
+cube.keyframe_insert("location", frame=19)
+effect = cube.motion_effects.effects.add()
+effect.type = 'MOTION_BLUR'
+effect.window_past = 6.0
+effect.window_future = 0.0
+scene.frame_set(10)
+
+def render(name):
+    scene.render.filepath = os.path.join(out_dir, name)
+    bpy.ops.render.render(write_still=True)
+    img = bpy.data.images.load(scene.render.filepath + ".png")
+    px = np.empty(len(img.pixels), dtype=np.float32)
+    img.pixels.foreach_get(px)
+    return px.reshape(img.size[1], img.size[0], 4)
+
+with_fx = render("with_effect")
+effect.enabled = False
+without_fx = render("without_effect")
+report["alpha_covered"] = int((with_fx[..., 3] > 0.0).sum())
+report["pixels"] = int(with_fx.shape[0] * with_fx.shape[1])
+report["partial_alpha"] = int(((with_fx[..., 3] > 0.02) & (with_fx[..., 3] < 0.98)).sum())
+report["max_diff"] = float(np.abs(with_fx - without_fx).max())
+print("REPORT " + json.dumps(report))
+'''
+
+
+def _site_without_wheel_modules(tmp: pathlib.Path) -> pathlib.Path:
+    import importlib.util
+    bpy_dir = pathlib.Path(importlib.util.find_spec("bpy").submodule_search_locations[0])
+    site = bpy_dir.parent
+    sandbox = tmp / "site"
+    sandbox.mkdir()
+    for entry in site.iterdir():
+        if entry.name.startswith(HIDDEN) or entry.name == "__pycache__" or entry.suffix == ".pth":
+            continue
+        (sandbox / entry.name).symlink_to(entry)
+    return sandbox
+
+
+def test_install_into_fresh_user_dir_enable_and_render(built_zip, tmp_path):
+    site = _site_without_wheel_modules(tmp_path)
+    user = tmp_path / "user"
+    env = dict(os.environ)
+    env.update(BLENDER_USER_RESOURCES=str(user / "resources"), BLENDER_USER_CONFIG=str(user / "config"),
+               BLENDER_USER_SCRIPTS=str(user / "scripts"), PYTHONPATH=str(site),
+               NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"))
+    script = tmp_path / "install_and_render.py"
+    script.write_text(_INSTALL_AND_RENDER)
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    # -S: no site-packages of the venv; sys.path is the stdlib plus the sandbox only.
+    proc = subprocess.run([sys.executable, "-S", str(script), str(built_zip), str(out_dir)], env=env,
+                          capture_output=True, text=True, timeout=900)
+    m = re.search(r"^REPORT (.*)$", proc.stdout, re.M)
+    assert proc.returncode == 0 and m, f"rc={proc.returncode}\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}"
+    report = json.loads(m.group(1))
+    assert report["enabled"], report
+    assert "MOTION_EFFECTS" in report["engines"], report
+    local = str(user / "resources" / "extensions" / ".local")
+    for name, path in report["wheel_modules"].items():
+        assert path.startswith(local), f"{name} imported from {path}, not from the extension's wheels"
+    # The cube covers part of the frame (not nothing, not everything) ...
+    assert 0 < report["alpha_covered"] < report["pixels"], report
+    # ... a moving cube under a 6-frame box blur has a wide band of partial coverage ...
+    assert report["partial_alpha"] > 20, report
+    # ... and disabling the effect changes the image.
+    assert report["max_diff"] > 0.1, report
