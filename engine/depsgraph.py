@@ -334,12 +334,19 @@ class _Obj:
         self.warning = None
 
 
-def _instances(depsgraph):
-    """Original objects to render: geometry objects of the depsgraph, and lights."""
-    geo, lights = [], []
+def _instances(depsgraph, frame, emission_only, warnings):
+    """Original objects to render (geometry objects of the depsgraph, and lights), and the instances
+    (collection instances, particles, geometry-node instances) as instant ObjectSnapshots.  Instance
+    data is only valid while the iterator is on it, so instances are read inside the loop."""
+    geo, lights, instance_snaps = [], [], []
     seen = set()
-    for inst in depsgraph.object_instances:
+    meshes, warned = {}, set()
+    for k, inst in enumerate(depsgraph.object_instances):
         if inst.is_instance:
+            if inst.object.type in GEOMETRY_TYPES:
+                snap = _read_instance(inst, k, meshes, warned, frame, emission_only, warnings)
+                if snap is not None:
+                    instance_snaps.append(snap)
             continue
         ob = inst.object.original
         if ob.name in seen:
@@ -347,9 +354,34 @@ def _instances(depsgraph):
         seen.add(ob.name)
         if ob.type == "LIGHT":
             lights.append(ob)
-        elif ob.type in GEOMETRY_TYPES:
+        elif ob.type in GEOMETRY_TYPES and getattr(ob, "visible_camera", True):
             geo.append(ob)
-    return geo, lights
+    return geo, lights, instance_snaps
+
+
+def _read_instance(inst, k, meshes, warned, frame, emission_only, warnings):
+    """An instance renders instantly at the current frame: its effects are not sampled over time."""
+    ob = inst.object.original
+    parent = inst.parent.name if inst.parent else ""
+    key = (ob.name, inst.object.data.name if inst.object.data else "")
+    if key not in meshes:
+        s, topo = _read_geometry(inst.object, topology=True, normals=True)
+        meshes[key] = (s, topo) if (s is not None and topo is not None and topo.faces.shape[0]) else None
+    if meshes[key] is None:
+        return None
+    if any(e.enabled for e in ob.motion_effects.effects) and ob.name not in warned:
+        warned.add(ob.name)
+        warnings.append(f"object '{ob.name}' is instanced by '{parent}': instances render without effects; "
+                        "make it a real object to give it effects")
+    s, topo = meshes[key]
+    matrix = np.array(inst.matrix_world, dtype=np.float64).reshape(4, 4)
+    pos = _to_world(s.local, matrix)
+    if not np.all(np.isfinite(pos)):
+        return None
+    normals = _normals_to_world(s.normals, matrix)[None] if (topo.smooth and s.normals is not None) else None
+    md = MotionData(f"{parent}/{ob.name}.{k}", topo.faces, np.array([frame]), pos[None], uvs=topo.uvs,
+                    normals=normals)
+    return ObjectSnapshot(md.name, md, read_material(ob, emission_only), [], None)
 
 
 def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: Optional[SampleCache] = None,
@@ -371,7 +403,7 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
     cam_ob = camera_override or scene.camera
     camera = read_camera(cam_ob.evaluated_get(depsgraph) if cam_ob else None, scene,
                          st.pixel_samples, st.seed)
-    geo, light_obs = _instances(depsgraph)
+    geo, light_obs, instance_snaps = _instances(depsgraph, frame, st.emission_only, warnings)
     lights = [lt for lt in (read_light(o.evaluated_get(depsgraph)) for o in light_obs) if lt is not None]
     objs = []
     for ob in geo:
@@ -412,6 +444,7 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
         if snap is not None:
             snap_objects.append(snap)
     cache.evict_before(scene.name, t_min)
+    snap_objects.extend(instance_snaps)
 
     r = scene.render
     settings = RenderSettings(frame=frame, dt=float(st.trace_spacing), filter=st.filter_type,

@@ -596,3 +596,27 @@ def test_render_region_border(empty_scene, tmp_path, crop):
         assert alpha.shape == (12, 16) and np.array_equal(alpha, full[12:24, 8:24])
     else:
         assert alpha.shape == (24, 32) and np.array_equal(alpha, np.where(inside, full, 0.0))
+
+
+def test_collection_instances_render_instantly(empty_scene):
+    add_camera(empty_scene)
+    src = add_square(empty_scene, name="Tile")
+    col = bpy.data.collections.new("Tiles")
+    empty_scene.collection.children.link(col)
+    empty_scene.collection.objects.unlink(src)
+    col.objects.link(src)
+    empty_scene.view_layers[0].layer_collection.children["Tiles"].exclude = True
+    add_effect(src, "MOTION_BLUR", past=2.0)
+    for i, x in enumerate((-1.0, 2.0)):
+        e = bpy.data.objects.new(f"Inst{i}", None)
+        e.instance_type = "COLLECTION"
+        e.instance_collection = col
+        e.location = (x, 0.0, 0.0)
+        empty_scene.collection.objects.link(e)
+    snap, warnings, _ = read(empty_scene)
+    names = sorted(o.name for o in snap.objects)
+    assert len(names) == 2 and names[0].startswith("Inst0/Tile.") and names[1].startswith("Inst1/Tile."), names
+    xs = sorted(float(o.motion.positions[0, :, 0].mean()) for o in snap.objects)
+    assert xs == pytest.approx([-1.0, 2.0])
+    assert all(o.effects == [] and o.motion.n_samples == 1 for o in snap.objects)
+    assert len(warnings) == 1 and "'Tile' is instanced by" in warnings[0]
