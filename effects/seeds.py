@@ -6,10 +6,13 @@ exactly like the surface the trace kernel intersects, and the distance between a
 seed at the fragment's time is measured between two points of the same piecewise-linear motion.
 
 Automatic seeds are a pure function of the MotionData and the seed number: area-weighted stratified
-candidates on the first sample's surface, thinned by farthest-point sampling so that the chosen
-points are well spread (no two lines bunch up on a small face).
+candidates on the reference surface (the 'rest_position' attribute, else the first sample), thinned
+by farthest-point sampling so that the chosen points are well spread (no two lines bunch up on a
+small face).
 """
 from __future__ import annotations
+
+import hashlib
 
 import numpy as np
 
@@ -20,41 +23,76 @@ class SeedError(ValueError):
     """Seed points that cannot be made; the message names the object and what to change."""
 
 
-def _face_areas(motion: MotionData, sample: int = 0) -> np.ndarray:
-    p = motion.positions[sample]
-    f = motion.faces
+REST_ATTRIBUTE = "rest_position"
+_CACHE: dict = {}
+_CACHE_SIZE = 32
+
+
+def reference_positions(motion: MotionData) -> np.ndarray:
+    """(V, 3) positions the automatic seeds are distributed on: the static attribute
+    'rest_position' when the engine provides one (Blender's undeformed mesh), else the first sample.
+
+    Seeds must stay on the same surface points from frame to frame, or the lines jump in an
+    animation: a rest pose makes that hold for deforming meshes; the first sample holds it for rigid
+    motion (areas and distances do not change, so the same candidates win).
+    """
+    rest = motion.attributes.get(REST_ATTRIBUTE) if motion.attributes else None
+    if rest is not None:
+        rest = np.asarray(rest, dtype=np.float64)
+        if rest.shape == (motion.n_vertices, 3):
+            return rest
+        raise SeedError(f"object '{motion.name}': attribute '{REST_ATTRIBUTE}' must be ({motion.n_vertices}, 3), "
+                        f"got {rest.shape}")
+    return motion.positions[0]
+
+
+def _face_areas(p: np.ndarray, f: np.ndarray) -> np.ndarray:
     a, b, c = p[f[:, 0]], p[f[:, 1]], p[f[:, 2]]
     return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
 
 
-def distribute_seeds(motion: MotionData, n: int, rng_seed: int = 0):
+def distribute_seeds(motion: MotionData, n: int, rng_seed: int = 0, reference=None):
     """n well-spread surface points: (faces (k,) int64, barys (k, 3) float64), k = n.
 
     Candidates: 8n (at least 64) area-stratified points (one per equal-area stratum of the face CDF,
     uniform inside the triangle by the square-root map), then greedy farthest-point selection in
-    world space at the first sample.  Deterministic for a given (motion, n, rng_seed).
+    world space on the reference positions (reference_positions(motion) unless given).
+    Deterministic for a given (faces, reference, n, rng_seed), and cached on exactly those inputs,
+    so an animation pays for it once.
     """
     n = int(n)
     if n < 1:
         raise SeedError(f"object '{motion.name}': seed count must be >= 1, got {n}")
-    areas = _face_areas(motion)
+    ref = reference_positions(motion) if reference is None else np.asarray(reference, dtype=np.float64)
+    if ref.shape != (motion.n_vertices, 3):
+        raise SeedError(f"object '{motion.name}': reference positions must be ({motion.n_vertices}, 3), "
+                        f"got {ref.shape}")
+    h = hashlib.sha1()
+    for arr in (motion.faces, ref):
+        h.update(np.ascontiguousarray(arr).tobytes())
+    key = (h.hexdigest(), n, int(rng_seed))
+    hit = _CACHE.get(key)
+    if hit is not None:
+        return hit[0].copy(), hit[1].copy()
+
+    areas = _face_areas(ref, motion.faces)
     total = float(areas.sum())
     if not total > 0:
-        raise SeedError(f"object '{motion.name}': its surface has zero area at the first sample, so no "
-                        f"seeds can be placed; give it non-degenerate faces or list seed vertices")
+        raise SeedError(f"object '{motion.name}': its surface has zero area, so no seeds can be placed; "
+                        f"give it non-degenerate faces or list seed vertices")
     rng = np.random.default_rng([int(rng_seed) & 0xFFFFFFFF, 0x5EED])
     m = max(8 * n, 64)
     u = (np.arange(m) + rng.random(m)) / m
     cdf = np.cumsum(areas) / total
+    # 'right' never lands on a zero-area face (a flat CDF step) except at an exact tie.
     faces = np.minimum(np.searchsorted(cdf, u, side="right"), len(areas) - 1)
-    # Zero-area faces have a flat CDF step and are never chosen by 'right' except at exact ties.
     r1 = np.sqrt(rng.random(m))
     r2 = rng.random(m)
     barys = np.stack([1.0 - r1, r1 * (1.0 - r2), r1 * r2], axis=1)
-    pts = np.einsum("mk,mkd->md", barys, motion.positions[0][motion.faces[faces]])
+    pts = np.einsum("mk,mkd->md", barys, ref[motion.faces[faces]])
 
     chosen = np.empty(min(n, m), dtype=np.int64)
-    # Start at the candidate nearest the area-weighted centroid: independent of candidate order.
+    # Start at the candidate nearest the centroid: independent of candidate order and of rigid motion.
     centroid = pts.mean(axis=0)
     chosen[0] = int(np.argmin(np.einsum("md,md->m", pts - centroid, pts - centroid)))
     d2 = np.einsum("md,md->m", pts - pts[chosen[0]], pts - pts[chosen[0]])
@@ -63,7 +101,11 @@ def distribute_seeds(motion: MotionData, n: int, rng_seed: int = 0):
         chosen[i] = j
         diff = pts - pts[j]
         d2 = np.minimum(d2, np.einsum("md,md->m", diff, diff))
-    return faces[chosen].astype(np.int64), barys[chosen]
+    out = (faces[chosen].astype(np.int64), barys[chosen])
+    if len(_CACHE) >= _CACHE_SIZE:
+        _CACHE.pop(next(iter(_CACHE)))
+    _CACHE[key] = out
+    return out[0].copy(), out[1].copy()
 
 
 def vertex_seeds(motion: MotionData, indices):

@@ -723,3 +723,23 @@ def test_speed_lines_after_a_time_shift_compare_seeds_at_the_real_time():
     assert np.array_equal(got.index, ref.index)
     assert np.allclose(got.coverage, ref.coverage, rtol=0, atol=1e-12)
     assert set(pix[f.sample[got.index], 0]) == {-2.5, -5.0, -9.5}
+
+
+def test_auto_seeds_stay_on_the_same_surface_points_across_frames():
+    # Rigid motion: the windows of two frames start at different poses, the seeds are the same.
+    a = _grid_motion(times=(0.0, 1.0), shift=(1.0, 0.5, 0.0))
+    rot = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    pos_b = np.stack([a.positions[0] @ rot.T + [3.0, -2.0, 1.0], a.positions[1] @ rot.T + [3.5, -2.0, 1.0]])
+    b = MotionData("grid", a.faces, np.array([5.0, 6.0]), pos_b, uvs=a.uvs)
+    fa, ba = seeds.distribute_seeds(a, 20)
+    fb, bb = seeds.distribute_seeds(b, 20)
+    assert np.array_equal(fa, fb) and np.allclose(ba, bb, rtol=0, atol=1e-15)
+    # Deforming: with a rest pose given, the deformation does not move the seeds on the surface.
+    rest = a.positions[0]
+    bent = a.positions * np.array([1.0, 1.0, 0.0]) + np.array([0.0, 0.0, 1.0]) * a.positions[..., :1] ** 2
+    c = MotionData("grid", a.faces, a.times, bent, attributes={seeds.REST_ATTRIBUTE: rest})
+    fc, bc = seeds.distribute_seeds(c, 20)
+    assert np.array_equal(fa, fc) and np.array_equal(ba, bc)
+    with pytest.raises(seeds.SeedError, match="rest_position"):
+        seeds.distribute_seeds(MotionData("g", a.faces, a.times, a.positions,
+                                          attributes={seeds.REST_ATTRIBUTE: rest[:, :2]}), 4)
