@@ -620,3 +620,83 @@ def test_collection_instances_render_instantly(empty_scene):
     assert xs == pytest.approx([-1.0, 2.0])
     assert all(o.effects == [] and o.motion.n_samples == 1 for o in snap.objects)
     assert len(warnings) == 1 and "'Tile' is instanced by" in warnings[0]
+
+
+class _Layout:
+    """Records what a panel draws (headless Blender cannot run a real UI layout)."""
+
+    def __init__(self, log):
+        self.log = log
+        self.use_property_split = self.use_property_decorate = self.active = False
+
+    def _child(self, *a, **k):
+        return _Layout(self.log)
+
+    row = column = box = _child
+
+    def prop(self, data, attr, **k):
+        assert hasattr(data, attr), attr
+        self.log.append(("prop", data, attr))
+
+    def template_curve_mapping(self, data, attr, **k):
+        self.log.append(("curve", data, attr))
+
+    def template_ID(self, data, attr, **k):
+        self.log.append(("id", data, attr))
+
+    def template_list(self, *a, **k):
+        self.log.append(("list",) + a[:1])
+
+    def operator(self, idname, **k):
+        self.log.append(("op", idname))
+        return type("Op", (), {})()
+
+    def operator_menu_enum(self, idname, prop, **k):
+        self.log.append(("op", idname))
+
+    def label(self, **k):
+        self.log.append(("label", k.get("text")))
+
+    def separator(self, **k):
+        pass
+
+
+def test_object_panel_draws_every_declared_param(empty_scene):
+    from types import SimpleNamespace
+
+    from motion_effects.effects.api import get_effect
+    from motion_effects.ui import panels
+
+    ob = add_square(empty_scene)
+    for type_id in ("MOTION_BLUR", "SPEED_LINES", "STROBOSCOPIC"):
+        bpy.ops.object.select_all(action="DESELECT")
+        ctx = SimpleNamespace(object=ob, scene=empty_scene, view_layer=empty_scene.view_layers[0],
+                              engine="MOTION_EFFECTS")
+        with bpy.context.temp_override(object=ob, active_object=ob):
+            bpy.ops.motion_effects.effect_add(type=type_id)
+        e = ob.motion_effects.effects[ob.motion_effects.active_index]
+        assert e.type == type_id
+        log = []
+        panel = SimpleNamespace(layout=_Layout(log))
+        panels.MOTIONEFFECTS_PT_object.draw(panel, ctx)
+        group = getattr(e, props.group_attr(type_id))
+        drawn = {x[2] for x in log if x[0] in ("prop", "id") and x[1] == group}
+        for p in get_effect(type_id).params:
+            if p.kind == "CURVE":
+                # the add operator made the helper node, so the real curve widget is drawn
+                assert ("curve", props.curve_node(e, type_id, p.name), "mapping") in log
+            else:
+                assert p.name in drawn, (type_id, p.name)
+        assert ("list", "MOTIONEFFECTS_UL_effects") in log
+    with bpy.context.temp_override(object=ob, active_object=ob):
+        bpy.ops.motion_effects.effect_move(direction="UP")
+        assert [x.type for x in ob.motion_effects.effects] == ["MOTION_BLUR", "STROBOSCOPIC", "SPEED_LINES"]
+        ob.motion_effects.active_index = 0
+        bpy.ops.motion_effects.effect_remove()
+    assert [x.type for x in ob.motion_effects.effects] == ["STROBOSCOPIC", "SPEED_LINES"]
+    # the removed entry's curve node went with it
+    assert len(bpy.data.node_groups[props.CURVE_GROUP].nodes) == 0
+    log = []
+    panels.MOTIONEFFECTS_PT_passes.draw(SimpleNamespace(layout=_Layout(log)), ctx)
+    assert {x[2] for x in log if x[0] == "prop"} == {"use_pass_depth", "use_pass_instant", "use_pass_motion_blur",
+                                                    "use_pass_speed_lines", "use_pass_stroboscopic"}
