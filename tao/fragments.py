@@ -9,12 +9,15 @@ Attributes at a fragment's time are exact for the TVE's linear motion: barycentr
 three edge functions e_c = D . (H_j(tau) x H_k(tau)) at that tau (the kernel's own polynomial, in the
 canonical edge order with the face's signs from edges_of), normalised by their sum -- not from
 interpolating between the segment's ends, which is wrong as soon as the triangle moves in depth.
+
+Visibility (mark_visible) is per pixel sample and bin: the nearest fragment picks a surface (its
+connected trace), and all of that trace's fragments in the bin are visible, so they still tile its time.
 """
 from __future__ import annotations
 
 import numpy as np
-from ._numba import njit, prange
 
+from ._numba import njit, prange
 from .camera import Camera
 from .motion import MotionData, edges_of
 from .soa import Fragments, Segments
@@ -85,11 +88,15 @@ def _pieces(segments: Segments, windows, n_obj: int):
             continue
         sel = np.nonzero(mask)[0]
         if windows[o] is None:
-            parts_i.append(sel), parts_a.append(t0[sel]), parts_b.append(t1[sel])
+            parts_i.append(sel)
+            parts_a.append(t0[sel])
+            parts_b.append(t1[sel])
             continue
         for lo, hi in merge_windows(windows[o]):
             s0, s1 = t0[sel], t1[sel]
-            keep = (s1 > lo) & (s0 < hi) | ((s0 == s1) & (s0 >= lo) & (s0 <= hi)) | ((lo == hi) & (s0 <= lo) & (s1 >= lo))
+            # positive overlap; or an instant (zero-length segment or window) touching the other
+            keep = (((s1 > lo) & (s0 < hi)) | ((s0 == s1) & (s0 >= lo) & (s0 <= hi))
+                    | ((lo == hi) & (s0 <= lo) & (s1 >= lo)))
             k = sel[keep]
             parts_i.append(k)
             parts_a.append(np.maximum(t0[k], lo))
@@ -223,7 +230,6 @@ def _attributes(r, s, ftime, seg_face, seg_interval, seg_tau0, seg_tau1, seg_dir
     else:
         uv[r, 0] = 0.0
         uv[r, 1] = 0.0
-
 
 
 @njit(parallel=True, cache=True)
