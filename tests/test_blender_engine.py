@@ -419,6 +419,9 @@ def test_compositor_reads_effect_pass(empty_scene, tmp_path):
     names = [s.name for s in rl.outputs if s.enabled]
     for p in ("Image", "MotionBlur", "SpeedLines", "Stroboscopic", "Instant"):
         assert p in names, names
+    empty_scene.view_layers[0].motion_effects.use_pass_stroboscopic = False   # requeried at once
+    names = [s.name for s in rl.outputs if s.enabled]
+    assert "Stroboscopic" not in names and "MotionBlur" in names
     out = ng.nodes.new("NodeGroupOutput")
     ng.interface.new_socket("Image", in_out="OUTPUT", socket_type="NodeSocketColor")
     ng.links.new(rl.outputs["MotionBlur"], out.inputs["Image"])

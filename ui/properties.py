@@ -321,13 +321,20 @@ class MotionEffectsObjectSettings(bpy.types.PropertyGroup):
         del bpy.types.Object.motion_effects
 
 
+def _requery_passes(self, context):
+    # the compositor's Render Layers node lists the engine's passes: ask the engine again
+    vl = context.view_layer if context is not None else None
+    if vl is not None:
+        vl.update_render_passes()
+
+
 def make_view_layer_settings():
     annotations = {}
     for spec in list_passes():
         if spec.name == "Combined":
             continue
         annotations[pass_attr(spec.name)] = BoolProperty(
-            name=spec.name, default=spec.name != "Depth",
+            name=spec.name, default=spec.name != "Depth", update=_requery_passes,
             description=f"Write the '{spec.name}' render pass")
 
     def register(cls):
