@@ -7,6 +7,8 @@ All times are absolute frames, float64.
 """
 from __future__ import annotations
 
+import bisect
+import heapq
 import math
 
 import numpy as np
@@ -187,23 +189,25 @@ def adaptive_times(windows: list, positions_at, n_candidates: int = 64, coarsen_
             return -1.0   # range ends: no neighbour on one side
         return _turn_angle(ps[i - 1], ps[i], ps[i + 1], tol)
 
-    # coarsening: greedy, smallest alpha first; removing sample i only changes alpha of i-1 and i+1
+    # coarsening: greedy, smallest alpha first (ties: earlier range, then earlier time), with a heap
+    # of (alpha, range, time) and stale entries skipped; removing sample i only changes i-1 and i+1
     alphas = [list(_turn_angles(np.asarray(r[1]), tol)) for r in ranges]
-    while total > int(min_samples):
-        best = None
-        for ri, al in enumerate(alphas):
-            for i in range(1, len(al) - 1):
-                if al[i] < coarsen and (best is None or al[i] < best[0]):
-                    best = (al[i], ri, i)
-        if best is None:
-            break
-        _, ri, i = best
+    heap = [(a, ri, ranges[ri][0][i]) for ri, al in enumerate(alphas) for i, a in enumerate(al)
+            if 0 < i < len(al) - 1 and a < coarsen]
+    heapq.heapify(heap)
+    while total > int(min_samples) and heap:
+        a, ri, t = heapq.heappop(heap)
         r = ranges[ri]
+        i = bisect.bisect_left(r[0], t)
+        if i >= len(r[0]) or r[0][i] != t or alphas[ri][i] != a:
+            continue   # removed already, or its alpha changed since it was pushed
         del r[0][i], r[1][i], alphas[ri][i]
         total -= 1
         for j in (i - 1, i):
             if 0 <= j < len(r[0]):
                 alphas[ri][j] = alpha(r, j)
+                if 0 < j < len(r[0]) - 1 and alphas[ri][j] < coarsen:
+                    heapq.heappush(heap, (alphas[ri][j], ri, r[0][j]))
 
     # refinement: split the intervals around strongly non-linear samples, in batches
     spacing = [(hi - lo) / max(int(n_candidates) - 1, 1) for lo, hi in merged]
