@@ -703,3 +703,20 @@ def test_object_panel_draws_every_declared_param(empty_scene):
     panels.MOTIONEFFECTS_PT_passes.draw(SimpleNamespace(layout=_Layout(log)), ctx)
     assert {x[2] for x in log if x[0] == "prop"} == {"use_pass_depth", "use_pass_instant", "use_pass_motion_blur",
                                                     "use_pass_speed_lines", "use_pass_stroboscopic"}
+
+
+def test_nan_positions_in_window_fall_back(empty_scene, monkeypatch):
+    """A sample with NaN positions (e.g. a broken driver) inside the window: warning, instant fallback."""
+    add_camera(empty_scene)
+    ob = moving_cube(empty_scene, "Broken")
+    add_effect(ob, "MOTION_BLUR", past=1.0)
+    empty_scene.motion_effects.tao_samples_per_frame = 2
+    empty_scene.frame_set(5)
+    cache = SampleCache()
+    bad = np.full((8, 3), np.nan)
+    cache.put(empty_scene.name, "Broken", 4.5, dg.Sample(np.eye(4), bad, None, 8, 12))
+    monkeypatch.setattr(dg, "_is_rigid_candidate", lambda o: False)   # read meshes, not matrices
+    snap, warnings, stats = read(empty_scene, cache=cache)
+    (o,) = snap.objects
+    assert len(warnings) == 1 and "'Broken'" in warnings[0] and "NaN" in warnings[0]
+    assert o.effects == [] and o.motion.n_samples == 1 and stats["objects"]["Broken"] == "INSTANT_FALLBACK"
