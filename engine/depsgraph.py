@@ -24,6 +24,7 @@ import math
 import numpy as np
 
 from ..effects.api import EffectParamError, get_effect
+from ..effects.seeds import REST_ATTRIBUTE
 from ..effects.windows import required_windows
 from ..effects.scene import (EffectInstance, Light, Material, ObjectSnapshot, RenderSettings,
                              SceneSnapshot)
@@ -59,6 +60,7 @@ class Topology:
     uvs: Optional[np.ndarray]
     smooth: bool
     n_vertices: int
+    rest: Optional[np.ndarray] = None   # (V, 3) undeformed local positions (seed reference)
 
 
 # -- mesh reading ---------------------------------------------------------------------------------
@@ -103,10 +105,28 @@ def _read_geometry(ob_eval, topology: bool, normals: bool):
                 uv = np.empty(len(mesh.loops) * 2, dtype=np.float32)
                 layer.uv.foreach_get("vector", uv)
                 uvs = uv.reshape(-1, 2)[loops].reshape(nf, 3, 2).astype(np.float64)
-            topo = Topology(tri.reshape(nf, 3), uvs, smooth, nv)
+            topo = Topology(tri.reshape(nf, 3), uvs, smooth, nv, _read_rest(ob_eval, mesh, nv))
         return Sample(_matrix(ob_eval), local, nrm, nv, nf), topo
     finally:
         ob_eval.to_mesh_clear()
+
+
+def _read_rest(ob_eval, mesh, nv):
+    """The undeformed positions speed-line seeds are placed on (effects.seeds.REST_ATTRIBUTE), so the
+    seeds stay on the same surface points from frame to frame: Blender's own 'rest_position'
+    attribute (Object > Add Rest Position) when the evaluated mesh has it, else the original mesh's
+    vertices when the modifiers kept the vertex count; None otherwise (seeds use the first sample)."""
+    attr = mesh.attributes.get("rest_position")
+    if attr is not None and attr.domain == "POINT" and attr.data_type == "FLOAT_VECTOR":
+        buf = np.empty(nv * 3, dtype=np.float32)
+        attr.data.foreach_get("vector", buf)
+        return buf.reshape(nv, 3).astype(np.float64)
+    orig = ob_eval.original.data if ob_eval.type == "MESH" else None
+    if orig is not None and len(orig.vertices) == nv:
+        buf = np.empty(nv * 3, dtype=np.float32)
+        orig.vertices.foreach_get("co", buf)
+        return buf.reshape(nv, 3).astype(np.float64)
+    return None
 
 
 def _is_rigid_candidate(ob) -> bool:
@@ -553,7 +573,7 @@ def _assemble(o: _Obj, scene_name, cache, frame, emission_only):
         if topo.smooth and current.normals is not None:
             normals = _normals_to_world(current.normals, current.matrix)[None]
         md = MotionData(o.name, topo.faces, np.array([frame]), _to_world(current.local, current.matrix)[None],
-                        uvs=topo.uvs, normals=normals)
+                        uvs=topo.uvs, normals=normals, attributes=_attributes(topo))
         warn = None
         if reason:
             warn = f"object '{o.name}': {reason}; rendering it without effects at frame {frame:g}"
@@ -592,10 +612,14 @@ def _assemble(o: _Obj, scene_name, cache, frame, emission_only):
         matrices = mats if locals_equal else None
     try:
         md = MotionData(o.name, topo.faces, o.times.copy(), positions, uvs=topo.uvs, normals=normals,
-                        matrices=matrices)
+                        matrices=matrices, attributes=_attributes(topo))
     except MotionDataError as e:
         return instant(str(e).split(": ", 1)[-1])
     return ObjectSnapshot(o.name, md, material, o.effects, None), None, kind
+
+
+def _attributes(topo) -> dict:
+    return {REST_ATTRIBUTE: topo.rest} if topo.rest is not None and np.all(np.isfinite(topo.rest)) else {}
 
 
 def _nan_object(o, frame):

@@ -561,6 +561,9 @@ def test_fox_run_cycle_with_speed_lines(empty_scene, tmp_path):
     # the legs move relative to the body: local shape differs between run-cycle samples
     rel = o.motion.positions - o.motion.positions.mean(axis=1, keepdims=True)
     assert np.abs(rel[4] - rel[0]).max() > 1.0
+    # seeds are placed on the undeformed mesh, the same for every frame of the animation
+    rest = np.array([v.co for v in fox.data.vertices], dtype=np.float64)
+    assert np.array_equal(o.motion.attributes["rest_position"], rest.astype(np.float32).astype(np.float64))
     lines = layers["SpeedLines"][:, :, 3]
     assert lines.max() > 0.2
     # camera looks down -x with +y to the right of the image: the fox runs right, lines trail left
