@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import math
+import os
 import pathlib
 import sys
 import time
@@ -192,7 +193,8 @@ def _add_fox(scene, path: pathlib.Path, out_base: pathlib.Path):
             tex = out_base.parent / f"{out_base.name}_fox_{bpy.path.clean_name(img.name)}.png"
             img.file_format = "PNG"
             img.save(filepath=str(tex))
-            img.filepath = str(tex)
+            # filepath_raw: assigning filepath would reload the packed image and complain.
+            img.filepath_raw = str(tex)
             img.unpack(method="REMOVE")
     arm.scale = (0.028, 0.028, 0.028)     # the asset is ~140 units long: ~4 units here
     # The model faces -Y; +90 degrees about Z turns it to +X, the direction it runs.
@@ -253,12 +255,13 @@ def main(argv=None):
     out_base.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     build_scene(out_base, tuple(args.resolution), None if args.no_fox else args.fox)
-    # Saved before rendering so the checker's '//' path resolves against the .blend's folder.
+    # Saved before rendering, with texture paths relative to the .blend ('//'), so the saved file can
+    # be moved together with its textures and the render resolves them the same way.
     blend = out_base.with_suffix(".blend")
-    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     for img in bpy.data.images:
-        if img.filepath and not img.filepath.startswith("//"):
-            img.filepath = bpy.path.relpath(img.filepath)
+        if img.source == "FILE" and img.filepath_raw and not img.filepath_raw.startswith("//"):
+            img.filepath_raw = "//" + pathlib.Path(os.path.relpath(img.filepath_raw, blend.parent)).as_posix()
+    bpy.context.preferences.filepaths.save_version = 0     # no demo.blend1 backups
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     t_build = time.perf_counter() - t0
     info = {"blend": str(blend), "build_seconds": t_build}
