@@ -12,6 +12,7 @@ import argparse
 import os
 import pathlib
 import platform
+import resource
 import statistics
 import sys
 import tempfile
@@ -40,6 +41,7 @@ def main(argv=None):
     ap.add_argument("--height", type=int, default=720)
     ap.add_argument("--spp", type=int, default=1)
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--dt", type=float, default=0.25, help="trace sampling distance (frames)")
     args = ap.parse_args(argv)
     docs.load_package()
     from motion_effects.effects import builtin  # noqa: F401
@@ -48,13 +50,13 @@ def main(argv=None):
     print("machine:", machine())
     effects = docs.docs_effects()["ball_all"]
     print(f"scene: checkered ball (UV sphere 32x16, 49 samples over frames 0..24), {args.width}x{args.height}, "
-          f"{args.spp} spp, frame 16, dt 0.25; effects: " + ", ".join(
+          f"{args.spp} spp, frame 16, dt {args.dt:g}; effects: " + ", ".join(
               f"{e.type_id}[-{e.window_past:g}, +{e.window_future:g}]" for e in effects))
     with tempfile.TemporaryDirectory() as tmp:
         tex = docs.write_checker(str(pathlib.Path(tmp) / "checker.png"))
         runs = []
         for k in range(args.runs + 1):
-            scene = docs.ball_scene(args.width, args.height, effects, spp=args.spp, texture=tex)
+            scene = docs.ball_scene(args.width, args.height, effects, spp=args.spp, texture=tex, dt=args.dt)
             stats = {}
             render(scene, stats=stats)
             if k > 0:  # the first render is a warm-up (numba compile / cache load, OIIO tile cache)
@@ -68,6 +70,7 @@ def main(argv=None):
     for key, v in runs[-1].items():
         if isinstance(v, int):
             print(f"  {key:28s} {v}")
+    print(f"\npeak resident memory: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6:.2f} GB")
     ks = runs[-1].get("kernel_stats", {})
     if ks:
         print("kernel stats (last run):", {k: v for k, v in ks.items() if isinstance(v, (int, float))})

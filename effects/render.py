@@ -172,6 +172,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         t0 = _time.perf_counter()
         motions = [o.motion if windows[i] is not None else None for i, o in enumerate(scene.objects)]
         frags = make_fragments(segments, motions, camera, dt, windows=windows)
+        del segs, segments   # fragments are the largest arrays of a frame: free what made them
         clock.add("fragments", _time.perf_counter() - t0)
         stats["n_fragments"] = len(frags)
         report(0.75, "effects")
@@ -179,7 +180,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         # -- effect programs -------------------------------------------------------------------
         for k, (i, obj, effects) in enumerate(traced):
             _cancelled(should_cancel)
-            fo = frags.take(frags.obj == i)
+            # one traced object (the common case) needs no copy of its fragments
+            fo = frags if len(traced) == 1 else frags.take(frags.obj == i)
             shade_time = [0.0]
 
             def shade_fn(fr, obj=obj, shade_time=shade_time):
@@ -228,6 +230,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                     color=np.asarray(em.color, dtype=np.float64).reshape(m, 3),
                     layer=np.full(m, layer, np.int32), obj=np.full(m, i, np.int32), time=fo.time[idx]))
                 stats[f"n_emitted:{inst.type_id}"] = stats.get(f"n_emitted:{inst.type_id}", 0) + m
+            del fo, results
+        del frags
     report(0.85, "instant render")
 
     # -- instant render of objects without effects -------------------------------------------
