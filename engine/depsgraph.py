@@ -35,6 +35,9 @@ from . import sampling
 from .sampling import ReadCancelled, SampleCache, restored_frame
 
 GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META", "CURVES"}
+# A vertex group of this name gives the object's own speed-line seeds (ObjectSnapshot.seed_vertices):
+# used by Speed Lines with Seeds = Vertices and an empty Seed Vertices list.
+SEED_GROUP = "Speed Line Seeds"
 
 
 class SceneReadError(ValueError):
@@ -127,6 +130,17 @@ def _read_rest(ob_eval, mesh, nv):
         orig.vertices.foreach_get("co", buf)
         return buf.reshape(nv, 3).astype(np.float64)
     return None
+
+
+def read_seed_group(ob, n_vertices: int):
+    """(k,) int64 indices of the vertices in the SEED_GROUP vertex group (weight > 0), or None.
+    Indices are the original mesh's, valid only while the modifiers keep the vertex count."""
+    vg = ob.vertex_groups.get(SEED_GROUP) if ob.type == "MESH" else None
+    if vg is None or len(ob.data.vertices) != n_vertices:
+        return None
+    gi = vg.index
+    idx = [v.index for v in ob.data.vertices if any(g.group == gi and g.weight > 0.0 for g in v.groups)]
+    return np.array(idx, dtype=np.int64) if idx else None
 
 
 def _is_rigid_candidate(ob) -> bool:
@@ -615,7 +629,7 @@ def _assemble(o: _Obj, scene_name, cache, frame, emission_only):
                         matrices=matrices, attributes=_attributes(topo))
     except MotionDataError as e:
         return instant(str(e).split(": ", 1)[-1])
-    return ObjectSnapshot(o.name, md, material, o.effects, None), None, kind
+    return ObjectSnapshot(o.name, md, material, o.effects, read_seed_group(o.ob, topo.n_vertices)), None, kind
 
 
 def _attributes(topo) -> dict:

@@ -723,3 +723,15 @@ def test_nan_positions_in_window_fall_back(empty_scene, monkeypatch):
     (o,) = snap.objects
     assert len(warnings) == 1 and "'Broken'" in warnings[0] and "NaN" in warnings[0]
     assert o.effects == [] and o.motion.n_samples == 1 and stats["objects"]["Broken"] == "INSTANT_FALLBACK"
+
+
+def test_seed_vertex_group(empty_scene):
+    add_camera(empty_scene)
+    ob = moving_cube(empty_scene, "Seeded")
+    vg = ob.vertex_groups.new(name=dg.SEED_GROUP)
+    vg.add([1, 6], 1.0, "REPLACE")
+    vg.add([3], 0.0, "REPLACE")           # weight 0: not a seed
+    add_effect(ob, "SPEED_LINES", past=2.0, seed_mode="VERTICES")
+    empty_scene.frame_set(5)
+    snap, _, _ = read(empty_scene)
+    assert snap.objects[0].seed_vertices.tolist() == [1, 6]
