@@ -9,7 +9,7 @@ import pytest
 
 import bpy
 from blender_util import (add_camera, add_effect, add_square, addon, emission_material, fox_scene,  # noqa: F401,E501
-                          empty_scene, key_location, linearize, render_to_exr,
+                          empty_scene, key_location, linearize, read_exr_layers, render_to_exr,
                           scene_frame_set)
 
 from motion_effects.engine import depsgraph as dg
@@ -735,3 +735,26 @@ def test_seed_vertex_group(empty_scene):
     empty_scene.frame_set(5)
     snap, _, _ = read(empty_scene)
     assert snap.objects[0].seed_vertices.tolist() == [1, 6]
+
+
+def test_animation_render_reuses_samples(empty_scene, tmp_path):
+    """An animation job evaluates each sample time once: 16 new times + restore for the first frame,
+    then 3 + restore per frame (window 4 frames, 4 samples per frame, the current frame is free), and a
+    reused frame is bit-identical to the same frame rendered alone."""
+    from motion_effects.engine import final
+
+    sliding_square_scene(empty_scene)
+    s = empty_scene.render.image_settings
+    s.media_type = "MULTI_LAYER_IMAGE"
+    s.file_format = "OPEN_EXR_MULTILAYER"
+    s.color_depth = "32"
+    empty_scene.frame_start, empty_scene.frame_end = 3, 5
+    empty_scene.render.filepath = str(tmp_path / "anim_")
+    bpy.ops.render.render(animation=True)
+    assert [(f, n) for f, n, _, _ in final.JOB_LOG] == [(3.0, 17), (4.0, 4), (5.0, 4)]
+    anim = read_exr_layers(tmp_path / "anim_0005.exr")
+    empty_scene.frame_set(5)
+    still = render_to_exr(empty_scene, tmp_path / "still.exr")
+    assert [(f, n) for f, n, _, _ in final.JOB_LOG] == [(5.0, 17)]
+    for name in still:
+        assert np.array_equal(anim[name], still[name]), name
