@@ -758,3 +758,42 @@ def test_animation_render_reuses_samples(empty_scene, tmp_path):
     assert [(f, n) for f, n, _, _ in final.JOB_LOG] == [(5.0, 17)]
     for name in still:
         assert np.array_equal(anim[name], still[name]), name
+
+
+def test_lit_scene_settings_reach_the_renderer(empty_scene, tmp_path):
+    """Principled material lit by a sun, 4 pixel samples, Blackman-Harris, perspective camera,
+    stroboscopic copies after a time shift: the settings arrive in the snapshot and F12 gives the pure
+    renderer's pixels."""
+    from motion_effects.effects.render import render
+
+    add_camera(empty_scene, location=(0.0, -8.0, 3.0), rotation=(math.radians(70), 0.0, 0.0))
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=12, ring_count=6, radius=0.8)
+    ball = bpy.context.object
+    mat = bpy.data.materials.new("Red")
+    mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (0.8, 0.1, 0.1, 1.0)
+    ball.data.materials.append(mat)
+    key_location(ball, [(1, (-3.0, 0.0, 0.0)), (11, (3.0, 0.0, 0.0))])
+    add_effect(ball, "TIME_SHIFT", magnitude=-0.5, max_shift=2.0)
+    add_effect(ball, "STROBOSCOPIC", past=6.0, spacing=2.0)
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    sun.data.energy = 4.0
+    empty_scene.collection.objects.link(sun)
+    st = empty_scene.motion_effects
+    st.pixel_samples, st.filter_type, st.filter_width = 4, "BLACKMAN_HARRIS", 2.0
+    empty_scene.frame_set(8)
+    layers = render_to_exr(empty_scene, tmp_path / "lit.exr")
+    snap, warnings, _ = read(empty_scene)
+    assert warnings == []
+    assert snap.camera.samples == 4 and snap.settings.filter == "BLACKMAN_HARRIS"
+    assert snap.settings.filter_width == 2.0 and snap.lights[0].type == "SUN"
+    (o,) = snap.objects
+    assert [e.type_id for e in o.effects] == ["TIME_SHIFT", "STROBOSCOPIC"]
+    # the lag widens the sampled range by max_shift: [8 - 6 - 2, 8]
+    assert o.motion.times[0] == 0.0 and o.motion.times[-1] == 8.0
+    pure = render(snap)
+    assert set(layers) == set(pure) - {"Depth"}      # Depth is off by default
+    for name, arr in layers.items():
+        assert np.array_equal(arr, pure[name]), name
+    assert layers["Stroboscopic"][:, :, 3].max() > 0.5
+    red = layers["Combined"][:, :, 0] > 2 * layers["Combined"][:, :, 1] + 1e-3
+    assert red.any()
