@@ -556,6 +556,10 @@ def _adaptive(ev, objs, st):
     for is evaluated once for all adaptive objects whose windows contain it (one frame_set per time)."""
     from ..tao.sampling import adaptive_times
 
+    if not st.tao_coarsen_angle < st.tao_refine_angle:
+        raise SceneReadError("Render Properties > Motion Effects > Time Sampling: Coarsen Angle "
+                             f"({math.degrees(st.tao_coarsen_angle):.3g} deg) must be smaller than Refine Angle "
+                             f"({math.degrees(st.tao_refine_angle):.3g} deg)")
     for o in objs:
         lengths = sum(hi - lo for lo, hi in sampling.merge_windows(o.windows))
         n_cand = int(min(st.tao_max_samples, max(2, round(lengths * st.tao_samples_per_frame) + 1)))

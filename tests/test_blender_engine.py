@@ -216,6 +216,9 @@ def test_adaptive_linear_motion_keeps_ends(empty_scene):
     assert np.array_equal(o.motion.times, [4.0, 7.0])
     assert stats["frame_sets"] == 13 - 1 + 1      # 13 candidates, the current one cached, + restore
     assert empty_scene.frame_current == 7
+    st.tao_coarsen_angle = st.tao_refine_angle
+    with pytest.raises(dg.SceneReadError, match="Coarsen Angle .* must be smaller than Refine Angle"):
+        read(empty_scene)
 
 
 def test_frame_and_subframe_restored_on_error_and_cancel(empty_scene):

@@ -263,10 +263,10 @@ class MotionEffectsSceneSettings(bpy.types.PropertyGroup):
         description="Uniform sampling: TAO samples per frame (also the candidate density for adaptive); "
                     "times lie on a grid aligned to whole frames so consecutive frames share samples")
     tao_coarsen_angle: FloatProperty(
-        name="Coarsen Angle", default=0.0175, min=0.0, max=3.14159, subtype="ANGLE",
+        name="Coarsen Angle", default=0.0174533, min=0.0, max=3.14159, subtype="ANGLE",
         description="Adaptive: drop a sample whose motion direction turns by less than this")
     tao_refine_angle: FloatProperty(
-        name="Refine Angle", default=0.35, min=0.0, max=3.14159, subtype="ANGLE",
+        name="Refine Angle", default=0.174533, min=0.0, max=3.14159, subtype="ANGLE",
         description="Adaptive: insert midpoints where the motion direction turns by more than this")
     tao_max_samples: IntProperty(
         name="Max Samples", default=512, min=2, max=100000,
