@@ -17,13 +17,22 @@ class _ListOp:
         return context.object is not None and hasattr(context.object, "motion_effects")
 
 
+_TYPE_ITEMS = []
+
+
+def _type_items(self, context):
+    # Blender keeps only pointers to dynamic enum strings: hold the list so they stay alive
+    _TYPE_ITEMS[:] = props.type_items()
+    return _TYPE_ITEMS
+
+
 class MOTIONEFFECTS_OT_effect_add(_ListOp, bpy.types.Operator):
     bl_idname = "motion_effects.effect_add"
     bl_label = "Add Effect"
     bl_description = "Add a motion effect to the active object"
     bl_options = {"REGISTER", "UNDO"}
 
-    type: EnumProperty(name="Effect", items=lambda self, ctx: [it[:4] for it in props.type_items()])
+    type: EnumProperty(name="Effect", items=_type_items)
 
     def execute(self, context):
         s = _settings(context)
