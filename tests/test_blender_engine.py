@@ -14,7 +14,6 @@ from blender_util import (add_camera, add_effect, add_square, addon, emission_ma
 
 from motion_effects.engine import depsgraph as dg
 from motion_effects.engine.sampling import ReadCancelled, SampleCache, grid_times, split_frame
-from motion_effects.tao.camera import ortho_frame, perspective_frame
 from motion_effects.ui import properties as props
 
 
