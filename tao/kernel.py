@@ -567,8 +567,8 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
                                     open_ = False
                         if nseg == 0:
                             continue
-                        # crossing kinds and corners at the ends
-                        for m in range(nseg):
+                        # crossing kinds and corners at the ends (not needed to count)
+                        for m in range(nseg if fill else 0):
                             for side in range(2):
                                 x = seg[m, side]
                                 corner = -1
@@ -825,10 +825,11 @@ def _merge_windows(windows, name):
 
 def _clip_ranges(times, windows):
     """Per interval the tau ranges to keep (CSR), with the kind and absolute time at each end: a
-    window end is CROSS_WINDOW at exactly the window's time, a sample inside a window CROSS_SAMPLE."""
+    window end is CROSS_WINDOW at exactly the window's time, a sample inside a window CROSS_SAMPLE.
+    windows are merged (disjoint, sorted); vectorised over intervals."""
     n_int = times.shape[0] - 1
-    rows = [[] for _ in range(n_int)]
     t_first, t_last = float(times[0]), float(times[-1])
+    cols = [[] for _ in range(7)]  # interval, tau_lo, tau_hi, kind_lo, kind_hi, t_lo, t_hi
     for lo, hi in windows:
         lo = max(lo, t_first)
         hi = min(hi, t_last)
@@ -837,31 +838,39 @@ def _clip_ranges(times, windows):
         if lo == hi:
             g = int(np.searchsorted(times, lo, side="right") - 1)
             g = min(max(g, 0), n_int - 1)
-            tau = (lo - times[g]) / (times[g + 1] - times[g])
-            tau = 1.0 if lo == times[g + 1] else (0.0 if lo == times[g] else tau)
-            rows[g].append((tau, tau, CROSS_WINDOW, CROSS_WINDOW, lo, lo))
-            continue
-        g_lo = int(np.searchsorted(times, lo, side="right") - 1)
-        g_hi = int(np.searchsorted(times, hi, side="left"))
-        for g in range(max(g_lo, 0), min(g_hi, n_int)):
             a, b = float(times[g]), float(times[g + 1])
-            if b <= lo or a >= hi:
-                continue
-            if lo > a:
-                tlo, klo, wl = (lo - a) / (b - a), CROSS_WINDOW, lo
-            else:
-                tlo, klo, wl = 0.0, (CROSS_WINDOW if lo == a else CROSS_SAMPLE), a
-            if hi < b:
-                thi, khi, wh = (hi - a) / (b - a), CROSS_WINDOW, hi
-            else:
-                thi, khi, wh = 1.0, (CROSS_WINDOW if hi == b else CROSS_SAMPLE), b
-            rows[g].append((tlo, thi, klo, khi, wl, wh))
+            tau = 0.0 if lo == a else (1.0 if lo == b else (lo - a) / (b - a))
+            row = ([g], [tau], [tau], [CROSS_WINDOW], [CROSS_WINDOW], [lo], [lo])
+        else:
+            g_lo = max(int(np.searchsorted(times, lo, side="right") - 1), 0)
+            g_hi = min(int(np.searchsorted(times, hi, side="left")), n_int)
+            g = np.arange(g_lo, g_hi)
+            a, b = times[g], times[g + 1]
+            keep = (b > lo) & (a < hi)
+            g, a, b = g[keep], a[keep], b[keep]
+            cut_lo = lo > a
+            cut_hi = hi < b
+            row = (g,
+                   np.where(cut_lo, (lo - a) / (b - a), 0.0),
+                   np.where(cut_hi, (hi - a) / (b - a), 1.0),
+                   np.where(cut_lo | (lo == a), CROSS_WINDOW, CROSS_SAMPLE),
+                   np.where(cut_hi | (hi == b), CROSS_WINDOW, CROSS_SAMPLE),
+                   np.where(cut_lo, lo, a),
+                   np.where(cut_hi, hi, b))
+        for c, x in zip(cols, row):
+            c.append(np.asarray(x))
+    if cols[0]:
+        g, tlo, thi, klo, khi, wlo, whi = (np.concatenate(c) for c in cols)
+    else:
+        g = np.zeros(0, np.int64)
+        tlo = thi = wlo = whi = np.zeros(0)
+        klo = khi = np.zeros(0, np.int64)
+    order = np.lexsort((tlo, g))
     ptr = np.zeros(n_int + 1, np.int64)
-    ptr[1:] = np.cumsum([len(r) for r in rows])
-    flat = [x for r in rows for x in r]
-    arr = np.array(flat, dtype=np.float64).reshape(-1, 6)
-    return (ptr, arr[:, 0].copy(), arr[:, 1].copy(), arr[:, 2].astype(np.int64), arr[:, 3].astype(np.int64),
-            arr[:, 4].copy(), arr[:, 5].copy())
+    ptr[1:] = np.cumsum(np.bincount(g.astype(np.int64), minlength=n_int))
+    return (ptr, np.ascontiguousarray(tlo[order], np.float64), np.ascontiguousarray(thi[order], np.float64),
+            np.ascontiguousarray(klo[order], np.int64), np.ascontiguousarray(khi[order], np.int64),
+            np.ascontiguousarray(wlo[order], np.float64), np.ascontiguousarray(whi[order], np.float64))
 
 
 def _empty_out(n):
@@ -884,9 +893,13 @@ class _Progress:
             raise TraceCancelled("trace cancelled")
 
     def advance(self, n):
-        self.done += int(n)
+        self.done += float(n)
         if self.progress is not None:
             self.progress(min(1.0, self.done / self.total))
+
+    def finish(self):
+        if self.progress is not None:
+            self.progress(1.0)
 
 
 class _Prepared:
@@ -915,9 +928,12 @@ class _Prepared:
         self.w = np.ascontiguousarray(w)
         self.times = times
         self.clip = clip
-        self.edges, self.face_edges, self.face_sign = edges_of(motion.faces)
-        self.face_sign = self.face_sign.astype(np.int64)
-        self.faces = motion.faces
+        edges, face_edges, face_sign = edges_of(motion.faces)
+        # C order always: one layout means one compiled specialisation of the kernel
+        self.edges = np.ascontiguousarray(edges, np.int32)
+        self.face_edges = np.ascontiguousarray(face_edges, np.int32)
+        self.face_sign = np.ascontiguousarray(face_sign, np.int64)
+        self.faces = np.ascontiguousarray(motion.faces, np.int32)
         self.ints = np.nonzero(np.diff(clip[0]) > 0)[0].astype(np.int64)
         self.frame = np.array(camera.frame, dtype=np.float64)
         self.ortho = bool(camera.is_ortho)
@@ -929,80 +945,101 @@ class _Prepared:
                             self.width, self.height, self.spp, self.per_int)
 
     def chunks(self):
-        """(first interval, n intervals, first face, n faces) of consecutive listed intervals with about
-        _CHUNK_TESTS tests each; a single heavy interval is split by faces."""
+        """(first interval, n intervals, first face, n faces, tests) of runs of consecutive listed
+        intervals with about _CHUNK_TESTS tests each; a single heavy interval is split by faces."""
         nf = self.faces.shape[0]
         ne = self.edges.shape[0]
         max_int = max(1, _CHUNK_COEFF_BYTES // max(1, ne * 80))
         ints, per = self.ints, self.per_int
-        m = 0
-        while m < ints.shape[0]:
-            g0 = int(ints[m])
-            if per[m] > 2 * _CHUNK_TESTS and nf > 1:
-                parts = int(min(nf, -(-per[m] // _CHUNK_TESTS)))
+        n = ints.shape[0]
+        if n == 0:
+            return
+        heavy = (per > 2 * _CHUNK_TESTS) & (nf > 1)
+        bucket = (np.cumsum(per) - per) // _CHUNK_TESTS
+        brk = np.ones(n, bool)
+        brk[1:] = (bucket[1:] != bucket[:-1]) | (ints[1:] != ints[:-1] + 1) | heavy[1:] | heavy[:-1]
+        grp = np.cumsum(brk) - 1
+        first = np.nonzero(brk)[0]
+        pos = np.arange(n) - first[grp]
+        brk |= (pos % max_int) == 0
+        starts = np.nonzero(brk)[0]
+        ends = np.append(starts[1:], n)
+        csum = np.concatenate([[0], np.cumsum(per)])
+        for m0, m1 in zip(starts.tolist(), ends.tolist()):
+            g0 = int(ints[m0])
+            if heavy[m0]:
+                parts = int(min(nf, -(-int(per[m0]) // _CHUNK_TESTS)))
                 bounds = np.linspace(0, nf, parts + 1).astype(np.int64)
-                for a, b in zip(bounds[:-1], bounds[1:]):
+                for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
                     if b > a:
-                        yield g0, 1, int(a), int(b - a), int(per[m]) * (b - a) / nf
-                m += 1
-                continue
-            n = 1
-            acc = int(per[m])
-            while (m + n < ints.shape[0] and int(ints[m + n]) == g0 + n and n < max_int
-                   and acc + per[m + n] <= _CHUNK_TESTS):
-                acc += int(per[m + n])
-                n += 1
-            yield g0, n, 0, nf, acc
-            m += n
+                        yield g0, 1, a, b - a, int(per[m0]) * (b - a) / nf
+            else:
+                yield g0, m1 - m0, 0, nf, int(csum[m1] - csum[m0])
+
+
+_OUT_FIELDS = ("sample", "face", "interval", "tau0", "tau1", "t0", "t1", "bary0", "bary1",
+               "depth0", "depth1", "facing", "kind0", "kind1", "edge0", "edge1")
+
+
+def _chunk_coeffs(prep, g0, n_int):
+    ne = prep.edges.shape[0]
+    Ns = np.empty((n_int + 1, ne, 3))
+    N1 = np.empty((n_int, ne, 3))
+    N2 = np.empty((n_int, ne, 3))
+    tie = np.empty((n_int, ne), np.int64)
+    _edge_coeffs(prep.H, prep.edges, g0, n_int, Ns, N1, N2, tie)
+    return Ns, N1, N2, tie
 
 
 def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_acc: dict):
-    parts = []
-    coeff_cache = (None, None)
-    for g0, n_int, f0, nf, est in prep.chunks():
+    """Two sweeps over the chunks: count every TVE's segments, allocate the result once, then fill it
+    in place (no concatenation of per-chunk parts, which would double the peak memory)."""
+    chunks = list(prep.chunks())
+    dummy = tuple(_empty_out(0)[o] for o in _OUT_FIELDS)
+    counts_all = []
+    t_a = time.perf_counter()
+    for g0, n_int, f0, nf, est in chunks:
         prog.check()
-        t_a = time.perf_counter()
-        key = (g0, n_int)
-        if coeff_cache[0] != key:
-            ne = prep.edges.shape[0]
-            Ns = np.empty((n_int + 1, ne, 3))
-            N1 = np.empty((n_int, ne, 3))
-            N2 = np.empty((n_int, ne, 3))
-            tie = np.empty((n_int, ne), np.int64)
-            _edge_coeffs(prep.H, prep.edges, g0, n_int, Ns, N1, N2, tie)
-            coeff_cache = (key, (Ns, N1, N2, tie))
-        Ns, N1, N2, tie = coeff_cache[1]
+        Ns, N1, N2, tie = _chunk_coeffs(prep, g0, n_int)
         ntve = n_int * nf
         counts = np.zeros(ntve, np.int64)
         tests = np.zeros(ntve, np.int64)
-        offsets = np.zeros(ntve, np.int64)
-        dummy = _empty_out(0)
         P = (g0, f0, nf, prep.spp, prep.width, prep.height, prep.ortho, prep.near)
         G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.w, prep.times,
              Ns, N1, N2, tie)
-        C = tuple(prep.clip) + (offsets,)
-        order = ("sample", "face", "interval", "tau0", "tau1", "t0", "t1", "bary0", "bary1",
-                 "depth0", "depth1", "facing", "kind0", "kind1", "edge0", "edge1")
-        _trace_chunk(False, n_int, P, G, C, tuple(dummy[o] for o in order), counts, tests)
-        total = int(counts.sum())
-        if ntve:
-            np.cumsum(counts[:-1], out=offsets[1:])
-        out = _empty_out(total)
-        if total:
-            _trace_chunk(True, n_int, P, G, C, tuple(out[o] for o in order), counts, tests)
-            parts.append(out)
+        C = tuple(prep.clip) + (counts,)
+        _trace_chunk(False, n_int, P, G, C, dummy, counts, tests)
+        counts_all.append(counts)
         stats_acc["tests"] += int(tests.sum())
         stats_acc["tves"] += int(np.count_nonzero(tests))
-        stats_acc["time_kernel"] += time.perf_counter() - t_a
-        prog.advance(est)
-    if not parts:
-        out = _empty_out(0)
-    elif len(parts) == 1:
-        out = parts[0]
-    else:
-        out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    n = out["sample"].shape[0]
-    seg = Segments(obj=np.full(n, prep.obj, np.int32), trace=np.full(n, -1, np.int64), **out)
+        prog.advance(0.4 * est)
+    total = int(sum(int(c.sum()) for c in counts_all))
+    out = _empty_out(total)
+    outs = tuple(out[o] for o in _OUT_FIELDS)
+    base = 0
+    for (g0, n_int, f0, nf, est), counts in zip(chunks, counts_all):
+        prog.check()
+        n_here = int(counts.sum())
+        if n_here:
+            Ns, N1, N2, tie = _chunk_coeffs(prep, g0, n_int)
+            offsets = np.empty(counts.shape[0], np.int64)
+            offsets[0] = base
+            np.cumsum(counts[:-1], out=offsets[1:])
+            offsets[1:] += base
+            tests = np.zeros(counts.shape[0], np.int64)
+            P = (g0, f0, nf, prep.spp, prep.width, prep.height, prep.ortho, prep.near)
+            G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.w, prep.times,
+                 Ns, N1, N2, tie)
+            C = tuple(prep.clip) + (offsets,)
+            check = np.zeros(counts.shape[0], np.int64)
+            _trace_chunk(True, n_int, P, G, C, outs, check, tests)
+            if not np.array_equal(check, counts):
+                raise RuntimeError(f"trace kernel: object '{prep.motion.name}': fill pass disagrees with "
+                                   f"count pass (interval {g0}); this is a bug, please report it")
+            base += n_here
+        prog.advance(0.6 * est)
+    stats_acc["time_kernel"] += time.perf_counter() - t_a
+    seg = Segments(obj=np.full(total, prep.obj, np.int32), trace=np.full(total, -1, np.int64), **out)
     if prep.static:
         seg = _expand_static(seg, prep.windows)
     return seg
@@ -1064,6 +1101,7 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     seg = _trace_prepared(prep, camera, D, prog, acc)
     t1 = time.perf_counter()
     seg.trace = connect_traces(seg)
+    prog.finish()
     acc["time_connect"] += time.perf_counter() - t1
     acc["segments"] = len(seg)
     if stats is not None:
@@ -1094,9 +1132,10 @@ def trace_scene(motions: list, camera: Camera, windows: list, should_cancel=None
     acc["time_setup"] += time.perf_counter() - t0
     prog = _Progress(sum(int(p.per_int.sum()) for p in preps), progress, should_cancel)
     segs = [_trace_prepared(p, camera, D, prog, acc) for p in preps]
-    seg = Segments.concat(segs)
+    seg = segs[0] if len(segs) == 1 else Segments.concat(segs)
     t1 = time.perf_counter()
     seg.trace = connect_traces(seg)
+    prog.finish()
     acc["time_connect"] += time.perf_counter() - t1
     acc["segments"] = len(seg)
     if stats is not None:

@@ -12,103 +12,129 @@ for both sides of a crossing):
   start, not window cuts, with the same facing at the bit-identical time.  Only two distinct surfaces
   of the same facing with unmatched crossings at exactly the same instant could be joined wrongly.
 Only an end meets a start: at a silhouette edge two segments end (or start) together and belong to
-different surfaces, so a group of equal keys is joined only when it holds both.
+different surfaces, and are not joined.  Window cuts (CROSS_WINDOW) never join.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from ._numba import njit
+from ._numba import njit, prange
 from .soa import CROSS_SAMPLE, CROSS_WINDOW, Segments
 
 
 @njit(cache=True)
-def _components(n, a, b):
-    """Union-find over pairs (a[k], b[k]); the smallest member is each component's root."""
-    parent = np.arange(n)
-    for k in range(a.shape[0]):
-        x = a[k]
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        y = b[k]
-        while parent[y] != y:
-            parent[y] = parent[parent[y]]
-            y = parent[y]
-        if x < y:
-            parent[y] = x
-        elif y < x:
-            parent[x] = y
-    out = np.empty(n, np.int64)
-    label = np.full(n, -1, np.int64)
-    nxt = 0
+def _find(parent, x):
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
+@njit(cache=True)
+def _union(parent, a, b):
+    x = _find(parent, a)
+    y = _find(parent, b)
+    if x < y:
+        parent[y] = x
+    elif y < x:
+        parent[x] = y
+
+
+@njit(cache=True)
+def _meets_direct(e, s, obj, face, interval, tau0, tau1, kind0, kind1, edge0, edge1):
+    """End of segment e meets start of segment s (same sample, bit-identical time already checked):
+    across the same edge, or on the same face into the next interval."""
+    if obj[e] != obj[s]:
+        return False
+    if edge1[e] >= 0 and edge1[e] == edge0[s]:
+        return True
+    return (kind1[e] == CROSS_SAMPLE and kind0[s] == CROSS_SAMPLE and tau1[e] == 1.0 and tau0[s] == 0.0
+            and face[e] == face[s] and interval[s] == interval[e] + 1)
+
+
+@njit(parallel=True, cache=True)
+def _connect(sample, obj, face, interval, tau0, tau1, t0, t1, kind0, kind1, edge0, edge1, facing, n_samples):
+    """Per pixel sample (in parallel): sort its segments' starts by time, look up each end's time, join
+    by the two direct rules, then join what is left by (object, facing, time).  Local union-find;
+    ids numbered by pixel sample, then by each trace's first segment."""
+    n = sample.shape[0]
+    count = np.zeros(n_samples + 1, np.int64)
     for i in range(n):
-        x = i
-        while parent[x] != x:
-            x = parent[x]
-        if label[x] < 0:
-            label[x] = nxt
-            nxt += 1
-        out[i] = label[x]
+        count[sample[i] + 1] += 1
+    ptr = np.cumsum(count)
+    order = np.empty(n, np.int64)
+    fillp = ptr[:-1].copy()
+    for i in range(n):
+        q = sample[i]
+        order[fillp[q]] = i
+        fillp[q] += 1
+    local = np.empty(n, np.int64)
+    ncomp = np.zeros(n_samples + 1, np.int64)
+    for q in prange(n_samples):
+        a = ptr[q]
+        b = ptr[q + 1]
+        k = b - a
+        if k == 0:
+            continue
+        mem = order[a:b]
+        st = np.empty(k)
+        for j in range(k):
+            st[j] = t0[mem[j]]
+        by_t0 = np.argsort(st, kind="mergesort")
+        st_sorted = st[by_t0]
+        parent = np.arange(k)
+        end_done = np.zeros(k, np.bool_)
+        start_done = np.zeros(k, np.bool_)
+        for rule in range(2):
+            for j in range(k):
+                e = mem[j]
+                if kind1[e] == CROSS_WINDOW or (rule == 1 and end_done[j]):
+                    continue
+                x = t1[e]
+                lo = np.searchsorted(st_sorted, x)
+                while lo < k and st_sorted[lo] == x:
+                    jj = by_t0[lo]
+                    s = mem[jj]
+                    lo += 1
+                    if kind0[s] == CROSS_WINDOW:
+                        continue
+                    if rule == 0:
+                        ok = _meets_direct(e, s, obj, face, interval, tau0, tau1, kind0, kind1, edge0, edge1)
+                    else:
+                        ok = (not start_done[jj]) and obj[e] == obj[s] and facing[e] == facing[s]
+                    if ok:
+                        if rule == 0:
+                            end_done[j] = True
+                            start_done[jj] = True
+                        _union(parent, j, jj)
+        lab = np.full(k, -1, np.int64)
+        nxt = 0
+        for j in range(k):
+            r = _find(parent, j)
+            if lab[r] < 0:
+                lab[r] = nxt
+                nxt += 1
+            local[a + j] = lab[r]
+        ncomp[q + 1] = nxt
+    base = np.cumsum(ncomp)
+    out = np.empty(n, np.int64)
+    for q in prange(n_samples):
+        for j in range(ptr[q], ptr[q + 1]):
+            out[order[j]] = base[q] + local[j]
     return out
 
 
-def _meeting_pairs(end_idx, start_idx, end_keys, start_keys):
-    """Pairs of segment indices to join (consecutive members of every group of equal keys that holds
-    at least one end and one start), and the ends and starts that found a partner."""
-    none = np.zeros(0, np.int64)
-    if end_idx.size == 0 or start_idx.size == 0:
-        return np.zeros((0, 2), np.int64), none, none
-    idx = np.concatenate([end_idx, start_idx])
-    role = np.concatenate([np.zeros(end_idx.size, np.int8), np.ones(start_idx.size, np.int8)])
-    keys = [np.concatenate([ek, sk]) for ek, sk in zip(end_keys, start_keys)]
-    order = np.lexsort(keys[::-1])
-    keys = [k[order] for k in keys]
-    idx = idx[order]
-    role = role[order]
-    same = np.ones(idx.size - 1, bool)
-    for k in keys:
-        same &= k[1:] == k[:-1]
-    gid = np.concatenate([[0], np.cumsum(~same)])
-    n_groups = int(gid[-1]) + 1
-    has_end = np.bincount(gid, weights=(role == 0), minlength=n_groups) > 0
-    has_start = np.bincount(gid, weights=(role == 1), minlength=n_groups) > 0
-    good = (has_end & has_start)[gid]
-    ok = same & good[1:]
-    pairs = np.stack([idx[:-1][ok], idx[1:][ok]], axis=1)
-    return pairs, idx[good & (role == 0)], idx[good & (role == 1)]
-
-
 def connect_traces(seg: Segments) -> np.ndarray:
-    """(n,) int64 connected-trace ids, numbered 0.. in order of each trace's first segment."""
+    """(n,) int64 connected-trace ids 0.., numbered by pixel sample, then by each trace's first
+    segment."""
     n = len(seg)
     if n == 0:
         return np.zeros(0, np.int64)
-    ids = np.arange(n, dtype=np.int64)
-    end_done = np.zeros(n, bool)
-    start_done = np.zeros(n, bool)
-    pairs = []
-
-    def join(e, s, ek, sk):
-        p, me, ms = _meeting_pairs(e, s, ek, sk)
-        pairs.append(p)
-        end_done[me] = True
-        start_done[ms] = True
-
-    # continuation on the same face across a sample time
-    e = ids[(seg.kind1 == CROSS_SAMPLE) & (seg.tau1 == 1.0)]
-    s = ids[(seg.kind0 == CROSS_SAMPLE) & (seg.tau0 == 0.0)]
-    join(e, s, [seg.sample[e], seg.obj[e], seg.face[e], seg.interval[e].astype(np.int64) + 1, seg.t1[e]],
-         [seg.sample[s], seg.obj[s], seg.face[s], seg.interval[s].astype(np.int64), seg.t0[s]])
-    # crossing an edge into the neighbouring face
-    e = ids[seg.edge1 >= 0]
-    s = ids[seg.edge0 >= 0]
-    join(e, s, [seg.sample[e], seg.obj[e], seg.edge1[e], seg.t1[e]],
-         [seg.sample[s], seg.obj[s], seg.edge0[s], seg.t0[s]])
-    # what is left: through a vertex, or along an edge onto a vertex (the edges named differ)
-    e = ids[~end_done & (seg.kind1 != CROSS_WINDOW)]
-    s = ids[~start_done & (seg.kind0 != CROSS_WINDOW)]
-    join(e, s, [seg.sample[e], seg.obj[e], seg.facing[e], seg.t1[e]],
-         [seg.sample[s], seg.obj[s], seg.facing[s], seg.t0[s]])
-    p = np.concatenate(pairs)
-    return _components(n, np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]))
+    c = np.ascontiguousarray
+    n_samples = int(seg.sample.max()) + 1
+    if int(seg.sample.min()) < 0:
+        raise ValueError("connect_traces: segments have a negative pixel sample index")
+    return _connect(c(seg.sample, np.int64), c(seg.obj, np.int32), c(seg.face, np.int32),
+                    c(seg.interval, np.int32), c(seg.tau0, np.float64), c(seg.tau1, np.float64),
+                    c(seg.t0, np.float64), c(seg.t1, np.float64), c(seg.kind0, np.int8), c(seg.kind1, np.int8),
+                    c(seg.edge0, np.int32), c(seg.edge1, np.int32), c(seg.facing, np.int8), n_samples)

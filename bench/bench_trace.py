@@ -1,0 +1,158 @@
+"""Benchmark: the trace kernel on the paper's Table 1 ball (DESIGN.md §3).
+
+    .venv/bin/python bench/bench_trace.py [--runs 5] [--width 1280 --height 720] [--fresh-compile]
+
+A 1200-triangle UV sphere spinning and translating (bench/scenes.py fig1_ball), 160 TAO samples, the
+window covering all of them, 1280x720 at 1 spp.  Prints the machine, the first call (numba compile or
+cache load) separately, then medians over --runs of each stage: setup (camera space, windows, candidate
+boxes), kernel (count + fill passes), connectivity (connected traces) and, when tao/fragments.py is
+there, the fragment stage; pixel-TVE tests per second per core, segment count and TAO memory.
+--fresh-compile also times a compile from an empty numba cache in a subprocess.  Printed, never
+asserted.  The paper's Table 1 for this case: 12 MiB TAO, 2.6 min on 8 cores at 2.8 GHz.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import pathlib
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+PKG = "motion_effects"
+
+
+def load_package():
+    if PKG not in sys.modules:
+        spec = importlib.util.spec_from_file_location(PKG, ROOT / "__init__.py", submodule_search_locations=[str(ROOT)])
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[PKG] = module
+        spec.loader.exec_module(module)
+
+
+def machine() -> str:
+    cpu = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    try:
+        load = "load average %.1f %.1f %.1f" % os.getloadavg()
+    except OSError:
+        load = ""
+    return f"{platform.platform()}, Python {platform.python_version()}, {cpu}, {cores} cores available, {load}"
+
+
+_FRESH = """
+import sys, time, importlib.util, numpy as np
+spec = importlib.util.spec_from_file_location('motion_effects', {root!r} + '/__init__.py',
+                                              submodule_search_locations=[{root!r}])
+m = importlib.util.module_from_spec(spec); sys.modules['motion_effects'] = m; spec.loader.exec_module(m)
+t = time.perf_counter()
+from motion_effects.tao.camera import Camera
+from motion_effects.tao.motion import MotionData
+from motion_effects.tao.kernel import trace_object
+sq = np.array([[-1, -1, -5], [1, -1, -5], [1, 1, -5]], float)
+md = MotionData('t', [[0, 1, 2]], [0.0, 1.0], np.stack([sq, sq + 0.5]))
+trace_object(md, Camera(np.eye(4), 4, 4, (-0.3, -0.3, 0.3, 0.3)))
+print(time.perf_counter() - t)
+"""
+
+
+def fresh_compile_seconds() -> float:
+    with tempfile.TemporaryDirectory(prefix="bench_trace_numba_") as d:
+        env = dict(os.environ, NUMBA_CACHE_DIR=d)
+        out = subprocess.run([sys.executable, "-c", _FRESH.format(root=str(ROOT))], env=env,
+                             capture_output=True, text=True, check=True)
+        return float(out.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--width", type=int, default=1280)
+    ap.add_argument("--height", type=int, default=720)
+    ap.add_argument("--spp", type=int, default=1)
+    ap.add_argument("--samples", type=int, default=160, help="TAO samples")
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--dt", type=float, default=0.1, help="trace sampling distance for the fragment stage")
+    ap.add_argument("--fresh-compile", action="store_true")
+    ap.add_argument("--no-fragments", action="store_true", help="skip the fragment stage")
+    args = ap.parse_args(argv)
+    load_package()
+    from motion_effects.bench import scenes
+    from motion_effects.tao import _numba
+    from motion_effects.tao.kernel import trace_object
+
+    try:
+        from motion_effects.tao.fragments import make_fragments
+    except ImportError:
+        make_fragments = None
+    if args.no_fragments:
+        make_fragments = None
+
+    snap = scenes.fig1_ball(width=args.width, height=args.height, spp=args.spp, tao_samples=args.samples)
+    cam = snap.camera
+    motion = snap.objects[0].motion
+    threads = _numba.thread_count()
+    print("machine:", machine())
+    print(f"numba threads {threads}, cache {_numba.CACHE_DIR}")
+    print(f"scene: UV sphere, {motion.n_faces} triangles, {motion.n_vertices} vertices, {motion.n_samples} TAO "
+          f"samples over frames {motion.times[0]:g}..{motion.times[-1]:g}, {cam.width}x{cam.height} at "
+          f"{cam.samples} spp, window = all sampled time")
+    print(f"TAO memory (motion.nbytes): {motion.nbytes() / 2**20:.2f} MiB   (paper Table 1: 12 MiB)")
+
+    if args.fresh_compile:
+        print(f"numba compile from an empty cache (subprocess, tiny trace): {fresh_compile_seconds():.1f} s")
+    t = time.perf_counter()
+    stats = {}
+    seg = trace_object(motion, cam, stats=stats)
+    print(f"first call (numba compile or cache load + one trace): {time.perf_counter() - t:.2f} s; "
+          f"its stages: setup {stats['time_setup']:.2f} s, kernel {stats['time_kernel']:.2f} s, "
+          f"connectivity {stats['time_connect']:.2f} s; {stats['tests']:,} tests, {stats['segments']:,} segments",
+          flush=True)
+
+    rows = {"setup": [], "kernel": [], "connectivity": [], "trace total": [], "fragments": []}
+    n_frag = None
+    for _ in range(args.runs):
+        stats = {}
+        t = time.perf_counter()
+        seg = trace_object(motion, cam, stats=stats)
+        total = time.perf_counter() - t
+        rows["setup"].append(stats["time_setup"])
+        rows["kernel"].append(stats["time_kernel"])
+        rows["connectivity"].append(stats["time_connect"])
+        rows["trace total"].append(total)
+        if make_fragments is not None:
+            t = time.perf_counter()
+            frags = make_fragments(seg, [motion], cam, args.dt)
+            rows["fragments"].append(time.perf_counter() - t)
+            n_frag = len(frags)
+    print(f"\nmedians over {args.runs} runs (seconds):")
+    for name, vals in rows.items():
+        if vals:
+            print(f"  {name:<14} {statistics.median(vals):8.3f}   (min {min(vals):.3f}, max {max(vals):.3f})")
+    if make_fragments is None:
+        print("  fragments      (tao/fragments.py not available)")
+    k = statistics.median(rows["kernel"])
+    print(f"\npixel-TVE tests      {stats['tests']:,}  over {stats['tves']:,} TVEs with candidate pixels")
+    print(f"tests per second     {stats['tests'] / k / 1e6:.1f} M total, {stats['tests'] / k / threads / 1e6:.1f} M "
+          f"per core ({threads} threads; each test is evaluated twice: count pass + fill pass)")
+    print(f"segments             {stats['segments']:,}   ({seg.nbytes() / 2**20:.1f} MiB), traces "
+          f"{int(seg.trace.max()) + 1 if len(seg) else 0:,}")
+    if n_frag is not None:
+        print(f"fragments            {n_frag:,} at dt = {args.dt:g}")
+    print("paper Table 1 (this case): 2.6 min on 8 cores at 2.8 GHz")
+
+
+if __name__ == "__main__":
+    main()
