@@ -122,11 +122,11 @@ def build_scene(out_base: pathlib.Path, resolution=(960, 540), fox: pathlib.Path
     scene.world = world
 
     cam_data = bpy.data.cameras.new("Camera")
-    cam_data.lens = 35.0
+    cam_data.lens = 40.0
     cam = bpy.data.objects.new("Camera", cam_data)
     scene.collection.objects.link(cam)
-    cam.location = (0.0, -17.0, 3.2)
-    cam.rotation_euler = (math.radians(86.0), 0.0, 0.0)
+    cam.location = (0.8, -17.0, 2.5)
+    cam.rotation_euler = (math.radians(90.0), 0.0, 0.0)
     scene.camera = cam
 
     sun_data = bpy.data.lights.new("Sun", "SUN")
@@ -144,12 +144,12 @@ def build_scene(out_base: pathlib.Path, resolution=(960, 540), fox: pathlib.Path
     # Checkered ball: translates 0.7 units/frame and rolls without slipping (omega = v / r).
     checker_path = out_base.parent / (out_base.name + "_checker.png")
     checker = checker_image(checker_path)
-    bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, segments=48, ring_count=24, location=(0.0, 0.0, 4.2))
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, segments=48, ring_count=24, location=(0.0, 0.0, 4.0))
     ball = bpy.context.active_object
     ball.name = "Ball"
     bpy.ops.object.shade_smooth()
     ball.data.materials.append(_material("Checker", image=checker, roughness=0.4))
-    _linear_keys(ball, "location", [(0, (-8.0, 0.0, 4.2)), (24, (-8.0 + 0.7 * 24, 0.0, 4.2))])
+    _linear_keys(ball, "location", [(0, (-7.0, 0.0, 4.0)), (24, (-7.0 + 0.7 * 24, 0.0, 4.0))])
     _linear_keys(ball, "rotation_euler", [(0, (0.0, 0.0, 0.0)), (24, (0.0, 0.7 * 24, 0.0))])
     add_effect(ball, "SPEED_LINES", window_past=9.0, seed_count=14, width=0.05, length=9.0)
     add_effect(ball, "STROBOSCOPIC", window_past=8.0, spacing=2.0)
@@ -157,7 +157,7 @@ def build_scene(out_base: pathlib.Path, resolution=(960, 540), fox: pathlib.Path
     add_effect(ball, "MOTION_BLUR", window_past=3.0, weight="RAMP")
 
     # Spinning rod: 0.3 rad/frame about the view axis; time shift bends it (fast tips lag behind).
-    bpy.ops.mesh.primitive_cylinder_add(radius=0.18, depth=5.0, vertices=24, location=(5.2, 0.0, 4.0))
+    bpy.ops.mesh.primitive_cylinder_add(radius=0.18, depth=5.0, vertices=24, location=(4.8, 0.0, 3.0))
     rod = bpy.context.active_object
     rod.name = "Rod"
     rod.data.materials.append(_material("Rod", color=(0.15, 0.45, 0.9), roughness=0.3))
@@ -200,7 +200,7 @@ def _add_fox(scene, path: pathlib.Path, out_base: pathlib.Path):
     # The model faces -Y; +90 degrees about Z turns it to +X, the direction it runs.
     arm.rotation_mode = "XYZ"             # the importer leaves it in quaternion mode
     arm.rotation_euler = (0.0, 0.0, math.radians(90.0))
-    _linear_keys(arm, "location", [(0, (-5.0, 1.0, 0.0)), (24, (-5.0 + 0.3 * 24, 1.0, 0.0))])
+    _linear_keys(arm, "location", [(0, (-3.0, 1.0, 0.0)), (24, (-3.0 + 0.3 * 24, 1.0, 0.0))])
     mesh.name = "Fox"
     # An object with effects shows only what its effects emit: INSTANT draws the fox itself.
     add_effect(mesh, "INSTANT")
