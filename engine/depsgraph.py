@@ -189,10 +189,17 @@ def _linked_image_path(socket):
         return None
     node = socket.links[0].from_node
     if node.bl_idname == "ShaderNodeTexImage" and node.image is not None:
-        img = node.image
-        path = bpy.path.abspath(img.filepath, library=img.library)
-        return path or None
+        return image_path(node.image)
     return None
+
+
+def image_path(img):
+    """A file OpenImageIO can read for a Blender image (ui.properties.image_file: packed images are
+    written to the temp directory)."""
+    try:
+        return props.image_file(img) or None
+    except ValueError as e:
+        raise SceneReadError(str(e)) from None
 
 
 def read_material(ob, emission_only: bool) -> Material:

@@ -799,3 +799,27 @@ def test_lit_scene_settings_reach_the_renderer(empty_scene, tmp_path):
     assert layers["Stroboscopic"][:, :, 3].max() > 0.5
     red = layers["Combined"][:, :, 0] > 2 * layers["Combined"][:, :, 1] + 1e-3
     assert red.any()
+
+
+def test_packed_and_generated_textures(empty_scene, tmp_path):
+    add_camera(empty_scene)
+    ob = add_square(empty_scene, "Tex")
+    mat = bpy.data.materials.new("T")
+    src = bpy.data.images.new("src", 4, 2)
+    src.pixels = [0.25] * 32
+    src.filepath_raw = str(tmp_path / "src.png")
+    src.file_format = "PNG"
+    src.save()
+    img = bpy.data.images.load(str(tmp_path / "src.png"))
+    img.pack()
+    (tmp_path / "src.png").unlink()              # only the packed bytes remain
+    tex = mat.node_tree.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    mat.node_tree.links.new(tex.outputs["Color"], mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
+    ob.data.materials.append(mat)
+    snap, _, _ = read(empty_scene)
+    path = snap.objects[0].material.base_color_texture
+    assert path.endswith(".png") and open(path, "rb").read() == bytes(img.packed_file.data)
+    tex.image = bpy.data.images.new("gen", 2, 2)
+    with pytest.raises(dg.SceneReadError, match="image 'gen' is generated and has no file; save or pack it"):
+        read(empty_scene)

@@ -19,7 +19,10 @@ yet (added from Python) reads the declared default.  set_curve()/get_curve() are
 """
 from __future__ import annotations
 
+import hashlib
+import os
 import re
+import tempfile
 
 import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
@@ -227,10 +230,29 @@ def entry_params(entry) -> dict:
             out[p.name] = parse_int_list(getattr(group, p.name), decl.type_id, p.name)
         elif p.kind == "IMAGE":
             img = getattr(group, p.name)
-            out[p.name] = bpy.path.abspath(img.filepath, library=img.library) if img is not None else ""
+            out[p.name] = image_file(img) if img is not None else ""
         else:
             out[p.name] = getattr(group, p.name)
     return out
+
+
+def image_file(img) -> str:
+    """A file OpenImageIO can read for a Blender image (IMAGE params, image textures): its own file,
+    or for a packed image its packed bytes written once to Blender's temp directory (same bytes,
+    same extension)."""
+    if img.packed_file is not None:
+        ext = os.path.splitext(img.filepath)[1] or "." + img.file_format.lower().replace("open_exr", "exr")
+        data = bytes(img.packed_file.data)
+        path = os.path.join(bpy.app.tempdir or tempfile.gettempdir(),
+                            f"motion_effects_{hashlib.sha1(data).hexdigest()[:16]}{ext}")
+        if not os.path.exists(path):
+            with open(path, "wb") as f:
+                f.write(data)
+        return path
+    if img.source not in ("FILE", "SEQUENCE", "TILED"):
+        raise ValueError(f"image '{img.name}' is {img.source.lower()} and has no file; save or pack it "
+                         "(Image > Save / Pack) so Motion Effects can read it")
+    return bpy.path.abspath(img.filepath, library=img.library)
 
 
 def parse_int_list(text: str, type_id: str, name: str) -> tuple:
