@@ -78,9 +78,10 @@ def render(engine, depsgraph):
 
         def progress(fraction, message=""):
             engine.update_progress(0.2 + 0.75 * float(fraction))
-            line = f"Motion Effects: {message}" if message else "Motion Effects: tracing"
-            counts = ", ".join(f"{k} {v}" for k, v in stats.items() if isinstance(v, (int, float)))
-            engine.update_stats("", line + (f" ({counts})" if counts else ""))
+            # counts only (segments, fragments, emitted ...): the renderer's float entries are timings
+            counts = ", ".join(f"{k} {v}" for k, v in stats.items() if isinstance(v, int) and not isinstance(v, bool))
+            engine.update_stats("", f"Motion Effects: {message or 'tracing'} | {n_tao} TAOs"
+                                    + (f", {counts}" if counts else ""))
 
         layers = render_snapshot(snapshot, progress=progress, should_cancel=should_cancel, stats=stats)
         LAST_STATS["render"] = dict(stats)
