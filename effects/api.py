@@ -17,7 +17,17 @@ import numpy as np
 
 
 class EffectParamError(ValueError):
-    """A parameter value outside its declared type or range; the message names effect and parameter."""
+    """A parameter value outside its declared type or range; the message names effect and parameter
+    (also kept as .effect and .param, so a node compiler can point at the socket)."""
+
+    def __init__(self, message: str, effect: str = "", param: str = ""):
+        super().__init__(message)
+        self.effect = effect
+        self.param = param
+
+
+# Parameter kinds a node field can drive: a linked socket arrives as one value per fragment.
+PER_FRAGMENT_KINDS = ("FLOAT", "COLOR", "VECTOR")
 
 
 @dataclass(frozen=True)
@@ -28,6 +38,12 @@ class Param:
     (x, y) control points), 'INT_LIST' (e.g. seed vertex indices), 'STRING', 'IMAGE' (texture path
     or None).  min/max bound FLOAT and INT (and every component of COLOR/VECTOR); items lists the
     stable ENUM identifiers as (identifier, label, description).
+
+    per_fragment: the program accepts one value per input fragment for this parameter (a (n,) array
+    for FLOAT, (n, 3) for COLOR/VECTOR; that is what a linked node socket delivers).  True by default
+    for FLOAT/COLOR/VECTOR; declare False where the value cannot vary per fragment because it sets
+    times shared by all fragments (the instant, the strobe times, the sampled range).  Always False
+    for the other kinds.
     """
 
     name: str
@@ -39,13 +55,35 @@ class Param:
     unit: str = ""          # '', 'FRAMES', 'PIXELS', 'LENGTH', 'ANGLE', 'FACTOR'
     items: tuple = ()
     label: str = ""
+    per_fragment: bool = True
 
-    def validate(self, effect: str, value):
-        """Return value converted to its canonical Python type, or raise EffectParamError."""
+    def __post_init__(self):
+        if self.kind not in PER_FRAGMENT_KINDS and self.per_fragment:
+            object.__setattr__(self, "per_fragment", False)
+
+    def is_array(self, value) -> bool:
+        """Is value a per-fragment array for this parameter (rather than one value)?"""
+        if self.kind not in PER_FRAGMENT_KINDS or isinstance(value, (str, bytes)):
+            return False
+        try:
+            nd = np.ndim(value)
+        except (TypeError, ValueError):
+            return False
+        return nd >= (1 if self.kind == "FLOAT" else 2)
+
+    def validate(self, effect: str, value, n: Optional[int] = None):
+        """Return value converted to its canonical Python type, or raise EffectParamError.
+
+        A per-fragment array (see per_fragment) comes back as a float64 array, checked for shape
+        ((n,) or (n, 3) when n, the number of input fragments, is given), finiteness and range per
+        element; the first offending fragment is named."""
         k = self.kind
 
         def bad(msg):
-            raise EffectParamError(f"effect '{effect}', parameter '{self.name}': {msg}")
+            raise EffectParamError(f"effect '{effect}', parameter '{self.name}': {msg}", effect, self.name)
+
+        if self.is_array(value):
+            return self._validate_array(value, n, bad)
 
         def check_range(x):
             if not np.isfinite(x):
@@ -117,6 +155,36 @@ class Param:
         if k in ("STRING", "IMAGE"):
             return "" if value is None else str(value)
         bad(f"unknown parameter kind {k!r}")
+
+    def _validate_array(self, value, n, bad):
+        if not self.per_fragment:
+            bad("cannot vary per fragment (it sets times shared by all fragments); give one value, "
+                "not an array")
+        try:
+            v = np.array(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            bad("per-fragment values must be numbers")
+        want = "(n,)" if self.kind == "FLOAT" else "(n, 3)"
+        ok = v.ndim == 1 if self.kind == "FLOAT" else (v.ndim == 2 and v.shape[1] == 3)
+        if not ok or (n is not None and v.shape[0] != n):
+            bad(f"per-fragment values must have shape {want.replace('n', str(n)) if n is not None else want}"
+                f" (one per input fragment), got {v.shape}")
+        flat = v.reshape(v.shape[0], -1)
+
+        def first(mask, what):
+            i, c = np.argwhere(mask)[0]
+            comp = f", component {c}" if flat.shape[1] > 1 else ""
+            bad(f"{what}, got {flat[i, c]} at fragment {i}{comp}")
+
+        fin = np.isfinite(flat)
+        if not fin.all():
+            first(~fin, "must be finite")
+        if self.min is not None and (flat < self.min).any():
+            first(flat < self.min, f"must be >= {self.min}")
+        if self.max is not None and (flat > self.max).any():
+            first(flat > self.max, f"must be <= {self.max}")
+        v.setflags(write=False)
+        return v
 
 
 @dataclass
@@ -197,13 +265,14 @@ class EffectDecl:
                 return p
         raise KeyError(f"effect '{self.type_id}' has no parameter '{name}'")
 
-    def resolve(self, values: dict | None) -> dict:
-        """Defaults filled in, every value validated; unknown names are an error."""
+    def resolve(self, values: dict | None, n: Optional[int] = None) -> dict:
+        """Defaults filled in, every value validated; unknown names are an error.  Per-fragment arrays
+        (Param.per_fragment) are allowed; given n, the number of input fragments, their length must be n."""
         values = dict(values or {})
         unknown = set(values) - {p.name for p in self.params}
         if unknown:
-            raise EffectParamError(f"effect '{self.type_id}': unknown parameter(s) {sorted(unknown)}")
-        return {p.name: p.validate(self.type_id, values.get(p.name, p.default)) for p in self.params}
+            raise EffectParamError(f"effect '{self.type_id}': unknown parameter(s) {sorted(unknown)}", self.type_id)
+        return {p.name: p.validate(self.type_id, values.get(p.name, p.default), n) for p in self.params}
 
 
 _REGISTRY: dict = {}

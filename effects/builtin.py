@@ -7,6 +7,13 @@ properties, panels and node sockets (ui/ generates them) and for parameter valid
 Every program is `program(frags, ctx) -> Emitted` (TIME_SHIFT: `-> Fragments`), vectorised over
 fragments, and emits only fragments whose time lies inside ctx.window.  Windows (window_past,
 window_future, in frames) live on effects.scene.EffectInstance, not in the parameters.
+
+Per-fragment parameters: every FLOAT / COLOR parameter declared per_fragment (the default) may come
+in ctx.params as one value per input fragment ((n,) or (n, 3), what a linked node socket delivers);
+each program indexes it by the fragments it selects, so an array equal to a constant gives exactly
+the constant's result.  Declared per_fragment=False: INSTANT time_offset (it is the instant, and sets
+the window), STROBOSCOPIC spacing (the copy times), TIME_SHIFT magnitude and max_shift (they set the
+real-time range the renderer samples, effects.windows.time_shift_extent).
 """
 from __future__ import annotations
 
@@ -44,7 +51,7 @@ def _color_params():
 INSTANT_PARAMS = (
     Param("time_offset", "FLOAT", 0.0,
           "Show the object as it is this many frames after the current frame (negative: before)",
-          min=-1.0e5, max=1.0e5, unit="FRAMES", label="Time Offset"),
+          min=-1.0e5, max=1.0e5, unit="FRAMES", label="Time Offset", per_fragment=False),
     _opacity(),
 )
 
@@ -126,7 +133,7 @@ SPEED_LINES_PARAMS = (
 
 STROBOSCOPIC_PARAMS = (
     Param("spacing", "FLOAT", 2.0, "Time between copies; copies sit at the current frame plus multiples of it",
-          min=1.0e-3, max=1.0e5, unit="FRAMES", label="Spacing"),
+          min=1.0e-3, max=1.0e5, unit="FRAMES", label="Spacing", per_fragment=False),
     Param("include_current", "BOOL", True, "Also draw the copy at the current frame", label="Include Current"),
     Param("max_copies", "INT", 0, "At most this many copies besides the current one, nearest first (0: all)",
           min=0, max=100000, label="Max Copies"),
@@ -146,10 +153,10 @@ STROBOSCOPIC_PARAMS = (
 TIME_SHIFT_PARAMS = (
     Param("magnitude", "FLOAT", -1.0,
           "Frames of shift per unit of speed (world units per frame); negative: fast parts lag behind",
-          min=-1.0e4, max=1.0e4, label="Magnitude"),
+          min=-1.0e4, max=1.0e4, label="Magnitude", per_fragment=False),
     Param("max_shift", "FLOAT", 10.0,
           "Largest shift in frames: clamps the shift and widens the time range that is sampled",
-          min=0.0, max=1.0e5, unit="FRAMES", label="Max Shift"),
+          min=0.0, max=1.0e5, unit="FRAMES", label="Max Shift", per_fragment=False),
 )
 
 
@@ -203,10 +210,42 @@ def fragments_at(frags: Fragments, q: float, candidates=None) -> np.ndarray:
     return np.sort(idx[pick])
 
 
+def _at(v, idx):
+    """A parameter value for the selected fragments idx: a per-fragment array indexed by them, a
+    single value unchanged (it broadcasts)."""
+    return v[idx] if isinstance(v, np.ndarray) and v.ndim >= 1 else v
+
+
+def _full(v, idx) -> np.ndarray:
+    """(len(idx),) float64 of a FLOAT parameter over the selected fragments."""
+    return np.array(v[idx], dtype=np.float64) if isinstance(v, np.ndarray) and v.ndim >= 1 \
+        else np.full(idx.shape[0], float(v))
+
+
+def _col(v):
+    """A FLOAT parameter as a column, to scale (m, k) rows: (m, 1) for an array, unchanged for a scalar."""
+    return v[:, None] if np.ndim(v) == 1 else v
+
+
+def _fade(num, k):
+    """clip(num / k, 0, 1) where k > 0, else 1 (no fade), for a scalar or per-fragment k.  Multiplying
+    by the 1 is exact, so a fragment with k = 0 keeps the coverage it would have had with the fade off."""
+    k = np.asarray(k, dtype=np.float64)
+    f = np.clip(num / np.where(k > 0, k, 1.0), 0.0, 1.0)
+    return np.where(k > 0, f, 1.0)
+
+
+def _any_pos(v) -> bool:
+    return bool(np.any(np.asarray(v) > 0))
+
+
 def _colors(frags: Fragments, idx: np.ndarray, p: dict, ctx: EffectContext, sub: Fragments = None):
     n = idx.shape[0]
     if p.get("color_mode", "SHADE") == "COLOR":
-        return np.tile(np.asarray(p["color"], dtype=np.float64), (n, 1))
+        col = p["color"]
+        if isinstance(col, np.ndarray) and col.ndim == 2:
+            return np.array(col[idx], dtype=np.float64)
+        return np.tile(np.asarray(col, dtype=np.float64), (n, 1))
     if n == 0:
         return np.zeros((0, 3))
     sub = frags.take(idx) if sub is None else sub
@@ -226,9 +265,10 @@ def _emit(frags, idx, color, coverage) -> Emitted:
     return Emitted(index=idx, color=color[order], coverage=coverage[order], depth=frags.depth[idx].copy())
 
 
-def _resolved(decl: EffectDecl, ctx: EffectContext) -> dict:
-    # Resolving is idempotent, so a factory may pass raw or already-resolved values.
-    return decl.resolve(ctx.params)
+def _resolved(decl: EffectDecl, ctx: EffectContext, n: int) -> dict:
+    # Resolving is idempotent, so a factory may pass raw or already-resolved values; per-fragment
+    # arrays must have one row per input fragment (n).
+    return decl.resolve(ctx.params, n)
 
 
 def _trace_groups(frags: Fragments, idx: np.ndarray) -> np.ndarray:
@@ -264,14 +304,14 @@ def instant_program(frags: Fragments, ctx: EffectContext) -> Emitted:
 
     ctx.window must contain q (effects.windows.effect_window gives (q - dt, q + dt), which also
     contains the emitted fragments' times)."""
-    p = _resolved(INSTANT, ctx)
+    p = _resolved(INSTANT, ctx, len(frags))
     q = float(ctx.current_time) + p["time_offset"]
     lo, hi = ctx.window
     tol = _tol(q)
     if not (lo - tol <= q <= hi + tol) or len(frags) == 0:
         return Emitted.empty()
     idx = fragments_at(frags, q, _in_window(frags, (lo, hi)))
-    return _emit(frags, idx, _colors(frags, idx, p, ctx), np.full(idx.shape[0], p["opacity"]))
+    return _emit(frags, idx, _colors(frags, idx, p, ctx), _full(p["opacity"], idx))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -306,19 +346,41 @@ def motion_blur_program(frags: Fragments, ctx: EffectContext) -> Emitted:
     blur_growth * |current - r|: the longer ago the object passed a pixel, the longer (and fainter)
     the blur there, so the trail's blur grows with its age.  A SPIKE then sits at r.
     """
-    p = _resolved(MOTION_BLUR, ctx)
+    n = len(frags)
+    p = _resolved(MOTION_BLUR, ctx, n)
     c = float(ctx.current_time)
     lo, hi = float(ctx.window[0]), float(ctx.window[1])
-    pts = weight_points(p)
-    spike = p["spike_weight"] if p["weight"] == "SPIKE" else 0.0
+    spiked = p["weight"] == "SPIKE"
+    spike = p["spike_weight"] if spiked else 0.0
+    # A per-fragment spike floor scales the unit floor: its antiderivative is exactly x, so
+    # floor * x here equals the flat curve's own antiderivative x * floor (effects.curves) bit for bit.
+    floor = p["spike_floor"] if spiked and isinstance(p["spike_floor"], np.ndarray) else None
+    pts = curves.as_points(((0.0, 1.0), (1.0, 1.0))) if floor is not None else weight_points(p)
+
+    def integral(ii, x0, x1):
+        if floor is None:
+            return curves.integrate(pts, x0, x1)
+        f = floor[ii]
+        return curves.antiderivative(pts, x1) * f - curves.antiderivative(pts, x0) * f
+
     scale = 1.0
     if p["normalize"]:
-        total = float(curves.integrate(pts, 0.0, 1.0)) + spike
-        if not total > 0:
-            raise EffectParamError("effect 'MOTION_BLUR', parameter 'normalize': the weight curve integrates "
-                                   "to 0, so it cannot be normalised; raise the curve or turn normalize off")
-        scale = 1.0 / total
-    n = len(frags)
+        base = float(curves.integrate(pts, 0.0, 1.0))
+        total = (base * floor if floor is not None else base) + spike
+        if np.ndim(total):
+            if not np.all(total > 0):
+                i = int(np.argmin(total > 0))
+                raise EffectParamError("effect 'MOTION_BLUR', parameter 'normalize': the weight curve integrates "
+                                       f"to 0 at fragment {i} (spike floor and spike weight both 0 there), so it "
+                                       "cannot be normalised; raise them or turn normalize off",
+                                       "MOTION_BLUR", "normalize")
+            scale = 1.0 / total
+        else:
+            if not total > 0:
+                raise EffectParamError("effect 'MOTION_BLUR', parameter 'normalize': the weight curve integrates "
+                                       "to 0, so it cannot be normalised; raise the curve or turn normalize off",
+                                       "MOTION_BLUR", "normalize")
+            scale = 1.0 / float(total)
     if n == 0:
         return Emitted.empty()
     cov = np.zeros(n)
@@ -331,9 +393,10 @@ def motion_blur_program(frags: Fragments, ctx: EffectContext) -> Emitted:
             ii = np.nonzero(sel)[0]
             x0 = (np.maximum(a[ii], lo) - lo) / L
             x1 = (np.minimum(b[ii], hi) - lo) / L
-            cov[ii] += np.maximum(curves.integrate(pts, x0, x1), 0.0) * scale
-        if spike > 0 and lo - _tol(c) <= c <= hi + _tol(c):
-            cov[fragments_at(frags, c, _in_window(frags, (lo, hi)))] += spike * scale
+            cov[ii] += np.maximum(integral(ii, x0, x1), 0.0) * _at(scale, ii)
+        if _any_pos(spike) and lo - _tol(c) <= c <= hi + _tol(c):
+            at = fragments_at(frags, c, _in_window(frags, (lo, hi)))
+            cov[at] += _at(spike, at) * _at(scale, at)
     else:
         ii = np.nonzero(sel)[0]
         if ii.size:
@@ -345,7 +408,7 @@ def motion_blur_program(frags: Fragments, ctx: EffectContext) -> Emitted:
             else:
                 r = _group_reduce(np.minimum, aa, g, ng)
             rg = r[g]
-            Lr = p["blur_length"] + p["blur_growth"] * np.abs(c - rg)
+            Lr = _at(p["blur_length"], ii) + _at(p["blur_growth"], ii) * np.abs(c - rg)
             if p["reference"] == "TRACE_END":
                 x0 = 1.0 - (rg - aa) / Lr
                 x1 = 1.0 - (rg - bb) / Lr
@@ -353,12 +416,12 @@ def motion_blur_program(frags: Fragments, ctx: EffectContext) -> Emitted:
                 x0 = (aa - rg) / Lr
                 x1 = (bb - rg) / Lr
             x0, x1 = np.clip(x0, 0.0, 1.0), np.clip(x1, 0.0, 1.0)
-            cov[ii] += np.maximum(curves.integrate(pts, x0, x1), 0.0) * scale
-            if spike > 0:
+            cov[ii] += np.maximum(integral(ii, x0, x1), 0.0) * _at(scale, ii)
+            if _any_pos(spike):
                 # The fragment holding r: latest end (TRACE_END) or earliest start per group.
                 end = bb if p["reference"] == "TRACE_END" else -aa
-                at_r = _first_per_group(g, (frags.depth[ii], -end))
-                cov[ii[at_r]] += spike * scale
+                at = ii[_first_per_group(g, (frags.depth[ii], -end))]
+                cov[at] += _at(spike, at) * _at(scale, at)
     cov *= p["opacity"]
     idx = np.nonzero(cov > 0)[0]
     return _emit(frags, idx, _colors(frags, idx, p, ctx), cov[idx])
@@ -512,56 +575,58 @@ def speed_lines_program(frags: Fragments, ctx: EffectContext) -> Emitted:
     pixel sample and seed only the strongest fragment is emitted, so the result does not depend on
     the trace sampling distance dt.  `tubular` bends the shading normal across the line (Fig. 6).
     """
-    p = _resolved(SPEED_LINES, ctx)
+    n = len(frags)
+    p = _resolved(SPEED_LINES, ctx, n)
     if ctx.seeds is None:
         raise ValueError("effect 'SPEED_LINES' needs seed points, but ctx.seeds is None; the renderer "
                          "builds them with effects.seeds.make_seed_fn(motion, params)")
     c = float(ctx.current_time)
     lo, hi = float(ctx.window[0]), float(ctx.window[1])
+    # head, length and width are single values or per-fragment arrays over all n input fragments.
     head = c - p["gap"]
     length = p["length"]
-    t_lo, t_hi = max(lo, head - length), min(hi, head)
-    if not (length > 0 and t_lo <= t_hi and p["width"] > 0) or len(frags) == 0:
+    t_lo, t_hi = np.maximum(lo, head - length), np.minimum(hi, head)
+    live = (length > 0) & (t_lo <= t_hi) & (p["width"] > 0)
+    if not np.any(live) or n == 0:
         return Emitted.empty()
     fa, fb = _ends(frags)
     # The part of each fragment on the line's time range; its own time must be in the window.
     a, b = np.maximum(fa, t_lo), np.minimum(fb, t_hi)
-    sel = (a <= b) & _in_window(frags, (lo, hi))
+    sel = (a <= b) & _in_window(frags, (lo, hi)) & live
     if not p["use_hidden"]:
         sel &= frags.visible
     ii = np.nonzero(sel)[0]
     if ii.size == 0:
         return Emitted.empty()
     pos = frags.position[ii]
-    w_max = p["width"] * max(1.0, p["width_tail"])
+    w_max = float(np.max(_at(p["width"], ii) * np.maximum(1.0, _at(p["width_tail"], ii))))
     # After a TIME_SHIFT the fragment shows the surface as it was at its source (real) time; the seed
     # must be compared with it at that time, while the line's extent and age use the shifted time.
     src = getattr(frags, "source_time", None)
     offset = (frags.time[ii] - np.asarray(src)[ii]) if src is not None else 0.0
     j, dist, t, spos = _nearest_seed(ctx.seeds, a[ii] - offset, b[ii] - offset, pos, margin=w_max)
     t = t + offset
-    u = np.clip((head - t) / length, 0.0, 1.0)
-    w = p["width"] * (1.0 + (p["width_tail"] - 1.0) * u)
+    u = np.clip((_at(head, ii) - t) / _at(length, ii), 0.0, 1.0)
+    w = _at(p["width"], ii) * (1.0 + (_at(p["width_tail"], ii) - 1.0) * u)
     on = dist < w
     ii, t, pos, j, dist, spos, u, w = (x[on] for x in (ii, t, pos, j, dist, spos, u, w))
     if ii.size == 0:
         return Emitted.empty()
     s = dist / w
-    cov = np.full(ii.shape[0], p["opacity"])
-    if p["edge_softness"] > 0:
-        cov *= np.clip((1.0 - s) / p["edge_softness"], 0.0, 1.0)
-    if p["fade_head"] > 0:
-        cov *= np.clip(u / p["fade_head"], 0.0, 1.0)
-    if p["fade_tail"] > 0:
-        cov *= np.clip((1.0 - u) / p["fade_tail"], 0.0, 1.0)
-    if p["noise_amount"] > 0:
+    cov = _full(p["opacity"], ii)
+    for k, num in (("edge_softness", 1.0 - s), ("fade_head", u), ("fade_tail", 1.0 - u)):
+        if _any_pos(p[k]):
+            cov *= _fade(num, _at(p[k], ii))
+    amount = _at(p["noise_amount"], ii)
+    if _any_pos(amount):
         uv = getattr(ctx.seeds, "uv", None)
         seed_uv = np.asarray(uv, dtype=np.float64)[j] if uv is not None else np.zeros((ii.shape[0], 2))
         # The seed index offsets the third coordinate so seeds sharing a UV still differ.
-        q = np.column_stack([seed_uv * p["noise_scale"], j * 17.0 + t * p["noise_speed"]])
+        q = np.column_stack([seed_uv * _col(_at(p["noise_scale"], ii)), j * 17.0 + t * _at(p["noise_speed"], ii)])
         nz = noise.noise3(q, 1.0, ctx.rng_seed)
         nz = np.clip(0.5 + (nz - 0.5) * _NOISE_CONTRAST, 0.0, 1.0)
-        cov *= (1.0 - p["noise_amount"]) + p["noise_amount"] * nz
+        # amount 0 gives a factor of exactly 1 (nz is finite), so mixed arrays match the scalar.
+        cov *= (1.0 - amount) + amount * nz
     # One fragment per (pixel sample, seed): the strongest, ties to the one nearest the seed.
     nseeds = int(j.max()) + 1
     key = frags.sample[ii].astype(np.int64) * nseeds + j
@@ -570,14 +635,14 @@ def speed_lines_program(frags: Fragments, ctx: EffectContext) -> Emitted:
     sub = None
     if p["tubular"] and p["color_mode"] == "SHADE":
         sub = frags.take(ii)
-        n = sub.normal
+        nrm = sub.normal
         side = pos - spos
         vhat = _normalized(sub.velocity)
         side = side - np.einsum("nd,nd->n", side, vhat)[:, None] * vhat
-        side = side - np.einsum("nd,nd->n", side, n)[:, None] * n
+        side = side - np.einsum("nd,nd->n", side, nrm)[:, None] * nrm
         side = _normalized(side)
-        k = np.clip(s, 0.0, 1.0) * p["tube_strength"]
-        sub.normal = _normalized(np.sqrt(1.0 - k * k)[:, None] * n + k[:, None] * side)
+        k = np.clip(s, 0.0, 1.0) * _at(p["tube_strength"], ii)
+        sub.normal = _normalized(np.sqrt(1.0 - k * k)[:, None] * nrm + k[:, None] * side)
     return _emit(frags, ii, _colors(frags, ii, p, ctx, sub), cov)
 
 
@@ -616,7 +681,7 @@ def stroboscopic_program(frags: Fragments, ctx: EffectContext) -> Emitted:
                (angle_invert swaps the sides); a fragment at rest is not attenuated
       texture: 1 - texture_falloff * (1 - luminance of ctx.textures(texture, uv))
     """
-    p = _resolved(STROBOSCOPIC, ctx)
+    p = _resolved(STROBOSCOPIC, ctx, len(frags))
     c = float(ctx.current_time)
     lo, hi = float(ctx.window[0]), float(ctx.window[1])
     sp = p["spacing"]
@@ -648,15 +713,18 @@ def stroboscopic_program(frags: Fragments, ctx: EffectContext) -> Emitted:
 
     extent = max(c - lo, hi - c)
     age = np.abs(kk * sp) / extent if extent > 0 else np.zeros(fi.shape[0])
-    cov = p["opacity"] * (1.0 - p["time_falloff"] * np.clip(age, 0.0, 1.0))
-    if p["angle_falloff"] > 0:
+    # Per-fragment parameters are indexed by the copy's fragment (a fragment holding two strobe times
+    # gets its own value in both copies).
+    cov = _at(p["opacity"], fi) * (1.0 - _at(p["time_falloff"], fi) * np.clip(age, 0.0, 1.0))
+    if _any_pos(p["angle_falloff"]):
         vhat = _normalized(frags.velocity[fi])
         cosang = np.einsum("nd,nd->n", frags.normal[fi], vhat)
         if p["angle_invert"]:
             cosang = -cosang
         moving = np.linalg.norm(frags.velocity[fi], axis=1) > 0
         f = np.where(moving, 0.5 * (1.0 + cosang), 1.0)
-        cov *= 1.0 - p["angle_falloff"] * (1.0 - f)
+        # A fragment with angle_falloff 0 gets a factor of exactly 1.
+        cov *= 1.0 - _at(p["angle_falloff"], fi) * (1.0 - f)
     if p["texture"]:
         tex = np.asarray(ctx.textures(p["texture"], frags.uv[fi]), dtype=np.float64)
         if tex.ndim != 2 or tex.shape[0] != fi.shape[0] or tex.shape[1] not in (3, 4):
@@ -664,7 +732,7 @@ def stroboscopic_program(frags: Fragments, ctx: EffectContext) -> Emitted:
         lum = tex[:, :3] @ np.array([0.2126, 0.7152, 0.0722])
         if tex.shape[1] == 4:
             lum = lum * tex[:, 3]
-        cov *= 1.0 - p["texture_falloff"] * (1.0 - np.clip(lum, 0.0, 1.0))
+        cov *= 1.0 - _at(p["texture_falloff"], fi) * (1.0 - np.clip(lum, 0.0, 1.0))
     colors = _colors(frags, fi, p, ctx)
     cov = np.clip(cov, 0.0, 1.0)
     keep = cov > 0
@@ -692,7 +760,7 @@ def time_shift_program(frags: Fragments, ctx: EffectContext) -> Fragments:
     depth).  The result also carries `source_time`, the fragments' real times, for programs that
     compare positions in time (speed lines evaluate their seeds there).
     """
-    p = _resolved(TIME_SHIFT, ctx)
+    p = _resolved(TIME_SHIFT, ctx, len(frags))
     out = frags.take(np.arange(len(frags)))
     if len(frags) == 0:
         return out
@@ -729,16 +797,19 @@ def run_object_effects(frags: Fragments, effects, ctx_factory) -> list:
         if not getattr(inst, "enabled", True):
             continue
         decl = get_effect(inst.type_id)
+        # A compiled node effect or a scripted one (ProgramInstance) carries its own program; the
+        # declaration still gives its window, parameters and layer.
+        prog = getattr(inst, "program", None) or decl.program
         ctx = ctx_factory(inst)
         if decl.modifies_time:
-            shifted = decl.program(current, ctx)
+            shifted = prog(current, ctx)
             if not isinstance(shifted, Fragments) or len(shifted) != len(current):
                 raise ValueError(f"effect '{inst.name or inst.type_id}': a time modifier must return Fragments "
                                  f"with one row per input fragment ({len(current)}), got "
                                  f"{type(shifted).__name__} of length {len(shifted) if hasattr(shifted, '__len__') else '?'}")
             current = shifted
         else:
-            em = decl.program(current, ctx)
+            em = prog(current, ctx)
             if not isinstance(em, Emitted):
                 raise ValueError(f"effect '{inst.name or inst.type_id}': its program must return Emitted, got "
                                  f"{type(em).__name__}")

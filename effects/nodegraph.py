@@ -12,11 +12,15 @@ evaluator function its node type declares.  Compiled trees are cached by a hash 
 (node types, values, links), so editing anything recompiles and an unchanged tree never does.
 
 Semantics of an effect node (one per registered effect type, generated from its EffectDecl):
-- FLOAT / COLOR / VECTOR parameters are sockets.  Unlinked, they take the socket value (validated by
-  the declaration); linked, the field is evaluated on the fragments the effect program receives and
-  the per-fragment array is passed in ctx.params[name] (shape (n,) or (n, 3)).
-- Every other parameter (ENUM, INT, BOOL, CURVE, IMAGE, INT_LIST, STRING) and the window (past,
-  future in frames) are node settings: they decide which fragments exist, so they stay constants.
+- FLOAT / COLOR / VECTOR parameters declared per_fragment (effects.api.Param; the default) are
+  sockets.  Unlinked, they take the socket value (validated by the declaration); linked, the field is
+  evaluated on the fragments the effect program receives and the per-fragment array (clamped to the
+  declared range) is passed in ctx.params[name] (shape (n,) or (n, 3)); every built-in indexes it by
+  the fragments it selects.
+- Every other parameter (ENUM, INT, BOOL, CURVE, IMAGE, INT_LIST, STRING, and FLOAT ones declared
+  per_fragment=False such as Strobe Spacing) and the window (past, future in frames) are node
+  settings: they decide which fragments exist or when, so they stay constants.  A link into one of
+  them (a hand-written GraphDesc, an old file) is an error naming the node and the setting.
 - 'Emit Color' (unlinked: the program's own color, i.e. SHADE or its flat color) and 'Coverage'
   (a factor, default 1) are evaluated on the *emitted* fragments and replace the color / multiply
   the coverage (clamped to [0, 1]).
@@ -35,7 +39,7 @@ import numpy as np
 from . import builtin  # noqa: F401  (registers the built-in effect types)
 from . import curves, noise
 from .scripted import ScriptError
-from .api import EffectDecl, Emitted, Param, effect_types, get_effect
+from .api import EffectDecl, EffectParamError, Emitted, Param, effect_types, get_effect
 from .scene import EffectInstance
 
 FIELD_KINDS = ("FLOAT", "VECTOR", "COLOR")
@@ -611,10 +615,15 @@ def _socket_from_param(p: Param) -> Socket:
                   min=p.min, max=p.max, unit=p.unit)
 
 
+def is_socket_param(p: Param) -> bool:
+    """Is this effect parameter a (linkable) socket on its node, rather than a node setting?"""
+    return p.kind in FIELD_KINDS and p.per_fragment
+
+
 def effect_node_type(decl: EffectDecl) -> NodeType:
     """The node of one effect type, generated from its declaration (STYLE.md habit 3)."""
-    socks = tuple(_socket_from_param(p) for p in decl.params if p.kind in FIELD_KINDS)
-    props = tuple(p for p in decl.params if p.kind not in FIELD_KINDS) + WINDOW_PROPS
+    socks = tuple(_socket_from_param(p) for p in decl.params if is_socket_param(p))
+    props = tuple(p for p in decl.params if not is_socket_param(p)) + WINDOW_PROPS
     emit = () if decl.modifies_time else EMIT_SOCKETS
     return NodeType("EFFECT_" + decl.type_id, decl.label, "EFFECT", decl.doc, inputs=socks + emit,
                     outputs=(_S("effect", EFFECT, None),), props=props, effect=decl.type_id)
@@ -801,6 +810,13 @@ class CompiledEffect:
             ctx = replace(ctx, params=params)
         try:
             out = self.decl.program(frags, ctx)
+        except EffectParamError as e:
+            linked = {nm for nm, _ in self.param_fields.results} if self.param_fields is not None else set()
+            if e.param not in linked:
+                raise
+            # A field gave values the parameter does not take (e.g. NaN): name the socket.
+            raise NodeGraphError(f"node '{self.node}' ({self.decl.label}) socket '{e.param}': the linked "
+                                 f"field {e}", self.node, e.param) from e
         except (ValueError, TypeError) as e:
             if self.param_fields is None:
                 raise
@@ -887,6 +903,14 @@ class _Compiler:
                 try:
                     (t.output if out else t.input)(sock)
                 except KeyError:
+                    fixed = self._fixed_param(t, sock) if not out else None
+                    if fixed is not None:
+                        label = fixed.label or fixed.name
+                        raise NodeGraphError(
+                            f"node '{end}' ({t.label}) socket '{label}' is linked to '{l.from_node}', but "
+                            f"'{label}' cannot vary per fragment (it sets times shared by all fragments), so "
+                            "it is a node setting, not a socket; remove the link and set the value on the node",
+                            end, sock) from None
                     raise NodeGraphError(f"node '{end}' ({t.label}) has no {'output' if out else 'input'} "
                                          f"socket '{sock}'", end, sock) from None
             if self.nodes[l.from_node].muted:
@@ -901,6 +925,17 @@ class _Compiler:
         self.ops: dict = {}         # node -> Op (field nodes)
         self.order: list = []       # field nodes in topological order
         self.skipped: list = []
+
+    @staticmethod
+    def _fixed_param(t: NodeType, sock: str):
+        """The effect parameter `sock` of effect node type t when it is a setting (per_fragment False)."""
+        if not t.effect:
+            return None
+        try:
+            p = get_effect(t.effect).param(sock)
+        except KeyError:
+            return None
+        return p if p.kind in FIELD_KINDS and not p.per_fragment else None
 
     def link_into(self, node: str, sock: str):
         return self.incoming.get((node, sock), [])
@@ -1017,7 +1052,7 @@ class _Compiler:
                 raise NodeGraphError(f"node '{name}' (Scripted): {e}", name, "text") from None
         consts = {}
         for p in decl.params:
-            if p.kind not in FIELD_KINDS:
+            if not is_socket_param(p):
                 consts[p.name] = nd.values.get(p.name, p.default)
         window = {p.name: self.validate(name, t, p, nd.values.get(p.name, p.default)) for p in WINDOW_PROPS}
         param_wanted = []
@@ -1082,27 +1117,6 @@ def _ramp_value(node: str, raw):
         raise NodeGraphError(f"node '{node}' (Color Ramp): needs at least one element with an RGBA colour",
                              node, "elements")
     return tuple(sorted(els, key=lambda e: e[0]))
-
-
-_OVERRIDE: list = []
-
-
-def program_override_supported() -> bool:
-    """Does effects.builtin.run_object_effects run a ProgramInstance's own program?  Probed once by
-    running one on no fragments: the answer is what the renderer will actually do."""
-    if not _OVERRIDE:
-        from .builtin import make_context, run_object_effects
-        from ..tao.soa import Fragments
-        called = []
-
-        def probe(frags, ctx):
-            called.append(True)
-            return Emitted.empty()
-
-        inst = ProgramInstance("MOTION_BLUR", program=probe)
-        run_object_effects(Fragments.empty(0), [inst], lambda i: make_context(i, 0.0, lambda f: np.zeros((len(f), 3))))
-        _OVERRIDE.append(bool(called))
-    return _OVERRIDE[0]
 
 
 _CACHE: dict = {}

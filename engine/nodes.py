@@ -184,14 +184,9 @@ def effects_from_object(ob, report=None):
             raise _error(f"object '{ob.name}', node tree '{tree.name}': {e}") from None
         for node, why in compiled.skipped:
             _say(report, "WARNING", f"object '{ob.name}', node '{node}': {why}")
-        instances = compiled.instances()
-        custom = [i.name for i in instances if isinstance(i, nodegraph.ProgramInstance)]
-        if custom and not nodegraph.program_override_supported():
-            # Rendering these as the plain effect would silently ignore the links: say so instead.
-            raise _error(f"object '{ob.name}', node tree '{tree.name}': node(s) {custom} use linked fields "
-                         "(Emit Color, Coverage or a parameter), which this build's effect runner "
-                         "(effects.builtin.run_object_effects) does not run yet; unlink them")
-        return instances
+        # Entries with linked fields are ProgramInstances; effects.builtin.run_object_effects runs
+        # their compiled program (fields evaluated per fragment, then the declared effect).
+        return compiled.instances()
     if not any(e.type == "SCRIPTED" and e.enabled for e in s.effects):
         return None
     from .depsgraph import read_effects

@@ -743,3 +743,211 @@ def test_auto_seeds_stay_on_the_same_surface_points_across_frames():
     with pytest.raises(seeds.SeedError, match="rest_position"):
         seeds.distribute_seeds(MotionData("g", a.faces, a.times, a.positions,
                                           attributes={seeds.REST_ATTRIBUTE: rest[:, :2]}), 4)
+
+
+# ------------------------------------------------------------------------------------------------
+# Per-fragment parameters (what a linked node socket delivers: one value per input fragment)
+
+PF_WINDOW = (-5.0, 0.5)
+# Per pixel sample uv.x steps through 1, 1/2, 1/4, 1/8: scaling by a power of two is exact, so a
+# coverage scaled by it keeps its order inside a (sample, seed) group bit for bit.
+POW2 = (1.0, 0.5, 0.25, 0.125)
+
+
+def _pf_frags(n_samples=24, dt=0.1):
+    """Per pixel sample a near surface over [-4.5 + 0.05 s, 0.4] and a farther one over [-3, 0.3]
+    (visible where the near one is absent), moving in x with their seeds; uv.x differs between the two
+    surfaces of a sample, normals vary, so per-fragment values really differ inside a sample."""
+    segs = []
+    for s in range(n_samples):
+        u = POW2[s % 4]
+        nrm = np.array([0.3 * np.sin(s), 0.2 * np.cos(s), 1.0])
+        for layer, (t0, t1, depth) in enumerate(((-4.5 + 0.05 * s, 0.4, 2.0), (-3.0, 0.3, 3.0))):
+            segs.append(dict(sample=s, t0=t0, t1=t1, depth=depth, uv=(u * (1.0 - 0.25 * layer), 0.1 * layer + 0.01 * s),
+                             trace=2 * s + layer, normal=nrm / np.linalg.norm(nrm),
+                             position=lambda t, s=s, layer=layer: np.array([0.03 * s + 0.2 * t, 0.05 * layer, -2.0]),
+                             velocity=lambda t, s=s: np.array([0.2, 0.01 * s, 0.0])))
+    return frags_from_segments(segs, dt)
+
+
+def _pf_seeds(times):
+    """Three seeds riding along with samples 2, 9 and 17 (so speed lines hit their neighbours)."""
+    times = np.asarray(times, dtype=np.float64)
+    base = np.array([[0.06, 0.0, -2.0], [0.27, 0.0, -2.0], [0.51, 0.05, -2.0]])
+    return base[None, :, :] + np.stack([0.2 * times, 0.0 * times, 0.0 * times], axis=1)[:, None, :]
+
+
+# The seeds' UVs, where speed-line noise is sampled (effects.seeds.SeedFn.uv).
+_pf_seeds.uv = np.array([[0.1, 0.2], [0.55, 0.3], [0.8, 0.9]])
+
+
+def _pf_shade(fr):
+    # Reads the normal too, so the tubular normal (tube_strength) shows in the color.
+    return np.column_stack([fr.uv[:, 0], 0.5 + 0.5 * fr.normal[:, 0], fr.position[:, 0] * 0.1 + 0.5])
+
+
+def _pf_textures(name, uv):
+    assert name == "ramp.png"
+    return np.column_stack([uv[:, 0], 0.5 * uv[:, 0], 0.25 + 0.0 * uv[:, 0], 0.5 + 0.5 * uv[:, 1]])
+
+
+def _pf_run(type_id, frags, params):
+    window = (-0.1, 0.1) if type_id == "INSTANT" else PF_WINDOW
+    ctx = EffectContext(current_time=0.0, window=window, params=dict(params), shade=_pf_shade,
+                        seeds=_pf_seeds if type_id == "SPEED_LINES" else None, textures=_pf_textures,
+                        dt=0.1, rng_seed=7)
+    return get_effect(type_id).program(frags, ctx)
+
+
+_SL_BASE = {"width": 0.1, "length": 4.0, "fade_head": 0.2, "fade_tail": 0.3, "edge_softness": 0.3,
+            "noise_amount": 0.5, "color_mode": "COLOR", "color": (0.2, 0.4, 0.9)}
+# (effect, constant settings, the per-fragment parameters that matter in them)
+PF_CASES = [
+    ("INSTANT", {}, ["opacity"]),
+    ("MOTION_BLUR", {"weight": "SPIKE", "spike_floor": 0.5, "spike_weight": 0.7, "normalize": True},
+     ["spike_weight", "spike_floor", "opacity"]),
+    ("MOTION_BLUR", {"weight": "SPIKE", "reference": "TRACE_END", "spike_floor": 0.3, "spike_weight": 0.7},
+     ["spike_weight", "spike_floor", "blur_length", "blur_growth"]),
+    ("MOTION_BLUR", {"weight": "RAMP", "reference": "TRACE_START"}, ["blur_length", "blur_growth"]),
+    ("SPEED_LINES", _SL_BASE, ["width", "width_tail", "length", "gap", "fade_head", "fade_tail", "edge_softness",
+                               "noise_amount", "noise_scale", "noise_speed", "opacity", "color"]),
+    ("SPEED_LINES", {"width": 0.08, "length": 4.0, "tubular": True}, ["tube_strength"]),
+    ("STROBOSCOPIC", {"spacing": 0.7, "angle_falloff": 0.5, "texture": "ramp.png", "texture_falloff": 0.6,
+                      "color_mode": "COLOR", "color": (0.3, 0.6, 0.1)},
+     ["time_falloff", "angle_falloff", "texture_falloff", "opacity", "color"]),
+]
+# Two valid values per parameter; the first is what the case's constant settings use.
+PF_VALUES = {"opacity": (0.9, 0.4), "spike_weight": (0.7, 0.2), "spike_floor": (0.5, 0.0),
+             "blur_length": (1.0, 2.5), "blur_growth": (1.0, 0.3), "width": (0.1, 0.16), "width_tail": (1.0, 2.0),
+             "length": (4.0, 2.0), "gap": (0.0, 0.5), "fade_head": (0.2, 1.0), "fade_tail": (0.3, 1.0),
+             "edge_softness": (0.3, 1.0), "tube_strength": (1.0, 0.4), "noise_amount": (0.5, 0.0),
+             "noise_scale": (4.0, 9.0), "noise_speed": (0.2, 1.3), "color": ((0.2, 0.4, 0.9), (1.0, 0.5, 0.0)),
+             "time_falloff": (0.8, 0.3), "angle_falloff": (0.5, 0.0), "texture_falloff": (0.6, 1.0)}
+
+
+def _case_values(base, names):
+    v = dict(base)
+    for nm in names:
+        v.setdefault(nm, PF_VALUES[nm][0])
+    return v
+
+
+def _array(nm, value, n):
+    return np.tile(np.asarray(value, dtype=np.float64), (n, 1)) if np.ndim(value) else np.full(n, float(value))
+
+
+def assert_emitted_equal(a, b):
+    for f in ("index", "color", "coverage", "depth"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+
+
+def test_per_fragment_params_are_declared_once_and_the_cases_cover_them():
+    fixed = {(d.type_id, p.name) for d in effect_types()[:5] for p in d.params
+             if p.kind in ("FLOAT", "COLOR") and not p.per_fragment}
+    assert fixed == {("INSTANT", "time_offset"), ("STROBOSCOPIC", "spacing"), ("TIME_SHIFT", "magnitude"),
+                     ("TIME_SHIFT", "max_shift")}
+    assert all(not p.per_fragment for d in effect_types()[:5] for p in d.params if p.kind not in ("FLOAT", "COLOR"))
+    for d in effect_types()[:5]:
+        want = {p.name for p in d.params if p.per_fragment}
+        assert {nm for t, _, names in PF_CASES if t == d.type_id for nm in names} == want, d.type_id
+
+
+@pytest.mark.parametrize("case", range(len(PF_CASES)))
+def test_constant_per_fragment_arrays_give_bit_identical_output(case):
+    type_id, base, names = PF_CASES[case]
+    f = _pf_frags()
+    values = _case_values(base, names)
+    ref = _pf_run(type_id, f, values)
+    assert ref.index.size > 15
+    arrays = dict(values, **{nm: _array(nm, values[nm], len(f)) for nm in names})
+    assert_emitted_equal(_pf_run(type_id, f, arrays), ref)
+
+
+@pytest.mark.parametrize("case", range(len(PF_CASES)))
+def test_per_sample_values_give_each_sample_the_result_of_its_own_constant(case):
+    """Value v0 on even pixel samples, v1 on odd ones: each sample's emitted rows are exactly those
+    of the run with its constant (every built-in decides per pixel sample)."""
+    type_id, base, names = PF_CASES[case]
+    f = _pf_frags()
+    values = _case_values(base, names)
+    odd = (f.sample % 2).astype(bool)
+    for nm in names:
+        v0, v1 = PF_VALUES[nm]
+        r0 = _pf_run(type_id, f, dict(values, **{nm: v0}))
+        r1 = _pf_run(type_id, f, dict(values, **{nm: v1}))
+        arr = np.where(odd[:, None] if np.ndim(v0) else odd, _array(nm, v1, len(f)), _array(nm, v0, len(f)))
+        got = _pf_run(type_id, f, dict(values, **{nm: arr}))
+        k0, k1 = ~odd[r0.index], odd[r1.index]
+        idx = np.concatenate([r0.index[k0], r1.index[k1]])
+        order = np.argsort(idx, kind="stable")
+        for fld in ("index", "color", "coverage", "depth"):
+            want = np.concatenate([getattr(r0, fld)[k0], getattr(r1, fld)[k1]])[order]
+            np.testing.assert_array_equal(getattr(got, fld), want, err_msg=f"{type_id} {nm} {fld}")
+        # The parameter matters here: the two constants give different results on the odd samples.
+        same = np.array_equal(r0.index[odd[r0.index]], r1.index[k1]) and \
+            np.array_equal(r0.coverage[odd[r0.index]], r1.coverage[k1]) and \
+            np.array_equal(r0.color[odd[r0.index]], r1.color[k1])
+        assert not same, f"{type_id} {nm}: both values give the same result, the check would be empty"
+
+
+@pytest.mark.parametrize("type_id", ["INSTANT", "MOTION_BLUR", "STROBOSCOPIC"])
+def test_opacity_ramp_over_uv_scales_each_fragment(type_id):
+    f = _pf_frags()
+    base = {"STROBOSCOPIC": {"spacing": 0.7, "time_falloff": 0.5}, "MOTION_BLUR": {"weight": "RAMP"}}.get(type_id, {})
+    ref = _pf_run(type_id, f, dict(base, opacity=1.0))
+    got = _pf_run(type_id, f, dict(base, opacity=f.uv[:, 0].copy()))
+    np.testing.assert_array_equal(got.index, ref.index)
+    np.testing.assert_array_equal(got.coverage, ref.coverage * f.uv[ref.index, 0])
+    np.testing.assert_array_equal(got.color, ref.color)
+    assert np.unique(f.uv[ref.index, 0]).size >= 4
+
+
+def test_speed_line_color_ramp_and_power_of_two_opacity_per_fragment():
+    f = _pf_frags()
+    ux = f.uv[:, 0]
+    ref = _pf_run("SPEED_LINES", f, dict(_SL_BASE, opacity=1.0))
+    ramp = np.column_stack([ux, 1.0 - ux, 0.5 + 0.0 * ux])
+    got = _pf_run("SPEED_LINES", f, dict(_SL_BASE, opacity=ux.copy(), color=ramp))
+    np.testing.assert_array_equal(got.index, ref.index)
+    np.testing.assert_array_equal(got.color, ramp[ref.index])
+    np.testing.assert_array_equal(got.coverage, ref.coverage * ux[ref.index])
+    assert np.unique(ux[ref.index]).size >= 3
+
+
+def test_per_fragment_array_errors_name_effect_parameter_and_fragment():
+    f = _pf_frags()
+    n = len(f)
+    bad = np.full(n, 0.5)
+    bad[3] = 1.5
+    with pytest.raises(EffectParamError, match=r"effect 'INSTANT', parameter 'opacity': must be <= 1.0, got 1.5 "
+                                               r"at fragment 3"):
+        _pf_run("INSTANT", f, {"opacity": bad})
+    bad[3] = -0.25
+    with pytest.raises(EffectParamError, match=r"'MOTION_BLUR', parameter 'opacity': must be >= 0.0, got -0.25 at "
+                                               r"fragment 3"):
+        _pf_run("MOTION_BLUR", f, {"opacity": bad})
+    bad[3] = np.nan
+    with pytest.raises(EffectParamError, match=r"'STROBOSCOPIC', parameter 'time_falloff': must be finite, got nan"):
+        _pf_run("STROBOSCOPIC", f, {"time_falloff": bad})
+    col = np.full((n, 3), 0.5)
+    col[7, 2] = -1.0
+    with pytest.raises(EffectParamError, match=r"'SPEED_LINES', parameter 'color': must be >= 0.0, got -1.0 at "
+                                               r"fragment 7, component 2"):
+        _pf_run("SPEED_LINES", f, dict(_SL_BASE, color=col))
+    with pytest.raises(EffectParamError, match=rf"'SPEED_LINES', parameter 'color': per-fragment values must have "
+                                               rf"shape \({n}, 3\).*got \({n}, 2\)"):
+        _pf_run("SPEED_LINES", f, dict(_SL_BASE, color=np.zeros((n, 2))))
+    with pytest.raises(EffectParamError, match=rf"'SPEED_LINES', parameter 'width': .*shape \({n},\).*got \({n - 1},\)"):
+        _pf_run("SPEED_LINES", f, dict(_SL_BASE, width=np.full(n - 1, 0.05)))
+    for type_id, nm in (("STROBOSCOPIC", "spacing"), ("INSTANT", "time_offset"), ("TIME_SHIFT", "magnitude")):
+        with pytest.raises(EffectParamError, match=rf"'{type_id}', parameter '{nm}': cannot vary per fragment"):
+            _pf_run(type_id, f, {nm: np.full(n, 1.0)})
+    # Normalising a spike whose floor and weight are both 0 at one fragment.
+    w = np.full(n, 0.5)
+    w[5] = 0.0
+    with pytest.raises(EffectParamError, match=r"'normalize': the weight curve integrates to 0 at fragment 5"):
+        _pf_run("MOTION_BLUR", f, {"weight": "SPIKE", "normalize": True, "spike_weight": w, "spike_floor": w})
+    # The error carries the parameter, for the node compiler to name the socket.
+    with pytest.raises(EffectParamError) as e:
+        get_effect("INSTANT").resolve({"opacity": np.full(2, 2.0)}, 2)
+    assert (e.value.effect, e.value.param) == ("INSTANT", "opacity")

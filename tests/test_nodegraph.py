@@ -219,14 +219,86 @@ def test_linked_parameter_reaches_ctx_params_per_fragment():
     np.testing.assert_array_equal(seen["opacity"], np.clip(fr.time * 0.2, 0.0, 1.0))
 
 
-def test_builtin_that_rejects_per_fragment_params_names_node_and_socket():
+def test_program_that_rejects_per_fragment_params_names_node_and_socket():
+    """A program (e.g. a script) that fails on a per-fragment array: the error names node and socket."""
+    from dataclasses import replace
+
+    def program(frags, ctx):
+        if ctx.params["opacity"] > 0.5:     # ValueError for an array: not written for per-fragment values
+            return Emitted.empty()
+        return Emitted.empty()
+
     desc = GraphDesc([N("frag", "FRAGMENT"), N("fx", "EFFECT_INSTANT"), N("out", "OUTPUT")],
                      [L("frag", "visible", "fx", "opacity"), L("fx", "effect", "out", "effects")])
-    inst = ng.compile_graph(desc).instances()[0]
+    e = ng.compile_graph(desc).effects[0]
+    e.decl = replace(get_effect("INSTANT"), program=program)
     with pytest.raises(NodeGraphError) as err:
-        inst.program(make_frags(), ctx_for(EffectInstance("INSTANT")))
+        e.program(make_frags(), ctx_for(EffectInstance("INSTANT")))
     assert err.value.node == "fx" and err.value.socket == "opacity"
     assert "'fx'" in str(err.value) and "'opacity'" in str(err.value)
+
+
+def test_linked_parameter_runs_through_run_object_effects():
+    """Instant opacity linked to a per-fragment field: the ProgramInstance runs its own program in
+    run_object_effects, so each emitted fragment gets opacity = the field at that fragment."""
+    desc = GraphDesc([N("frag", "FRAGMENT"), N("dot", "VECTOR_MATH", {"operation": "DOT_PRODUCT", "b": (1.0, 0.0, 0.0)}),
+                      N("fx", "EFFECT_INSTANT"), N("out", "OUTPUT")],
+                     [L("frag", "uv", "dot", "a"), L("dot", "value", "fx", "opacity"),
+                      L("fx", "effect", "out", "effects")])
+    inst = ng.compile_graph(desc).instances()
+    assert type(inst[0]) is ng.ProgramInstance
+    fr = make_frags()
+    (_, ref), = run([EffectInstance("INSTANT", 0.0, 0.0, {"opacity": 1.0})], fr)
+    (_, got), = run(inst, fr)
+    np.testing.assert_array_equal(got.index, ref.index)
+    np.testing.assert_array_equal(got.coverage, fr.uv[ref.index, 0])
+    np.testing.assert_array_equal(got.color, ref.color)
+    # A linked strobe colour in Color mode: each copy gets the colour of its fragment.
+    desc = GraphDesc([N("frag", "FRAGMENT"),
+                      N("fx", "EFFECT_STROBOSCOPIC", {"spacing": 1.5, "color_mode": "COLOR", "window_past": 7.0}),
+                      N("out", "OUTPUT")],
+                     [L("frag", "uv", "fx", "color"), L("fx", "effect", "out", "effects")])
+    (_, got), = run(ng.compile_graph(desc).instances(), fr)
+    (_, ref), = run([EffectInstance("STROBOSCOPIC", 7.0, 0.0, {"spacing": 1.5, "color_mode": "COLOR"})], fr)
+    np.testing.assert_array_equal(got.index, ref.index)
+    np.testing.assert_array_equal(got.coverage, ref.coverage)
+    np.testing.assert_array_equal(got.color, np.column_stack([fr.uv[ref.index], np.zeros(ref.index.size)]))
+
+
+def test_fixed_parameters_are_settings_and_linking_one_is_named():
+    """Strobe Spacing (the copy times), Instant Time Offset, Time Shift Magnitude / Max Shift cannot vary
+    per fragment: they are node settings, and a link into one names the node and the socket."""
+    for tid, fixed in (("EFFECT_STROBOSCOPIC", "spacing"), ("EFFECT_INSTANT", "time_offset"),
+                       ("EFFECT_TIME_SHIFT", "magnitude"), ("EFFECT_TIME_SHIFT", "max_shift")):
+        t = ng.get_node_type(tid)
+        assert fixed not in [s.identifier for s in t.inputs] and t.prop(fixed).per_fragment is False
+    t = ng.get_node_type("EFFECT_STROBOSCOPIC")
+    assert [s.identifier for s in t.inputs] == ["time_falloff", "angle_falloff", "texture_falloff", "opacity", "color",
+                                                "emit_color", "coverage_factor"]
+    desc = GraphDesc([N("frag", "FRAGMENT"), N("strobe", "EFFECT_STROBOSCOPIC"), N("out", "OUTPUT")],
+                     [L("frag", "age", "strobe", "spacing"), L("strobe", "effect", "out", "effects")])
+    with pytest.raises(NodeGraphError) as err:
+        ng.compile_graph(desc)
+    assert (err.value.node, err.value.socket) == ("strobe", "spacing")
+    assert "node 'strobe' (Stroboscopic) socket 'Spacing'" in str(err.value)
+    assert "cannot vary per fragment" in str(err.value) and "set the value on the node" in str(err.value)
+    # The setting's value still comes from the node's values.
+    e = ng.compile_graph(one_effect_tree("STROBOSCOPIC", 5.0, 0.0, {"spacing": 0.75})).effects[0]
+    assert e.params["spacing"] == 0.75 and e.trivial
+
+
+def test_non_finite_field_in_a_linked_parameter_names_the_socket():
+    # exp(1000 t) - exp(1000 t) is inf - inf = NaN wherever t > 0.71: the range clamp keeps NaN.
+    desc = GraphDesc([N("frag", "FRAGMENT"), N("k", "MATH", {"operation": "MULTIPLY", "b": 1000.0}),
+                      N("e", "MATH", {"operation": "EXPONENT"}), N("d", "MATH", {"operation": "SUBTRACT"}),
+                      N("blur", "EFFECT_MOTION_BLUR", {"window_past": 6.0}), N("out", "OUTPUT")],
+                     [L("frag", "time", "k", "a"), L("k", "value", "e", "a"), L("e", "value", "d", "a"),
+                      L("e", "value", "d", "b"), L("d", "value", "blur", "opacity"), L("blur", "effect", "out", "effects")])
+    inst = ng.compile_graph(desc).instances()
+    with np.errstate(over="ignore", invalid="ignore"), pytest.raises(NodeGraphError) as err:
+        run(inst, make_frags())
+    assert (err.value.node, err.value.socket) == ("blur", "opacity")
+    assert "socket 'opacity'" in str(err.value) and "must be finite, got nan at fragment" in str(err.value)
 
 
 # -- field nodes ---------------------------------------------------------------------------------
