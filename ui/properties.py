@@ -158,7 +158,8 @@ def _write_points(mapping, points):
     xs = [x for x, _ in pts]
     ys = [y for _, y in pts]
     mapping.use_clip = False
-    mapping.clip_min_x, mapping.clip_max_x = min(xs), max(xs) if max(xs) > min(xs) else min(xs) + 1.0
+    # the widget shows at least the declared domain x in [0, 1] (effects/curves.py)
+    mapping.clip_min_x, mapping.clip_max_x = min(0.0, min(xs)), max(1.0, max(xs))
     mapping.clip_min_y, mapping.clip_max_y = min(0.0, min(ys)), max(1.0, max(ys))
     for i, (x, y) in enumerate(pts):
         if i < len(curve.points):
@@ -311,13 +312,6 @@ class MotionEffectsSceneSettings(bpy.types.PropertyGroup):
     @classmethod
     def unregister(cls):
         del bpy.types.Scene.motion_effects
-
-
-def _entry_name(self):
-    try:
-        return get_effect(self.type).label
-    except KeyError:
-        return self.type
 
 
 class MotionEffectsEntry(bpy.types.PropertyGroup):
