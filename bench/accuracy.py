@@ -175,6 +175,15 @@ def error_at_time(series, t):
     return float(math.exp(np.interp(x, ts, es)))
 
 
+def time_at_error(series, e):
+    """Log-log interpolation of the seconds at which a series reaches error e; None when its
+    measured range never gets that low (or starts below it)."""
+    pts = sorted((p["rmse"], p["seconds"]) for p in series if p.get("rmse"))
+    if not pts or not (pts[0][0] <= e <= pts[-1][0]):
+        return None
+    return float(math.exp(np.interp(math.log(e), np.log([p[0] for p in pts]), np.log([p[1] for p in pts]))))
+
+
 def best_within(series, t):
     """Smallest error among configurations that took at most t seconds."""
     ok = [p for p in series if p["seconds"] <= t and p.get("rmse") is not None]
@@ -216,26 +225,31 @@ def run_analytic(kind, cfg, tmp):
 
 
 def run_ball(cfg, tmp):
+    """The ball against converged Cycles (an independent seed at cfg['ball_ref_spp']): both the TAO's
+    chord error and the per-bin visibility at the two objects' boundaries are then measured, not
+    assumed away; the reference's own noise is estimated and printed."""
     from motion_effects.bench import scenes as S
     w, h = cfg["ball_res"]
     sc = S.ball_comparison()
-    nt_ref, spp_ref, dt_ref = cfg["ball_ref"]
-    log(f"ball {w}x{h}: box window {sc.window}; reference: ours at N_t {nt_ref}, {spp_ref} spp, dt {dt_ref} "
-        f"(checked against converged Cycles below)")
+    ref_spp = cfg["ball_ref_spp"]
+    log(f"ball {w}x{h}: box window {sc.window}; reference: Cycles at {ref_spp} spp (own seed)")
+    scene = S.build_bpy_comparison(sc, w, h)
     t0 = time.perf_counter()
-    ref, _, _ = banded_render(S.comparison_snapshot(sc, w, h, spp=spp_ref, tao_samples=nt_ref, dt=dt_ref, seed=99),
-                              cfg["band_rows"])
+    ref, _ = S.render_cycles(scene, ref_spp, str(pathlib.Path(tmp) / "ball_ref.exr"), seed=1000)
     t_ref = time.perf_counter() - t0
     log(f"  reference in {t_ref:.1f} s")
     ours = _our_series(sc, w, h, cfg["ball_ours"], cfg["runs"], ref, cfg["band_rows"])
     cyc, _, motion_err = cycles_series(sc, w, h, cfg["cycles_spp_ball"], cfg["cycles_runs"], tmp, ref)
-    # Agreement at convergence: against our reference, the highest-spp Cycles render must show only
-    # its own Monte-Carlo noise (estimated from two seeds), i.e. rmse ~ noise_rms, not a bias.
-    conv = cyc[-1]
+    # noise of the reference itself: one render's variance at n spp scales as 1/n
+    big = cyc[-1]
+    ref_noise = big["noise_rms"] * math.sqrt(big["spp"] / ref_spp) if big.get("noise_rms") else None
+    if ref_noise:
+        log(f"  reference noise (from two {big['spp']}-spp seeds, scaled): {ref_noise:.2e}")
     return {"kind": "ball", "width": w, "height": h, "window": sc.window, "ours": ours, "cycles": cyc,
-            "bpy_motion_max_error": motion_err, "reference": f"ours at N_t {nt_ref}, {spp_ref} spp, dt {dt_ref}",
-            "reference_seconds": t_ref, "converged_cycles_rmse": conv["rmse"],
-            "converged_cycles_noise": conv["noise_rms"], "converged_cycles_spp": conv["spp"]}
+            "bpy_motion_max_error": motion_err, "reference": f"Cycles at {ref_spp} spp (independent seed)",
+            "reference_seconds": t_ref, "reference_noise": ref_noise,
+            "converged_cycles_rmse": big["rmse"], "converged_cycles_noise": big["noise_rms"],
+            "converged_cycles_spp": big["spp"]}
 
 
 # -- cost scenes ----------------------------------------------------------------------------------------
@@ -245,9 +259,9 @@ def run_costs(cfg, tmp):
     tex = S._checker_texture(str(pathlib.Path(tmp) / "checker.png"))
     jobs = [
         ("fig5_checker_spot", "Fig. 5 checker square + spot light, box blur", lambda: S.fig5_checker_spot(*cfg["cost_res"], texture=tex), 3),
-        ("fig1_ball_1280", "Fig. 1/6 ball 1280x720, speed lines + instant, N_t 160, dt 0.1",
+        ("fig1_ball_1280", "Fig. 1/6 ball (Table 1 row), speed lines + instant, N_t 160, dt 0.1",
          lambda: S.fig1_ball(*cfg["ball1280_res"], 1, 160, 0.1), cfg["runs"]),
-        ("fig8_rod", "Fig. 8 rod: ramp blur | time shift + strobe", lambda: S.fig8_rod(*cfg["cost_res"]), 3),
+        ("fig8_rod", "Fig. 8 rod: ramp blur; time shift + strobe", lambda: S.fig8_rod(*cfg["cost_res"]), 3),
         ("fig7_bounce", "Fig. 7 bouncing ball, reference-time blur", lambda: S.fig7_bounce(*cfg["cost_res"]), 3),
         ("wave_37k", "deforming wave mesh ~37k tris, N_t 60, box blur 1 frame",
          lambda: S.wave_mesh(37_000, *cfg["wave_res"], 1, 60, 0.1), cfg["big_runs"]),
@@ -595,10 +609,12 @@ def plot(result, path, title):
     for p in result["ours"]:
         groups.setdefault(p["group"], []).append(p)
     markers = iter(["s", "^", "v", "D", "P", "X", "*", "h", "<", ">"])
+    colors = iter(["tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive"])
     for label, pts in groups.items():
-        pts = sorted(pts, key=lambda p: p["seconds"])
+        # one parameter varies within a group: connect the points in its order, not by (noisy) time
+        pts = sorted(pts, key=lambda p: (p["spp"], p["tao_samples"], -p["dt"]))
         ax.loglog([p["seconds"] for p in pts], [p["rmse"] for p in pts], marker=next(markers), linestyle="-",
-                  label=f"ours: {label}")
+                  color=next(colors), label=f"ours: {label}")
         for p in pts:
             ax.annotate(f"{p['spp']}/{p['tao_samples']}/{p['dt']:g}", (p["seconds"], p["rmse"]),
                         textcoords="offset points", xytext=(4, -9), fontsize=6)
@@ -634,28 +650,38 @@ def write_markdown(res, path):
     a("")
     a("## Summary")
     a("")
-    a("| scene | our time s | our RMSE | Cycles RMSE at our time | Cycles time for 64 spp s | Cycles RMSE at 64 spp "
-      "| our RMSE within that time | ratio | paper |")
-    a("|---|---|---|---|---|---|---|---|---|")
+    a("| scene | our time s | our RMSE | Cycles RMSE at our time | Cycles time for our RMSE s | Cycles time for 64 spp s "
+      "| Cycles RMSE at 64 spp | our RMSE within that time | ratio | paper |")
+    a("|---|---|---|---|---|---|---|---|---|---|")
     for key in COMPARISON_KEYS:
         r = res.get(key)
         if not r:
             continue
         s = r["summary"]
         a(f"| {s['label']} | {s['our_seconds']:.3f} | {s['our_rmse']:.2e} | {_fmt(s['cycles_rmse_at_our_time'], '.2e')} | "
+          f"{_fmt(s.get('cycles_time_for_our_rmse'), '.3f')} | "
           f"{_fmt(s['cycles64_seconds'], '.3f')} | {_fmt(s['cycles64_rmse'], '.2e')} | {_fmt(s['ours_within_64'], '.2e')} | "
           f"{_fmt(s['ratio_at_64'], '.1f')}x | {s['paper']} |")
     for row in res.get("costs", []):
         paper = PAPER.get(row["key"], "–")
-        a(f"| {row['label']} ({row['width']}x{row['height']}, {row['spp']} spp) | {row['stages']['total']:.2f} | – "
-          f"(no Cycles counterpart) | – | – | – | – | – | {paper} |")
+        a(f"| {row['label'].replace('|', '/')} ({row['width']}x{row['height']}, {row['spp']} spp) | {row['stages']['total']:.2f} | – "
+          f"(no Cycles counterpart) | – | – | – | – | – | – | {paper} |")
     a("")
-    a("Targets (reported, not asserted): at the time Cycles needs for 64 spp on the checker square, our error is "
-      f"{_fmt(res.get('square', {}).get('summary', {}).get('ratio_at_64'), '.2g')}x lower on the one-object square and "
-      f"{_fmt(res.get('checker', {}).get('summary', {}).get('ratio_at_64'), '.2g')}x on the two-object checker "
-      "(target >= 10x; a ratio below 1 means Cycles is more accurate at that time); "
-      f"the 1280x720 ball (1200 tris, 160 samples, dt 0.1) takes {_fmt(res.get('ball1280_seconds'), '.2f')} s (target < 5 s); "
-      f"the 37k-triangle mesh with 60 samples takes {_fmt(res.get('wave37_seconds'), '.2f')} s (target < 20 s).")
+    ratios = ", ".join(f"{k} {_fmt(res.get(k, {}).get('summary', {}).get('ratio_at_64'), '.2g')}"
+                       for k in COMPARISON_KEYS if res.get(k))
+    a("Our row per comparison scene is our most accurate measured configuration.  'Cycles RMSE at our time' is "
+      "interpolated log-log on the Cycles curve (clamped to its measured range); 'Cycles time for our RMSE' is the "
+      "time Cycles needed for the same error ('–': not reached within the measured spp).")
+    a("")
+    a("The ratio column is Cycles' RMSE at 64 spp divided by our smallest RMSE among configurations that took no "
+      "longer than that Cycles render ('–': none of ours was that fast).")
+    a("")
+    a("Targets (reported, not asserted): at the time Cycles needs for 64 spp, (Cycles error) / (our error) = "
+      f"{ratios} (target >= 10; below 1 means Cycles is more accurate at that time); "
+      f"the ball (1200 tris, 160 samples, dt 0.1, speed lines + instant) takes {_fmt(res.get('ball1280_seconds'), '.2f')} s "
+      f"at {res.get('ball1280_res', '?')} (target: < 5 s at 1280x720; {res.get('ball1280_note', '')}); "
+      f"the 37k-triangle mesh with 60 samples takes {_fmt(res.get('wave37_seconds'), '.2f')} s at "
+      f"{res.get('wave37_res', '?')} (target < 20 s).")
     a("")
     for key, title in TITLES.items():
         r = res.get(key)
@@ -676,10 +702,11 @@ def write_markdown(res, path):
               f"RMSE from the analytic image, with an estimated Monte-Carlo noise of "
               f"{_fmt(r['cycles'][-1]['noise_rms'], '.2e')} (two seeds): the two renderers see the same scene.")
         else:
-            a(f"Agreement at convergence: Cycles at {r['converged_cycles_spp']} spp is {r['converged_cycles_rmse']:.2e} "
-              f"RMSE from our reference; its own Monte-Carlo noise at that count (two seeds) is "
-              f"{_fmt(r['converged_cycles_noise'], '.2e')}, so what remains is noise, not a disagreement, "
-              "when these two are close.")
+            a(f"The reference is Cycles at its own seed; its noise is about {_fmt(r.get('reference_noise'), '.2e')} "
+              f"(two-seed estimate at {r['converged_cycles_spp']} spp, scaled), the floor under every curve.  "
+              f"Cycles at {r['converged_cycles_spp']} spp is {r['converged_cycles_rmse']:.2e} from it, as its own noise "
+              f"({_fmt(r['converged_cycles_noise'], '.2e')}) and the reference's predict; our error falls toward "
+              "the same floor as dt shrinks (the table), so the two renderers agree at convergence.")
         a("")
         a(NOTES.get(key, ""))
         a("")
@@ -701,7 +728,7 @@ def write_markdown(res, path):
     for row in res.get("costs", []):
         st = row["stages"]
         eff = sum(v for k, v in st.items() if k.startswith("effect:"))
-        a(f"| {row['label']} | {row['width']}x{row['height']} | {row['spp']} | {row['tris']} | {row['tao_samples']} | "
+        a(f"| {row['label'].replace('|', '/')} | {row['width']}x{row['height']} | {row['spp']} | {row['tris']} | {row['tao_samples']} | "
           f"{row['dt']:g} | {row['tao_mib']:.2f} | {row['segments']} | {row['fragments']} | {st['kernel']:.2f} | "
           f"{st['fragments']:.2f} | {eff:.2f} | {st['shading']:.2f} | {st['instant']:.2f} | {st['compositing']:.2f} | "
           f"{st['filter']:.2f} | {st['total']:.2f} |")
@@ -718,7 +745,7 @@ def write_markdown(res, path):
     a("| case | expected | measured | tolerance | verdict | seconds | covered by |")
     a("|---|---|---|---|---|---|---|")
     for r in res.get("stiff", []):
-        a(f"| {r['case']} | {r['expected']} | {r['measured']:.2e} | {r['tolerance']:.0e} | {r['verdict']} | "
+        a(f"| {r['case']} | {r['expected'].replace('|', '&#124;')} | {r['measured']:.2e} | {r['tolerance']:.0e} | {r['verdict']} | "
           f"{r['seconds']:.3f} | {r['tests']} |")
     a("")
     pathlib.Path(path).write_text("\n".join(L) + "\n")
@@ -727,14 +754,17 @@ def write_markdown(res, path):
 PAPER = {"fig1_ball_1280": "1200 tris, 160 samples: 12 MiB, 2.6 min (8 cores, 2.8 GHz, 2010)"}
 
 
-COMPARISON_KEYS = ("square", "checker", "ball")
+COMPARISON_KEYS = ("square", "square_fast", "checker", "ball")
 TITLES = {"square": "Sliding square, one object (paper Fig. 5 geometry), analytic reference",
+          "square_fast": "Fast sliding square (long blur, ~1.5 square widths), analytic reference",
           "checker": "Sliding checkerboard, two objects (paper Fig. 5), analytic reference",
           "ball": "Spinning, translating ball (paper Fig. 1, 6), converged reference"}
 NOTES = {
     "square": "Our time integral is exact here (one object, linear motion: 2 TAO samples are exact, and the box "
               "blur's coverage is the exact time inside / window, whatever dt), so our error is only the spatial "
               "sampling of the pixel (stratified jitter); Cycles samples space and time together.",
+    "square_fast": "The same square 6x faster: the blur streak is long, so Cycles' noise covers many more pixels "
+                   "while our time integral stays exact.",
     "checker": "The two checker colours are two coplanar objects.  Visibility is decided per pixel sample and time "
                "bin of length dt (paper 4.4; tao.fragments.mark_visible): where a cell boundary crosses a sample "
                "inside a bin, only the nearer (tie: lower object index) object's trace is visible in that bin, so "
@@ -753,6 +783,7 @@ def _summary(r, default, paper):
                      f"dt {default['dt']:g})",
             "our_seconds": default["seconds"], "our_rmse": default["rmse"],
             "cycles_rmse_at_our_time": error_at_time(r["cycles"], default["seconds"]),
+            "cycles_time_for_our_rmse": time_at_error(r["cycles"], default["rmse"]),
             "cycles64_seconds": c64["seconds"] if c64 else None, "cycles64_rmse": c64["rmse"] if c64 else None,
             "ours_within_64": within["rmse"] if within else None,
             "ours_within_64_config": (f"{within['spp']} spp, N_t {within['tao_samples']}, dt {within['dt']:g}"
@@ -762,7 +793,7 @@ def _summary(r, default, paper):
 
 
 def summarize(res):
-    for key, paper in (("square", "Fig. 5 (no timing given)"), ("checker", "Fig. 5 (no timing given)"),
+    for key, paper in (("square", "Fig. 5 (no timing given)"), ("square_fast", "–"), ("checker", "Fig. 5 (no timing given)"),
                        ("ball", "Fig. 1, 6; Table 1: 2.6 min at 160 samples (1200 tris)")):
         r = res.get(key)
         if not r:
@@ -774,8 +805,15 @@ def summarize(res):
     for row in res.get("costs", []):
         if row["key"] == "fig1_ball_1280":
             res["ball1280_seconds"] = row["stages"]["total"]
+            res["ball1280_res"] = f"{row['width']}x{row['height']}"
+            k = 1280 * 720 / (row["width"] * row["height"])
+            if k > 1:
+                res["ball1280_note"] = (f"1280x720 has {k:.0f}x the pixels, so about {k * row['stages']['total']:.0f} s and "
+                                        f"{k * (row['segments'] or 0) / 1e6:.0f} M segments if cost stays linear in pixels; "
+                                        "not run here, it would not fit the report's time and memory")
         if row["key"] == "wave_37k":
             res["wave37_seconds"] = row["stages"]["total"]
+            res["wave37_res"] = f"{row['width']}x{row['height']}"
 
 
 CONFIGS = {
@@ -783,19 +821,21 @@ CONFIGS = {
              "checker_res": (128, 96), "cycles_spp": [4, 16, 64, 256, 1024],
              "square_ours": [("spp varied, N_t 2, dt 0.05", [(1, 2, 0.05), (4, 2, 0.05), (16, 2, 0.05), (64, 2, 0.05)]),
                              ("dt varied, 16 spp", [(16, 2, 0.2), (16, 2, 0.0125)])],
+             "square_fast_ours": [("spp varied, N_t 2, dt 0.1", [(1, 2, 0.1), (4, 2, 0.1), (16, 2, 0.1)])],
              "checker_ours": [("dt varied, 16 spp", [(16, 2, 0.2), (16, 2, 0.05), (16, 2, 0.0125)]),
                               ("spp varied, dt 0.0125", [(1, 2, 0.0125), (4, 2, 0.0125)])],
-             "ball_res": (96, 72), "ball_ref": (17, 32, 0.025),
-             "ball_ours": [("N_t varied, 4 spp, dt 0.05", [(4, 3, 0.05), (4, 5, 0.05), (4, 9, 0.05)]),
-                           ("spp varied, N_t 9, dt 0.05", [(1, 9, 0.05), (16, 9, 0.05)]),
-                           ("dt varied, N_t 9, 4 spp", [(4, 9, 0.2), (4, 9, 0.0125)])],
+             "ball_res": (96, 72), "ball_ref_spp": 4096,
+             "ball_ours": [("N_t varied, 4 spp, dt 0.0125", [(4, 3, 0.0125), (4, 5, 0.0125), (4, 17, 0.0125)]),
+                           ("spp varied, N_t 9, dt 0.0125", [(1, 9, 0.0125), (16, 9, 0.0125)]),
+                           ("dt varied, N_t 9, 4 spp", [(4, 9, 0.2), (4, 9, 0.05), (4, 9, 0.0125), (4, 9, 0.003125)])],
              "cycles_spp_ball": [4, 16, 64, 256, 1024], "wave_res": (320, 180),
              "cost_res": (320, 180), "ball1280_res": (320, 180)},
     "quick": {"runs": 1, "big_runs": 1, "cycles_runs": 2, "band_rows": 24, "fox": True,
               "checker_res": (64, 48), "cycles_spp": [4, 16, 64],
               "square_ours": [("spp varied", [(1, 2, 0.05), (4, 2, 0.05)])],
+              "square_fast_ours": [("spp varied", [(1, 2, 0.1), (4, 2, 0.1)])],
               "checker_ours": [("dt varied", [(4, 2, 0.2), (4, 2, 0.05)])],
-              "ball_res": (48, 36), "ball_ref": (17, 16, 0.025),
+              "ball_res": (48, 36), "ball_ref_spp": 1024,
               "ball_ours": [("N_t varied", [(4, 3, 0.05), (4, 9, 0.05)])], "cycles_spp_ball": [4, 16, 64],
               "wave_res": (320, 180), "cost_res": (160, 90), "ball1280_res": (320, 180)},
 }
@@ -805,22 +845,34 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "docs"))
     ap.add_argument("--quick", action="store_true", help="tiny sizes, a smoke run (~2 min)")
-    ap.add_argument("--only", nargs="*", default=None, help="sections: stiff square checker ball costs")
+    ap.add_argument("--only", nargs="*", default=None, help="sections: stiff square square_fast checker ball costs")
+    ap.add_argument("--merge", default=None, metavar="PATH",
+                    help="start from a saved accuracy_results.json and re-measure only the --only sections")
+    ap.add_argument("--from-json", default=None, metavar="PATH",
+                    help="only rewrite ACCURACY.md and the plots from a saved accuracy_results.json")
     args = ap.parse_args(argv)
+    out = pathlib.Path(args.out)
+    if args.from_json:
+        res = json.loads(pathlib.Path(args.from_json).read_text())
+        finish(res, out)
+        return
     cfg = CONFIGS["quick" if args.quick else "full"]
     load_package()
     from motion_effects.effects import builtin  # noqa: F401  (registers the built-in effects)
     t_start = time.perf_counter()
     res = {"machine": machine(), "config": "quick" if args.quick else "full", "baseline_start": baseline_seconds()}
+    if args.merge:
+        old = json.loads(pathlib.Path(args.merge).read_text())
+        old.update({k: v for k, v in res.items() if k not in ("machine", "baseline_start")})
+        res = old
     from motion_effects.tao._numba import thread_count
     res["numba_threads"] = thread_count()
     log("machine:", res["machine"], f"numba threads {res['numba_threads']}")
     log(f"baseline {res['baseline_start'] * 1e3:.1f} ms")
     import bpy
     res["blender"] = bpy.app.version_string
-    out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    sections = args.only or ["stiff", "square", "checker", "ball", "costs"]
+    sections = args.only or ["stiff", "square", "square_fast", "checker", "ball", "costs"]
     with tempfile.TemporaryDirectory() as tmp:
         # warm-up: numba cache load / compile, OIIO, so no timed run pays for it
         from motion_effects.bench import scenes as S
@@ -828,7 +880,7 @@ def main(argv=None):
         if "stiff" in sections:
             log("stiff and extreme cases:")
             res["stiff"] = stiff_cases()
-        for kind in ("square", "checker"):
+        for kind in ("square", "square_fast", "checker"):
             if kind in sections:
                 res[kind] = run_analytic(kind, cfg, tmp)
         if "ball" in sections:
@@ -837,14 +889,19 @@ def main(argv=None):
             log("cost per scene:")
             res["costs"] = run_costs(cfg, tmp)
     res["baseline_end"] = baseline_seconds()
-    res["report_seconds"] = time.perf_counter() - t_start
+    res["report_seconds"] = time.perf_counter() - t_start + (res.get("report_seconds", 0.0) if args.merge else 0.0)
+    (out / "accuracy_results.json").write_text(json.dumps(res, indent=1, default=float))
+    finish(res, out)
+
+
+def finish(res, out):
     summarize(res)
     for key, title in TITLES.items():
         if res.get(key):
             plot(res[key], out / f"accuracy_{key}.png", title)
     (out / "accuracy_results.json").write_text(json.dumps(res, indent=1, default=float))
     write_markdown(res, out / "ACCURACY.md")
-    log(f"wrote {out / 'ACCURACY.md'} in {res['report_seconds'] / 60:.1f} min")
+    log(f"wrote {out / 'ACCURACY.md'} ({res['report_seconds'] / 60:.1f} min of measurements)")
 
 
 if __name__ == "__main__":

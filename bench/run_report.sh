@@ -15,6 +15,6 @@ if ! cmp -s requirements-bench.txt "$_stamp"; then
 fi
 t0=$(date +%s)
 # Blender's render log lines ("Fra:", "Saved:") are noise here; the report's own lines are kept.
-python -u bench/accuracy.py "$@" 2>&1 | grep --line-buffered -v -E '^(Fra:|Saved:| Time:)|\| (render|INFO) ' || true
+python -u bench/accuracy.py "$@" 2>&1 | grep --line-buffered -v -E '^Fra:|Saved: |^ Time:|\| INFO' || true
 test "${PIPESTATUS[0]}" -eq 0
 echo "bench/run_report.sh: done in $(( $(date +%s) - t0 )) s" >&2

@@ -241,7 +241,17 @@ def ball_comparison(shutter: float = 1.0) -> ComparisonScene:
     return ComparisonScene("ball", parts, cam, frame=5.0, shutter=shutter, t_range=(0.0, 10.0))
 
 
-COMPARISONS = {"checker": checker_comparison, "square": square_comparison, "ball": ball_comparison}
+def square_fast_comparison() -> ComparisonScene:
+    """The one-object square with a long blur: 3 units per frame over a 1-frame box window (about 12
+    times the speed of `square`, a streak of ~1.5 square widths), the regime motion effects are for."""
+    sc = square_comparison(speed=3.0)
+    sc.parts[0].motion.location = (-15.0, 0.0, 0.0)     # centred on x = 0 at frame 5
+    sc.kind = "square_fast"
+    return sc
+
+
+COMPARISONS = {"checker": checker_comparison, "square": square_comparison, "square_fast": square_fast_comparison,
+               "ball": ball_comparison}
 
 
 def comparison_snapshot(sc: ComparisonScene, width: int, height: int, spp: int = 1, tao_samples: int = 2,
