@@ -87,6 +87,8 @@ def main(argv=None):
     ap.add_argument("--dt", type=float, default=0.1, help="trace sampling distance for the fragment stage")
     ap.add_argument("--fresh-compile", action="store_true")
     ap.add_argument("--no-fragments", action="store_true", help="skip the fragment stage")
+    ap.add_argument("--fragment-band", type=int, default=8,
+                    help="time fragments on the bottom 1/N of the rows and scale up (memory); 1 = all")
     args = ap.parse_args(argv)
     load_package()
     from motion_effects.bench import scenes
@@ -122,6 +124,7 @@ def main(argv=None):
           flush=True)
 
     rows = {"setup": [], "kernel": [], "connectivity": [], "trace total": [], "fragments": []}
+    cpu_kernel = []
     n_frag = None
     for _ in range(args.runs):
         stats = {}
@@ -132,25 +135,37 @@ def main(argv=None):
         rows["kernel"].append(stats["time_kernel"])
         rows["connectivity"].append(stats["time_connect"])
         rows["trace total"].append(total)
+        cpu_kernel.append(stats["cpu_kernel"])
         if make_fragments is not None:
+            # the full segment set at 1280x720 is ~5 GB; fragments of all of it do not fit in this
+            # machine's memory next to it, so time a band of rows and scale by the segment count
+            band = seg.sample < (cam.width * cam.samples * max(1, cam.height // args.fragment_band))
+            sub = seg.take(band) if args.fragment_band > 1 else seg
             t = time.perf_counter()
-            frags = make_fragments(seg, [motion], cam, args.dt)
-            rows["fragments"].append(time.perf_counter() - t)
-            n_frag = len(frags)
+            frags = make_fragments(sub, [motion], cam, args.dt)
+            dt_f = time.perf_counter() - t
+            rows["fragments"].append(dt_f * len(seg) / max(len(sub), 1))
+            n_frag = len(frags) * len(seg) / max(len(sub), 1)
+            del frags, sub
     print(f"\nmedians over {args.runs} runs (seconds):")
     for name, vals in rows.items():
         if vals:
             print(f"  {name:<14} {statistics.median(vals):8.3f}   (min {min(vals):.3f}, max {max(vals):.3f})")
     if make_fragments is None:
-        print("  fragments      (tao/fragments.py not available)")
+        print("  fragments      (not run)")
+    elif args.fragment_band > 1:
+        print(f"  (fragments: timed on the bottom 1/{args.fragment_band} of the rows, scaled by segment count)")
+    kc = statistics.median(cpu_kernel)
+    print(f"  kernel CPU     {kc:8.3f}   (process CPU seconds, all threads: less sensitive to a loaded machine)")
     k = statistics.median(rows["kernel"])
     print(f"\npixel-TVE tests      {stats['tests']:,}  over {stats['tves']:,} TVEs with candidate pixels")
     print(f"tests per second     {stats['tests'] / k / 1e6:.1f} M total, {stats['tests'] / k / threads / 1e6:.1f} M "
-          f"per core ({threads} threads; each test is evaluated twice: count pass + fill pass)")
+          f"per core by wall time ({threads} threads; each test is evaluated twice: count pass + fill pass)")
+    print(f"                     {stats['tests'] / kc / 1e6:.1f} M per CPU-second (by kernel CPU time)")
     print(f"segments             {stats['segments']:,}   ({seg.nbytes() / 2**20:.1f} MiB), traces "
           f"{int(seg.trace.max()) + 1 if len(seg) else 0:,}")
     if n_frag is not None:
-        print(f"fragments            {n_frag:,} at dt = {args.dt:g}")
+        print(f"fragments            {n_frag:,.0f} at dt = {args.dt:g}" + (" (scaled)" if args.fragment_band > 1 else ""))
     print("paper Table 1 (this case): 2.6 min on 8 cores at 2.8 GHz")
 
 

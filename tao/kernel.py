@@ -998,6 +998,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
     dummy = tuple(_empty_out(0)[o] for o in _OUT_FIELDS)
     counts_all = []
     t_a = time.perf_counter()
+    c_a = time.process_time()
     for g0, n_int, f0, nf, est in chunks:
         prog.check()
         Ns, N1, N2, tie = _chunk_coeffs(prep, g0, n_int)
@@ -1039,6 +1040,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             base += n_here
         prog.advance(0.6 * est)
     stats_acc["time_kernel"] += time.perf_counter() - t_a
+    stats_acc["cpu_kernel"] += time.process_time() - c_a
     seg = Segments(obj=np.full(total, prep.obj, np.int32), trace=np.full(total, -1, np.int64), **out)
     if prep.static:
         seg = _expand_static(seg, prep.windows)
@@ -1067,7 +1069,7 @@ def _expand_static(seg: Segments, windows):
 
 def _new_stats():
     return {"tests": 0, "tves": 0, "segments": 0, "time_setup": 0.0, "time_kernel": 0.0,
-            "time_connect": 0.0}
+            "time_connect": 0.0, "cpu_kernel": 0.0}
 
 
 def _check_inputs(motion, camera, obj_index):
@@ -1085,8 +1087,9 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     object); None = all sampled time.  A static object (one sample) is hit for each whole window (None:
     the single instant times[0]).  Segments carry obj = obj_index and connected-trace ids.
     should_cancel() is polled between chunks (TraceCancelled); progress(fraction) after each chunk.
-    stats (if given) receives 'tests', 'tves', 'segments' and 'time_setup'/'time_kernel'/'time_connect'
-    in seconds."""
+    stats (if given) receives 'tests' (pixel-TVE tests), 'tves' (TVEs with candidate pixels),
+    'segments', 'time_setup'/'time_kernel'/'time_connect' (wall seconds) and 'cpu_kernel' (process CPU
+    seconds of the kernel, all threads)."""
     from .traces import connect_traces
 
     _check_inputs(motion, camera, obj_index)

@@ -133,3 +133,40 @@ def test_trace_scene_two_objects_unique_trace_ids():
     assert set(seg.obj) == {0, 1}
     assert len(set(seg.trace[seg.obj == 0]) & set(seg.trace[seg.obj == 1])) == 0
     assert np.array_equal(seg.trace, connect_traces(seg))
+
+
+def _segments(rows):
+    from motion_effects.tao.soa import Segments
+    s = Segments.empty(len(rows))
+    for k, r in enumerate(rows):
+        for name, v in r.items():
+            getattr(s, name)[k] = v
+    return s
+
+
+def test_connect_traces_rules():
+    S, E, W = CROSS_SAMPLE, CROSS_EDGE, CROSS_WINDOW
+    base = dict(sample=0, obj=0, facing=1)
+    rows = [
+        dict(base, face=1, interval=0, tau0=0.2, tau1=1.0, t0=0.2, t1=1.0, kind0=W, kind1=S),          # 0
+        dict(base, face=1, interval=1, tau0=0.0, tau1=0.4, t0=1.0, t1=1.4, kind0=S, kind1=E, edge1=7),  # 1
+        dict(base, face=2, interval=1, tau0=0.4, tau1=0.9, t0=1.4, t1=1.9, kind0=E, kind1=E, edge0=7,
+             edge1=9),                                                                                  # 2
+        dict(base, face=3, interval=1, tau0=0.4, tau1=0.5, t0=1.4, t1=1.5, kind0=E, kind1=W, edge0=8),  # 3
+        dict(base, face=4, interval=1, tau0=0.9, tau1=1.0, t0=1.9, t1=2.0, kind0=E, kind1=W, edge0=9,
+             facing=-1),                                                                                # 4 (edge rule ignores facing)
+        dict(base, face=5, interval=1, tau0=0.1, tau1=0.3, t0=1.1, t1=1.3, kind0=E, kind1=E, edge0=3,
+             edge1=4),                                                                                  # 5
+        dict(base, face=6, interval=1, tau0=0.1, tau1=0.3, t0=1.1, t1=1.3, kind0=E, kind1=E, edge0=3,
+             edge1=4),                                                                                  # 6 silhouette pair with 5
+        dict(base, face=1, interval=1, tau0=0.0, tau1=0.5, t0=1.0, t1=1.5, kind0=W, kind1=W),          # 7 window start
+        dict(base, sample=1, face=1, interval=1, tau0=0.0, tau1=0.4, t0=1.0, t1=1.4, kind0=S, kind1=S),  # 8 other sample
+        # through a vertex: different edges named, unmatched otherwise -> joined by time and facing
+        dict(base, face=10, interval=2, tau0=0.1, tau1=0.5, t0=2.1, t1=2.5, kind0=W, kind1=E, edge1=-1),  # 9
+        dict(base, face=12, interval=2, tau0=0.5, tau1=0.9, t0=2.5, t1=2.9, kind0=E, kind1=W, edge0=-1),  # 10
+    ]
+    tr = connect_traces(_segments(rows))
+    assert tr[0] == tr[1] == tr[2] == tr[4]
+    assert len({tr[0], tr[3], tr[5], tr[6], tr[7], tr[8]}) == 6
+    assert tr[9] == tr[10] and tr[9] != tr[0]
+    assert tr.min() == 0 and len(set(tr.tolist())) == tr.max() + 1
