@@ -108,6 +108,12 @@ def test_node_classes_generated_from_declarations(empty_scene):
     assert sock(node, "opacity").default_value == 1.0 and sock(node, "opacity").bl_idname == "NodeSocketFloatFactor"
     # Non-socket settings are node properties; a CURVE setting has its widget's helper node.
     assert node.weight == "BOX" and un.helper(node, "curve_node") is not None
+    # Parameters that cannot vary per fragment are drawn as plain values (node properties), not sockets.
+    strobe = tree.nodes.new(un.node_idname("EFFECT_STROBOSCOPIC"))
+    assert "spacing" not in [s.identifier for s in strobe.inputs] and strobe.spacing == 2.0
+    assert "opacity" in [s.identifier for s in strobe.inputs]
+    shift = tree.nodes.new(un.node_idname("EFFECT_TIME_SHIFT"))
+    assert [s.identifier for s in shift.inputs] == [] and shift.magnitude == -1.0 and shift.max_shift == 10.0
     assert sock(tree.nodes.new(un.node_idname("OUTPUT")), "effects").is_multi_input
     # The object namespace has the node tree pointer, restricted to this tree type.
     ob = add_square(empty_scene)
@@ -372,22 +378,67 @@ def test_excluded_path_and_command_line_follow_blenders_rule():
                        windows=True)[0]
 
 
-def test_linked_coverage_field_renders_or_is_refused_clearly(empty_scene, tmp_path):
-    """A linked field makes the entry a ProgramInstance.  Where the effect runner runs it, the blur's
-    coverage is scaled by the field (0.5 here, exactly); where it does not, the read refuses the tree
-    with a sentence naming the node instead of silently ignoring the link."""
+def test_linked_coverage_field_renders_scaled_coverage(empty_scene, tmp_path):
+    """A linked field makes the entry a ProgramInstance, which the effect runner runs: the blur's
+    coverage is scaled by the field (0.5 here, exactly)."""
     sq = sliding(empty_scene)
     tree, out = new_tree(sq)
     blur = add_node(tree, "EFFECT_MOTION_BLUR", window_past=4.0)
     half = add_node(tree, "VALUE", value=0.5)
     link(tree, blur, "effect", out, "effects")
     link(tree, half, "value", blur, "coverage_factor")
-    if nodegraph.program_override_supported():
-        layers = render_to_exr(empty_scene, tmp_path / "f.exr")
-        assert np.abs(layers["MotionBlur"][:, :, 3] - 0.5 * analytic_box_blur()).max() < 1e-6
-    else:
-        with pytest.raises(dg.SceneReadError, match=r"node\(s\) \['Motion Blur'\] use linked fields"):
-            en.effects_from_object(sq)
+    assert isinstance(en.effects_from_object(sq)[0], nodegraph.ProgramInstance)
+    layers = render_to_exr(empty_scene, tmp_path / "f.exr")
+    assert np.abs(layers["MotionBlur"][:, :, 3] - 0.5 * analytic_box_blur()).max() < 1e-6
+
+
+def test_linked_parameter_renders_per_fragment_values(empty_scene, tmp_path):
+    """Instant Opacity linked to (world x > 0) * 0.5 + 0.25 through Vector Math and Math nodes: at frame 6
+    the square covers x in [-0.5, 0.5] (pixel columns 14..17, column edges on x = 0), so its left
+    half has alpha 0.25 and its right half 0.75, exactly."""
+    sq = sliding(empty_scene)
+    tree, out = new_tree(sq)
+    frag = add_node(tree, "FRAGMENT")
+    dot = add_node(tree, "VECTOR_MATH", operation="DOT_PRODUCT")
+    sock(dot, "b").default_value = (1.0, 0.0, 0.0)
+    step = add_node(tree, "MATH", operation="GREATER_THAN", b=0.0)
+    ramp = add_node(tree, "MATH", operation="MULTIPLY_ADD", b=0.5, c=0.25)
+    inst = add_node(tree, "EFFECT_INSTANT")
+    link(tree, frag, "position", dot, "a")
+    link(tree, dot, "value", step, "a")
+    link(tree, step, "value", ramp, "a")
+    link(tree, ramp, "value", inst, "opacity")
+    link(tree, inst, "effect", out, "effects")
+    got = render_to_exr(empty_scene, tmp_path / "p.exr")
+    alpha = got["Instant"][:, :, 3]
+    want = np.zeros((24, 32))
+    want[10:14, 14:16] = 0.25
+    want[10:14, 16:18] = 0.75
+    assert np.abs(alpha - want).max() < 1e-6
+    # Emission-only white SHADE: premultiplied colour equals alpha.
+    assert np.abs(got["Instant"][:, :, 0] - want).max() < 1e-6
+
+
+
+def test_linked_color_parameter_renders_per_fragment_colors(empty_scene, tmp_path):
+    """A Stroboscopic copy at the current frame only (no past window) in Color mode, its Color linked to the
+    world position: the colour clamps to its declared range [0, 1e6], so red = max(x, 0) and green =
+    max(y, 0), linear inside every pixel (the kink x = 0 is a column edge): each pixel holds the value
+    at its centre."""
+    sq = sliding(empty_scene)
+    tree, out = new_tree(sq)
+    frag = add_node(tree, "FRAGMENT")
+    strobe = add_node(tree, "EFFECT_STROBOSCOPIC", spacing=1.5, color_mode="COLOR")
+    link(tree, frag, "position", strobe, "color")
+    link(tree, strobe, "effect", out, "effects")
+    got = render_to_exr(empty_scene, tmp_path / "c.exr")["Stroboscopic"]
+    xs = -4.0 + (np.arange(32) + 0.5) * 0.25
+    ys = -3.0 + (np.arange(24) + 0.5) * 0.25
+    inside = (np.abs(ys) < 0.5)[:, None] & (np.abs(xs) < 0.5)[None, :]
+    assert np.abs(got[:, :, 3] - inside).max() < 1e-6
+    assert np.abs(got[:, :, 0] - inside * np.maximum(xs, 0.0)[None, :]).max() < 1e-6
+    assert np.abs(got[:, :, 1] - inside * np.maximum(ys, 0.0)[:, None]).max() < 1e-6
+    assert np.abs(got[:, :, 2]).max() < 1e-6 and got[:, :, 0].max() > 0.3
 
 
 class _Layout:
