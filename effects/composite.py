@@ -82,11 +82,30 @@ class EmittedSet:
                                  f"{self.coverage.min():g}..{self.coverage.max():g}")
 
 
-def front_to_back_order(em: EmittedSet) -> np.ndarray:
-    """The permutation sorting by (sample, depth) with the value tie-break described in the module doc."""
-    c = em.color
+def _full_key_order(em: EmittedSet, rows: np.ndarray) -> np.ndarray:
+    c = em.color[rows]
     # np.lexsort: the last key is the primary one
-    return np.lexsort((c[:, 2], c[:, 1], c[:, 0], em.coverage, em.time, em.obj, em.layer, em.depth, em.sample))
+    return np.lexsort((c[:, 2], c[:, 1], c[:, 0], em.coverage[rows], em.time[rows], em.obj[rows],
+                       em.layer[rows], em.depth[rows], em.sample[rows]))
+
+
+def front_to_back_order(em: EmittedSet) -> np.ndarray:
+    """The permutation sorting by (sample, depth) with the value tie-break described in the module doc.
+
+    Sorting by the two primary keys first and then fully sorting only the runs of equal (sample,
+    depth) gives the same permutation as one nine-key lexsort (the runs are contiguous and already
+    in place), at a quarter of the cost when ties are rare."""
+    order = np.lexsort((em.depth, em.sample))
+    s, d = em.sample[order], em.depth[order]
+    eq = (s[1:] == s[:-1]) & (d[1:] == d[:-1])
+    if eq.any():
+        tied = np.zeros(order.shape[0], dtype=bool)
+        tied[1:] |= eq
+        tied[:-1] |= eq
+        pos = np.flatnonzero(tied)
+        rows = order[pos]
+        order[pos] = rows[_full_key_order(em, rows)]
+    return order
 
 
 @njit(cache=True)

@@ -135,3 +135,17 @@ def test_single_centre_sample_filters_to_itself():
 def test_unknown_filter_is_named():
     with pytest.raises(ValueError, match="GAUSSIAN"):
         pixel_filter(np.zeros((60, 1)), _camera(), "GAUSSIAN")
+
+
+def test_two_stage_sort_equals_the_full_key_sort():
+    from motion_effects.effects.composite import _full_key_order, front_to_back_order
+    rng = np.random.default_rng(11)
+    n = 3000
+    em = _set(rng.integers(0, 30, n), np.round(rng.random(n) * 4) / 4, np.round(rng.random(n), 1),
+              np.round(rng.random((n, 3)), 1), layer=rng.integers(0, 3, n), obj=rng.integers(0, 2, n),
+              time=np.round(rng.random(n) * 3))
+    full = _full_key_order(em, np.arange(n))
+    two = front_to_back_order(em)
+    keys = lambda o: np.stack([em.sample[o], em.depth[o], em.layer[o], em.obj[o], em.time[o], em.coverage[o],
+                               em.color[o, 0], em.color[o, 1], em.color[o, 2]], axis=1)
+    assert np.array_equal(keys(two), keys(full))
