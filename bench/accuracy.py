@@ -683,6 +683,7 @@ def write_markdown(res, path):
       f"the 37k-triangle mesh with 60 samples takes {_fmt(res.get('wave37_seconds'), '.2f')} s at "
       f"{res.get('wave37_res', '?')} (target < 20 s).")
     a("")
+    findings(res, a)
     for key, title in TITLES.items():
         r = res.get(key)
         if not r:
@@ -749,6 +750,67 @@ def write_markdown(res, path):
           f"{r['seconds']:.3f} | {r['tests']} |")
     a("")
     pathlib.Path(path).write_text("\n".join(L) + "\n")
+
+
+def findings(res, a):
+    """What the numbers say, computed from them (so it stays true when the report is regenerated)."""
+    a("## Findings")
+    a("")
+    sq = res.get("square")
+    if sq:
+        def per_sample(p, r):
+            return 1e6 * p["seconds"] / (r["width"] * r["height"] * p["spp"])
+        o = max(sq["ours"], key=lambda p: p["spp"])
+        c = max(sq["cycles"], key=lambda p: p["spp"])
+        same_spp = [p for p in sq["ours"] if p["spp"] == 16]
+        errs = sorted({round(p["rmse"], 12) for p in same_spp})
+        a(f"- Cost per pixel sample: ours {per_sample(o, sq):.1f} us at {o['spp']} spp, Cycles {per_sample(c, sq):.2f} us "
+          f"at {c['spp']} spp on the square ({per_sample(o, sq) / per_sample(c, sq):.0f}x).  On these scenes our error is "
+          "dominated by the spatial sampling of the pixel (the time integral is exact), so at equal time Cycles, "
+          "whose samples are that much cheaper, reaches a lower error: the >= 10x target is not met by this "
+          "implementation at these sizes.")
+        if same_spp:
+            a(f"- dt does not change the one-object square's error (16 spp: {', '.join(f'{e:.3e}' for e in errs)} for dt "
+              f"{', '.join(format(p['dt'], 'g') for p in same_spp)}), only its cost: coverage is the exact time "
+              "inside the window.")
+    ch = res.get("checker")
+    if ch:
+        dts = sorted([p for p in ch["ours"] if p["spp"] == 16], key=lambda p: -p["dt"])
+        if len(dts) >= 2:
+            e_list = ", ".join(format(p["rmse"], ".2e") for p in dts)
+            dt_list = ", ".join(format(p["dt"], "g") for p in dts)
+            a(f"- Two coplanar objects sharing edges (the checker): RMSE {e_list} for dt "
+              f"{dt_list}: linear in dt, from the per-bin visibility between objects "
+              "(tao.fragments.mark_visible keeps one object's trace per pixel sample and bin).  A one-object mesh "
+              "has no such loss (its traces connect across edges).")
+    fast = res.get("square_fast")
+    if fast and sq:
+        a(f"- A 6x longer blur raises Cycles' error at 64 spp from {next(p['rmse'] for p in sq['cycles'] if p['spp'] == 64):.2e} "
+          f"to {next(p['rmse'] for p in fast['cycles'] if p['spp'] == 64):.2e}; ours at 16 spp goes from "
+          f"{next((p['rmse'] for p in sq['ours'] if p['spp'] == 16 and p['dt'] == 0.05), float('nan')):.2e} to "
+          f"{next((p['rmse'] for p in fast['ours'] if p['spp'] == 16), float('nan')):.2e}, at "
+          f"{next((p['seconds'] for p in fast['ours'] if p['spp'] == 16), float('nan')):.1f} s (more segments per sample).")
+    for key in ("square", "square_fast", "checker"):
+        r = res.get(key)
+        if r and r.get("converged_cycles_noise"):
+            bias = math.sqrt(max(r["converged_cycles_rmse"] ** 2 - r["converged_cycles_noise"] ** 2, 0.0))
+            a(f"- {key}: Cycles at {r['converged_cycles_spp']} spp is {r['converged_cycles_rmse']:.2e} from the analytic "
+              f"image with noise {r['converged_cycles_noise']:.2e}: a residual of about {bias:.1e} that is not noise "
+              "(not explained here; 0.1% of the colour or less).")
+    costs = {row["key"]: row for row in res.get("costs", [])}
+    w = costs.get("wave_37k")
+    if w:
+        st = w["stages"]
+        eff = sum(v for k, v in st.items() if k.startswith("effect:"))
+        a(f"- The 37k-triangle mesh ({w['width']}x{w['height']}, N_t {w['tao_samples']}): {st['total']:.1f} s, of which "
+          f"kernel {st['kernel']:.1f}, fragments {st['fragments']:.1f}, effects {eff:.1f}, shading {st['shading']:.1f}, "
+          f"compositing {st['compositing']:.1f}; {w['segments']} segments for {w['width'] * w['height']} pixel samples.")
+    b = costs.get("fig1_ball_1280")
+    if b:
+        a(f"- The paper's ball row: TAO {b['tao_mib']:.1f} MiB here against 12 MiB in the paper (positions + normals "
+          f"float64 for {b['tao_samples']} samples); {b['stages']['total']:.1f} s at {b['width']}x{b['height']} against "
+          "2.6 min on 8 cores in 2010 (the paper's resolution is not given in our issue).")
+    a("")
 
 
 PAPER = {"fig1_ball_1280": "1200 tris, 160 samples: 12 MiB, 2.6 min (8 cores, 2.8 GHz, 2010)"}
