@@ -534,3 +534,14 @@ def test_every_node_type_is_documented():
     doc = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "NODES.md").read_text()
     missing = [t.type_id for t in ng.node_types().values() if f"#### {t.label} (`{t.type_id}`)" not in doc]
     assert not missing, f"docs/NODES.md lacks {missing}"
+    # The effect nodes' reference lists exactly their (linkable) sockets and their settings.
+    import re
+    for t in ng.node_types().values():
+        if not t.effect:
+            continue
+        sec = doc.split(f"#### {t.label} (`{t.type_id}`)", 1)[1].split("####", 1)[0]
+        inputs = re.search(r"^Inputs: (.*)$", sec, re.M).group(1)
+        assert re.findall(r"\*\*([^*]+)\*\*", inputs) == [s.name for s in t.inputs], t.type_id
+        settings = re.search(r"^Settings: (.*)$", sec, re.M).group(1)
+        assert [x.split(" (")[0] for x in settings.rstrip(".").split("; ")] == \
+            [p.label or p.name.replace("_", " ").title() for p in t.props], t.type_id
