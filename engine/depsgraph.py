@@ -273,30 +273,18 @@ def read_camera(cam_ob, scene, samples: int, seed: int) -> Camera:
     aw, ah = w * scene.render.pixel_aspect_x, h * scene.render.pixel_aspect_y
     if cam.type == "PERSP":
         sensor = cam.sensor_height if cam.sensor_fit == "VERTICAL" else cam.sensor_width
-        frame = perspective_frame(aw, ah, lens_mm=float(cam.lens), sensor_mm=float(sensor), fit=cam.sensor_fit)
+        frame = perspective_frame(aw, ah, lens_mm=float(cam.lens), sensor_mm=float(sensor), fit=cam.sensor_fit,
+                                   shift=(float(cam.shift_x), float(cam.shift_y)))
         projection = "PERSP"
     elif cam.type == "ORTHO":
-        frame = ortho_frame(aw, ah, float(cam.ortho_scale), fit=cam.sensor_fit)
+        frame = ortho_frame(aw, ah, float(cam.ortho_scale), fit=cam.sensor_fit,
+                            shift=(float(cam.shift_x), float(cam.shift_y)))
         projection = "ORTHO"
     else:
         raise SceneReadError(f"camera '{cam_ob.name}' is {cam.type}; Motion Effects renders perspective "
                              "and orthographic cameras: set Camera > Lens > Type to one of them")
-    frame = _shifted(frame, cam.sensor_fit, aw, ah, float(cam.shift_x), float(cam.shift_y))
     return Camera(matrix_world=_matrix(cam_ob), width=w, height=h, frame=frame, projection=projection,
                   clip_start=float(cam.clip_start), clip_end=float(cam.clip_end), samples=samples, seed=seed)
-
-
-def _shifted(frame, fit, aw, ah, shift_x, shift_y):
-    """Lens shift as Blender applies it (BKE_camera_params_compute_viewplane): in units of the
-    *fitted* frame dimension (width for HORIZONTAL, height for VERTICAL, the larger for AUTO).
-    tao.camera's frame helpers scale it by the larger dimension, which differs for an explicit fit
-    against the image's orientation, so the shift is added here."""
-    u0, v0, u1, v1 = frame
-    if fit == "AUTO":
-        fit = "HORIZONTAL" if aw >= ah else "VERTICAL"
-    size = (u1 - u0) if fit == "HORIZONTAL" else (v1 - v0)
-    dx, dy = shift_x * size, shift_y * size
-    return (u0 + dx, v0 + dy, u1 + dx, v1 + dy)
 
 
 def read_world_color(scene):

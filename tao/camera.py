@@ -198,7 +198,7 @@ def _fit_frame(width, height, half, fit, shift):
         hx, hy = half, half * height / width
     else:
         hx, hy = half * width / height, half
-    # Blender: shift is in units of the larger of the two frame dimensions
-    big = 2.0 * max(hx, hy)
-    sx, sy = shift[0] * big, shift[1] * big
+    # Blender (BKE_camera_params_compute_viewplane): shift is in units of the *fitted* frame
+    # dimension, i.e. 2 * half: the width for HORIZONTAL, the height for VERTICAL
+    sx, sy = shift[0] * 2.0 * half, shift[1] * 2.0 * half
     return (-hx + sx, -hy + sy, hx + sx, hy + sy)

@@ -11,9 +11,12 @@ def test_perspective_frame_matches_blender_sensor_fit_and_shift():
     np.testing.assert_allclose(perspective_frame(1080, 1920), (-0.2025, -0.36, 0.2025, 0.36), rtol=1e-15)
     np.testing.assert_allclose(perspective_frame(1920, 1080, fit="VERTICAL"), (-0.64, -0.36, 0.64, 0.36),
                                rtol=1e-15)
-    # shift is in units of the larger frame dimension (0.72 here)
+    # shift is in units of the fitted frame dimension: the width 0.72 under AUTO here ...
     np.testing.assert_allclose(perspective_frame(1920, 1080, shift=(0.1, -0.5)),
                                (-0.288, -0.5625, 0.432, -0.1575), rtol=1e-14)
+    # ... and the height 0.72 under VERTICAL on the same landscape image (not the larger width 1.28)
+    np.testing.assert_allclose(perspective_frame(1920, 1080, fit="VERTICAL", shift=(0.1, -0.5)),
+                               (-0.568, -0.72, 0.712, 0.0), rtol=1e-14, atol=1e-15)
     np.testing.assert_allclose(ortho_frame(100, 50, 4.0), (-2.0, -1.0, 2.0, 1.0), rtol=0)
 
 
