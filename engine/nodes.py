@@ -92,6 +92,13 @@ def _node_values(node, t, scripts: dict) -> dict:
             values[p.name] = tuple(float(x) for x in getattr(node, attr))
         else:
             values[p.name] = getattr(node, attr)
+        if p.kind in ("FLOAT", "COLOR", "VECTOR") and not node.is_property_set(attr):
+            # A node saved when this parameter was still a socket (before it was declared
+            # per_fragment=False) keeps its typed-in value there; a link into it is reported by the
+            # compiler, naming the node and the socket.
+            old = next((x for x in node.inputs if x.identifier == p.name and hasattr(x, "default_value")), None)
+            if old is not None:
+                values[p.name] = _socket_value(old)
     return values
 
 

@@ -441,6 +441,26 @@ def test_linked_color_parameter_renders_per_fragment_colors(empty_scene, tmp_pat
     assert np.abs(got[:, :, 2]).max() < 1e-6 and got[:, :, 0].max() > 0.3
 
 
+def test_node_from_a_file_where_spacing_was_a_socket(empty_scene):
+    """Strobe Spacing used to be a socket: an old node's socket value is still read, and a link into it
+    is an error naming the object, tree, node and socket."""
+    sq = sliding(empty_scene)
+    tree, out = new_tree(sq)
+    strobe = add_node(tree, "EFFECT_STROBOSCOPIC", window_past=5.0)
+    old = strobe.inputs.new("NodeSocketFloat", "Spacing", identifier="spacing")
+    old.default_value = 0.75
+    link(tree, strobe, "effect", out, "effects")
+    assert en.effects_from_object(sq)[0].params["spacing"] == 0.75
+    strobe.spacing = 1.25        # once set on the node, the setting wins
+    assert en.effects_from_object(sq)[0].params["spacing"] == 1.25
+    frag = add_node(tree, "FRAGMENT")
+    link(tree, frag, "age", strobe, "spacing")
+    with pytest.raises(dg.SceneReadError, match=r"object 'Square', node tree 'Effects': node 'Stroboscopic' "
+                                                r"\(Stroboscopic\) socket 'Spacing' is linked to 'Fragment', but "
+                                                r"'Spacing' cannot vary per fragment"):
+        en.effects_from_object(sq)
+
+
 class _Layout:
     """A stand-in for bpy.types.UILayout that checks every property a draw call names exists."""
 
