@@ -789,7 +789,9 @@ def run_object_effects(frags: Fragments, effects, ctx_factory) -> list:
     ctx_factory(effect_instance) -> EffectContext.  A modifier (modifies_time, e.g. TIME_SHIFT)
     replaces the fragments the effects AFTER it see (so 'time shift + strobe' strobes the shifted
     object, and a blur before the shift is unaffected).  Emitted.index always addresses rows of the
-    input `frags`, because modifiers keep rows one-to-one.  Disabled effects are skipped.
+    input `frags`, because modifiers keep rows one-to-one.  Disabled effects are skipped.  An entry
+    with a `program` (effects.nodegraph.ProgramInstance: a node effect with linked fields, a scripted
+    effect) runs that program instead of its declaration's.
     """
     current = frags
     out = []
