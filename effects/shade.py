@@ -11,7 +11,8 @@ Light units (Blender's, documented here because every number in a comparison dep
 - AREA: a one-sided emitter facing `direction`, at distances large against its size; radiance
   P / (4 A) over its area A, hence I(phi) = P cos(phi) / 4 at angle phi off its axis.
   (A small-source approximation; no Cycles comparison has been made for area lights.)
-Lights are unshadowed (no occlusion rays).
+Lights are unshadowed (no occlusion rays), and all are small sources: the radius of point and spot
+lights and the size of area lights do not soften anything.
 
 Surface: Lambert with albedo = base colour (or image texture by UV), BRDF albedo / pi, plus a simple
 specular lobe: normalised Blinn-Phong, specular * (k + 8) / (8 pi) * (n.h)^k with k = 2 / r^4 - 2
