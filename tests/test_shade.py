@@ -168,3 +168,28 @@ def test_minified_lookup_averages_texels(tmp_path):
     np.testing.assert_allclose(sharp[0], 1.0, atol=1e-6)
     wide = tex.rgb(str(path), uv, duv=np.tile([0.25, 0.0, 0.0, 0.25], (2, 1)))  # 16 texels per sample
     np.testing.assert_allclose(wide, 0.5, atol=0.02)
+
+
+def test_spot_inside_cone_equals_point_and_area_on_axis():
+    f = _frags([[0, 0, 0]], [0, 0, 1])
+    m = Material(base_color=(1.0, 1.0, 1.0), specular=0.0)
+    cam = _camera()
+    point = shade(f, m, [Light("POINT", position=(0, 0, 2.0), energy=50.0)], (0, 0, 0), cam)
+    spot = shade(f, m, [Light("SPOT", position=(0, 0, 2.0), direction=(0, 0, -1), energy=50.0,
+                              spot_size=1.0, spot_blend=0.5)], (0, 0, 0), cam)
+    assert np.array_equal(point, spot)
+    # area: I(phi) = P cos(phi) / 4; on its axis at distance 2: E = P / 4 / 4, L = E / pi
+    area = shade(f, m, [Light("AREA", position=(0, 0, 2.0), direction=(0, 0, -1), energy=50.0)], (0, 0, 0), cam)
+    np.testing.assert_allclose(area[0], 50.0 / 4 / 4 / np.pi, rtol=1e-15)
+    # facing away from the surface: nothing
+    back = shade(f, m, [Light("AREA", position=(0, 0, 2.0), direction=(0, 0, 1), energy=50.0)], (0, 0, 0), cam)
+    assert np.all(back == 0)
+
+
+def test_specular_peak_of_a_sun_mirrored_into_the_eye():
+    # eye straight above, sun straight down: n.h = 1, so the lobe adds specular * (k + 8) / (8 pi) * E
+    f = _frags([[0, 0, 0]], [0, 0, 1])
+    m = Material(base_color=(0.0, 0.0, 0.0), specular=0.5, roughness=0.5)
+    out = shade(f, m, [Light("SUN", direction=(0, 0, -1), energy=2.0)], (0, 0, 0), _camera())
+    k = 2.0 / 0.5 ** 4 - 2.0
+    np.testing.assert_allclose(out[0], 0.5 * (k + 8) / (8 * np.pi) * 2.0, rtol=1e-14)
