@@ -33,6 +33,17 @@ sum_c e_c (w_c - near) / sum_c e_c + near with e_c the face-signed edge values, 
 with vertices on both sides of the near plane need it (convexity: otherwise all or none of the TVE is
 in front); there the cubic is cut at its roots (monotone brackets from its derivative, then bisection
 to full precision) and the cut ends are marked CROSS_WINDOW (the trace is clipped there).
+
+Segment ends (tao/soa.py kinds): CROSS_EDGE with the object edge crossed at an exact root, or edge -1
+when the ray passes exactly through a vertex (two edges change sign at the same root); CROSS_SAMPLE at
+tau = 0 / 1 inside a window, with edge >= 0 when that edge's value is exactly 0 there (the ray is on
+the edge at the sample time, so the trace may continue on the neighbouring face); CROSS_WINDOW at a
+window end, at the end of the sampled range, or at the near plane.  A static object (one sample) is
+traced once as a single virtual interval (interval 0, tau 0..1) and each hit spans each whole window.
+
+Work is split in chunks of intervals (about _CHUNK_TESTS pixel-TVE tests each; cancel and progress
+between chunks).  A first sweep counts every TVE's segments, the result is allocated once, and a second
+sweep fills it in place; both sweeps are numba-parallel over blocks of TVEs.
 """
 from __future__ import annotations
 
@@ -475,6 +486,25 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
             tg0 = times[g]
             tg1 = times[g + 1]
             out = offsets[k] if fill else 0
+            # loop invariants as scalars: corner c, N0 (c0), N at tau = 1 (c1), N1 (c2), N2 (c3)
+            n00x, n00y, n00z = nv[0, 0], nv[0, 1], nv[0, 2]
+            n01x, n01y, n01z = nv[0, 3], nv[0, 4], nv[0, 5]
+            n02x, n02y, n02z = nv[0, 6], nv[0, 7], nv[0, 8]
+            n03x, n03y, n03z = nv[0, 9], nv[0, 10], nv[0, 11]
+            n10x, n10y, n10z = nv[1, 0], nv[1, 1], nv[1, 2]
+            n11x, n11y, n11z = nv[1, 3], nv[1, 4], nv[1, 5]
+            n12x, n12y, n12z = nv[1, 6], nv[1, 7], nv[1, 8]
+            n13x, n13y, n13z = nv[1, 9], nv[1, 10], nv[1, 11]
+            n20x, n20y, n20z = nv[2, 0], nv[2, 1], nv[2, 2]
+            n21x, n21y, n21z = nv[2, 3], nv[2, 4], nv[2, 5]
+            n22x, n22y, n22z = nv[2, 6], nv[2, 7], nv[2, 8]
+            n23x, n23y, n23z = nv[2, 9], nv[2, 10], nv[2, 11]
+            fs0 = int(fsg[0])
+            fs1 = int(fsg[1])
+            fs2 = int(fsg[2])
+            tie0 = tiec[0]
+            tie1 = tiec[1]
+            tie2 = tiec[2]
             for row in range(r0, r1 + 1):
                 for col in range(c0, c1 + 1):
                     for smp in range(spp):
@@ -482,37 +512,69 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
                         dx = D[p, 0]
                         dy = D[p, 1]
                         dz = D[p, 2]
-                        # --- edge sign structures, with early rejection on constant signs
-                        reject = False
+                        # --- edge sign structures in registers, with early rejection on constant
+                        # signs (most candidate pixels); only survivors are stored for the general path
+                        cc0 = dx * n00x + dy * n00y + dz * n00z
+                        ce0 = dx * n01x + dy * n01y + dz * n01z
+                        cb0 = dx * n02x + dy * n02y + dz * n02z
+                        ca0 = dx * n03x + dy * n03y + dz * n03z
+                        k0, ra0, rb0, p00, p01, p02 = _edge_signs(ca0, cb0, cc0, ce0, tie0)
                         const_sign = 0
-                        any_roots = False
-                        for c in range(3):
-                            cc = dx * nv[c, 0] + dy * nv[c, 1] + dz * nv[c, 2]
-                            ce = dx * nv[c, 3] + dy * nv[c, 4] + dz * nv[c, 5]
-                            cb = dx * nv[c, 6] + dy * nv[c, 7] + dz * nv[c, 8]
-                            ca = dx * nv[c, 9] + dy * nv[c, 10] + dz * nv[c, 11]
-                            n_, ra, rb, q0, q1, q2 = _edge_signs(ca, cb, cc, ce, tiec[c])
-                            fs = int(fsg[c])
-                            if n_ == 0:
-                                sf = q0 * fs
-                                if sf == 0 or (const_sign != 0 and sf != const_sign):
-                                    reject = True
-                                    break
-                                const_sign = sf
-                            else:
-                                any_roots = True
-                            A3[c] = ca
-                            B3[c] = cb
-                            C3[c] = cc
-                            E13[c] = ce
-                            nr[c] = n_
-                            rr[c, 0] = ra
-                            rr[c, 1] = rb
-                            sg[c, 0] = q0 * fs
-                            sg[c, 1] = q1 * fs
-                            sg[c, 2] = q2 * fs
-                        if reject:
-                            continue
+                        if k0 == 0:
+                            const_sign = p00 * fs0
+                            if const_sign == 0:
+                                continue
+                        cc1 = dx * n10x + dy * n10y + dz * n10z
+                        ce1 = dx * n11x + dy * n11y + dz * n11z
+                        cb1 = dx * n12x + dy * n12y + dz * n12z
+                        ca1 = dx * n13x + dy * n13y + dz * n13z
+                        k1, ra1, rb1, p10, p11, p12 = _edge_signs(ca1, cb1, cc1, ce1, tie1)
+                        if k1 == 0:
+                            sf = p10 * fs1
+                            if sf == 0 or (const_sign != 0 and sf != const_sign):
+                                continue
+                            const_sign = sf
+                        cc2 = dx * n20x + dy * n20y + dz * n20z
+                        ce2 = dx * n21x + dy * n21y + dz * n21z
+                        cb2 = dx * n22x + dy * n22y + dz * n22z
+                        ca2 = dx * n23x + dy * n23y + dz * n23z
+                        k2, ra2, rb2, p20, p21, p22 = _edge_signs(ca2, cb2, cc2, ce2, tie2)
+                        if k2 == 0:
+                            sf = p20 * fs2
+                            if sf == 0 or (const_sign != 0 and sf != const_sign):
+                                continue
+                            const_sign = sf
+                        any_roots = k0 + k1 + k2 > 0
+                        A3[0] = ca0
+                        A3[1] = ca1
+                        A3[2] = ca2
+                        B3[0] = cb0
+                        B3[1] = cb1
+                        B3[2] = cb2
+                        C3[0] = cc0
+                        C3[1] = cc1
+                        C3[2] = cc2
+                        E13[0] = ce0
+                        E13[1] = ce1
+                        E13[2] = ce2
+                        nr[0] = k0
+                        nr[1] = k1
+                        nr[2] = k2
+                        rr[0, 0] = ra0
+                        rr[0, 1] = rb0
+                        rr[1, 0] = ra1
+                        rr[1, 1] = rb1
+                        rr[2, 0] = ra2
+                        rr[2, 1] = rb2
+                        sg[0, 0] = p00 * fs0
+                        sg[0, 1] = p01 * fs0
+                        sg[0, 2] = p02 * fs0
+                        sg[1, 0] = p10 * fs1
+                        sg[1, 1] = p11 * fs1
+                        sg[1, 2] = p12 * fs1
+                        sg[2, 0] = p20 * fs2
+                        sg[2, 1] = p21 * fs2
+                        sg[2, 2] = p22 * fs2
                         # --- hit pieces -> segments (lo, hi, kinds, crossing corners, sign)
                         nseg = 0
                         if not any_roots:
@@ -762,7 +824,8 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
 
 @njit(cache=True)
 def _block(fill, blk, nblk, ntve, P, G, C, O, counts, tests):
-    """TVEs blk, blk + nblk, ... of the chunk, with scratch allocated once per block."""
+    """A contiguous run of the chunk's TVEs (neighbouring faces: their candidate pixels and directions
+    stay in cache), with scratch allocated once per block."""
     A3 = np.empty(3)
     B3 = np.empty(3)
     C3 = np.empty(3)
@@ -780,7 +843,7 @@ def _block(fill, blk, nblk, ntve, P, G, C, O, counts, tests):
     tiec = np.empty(3, np.int64)
     wv0 = np.empty(3)
     wv1 = np.empty(3)
-    for k in range(blk, ntve, nblk):
+    for k in range(blk * ntve // nblk, (blk + 1) * ntve // nblk):
         cnt, ntest = _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts,
                           nv, fsg, tiec, wv0, wv1)
         counts[k] = cnt
@@ -790,8 +853,8 @@ def _block(fill, blk, nblk, ntve, P, G, C, O, counts, tests):
 @njit(parallel=True, cache=True)
 def _trace_chunk(fill, n_int, P, G, C, O, counts, tests):
     """Count (fill = False) or write (fill = True) the segments of the chunk's n_int * nf TVEs.
-    Parallel over strided blocks of TVEs so that both threads get a mix of cheap and expensive TVEs;
-    the output order is fixed by the per-TVE offsets, not by the schedule."""
+    Parallel over 256 blocks of consecutive TVEs (numba splits the blocks between its threads); the
+    output order is fixed by the per-TVE offsets, not by the schedule."""
     ntve = n_int * P[2]
     nblk = min(ntve, 256)
     for blk in prange(nblk):
