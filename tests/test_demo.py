@@ -4,7 +4,7 @@ as `bash tools/render_demo.sh`, rendered at 64x36 in a subprocess through the bp
 Checks: PNG, multi-layer EXR and .blend are written; the image is not just background; the EXR has
 Combined and every effect layer the scene uses (Depth is off by default), and each of those layers
 has emitted something; the saved .blend reopens with the engine selected, the effects on their
-objects and every texture found relative to it.
+objects and every texture found relative to it, and renders again.
 """
 from __future__ import annotations
 
@@ -116,7 +116,12 @@ demo_scene.load_addon()
 import bpy
 bpy.ops.wm.open_mainfile(filepath=sys.argv[-1])
 scene = bpy.context.scene
+# What `blender -b demo.blend -E MOTION_EFFECTS -f 10` does, minus the file write.
+bpy.ops.render.render()
+from motion_effects.engine.final import LAST_STATS
 print("REPORT " + json.dumps({
+    "render_error": LAST_STATS.get("error"),
+    "rendered": "seconds" in LAST_STATS,
     "engine": scene.render.engine,
     "frame": scene.frame_current,
     "effects": {o.name: [e.type for e in o.motion_effects.effects] for o in scene.objects
@@ -137,6 +142,7 @@ def test_demo_blend_reopens_with_engine_and_effects(demo, tmp_path):
     assert proc.returncode == 0 and m, proc.stdout[-3000:] + proc.stderr[-3000:]
     report = json.loads(m.group(1))
     assert report["engine"] == "MOTION_EFFECTS"
+    assert report["render_error"] is None and report["rendered"], report
     assert report["frame"] == 10
     assert report["effects"] == EXPECTED_EFFECTS
     assert "Checker" in report["images"] and len(report["images"]) == 2, report["images"]
