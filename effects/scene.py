@@ -22,7 +22,8 @@ class Material:
     base_color_texture  optional image file path, looked up by UV (filtered, mip-mapped)
     emission, emission_strength  emitted radiance = emission * strength
     roughness, specular  the simple specular term
-    emission_only       ignore lights: output base_color (or texture) * emission_strength... see shade
+    emission_only       ignore lights: output exactly emission * emission_strength, as an Emission
+                        shader in Cycles does (for comparisons with Cycles)
     """
 
     base_color: tuple = (0.8, 0.8, 0.8)
@@ -84,6 +85,8 @@ class RenderSettings:
     filter        'BOX' or 'BLACKMAN_HARRIS'; filter_width in pixels (Blender's filter size)
     world_color   background / ambient light colour (linear RGB)
     transparent   film transparent: background alpha 0
+    layer_holdout effect layers are held out by everything in front of them (else each layer is
+                  its effect's fragments composited alone)
     """
 
     frame: float = 0.0
@@ -92,6 +95,7 @@ class RenderSettings:
     filter_width: float = 1.5
     world_color: tuple = (0.05, 0.05, 0.05)
     transparent: bool = False
+    layer_holdout: bool = False
 
 
 @dataclass

@@ -823,3 +823,31 @@ def test_packed_and_generated_textures(empty_scene, tmp_path):
     tex.image = bpy.data.images.new("gen", 2, 2)
     with pytest.raises(dg.SceneReadError, match="image 'gen' is generated and has no file; save or pack it"):
         read(empty_scene)
+
+
+def test_layer_holdout_setting_reaches_the_renderer(empty_scene, tmp_path):
+    """An instant (no-effect) square in front of a blurred one: with 'Hold Out Effect Layers' the
+    MotionBlur layer is empty where the front square covers it; without, it shows the blur there."""
+    from motion_effects.effects.render import render
+
+    add_camera(empty_scene, ortho_scale=4.0)
+    empty_scene.render.resolution_x, empty_scene.render.resolution_y = 16, 16
+    empty_scene.render.resolution_percentage = 100
+    back = add_square(empty_scene, "Back", size=2.0, z=0.0)
+    back.data.materials.append(emission_material("B", (0.0, 1.0, 0.0)))
+    key_location(back, [(1, (-0.5, 0.0, 0.0)), (5, (0.5, 0.0, 0.0))])
+    add_effect(back, "MOTION_BLUR", past=4.0)
+    front = add_square(empty_scene, "Front", size=1.0, z=1.0)
+    front.data.materials.append(emission_material("F", (1.0, 0.0, 0.0)))
+    empty_scene.frame_set(5)
+    mid = (slice(7, 9), slice(7, 9))                     # the pixels the front square covers
+    alone = render_to_exr(empty_scene, tmp_path / "alone.exr")
+    assert alone["MotionBlur"][mid + (3,)].min() > 0.5
+    empty_scene.motion_effects.layer_holdout = True
+    held = render_to_exr(empty_scene, tmp_path / "held.exr")
+    snap, _, _ = read(empty_scene)
+    assert snap.settings.layer_holdout is True
+    assert held["MotionBlur"][mid + (3,)].max() == 0.0
+    assert np.array_equal(held["Combined"], alone["Combined"])
+    pure = render(snap)
+    assert np.array_equal(held["MotionBlur"], pure["MotionBlur"])

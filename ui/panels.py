@@ -94,6 +94,7 @@ class MOTIONEFFECTS_PT_passes(_EnginePanel, bpy.types.Panel):
         for spec in list_passes():
             if spec.name != "Combined":
                 col.prop(vl, props.pass_attr(spec.name), text=spec.name)
+        layout.prop(context.scene.motion_effects, "layer_holdout")
 
 
 class MOTIONEFFECTS_UL_effects(bpy.types.UIList):

@@ -302,8 +302,12 @@ class MotionEffectsSceneSettings(bpy.types.PropertyGroup):
                                 description="Pixel filter width in pixels")
     emission_only: BoolProperty(
         name="Emission Only", default=False,
-        description="Ignore lights: every surface shows its base colour times emission strength plus "
-                    "emission (flat, for comparisons and stylised looks)")
+        description="Ignore lights: every surface shows only its emission (colour times strength), "
+                    "exactly as an Emission shader in Cycles (for comparisons with Cycles)")
+    layer_holdout: BoolProperty(
+        name="Hold Out Effect Layers", default=False,
+        description="Effect layers are hidden by whatever is in front of them in the combined image; "
+                    "off: each effect layer shows its effect alone")
 
     @classmethod
     def register(cls):
