@@ -477,7 +477,8 @@ def _obj(name, motion, material, effects, seed_vertices=None):
     return ObjectSnapshot(name, motion, material=material, effects=effects, seed_vertices=seed_vertices)
 
 
-def _checker_texture(path: str, n: int = 256, checks: int = 8) -> str:
+def checker_texture(path: str, n: int = 256, checks: int = 8) -> str:
+    """An n x n sRGB PNG checker (checks x checks squares) written with OpenImageIO; returns path."""
     import OpenImageIO as oiio
     i = np.arange(n) * checks // n
     mask = (i[:, None] + i[None, :]) % 2 == 0
