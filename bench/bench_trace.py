@@ -88,7 +88,7 @@ def main(argv=None):
     ap.add_argument("--fresh-compile", action="store_true")
     ap.add_argument("--no-fragments", action="store_true", help="skip the fragment stage")
     ap.add_argument("--fragment-band", type=int, default=8,
-                    help="time fragments on the bottom 1/N of the rows and scale up (memory); 1 = all")
+                    help="time fragments on every N-th pixel row and scale up (memory); 1 = all rows")
     args = ap.parse_args(argv)
     load_package()
     from motion_effects.bench import scenes
@@ -138,9 +138,9 @@ def main(argv=None):
         cpu_kernel.append(stats["cpu_kernel"])
         if make_fragments is not None:
             # the full segment set at 1280x720 is ~5 GB; fragments of all of it do not fit in this
-            # machine's memory next to it, so time a band of rows and scale by the segment count
-            band = seg.sample < (cam.width * cam.samples * max(1, cam.height // args.fragment_band))
-            sub = seg.take(band) if args.fragment_band > 1 else seg
+            # machine's memory next to it, so time every N-th pixel row and scale by the segment count
+            row = seg.sample // (cam.width * cam.samples)
+            sub = seg.take(row % args.fragment_band == 0) if args.fragment_band > 1 else seg
             t = time.perf_counter()
             frags = make_fragments(sub, [motion], cam, args.dt)
             dt_f = time.perf_counter() - t
@@ -154,7 +154,7 @@ def main(argv=None):
     if make_fragments is None:
         print("  fragments      (not run)")
     elif args.fragment_band > 1:
-        print(f"  (fragments: timed on the bottom 1/{args.fragment_band} of the rows, scaled by segment count)")
+        print(f"  (fragments: timed on every {args.fragment_band}th pixel row, scaled by segment count)")
     kc = statistics.median(cpu_kernel)
     print(f"  kernel CPU     {kc:8.3f}   (process CPU seconds, all threads: less sensitive to a loaded machine)")
     k = statistics.median(rows["kernel"])

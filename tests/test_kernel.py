@@ -170,3 +170,32 @@ def test_connect_traces_rules():
     assert len({tr[0], tr[3], tr[5], tr[6], tr[7], tr[8]}) == 6
     assert tr[9] == tr[10] and tr[9] != tr[0]
     assert tr.min() == 0 and len(set(tr.tolist())) == tr.max() + 1
+
+
+def test_two_windows_inside_one_interval_and_point_window():
+    m = square_motion([(0, 0, 0), (4, 0, 0)], [0.0, 1.0])
+    cam = pixel_camera([(0.3, 0.06)])
+    seg = trace_object(m, cam, windows=[(0.3, 0.5), (0.1, 0.2)])
+    iv = trace_intervals(seg)
+    assert len(iv) == 2
+    assert abs(iv[0][0] - 0.125) < 1e-15 and iv[0][1] == 0.2
+    assert iv[1][0] == 0.3 and iv[1][1] == 0.5
+    assert set(seg.kind0[seg.t0 == 0.3].tolist()) == {CROSS_WINDOW}
+    # an instant: one zero-length segment, on exactly one face, at exactly that time
+    for t in (0.3, 0.125, 0.625, 0.0):
+        seg = trace_object(m, cam, windows=[(t, t)])
+        inside = 0.125 <= t < 0.625
+        assert len(seg) == int(inside), t
+        if inside:
+            assert seg.t0[0] == t and seg.t1[0] == t
+
+
+def test_trace_scene_per_object_windows():
+    a = square_motion([(0, 0, 0), (4, 0, 0)], [0.0, 1.0], name="a")
+    b = square_motion([(0, 0, -1), (4, 0, -1)], [0.0, 1.0], name="b")
+    cam = pixel_camera([(0.3, 0.06)])
+    seg = trace_scene([a, b], cam, windows=[[(0.0, 0.25)], None])
+    assert seg.t1[seg.obj == 0].max() == 0.25
+    assert seg.t1[seg.obj == 1].max() > 0.25
+    with pytest.raises(ValueError, match="one entry per object"):
+        trace_scene([a, b], cam, windows=[[(0.0, 0.25)]])
