@@ -116,6 +116,10 @@ def banded_render(snap, band_rows: int | None = None):
     return np.concatenate(rows, axis=0), secs, stats_all
 
 
+def _banded_stats(snap, band_rows):
+    return banded_render(snap, band_rows)
+
+
 def timed_ours(make_snap, runs: int, band_rows=None):
     """Median seconds over `runs` renders of fresh snapshots; image and stats of the last."""
     ts = []
@@ -259,8 +263,9 @@ def run_costs(cfg, tmp):
     tex = S.checker_texture(str(pathlib.Path(tmp) / "checker.png"))
     jobs = [
         ("fig5_checker_spot", "Fig. 5 checker square + spot light, box blur", lambda: S.fig5_checker_spot(*cfg["cost_res"], texture=tex), 3),
-        ("fig1_ball_1280", "Fig. 1/6 ball (Table 1 row), speed lines + instant, N_t 160, dt 0.1",
-         lambda: S.fig1_ball(*cfg["ball1280_res"], 1, 160, 0.1), cfg["runs"]),
+        ("fig1_ball_1280", "Fig. 1/6 ball (Table 1 row), speed lines + instant, N_t 160, dt 0.1" +
+         (f", in bands of {cfg['ball1280_bands']} rows (memory)" if cfg.get("ball1280_bands") else ""),
+         lambda: S.fig1_ball(*cfg["ball1280_res"], 1, 160, 0.1), 1 if cfg.get("ball1280_bands") else cfg["runs"]),
         ("fig8_rod", "Fig. 8 rod: ramp blur; time shift + strobe", lambda: S.fig8_rod(*cfg["cost_res"]), 3),
         ("fig7_bounce", "Fig. 7 bouncing ball, reference-time blur", lambda: S.fig7_bounce(*cfg["cost_res"]), 3),
         ("wave_37k", "deforming wave mesh ~37k tris, N_t 60, box blur 1 frame",
@@ -279,11 +284,17 @@ def run_costs(cfg, tmp):
     for key, label, make, runs in jobs:
         per = []
         snap = None
+        bands = cfg.get("ball1280_bands") if key == "fig1_ball_1280" else None
         for _ in range(runs):
             snap = make()
             st = {}
             t0 = time.perf_counter()
-            render(snap, stats=st)
+            if bands:
+                # the full frame's segments and fragments would not fit beside the other users' memory:
+                # the same pixels in bands of rows, stage seconds and counts summed over the bands
+                _, _, st = _banded_stats(snap, bands)
+            else:
+                render(snap, stats=st)
             st["wall"] = time.perf_counter() - t0
             per.append(st)
         stages = {}
@@ -679,7 +690,8 @@ def write_markdown(res, path):
     a("Targets (reported, not asserted): at the time Cycles needs for 64 spp, (Cycles error) / (our error) = "
       f"{ratios} (target >= 10; below 1 means Cycles is more accurate at that time); "
       f"the ball (1200 tris, 160 samples, dt 0.1, speed lines + instant) takes {_fmt(res.get('ball1280_seconds'), '.2f')} s "
-      f"at {res.get('ball1280_res', '?')} (target: < 5 s at 1280x720; {res.get('ball1280_note', '')}); "
+      f"at {res.get('ball1280_res', '?')} (target: < 5 s at 1280x720"
+      f"{'; ' + res['ball1280_note'] if res.get('ball1280_note') else ''}); "
       f"the 37k-triangle mesh with 60 samples takes {_fmt(res.get('wave37_seconds'), '.2f')} s at "
       f"{res.get('wave37_res', '?')} (target < 20 s).")
     a("")
@@ -869,6 +881,7 @@ def summarize(res):
             res["ball1280_seconds"] = row["stages"]["total"]
             res["ball1280_res"] = f"{row['width']}x{row['height']}"
             k = 1280 * 720 / (row["width"] * row["height"])
+            res.pop("ball1280_note", None)
             if k > 1:
                 res["ball1280_note"] = (f"1280x720 has {k:.0f}x the pixels, so about {k * row['stages']['total']:.0f} s and "
                                         f"{k * (row['segments'] or 0) / 1e6:.0f} M segments if cost stays linear in pixels; "
@@ -891,7 +904,7 @@ CONFIGS = {
                            ("spp varied, N_t 9, dt 0.0125", [(1, 9, 0.0125), (16, 9, 0.0125)]),
                            ("dt varied, N_t 9, 4 spp", [(4, 9, 0.2), (4, 9, 0.05), (4, 9, 0.0125), (4, 9, 0.003125)])],
              "cycles_spp_ball": [4, 16, 64, 256, 1024], "wave_res": (320, 180),
-             "cost_res": (320, 180), "ball1280_res": (320, 180)},
+             "cost_res": (320, 180), "ball1280_res": (1280, 720), "ball1280_bands": 90},
     "quick": {"runs": 1, "big_runs": 1, "cycles_runs": 2, "band_rows": 24, "fox": True,
               "checker_res": (64, 48), "cycles_spp": [4, 16, 64],
               "square_ours": [("spp varied", [(1, 2, 0.05), (4, 2, 0.05)])],
