@@ -1,13 +1,21 @@
 """Image textures for SHADE and for effect programs (DESIGN.md §5).
 
-Lookups go through OpenImageIO's TextureSystem: filtered, mip-mapped (when the file has MIP levels or
-OIIO builds them on demand), tile-cached, one cache per TextureCache and one handle per path.
+Each image is read once with OpenImageIO (ImageInput, level 0 of the first subimage) and its MIP
+pyramid built once, both cached per path in the TextureCache; the lookups are vectorised numpy
+(OIIO's Python binding has no batched texture call, and one call per point cost 2-5 us).
 
-UV convention.  Blender's UV origin is the image's bottom-left corner with v pointing up; OIIO's
-texture coordinate t runs from the top scanline down.  So s = u and t = 1 - v.  Texel (i, j) counted
-from the bottom-left then has its centre at u = (i + 0.5) / W, v = (j + 0.5) / H, where bilinear
-filtering returns the texel itself.  Wrap is periodic (Blender's 'REPEAT' extension) and the
-interpolation bilinear (Blender's 'Linear').
+UV convention.  Blender's UV origin is the image's bottom-left corner with v pointing up; file row 0
+is the TOP scanline, so the rows are stored flipped (row 0 = bottom) and u, v address them directly
+(the same as OIIO's s = u, t = 1 - v).  Texel (i, j) counted from the bottom-left has its centre at
+u = (i + 0.5) / W, v = (j + 0.5) / H, where bilinear filtering returns the texel itself.  Wrap is
+periodic (Blender's 'REPEAT' extension) and the interpolation bilinear (Blender's 'Linear').
+
+MIP pyramid.  Level l + 1 is level l box-filtered to max(1, floor(size / 2)) in each axis, with
+periodic boundaries: a plain 2 x 2 mean for even sizes (exact), the exact box integral over each
+output texel's span (from prefix sums) for odd sizes.  A lookup with screen derivatives duv picks
+lod = log2(footprint in level-0 texels), footprint = the longer of the two screen axes' UV steps,
+and mixes the bilinear values of levels floor(lod) and floor(lod) + 1 linearly (trilinear), lod
+clamped to [0, last level]; without duv (or a footprint <= 1 texel) it is bilinear on level 0.
 
 Colour.  8- and 16-bit integer images are sRGB-encoded unless the file says otherwise (Blender's
 default for such images); float images are scene-linear.  Decoding happens after filtering, which is
@@ -36,76 +44,166 @@ def linear_to_srgb(x: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.0031308, x * 12.92, 1.055 * np.maximum(x, 0.0031308) ** (1.0 / 2.4) - 0.055)
 
 
+def _half_axis(a: np.ndarray, axis: int) -> np.ndarray:
+    """Box-downsample axis `axis` of a to max(1, n // 2) texels, periodic."""
+    n = a.shape[axis]
+    if n == 1:
+        return a
+    if n % 2 == 0:
+        a0 = np.take(a, np.arange(0, n, 2), axis=axis).astype(np.float64)
+        a1 = np.take(a, np.arange(1, n, 2), axis=axis)
+        return (0.5 * (a0 + a1)).astype(np.float32)
+    # odd n: output texel k is the mean over [k r, (k + 1) r), r = n / m, of the piecewise-constant
+    # image; the prefix sum S(x) is exact at integers and linear in between
+    m = n // 2
+    am = np.moveaxis(a, axis, 0).astype(np.float64)
+    s = np.concatenate([np.zeros((1,) + am.shape[1:]), np.cumsum(am, axis=0)], axis=0)
+    x = np.arange(m + 1) * (n / m)
+    x[-1] = n
+    i = np.minimum(np.floor(x).astype(np.int64), n - 1)
+    f = (x - i).reshape((-1,) + (1,) * (am.ndim - 1))
+    sx = s[i] + f * am[i]
+    out = (sx[1:] - sx[:-1]) / (n / m)
+    return np.moveaxis(out, 0, axis).astype(np.float32)
+
+
+def build_pyramid(image: np.ndarray) -> list:
+    """[level 0, level 1, ...] float32 (h, w, C) arrays down to 1 x 1 (see the module doc)."""
+    levels = [np.ascontiguousarray(image, dtype=np.float32)]
+    while levels[-1].shape[0] > 1 or levels[-1].shape[1] > 1:
+        lv = _half_axis(_half_axis(levels[-1], 0), 1)
+        levels.append(np.ascontiguousarray(lv))
+    return levels
+
+
+def _bilinear(level: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(n, C) float64 periodic bilinear values of one level (rows bottom-up) at u, v."""
+    h, w, c = level.shape
+    flat = level.reshape(h * w, c)
+    x = u * w - 0.5
+    y = v * h - 0.5
+    x0 = np.floor(x)
+    y0 = np.floor(y)
+    fx = (x - x0)[:, None]
+    fy = (y - y0)[:, None]
+    i0 = np.mod(x0, w).astype(np.int64)
+    j0 = np.mod(y0, h).astype(np.int64)
+    i1 = i0 + 1
+    i1[i1 == w] = 0
+    j1 = (j0 + 1) * w
+    j1[j1 == h * w] = 0
+    j0 *= w
+    a = flat[j0 + i0].astype(np.float64)
+    a += fx * (flat[j0 + i1] - a)
+    b = flat[j1 + i0].astype(np.float64)
+    b += fx * (flat[j1 + i1] - b)
+    a += fy * (b - a)
+    return a
+
+
+def _closest(level: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    h, w, c = level.shape
+    i = np.mod(np.floor(u * w), w).astype(np.int64)
+    j = np.mod(np.floor(v * h), h).astype(np.int64)
+    return level.reshape(h * w, c)[j * w + i].astype(np.float64)
+
+
 class TextureCache:
-    """One OIIO TextureSystem with per-path metadata.  lookup(path, uv) -> (n, C) float64."""
+    """Images read once per path with their MIP pyramids.  lookup(path, uv) -> (n, C) float64."""
 
     def __init__(self, interp: str = "BILINEAR", colorspace: str = "AUTO"):
-        import OpenImageIO as oiio  # imported here: only texture users need it
-
-        self._oiio = oiio
-        # shared=False: a private cache, so tests and concurrent renders do not see each other's files
-        self._ts = oiio.TextureSystem(False)
-        self._ts.attribute("automip", 1)
-        self._opt = oiio.TextureOpt()
-        self._opt.interpmode = {"CLOSEST": oiio.InterpMode.Closest, "BILINEAR": oiio.InterpMode.Bilinear,
-                                "BICUBIC": oiio.InterpMode.Bicubic}[interp]
-        self._opt.swrap = oiio.Wrap.Periodic
-        self._opt.twrap = oiio.Wrap.Periodic
+        if interp not in ("CLOSEST", "BILINEAR"):
+            raise ValueError(f"texture interpolation must be 'CLOSEST' or 'BILINEAR', got {interp!r}")
         if colorspace not in ("AUTO", "SRGB", "LINEAR"):
             raise ValueError(f"texture colorspace must be 'AUTO', 'SRGB' or 'LINEAR', got {colorspace!r}")
+        self._interp = interp
         self._colorspace = colorspace
         self._info: dict = {}
+        self._levels: dict = {}
 
-    def info(self, path: str) -> tuple:
-        """(channels, is_srgb) of the file, read once; raises TextureError naming the file."""
-        path = os.fspath(path)
-        if path in self._info:
-            return self._info[path]
+    def _load(self, path: str):
+        import OpenImageIO as oiio  # imported here: only texture users need it
+
         if not os.path.isfile(path):
             raise TextureError(f"image texture '{path}' does not exist; fix the image path or pack the image")
-        spec = self._ts.imagespec(path)
-        if spec is None:
-            msg = self._ts.geterror()
-            raise TextureError(f"image texture '{path}' cannot be read by OpenImageIO: {msg}")
+        inp = oiio.ImageInput.open(path)
+        if inp is None:
+            raise TextureError(f"image texture '{path}' cannot be read by OpenImageIO: {oiio.geterror()}")
+        try:
+            spec = inp.spec()
+            pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
+            if pixels is None:
+                raise TextureError(f"image texture '{path}' cannot be read by OpenImageIO: {inp.geterror()}")
+        finally:
+            inp.close()
         if self._colorspace == "AUTO":
             cs = (spec.get_string_attribute("oiio:ColorSpace") or "").lower()
             is_int = str(spec.format) in ("uint8", "int8", "uint16", "int16")
             srgb = ("srgb" in cs) or (is_int and "lin" not in cs)
         else:
             srgb = self._colorspace == "SRGB"
+        img = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+        self._levels[path] = build_pyramid(img[::-1])   # rows bottom-up: v addresses them directly
         self._info[path] = (int(spec.nchannels), bool(srgb))
+
+    def info(self, path: str) -> tuple:
+        """(channels, is_srgb) of the file, read once; raises TextureError naming the file."""
+        path = os.fspath(path)
+        if path not in self._info:
+            self._load(path)
         return self._info[path]
+
+    def levels(self, path: str) -> list:
+        """The MIP pyramid of the file: float32 (h, w, C) arrays, rows bottom-up, still encoded."""
+        path = os.fspath(path)
+        self.info(path)
+        return self._levels[path]
 
     def lookup(self, path: str, uv: np.ndarray, nchannels: int | None = None,
                duv: np.ndarray | None = None) -> np.ndarray:
         """Filtered lookup at Blender UVs (n, 2) -> (n, C) float64 scene-linear (alpha left as is).
 
         duv: optional (n, 4) screen derivatives (du/dx, dv/dx, du/dy, dv/dy) of the UV per pixel
-        sample; they choose the MIP level and filter footprint.  None: magnification lookups at the
-        finest level."""
+        sample; they choose the MIP levels (trilinear).  None: bilinear at the finest level."""
         path = os.fspath(path)
         ch, srgb = self.info(path)
+        levels = self._levels[path]
         nc = ch if nchannels is None else int(nchannels)
         uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-        out = np.empty((uv.shape[0], nc), dtype=np.float64)
-        tex = self._ts.texture
-        opt = self._opt
-        s = uv[:, 0].tolist()
-        t = (1.0 - uv[:, 1]).tolist()
-        # OIIO's Python binding has no batched call; ~1.5 us per lookup, measured, is small next to
-        # tracing.
-        if duv is None:
-            for k in range(uv.shape[0]):
-                out[k] = tex(path, opt, s[k], t[k], 0.0, 0.0, 0.0, 0.0, nc)
-        else:
+        n = uv.shape[0]
+        u = np.where(np.isfinite(uv[:, 0]), uv[:, 0], 0.0)
+        v = np.where(np.isfinite(uv[:, 1]), uv[:, 1], 0.0)
+        sample = _closest if self._interp == "CLOSEST" else _bilinear
+        h0, w0 = levels[0].shape[:2]
+        lod = None
+        if duv is not None and len(levels) > 1 and n:
             d = np.asarray(duv, dtype=np.float64).reshape(-1, 4)
             d = np.where(np.isfinite(d), np.clip(d, -1.0, 1.0), 0.0)
-            # t = 1 - v: the v derivatives change sign
-            dsdx, dtdx, dsdy, dtdy = d[:, 0].tolist(), (-d[:, 1]).tolist(), d[:, 2].tolist(), (-d[:, 3]).tolist()
-            for k in range(uv.shape[0]):
-                out[k] = tex(path, opt, s[k], t[k], dsdx[k], dtdx[k], dsdy[k], dtdy[k], nc)
-        if self._ts.has_error():
-            raise TextureError(f"image texture '{path}': {self._ts.geterror()}")
+            fx2 = (d[:, 0] * w0) ** 2 + (d[:, 1] * h0) ** 2
+            fy2 = (d[:, 2] * w0) ** 2 + (d[:, 3] * h0) ** 2
+            width2 = np.maximum(fx2, fy2)
+            if np.any(width2 > 1.0):
+                with np.errstate(divide="ignore"):
+                    lod = np.clip(0.5 * np.log2(width2), 0.0, len(levels) - 1.0)
+        if lod is None:
+            out = sample(levels[0], u, v)
+        else:
+            lo = np.floor(lod).astype(np.int64)
+            frac = lod - lo
+            top = len(levels) - 1
+            out = np.zeros((n, levels[0].shape[2]))
+            for lv in np.unique(lo):
+                # points whose lower level is lv get (1 - frac) of it, those one below get frac
+                sel = np.flatnonzero(lo == lv)
+                val = sample(levels[lv], u[sel], v[sel])
+                if lv < top:
+                    f = frac[sel][:, None]
+                    nxt = sample(levels[lv + 1], u[sel], v[sel])
+                    val += f * (nxt - val)
+                out[sel] = val
+        if out.shape[1] < nc:
+            raise TextureError(f"image texture '{path}' has {out.shape[1]} channels, {nc} were asked for")
+        out = out[:, :nc]
         if srgb:
             c = min(nc, 3)
             out[:, :c] = srgb_to_linear(out[:, :c])

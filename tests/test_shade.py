@@ -193,3 +193,91 @@ def test_specular_peak_of_a_sun_mirrored_into_the_eye():
     out = shade(f, m, [Light("SUN", direction=(0, 0, -1), energy=2.0)], (0, 0, 0), _camera())
     k = 2.0 / 0.5 ** 4 - 2.0
     np.testing.assert_allclose(out[0], 0.5 * (k + 8) / (8 * np.pi) * 2.0, rtol=1e-14)
+
+
+def _ref_bilinear(img_bottom_up, u, v):
+    """Periodic bilinear of a (h, w) array at (u, v), written out texel by texel."""
+    h, w = img_bottom_up.shape
+    x, y = u * w - 0.5, v * h - 0.5
+    i, j = int(np.floor(x)), int(np.floor(y))
+    fx, fy = x - i, y - j
+    t = lambda a, b: float(img_bottom_up[b % h, a % w])  # noqa: E731
+    return ((1 - fy) * ((1 - fx) * t(i, j) + fx * t(i + 1, j))
+            + fy * ((1 - fx) * t(i, j + 1) + fx * t(i + 1, j + 1)))
+
+
+def _grid_image(w, h):
+    # texel (i, j) from the bottom-left: i + 10 j, distinct and exactly representable in float32
+    jj, ii = np.mgrid[0:h, 0:w]
+    return (ii + 10.0 * jj).astype(np.float64)
+
+
+def test_bilinear_between_texels_and_across_the_wrap(tmp_path):
+    w, h = 4, 2
+    bottom_up = _grid_image(w, h)
+    path = tmp_path / "grid.exr"
+    _write(path, np.repeat(bottom_up[::-1, :, None], 3, axis=2).astype(np.float32))
+    uv = np.array([[0.25, 0.5], [0.3, 0.4], [0.95, 0.9], [0.02, 0.1], [-0.6, 1.7]])
+    got = TextureCache().rgb(str(path), uv)
+    want = [_ref_bilinear(bottom_up, *p) for p in uv]
+    np.testing.assert_allclose(got[:, 0], want, rtol=0, atol=1e-12)
+    # x = 0.25 * 4 - 0.5 = 0.5, y = 0.5 * 2 - 0.5 = 0.5: the mean of texels (0,0), (1,0), (0,1), (1,1)
+    assert got[0, 0] == 0.25 * (0 + 1 + 10 + 11)
+
+
+def test_mip_pyramid_is_box_filtered_even_and_odd():
+    from motion_effects.effects.textures import build_pyramid
+    img = _grid_image(8, 4)[:, :, None]
+    lv = build_pyramid(img)
+    assert [x.shape[:2] for x in lv] == [(4, 8), (2, 4), (1, 2), (1, 1)]
+    # level 1 texel (i, j) = mean of level-0 texels (2i..2i+1, 2j..2j+1) = 2i + 0.5 + 10 (2j + 0.5)
+    jj, ii = np.mgrid[0:2, 0:4]
+    np.testing.assert_array_equal(lv[1][:, :, 0], 2 * ii + 0.5 + 10 * (2 * jj + 0.5))
+    assert lv[-1][0, 0, 0] == img.mean()
+    # odd width 5 -> 2: each output texel is the box over 2.5 input texels
+    row = np.array([[1.0, 2.0, 4.0, 8.0, 16.0]])[:, :, None]
+    l1 = build_pyramid(row)[1][0, :, 0]
+    np.testing.assert_allclose(l1, [(1 + 2 + 0.5 * 4) / 2.5, (0.5 * 4 + 8 + 16) / 2.5], rtol=1e-7)
+
+
+def test_trilinear_lookup_mixes_two_levels_by_footprint(tmp_path):
+    w, h = 8, 4
+    bottom_up = _grid_image(w, h)
+    path = tmp_path / "grid8.exr"
+    _write(path, np.repeat(bottom_up[::-1, :, None], 3, axis=2).astype(np.float32))
+    tex = TextureCache()
+    jj, ii = np.mgrid[0:2, 0:4]
+    level1 = 2 * ii + 0.5 + 10 * (2 * jj + 0.5)
+    level2 = np.array([[np.mean(bottom_up[:, :4]), np.mean(bottom_up[:, 4:])]])
+    uv = np.array([[0.3, 0.45], [0.8125, 0.125], [0.07, 0.9]])
+    for lod in (0.0, 0.25, 1.0, 1.5, 2.0):
+        # footprint 2**lod level-0 texels along x (the longer axis), a quarter of it along y
+        f = 2.0 ** lod
+        duv = np.tile([f / w, 0.0, 0.0, 0.25 * f / h], (uv.shape[0], 1))
+        got = tex.rgb(str(path), uv, duv=duv)[:, 0]
+        lo = int(np.floor(lod))
+        fr = lod - lo
+        levels = [bottom_up, level1, level2]
+        want = [(1 - fr) * _ref_bilinear(levels[lo], *p) + (fr * _ref_bilinear(levels[lo + 1], *p) if fr else 0.0)
+                for p in uv]
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-9, err_msg=f"lod {lod}")
+    # beyond the coarsest level: the 1 x 1 mean everywhere
+    far = tex.rgb(str(path), uv, duv=np.tile([1.0, 0.0, 0.0, 1.0], (uv.shape[0], 1)))[:, 0]
+    np.testing.assert_allclose(far, bottom_up.mean(), rtol=1e-7)
+
+
+def test_bilinear_matches_openimageio_texture_system(tmp_path):
+    import OpenImageIO as oiio
+    rng = np.random.default_rng(7)
+    img = rng.integers(0, 256, (16, 24, 3)).astype(np.uint8)
+    path = str(tmp_path / "noise.png")
+    _write(path, img, "uint8")
+    uv = rng.uniform(-1.0, 2.0, (500, 2))
+    ts = oiio.TextureSystem(False)
+    opt = oiio.TextureOpt()
+    opt.interpmode = oiio.InterpMode.Bilinear
+    opt.swrap = opt.twrap = oiio.Wrap.Periodic
+    ref = np.array([ts.texture(path, opt, float(s), float(1.0 - t), 0.0, 0.0, 0.0, 0.0, 3) for s, t in uv])
+    got = TextureCache().rgb(path, uv)
+    # OIIO filters in float32; both decode sRGB after filtering
+    np.testing.assert_allclose(got, srgb_to_linear(ref), atol=2e-5)
