@@ -52,11 +52,53 @@ def _meets_direct(e, s, obj, face, interval, tau0, tau1, kind0, kind1, edge0, ed
             and face[e] == face[s] and interval[s] == interval[e] + 1)
 
 
+@njit(cache=True, inline="always")
+def _less(oa, ta, ob, tb):
+    return oa < ob or (oa == ob and ta < tb)
+
+
+@njit(cache=True)
+def _sort_starts(mem, k, obj, t0, key_o, key_t, idx):
+    """Sort the group's starts by (object, t0) into key_o/key_t/idx.  The kernel emits a sample's
+    segments object by object in interval order, so this is nearly sorted and insertion sort is about
+    linear; past 32 shifts per element it falls back to a merge sort."""
+    shifts = 0
+    for j in range(k):
+        s = mem[j]
+        o = obj[s]
+        x = t0[s]
+        i = j
+        while i > 0 and _less(o, x, key_o[i - 1], key_t[i - 1]):
+            key_o[i] = key_o[i - 1]
+            key_t[i] = key_t[i - 1]
+            idx[i] = idx[i - 1]
+            i -= 1
+            shifts += 1
+        key_o[i] = o
+        key_t[i] = x
+        idx[i] = j
+        if shifts > 32 * (j + 1) + 1024:
+            comb = np.empty(k)
+            for jj in range(k):
+                comb[jj] = t0[mem[jj]]
+            o_arr = np.empty(k, np.int64)
+            for jj in range(k):
+                o_arr[jj] = obj[mem[jj]]
+            by_t = np.argsort(comb, kind="mergesort")
+            by_o = np.argsort(o_arr[by_t], kind="mergesort")
+            for jj in range(k):
+                q = by_t[by_o[jj]]
+                idx[jj] = q
+                key_o[jj] = o_arr[q]
+                key_t[jj] = comb[q]
+            return
+
+
 @njit(parallel=True, cache=True)
 def _connect(sample, obj, face, interval, tau0, tau1, t0, t1, kind0, kind1, edge0, edge1, facing, n_samples):
-    """Per pixel sample (in parallel): sort its segments' starts by time, look up each end's time, join
-    by the two direct rules, then join what is left by (object, facing, time).  Local union-find;
-    ids numbered by pixel sample, then by each trace's first segment."""
+    """Per pixel sample (in parallel blocks of samples): sort its segments' starts by (object, time),
+    look up each end's time, join by the two direct rules, then join what is left by (object, facing,
+    time).  Local union-find; ids numbered by pixel sample, then by each trace's first segment."""
     n = sample.shape[0]
     count = np.zeros(n_samples + 1, np.int64)
     for i in range(n):
@@ -70,52 +112,70 @@ def _connect(sample, obj, face, interval, tau0, tau1, t0, t1, kind0, kind1, edge
         fillp[q] += 1
     local = np.empty(n, np.int64)
     ncomp = np.zeros(n_samples + 1, np.int64)
-    for q in prange(n_samples):
-        a = ptr[q]
-        b = ptr[q + 1]
-        k = b - a
-        if k == 0:
-            continue
-        mem = order[a:b]
-        st = np.empty(k)
-        for j in range(k):
-            st[j] = t0[mem[j]]
-        by_t0 = np.argsort(st, kind="mergesort")
-        st_sorted = st[by_t0]
-        parent = np.arange(k)
-        end_done = np.zeros(k, np.bool_)
-        start_done = np.zeros(k, np.bool_)
-        for rule in range(2):
+    nblk = min(n_samples, 1024)
+    for blk in prange(nblk):
+        q_lo = blk * n_samples // nblk
+        q_hi = (blk + 1) * n_samples // nblk
+        kmax = 1
+        for q in range(q_lo, q_hi):
+            kmax = max(kmax, ptr[q + 1] - ptr[q])
+        key_o = np.empty(kmax, np.int64)
+        key_t = np.empty(kmax)
+        idx = np.empty(kmax, np.int64)
+        parent = np.empty(kmax, np.int64)
+        end_done = np.empty(kmax, np.bool_)
+        start_done = np.empty(kmax, np.bool_)
+        lab = np.empty(kmax, np.int64)
+        for q in range(q_lo, q_hi):
+            a = ptr[q]
+            k = ptr[q + 1] - a
+            if k == 0:
+                continue
+            mem = order[a:a + k]
+            _sort_starts(mem, k, obj, t0, key_o, key_t, idx)
             for j in range(k):
-                e = mem[j]
-                if kind1[e] == CROSS_WINDOW or (rule == 1 and end_done[j]):
-                    continue
-                x = t1[e]
-                lo = np.searchsorted(st_sorted, x)
-                while lo < k and st_sorted[lo] == x:
-                    jj = by_t0[lo]
-                    s = mem[jj]
-                    lo += 1
-                    if kind0[s] == CROSS_WINDOW:
+                parent[j] = j
+                end_done[j] = False
+                start_done[j] = False
+                lab[j] = -1
+            for rule in range(2):
+                for j in range(k):
+                    e = mem[j]
+                    if kind1[e] == CROSS_WINDOW or (rule == 1 and end_done[j]):
                         continue
-                    if rule == 0:
-                        ok = _meets_direct(e, s, obj, face, interval, tau0, tau1, kind0, kind1, edge0, edge1)
-                    else:
-                        ok = (not start_done[jj]) and obj[e] == obj[s] and facing[e] == facing[s]
-                    if ok:
+                    oe = obj[e]
+                    x = t1[e]
+                    lo = 0
+                    hi = k
+                    while lo < hi:  # first start with (object, t0) >= (oe, x)
+                        mid = (lo + hi) >> 1
+                        if _less(key_o[mid], key_t[mid], oe, x):
+                            lo = mid + 1
+                        else:
+                            hi = mid
+                    while lo < k and key_o[lo] == oe and key_t[lo] == x:
+                        jj = idx[lo]
+                        s = mem[jj]
+                        lo += 1
+                        if kind0[s] == CROSS_WINDOW:
+                            continue
                         if rule == 0:
-                            end_done[j] = True
-                            start_done[jj] = True
-                        _union(parent, j, jj)
-        lab = np.full(k, -1, np.int64)
-        nxt = 0
-        for j in range(k):
-            r = _find(parent, j)
-            if lab[r] < 0:
-                lab[r] = nxt
-                nxt += 1
-            local[a + j] = lab[r]
-        ncomp[q + 1] = nxt
+                            ok = _meets_direct(e, s, obj, face, interval, tau0, tau1, kind0, kind1, edge0, edge1)
+                        else:
+                            ok = (not start_done[jj]) and facing[e] == facing[s]
+                        if ok:
+                            if rule == 0:
+                                end_done[j] = True
+                                start_done[jj] = True
+                            _union(parent, j, jj)
+            nxt = 0
+            for j in range(k):
+                r = _find(parent, j)
+                if lab[r] < 0:
+                    lab[r] = nxt
+                    nxt += 1
+                local[a + j] = lab[r]
+            ncomp[q + 1] = nxt
     base = np.cumsum(ncomp)
     out = np.empty(n, np.int64)
     for q in prange(n_samples):
