@@ -40,16 +40,27 @@ def _union(parent, a, b):
         parent[x] = y
 
 
-@njit(cache=True)
-def _meets_direct(e, s, obj, face, interval, tau0, tau1, kind0, kind1, edge0, edge1):
-    """End of segment e meets start of segment s (same sample, bit-identical time already checked):
-    across the same edge, or on the same face into the next interval."""
-    if obj[e] != obj[s]:
-        return False
-    if edge1[e] >= 0 and edge1[e] == edge0[s]:
-        return True
-    return (kind1[e] == CROSS_SAMPLE and kind0[s] == CROSS_SAMPLE and tau1[e] == 1.0 and tau0[s] == 0.0
-            and face[e] == face[s] and interval[s] == interval[e] + 1)
+_END_WINDOW = 1
+_START_WINDOW = 2
+_END_SAMPLE_AT_1 = 4
+_START_SAMPLE_AT_0 = 8
+_FRONT = 16
+
+
+@njit(cache=True, inline="always")
+def _flags(kind0, kind1, tau0, tau1, facing):
+    f = 0
+    if kind1 == CROSS_WINDOW:
+        f |= _END_WINDOW
+    if kind0 == CROSS_WINDOW:
+        f |= _START_WINDOW
+    if kind1 == CROSS_SAMPLE and tau1 == 1.0:
+        f |= _END_SAMPLE_AT_1
+    if kind0 == CROSS_SAMPLE and tau0 == 0.0:
+        f |= _START_SAMPLE_AT_0
+    if facing > 0:
+        f |= _FRONT
+    return f
 
 
 @njit(cache=True, inline="always")
@@ -58,15 +69,14 @@ def _less(oa, ta, ob, tb):
 
 
 @njit(cache=True)
-def _sort_starts(mem, k, obj, t0, key_o, key_t, idx):
+def _sort_starts(a, k, obj, t0, key_o, key_t, idx):
     """Sort the group's starts by (object, t0) into key_o/key_t/idx.  The kernel emits a sample's
     segments object by object in interval order, so this is nearly sorted and insertion sort is about
     linear; past 32 shifts per element it falls back to a merge sort."""
     shifts = 0
     for j in range(k):
-        s = mem[j]
-        o = obj[s]
-        x = t0[s]
+        o = obj[a + j]
+        x = t0[a + j]
         i = j
         while i > 0 and _less(o, x, key_o[i - 1], key_t[i - 1]):
             key_o[i] = key_o[i - 1]
@@ -80,10 +90,10 @@ def _sort_starts(mem, k, obj, t0, key_o, key_t, idx):
         if shifts > 32 * (j + 1) + 1024:
             comb = np.empty(k)
             for jj in range(k):
-                comb[jj] = t0[mem[jj]]
+                comb[jj] = t0[a + jj]
             o_arr = np.empty(k, np.int64)
             for jj in range(k):
-                o_arr[jj] = obj[mem[jj]]
+                o_arr[jj] = obj[a + jj]
             by_t = np.argsort(comb, kind="mergesort")
             by_o = np.argsort(o_arr[by_t], kind="mergesort")
             for jj in range(k):
@@ -110,6 +120,26 @@ def _connect(sample, obj, face, interval, tau0, tau1, t0, t1, kind0, kind1, edge
         q = sample[i]
         order[fillp[q]] = i
         fillp[q] += 1
+    # gather what the rules read into sample order once (independent loads, so the memory system
+    # overlaps them), instead of chasing scattered indices inside every group
+    g_obj = np.empty(n, np.int64)
+    g_face = np.empty(n, np.int64)
+    g_int = np.empty(n, np.int64)
+    g_t0 = np.empty(n)
+    g_t1 = np.empty(n)
+    g_e0 = np.empty(n, np.int64)
+    g_e1 = np.empty(n, np.int64)
+    g_flag = np.empty(n, np.int64)
+    for j in prange(n):
+        i = order[j]
+        g_obj[j] = obj[i]
+        g_face[j] = face[i]
+        g_int[j] = interval[i]
+        g_t0[j] = t0[i]
+        g_t1[j] = t1[i]
+        g_e0[j] = edge0[i]
+        g_e1[j] = edge1[i]
+        g_flag[j] = _flags(kind0[i], kind1[i], tau0[i], tau1[i], facing[i])
     local = np.empty(n, np.int64)
     ncomp = np.zeros(n_samples + 1, np.int64)
     nblk = min(n_samples, 1024)
@@ -131,8 +161,7 @@ def _connect(sample, obj, face, interval, tau0, tau1, t0, t1, kind0, kind1, edge
             k = ptr[q + 1] - a
             if k == 0:
                 continue
-            mem = order[a:a + k]
-            _sort_starts(mem, k, obj, t0, key_o, key_t, idx)
+            _sort_starts(a, k, g_obj, g_t0, key_o, key_t, idx)
             for j in range(k):
                 parent[j] = j
                 end_done[j] = False
@@ -140,11 +169,12 @@ def _connect(sample, obj, face, interval, tau0, tau1, t0, t1, kind0, kind1, edge
                 lab[j] = -1
             for rule in range(2):
                 for j in range(k):
-                    e = mem[j]
-                    if kind1[e] == CROSS_WINDOW or (rule == 1 and end_done[j]):
+                    e = a + j
+                    fe = g_flag[e]
+                    if (fe & _END_WINDOW) or (rule == 1 and end_done[j]):
                         continue
-                    oe = obj[e]
-                    x = t1[e]
+                    oe = g_obj[e]
+                    x = g_t1[e]
                     lo = 0
                     hi = k
                     while lo < hi:  # first start with (object, t0) >= (oe, x)
@@ -155,14 +185,18 @@ def _connect(sample, obj, face, interval, tau0, tau1, t0, t1, kind0, kind1, edge
                             hi = mid
                     while lo < k and key_o[lo] == oe and key_t[lo] == x:
                         jj = idx[lo]
-                        s = mem[jj]
+                        s = a + jj
                         lo += 1
-                        if kind0[s] == CROSS_WINDOW:
+                        fs = g_flag[s]
+                        if fs & _START_WINDOW:
                             continue
                         if rule == 0:
-                            ok = _meets_direct(e, s, obj, face, interval, tau0, tau1, kind0, kind1, edge0, edge1)
+                            # across the same edge, or on the same face into the next interval
+                            ok = (g_e1[e] >= 0 and g_e1[e] == g_e0[s]) or (
+                                (fe & _END_SAMPLE_AT_1) != 0 and (fs & _START_SAMPLE_AT_0) != 0
+                                and g_face[e] == g_face[s] and g_int[s] == g_int[e] + 1)
                         else:
-                            ok = (not start_done[jj]) and facing[e] == facing[s]
+                            ok = (not start_done[jj]) and ((fe & _FRONT) == (fs & _FRONT))
                         if ok:
                             if rule == 0:
                                 end_done[j] = True
