@@ -62,8 +62,9 @@ class TraceCancelled(Exception):
     """Raised by trace_object / trace_scene when should_cancel() returned True."""
 
 
-# Work per chunk between cancel checks: ~2e7 pixel-TVE tests is well under a second on one core.
-_CHUNK_TESTS = 20_000_000
+# Work per chunk between cancel checks: 1e7 pixel-TVE tests take about 0.3-1 s per sweep on one
+# busy core (~30 ns per test to count, ~40-100 ns to fill), so cancel answers within about a second.
+_CHUNK_TESTS = 10_000_000
 # Edge coefficient memory per chunk (N at the samples, N1, N2: 9 float64 per edge and interval).
 _CHUNK_COEFF_BYTES = 128 * 1024 * 1024
 
@@ -322,21 +323,17 @@ def _tve_bbox(H, w, faces, f, g, ortho, near, frame, width, height):
 
 @njit(parallel=True, cache=True)
 def _interval_tests(H, w, faces, ints, ortho, near, frame, width, height, spp, out):
-    """Pixel-TVE tests per listed interval (for chunking and progress)."""
+    """Pixel-TVE tests per listed interval (for chunking and progress); no per-TVE storage, so it
+    stays small for big meshes."""
     nf = faces.shape[0]
-    n = ints.shape[0]
-    per = np.zeros(n * nf, np.int64)
-    for k in prange(n * nf):
-        g = ints[k // nf]
-        f = k % nf
-        c0, c1, r0, r1, st = _tve_bbox(H, w, faces, f, g, ortho, near, frame, width, height)
-        if c1 >= c0 and r1 >= r0:
-            per[k] = (c1 - c0 + 1) * (r1 - r0 + 1) * spp
-    for i in range(n):
-        s = 0
+    for i in prange(ints.shape[0]):
+        g = ints[i]
+        acc = 0
         for f in range(nf):
-            s += per[i * nf + f]
-        out[i] = s
+            c0, c1, r0, r1, st = _tve_bbox(H, w, faces, f, g, ortho, near, frame, width, height)
+            if c1 >= c0 and r1 >= r0:
+                acc += (c1 - c0 + 1) * (r1 - r0 + 1) * spp
+        out[i] = acc
 
 
 # ------------------------------------------------------------------------------------------------
