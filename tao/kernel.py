@@ -336,6 +336,20 @@ def _interval_tests(H, w, faces, ints, ortho, near, frame, width, height, spp, o
         out[i] = acc
 
 
+@njit(parallel=True, cache=True)
+def _chunk_rows(H, w, faces, g0, n_int, f0, nf, clip_ptr, ortho, near, frame, width, height, out):
+    """Candidate-box height (rows) of every TVE of a chunk: room for the per-row spans."""
+    for k in prange(n_int * nf):
+        g = g0 + k // nf
+        f = f0 + k % nf
+        rows = 0
+        if clip_ptr[g + 1] > clip_ptr[g]:
+            c0, c1, r0, r1, st = _tve_bbox(H, w, faces, f, g, ortho, near, frame, width, height)
+            if c1 >= c0 and r1 >= r0:
+                rows = r1 - r0 + 1
+        out[k] = rows
+
+
 # ------------------------------------------------------------------------------------------------
 # near-plane cubic
 # ------------------------------------------------------------------------------------------------
@@ -453,7 +467,7 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
     numba's parfor pass stays small (first-call compile time)."""
     g0, f0, nf, spp, width, height, ortho, near = P
     D, frame, faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie = G
-    clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi, offsets = C
+    clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi, offsets, row_off, spans = C
     (o_sample, o_face, o_interval, o_tau0, o_tau1, o_t0, o_t1, o_bary0, o_bary1,
      o_depth0, o_depth1, o_facing, o_kind0, o_kind1, o_edge0, o_edge1) = O
     s_loc = k // nf
@@ -502,8 +516,24 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
             tie0 = tiec[0]
             tie1 = tiec[1]
             tie2 = tiec[2]
+            ro = row_off[k]
+            span_lo = 0
+            span_hi = -1
+            cnt_before = 0
             for row in range(r0, r1 + 1):
-                for col in range(c0, c1 + 1):
+                # the count sweep records per row the columns that gave segments; the fill sweep
+                # visits only those (most candidate pixels are rejections)
+                if fill:
+                    col_lo = spans[ro + row - r0, 0]
+                    col_hi = spans[ro + row - r0, 1]
+                else:
+                    col_lo = c0
+                    col_hi = c1
+                    span_lo = c1 + 1
+                    span_hi = c0 - 1
+                for col in range(col_lo, col_hi + 1):
+                    if not fill:
+                        cnt_before = cnt
                     for smp in range(spp):
                         p = (row * width + col) * spp + smp
                         dx = D[p, 0]
@@ -817,6 +847,12 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
                                             o_bary1[o, 2] = b2
                                             o_depth1[o] = depth
                                 cnt += 1
+                    if not fill and cnt > cnt_before:
+                        span_lo = min(span_lo, col)
+                        span_hi = max(span_hi, col)
+                if not fill:
+                    spans[ro + row - r0, 0] = span_lo
+                    spans[ro + row - r0, 1] = span_hi
     return cnt, ntest
 
 @njit(cache=True)
@@ -1065,20 +1101,27 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
         ntve = n_int * nf
         counts = np.zeros(ntve, np.int64)
         tests = np.zeros(ntve, np.int64)
+        heights = np.zeros(ntve, np.int64)
+        _chunk_rows(prep.H, prep.w, prep.faces, g0, n_int, f0, nf, prep.clip[0], prep.ortho, prep.near,
+                    prep.frame, prep.width, prep.height, heights)
+        row_off = np.zeros(ntve, np.int64)
+        if ntve > 1:
+            np.cumsum(heights[:-1], out=row_off[1:])
+        spans = np.empty((int(heights.sum()), 2), np.int32)
         P = (g0, f0, nf, prep.spp, prep.width, prep.height, prep.ortho, prep.near)
         G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.w, prep.times,
              Ns, N1, N2, tie)
-        C = tuple(prep.clip) + (counts,)
+        C = tuple(prep.clip) + (counts, row_off, spans)
         _trace_chunk(False, n_int, P, G, C, dummy, counts, tests)
-        counts_all.append(counts)
+        counts_all.append((counts, row_off, spans))
         stats_acc["tests"] += int(tests.sum())
         stats_acc["tves"] += int(np.count_nonzero(tests))
         prog.advance(0.4 * est)
-    total = int(sum(int(c.sum()) for c in counts_all))
+    total = int(sum(int(c[0].sum()) for c in counts_all))
     out = _empty_out(total)
     outs = tuple(out[o] for o in _OUT_FIELDS)
     base = 0
-    for (g0, n_int, f0, nf, est), counts in zip(chunks, counts_all):
+    for (g0, n_int, f0, nf, est), (counts, row_off, spans) in zip(chunks, counts_all):
         prog.check()
         n_here = int(counts.sum())
         if n_here:
@@ -1091,7 +1134,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             P = (g0, f0, nf, prep.spp, prep.width, prep.height, prep.ortho, prep.near)
             G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.w, prep.times,
                  Ns, N1, N2, tie)
-            C = tuple(prep.clip) + (offsets,)
+            C = tuple(prep.clip) + (offsets, row_off, spans)
             check = np.zeros(counts.shape[0], np.int64)
             _trace_chunk(True, n_int, P, G, C, outs, check, tests)
             if not np.array_equal(check, counts):
