@@ -87,13 +87,14 @@ def _pieces(segments: Segments, windows, n_obj: int):
         if not mask.any():
             continue
         sel = np.nonzero(mask)[0]
+        whole = sel.shape[0] == obj.shape[0]   # one object: no gathered copies of t0, t1
         if windows[o] is None:
             parts_i.append(sel)
-            parts_a.append(t0[sel])
-            parts_b.append(t1[sel])
+            parts_a.append(t0.copy() if whole else t0[sel])
+            parts_b.append(t1.copy() if whole else t1[sel])
             continue
+        s0, s1 = (t0, t1) if whole else (t0[sel], t1[sel])
         for lo, hi in merge_windows(windows[o]):
-            s0, s1 = t0[sel], t1[sel]
             # positive overlap; or an instant (zero-length segment or window) touching the other
             keep = (((s1 > lo) & (s0 < hi)) | ((s0 == s1) & (s0 >= lo) & (s0 <= hi))
                     | ((lo == hi) & (s0 <= lo) & (s1 >= lo)))
@@ -106,6 +107,9 @@ def _pieces(segments: Segments, windows, n_obj: int):
     idx = np.concatenate(parts_i).astype(np.int64)
     a = np.concatenate(parts_a)
     b = np.concatenate(parts_b)
+    if idx.shape[0] < 2 or bool(np.all(idx[1:] > idx[:-1])):
+        # each segment at most once, in order (one merged window per object): already sorted
+        return idx, a, b
     order = np.lexsort((a, idx))       # fragments come out in segment order, then time
     return idx[order], a[order], b[order]
 
@@ -135,10 +139,10 @@ def _edge(cam, i0, i1, va, vb, tau, ortho, dx, dy, dz):
 
 
 @njit(cache=True, inline="always")
-def _attributes(r, s, ftime, seg_face, seg_interval, seg_tau0, seg_tau1, seg_dir,
+def _attributes(r, s, ds, ftime, seg_face, seg_interval, seg_tau0, seg_tau1, seg_dir,
                 times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs,
                 bary, depth, position, normal, uv, velocity):
-    """All attributes of fragment row r (segment s) at time ftime."""
+    """All attributes of fragment row r (segment s, direction row ds of seg_dir) at time ftime."""
     n_t = times.shape[0]
     f = seg_face[s]
     if n_t == 1:
@@ -158,9 +162,9 @@ def _attributes(r, s, ftime, seg_face, seg_interval, seg_tau0, seg_tau1, seg_dir
             tau = lo
         if tau > hi:
             tau = hi
-    dx = seg_dir[s, 0]
-    dy = seg_dir[s, 1]
-    dz = seg_dir[s, 2]
+    dx = seg_dir[ds, 0]
+    dy = seg_dir[ds, 1]
+    dz = seg_dir[ds, 2]
     v0 = faces[f, 0]
     v1 = faces[f, 1]
     v2 = faces[f, 2]
@@ -235,14 +239,17 @@ def _attributes(r, s, ftime, seg_face, seg_interval, seg_tau0, seg_tau1, seg_dir
 @njit(parallel=True, cache=True)
 def _fill(prows, pseg, pa, pb, pklo, pstart, pcnt, dt,
           seg_sample, seg_obj, seg_face, seg_trace, seg_facing, seg_interval, seg_tau0, seg_tau1, seg_dir,
+          dir_by_sample,
           times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs,
           o_segment, o_sample, o_obj, o_face, o_trace, o_facing, o_bin, o_time, o_duration,
           bary, depth, position, normal, uv, velocity):
     """Every fragment of the listed pieces: bin part, time, duration, copied segment fields and
-    the exact attributes, written in place (one pass, no per-fragment temporaries)."""
+    the exact attributes, written in place (one pass, no per-fragment temporaries).  seg_dir holds
+    one kernel direction per pixel sample (dir_by_sample) or per segment."""
     for q in prange(prows.shape[0]):
         p = prows[q]
         s = pseg[p]
+        ds = seg_sample[s] if dir_by_sample else s
         a = pa[p]
         b = pb[p]
         k0 = pklo[p]
@@ -262,7 +269,7 @@ def _fill(prows, pseg, pa, pb, pklo, pstart, pcnt, dt,
             o_bin[r] = np.int64(kf)
             o_time[r] = t
             o_duration[r] = hi - lo
-            _attributes(r, s, t, seg_face, seg_interval, seg_tau0, seg_tau1, seg_dir,
+            _attributes(r, s, ds, t, seg_face, seg_interval, seg_tau0, seg_tau1, seg_dir,
                         times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs,
                         bary, depth, position, normal, uv, velocity)
 
@@ -320,7 +327,23 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
                    velocity=np.empty((total, 3), f8), facing=np.empty(total, np.int8),
                    visible=np.zeros(total, bool))
     if total:
-        seg_dir = _directions(camera, segments.sample)
+        n_total = camera.n_pixel_samples
+        if int(segments.sample.min()) < 0 or int(segments.sample.max()) >= n_total:
+            raise ValueError(f"make_fragments: segment pixel samples must lie in [0, {n_total}) for this "
+                             f"camera, got {int(segments.sample.min())}..{int(segments.sample.max())}; trace "
+                             f"with the same camera")
+        dir_by_sample = n_total <= n_seg
+        if dir_by_sample:
+            # fewer pixel samples than segments: one direction per sample hit (each the same float as
+            # camera.sample_directions() gives it), indexed by the segment's sample in _fill
+            hit = np.zeros(n_total, bool)
+            hit[segments.sample] = True
+            used = np.flatnonzero(hit)
+            del hit
+            seg_dir = np.zeros((n_total, 3))
+            seg_dir[used] = _directions(camera, used)
+        else:
+            seg_dir = _directions(camera, segments.sample)
         ortho = camera.is_ortho
         piece_obj = segments.obj[idx]
         for o in range(n_obj):
@@ -334,7 +357,7 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
             uvs = m.uvs if m.uvs is not None else np.zeros((1, 3, 2))
             _fill(prows, idx, a, b, klo, start, cnt, dt,
                   segments.sample, segments.obj, segments.face, segments.trace, segments.facing,
-                  segments.interval, segments.tau0, segments.tau1, seg_dir,
+                  segments.interval, segments.tau0, segments.tau1, seg_dir, dir_by_sample,
                   m.times, cam, m.positions, ortho, normals, m.normals is not None, uvs,
                   m.uvs is not None, m.faces, signs,
                   fr.segment, fr.sample, fr.obj, fr.face, fr.trace, fr.facing, fr.bin, fr.time,
