@@ -707,7 +707,8 @@ def test_object_panel_draws_every_declared_param(empty_scene):
     log = []
     panels.MOTIONEFFECTS_PT_passes.draw(SimpleNamespace(layout=_Layout(log)), ctx)
     assert {x[2] for x in log if x[0] == "prop"} == {"use_pass_depth", "use_pass_instant", "use_pass_motion_blur",
-                                                    "use_pass_speed_lines", "use_pass_stroboscopic"}
+                                                    "use_pass_speed_lines", "use_pass_stroboscopic",
+                                                    "layer_holdout"}
 
 
 def test_nan_positions_in_window_fall_back(empty_scene, monkeypatch):
