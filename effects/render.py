@@ -42,6 +42,11 @@ from .windows import effect_window, required_windows
 
 NO_DEPTH = 1.0e10   # Blender's depth for pixels where nothing was hit
 
+# Segments per range of pixel samples whose fragments are made and run through the effects at once:
+# bounds the fragments (~180 bytes each, about 1.2 per segment) and the programs' temporaries to a
+# few hundred MB instead of all of a frame's at once (15.8 M fragments, 2.8 GB, on the bench ball).
+CHUNK_SEGMENTS = 2_000_000
+
 
 class RenderError(ValueError):
     """A scene that cannot be rendered; the message names the object or setting and the fix."""
@@ -104,7 +109,7 @@ def _rng_seed(obj_name: str, k: int, type_id: str) -> int:
 
 
 def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict | None = None,
-           layer_holdout: bool | None = None, dtype=np.float32) -> dict:
+           layer_holdout: bool | None = None, dtype=np.float32, chunk_segments: int | None = None) -> dict:
     """Render one frame of `scene` into {pass name: float32 (H, W, C)} for every pass in list_passes().
 
     progress(fraction, message) is called with the overall fraction done and the stage; should_cancel() is polled between
@@ -114,7 +119,10 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     'n_segments', 'n_fragments', 'n_emitted:<TYPE>', 'n_instant_hits', 'n_emitted'), the kernel's
     own 'kernel_stats' and 'warnings' (a list of sentences).  layer_holdout: effect layers held out
     by the rest (default: settings.layer_holdout when present, else False).  dtype: of the returned
-    arrays (float32 for Blender; float64 keeps the full precision of compositing for tests)."""
+    arrays (float32 for Blender; float64 keeps the full precision of compositing for tests).
+    chunk_segments: segments per range of pixel samples rendered at once (default CHUNK_SEGMENTS);
+    with only built-in effect programs the result does not depend on it (compositing is order
+    independent), it bounds memory; stats['n_chunks'] is the number of ranges."""
     t_start = _time.perf_counter()
     stats = {} if stats is None else stats
     clock = _Clock(stats)
@@ -163,75 +171,37 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     stats["kernel_stats"] = kstats
     report(0.7, "fragments")
 
-    # -- fragments -----------------------------------------------------------------------------
+    # -- fragments and effect programs, per range of pixel samples ----------------------------
     _cancelled(should_cancel)
     parts = []
     if traced:
-        segments = Segments.concat(segs)
+        segments = segs[0] if len(segs) == 1 else Segments.concat(segs)
+        del segs
         stats["n_segments"] = len(segments)
-        t0 = _time.perf_counter()
+        stats["n_fragments"] = 0
         motions = [o.motion if windows[i] is not None else None for i, o in enumerate(scene.objects)]
-        frags = make_fragments(segments, motions, camera, dt, windows=windows)
-        del segs, segments   # fragments are the largest arrays of a frame: free what made them
-        clock.add("fragments", _time.perf_counter() - t0)
-        stats["n_fragments"] = len(frags)
-        report(0.75, "effects")
-
-        # -- effect programs -------------------------------------------------------------------
-        for k, (i, obj, effects) in enumerate(traced):
+        budget = chunk_segments if chunk_segments is not None else CHUNK_SEGMENTS
+        if not all(_sample_local(effects) for _, _, effects in traced):
+            budget = None
+        chunks = _sample_chunks(segments.sample, n_samples, budget)
+        stats["n_chunks"] = len(chunks)
+        seed_cache: dict = {}
+        for c, (s0, s1) in enumerate(chunks):
             _cancelled(should_cancel)
-            # one traced object (the common case) needs no copy of its fragments
-            fo = frags if len(traced) == 1 else frags.take(frags.obj == i)
-            shade_time = [0.0]
-
-            def shade_fn(fr, obj=obj, shade_time=shade_time):
-                ts = _time.perf_counter()
-                out = shade(fr, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings,
-                            motion=obj.motion)
-                shade_time[0] += _time.perf_counter() - ts
-                return out
-
-            marks = []  # (type_id, start time, shading seconds so far) per effect context made
-
-            def ctx_factory(inst, obj=obj, i=i, marks=marks, shade_fn=shade_fn, shade_time=shade_time):
-                marks.append((inst.type_id, _time.perf_counter(), shade_time[0]))
-                decl = get_effect(inst.type_id)
-                params = decl.resolve(inst.params)
-                seeds = None
-                if "seed_mode" in params:
-                    from .seeds import make_seed_fn
-                    seeds = make_seed_fn(obj.motion, params, seed_vertices=obj.seed_vertices)
-                pos = _position(obj.effects, inst)
-                return EffectContext(current_time=frame, window=effect_window(inst, frame, dt), params=params,
-                                     shade=shade_fn, camera=camera, seeds=seeds, textures=textures, dt=dt,
-                                     obj_index=i, rng_seed=_rng_seed(obj.name, pos, inst.type_id),
-                                     extra={"object_name": obj.name, "material": obj.material})
-
-            results = run_object_effects(fo, effects, ctx_factory)
-            t_end = _time.perf_counter()
-            ends = [m[1] for m in marks[1:]] + [t_end]
-            shade_ends = [m[2] for m in marks[1:]] + [shade_time[0]]
-            for (tid, ts, sh0), te, sh1 in zip(marks, ends, shade_ends):
-                clock.add(f"effect:{tid}", (te - ts) - (sh1 - sh0))
-            clock.add("shading", shade_time[0])
-
-            for inst, em in results:
-                m = int(np.asarray(em.index).shape[0])
-                if m == 0:
-                    continue
-                idx = np.asarray(em.index, dtype=np.int64)
-                if idx.min() < 0 or idx.max() >= len(fo):
-                    raise RenderError(f"object '{obj.name}', effect '{inst.name or inst.type_id}': emitted "
-                                      f"indices must point into its {len(fo)} fragments")
-                layer = layer_index.get(get_effect(inst.type_id).layer, -1)
-                parts.append(EmittedSet(
-                    sample=fo.sample[idx], depth=np.asarray(em.depth, dtype=np.float64),
-                    coverage=np.asarray(em.coverage, dtype=np.float64),
-                    color=np.asarray(em.color, dtype=np.float64).reshape(m, 3),
-                    layer=np.full(m, layer, np.int32), obj=np.full(m, i, np.int32), time=fo.time[idx]))
-                stats[f"n_emitted:{inst.type_id}"] = stats.get(f"n_emitted:{inst.type_id}", 0) + m
-            del fo, results
-        del frags
+            t0 = _time.perf_counter()
+            if len(chunks) == 1:
+                seg_c = segments
+            else:
+                seg_c = segments.take(np.flatnonzero((segments.sample >= s0) & (segments.sample < s1)))
+            frags = make_fragments(seg_c, motions, camera, dt, windows=windows)
+            del seg_c
+            clock.add("fragments", _time.perf_counter() - t0)
+            stats["n_fragments"] += len(frags)
+            report(0.7 + 0.15 * c / len(chunks), "effects")
+            parts.extend(_run_effects(frags, traced, scene, camera, world, frame, dt, textures, warnings,
+                                      layer_index, clock, stats, seed_cache, should_cancel))
+            del frags
+        del segments
     report(0.85, "instant render")
 
     # -- instant render of objects without effects -------------------------------------------
@@ -287,6 +257,97 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     clock.add("total", _time.perf_counter() - t_start)
     report(1.0, "done")
     return out
+
+
+def _sample_local(effects) -> bool:
+    """True when every program of the list is a built-in one: each reads and emits per pixel sample
+    (visibility, fragments_at, trace groups, strongest per seed are all keyed by the sample), so
+    rendering disjoint ranges of pixel samples apart gives the same emitted fragments.  Node and
+    scripted programs may reduce over all fragments, so they get one range."""
+    for inst in effects:
+        if getattr(inst, "program", None) is not None:
+            return False
+        if getattr(get_effect(inst.type_id).program, "__module__", None) != run_object_effects.__module__:
+            return False
+    return True
+
+
+def _sample_chunks(sample: np.ndarray, n_samples: int, budget: int | None) -> list:
+    """Ranges [s0, s1) of pixel samples holding about `budget` segments each, covering all samples
+    (one range when budget is None or everything fits)."""
+    n = int(sample.shape[0])
+    if budget is None or n <= budget:
+        return [(0, n_samples)]
+    if budget < 1:
+        raise RenderError(f"render: chunk_segments must be >= 1, got {budget}")
+    cum = np.cumsum(np.bincount(sample, minlength=n_samples))
+    k = -(-n // int(budget))
+    cuts = np.searchsorted(cum, np.arange(1, k) * (n / k), side="left") + 1
+    edges = np.unique(np.concatenate([[0], np.clip(cuts, 0, n_samples), [n_samples]]))
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
+
+
+def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warnings, layer_index, clock,
+                 stats, seed_cache, should_cancel) -> list:
+    """The effect programs of every traced object on `frags` -> [EmittedSet]; times into clock."""
+    parts = []
+    for k, (i, obj, effects) in enumerate(traced):
+        _cancelled(should_cancel)
+        # one traced object (the common case) needs no copy of its fragments
+        fo = frags if len(traced) == 1 else frags.take(frags.obj == i)
+        shade_time = [0.0]
+
+        def shade_fn(fr, obj=obj, shade_time=shade_time):
+            ts = _time.perf_counter()
+            out = shade(fr, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings,
+                        motion=obj.motion)
+            shade_time[0] += _time.perf_counter() - ts
+            return out
+
+        marks = []  # (type_id, start time, shading seconds so far) per effect context made
+
+        def ctx_factory(inst, obj=obj, i=i, marks=marks, shade_fn=shade_fn):
+            marks.append((inst.type_id, _time.perf_counter(), shade_time[0]))
+            decl = get_effect(inst.type_id)
+            params = decl.resolve(inst.params)
+            pos = _position(obj.effects, inst)
+            seeds = None
+            if "seed_mode" in params:
+                key = (i, pos)
+                if key not in seed_cache:   # the same seeds for every range of pixel samples
+                    from .seeds import make_seed_fn
+                    seed_cache[key] = make_seed_fn(obj.motion, params, seed_vertices=obj.seed_vertices)
+                seeds = seed_cache[key]
+            return EffectContext(current_time=frame, window=effect_window(inst, frame, dt), params=params,
+                                 shade=shade_fn, camera=camera, seeds=seeds, textures=textures, dt=dt,
+                                 obj_index=i, rng_seed=_rng_seed(obj.name, pos, inst.type_id),
+                                 extra={"object_name": obj.name, "material": obj.material})
+
+        results = run_object_effects(fo, effects, ctx_factory)
+        t_end = _time.perf_counter()
+        ends = [m[1] for m in marks[1:]] + [t_end]
+        shade_ends = [m[2] for m in marks[1:]] + [shade_time[0]]
+        for (tid, ts, sh0), te, sh1 in zip(marks, ends, shade_ends):
+            clock.add(f"effect:{tid}", (te - ts) - (sh1 - sh0))
+        clock.add("shading", shade_time[0])
+
+        for inst, em in results:
+            m = int(np.asarray(em.index).shape[0])
+            if m == 0:
+                continue
+            idx = np.asarray(em.index, dtype=np.int64)
+            if idx.min() < 0 or idx.max() >= len(fo):
+                raise RenderError(f"object '{obj.name}', effect '{inst.name or inst.type_id}': emitted "
+                                  f"indices must point into its {len(fo)} fragments")
+            layer = layer_index.get(get_effect(inst.type_id).layer, -1)
+            parts.append(EmittedSet(
+                sample=fo.sample[idx], depth=np.asarray(em.depth, dtype=np.float64),
+                coverage=np.asarray(em.coverage, dtype=np.float64),
+                color=np.asarray(em.color, dtype=np.float64).reshape(m, 3),
+                layer=np.full(m, layer, np.int32), obj=np.full(m, i, np.int32), time=fo.time[idx]))
+            stats[f"n_emitted:{inst.type_id}"] = stats.get(f"n_emitted:{inst.type_id}", 0) + m
+        del fo, results
+    return parts
 
 
 def _position(effects, inst) -> int:

@@ -268,3 +268,24 @@ def test_render_cancel_and_bad_motion():
     scene.settings.dt = 0.0
     with pytest.raises(RenderError, match="dt"):
         render(scene)
+
+
+def test_rendering_by_ranges_of_pixel_samples_changes_nothing():
+    # every built-in program works per pixel sample and compositing is order independent, so
+    # splitting the fragments into ranges of pixel samples must give bit-identical layers
+    effects = [EffectInstance("TIME_SHIFT", params={"magnitude": -0.3, "max_shift": 1.0}),
+               EffectInstance("SPEED_LINES", window_past=4.0, params={"length": 3.0, "width": 0.4, "seed_count": 6}),
+               EffectInstance("STROBOSCOPIC", window_past=4.0, params={"spacing": 1.5}),
+               EffectInstance("MOTION_BLUR", window_past=2.0, window_future=1.0)]
+    for spp in (1, 4):
+        scene = _sliding_square_scene(effects, spp=spp)
+        scene.objects[0].material = Material(base_color=(0.6, 0.3, 0.2), specular=0.0)
+        one, many = {}, {}
+        ref = render(scene, stats=one, dtype=np.float64, chunk_segments=10 ** 9)
+        got = render(scene, stats=many, dtype=np.float64, chunk_segments=7)
+        assert one["n_chunks"] == 1 and many["n_chunks"] > 3
+        assert one["n_fragments"] == many["n_fragments"] and one["n_emitted"] == many["n_emitted"] > 0
+        for k in ("n_emitted:SPEED_LINES", "n_emitted:STROBOSCOPIC", "n_emitted:MOTION_BLUR"):
+            assert one[k] == many[k] > 0, k
+        for name in ref:
+            assert np.array_equal(ref[name], got[name]), (spp, name)
