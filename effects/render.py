@@ -189,12 +189,9 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         for c, (s0, s1) in enumerate(chunks):
             _cancelled(should_cancel)
             t0 = _time.perf_counter()
-            if len(chunks) == 1:
-                seg_c = segments
-            else:
-                seg_c = segments.take(np.flatnonzero((segments.sample >= s0) & (segments.sample < s1)))
-            frags = make_fragments(seg_c, motions, camera, dt, windows=windows)
-            del seg_c
+            rows = None if len(chunks) == 1 else np.flatnonzero((segments.sample >= s0) & (segments.sample < s1))
+            frags = make_fragments(segments, motions, camera, dt, windows=windows, rows=rows)
+            del rows
             clock.add("fragments", _time.perf_counter() - t0)
             stats["n_fragments"] += len(frags)
             report(0.7 + 0.15 * c / len(chunks), "effects")

@@ -70,18 +70,17 @@ def _bins(a: np.ndarray, b: np.ndarray, dt: float):
     return klo, khi
 
 
-def _pieces(segments: Segments, windows, n_obj: int):
-    """Segments clipped to their object's windows: (segment index, a, b) per piece."""
-    t0, t1 = segments.t0, segments.t1
+def _pieces(t0: np.ndarray, t1: np.ndarray, obj: np.ndarray, windows, n_obj: int):
+    """Segments (given by their times and objects) clipped to their object's windows:
+    (index into t0, a, b) per piece."""
     if windows is None:
-        idx = np.arange(len(segments), dtype=np.int64)
+        idx = np.arange(t0.shape[0], dtype=np.int64)
         return idx, t0.copy(), t1.copy()
     from .sampling import merge_windows
     if len(windows) < n_obj:
         raise ValueError(f"make_fragments: windows has {len(windows)} entries but segments reference "
                          f"object {n_obj - 1}; give one entry (or None) per object")
     parts_i, parts_a, parts_b = [], [], []
-    obj = segments.obj
     for o in range(n_obj):
         mask = obj == o
         if not mask.any():
@@ -275,29 +274,43 @@ def _fill(prows, pseg, pa, pb, pklo, pstart, pcnt, dt,
 
 
 def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
-                   windows: list | None = None) -> Fragments:
+                   windows: list | None = None, rows: np.ndarray | None = None) -> Fragments:
     """Resample `segments` on the grid of spacing dt (frames); motions[o] is the MotionData of the
     segments with obj == o, windows[o] an optional list of (lo, hi) ranges the fragments are clipped
-    to (None: the whole segment).  Visibility is marked across all objects (mark_visible)."""
+    to (None: the whole segment).  Visibility is marked across all objects (mark_visible).
+
+    rows: optional increasing indices of the segments to use (the others are ignored), e.g. those of
+    a range of pixel samples, without copying the Segments; Fragments.segment still indexes
+    `segments`."""
     dt = float(dt)
     if not (np.isfinite(dt) and dt > 0.0):
         raise ValueError(f"make_fragments: the trace sampling distance dt must be a positive number of "
                          f"frames, got {dt}")
-    n_seg = len(segments)
-    n_obj = int(segments.obj.max()) + 1 if n_seg else 0
-    if n_seg and int(segments.obj.min()) < 0:
+    if rows is None:
+        s_obj, s_iv, s_face, s_t0, s_t1, s_sample = (segments.obj, segments.interval, segments.face,
+                                                     segments.t0, segments.t1, segments.sample)
+    else:
+        rows = np.asarray(rows, dtype=np.int64)
+        if rows.ndim != 1 or (rows.shape[0] and (rows.min() < 0 or rows.max() >= len(segments))):
+            raise ValueError(f"make_fragments: rows must be indices into the {len(segments)} segments")
+        s_obj, s_iv, s_face, s_t0, s_t1, s_sample = (segments.obj[rows], segments.interval[rows],
+                                                     segments.face[rows], segments.t0[rows],
+                                                     segments.t1[rows], segments.sample[rows])
+    n_seg = s_obj.shape[0]
+    n_obj = int(s_obj.max()) + 1 if n_seg else 0
+    if n_seg and int(s_obj.min()) < 0:
         raise ValueError("make_fragments: segments have a negative object index")
     if len(motions) < n_obj:
         raise ValueError(f"make_fragments: segments reference object {n_obj - 1} but only {len(motions)} "
                          f"motions were given; give one MotionData per object index")
     for o in range(n_obj):
         m = motions[o]
-        sel = segments.obj == o
+        sel = s_obj == o
         if not sel.any():
             continue
         if m is None:
             raise ValueError(f"make_fragments: object {o} has segments but no MotionData")
-        iv, fc = segments.interval[sel], segments.face[sel]
+        iv, fc = (s_iv, s_face) if n_obj == 1 else (s_iv[sel], s_face[sel])
         top = max(m.n_samples - 1, 1)
         if iv.min() < 0 or iv.max() >= top:
             raise ValueError(f"make_fragments: object '{m.name}': segment interval {iv.max()} out of range "
@@ -305,11 +318,14 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
         if fc.min() < 0 or fc.max() >= m.n_faces:
             raise ValueError(f"make_fragments: object '{m.name}': segment face {fc.max()} out of range "
                              f"for {m.n_faces} faces")
-    if n_seg and not (np.all(np.isfinite(segments.t0)) and np.all(np.isfinite(segments.t1))
-                      and np.all(segments.t1 >= segments.t0)):
+    if n_seg and not (np.all(np.isfinite(s_t0)) and np.all(np.isfinite(s_t1)) and np.all(s_t1 >= s_t0)):
         raise ValueError("make_fragments: segments need finite times with t1 >= t0")
 
-    idx, a, b = _pieces(segments, windows, n_obj)
+    idx, a, b = _pieces(s_t0, s_t1, s_obj, windows, n_obj)
+    piece_obj = s_obj[idx]
+    if rows is not None:
+        idx = rows[idx]
+    del s_obj, s_iv, s_face, s_t0, s_t1
     klo, khi = _bins(a, b, dt)
     cnt = (khi - klo).astype(np.int64) + 1
     total = int(cnt.sum())
@@ -328,24 +344,23 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
                    visible=np.zeros(total, bool))
     if total:
         n_total = camera.n_pixel_samples
-        if int(segments.sample.min()) < 0 or int(segments.sample.max()) >= n_total:
+        if int(s_sample.min()) < 0 or int(s_sample.max()) >= n_total:
             raise ValueError(f"make_fragments: segment pixel samples must lie in [0, {n_total}) for this "
-                             f"camera, got {int(segments.sample.min())}..{int(segments.sample.max())}; trace "
+                             f"camera, got {int(s_sample.min())}..{int(s_sample.max())}; trace "
                              f"with the same camera")
-        dir_by_sample = n_total <= n_seg
+        dir_by_sample = n_total <= max(n_seg, len(segments) if rows is not None else 0)
         if dir_by_sample:
             # fewer pixel samples than segments: one direction per sample hit (each the same float as
             # camera.sample_directions() gives it), indexed by the segment's sample in _fill
             hit = np.zeros(n_total, bool)
-            hit[segments.sample] = True
+            hit[s_sample] = True
             used = np.flatnonzero(hit)
             del hit
             seg_dir = np.zeros((n_total, 3))
             seg_dir[used] = _directions(camera, used)
         else:
-            seg_dir = _directions(camera, segments.sample)
+            seg_dir = _directions(camera, segments.sample)   # indexed by the segment itself
         ortho = camera.is_ortho
-        piece_obj = segments.obj[idx]
         for o in range(n_obj):
             prows = np.nonzero(piece_obj == o)[0]
             if prows.shape[0] == 0:

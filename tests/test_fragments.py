@@ -396,3 +396,30 @@ def test_objects_without_segments_may_have_no_motion_or_window():
         make_fragments(segments(SQUARE_SEGS, obj=0), [None], ray_camera(), 0.25)
     with pytest.raises(ValueError, match="one entry \\(or None\\) per object"):
         make_fragments(s, [None, None, sliding_square()], ray_camera(), 0.25, windows=[None])
+
+
+def test_rows_select_segments_without_copying_them():
+    from dataclasses import fields
+    from motion_effects.tao.kernel import trace_object
+    m = sliding_square()
+    cam = Camera(np.eye(4), 4, 4, (-0.4, -0.3, 0.4, 0.3))
+    seg = trace_object(m, cam, 0)
+    full = make_fragments(seg, [m], cam, 0.25, windows=[[(10.1, 11.6)]])
+    got_total = 0
+    for lo, hi in ((0, 6), (6, 10), (10, 16)):
+        rows = np.flatnonzero((seg.sample >= lo) & (seg.sample < hi))
+        assert rows.size > 0
+        part = make_fragments(seg, [m], cam, 0.25, windows=[[(10.1, 11.6)]], rows=rows)
+        ref = make_fragments(seg.take(rows), [m], cam, 0.25, windows=[[(10.1, 11.6)]])
+        assert len(part) == len(ref) > 0
+        for f in fields(Fragments):
+            want = rows[ref.segment] if f.name == "segment" else getattr(ref, f.name)
+            assert np.array_equal(getattr(part, f.name), want), f.name
+        # the same rows of the whole-frame fragments: fragments of one sample never depend on others
+        mine = np.flatnonzero((full.sample >= lo) & (full.sample < hi))
+        for f in fields(Fragments):
+            assert np.array_equal(getattr(part, f.name), getattr(full, f.name)[mine]), f.name
+        got_total += len(part)
+    assert got_total == len(full)
+    with pytest.raises(ValueError, match="rows"):
+        make_fragments(seg, [m], cam, 0.25, rows=np.array([len(seg)]))
