@@ -1077,6 +1077,32 @@ _OUT_FIELDS = ("sample", "face", "interval", "tau0", "tau1", "t0", "t1", "bary0"
                "depth0", "depth1", "facing", "kind0", "kind1", "edge0", "edge1")
 
 
+_SEGMENT_BYTES = Segments.empty(1).nbytes()
+
+
+def _available_memory():
+    """Bytes the OS can still hand out (Linux MemAvailable), or None where unknown."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _check_memory(name, n_segments):
+    """Refuse (clearly) before allocating more segments than fit, instead of being killed by the OS."""
+    need = n_segments * _SEGMENT_BYTES
+    avail = _available_memory()
+    if avail is not None and need > 0.9 * avail:
+        raise MemoryError(
+            f"object '{name}': {n_segments:,} trace segments need {need / 2**30:.1f} GiB but only "
+            f"{avail / 2**30:.1f} GiB of memory is free; render fewer pixels at once (a border / lower "
+            f"resolution / fewer samples per pixel), use fewer TAO samples, or shorten the effect windows")
+
+
 def _chunk_coeffs(prep, g0, n_int):
     ne = prep.edges.shape[0]
     Ns = np.empty((n_int + 1, ne, 3))
@@ -1118,6 +1144,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
         stats_acc["tves"] += int(np.count_nonzero(tests))
         prog.advance(0.4 * est)
     total = int(sum(int(c[0].sum()) for c in counts_all))
+    _check_memory(prep.motion.name, total)
     out = _empty_out(total)
     outs = tuple(out[o] for o in _OUT_FIELDS)
     base = 0

@@ -199,3 +199,14 @@ def test_trace_scene_per_object_windows():
     assert seg.t1[seg.obj == 1].max() > 0.25
     with pytest.raises(ValueError, match="one entry per object"):
         trace_scene([a, b], cam, windows=[[(0.0, 0.25)]])
+
+
+def test_refuses_clearly_when_segments_would_not_fit(monkeypatch):
+    from motion_effects.tao import kernel
+    m = square_motion([(0, 0, 0), (4, 0, 0)], [0.0, 1.0], name="Huge")
+    cam = grid_camera(8, half=0.3)
+    monkeypatch.setattr(kernel, "_available_memory", lambda: 1000)
+    with pytest.raises(MemoryError, match="Huge.*GiB"):
+        trace_object(m, cam)
+    monkeypatch.setattr(kernel, "_available_memory", lambda: None)
+    assert len(trace_object(m, cam)) > 0
