@@ -42,8 +42,9 @@ window end, at the end of the sampled range, or at the near plane.  A static obj
 traced once as a single virtual interval (interval 0, tau 0..1) and each hit spans each whole window.
 
 Work is split in chunks of intervals (about _CHUNK_TESTS pixel-TVE tests each; cancel and progress
-between chunks).  A first sweep counts every TVE's segments, the result is allocated once, and a second
-sweep fills it in place; both sweeps are numba-parallel over blocks of TVEs.
+between chunks).  A first sweep counts every TVE's segments (and records, per candidate row, the
+columns that gave any), the result is allocated once, and a second sweep fills it in place visiting
+only those columns; both sweeps are numba-parallel over blocks of consecutive TVEs.
 """
 from __future__ import annotations
 
