@@ -281,3 +281,24 @@ def test_bilinear_matches_openimageio_texture_system(tmp_path):
     got = TextureCache().rgb(path, uv)
     # OIIO filters in float32; both decode sRGB after filtering
     np.testing.assert_allclose(got, srgb_to_linear(ref), atol=2e-5)
+
+
+def test_uv_footprint_in_perspective_and_behind_the_eye():
+    from motion_effects.effects.shade import uv_footprint
+    from motion_effects.tao.motion import MotionData
+    base = np.array([[-2, -1, 0], [1, -1, 0], [1, 3, 0], [-2, 3, 0]], float)
+    uvs = np.array([[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]], float)
+    # at time 1 the square is 4 units nearer the eye (z = 4), at time 2 behind it (z = 12)
+    m = MotionData("sq", np.array([[0, 1, 2], [0, 2, 3]]), np.array([0.0, 1.0, 2.0]),
+                   np.stack([base, base + [0, 0, 4.0], base + [0, 0, 12.0]]), uvs=uvs)
+    cam = Camera(look_at((0, 0, 10), (0, 0, 0), up=(0, 1, 0)), 8, 6, perspective_frame(8, 6))
+    u0, v0, u1, v1 = cam.frame
+    f = Fragments.empty(4)
+    f.face[:] = (0, 1, 0, 1)
+    f.time[:] = (0.0, 0.5, 1.0, 2.0)
+    d = uv_footprint(f, m, cam)
+    for r, dist in enumerate((10.0, 8.0, 6.0)):
+        # a plane facing the eye at distance dist: one pixel spans (u1 - u0) dist / W world units
+        px_x, px_y = (u1 - u0) * dist / 8, (v1 - v0) * dist / 6
+        np.testing.assert_allclose(d[r], [px_x / 3, 0.0, 0.0, px_y / 4], rtol=1e-12, atol=1e-15)
+    assert np.array_equal(d[3], np.zeros(4))
