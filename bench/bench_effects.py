@@ -1,6 +1,7 @@
 """Benchmark: the whole pure pipeline on the checkered ball with speed lines, strobe and blur together.
 
     .venv/bin/python bench/bench_effects.py [--width 1280 --height 720] [--spp 1] [--runs 3]
+                                            [--chunk-segments N]
 
 Prints the machine, then per stage (kernel, fragments, each effect, shading, instant, compositing,
 filter, total) the median seconds over --runs renders after one warm-up render (which also fills the
@@ -42,6 +43,8 @@ def main(argv=None):
     ap.add_argument("--spp", type=int, default=1)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--dt", type=float, default=0.25, help="trace sampling distance (frames)")
+    ap.add_argument("--chunk-segments", type=int, default=None,
+                    help="segments per pixel-sample range (default: effects.render.CHUNK_SEGMENTS)")
     args = ap.parse_args(argv)
     docs.load_package()
     from motion_effects.effects import builtin  # noqa: F401
@@ -58,7 +61,7 @@ def main(argv=None):
         for k in range(args.runs + 1):
             scene = docs.ball_scene(args.width, args.height, effects, spp=args.spp, texture=tex, dt=args.dt)
             stats = {}
-            render(scene, stats=stats)
+            render(scene, stats=stats, chunk_segments=args.chunk_segments)
             if k > 0:  # the first render is a warm-up (numba compile / cache load, OIIO tile cache)
                 runs.append(stats)
     keys = [k for k in runs[-1] if isinstance(runs[-1][k], float)]

@@ -45,7 +45,7 @@ NO_DEPTH = 1.0e10   # Blender's depth for pixels where nothing was hit
 # Segments per range of pixel samples whose fragments are made and run through the effects at once:
 # bounds the fragments (~180 bytes each, about 1.2 per segment) and the programs' temporaries to a
 # few hundred MB instead of all of a frame's at once (15.8 M fragments, 2.8 GB, on the bench ball).
-CHUNK_SEGMENTS = 2_000_000
+CHUNK_SEGMENTS = 1_000_000
 
 
 class RenderError(ValueError):
@@ -183,13 +183,25 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         budget = chunk_segments if chunk_segments is not None else CHUNK_SEGMENTS
         if not all(_sample_local(effects) for _, _, effects in traced):
             budget = None
+        t0 = _time.perf_counter()
         chunks = _sample_chunks(segments.sample, n_samples, budget)
         stats["n_chunks"] = len(chunks)
+        if len(chunks) > 1:
+            # segment rows grouped by range, increasing within each: a stable sort of small range
+            # numbers (radix sort for int16, O(n))
+            of_sample = np.repeat(np.arange(len(chunks), dtype=np.int16 if len(chunks) < 2 ** 15 else np.int64),
+                                  [b - a for a, b in chunks])
+            cid = of_sample[segments.sample]
+            del of_sample
+            order = np.argsort(cid, kind="stable")
+            ends = np.cumsum(np.bincount(cid, minlength=len(chunks)))
+            del cid
+        clock.add("fragments", _time.perf_counter() - t0)
         seed_cache: dict = {}
-        for c, (s0, s1) in enumerate(chunks):
+        for c in range(len(chunks)):
             _cancelled(should_cancel)
             t0 = _time.perf_counter()
-            rows = None if len(chunks) == 1 else np.flatnonzero((segments.sample >= s0) & (segments.sample < s1))
+            rows = None if len(chunks) == 1 else order[(ends[c - 1] if c else 0):ends[c]]
             frags = make_fragments(segments, motions, camera, dt, windows=windows, rows=rows)
             del rows
             clock.add("fragments", _time.perf_counter() - t0)
@@ -199,6 +211,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                                       layer_index, clock, stats, seed_cache, should_cancel))
             del frags
         del segments
+        if len(chunks) > 1:
+            del order
     report(0.85, "instant render")
 
     # -- instant render of objects without effects -------------------------------------------
