@@ -16,45 +16,19 @@ asserted: the numbers are printed and written.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
-import os
 import pathlib
-import platform
 import statistics
-import sys
 import tempfile
 import time
 
 import numpy as np
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-
-
-def load_package():
-    if "motion_effects" not in sys.modules:
-        spec = importlib.util.spec_from_file_location("motion_effects", ROOT / "__init__.py",
-                                                      submodule_search_locations=[str(ROOT)])
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules["motion_effects"] = mod
-        spec.loader.exec_module(mod)
-
-
-def machine() -> str:
-    cpu = platform.processor() or ""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    return (f"{platform.platform()}, Python {platform.python_version()}, {cpu}, {cores} cores available, "
-            f"load average {load:.1f} at start")
+if __package__:
+    from .benchutil import ROOT, load_package, machine
+else:  # run as a script: python bench/<name>.py
+    from benchutil import ROOT, load_package, machine
 
 
 def baseline_seconds(runs: int = 5) -> float:

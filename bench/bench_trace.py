@@ -13,44 +13,17 @@ asserted.  The paper's Table 1 for this case: 12 MiB TAO, 2.6 min on 8 cores at 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
-import pathlib
-import platform
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-PKG = "motion_effects"
-
-
-def load_package():
-    if PKG not in sys.modules:
-        spec = importlib.util.spec_from_file_location(PKG, ROOT / "__init__.py", submodule_search_locations=[str(ROOT)])
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[PKG] = module
-        spec.loader.exec_module(module)
-
-
-def machine() -> str:
-    cpu = platform.processor() or ""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    try:
-        load = "load average %.1f %.1f %.1f" % os.getloadavg()
-    except OSError:
-        load = ""
-    return f"{platform.platform()}, Python {platform.python_version()}, {cpu}, {cores} cores available, {load}"
+if __package__:
+    from .benchutil import ROOT, load_package, machine
+else:  # run as a script: python bench/<name>.py
+    from benchutil import ROOT, load_package, machine
 
 
 _FRESH = """
@@ -62,6 +35,7 @@ t = time.perf_counter()
 from motion_effects.tao.camera import Camera
 from motion_effects.tao.motion import MotionData
 from motion_effects.tao.kernel import trace_object
+
 sq = np.array([[-1, -1, -5], [1, -1, -5], [1, 1, -5]], float)
 md = MotionData('t', [[0, 1, 2]], [0.0, 1.0], np.stack([sq, sq + 0.5]))
 trace_object(md, Camera(np.eye(4), 4, 4, (-0.3, -0.3, 0.3, 0.3)))

@@ -1,0 +1,41 @@
+"""Shared by the bench/ scripts: import the repository as the package `motion_effects` (as the tests do)
+and describe the machine a figure was measured on (figures on this shared 2-core machine mean little
+without the cores and the load)."""
+from __future__ import annotations
+
+import importlib.util
+import os
+import pathlib
+import platform
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+PKG = "motion_effects"
+
+
+def load_package():
+    if PKG not in sys.modules:
+        spec = importlib.util.spec_from_file_location(PKG, ROOT / "__init__.py",
+                                                      submodule_search_locations=[str(ROOT)])
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[PKG] = module
+        spec.loader.exec_module(module)
+    return sys.modules[PKG]
+
+
+def machine() -> str:
+    cpu = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    try:
+        load = "load average %.1f %.1f %.1f" % os.getloadavg()
+    except OSError:
+        load = "load average unknown"
+    return f"{platform.platform()}, Python {platform.python_version()}, {cpu}, {cores} cores available, {load}"
