@@ -27,6 +27,8 @@ import os
 
 import numpy as np
 
+from ..tao._numba import njit, prange
+
 
 class TextureError(RuntimeError):
     """An image texture that cannot be read; the message names the file."""
@@ -101,6 +103,82 @@ def _bilinear(level: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return a
 
 
+@njit(cache=True, inline="always")
+def _texel_bilinear(flat, off, w, h, u, v, c):
+    """Periodic bilinear value of channel c of one level (rows bottom-up, at flat[off:]) at u, v in
+    [0, 1); the same operations in the same order as _bilinear."""
+    x = u * w - 0.5
+    y = v * h - 0.5
+    x0 = np.floor(x)
+    y0 = np.floor(y)
+    fx = x - x0
+    fy = y - y0
+    i0 = int(x0) % w
+    j0 = int(y0) % h
+    i1 = i0 + 1
+    if i1 == w:
+        i1 = 0
+    j1 = j0 + 1
+    if j1 == h:
+        j1 = 0
+    r0 = off + j0 * w
+    r1 = off + j1 * w
+    a = np.float64(flat[r0 + i0, c])
+    a += fx * (flat[r0 + i1, c] - a)
+    b = np.float64(flat[r1 + i0, c])
+    b += fx * (flat[r1 + i1, c] - b)
+    return a + fy * (b - a)
+
+
+@njit(parallel=True, cache=True)
+def _trilinear(flat, offs, ws, hs, uv, duv, has_duv, out):
+    """Per point: lod from the footprint (module doc), bilinear on levels floor(lod) and the next,
+    mixed linearly; one compiled pass over the points."""
+    top = offs.shape[0] - 1
+    w0 = ws[0]
+    h0 = hs[0]
+    nc = out.shape[1]
+    for r in prange(uv.shape[0]):
+        u = uv[r, 0]
+        v = uv[r, 1]
+        if not np.isfinite(u):
+            u = 0.0
+        if not np.isfinite(v):
+            v = 0.0
+        # wrap into [0, 1) first: int() of u * w stays in range for any finite u
+        if u < 0.0 or u >= 1.0:
+            u = u - np.floor(u)
+            if u >= 1.0:
+                u = 0.0
+        if v < 0.0 or v >= 1.0:
+            v = v - np.floor(v)
+            if v >= 1.0:
+                v = 0.0
+        lod = 0.0
+        if has_duv and top > 0:
+            d0 = duv[r, 0]
+            d1 = duv[r, 1]
+            d2 = duv[r, 2]
+            d3 = duv[r, 3]
+            d0 = min(max(d0, -1.0), 1.0) if np.isfinite(d0) else 0.0
+            d1 = min(max(d1, -1.0), 1.0) if np.isfinite(d1) else 0.0
+            d2 = min(max(d2, -1.0), 1.0) if np.isfinite(d2) else 0.0
+            d3 = min(max(d3, -1.0), 1.0) if np.isfinite(d3) else 0.0
+            fx2 = (d0 * w0) ** 2 + (d1 * h0) ** 2
+            fy2 = (d2 * w0) ** 2 + (d3 * h0) ** 2
+            width2 = max(fx2, fy2)
+            if width2 > 1.0:
+                lod = min(0.5 * np.log2(width2), top * 1.0)
+        lo = int(np.floor(lod))
+        frac = lod - lo
+        for c in range(nc):
+            val = _texel_bilinear(flat, offs[lo], ws[lo], hs[lo], u, v, c)
+            if lo < top and frac > 0.0:
+                nxt = _texel_bilinear(flat, offs[lo + 1], ws[lo + 1], hs[lo + 1], u, v, c)
+                val += frac * (nxt - val)
+            out[r, c] = val
+
+
 def _closest(level: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     h, w, c = level.shape
     i = np.mod(np.floor(u * w), w).astype(np.int64)
@@ -120,6 +198,7 @@ class TextureCache:
         self._colorspace = colorspace
         self._info: dict = {}
         self._levels: dict = {}
+        self._flat: dict = {}
 
     def _load(self, path: str):
         import OpenImageIO as oiio  # imported here: only texture users need it
@@ -143,7 +222,15 @@ class TextureCache:
         else:
             srgb = self._colorspace == "SRGB"
         img = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
-        self._levels[path] = build_pyramid(img[::-1])   # rows bottom-up: v addresses them directly
+        levels = build_pyramid(img[::-1])   # rows bottom-up: v addresses them directly
+        # all levels in one (texels, C) array for the compiled lookup; the levels become views of it
+        flat = np.concatenate([lv.reshape(-1, lv.shape[2]) for lv in levels])
+        sizes = [lv.shape[0] * lv.shape[1] for lv in levels]
+        offs = np.cumsum([0] + sizes[:-1]).astype(np.int64)
+        self._levels[path] = [flat[o:o + k].reshape(lv.shape) for o, k, lv in zip(offs, sizes, levels)]
+        self._flat[path] = (flat, offs, np.array([lv.shape[1] for lv in levels], np.int64),
+                            np.array([lv.shape[0] for lv in levels], np.int64))
+        del levels
         self._info[path] = (int(spec.nchannels), bool(srgb))
 
     def info(self, path: str) -> tuple:
@@ -171,6 +258,29 @@ class TextureCache:
         nc = ch if nchannels is None else int(nchannels)
         uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
         n = uv.shape[0]
+        if self._interp == "BILINEAR":
+            flat, offs, ws, hs = self._flat[path]
+            out = np.empty((n, flat.shape[1]))
+            if duv is None:
+                _trilinear(flat, offs, ws, hs, uv, np.zeros((1, 4)), False, out)
+            else:
+                d = np.asarray(duv, dtype=np.float64).reshape(-1, 4)
+                if d.shape[0] != n:
+                    raise ValueError(f"texture lookup: duv has {d.shape[0]} rows for {n} UVs")
+                _trilinear(flat, offs, ws, hs, uv, d, True, out)
+        else:
+            out = self._lookup_numpy(levels, uv, duv)
+        if out.shape[1] < nc:
+            raise TextureError(f"image texture '{path}' has {out.shape[1]} channels, {nc} were asked for")
+        out = out[:, :nc]
+        if srgb:
+            c = min(nc, 3)
+            out[:, :c] = srgb_to_linear(out[:, :c])
+        return out
+
+    def _lookup_numpy(self, levels: list, uv: np.ndarray, duv) -> np.ndarray:
+        """The lookup in numpy (CLOSEST, and the reference the compiled BILINEAR path follows)."""
+        n = uv.shape[0]
         u = np.where(np.isfinite(uv[:, 0]), uv[:, 0], 0.0)
         v = np.where(np.isfinite(uv[:, 1]), uv[:, 1], 0.0)
         sample = _closest if self._interp == "CLOSEST" else _bilinear
@@ -186,27 +296,20 @@ class TextureCache:
                 with np.errstate(divide="ignore"):
                     lod = np.clip(0.5 * np.log2(width2), 0.0, len(levels) - 1.0)
         if lod is None:
-            out = sample(levels[0], u, v)
-        else:
-            lo = np.floor(lod).astype(np.int64)
-            frac = lod - lo
-            top = len(levels) - 1
-            out = np.zeros((n, levels[0].shape[2]))
-            for lv in np.unique(lo):
-                # points whose lower level is lv get (1 - frac) of it, those one below get frac
-                sel = np.flatnonzero(lo == lv)
-                val = sample(levels[lv], u[sel], v[sel])
-                if lv < top:
-                    f = frac[sel][:, None]
-                    nxt = sample(levels[lv + 1], u[sel], v[sel])
-                    val += f * (nxt - val)
-                out[sel] = val
-        if out.shape[1] < nc:
-            raise TextureError(f"image texture '{path}' has {out.shape[1]} channels, {nc} were asked for")
-        out = out[:, :nc]
-        if srgb:
-            c = min(nc, 3)
-            out[:, :c] = srgb_to_linear(out[:, :c])
+            return sample(levels[0], u, v)
+        lo = np.floor(lod).astype(np.int64)
+        frac = lod - lo
+        top = len(levels) - 1
+        out = np.zeros((n, levels[0].shape[2]))
+        for lv in np.unique(lo):
+            # points whose lower level is lv get (1 - frac) of it, those one below get frac
+            sel = np.flatnonzero(lo == lv)
+            val = sample(levels[lv], u[sel], v[sel])
+            if lv < top:
+                f = frac[sel][:, None]
+                nxt = sample(levels[lv + 1], u[sel], v[sel])
+                val += f * (nxt - val)
+            out[sel] = val
         return out
 
     def rgb(self, path: str, uv: np.ndarray, duv: np.ndarray | None = None) -> np.ndarray:

@@ -302,3 +302,23 @@ def test_uv_footprint_in_perspective_and_behind_the_eye():
         px_x, px_y = (u1 - u0) * dist / 8, (v1 - v0) * dist / 6
         np.testing.assert_allclose(d[r], [px_x / 3, 0.0, 0.0, px_y / 4], rtol=1e-12, atol=1e-15)
     assert np.array_equal(d[3], np.zeros(4))
+
+
+def test_compiled_lookup_equals_the_numpy_reference(tmp_path):
+    rng = np.random.default_rng(3)
+    img = rng.random((12, 20, 4)).astype(np.float32)
+    path = str(tmp_path / "rgba.exr")
+    _write(path, img)
+    tex = TextureCache()
+    n = 2000
+    uv = rng.uniform(0.0, 1.0, (n, 2))
+    duv = rng.normal(0.0, 0.05, (n, 4)) * rng.choice([0.0, 0.1, 1.0, 10.0], (n, 1))
+    duv[:5] = np.nan   # non-finite derivatives: a level-0 lookup
+    ref = tex._lookup_numpy(tex.levels(path), uv, duv)
+    np.testing.assert_allclose(tex.lookup(path, uv, duv=duv), ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(tex.lookup(path, uv), tex._lookup_numpy(tex.levels(path), uv, None), rtol=0, atol=1e-12)
+    # far outside [0, 1) the periodic wrap gives the same texels (up to the rounding of u - floor(u))
+    far = tex.lookup(path, uv + [[-7.0, 3.0]], duv=duv)
+    np.testing.assert_allclose(far, ref, rtol=0, atol=1e-5)
+    bad = tex.lookup(path, np.array([[np.nan, np.inf]]))
+    np.testing.assert_allclose(bad, tex.lookup(path, np.zeros((1, 2))), rtol=0, atol=0)
