@@ -1,8 +1,9 @@
 """Image textures for SHADE and for effect programs (DESIGN.md §5).
 
 Each image is read once with OpenImageIO (ImageInput, level 0 of the first subimage) and its MIP
-pyramid built once, both cached per path in the TextureCache; the lookups are vectorised numpy
-(OIIO's Python binding has no batched texture call, and one call per point cost 2-5 us).
+pyramid built once, both cached per path in the TextureCache; the lookups are one compiled pass
+over all points (OIIO's Python binding has no batched texture call, and one call per point cost
+2-5 us).  CLOSEST interpolation, and the reference for the compiled path, is numpy.
 
 UV convention.  Blender's UV origin is the image's bottom-left corner with v pointing up; file row 0
 is the TOP scanline, so the rows are stored flipped (row 0 = bottom) and u, v address them directly
