@@ -548,6 +548,106 @@ def test_time_shift_makes_the_tip_of_a_rotating_rod_lag():
     assert np.array_equal(shifted.bin, np.floor(shifted.time / 0.1).astype(np.int64))
 
 
+def _shift_chain(segs, dt, m=-1.0, max_shift=10.0):
+    f = frags_from_segments(segs, dt)
+    for i, s in enumerate(segs):
+        f.facing[f.segment == i] = s.get("facing", 1)
+    ctx = EffectContext(current_time=0.0, window=(-10.0, 10.0), params={"magnitude": m, "max_shift": max_shift},
+                        shade=shade_uvx, dt=dt)
+    return f, builtin.time_shift_program(f, ctx)
+
+
+def _spans(sh, sel):
+    sel = sel[np.argsort(sh.time[sel])]
+    return sh.time[sel] - 0.5 * sh.duration[sel], sh.time[sel] + 0.5 * sh.duration[sel]
+
+
+def test_time_shift_tiles_the_shifted_time_of_a_surface_whose_speed_changes():
+    # One pixel sample covered on [0, 2] by a front (depth 5) and a back (depth 6) surface of one
+    # closed object, meeting at silhouettes at both ends (equal speed there).  The front's speed grows
+    # along the pass, so its fragments' midpoint shifts differ by 0.03 frames from bin to bin:
+    # shifting each whole fragment by its own midpoint value left 0.03-frame gaps where an instant
+    # found only the back face (the dark notches along the demo's bent rod).
+    front = lambda t: np.array([0.5 + 0.3 * t, 0.0, 0.0])
+    back = lambda t: np.array([0.5 + 0.3 * t + 0.2 * math.sin(0.5 * math.pi * t), 0.0, 0.0])
+    segs = [dict(sample=0, t0=0.0, t1=2.0, depth=5.0, velocity=front, trace=0, facing=1),
+            dict(sample=0, t0=0.0, t1=2.0, depth=6.0, velocity=back, trace=1, facing=-1)]
+    f, sh = _shift_chain(segs, 0.1)
+    fa, fb = _spans(sh, np.flatnonzero(f.facing > 0))
+    ba, bb = _spans(sh, np.flatnonzero(f.facing < 0))
+    # no gap and no overlap between consecutive shifted parts; t' = t + |v| is exact for a linear speed
+    assert np.max(np.abs(fa[1:] - fb[:-1])) <= 1e-14 and np.max(np.abs(ba[1:] - bb[:-1])) <= 1e-14
+    np.testing.assert_allclose(fa[1:], np.arange(1, 20) * 0.1 * 1.3 + 0.5, rtol=0, atol=1e-14)
+    # the silhouettes: one surface point, one shift, the mean of the front's exact end value and the
+    # back's linear extrapolation (off by 0.2 sin's curvature: 0.2 (pi/2)^2 * 0.05 * 0.15 / 2 = 1.9e-3
+    # frames at most, half of it after the mean)
+    assert ba[0] == fa[0] and bb[-1] == fb[-1]
+    assert abs(fa[0] - 0.5) <= 1e-3 and abs(fb[-1] - 3.1) <= 1e-3
+    # so at every instant the front face is the surface seen
+    for q in np.linspace(fa[0], fb[-1], 2001):
+        idx = fragments_at(sh, q)
+        assert idx.shape[0] == 1 and sh.facing[idx[0]] == 1, q
+    # durations are the shifted parts' lengths: the front stands for 3.1 - 0.5 frames of shifted time
+    assert sh.duration[f.facing > 0].sum() == pytest.approx(fb[-1] - fa[0], abs=1e-13)
+
+
+def test_time_shift_does_not_join_a_window_cut_at_two_points_of_different_speed():
+    # A front and a back trace cut by the sampled window at t = 2 end together but are two surface
+    # points (speeds 0.5 and 1.0): each keeps its own shift there.
+    segs = [dict(sample=0, t0=0.0, t1=2.0, depth=5.0, velocity=lambda t: np.array([0.5, 0, 0]), trace=0),
+            dict(sample=0, t0=0.0, t1=2.0, depth=6.0, velocity=lambda t: np.array([1.0, 0, 0]), trace=1,
+                 facing=-1)]
+    f, sh = _shift_chain(segs, 0.1)
+    fa, fb = _spans(sh, np.flatnonzero(f.facing > 0))
+    ba, bb = _spans(sh, np.flatnonzero(f.facing < 0))
+    assert (fa[0], fb[-1]) == pytest.approx((0.5, 2.5), abs=1e-14)
+    assert (ba[0], bb[-1]) == pytest.approx((1.0, 3.0), abs=1e-14)
+    np.testing.assert_allclose(sh.duration, f.duration, rtol=0, atol=1e-15)
+
+
+def _spinning_cylinder(nv=24, r=0.18, length=5.0, omega=0.3):
+    """The demo's rod (tools/demo_scene.py): a closed 24-sided cylinder spinning at omega rad/frame
+    about the view axis through its centre, sampled every quarter frame."""
+    ang = 2 * np.pi * np.arange(nv) / nv
+    ring = np.stack([r * np.cos(ang), r * np.sin(ang), np.zeros(nv)], 1)
+    verts = np.concatenate([ring - [0, 0, length / 2], ring + [0, 0, length / 2],
+                            [[0, 0, -length / 2], [0, 0, length / 2]]])
+    faces = []
+    for i in range(nv):
+        j = (i + 1) % nv
+        faces += [[i, j, nv + j], [i, nv + j, nv + i], [2 * nv, j, i], [2 * nv + 1, nv + i, nv + j]]
+    times = np.arange(0.0, 12.0 + 1e-9, 0.25)
+    pos = []
+    for t in times:
+        c, s = math.cos(omega * t), math.sin(omega * t)
+        pos.append(verts @ np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]).T + [4.8, 0.0, 3.0])
+    return MotionData("Rod", np.array(faces), times, np.array(pos))
+
+
+def test_instant_after_time_shift_sees_the_front_of_the_closed_spinning_rod_everywhere():
+    # The demo's rod at 160 x 90: TIME_SHIFT (magnitude -3, fast ends lag up to 2.25 frames) then
+    # INSTANT.  The rod is closed, so wherever an instant meets its back face it meets its front
+    # face nearer to the camera; before the shift kept each fragment's parts contiguous, 6 pixel
+    # samples showed the back face through gaps of the front's shifted time.
+    from motion_effects.tao.camera import Camera, look_at, perspective_frame
+    from motion_effects.tao.fragments import make_fragments
+    from motion_effects.tao.kernel import trace_object
+    motion = _spinning_cylinder()
+    cam = Camera(look_at((4.8, -17.0, 3.0), (4.8, 0.0, 3.0), up=(0, 0, 1)), 160, 90, perspective_frame(160, 90, 40.0))
+    fx = [EffectInstance("TIME_SHIFT", window_past=6.0, params={"magnitude": -3.0, "max_shift": 6.0}),
+          EffectInstance("INSTANT")]
+    w = windows.required_windows(fx, 10.0, dt=0.1)
+    f = make_fragments(trace_object(motion, cam, windows=w), [motion], cam, 0.1, windows=[w])
+    sh = builtin.time_shift_program(f, make_context(fx[0], 10.0, shade_uvx, dt=0.1))
+    a, b = sh.time - 0.5 * sh.duration, sh.time + 0.5 * sh.duration
+    at_q = (a <= 10.0) & (b >= 10.0)
+    seen_front = np.unique(sh.sample[at_q & (sh.facing > 0)])
+    seen_back = np.unique(sh.sample[at_q & (sh.facing < 0)])
+    assert seen_front.size > 150 and np.all(np.isin(seen_back, seen_front))
+    em = run("INSTANT", sh, 10.0, windows.effect_window(fx[1], 10.0, 0.1))
+    assert np.array_equal(np.sort(sh.sample[em.index]), seen_front) and np.all(sh.facing[em.index] == 1)
+
+
 # ------------------------------------------------------------------------------------------------
 # Windows and stacking
 
