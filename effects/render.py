@@ -157,7 +157,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
 
     # -- trace kernel --------------------------------------------------------------------------
     segs = []
-    kstats: dict = {}
+    kstats: dict = {}       # summed over objects (trace_object overwrites the dict it is given)
     t0 = _time.perf_counter()
     for k, (i, obj, _) in enumerate(traced):
         _cancelled(should_cancel)
@@ -165,8 +165,12 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         def obj_progress(f, *_, k=k):
             report(0.7 * (k + float(f)) / max(len(traced), 1), f"tracing object {k + 1} of {len(traced)}")
 
+        one: dict = {}
         segs.append(trace_object(obj.motion, camera, obj_index=i, windows=windows[i],
-                                 should_cancel=should_cancel, progress=obj_progress, stats=kstats))
+                                 should_cancel=should_cancel, progress=obj_progress, stats=one))
+        for key, value in one.items():
+            if isinstance(value, (int, float)):
+                kstats[key] = kstats.get(key, 0) + value
     clock.add("kernel", _time.perf_counter() - t0)
     stats["kernel_stats"] = kstats
     report(0.7, "fragments")

@@ -289,3 +289,23 @@ def test_rendering_by_ranges_of_pixel_samples_changes_nothing():
             assert one[k] == many[k] > 0, k
         for name in ref:
             assert np.array_equal(ref[name], got[name]), (spp, name)
+
+
+def test_kernel_stats_add_up_over_traced_objects():
+    """Two traced objects: the kernel's counts in stats are the sums over both, not the last one's."""
+    from motion_effects.tao.kernel import trace_object
+
+    blur = EffectInstance("MOTION_BLUR", window_past=2.0, window_future=2.0, params={"weight": "BOX"})
+    scene = _sliding_square_scene([blur])
+    (obj,) = scene.objects
+    shifted = MotionData("slider2", obj.motion.faces, obj.motion.times, obj.motion.positions + [0.0, 2.0, 0.0])
+    scene.objects.append(ObjectSnapshot("slider2", shifted, material=EMIT, effects=[blur]))
+    stats = {}
+    render(scene, stats=stats)
+    singles = [{}, {}]
+    for i, o in enumerate(scene.objects):
+        trace_object(o.motion, scene.camera, obj_index=i, windows=[(3.0, 7.0)], stats=singles[i])
+    assert singles[0]["segments"] > 0 and singles[1]["segments"] > 0
+    for key in ("segments", "tests", "tves"):
+        assert stats["kernel_stats"][key] == singles[0][key] + singles[1][key], key
+    assert stats["n_segments"] == singles[0]["segments"] + singles[1]["segments"]
