@@ -938,9 +938,10 @@ SPEED_LINES = register_effect(EffectDecl(
 STROBOSCOPIC = register_effect(EffectDecl(
     "STROBOSCOPIC", "Stroboscopic", "Copies of the object at regular times, fading with age",
     STROBOSCOPIC_PARAMS, stroboscopic_program, "Stroboscopic"))
-# Time Shift emits nothing itself (its shifted fragments go to the effects after it), so it has no layer.
+# Time Shift emits nothing itself: its layer is what the effects after it emit from the shifted
+# fragments (those fragments also stay in their own effects' layers).
 TIME_SHIFT = register_effect(EffectDecl(
     "TIME_SHIFT", "Time Shift", "Shift fragment times by speed x magnitude for the effects after it",
-    TIME_SHIFT_PARAMS, time_shift_program, "", modifies_time=True))
+    TIME_SHIFT_PARAMS, time_shift_program, "TimeShift", modifies_time=True))
 
 BUILTIN_TYPE_IDS = ("INSTANT", "MOTION_BLUR", "SPEED_LINES", "STROBOSCOPIC", "TIME_SHIFT")

@@ -155,6 +155,7 @@ class Compositor:
         self.color = np.ascontiguousarray(emitted.color[order], dtype=np.float64)
         self.depth = np.ascontiguousarray(emitted.depth[order], dtype=np.float64)
         self.layer = emitted.layer[order]
+        self.order = order
 
     def composite(self, include: np.ndarray | None = None, contribute: np.ndarray | None = None):
         """(rgb (P, 3) premultiplied, alpha (P,), nearest depth (P,) with inf where nothing).
@@ -169,7 +170,17 @@ class Compositor:
     def layer_composite(self, layer_index: int, holdout: bool = False):
         """The composite restricted to one layer's fragments; with holdout, every other fragment in
         front still blocks coverage but adds nothing."""
-        mine = self.layer == layer_index
+        return self._restricted(self.layer == layer_index, holdout)
+
+    def subset_composite(self, mask: np.ndarray, holdout: bool = False):
+        """layer_composite for any subset of the emitted fragments: mask (n,) bool in the order they
+        were given (not the compositing order)."""
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != self.order.shape:
+            raise CompositeError(f"subset mask must have shape {self.order.shape}, got {mask.shape}")
+        return self._restricted(mask[self.order], holdout)
+
+    def _restricted(self, mine: np.ndarray, holdout: bool):
         if holdout:
             return self.composite(include=None, contribute=mine)
         return self.composite(include=mine, contribute=mine)

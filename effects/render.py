@@ -177,7 +177,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
 
     # -- fragments and effect programs, per range of pixel samples ----------------------------
     _cancelled(should_cancel)
-    parts = []
+    parts = []            # EmittedSet per effect run
+    shifted_parts = []    # per part: (m,) bool, emitted by an effect after a time shift
     if traced:
         segments = segs[0] if len(segs) == 1 else Segments.concat(segs)
         del segs
@@ -211,8 +212,11 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             clock.add("fragments", _time.perf_counter() - t0)
             stats["n_fragments"] += len(frags)
             report(0.7 + 0.15 * c / len(chunks), "effects")
-            parts.extend(_run_effects(frags, traced, scene, camera, world, frame, dt, textures, warnings,
-                                      layer_index, clock, stats, seed_cache, should_cancel))
+            for part, after_shift in _run_effects(frags, traced, scene, camera, world, frame, dt, textures,
+                                                  warnings, layer_index, clock, stats, seed_cache,
+                                                  should_cancel):
+                parts.append(part)
+                shifted_parts.append(np.full(len(part), after_shift))
             del frags
         del segments
         if len(chunks) > 1:
@@ -238,12 +242,15 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             parts.append(EmittedSet(sample=fo.sample, depth=fo.depth, coverage=np.ones(sel.size), color=col,
                                     layer=np.full(sel.size, inst_layer, np.int32),
                                     obj=np.full(sel.size, i, np.int32), time=fo.time))
+            shifted_parts.append(np.zeros(sel.size, bool))
         clock.add("shading", _time.perf_counter() - t0)
 
     # -- compositing ---------------------------------------------------------------------------
     _cancelled(should_cancel)
     t0 = _time.perf_counter()
     emitted = EmittedSet.concat(parts)
+    # EmittedSet.concat drops empty parts; so does this
+    shifted = np.concatenate([f for f, e in zip(shifted_parts, parts) if len(e)] or [np.zeros(0, bool)])
     stats["n_emitted"] = len(emitted)
     try:
         comp = Compositor(emitted, n_samples)
@@ -251,8 +258,12 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         raise RenderError(f"compositing: {err}") from None
     rgb, alpha, nearest = comp.composite()
     planes = [over_background(rgb, alpha, world, settings.transparent)]
+    shift_layer = layer_index.get(get_effect("TIME_SHIFT").layer, -1)
     for li in range(len(layer_names)):
-        lr, la, _ = comp.layer_composite(li, holdout=layer_holdout)
+        if li == shift_layer:   # what the effects after a time shift emitted (see effects/builtin.py)
+            lr, la, _ = comp.subset_composite(shifted, holdout=layer_holdout)
+        else:
+            lr, la, _ = comp.layer_composite(li, holdout=layer_holdout)
         planes.append(rgba(lr, la))
     h, w, s = camera.height, camera.width, camera.samples
     depth = nearest.reshape(h, w, s).min(axis=2)
@@ -304,7 +315,8 @@ def _sample_chunks(sample: np.ndarray, n_samples: int, budget: int | None) -> li
 
 def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warnings, layer_index, clock,
                  stats, seed_cache, should_cancel) -> list:
-    """The effect programs of every traced object on `frags` -> [EmittedSet]; times into clock."""
+    """The effect programs of every traced object on `frags` -> [(EmittedSet, after a time shift)];
+    times into clock."""
     parts = []
     for k, (i, obj, effects) in enumerate(traced):
         _cancelled(should_cancel)
@@ -339,6 +351,8 @@ def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warni
                                  extra={"object_name": obj.name, "material": obj.material})
 
         results = run_object_effects(fo, effects, ctx_factory)
+        first_shift = next((n for n, e in enumerate(effects)
+                            if getattr(e, "enabled", True) and get_effect(e.type_id).modifies_time), len(effects))
         t_end = _time.perf_counter()
         ends = [m[1] for m in marks[1:]] + [t_end]
         shade_ends = [m[2] for m in marks[1:]] + [shade_time[0]]
@@ -355,11 +369,12 @@ def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warni
                 raise RenderError(f"object '{obj.name}', effect '{inst.name or inst.type_id}': emitted "
                                   f"indices must point into its {len(fo)} fragments")
             layer = layer_index.get(get_effect(inst.type_id).layer, -1)
-            parts.append(EmittedSet(
+            parts.append((EmittedSet(
                 sample=fo.sample[idx], depth=np.asarray(em.depth, dtype=np.float64),
                 coverage=np.asarray(em.coverage, dtype=np.float64),
                 color=np.asarray(em.color, dtype=np.float64).reshape(m, 3),
-                layer=np.full(m, layer, np.int32), obj=np.full(m, i, np.int32), time=fo.time[idx]))
+                layer=np.full(m, layer, np.int32), obj=np.full(m, i, np.int32), time=fo.time[idx]),
+                _position(effects, inst) > first_shift))
             stats[f"n_emitted:{inst.type_id}"] = stats.get(f"n_emitted:{inst.type_id}", 0) + m
         del fo, results
     return parts

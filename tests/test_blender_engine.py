@@ -86,7 +86,8 @@ def test_properties_generated_from_declarations(empty_scene):
         assert got.keys() == want.keys()
         for k in want:   # FloatProperty stores float32
             assert got[k] == (pytest.approx(want[k], rel=1e-7) if isinstance(want[k], float) else want[k]), k
-    for spec_attr in ("use_pass_speed_lines", "use_pass_motion_blur", "use_pass_stroboscopic", "use_pass_depth"):
+    for spec_attr in ("use_pass_speed_lines", "use_pass_motion_blur", "use_pass_stroboscopic", "use_pass_time_shift",
+                      "use_pass_depth"):
         assert hasattr(empty_scene.view_layers[0].motion_effects, spec_attr)
 
 
@@ -400,7 +401,7 @@ def test_f12_matches_pure_render_and_analytic_blur(empty_scene, tmp_path):
     assert (empty_scene.frame_current, empty_scene.frame_subframe) == (6, 0.0)
     snap, _, _ = read(empty_scene)
     pure = render(snap)
-    assert set(layers) == {"Combined", "Depth", "Instant", "MotionBlur", "SpeedLines", "Stroboscopic"}
+    assert set(layers) == {"Combined", "Depth", "Instant", "MotionBlur", "SpeedLines", "Stroboscopic", "TimeShift"}
     for name, arr in pure.items():
         assert np.array_equal(layers[name], arr), name    # 32-bit EXR: bit-identical
     cov = analytic_box_blur()
@@ -708,6 +709,7 @@ def test_object_panel_draws_every_declared_param(empty_scene):
     panels.MOTIONEFFECTS_PT_passes.draw(SimpleNamespace(layout=_Layout(log)), ctx)
     assert {x[2] for x in log if x[0] == "prop"} == {"use_pass_depth", "use_pass_instant", "use_pass_motion_blur",
                                                     "use_pass_speed_lines", "use_pass_stroboscopic",
+                                                    "use_pass_time_shift",
                                                     "layer_holdout"}
 
 

@@ -105,7 +105,7 @@ def test_builtins_registered_in_order_with_stable_ids_and_layers():
     layers = {d.type_id: d.layer for d in effect_types()}
     assert layers["INSTANT"] == "Instant" and layers["MOTION_BLUR"] == "MotionBlur"
     assert layers["SPEED_LINES"] == "SpeedLines" and layers["STROBOSCOPIC"] == "Stroboscopic"
-    assert layers["TIME_SHIFT"] == "" and get_effect("TIME_SHIFT").modifies_time
+    assert layers["TIME_SHIFT"] == "TimeShift" and get_effect("TIME_SHIFT").modifies_time
 
 
 def test_every_param_is_declared_completely():

@@ -146,7 +146,7 @@ def test_render_instant_only_scene_layers():
     assert np.all(out["Depth"][inside] == 9.75) and np.all(out["Depth"][~inside] == np.float32(NO_DEPTH))
     inst = out["Instant"]
     assert np.array_equal(inst[inside], comb[inside]) and np.all(inst[~inside] == 0)
-    for name in ("MotionBlur", "SpeedLines", "Stroboscopic"):
+    for name in ("MotionBlur", "SpeedLines", "Stroboscopic", "TimeShift"):
         assert np.all(out[name] == 0)
     assert stats["n_objects_instant"] == 1 and stats["n_instant_hits"] == inside.sum()
     assert calls[-1] == 1.0 and all(a <= b for a, b in zip(calls, calls[1:]))
@@ -309,3 +309,19 @@ def test_kernel_stats_add_up_over_traced_objects():
     for key in ("segments", "tests", "tves"):
         assert stats["kernel_stats"][key] == singles[0][key] + singles[1][key], key
     assert stats["n_segments"] == singles[0]["segments"] + singles[1]["segments"]
+
+
+def test_time_shift_layer_holds_what_the_effects_after_the_shift_emit():
+    """[blur, time shift, instant]: the TimeShift layer is the instant copy drawn from the shifted
+    fragments (identical to the Instant layer here), and the blur before the shift is not in it."""
+    blur = EffectInstance("MOTION_BLUR", window_past=2.0, window_future=0.0, params={"weight": "BOX"})
+    shift = EffectInstance("TIME_SHIFT", params={"magnitude": -1.0, "max_shift": 2.0})
+    instant = EffectInstance("INSTANT")
+    out = render(_sliding_square_scene([blur, shift, instant]), dtype=np.float64)
+    assert out["Instant"][:, :, 3].sum() > 0
+    assert np.array_equal(out["TimeShift"], out["Instant"])
+    blur_only = (out["MotionBlur"][:, :, 3] > 0) & (out["Instant"][:, :, 3] == 0)
+    assert blur_only.any() and np.all(out["TimeShift"][blur_only] == 0)
+    # with the shift last, nothing follows it: an empty layer
+    out2 = render(_sliding_square_scene([blur, instant, shift]), dtype=np.float64)
+    assert np.all(out2["TimeShift"] == 0) and out2["Instant"][:, :, 3].sum() > 0
