@@ -10,9 +10,7 @@ numba cache), and the counts of the last run.  Numbers are printed, never assert
 from __future__ import annotations
 
 import argparse
-import os
 import pathlib
-import platform
 import resource
 import statistics
 import sys
@@ -20,20 +18,7 @@ import tempfile
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tools"))
 import render_docs_images as docs  # noqa: E402  (sibling script: the ball scene)
-
-
-def machine() -> str:
-    cpu = platform.processor() or ""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return f"{platform.platform()}, Python {platform.python_version()}, {cpu}, {cores} cores available"
+from benchutil import machine  # noqa: E402  (this folder: run as python bench/bench_effects.py)
 
 
 def main(argv=None):
