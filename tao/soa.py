@@ -30,9 +30,11 @@ class _SoA:
 
 
 # Crossing kinds: how a segment starts or ends.
-CROSS_SAMPLE = 0   # at a TAO sample time (tau = 0 or 1): continues on the same face in the next interval
-CROSS_EDGE = 1     # at a root of an edge quadratic: continues on the face across that edge
-CROSS_WINDOW = 2   # clipped by the requested time window: the trace is cut there
+CROSS_SAMPLE = 0   # at a TAO sample time (tau = 0 or 1): continues on the same face in the next interval;
+                   # with edge >= 0 the ray lies exactly on that edge at the sample time
+CROSS_EDGE = 1     # at a root of an edge quadratic: continues on the face across that edge; with
+                   # edge = -1 the ray passes exactly through a vertex (continues on a face of its fan)
+CROSS_WINDOW = 2   # clipped by the requested time window or by the near plane: the trace is cut there
 
 
 @dataclass
@@ -105,7 +107,10 @@ class Fragments(_SoA):
     uv          (n, 2) float64 UV (0 when the object has none)
     velocity    (n, 3) float64 world velocity in units per frame (from the TAO samples)
     facing      (n,) int8    +1 front, -1 back
-    visible     (n,) bool    nearest surface of its pixel sample in its time bin, across objects
+    visible     (n,) bool    part of the nearest surface of its pixel sample in its time bin, across
+                             objects: the nearest fragment picks a connected trace, and every fragment of
+                             that trace in the bin is visible (a trace split by an edge or a sample time
+                             inside a bin keeps all its time)
     """
 
     sample: np.ndarray
