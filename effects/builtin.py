@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..tao.fragments import mark_visible
 from ..tao.soa import Fragments
 from . import curves, noise
 from .api import EffectContext, EffectDecl, EffectParamError, Emitted, Param, get_effect, register_effect
@@ -867,6 +866,7 @@ def time_shift_program(frags: Fragments, ctx: EffectContext) -> Fragments:
         out.bin = np.floor(out.time / float(ctx.dt)).astype(np.int64)
     # The same rule as the resampler's: the nearest surface per (sample, new bin) with its whole
     # connected trace, so a trace split inside a bin keeps all its time.
+    from ..tao.fragments import mark_visible   # here, not at import: numba stays out of add-on start-up
     mark_visible(out)
     return out
 
