@@ -62,16 +62,7 @@ def write_exr(layers: dict, path, half: bool = False) -> None:
     if half:
         spec.channelformats = tuple(chan_formats)
     spec.attribute("compression", "zip")
-    out = oiio.ImageOutput.create(path)
-    if out is None:
-        raise OSError(f"write_exr: cannot create '{path}': {oiio.geterror()}")
-    try:
-        if not out.open(path, spec):
-            raise OSError(f"write_exr: cannot open '{path}' for writing: {out.geterror()}")
-        if not out.write_image(data):
-            raise OSError(f"write_exr: writing '{path}' failed: {out.geterror()}")
-    finally:
-        out.close()
+    _write_image(oiio, path, spec, data, "write_exr")
 
 
 def to_display(rgba: np.ndarray) -> np.ndarray:
@@ -102,13 +93,18 @@ def write_png(rgba: np.ndarray, path) -> None:
     spec.attribute("oiio:ColorSpace", "sRGB")
     # the data is straight alpha already: without this OIIO would un-premultiply it a second time
     spec.attribute("oiio:UnassociatedAlpha", 1)
+    _write_image(oiio, path, spec, data, "write_png")
+
+
+def _write_image(oiio, path: str, spec, data: np.ndarray, what: str) -> None:
+    """One image through OIIO's ImageOutput; every failure is an OSError naming the file."""
     out = oiio.ImageOutput.create(path)
     if out is None:
-        raise OSError(f"write_png: cannot create '{path}': {oiio.geterror()}")
+        raise OSError(f"{what}: cannot create '{path}': {oiio.geterror()}")
     try:
         if not out.open(path, spec):
-            raise OSError(f"write_png: cannot open '{path}' for writing: {out.geterror()}")
+            raise OSError(f"{what}: cannot open '{path}' for writing: {out.geterror()}")
         if not out.write_image(data):
-            raise OSError(f"write_png: writing '{path}' failed: {out.geterror()}")
+            raise OSError(f"{what}: writing '{path}' failed: {out.geterror()}")
     finally:
         out.close()
