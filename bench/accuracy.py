@@ -279,11 +279,13 @@ def run_costs(cfg, tmp):
             if k.startswith("effect:"):
                 stages[k] = statistics.median([p.get(k, 0.0) for p in per])
         mib = sum(o.motion.nbytes() for o in snap.objects) / 2 ** 20
+        per_vertex_mib = sum(o.motion.per_vertex_nbytes() for o in snap.objects) / 2 ** 20
         tris = sum(o.motion.n_faces for o in snap.objects)
         nts = [o.motion.n_samples for o in snap.objects]
         row = {"key": key, "label": label, "width": snap.camera.width, "height": snap.camera.height,
                "spp": snap.camera.samples, "tris": tris, "tao_samples": max(nts), "dt": snap.settings.dt,
-               "tao_mib": mib, "segments": _count(per[-1], "segments"), "fragments": _count(per[-1], "fragments"),
+               "tao_mib": mib, "tao_per_vertex_mib": per_vertex_mib, "segments": _count(per[-1], "segments"),
+               "fragments": _count(per[-1], "fragments"),
                "emitted": _count(per[-1], "emitted"), "stages": stages, "runs": [p["total"] for p in per]}
         out.append(row)
         log(f"  {key:18s} {row['width']}x{row['height']} {row['spp']} spp, {tris} tris, N_t {max(nts)}: "
@@ -793,8 +795,12 @@ def findings(res, a):
           f"compositing {st['compositing']:.1f}; {w['segments']} segments for {w['width'] * w['height']} pixel samples.")
     b = costs.get("fig1_ball_1280")
     if b:
-        a(f"- The paper's ball row: TAO {b['tao_mib']:.1f} MiB here against 12 MiB in the paper (positions + normals "
-          f"float64 for {b['tao_samples']} samples); {b['stages']['total']:.1f} s at {b['width']}x{b['height']} against "
+        pv = b.get("tao_per_vertex_mib")        # absent in results saved before the rigid form
+        stored = (f"the rigid ball is stored by its local mesh and one matrix per sample; per-vertex float64 "
+                  f"positions + normals for its {b['tao_samples']} samples would take {pv:.1f} MiB"
+                  if pv is not None else f"positions + normals float64 for {b['tao_samples']} samples")
+        a(f"- The paper's ball row: TAO {b['tao_mib']:.2f} MiB here against 12 MiB in the paper ({stored}); "
+          f"{b['stages']['total']:.1f} s at {b['width']}x{b['height']} against "
           "2.6 min on 8 cores in 2010 (the paper's resolution is not given in our issue).")
     a("")
 

@@ -6,7 +6,8 @@ A 1200-triangle UV sphere spinning and translating (bench/scenes.py fig1_ball), 
 window covering all of them, 1280x720 at 1 spp.  Prints the machine, the first call (numba compile or
 cache load) separately, then medians over --runs of each stage: setup (camera space, windows, candidate
 boxes), kernel (count + fill passes), connectivity (connected traces) and, when tao/fragments.py is
-there, the fragment stage; pixel-TVE tests per second per core, segment count and TAO memory.
+there, the fragment stage; pixel-TVE tests per second per core, segment count and TAO memory (as
+stored, and what per-vertex positions and normals would take).
 --fresh-compile also times a compile from an empty numba cache in a subprocess.  Printed, never
 asserted.  The paper's Table 1 for this case: 12 MiB TAO, 2.6 min on 8 cores at 2.8 GHz.
 """
@@ -85,7 +86,10 @@ def main(argv=None):
     print(f"scene: UV sphere, {motion.n_faces} triangles, {motion.n_vertices} vertices, {motion.n_samples} TAO "
           f"samples over frames {motion.times[0]:g}..{motion.times[-1]:g}, {cam.width}x{cam.height} at "
           f"{cam.samples} spp, window = all sampled time")
-    print(f"TAO memory (motion.nbytes): {motion.nbytes() / 2**20:.2f} MiB   (paper Table 1: 12 MiB)")
+    form = "rigid: local mesh + one matrix per sample" if motion.is_rigid else "per-vertex positions per sample"
+    print(f"TAO memory (motion.nbytes): {motion.nbytes() / 2**20:.2f} MiB, {form}   (paper Table 1: 12 MiB)")
+    print(f"  stored per vertex instead (positions{' + normals' if motion.normals is not None else ''}, "
+          f"(N_t, V, 3) float64): {motion.per_vertex_nbytes() / 2**20:.2f} MiB")
 
     if args.fresh_compile:
         print(f"numba compile from an empty cache (subprocess, tiny trace): {fresh_compile_seconds():.1f} s")

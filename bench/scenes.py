@@ -80,6 +80,16 @@ class RigidMotion:
     def apply(self, local: np.ndarray, times) -> np.ndarray:
         return np.stack([local @ self.rotation(t).T + self.offset(t) for t in np.atleast_1d(times)])
 
+    def matrices(self, times) -> np.ndarray:
+        """(N_t, 4, 4) world matrices [R(t) | offset(t)]: what MotionData.rigid stores (its positions
+        agree with apply to rounding: the same products, summed by einsum instead of matmul)."""
+        ts = np.atleast_1d(times)
+        m = np.tile(np.eye(4), (ts.shape[0], 1, 1))
+        for k, t in enumerate(ts):
+            m[k, :3, :3] = self.rotation(t)
+            m[k, :3, 3] = self.offset(t)
+        return m
+
 
 def _rot(axis: int, a: float) -> np.ndarray:
     """Blender's rotation matrix about one axis (right-handed, column vectors)."""
@@ -263,7 +273,7 @@ def comparison_snapshot(sc: ComparisonScene, width: int, height: int, spp: int =
     half = 0.5 * sc.shutter
     objects = []
     for p in sc.parts:
-        m = MotionData(p.name, p.faces, times, p.motion.apply(p.local, times))
+        m = MotionData.rigid(p.name, p.faces, times, p.local, p.motion.matrices(times))
         mat = Material(emission=tuple(p.color), emission_strength=1.0, emission_only=True)
         fx = [EffectInstance("MOTION_BLUR", window_past=half, window_future=half, params={"weight": "BOX"},
                              name="Blur")]
@@ -502,7 +512,7 @@ def fig5_checker_spot(width=640, height=360, spp=4, dt=0.05, texture=None) -> Sc
         uvs += [(uv(a), uv(b), uv(c)), (uv(a), uv(c), uv(d))]
     motion = RigidMotion(location=(-2.5, 0.0, 0.0), velocity=(0.5, 0.0, 0.0))
     times = np.linspace(0.0, 10.0, 11)
-    m = MotionData("CheckerSquare", np.array(faces), times, motion.apply(verts, times), uvs=np.array(uvs))
+    m = MotionData.rigid("CheckerSquare", np.array(faces), times, verts, motion.matrices(times), uvs=np.array(uvs))
     mat = Material(base_color=(0.8, 0.8, 0.8), base_color_texture=texture, specular=0.0)
     spot = Light("SPOT", position=(0.0, 0.0, 3.0), direction=(0.0, 0.0, -1.0), energy=300.0,
                  spot_size=math.radians(50.0), spot_blend=0.3)
@@ -517,9 +527,8 @@ def _ball_motion_data(name, tao_samples, t0, t1, speed=0.3, omega=0.35):
     verts = verts @ _rot(0, 0.45).T
     rm = RigidMotion(location=(-2.0 - speed * t0, 0.0, 0.0), velocity=(speed, 0.0, 0.0), axis=2, omega=omega)
     times = np.linspace(t0, t1, tao_samples)
-    pos = rm.apply(verts, times)
-    nrm = np.stack([verts @ rm.rotation(t).T for t in times])
-    return MotionData(name, faces, times, pos, normals=nrm)
+    # stored by matrices only (a rigid object's TAO); on the unit sphere the vertex is its own normal
+    return MotionData.rigid(name, faces, times, verts, rm.matrices(times), local_normals=verts)
 
 
 def fig1_ball(width=1280, height=720, spp=1, tao_samples=160, dt=0.1) -> SceneSnapshot:
@@ -551,7 +560,7 @@ def fig8_rod(width=640, height=360, spp=2, tao_samples=49, dt=0.1) -> SceneSnaps
             ("RodShift", 2.6, [EffectInstance("TIME_SHIFT", params={"magnitude": -6.0, "max_shift": 6.0}, name="Shift"),
                                EffectInstance("STROBOSCOPIC", window_past=6.0, params={"spacing": 2.0}, name="Strobe")])):
         rm = RigidMotion(location=(x, 0.0, 0.0), axis=1, omega=0.3)
-        m = MotionData(name, faces, times, rm.apply(bx, times))
+        m = MotionData.rigid(name, faces, times, bx, rm.matrices(times))
         objs.append(_obj(name, m, Material(base_color=(0.15, 0.45, 0.9), specular=0.2), fx))
     cam = CameraSpec(eye=(0.0, -14.0, 0.0), target=(0.0, 0.0, 0.0)).camera(width, height, spp)
     return SceneSnapshot(cam, objs, lights=[Light("SUN", direction=(0.3, 0.8, -0.5), energy=3.0)],

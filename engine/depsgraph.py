@@ -29,7 +29,7 @@ from ..effects.windows import required_windows
 from ..effects.scene import (EffectInstance, Light, Material, ObjectSnapshot, RenderSettings,
                              SceneSnapshot)
 from ..tao.camera import Camera, ortho_frame, perspective_frame
-from ..tao.motion import MotionData, MotionDataError
+from ..tao.motion import MotionData, MotionDataError, normals_to_world
 from ..ui import properties as props
 from . import sampling
 from .sampling import ReadCancelled, SampleCache, restored_frame
@@ -160,15 +160,8 @@ def _to_world(local, matrix):
 
 
 def _normals_to_world(n, matrix):
-    # normals transform by the inverse transpose of the linear part (non-uniform scale)
-    lin = matrix[:3, :3]
-    try:
-        nt = np.linalg.inv(lin).T
-    except np.linalg.LinAlgError:
-        return None
-    w = n @ nt.T
-    length = np.linalg.norm(w, axis=-1, keepdims=True)
-    return np.divide(w, length, out=np.zeros_like(w), where=length > 0)
+    # the rigid MotionData's own arithmetic, so both forms give the same bits
+    return normals_to_world(n, matrix)
 
 
 # -- materials, lights, camera, world -------------------------------------------------------------
@@ -607,25 +600,23 @@ def _assemble(o: _Obj, scene_name, cache, frame, emission_only):
                            f"{topo.faces.shape[0]} triangles at frame {frame:g}; {s.n_vertices} vertices, "
                            f"{s.n_faces} triangles at {t:g}); effects need constant topology")
     mats = np.stack([s.matrix for s in samples])
-    if o.rigid:
-        local = current.local
-        positions = np.einsum("tij,vj->tvi", mats[:, :3, :3], local) + mats[:, None, :3, 3]
-        normals = None
-        if topo.smooth and current.normals is not None:
-            normals = np.stack([_normals_to_world(current.normals, m) for m in mats])
-        kind = "RIGID"
-        matrices = mats
-    else:
-        positions = np.stack([_to_world(s.local, s.matrix) for s in samples])
-        normals = None
-        if topo.smooth and all(s.normals is not None for s in samples):
-            normals = np.stack([_normals_to_world(s.normals, s.matrix) for s in samples])
-        locals_equal = all(np.array_equal(s.local, samples[0].local) for s in samples[1:])
-        kind = "RIGID" if locals_equal else "DEFORMING"
-        matrices = mats if locals_equal else None
     try:
-        md = MotionData(o.name, topo.faces, o.times.copy(), positions, uvs=topo.uvs, normals=normals,
-                        matrices=matrices, attributes=_attributes(topo))
+        if o.rigid:
+            # stored by matrices only (DESIGN.md §2); positions and normals are computed on access with
+            # the bits this branch used to store (tao.motion.rigid_positions, rigid_normals)
+            local_normals = current.normals if topo.smooth else None
+            md = MotionData.rigid(o.name, topo.faces, o.times.copy(), current.local, mats, uvs=topo.uvs,
+                                  local_normals=local_normals, attributes=_attributes(topo))
+            kind = "RIGID"
+        else:
+            positions = np.stack([_to_world(s.local, s.matrix) for s in samples])
+            normals = None
+            if topo.smooth and all(s.normals is not None for s in samples):
+                normals = np.stack([_normals_to_world(s.normals, s.matrix) for s in samples])
+            locals_equal = all(np.array_equal(s.local, samples[0].local) for s in samples[1:])
+            kind = "RIGID" if locals_equal else "DEFORMING"
+            md = MotionData(o.name, topo.faces, o.times.copy(), positions, uvs=topo.uvs, normals=normals,
+                            matrices=mats if locals_equal else None, attributes=_attributes(topo))
     except MotionDataError as e:
         return instant(str(e).split(": ", 1)[-1])
     return ObjectSnapshot(o.name, md, material, o.effects, read_seed_group(o.ob, topo.n_vertices)), None, kind

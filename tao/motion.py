@@ -3,10 +3,14 @@
 An object with static topology is sampled at times t_0 < ... < t_n.  We keep only per-sample vertex
 data plus the face list; TVEs (face f over interval i) and bilinear patches (edge e over interval i)
 are implicit.  Memory is N_t * V * 3 float64 per attribute.
+
+A rigid object (one local mesh moved by its world matrix) is stored by its matrices only
+(`MotionData.rigid`): the local positions and normals once, one 4x4 matrix per sample.  Its
+`positions` and `normals` are computed from them on every access, always by the same arithmetic
+(bit-identical each time), and never kept: nbytes() counts what is stored.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
@@ -16,7 +20,52 @@ class MotionDataError(ValueError):
     """Raised for motion data that cannot form a TAO; the message names the object and the fix."""
 
 
-@dataclass
+def rigid_positions(local: np.ndarray, matrices: np.ndarray) -> np.ndarray:
+    """(N_t, V, 3) world positions M_t @ local (affine part of each (4, 4) matrix), C-contiguous.
+
+    Spelled out as ((x m_i0 + y m_i1) + z m_i2) + m_i3 with element-wise ufuncs: every output is
+    those four products and three sums in that order, whatever the memory layout of the inputs
+    (np.einsum's summation order depends on the layout, so it can differ in the last bit between a
+    C-ordered copy and Blender's column-major matrices).  This is the order the engine's einsum
+    took on Blender's matrices, so engine renders keep their bits."""
+    r = matrices[:, None, :3, :3]                  # (N_t, 1, 3, 3): r[..., j] is column j
+    x = local[None, :, None, :]                    # (1, V, 1, 3)
+    out = np.empty((matrices.shape[0], local.shape[0], 3))
+    with np.errstate(over="ignore", invalid="ignore"):    # an overflow is MotionData.validate's to report
+        np.multiply(x[..., 0], r[..., 0], out=out)
+        out += x[..., 1] * r[..., 1]
+        out += x[..., 2] * r[..., 2]
+        out += matrices[:, None, :3, 3]
+    return out
+
+
+def normals_to_world(n: np.ndarray, matrix: np.ndarray) -> Optional[np.ndarray]:
+    """(V, 3) unit world normals of local normals n under one (4, 4) matrix, or None when its linear
+    part is singular.  Normals transform by the inverse transpose of the linear part (non-uniform
+    scale); zero-length results stay zero."""
+    lin = matrix[:3, :3]
+    try:
+        nt = np.linalg.inv(lin).T
+    except np.linalg.LinAlgError:
+        return None
+    w = n @ nt.T
+    length = np.linalg.norm(w, axis=-1, keepdims=True)
+    return np.divide(w, length, out=np.zeros_like(w), where=length > 0)
+
+
+def rigid_normals(local_normals: np.ndarray, matrices: np.ndarray) -> np.ndarray:
+    """(N_t, V, 3) world normals, one normals_to_world per sample (the engine's per-sample arithmetic,
+    so the bits match).  A sample whose matrix has a singular linear part (scale 0: the object is
+    flattened and its faces are degenerate) gets zero normals."""
+    out = np.zeros((matrices.shape[0],) + local_normals.shape)
+    with np.errstate(over="ignore", invalid="ignore"):    # a NaN result is MotionData.validate's to report
+        for s in range(matrices.shape[0]):
+            w = normals_to_world(local_normals, matrices[s])
+            if w is not None:
+                out[s] = w
+    return out
+
+
 class MotionData:
     """One object's sampled motion.
 
@@ -28,30 +77,75 @@ class MotionData:
     normals     optional (N_t, V, 3) float64 per-vertex shading normals at each sample time;
                 None means flat shading from the geometric normal
     attributes  optional per-vertex attributes: name -> (V, k) (static) or (N_t, V, k) float64
-    matrices    optional (N_t, 4, 4) world matrices when the object is rigid (positions are then
-                local_positions transformed; kept so rigid objects can be stored by matrix only)
+    matrices    optional (N_t, 4, 4) world matrices when the object is rigid
+
+    The rigid form (`MotionData.rigid`) stores instead
+    local_positions  (V, 3) float64 object-space positions
+    local_normals    optional (V, 3) float64 object-space normals
+    matrices         (N_t, 4, 4) float64 affine world matrices (bottom row 0 0 0 1)
+    and computes `positions` (rigid_positions) and `normals` (rigid_normals) on each access.  In the
+    per-vertex form local_positions and local_normals are None.
     """
 
-    name: str
-    faces: np.ndarray
-    times: np.ndarray
-    positions: np.ndarray
-    uvs: Optional[np.ndarray] = None
-    normals: Optional[np.ndarray] = None
-    attributes: dict = field(default_factory=dict)
-    matrices: Optional[np.ndarray] = None
+    def __init__(self, name: str, faces, times, positions, uvs=None, normals=None, attributes=None,
+                 matrices=None):
+        self.name = name
+        self.faces = _face_indices(name, faces)
+        self.times = np.ascontiguousarray(np.atleast_1d(times), dtype=np.float64)
+        self._positions = np.ascontiguousarray(positions, dtype=np.float64)
+        self._normals = None if normals is None else np.ascontiguousarray(normals, dtype=np.float64)
+        self.local_positions = None
+        self.local_normals = None
+        self._finish(uvs, attributes, matrices)
 
-    def __post_init__(self):
-        self.faces = _face_indices(self.name, self.faces)
-        self.times = np.ascontiguousarray(np.atleast_1d(self.times), dtype=np.float64)
-        self.positions = np.ascontiguousarray(self.positions, dtype=np.float64)
-        if self.uvs is not None:
-            self.uvs = np.ascontiguousarray(self.uvs, dtype=np.float64)
-        if self.normals is not None:
-            self.normals = np.ascontiguousarray(self.normals, dtype=np.float64)
-        if self.matrices is not None:
-            self.matrices = np.ascontiguousarray(self.matrices, dtype=np.float64)
+    @classmethod
+    def rigid(cls, name: str, faces, times, local_positions, matrices, uvs=None, local_normals=None,
+              attributes=None) -> "MotionData":
+        """A rigid object stored by matrices only: world positions at sample s are matrices[s] @
+        local_positions, world normals the inverse transpose of its linear part applied to
+        local_normals, renormalised (rigid_normals)."""
+        self = cls.__new__(cls)
+        self.name = name
+        self.faces = _face_indices(name, faces)
+        self.times = np.ascontiguousarray(np.atleast_1d(times), dtype=np.float64)
+        self._positions = None
+        self._normals = None
+        self.local_positions = np.ascontiguousarray(local_positions, dtype=np.float64)
+        self.local_normals = None if local_normals is None else np.ascontiguousarray(local_normals, dtype=np.float64)
+        if matrices is None:
+            raise MotionDataError(f"object '{name}': a rigid object needs its (N_t, 4, 4) world matrices")
+        self._finish(uvs, attributes, matrices)
+        return self
+
+    def _finish(self, uvs, attributes, matrices):
+        self.uvs = None if uvs is None else np.ascontiguousarray(uvs, dtype=np.float64)
+        self.attributes = {} if attributes is None else attributes
+        self.matrices = None if matrices is None else np.ascontiguousarray(matrices, dtype=np.float64)
         self.validate()
+
+    def __repr__(self) -> str:
+        form = "rigid" if self.is_rigid else "per-vertex"
+        return (f"MotionData({self.name!r}, {self.n_faces} faces, {self.n_vertices} vertices, "
+                f"{self.n_samples} samples, {form})")
+
+    @property
+    def is_rigid(self) -> bool:
+        """True for the compact rigid form (local data and matrices; positions computed on access)."""
+        return self.local_positions is not None
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(N_t, V, 3) world positions; computed afresh (same bits) on each access in the rigid form."""
+        if self._positions is not None:
+            return self._positions
+        return rigid_positions(self.local_positions, self.matrices)
+
+    @property
+    def normals(self) -> Optional[np.ndarray]:
+        """(N_t, V, 3) world normals or None; computed afresh (same bits) on each access in the rigid form."""
+        if self._normals is not None or self.local_normals is None:
+            return self._normals
+        return rigid_normals(self.local_normals, self.matrices)
 
     @property
     def n_samples(self) -> int:
@@ -59,7 +153,9 @@ class MotionData:
 
     @property
     def n_vertices(self) -> int:
-        return int(self.positions.shape[1])
+        if self.is_rigid:
+            return int(self.local_positions.shape[0])
+        return int(self._positions.shape[1])
 
     @property
     def n_faces(self) -> int:
@@ -70,17 +166,26 @@ class MotionData:
         return self.n_samples == 1
 
     def nbytes(self) -> int:
-        """Memory held by the TAO's per-sample data (what Table 1 of the paper calls TAO memory)."""
-        total = self.faces.nbytes + self.times.nbytes + self.positions.nbytes
-        for a in (self.uvs, self.normals, self.matrices):
+        """Memory held by the TAO's per-sample data (what Table 1 of the paper calls TAO memory): what
+        is stored, so a rigid object counts its local mesh and matrices, not the positions they give."""
+        total = self.faces.nbytes + self.times.nbytes
+        for a in (self._positions, self._normals, self.local_positions, self.local_normals, self.uvs,
+                  self.matrices):
             if a is not None:
                 total += a.nbytes
         total += sum(np.asarray(a).nbytes for a in self.attributes.values())
         return int(total)
 
+    def per_vertex_nbytes(self) -> int:
+        """Bytes the per-vertex form's positions and normals take ((N_t, V, 3) float64 each): what a
+        rigid object would hold without its matrices."""
+        per = self.n_samples * self.n_vertices * 3 * 8
+        has_normals = self._normals is not None or self.local_normals is not None
+        return int(per * (2 if has_normals else 1))
+
     def validate(self) -> None:
         n = self.name
-        f, t, p = self.faces, self.times, self.positions
+        f, t = self.faces, self.times
         if f.size == 0:
             raise MotionDataError(f"object '{n}': has no faces; give it a mesh with at least one face")
         if f.ndim != 2 or f.shape[1] != 3:
@@ -95,6 +200,14 @@ class MotionData:
             raise MotionDataError(f"object '{n}': sample times contain NaN or inf")
         if t.shape[0] > 1 and not np.all(np.diff(t) > 0):
             raise MotionDataError(f"object '{n}': sample times must be strictly increasing")
+        if self.matrices is not None and self.matrices.shape != (t.shape[0], 4, 4):
+            raise MotionDataError(f"object '{n}': matrices must be (N_t, 4, 4), got {self.matrices.shape}")
+        if self.matrices is not None and not np.all(np.isfinite(self.matrices)):
+            s = int(np.argwhere(~np.isfinite(self.matrices).all(axis=(1, 2)))[0, 0])
+            raise MotionDataError(f"object '{n}': matrices contain NaN or inf (sample {s}, t={t[s]:g})")
+        if self.is_rigid:
+            self._validate_rigid()
+        p = self.positions      # the rigid form computes it once here, to check what the kernel will read
         if p.ndim != 3 or p.shape[2] != 3:
             raise MotionDataError(f"object '{n}': positions must be (N_t, V, 3), got shape {p.shape}")
         if p.shape[0] != t.shape[0]:
@@ -103,8 +216,9 @@ class MotionData:
         if not np.all(np.isfinite(p)):
             bad = np.argwhere(~np.isfinite(p).all(axis=2))
             s, v = bad[0]
+            why = " (its local position times the world matrix overflows)" if self.is_rigid else ""
             raise MotionDataError(
-                f"object '{n}': position of vertex {v} at sample {s} (t={t[s]:g}) is NaN or inf")
+                f"object '{n}': position of vertex {v} at sample {s} (t={t[s]:g}) is NaN or inf{why}")
         if p.shape[1] == 0:
             raise MotionDataError(f"object '{n}': positions hold no vertices; give it a mesh with at least one face")
         if f.min() < 0 or f.max() >= p.shape[1]:
@@ -114,14 +228,15 @@ class MotionData:
             raise MotionDataError(f"object '{n}': uvs must be (F, 3, 2) = ({f.shape[0]}, 3, 2), got {self.uvs.shape}")
         if self.uvs is not None and not np.all(np.isfinite(self.uvs)):
             raise MotionDataError(f"object '{n}': uvs contain NaN or inf")
-        if self.normals is not None and self.normals.shape != p.shape:
-            raise MotionDataError(f"object '{n}': normals must have the shape of positions {p.shape}, got {self.normals.shape}")
-        if self.normals is not None and not np.all(np.isfinite(self.normals)):
+        if self._normals is not None and self._normals.shape != p.shape:
+            raise MotionDataError(f"object '{n}': normals must have the shape of positions {p.shape}, got {self._normals.shape}")
+        if self._normals is not None and not np.all(np.isfinite(self._normals)):
             raise MotionDataError(f"object '{n}': normals contain NaN or inf")
-        if self.matrices is not None and self.matrices.shape != (t.shape[0], 4, 4):
-            raise MotionDataError(f"object '{n}': matrices must be (N_t, 4, 4), got {self.matrices.shape}")
-        if self.matrices is not None and not np.all(np.isfinite(self.matrices)):
-            raise MotionDataError(f"object '{n}': matrices contain NaN or inf")
+        wn = self.normals if self.local_normals is not None else None
+        if wn is not None and not np.all(np.isfinite(wn)):
+            s = int(np.argwhere(~np.isfinite(wn).all(axis=(1, 2)))[0, 0])
+            raise MotionDataError(f"object '{n}': world normals at sample {s} (t={t[s]:g}) are NaN or inf: the "
+                                  "matrix's linear part is too close to singular to invert")
         for key, a in self.attributes.items():
             a = np.asarray(a)
             ok = (a.ndim == 2 and a.shape[0] == p.shape[1]) or (a.ndim == 3 and a.shape[:2] == p.shape[:2])
@@ -129,6 +244,27 @@ class MotionData:
                 raise MotionDataError(f"object '{n}': attribute '{key}' must be (V, k) or (N_t, V, k), got {a.shape}")
             if not np.all(np.isfinite(a)):
                 raise MotionDataError(f"object '{n}': attribute '{key}' contains NaN or inf")
+
+    def _validate_rigid(self) -> None:
+        n, lp, ln, m = self.name, self.local_positions, self.local_normals, self.matrices
+        if lp.ndim != 2 or lp.shape[1] != 3:
+            raise MotionDataError(f"object '{n}': local positions must be (V, 3), got shape {lp.shape}")
+        if lp.shape[0] == 0:
+            raise MotionDataError(f"object '{n}': local positions hold no vertices; give it a mesh with at least one face")
+        if not np.all(np.isfinite(lp)):
+            v = int(np.argwhere(~np.isfinite(lp).all(axis=1))[0, 0])
+            raise MotionDataError(f"object '{n}': local position of vertex {v} is NaN or inf")
+        if ln is not None and ln.shape != lp.shape:
+            raise MotionDataError(f"object '{n}': local normals must have the shape of local positions "
+                                  f"{lp.shape}, got {ln.shape}")
+        if ln is not None and not np.all(np.isfinite(ln)):
+            v = int(np.argwhere(~np.isfinite(ln).all(axis=1))[0, 0])
+            raise MotionDataError(f"object '{n}': local normal of vertex {v} is NaN or inf")
+        bottom = m[:, 3, :]
+        if not np.all(bottom == np.array([0.0, 0.0, 0.0, 1.0])):
+            s = int(np.argwhere(~(bottom == np.array([0.0, 0.0, 0.0, 1.0])).all(axis=1))[0, 0])
+            raise MotionDataError(f"object '{n}': matrix at sample {s} (t={self.times[s]:g}) is not affine "
+                                  f"(bottom row {bottom[s].tolist()}, must be [0, 0, 0, 1])")
 
 
 def _face_indices(name: str, faces) -> np.ndarray:

@@ -342,6 +342,10 @@ def reduce_static(motion: MotionData, tol: float = 1e-9) -> MotionData:
                 return motion
             a = a[:1]
         attrs[key] = a
+    if motion.is_rigid:
+        return MotionData.rigid(motion.name, motion.faces, motion.times[:1], motion.local_positions,
+                                motion.matrices[:1], uvs=motion.uvs, local_normals=motion.local_normals,
+                                attributes=attrs)
     return MotionData(name=motion.name, faces=motion.faces, times=motion.times[:1],
                       positions=motion.positions[:1], uvs=motion.uvs,
                       normals=None if motion.normals is None else motion.normals[:1], attributes=attrs,

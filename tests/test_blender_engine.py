@@ -156,6 +156,42 @@ def test_snapshot_rigid_cube_exact_positions(empty_scene):
     assert (empty_scene.frame_current, empty_scene.frame_subframe) == (6, 0.0)
     assert o.effects[0].type_id == "MOTION_BLUR" and o.effects[0].window_past == 2.0
     assert o.motion.faces.shape == (12, 3) and o.motion.uvs.shape == (12, 3, 2)
+    # stored by matrices only: 8 local vertices + 13 matrices, not 13 x 8 world positions
+    assert o.motion.is_rigid and o.motion.local_positions.shape == (8, 3) and o.motion.matrices.shape == (13, 4, 4)
+    # faces, times, local positions, matrices, uvs, and the (8, 3) rest-position attribute for seeds
+    assert o.motion.nbytes() == 12 * 12 + 13 * 8 + 8 * 24 + 13 * 128 + 12 * 3 * 2 * 8 + 8 * 24
+
+
+def test_snapshot_rigid_smooth_object_normals_follow_blender(empty_scene):
+    """A smooth sphere keyed in rotation and non-uniform scale: the rigid form's positions and
+    normals at each sample equal Blender's own evaluation there (world matrix times the vertex; the
+    inverse transpose times the vertex normal, renormalised), to float32 accuracy."""
+    add_camera(empty_scene)
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, segments=12, ring_count=6)
+    ob = bpy.context.object
+    bpy.ops.object.shade_smooth()
+    for f, loc, rot, scl in ((1, (0, 0, 0), (0, 0, 0), (1, 1, 1)), (9, (4, 1, 0), (1.0, 0.3, 2.0), (2.0, 0.5, 1.3))):
+        ob.location, ob.rotation_euler, ob.scale = loc, rot, scl
+        for prop in ("location", "rotation_euler", "scale"):
+            ob.keyframe_insert(prop, frame=f)
+    linearize(ob)
+    add_effect(ob, "MOTION_BLUR", past=2.0)
+    empty_scene.motion_effects.tao_samples_per_frame = 2
+    empty_scene.frame_set(5)
+    snap, warnings, stats = read(empty_scene)
+    (o,) = snap.objects
+    assert warnings == [] and stats["objects"]["Sphere"] == "RIGID" and o.motion.is_rigid
+    np.testing.assert_array_equal(o.motion.times, [3.0, 3.5, 4.0, 4.5, 5.0])
+    pos, nrm = o.motion.positions, o.motion.normals
+    for s, t in enumerate(o.motion.times):
+        empty_scene.frame_set(int(t), subframe=float(t % 1.0))
+        mw = ob.matrix_world
+        nt = mw.to_3x3().inverted().transposed()
+        want_p = np.array([tuple(mw @ v.co) for v in ob.data.vertices])
+        want_n = np.array([tuple((nt @ v.normal).normalized()) for v in ob.data.vertices])
+        assert np.abs(pos[s] - want_p).max() < 2e-6 and np.abs(nrm[s] - want_n).max() < 2e-6
+    # off the unit length only by rounding
+    assert np.abs(np.linalg.norm(nrm, axis=2) - 1.0).max() < 1e-15
 
 
 def test_one_frame_set_per_time_for_all_objects(empty_scene):

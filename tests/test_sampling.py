@@ -219,6 +219,23 @@ def test_reduce_static_keeps_one_sample_and_leaves_moving_objects():
     assert reduce_static(m2) is m2
 
 
+def test_reduce_static_keeps_a_rigid_object_in_the_rigid_form():
+    local = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)
+    mats = np.tile(np.eye(4), (4, 1, 1))
+    mats[:, :3, 3] = (2.0, -1.0, 0.5)                       # placed, not moving
+    m = MotionData.rigid("Still", [[0, 1, 2]], [1.0, 2.0, 3.0, 4.0], local, mats,
+                         local_normals=np.tile([0, 0, 1.0], (3, 1)), uvs=np.zeros((1, 3, 2)))
+    r = reduce_static(m)
+    assert r.is_rigid and r.n_samples == 1 and r.matrices.shape == (1, 4, 4)
+    np.testing.assert_array_equal(r.positions, m.positions[:1])
+    np.testing.assert_array_equal(r.normals, m.normals[:1])
+    np.testing.assert_array_equal(r.local_positions, local)
+    assert r.uvs is m.uvs
+    mats[3, :3, 3] += (0.0, 0.0, 1.0)
+    moving = MotionData.rigid("Moving", [[0, 1, 2]], [1.0, 2.0, 3.0, 4.0], local, mats)
+    assert reduce_static(moving) is moving
+
+
 def test_adaptive_min_samples_stops_coarsening():
     def linear(t):
         p = np.zeros((t.shape[0], 1, 3))
