@@ -138,7 +138,7 @@ def _edge(cam, i0, i1, va, vb, tau, ortho, dx, dy, dz):
 
 
 @njit(cache=True, inline="always")
-def _attributes(r, s, ds, ftime, seg_face, seg_interval, seg_tau0, seg_tau1, seg_dir,
+def _attributes(r, s, ds, ftime, seg_face, seg_interval, seg_interval1, seg_tau0, seg_tau1, seg_dir,
                 times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs,
                 bary, depth, position, normal, uv, velocity):
     """All attributes of fragment row r (segment s, direction row ds of seg_dir) at time ftime."""
@@ -150,12 +150,29 @@ def _attributes(r, s, ds, ftime, seg_face, seg_interval, seg_tau0, seg_tau1, seg
         tau = 0.0
         span = 0.0
     else:
-        i0 = seg_interval[s]
+        ia = seg_interval[s]
+        ib = max(seg_interval1[s], ia)
+        i0 = ia
+        if ib > ia:
+            # a segment over several intervals: the one holding ftime (times[i0] <= ftime), by bisection
+            lo_i = ia
+            hi_i = ib
+            while lo_i < hi_i:
+                mid = (lo_i + hi_i + 1) >> 1
+                if times[mid] <= ftime:
+                    lo_i = mid
+                else:
+                    hi_i = mid - 1
+            i0 = lo_i
         i1 = i0 + 1
         span = times[i1] - times[i0]
         tau = (ftime - times[i0]) / span
-        lo = min(seg_tau0[s], seg_tau1[s])
-        hi = max(seg_tau0[s], seg_tau1[s])
+        if ia == ib:
+            lo = min(seg_tau0[s], seg_tau1[s])
+            hi = max(seg_tau0[s], seg_tau1[s])
+        else:
+            lo = seg_tau0[s] if i0 == ia else 0.0
+            hi = seg_tau1[s] if i0 == ib else 1.0
         # rounding may put tau a hair outside the segment, where an edge function changes sign
         if tau < lo:
             tau = lo
@@ -237,7 +254,8 @@ def _attributes(r, s, ds, ftime, seg_face, seg_interval, seg_tau0, seg_tau1, seg
 
 @njit(parallel=True, cache=True)
 def _fill(prows, pseg, pa, pb, pklo, pstart, pcnt, dt,
-          seg_sample, seg_obj, seg_face, seg_trace, seg_facing, seg_interval, seg_tau0, seg_tau1, seg_dir,
+          seg_sample, seg_obj, seg_face, seg_trace, seg_facing, seg_interval, seg_interval1, seg_tau0, seg_tau1,
+          seg_dir,
           dir_by_sample,
           times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs,
           o_segment, o_sample, o_obj, o_face, o_trace, o_facing, o_bin, o_time, o_duration,
@@ -268,7 +286,7 @@ def _fill(prows, pseg, pa, pb, pklo, pstart, pcnt, dt,
             o_bin[r] = np.int64(kf)
             o_time[r] = t
             o_duration[r] = hi - lo
-            _attributes(r, s, ds, t, seg_face, seg_interval, seg_tau0, seg_tau1, seg_dir,
+            _attributes(r, s, ds, t, seg_face, seg_interval, seg_interval1, seg_tau0, seg_tau1, seg_dir,
                         times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs,
                         bary, depth, position, normal, uv, velocity)
 
@@ -287,13 +305,14 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
         raise ValueError(f"make_fragments: the trace sampling distance dt must be a positive number of "
                          f"frames, got {dt}")
     if rows is None:
-        s_obj, s_iv, s_face, s_t0, s_t1, s_sample = (segments.obj, segments.interval, segments.face,
-                                                     segments.t0, segments.t1, segments.sample)
+        s_obj, s_iv, s_face, s_t0, s_t1, s_sample = (segments.obj, np.maximum(segments.interval, segments.interval1),
+                                                     segments.face, segments.t0, segments.t1, segments.sample)
     else:
         rows = np.asarray(rows, dtype=np.int64)
         if rows.ndim != 1 or (rows.shape[0] and (rows.min() < 0 or rows.max() >= len(segments))):
             raise ValueError(f"make_fragments: rows must be indices into the {len(segments)} segments")
-        s_obj, s_iv, s_face, s_t0, s_t1, s_sample = (segments.obj[rows], segments.interval[rows],
+        s_obj, s_iv, s_face, s_t0, s_t1, s_sample = (segments.obj[rows],
+                                                     np.maximum(segments.interval[rows], segments.interval1[rows]),
                                                      segments.face[rows], segments.t0[rows],
                                                      segments.t1[rows], segments.sample[rows])
     n_seg = s_obj.shape[0]
@@ -372,7 +391,7 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
             uvs = m.uvs if m.uvs is not None else np.zeros((1, 3, 2))
             _fill(prows, idx, a, b, klo, start, cnt, dt,
                   segments.sample, segments.obj, segments.face, segments.trace, segments.facing,
-                  segments.interval, segments.tau0, segments.tau1, seg_dir, dir_by_sample,
+                  segments.interval, segments.interval1, segments.tau0, segments.tau1, seg_dir, dir_by_sample,
                   m.times, cam, m.positions, ortho, normals, m.normals is not None, uvs,
                   m.uvs is not None, m.faces, signs,
                   fr.segment, fr.sample, fr.obj, fr.face, fr.trace, fr.facing, fr.bin, fr.time,

@@ -462,15 +462,20 @@ def _edge_value_at(fs, a, b, c, e1, tau):
 
 @njit(cache=True)
 def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, nv, fsg, tiec,
-         wv0, wv1):
-    """Segments of TVE k of the chunk: (number of segments, pixel-TVE tests).  fill: also write them
-    from offsets[k].  Kept out of the parallel loop, and its arguments packed in a few tuples, so that
-    numba's parfor pass stays small (first-call compile time)."""
+         wv0, wv1, box, prev_map, cur_map):
+    """Segments of TVE k of the chunk: (number of new segments, pixel-TVE tests).  fill: also write them
+    from offsets[k].  box = (c0, c1, r0, r1, state of this TVE, then pc0, pc1, pr0, pr1, 1 when the
+    previous TVE of this block was the same face in the previous interval): a piece that starts at
+    tau = 0 continuing a piece of that TVE which ended at tau = 1 at the same pixel sample (looked up in
+    prev_map over the previous box) extends it instead of starting a segment; this TVE's open ends go
+    to cur_map (over its own box), as (segment << 1) | front-facing, -1 where none.  Kept out of the
+    parallel loop, and its arguments packed in a few tuples, so that numba's parfor pass stays small
+    (first-call compile time)."""
     g0, f0, nf, spp, width, height, ortho, near = P
     D, frame, faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie = G
-    clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi, offsets, row_off, spans = C
+    clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi, offsets, row_off, spans, _m = C
     (o_sample, o_face, o_interval, o_tau0, o_tau1, o_t0, o_t1, o_bary0, o_bary1,
-     o_depth0, o_depth1, o_facing, o_kind0, o_kind1, o_edge0, o_edge1) = O
+     o_depth0, o_depth1, o_facing, o_kind0, o_kind1, o_edge0, o_edge1, o_interval1) = O
     s_loc = k // nf
     f = f0 + k % nf
     g = g0 + s_loc
@@ -479,7 +484,10 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
     cp0 = clip_ptr[g]
     cp1 = clip_ptr[g + 1]
     if cp1 > cp0:
-        c0, c1, r0, r1, state = _tve_bbox(H, w, faces, f, g, ortho, near, frame, width, height)
+        c0, c1, r0, r1, state = box[0], box[1], box[2], box[3], box[4]
+        pc0, pc1, pr0, pr1, prev_ok = box[5], box[6], box[7], box[8], box[9]
+        pcols = pc1 - pc0 + 1
+        ccols = c1 - c0 + 1
         if c1 >= c0 and r1 >= r0:
             ntest = (c1 - c0 + 1) * (r1 - r0 + 1) * spp
             straddle = state == 1
@@ -520,7 +528,7 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
             ro = row_off[k]
             span_lo = 0
             span_hi = -1
-            cnt_before = 0
+            any_out = False
             for row in range(r0, r1 + 1):
                 # the count sweep records per row the columns that gave segments; the fill sweep
                 # visits only those (most candidate pixels are rejections)
@@ -534,7 +542,7 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
                     span_hi = c0 - 1
                 for col in range(col_lo, col_hi + 1):
                     if not fill:
-                        cnt_before = cnt
+                        any_out = False
                     for smp in range(spp):
                         p = (row * width + col) * spp + smp
                         dx = D[p, 0]
@@ -657,8 +665,9 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
                                     open_ = False
                         if nseg == 0:
                             continue
-                        # crossing kinds and corners at the ends (not needed to count)
-                        for m in range(nseg if fill else 0):
+                        # crossing kinds and corners at the ends (the count pass needs them too:
+                        # they decide which pieces continue the previous interval's)
+                        for m in range(nseg):
                             for side in range(2):
                                 x = seg[m, side]
                                 corner = -1
@@ -674,7 +683,8 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
                                     segk[m, side] = CROSS_EDGE
                                     first = -1
                                     n_change = 0
-                                    for c in range(3):
+                                    # which edge is crossed matters to the fill pass only
+                                    for c in range(3 if fill else 0):
                                         ib = 0
                                         ia = 0
                                         for q in range(nr[c]):
@@ -759,18 +769,38 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
                                         continue
                                     lo = wlo
                                     hi = wlo
+                                kl = segk[m, 0]
+                                kh = segk[m, 1]
+                                el = int(seg[m, 2])
+                                eh = int(seg[m, 3])
+                                from_win_lo = (wlo >= p_lo and clip_klo[ci] == CROSS_WINDOW) or wlo > p_lo
+                                from_win_hi = (whi <= p_hi and clip_khi[ci] == CROSS_WINDOW) or whi < p_hi
+                                if from_win_lo:
+                                    kl = CROSS_WINDOW
+                                    el = -1
+                                if from_win_hi:
+                                    kh = CROSS_WINDOW
+                                    eh = -1
+                                any_out = True
+                                front = 1 if segs[m] < 0 else 0
+                                # a start at the sample time, inside the window and off every edge,
+                                # continues this face's piece that ended there in the previous interval
+                                o = -1
+                                if prev_ok and lo == 0.0 and kl == CROSS_SAMPLE and el < 0 and \
+                                        pc0 <= col <= pc1 and pr0 <= row <= pr1:
+                                    v = prev_map[((row - pr0) * pcols + (col - pc0)) * spp + smp]
+                                    if v >= 0 and (v & 1) == front:
+                                        o = v >> 1
+                                merged = o >= 0
+                                if not merged:
+                                    o = out + cnt
+                                    cnt += 1
+                                if hi == 1.0 and kh == CROSS_SAMPLE and eh < 0:
+                                    cur_map[((row - r0) * ccols + (col - c0)) * spp + smp] = (o << 1) | front
                                 if fill:
-                                    kl = segk[m, 0]
-                                    kh = segk[m, 1]
-                                    el = int(seg[m, 2])
-                                    eh = int(seg[m, 3])
                                     tl = 0.0
                                     th = 0.0
-                                    from_win_lo = (wlo >= p_lo and clip_klo[ci] == CROSS_WINDOW) or wlo > p_lo
-                                    from_win_hi = (whi <= p_hi and clip_khi[ci] == CROSS_WINDOW) or whi < p_hi
                                     if from_win_lo:
-                                        kl = CROSS_WINDOW
-                                        el = -1
                                         tl = clip_tlo[ci]
                                     elif lo == 0.0:
                                         tl = tg0
@@ -779,8 +809,6 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
                                     else:
                                         tl = tg0 + lo * (tg1 - tg0)
                                     if from_win_hi:
-                                        kh = CROSS_WINDOW
-                                        eh = -1
                                         th = clip_thi[ci]
                                     elif hi == 1.0:
                                         th = tg1
@@ -788,20 +816,21 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
                                         th = tg0
                                     else:
                                         th = tg0 + hi * (tg1 - tg0)
-                                    o = out + cnt
-                                    o_sample[o] = p
-                                    o_face[o] = f
-                                    o_interval[o] = g
-                                    o_tau0[o] = lo
+                                    if not merged:
+                                        o_sample[o] = p
+                                        o_face[o] = f
+                                        o_interval[o] = g
+                                        o_tau0[o] = lo
+                                        o_t0[o] = tl
+                                        o_facing[o] = -segs[m]
+                                        o_kind0[o] = kl
+                                        o_edge0[o] = face_edges[f, el] if el >= 0 else -1
+                                    o_interval1[o] = g
                                     o_tau1[o] = hi
-                                    o_t0[o] = tl
                                     o_t1[o] = th
-                                    o_facing[o] = -segs[m]
-                                    o_kind0[o] = kl
                                     o_kind1[o] = kh
-                                    o_edge0[o] = face_edges[f, el] if el >= 0 else -1
                                     o_edge1[o] = face_edges[f, eh] if eh >= 0 else -1
-                                    for side in range(2):
+                                    for side in range(1 if merged else 0, 2):
                                         tau = lo if side == 0 else hi
                                         crossed = (el if kl == CROSS_EDGE else -1) if side == 0 else \
                                             (eh if kh == CROSS_EDGE else -1)
@@ -847,8 +876,7 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
                                             o_bary1[o, 1] = b1
                                             o_bary1[o, 2] = b2
                                             o_depth1[o] = depth
-                                cnt += 1
-                    if not fill and cnt > cnt_before:
+                    if not fill and any_out:
                         span_lo = min(span_lo, col)
                         span_hi = max(span_hi, col)
                 if not fill:
@@ -857,9 +885,14 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
     return cnt, ntest
 
 @njit(cache=True)
-def _block(fill, blk, nblk, ntve, P, G, C, O, counts, tests):
-    """A contiguous run of the chunk's TVEs (neighbouring faces: their candidate pixels and directions
-    stay in cache), with scratch allocated once per block."""
+def _block(fill, blk, P, G, C, O, counts, tests):
+    """One block of the chunk's TVEs: faces blk[0]..blk[1]-1, each over the chunk's intervals
+    blk[2]..blk[3]-1 in time order (so a face's trace pieces at a pixel sample continue from one
+    interval into the next and merge), with scratch allocated once per block."""
+    g0, f0, nf, spp, width, height, ortho, near = P
+    D, frame, faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie = G
+    clip_ptr = C[0]
+    merge = C[10]
     A3 = np.empty(3)
     B3 = np.empty(3)
     C3 = np.empty(3)
@@ -877,22 +910,64 @@ def _block(fill, blk, nblk, ntve, P, G, C, O, counts, tests):
     tiec = np.empty(3, np.int64)
     wv0 = np.empty(3)
     wv1 = np.empty(3)
-    for k in range(blk * ntve // nblk, (blk + 1) * ntve // nblk):
-        cnt, ntest = _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts,
-                          nv, fsg, tiec, wv0, wv1)
-        counts[k] = cnt
-        tests[k] = ntest
+    box = np.zeros(10, np.int64)
+    map_a = np.empty(64, np.int64)
+    map_b = np.empty(64, np.int64)
+    for f_loc in range(blk[0], blk[1]):
+        box[9] = 0
+        for s_loc in range(blk[2], blk[3]):
+            k = s_loc * nf + f_loc
+            g = g0 + s_loc
+            f = f0 + f_loc
+            c0, c1, r0, r1, state = 0, -1, 0, -1, 2
+            if clip_ptr[g + 1] > clip_ptr[g]:
+                c0, c1, r0, r1, state = _tve_bbox(H, w, faces, f, g, ortho, near, frame, width, height)
+            box[0] = c0
+            box[1] = c1
+            box[2] = r0
+            box[3] = r1
+            box[4] = state
+            need = 0
+            if c1 >= c0 and r1 >= r0:
+                need = (c1 - c0 + 1) * (r1 - r0 + 1) * spp
+            if need > map_b.shape[0]:
+                map_b = np.empty(max(need, 2 * map_b.shape[0]), np.int64)
+            map_b[:need] = -1
+            cnt, ntest = _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts,
+                              nv, fsg, tiec, wv0, wv1, box, map_a, map_b)
+            counts[k] = cnt
+            tests[k] = ntest
+            # this TVE's open ends are what the next interval of this face continues
+            map_a, map_b = map_b, map_a
+            box[5] = c0
+            box[6] = c1
+            box[7] = r0
+            box[8] = r1
+            box[9] = 1 if merge else 0
 
 
 @njit(parallel=True, cache=True)
-def _trace_chunk(fill, n_int, P, G, C, O, counts, tests):
-    """Count (fill = False) or write (fill = True) the segments of the chunk's n_int * nf TVEs.
-    Parallel over 256 blocks of consecutive TVEs (numba splits the blocks between its threads); the
-    output order is fixed by the per-TVE offsets, not by the schedule."""
-    ntve = n_int * P[2]
-    nblk = min(ntve, 256)
-    for blk in prange(nblk):
-        _block(fill, blk, nblk, ntve, P, G, C, O, counts, tests)
+def _trace_chunk(fill, blocks, P, G, C, O, counts, tests):
+    """Count (fill = False) or write (fill = True) the segments of the chunk's TVEs.  Parallel over the
+    blocks (numba splits them between its threads); the output order is fixed by the per-TVE offsets,
+    not by the schedule: a TVE's new segments start at offsets[k], and the pieces that continue a
+    segment of the previous interval (same block) write into that segment."""
+    for b in prange(blocks.shape[0]):
+        _block(fill, blocks[b], P, G, C, O, counts, tests)
+
+
+def _chunk_blocks(nf, n_int, target=256):
+    """(n, 4) blocks [f_lo, f_hi, s_lo, s_hi) of a chunk of nf faces x n_int intervals: groups of whole
+    faces over all the chunk's intervals (merging works along a face's intervals), or, with few faces,
+    each face's intervals split in runs so both threads have work."""
+    if nf >= target // 2 or n_int == 1:
+        nb = min(nf, target)
+        fb = np.linspace(0, nf, nb + 1).astype(np.int64)
+        return np.stack([fb[:-1], fb[1:], np.zeros(nb, np.int64), np.full(nb, n_int, np.int64)], axis=1)
+    per = max(1, min(n_int, -(-target // nf)))
+    sb = np.linspace(0, n_int, per + 1).astype(np.int64)
+    rows = [(f, f + 1, int(a), int(b)) for f in range(nf) for a, b in zip(sb[:-1], sb[1:]) if b > a]
+    return np.array(rows, dtype=np.int64).reshape(-1, 4)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -972,6 +1047,7 @@ def _clip_ranges(times, windows):
 
 def _empty_out(n):
     return dict(sample=np.empty(n, np.int64), face=np.empty(n, np.int32), interval=np.empty(n, np.int32),
+                interval1=np.empty(n, np.int32),
                 tau0=np.empty(n), tau1=np.empty(n), t0=np.empty(n), t1=np.empty(n),
                 bary0=np.empty((n, 3)), bary1=np.empty((n, 3)), depth0=np.empty(n), depth1=np.empty(n),
                 facing=np.empty(n, np.int8), kind0=np.empty(n, np.int8), kind1=np.empty(n, np.int8),
@@ -1002,8 +1078,9 @@ class _Progress:
 class _Prepared:
     """Everything the kernel needs for one object, in camera space."""
 
-    def __init__(self, motion: MotionData, camera: Camera, obj_index, windows):
+    def __init__(self, motion: MotionData, camera: Camera, obj_index, windows, merge=True):
         self.motion = motion
+        self.merge = bool(merge)
         self.obj = int(obj_index)
         self.static = motion.n_samples == 1
         cam = camera.to_camera(motion.positions)
@@ -1075,7 +1152,7 @@ class _Prepared:
 
 
 _OUT_FIELDS = ("sample", "face", "interval", "tau0", "tau1", "t0", "t1", "bary0", "bary1",
-               "depth0", "depth1", "facing", "kind0", "kind1", "edge0", "edge1")
+               "depth0", "depth1", "facing", "kind0", "kind1", "edge0", "edge1", "interval1")
 
 
 _SEGMENT_BYTES = Segments.empty(1).nbytes()
@@ -1138,8 +1215,9 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
         P = (g0, f0, nf, prep.spp, prep.width, prep.height, prep.ortho, prep.near)
         G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.w, prep.times,
              Ns, N1, N2, tie)
-        C = tuple(prep.clip) + (counts, row_off, spans)
-        _trace_chunk(False, n_int, P, G, C, dummy, counts, tests)
+        C = tuple(prep.clip) + (counts, row_off, spans, prep.merge)
+        blocks = _chunk_blocks(nf, n_int)
+        _trace_chunk(False, blocks, P, G, C, dummy, counts, tests)
         counts_all.append((counts, row_off, spans))
         stats_acc["tests"] += int(tests.sum())
         stats_acc["tves"] += int(np.count_nonzero(tests))
@@ -1162,9 +1240,9 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             P = (g0, f0, nf, prep.spp, prep.width, prep.height, prep.ortho, prep.near)
             G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.w, prep.times,
                  Ns, N1, N2, tie)
-            C = tuple(prep.clip) + (offsets, row_off, spans)
+            C = tuple(prep.clip) + (offsets, row_off, spans, prep.merge)
             check = np.zeros(counts.shape[0], np.int64)
-            _trace_chunk(True, n_int, P, G, C, outs, check, tests)
+            _trace_chunk(True, _chunk_blocks(nf, n_int), P, G, C, outs, check, tests)
             if not np.array_equal(check, counts):
                 raise RuntimeError(f"trace kernel: object '{prep.motion.name}': fill pass disagrees with "
                                    f"count pass (interval {g0}); this is a bug, please report it")
@@ -1186,6 +1264,7 @@ def _expand_static(seg: Segments, windows):
     for lo, hi in windows:
         s = seg.take(np.arange(len(seg)))
         s.interval[:] = 0
+        s.interval1[:] = 0
         s.tau0[:] = 0.0
         s.tau1[:] = 1.0
         s.t0[:] = lo
@@ -1211,7 +1290,7 @@ def _check_inputs(motion, camera, obj_index):
 
 
 def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows: list | None = None,
-                 should_cancel=None, progress=None, stats: dict | None = None) -> Segments:
+                 should_cancel=None, progress=None, stats: dict | None = None, merge: bool = True) -> Segments:
     """All trace segments of one object's TAO for every pixel sample of the camera.
 
     windows: absolute (t_lo, t_hi) frame ranges (merged; clamped to the sampled range of a moving
@@ -1220,7 +1299,9 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     should_cancel() is polled between chunks (TraceCancelled); progress(fraction) after each chunk.
     stats (if given) receives 'tests' (pixel-TVE tests), 'tves' (TVEs with candidate pixels),
     'segments', 'time_setup'/'time_kernel'/'time_connect' (wall seconds) and 'cpu_kernel' (process CPU
-    seconds of the kernel, all threads)."""
+    seconds of the kernel, all threads).
+    merge: one segment for a ray that stays inside a face across TAO sample times (interval ..
+    interval1); False gives one segment per interval (they abut bit-exactly at tau 1 / 0)."""
     from .traces import connect_traces
 
     _check_inputs(motion, camera, obj_index)
@@ -1229,7 +1310,7 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     D = np.ascontiguousarray(camera.sample_directions())
     if windows is None and motion.n_samples == 1:
         windows = [(float(motion.times[0]), float(motion.times[0]))]
-    prep = _Prepared(motion, camera, obj_index, windows)
+    prep = _Prepared(motion, camera, obj_index, windows, merge)
     acc["time_setup"] += time.perf_counter() - t0
     prog = _Progress(prep.per_int.sum(), progress, should_cancel)
     seg = _trace_prepared(prep, camera, D, prog, acc)
@@ -1244,7 +1325,7 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
 
 
 def trace_scene(motions: list, camera: Camera, windows: list, should_cancel=None, progress=None,
-                stats=None) -> Segments:
+                stats=None, merge: bool = True) -> Segments:
     """trace_object for every object (obj = its index in motions), with trace ids unique scene-wide.
 
     windows: None (all sampled time for every object), a list of (t_lo, t_hi) pairs for all objects,
@@ -1262,7 +1343,7 @@ def trace_scene(motions: list, camera: Camera, windows: list, should_cancel=None
         win = per_obj[k]
         if win is None and m.n_samples == 1:
             win = [(float(m.times[0]), float(m.times[0]))]
-        preps.append(_Prepared(m, camera, k, win))
+        preps.append(_Prepared(m, camera, k, win, merge))
     acc["time_setup"] += time.perf_counter() - t0
     prog = _Progress(sum(int(p.per_int.sum()) for p in preps), progress, should_cancel)
     segs = [_trace_prepared(p, camera, D, prog, acc) for p in preps]

@@ -44,8 +44,13 @@ class Segments(_SoA):
     sample      (n,) int64   pixel sample index (see Camera.sample_positions)
     obj         (n,) int32   object index in the scene
     face        (n,) int32   face index within the object
-    interval    (n,) int32   TAO interval i: [t_i, t_{i+1}]
-    tau0, tau1  (n,) float64 local parameter in [0, 1] at the ends (exact roots, abutting exactly)
+    interval    (n,) int32   TAO interval i of the start: [t_i, t_{i+1}]
+    interval1   (n,) int32   TAO interval of the end (>= interval).  A segment spans several intervals
+                             when the ray stays inside the same face across sample times (the kernel
+                             merges those CROSS_SAMPLE continuations: one segment instead of one per
+                             interval); interval1 == interval otherwise
+    tau0, tau1  (n,) float64 local parameter in [0, 1] at the ends, tau0 in `interval`, tau1 in
+                             `interval1` (exact roots, abutting exactly)
     t0, t1      (n,) float64 absolute times in frames: t_i + tau * (t_{i+1} - t_i)
     bary0, bary1 (n, 3) float64 barycentrics at the ends
     depth0, depth1 (n,) float64 planar camera depth at the ends
@@ -59,6 +64,7 @@ class Segments(_SoA):
     obj: np.ndarray
     face: np.ndarray
     interval: np.ndarray
+    interval1: np.ndarray
     tau0: np.ndarray
     tau1: np.ndarray
     t0: np.ndarray
@@ -78,7 +84,7 @@ class Segments(_SoA):
     def empty(cls, n: int = 0) -> "Segments":
         f8, i4 = np.float64, np.int32
         return cls(sample=np.zeros(n, np.int64), obj=np.zeros(n, i4), face=np.zeros(n, i4),
-                   interval=np.zeros(n, i4), tau0=np.zeros(n, f8), tau1=np.zeros(n, f8),
+                   interval=np.zeros(n, i4), interval1=np.zeros(n, i4), tau0=np.zeros(n, f8), tau1=np.zeros(n, f8),
                    t0=np.zeros(n, f8), t1=np.zeros(n, f8), bary0=np.zeros((n, 3), f8),
                    bary1=np.zeros((n, 3), f8), depth0=np.zeros(n, f8), depth1=np.zeros(n, f8),
                    facing=np.zeros(n, np.int8), kind0=np.zeros(n, np.int8), kind1=np.zeros(n, np.int8),

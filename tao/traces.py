@@ -5,8 +5,9 @@ Two segments meet when (same sample, same object, and bit-identical time, which 
 for both sides of a crossing):
 - one ends crossing edge e at time t and another starts crossing e at t (the ray passes from a face to
   its neighbour across e; the kernel also names an edge whose value is exactly 0 at a sample time), or
-- one ends at tau = 1 of interval i on face f and another starts at tau = 0 of interval i+1 on f
-  (CROSS_SAMPLE on both sides), or
+- one ends at tau = 1 of interval i (its interval1) on face f and another starts at tau = 0 of interval
+  i+1 on f (CROSS_SAMPLE on both sides; the kernel merges most of these into one segment, not those at
+  its chunk and block boundaries, nor with merging off), or
 - what is left after those two rules (the ray passes exactly through a vertex, or runs along an edge
   onto a vertex, so the two sides name different edges or none): an unmatched end and an unmatched
   start, not window cuts, with the same facing at the bit-identical time.  Only two distinct surfaces
@@ -105,7 +106,8 @@ def _sort_starts(a, k, obj, t0, key_o, key_t, idx):
 
 
 @njit(parallel=True, cache=True)
-def _connect(sample, obj, face, interval, tau0, tau1, t0, t1, kind0, kind1, edge0, edge1, facing, n_samples):
+def _connect(sample, obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, kind1, edge0, edge1, facing,
+             n_samples):
     """Per pixel sample (in parallel blocks of samples): sort its segments' starts by (object, time),
     look up each end's time, join by the two direct rules, then join what is left by (object, facing,
     time).  Local union-find; ids numbered by pixel sample, then by each trace's first segment."""
@@ -125,6 +127,7 @@ def _connect(sample, obj, face, interval, tau0, tau1, t0, t1, kind0, kind1, edge
     g_obj = np.empty(n, np.int64)
     g_face = np.empty(n, np.int64)
     g_int = np.empty(n, np.int64)
+    g_int1 = np.empty(n, np.int64)
     g_t0 = np.empty(n)
     g_t1 = np.empty(n)
     g_e0 = np.empty(n, np.int64)
@@ -135,6 +138,7 @@ def _connect(sample, obj, face, interval, tau0, tau1, t0, t1, kind0, kind1, edge
         g_obj[j] = obj[i]
         g_face[j] = face[i]
         g_int[j] = interval[i]
+        g_int1[j] = max(interval1[i], interval[i])
         g_t0[j] = t0[i]
         g_t1[j] = t1[i]
         g_e0[j] = edge0[i]
@@ -194,7 +198,7 @@ def _connect(sample, obj, face, interval, tau0, tau1, t0, t1, kind0, kind1, edge
                             # across the same edge, or on the same face into the next interval
                             ok = (g_e1[e] >= 0 and g_e1[e] == g_e0[s]) or (
                                 (fe & _END_SAMPLE_AT_1) != 0 and (fs & _START_SAMPLE_AT_0) != 0
-                                and g_face[e] == g_face[s] and g_int[s] == g_int[e] + 1)
+                                and g_face[e] == g_face[s] and g_int[s] == g_int1[e] + 1)
                         else:
                             ok = (not start_done[jj]) and ((fe & _FRONT) == (fs & _FRONT))
                         if ok:
@@ -229,6 +233,6 @@ def connect_traces(seg: Segments) -> np.ndarray:
     if int(seg.sample.min()) < 0:
         raise ValueError("connect_traces: segments have a negative pixel sample index")
     return _connect(c(seg.sample, np.int64), c(seg.obj, np.int32), c(seg.face, np.int32),
-                    c(seg.interval, np.int32), c(seg.tau0, np.float64), c(seg.tau1, np.float64),
+                    c(seg.interval, np.int32), c(seg.interval1, np.int32), c(seg.tau0, np.float64), c(seg.tau1, np.float64),
                     c(seg.t0, np.float64), c(seg.t1, np.float64), c(seg.kind0, np.int8), c(seg.kind1, np.int8),
                     c(seg.edge0, np.int32), c(seg.edge1, np.int32), c(seg.facing, np.int8), n_samples)

@@ -147,14 +147,25 @@ def test_million_tiny_intervals_abut_exactly():
     pos = SQUARE[None] + np.array([0.0, 0.0, -5.0]) + (4.0 * times)[:, None, None] * np.array([1.0, 0.0, 0.0])
     m = MotionData("fine", SQUARE_FACES, times, pos)
     cam = pixel_camera([(0.3, 0.06)])
-    stats = {}
-    seg = trace_object(m, cam, stats=stats)
-    k = np.argsort(seg.t0, kind="stable")
-    assert np.array_equal(seg.t1[k[:-1]], seg.t0[k[1:]])
-    assert abs(float(np.sum(seg.t1 - seg.t0)) - 0.5) < 1e-12
-    assert abs(seg.t0[k[0]] - 0.125) < 1e-12 and abs(seg.t1[k[-1]] - 0.625) < 1e-12
-    assert len(np.unique(seg.trace)) == 1
-    assert stats["segments"] == len(seg) >= 500_000
+    runs = {}
+    for merge in (False, True):
+        stats = {}
+        seg = trace_object(m, cam, stats=stats, merge=merge)
+        k = np.argsort(seg.t0, kind="stable")
+        assert np.array_equal(seg.t1[k[:-1]], seg.t0[k[1:]])
+        assert abs(float(np.sum(seg.t1 - seg.t0)) - 0.5) < 1e-12
+        assert abs(seg.t0[k[0]] - 0.125) < 1e-12 and abs(seg.t1[k[-1]] - 0.625) < 1e-12
+        assert len(np.unique(seg.trace)) == 1
+        assert stats["segments"] == len(seg)
+        runs[merge] = seg
+    one, merged = runs[False], runs[True]
+    # one segment per interval without merging; merged, each segment stands for a run of them
+    assert len(one) >= 500_000 and np.array_equal(one.interval, one.interval1)
+    assert len(merged) < len(one) // 100
+    assert int(np.sum(merged.interval1 - merged.interval + 1)) == len(one)
+    # merging only drops interior sample-time ends: every merged end is an end of the unmerged trace
+    assert np.isin(merged.t0, one.t0).all() and np.isin(merged.t1, one.t1).all()
+    assert merged.tau1[merged.interval1 > merged.interval].max() <= 1.0
 
 
 # ------------------------------------------------------------------------------------------------
