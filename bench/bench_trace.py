@@ -6,8 +6,11 @@ A 1200-triangle UV sphere spinning and translating (bench/scenes.py fig1_ball), 
 window covering all of them, 1280x720 at 1 spp.  Prints the machine, the first call (numba compile or
 cache load) separately, then medians over --runs of each stage: setup (camera space, windows, candidate
 boxes), kernel (count + fill passes), connectivity (connected traces) and, when tao/fragments.py is
-there, the fragment stage; pixel-TVE tests per second per core, segment count and TAO memory (as
-stored, and what per-vertex positions and normals would take).
+there, the fragment stage (make_fragments, resampling + visibility) twice: with all attributes and
+with the minimal set (time, duration, bary, depth, visible: attributes=()); pixel-TVE tests per second
+per core, segment count and TAO memory (as stored, and what per-vertex positions and normals would take).
+The fragment stage runs on the whole image when /proc/meminfo's MemAvailable holds an estimate of its
+memory, else on every 8th pixel row, scaled by the segment count (--fragment-band N forces N).
 --fresh-compile also times a compile from an empty numba cache in a subprocess.  Printed, never
 asserted.  The paper's Table 1 for this case: 12 MiB TAO, 2.6 min on 8 cores at 2.8 GHz.
 """
@@ -52,6 +55,35 @@ def fresh_compile_seconds() -> float:
         return float(out.stdout.strip().splitlines()[-1])
 
 
+# bytes per fragment with all attributes (tao.soa.Fragments), and per segment of make_fragments'
+# scratch (piece ends, row starts, the visibility sort's records)
+_FRAGMENT_BYTES = 186
+_SCRATCH_PER_SEGMENT = 64
+
+
+def mem_available() -> int | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def fragments_fit(seg, dt: float) -> bool:
+    """Would make_fragments of all `seg` fit in MemAvailable (with a quarter to spare)?  The
+    fragment count is bounded by the bins each segment touches."""
+    import numpy as np
+    avail = mem_available()
+    if avail is None:
+        return False
+    n_frag = int((np.floor(seg.t1 / dt) - np.floor(seg.t0 / dt)).sum()) + 2 * len(seg)
+    need = n_frag * _FRAGMENT_BYTES + len(seg) * _SCRATCH_PER_SEGMENT
+    return need < 0.75 * avail
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--width", type=int, default=1280)
@@ -62,8 +94,9 @@ def main(argv=None):
     ap.add_argument("--dt", type=float, default=0.1, help="trace sampling distance for the fragment stage")
     ap.add_argument("--fresh-compile", action="store_true")
     ap.add_argument("--no-fragments", action="store_true", help="skip the fragment stage")
-    ap.add_argument("--fragment-band", type=int, default=8,
-                    help="time fragments on every N-th pixel row and scale up (memory); 1 = all rows")
+    ap.add_argument("--fragment-band", type=int, default=0,
+                    help="time fragments on every N-th pixel row and scale up (memory); 1 = all rows; "
+                         "0 (default) = all rows when they fit in MemAvailable, else 8")
     args = ap.parse_args(argv)
     load_package()
     from motion_effects.bench import scenes
@@ -101,9 +134,12 @@ def main(argv=None):
           f"connectivity {stats['time_connect']:.2f} s; {stats['tests']:,} tests, {stats['segments']:,} segments",
           flush=True)
 
-    rows = {"setup": [], "kernel": [], "connectivity": [], "trace total": [], "fragments": []}
+    rows = {"setup": [], "kernel": [], "connectivity": [], "trace total": [], "fragments": [],
+            "fragments min": []}
     cpu_kernel = []
     n_frag = None
+    band = None
+    frag_bytes = {}
     for _ in range(args.runs):
         stats = {}
         t = time.perf_counter()
@@ -115,24 +151,30 @@ def main(argv=None):
         rows["trace total"].append(total)
         cpu_kernel.append(stats["cpu_kernel"])
         if make_fragments is not None:
-            # the full segment set at 1280x720 is ~5 GB; fragments of all of it do not fit in this
-            # machine's memory next to it, so time every N-th pixel row and scale by the segment count
+            if band is None:
+                band = args.fragment_band or (1 if fragments_fit(seg, args.dt) else 8)
+            # every band-th pixel row (band > 1: when all fragments would not fit in memory), scaled
+            # by the segment count
             row = seg.sample // (cam.width * cam.samples)
-            sub = seg.take(row % args.fragment_band == 0) if args.fragment_band > 1 else seg
-            t = time.perf_counter()
-            frags = make_fragments(sub, [motion], cam, args.dt)
-            dt_f = time.perf_counter() - t
-            rows["fragments"].append(dt_f * len(seg) / max(len(sub), 1))
-            n_frag = len(frags) * len(seg) / max(len(sub), 1)
-            del frags, sub
+            sub = seg.take(row % band == 0) if band > 1 else seg
+            scale = len(seg) / max(len(sub), 1)
+            for key, attributes in (("fragments", None), ("fragments min", ())):
+                t = time.perf_counter()
+                frags = make_fragments(sub, [motion], cam, args.dt, attributes=attributes)
+                rows[key].append((time.perf_counter() - t) * scale)
+                n_frag = len(frags) * scale
+                frag_bytes[key] = frags.nbytes() * scale
+                del frags
+            del sub
     print(f"\nmedians over {args.runs} runs (seconds):")
     for name, vals in rows.items():
         if vals:
             print(f"  {name:<14} {statistics.median(vals):8.3f}   (min {min(vals):.3f}, max {max(vals):.3f})")
     if make_fragments is None:
         print("  fragments      (not run)")
-    elif args.fragment_band > 1:
-        print(f"  (fragments: timed on every {args.fragment_band}th pixel row, scaled by segment count)")
+    else:
+        print(f"  (fragments: all attributes; fragments min: time, duration, bary, depth, visible only"
+              + (f"; timed on every {band}th pixel row, scaled by segment count)" if band > 1 else "; whole image)"))
     kc = statistics.median(cpu_kernel)
     print(f"  kernel CPU     {kc:8.3f}   (process CPU seconds, all threads: less sensitive to a loaded machine)")
     k = statistics.median(rows["kernel"])
@@ -143,7 +185,9 @@ def main(argv=None):
     print(f"segments             {stats['segments']:,}   ({seg.nbytes() / 2**20:.1f} MiB), traces "
           f"{int(seg.trace.max()) + 1 if len(seg) else 0:,}")
     if n_frag is not None:
-        print(f"fragments            {n_frag:,.0f} at dt = {args.dt:g}" + (" (scaled)" if args.fragment_band > 1 else ""))
+        print(f"fragments            {n_frag:,.0f} at dt = {args.dt:g}" + (" (scaled)" if band > 1 else "")
+              + f": {frag_bytes['fragments'] / 2**30:.2f} GiB with all attributes, "
+                f"{frag_bytes['fragments min'] / 2**30:.2f} GiB minimal")
     print("paper Table 1 (this case): 2.6 min on 8 cores at 2.8 GHz")
 
 

@@ -57,6 +57,86 @@ def _directions(camera: Camera, samples: np.ndarray) -> np.ndarray:
     return camera.sample_directions(camera.sample_positions()[samples])
 
 
+# Optional attributes (make_fragments(attributes=...)); time, duration, bary, depth, the copied segment
+# fields and visible are always made.
+ATTRIBUTES = ("position", "normal", "uv", "velocity")
+
+
+class SkippedAttributeError(RuntimeError):
+    """A fragment attribute was read that make_fragments(attributes=...) did not compute."""
+
+
+class SkippedAttribute:
+    """Stands in for a Fragments attribute that make_fragments(attributes=...) left out.
+
+    Reading its values in any way (numpy conversion, a ufunc or numpy function, arithmetic,
+    comparison, len, shape, dtype, iteration, truth, writing into it) raises SkippedAttributeError
+    naming the attribute, so a program that needs it fails at once instead of reading garbage.
+    Indexing gives the same stand-in, so Fragments.take keeps the attribute skipped, and
+    np.concatenate of stand-ins of one name (Fragments.concat) gives one; nbytes is 0.  Assigning a
+    real array to the field (frags.normal = ...) replaces it as usual."""
+
+    __slots__ = ("name",)
+    nbytes = 0
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def _fail(self, *_args, **_kwargs):
+        raise SkippedAttributeError(
+            f"fragment attribute '{self.name}' was not computed: make_fragments was called with "
+            f"attributes= leaving it out; include '{self.name}' in attributes (or pass attributes=None "
+            f"for all of {', '.join(ATTRIBUTES)})")
+
+    def __getitem__(self, index):
+        return self
+
+    def __array_function__(self, func, types, args, kwargs):
+        if func is np.concatenate and args and all(
+                isinstance(x, SkippedAttribute) and x.name == self.name for x in args[0]):
+            return self
+        self._fail()
+
+    def __getattr__(self, attr):
+        # every other array attribute or method (.shape, .sum, .astype, ...); special names are
+        # looked up on the type, and probes for optional protocols must see them missing
+        if attr.startswith("__"):
+            raise AttributeError(attr)
+        self._fail()
+
+    def __repr__(self):
+        return f"SkippedAttribute({self.name!r})"
+
+    __hash__ = None
+
+
+for _op in ("array", "array_ufunc", "len", "iter", "bool", "setitem", "contains", "float", "int", "index",
+            "eq", "ne", "lt", "le", "gt", "ge", "neg", "pos", "abs", "invert",
+            "add", "sub", "mul", "truediv", "floordiv", "mod", "pow", "matmul", "and", "or", "xor",
+            "lshift", "rshift", "divmod",
+            "radd", "rsub", "rmul", "rtruediv", "rfloordiv", "rmod", "rpow", "rmatmul", "rand", "ror",
+            "rxor", "rlshift", "rrshift", "rdivmod",
+            "iadd", "isub", "imul", "itruediv", "ifloordiv", "imod", "ipow", "imatmul", "iand", "ior",
+            "ixor"):
+    setattr(SkippedAttribute, f"__{_op}__", SkippedAttribute._fail)
+del _op
+
+
+def _wanted(attributes) -> tuple:
+    """(position, normal, uv, velocity) flags from make_fragments' attributes argument."""
+    if attributes is None:
+        return (True,) * len(ATTRIBUTES)
+    if isinstance(attributes, str):
+        attributes = (attributes,)
+    names = set(attributes)
+    unknown = sorted(str(n) for n in names - set(ATTRIBUTES))
+    if unknown:
+        raise ValueError(f"make_fragments: unknown attribute(s) {', '.join(map(repr, unknown))} in attributes; "
+                         f"the optional ones are {', '.join(ATTRIBUTES)} (time, duration, bary, depth and "
+                         f"visible are always made)")
+    return tuple(n in names for n in ATTRIBUTES)
+
+
 def _bins(a: np.ndarray, b: np.ndarray, dt: float):
     """Per piece [a, b]: first and last bin index touched (a part of zero length only when a == b)."""
     klo = np.floor(a / dt)
@@ -74,8 +154,8 @@ def _pieces(t0: np.ndarray, t1: np.ndarray, obj: np.ndarray, windows, n_obj: int
     """Segments (given by their times and objects) clipped to their object's windows:
     (index into t0, a, b) per piece."""
     if windows is None:
-        idx = np.arange(t0.shape[0], dtype=np.int64)
-        return idx, t0.copy(), t1.copy()
+        # the times themselves: nothing downstream writes to a piece's ends
+        return np.arange(t0.shape[0], dtype=np.int64), t0, t1
     from .sampling import merge_windows
     if len(windows) < n_obj:
         raise ValueError(f"make_fragments: windows has {len(windows)} entries but segments reference "
@@ -138,32 +218,74 @@ def _edge(cam, i0, i1, va, vb, tau, ortho, dx, dy, dz):
 
 
 @njit(cache=True, inline="always")
-def _attributes(r, s, ds, ftime, seg_face, seg_interval, seg_interval1, seg_tau0, seg_tau1, seg_dir,
-                times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs,
+def _bin_range(a, b, dt):
+    """_bins for one piece, the same operations in the same order (so the same floats)."""
+    klo = np.floor(a / dt)
+    if klo * dt > a:
+        klo -= 1.0
+    if (klo + 1.0) * dt <= a:
+        klo += 1.0
+    khi = np.ceil(b / dt) - 1.0
+    if (khi + 1.0) * dt < b:
+        khi += 1.0
+    if khi * dt >= b:
+        khi -= 1.0
+    if khi < klo:
+        khi = klo
+    return klo, khi
+
+
+@njit(parallel=True, cache=True)
+def _plan(pa, pb, dt, start, kmin, kmax):
+    """One parallel pass over the pieces: start[p] = first fragment row of piece p (start[n] = the
+    total), and per block of pieces the smallest first bin (kmin) and largest last bin (kmax)."""
+    n = pa.shape[0]
+    n_blocks = kmin.shape[0]
+    bsum = np.zeros(n_blocks, np.int64)
+    for blk in prange(n_blocks):
+        p0 = blk * n // n_blocks
+        p1 = (blk + 1) * n // n_blocks
+        acc = np.int64(0)
+        lo = np.inf
+        hi = -np.inf
+        for p in range(p0, p1):
+            klo, khi = _bin_range(pa[p], pb[p], dt)
+            acc += np.int64(khi - klo) + 1
+            start[p + 1] = acc
+            lo = min(lo, klo)
+            hi = max(hi, khi)
+        bsum[blk] = acc
+        kmin[blk] = lo
+        kmax[blk] = hi
+    off = np.int64(0)
+    for blk in range(n_blocks):
+        c = bsum[blk]
+        bsum[blk] = off
+        off += c
+    start[0] = 0
+    for blk in prange(n_blocks):
+        o = bsum[blk]
+        if o:
+            for p in range(blk * n // n_blocks, (blk + 1) * n // n_blocks):
+                start[p + 1] += o
+
+
+@njit(cache=True, inline="always")
+def _attributes(r, s, ds, ftime, i0, seg_interval, seg_interval1, seg_tau0, seg_tau1, seg_dir,
+                times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs, f, want,
                 bary, depth, position, normal, uv, velocity):
-    """All attributes of fragment row r (segment s, direction row ds of seg_dir) at time ftime."""
+    """The attributes of fragment row r (segment s on face f, direction row ds of seg_dir) at time
+    ftime, in TAO interval i0 (the one holding ftime; 0 for a single sample); want: the flags of
+    ATTRIBUTES to write."""
+    want_position, want_normal, want_uv, want_velocity = want
     n_t = times.shape[0]
-    f = seg_face[s]
     if n_t == 1:
-        i0 = 0
         i1 = 0
         tau = 0.0
         span = 0.0
     else:
         ia = seg_interval[s]
         ib = max(seg_interval1[s], ia)
-        i0 = ia
-        if ib > ia:
-            # a segment over several intervals: the one holding ftime (times[i0] <= ftime), by bisection
-            lo_i = ia
-            hi_i = ib
-            while lo_i < hi_i:
-                mid = (lo_i + hi_i + 1) >> 1
-                if times[mid] <= ftime:
-                    lo_i = mid
-                else:
-                    hi_i = mid - 1
-            i0 = lo_i
         i1 = i0 + 1
         span = times[i1] - times[i0]
         tau = (ftime - times[i0]) / span
@@ -203,103 +325,132 @@ def _attributes(r, s, ds, ftime, seg_face, seg_interval, seg_interval1, seg_tau0
     bary[r, 2] = b2
     depth[r] = -(b0 * _lerp(cam, i0, i1, v0, 2, tau) + b1 * _lerp(cam, i0, i1, v1, 2, tau)
                  + b2 * _lerp(cam, i0, i1, v2, 2, tau))
-    for x in range(3):
-        p0 = _lerp(world, i0, i1, v0, x, tau)
-        p1 = _lerp(world, i0, i1, v1, x, tau)
-        p2 = _lerp(world, i0, i1, v2, x, tau)
-        position[r, x] = b0 * p0 + b1 * p1 + b2 * p2
-        if span > 0.0:
-            velocity[r, x] = (b0 * (world[i1, v0, x] - world[i0, v0, x])
-                              + b1 * (world[i1, v1, x] - world[i0, v1, x])
-                              + b2 * (world[i1, v2, x] - world[i0, v2, x])) / span
+    if want_position or want_velocity:
+        for x in range(3):
+            if want_position:
+                p0 = _lerp(world, i0, i1, v0, x, tau)
+                p1 = _lerp(world, i0, i1, v1, x, tau)
+                p2 = _lerp(world, i0, i1, v2, x, tau)
+                position[r, x] = b0 * p0 + b1 * p1 + b2 * p2
+            if want_velocity:
+                if span > 0.0:
+                    velocity[r, x] = (b0 * (world[i1, v0, x] - world[i0, v0, x])
+                                      + b1 * (world[i1, v1, x] - world[i0, v1, x])
+                                      + b2 * (world[i1, v2, x] - world[i0, v2, x])) / span
+                else:
+                    velocity[r, x] = 0.0
+    if want_normal:
+        if has_normals:
+            n0 = b0 * _lerp(normals, i0, i1, v0, 0, tau) + b1 * _lerp(normals, i0, i1, v1, 0, tau) \
+                + b2 * _lerp(normals, i0, i1, v2, 0, tau)
+            n1 = b0 * _lerp(normals, i0, i1, v0, 1, tau) + b1 * _lerp(normals, i0, i1, v1, 1, tau) \
+                + b2 * _lerp(normals, i0, i1, v2, 1, tau)
+            n2 = b0 * _lerp(normals, i0, i1, v0, 2, tau) + b1 * _lerp(normals, i0, i1, v1, 2, tau) \
+                + b2 * _lerp(normals, i0, i1, v2, 2, tau)
         else:
-            velocity[r, x] = 0.0
-    if has_normals:
-        n0 = b0 * _lerp(normals, i0, i1, v0, 0, tau) + b1 * _lerp(normals, i0, i1, v1, 0, tau) \
-            + b2 * _lerp(normals, i0, i1, v2, 0, tau)
-        n1 = b0 * _lerp(normals, i0, i1, v0, 1, tau) + b1 * _lerp(normals, i0, i1, v1, 1, tau) \
-            + b2 * _lerp(normals, i0, i1, v2, 1, tau)
-        n2 = b0 * _lerp(normals, i0, i1, v0, 2, tau) + b1 * _lerp(normals, i0, i1, v1, 2, tau) \
-            + b2 * _lerp(normals, i0, i1, v2, 2, tau)
-    else:
-        # geometric normal of the face at tau, winding v0 -> v1 -> v2
-        ax = _lerp(world, i0, i1, v0, 0, tau)
-        ay = _lerp(world, i0, i1, v0, 1, tau)
-        az = _lerp(world, i0, i1, v0, 2, tau)
-        ux = _lerp(world, i0, i1, v1, 0, tau) - ax
-        uy = _lerp(world, i0, i1, v1, 1, tau) - ay
-        uz = _lerp(world, i0, i1, v1, 2, tau) - az
-        wx = _lerp(world, i0, i1, v2, 0, tau) - ax
-        wy = _lerp(world, i0, i1, v2, 1, tau) - ay
-        wz = _lerp(world, i0, i1, v2, 2, tau) - az
-        n0 = uy * wz - uz * wy
-        n1 = uz * wx - ux * wz
-        n2 = ux * wy - uy * wx
-    ln = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-    if ln > 0.0:
-        normal[r, 0] = n0 / ln
-        normal[r, 1] = n1 / ln
-        normal[r, 2] = n2 / ln
-    else:
-        normal[r, 0] = 0.0
-        normal[r, 1] = 0.0
-        normal[r, 2] = 0.0
-    if has_uvs:
-        uv[r, 0] = b0 * uvs[f, 0, 0] + b1 * uvs[f, 1, 0] + b2 * uvs[f, 2, 0]
-        uv[r, 1] = b0 * uvs[f, 0, 1] + b1 * uvs[f, 1, 1] + b2 * uvs[f, 2, 1]
-    else:
-        uv[r, 0] = 0.0
-        uv[r, 1] = 0.0
+            # geometric normal of the face at tau, winding v0 -> v1 -> v2
+            ax = _lerp(world, i0, i1, v0, 0, tau)
+            ay = _lerp(world, i0, i1, v0, 1, tau)
+            az = _lerp(world, i0, i1, v0, 2, tau)
+            ux = _lerp(world, i0, i1, v1, 0, tau) - ax
+            uy = _lerp(world, i0, i1, v1, 1, tau) - ay
+            uz = _lerp(world, i0, i1, v1, 2, tau) - az
+            wx = _lerp(world, i0, i1, v2, 0, tau) - ax
+            wy = _lerp(world, i0, i1, v2, 1, tau) - ay
+            wz = _lerp(world, i0, i1, v2, 2, tau) - az
+            n0 = uy * wz - uz * wy
+            n1 = uz * wx - ux * wz
+            n2 = ux * wy - uy * wx
+        ln = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if ln > 0.0:
+            normal[r, 0] = n0 / ln
+            normal[r, 1] = n1 / ln
+            normal[r, 2] = n2 / ln
+        else:
+            normal[r, 0] = 0.0
+            normal[r, 1] = 0.0
+            normal[r, 2] = 0.0
+    if want_uv:
+        if has_uvs:
+            uv[r, 0] = b0 * uvs[f, 0, 0] + b1 * uvs[f, 1, 0] + b2 * uvs[f, 2, 0]
+            uv[r, 1] = b0 * uvs[f, 0, 1] + b1 * uvs[f, 1, 1] + b2 * uvs[f, 2, 1]
+        else:
+            uv[r, 0] = 0.0
+            uv[r, 1] = 0.0
 
 
 @njit(parallel=True, cache=True)
-def _fill(prows, pseg, pa, pb, pklo, pstart, pcnt, dt,
+def _fill(prows, pseg, pa, pb, pstart, dt,
           seg_sample, seg_obj, seg_face, seg_trace, seg_facing, seg_interval, seg_interval1, seg_tau0, seg_tau1,
-          seg_dir,
-          dir_by_sample,
-          times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs,
+          seg_dir, dir_by_sample,
+          times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs, want,
           o_segment, o_sample, o_obj, o_face, o_trace, o_facing, o_bin, o_time, o_duration,
           bary, depth, position, normal, uv, velocity):
     """Every fragment of the listed pieces: bin part, time, duration, copied segment fields and
-    the exact attributes, written in place (one pass, no per-fragment temporaries).  seg_dir holds
-    one kernel direction per pixel sample (dir_by_sample) or per segment."""
+    the attributes flagged in want, written in place (rows pstart[p] .. pstart[p + 1] - 1 for piece p; one
+    pass, no per-fragment temporaries).  seg_dir holds one kernel direction per pixel sample
+    (dir_by_sample) or per segment."""
+    n_t = times.shape[0]
     for q in prange(prows.shape[0]):
         p = prows[q]
         s = pseg[p]
         ds = seg_sample[s] if dir_by_sample else s
         a = pa[p]
         b = pb[p]
-        k0 = pklo[p]
-        for m in range(pcnt[p]):
-            r = pstart[p] + m
+        k0, _ = _bin_range(a, b, dt)
+        r0 = pstart[p]
+        smp = seg_sample[s]
+        ob = seg_obj[s]
+        f = seg_face[s]
+        tr = seg_trace[s]
+        fc = seg_facing[s]
+        ia = seg_interval[s]
+        ib = max(seg_interval1[s], ia)
+        i0 = ia
+        for m in range(pstart[p + 1] - r0):
+            r = r0 + m
             kf = k0 + m
             # bin edges as k*dt: the same float on both sides of an edge, so durations telescope
             lo = max(a, kf * dt)
             hi = min(b, (kf + 1.0) * dt)
             t = 0.5 * (lo + hi)
             o_segment[r] = s
-            o_sample[r] = seg_sample[s]
-            o_obj[r] = seg_obj[s]
-            o_face[r] = seg_face[s]
-            o_trace[r] = seg_trace[s]
-            o_facing[r] = seg_facing[s]
+            o_sample[r] = smp
+            o_obj[r] = ob
+            o_face[r] = f
+            o_trace[r] = tr
+            o_facing[r] = fc
             o_bin[r] = np.int64(kf)
             o_time[r] = t
             o_duration[r] = hi - lo
-            _attributes(r, s, ds, t, seg_face, seg_interval, seg_interval1, seg_tau0, seg_tau1, seg_dir,
-                        times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs,
+            if n_t == 1:
+                i0 = 0
+            else:
+                # the interval holding t: the last i in [ia, ib] with times[i] <= t (ia if none).  The
+                # times of a piece's fragments do not decrease, so the search goes on from the last one.
+                while i0 < ib and times[i0 + 1] <= t:
+                    i0 += 1
+            _attributes(r, s, ds, t, i0, seg_interval, seg_interval1, seg_tau0, seg_tau1, seg_dir,
+                        times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs, f, want,
                         bary, depth, position, normal, uv, velocity)
 
 
 def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
-                   windows: list | None = None, rows: np.ndarray | None = None) -> Fragments:
+                   windows: list | None = None, rows: np.ndarray | None = None,
+                   attributes=None) -> Fragments:
     """Resample `segments` on the grid of spacing dt (frames); motions[o] is the MotionData of the
     segments with obj == o, windows[o] an optional list of (lo, hi) ranges the fragments are clipped
     to (None: the whole segment).  Visibility is marked across all objects (mark_visible).
 
     rows: optional increasing indices of the segments to use (the others are ignored), e.g. those of
     a range of pixel samples, without copying the Segments; Fragments.segment still indexes
-    `segments`."""
+    `segments`.
+
+    attributes: the optional attributes to compute, a subset of ATTRIBUTES (position, normal, uv,
+    velocity); None (the default) computes all.  The others are SkippedAttribute stand-ins that
+    raise SkippedAttributeError when read.  The attributes computed are the same bits whatever the
+    subset (time, duration, bary, depth, visible and the segment fields are always made)."""
+    want = _wanted(attributes)
     dt = float(dt)
     if not (np.isfinite(dt) and dt > 0.0):
         raise ValueError(f"make_fragments: the trace sampling distance dt must be a positive number of "
@@ -337,71 +488,104 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
         if fc.min() < 0 or fc.max() >= m.n_faces:
             raise ValueError(f"make_fragments: object '{m.name}': segment face {fc.max()} out of range "
                              f"for {m.n_faces} faces")
+    del s_iv
     if n_seg and not (np.all(np.isfinite(s_t0)) and np.all(np.isfinite(s_t1)) and np.all(s_t1 >= s_t0)):
         raise ValueError("make_fragments: segments need finite times with t1 >= t0")
 
     idx, a, b = _pieces(s_t0, s_t1, s_obj, windows, n_obj)
-    piece_obj = s_obj[idx]
+    n_pieces = idx.shape[0]
+    piece_obj = None if n_obj <= 1 else s_obj[idx]
     if rows is not None:
         idx = rows[idx]
-    del s_obj, s_iv, s_face, s_t0, s_t1
-    klo, khi = _bins(a, b, dt)
-    cnt = (khi - klo).astype(np.int64) + 1
-    total = int(cnt.sum())
+    del s_obj, s_face, s_t0, s_t1
+    start = np.empty(n_pieces + 1, np.int64)
+    n_blocks = min(n_pieces, 64)
+    kmin = np.empty(n_blocks)
+    kmax = np.empty(n_blocks)
+    start[0] = 0
+    if n_pieces:
+        _plan(a, b, dt, start, kmin, kmax)
+    total = int(start[-1])
     if total > MAX_FRAGMENTS:
         raise ValueError(f"make_fragments: dt={dt:g} frames would make {total} fragments; raise the trace "
                          f"sampling distance")
-    start = np.cumsum(cnt) - cnt
     f8 = np.float64
+
+    def optional(flag, name, width):
+        return np.empty((total, width), f8) if flag else SkippedAttribute(name)
+
     fr = Fragments(sample=np.empty(total, np.int64), obj=np.empty(total, np.int32),
                    face=np.empty(total, np.int32), segment=np.empty(total, np.int64),
                    trace=np.empty(total, np.int64), bin=np.empty(total, np.int64),
                    time=np.empty(total, f8), duration=np.empty(total, f8), bary=np.empty((total, 3), f8),
-                   depth=np.empty(total, f8), position=np.empty((total, 3), f8),
-                   normal=np.empty((total, 3), f8), uv=np.empty((total, 2), f8),
-                   velocity=np.empty((total, 3), f8), facing=np.empty(total, np.int8),
+                   depth=np.empty(total, f8), position=optional(want[0], "position", 3),
+                   normal=optional(want[1], "normal", 3), uv=optional(want[2], "uv", 2),
+                   velocity=optional(want[3], "velocity", 3), facing=np.empty(total, np.int8),
                    visible=np.zeros(total, bool))
-    if total:
-        n_total = camera.n_pixel_samples
-        if int(s_sample.min()) < 0 or int(s_sample.max()) >= n_total:
-            raise ValueError(f"make_fragments: segment pixel samples must lie in [0, {n_total}) for this "
-                             f"camera, got {int(s_sample.min())}..{int(s_sample.max())}; trace "
-                             f"with the same camera")
-        dir_by_sample = n_total <= max(n_seg, len(segments) if rows is not None else 0)
-        if dir_by_sample:
-            # fewer pixel samples than segments: one direction per sample hit (each the same float as
-            # camera.sample_directions() gives it), indexed by the segment's sample in _fill
-            hit = np.zeros(n_total, bool)
-            hit[s_sample] = True
-            used = np.flatnonzero(hit)
-            del hit
-            seg_dir = np.zeros((n_total, 3))
-            seg_dir[used] = _directions(camera, used)
-        else:
-            seg_dir = _directions(camera, segments.sample)   # indexed by the segment itself
-        ortho = camera.is_ortho
-        for o in range(n_obj):
-            prows = np.nonzero(piece_obj == o)[0]
-            if prows.shape[0] == 0:
-                continue
-            m = motions[o]
-            _, _, signs = edges_of(m.faces)
-            cam = camera.to_camera(m.positions)
-            normals = m.normals if m.normals is not None else np.zeros((1, 1, 3))
-            uvs = m.uvs if m.uvs is not None else np.zeros((1, 3, 2))
-            _fill(prows, idx, a, b, klo, start, cnt, dt,
-                  segments.sample, segments.obj, segments.face, segments.trace, segments.facing,
-                  segments.interval, segments.interval1, segments.tau0, segments.tau1, seg_dir, dir_by_sample,
-                  m.times, cam, m.positions, ortho, normals, m.normals is not None, uvs,
-                  m.uvs is not None, m.faces, signs,
-                  fr.segment, fr.sample, fr.obj, fr.face, fr.trace, fr.facing, fr.bin, fr.time,
-                  fr.duration, fr.bary, fr.depth, fr.position, fr.normal, fr.uv, fr.velocity)
-    mark_visible(fr)
+    if not total:
+        return fr
+    n_total = camera.n_pixel_samples
+    smin, smax = int(s_sample.min()), int(s_sample.max())
+    if smin < 0 or smax >= n_total:
+        raise ValueError(f"make_fragments: segment pixel samples must lie in [0, {n_total}) for this "
+                         f"camera, got {smin}..{smax}; trace with the same camera")
+    dir_by_sample = n_total <= max(n_seg, len(segments) if rows is not None else 0)
+    if dir_by_sample:
+        # fewer pixel samples than segments: one direction per sample hit (each the same float as
+        # camera.sample_directions() gives it), indexed by the segment's sample in _fill
+        hit = np.zeros(n_total, bool)
+        hit[s_sample] = True
+        used = np.flatnonzero(hit)
+        del hit
+        seg_dir = np.zeros((n_total, 3))
+        seg_dir[used] = _directions(camera, used)
+    else:
+        seg_dir = _directions(camera, segments.sample)   # indexed by the segment itself
+    del s_sample
+    ortho = camera.is_ortho
+    none3 = np.zeros((0, 3))
+    outs = [fr.position if want[0] else none3, fr.normal if want[1] else none3,
+            fr.uv if want[2] else np.zeros((0, 2)), fr.velocity if want[3] else none3]
+    for o in range(n_obj):
+        prows = np.arange(n_pieces, dtype=np.int64) if piece_obj is None else np.flatnonzero(piece_obj == o)
+        if prows.shape[0] == 0:
+            continue
+        m = motions[o]
+        _, _, signs = edges_of(m.faces)
+        positions = m.positions
+        cam = camera.to_camera(positions)
+        normals = m.normals if want[1] else None      # a rigid object computes them on access
+        has_normals = normals is not None
+        if not has_normals:
+            normals = np.zeros((1, 1, 3))
+        has_uvs = want[2] and m.uvs is not None
+        uvs = m.uvs if has_uvs else np.zeros((1, 3, 2))
+        _fill(prows, idx, a, b, start, dt,
+              segments.sample, segments.obj, segments.face, segments.trace, segments.facing,
+              segments.interval, segments.interval1, segments.tau0, segments.tau1, seg_dir, dir_by_sample,
+              m.times, cam, positions, ortho, normals, has_normals, uvs, has_uvs,
+              m.faces, signs, want,
+              fr.segment, fr.sample, fr.obj, fr.face, fr.trace, fr.facing, fr.bin, fr.time,
+              fr.duration, fr.bary, fr.depth, *outs)
+        del prows
+    del piece_obj, a, b
+    bmin = int(kmin.min())
+    nb = int(kmax.max()) - bmin + 1
+    if _compiled_visibility_fits(nb, smax - smin + 1, total):
+        # by pieces: a piece's fragments are consecutive rows, so sorting the pieces by pixel sample
+        # gives each sample's fragments in increasing row order, as mark_visible's sort does
+        _visible_compiled(fr, start, n_pieces, smin, smax - smin + 1, bmin, nb)
+    else:
+        mark_visible(fr)
     return fr
 
 
 # scratch bins per thread block in the compiled visibility pass; wider bin ranges use a sort instead
 _MAX_SCRATCH_BINS = 1 << 22
+
+
+def _compiled_visibility_fits(nb: int, n_keys: int, n: int) -> bool:
+    return nb <= _MAX_SCRATCH_BINS and n_keys <= 4 * n + (1 << 20)
 
 
 @njit(cache=True, inline="always")
@@ -411,42 +595,94 @@ def _surface(trace, segment, i):
 
 
 @njit(parallel=True, cache=True)
-def _visible_compiled(sample, bins, bmin, depth, obj, trace, segment, n_samples, nb, vis):
-    """O(n) visibility: counting sort by pixel sample (stable, so fragment index order is kept within
-    a sample), then per sample the nearest fragment of each bin in a scratch row, then its surface."""
-    n = sample.shape[0]
-    start = np.zeros(n_samples + 1, np.int64)
-    for i in range(n):
-        start[sample[i] + 1] += 1
-    for k in range(n_samples):
-        start[k + 1] += start[k]
-    fill = start[:-1].copy()
-    order = np.empty(n, np.int64)
-    for i in range(n):
-        k = sample[i]
-        order[fill[k]] = i
-        fill[k] += 1
-    n_blocks = min(n_samples, 256)
+def _sorted_runs(rstart, unit, sample, bins, obj, trace, segment, smin, bmin, counts, sstart, rec):
+    """Runs of fragment rows (run p: rows rstart[p] .. rstart[p + 1] - 1 with consecutive bins, all of
+    one pixel sample and surface -- a piece; or row p alone when unit), counting-sorted by pixel
+    sample, stably (each sample's runs in increasing row order): rec[q] = (first row, surface, obj,
+    (first bin - bmin) << 32 | row count) of the q-th run in that order, and sstart[k] .. sstart[k + 1]
+    the runs of sample smin + k.  counts: (chunks, samples) scratch, one histogram per chunk of runs
+    (filled in parallel); the result does not depend on the number of chunks.
+
+    The visibility pass then reads the records in order: what it needs of a run sits in one 32-byte
+    record instead of five arrays read at the run's row, which in the kernel's face-major order lies
+    far from the other runs of its sample."""
+    n = rec.shape[0]
+    nk = sstart.shape[0] - 1
+    n_chunks = counts.shape[0]
+    for c in prange(n_chunks):
+        for p in range(c * n // n_chunks, (c + 1) * n // n_chunks):
+            r0 = p if unit else rstart[p]
+            counts[c, sample[r0] - smin] += 1
+    acc = np.int64(0)
+    for k in range(nk):
+        sstart[k] = acc
+        for c in range(n_chunks):
+            v = counts[c, k]
+            counts[c, k] = acc
+            acc += v
+    sstart[nk] = acc
+    for c in prange(n_chunks):
+        for p in range(c * n // n_chunks, (c + 1) * n // n_chunks):
+            r0 = p if unit else rstart[p]
+            cnt = 1 if unit else rstart[p + 1] - r0
+            k = sample[r0] - smin
+            q = counts[c, k]
+            counts[c, k] = q + 1
+            rec[q, 0] = r0
+            rec[q, 1] = _surface(trace, segment, r0)
+            rec[q, 2] = obj[r0]
+            rec[q, 3] = ((bins[r0] - bmin) << 32) | cnt
+
+
+@njit(parallel=True, cache=True)
+def _visible_sorted(rec, sstart, nb, depth, n_blocks, vis):
+    """O(n) visibility from _sorted_runs' records: per pixel sample the nearest fragment of each bin
+    in a scratch row (with its run), then each fragment compares its run's surface and object with
+    its bin's winner's."""
+    nk = sstart.shape[0] - 1
+    mask = (np.int64(1) << 32) - 1
     for blk in prange(n_blocks):
         best = np.full(nb, -1, np.int64)
-        s0 = blk * n_samples // n_blocks
-        s1 = (blk + 1) * n_samples // n_blocks
+        best_run = np.zeros(nb, np.int64)
+        s0 = blk * nk // n_blocks
+        s1 = (blk + 1) * nk // n_blocks
         for smp in range(s0, s1):
-            a = start[smp]
-            b = start[smp + 1]
+            a = sstart[smp]
+            b = sstart[smp + 1]
             for q in range(a, b):
-                i = order[q]
-                k = bins[i] - bmin
-                j = best[k]
-                # strict <: on equal depth the earlier (lower index) fragment stays
-                if j < 0 or depth[i] < depth[j]:
-                    best[k] = i
+                r0 = rec[q, 0]
+                k0 = rec[q, 3] >> 32
+                for m in range(rec[q, 3] & mask):
+                    i = r0 + m
+                    j = best[k0 + m]
+                    # strict <: on equal depth the earlier (lower index) fragment stays
+                    if j < 0 or depth[i] < depth[j]:
+                        best[k0 + m] = i
+                        best_run[k0 + m] = q
             for q in range(a, b):
-                i = order[q]
-                j = best[bins[i] - bmin]
-                vis[i] = obj[i] == obj[j] and _surface(trace, segment, i) == _surface(trace, segment, j)
+                r0 = rec[q, 0]
+                k0 = rec[q, 3] >> 32
+                for m in range(rec[q, 3] & mask):
+                    w = best_run[k0 + m]
+                    vis[r0 + m] = rec[q, 2] == rec[w, 2] and rec[q, 1] == rec[w, 1]
             for q in range(a, b):
-                best[bins[order[q]] - bmin] = -1
+                k0 = rec[q, 3] >> 32
+                for m in range(rec[q, 3] & mask):
+                    best[k0 + m] = -1
+
+
+def _visible_compiled(frags: Fragments, rstart, n_runs: int, smin: int, n_keys: int, bmin: int, nb: int):
+    """frags.visible by _sorted_runs + _visible_sorted (runs: rstart, or single rows when None)."""
+    from ._numba import numba
+    n_chunks = max(1, min(numba.get_num_threads(), 16, n_runs // max(n_keys, 1)))
+    sstart = np.empty(n_keys + 1, np.int64)
+    rec = np.empty((n_runs, 4), np.int64)
+    unit = rstart is None
+    _sorted_runs(np.zeros(1, np.int64) if unit else rstart, unit, frags.sample, frags.bin, frags.obj,
+                 frags.trace, frags.segment, smin, bmin, np.zeros((n_chunks, n_keys), np.int64), sstart, rec)
+    vis = np.zeros(len(frags), bool)
+    _visible_sorted(rec, sstart, nb, frags.depth, min(n_keys, 256), vis)
+    frags.visible = vis
 
 
 def mark_visible(frags: Fragments) -> None:
@@ -464,19 +700,19 @@ def mark_visible(frags: Fragments) -> None:
     if n:
         bmin = int(frags.bin.min())
         nb = int(frags.bin.max()) - bmin + 1
-        n_samples = int(frags.sample.max()) + 1
-        if nb <= _MAX_SCRATCH_BINS and n_samples <= 4 * n + (1 << 20) and int(frags.sample.min()) >= 0:
-            _visible_compiled(frags.sample, frags.bin, bmin, frags.depth, frags.obj, frags.trace,
-                              frags.segment, n_samples, nb, vis)
-        else:
-            b = frags.bin - bmin
-            surf = np.where(frags.trace >= 0, frags.trace, -1 - frags.segment)
-            order = np.lexsort((frags.depth, b, frags.sample))
-            s, bb = frags.sample[order], b[order]
-            first = np.ones(n, dtype=bool)
-            first[1:] = (s[1:] != s[:-1]) | (bb[1:] != bb[:-1])
-            gid = np.empty(n, dtype=np.int64)
-            gid[order] = np.cumsum(first) - 1
-            win = order[first]
-            vis = (frags.obj == frags.obj[win][gid]) & (surf == surf[win][gid])
+        smin = int(frags.sample.min())
+        n_keys = int(frags.sample.max()) - smin + 1
+        if _compiled_visibility_fits(nb, n_keys, n):
+            _visible_compiled(frags, None, n, smin, n_keys, bmin, nb)
+            return
+        b = frags.bin - bmin
+        surf = np.where(frags.trace >= 0, frags.trace, -1 - frags.segment)
+        order = np.lexsort((frags.depth, b, frags.sample))
+        s, bb = frags.sample[order], b[order]
+        first = np.ones(n, dtype=bool)
+        first[1:] = (s[1:] != s[:-1]) | (bb[1:] != bb[:-1])
+        gid = np.empty(n, dtype=np.int64)
+        gid[order] = np.cumsum(first) - 1
+        win = order[first]
+        vis = (frags.obj == frags.obj[win][gid]) & (surf == surf[win][gid])
     frags.visible = vis

@@ -98,6 +98,11 @@ class Fragments(_SoA):
     A fragment is the part of one segment inside one time bin [k*dt, (k+1)*dt); its time is the
     midpoint of that part and its duration the part's length.  Nothing is deleted: effects decide.
 
+    position, normal, uv and velocity are optional (tao.fragments.make_fragments(attributes=...),
+    default all): one left out is a tao.fragments.SkippedAttribute, not an array.  Reading its values
+    in any way raises SkippedAttributeError naming it; take() and concat() keep it skipped (indexing
+    gives the stand-in back) and it counts 0 in nbytes().  The other fields are always arrays.
+
     sample      (n,) int64   pixel sample index
     obj         (n,) int32   object index
     face        (n,) int32   face index

@@ -423,3 +423,158 @@ def test_rows_select_segments_without_copying_them():
     assert got_total == len(full)
     with pytest.raises(ValueError, match="rows"):
         make_fragments(seg, [m], cam, 0.25, rows=np.array([len(seg)]))
+
+
+# -- the compiled resampling passes against pure-numpy references; attribute subsets ------------
+
+
+@pytest.fixture(scope="module")
+def ball_fragments():
+    """The Table 1 ball at 48x27 (merged multi-interval segments, several bins each), clipped to two
+    windows so segments give several pieces; all attributes."""
+    from motion_effects.bench import scenes
+    from motion_effects.tao.kernel import trace_object
+    snap = scenes.fig1_ball(width=48, height=27, tao_samples=40)
+    m = snap.objects[0].motion
+    seg = trace_object(m, snap.camera)
+    windows = [[(1.03, 6.0), (9.5, 14.27)]]
+    return seg, m, snap.camera, windows, make_fragments(seg, [m], snap.camera, 0.1, windows=windows)
+
+
+def _reference_fragments(seg, m, camera, dt, windows):
+    """Pure numpy: pieces, bins (the numpy _bins), rows in segment then time order, time, duration,
+    and bary and depth from the edge functions at tau, the interval found by searchsorted."""
+    from motion_effects.tao.fragments import _bins, _pieces
+    from motion_effects.tao.motion import edges_of
+    idx, a, b = _pieces(seg.t0, seg.t1, seg.obj, windows, 1)
+    klo, khi = _bins(a, b, dt)
+    cnt = (khi - klo).astype(np.int64) + 1
+    p = np.repeat(np.arange(idx.shape[0]), cnt)
+    kf = klo[p] + (np.arange(p.shape[0]) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+    lo = np.maximum(a[p], kf * dt)
+    hi = np.minimum(b[p], (kf + 1.0) * dt)
+    t = 0.5 * (lo + hi)
+    s = idx[p]
+    times = m.times
+    ia = seg.interval[s].astype(np.int64)
+    ib = np.maximum(seg.interval1[s], seg.interval[s]).astype(np.int64)
+    i0 = np.clip(np.searchsorted(times, t, side="right") - 1, ia, ib)
+    tau = (t - times[i0]) / (times[i0 + 1] - times[i0])
+    one = ia == ib
+    tlo = np.where(one, np.minimum(seg.tau0[s], seg.tau1[s]), np.where(i0 == ia, seg.tau0[s], 0.0))
+    thi = np.where(one, np.maximum(seg.tau0[s], seg.tau1[s]), np.where(i0 == ib, seg.tau1[s], 1.0))
+    tau = np.minimum(np.maximum(tau, tlo), thi)
+    cam = camera.to_camera(m.positions)
+    d = _directions(camera, seg.sample[s])
+    faces = m.faces[seg.face[s]]
+    _, _, signs = edges_of(m.faces)
+    sg = signs[seg.face[s]]
+
+    def h(v, x):
+        c0 = cam[i0, v, x]
+        return c0 + tau * (cam[i0 + 1, v, x] - c0)
+
+    def edge(va, vb):
+        j, k = np.minimum(va, vb), np.maximum(va, vb)
+        hj0, hj1, hj2, hk0, hk1, hk2 = h(j, 0), h(j, 1), h(j, 2), h(k, 0), h(k, 1), h(k, 2)
+        return d[:, 0] * (hj1 * hk2 - hj2 * hk1) + d[:, 1] * (hj2 * hk0 - hj0 * hk2) + d[:, 2] * (hj0 * hk1 - hj1 * hk0)
+
+    v0, v1, v2 = faces[:, 0], faces[:, 1], faces[:, 2]
+    e = np.stack([sg[:, 0] * edge(v1, v2), sg[:, 1] * edge(v2, v0), sg[:, 2] * edge(v0, v1)], 1)
+    esum = e[:, 0] + e[:, 1] + e[:, 2]
+    assert np.all(esum != 0.0)
+    bary = e / esum[:, None]
+    depth = -(bary[:, 0] * h(v0, 2) + bary[:, 1] * h(v1, 2) + bary[:, 2] * h(v2, 2))
+    return dict(segment=s, bin=kf.astype(np.int64), time=t, duration=hi - lo, bary=bary, depth=depth,
+                sample=seg.sample[s], trace=seg.trace[s], face=seg.face[s], multi=ib > ia, n_bins=cnt)
+
+
+def _bits(x):
+    return np.ascontiguousarray(x).view(np.uint8)
+
+
+def test_compiled_resampling_matches_a_numpy_reference_bitwise(ball_fragments):
+    seg, m, camera, windows, fr = ball_fragments
+    ref = _reference_fragments(seg, m, camera, 0.1, windows)
+    # the case the incremental interval search is for: merged segments over several intervals,
+    # resampled into several bins
+    assert np.any(ref["multi"] & (ref["n_bins"][np.repeat(np.arange(len(ref["n_bins"])), ref["n_bins"])] > 2))
+    assert len(fr) == ref["time"].shape[0] > 1000
+    for name in ("segment", "bin", "time", "duration", "bary", "depth", "sample", "trace", "face"):
+        np.testing.assert_array_equal(_bits(getattr(fr, name)), _bits(ref[name]), err_msg=name)
+
+
+def test_visibility_by_pieces_equals_mark_visible_and_the_sorting_path(ball_fragments):
+    import motion_effects.tao.fragments as F
+    seg, m, camera, windows, fr = ball_fragments
+    assert 0 < fr.visible.sum() < len(fr)
+    again = fr.take(np.arange(len(fr)))
+    mark_visible(again)                       # one run per fragment, not per piece
+    np.testing.assert_array_equal(again.visible, fr.visible)
+    old = F._MAX_SCRATCH_BINS
+    try:
+        F._MAX_SCRATCH_BINS = 0               # the lexsort path, in make_fragments and mark_visible
+        slow = make_fragments(seg, [m], camera, 0.1, windows=windows)
+    finally:
+        F._MAX_SCRATCH_BINS = old
+    np.testing.assert_array_equal(slow.visible, fr.visible)
+
+
+@pytest.mark.parametrize("attributes", [(), ("position",), ("normal", "uv"), ("velocity", "position"),
+                                        ("position", "normal", "uv", "velocity")])
+def test_attribute_subsets_keep_every_computed_bit(ball_fragments, attributes):
+    from motion_effects.tao.fragments import ATTRIBUTES, SkippedAttribute
+    seg, m, camera, windows, full = ball_fragments
+    fr = make_fragments(seg, [m], camera, 0.1, windows=windows, attributes=set(attributes))
+    for name in ("sample", "obj", "face", "segment", "trace", "bin", "time", "duration", "bary", "depth",
+                 "facing", "visible") + tuple(attributes):
+        np.testing.assert_array_equal(_bits(getattr(fr, name)), _bits(getattr(full, name)), err_msg=name)
+    for name in ATTRIBUTES:
+        assert isinstance(getattr(fr, name), SkippedAttribute) == (name not in attributes)
+    skipped = sum(getattr(full, n).nbytes for n in ATTRIBUTES if n not in attributes)
+    assert fr.nbytes() == full.nbytes() - skipped
+
+
+def test_uv_and_given_normals_subsets_on_the_square():
+    """Object uvs and normals (the ball has neither): with only uv, or only normal, the same bits."""
+    nrm = np.zeros((2, 4, 3))
+    nrm[..., 2] = 1.0
+    nrm[1, :, 0] = 0.5
+    m = sliding_square(normals=nrm)
+    cam = ray_camera()
+    seg = segments(SQUARE_SEGS)
+    full = make_fragments(seg, [m], cam, 0.1)
+    for want in (("uv",), ("normal",)):
+        fr = make_fragments(seg, [m], cam, 0.1, attributes=want)
+        np.testing.assert_array_equal(_bits(getattr(fr, want[0])), _bits(getattr(full, want[0])))
+    assert np.ptp(full.normal[:, 0]) > 0 and np.ptp(full.uv[:, 0]) > 0
+
+
+def test_reading_a_skipped_attribute_fails_clearly():
+    from motion_effects.effects.scene import Material
+    from motion_effects.effects.shade import shade
+    from motion_effects.tao.fragments import SkippedAttribute, SkippedAttributeError
+    m = sliding_square()
+    cam = ray_camera()
+    fr = make_fragments(segments(SQUARE_SEGS), [m], cam, 0.1, attributes={"uv"})
+    assert len(fr) == 12 and fr.uv.shape == (12, 2)
+    reads = [lambda: np.asarray(fr.position), lambda: fr.position + 1.0, lambda: 1.0 - fr.velocity,
+             lambda: fr.normal.shape, lambda: fr.normal.sum(), lambda: len(fr.velocity),
+             lambda: np.linalg.norm(fr.velocity, axis=1), lambda: fr.position == 0, lambda: bool(fr.normal),
+             lambda: np.einsum("nd,nd->n", fr.normal, fr.uv), lambda: list(fr.position),
+             lambda: fr.position[0] * 2, lambda: fr.position.__setitem__(0, 1.0),
+             lambda: np.concatenate([fr.position, np.zeros((1, 3))]),
+             lambda: shade(fr, Material(), [], (0.1, 0.1, 0.1), cam)]
+    for read in reads:
+        with pytest.raises(SkippedAttributeError, match="'(position|normal|velocity)' was not computed"):
+            read()
+    # take and concat keep it skipped (the renderer takes an object's fragments)
+    sub = fr.take(fr.time > 10.5)
+    assert isinstance(sub.position, SkippedAttribute) and len(sub) == int((fr.time > 10.5).sum())
+    both = Fragments.concat([fr, sub])
+    assert isinstance(both.normal, SkippedAttribute) and both.uv.shape == (len(fr) + len(sub), 2)
+    # replacing a skipped field with real values works as for any field
+    sub.normal = np.zeros((len(sub), 3))
+    assert sub.normal.shape == (len(sub), 3)
+    with pytest.raises(ValueError, match="unknown attribute.*'depth'.*position, normal, uv, velocity"):
+        make_fragments(segments(SQUARE_SEGS), [m], cam, 0.1, attributes={"depth"})
