@@ -12,6 +12,13 @@ interpolating between the segment's ends, which is wrong as soon as the triangle
 
 Visibility (mark_visible) is per pixel sample and bin: the nearest fragment picks a surface (its
 connected trace), and all of that trace's fragments in the bin are visible, so they still tile its time.
+
+Cost (the Table 1 ball: 19 M segments -> 41 M fragments): one compiled parallel pass plans the rows
+(bins and row starts per piece), one fills them; visibility counting-sorts the pieces (not the
+fragments) by pixel sample into 32-byte run records, since a piece's fragments are consecutive rows
+and the kernel's face-major order scatters a sample's pieces over the arrays.  Most of what is left
+is first-touch page faults of the output: make_fragments(attributes=...) leaves out the position,
+normal, uv and velocity a caller does not need (88 of ~186 bytes per fragment).
 """
 from __future__ import annotations
 
@@ -138,7 +145,8 @@ def _wanted(attributes) -> tuple:
 
 
 def _bins(a: np.ndarray, b: np.ndarray, dt: float):
-    """Per piece [a, b]: first and last bin index touched (a part of zero length only when a == b)."""
+    """Per piece [a, b]: first and last bin index touched (a part of zero length only when a == b).
+    The numpy form of _bin_range, which make_fragments uses; tests compare the two bit for bit."""
     klo = np.floor(a / dt)
     # the division may round across an edge: make k*dt <= a < (k+1)*dt hold for the products we use
     klo -= (klo * dt > a)

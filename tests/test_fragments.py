@@ -578,3 +578,21 @@ def test_reading_a_skipped_attribute_fails_clearly():
     assert sub.normal.shape == (len(sub), 3)
     with pytest.raises(ValueError, match="unknown attribute.*'depth'.*position, normal, uv, velocity"):
         make_fragments(segments(SQUARE_SEGS), [m], cam, 0.1, attributes={"depth"})
+
+
+def test_visibility_does_not_depend_on_the_thread_count(ball_fragments):
+    """The counting sort runs one histogram per thread chunk; one chunk must give the same bits."""
+    from motion_effects.tao._numba import numba
+    seg, m, camera, windows, fr = ball_fragments
+    assert numba.get_num_threads() > 1 or numba.config.NUMBA_NUM_THREADS == 1
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = make_fragments(seg, [m], camera, 0.1, windows=windows)
+        again = fr.take(np.arange(len(fr)))
+        mark_visible(again)
+    finally:
+        numba.set_num_threads(before)
+    np.testing.assert_array_equal(one.visible, fr.visible)
+    np.testing.assert_array_equal(again.visible, fr.visible)
+    np.testing.assert_array_equal(_bits(one.bary), _bits(fr.bary))
