@@ -41,10 +41,13 @@ the edge at the sample time, so the trace may continue on the neighbouring face)
 window end, at the end of the sampled range, or at the near plane.  A static object (one sample) is
 traced once as a single virtual interval (interval 0, tau 0..1) and each hit spans each whole window.
 
-Work is split in chunks of intervals (about _CHUNK_TESTS pixel-TVE tests each; cancel and progress
-between chunks).  A first sweep counts every TVE's segments (and records, per candidate row, the
-columns that gave any), the result is allocated once, and a second sweep fills it in place visiting
-only those columns; both sweeps are numba-parallel over blocks of consecutive TVEs.
+Work: one pass.  Runs of consecutive intervals (chunks; split only to bound the edge coefficients'
+memory) have their TVEs' candidate boxes binned into bands of a few pixel rows; tasks of consecutive
+bands run concurrently on a thread pool (numba nogil functions), each visiting, band by band, every
+TVE that reaches into it face by face in interval order (so a ray's pieces on one face merge across
+sample times into one segment) and writing each segment once into arrays of its own.  With the object
+in one chunk, each task then connects its traces while they are in cache (every segment of a pixel
+sample is in its band).  Cancel and progress between tasks; the parts are joined in band order.
 """
 from __future__ import annotations
 
@@ -63,9 +66,9 @@ class TraceCancelled(Exception):
     """Raised by trace_object / trace_scene when should_cancel() returned True."""
 
 
-# Work per chunk between cancel checks: 1e7 pixel-TVE tests take about 0.3-1 s per sweep on one
-# busy core (~30 ns per test to count, ~40-100 ns to fill), so cancel answers within about a second.
-_CHUNK_TESTS = 10_000_000
+# Work per task between cancel checks: at ~40-80 ns per pixel-TVE test on one busy core, 5e6 tests
+# take well under a second, so cancel answers within about a second.
+_TASK_TESTS = 5_000_000
 # Edge coefficient memory per chunk (N at the samples, N1, N2: 9 float64 per edge and interval).
 _CHUNK_COEFF_BYTES = 128 * 1024 * 1024
 
@@ -337,20 +340,6 @@ def _interval_tests(H, w, faces, ints, ortho, near, frame, width, height, spp, o
         out[i] = acc
 
 
-@njit(parallel=True, cache=True)
-def _chunk_rows(H, w, faces, g0, n_int, f0, nf, clip_ptr, ortho, near, frame, width, height, out):
-    """Candidate-box height (rows) of every TVE of a chunk: room for the per-row spans."""
-    for k in prange(n_int * nf):
-        g = g0 + k // nf
-        f = f0 + k % nf
-        rows = 0
-        if clip_ptr[g + 1] > clip_ptr[g]:
-            c0, c1, r0, r1, st = _tve_bbox(H, w, faces, f, g, ortho, near, frame, width, height)
-            if c1 >= c0 and r1 >= r0:
-                rows = r1 - r0 + 1
-        out[k] = rows
-
-
 # ------------------------------------------------------------------------------------------------
 # near-plane cubic
 # ------------------------------------------------------------------------------------------------
@@ -460,20 +449,36 @@ def _edge_value_at(fs, a, b, c, e1, tau):
     return fs * ((a * tau + b) * tau + c)
 
 
+@njit(cache=True, inline="always")
+def _bary_depth(e0, e1, e2, d0, d1, d2):
+    """Barycentrics (edge values over their sum; the centroid when the sum is not positive and
+    finite) and the depth they interpolate from the corner depths d."""
+    ssum = e0 + e1 + e2
+    if ssum > 0.0 and math.isfinite(ssum):
+        b0 = e0 / ssum
+        b1 = e1 / ssum
+        b2 = e2 / ssum
+    else:
+        b0 = 1.0 / 3.0
+        b1 = 1.0 / 3.0
+        b2 = 1.0 / 3.0
+    return b0, b1, b2, b0 * d0 + b1 * d1 + b2 * d2
+
+
 @njit(cache=True)
-def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, nv, fsg, tiec,
+def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, nv, fsg, tiec,
          wv0, wv1, box, prev_map, cur_map):
-    """Segments of TVE k of the chunk: (number of new segments, pixel-TVE tests).  fill: also write them
-    from offsets[k].  box = (c0, c1, r0, r1, state of this TVE, then pc0, pc1, pr0, pr1, 1 when the
+    """Segments of TVE k of the chunk over the candidate pixels in box, written from row out of O:
+    (number of new segments, pixel-TVE tests).  box = (c0, c1, r0, r1, state of this TVE, then pc0,
+    pc1, pr0, pr1 of the previous visit, 1 when that was the same face in the previous interval): a
     previous TVE of this block was the same face in the previous interval): a piece that starts at
     tau = 0 continuing a piece of that TVE which ended at tau = 1 at the same pixel sample (looked up in
     prev_map over the previous box) extends it instead of starting a segment; this TVE's open ends go
     to cur_map (over its own box), as (segment << 1) | front-facing, -1 where none.  Kept out of the
-    parallel loop, and its arguments packed in a few tuples, so that numba's parfor pass stays small
-    (first-call compile time)."""
+    caller's loop, and its arguments packed in a few tuples (first-call compile time)."""
     g0, f0, nf, spp, width, height, ortho, near = P
     D, frame, faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie = G
-    clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi, offsets, row_off, spans, _m = C
+    clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi = C
     (o_sample, o_face, o_interval, o_tau0, o_tau1, o_t0, o_t1, o_bary0, o_bary1,
      o_depth0, o_depth1, o_facing, o_kind0, o_kind1, o_edge0, o_edge1, o_interval1) = O
     s_loc = k // nf
@@ -505,7 +510,6 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
                 wv1[c] = w[g + 1, v]
             tg0 = times[g]
             tg1 = times[g + 1]
-            out = offsets[k] if fill else 0
             # loop invariants as scalars: corner c, N0 (c0), N at tau = 1 (c1), N1 (c2), N2 (c3)
             n00x, n00y, n00z = nv[0, 0], nv[0, 1], nv[0, 2]
             n01x, n01y, n01z = nv[0, 3], nv[0, 4], nv[0, 5]
@@ -525,24 +529,8 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
             tie0 = tiec[0]
             tie1 = tiec[1]
             tie2 = tiec[2]
-            ro = row_off[k]
-            span_lo = 0
-            span_hi = -1
-            any_out = False
             for row in range(r0, r1 + 1):
-                # the count sweep records per row the columns that gave segments; the fill sweep
-                # visits only those (most candidate pixels are rejections)
-                if fill:
-                    col_lo = spans[ro + row - r0, 0]
-                    col_hi = spans[ro + row - r0, 1]
-                else:
-                    col_lo = c0
-                    col_hi = c1
-                    span_lo = c1 + 1
-                    span_hi = c0 - 1
-                for col in range(col_lo, col_hi + 1):
-                    if not fill:
-                        any_out = False
+                for col in range(c0, c1 + 1):
                     for smp in range(spp):
                         p = (row * width + col) * spp + smp
                         dx = D[p, 0]
@@ -665,8 +653,7 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
                                     open_ = False
                         if nseg == 0:
                             continue
-                        # crossing kinds and corners at the ends (the count pass needs them too:
-                        # they decide which pieces continue the previous interval's)
+                        # crossing kinds and corners at the ends
                         for m in range(nseg):
                             for side in range(2):
                                 x = seg[m, side]
@@ -683,8 +670,7 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
                                     segk[m, side] = CROSS_EDGE
                                     first = -1
                                     n_change = 0
-                                    # which edge is crossed matters to the fill pass only
-                                    for c in range(3 if fill else 0):
+                                    for c in range(3):
                                         ib = 0
                                         ia = 0
                                         for q in range(nr[c]):
@@ -781,7 +767,6 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
                                 if from_win_hi:
                                     kh = CROSS_WINDOW
                                     eh = -1
-                                any_out = True
                                 front = 1 if segs[m] < 0 else 0
                                 # a start at the sample time, inside the window and off every edge,
                                 # continues this face's piece that ended there in the previous interval
@@ -797,102 +782,163 @@ def _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs
                                     cnt += 1
                                 if hi == 1.0 and kh == CROSS_SAMPLE and eh < 0:
                                     cur_map[((row - r0) * ccols + (col - c0)) * spp + smp] = (o << 1) | front
-                                if fill:
-                                    tl = 0.0
-                                    th = 0.0
-                                    if from_win_lo:
-                                        tl = clip_tlo[ci]
-                                    elif lo == 0.0:
-                                        tl = tg0
-                                    elif lo == 1.0:
-                                        tl = tg1
+                                tl = 0.0
+                                th = 0.0
+                                if from_win_lo:
+                                    tl = clip_tlo[ci]
+                                elif lo == 0.0:
+                                    tl = tg0
+                                elif lo == 1.0:
+                                    tl = tg1
+                                else:
+                                    tl = tg0 + lo * (tg1 - tg0)
+                                if from_win_hi:
+                                    th = clip_thi[ci]
+                                elif hi == 1.0:
+                                    th = tg1
+                                elif hi == 0.0:
+                                    th = tg0
+                                else:
+                                    th = tg0 + hi * (tg1 - tg0)
+                                if not merged:
+                                    o_sample[o] = p
+                                    o_face[o] = f
+                                    o_interval[o] = g
+                                    o_tau0[o] = lo
+                                    o_t0[o] = tl
+                                    o_facing[o] = -segs[m]
+                                    o_kind0[o] = kl
+                                    o_edge0[o] = face_edges[f, el] if el >= 0 else -1
+                                o_interval1[o] = g
+                                o_tau1[o] = hi
+                                o_t1[o] = th
+                                o_kind1[o] = kh
+                                o_edge1[o] = face_edges[f, eh] if eh >= 0 else -1
+                                for side in range(1 if merged else 0, 2):
+                                    tau = lo if side == 0 else hi
+                                    crossed = (el if kl == CROSS_EDGE else -1) if side == 0 else \
+                                        (eh if kh == CROSS_EDGE else -1)
+                                    e0v = 0.0
+                                    e1v = 0.0
+                                    e2v = 0.0
+                                    for c in range(3):
+                                        val = _edge_value_at(fsg[c], A3[c], B3[c], C3[c], E13[c], tau)
+                                        val = val * segs[m]  # all of sign sigma inside: make them positive
+                                        if c == crossed or not val > 0.0:
+                                            val = 0.0
+                                        if c == 0:
+                                            e0v = val
+                                        elif c == 1:
+                                            e1v = val
+                                        else:
+                                            e2v = val
+                                    if tau == 0.0:
+                                        d0, d1, d2 = wv0[0], wv0[1], wv0[2]
+                                    elif tau == 1.0:
+                                        d0, d1, d2 = wv1[0], wv1[1], wv1[2]
                                     else:
-                                        tl = tg0 + lo * (tg1 - tg0)
-                                    if from_win_hi:
-                                        th = clip_thi[ci]
-                                    elif hi == 1.0:
-                                        th = tg1
-                                    elif hi == 0.0:
-                                        th = tg0
+                                        d0 = wv0[0] + tau * (wv1[0] - wv0[0])
+                                        d1 = wv0[1] + tau * (wv1[1] - wv0[1])
+                                        d2 = wv0[2] + tau * (wv1[2] - wv0[2])
+                                    b0, b1, b2, depth = _bary_depth(e0v, e1v, e2v, d0, d1, d2)
+                                    if side == 0:
+                                        o_bary0[o, 0] = b0
+                                        o_bary0[o, 1] = b1
+                                        o_bary0[o, 2] = b2
+                                        o_depth0[o] = depth
                                     else:
-                                        th = tg0 + hi * (tg1 - tg0)
-                                    if not merged:
-                                        o_sample[o] = p
-                                        o_face[o] = f
-                                        o_interval[o] = g
-                                        o_tau0[o] = lo
-                                        o_t0[o] = tl
-                                        o_facing[o] = -segs[m]
-                                        o_kind0[o] = kl
-                                        o_edge0[o] = face_edges[f, el] if el >= 0 else -1
-                                    o_interval1[o] = g
-                                    o_tau1[o] = hi
-                                    o_t1[o] = th
-                                    o_kind1[o] = kh
-                                    o_edge1[o] = face_edges[f, eh] if eh >= 0 else -1
-                                    for side in range(1 if merged else 0, 2):
-                                        tau = lo if side == 0 else hi
-                                        crossed = (el if kl == CROSS_EDGE else -1) if side == 0 else \
-                                            (eh if kh == CROSS_EDGE else -1)
-                                        e0v = 0.0
-                                        e1v = 0.0
-                                        e2v = 0.0
-                                        for c in range(3):
-                                            val = _edge_value_at(fsg[c], A3[c], B3[c], C3[c], E13[c], tau)
-                                            val = val * segs[m]  # all of sign sigma inside: make them positive
-                                            if c == crossed or not val > 0.0:
-                                                val = 0.0
-                                            if c == 0:
-                                                e0v = val
-                                            elif c == 1:
-                                                e1v = val
-                                            else:
-                                                e2v = val
-                                        ssum = e0v + e1v + e2v
-                                        if ssum > 0.0 and math.isfinite(ssum):
-                                            b0 = e0v / ssum
-                                            b1 = e1v / ssum
-                                            b2 = e2v / ssum
-                                        else:
-                                            b0 = 1.0 / 3.0
-                                            b1 = 1.0 / 3.0
-                                            b2 = 1.0 / 3.0
-                                        if tau == 0.0:
-                                            d0, d1, d2 = wv0[0], wv0[1], wv0[2]
-                                        elif tau == 1.0:
-                                            d0, d1, d2 = wv1[0], wv1[1], wv1[2]
-                                        else:
-                                            d0 = wv0[0] + tau * (wv1[0] - wv0[0])
-                                            d1 = wv0[1] + tau * (wv1[1] - wv0[1])
-                                            d2 = wv0[2] + tau * (wv1[2] - wv0[2])
-                                        depth = b0 * d0 + b1 * d1 + b2 * d2
-                                        if side == 0:
-                                            o_bary0[o, 0] = b0
-                                            o_bary0[o, 1] = b1
-                                            o_bary0[o, 2] = b2
-                                            o_depth0[o] = depth
-                                        else:
-                                            o_bary1[o, 0] = b0
-                                            o_bary1[o, 1] = b1
-                                            o_bary1[o, 2] = b2
-                                            o_depth1[o] = depth
-                    if not fill and any_out:
-                        span_lo = min(span_lo, col)
-                        span_hi = max(span_hi, col)
-                if not fill:
-                    spans[ro + row - r0, 0] = span_lo
-                    spans[ro + row - r0, 1] = span_hi
+                                        o_bary1[o, 0] = b0
+                                        o_bary1[o, 1] = b1
+                                        o_bary1[o, 2] = b2
+                                        o_depth1[o] = depth
     return cnt, ntest
 
 @njit(cache=True)
-def _block(fill, blk, P, G, C, O, counts, tests):
-    """One block of the chunk's TVEs: faces blk[0]..blk[1]-1, each over the chunk's intervals
-    blk[2]..blk[3]-1 in time order (so a face's trace pieces at a pixel sample continue from one
-    interval into the next and merge), with scratch allocated once per block."""
+def _alloc_out(n):
+    return (np.empty(n, np.int64), np.empty(n, np.int32), np.empty(n, np.int32), np.empty(n), np.empty(n),
+            np.empty(n), np.empty(n), np.empty((n, 3)), np.empty((n, 3)), np.empty(n), np.empty(n),
+            np.empty(n, np.int8), np.empty(n, np.int8), np.empty(n, np.int8), np.empty(n, np.int32),
+            np.empty(n, np.int32), np.empty(n, np.int32))
+
+
+@njit(cache=True)
+def _grow_out(O, n, cap):
+    """A copy of the first n rows of the output arrays O in arrays of capacity cap."""
+    N = _alloc_out(cap)
+    N[0][:n] = O[0][:n]
+    N[1][:n] = O[1][:n]
+    N[2][:n] = O[2][:n]
+    N[3][:n] = O[3][:n]
+    N[4][:n] = O[4][:n]
+    N[5][:n] = O[5][:n]
+    N[6][:n] = O[6][:n]
+    N[7][:n] = O[7][:n]
+    N[8][:n] = O[8][:n]
+    N[9][:n] = O[9][:n]
+    N[10][:n] = O[10][:n]
+    N[11][:n] = O[11][:n]
+    N[12][:n] = O[12][:n]
+    N[13][:n] = O[13][:n]
+    N[14][:n] = O[14][:n]
+    N[15][:n] = O[15][:n]
+    N[16][:n] = O[16][:n]
+    return N
+
+
+@njit(parallel=True, cache=True)
+def _chunk_boxes(H, w, faces, g0, n_int, f0, nf, clip_ptr, ortho, near, frame, width, height, out):
+    """Candidate box (c0, c1, r0, r1, near-plane state) of every TVE k = s * nf + f of a chunk; empty
+    (c1 < c0) for intervals no window needs."""
+    for k in prange(n_int * nf):
+        g = g0 + k // nf
+        f = f0 + k % nf
+        c0, c1, r0, r1, st = 0, -1, 0, -1, 2
+        if clip_ptr[g + 1] > clip_ptr[g]:
+            c0, c1, r0, r1, st = _tve_bbox(H, w, faces, f, g, ortho, near, frame, width, height)
+        out[k, 0] = c0
+        out[k, 1] = c1
+        out[k, 2] = r0
+        out[k, 3] = r1
+        out[k, 4] = st
+
+
+@njit(cache=True)
+def _band_lists(boxes, n_int, nf, band_rows, n_bands):
+    """Per band of band_rows pixel rows, the TVEs whose box reaches into it (CSR ptr, lst), each band's
+    list face by face and, within a face, in interval order (so the merge follows a face in time)."""
+    ptr = np.zeros(n_bands + 1, np.int64)
+    for f in range(nf):
+        for s in range(n_int):
+            k = s * nf + f
+            if boxes[k, 1] >= boxes[k, 0] and boxes[k, 3] >= boxes[k, 2]:
+                for b in range(boxes[k, 2] // band_rows, boxes[k, 3] // band_rows + 1):
+                    ptr[b + 1] += 1
+    for b in range(n_bands):
+        ptr[b + 1] += ptr[b]
+    pos = ptr[:-1].copy()
+    lst = np.empty(ptr[n_bands], np.int64)
+    for f in range(nf):
+        for s in range(n_int):
+            k = s * nf + f
+            if boxes[k, 1] >= boxes[k, 0] and boxes[k, 3] >= boxes[k, 2]:
+                for b in range(boxes[k, 2] // band_rows, boxes[k, 3] // band_rows + 1):
+                    lst[pos[b]] = k
+                    pos[b] += 1
+    return ptr, lst
+
+
+@njit(nogil=True, cache=True)
+def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, cap, P, G, C):
+    """Trace bands b_lo..b_hi-1 (one thread, no GIL) in a single pass: every TVE reaching into a band
+    over the band's rows of its box, each segment written once into this task's own arrays (grown by
+    doubling; before each TVE the capacity covers its worst case of 8 pieces per candidate pixel
+    sample and window range: 4 hit pieces, each cut by the near plane).  Returns (count, arrays,
+    pixel-TVE tests).  A face's pieces continue from one interval into the next within a band."""
     g0, f0, nf, spp, width, height, ortho, near = P
-    D, frame, faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie = G
     clip_ptr = C[0]
-    merge = C[10]
+    O = _alloc_out(max(cap, 16))
+    n = 0
+    tests = 0
     A3 = np.empty(3)
     B3 = np.empty(3)
     C3 = np.empty(3)
@@ -913,61 +959,42 @@ def _block(fill, blk, P, G, C, O, counts, tests):
     box = np.zeros(10, np.int64)
     map_a = np.empty(64, np.int64)
     map_b = np.empty(64, np.int64)
-    for f_loc in range(blk[0], blk[1]):
-        box[9] = 0
-        for s_loc in range(blk[2], blk[3]):
-            k = s_loc * nf + f_loc
-            g = g0 + s_loc
-            f = f0 + f_loc
-            c0, c1, r0, r1, state = 0, -1, 0, -1, 2
-            if clip_ptr[g + 1] > clip_ptr[g]:
-                c0, c1, r0, r1, state = _tve_bbox(H, w, faces, f, g, ortho, near, frame, width, height)
+    for b in range(b_lo, b_hi):
+        row_lo = b * band_rows
+        row_hi = min(row_lo + band_rows, height) - 1
+        prev_k = -1
+        for j in range(ptr[b], ptr[b + 1]):
+            k = lst[j]
+            c0 = boxes[k, 0]
+            c1 = boxes[k, 1]
+            r0 = max(boxes[k, 2], row_lo)
+            r1 = min(boxes[k, 3], row_hi)
             box[0] = c0
             box[1] = c1
             box[2] = r0
             box[3] = r1
-            box[4] = state
-            need = 0
-            if c1 >= c0 and r1 >= r0:
-                need = (c1 - c0 + 1) * (r1 - r0 + 1) * spp
+            box[4] = boxes[k, 4]
+            # the previous visit was this face in the previous interval: its open ends continue here
+            box[9] = 1 if (merge and prev_k >= 0 and k == prev_k + nf) else 0
+            need = (c1 - c0 + 1) * (r1 - r0 + 1) * spp
             if need > map_b.shape[0]:
                 map_b = np.empty(max(need, 2 * map_b.shape[0]), np.int64)
             map_b[:need] = -1
-            cnt, ntest = _tve(fill, k, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts,
+            g = g0 + k // nf
+            worst = need * 8 * max(clip_ptr[g + 1] - clip_ptr[g], 1)
+            if n + worst > O[0].shape[0]:
+                O = _grow_out(O, n, max(2 * O[0].shape[0], n + worst))
+            cnt, ntest = _tve(k, n, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts,
                               nv, fsg, tiec, wv0, wv1, box, map_a, map_b)
-            counts[k] = cnt
-            tests[k] = ntest
-            # this TVE's open ends are what the next interval of this face continues
+            n += cnt
+            tests += ntest
             map_a, map_b = map_b, map_a
             box[5] = c0
             box[6] = c1
             box[7] = r0
             box[8] = r1
-            box[9] = 1 if merge else 0
-
-
-@njit(parallel=True, cache=True)
-def _trace_chunk(fill, blocks, P, G, C, O, counts, tests):
-    """Count (fill = False) or write (fill = True) the segments of the chunk's TVEs.  Parallel over the
-    blocks (numba splits them between its threads); the output order is fixed by the per-TVE offsets,
-    not by the schedule: a TVE's new segments start at offsets[k], and the pieces that continue a
-    segment of the previous interval (same block) write into that segment."""
-    for b in prange(blocks.shape[0]):
-        _block(fill, blocks[b], P, G, C, O, counts, tests)
-
-
-def _chunk_blocks(nf, n_int, target=256):
-    """(n, 4) blocks [f_lo, f_hi, s_lo, s_hi) of a chunk of nf faces x n_int intervals: groups of whole
-    faces over all the chunk's intervals (merging works along a face's intervals), or, with few faces,
-    each face's intervals split in runs so both threads have work."""
-    if nf >= target // 2 or n_int == 1:
-        nb = min(nf, target)
-        fb = np.linspace(0, nf, nb + 1).astype(np.int64)
-        return np.stack([fb[:-1], fb[1:], np.zeros(nb, np.int64), np.full(nb, n_int, np.int64)], axis=1)
-    per = max(1, min(n_int, -(-target // nf)))
-    sb = np.linspace(0, n_int, per + 1).astype(np.int64)
-    rows = [(f, f + 1, int(a), int(b)) for f in range(nf) for a, b in zip(sb[:-1], sb[1:]) if b > a]
-    return np.array(rows, dtype=np.int64).reshape(-1, 4)
+            prev_k = k
+    return n, O, tests
 
 
 # ------------------------------------------------------------------------------------------------
@@ -1120,7 +1147,8 @@ class _Prepared:
 
     def chunks(self):
         """(first interval, n intervals, first face, n faces, tests) of runs of consecutive listed
-        intervals with about _CHUNK_TESTS tests each; a single heavy interval is split by faces."""
+        intervals, split only where their edge coefficients would exceed _CHUNK_COEFF_BYTES (the
+        work inside a chunk is split in bands of pixel rows, see _trace_prepared)."""
         nf = self.faces.shape[0]
         ne = self.edges.shape[0]
         max_int = max(1, _CHUNK_COEFF_BYTES // max(1, ne * 80))
@@ -1128,10 +1156,8 @@ class _Prepared:
         n = ints.shape[0]
         if n == 0:
             return
-        heavy = (per > 2 * _CHUNK_TESTS) & (nf > 1)
-        bucket = (np.cumsum(per) - per) // _CHUNK_TESTS
         brk = np.ones(n, bool)
-        brk[1:] = (bucket[1:] != bucket[:-1]) | (ints[1:] != ints[:-1] + 1) | heavy[1:] | heavy[:-1]
+        brk[1:] = ints[1:] != ints[:-1] + 1
         grp = np.cumsum(brk) - 1
         first = np.nonzero(brk)[0]
         pos = np.arange(n) - first[grp]
@@ -1140,15 +1166,7 @@ class _Prepared:
         ends = np.append(starts[1:], n)
         csum = np.concatenate([[0], np.cumsum(per)])
         for m0, m1 in zip(starts.tolist(), ends.tolist()):
-            g0 = int(ints[m0])
-            if heavy[m0]:
-                parts = int(min(nf, -(-int(per[m0]) // _CHUNK_TESTS)))
-                bounds = np.linspace(0, nf, parts + 1).astype(np.int64)
-                for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
-                    if b > a:
-                        yield g0, 1, a, b - a, int(per[m0]) * (b - a) / nf
-            else:
-                yield g0, m1 - m0, 0, nf, int(csum[m1] - csum[m0])
+            yield int(ints[m0]), m1 - m0, 0, nf, int(csum[m1] - csum[m0])
 
 
 _OUT_FIELDS = ("sample", "face", "interval", "tau0", "tau1", "t0", "t1", "bary0", "bary1",
@@ -1191,69 +1209,121 @@ def _chunk_coeffs(prep, g0, n_int):
     return Ns, N1, N2, tie
 
 
+def _band_rows(camera_width, spp):
+    """Rows per band: about 2048 pixel samples, so that a band's segments (~70 per covered sample on a
+    spinning ball) are still in cache when its traces are connected."""
+    return max(1, -(-2048 // max(1, camera_width * spp)))
+
+
 def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_acc: dict):
-    """Two sweeps over the chunks: count every TVE's segments, allocate the result once, then fill it
-    in place (no concatenation of per-chunk parts, which would double the peak memory)."""
+    """One pass, band-major: per chunk of intervals the candidate boxes of its TVEs, binned into bands
+    of pixel rows; tasks of consecutive bands run concurrently (numba nogil functions on a thread pool,
+    each writing its segments once into arrays of its own), and when the object is one chunk each task
+    connects its traces right away (all of a pixel sample's segments are in its band).  Parts are
+    joined in band order, so the result does not depend on the schedule.  Returns (segments, traced):
+    traced tells whether the trace ids are already set."""
+    from concurrent.futures import ThreadPoolExecutor
+    from ._numba import thread_count
+    from .traces import connect_local
+
     chunks = list(prep.chunks())
-    dummy = tuple(_empty_out(0)[o] for o in _OUT_FIELDS)
-    counts_all = []
+    inline_connect = len(chunks) == 1 and not prep.static
+    threads = max(1, thread_count())
+    width, height, spp = prep.width, prep.height, prep.spp
+    band_rows = _band_rows(width, spp)
+    n_bands = -(-height // band_rows)
+    parts = []
+    ratio = 0.25          # segments per test, re-estimated after every chunk (for capacities)
+    so_far = 0
+    t_kernel = 0.0        # thread-seconds in the kernel proper / in connecting, to split the wall time
+    t_conn = 0.0
     t_a = time.perf_counter()
     c_a = time.process_time()
-    for g0, n_int, f0, nf, est in chunks:
-        prog.check()
-        Ns, N1, N2, tie = _chunk_coeffs(prep, g0, n_int)
-        ntve = n_int * nf
-        counts = np.zeros(ntve, np.int64)
-        tests = np.zeros(ntve, np.int64)
-        heights = np.zeros(ntve, np.int64)
-        _chunk_rows(prep.H, prep.w, prep.faces, g0, n_int, f0, nf, prep.clip[0], prep.ortho, prep.near,
-                    prep.frame, prep.width, prep.height, heights)
-        row_off = np.zeros(ntve, np.int64)
-        if ntve > 1:
-            np.cumsum(heights[:-1], out=row_off[1:])
-        spans = np.empty((int(heights.sum()), 2), np.int32)
-        P = (g0, f0, nf, prep.spp, prep.width, prep.height, prep.ortho, prep.near)
-        G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.w, prep.times,
-             Ns, N1, N2, tie)
-        C = tuple(prep.clip) + (counts, row_off, spans, prep.merge)
-        blocks = _chunk_blocks(nf, n_int)
-        _trace_chunk(False, blocks, P, G, C, dummy, counts, tests)
-        counts_all.append((counts, row_off, spans))
-        stats_acc["tests"] += int(tests.sum())
-        stats_acc["tves"] += int(np.count_nonzero(tests))
-        prog.advance(0.4 * est)
-    total = int(sum(int(c[0].sum()) for c in counts_all))
-    _check_memory(prep.motion.name, total)
-    out = _empty_out(total)
-    outs = tuple(out[o] for o in _OUT_FIELDS)
-    base = 0
-    for (g0, n_int, f0, nf, est), (counts, row_off, spans) in zip(chunks, counts_all):
-        prog.check()
-        n_here = int(counts.sum())
-        if n_here:
+
+    def work(b_lo, b_hi, cap, ptr, lst, boxes, P, G, C):
+        t0 = time.perf_counter()
+        n, O, tests = _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, prep.merge, cap, P, G, C)
+        t1 = time.perf_counter()
+        ids, n_tr = None, 0
+        if inline_connect and n:
+            q_lo = b_lo * band_rows * width * spp
+            q_hi = min(b_hi * band_rows, height) * width * spp
+            obj = np.full(n, prep.obj, np.int32)
+            ids, n_tr = connect_local(n, q_lo, q_hi, O[0], obj, O[1], O[2], O[16], O[3], O[4], O[5], O[6],
+                                      O[12], O[13], O[14], O[15], O[11])
+        return n, O, tests, ids, n_tr, t1 - t0, time.perf_counter() - t1
+
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        for g0, n_int, f0, nf, est in chunks:
+            prog.check()
+            _check_memory(prep.motion.name, so_far + int(est * ratio))
             Ns, N1, N2, tie = _chunk_coeffs(prep, g0, n_int)
-            offsets = np.empty(counts.shape[0], np.int64)
-            offsets[0] = base
-            np.cumsum(counts[:-1], out=offsets[1:])
-            offsets[1:] += base
-            tests = np.zeros(counts.shape[0], np.int64)
-            P = (g0, f0, nf, prep.spp, prep.width, prep.height, prep.ortho, prep.near)
+            boxes = np.empty((n_int * nf, 5), np.int64)
+            _chunk_boxes(prep.H, prep.w, prep.faces, g0, n_int, f0, nf, prep.clip[0], prep.ortho, prep.near,
+                         prep.frame, width, height, boxes)
+            ptr, lst = _band_lists(boxes, n_int, nf, band_rows, n_bands)
+            stats_acc["tves"] += int(np.count_nonzero((boxes[:, 1] >= boxes[:, 0]) & (boxes[:, 3] >= boxes[:, 2])))
+            P = (g0, f0, nf, spp, width, height, prep.ortho, prep.near)
             G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.w, prep.times,
                  Ns, N1, N2, tie)
-            C = tuple(prep.clip) + (offsets, row_off, spans, prep.merge)
-            check = np.zeros(counts.shape[0], np.int64)
-            _trace_chunk(True, _chunk_blocks(nf, n_int), P, G, C, outs, check, tests)
-            if not np.array_equal(check, counts):
-                raise RuntimeError(f"trace kernel: object '{prep.motion.name}': fill pass disagrees with "
-                                   f"count pass (interval {g0}); this is a bug, please report it")
-            base += n_here
-        prog.advance(0.6 * est)
-    stats_acc["time_kernel"] += time.perf_counter() - t_a
+            C = prep.clip
+            # tasks of consecutive bands with about equal numbers of TVE visits, a few per thread
+            used = np.nonzero(np.diff(ptr) > 0)[0]
+            if used.shape[0] == 0:
+                prog.advance(est)
+                continue
+            n_task = int(min(used.shape[0], max(8 * threads, est // _TASK_TESTS)))
+            load = np.cumsum(np.diff(ptr)[used])
+            cut = np.searchsorted(load, np.arange(1, n_task) * load[-1] / n_task, side="right")
+            edges_b = np.unique(np.concatenate([[used[0]], used[np.minimum(cut, used.shape[0] - 1)],
+                                                [used[-1] + 1]]))
+            cap = int(est * ratio / n_task) + 1024
+            futures = [pool.submit(work, int(lo), int(hi), cap, ptr, lst, boxes, P, G, C)
+                       for lo, hi in zip(edges_b[:-1], edges_b[1:])]
+            n_chunk = 0
+            t_chunk = 0
+            try:
+                for fu in futures:
+                    n, O, tests, ids, n_tr, tk, tc = fu.result()
+                    if n:
+                        parts.append((n, O, ids, n_tr))
+                    n_chunk += n
+                    t_chunk += tests
+                    t_kernel += tk
+                    t_conn += tc
+                    prog.advance(est / len(futures))
+                    prog.check()
+                    # joining the parts at the end needs as much again
+                    _check_memory(prep.motion.name, so_far + n_chunk)
+            except BaseException:
+                for fu in futures:
+                    fu.cancel()
+                raise
+            so_far += n_chunk
+            if t_chunk:
+                ratio = max(0.02, min(1.0, 1.5 * n_chunk / t_chunk))
+            stats_acc["tests"] += t_chunk
+    total = so_far
+    out = {}
+    for j, name in enumerate(_OUT_FIELDS):
+        out[name] = np.concatenate([O[j][:n] for n, O, _, _ in parts]) if parts else _empty_out(0)[name]
+    trace = np.full(total, -1, np.int64)
+    if inline_connect:
+        base = at = 0
+        for n, _, ids, n_tr in parts:
+            np.add(ids, base, out=trace[at:at + n])
+            at += n
+            base += n_tr
+    del parts
+    wall = time.perf_counter() - t_a
+    share = t_conn / (t_kernel + t_conn) if t_kernel + t_conn > 0 else 0.0
+    stats_acc["time_kernel"] += wall * (1.0 - share)
+    stats_acc["time_connect"] += wall * share
     stats_acc["cpu_kernel"] += time.process_time() - c_a
-    seg = Segments(obj=np.full(total, prep.obj, np.int32), trace=np.full(total, -1, np.int64), **out)
+    seg = Segments(obj=np.full(total, prep.obj, np.int32), trace=trace, **out)
     if prep.static:
         seg = _expand_static(seg, prep.windows)
-    return seg
+    return seg, inline_connect
 
 
 def _expand_static(seg: Segments, windows):
@@ -1313,9 +1383,10 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     prep = _Prepared(motion, camera, obj_index, windows, merge)
     acc["time_setup"] += time.perf_counter() - t0
     prog = _Progress(prep.per_int.sum(), progress, should_cancel)
-    seg = _trace_prepared(prep, camera, D, prog, acc)
+    seg, traced = _trace_prepared(prep, camera, D, prog, acc)
     t1 = time.perf_counter()
-    seg.trace = connect_traces(seg)
+    if not traced:
+        seg.trace = connect_traces(seg)
     prog.finish()
     acc["time_connect"] += time.perf_counter() - t1
     acc["segments"] = len(seg)
@@ -1346,10 +1417,20 @@ def trace_scene(motions: list, camera: Camera, windows: list, should_cancel=None
         preps.append(_Prepared(m, camera, k, win, merge))
     acc["time_setup"] += time.perf_counter() - t0
     prog = _Progress(sum(int(p.per_int.sum()) for p in preps), progress, should_cancel)
-    segs = [_trace_prepared(p, camera, D, prog, acc) for p in preps]
-    seg = segs[0] if len(segs) == 1 else Segments.concat(segs)
+    done = [_trace_prepared(p, camera, D, prog, acc) for p in preps]
+    segs = [d[0] for d in done]
     t1 = time.perf_counter()
-    seg.trace = connect_traces(seg)
+    if all(d[1] for d in done):
+        # traced object by object: ids made unique scene-wide by an offset per object
+        base = 0
+        for sg in segs:
+            if len(sg):
+                sg.trace += base
+                base = int(sg.trace.max()) + 1
+        seg = segs[0] if len(segs) == 1 else Segments.concat(segs)
+    else:
+        seg = segs[0] if len(segs) == 1 else Segments.concat(segs)
+        seg.trace = connect_traces(seg)
     prog.finish()
     acc["time_connect"] += time.perf_counter() - t1
     acc["segments"] = len(seg)

@@ -105,12 +105,83 @@ def _sort_starts(a, k, obj, t0, key_o, key_t, idx):
             return
 
 
+@njit(cache=True)
+def _group(a, k, g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag,
+           key_o, key_t, idx, parent, end_done, start_done, lab, local):
+    """The k segments of one pixel sample at a..a+k-1 of the gathered arrays (in segment order): sort
+    their starts by (object, time), look up each end's time, join by the two direct rules, then join
+    what is left by (object, facing, time).  Writes local[a + j] = the trace number within the sample
+    (numbered by each trace's first segment); returns the number of traces."""
+    _sort_starts(a, k, g_obj, g_t0, key_o, key_t, idx)
+    for j in range(k):
+        parent[j] = j
+        end_done[j] = False
+        start_done[j] = False
+        lab[j] = -1
+    for rule in range(2):
+        for j in range(k):
+            e = a + j
+            fe = g_flag[e]
+            if (fe & _END_WINDOW) or (rule == 1 and end_done[j]):
+                continue
+            oe = g_obj[e]
+            x = g_t1[e]
+            lo = 0
+            hi = k
+            while lo < hi:  # first start with (object, t0) >= (oe, x)
+                mid = (lo + hi) >> 1
+                if _less(key_o[mid], key_t[mid], oe, x):
+                    lo = mid + 1
+                else:
+                    hi = mid
+            while lo < k and key_o[lo] == oe and key_t[lo] == x:
+                jj = idx[lo]
+                s = a + jj
+                lo += 1
+                fs = g_flag[s]
+                if fs & _START_WINDOW:
+                    continue
+                if rule == 0:
+                    # across the same edge, or on the same face into the next interval
+                    ok = (g_e1[e] >= 0 and g_e1[e] == g_e0[s]) or (
+                        (fe & _END_SAMPLE_AT_1) != 0 and (fs & _START_SAMPLE_AT_0) != 0
+                        and g_face[e] == g_face[s] and g_int[s] == g_int1[e] + 1)
+                else:
+                    ok = (not start_done[jj]) and ((fe & _FRONT) == (fs & _FRONT))
+                if ok:
+                    if rule == 0:
+                        end_done[j] = True
+                        start_done[jj] = True
+                    _union(parent, j, jj)
+    nxt = 0
+    for j in range(k):
+        r = _find(parent, j)
+        if lab[r] < 0:
+            lab[r] = nxt
+            nxt += 1
+        local[a + j] = lab[r]
+    return nxt
+
+
+@njit(cache=True, inline="always")
+def _gather(j, i, obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, kind1, edge0, edge1, facing,
+            g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag):
+    g_obj[j] = obj[i]
+    g_face[j] = face[i]
+    g_int[j] = interval[i]
+    g_int1[j] = max(interval1[i], interval[i])
+    g_t0[j] = t0[i]
+    g_t1[j] = t1[i]
+    g_e0[j] = edge0[i]
+    g_e1[j] = edge1[i]
+    g_flag[j] = _flags(kind0[i], kind1[i], tau0[i], tau1[i], facing[i])
+
+
 @njit(parallel=True, cache=True)
 def _connect(sample, obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, kind1, edge0, edge1, facing,
              n_samples):
-    """Per pixel sample (in parallel blocks of samples): sort its segments' starts by (object, time),
-    look up each end's time, join by the two direct rules, then join what is left by (object, facing,
-    time).  Local union-find; ids numbered by pixel sample, then by each trace's first segment."""
+    """Per pixel sample (in parallel blocks of samples), _group; ids numbered by pixel sample, then by
+    each trace's first segment."""
     n = sample.shape[0]
     count = np.zeros(n_samples + 1, np.int64)
     for i in range(n):
@@ -134,16 +205,8 @@ def _connect(sample, obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, 
     g_e1 = np.empty(n, np.int64)
     g_flag = np.empty(n, np.int64)
     for j in prange(n):
-        i = order[j]
-        g_obj[j] = obj[i]
-        g_face[j] = face[i]
-        g_int[j] = interval[i]
-        g_int1[j] = max(interval1[i], interval[i])
-        g_t0[j] = t0[i]
-        g_t1[j] = t1[i]
-        g_e0[j] = edge0[i]
-        g_e1[j] = edge1[i]
-        g_flag[j] = _flags(kind0[i], kind1[i], tau0[i], tau1[i], facing[i])
+        _gather(j, order[j], obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, kind1, edge0, edge1,
+                facing, g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag)
     local = np.empty(n, np.int64)
     ncomp = np.zeros(n_samples + 1, np.int64)
     nblk = min(n_samples, 1024)
@@ -163,63 +226,69 @@ def _connect(sample, obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, 
         for q in range(q_lo, q_hi):
             a = ptr[q]
             k = ptr[q + 1] - a
-            if k == 0:
-                continue
-            _sort_starts(a, k, g_obj, g_t0, key_o, key_t, idx)
-            for j in range(k):
-                parent[j] = j
-                end_done[j] = False
-                start_done[j] = False
-                lab[j] = -1
-            for rule in range(2):
-                for j in range(k):
-                    e = a + j
-                    fe = g_flag[e]
-                    if (fe & _END_WINDOW) or (rule == 1 and end_done[j]):
-                        continue
-                    oe = g_obj[e]
-                    x = g_t1[e]
-                    lo = 0
-                    hi = k
-                    while lo < hi:  # first start with (object, t0) >= (oe, x)
-                        mid = (lo + hi) >> 1
-                        if _less(key_o[mid], key_t[mid], oe, x):
-                            lo = mid + 1
-                        else:
-                            hi = mid
-                    while lo < k and key_o[lo] == oe and key_t[lo] == x:
-                        jj = idx[lo]
-                        s = a + jj
-                        lo += 1
-                        fs = g_flag[s]
-                        if fs & _START_WINDOW:
-                            continue
-                        if rule == 0:
-                            # across the same edge, or on the same face into the next interval
-                            ok = (g_e1[e] >= 0 and g_e1[e] == g_e0[s]) or (
-                                (fe & _END_SAMPLE_AT_1) != 0 and (fs & _START_SAMPLE_AT_0) != 0
-                                and g_face[e] == g_face[s] and g_int[s] == g_int1[e] + 1)
-                        else:
-                            ok = (not start_done[jj]) and ((fe & _FRONT) == (fs & _FRONT))
-                        if ok:
-                            if rule == 0:
-                                end_done[j] = True
-                                start_done[jj] = True
-                            _union(parent, j, jj)
-            nxt = 0
-            for j in range(k):
-                r = _find(parent, j)
-                if lab[r] < 0:
-                    lab[r] = nxt
-                    nxt += 1
-                local[a + j] = lab[r]
-            ncomp[q + 1] = nxt
+            if k:
+                ncomp[q + 1] = _group(a, k, g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag,
+                                      key_o, key_t, idx, parent, end_done, start_done, lab, local)
     base = np.cumsum(ncomp)
     out = np.empty(n, np.int64)
     for q in prange(n_samples):
         for j in range(ptr[q], ptr[q + 1]):
             out[order[j]] = base[q] + local[j]
     return out
+
+
+@njit(nogil=True, cache=True)
+def connect_local(n, q_lo, q_hi, sample, obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, kind1,
+                  edge0, edge1, facing):
+    """connect_traces for the first n segments, all of pixel samples q_lo..q_hi-1 (one thread, no
+    GIL; the kernel runs it on each band of rows it has just traced, while the data is in cache):
+    (ids, number of traces), ids numbered like connect_traces from 0."""
+    m = q_hi - q_lo
+    ptr = np.zeros(m + 1, np.int64)
+    for i in range(n):
+        ptr[sample[i] - q_lo + 1] += 1
+    kmax = 1
+    for q in range(m):
+        kmax = max(kmax, ptr[q + 1])
+        ptr[q + 1] += ptr[q]
+    order = np.empty(n, np.int64)
+    fillp = ptr[:-1].copy()
+    for i in range(n):
+        q = sample[i] - q_lo
+        order[fillp[q]] = i
+        fillp[q] += 1
+    g_obj = np.empty(n, np.int64)
+    g_face = np.empty(n, np.int64)
+    g_int = np.empty(n, np.int64)
+    g_int1 = np.empty(n, np.int64)
+    g_t0 = np.empty(n)
+    g_t1 = np.empty(n)
+    g_e0 = np.empty(n, np.int64)
+    g_e1 = np.empty(n, np.int64)
+    g_flag = np.empty(n, np.int64)
+    for j in range(n):
+        _gather(j, order[j], obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, kind1, edge0, edge1,
+                facing, g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag)
+    key_o = np.empty(kmax, np.int64)
+    key_t = np.empty(kmax)
+    idx = np.empty(kmax, np.int64)
+    parent = np.empty(kmax, np.int64)
+    end_done = np.empty(kmax, np.bool_)
+    start_done = np.empty(kmax, np.bool_)
+    lab = np.empty(kmax, np.int64)
+    local = np.empty(n, np.int64)
+    out = np.empty(n, np.int64)
+    base = 0
+    for q in range(m):
+        a = ptr[q]
+        k = ptr[q + 1] - a
+        if k:
+            nt = _group(a, k, g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag,
+                        key_o, key_t, idx, parent, end_done, start_done, lab, local)
+            for j in range(a, a + k):
+                out[order[j]] = base + local[j]
+            base += nt
+    return out, base
 
 
 def connect_traces(seg: Segments) -> np.ndarray:

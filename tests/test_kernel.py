@@ -44,6 +44,71 @@ def trace_intervals(seg, sample=0):
     return sorted(out.values())
 
 
+def same_partition(a, b):
+    """The two labellings group the segments identically (a bijection between their labels)."""
+    pairs = set(zip(a.tolist(), b.tolist()))
+    return len(pairs) == len(set(a.tolist())) == len(set(b.tolist()))
+
+
+def tumbling_cube(n_samples=13):
+    """A unit cube (12 triangles) turning about a tilted axis while it drifts: every kind of crossing."""
+    c = np.array([[x, y, z] for x in (-1.0, 1.0) for y in (-1.0, 1.0) for z in (-1.0, 1.0)])
+    q = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    faces = np.array([f for a, b, cc, d in q for f in ((a, b, cc), (a, cc, d))])
+    times = np.linspace(0.0, 2.0, n_samples)
+    axis = np.array([0.3, 1.0, 0.5]) / np.linalg.norm([0.3, 1.0, 0.5])
+    pos = []
+    for t in times:
+        ang = 1.1 * t
+        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        r = np.eye(3) + np.sin(ang) * k + (1 - np.cos(ang)) * (k @ k)
+        pos.append(c @ r.T + np.array([0.4 * t - 0.4, 0.1 * t, -6.0]))
+    return MotionData("cube", faces, times, np.stack(pos))
+
+
+def _sorted(seg):
+    return seg.take(np.lexsort((seg.tau0, seg.interval, seg.face, seg.t0, seg.sample)))
+
+
+def test_kernel_trace_ids_are_those_of_connect_traces():
+    # the kernel connects each band of pixel rows right after tracing it; numbering and grouping must
+    # be exactly what connect_traces gives on the whole result
+    seg = trace_object(tumbling_cube(), grid_camera(40, half=0.45))
+    assert len(seg) > 1000 and len(np.unique(seg.trace)) > 100
+    assert np.array_equal(seg.trace, connect_traces(seg))
+
+
+def test_bands_and_chunks_do_not_change_the_segments(monkeypatch):
+    from dataclasses import fields
+    from motion_effects.tao import kernel
+
+    m, cam = tumbling_cube(), grid_camera(24, half=0.45)
+    ref = {merge: _sorted(trace_object(m, cam, merge=merge)) for merge in (False, True)}
+    # one pixel row per band, then the whole image in one band: the same segments, merged the same
+    for rows in (1, 10 ** 6):
+        monkeypatch.setattr(kernel, "_band_rows", lambda width, spp, rows=rows: rows)
+        for merge in (False, True):
+            got = _sorted(trace_object(m, cam, merge=merge))
+            for f in fields(got):
+                assert np.array_equal(getattr(got, f.name), getattr(ref[merge], f.name)), (rows, merge, f.name)
+    monkeypatch.undo()
+    # one chunk per interval (coefficient memory): pieces no longer merge across chunks, traces are
+    # then connected over the whole object afterwards; unmerged, everything is identical
+    monkeypatch.setattr(kernel, "_CHUNK_COEFF_BYTES", 1)
+    assert len(list(kernel._Prepared(m, cam, 0, None).chunks())) == m.n_samples - 1
+    got = _sorted(trace_object(m, cam, merge=False))
+    for f in fields(got):
+        if f.name != "trace":
+            assert np.array_equal(getattr(got, f.name), getattr(ref[False], f.name)), f.name
+    assert same_partition(got.trace, ref[False].trace)
+    assert len(_sorted(trace_object(m, cam, merge=True))) == len(ref[False])
+    # chunks of 3 intervals: merged within chunks only
+    monkeypatch.setattr(kernel, "_CHUNK_COEFF_BYTES", 3 * 80 * 18)
+    merged = _sorted(trace_object(m, cam, merge=True))
+    assert len(ref[True]) < len(merged) < len(ref[False])
+    assert np.sum(merged.t1 - merged.t0) == pytest.approx(np.sum(ref[True].t1 - ref[True].t0), abs=1e-9)
+
+
 # ------------------------------------------------------------------------------------------------
 def test_static_square_whole_window():
     m = square_motion([(0, 0, 0)], [3.0])
@@ -132,7 +197,7 @@ def test_trace_scene_two_objects_unique_trace_ids():
     seg = trace_scene([a, b], cam, windows=None)
     assert set(seg.obj) == {0, 1}
     assert len(set(seg.trace[seg.obj == 0]) & set(seg.trace[seg.obj == 1])) == 0
-    assert np.array_equal(seg.trace, connect_traces(seg))
+    assert same_partition(seg.trace, connect_traces(seg))
 
 
 def _segments(rows):

@@ -282,7 +282,7 @@ def test_rendering_by_ranges_of_pixel_samples_changes_nothing():
         scene.objects[0].material = Material(base_color=(0.6, 0.3, 0.2), specular=0.0)
         one, many = {}, {}
         ref = render(scene, stats=one, dtype=np.float64, chunk_segments=10 ** 9)
-        got = render(scene, stats=many, dtype=np.float64, chunk_segments=7)
+        got = render(scene, stats=many, dtype=np.float64, chunk_segments=3)
         assert one["n_chunks"] == 1 and many["n_chunks"] > 3
         assert one["n_fragments"] == many["n_fragments"] and one["n_emitted"] == many["n_emitted"] > 0
         for k in ("n_emitted:SPEED_LINES", "n_emitted:STROBOSCOPIC", "n_emitted:MOTION_BLUR"):
