@@ -15,8 +15,9 @@ connected trace), and all of that trace's fragments in the bin are visible, so t
 
 Cost (the Table 1 ball: 19 M segments -> 41 M fragments): one compiled parallel pass plans the rows
 (bins and row starts per piece), one fills them; visibility counting-sorts the pieces (not the
-fragments) by pixel sample into 32-byte run records, since a piece's fragments are consecutive rows
-and the kernel's face-major order scatters a sample's pieces over the arrays.  Most of what is left
+fragments: a piece's fragments are consecutive rows) into 32-byte run records by tile of pixel
+samples, since the kernel's face-major order scatters one sample's pieces over the arrays but keeps
+a tile's in a few runs per face.  Most of what is left
 is first-touch page faults of the output: make_fragments(attributes=...) leaves out the position,
 normal, uv and velocity a caller does not need (88 of ~186 bytes per fragment).
 """
@@ -588,8 +589,9 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
     return fr
 
 
-# scratch bins per thread block in the compiled visibility pass; wider bin ranges use a sort instead
-_MAX_SCRATCH_BINS = 1 << 22
+# bins one pixel sample may span in the compiled visibility pass (its scratch tile holds at least one
+# sample); wider bin ranges use a sort instead
+_MAX_SCRATCH_BINS = 1 << 18
 
 
 def _compiled_visibility_fits(nb: int, n_keys: int, n: int) -> bool:
@@ -602,94 +604,108 @@ def _surface(trace, segment, i):
     return trace[i] if trace[i] >= 0 else -1 - segment[i]
 
 
-@njit(parallel=True, cache=True)
-def _sorted_runs(rstart, unit, sample, bins, obj, trace, segment, smin, bmin, counts, sstart, rec):
-    """Runs of fragment rows (run p: rows rstart[p] .. rstart[p + 1] - 1 with consecutive bins, all of
-    one pixel sample and surface -- a piece; or row p alone when unit), counting-sorted by pixel
-    sample, stably (each sample's runs in increasing row order): rec[q] = (first row, surface, obj,
-    (first bin - bmin) << 32 | row count) of the q-th run in that order, and sstart[k] .. sstart[k + 1]
-    the runs of sample smin + k.  counts: (chunks, samples) scratch, one histogram per chunk of runs
-    (filled in parallel); the result does not depend on the number of chunks.
+# visibility scratch: (pixel samples of a tile) x (bins) slots per thread, two int64 arrays of it
+_TILE_SLOTS = 1 << 18
+_OFF_SHIFT = 45       # rec[:, 3] = sample offset in its tile << 45 | (bin - bmin) << 23 | row count
+_BIN_SHIFT = 23
 
-    The visibility pass then reads the records in order: what it needs of a run sits in one 32-byte
-    record instead of five arrays read at the run's row, which in the kernel's face-major order lies
-    far from the other runs of its sample."""
+
+@njit(parallel=True, cache=True)
+def _tiled_runs(rstart, unit, sample, bins, obj, trace, segment, smin, bmin, tile, counts, tstart, rec):
+    """Runs of fragment rows (run p: rows rstart[p] .. rstart[p + 1] - 1 with consecutive bins, all of
+    one pixel sample and surface -- a piece; or row p alone when unit), counting-sorted by tile of
+    `tile` consecutive pixel samples, stably (each tile's runs in increasing row order): rec[q] =
+    (first row, surface, obj, sample offset in the tile << 45 | (first bin - bmin) << 23 | row count),
+    tstart[t] .. tstart[t + 1] the runs of tile t.  counts: (chunks, tiles) scratch, one histogram
+    per chunk of runs (filled in parallel); the result does not depend on the number of chunks.
+
+    Why tiles and records: the kernel's face-major order puts a sample's pieces in many places, but
+    a tile's pieces in a few runs per face, so the visibility pass reads the fragments nearly in
+    order, and what it needs of a run sits in one 32-byte record instead of five arrays."""
     n = rec.shape[0]
-    nk = sstart.shape[0] - 1
+    n_tiles = tstart.shape[0] - 1
     n_chunks = counts.shape[0]
     for c in prange(n_chunks):
         for p in range(c * n // n_chunks, (c + 1) * n // n_chunks):
             r0 = p if unit else rstart[p]
-            counts[c, sample[r0] - smin] += 1
+            counts[c, (sample[r0] - smin) // tile] += 1
     acc = np.int64(0)
-    for k in range(nk):
-        sstart[k] = acc
+    for t in range(n_tiles):
+        tstart[t] = acc
         for c in range(n_chunks):
-            v = counts[c, k]
-            counts[c, k] = acc
+            v = counts[c, t]
+            counts[c, t] = acc
             acc += v
-    sstart[nk] = acc
+    tstart[n_tiles] = acc
     for c in prange(n_chunks):
         for p in range(c * n // n_chunks, (c + 1) * n // n_chunks):
             r0 = p if unit else rstart[p]
             cnt = 1 if unit else rstart[p + 1] - r0
-            k = sample[r0] - smin
-            q = counts[c, k]
-            counts[c, k] = q + 1
+            off = sample[r0] - smin
+            t = off // tile
+            q = counts[c, t]
+            counts[c, t] = q + 1
             rec[q, 0] = r0
             rec[q, 1] = _surface(trace, segment, r0)
             rec[q, 2] = obj[r0]
-            rec[q, 3] = ((bins[r0] - bmin) << 32) | cnt
+            rec[q, 3] = ((off - t * tile) << _OFF_SHIFT) | ((bins[r0] - bmin) << _BIN_SHIFT) | cnt
 
 
 @njit(parallel=True, cache=True)
-def _visible_sorted(rec, sstart, nb, depth, n_blocks, vis):
-    """O(n) visibility from _sorted_runs' records: per pixel sample the nearest fragment of each bin
-    in a scratch row (with its run), then each fragment compares its run's surface and object with
-    its bin's winner's."""
-    nk = sstart.shape[0] - 1
-    mask = (np.int64(1) << 32) - 1
+def _visible_tiled(rec, tstart, nb, depth, n_blocks, vis):
+    """O(n) visibility from _tiled_runs' records: per tile, the nearest fragment of each (pixel
+    sample, bin) in a scratch slot (with its run), then each fragment compares its run's surface and
+    object with its slot's winner's."""
+    n_tiles = tstart.shape[0] - 1
+    cmask = (np.int64(1) << _BIN_SHIFT) - 1
+    kmask = (np.int64(1) << (_OFF_SHIFT - _BIN_SHIFT)) - 1
+    slots = _TILE_SLOTS
     for blk in prange(n_blocks):
-        best = np.full(nb, -1, np.int64)
-        best_run = np.zeros(nb, np.int64)
-        s0 = blk * nk // n_blocks
-        s1 = (blk + 1) * nk // n_blocks
-        for smp in range(s0, s1):
-            a = sstart[smp]
-            b = sstart[smp + 1]
+        best = np.full(slots, -1, np.int64)
+        best_run = np.zeros(slots, np.int64)
+        for t in range(blk * n_tiles // n_blocks, (blk + 1) * n_tiles // n_blocks):
+            a = tstart[t]
+            b = tstart[t + 1]
             for q in range(a, b):
                 r0 = rec[q, 0]
-                k0 = rec[q, 3] >> 32
-                for m in range(rec[q, 3] & mask):
+                w = rec[q, 3]
+                base = (w >> _OFF_SHIFT) * nb + ((w >> _BIN_SHIFT) & kmask)
+                for m in range(w & cmask):
                     i = r0 + m
-                    j = best[k0 + m]
+                    j = best[base + m]
                     # strict <: on equal depth the earlier (lower index) fragment stays
                     if j < 0 or depth[i] < depth[j]:
-                        best[k0 + m] = i
-                        best_run[k0 + m] = q
+                        best[base + m] = i
+                        best_run[base + m] = q
             for q in range(a, b):
                 r0 = rec[q, 0]
-                k0 = rec[q, 3] >> 32
-                for m in range(rec[q, 3] & mask):
-                    w = best_run[k0 + m]
-                    vis[r0 + m] = rec[q, 2] == rec[w, 2] and rec[q, 1] == rec[w, 1]
+                w = rec[q, 3]
+                base = (w >> _OFF_SHIFT) * nb + ((w >> _BIN_SHIFT) & kmask)
+                for m in range(w & cmask):
+                    u = best_run[base + m]
+                    vis[r0 + m] = rec[q, 2] == rec[u, 2] and rec[q, 1] == rec[u, 1]
             for q in range(a, b):
-                k0 = rec[q, 3] >> 32
-                for m in range(rec[q, 3] & mask):
-                    best[k0 + m] = -1
+                w = rec[q, 3]
+                base = (w >> _OFF_SHIFT) * nb + ((w >> _BIN_SHIFT) & kmask)
+                for m in range(w & cmask):
+                    best[base + m] = -1
 
 
 def _visible_compiled(frags: Fragments, rstart, n_runs: int, smin: int, n_keys: int, bmin: int, nb: int):
-    """frags.visible by _sorted_runs + _visible_sorted (runs: rstart, or single rows when None)."""
+    """frags.visible by _tiled_runs + _visible_tiled (runs: rstart, or single rows when None)."""
     from ._numba import numba
-    n_chunks = max(1, min(numba.get_num_threads(), 16, n_runs // max(n_keys, 1)))
-    sstart = np.empty(n_keys + 1, np.int64)
+    assert nb <= _TILE_SLOTS
+    tile = max(1, _TILE_SLOTS // nb)
+    n_tiles = -(-n_keys // tile)
+    threads = numba.get_num_threads()
+    n_chunks = max(1, min(threads, 16, n_runs // max(n_tiles, 1)))
+    tstart = np.empty(n_tiles + 1, np.int64)
     rec = np.empty((n_runs, 4), np.int64)
     unit = rstart is None
-    _sorted_runs(np.zeros(1, np.int64) if unit else rstart, unit, frags.sample, frags.bin, frags.obj,
-                 frags.trace, frags.segment, smin, bmin, np.zeros((n_chunks, n_keys), np.int64), sstart, rec)
+    _tiled_runs(np.zeros(1, np.int64) if unit else rstart, unit, frags.sample, frags.bin, frags.obj,
+                frags.trace, frags.segment, smin, bmin, tile, np.zeros((n_chunks, n_tiles), np.int64), tstart, rec)
     vis = np.zeros(len(frags), bool)
-    _visible_sorted(rec, sstart, nb, frags.depth, min(n_keys, 256), vis)
+    _visible_tiled(rec, tstart, nb, frags.depth, min(n_tiles, 4 * threads), vis)
     frags.visible = vis
 
 
