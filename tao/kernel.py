@@ -60,6 +60,7 @@ from ._numba import difference_of_products, njit, prange
 from .camera import Camera
 from .motion import MotionData, edges_of
 from .soa import CROSS_EDGE, CROSS_SAMPLE, CROSS_WINDOW, Segments
+from .traces import connect_local
 
 
 class TraceCancelled(Exception):
@@ -933,7 +934,8 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, cap, P, G, C):
     over the band's rows of its box, each segment written once into this task's own arrays (grown by
     doubling; before each TVE the capacity covers its worst case of 8 pieces per candidate pixel
     sample and window range: 4 hit pieces, each cut by the near plane).  Returns (count, arrays,
-    pixel-TVE tests).  A face's pieces continue from one interval into the next within a band."""
+    pixel-TVE tests, first row of each band).  A face's pieces continue from one interval into the next
+    within a band."""
     g0, f0, nf, spp, width, height, ortho, near = P
     clip_ptr = C[0]
     O = _alloc_out(max(cap, 16))
@@ -959,7 +961,9 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, cap, P, G, C):
     box = np.zeros(10, np.int64)
     map_a = np.empty(64, np.int64)
     map_b = np.empty(64, np.int64)
+    starts = np.empty(b_hi - b_lo, np.int64)
     for b in range(b_lo, b_hi):
+        starts[b - b_lo] = n
         row_lo = b * band_rows
         row_hi = min(row_lo + band_rows, height) - 1
         prev_k = -1
@@ -994,7 +998,29 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, cap, P, G, C):
             box[7] = r0
             box[8] = r1
             prev_k = k
-    return n, O, tests
+    return n, O, tests, starts
+
+
+@njit(nogil=True, cache=True)
+def _connect_bands(n, starts, b_lo, band_rows, width, height, spp, obj, O):
+    """Trace ids of a task's n segments, connected band by band (each band's segments are all of its
+    pixel samples', and still in cache): numbered by band, then as connect_traces numbers them."""
+    ids = np.empty(n, np.int64)
+    base = 0
+    for i in range(starts.shape[0]):
+        a = starts[i]
+        e = starts[i + 1] if i + 1 < starts.shape[0] else n
+        if e > a:
+            b = b_lo + i
+            q_lo = b * band_rows * width * spp
+            q_hi = min((b + 1) * band_rows, height) * width * spp
+            lab, nt = connect_local(e - a, q_lo, q_hi, O[0][a:e], obj[a:e], O[1][a:e], O[2][a:e], O[16][a:e],
+                                    O[3][a:e], O[4][a:e], O[5][a:e], O[6][a:e], O[12][a:e], O[13][a:e],
+                                    O[14][a:e], O[15][a:e], O[11][a:e])
+            for j in range(e - a):
+                ids[a + j] = lab[j] + base
+            base += nt
+    return ids, base
 
 
 # ------------------------------------------------------------------------------------------------
@@ -1224,8 +1250,6 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
     traced tells whether the trace ids are already set."""
     from concurrent.futures import ThreadPoolExecutor
     from ._numba import thread_count
-    from .traces import connect_local
-
     chunks = list(prep.chunks())
     inline_connect = len(chunks) == 1 and not prep.static
     threads = max(1, thread_count())
@@ -1242,15 +1266,12 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
 
     def work(b_lo, b_hi, cap, ptr, lst, boxes, P, G, C):
         t0 = time.perf_counter()
-        n, O, tests = _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, prep.merge, cap, P, G, C)
+        n, O, tests, starts = _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, prep.merge, cap, P, G, C)
         t1 = time.perf_counter()
         ids, n_tr = None, 0
         if inline_connect and n:
-            q_lo = b_lo * band_rows * width * spp
-            q_hi = min(b_hi * band_rows, height) * width * spp
-            obj = np.full(n, prep.obj, np.int32)
-            ids, n_tr = connect_local(n, q_lo, q_hi, O[0], obj, O[1], O[2], O[16], O[3], O[4], O[5], O[6],
-                                      O[12], O[13], O[14], O[15], O[11])
+            ids, n_tr = _connect_bands(n, starts, b_lo, band_rows, width, height, spp,
+                                       np.full(n, prep.obj, np.int32), O)
         return n, O, tests, ids, n_tr, t1 - t0, time.perf_counter() - t1
 
     with ThreadPoolExecutor(max_workers=threads) as pool:
