@@ -1324,10 +1324,14 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             if t_chunk:
                 ratio = max(0.02, min(1.0, 1.5 * n_chunk / t_chunk))
             stats_acc["tests"] += t_chunk
-    total = so_far
-    out = {}
-    for j, name in enumerate(_OUT_FIELDS):
-        out[name] = np.concatenate([O[j][:n] for n, O, _, _ in parts]) if parts else _empty_out(0)[name]
+        # join the parts in band order, the fields concurrently (numpy copies without the GIL)
+        total = so_far
+
+        def join(j):
+            return np.concatenate([O[j][:n] for n, O, _, _ in parts]) if parts else _empty_out(0)[_OUT_FIELDS[j]]
+
+        order = sorted(range(len(_OUT_FIELDS)), key=lambda j: j not in (7, 8))   # the (n, 3) ones first
+        out = {_OUT_FIELDS[j]: a for j, a in zip(order, pool.map(join, order))}
     trace = np.full(total, -1, np.int64)
     if inline_connect:
         base = at = 0
