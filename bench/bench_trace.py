@@ -5,7 +5,8 @@
 A 1200-triangle UV sphere spinning and translating (bench/scenes.py fig1_ball), 160 TAO samples, the
 window covering all of them, 1280x720 at 1 spp.  Prints the machine, the first call (numba compile or
 cache load) separately, then medians over --runs of each stage: setup (camera space, windows, candidate
-boxes), kernel (count + fill passes), connectivity (connected traces) and, when tao/fragments.py is
+boxes), kernel (one pass over bands of pixel rows), connectivity (connected traces, run inside the
+kernel's band tasks: the two share the kernel's wall time in proportion to their thread-seconds) and, when tao/fragments.py is
 there, the fragment stage (make_fragments, resampling + visibility) twice: with all attributes and
 with the minimal set (time, duration, bary, depth, visible: attributes=()); pixel-TVE tests per second
 per core, segment count and TAO memory (as stored, and what per-vertex positions and normals would take).
@@ -180,7 +181,7 @@ def main(argv=None):
     k = statistics.median(rows["kernel"])
     print(f"\npixel-TVE tests      {stats['tests']:,}  over {stats['tves']:,} TVEs with candidate pixels")
     print(f"tests per second     {stats['tests'] / k / 1e6:.1f} M total, {stats['tests'] / k / threads / 1e6:.1f} M "
-          f"per core by wall time ({threads} threads; each test is evaluated twice: count pass + fill pass)")
+          f"per core by wall time ({threads} threads; one pass, each test evaluated once)")
     print(f"                     {stats['tests'] / kc / 1e6:.1f} M per CPU-second (by kernel CPU time)")
     print(f"segments             {stats['segments']:,}   ({seg.nbytes() / 2**20:.1f} MiB), traces "
           f"{int(seg.trace.max()) + 1 if len(seg) else 0:,}")

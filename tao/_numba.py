@@ -37,9 +37,16 @@ def _choose_cache_dir() -> str:
 CACHE_DIR = _choose_cache_dir()
 os.environ["NUMBA_CACHE_DIR"] = CACHE_DIR
 
+import functools  # noqa: E402
+
 import numba  # noqa: E402  (must follow the environment setup above)
 from llvmlite import ir  # noqa: E402
-from numba import njit, prange, types  # noqa: E402,F401
+from numba import prange, types  # noqa: E402,F401
+
+# error_model="numpy": a float division by zero gives inf/nan (IEEE) instead of a branch and a Python
+# ZeroDivisionError check on every division.  The compiled code guards each of its divisions itself,
+# so no result changes; the checks only cost time in the kernel's inner loops.
+njit = functools.partial(numba.njit, error_model="numpy")
 from numba.core import cgutils  # noqa: E402
 from numba.extending import intrinsic  # noqa: E402
 

@@ -1326,12 +1326,14 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             stats_acc["tests"] += t_chunk
         # join the parts in band order, the fields concurrently (numpy copies without the GIL)
         total = so_far
+        t_j = time.perf_counter()
 
         def join(j):
             return np.concatenate([O[j][:n] for n, O, _, _ in parts]) if parts else _empty_out(0)[_OUT_FIELDS[j]]
 
         order = sorted(range(len(_OUT_FIELDS)), key=lambda j: j not in (7, 8))   # the (n, 3) ones first
         out = {_OUT_FIELDS[j]: a for j, a in zip(order, pool.map(join, order))}
+        t_join = time.perf_counter() - t_j
     trace = np.full(total, -1, np.int64)
     if inline_connect:
         base = at = 0
@@ -1340,10 +1342,11 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             at += n
             base += n_tr
     del parts
-    wall = time.perf_counter() - t_a
+    wall = time.perf_counter() - t_a - t_join
     share = t_conn / (t_kernel + t_conn) if t_kernel + t_conn > 0 else 0.0
-    stats_acc["time_kernel"] += wall * (1.0 - share)
+    stats_acc["time_kernel"] += wall * (1.0 - share) + t_join
     stats_acc["time_connect"] += wall * share
+    stats_acc["time_join"] += t_join
     stats_acc["cpu_kernel"] += time.process_time() - c_a
     seg = Segments(obj=np.full(total, prep.obj, np.int32), trace=trace, **out)
     if prep.static:
@@ -1374,7 +1377,7 @@ def _expand_static(seg: Segments, windows):
 
 def _new_stats():
     return {"tests": 0, "tves": 0, "segments": 0, "time_setup": 0.0, "time_kernel": 0.0,
-            "time_connect": 0.0, "cpu_kernel": 0.0}
+            "time_connect": 0.0, "time_join": 0.0, "cpu_kernel": 0.0}
 
 
 def _check_inputs(motion, camera, obj_index):
@@ -1391,10 +1394,12 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     windows: absolute (t_lo, t_hi) frame ranges (merged; clamped to the sampled range of a moving
     object); None = all sampled time.  A static object (one sample) is hit for each whole window (None:
     the single instant times[0]).  Segments carry obj = obj_index and connected-trace ids.
-    should_cancel() is polled between chunks (TraceCancelled); progress(fraction) after each chunk.
+    should_cancel() is polled between band tasks (TraceCancelled); progress(fraction) after each.
     stats (if given) receives 'tests' (pixel-TVE tests), 'tves' (TVEs with candidate pixels),
-    'segments', 'time_setup'/'time_kernel'/'time_connect' (wall seconds) and 'cpu_kernel' (process CPU
-    seconds of the kernel, all threads).
+    'segments', 'time_setup'/'time_kernel'/'time_connect' (wall seconds; when traces are connected
+    inside the kernel's band tasks, kernel and connect share that wall time in proportion to their
+    thread-seconds), 'time_join' (wall seconds of joining the tasks' parts, included in time_kernel)
+    and 'cpu_kernel' (process CPU seconds of the kernel and connecting, all threads).
     merge: one segment for a ray that stays inside a face across TAO sample times (interval ..
     interval1); False gives one segment per interval (they abut bit-exactly at tau 1 / 0)."""
     from .traces import connect_traces
