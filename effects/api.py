@@ -249,6 +249,17 @@ class EffectDecl:
     program   callable(fragments, ctx) -> Emitted; a *modifier* (Time Shift) instead returns new
               Fragments and has modifies_time = True
     layer     name of its render pass / layer
+    reads     the optional fragment attributes its program reads (of tao.fragments.ATTRIBUTES:
+              position, normal, uv, velocity), so the renderer computes only those
+              (make_fragments(attributes=...)): None (the default, and the safe choice for a
+              program one cannot read through, such as a user's) for all of them; a collection of
+              names; or callable(params, shade_reads) -> collection of names, for a program whose
+              needs depend on its resolved parameters and on what ctx.shade reads for the object's
+              material (shade_reads, e.g. nothing for an emission-only material; see
+              effects.builtin.shade_reads).  Time, duration, bary, depth, facing, visible and the
+              segment fields are always there.  A program that reads an attribute left out gets a
+              tao.fragments.SkippedAttributeError naming it, never garbage; a time modifier's output
+              carries the same attributes, and the effects after it read those.
     """
 
     type_id: str
@@ -258,12 +269,30 @@ class EffectDecl:
     program: Callable
     layer: str
     modifies_time: bool = False
+    reads: Any = None
 
     def param(self, name: str) -> Param:
         for p in self.params:
             if p.name == name:
                 return p
         raise KeyError(f"effect '{self.type_id}' has no parameter '{name}'")
+
+    def fragment_reads(self, params: dict, shade_reads=None) -> frozenset:
+        """The optional fragment attributes this effect's program reads with the resolved `params`,
+        given what the object's SHADE reads (shade_reads; None: all attributes).  Names are checked."""
+        from ..tao.fragments import ATTRIBUTES   # here, not at import: numba stays out of add-on start-up
+        everything = frozenset(ATTRIBUTES)
+        if self.reads is None:
+            return everything
+        r = self.reads
+        if callable(r):
+            r = r(params, everything if shade_reads is None else frozenset(shade_reads))
+        names = frozenset((r,) if isinstance(r, str) else r)
+        unknown = sorted(str(x) for x in names - everything)
+        if unknown:
+            raise ValueError(f"effect '{self.type_id}': reads names unknown fragment attribute(s) "
+                             f"{', '.join(map(repr, unknown))}; the optional ones are {', '.join(ATTRIBUTES)}")
+        return names
 
     def resolve(self, values: dict | None, n: Optional[int] = None) -> dict:
         """Defaults filled in, every value validated; unknown names are an error.  Per-fragment arrays

@@ -295,6 +295,43 @@ def _group_reduce(ufunc, values, g, ng):
 
 
 # ---------------------------------------------------------------------------------------------
+# What the programs read of the optional fragment attributes (EffectDecl.reads), so the renderer
+# computes no others.  Each is read off the program's code below; a read that is left out raises
+# tao.fragments.SkippedAttributeError, and tests render every built-in with these sets and with all
+# attributes and compare the bits.
+
+
+def shade_reads(material) -> frozenset:
+    """The optional fragment attributes effects.shade.shade reads for `material`: none when it is
+    emission-only (the emission alone); else position (lights, view direction) and normal, and uv
+    for a base-colour texture (its footprint comes from face and time, always there)."""
+    if material.emission_only:
+        return frozenset()
+    return frozenset(("position", "normal", "uv") if material.base_color_texture else ("position", "normal"))
+
+
+def _colors_reads(p: dict, shade: frozenset) -> frozenset:
+    # _colors: SHADE unless a flat colour is asked for (INSTANT and MOTION_BLUR always shade)
+    return frozenset() if p.get("color_mode", "SHADE") == "COLOR" else shade
+
+
+def _speed_lines_reads(p: dict, shade: frozenset) -> frozenset:
+    r = {"position"} | _colors_reads(p, shade)
+    if p["tubular"] and p["color_mode"] == "SHADE":
+        r |= {"normal", "velocity"}     # the tubular normal is bent across the motion
+    return frozenset(r)
+
+
+def _stroboscopic_reads(p: dict, shade: frozenset) -> frozenset:
+    r = set(_colors_reads(p, shade))
+    if _any_pos(p["angle_falloff"]):
+        r |= {"normal", "velocity"}
+    if p["texture"]:
+        r.add("uv")
+    return frozenset(r)
+
+
+# ---------------------------------------------------------------------------------------------
 # INSTANT
 
 
@@ -928,20 +965,20 @@ def make_context(inst, frame: float, shade, dt: float = 0.1, camera=None, motion
 
 INSTANT = register_effect(EffectDecl(
     "INSTANT", "Instant", "The object as it is at the current frame plus an offset", INSTANT_PARAMS,
-    instant_program, "Instant"))
+    instant_program, "Instant", reads=_colors_reads))
 MOTION_BLUR = register_effect(EffectDecl(
     "MOTION_BLUR", "Motion Blur", "Weighted motion blur: coverage = w(t) x time inside / window",
-    MOTION_BLUR_PARAMS, motion_blur_program, "MotionBlur"))
+    MOTION_BLUR_PARAMS, motion_blur_program, "MotionBlur", reads=_colors_reads))
 SPEED_LINES = register_effect(EffectDecl(
     "SPEED_LINES", "Speed Lines", "Lines traced by surface seed points back in time", SPEED_LINES_PARAMS,
-    speed_lines_program, "SpeedLines"))
+    speed_lines_program, "SpeedLines", reads=_speed_lines_reads))
 STROBOSCOPIC = register_effect(EffectDecl(
     "STROBOSCOPIC", "Stroboscopic", "Copies of the object at regular times, fading with age",
-    STROBOSCOPIC_PARAMS, stroboscopic_program, "Stroboscopic"))
+    STROBOSCOPIC_PARAMS, stroboscopic_program, "Stroboscopic", reads=_stroboscopic_reads))
 # Time Shift emits nothing itself: its layer is what the effects after it emit from the shifted
 # fragments (those fragments also stay in their own effects' layers).
 TIME_SHIFT = register_effect(EffectDecl(
     "TIME_SHIFT", "Time Shift", "Shift fragment times by speed x magnitude for the effects after it",
-    TIME_SHIFT_PARAMS, time_shift_program, "TimeShift", modifies_time=True))
+    TIME_SHIFT_PARAMS, time_shift_program, "TimeShift", modifies_time=True, reads=("velocity",)))
 
 BUILTIN_TYPE_IDS = ("INSTANT", "MOTION_BLUR", "SPEED_LINES", "STROBOSCOPIC", "TIME_SHIFT")

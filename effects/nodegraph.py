@@ -842,7 +842,8 @@ class CompiledEffect:
         """An EffectDecl whose program is this node's (same id, params and layer as the declared one)."""
         if self.trivial:
             return self.decl
-        return replace(self.decl, program=self.program)
+        # its fields may read any fragment attribute: not the declared program's reads
+        return replace(self.decl, program=self.program, reads=None)
 
 
 @dataclass

@@ -24,12 +24,12 @@ import zlib
 
 import numpy as np
 
-from ..tao.fragments import make_fragments
+from ..tao.fragments import ATTRIBUTES, make_fragments
 from ..tao.kernel import TraceCancelled, trace_object
 from ..tao.motion import MotionData
 from ..tao.soa import Segments
 from .api import EffectContext, get_effect
-from .builtin import run_object_effects
+from .builtin import run_object_effects, shade_reads
 from .composite import Compositor, EmittedSet, over_background, rgba
 from .filter import pixel_filter
 from .instant import instant_fragments
@@ -117,7 +117,9 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     per stage ('kernel', 'fragments', 'effect:<TYPE>' without its shading, 'shading', 'instant',
     'compositing', 'filter', 'total'), counts ('n_objects_traced', 'n_objects_instant',
     'n_segments', 'n_fragments', 'n_emitted:<TYPE>', 'n_instant_hits', 'n_emitted'), the kernel's
-    own 'kernel_stats' and 'warnings' (a list of sentences).  layer_holdout: effect layers held out
+    own 'kernel_stats', 'fragment_attributes' (the optional fragment attributes computed: what the
+    traced objects' effects and their SHADE read, _fragment_attributes) and 'warnings' (a list of
+    sentences).  layer_holdout: effect layers held out
     by the rest (default: settings.layer_holdout when present, else False).  dtype: of the returned
     arrays (float32 for Blender; float64 keeps the full precision of compositing for tests).
     chunk_segments: segments per range of pixel samples rendered at once (default CHUNK_SEGMENTS);
@@ -185,6 +187,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         stats["n_segments"] = len(segments)
         stats["n_fragments"] = 0
         motions = [o.motion if windows[i] is not None else None for i, o in enumerate(scene.objects)]
+        attributes = _fragment_attributes(traced)
+        stats["fragment_attributes"] = attributes
         budget = chunk_segments if chunk_segments is not None else CHUNK_SEGMENTS
         if not all(_sample_local(effects) for _, _, effects in traced):
             budget = None
@@ -207,7 +211,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             _cancelled(should_cancel)
             t0 = _time.perf_counter()
             rows = None if len(chunks) == 1 else order[(ends[c - 1] if c else 0):ends[c]]
-            frags = make_fragments(segments, motions, camera, dt, windows=windows, rows=rows)
+            frags = make_fragments(segments, motions, camera, dt, windows=windows, rows=rows,
+                                   attributes=attributes)
             del rows
             clock.add("fragments", _time.perf_counter() - t0)
             stats["n_fragments"] += len(frags)
@@ -283,6 +288,26 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     clock.add("total", _time.perf_counter() - t_start)
     report(1.0, "done")
     return out
+
+
+def _fragment_attributes(traced) -> tuple:
+    """The optional fragment attributes (tao.fragments.ATTRIBUTES, in that order) the traced objects'
+    effects read: the union of each effect's EffectDecl.fragment_reads, given what SHADE reads for
+    its object's material.  A ProgramInstance (a node effect with linked fields, a scripted effect)
+    may read anything, so it asks for all.  One set for all objects: make_fragments takes one."""
+    need = set()
+    for _, obj, effects in traced:
+        shading = shade_reads(obj.material)
+        for inst in effects:
+            if getattr(inst, "program", None) is not None:
+                return tuple(ATTRIBUTES)
+            decl = get_effect(inst.type_id)
+            params = decl.resolve(inst.params)   # an EffectParamError here is the one ctx_factory gives
+            try:
+                need |= decl.fragment_reads(params, shading)
+            except ValueError as err:
+                raise RenderError(f"object '{obj.name}', effect '{inst.name or inst.type_id}': {err}") from None
+    return tuple(a for a in ATTRIBUTES if a in need)
 
 
 def _sample_local(effects) -> bool:

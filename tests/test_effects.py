@@ -1051,3 +1051,91 @@ def test_per_fragment_array_errors_name_effect_parameter_and_fragment():
     with pytest.raises(EffectParamError) as e:
         get_effect("INSTANT").resolve({"opacity": np.full(2, 2.0)}, 2)
     assert (e.value.effect, e.value.param) == ("INSTANT", "opacity")
+
+
+# ------------------------------------------------------------------------------------------------
+# What the programs read of the optional fragment attributes (EffectDecl.reads)
+
+def _reads(type_id, params=None, shade=frozenset({"position", "normal"})):
+    decl = get_effect(type_id)
+    return decl.fragment_reads(decl.resolve(params or {}), shade)
+
+
+def test_shade_reads_follow_the_material():
+    from motion_effects.effects.builtin import shade_reads
+    from motion_effects.effects.scene import Material
+    assert shade_reads(Material()) == {"position", "normal"}
+    assert shade_reads(Material(base_color_texture="/x/checker.png")) == {"position", "normal", "uv"}
+    assert shade_reads(Material(base_color_texture="/x/checker.png", emission_only=True)) == set()
+
+
+def test_builtin_reads_are_functions_of_their_parameters_and_shade():
+    pn, pnu = frozenset({"position", "normal"}), frozenset({"position", "normal", "uv"})
+    none = frozenset()
+    for tid in ("INSTANT", "MOTION_BLUR"):
+        assert _reads(tid, shade=pnu) == pnu and _reads(tid, shade=none) == none
+    assert _reads("MOTION_BLUR", {"reference": "TRACE_START", "weight": "SPIKE"}, shade=none) == none
+    assert _reads("SPEED_LINES", shade=pnu) == pnu
+    assert _reads("SPEED_LINES", shade=none) == {"position"}
+    assert _reads("SPEED_LINES", {"tubular": True}, shade=none) == {"position", "normal", "velocity"}
+    assert _reads("SPEED_LINES", {"tubular": True, "color_mode": "COLOR"}, shade=pnu) == {"position"}
+    assert _reads("SPEED_LINES", {"noise_amount": 1.0, "use_hidden": True}, shade=none) == {"position"}
+    assert _reads("STROBOSCOPIC", shade=none) == none
+    assert _reads("STROBOSCOPIC", {"color_mode": "COLOR"}, shade=pnu) == none
+    assert _reads("STROBOSCOPIC", {"angle_falloff": 0.5}, shade=none) == {"normal", "velocity"}
+    assert _reads("STROBOSCOPIC", {"texture": "t.png"}, shade=none) == {"uv"}
+    # a per-fragment falloff (what a linked socket would give) that is positive somewhere
+    assert _reads("STROBOSCOPIC", {"angle_falloff": np.array([0.0, 0.2])}, shade=none) == {"normal", "velocity"}
+    assert _reads("STROBOSCOPIC", {"angle_falloff": np.array([0.0, 0.0])}, shade=none) == none
+    assert _reads("TIME_SHIFT", shade=pnu) == {"velocity"}
+    # shade_reads None: whatever SHADE might read, i.e. all
+    decl = get_effect("INSTANT")
+    assert decl.fragment_reads(decl.resolve({})) == {"position", "normal", "uv", "velocity"}
+
+
+def test_scripted_and_node_programs_default_to_every_attribute():
+    from motion_effects.effects import nodegraph as ng
+    from motion_effects.effects import scripted
+    from motion_effects.effects.nodegraph import GraphDesc, LinkDesc as L, NodeDesc as N
+    from motion_effects.tao.fragments import ATTRIBUTES
+    everything = frozenset(ATTRIBUTES)
+    assert get_effect("SCRIPTED").reads is None and _reads("SCRIPTED", shade=frozenset()) == everything
+    decl = scripted.compile_effect_program("def program(frags, ctx):\n    return Emitted.empty()\n", "fx.py")
+    assert decl.reads is None
+    desc = GraphDesc([N("frag", "FRAGMENT"), N("fx", "EFFECT_INSTANT"), N("out", "OUTPUT")],
+                     [L("frag", "visible", "fx", "opacity"), L("fx", "effect", "out", "effects")])
+    e = ng.compile_graph(desc).effects[0]
+    assert not e.trivial and e.as_decl().reads is None
+
+
+@pytest.mark.parametrize("type_id, params", [
+    ("INSTANT", {}), ("MOTION_BLUR", {"reference": "TRACE_END"}),
+    ("SPEED_LINES", {"width": 0.02, "length": 8.0, "tubular": True}),
+    ("SPEED_LINES", {"width": 0.02, "length": 8.0, "color_mode": "COLOR", "noise_amount": 0.5}),
+    ("STROBOSCOPIC", {"spacing": 1.0, "angle_falloff": 0.6}),
+])
+def test_each_program_reads_nothing_beyond_its_declaration(type_id, params):
+    """Fragments holding only the declared attributes (the others SkippedAttribute, which raises on
+    any read) give exactly the Emitted of the full fragments."""
+    from motion_effects.effects.builtin import shade_reads
+    from motion_effects.effects.scene import Material
+    from motion_effects.tao.fragments import ATTRIBUTES, SkippedAttribute
+
+    f, _, seed_fn = _plane_under_seed([0.0, 0.01, -0.01, 0.2], [-3.0, -1.0])
+    f.velocity = f.velocity + np.array([0.0, 0.3, -0.2])      # not parallel to the normal
+    material = Material(base_color=(0.5, 0.4, 0.3))
+
+    def shade(fr):
+        return np.asarray(fr.position) * 0.1 + np.asarray(fr.normal)
+
+    need = _reads(type_id, params, shade=shade_reads(material))
+    lean = f.take(np.arange(len(f)))
+    for name in ATTRIBUTES:
+        if name not in need:
+            setattr(lean, name, SkippedAttribute(name))
+    ctx = EffectContext(current_time=0.0, window=(-10.0, 0.0), shade=shade, seeds=seed_fn, params=params)
+    full = get_effect(type_id).program(f, ctx)
+    got = get_effect(type_id).program(lean, ctx)
+    assert full.index.size > 0
+    for k in ("index", "color", "coverage", "depth"):
+        assert np.array_equal(getattr(full, k), getattr(got, k)), k

@@ -325,3 +325,202 @@ def test_time_shift_layer_holds_what_the_effects_after_the_shift_emit():
     # with the shift last, nothing follows it: an empty layer
     out2 = render(_sliding_square_scene([blur, instant, shift]), dtype=np.float64)
     assert np.all(out2["TimeShift"] == 0) and out2["Instant"][:, :, 3].sum() > 0
+
+
+# -- fragment attributes: render computes only what the effects and SHADE read ---------------------
+
+from motion_effects.effects import render as render_module  # noqa: E402
+from motion_effects.effects.api import EffectDecl, Emitted, Param, register_effect  # noqa: E402
+from motion_effects.effects.scene import Light  # noqa: E402
+from motion_effects.tao.fragments import ATTRIBUTES, SkippedAttributeError  # noqa: E402
+
+LIT = Material(base_color=(0.7, 0.4, 0.2), specular=0.5, roughness=0.4)
+
+
+def _tumbling_grid(n=5):
+    """A bent n x n grid with UVs and shading normals, turning about y and flying toward the camera
+    and sideways over frames 0..8: every attribute (position, normal, uv, velocity) varies."""
+    u = np.linspace(0.0, 1.0, n)
+    gx, gy = np.meshgrid(u, u)
+    local = np.column_stack([2.0 * gx.ravel() - 1.0, 2.0 * gy.ravel() - 1.0, 0.3 * np.sin(3.0 * gx.ravel())])
+    faces, uvs = [], []
+    uv_of = np.column_stack([gx.ravel(), gy.ravel()])
+    for j in range(n - 1):
+        for i in range(n - 1):
+            a, b, c, d = j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i
+            for f in ((a, b, c), (a, c, d)):
+                faces.append(f)
+                uvs.append(uv_of[list(f)])
+    times = np.arange(0.0, 8.5, 0.5)
+    pos, nrm = [], []
+    for t in times:
+        ang = 0.15 * t
+        rot = np.array([[np.cos(ang), 0.0, np.sin(ang)], [0.0, 1.0, 0.0], [-np.sin(ang), 0.0, np.cos(ang)]])
+        pos.append(local @ rot.T + [0.3 * t - 1.2, 0.1 * t, 0.25 * t])
+        lnrm = np.column_stack([-0.9 * np.cos(3.0 * local[:, 0]), np.zeros(n * n), np.ones(n * n)])
+        nrm.append(lnrm / np.linalg.norm(lnrm, axis=1, keepdims=True) @ rot.T)
+    return MotionData("grid", np.array(faces), times, np.array(pos), uvs=np.array(uvs), normals=np.array(nrm))
+
+
+def _checker(tmp_path):
+    import OpenImageIO as oiio
+    i = np.arange(16) // 4
+    img = np.where(((i[:, None] + i[None, :]) % 2 == 0)[:, :, None], [0.9, 0.1, 0.05], [0.95, 0.9, 0.9])
+    path = str(tmp_path / "checker.exr")
+    out = oiio.ImageOutput.create(path)
+    assert out.open(path, oiio.ImageSpec(16, 16, 3, "float"))
+    out.write_image(np.ascontiguousarray(img, dtype=np.float32))
+    out.close()
+    return path
+
+
+def _grid_scene(effects, material, spp=1):
+    cam = Camera(look_at((0.0, 0.0, 6.0), (0.0, 0.0, 0.0), up=(0, 1, 0)), 24, 16, perspective_frame(24, 16),
+                 samples=spp)
+    obj = ObjectSnapshot("grid", _tumbling_grid(), material=material, effects=effects)
+    lights = [Light("POINT", position=(2.0, 3.0, 5.0), energy=400.0), Light("SUN", direction=(0.3, -0.2, -1.0),
+                                                                         energy=2.0)]
+    return SceneSnapshot(cam, [obj], lights=lights,
+                         settings=RenderSettings(frame=6.0, dt=0.25, world_color=(0.05, 0.05, 0.08)))
+
+
+def _render_both(scene, monkeypatch):
+    """(layers with the attributes render picks, its stats, layers with all attributes computed)."""
+    stats = {}
+    got = render(scene, stats=stats, dtype=np.float64)
+    with monkeypatch.context() as m:
+        m.setattr(render_module, "_fragment_attributes", lambda traced: ATTRIBUTES)
+        full_stats = {}
+        ref = render(scene, stats=full_stats, dtype=np.float64)
+    assert full_stats["fragment_attributes"] == ATTRIBUTES
+    return got, stats, ref
+
+
+E = EffectInstance
+_LINES = dict(length=4.0, width=0.3, seed_count=6)
+_ANGLE_TEX = dict(spacing=1.5, angle_falloff=0.7, texture_falloff=0.8)   # + "texture" set in the test
+# (case, effects, material key, expected attributes, layers that must show something)
+READS_CASES = [
+    ("instant", [E("INSTANT")], "lit", ("position", "normal"), ["Instant"]),
+    ("instant emission", [E("INSTANT")], "emit", (), ["Instant"]),
+    ("blur textured", [E("MOTION_BLUR", window_past=2.0, window_future=1.0)], "tex",
+     ("position", "normal", "uv"), ["MotionBlur"]),
+    ("blur trace end", [E("MOTION_BLUR", window_past=3.0, params={"reference": "TRACE_END", "weight": "SPIKE",
+                                                                  "spike_floor": 0.5})],
+     "emit", (), ["MotionBlur"]),
+    ("lines", [E("SPEED_LINES", window_past=5.0, params=_LINES)], "lit", ("position", "normal"), ["SpeedLines"]),
+    ("lines emission", [E("SPEED_LINES", window_past=5.0, params=_LINES)], "emit", ("position",), ["SpeedLines"]),
+    ("lines tubular emission", [E("SPEED_LINES", window_past=5.0, params=dict(_LINES, tubular=True))], "emit",
+     ("position", "normal", "velocity"), ["SpeedLines"]),
+    ("lines tubular flat colour", [E("SPEED_LINES", window_past=5.0,
+                                     params=dict(_LINES, tubular=True, color_mode="COLOR", noise_amount=0.5))],
+     "tex", ("position",), ["SpeedLines"]),
+    ("strobe emission", [E("STROBOSCOPIC", window_past=5.0, params={"spacing": 1.5})], "emit", (), ["Stroboscopic"]),
+    ("strobe angle texture emission", [E("STROBOSCOPIC", window_past=5.0, params=_ANGLE_TEX)], "emit",
+     ("normal", "uv", "velocity"), ["Stroboscopic"]),
+    ("strobe angle lit", [E("STROBOSCOPIC", window_past=5.0, params={"spacing": 1.5, "angle_falloff": 1.0})], "lit",
+     ("position", "normal", "velocity"), ["Stroboscopic"]),
+    ("shift then instant emission", [E("TIME_SHIFT", params={"magnitude": -2.0, "max_shift": 2.0}), E("INSTANT")],
+     "emit", ("velocity",), ["Instant", "TimeShift"]),
+    ("all five textured", [E("TIME_SHIFT", params={"magnitude": -1.0, "max_shift": 1.5}),
+                           E("SPEED_LINES", window_past=5.0, params=_LINES),
+                           E("STROBOSCOPIC", window_past=5.0, params={"spacing": 1.5}),
+                           E("MOTION_BLUR", window_past=2.0), E("INSTANT")],
+     "tex", ("position", "normal", "uv", "velocity"), ["SpeedLines", "Stroboscopic", "MotionBlur", "Instant"]),
+    ("blur and strobe lit", [E("MOTION_BLUR", window_past=2.0), E("STROBOSCOPIC", window_past=4.0,
+                                                                   params={"spacing": 2.0})],
+     "lit", ("position", "normal"), ["MotionBlur", "Stroboscopic"]),
+]
+
+
+@pytest.mark.parametrize("case, effects, mat, expect, shown", READS_CASES, ids=[c[0] for c in READS_CASES])
+def test_render_computes_only_the_attributes_read_and_gives_the_same_bits(case, effects, mat, expect, shown,
+                                                                         tmp_path, monkeypatch):
+    tex = _checker(tmp_path)
+    material = {"lit": LIT, "emit": EMIT,
+                "tex": Material(base_color=(0.5, 0.5, 0.5), base_color_texture=tex, specular=0.3)}[mat]
+    for e in effects:
+        if e.params is _ANGLE_TEX:
+            e.params = dict(_ANGLE_TEX, texture=tex)
+    got, stats, ref = _render_both(_grid_scene(effects, material), monkeypatch)
+    assert stats["fragment_attributes"] == expect
+    assert not stats["warnings"]
+    for name in shown:
+        assert got[name][:, :, 3].sum() > 0, name
+    for name in ref:
+        assert np.array_equal(got[name], ref[name]), name
+
+
+def test_node_program_asks_for_all_attributes_and_a_trivial_node_for_its_effect_s(monkeypatch):
+    from motion_effects.effects import nodegraph as ng
+    from motion_effects.effects.nodegraph import GraphDesc, LinkDesc as L, NodeDesc as N
+
+    # opacity driven by the fragment's normal: a ProgramInstance, which may read anything
+    desc = GraphDesc([N("frag", "FRAGMENT"), N("dot", "VECTOR_MATH", {"operation": "DOT_PRODUCT", "b": (0.0, 0.0, 1.0)}),
+                      N("fx", "EFFECT_MOTION_BLUR"), N("out", "OUTPUT")],
+                     [L("frag", "normal", "dot", "a"), L("dot", "value", "fx", "opacity"),
+                      L("fx", "effect", "out", "effects")])
+    (inst,) = ng.compile_graph(desc).instances()
+    assert type(inst) is ng.ProgramInstance
+    inst.window_past = 2.0
+    got, stats, ref = _render_both(_grid_scene([inst], EMIT), monkeypatch)
+    assert stats["fragment_attributes"] == ATTRIBUTES
+    assert got["MotionBlur"][:, :, 3].sum() > 0
+    for name in ref:
+        assert np.array_equal(got[name], ref[name]), name
+    # the same node unlinked is exactly its declared effect: the built-in's set
+    desc = GraphDesc([N("fx", "EFFECT_MOTION_BLUR"), N("out", "OUTPUT")], [L("fx", "effect", "out", "effects")])
+    (plain,) = ng.compile_graph(desc).instances()
+    assert type(plain) is EffectInstance
+    plain.window_past = 2.0
+    got, stats, ref = _render_both(_grid_scene([plain], EMIT), monkeypatch)
+    assert stats["fragment_attributes"] == ()
+    for name in ref:
+        assert np.array_equal(got[name], ref[name]), name
+
+
+def _custom_effect(monkeypatch, reads_kw, attr="normal"):
+    from motion_effects.effects import api
+
+    def program(frags, ctx):
+        idx = np.flatnonzero(frags.visible)
+        col = np.abs(getattr(frags, attr)[idx, :1]) * np.ones((1, 3))
+        return Emitted(idx, col, np.full(idx.size, 0.5), frags.depth[idx].copy())
+
+    decl = EffectDecl("TEST_READS", "Test", "reads one attribute", (Param("opacity", "FLOAT", 1.0, "unused"),),
+                      program, "MotionBlur", **reads_kw)
+    monkeypatch.setitem(api._REGISTRY, "TEST_READS", decl)
+    return decl
+
+
+def test_a_declared_reads_that_is_too_small_fails_loudly(monkeypatch):
+    _custom_effect(monkeypatch, {"reads": ("position",)})
+    scene = _grid_scene([E("TEST_READS", window_past=1.0)], EMIT)
+    with pytest.raises(SkippedAttributeError, match="'normal'"):
+        render(scene)
+    # a built-in whose declaration forgets one: the angle falloff's velocity
+    from dataclasses import replace
+    from motion_effects.effects import api
+    strobe = api.get_effect("STROBOSCOPIC")
+    monkeypatch.setitem(api._REGISTRY, "STROBOSCOPIC", replace(strobe, reads=lambda p, shade: {"normal"}))
+    scene = _grid_scene([E("STROBOSCOPIC", window_past=4.0, params={"angle_falloff": 0.5})], EMIT)
+    with pytest.raises(SkippedAttributeError, match="'velocity'"):
+        render(scene)
+
+
+def test_an_effect_without_reads_gets_every_attribute_and_bad_names_are_reported(monkeypatch):
+    _custom_effect(monkeypatch, {}, attr="velocity")   # a third-party declaration: reads=None
+    stats = {}
+    render(_grid_scene([E("TEST_READS", window_past=1.0)], EMIT), stats=stats)
+    assert stats["fragment_attributes"] == ATTRIBUTES
+    _custom_effect(monkeypatch, {"reads": ("position", "colour")})
+    with pytest.raises(RenderError, match="grid.*TEST_READS.*'colour'"):
+        render(_grid_scene([E("TEST_READS", window_past=1.0)], EMIT))
+    # one set for the scene: the union over the traced objects (an emission-only INSTANT reads nothing)
+    _custom_effect(monkeypatch, {"reads": ("uv",)}, attr="uv")
+    scene = _grid_scene([E("INSTANT")], EMIT)
+    other = ObjectSnapshot("grid2", _tumbling_grid(), material=EMIT, effects=[E("TEST_READS", window_past=1.0)])
+    scene.objects.append(other)
+    stats = {}
+    render(scene, stats=stats)
+    assert stats["fragment_attributes"] == ("uv",)
