@@ -929,16 +929,15 @@ def _band_lists(boxes, n_int, nf, band_rows, n_bands):
 
 
 @njit(nogil=True, cache=True)
-def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, cap, P, G, C):
+def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
     """Trace bands b_lo..b_hi-1 (one thread, no GIL) in a single pass: every TVE reaching into a band
-    over the band's rows of its box, each segment written once into this task's own arrays (grown by
-    doubling; before each TVE the capacity covers its worst case of 8 pieces per candidate pixel
-    sample and window range: 4 hit pieces, each cut by the near plane).  Returns (count, arrays,
-    pixel-TVE tests, first row of each band).  A face's pieces continue from one interval into the next
-    within a band."""
+    over the band's rows of its box, each segment written once into the arrays O (the calling
+    thread's buffer, reused from task to task; grown by doubling: before each TVE the capacity covers
+    its worst case of 8 pieces per candidate pixel sample and window range: 4 hit pieces, each cut by
+    the near plane).  Returns (count, arrays, pixel-TVE tests, first row of each band).  A face's
+    pieces continue from one interval into the next within a band."""
     g0, f0, nf, spp, width, height, ortho, near = P
     clip_ptr = C[0]
-    O = _alloc_out(max(cap, 16))
     n = 0
     tests = 0
     A3 = np.empty(3)
@@ -1235,6 +1234,67 @@ def _chunk_coeffs(prep, g0, n_int):
     return Ns, N1, N2, tie
 
 
+class _Sink:
+    """The result arrays, filled part by part in task order while later tasks are still being traced:
+    each task, once its predecessor has been copied, copies its part (and its trace ids, offset by
+    the traces before it) at the running offset.  Capacity is an estimate, grown (by doubling) when a
+    part does not fit; untouched capacity costs no memory.  Trimmed views at the end."""
+
+    def __init__(self, cap):
+        import threading
+        self.cond = threading.Condition()
+        self.next = 0          # index of the task whose part goes in next
+        self.aborted = False   # set when the trace stops early (cancel, error): waiting tasks give up
+        self.n = 0
+        self.n_traces = 0
+        self.cap = max(int(cap), 1024)
+        self.arrays = _empty_out(self.cap)
+        self.trace = np.empty(self.cap, np.int64)
+
+    def put(self, index, n, O, ids, n_tr):
+        with self.cond:
+            while self.next != index and not self.aborted:
+                self.cond.wait()
+            if self.aborted:
+                return
+            try:
+                if self.n + n > self.cap:
+                    cap = max(2 * self.cap, self.n + n)
+                    grown = _empty_out(cap)
+                    for name, arr in self.arrays.items():
+                        grown[name][:self.n] = arr[:self.n]
+                    trace = np.empty(cap, np.int64)
+                    trace[:self.n] = self.trace[:self.n]
+                    self.arrays, self.trace, self.cap = grown, trace, cap
+                a, b = self.n, self.n + n
+                for j, name in enumerate(_OUT_FIELDS):
+                    self.arrays[name][a:b] = O[j][:n]
+                if ids is not None:
+                    np.add(ids, self.n_traces, out=self.trace[a:b])
+                else:
+                    self.trace[a:b] = -1
+                self.n = b
+                self.n_traces += n_tr
+            finally:
+                self.next = index + 1
+                self.cond.notify_all()
+
+    def skip(self, index):
+        with self.cond:
+            while self.next != index and not self.aborted:
+                self.cond.wait()
+            self.next = index + 1
+            self.cond.notify_all()
+
+    def abort(self):
+        with self.cond:
+            self.aborted = True
+            self.cond.notify_all()
+
+    def result(self):
+        return {name: arr[:self.n] for name, arr in self.arrays.items()}, self.trace[:self.n]
+
+
 def _band_rows(camera_width, spp):
     """Rows per band: about 2048 pixel samples, so that a band's segments (~70 per covered sample on a
     spinning ball) are still in cache when its traces are connected."""
@@ -1244,40 +1304,54 @@ def _band_rows(camera_width, spp):
 def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_acc: dict):
     """One pass, band-major: per chunk of intervals the candidate boxes of its TVEs, binned into bands
     of pixel rows; tasks of consecutive bands run concurrently (numba nogil functions on a thread pool,
-    each writing its segments once into arrays of its own), and when the object is one chunk each task
-    connects its traces right away (all of a pixel sample's segments are in its band).  Parts are
-    joined in band order, so the result does not depend on the schedule.  Returns (segments, traced):
-    traced tells whether the trace ids are already set."""
+    each thread writing its segments once into a buffer of its own, reused from task to task), and
+    when the object is one chunk each task connects its traces band by band (all of a pixel sample's
+    segments are in its band).  Each task then copies its part into the result in task order, so the
+    result does not depend on the schedule.  Returns (segments, traced): traced tells whether the
+    trace ids are already set."""
+    import threading
     from concurrent.futures import ThreadPoolExecutor
     from ._numba import thread_count
+
     chunks = list(prep.chunks())
     inline_connect = len(chunks) == 1 and not prep.static
     threads = max(1, thread_count())
     width, height, spp = prep.width, prep.height, prep.spp
     band_rows = _band_rows(width, spp)
     n_bands = -(-height // band_rows)
-    parts = []
     ratio = 0.25          # segments per test, re-estimated after every chunk (for capacities)
-    so_far = 0
+    sink = _Sink(0.5 * sum(c[4] for c in chunks) * ratio * 2)
+    local = threading.local()
     t_kernel = 0.0        # thread-seconds in the kernel proper / in connecting, to split the wall time
     t_conn = 0.0
     t_a = time.perf_counter()
     c_a = time.process_time()
+    task_index = 0
 
-    def work(b_lo, b_hi, cap, ptr, lst, boxes, P, G, C):
-        t0 = time.perf_counter()
-        n, O, tests, starts = _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, prep.merge, cap, P, G, C)
-        t1 = time.perf_counter()
-        ids, n_tr = None, 0
-        if inline_connect and n:
-            ids, n_tr = _connect_bands(n, starts, b_lo, band_rows, width, height, spp,
-                                       np.full(n, prep.obj, np.int32), O)
-        return n, O, tests, ids, n_tr, t1 - t0, time.perf_counter() - t1
+    def work(index, b_lo, b_hi, cap, ptr, lst, boxes, P, G, C):
+        try:
+            t0 = time.perf_counter()
+            O = getattr(local, "buf", None)
+            if O is None:
+                O = _alloc_out(max(cap, 1024))
+            n, O, tests, starts = _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, prep.merge, O, P, G, C)
+            local.buf = O
+            t1 = time.perf_counter()
+            ids, n_tr = None, 0
+            if inline_connect and n:
+                ids, n_tr = _connect_bands(n, starts, b_lo, band_rows, width, height, spp,
+                                           np.full(n, prep.obj, np.int32), O)
+            t2 = time.perf_counter()
+        except BaseException:
+            sink.skip(index)
+            raise
+        sink.put(index, n, O, ids, n_tr)
+        return n, tests, t1 - t0, t2 - t1
 
     with ThreadPoolExecutor(max_workers=threads) as pool:
         for g0, n_int, f0, nf, est in chunks:
             prog.check()
-            _check_memory(prep.motion.name, so_far + int(est * ratio))
+            _check_memory(prep.motion.name, sink.n + int(est * ratio))
             Ns, N1, N2, tie = _chunk_coeffs(prep, g0, n_int)
             boxes = np.empty((n_int * nf, 5), np.int64)
             _chunk_boxes(prep.H, prep.w, prep.faces, g0, n_int, f0, nf, prep.clip[0], prep.ortho, prep.near,
@@ -1298,55 +1372,37 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             cut = np.searchsorted(load, np.arange(1, n_task) * load[-1] / n_task, side="right")
             edges_b = np.unique(np.concatenate([[used[0]], used[np.minimum(cut, used.shape[0] - 1)],
                                                 [used[-1] + 1]]))
-            cap = int(est * ratio / n_task) + 1024
-            futures = [pool.submit(work, int(lo), int(hi), cap, ptr, lst, boxes, P, G, C)
-                       for lo, hi in zip(edges_b[:-1], edges_b[1:])]
+            cap = int(est * ratio / len(edges_b)) + 1024
+            futures = []
+            for lo, hi in zip(edges_b[:-1], edges_b[1:]):
+                futures.append(pool.submit(work, task_index, int(lo), int(hi), cap, ptr, lst, boxes, P, G, C))
+                task_index += 1
             n_chunk = 0
             t_chunk = 0
             try:
                 for fu in futures:
-                    n, O, tests, ids, n_tr, tk, tc = fu.result()
-                    if n:
-                        parts.append((n, O, ids, n_tr))
+                    n, tests, tk, tc = fu.result()
                     n_chunk += n
                     t_chunk += tests
                     t_kernel += tk
                     t_conn += tc
                     prog.advance(est / len(futures))
                     prog.check()
-                    # joining the parts at the end needs as much again
-                    _check_memory(prep.motion.name, so_far + n_chunk)
+                    _check_memory(prep.motion.name, n)
             except BaseException:
                 for fu in futures:
                     fu.cancel()
+                sink.abort()
                 raise
-            so_far += n_chunk
             if t_chunk:
                 ratio = max(0.02, min(1.0, 1.5 * n_chunk / t_chunk))
             stats_acc["tests"] += t_chunk
-        # join the parts in band order, the fields concurrently (numpy copies without the GIL)
-        total = so_far
-        t_j = time.perf_counter()
-
-        def join(j):
-            return np.concatenate([O[j][:n] for n, O, _, _ in parts]) if parts else _empty_out(0)[_OUT_FIELDS[j]]
-
-        order = sorted(range(len(_OUT_FIELDS)), key=lambda j: j not in (7, 8))   # the (n, 3) ones first
-        out = {_OUT_FIELDS[j]: a for j, a in zip(order, pool.map(join, order))}
-        t_join = time.perf_counter() - t_j
-    trace = np.full(total, -1, np.int64)
-    if inline_connect:
-        base = at = 0
-        for n, _, ids, n_tr in parts:
-            np.add(ids, base, out=trace[at:at + n])
-            at += n
-            base += n_tr
-    del parts
-    wall = time.perf_counter() - t_a - t_join
+    out, trace = sink.result()
+    total = sink.n
+    wall = time.perf_counter() - t_a
     share = t_conn / (t_kernel + t_conn) if t_kernel + t_conn > 0 else 0.0
-    stats_acc["time_kernel"] += wall * (1.0 - share) + t_join
+    stats_acc["time_kernel"] += wall * (1.0 - share)
     stats_acc["time_connect"] += wall * share
-    stats_acc["time_join"] += t_join
     stats_acc["cpu_kernel"] += time.process_time() - c_a
     seg = Segments(obj=np.full(total, prep.obj, np.int32), trace=trace, **out)
     if prep.static:
@@ -1377,7 +1433,7 @@ def _expand_static(seg: Segments, windows):
 
 def _new_stats():
     return {"tests": 0, "tves": 0, "segments": 0, "time_setup": 0.0, "time_kernel": 0.0,
-            "time_connect": 0.0, "time_join": 0.0, "cpu_kernel": 0.0}
+            "time_connect": 0.0, "cpu_kernel": 0.0}
 
 
 def _check_inputs(motion, camera, obj_index):
@@ -1398,8 +1454,7 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     stats (if given) receives 'tests' (pixel-TVE tests), 'tves' (TVEs with candidate pixels),
     'segments', 'time_setup'/'time_kernel'/'time_connect' (wall seconds; when traces are connected
     inside the kernel's band tasks, kernel and connect share that wall time in proportion to their
-    thread-seconds), 'time_join' (wall seconds of joining the tasks' parts, included in time_kernel)
-    and 'cpu_kernel' (process CPU seconds of the kernel and connecting, all threads).
+    thread-seconds) and 'cpu_kernel' (process CPU seconds of the kernel and connecting, all threads).
     merge: one segment for a ray that stays inside a face across TAO sample times (interval ..
     interval1); False gives one segment per interval (they abut bit-exactly at tau 1 / 0)."""
     from .traces import connect_traces

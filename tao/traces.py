@@ -111,12 +111,11 @@ def _group(a, k, g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag,
     """The k segments of one pixel sample at a..a+k-1 of the gathered arrays (in segment order): sort
     their starts by (object, time), look up each end's time, join by the two direct rules, then join
     what is left by (object, facing, time).  Writes local[a + j] = the trace number within the sample
-    (numbered by each trace's first segment); returns the number of traces."""
+    (numbered by each trace's first segment); returns the number of traces.  end_done / start_done
+    come in as the ends / starts already joined by the edge rule elsewhere (False: none)."""
     _sort_starts(a, k, g_obj, g_t0, key_o, key_t, idx)
     for j in range(k):
         parent[j] = j
-        end_done[j] = False
-        start_done[j] = False
         lab[j] = -1
     for rule in range(2):
         for j in range(k):
@@ -227,6 +226,8 @@ def _connect(sample, obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, 
             a = ptr[q]
             k = ptr[q + 1] - a
             if k:
+                end_done[:k] = False
+                start_done[:k] = False
                 ncomp[q + 1] = _group(a, k, g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag,
                                       key_o, key_t, idx, parent, end_done, start_done, lab, local)
     base = np.cumsum(ncomp)
@@ -237,19 +238,72 @@ def _connect(sample, obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, 
     return out
 
 
+@njit(cache=True, inline="always")
+def _slot(q, e, mask):
+    h = (np.uint64(q) * np.uint64(0x9E3779B97F4A7C15)) ^ (np.uint64(e) * np.uint64(0xC2B2AE3D27D4EB4F))
+    return np.int64((h ^ (h >> np.uint64(29))) & np.uint64(mask))
+
+
 @njit(nogil=True, cache=True)
 def connect_local(n, q_lo, q_hi, sample, obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, kind1,
                   edge0, edge1, facing):
-    """connect_traces for the first n segments, all of pixel samples q_lo..q_hi-1 (one thread, no
-    GIL; the kernel runs it on each band of rows it has just traced, while the data is in cache):
-    (ids, number of traces), ids numbered like connect_traces from 0."""
+    """connect_traces for the first n segments, all of one object and of pixel samples q_lo..q_hi-1
+    (one thread, no GIL; the kernel runs it on each band of rows it has just traced, while the data
+    is in cache): (ids, number of traces), ids numbered like connect_traces from 0.
+
+    The edge rule, which joins nearly every crossing, goes through a hash table on (pixel sample,
+    edge) holding the starts: each end looks up the starts crossing its edge at its bit-identical
+    time.  The segments with a crossing left unjoined, or at a sample time (same-face rule), then run
+    the general per-sample rules (_group) among themselves, with the edge-rule joins already made."""
     m = q_hi - q_lo
+    flag = np.empty(n, np.int64)
+    n_keys = 0
+    for i in range(n):
+        flag[i] = _flags(kind0[i], kind1[i], tau0[i], tau1[i], facing[i])
+        if edge0[i] >= 0 and not (flag[i] & _START_WINDOW):
+            n_keys += 1
+    size = 16
+    while size < 2 * n_keys:
+        size *= 2
+    mask = size - 1
+    table = np.full(size, -1, np.int64)
+    for i in range(n):
+        if edge0[i] >= 0 and not (flag[i] & _START_WINDOW):
+            h = _slot(sample[i], edge0[i], mask)
+            while table[h] >= 0:
+                h = (h + 1) & mask
+            table[h] = i
+    parent = np.arange(n)
+    end_done = np.zeros(n, np.bool_)
+    start_done = np.zeros(n, np.bool_)
+    for i in range(n):
+        if edge1[i] < 0 or (flag[i] & _END_WINDOW):
+            continue
+        q = sample[i]
+        e = edge1[i]
+        x = t1[i]
+        h = _slot(q, e, mask)
+        while table[h] >= 0:
+            j = table[h]
+            if sample[j] == q and edge0[j] == e and t0[j] == x:
+                end_done[i] = True
+                start_done[j] = True
+                _union(parent, i, j)
+            h = (h + 1) & mask
+    # what the edge rule left: unjoined crossings, and every sample-time end or start
+    left = np.zeros(n, np.bool_)
+    n_left = 0
+    for i in range(n):
+        f = flag[i]
+        if ((not (f & _START_WINDOW)) and not start_done[i]) or ((not (f & _END_WINDOW)) and not end_done[i]) \
+                or (f & _START_SAMPLE_AT_0) or (f & _END_SAMPLE_AT_1):
+            left[i] = True
+            n_left += 1
+    # samples in order, each sample's segments in index order (stable counting sort)
     ptr = np.zeros(m + 1, np.int64)
     for i in range(n):
         ptr[sample[i] - q_lo + 1] += 1
-    kmax = 1
     for q in range(m):
-        kmax = max(kmax, ptr[q + 1])
         ptr[q + 1] += ptr[q]
     order = np.empty(n, np.int64)
     fillp = ptr[:-1].copy()
@@ -257,37 +311,73 @@ def connect_local(n, q_lo, q_hi, sample, obj, face, interval, interval1, tau0, t
         q = sample[i] - q_lo
         order[fillp[q]] = i
         fillp[q] += 1
-    g_obj = np.empty(n, np.int64)
-    g_face = np.empty(n, np.int64)
-    g_int = np.empty(n, np.int64)
-    g_int1 = np.empty(n, np.int64)
-    g_t0 = np.empty(n)
-    g_t1 = np.empty(n)
-    g_e0 = np.empty(n, np.int64)
-    g_e1 = np.empty(n, np.int64)
-    g_flag = np.empty(n, np.int64)
-    for j in range(n):
-        _gather(j, order[j], obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, kind1, edge0, edge1,
-                facing, g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag)
-    key_o = np.empty(kmax, np.int64)
-    key_t = np.empty(kmax)
-    idx = np.empty(kmax, np.int64)
-    parent = np.empty(kmax, np.int64)
-    end_done = np.empty(kmax, np.bool_)
-    start_done = np.empty(kmax, np.bool_)
-    lab = np.empty(kmax, np.int64)
-    local = np.empty(n, np.int64)
-    out = np.empty(n, np.int64)
-    base = 0
-    for q in range(m):
-        a = ptr[q]
-        k = ptr[q + 1] - a
-        if k:
+    if n_left:
+        # the leftovers of each sample, gathered in sample order
+        lptr = np.zeros(m + 1, np.int64)
+        for i in range(n):
+            if left[i]:
+                lptr[sample[i] - q_lo + 1] += 1
+        kmax = 1
+        for q in range(m):
+            kmax = max(kmax, lptr[q + 1])
+            lptr[q + 1] += lptr[q]
+        lorder = np.empty(n_left, np.int64)
+        at = 0
+        for jj in range(n):
+            i = order[jj]
+            if left[i]:
+                lorder[at] = i
+                at += 1
+        g_obj = np.empty(n_left, np.int64)
+        g_face = np.empty(n_left, np.int64)
+        g_int = np.empty(n_left, np.int64)
+        g_int1 = np.empty(n_left, np.int64)
+        g_t0 = np.empty(n_left)
+        g_t1 = np.empty(n_left)
+        g_e0 = np.empty(n_left, np.int64)
+        g_e1 = np.empty(n_left, np.int64)
+        g_flag = np.empty(n_left, np.int64)
+        for j in range(n_left):
+            _gather(j, lorder[j], obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, kind1, edge0,
+                    edge1, facing, g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag)
+        key_o = np.empty(kmax, np.int64)
+        key_t = np.empty(kmax)
+        idx = np.empty(kmax, np.int64)
+        lpar = np.empty(kmax, np.int64)
+        l_end = np.empty(kmax, np.bool_)
+        l_start = np.empty(kmax, np.bool_)
+        lab = np.empty(kmax, np.int64)
+        local = np.empty(n_left, np.int64)
+        first = np.empty(kmax, np.int64)
+        for q in range(m):
+            a = lptr[q]
+            k = lptr[q + 1] - a
+            if k == 0:
+                continue
+            for j in range(k):
+                l_end[j] = end_done[lorder[a + j]]
+                l_start[j] = start_done[lorder[a + j]]
             nt = _group(a, k, g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag,
-                        key_o, key_t, idx, parent, end_done, start_done, lab, local)
-            for j in range(a, a + k):
-                out[order[j]] = base + local[j]
-            base += nt
+                        key_o, key_t, idx, lpar, l_end, l_start, lab, local)
+            for c in range(nt):
+                first[c] = -1
+            for j in range(k):
+                c = local[a + j]
+                if first[c] < 0:
+                    first[c] = lorder[a + j]
+                else:
+                    _union(parent, first[c], lorder[a + j])
+    # ids: by pixel sample, then by each trace's first segment
+    out = np.empty(n, np.int64)
+    lab_of = np.full(n, -1, np.int64)
+    base = 0
+    for jj in range(n):
+        i = order[jj]
+        r = _find(parent, i)
+        if lab_of[r] < 0:
+            lab_of[r] = base
+            base += 1
+        out[i] = lab_of[r]
     return out, base
 
 

@@ -190,6 +190,22 @@ def test_cancel_and_progress():
     assert seen and seen[-1] == 1.0 and all(0.0 <= x <= 1.0 for x in seen)
 
 
+def test_cancel_between_band_tasks_stops_cleanly():
+    # cancelled after a few of the band tasks: the running ones finish, the rest never start, and the
+    # next trace is whole
+    m, cam = tumbling_cube(), grid_camera(256, half=0.45)   # 8 rows per band, ~10 band tasks
+    calls = []
+
+    def cancel_late():
+        calls.append(1)
+        return len(calls) > 3
+    with pytest.raises(TraceCancelled):
+        trace_object(m, cam, should_cancel=cancel_late)
+    assert len(calls) == 4
+    seg = trace_object(m, cam)
+    assert np.array_equal(seg.trace, connect_traces(seg))
+
+
 def test_trace_scene_two_objects_unique_trace_ids():
     a = square_motion([(0, 0, 0), (4, 0, 0)], [0.0, 1.0], name="a")
     b = square_motion([(0, 0, -1), (4, 0, -1)], [0.0, 1.0], name="b")
