@@ -2,7 +2,8 @@
 
 Pipeline, per frame:
   objects with enabled effects: required windows -> trace kernel -> segments -> fragments (all
-  objects together, so visibility is marked across objects) -> effect programs (run_object_effects)
+  objects together, so visibility is marked across objects; only the optional attributes the
+  effects and their SHADE read, _fragment_attributes) -> effect programs (run_object_effects)
   -> emitted fragments;
   objects without effects: the instant render at the current time (effects.instant, Embree);
   all emitted fragments -> compositing (effects.composite) -> pixel filter (effects.filter) -> layers.

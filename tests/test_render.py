@@ -456,7 +456,8 @@ def test_node_program_asks_for_all_attributes_and_a_trivial_node_for_its_effect_
     from motion_effects.effects.nodegraph import GraphDesc, LinkDesc as L, NodeDesc as N
 
     # opacity driven by the fragment's normal: a ProgramInstance, which may read anything
-    desc = GraphDesc([N("frag", "FRAGMENT"), N("dot", "VECTOR_MATH", {"operation": "DOT_PRODUCT", "b": (0.0, 0.0, 1.0)}),
+    desc = GraphDesc([N("frag", "FRAGMENT"),
+                      N("dot", "VECTOR_MATH", {"operation": "DOT_PRODUCT", "b": (0.0, 0.0, 1.0)}),
                       N("fx", "EFFECT_MOTION_BLUR"), N("out", "OUTPUT")],
                      [L("frag", "normal", "dot", "a"), L("dot", "value", "fx", "opacity"),
                       L("fx", "effect", "out", "effects")])
