@@ -197,7 +197,7 @@ def _cross(ax, ay, az, bx, by, bz):
 
 @njit(parallel=True, cache=True)
 def _edge_coeffs(H, edges, s0, n_int, Ns, N1, N2, tie):
-    """Ns[s] = a_j x a_k at sample s0+s (both tau = 1 of interval s0+s-1 and tau = 0 of s0+s read it),
+    """Ns[e, s] = a_j x a_k at sample s0+s (both tau = 1 of interval s0+s-1 and tau = 0 of s0+s read it),
     N1, N2 per interval, and the tie sign (perturbation rule, see module doc) per interval."""
     ne = edges.shape[0]
     for e in prange(ne):
@@ -206,9 +206,9 @@ def _edge_coeffs(H, edges, s0, n_int, Ns, N1, N2, tie):
         for s in range(n_int + 1):
             g = s0 + s
             x, y, z = _cross(H[g, j, 0], H[g, j, 1], H[g, j, 2], H[g, k, 0], H[g, k, 1], H[g, k, 2])
-            Ns[s, e, 0] = x
-            Ns[s, e, 1] = y
-            Ns[s, e, 2] = z
+            Ns[e, s, 0] = x
+            Ns[e, s, 1] = y
+            Ns[e, s, 2] = z
         for s in range(n_int):
             g = s0 + s
             ajx, ajy, ajz = H[g, j, 0], H[g, j, 1], H[g, j, 2]
@@ -219,26 +219,26 @@ def _edge_coeffs(H, edges, s0, n_int, Ns, N1, N2, tie):
             p2x, p2y, p2z = _cross(djx, djy, djz, akx, aky, akz)
             n1x, n1y, n1z = p1x + p2x, p1y + p2y, p1z + p2z
             n2x, n2y, n2z = _cross(djx, djy, djz, dkx, dky, dkz)
-            N1[s, e, 0] = n1x
-            N1[s, e, 1] = n1y
-            N1[s, e, 2] = n1z
-            N2[s, e, 0] = n2x
-            N2[s, e, 1] = n2y
-            N2[s, e, 2] = n2z
-            mx = Ns[s, e, 0] + 0.5 * n1x + 0.25 * n2x
-            my = Ns[s, e, 1] + 0.5 * n1y + 0.25 * n2y
+            N1[e, s, 0] = n1x
+            N1[e, s, 1] = n1y
+            N1[e, s, 2] = n1z
+            N2[e, s, 0] = n2x
+            N2[e, s, 1] = n2y
+            N2[e, s, 2] = n2z
+            mx = Ns[e, s, 0] + 0.5 * n1x + 0.25 * n2x
+            my = Ns[e, s, 1] + 0.5 * n1y + 0.25 * n2y
             t = _sgn(mx)
             if t == 0:
                 t = _sgn(my)
             if t == 0:
-                t = _sgn(Ns[s, e, 0])
+                t = _sgn(Ns[e, s, 0])
             if t == 0:
-                t = _sgn(Ns[s, e, 1])
+                t = _sgn(Ns[e, s, 1])
             if t == 0:
-                t = _sgn(Ns[s + 1, e, 0])
+                t = _sgn(Ns[e, s + 1, 0])
             if t == 0:
-                t = _sgn(Ns[s + 1, e, 1])
-            tie[s, e] = t
+                t = _sgn(Ns[e, s + 1, 1])
+            tie[e, s] = t
 
 
 # ------------------------------------------------------------------------------------------------
@@ -466,7 +466,7 @@ def _bary_depth(e0, e1, e2, d0, d1, d2):
     return b0, b1, b2, b0 * d0 + b1 * d1 + b2 * d2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, nv, fsg, tiec,
          wv0, wv1, box, prev_map, cur_map):
     """Segments of TVE k of the chunk over the candidate pixels in box, written from row out of O:
@@ -500,15 +500,15 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
             for c in range(3):
                 e = face_edges[f, c]
                 fsg[c] = face_sign[f, c]
-                tiec[c] = tie[s_loc, e]
+                tiec[c] = tie[e, s_loc]
                 for m in range(3):
-                    nv[c, m] = Ns[s_loc, e, m]
-                    nv[c, 3 + m] = Ns[s_loc + 1, e, m]
-                    nv[c, 6 + m] = N1[s_loc, e, m]
-                    nv[c, 9 + m] = N2[s_loc, e, m]
+                    nv[c, m] = Ns[e, s_loc, m]
+                    nv[c, 3 + m] = Ns[e, s_loc + 1, m]
+                    nv[c, 6 + m] = N1[e, s_loc, m]
+                    nv[c, 9 + m] = N2[e, s_loc, m]
                 v = faces[f, c]
-                wv0[c] = w[g, v]
-                wv1[c] = w[g + 1, v]
+                wv0[c] = w[v, g]     # w is vertex-major here (wT): consecutive samples side by side
+                wv1[c] = w[v, g + 1]
             tg0 = times[g]
             tg1 = times[g + 1]
             # loop invariants as scalars: corner c, N0 (c0), N at tau = 1 (c1), N1 (c2), N2 (c3)
@@ -1152,6 +1152,7 @@ class _Prepared:
             clip = _clip_ranges(times, self.windows)
         self.H = np.ascontiguousarray(H)
         self.w = np.ascontiguousarray(w)
+        self.wT = np.ascontiguousarray(self.w.T)
         self.times = times
         self.clip = clip
         edges, face_edges, face_sign = edges_of(motion.faces)
@@ -1226,10 +1227,12 @@ def _check_memory(name, n_segments):
 
 def _chunk_coeffs(prep, g0, n_int):
     ne = prep.edges.shape[0]
-    Ns = np.empty((n_int + 1, ne, 3))
-    N1 = np.empty((n_int, ne, 3))
-    N2 = np.empty((n_int, ne, 3))
-    tie = np.empty((n_int, ne), np.int64)
+    # edge-major: a face's TVEs are visited interval after interval, so its edges' coefficients for
+    # consecutive intervals sit side by side in memory
+    Ns = np.empty((ne, n_int + 1, 3))
+    N1 = np.empty((ne, n_int, 3))
+    N2 = np.empty((ne, n_int, 3))
+    tie = np.empty((ne, n_int), np.int64)
     _edge_coeffs(prep.H, prep.edges, g0, n_int, Ns, N1, N2, tie)
     return Ns, N1, N2, tie
 
@@ -1296,9 +1299,11 @@ class _Sink:
 
 
 def _band_rows(camera_width, spp):
-    """Rows per band: about 2048 pixel samples, so that a band's segments (~70 per covered sample on a
-    spinning ball) are still in cache when its traces are connected."""
-    return max(1, -(-2048 // max(1, camera_width * spp)))
+    """Rows per band: about 8192 pixel samples.  Smaller bands keep a band's segments (~70 per covered
+    sample on a spinning ball) in cache when its traces are connected, larger ones visit each TVE
+    fewer times; on the Table 1 ball (bench/bench_trace.py, 2 cores) 2, 8 and 32 rows of 1280 took
+    6.4-7.2, 6.1-6.8 and 6.9-7.5 s for kernel + connectivity."""
+    return max(1, -(-8192 // max(1, camera_width * spp)))
 
 
 def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_acc: dict):
@@ -1359,7 +1364,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             ptr, lst = _band_lists(boxes, n_int, nf, band_rows, n_bands)
             stats_acc["tves"] += int(np.count_nonzero((boxes[:, 1] >= boxes[:, 0]) & (boxes[:, 3] >= boxes[:, 2])))
             P = (g0, f0, nf, spp, width, height, prep.ortho, prep.near)
-            G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.w, prep.times,
+            G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.wT, prep.times,
                  Ns, N1, N2, tie)
             C = prep.clip
             # tasks of consecutive bands with about equal numbers of TVE visits, a few per thread
