@@ -1239,8 +1239,8 @@ def _chunk_coeffs(prep, g0, n_int):
 
 class _Sink:
     """The result arrays, filled part by part in task order while later tasks are still being traced:
-    each task, once its predecessor has been copied, copies its part (and its trace ids, offset by
-    the traces before it) at the running offset.  Capacity is an estimate, grown (by doubling) when a
+    each task, once its predecessor has taken its rows, takes the next rows and copies its part (and
+    its trace ids, offset by the traces before it) there.  Capacity is an estimate, grown (by doubling) when a
     part does not fit; untouched capacity costs no memory.  Trimmed views at the end."""
 
     def __init__(self, cap):
@@ -1248,6 +1248,7 @@ class _Sink:
         self.cond = threading.Condition()
         self.next = 0          # index of the task whose part goes in next
         self.aborted = False   # set when the trace stops early (cancel, error): waiting tasks give up
+        self.copying = 0       # parts being copied right now (outside the lock)
         self.n = 0
         self.n_traces = 0
         self.cap = max(int(cap), 1024)
@@ -1262,6 +1263,9 @@ class _Sink:
                 return
             try:
                 if self.n + n > self.cap:
+                    # grow only when no copy is in flight (they write into the current arrays)
+                    while self.copying:
+                        self.cond.wait()
                     cap = max(2 * self.cap, self.n + n)
                     grown = _empty_out(cap)
                     for name, arr in self.arrays.items():
@@ -1270,16 +1274,25 @@ class _Sink:
                     trace[:self.n] = self.trace[:self.n]
                     self.arrays, self.trace, self.cap = grown, trace, cap
                 a, b = self.n, self.n + n
-                for j, name in enumerate(_OUT_FIELDS):
-                    self.arrays[name][a:b] = O[j][:n]
-                if ids is not None:
-                    np.add(ids, self.n_traces, out=self.trace[a:b])
-                else:
-                    self.trace[a:b] = -1
+                base = self.n_traces
+                arrays, trace = self.arrays, self.trace
                 self.n = b
                 self.n_traces += n_tr
+                self.copying += 1
             finally:
                 self.next = index + 1
+                self.cond.notify_all()
+        # the copy itself outside the lock: the next task reserves its rows meanwhile
+        try:
+            for j, name in enumerate(_OUT_FIELDS):
+                arrays[name][a:b] = O[j][:n]
+            if ids is not None:
+                np.add(ids, base, out=trace[a:b])
+            else:
+                trace[a:b] = -1
+        finally:
+            with self.cond:
+                self.copying -= 1
                 self.cond.notify_all()
 
     def skip(self, index):
