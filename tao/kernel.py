@@ -451,6 +451,19 @@ def _edge_value_at(fs, a, b, c, e1, tau):
 
 
 @njit(cache=True, inline="always")
+def _end_time(from_window, window_time, tau, tg0, tg1):
+    """Absolute time of a segment end: the window's own time when the window cut it there, the sample
+    times themselves at tau 0 and 1 (so ends abut bit-exactly), else linear in tau."""
+    if from_window:
+        return window_time
+    if tau == 0.0:
+        return tg0
+    if tau == 1.0:
+        return tg1
+    return tg0 + tau * (tg1 - tg0)
+
+
+@njit(cache=True, inline="always")
 def _bary_depth(e0, e1, e2, d0, d1, d2):
     """Barycentrics (edge values over their sum; the centroid when the sum is not positive and
     finite) and the depth they interpolate from the corner depths d."""
@@ -783,24 +796,8 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                                     cnt += 1
                                 if hi == 1.0 and kh == CROSS_SAMPLE and eh < 0:
                                     cur_map[((row - r0) * ccols + (col - c0)) * spp + smp] = (o << 1) | front
-                                tl = 0.0
-                                th = 0.0
-                                if from_win_lo:
-                                    tl = clip_tlo[ci]
-                                elif lo == 0.0:
-                                    tl = tg0
-                                elif lo == 1.0:
-                                    tl = tg1
-                                else:
-                                    tl = tg0 + lo * (tg1 - tg0)
-                                if from_win_hi:
-                                    th = clip_thi[ci]
-                                elif hi == 1.0:
-                                    th = tg1
-                                elif hi == 0.0:
-                                    th = tg0
-                                else:
-                                    th = tg0 + hi * (tg1 - tg0)
+                                tl = _end_time(from_win_lo, clip_tlo[ci], lo, tg0, tg1)
+                                th = _end_time(from_win_hi, clip_thi[ci], hi, tg0, tg1)
                                 if not merged:
                                     o_sample[o] = p
                                     o_face[o] = f

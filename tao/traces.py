@@ -162,6 +162,13 @@ def _group(a, k, g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag,
     return nxt
 
 
+@njit(cache=True)
+def _gathered(n):
+    """Arrays for what the rules read of n segments, gathered into sample order (_gather)."""
+    return (np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64),
+            np.empty(n), np.empty(n), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64))
+
+
 @njit(cache=True, inline="always")
 def _gather(j, i, obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, kind1, edge0, edge1, facing,
             g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag):
@@ -194,15 +201,7 @@ def _connect(sample, obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, 
         fillp[q] += 1
     # gather what the rules read into sample order once (independent loads, so the memory system
     # overlaps them), instead of chasing scattered indices inside every group
-    g_obj = np.empty(n, np.int64)
-    g_face = np.empty(n, np.int64)
-    g_int = np.empty(n, np.int64)
-    g_int1 = np.empty(n, np.int64)
-    g_t0 = np.empty(n)
-    g_t1 = np.empty(n)
-    g_e0 = np.empty(n, np.int64)
-    g_e1 = np.empty(n, np.int64)
-    g_flag = np.empty(n, np.int64)
+    g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag = _gathered(n)
     for j in prange(n):
         _gather(j, order[j], obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, kind1, edge0, edge1,
                 facing, g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag)
@@ -328,15 +327,7 @@ def connect_local(n, q_lo, q_hi, sample, obj, face, interval, interval1, tau0, t
             if left[i]:
                 lorder[at] = i
                 at += 1
-        g_obj = np.empty(n_left, np.int64)
-        g_face = np.empty(n_left, np.int64)
-        g_int = np.empty(n_left, np.int64)
-        g_int1 = np.empty(n_left, np.int64)
-        g_t0 = np.empty(n_left)
-        g_t1 = np.empty(n_left)
-        g_e0 = np.empty(n_left, np.int64)
-        g_e1 = np.empty(n_left, np.int64)
-        g_flag = np.empty(n_left, np.int64)
+        g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag = _gathered(n_left)
         for j in range(n_left):
             _gather(j, lorder[j], obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, kind1, edge0,
                     edge1, facing, g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag)
