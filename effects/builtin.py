@@ -536,30 +536,45 @@ def _nearest_seed_culled(seeds, a, b, pos, margin):
         crosses = np.zeros(n, bool)
     lo, hi = seeds.interval_boxes(margin)
     pf, pj = [], []
+
+    def box_pairs(rows, box_lo, box_hi):
+        # (fragment, seed) pairs with the fragment inside the seed's box (k, 3): x first on the full
+        # (rows, seeds) grid, then y and z on the survivors only
+        chunk = _pair_chunk(seeds.count)
+        for s in range(0, rows.size, chunk):
+            r = rows[s:s + chunk]
+            px = pos[r, 0][:, None]
+            fr, sj = np.nonzero((px >= box_lo[None, :, 0]) & (px <= box_hi[None, :, 0]))
+            for ax in (1, 2):
+                v = pos[r[fr], ax]
+                keep = (v >= box_lo[sj, ax]) & (v <= box_hi[sj, ax])
+                fr, sj = fr[keep], sj[keep]
+            pf.append(r[fr])
+            pj.append(sj)
+
     order = np.argsort(ia, kind="stable")
     bounds = np.searchsorted(ia[order], np.arange(lo.shape[0] + 1))
     for i in range(lo.shape[0]):
         rows = order[bounds[i]:bounds[i + 1]]
         rows = rows[~crosses[rows]]
-        if rows.size == 0:
-            continue
-        chunk = _pair_chunk(seeds.count)
-        for s in range(0, rows.size, chunk):
-            r = rows[s:s + chunk]
-            # x first on the full (rows, seeds) grid, then y and z on the survivors only.
-            px = pos[r, 0][:, None]
-            fr, sj = np.nonzero((px >= lo[i][None, :, 0]) & (px <= hi[i][None, :, 0]))
-            for ax in (1, 2):
-                v = pos[r[fr], ax]
-                keep = (v >= lo[i][sj, ax]) & (v <= hi[i][sj, ax])
-                fr, sj = fr[keep], sj[keep]
-            pf.append(r[fr])
-            pj.append(sj)
-    # A fragment spanning a TAO sample time: its chord is checked against every seed.
+        if rows.size:
+            box_pairs(rows, lo[i], hi[i])
+    # A fragment spanning TAO sample times (a segment may run over several intervals): its chord from
+    # the seed at a to the seed at b lies in the box of the spanned intervals' boxes.
     span = np.nonzero(crosses)[0]
     if span.size:
-        pf.append(np.repeat(span, seeds.count))
-        pj.append(np.tile(np.arange(seeds.count), span.size))
+        ja = seeds.interval_of(a[span])
+        jb = seeds.interval_of(b[span])
+        key = ja * lo.shape[0] + jb
+        k_order = np.argsort(key, kind="stable")
+        k_sorted = key[k_order]
+        starts = np.flatnonzero(np.r_[True, k_sorted[1:] != k_sorted[:-1]])
+        for g, st in enumerate(starts):
+            en = starts[g + 1] if g + 1 < starts.size else k_sorted.size
+            rows = span[k_order[st:en]]
+            i0 = int(ja[k_order[st]])
+            i1 = int(jb[k_order[st]])
+            box_pairs(rows, lo[i0:i1 + 1].min(axis=0), hi[i0:i1 + 1].max(axis=0))
     if not pf:
         return j, d2, lam, spos
     pf, pj = np.concatenate(pf), np.concatenate(pj)

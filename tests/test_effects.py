@@ -789,13 +789,15 @@ def test_make_context_builds_window_params_and_seeds():
         make_context(EffectInstance("SPEED_LINES", params={"seed_count": 0}), 0.0, shade_uvx)
 
 
-def test_culled_seed_search_equals_brute_force():
+@pytest.mark.parametrize("span", [0.6, 3.0])
+def test_culled_seed_search_equals_brute_force(span):
     m = _grid_motion(n=4, times=(0.0, 1.0, 2.5, 4.0), shift=(0.7, -0.2, 0.3))
     fn = seeds.make_seed_fn(m, {"seed_mode": "AUTO", "seed_count": 9})
     rng = np.random.default_rng(5)
     n = 4000
     a = rng.uniform(-0.5, 4.5, n)
-    b = a + rng.uniform(0.0, 0.6, n)          # some parts span a sample time
+    # some parts span a sample time; with 3.0, parts of merged segments span up to all three intervals
+    b = a + rng.uniform(0.0, span, n)
     pos = fn.positions_of(rng.uniform(0, 4, n), rng.integers(0, 9, n)) + rng.normal(0, 0.05, (n, 3))
     j0, d0, t0, s0 = builtin._nearest_seed(lambda t: fn(t), a, b, pos)          # generic callable
     j1, d1, t1, s1 = builtin._nearest_seed(fn, a, b, pos, margin=0.08)
