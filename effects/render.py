@@ -20,6 +20,8 @@ The RenderEngine (engine/) and the tests both call render().
 """
 from __future__ import annotations
 
+import dataclasses
+
 import time as _time
 import zlib
 
@@ -131,6 +133,11 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     clock = _Clock(stats)
     warnings = stats.setdefault("warnings", [])
     _check_scene(scene)
+    # a rigid TAO computes its world positions on each read: read them once for this render (a
+    # shallow copy; the caller's scene is not changed)
+    if any(o.motion.is_rigid for o in scene.objects):
+        scene = dataclasses.replace(scene, objects=[dataclasses.replace(o, motion=o.motion.per_vertex())
+                                                    for o in scene.objects])
     settings = scene.settings
     camera = scene.camera
     frame, dt = float(settings.frame), float(settings.dt)

@@ -123,6 +123,15 @@ class MotionData:
         self.matrices = None if matrices is None else np.ascontiguousarray(matrices, dtype=np.float64)
         self.validate()
 
+    def per_vertex(self) -> "MotionData":
+        """This motion with positions and normals held per vertex (computed once here for the rigid
+        form, the same bits its properties give; matrices kept), for code that reads them many times
+        (a render); the per-vertex form itself is returned as it is."""
+        if not self.is_rigid:
+            return self
+        return MotionData(self.name, self.faces, self.times, self.positions, uvs=self.uvs, normals=self.normals,
+                          attributes=self.attributes, matrices=self.matrices)
+
     def __repr__(self) -> str:
         form = "rigid" if self.is_rigid else "per-vertex"
         return (f"MotionData({self.name!r}, {self.n_faces} faces, {self.n_vertices} vertices, "

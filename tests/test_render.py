@@ -180,6 +180,30 @@ def _sliding_square_scene(effects, spp=1, filt="BOX"):
     return SceneSnapshot(cam, [obj], settings=RenderSettings(frame=5.0, dt=0.25, filter=filt, transparent=True))
 
 
+def test_rigid_tao_renders_as_its_per_vertex_form_and_stays_rigid():
+    # a turning, sliding square stored by matrices: render reads its positions once (per_vertex) and
+    # gives the same bits as the same motion stored per vertex; the caller's scene keeps the rigid form
+    effects = [EffectInstance("MOTION_BLUR", window_past=2.0, window_future=2.0),
+               EffectInstance("SPEED_LINES", window_past=4.0, params={"length": 3.0, "width": 0.4, "seed_count": 6})]
+    scene = _sliding_square_scene(effects)
+    m = scene.objects[0].motion
+    base = m.positions[0] - [-5.0, 0.0, 0.0]
+    mats = []
+    for t in m.times:
+        c, s_ = np.cos(0.2 * t), np.sin(0.2 * t)
+        mats.append(np.array([[c, -s_, 0, t - 5.0], [s_, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]))
+    rigid = MotionData.rigid("slider", m.faces, m.times, base, np.stack(mats))
+    scene.objects[0].motion = rigid
+    flat = _sliding_square_scene(effects)
+    flat.objects[0].motion = MotionData("slider", m.faces, m.times, rigid.positions)
+    got, ref = render(scene, dtype=np.float64), render(flat, dtype=np.float64)
+    assert scene.objects[0].motion is rigid and rigid.is_rigid
+    assert np.array_equal(rigid.per_vertex().positions, rigid.positions) and not rigid.per_vertex().is_rigid
+    assert got["Combined"][..., 3].max() > 0
+    for name in ref:
+        assert np.array_equal(got[name], ref[name]), name
+
+
 def test_box_blur_of_sliding_square_is_time_inside_over_window():
     blur = EffectInstance("MOTION_BLUR", window_past=2.0, window_future=2.0, params={"weight": "BOX"})
     stats = {}
