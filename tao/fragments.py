@@ -479,6 +479,10 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
     n_obj = int(s_obj.max()) + 1 if n_seg else 0
     if n_seg and int(s_obj.min()) < 0:
         raise ValueError("make_fragments: segments have a negative object index")
+    first = segments.interval if rows is None else segments.interval[rows]
+    if n_seg and int(first.min()) < 0:
+        raise ValueError(f"make_fragments: segment interval {int(first.min())} is negative; segments must come "
+                         f"from the kernel (interval .. interval1 of the object's TAO)")
     if len(motions) < n_obj:
         raise ValueError(f"make_fragments: segments reference object {n_obj - 1} but only {len(motions)} "
                          f"motions were given; give one MotionData per object index")

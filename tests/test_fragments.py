@@ -260,6 +260,13 @@ def test_bad_inputs_name_the_problem():
     bad = segments([(0, 3, 0.0, 1.0, 10.0, 11.0)])
     with pytest.raises(ValueError, match="'Square'.*interval 3"):
         make_fragments(bad, [sliding_square()], ray_camera(), 0.25)
+    bad = segments([(0, -1, 0.0, 1.0, 10.0, 11.0)])      # interval1 (0) would hide it
+    with pytest.raises(ValueError, match="interval -1 is negative"):
+        make_fragments(bad, [sliding_square()], ray_camera(), 0.25)
+    bad = segments([(0, 0, 0.0, 1.0, 10.0, 11.0)])
+    bad.interval1[:] = 2                                  # a merged segment ending past the samples
+    with pytest.raises(ValueError, match="'Square'.*interval 2"):
+        make_fragments(bad, [sliding_square()], ray_camera(), 0.25)
     with pytest.raises(ValueError, match="raise the trace sampling distance"):
         make_fragments(segments([(0, 0, 0.0, 1.0, 0.0, 1e6)]), [sliding_square()], ray_camera(), 1e-3)
 
