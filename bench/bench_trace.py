@@ -12,7 +12,9 @@ with the minimal set (time, duration, bary, depth, visible: attributes=()); pixe
 per core, segment count and TAO memory (as stored, and what per-vertex positions and normals would take).
 The fragment stage runs on the whole image when /proc/meminfo's MemAvailable holds an estimate of its
 memory, else on every 8th pixel row, scaled by the segment count (--fragment-band N forces N).
---fresh-compile also times a compile from an empty numba cache in a subprocess.  Printed, never
+--fresh-compile also times a compile from an empty numba cache in a subprocess; --baseline REV times
+trace_object of another git revision (e.g. the previous stop's commit) against this checkout, alternated
+in fresh subprocesses in the same run, and prints the ratio.  Printed, never
 asserted.  The paper's Table 1 for this case: 12 MiB TAO, 2.6 min on 8 cores at 2.8 GHz.
 """
 from __future__ import annotations
@@ -85,6 +87,54 @@ def fragments_fit(seg, dt: float) -> bool:
     return need < 0.75 * avail
 
 
+_ONE_TRACE = """
+import sys, time, importlib.util
+root = {root!r}
+spec = importlib.util.spec_from_file_location('motion_effects', root + '/__init__.py',
+                                              submodule_search_locations=[root])
+m = importlib.util.module_from_spec(spec); sys.modules['motion_effects'] = m; spec.loader.exec_module(m)
+from motion_effects.bench import scenes
+from motion_effects.tao.kernel import trace_object
+snap = scenes.fig1_ball(width={width}, height={height}, spp={spp}, tao_samples={samples})
+trace_object(snap.objects[0].motion, snap.camera)           # compile or cache load, and warm memory
+for _ in range({runs}):
+    t = time.perf_counter(); seg = trace_object(snap.objects[0].motion, snap.camera)
+    print(time.perf_counter() - t, len(seg), flush=True); del seg
+"""
+
+
+def baseline_ratio(rev: str, args) -> None:
+    """trace_object on the same ball by the commit `rev` (a temporary git worktree, its own numba
+    cache) and by this checkout, each in a fresh subprocess, alternated twice; prints the medians and
+    their ratio (both measured in this run, on this machine)."""
+    import shutil
+    with tempfile.TemporaryDirectory(prefix="bench_trace_base_") as d:
+        tree = os.path.join(d, "tree")
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", tree, rev], check=True,
+                       capture_output=True)
+        try:
+            times = {"baseline": [], "this checkout": []}
+            for _ in range(2):
+                for name, root, cache in (("baseline", tree, os.path.join(d, "numba")),
+                                          ("this checkout", str(ROOT), None)):
+                    env = dict(os.environ)
+                    if cache:
+                        env["NUMBA_CACHE_DIR"] = cache
+                    code = _ONE_TRACE.format(root=root, width=args.width, height=args.height, spp=args.spp,
+                                             samples=args.samples, runs=max(1, args.runs // 2 + 1))
+                    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                         check=True)
+                    times[name] += [float(line.split()[0]) for line in out.stdout.strip().splitlines()]
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", tree], capture_output=True)
+            shutil.rmtree(tree, ignore_errors=True)
+    b, n = statistics.median(times["baseline"]), statistics.median(times["this checkout"])
+    print(f"\nsame-run baseline ({rev}): trace_object median {b:.2f} s over {len(times['baseline'])} runs "
+          f"{sorted(round(x, 2) for x in times['baseline'])}; this checkout {n:.2f} s over "
+          f"{len(times['this checkout'])} runs {sorted(round(x, 2) for x in times['this checkout'])}; "
+          f"ratio {b / n:.2f}x")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--width", type=int, default=1280)
@@ -94,6 +144,8 @@ def main(argv=None):
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--dt", type=float, default=0.1, help="trace sampling distance for the fragment stage")
     ap.add_argument("--fresh-compile", action="store_true")
+    ap.add_argument("--baseline", metavar="REV",
+                    help="also time trace_object of git revision REV against this checkout, alternated in this run")
     ap.add_argument("--no-fragments", action="store_true", help="skip the fragment stage")
     ap.add_argument("--fragment-band", type=int, default=0,
                     help="time fragments on every N-th pixel row and scale up (memory); 1 = all rows; "
@@ -190,6 +242,8 @@ def main(argv=None):
               + f": {frag_bytes['fragments'] / 2**30:.2f} GiB with all attributes, "
                 f"{frag_bytes['fragments min'] / 2**30:.2f} GiB minimal")
     print("paper Table 1 (this case): 2.6 min on 8 cores at 2.8 GHz")
+    if args.baseline:
+        baseline_ratio(args.baseline, args)
 
 
 if __name__ == "__main__":
