@@ -21,7 +21,6 @@ The RenderEngine (engine/) and the tests both call render().
 from __future__ import annotations
 
 import dataclasses
-
 import time as _time
 import zlib
 

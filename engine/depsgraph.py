@@ -159,11 +159,6 @@ def _to_world(local, matrix):
     return local @ matrix[:3, :3].T + matrix[:3, 3]
 
 
-def _normals_to_world(n, matrix):
-    # the rigid MotionData's own arithmetic, so both forms give the same bits
-    return normals_to_world(n, matrix)
-
-
 # -- materials, lights, camera, world -------------------------------------------------------------
 
 def _socket_value(node, name, default):
@@ -400,7 +395,7 @@ def _read_instance(inst, k, meshes, warned, frame, emission_only, warnings):
     pos = _to_world(s.local, matrix)
     if not np.all(np.isfinite(pos)):
         return None
-    normals = _normals_to_world(s.normals, matrix)[None] if (topo.smooth and s.normals is not None) else None
+    normals = normals_to_world(s.normals, matrix)[None] if (topo.smooth and s.normals is not None) else None
     md = MotionData(f"{parent}/{ob.name}.{k}", topo.faces, np.array([frame]), pos[None], uvs=topo.uvs,
                     normals=normals)
     return ObjectSnapshot(md.name, md, read_material(ob, emission_only), [], None)
@@ -577,7 +572,7 @@ def _assemble(o: _Obj, scene_name, cache, frame, emission_only):
     def instant(reason=None):
         normals = None
         if topo.smooth and current.normals is not None:
-            normals = _normals_to_world(current.normals, current.matrix)[None]
+            normals = normals_to_world(current.normals, current.matrix)[None]
         md = MotionData(o.name, topo.faces, np.array([frame]), _to_world(current.local, current.matrix)[None],
                         uvs=topo.uvs, normals=normals, attributes=_attributes(topo))
         warn = None
@@ -612,7 +607,7 @@ def _assemble(o: _Obj, scene_name, cache, frame, emission_only):
             positions = np.stack([_to_world(s.local, s.matrix) for s in samples])
             normals = None
             if topo.smooth and all(s.normals is not None for s in samples):
-                normals = np.stack([_normals_to_world(s.normals, s.matrix) for s in samples])
+                normals = np.stack([normals_to_world(s.normals, s.matrix) for s in samples])
             locals_equal = all(np.array_equal(s.local, samples[0].local) for s in samples[1:])
             kind = "RIGID" if locals_equal else "DEFORMING"
             md = MotionData(o.name, topo.faces, o.times.copy(), positions, uvs=topo.uvs, normals=normals,

@@ -145,20 +145,6 @@ def _wanted(attributes) -> tuple:
     return tuple(n in names for n in ATTRIBUTES)
 
 
-def _bins(a: np.ndarray, b: np.ndarray, dt: float):
-    """Per piece [a, b]: first and last bin index touched (a part of zero length only when a == b).
-    The numpy form of _bin_range, which make_fragments uses; tests compare the two bit for bit."""
-    klo = np.floor(a / dt)
-    # the division may round across an edge: make k*dt <= a < (k+1)*dt hold for the products we use
-    klo -= (klo * dt > a)
-    klo += ((klo + 1.0) * dt <= a)
-    khi = np.ceil(b / dt) - 1.0
-    khi += ((khi + 1.0) * dt < b)
-    khi -= (khi * dt >= b)
-    khi = np.maximum(khi, klo)
-    return klo, khi
-
-
 def _pieces(t0: np.ndarray, t1: np.ndarray, obj: np.ndarray, windows, n_obj: int):
     """Segments (given by their times and objects) clipped to their object's windows:
     (index into t0, a, b) per piece."""
@@ -228,7 +214,9 @@ def _edge(cam, i0, i1, va, vb, tau, ortho, dx, dy, dz):
 
 @njit(cache=True, inline="always")
 def _bin_range(a, b, dt):
-    """_bins for one piece, the same operations in the same order (so the same floats)."""
+    """First and last bin index touched by the piece [a, b] (a part of zero length only when a == b).
+    The division may round across an edge: k*dt <= a < (k+1)*dt is made to hold for the products used.
+    tests/test_fragments.py checks it bit for bit against a numpy form."""
     klo = np.floor(a / dt)
     if klo * dt > a:
         klo -= 1.0

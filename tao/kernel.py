@@ -853,6 +853,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
 
 @njit(cache=True)
 def _alloc_out(n):
+    """Output arrays of capacity n, in _OUT_FIELDS order (the tuple _tve writes through)."""
     return (np.empty(n, np.int64), np.empty(n, np.int32), np.empty(n, np.int32), np.empty(n), np.empty(n),
             np.empty(n), np.empty(n), np.empty((n, 3)), np.empty((n, 3)), np.empty(n), np.empty(n),
             np.empty(n, np.int8), np.empty(n, np.int8), np.empty(n, np.int8), np.empty(n, np.int32),
@@ -1095,12 +1096,8 @@ def _clip_ranges(times, windows):
 
 
 def _empty_out(n):
-    return dict(sample=np.empty(n, np.int64), face=np.empty(n, np.int32), interval=np.empty(n, np.int32),
-                interval1=np.empty(n, np.int32),
-                tau0=np.empty(n), tau1=np.empty(n), t0=np.empty(n), t1=np.empty(n),
-                bary0=np.empty((n, 3)), bary1=np.empty((n, 3)), depth0=np.empty(n), depth1=np.empty(n),
-                facing=np.empty(n, np.int8), kind0=np.empty(n, np.int8), kind1=np.empty(n, np.int8),
-                edge0=np.empty(n, np.int32), edge1=np.empty(n, np.int32))
+    """The kernel's output arrays by field name: those of _alloc_out, in _OUT_FIELDS order."""
+    return dict(zip(_OUT_FIELDS, _alloc_out(n)))
 
 
 class _Progress:
@@ -1335,7 +1332,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
     band_rows = _band_rows(width, spp)
     n_bands = -(-height // band_rows)
     ratio = 0.25          # segments per test, re-estimated after every chunk (for capacities)
-    sink = _Sink(0.5 * sum(c[4] for c in chunks) * ratio * 2)
+    sink = _Sink(sum(c[4] for c in chunks) * ratio)
     local = threading.local()
     t_kernel = 0.0        # thread-seconds in the kernel proper / in connecting, to split the wall time
     t_conn = 0.0

@@ -31,6 +31,19 @@ def sliding_square(z=-5.0, name="Square", uvs=True, normals=None):
     return MotionData(name, FACES, [10.0, 12.0], np.stack([p0, p1]), uvs=UVS if uvs else None, normals=normals)
 
 
+def _bins(a, b, dt):
+    """Numpy reference for tao.fragments._bin_range: first and last bin touched per piece [a, b]."""
+    klo = np.floor(a / dt)
+    # the division may round across an edge: make k*dt <= a < (k+1)*dt hold for the products we use
+    klo -= (klo * dt > a)
+    klo += ((klo + 1.0) * dt <= a)
+    khi = np.ceil(b / dt) - 1.0
+    khi += ((khi + 1.0) * dt < b)
+    khi -= (khi * dt >= b)
+    khi = np.maximum(khi, klo)
+    return klo, khi
+
+
 def segments(rows, obj=0, sample=0):
     """rows: (face, interval, tau0, tau1, t0, t1)."""
     s = Segments.empty(len(rows))
@@ -451,7 +464,7 @@ def ball_fragments():
 def _reference_fragments(seg, m, camera, dt, windows):
     """Pure numpy: pieces, bins (the numpy _bins), rows in segment then time order, time, duration,
     and bary and depth from the edge functions at tau, the interval found by searchsorted."""
-    from motion_effects.tao.fragments import _bins, _pieces
+    from motion_effects.tao.fragments import _pieces
     from motion_effects.tao.motion import edges_of
     idx, a, b = _pieces(seg.t0, seg.t1, seg.obj, windows, 1)
     klo, khi = _bins(a, b, dt)
