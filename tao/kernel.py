@@ -135,7 +135,7 @@ def _edge_signs(a, b, c, e1, tie):
         sv = _sgn(ev)
         has_l = sc * sv < 0
         if has_l:
-            ra = _root(a, b, c, 0.0, tv, -1)
+            ra = _root(a, b, c, 0.0, tv, np.int64(-1))  # np.int64: one compile, not one per literal
             l0 = sc
             l1 = sv
         else:
@@ -144,7 +144,7 @@ def _edge_signs(a, b, c, e1, tie):
             l1 = l0
         has_r = sv * s1 < 0
         if has_r:
-            rb = _root(a, b, c, tv, 1.0, 1)
+            rb = _root(a, b, c, tv, 1.0, np.int64(1))
             q0 = sv
             q1 = s1
         else:
@@ -182,7 +182,7 @@ def _edge_signs(a, b, c, e1, tie):
             n += 1
         return n, r0, r1, g0, g1, g2
     if sc * s1 < 0:
-        return 1, _root(a, b, c, 0.0, 1.0, 0), 0.0, sc, s1, 0
+        return 1, _root(a, b, c, 0.0, 1.0, np.int64(0)), 0.0, sc, s1, 0
     s = sc if sc != 0 else (s1 if s1 != 0 else tie)
     return 0, 0.0, 0.0, s, 0, 0
 
@@ -479,7 +479,7 @@ def _bary_depth(e0, e1, e2, d0, d1, d2):
     return b0, b1, b2, b0 * d0 + b1 * d1 + b2 * d2
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, nv, fsg, tiec,
          wv0, wv1, box, prev_map, cur_map):
     """Segments of TVE k of the chunk over the candidate pixels in box, written from row out of O:
@@ -489,7 +489,9 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
     tau = 0 continuing a piece of that TVE which ended at tau = 1 at the same pixel sample (looked up in
     prev_map over the previous box) extends it instead of starting a segment; this TVE's open ends go
     to cur_map (over its own box), as (segment << 1) | front-facing, -1 where none.  Kept out of the
-    caller's loop, and its arguments packed in a few tuples (first-call compile time)."""
+    caller's loop (not even inlined into it: numba's compile time grows steeply with the size of one
+    function's IR; a call per visit costs ~3% of the kernel, inlining ~17 s more of first compile), and
+    its arguments packed in a few tuples (first-call compile time)."""
     g0, f0, nf, spp, width, height, ortho, near = P
     D, frame, faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie = G
     clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi = C
@@ -936,7 +938,7 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
     pieces continue from one interval into the next within a band."""
     g0, f0, nf, spp, width, height, ortho, near = P
     clip_ptr = C[0]
-    n = 0
+    n = b_lo - b_lo  # an int64, not the literal 0 (numba would compile _tve once for each)
     tests = 0
     A3 = np.empty(3)
     B3 = np.empty(3)

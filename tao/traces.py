@@ -89,20 +89,38 @@ def _sort_starts(a, k, obj, t0, key_o, key_t, idx):
         key_t[i] = x
         idx[i] = j
         if shifts > 32 * (j + 1) + 1024:
-            comb = np.empty(k)
-            for jj in range(k):
-                comb[jj] = t0[a + jj]
-            o_arr = np.empty(k, np.int64)
-            for jj in range(k):
-                o_arr[jj] = obj[a + jj]
-            by_t = np.argsort(comb, kind="mergesort")
-            by_o = np.argsort(o_arr[by_t], kind="mergesort")
-            for jj in range(k):
-                q = by_t[by_o[jj]]
-                idx[jj] = q
-                key_o[jj] = o_arr[q]
-                key_t[jj] = comb[q]
+            _merge_sort_starts(a, k, obj, t0, key_o, key_t, idx)
             return
+
+
+@njit(cache=True)
+def _merge_sort_starts(a, k, obj, t0, key_o, key_t, idx):
+    """_sort_starts' fallback: a stable bottom-up merge sort of the k starts by (object, t0), ties in
+    index order (written out: numba's np.argsort(kind="mergesort") costs seconds of first compile)."""
+    src = np.arange(k)
+    dst = np.empty(k, np.int64)
+    width = 1
+    while width < k:
+        for lo in range(0, k, 2 * width):
+            mid = min(lo + width, k)
+            hi = min(lo + 2 * width, k)
+            i = lo
+            j = mid
+            for m in range(lo, hi):
+                if j < hi and (i >= mid or _less(obj[a + src[j]], t0[a + src[j]], obj[a + src[i]],
+                                                 t0[a + src[i]])):
+                    dst[m] = src[j]
+                    j += 1
+                else:
+                    dst[m] = src[i]
+                    i += 1
+        src, dst = dst, src
+        width *= 2
+    for jj in range(k):
+        q = src[jj]
+        idx[jj] = q
+        key_o[jj] = obj[a + q]
+        key_t[jj] = t0[a + q]
 
 
 @njit(cache=True)

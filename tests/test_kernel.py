@@ -291,3 +291,26 @@ def test_refuses_clearly_when_segments_would_not_fit(monkeypatch):
         trace_object(m, cam)
     monkeypatch.setattr(kernel, "_available_memory", lambda: None)
     assert len(trace_object(m, cam)) > 0
+
+
+@pytest.mark.parametrize("order", ["reversed", "random"])
+def test_sort_starts_fallback_is_a_stable_sort_by_object_then_time(order):
+    """_sort_starts' insertion sort gives up on badly ordered groups (past 32 shifts per element) and
+    merge-sorts instead: both must give the stable (object, t0) order, ties in index order."""
+    from motion_effects.tao.traces import _merge_sort_starts, _sort_starts
+    rng = np.random.default_rng(7)
+    k = 600
+    obj = rng.integers(0, 3, k).astype(np.int64)
+    t0 = rng.integers(0, 40, k).astype(np.float64) / 8.0   # many exact ties
+    if order == "reversed":
+        by = np.lexsort((t0, obj))[::-1]
+        obj, t0 = obj[by].copy(), t0[by].copy()
+    pad = 5                                                  # the group starts at a = pad
+    obj_p = np.concatenate([np.full(pad, 9), obj])
+    t0_p = np.concatenate([np.full(pad, -1.0), t0])
+    expect = np.lexsort((np.arange(k), t0, obj))
+    for fn in (_sort_starts, _merge_sort_starts):
+        key_o, key_t, idx = np.empty(k, np.int64), np.empty(k), np.empty(k, np.int64)
+        fn(pad, k, obj_p, t0_p, key_o, key_t, idx)
+        assert np.array_equal(idx, expect), fn
+        assert np.array_equal(key_o, obj[expect]) and np.array_equal(key_t, t0[expect])
