@@ -27,7 +27,7 @@ import zlib
 import numpy as np
 
 from ..tao.fragments import ATTRIBUTES, make_fragments
-from ..tao.kernel import TraceCancelled, trace_object
+from ..tao.kernel import TraceCancelled, kernels_ready, trace_object
 from ..tao.motion import MotionData
 from ..tao.soa import Segments
 from .api import EffectContext, get_effect
@@ -172,8 +172,12 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         _cancelled(should_cancel)
 
         def obj_progress(f, *_, k=k):
-            report(0.7 * (k + float(f)) / max(len(traced), 1), f"tracing object {k + 1} of {len(traced)}")
+            # the first trace in a process may compile the kernel (shown until the next message)
+            note = "" if kernels_ready() else " (first render after installing: compiling the trace kernel, " \
+                                              "up to a minute)"
+            report(0.7 * (k + float(f)) / max(len(traced), 1), f"tracing object {k + 1} of {len(traced)}{note}")
 
+        obj_progress(0.0)
         one: dict = {}
         segs.append(trace_object(obj.motion, camera, obj_index=i, windows=windows[i],
                                  should_cancel=should_cancel, progress=obj_progress, stats=one))

@@ -1457,6 +1457,13 @@ def _check_inputs(motion, camera, obj_index):
         raise TypeError(f"trace: camera must be a tao.camera.Camera, got {type(camera).__name__}")
 
 
+def kernels_ready() -> bool:
+    """Whether this process has the trace kernel ready (compiled, or loaded from numba's cache); before
+    its first trace it has not: loading then takes a second or two, compiling (the first render after
+    installing or updating the extension) about half a minute on 2 cores."""
+    return bool(_run_bands.signatures)   # (_tve comes with it: compiled into it, or loaded with it)
+
+
 def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows: list | None = None,
                  should_cancel=None, progress=None, stats: dict | None = None, merge: bool = True) -> Segments:
     """All trace segments of one object's TAO for every pixel sample of the camera.

@@ -549,3 +549,35 @@ def test_an_effect_without_reads_gets_every_attribute_and_bad_names_are_reported
     stats = {}
     render(scene, stats=stats)
     assert stats["fragment_attributes"] == ("uv",)
+
+
+def test_first_render_in_a_process_says_the_kernel_may_compile():
+    """Before the first trace of a process the trace kernel is not ready (numba compiles it on the first
+    render after installing, ~30 s, else loads it): the progress message says so while it happens, and
+    only then (a fresh interpreter; numba's cache makes it a load here)."""
+    import subprocess
+    import sys
+    import textwrap
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    code = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(root / 'tests')!r}); sys.path.insert(0, {str(root / 'bench')!r})
+        import conftest  # noqa: F401  (the package as motion_effects)
+        import scenes
+        from motion_effects.effects.render import render
+        from motion_effects.tao.kernel import kernels_ready
+        print("ready before", kernels_ready())
+        for run in (1, 2):
+            msgs = []
+            render(scenes.fig1_ball(width=64, height=36, spp=1, tao_samples=8), progress=lambda f, m='': msgs.append(m))
+            print("run", run, any("compiling the trace kernel" in m for m in msgs),
+                  any(m.startswith("tracing object 1 of 1") for m in msgs))
+        print("ready after", kernels_ready())
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.split("\n")
+    assert "ready before False" in lines
+    assert "run 1 True True" in lines and "run 2 False True" in lines
+    assert "ready after True" in lines
