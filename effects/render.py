@@ -172,8 +172,9 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         _cancelled(should_cancel)
 
         def obj_progress(f, *_, k=k):
-            # the first trace in a process may compile the kernel (shown until the next message)
-            note = "" if kernels_ready() else " (first render after installing: compiling the trace kernel, " \
+            # the first trace in a process loads the kernel, or compiles it after an install (shown
+            # until the next message)
+            note = "" if kernels_ready() else " (loading, or after installing compiling the trace kernel: " \
                                               "up to a minute)"
             report(0.7 * (k + float(f)) / max(len(traced), 1), f"tracing object {k + 1} of {len(traced)}{note}")
 

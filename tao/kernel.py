@@ -938,7 +938,7 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
     pieces continue from one interval into the next within a band."""
     g0, f0, nf, spp, width, height, ortho, near = P
     clip_ptr = C[0]
-    n = b_lo - b_lo  # an int64, not the literal 0 (numba would compile _tve once for each)
+    n = np.int64(0)  # not the literal 0: numba would compile _tve once for Literal[int](0), once for int64
     tests = 0
     A3 = np.empty(3)
     B3 = np.empty(3)

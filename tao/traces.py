@@ -187,6 +187,14 @@ def _gathered(n):
             np.empty(n), np.empty(n), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64))
 
 
+@njit(cache=True)
+def _group_scratch(kmax):
+    """_group's work arrays for groups of up to kmax segments: key_o, key_t, idx, parent, end_done,
+    start_done, lab."""
+    return (np.empty(kmax, np.int64), np.empty(kmax), np.empty(kmax, np.int64), np.empty(kmax, np.int64),
+            np.empty(kmax, np.bool_), np.empty(kmax, np.bool_), np.empty(kmax, np.int64))
+
+
 @njit(cache=True, inline="always")
 def _gather(j, i, obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, kind1, edge0, edge1, facing,
             g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag):
@@ -229,16 +237,10 @@ def _connect(sample, obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, 
     for blk in prange(nblk):
         q_lo = blk * n_samples // nblk
         q_hi = (blk + 1) * n_samples // nblk
-        kmax = 1
+        kmax = np.int64(1)  # not a literal: _group_scratch compiles once
         for q in range(q_lo, q_hi):
             kmax = max(kmax, ptr[q + 1] - ptr[q])
-        key_o = np.empty(kmax, np.int64)
-        key_t = np.empty(kmax)
-        idx = np.empty(kmax, np.int64)
-        parent = np.empty(kmax, np.int64)
-        end_done = np.empty(kmax, np.bool_)
-        start_done = np.empty(kmax, np.bool_)
-        lab = np.empty(kmax, np.int64)
+        key_o, key_t, idx, parent, end_done, start_done, lab = _group_scratch(kmax)
         for q in range(q_lo, q_hi):
             a = ptr[q]
             k = ptr[q + 1] - a
@@ -334,7 +336,7 @@ def connect_local(n, q_lo, q_hi, sample, obj, face, interval, interval1, tau0, t
         for i in range(n):
             if left[i]:
                 lptr[sample[i] - q_lo + 1] += 1
-        kmax = 1
+        kmax = np.int64(1)  # not a literal: _group_scratch compiles once
         for q in range(m):
             kmax = max(kmax, lptr[q + 1])
             lptr[q + 1] += lptr[q]
@@ -349,13 +351,7 @@ def connect_local(n, q_lo, q_hi, sample, obj, face, interval, interval1, tau0, t
         for j in range(n_left):
             _gather(j, lorder[j], obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, kind1, edge0,
                     edge1, facing, g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag)
-        key_o = np.empty(kmax, np.int64)
-        key_t = np.empty(kmax)
-        idx = np.empty(kmax, np.int64)
-        lpar = np.empty(kmax, np.int64)
-        l_end = np.empty(kmax, np.bool_)
-        l_start = np.empty(kmax, np.bool_)
-        lab = np.empty(kmax, np.int64)
+        key_o, key_t, idx, lpar, l_end, l_start, lab = _group_scratch(kmax)
         local = np.empty(n_left, np.int64)
         first = np.empty(kmax, np.int64)
         for q in range(m):
