@@ -4,8 +4,9 @@
 
 A 1200-triangle UV sphere spinning and translating (bench/scenes.py fig1_ball), 160 TAO samples, the
 window covering all of them, 1280x720 at 1 spp.  Prints the machine, the first call (numba compile or
-cache load) separately, then medians over --runs of each stage: setup (camera space, windows, candidate
-boxes), kernel (one pass over bands of pixel rows), connectivity (connected traces, run inside the
+cache load) separately, then medians over --runs of each stage of the trace as the render engine runs it
+(end_attributes=False: no end barycentrics and depths in the segments; the total with them, trace_object's
+default, is printed too): setup (camera space, windows, candidate boxes), kernel (one pass over bands of pixel rows), connectivity (connected traces, run inside the
 kernel's band tasks: the two share the kernel's wall time in proportion to their thread-seconds) and, when tao/fragments.py is
 there, the fragment stage (make_fragments, resampling + visibility) twice: with all attributes and
 with the minimal set (time, duration, bary, depth, visible: attributes=()); pixel-TVE tests per second
@@ -94,19 +95,23 @@ spec = importlib.util.spec_from_file_location('motion_effects', root + '/__init_
                                               submodule_search_locations=[root])
 m = importlib.util.module_from_spec(spec); sys.modules['motion_effects'] = m; spec.loader.exec_module(m)
 from motion_effects.bench import scenes
+import inspect
 from motion_effects.tao.kernel import trace_object
 snap = scenes.fig1_ball(width={width}, height={height}, spp={spp}, tao_samples={samples})
-trace_object(snap.objects[0].motion, snap.camera)           # compile or cache load, and warm memory
+# as that revision's render engine traces (end barycentrics and depths left out where it can)
+kw = dict(end_attributes=False) if "end_attributes" in inspect.signature(trace_object).parameters else {{}}
+trace_object(snap.objects[0].motion, snap.camera, **kw)     # compile or cache load, and warm memory
 for _ in range({runs}):
-    t = time.perf_counter(); seg = trace_object(snap.objects[0].motion, snap.camera)
+    t = time.perf_counter(); seg = trace_object(snap.objects[0].motion, snap.camera, **kw)
     print(time.perf_counter() - t, len(seg), flush=True); del seg
 """
 
 
 def baseline_ratio(rev: str, args) -> None:
     """trace_object on the same ball by the commit `rev` (a temporary git worktree, its own numba
-    cache) and by this checkout, each in a fresh subprocess, alternated twice; prints the medians and
-    their ratio (both measured in this run, on this machine)."""
+    cache) and by this checkout, each in a fresh subprocess, alternated twice, each as its render
+    engine traces (end_attributes=False where the revision has it); prints the medians and their
+    ratio (both measured in this run, on this machine)."""
     import shutil
     with tempfile.TemporaryDirectory(prefix="bench_trace_base_") as d:
         tree = os.path.join(d, "tree")
@@ -181,22 +186,28 @@ def main(argv=None):
         print(f"numba compile from an empty cache (subprocess, tiny trace): {fresh_compile_seconds():.1f} s")
     t = time.perf_counter()
     stats = {}
-    seg = trace_object(motion, cam, stats=stats)
+    seg = trace_object(motion, cam, stats=stats, end_attributes=False)
     print(f"first call (numba compile or cache load + one trace): {time.perf_counter() - t:.2f} s; "
           f"its stages: setup {stats['time_setup']:.2f} s, kernel {stats['time_kernel']:.2f} s, "
           f"connectivity {stats['time_connect']:.2f} s; {stats['tests']:,} tests, {stats['segments']:,} segments",
           flush=True)
 
-    rows = {"setup": [], "kernel": [], "connectivity": [], "trace total": [], "fragments": [],
-            "fragments min": []}
+    rows = {"setup": [], "kernel": [], "connectivity": [], "trace total": [], "trace, + ends": [],
+            "fragments": [], "fragments min": []}
     cpu_kernel = []
     n_frag = None
     band = None
     frag_bytes = {}
     for _ in range(args.runs):
+        # also with the segments' end barycentrics and depths (trace_object's default), which the
+        # render engine leaves out
+        seg = None
+        t = time.perf_counter()
+        trace_object(motion, cam)
+        rows["trace, + ends"].append(time.perf_counter() - t)
         stats = {}
         t = time.perf_counter()
-        seg = trace_object(motion, cam, stats=stats)
+        seg = trace_object(motion, cam, stats=stats, end_attributes=False)
         total = time.perf_counter() - t
         rows["setup"].append(stats["time_setup"])
         rows["kernel"].append(stats["time_kernel"])
@@ -219,7 +230,9 @@ def main(argv=None):
                 frag_bytes[key] = frags.nbytes() * scale
                 del frags
             del sub
-    print(f"\nmedians over {args.runs} runs (seconds):")
+    print(f"\nmedians over {args.runs} runs (seconds); traced as the render engine does (end_attributes=False: "
+          f"fragments compute their own barycentrics and depth); 'trace, + ends' is trace_object's default, "
+          f"with bary0/bary1/depth0/depth1:")
     for name, vals in rows.items():
         if vals:
             print(f"  {name:<14} {statistics.median(vals):8.3f}   (min {min(vals):.3f}, max {max(vals):.3f})")

@@ -181,7 +181,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         obj_progress(0.0)
         one: dict = {}
         segs.append(trace_object(obj.motion, camera, obj_index=i, windows=windows[i],
-                                 should_cancel=should_cancel, progress=obj_progress, stats=one))
+                                 should_cancel=should_cancel, progress=obj_progress, stats=one,
+                                 end_attributes=False))
         for key, value in one.items():
             if isinstance(value, (int, float)):
                 kstats[key] = kstats.get(key, 0) + value

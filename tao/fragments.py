@@ -29,6 +29,7 @@ from ._numba import njit, prange
 from .camera import Camera
 from .motion import MotionData, edges_of
 from .soa import Fragments, Segments
+from .soa import SkippedAttribute, SkippedAttributeError  # noqa: F401  (public here too, where they began)
 
 # refuse grids that would need more fragments than this (memory: ~180 bytes each)
 MAX_FRAGMENTS = 200_000_000
@@ -70,64 +71,10 @@ def _directions(camera: Camera, samples: np.ndarray) -> np.ndarray:
 ATTRIBUTES = ("position", "normal", "uv", "velocity")
 
 
-class SkippedAttributeError(RuntimeError):
-    """A fragment attribute was read that make_fragments(attributes=...) did not compute."""
-
-
-class SkippedAttribute:
-    """Stands in for a Fragments attribute that make_fragments(attributes=...) left out.
-
-    Reading its values in any way (numpy conversion, a ufunc or numpy function, arithmetic,
-    comparison, len, shape, dtype, iteration, truth, writing into it) raises SkippedAttributeError
-    naming the attribute, so a program that needs it fails at once instead of reading garbage.
-    Indexing gives the same stand-in, so Fragments.take keeps the attribute skipped, and
-    np.concatenate of stand-ins of one name (Fragments.concat) gives one; nbytes is 0.  Assigning a
-    real array to the field (frags.normal = ...) replaces it as usual."""
-
-    __slots__ = ("name",)
-    nbytes = 0
-
-    def __init__(self, name: str):
-        self.name = name
-
-    def _fail(self, *_args, **_kwargs):
-        raise SkippedAttributeError(
-            f"fragment attribute '{self.name}' was not computed: make_fragments was called with "
-            f"attributes= leaving it out; include '{self.name}' in attributes (or pass attributes=None "
-            f"for all of {', '.join(ATTRIBUTES)})")
-
-    def __getitem__(self, index):
-        return self
-
-    def __array_function__(self, func, types, args, kwargs):
-        if func is np.concatenate and args and all(
-                isinstance(x, SkippedAttribute) and x.name == self.name for x in args[0]):
-            return self
-        self._fail()
-
-    def __getattr__(self, attr):
-        # every other array attribute or method (.shape, .sum, .astype, ...); special names are
-        # looked up on the type, and probes for optional protocols must see them missing
-        if attr.startswith("__"):
-            raise AttributeError(attr)
-        self._fail()
-
-    def __repr__(self):
-        return f"SkippedAttribute({self.name!r})"
-
-    __hash__ = None
-
-
-for _op in ("array", "array_ufunc", "len", "iter", "bool", "setitem", "contains", "float", "int", "index",
-            "eq", "ne", "lt", "le", "gt", "ge", "neg", "pos", "abs", "invert",
-            "add", "sub", "mul", "truediv", "floordiv", "mod", "pow", "matmul", "and", "or", "xor",
-            "lshift", "rshift", "divmod",
-            "radd", "rsub", "rmul", "rtruediv", "rfloordiv", "rmod", "rpow", "rmatmul", "rand", "ror",
-            "rxor", "rlshift", "rrshift", "rdivmod",
-            "iadd", "isub", "imul", "itruediv", "ifloordiv", "imod", "ipow", "imatmul", "iand", "ior",
-            "ixor"):
-    setattr(SkippedAttribute, f"__{_op}__", SkippedAttribute._fail)
-del _op
+def _skipped(name: str) -> SkippedAttribute:
+    return SkippedAttribute(name, f"fragment attribute '{name}' was not computed: make_fragments was called with "
+                                  f"attributes= leaving it out; include '{name}' in attributes (or pass "
+                                  f"attributes=None for all of {', '.join(ATTRIBUTES)})")
 
 
 def _wanted(attributes) -> tuple:
@@ -513,7 +460,7 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
     f8 = np.float64
 
     def optional(flag, name, width):
-        return np.empty((total, width), f8) if flag else SkippedAttribute(name)
+        return np.empty((total, width), f8) if flag else _skipped(name)
 
     fr = Fragments(sample=np.empty(total, np.int64), obj=np.empty(total, np.int32),
                    face=np.empty(total, np.int32), segment=np.empty(total, np.int64),

@@ -59,7 +59,7 @@ import numpy as np
 from ._numba import difference_of_products, njit, prange
 from .camera import Camera
 from .motion import MotionData, edges_of
-from .soa import CROSS_EDGE, CROSS_SAMPLE, CROSS_WINDOW, Segments
+from .soa import CROSS_EDGE, CROSS_SAMPLE, CROSS_WINDOW, Segments, SkippedAttribute
 from .traces import connect_local
 
 
@@ -492,7 +492,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
     caller's loop (not even inlined into it: numba's compile time grows steeply with the size of one
     function's IR; a call per visit costs ~3% of the kernel, inlining ~17 s more of first compile), and
     its arguments packed in a few tuples (first-call compile time)."""
-    g0, f0, nf, spp, width, height, ortho, near = P
+    g0, f0, nf, spp, width, height, ortho, near, ends = P
     D, frame, faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie = G
     clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi = C
     (o_sample, o_face, o_interval, o_tau0, o_tau1, o_t0, o_t1, o_bary0, o_bary1,
@@ -814,6 +814,8 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                                 o_t1[o] = th
                                 o_kind1[o] = kh
                                 o_edge1[o] = face_edges[f, eh] if eh >= 0 else -1
+                                if not ends:
+                                    continue
                                 for side in range(1 if merged else 0, 2):
                                     tau = lo if side == 0 else hi
                                     crossed = (el if kl == CROSS_EDGE else -1) if side == 0 else \
@@ -854,18 +856,20 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
     return cnt, ntest
 
 @njit(cache=True)
-def _alloc_out(n):
-    """Output arrays of capacity n, in _OUT_FIELDS order (the tuple _tve writes through)."""
+def _alloc_out(n, ends):
+    """Output arrays of capacity n, in _OUT_FIELDS order (the tuple _tve writes through); without ends
+    (end barycentrics and depths not wanted) those four have no rows."""
+    m = n if ends else 0
     return (np.empty(n, np.int64), np.empty(n, np.int32), np.empty(n, np.int32), np.empty(n), np.empty(n),
-            np.empty(n), np.empty(n), np.empty((n, 3)), np.empty((n, 3)), np.empty(n), np.empty(n),
+            np.empty(n), np.empty(n), np.empty((m, 3)), np.empty((m, 3)), np.empty(m), np.empty(m),
             np.empty(n, np.int8), np.empty(n, np.int8), np.empty(n, np.int8), np.empty(n, np.int32),
             np.empty(n, np.int32), np.empty(n, np.int32))
 
 
 @njit(cache=True)
-def _grow_out(O, n, cap):
+def _grow_out(O, n, cap, ends):
     """A copy of the first n rows of the output arrays O in arrays of capacity cap."""
-    N = _alloc_out(cap)
+    N = _alloc_out(cap, ends)
     N[0][:n] = O[0][:n]
     N[1][:n] = O[1][:n]
     N[2][:n] = O[2][:n]
@@ -873,10 +877,11 @@ def _grow_out(O, n, cap):
     N[4][:n] = O[4][:n]
     N[5][:n] = O[5][:n]
     N[6][:n] = O[6][:n]
-    N[7][:n] = O[7][:n]
-    N[8][:n] = O[8][:n]
-    N[9][:n] = O[9][:n]
-    N[10][:n] = O[10][:n]
+    if ends:
+        N[7][:n] = O[7][:n]
+        N[8][:n] = O[8][:n]
+        N[9][:n] = O[9][:n]
+        N[10][:n] = O[10][:n]
     N[11][:n] = O[11][:n]
     N[12][:n] = O[12][:n]
     N[13][:n] = O[13][:n]
@@ -936,7 +941,7 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
     its worst case of 8 pieces per candidate pixel sample and window range: 4 hit pieces, each cut by
     the near plane).  Returns (count, arrays, pixel-TVE tests, first row of each band).  A face's
     pieces continue from one interval into the next within a band."""
-    g0, f0, nf, spp, width, height, ortho, near = P
+    g0, f0, nf, spp, width, height, ortho, near, ends = P
     clip_ptr = C[0]
     n = np.int64(0)  # not the literal 0: numba would compile _tve once for Literal[int](0), once for int64
     tests = 0
@@ -986,7 +991,7 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
             g = g0 + k // nf
             worst = need * 8 * max(clip_ptr[g + 1] - clip_ptr[g], 1)
             if n + worst > O[0].shape[0]:
-                O = _grow_out(O, n, max(2 * O[0].shape[0], n + worst))
+                O = _grow_out(O, n, max(2 * O[0].shape[0], n + worst), ends)
             cnt, ntest = _tve(k, n, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts,
                               nv, fsg, tiec, wv0, wv1, box, map_a, map_b)
             n += cnt
@@ -1097,9 +1102,22 @@ def _clip_ranges(times, windows):
             np.ascontiguousarray(wlo[order], np.float64), np.ascontiguousarray(whi[order], np.float64))
 
 
-def _empty_out(n):
-    """The kernel's output arrays by field name: those of _alloc_out, in _OUT_FIELDS order."""
-    return dict(zip(_OUT_FIELDS, _alloc_out(n)))
+def _empty_out(n, ends=True):
+    """The kernel's output arrays by field name: those of _alloc_out, in _OUT_FIELDS order (without
+    ends: not the end barycentrics and depths)."""
+    return {name: arr for name, arr in zip(_OUT_FIELDS, _alloc_out(n, ends)) if ends or name not in _END_FIELDS}
+
+
+# Segments fields only trace_object(end_attributes=True) computes
+_END_FIELDS = ("bary0", "bary1", "depth0", "depth1")
+
+
+def _skipped_ends() -> dict:
+    return {name: SkippedAttribute(name, f"segment field '{name}' was not computed: the trace ran with "
+                                         f"end_attributes=False (as the render engine traces: fragments "
+                                         f"compute their own barycentrics and depth); trace with "
+                                         f"end_attributes=True for {', '.join(_END_FIELDS)}")
+            for name in _END_FIELDS}
 
 
 class _Progress:
@@ -1126,9 +1144,10 @@ class _Progress:
 class _Prepared:
     """Everything the kernel needs for one object, in camera space."""
 
-    def __init__(self, motion: MotionData, camera: Camera, obj_index, windows, merge=True):
+    def __init__(self, motion: MotionData, camera: Camera, obj_index, windows, merge=True, ends=True):
         self.motion = motion
         self.merge = bool(merge)
+        self.ends = bool(ends)
         self.obj = int(obj_index)
         self.static = motion.n_samples == 1
         cam = camera.to_camera(motion.positions)
@@ -1239,7 +1258,7 @@ class _Sink:
     its trace ids, offset by the traces before it) there.  Capacity is an estimate, grown (by doubling) when a
     part does not fit; untouched capacity costs no memory.  Trimmed views at the end."""
 
-    def __init__(self, cap):
+    def __init__(self, cap, ends):
         import threading
         self.cond = threading.Condition()
         self.next = 0          # index of the task whose part goes in next
@@ -1248,7 +1267,9 @@ class _Sink:
         self.n = 0
         self.n_traces = 0
         self.cap = max(int(cap), 1024)
-        self.arrays = _empty_out(self.cap)
+        self.ends = ends
+        self.fields = [(j, name) for j, name in enumerate(_OUT_FIELDS) if ends or name not in _END_FIELDS]
+        self.arrays = _empty_out(self.cap, ends)
         self.trace = np.empty(self.cap, np.int64)
 
     def put(self, index, n, O, ids, n_tr):
@@ -1263,7 +1284,7 @@ class _Sink:
                     while self.copying:
                         self.cond.wait()
                     cap = max(2 * self.cap, self.n + n)
-                    grown = _empty_out(cap)
+                    grown = _empty_out(cap, self.ends)
                     for name, arr in self.arrays.items():
                         grown[name][:self.n] = arr[:self.n]
                     trace = np.empty(cap, np.int64)
@@ -1280,7 +1301,7 @@ class _Sink:
                 self.cond.notify_all()
         # the copy itself outside the lock: the next task reserves its rows meanwhile
         try:
-            for j, name in enumerate(_OUT_FIELDS):
+            for j, name in self.fields:
                 arrays[name][a:b] = O[j][:n]
             if ids is not None:
                 np.add(ids, base, out=trace[a:b])
@@ -1304,7 +1325,10 @@ class _Sink:
             self.cond.notify_all()
 
     def result(self):
-        return {name: arr[:self.n] for name, arr in self.arrays.items()}, self.trace[:self.n]
+        out = {name: arr[:self.n] for name, arr in self.arrays.items()}
+        if not self.ends:
+            out.update(_skipped_ends())
+        return out, self.trace[:self.n]
 
 
 def _band_rows(camera_width, spp):
@@ -1334,7 +1358,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
     band_rows = _band_rows(width, spp)
     n_bands = -(-height // band_rows)
     ratio = 0.25          # segments per test, re-estimated after every chunk (for capacities)
-    sink = _Sink(sum(c[4] for c in chunks) * ratio)
+    sink = _Sink(sum(c[4] for c in chunks) * ratio, prep.ends)
     local = threading.local()
     t_kernel = 0.0        # thread-seconds in the kernel proper / in connecting, to split the wall time
     t_conn = 0.0
@@ -1347,7 +1371,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             t0 = time.perf_counter()
             O = getattr(local, "buf", None)
             if O is None:
-                O = _alloc_out(max(cap, 1024))
+                O = _alloc_out(max(cap, 1024), prep.ends)
             n, O, tests, starts = _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, prep.merge, O, P, G, C)
             local.buf = O
             t1 = time.perf_counter()
@@ -1372,7 +1396,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                          prep.frame, width, height, boxes)
             ptr, lst = _band_lists(boxes, n_int, nf, band_rows, n_bands)
             stats_acc["tves"] += int(np.count_nonzero((boxes[:, 1] >= boxes[:, 0]) & (boxes[:, 3] >= boxes[:, 2])))
-            P = (g0, f0, nf, spp, width, height, prep.ortho, prep.near)
+            P = (g0, f0, nf, spp, width, height, prep.ortho, prep.near, prep.ends)
             G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.wT, prep.times,
                  Ns, N1, N2, tie)
             C = prep.clip
@@ -1465,7 +1489,8 @@ def kernels_ready() -> bool:
 
 
 def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows: list | None = None,
-                 should_cancel=None, progress=None, stats: dict | None = None, merge: bool = True) -> Segments:
+                 should_cancel=None, progress=None, stats: dict | None = None, merge: bool = True,
+                 end_attributes: bool = True) -> Segments:
     """All trace segments of one object's TAO for every pixel sample of the camera.
 
     windows: absolute (t_lo, t_hi) frame ranges (merged; clamped to the sampled range of a moving
@@ -1477,7 +1502,11 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     inside the kernel's band tasks, kernel and connect share that wall time in proportion to their
     thread-seconds) and 'cpu_kernel' (process CPU seconds of the kernel and connecting, all threads).
     merge: one segment for a ray that stays inside a face across TAO sample times (interval ..
-    interval1); False gives one segment per interval (they abut bit-exactly at tau 1 / 0)."""
+    interval1); False gives one segment per interval (they abut bit-exactly at tau 1 / 0).
+    end_attributes: compute bary0, bary1, depth0 and depth1 (the default).  False leaves them out
+    (SkippedAttribute stand-ins that raise SkippedAttributeError when read), as the render engine
+    traces: fragments compute barycentrics and depth at their own times, and the kernel then writes
+    63 instead of 127 bytes per segment.  Every other field is the same bits either way."""
     from .traces import connect_traces
 
     _check_inputs(motion, camera, obj_index)
@@ -1486,7 +1515,7 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     D = np.ascontiguousarray(camera.sample_directions())
     if windows is None and motion.n_samples == 1:
         windows = [(float(motion.times[0]), float(motion.times[0]))]
-    prep = _Prepared(motion, camera, obj_index, windows, merge)
+    prep = _Prepared(motion, camera, obj_index, windows, merge, end_attributes)
     acc["time_setup"] += time.perf_counter() - t0
     prog = _Progress(prep.per_int.sum(), progress, should_cancel)
     seg, traced = _trace_prepared(prep, camera, D, prog, acc)
@@ -1502,7 +1531,7 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
 
 
 def trace_scene(motions: list, camera: Camera, windows: list, should_cancel=None, progress=None,
-                stats=None, merge: bool = True) -> Segments:
+                stats=None, merge: bool = True, end_attributes: bool = True) -> Segments:
     """trace_object for every object (obj = its index in motions), with trace ids unique scene-wide.
 
     windows: None (all sampled time for every object), a list of (t_lo, t_hi) pairs for all objects,
@@ -1520,7 +1549,7 @@ def trace_scene(motions: list, camera: Camera, windows: list, should_cancel=None
         win = per_obj[k]
         if win is None and m.n_samples == 1:
             win = [(float(m.times[0]), float(m.times[0]))]
-        preps.append(_Prepared(m, camera, k, win, merge))
+        preps.append(_Prepared(m, camera, k, win, merge, end_attributes))
     acc["time_setup"] += time.perf_counter() - t0
     prog = _Progress(sum(int(p.per_int.sum()) for p in preps), progress, should_cancel)
     done = [_trace_prepared(p, camera, D, prog, acc) for p in preps]

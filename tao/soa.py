@@ -10,6 +10,67 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 
+class SkippedAttributeError(RuntimeError):
+    """A field was read that its producer was asked not to compute (make_fragments(attributes=...),
+    trace_object(end_attributes=False))."""
+
+
+class SkippedAttribute:
+    """Stands in for a field its producer was asked to leave out: a Fragments attribute that
+    make_fragments(attributes=...) did not compute, or the end barycentrics and depths of Segments
+    traced with end_attributes=False.  `message` says what was left out and how to get it.
+
+    Reading its values in any way (numpy conversion, a ufunc or numpy function, arithmetic,
+    comparison, len, shape, dtype, iteration, truth, writing into it) raises SkippedAttributeError
+    naming the attribute, so a program that needs it fails at once instead of reading garbage.
+    Indexing gives the same stand-in, so take() keeps the field skipped, and
+    np.concatenate of stand-ins of one name (concat()) gives one; nbytes is 0.  Assigning a
+    real array to the field (frags.normal = ...) replaces it as usual."""
+
+    __slots__ = ("name", "message")
+    nbytes = 0
+
+    def __init__(self, name: str, message: str | None = None):
+        self.name = name
+        self.message = message or f"'{name}' was not computed (its producer was asked to leave it out)"
+
+    def _fail(self, *_args, **_kwargs):
+        raise SkippedAttributeError(self.message)
+
+    def __getitem__(self, index):
+        return self
+
+    def __array_function__(self, func, types, args, kwargs):
+        if func is np.concatenate and args and all(
+                isinstance(x, SkippedAttribute) and x.name == self.name for x in args[0]):
+            return self
+        self._fail()
+
+    def __getattr__(self, attr):
+        # every other array attribute or method (.shape, .sum, .astype, ...); special names are
+        # looked up on the type, and probes for optional protocols must see them missing
+        if attr.startswith("__"):
+            raise AttributeError(attr)
+        self._fail()
+
+    def __repr__(self):
+        return f"SkippedAttribute({self.name!r})"
+
+    __hash__ = None
+
+
+for _op in ("array", "array_ufunc", "len", "iter", "bool", "setitem", "contains", "float", "int", "index",
+            "eq", "ne", "lt", "le", "gt", "ge", "neg", "pos", "abs", "invert",
+            "add", "sub", "mul", "truediv", "floordiv", "mod", "pow", "matmul", "and", "or", "xor",
+            "lshift", "rshift", "divmod",
+            "radd", "rsub", "rmul", "rtruediv", "rfloordiv", "rmod", "rpow", "rmatmul", "rand", "ror",
+            "rxor", "rlshift", "rrshift", "rdivmod",
+            "iadd", "isub", "imul", "itruediv", "ifloordiv", "imod", "ipow", "imatmul", "iand", "ior",
+            "ixor"):
+    setattr(SkippedAttribute, f"__{_op}__", SkippedAttribute._fail)
+del _op
+
+
 class _SoA:
     def __len__(self) -> int:
         return int(getattr(self, fields(self)[0].name).shape[0])
@@ -54,6 +115,8 @@ class Segments(_SoA):
     t0, t1      (n,) float64 absolute times in frames: t_i + tau * (t_{i+1} - t_i)
     bary0, bary1 (n, 3) float64 barycentrics at the ends
     depth0, depth1 (n,) float64 planar camera depth at the ends
+                             (these four are SkippedAttribute stand-ins when the trace ran with
+                             end_attributes=False: fragments compute theirs from the edge functions)
     facing      (n,) int8    +1 front-facing, -1 back-facing (sign of the edge-function sum)
     kind0, kind1 (n,) int8   CROSS_* of the start and of the end
     edge0, edge1 (n,) int32  object edge index crossed at the start / end, -1 if not an edge crossing

@@ -109,6 +109,45 @@ def test_bands_and_chunks_do_not_change_the_segments(monkeypatch):
     assert np.sum(merged.t1 - merged.t0) == pytest.approx(np.sum(ref[True].t1 - ref[True].t0), abs=1e-9)
 
 
+
+def test_without_end_attributes_every_other_field_is_the_same_bits(monkeypatch):
+    from dataclasses import fields
+    from motion_effects.tao import kernel
+    from motion_effects.tao.fragments import make_fragments
+    from motion_effects.tao.soa import Segments, SkippedAttribute, SkippedAttributeError
+
+    skipped = ("bary0", "bary1", "depth0", "depth1")
+    cube, static = tumbling_cube(), square_motion([(0.2, 0.1, -1.0)], [0.0])
+    cam = grid_camera(24, half=0.45, clip_start=4.9)   # the near plane cuts the cube: window ends too
+    for rows in (1, kernel._band_rows(cam.width, cam.samples)):
+        monkeypatch.setattr(kernel, "_band_rows", lambda width, spp, rows=rows: rows)
+        for merge in (False, True):
+            full = trace_object(cube, cam, merge=merge)
+            lean = trace_object(cube, cam, merge=merge, end_attributes=False)
+            assert len(full) > 1000 and ((full.kind1 == CROSS_WINDOW) & (full.tau1 > 0) & (full.tau1 < 1)).any()
+            for f in fields(Segments):
+                if f.name in skipped:
+                    assert isinstance(getattr(lean, f.name), SkippedAttribute)
+                else:
+                    assert np.array_equal(getattr(lean, f.name), getattr(full, f.name)), (rows, merge, f.name)
+    monkeypatch.undo()
+    # reading one says what to change; take / concat keep them skipped; they take no memory
+    with pytest.raises(SkippedAttributeError, match="segment field 'depth0' was not computed.*end_attributes=True"):
+        np.asarray(lean.depth0)
+    part = lean.take(lean.sample < 100)
+    both = Segments.concat([part, part])
+    assert isinstance(both.bary1, SkippedAttribute) and len(both) == 2 * len(part)
+    assert lean.nbytes() == full.nbytes() - sum(getattr(full, name).nbytes for name in skipped)
+    # a scene with a static object (its hits expanded per window) and the fragments made from both
+    full = trace_scene([cube, static], cam, windows=[(0.25, 1.5)])
+    lean = trace_scene([cube, static], cam, windows=[(0.25, 1.5)], end_attributes=False)
+    assert set(np.unique(full.obj)) == {0, 1}
+    fa = make_fragments(full, [cube, static], cam, 0.1)
+    fb = make_fragments(lean, [cube, static], cam, 0.1)
+    assert len(fa) > 1000
+    for f in fields(fa):
+        assert np.array_equal(getattr(fa, f.name), getattr(fb, f.name)), f.name
+
 # ------------------------------------------------------------------------------------------------
 def test_static_square_whole_window():
     m = square_motion([(0, 0, 0)], [3.0])
