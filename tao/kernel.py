@@ -368,10 +368,10 @@ def _bisect_cubic(k3, k2, k1, k0, lo, hi):
 
 
 @njit(cache=True)
-def _front_parts(k3, k2, k1, k0, p, q, out):
+def _front_parts(k3, k2, k1, k0, p, q, out, scratch):
     """Sub-intervals of [p, q] where the cubic is > 0, into out (rows lo, hi, lo_is_cut, hi_is_cut).
-    Returns their count (<= 2)."""
-    cuts = np.empty(6)
+    Returns their count (<= 2).  scratch: 12 floats (its caller runs without numba's allocator)."""
+    cuts = scratch[0:6]
     nc = 0
     cuts[nc] = p
     nc += 1
@@ -379,7 +379,7 @@ def _front_parts(k3, k2, k1, k0, p, q, out):
     A = 3.0 * k3
     B = 2.0 * k2
     C = k1
-    crit = np.empty(2)
+    crit = scratch[6:8]
     ncr = 0
     if A != 0.0:
         disc = difference_of_products(B, B, 4.0 * A, C)
@@ -394,7 +394,7 @@ def _front_parts(k3, k2, k1, k0, p, q, out):
     elif B != 0.0:
         crit[0] = -C / B
         ncr = 1
-    brk = np.empty(4)
+    brk = scratch[8:12]
     nb = 0
     brk[nb] = p
     nb += 1
@@ -479,19 +479,22 @@ def _bary_depth(e0, e1, e2, d0, d1, d2):
     return b0, b1, b2, b0 * d0 + b1 * d1 + b2 * d2
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, nv, fsg, tiec,
          wv0, wv1, box, prev_map, cur_map):
     """Segments of TVE k of the chunk over the candidate pixels in box, written from row out of O:
     (number of new segments, pixel-TVE tests).  box = (c0, c1, r0, r1, state of this TVE, then pc0,
     pc1, pr0, pr1 of the previous visit, 1 when that was the same face in the previous interval): a
-    previous TVE of this block was the same face in the previous interval): a piece that starts at
-    tau = 0 continuing a piece of that TVE which ended at tau = 1 at the same pixel sample (looked up in
-    prev_map over the previous box) extends it instead of starting a segment; this TVE's open ends go
-    to cur_map (over its own box), as (segment << 1) | front-facing, -1 where none.  Kept out of the
-    caller's loop (not even inlined into it: numba's compile time grows steeply with the size of one
+    piece that starts at tau = 0 continuing a piece of that TVE which ended at tau = 1 at the same
+    pixel sample (looked up in prev_map over the previous box) extends it instead of starting a
+    segment; this TVE's open ends go to cur_map (over its own box), as (segment << 1) | front-facing,
+    -1 where none.  P's ends: also write the end barycentrics and depths.  Kept out of the caller's
+    loop (not even inlined into it: numba's compile time grows steeply with the size of one
     function's IR; a call per visit costs ~3% of the kernel, inlining ~17 s more of first compile), and
-    its arguments packed in a few tuples (first-call compile time)."""
+    its arguments packed in a few tuples (first-call compile time).  Compiled without numba's runtime
+    (_nrt=False; it allocates nothing, _front_parts gets scratch): with it, every array handed in takes
+    an atomic incref and decref per visit, ~60 per visit (perf: 13% of the kernel's samples in those
+    two stubs at 7-row bands, 21% at 1-row bands)."""
     g0, f0, nf, spp, width, height, ortho, near, ends = P
     D, frame, faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie = G
     clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi = C
@@ -734,7 +737,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                                     k2 += fs * (A3[c] * W0 + B3[c] * V0)
                                     k1 += fs * (B3[c] * W0 + C3[c] * V0)
                                     k0 += fs * C3[c] * W0
-                                npart = _front_parts(k3, k2, k1, k0, seg[src, 0], seg[src, 1], parts)
+                                npart = _front_parts(k3, k2, k1, k0, seg[src, 0], seg[src, 1], parts, cuts[8:20])
                                 for q in range(npart):
                                     seg[nk, 0] = parts[q, 0]
                                     seg[nk, 1] = parts[q, 1]
@@ -952,7 +955,7 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
     nr = np.empty(3, np.int64)
     rr = np.empty((3, 2))
     sg = np.empty((3, 3), np.int64)
-    cuts = np.empty(8)
+    cuts = np.empty(20)          # 8 for a sample's cut points, 12 of scratch for _front_parts
     seg = np.empty((16, 4))      # lo, hi, corner_lo, corner_hi
     segk = np.empty((16, 2), np.int64)
     segs = np.empty(16, np.int64)
