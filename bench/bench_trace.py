@@ -5,12 +5,15 @@
 A 1200-triangle UV sphere spinning and translating (bench/scenes.py fig1_ball), 160 TAO samples, the
 window covering all of them, 1280x720 at 1 spp.  Prints the machine, the first call (numba compile or
 cache load) separately, then medians over --runs of each stage of the trace as the render engine runs it
-(end_attributes=False: no end barycentrics and depths in the segments; the total with them, trace_object's
-default, is printed too): setup (camera space, windows, candidate boxes), kernel (one pass over bands of pixel rows), connectivity (connected traces, run inside the
-kernel's band tasks: the two share the kernel's wall time in proportion to their thread-seconds) and, when tao/fragments.py is
+(end_attributes=False: no end barycentrics and depths in the segments; the total with them,
+trace_object's default, is printed too): setup (camera space, windows, candidate boxes), kernel (one
+pass over bands of pixel rows), connectivity (connected traces, run inside the kernel's band tasks: the
+two share the kernel's wall time in proportion to their thread-seconds) and, when tao/fragments.py is
 there, the fragment stage (make_fragments, resampling + visibility) twice: with all attributes and
 with the minimal set (time, duration, bary, depth, visible: attributes=()); pixel-TVE tests per second
-per core, segment count and TAO memory (as stored, and what per-vertex positions and normals would take).
+per core (the tests evaluated, and the pixel samples in the TVEs' screen boxes, which earlier
+versions all tested), segment count and TAO memory (as stored, and what per-vertex positions and
+normals would take).
 The fragment stage runs on the whole image when /proc/meminfo's MemAvailable holds an estimate of its
 memory, else on every 8th pixel row, scaled by the segment count (--fragment-band N forces N).
 --fresh-compile also times a compile from an empty numba cache in a subprocess; --baseline REV times
@@ -244,10 +247,12 @@ def main(argv=None):
     kc = statistics.median(cpu_kernel)
     print(f"  kernel CPU     {kc:8.3f}   (process CPU seconds, all threads: less sensitive to a loaded machine)")
     k = statistics.median(rows["kernel"])
-    print(f"\npixel-TVE tests      {stats['tests']:,}  over {stats['tves']:,} TVEs with candidate pixels")
-    print(f"tests per second     {stats['tests'] / k / 1e6:.1f} M total, {stats['tests'] / k / threads / 1e6:.1f} M "
-          f"per core by wall time ({threads} threads; one pass, each test evaluated once)")
-    print(f"                     {stats['tests'] / kc / 1e6:.1f} M per CPU-second (by kernel CPU time)")
+    print(f"\npixel-TVE tests      {stats['tests']:,} evaluated over {stats['tves']:,} TVEs with candidate pixels; "
+          f"{stats['box_tests']:,} pixel samples in their screen boxes (the candidates of earlier versions: the "
+          f"kernel now tests only each row's span of the hull of a TVE's six projected vertices)")
+    for label, n in (("tests", stats["tests"]), ("box samples", stats["box_tests"])):
+        print(f"{label + ' per second':<20} {n / k / 1e6:.1f} M total, {n / k / threads / 1e6:.1f} M per core by wall "
+              f"time ({threads} threads; one pass); {n / kc / 1e6:.1f} M per CPU-second (by kernel CPU time)")
     print(f"segments             {stats['segments']:,}   ({seg.nbytes() / 2**20:.1f} MiB), traces "
           f"{int(seg.trace.max()) + 1 if len(seg) else 0:,}")
     if n_frag is not None:

@@ -45,7 +45,9 @@ Work: one pass.  Runs of consecutive intervals (chunks; split only to bound the 
 memory) have their TVEs' candidate boxes binned into bands of a few pixel rows; tasks of consecutive
 bands run concurrently on a thread pool (numba nogil functions), each visiting, band by band, every
 TVE that reaches into it face by face in interval order (so a ray's pieces on one face merge across
-sample times into one segment) and writing each segment once into arrays of its own.  With the object
+sample times into one segment) and writing each segment once into arrays of its own.  Within its box
+a TVE in front of the near plane tests, row by row, only the columns of the convex hull of its six
+projected vertices (the swept triangle lies inside it: about half the box on a spinning ball).  With the object
 in one chunk, each task then connects its traces while they are in cache (every segment of a pixel
 sample is in its band).  Cancel and progress between tasks; the parts are joined in band order.
 """
@@ -441,6 +443,52 @@ def _front_parts(k3, k2, k1, k0, p, q, out, scratch):
 # ------------------------------------------------------------------------------------------------
 # the kernel
 # ------------------------------------------------------------------------------------------------
+# pad of the per-row candidate spans, in pixels (plus 1e-9 of the largest coordinate): far above the
+# rounding of the projection, so a ray on or within rounding of the swept triangle is always tested
+_SPAN_PAD = 1e-3
+
+
+# per-row candidate spans in the kernel (False: whole boxes; tests compare the two)
+_ROW_SPANS = True
+
+
+@njit(cache=True, inline="always")
+def _pixel_xy(H, w, v, s, ortho, frame, width, height):
+    """Continuous pixel coordinates of vertex v at sample s (in front of the camera), as _tve_bbox
+    projects it; w vertex-major."""
+    x = H[s, v, 0]
+    y = H[s, v, 1]
+    if not ortho:
+        x = x / w[v, s]
+        y = y / w[v, s]
+    return ((x - frame[0]) / (frame[2] - frame[0]) * width, (y - frame[1]) / (frame[3] - frame[1]) * height)
+
+
+@njit(cache=True, _nrt=False)
+def _hull_span(xs, ys, y0, y1):
+    """x extent (lo, hi) of the convex hull of the six points (xs[i], ys[i]) within the slab
+    y0 <= y <= y1; lo > hi when they miss it.  The extremes over the points inside the slab and over
+    the crossings of the slab's two lines by the segments between any two points: the hull's edges are
+    among those segments and the others lie inside it."""
+    lo = np.inf
+    hi = -np.inf
+    for a in range(6):
+        xa = xs[a]
+        ya = ys[a]
+        if y0 <= ya <= y1:
+            lo = min(lo, xa)
+            hi = max(hi, xa)
+        for b in range(a + 1, 6):
+            yb = ys[b]
+            for side in range(2):
+                yl = y0 if side == 0 else y1
+                if (ya < yl < yb) or (yb < yl < ya):
+                    x = xa + (yl - ya) / (yb - ya) * (xs[b] - xa)
+                    lo = min(lo, x)
+                    hi = max(hi, x)
+    return lo, hi
+
+
 @njit(cache=True, inline="always")
 def _edge_value_at(fs, a, b, c, e1, tau):
     if tau == 0.0:
@@ -495,7 +543,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
     (_nrt=False; it allocates nothing, _front_parts gets scratch): with it, every array handed in takes
     an atomic incref and decref per visit, ~60 per visit (perf: 13% of the kernel's samples in those
     two stubs at 7-row bands, 21% at 1-row bands)."""
-    g0, f0, nf, spp, width, height, ortho, near, ends = P
+    g0, f0, nf, spp, width, height, ortho, near, ends, use_spans = P
     D, frame, faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie = G
     clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi = C
     (o_sample, o_face, o_interval, o_tau0, o_tau1, o_t0, o_t1, o_bary0, o_bary1,
@@ -513,7 +561,6 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
         pcols = pc1 - pc0 + 1
         ccols = c1 - c0 + 1
         if c1 >= c0 and r1 >= r0:
-            ntest = (c1 - c0 + 1) * (r1 - r0 + 1) * spp
             straddle = state == 1
             for c in range(3):
                 e = face_edges[f, c]
@@ -529,6 +576,22 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                 wv1[c] = w[v, g + 1]
             tg0 = times[g]
             tg1 = times[g + 1]
+            # candidate columns row by row: the swept triangle lies in the convex hull of its six
+            # projected vertices while they are all in front (a point of it is a convex combination
+            # of the six in camera space, and projection keeps that), about half its box on a
+            # spinning ball; straddling TVEs test their whole box
+            x0, y0 = _pixel_xy(H, w, faces[f, 0], g, ortho, frame, width, height)
+            x1, y1 = _pixel_xy(H, w, faces[f, 1], g, ortho, frame, width, height)
+            x2, y2 = _pixel_xy(H, w, faces[f, 2], g, ortho, frame, width, height)
+            x3, y3 = _pixel_xy(H, w, faces[f, 0], g + 1, ortho, frame, width, height)
+            x4, y4 = _pixel_xy(H, w, faces[f, 1], g + 1, ortho, frame, width, height)
+            x5, y5 = _pixel_xy(H, w, faces[f, 2], g + 1, ortho, frame, width, height)
+            xs = (x0, x1, x2, x3, x4, x5)
+            ys = (y0, y1, y2, y3, y4, y5)
+            big = max(max(abs(x0), abs(x1), abs(x2), abs(x3), abs(x4), abs(x5)),
+                      max(abs(y0), abs(y1), abs(y2), abs(y3), abs(y4), abs(y5)))
+            pad = _SPAN_PAD + 1e-9 * big
+            spans = use_spans and not straddle and math.isfinite(big)
             # loop invariants as scalars: corner c, N0 (c0), N at tau = 1 (c1), N1 (c2), N2 (c3)
             n00x, n00y, n00z = nv[0, 0], nv[0, 1], nv[0, 2]
             n01x, n01y, n01z = nv[0, 3], nv[0, 4], nv[0, 5]
@@ -549,7 +612,22 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
             tie1 = tiec[1]
             tie2 = tiec[2]
             for row in range(r0, r1 + 1):
-                for col in range(c0, c1 + 1):
+                cs0 = c0
+                cs1 = c1
+                if spans:
+                    lo, hi = _hull_span(xs, ys, row - pad, row + 1.0 + pad)
+                    if not hi >= lo:
+                        continue
+                    lo = math.floor(lo - pad)
+                    hi = math.floor(hi + pad)
+                    if lo > c1 or hi < c0:
+                        continue
+                    if lo > c0:
+                        cs0 = int(lo)
+                    if hi < c1:
+                        cs1 = int(hi)
+                ntest += (cs1 - cs0 + 1) * spp
+                for col in range(cs0, cs1 + 1):
                     for smp in range(spp):
                         p = (row * width + col) * spp + smp
                         dx = D[p, 0]
@@ -942,12 +1020,14 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
     over the band's rows of its box, each segment written once into the arrays O (the calling
     thread's buffer, reused from task to task; grown by doubling: before each TVE the capacity covers
     its worst case of 8 pieces per candidate pixel sample and window range: 4 hit pieces, each cut by
-    the near plane).  Returns (count, arrays, pixel-TVE tests, first row of each band).  A face's
+    the near plane).  Returns (count, arrays, pixel-TVE tests, pixel samples in the TVEs' boxes (tests
+    without the per-row spans), first row of each band).  A face's
     pieces continue from one interval into the next within a band."""
-    g0, f0, nf, spp, width, height, ortho, near, ends = P
+    g0, f0, nf, spp, width, height, ortho, near, ends, use_spans = P
     clip_ptr = C[0]
     n = np.int64(0)  # not the literal 0: numba would compile _tve once for Literal[int](0), once for int64
     tests = 0
+    in_boxes = 0
     A3 = np.empty(3)
     B3 = np.empty(3)
     C3 = np.empty(3)
@@ -999,13 +1079,14 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
                               nv, fsg, tiec, wv0, wv1, box, map_a, map_b)
             n += cnt
             tests += ntest
+            in_boxes += need
             map_a, map_b = map_b, map_a
             box[5] = c0
             box[6] = c1
             box[7] = r0
             box[8] = r1
             prev_k = k
-    return n, O, tests, starts
+    return n, O, tests, in_boxes, starts
 
 
 @njit(nogil=True, cache=True)
@@ -1360,7 +1441,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
     width, height, spp = prep.width, prep.height, prep.spp
     band_rows = _band_rows(width, spp)
     n_bands = -(-height // band_rows)
-    ratio = 0.25          # segments per test, re-estimated after every chunk (for capacities)
+    ratio = 0.25          # segments per box sample (est), re-estimated after every chunk (for capacities)
     sink = _Sink(sum(c[4] for c in chunks) * ratio, prep.ends)
     local = threading.local()
     t_kernel = 0.0        # thread-seconds in the kernel proper / in connecting, to split the wall time
@@ -1375,7 +1456,8 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             O = getattr(local, "buf", None)
             if O is None:
                 O = _alloc_out(max(cap, 1024), prep.ends)
-            n, O, tests, starts = _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, prep.merge, O, P, G, C)
+            n, O, tests, in_boxes, starts = _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, prep.merge, O, P,
+                                                       G, C)
             local.buf = O
             t1 = time.perf_counter()
             ids, n_tr = None, 0
@@ -1387,7 +1469,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             sink.skip(index)
             raise
         sink.put(index, n, O, ids, n_tr)
-        return n, tests, t1 - t0, t2 - t1
+        return n, tests, in_boxes, t1 - t0, t2 - t1
 
     with ThreadPoolExecutor(max_workers=threads) as pool:
         for g0, n_int, f0, nf, est in chunks:
@@ -1399,7 +1481,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                          prep.frame, width, height, boxes)
             ptr, lst = _band_lists(boxes, n_int, nf, band_rows, n_bands)
             stats_acc["tves"] += int(np.count_nonzero((boxes[:, 1] >= boxes[:, 0]) & (boxes[:, 3] >= boxes[:, 2])))
-            P = (g0, f0, nf, spp, width, height, prep.ortho, prep.near, prep.ends)
+            P = (g0, f0, nf, spp, width, height, prep.ortho, prep.near, prep.ends, _ROW_SPANS)
             G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.wT, prep.times,
                  Ns, N1, N2, tie)
             C = prep.clip
@@ -1420,11 +1502,13 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                 task_index += 1
             n_chunk = 0
             t_chunk = 0
+            b_chunk = 0
             try:
                 for fu in futures:
-                    n, tests, tk, tc = fu.result()
+                    n, tests, in_boxes, tk, tc = fu.result()
                     n_chunk += n
                     t_chunk += tests
+                    b_chunk += in_boxes
                     t_kernel += tk
                     t_conn += tc
                     prog.advance(est / len(futures))
@@ -1435,9 +1519,10 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                     fu.cancel()
                 sink.abort()
                 raise
-            if t_chunk:
-                ratio = max(0.02, min(1.0, 1.5 * n_chunk / t_chunk))
+            if b_chunk:   # per box sample, as the estimates est count
+                ratio = max(0.02, min(1.0, 1.5 * n_chunk / b_chunk))
             stats_acc["tests"] += t_chunk
+            stats_acc["box_tests"] += b_chunk
     out, trace = sink.result()
     total = sink.n
     wall = time.perf_counter() - t_a
@@ -1473,7 +1558,7 @@ def _expand_static(seg: Segments, windows):
 
 
 def _new_stats():
-    return {"tests": 0, "tves": 0, "segments": 0, "time_setup": 0.0, "time_kernel": 0.0,
+    return {"tests": 0, "box_tests": 0, "tves": 0, "segments": 0, "time_setup": 0.0, "time_kernel": 0.0,
             "time_connect": 0.0, "cpu_kernel": 0.0}
 
 
@@ -1500,7 +1585,8 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     object); None = all sampled time.  A static object (one sample) is hit for each whole window (None:
     the single instant times[0]).  Segments carry obj = obj_index and connected-trace ids.
     should_cancel() is polled between band tasks (TraceCancelled); progress(fraction) after each.
-    stats (if given) receives 'tests' (pixel-TVE tests), 'tves' (TVEs with candidate pixels),
+    stats (if given) receives 'tests' (pixel-TVE tests), 'box_tests' (the pixel samples in the TVEs'
+    screen boxes: the kernel tests only those in each row's span of a TVE), 'tves' (TVEs with candidate pixels),
     'segments', 'time_setup'/'time_kernel'/'time_connect' (wall seconds; when traces are connected
     inside the kernel's band tasks, kernel and connect share that wall time in proportion to their
     thread-seconds) and 'cpu_kernel' (process CPU seconds of the kernel and connecting, all threads).

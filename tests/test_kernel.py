@@ -110,6 +110,33 @@ def test_bands_and_chunks_do_not_change_the_segments(monkeypatch):
 
 
 
+
+def test_row_spans_skip_only_samples_the_swept_triangle_misses(monkeypatch):
+    """The kernel tests, row by row, only the columns of the convex hull of a TVE's six projected
+    vertices: the segments are the same bits as testing its whole box, with far fewer tests."""
+    from dataclasses import fields
+    from motion_effects.bench import scenes
+    from motion_effects.tao import kernel
+
+    ball = scenes.fig1_ball(width=96, height=54, spp=2, tao_samples=24)
+    # (motion, camera, the most of the box samples the spans may keep: 0.58, 0.77, 0.59, 0.85 measured)
+    cases = [(tumbling_cube(), grid_camera(24, half=0.45), 0.65),
+             (tumbling_cube(), grid_camera(24, half=0.45, clip_start=4.9), 0.85),    # straddling TVEs
+             (tumbling_cube(), Camera(np.eye(4), 20, 16, (-2.0, -1.6, 2.0, 1.6), projection="ORTHO"), 0.65),
+             (ball.objects[0].motion, ball.camera, 0.9)]                           # small triangles, 2 spp
+    for motion, cam, most in cases:
+        stats = {}
+        got = trace_object(motion, cam, stats=stats)
+        monkeypatch.setattr(kernel, "_ROW_SPANS", False)
+        box_stats = {}
+        ref = trace_object(motion, cam, stats=box_stats)
+        monkeypatch.undo()
+        assert len(got) > 500
+        for f in fields(got):
+            assert np.array_equal(getattr(got, f.name), getattr(ref, f.name)), f.name
+        assert box_stats["tests"] == box_stats["box_tests"] == stats["box_tests"]
+        assert stats["tests"] < most * stats["box_tests"]
+
 def test_without_end_attributes_every_other_field_is_the_same_bits(monkeypatch):
     from dataclasses import fields
     from motion_effects.tao import kernel
