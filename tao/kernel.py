@@ -1416,11 +1416,12 @@ class _Sink:
 
 
 def _band_rows(camera_width, spp):
-    """Rows per band: about 8192 pixel samples.  Smaller bands keep a band's segments (~70 per covered
-    sample on a spinning ball) in cache when its traces are connected, larger ones visit each TVE
-    fewer times; on the Table 1 ball (bench/bench_trace.py, 2 cores) 2, 8 and 32 rows of 1280 took
-    6.4-7.2, 6.1-6.8 and 6.9-7.5 s for kernel + connectivity."""
-    return max(1, -(-8192 // max(1, camera_width * spp)))
+    """Rows per band: about 6144 pixel samples.  Smaller bands keep a band's segments in cache when
+    its traces are connected, larger ones visit each TVE fewer times; on the Table 1 ball
+    (1280x720, 2 threads, trace_object as the render engine runs it, 5 alternated runs in one
+    process) 2, 3, 4, 5 and 7 rows took 4.97, 4.59, 4.12, 4.08 and 4.63 s (medians; kernel 3.67, 3.28,
+    2.71, 2.58, 2.84 s; connect 1.00, 1.12, 1.19, 1.21, 1.52 s)."""
+    return max(1, -(-6144 // max(1, camera_width * spp)))
 
 
 def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_acc: dict):
