@@ -263,6 +263,17 @@ def _slot(q, e, mask):
     return np.int64((h ^ (h >> np.uint64(29))) & np.uint64(mask))
 
 
+_INDEX_MASK = (1 << 41) - 1
+
+
+@njit(cache=True, inline="always")
+def _tag(q, e):
+    """22 bits of (q, e) other than those of _slot's, kept in a table entry above the segment index
+    (< 2^41): most probes that cannot match are told apart without reading the segment."""
+    h = (np.uint64(q) * np.uint64(0xD6E8FEB86659FD93)) ^ (np.uint64(e) * np.uint64(0x9E3779B97F4A7C15))
+    return np.int64((h >> np.uint64(42)) << np.uint64(41))
+
+
 @njit(nogil=True, cache=True)
 def connect_local(n, q_lo, q_hi, sample, obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, kind1,
                   edge0, edge1, facing):
@@ -271,7 +282,8 @@ def connect_local(n, q_lo, q_hi, sample, obj, face, interval, interval1, tau0, t
     is in cache): (ids, number of traces), ids numbered like connect_traces from 0.
 
     The edge rule, which joins nearly every crossing, goes through a hash table on (pixel sample,
-    edge) holding the starts: each end looks up the starts crossing its edge at its bit-identical
+    edge) holding the starts (with a tag of the key beside each index, so most probes that cannot
+    match read no segment): each end looks up the starts crossing its edge at its bit-identical
     time.  The segments with a crossing left unjoined, or at a sample time (same-face rule), then run
     the general per-sample rules (_group) among themselves, with the edge-rule joins already made."""
     m = q_hi - q_lo
@@ -291,7 +303,7 @@ def connect_local(n, q_lo, q_hi, sample, obj, face, interval, interval1, tau0, t
             h = _slot(sample[i], edge0[i], mask)
             while table[h] >= 0:
                 h = (h + 1) & mask
-            table[h] = i
+            table[h] = _tag(sample[i], edge0[i]) | i
     parent = np.arange(n)
     end_done = np.zeros(n, np.bool_)
     start_done = np.zeros(n, np.bool_)
@@ -302,9 +314,11 @@ def connect_local(n, q_lo, q_hi, sample, obj, face, interval, interval1, tau0, t
         e = edge1[i]
         x = t1[i]
         h = _slot(q, e, mask)
+        tag = _tag(q, e)
         while table[h] >= 0:
-            j = table[h]
-            if sample[j] == q and edge0[j] == e and t0[j] == x:
+            v = table[h]
+            j = v & _INDEX_MASK
+            if (v & ~_INDEX_MASK) == tag and sample[j] == q and edge0[j] == e and t0[j] == x:
                 end_done[i] = True
                 start_done[j] = True
                 _union(parent, i, j)
