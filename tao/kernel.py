@@ -536,10 +536,10 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
     piece that starts at tau = 0 continuing a piece of that TVE which ended at tau = 1 at the same
     pixel sample (looked up in prev_map over the previous box) extends it instead of starting a
     segment; this TVE's open ends go to cur_map (over its own box), as (segment << 1) | front-facing,
-    -1 where none.  P's ends: also write the end barycentrics and depths.  Kept out of the caller's
-    loop (not even inlined into it: numba's compile time grows steeply with the size of one
-    function's IR; a call per visit costs ~3% of the kernel, inlining ~17 s more of first compile), and
-    its arguments packed in a few tuples (first-call compile time).  Compiled without numba's runtime
+    -1 where none.  P as for _run_bands.  Kept out of the caller's loop (not even inlined into it:
+    numba's compile time grows steeply with the size of one function's IR; a call per visit costs ~3%
+    of the kernel, inlining ~17 s more of first compile), and its arguments packed in a few tuples
+    (first-call compile time).  Compiled without numba's runtime
     (_nrt=False; it allocates nothing, _front_parts gets scratch): with it, every array handed in takes
     an atomic incref and decref per visit, ~60 per visit (perf: 13% of the kernel's samples in those
     two stubs at 7-row bands, 21% at 1-row bands)."""
@@ -1020,9 +1020,11 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
     over the band's rows of its box, each segment written once into the arrays O (the calling
     thread's buffer, reused from task to task; grown by doubling: before each TVE the capacity covers
     its worst case of 8 pieces per candidate pixel sample and window range: 4 hit pieces, each cut by
-    the near plane).  Returns (count, arrays, pixel-TVE tests, pixel samples in the TVEs' boxes (tests
-    without the per-row spans), first row of each band).  A face's
-    pieces continue from one interval into the next within a band."""
+    the near plane).  Returns (count, arrays, pixel-TVE tests, pixel samples in the TVEs' boxes (the
+    tests without the per-row spans), first row of each band).  A face's pieces continue from one
+    interval into the next within a band.  P = (g0, f0, nf, spp, width, height, ortho, near, ends,
+    use_spans): ends, write the end barycentrics and depths; use_spans, test only each row's span of
+    the hull (_hull_span) instead of the whole box."""
     g0, f0, nf, spp, width, height, ortho, near, ends, use_spans = P
     clip_ptr = C[0]
     n = np.int64(0)  # not the literal 0: numba would compile _tve once for Literal[int](0), once for int64
