@@ -111,6 +111,22 @@ def test_bands_and_chunks_do_not_change_the_segments(monkeypatch):
 
 
 
+
+def test_hull_span_exact():
+    from motion_effects.tao.kernel import _hull_span
+
+    # a triangle (0,0) (4,0) (0,4) moving by (2, 0): the hull's right edge runs from (6,0) to (2,4)
+    xs = (0.0, 4.0, 0.0, 2.0, 6.0, 2.0)
+    ys = (0.0, 0.0, 4.0, 0.0, 0.0, 4.0)
+    assert _hull_span(xs, ys, 1.0, 2.0) == (0.0, 5.0)
+    assert _hull_span(xs, ys, 3.5, 10.0) == (0.0, 2.5)      # the top edge (0,4)-(2,4) is inside
+    lo, hi = _hull_span(xs, ys, 4.5, 5.0)                 # above every point
+    assert lo > hi
+    # all six on one line inside the slab; and the slab's lines through vertices
+    assert _hull_span((3.0, 1.0, 2.0, 5.0, 4.0, 0.5), (1.0,) * 6, 0.0, 2.0) == (0.5, 5.0)
+    assert _hull_span(xs, ys, 0.0, 0.0) == (0.0, 6.0)
+    assert _hull_span(xs, ys, 4.0, 4.0) == (0.0, 2.0)
+
 def test_row_spans_skip_only_samples_the_swept_triangle_misses(monkeypatch):
     """The kernel tests, row by row, only the columns of the convex hull of a TVE's six projected
     vertices: the segments are the same bits as testing its whole box, with far fewer tests."""
