@@ -534,23 +534,18 @@ def _nearest_seed_culled(seeds, a, b, pos, margin):
         crosses = ((a < ts[ia] - tol) & (ia > 0)) | ((b > ts[ia + 1] + tol) & (ia < last))
     else:
         crosses = np.zeros(n, bool)
+    from .seedpairs import box_pairs as _pairs   # here, not at import: numba stays out of add-on start-up
+
     lo, hi = seeds.interval_boxes(margin)
     pf, pj = [], []
+    pos_c = np.ascontiguousarray(pos, dtype=np.float64)
 
     def box_pairs(rows, box_lo, box_hi):
-        # (fragment, seed) pairs with the fragment inside the seed's box (k, 3): x first on the full
-        # (rows, seeds) grid, then y and z on the survivors only
-        chunk = _pair_chunk(seeds.count)
-        for s in range(0, rows.size, chunk):
-            r = rows[s:s + chunk]
-            px = pos[r, 0][:, None]
-            fr, sj = np.nonzero((px >= box_lo[None, :, 0]) & (px <= box_hi[None, :, 0]))
-            for ax in (1, 2):
-                v = pos[r[fr], ax]
-                keep = (v >= box_lo[sj, ax]) & (v <= box_hi[sj, ax])
-                fr, sj = fr[keep], sj[keep]
-            pf.append(r[fr])
-            pj.append(sj)
+        # (fragment, seed) pairs with the fragment inside the seed's box (k, 3), fragment by fragment
+        fr, sj = _pairs(np.ascontiguousarray(rows, dtype=np.int64), pos_c,
+                        np.ascontiguousarray(box_lo, dtype=np.float64), np.ascontiguousarray(box_hi, dtype=np.float64))
+        pf.append(fr)
+        pj.append(sj)
 
     order = np.argsort(ia, kind="stable")
     bounds = np.searchsorted(ia[order], np.arange(lo.shape[0] + 1))

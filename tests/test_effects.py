@@ -810,6 +810,29 @@ def test_culled_seed_search_equals_brute_force(span):
     assert np.allclose(s0[near], s1[near], rtol=0, atol=1e-12)
 
 
+
+def test_seed_box_pairs_are_the_grid_nonzero_in_order():
+    from motion_effects.effects.seedpairs import box_pairs
+
+    rng = np.random.default_rng(11)
+    pos = rng.uniform(-1.0, 1.0, (500, 3))
+    pos[::37] = np.nan
+    lo = rng.uniform(-1.0, 0.3, (24, 3))
+    hi = lo + rng.uniform(0.0, 0.9, (24, 3))
+    pos[5] = lo[3]                      # on a box's closed corners
+    pos[6] = hi[7]
+    perm = rng.permutation(500)
+    rows = np.concatenate([[6, 5], perm[perm > 6][:398]])
+    inside = np.ones((rows.size, 24), bool)
+    for ax in range(3):
+        v = pos[rows, ax][:, None]
+        inside &= (v >= lo[None, :, ax]) & (v <= hi[None, :, ax])
+    fr, sj = np.nonzero(inside)
+    got_f, got_s = box_pairs(rows, pos, lo, hi)
+    assert fr.size > 50
+    assert np.array_equal(got_f, rows[fr]) and np.array_equal(got_s, sj)
+    assert ((got_f == 5) & (got_s == 3)).any() and ((got_f == 6) & (got_s == 7)).any()
+
 def test_speed_lines_after_a_time_shift_compare_seeds_at_the_real_time():
     # Everything moves at speed 1, so magnitude -2 shifts every fragment 2 frames later: the shifted
     # object's lines at frame 0 are the unshifted lines at frame -2, fragment for fragment.
