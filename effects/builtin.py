@@ -514,6 +514,14 @@ def _nearest_seed_brute(seeds, a, b, pos):
     return j, d2, lam, spos
 
 
+def _stable_order(keys, bound):
+    """np.argsort(keys, kind="stable") of integer keys in [0, bound): as 16-bit keys when they fit,
+    which numpy sorts by radix (about 6x faster on millions of fragments); the same order."""
+    if bound <= 1 << 15:
+        keys = keys.astype(np.int16)
+    return np.argsort(keys, kind="stable")
+
+
 def _nearest_seed_culled(seeds, a, b, pos, margin):
     """The same answer as the brute force for every fragment with a seed closer than margin, from
     (fragment, seed) pairs that survive a per-TAO-interval box test (seeds.SeedFn.interval_boxes);
@@ -547,7 +555,7 @@ def _nearest_seed_culled(seeds, a, b, pos, margin):
         pf.append(fr)
         pj.append(sj)
 
-    order = np.argsort(ia, kind="stable")
+    order = _stable_order(ia, lo.shape[0])
     bounds = np.searchsorted(ia[order], np.arange(lo.shape[0] + 1))
     for i in range(lo.shape[0]):
         rows = order[bounds[i]:bounds[i + 1]]
@@ -561,7 +569,7 @@ def _nearest_seed_culled(seeds, a, b, pos, margin):
         ja = seeds.interval_of(a[span])
         jb = seeds.interval_of(b[span])
         key = ja * lo.shape[0] + jb
-        k_order = np.argsort(key, kind="stable")
+        k_order = _stable_order(key, lo.shape[0] ** 2)
         k_sorted = key[k_order]
         starts = np.flatnonzero(np.r_[True, k_sorted[1:] != k_sorted[:-1]])
         for g, st in enumerate(starts):

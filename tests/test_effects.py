@@ -811,6 +811,14 @@ def test_culled_seed_search_equals_brute_force(span):
 
 
 
+
+def test_stable_order_is_argsort_stable():
+    rng = np.random.default_rng(3)
+    for bound in (1, 160, 1 << 15, 1 << 20):
+        keys = rng.integers(0, bound, 5000)
+        got = builtin._stable_order(keys, bound)
+        assert np.array_equal(got, np.argsort(keys, kind="stable")), bound
+
 def test_seed_box_pairs_are_the_grid_nonzero_in_order():
     from motion_effects.effects.seedpairs import box_pairs
 
