@@ -539,10 +539,10 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
     -1 where none.  P as for _run_bands.  Kept out of the caller's loop (not even inlined into it:
     numba's compile time grows steeply with the size of one function's IR; a call per visit costs ~3%
     of the kernel, inlining ~17 s more of first compile), and its arguments packed in a few tuples
-    (first-call compile time).  Compiled without numba's runtime
-    (_nrt=False; it allocates nothing, _front_parts gets scratch): with it, every array handed in takes
-    an atomic incref and decref per visit, ~60 per visit (perf: 13% of the kernel's samples in those
-    two stubs at 7-row bands, 21% at 1-row bands)."""
+    (first-call compile time).  Compiled without numba's runtime (_nrt=False; it allocates nothing,
+    _front_parts gets scratch): with it, every array handed in takes an atomic incref and decref per
+    visit, ~60 per visit (perf: 13% of the kernel's samples in those two stubs at 7-row bands, 21% at
+    1-row bands)."""
     g0, f0, nf, spp, width, height, ortho, near, ends, use_spans = P
     D, frame, faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie = G
     clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi = C
@@ -580,18 +580,23 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
             # projected vertices while they are all in front (a point of it is a convex combination
             # of the six in camera space, and projection keeps that), about half its box on a
             # spinning ball; straddling TVEs test their whole box
-            x0, y0 = _pixel_xy(H, w, faces[f, 0], g, ortho, frame, width, height)
-            x1, y1 = _pixel_xy(H, w, faces[f, 1], g, ortho, frame, width, height)
-            x2, y2 = _pixel_xy(H, w, faces[f, 2], g, ortho, frame, width, height)
-            x3, y3 = _pixel_xy(H, w, faces[f, 0], g + 1, ortho, frame, width, height)
-            x4, y4 = _pixel_xy(H, w, faces[f, 1], g + 1, ortho, frame, width, height)
-            x5, y5 = _pixel_xy(H, w, faces[f, 2], g + 1, ortho, frame, width, height)
-            xs = (x0, x1, x2, x3, x4, x5)
-            ys = (y0, y1, y2, y3, y4, y5)
-            big = max(max(abs(x0), abs(x1), abs(x2), abs(x3), abs(x4), abs(x5)),
-                      max(abs(y0), abs(y1), abs(y2), abs(y3), abs(y4), abs(y5)))
-            pad = _SPAN_PAD + 1e-9 * big
-            spans = use_spans and not straddle and math.isfinite(big)
+            spans = use_spans and not straddle
+            xs = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            ys = xs
+            pad = 0.0
+            if spans:
+                x0, y0 = _pixel_xy(H, w, faces[f, 0], g, ortho, frame, width, height)
+                x1, y1 = _pixel_xy(H, w, faces[f, 1], g, ortho, frame, width, height)
+                x2, y2 = _pixel_xy(H, w, faces[f, 2], g, ortho, frame, width, height)
+                x3, y3 = _pixel_xy(H, w, faces[f, 0], g + 1, ortho, frame, width, height)
+                x4, y4 = _pixel_xy(H, w, faces[f, 1], g + 1, ortho, frame, width, height)
+                x5, y5 = _pixel_xy(H, w, faces[f, 2], g + 1, ortho, frame, width, height)
+                xs = (x0, x1, x2, x3, x4, x5)
+                ys = (y0, y1, y2, y3, y4, y5)
+                big = max(max(abs(x0), abs(x1), abs(x2), abs(x3), abs(x4), abs(x5)),
+                          max(abs(y0), abs(y1), abs(y2), abs(y3), abs(y4), abs(y5)))
+                pad = _SPAN_PAD + 1e-9 * big
+                spans = math.isfinite(big)
             # loop invariants as scalars: corner c, N0 (c0), N at tau = 1 (c1), N1 (c2), N2 (c3)
             n00x, n00y, n00z = nv[0, 0], nv[0, 1], nv[0, 2]
             n01x, n01y, n01z = nv[0, 3], nv[0, 4], nv[0, 5]
@@ -1188,10 +1193,16 @@ def _clip_ranges(times, windows):
             np.ascontiguousarray(wlo[order], np.float64), np.ascontiguousarray(whi[order], np.float64))
 
 
+def _out_fields(ends):
+    """(position in _alloc_out's tuple, field name) of the fields a trace fills (without ends: not the
+    end barycentrics and depths)."""
+    return [(j, name) for j, name in enumerate(_OUT_FIELDS) if ends or name not in _END_FIELDS]
+
+
 def _empty_out(n, ends=True):
-    """The kernel's output arrays by field name: those of _alloc_out, in _OUT_FIELDS order (without
-    ends: not the end barycentrics and depths)."""
-    return {name: arr for name, arr in zip(_OUT_FIELDS, _alloc_out(n, ends)) if ends or name not in _END_FIELDS}
+    """The kernel's output arrays of the fields a trace fills, by name."""
+    arrays = _alloc_out(n, ends)
+    return {name: arrays[j] for j, name in _out_fields(ends)}
 
 
 # Segments fields only trace_object(end_attributes=True) computes
@@ -1354,7 +1365,7 @@ class _Sink:
         self.n_traces = 0
         self.cap = max(int(cap), 1024)
         self.ends = ends
-        self.fields = [(j, name) for j, name in enumerate(_OUT_FIELDS) if ends or name not in _END_FIELDS]
+        self.fields = _out_fields(ends)
         self.arrays = _empty_out(self.cap, ends)
         self.trace = np.empty(self.cap, np.int64)
 
@@ -1576,7 +1587,7 @@ def kernels_ready() -> bool:
     """Whether this process has the trace kernel ready (compiled, or loaded from numba's cache); before
     its first trace it has not: loading then takes a second or two, compiling (the first render after
     installing or updating the extension) about half a minute on 2 cores."""
-    return bool(_run_bands.signatures)   # (_tve comes with it: compiled into it, or loaded with it)
+    return bool(_run_bands.signatures)   # (_tve, which it calls, is compiled or loaded with it)
 
 
 def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows: list | None = None,

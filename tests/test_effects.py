@@ -810,14 +810,13 @@ def test_culled_seed_search_equals_brute_force(span):
     assert np.allclose(s0[near], s1[near], rtol=0, atol=1e-12)
 
 
-
-
 def test_stable_order_is_argsort_stable():
     rng = np.random.default_rng(3)
     for bound in (1, 160, 1 << 15, 1 << 20):
         keys = rng.integers(0, bound, 5000)
         got = builtin._stable_order(keys, bound)
         assert np.array_equal(got, np.argsort(keys, kind="stable")), bound
+
 
 def test_seed_box_pairs_are_the_grid_nonzero_in_order():
     from motion_effects.effects.seedpairs import box_pairs
@@ -840,6 +839,7 @@ def test_seed_box_pairs_are_the_grid_nonzero_in_order():
     assert fr.size > 50
     assert np.array_equal(got_f, rows[fr]) and np.array_equal(got_s, sj)
     assert ((got_f == 5) & (got_s == 3)).any() and ((got_f == 6) & (got_s == 7)).any()
+
 
 def test_speed_lines_after_a_time_shift_compare_seeds_at_the_real_time():
     # Everything moves at speed 1, so magnitude -2 shifts every fragment 2 frames later: the shifted

@@ -109,9 +109,6 @@ def test_bands_and_chunks_do_not_change_the_segments(monkeypatch):
     assert np.sum(merged.t1 - merged.t0) == pytest.approx(np.sum(ref[True].t1 - ref[True].t0), abs=1e-9)
 
 
-
-
-
 def test_hull_span_exact():
     from motion_effects.tao.kernel import _hull_span
 
@@ -126,6 +123,7 @@ def test_hull_span_exact():
     assert _hull_span((3.0, 1.0, 2.0, 5.0, 4.0, 0.5), (1.0,) * 6, 0.0, 2.0) == (0.5, 5.0)
     assert _hull_span(xs, ys, 0.0, 0.0) == (0.0, 6.0)
     assert _hull_span(xs, ys, 4.0, 4.0) == (0.0, 2.0)
+
 
 def test_row_spans_skip_only_samples_the_swept_triangle_misses(monkeypatch):
     """The kernel tests, row by row, only the columns of the convex hull of a TVE's six projected
@@ -152,6 +150,7 @@ def test_row_spans_skip_only_samples_the_swept_triangle_misses(monkeypatch):
             assert np.array_equal(getattr(got, f.name), getattr(ref, f.name)), f.name
         assert box_stats["tests"] == box_stats["box_tests"] == stats["box_tests"]
         assert stats["tests"] < most * stats["box_tests"]
+
 
 def test_without_end_attributes_every_other_field_is_the_same_bits(monkeypatch):
     from dataclasses import fields
@@ -190,6 +189,7 @@ def test_without_end_attributes_every_other_field_is_the_same_bits(monkeypatch):
     assert len(fa) > 1000
     for f in fields(fa):
         assert np.array_equal(getattr(fa, f.name), getattr(fb, f.name)), f.name
+
 
 # ------------------------------------------------------------------------------------------------
 def test_static_square_whole_window():
