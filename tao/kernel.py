@@ -1019,6 +1019,58 @@ def _band_lists(boxes, n_int, nf, band_rows, n_bands):
     return ptr, lst
 
 
+@njit(cache=True, _nrt=False)
+def _visit_band(j, j_hi, row_lo, row_hi, n, lst, boxes, merge, O, P, G, C, S, maps):
+    """Visit the TVEs lst[j:j_hi] of one band (rows row_lo..row_hi) from segment row n of O: returns
+    (next j, n, tests, samples in boxes, 0), or, when the next TVE's worst case would not fit in O,
+    its j and the capacity it needs (the caller grows O and calls again; the state of the band's last
+    visit stays in box and maps).  Compiled without numba's runtime, like _tve: the per-visit loop in
+    _run_bands, which has it, took an atomic incref and decref of every array it handed _tve per
+    visit (perf: 8% of a single-thread trace's samples in those two stubs)."""
+    g0, f0, nf, spp, width, height, ortho, near, ends, use_spans = P
+    A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, nv, fsg, tiec, wv0, wv1, box = S
+    clip_ptr = C[0]
+    tests = 0
+    in_boxes = 0
+    while j < j_hi:
+        k = lst[j]
+        c0 = boxes[k, 0]
+        c1 = boxes[k, 1]
+        r0 = max(boxes[k, 2], row_lo)
+        r1 = min(boxes[k, 3], row_hi)
+        need = (c1 - c0 + 1) * (r1 - r0 + 1) * spp
+        g = g0 + k // nf
+        worst = need * 8 * max(clip_ptr[g + 1] - clip_ptr[g], 1)
+        if n + worst > O[0].shape[0]:
+            return j, n, tests, in_boxes, n + worst
+        box[0] = c0
+        box[1] = c1
+        box[2] = r0
+        box[3] = r1
+        box[4] = boxes[k, 4]
+        # the previous visit was this face in the previous interval: its open ends continue here
+        prev_k = box[10]
+        box[9] = 1 if (merge and prev_k >= 0 and k == prev_k + nf) else 0
+        par = box[11]
+        prev_map = maps[par]
+        cur_map = maps[1 - par]
+        for i in range(need):
+            cur_map[i] = -1
+        cnt, ntest = _tve(k, n, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts,
+                          nv, fsg, tiec, wv0, wv1, box, prev_map, cur_map)
+        n += cnt
+        tests += ntest
+        in_boxes += need
+        box[11] = 1 - par
+        box[5] = c0
+        box[6] = c1
+        box[7] = r0
+        box[8] = r1
+        box[10] = k
+        j += 1
+    return j, n, tests, in_boxes, 0
+
+
 @njit(nogil=True, cache=True)
 def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
     """Trace bands b_lo..b_hi-1 (one thread, no GIL) in a single pass: every TVE reaching into a band
@@ -1029,70 +1081,46 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
     tests without the per-row spans), first row of each band).  A face's pieces continue from one
     interval into the next within a band.  P = (g0, f0, nf, spp, width, height, ortho, near, ends,
     use_spans): ends, write the end barycentrics and depths; use_spans, test only each row's span of
-    the hull (_hull_span) instead of the whole box."""
+    the hull (_hull_span) instead of the whole box.  The visits themselves run in _visit_band."""
     g0, f0, nf, spp, width, height, ortho, near, ends, use_spans = P
-    clip_ptr = C[0]
     n = np.int64(0)  # not the literal 0: numba would compile _tve once for Literal[int](0), once for int64
     tests = 0
     in_boxes = 0
-    A3 = np.empty(3)
-    B3 = np.empty(3)
-    C3 = np.empty(3)
-    E13 = np.empty(3)
-    nr = np.empty(3, np.int64)
-    rr = np.empty((3, 2))
-    sg = np.empty((3, 3), np.int64)
-    cuts = np.empty(20)          # 8 for a sample's cut points, 12 of scratch for _front_parts
-    seg = np.empty((16, 4))      # lo, hi, corner_lo, corner_hi
-    segk = np.empty((16, 2), np.int64)
-    segs = np.empty(16, np.int64)
-    parts = np.empty((2, 4))
-    nv = np.empty((3, 12))       # per corner: N0 (3), N at tau = 1 (3), N1 (3), N2 (3)
-    fsg = np.empty(3)
-    tiec = np.empty(3, np.int64)
-    wv0 = np.empty(3)
-    wv1 = np.empty(3)
-    box = np.zeros(10, np.int64)
-    map_a = np.empty(64, np.int64)
-    map_b = np.empty(64, np.int64)
+    # the open ends of the previous visit and of this one (each over its box's rows in the band)
+    big = 1
+    for b in range(b_lo, b_hi):
+        row_lo = b * band_rows
+        row_hi = min(row_lo + band_rows, height) - 1
+        for j in range(ptr[b], ptr[b + 1]):
+            k = lst[j]
+            rows = min(boxes[k, 3], row_hi) - max(boxes[k, 2], row_lo) + 1
+            big = max(big, (boxes[k, 1] - boxes[k, 0] + 1) * rows * spp)
+    maps = np.empty((2, big), np.int64)
+    S = (np.empty(3), np.empty(3), np.empty(3), np.empty(3),     # A3, B3, C3, E13
+         np.empty(3, np.int64), np.empty((3, 2)), np.empty((3, 3), np.int64),   # nr, rr, sg
+         np.empty(20),                  # cuts: 8 for a sample's cut points, 12 of scratch for _front_parts
+         np.empty((16, 4)),             # seg: lo, hi, corner_lo, corner_hi
+         np.empty((16, 2), np.int64), np.empty(16, np.int64),     # segk, segs
+         np.empty((2, 4)),              # parts
+         np.empty((3, 12)),             # nv, per corner: N0 (3), N at tau = 1 (3), N1 (3), N2 (3)
+         np.empty(3), np.empty(3, np.int64), np.empty(3), np.empty(3),   # fsg, tiec, wv0, wv1
+         np.zeros(12, np.int64))        # box: this visit, the previous one, previous TVE, map parity
+    box = S[17]
     starts = np.empty(b_hi - b_lo, np.int64)
     for b in range(b_lo, b_hi):
         starts[b - b_lo] = n
         row_lo = b * band_rows
         row_hi = min(row_lo + band_rows, height) - 1
-        prev_k = -1
-        for j in range(ptr[b], ptr[b + 1]):
-            k = lst[j]
-            c0 = boxes[k, 0]
-            c1 = boxes[k, 1]
-            r0 = max(boxes[k, 2], row_lo)
-            r1 = min(boxes[k, 3], row_hi)
-            box[0] = c0
-            box[1] = c1
-            box[2] = r0
-            box[3] = r1
-            box[4] = boxes[k, 4]
-            # the previous visit was this face in the previous interval: its open ends continue here
-            box[9] = 1 if (merge and prev_k >= 0 and k == prev_k + nf) else 0
-            need = (c1 - c0 + 1) * (r1 - r0 + 1) * spp
-            if need > map_b.shape[0]:
-                map_b = np.empty(max(need, 2 * map_b.shape[0]), np.int64)
-            map_b[:need] = -1
-            g = g0 + k // nf
-            worst = need * 8 * max(clip_ptr[g + 1] - clip_ptr[g], 1)
-            if n + worst > O[0].shape[0]:
-                O = _grow_out(O, n, max(2 * O[0].shape[0], n + worst), ends)
-            cnt, ntest = _tve(k, n, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts,
-                              nv, fsg, tiec, wv0, wv1, box, map_a, map_b)
-            n += cnt
-            tests += ntest
-            in_boxes += need
-            map_a, map_b = map_b, map_a
-            box[5] = c0
-            box[6] = c1
-            box[7] = r0
-            box[8] = r1
-            prev_k = k
+        box[10] = -1
+        j = ptr[b]
+        while True:
+            j, n, t, ib, cap = _visit_band(j, ptr[b + 1], row_lo, row_hi, n, lst, boxes, merge, O, P, G, C,
+                                           S, maps)
+            tests += t
+            in_boxes += ib
+            if j >= ptr[b + 1]:
+                break
+            O = _grow_out(O, n, max(2 * O[0].shape[0], cap), ends)
     return n, O, tests, in_boxes, starts
 
 

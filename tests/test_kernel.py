@@ -109,6 +109,31 @@ def test_bands_and_chunks_do_not_change_the_segments(monkeypatch):
     assert np.sum(merged.t1 - merged.t0) == pytest.approx(np.sum(ref[True].t1 - ref[True].t0), abs=1e-9)
 
 
+def test_output_growth_mid_band_changes_nothing(monkeypatch):
+    """Each task's output buffer starts at one row: the kernel stops before every TVE whose worst case
+    does not fit, grows the buffer and resumes with the band's merge state (the previous visit's open
+    ends) intact.  Same bits as the default capacity, merged or not, with and without end attributes."""
+    from dataclasses import fields
+    from motion_effects.tao import kernel
+
+    m, cam = tumbling_cube(), grid_camera(24, half=0.45, clip_start=4.9)
+    run = kernel._run_bands
+
+    def one_row_buffer(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
+        return run(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, kernel._alloc_out(1, P[8]), P, G, C)
+
+    for merge in (False, True):
+        for ends in (False, True):
+            ref = trace_object(m, cam, merge=merge, end_attributes=ends)
+            monkeypatch.setattr(kernel, "_run_bands", one_row_buffer)
+            got = trace_object(m, cam, merge=merge, end_attributes=ends)
+            monkeypatch.undo()
+            assert len(ref) > 1000
+            for f in fields(got):
+                if ends or f.name not in ("bary0", "bary1", "depth0", "depth1"):
+                    assert np.array_equal(getattr(got, f.name), getattr(ref, f.name)), (merge, ends, f.name)
+
+
 def test_hull_span_exact():
     from motion_effects.tao.kernel import _hull_span
 
