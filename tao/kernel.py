@@ -465,27 +465,53 @@ def _pixel_xy(H, w, v, s, ortho, frame, width, height):
 
 
 @njit(cache=True, _nrt=False)
-def _hull_span(xs, ys, y0, y1):
+def _hull_pairs(xs, ys, hs):
+    """The 15 segments between the six points (xs[i], ys[i]) as rows (y_lo, y_hi, x at y_lo, dx/dy) of
+    hs, for _slab_span: the hull's edges are among them and the others lie inside it.  Horizontal
+    segments, and those whose slope overflows (a height below 1e-308 of their width), are left out
+    (rows that meet no slab): their ends are points of the six, and every slab is taller than them."""
+    m = 0
+    for a in range(6):
+        for b in range(a + 1, 6):
+            ya = ys[a]
+            yb = ys[b]
+            s = (xs[b] - xs[a]) / (yb - ya) if yb != ya else np.inf
+            if math.isfinite(s):
+                lo = a if ya < yb else b
+                hs[m, 0] = ys[lo]
+                hs[m, 1] = max(ya, yb)
+                hs[m, 2] = xs[lo]
+                hs[m, 3] = s
+            else:
+                hs[m, 0] = np.inf
+                hs[m, 1] = -np.inf
+                hs[m, 2] = 0.0
+                hs[m, 3] = 0.0
+            m += 1
+
+
+@njit(cache=True, inline="always")
+def _slab_span(xs, ys, hs, y0, y1):
     """x extent (lo, hi) of the convex hull of the six points (xs[i], ys[i]) within the slab
-    y0 <= y <= y1; lo > hi when they miss it.  The extremes over the points inside the slab and over
-    the crossings of the slab's two lines by the segments between any two points: the hull's edges are
-    among those segments and the others lie inside it."""
+    y0 <= y <= y1; lo > hi when they miss it: the extremes over the points inside the slab and over
+    the ends of each segment of _hull_pairs(xs, ys, hs) clipped to the slab (x is linear along a
+    segment).  Per TVE the pairs' slopes are computed once; per row no division.  The kernel pads the
+    slab by much more than the rounding of y, so the rounding of y_lo - y_clip, multiplied by a steep
+    slope, stays inside the x the pad adds."""
     lo = np.inf
     hi = -np.inf
     for a in range(6):
-        xa = xs[a]
-        ya = ys[a]
-        if y0 <= ya <= y1:
-            lo = min(lo, xa)
-            hi = max(hi, xa)
-        for b in range(a + 1, 6):
-            yb = ys[b]
-            for side in range(2):
-                yl = y0 if side == 0 else y1
-                if (ya < yl < yb) or (yb < yl < ya):
-                    x = xa + (yl - ya) / (yb - ya) * (xs[b] - xa)
-                    lo = min(lo, x)
-                    hi = max(hi, x)
+        if y0 <= ys[a] <= y1:
+            lo = min(lo, xs[a])
+            hi = max(hi, xs[a])
+    for m in range(15):
+        ya = max(y0, hs[m, 0])
+        yb = min(y1, hs[m, 1])
+        if ya <= yb:
+            xa = hs[m, 2] + (ya - hs[m, 0]) * hs[m, 3]
+            xb = hs[m, 2] + (yb - hs[m, 0]) * hs[m, 3]
+            lo = min(lo, min(xa, xb))
+            hi = max(hi, max(xa, xb))
     return lo, hi
 
 
@@ -529,7 +555,7 @@ def _bary_depth(e0, e1, e2, d0, d1, d2):
 
 @njit(cache=True, _nrt=False)
 def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, nv, fsg, tiec,
-         wv0, wv1, box, prev_map, cur_map):
+         wv0, wv1, box, hs, prev_map, cur_map):
     """Segments of TVE k of the chunk over the candidate pixels in box, written from row out of O:
     (number of new segments, pixel-TVE tests).  box = (c0, c1, r0, r1, state of this TVE, then pc0,
     pc1, pr0, pr1 of the previous visit, 1 when that was the same face in the previous interval): a
@@ -597,6 +623,8 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                           max(abs(y0), abs(y1), abs(y2), abs(y3), abs(y4), abs(y5)))
                 pad = _SPAN_PAD + 1e-9 * big
                 spans = math.isfinite(big)
+                if spans:
+                    _hull_pairs(xs, ys, hs)
             # loop invariants as scalars: corner c, N0 (c0), N at tau = 1 (c1), N1 (c2), N2 (c3)
             n00x, n00y, n00z = nv[0, 0], nv[0, 1], nv[0, 2]
             n01x, n01y, n01z = nv[0, 3], nv[0, 4], nv[0, 5]
@@ -620,7 +648,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                 cs0 = c0
                 cs1 = c1
                 if spans:
-                    lo, hi = _hull_span(xs, ys, row - pad, row + 1.0 + pad)
+                    lo, hi = _slab_span(xs, ys, hs, row - pad, row + 1.0 + pad)
                     if not hi >= lo:
                         continue
                     lo = math.floor(lo - pad)
@@ -1028,7 +1056,7 @@ def _visit_band(j, j_hi, row_lo, row_hi, n, lst, boxes, merge, O, P, G, C, S, ma
     _run_bands, which has it, took an atomic incref and decref of every array it handed _tve per
     visit (perf: 8% of a single-thread trace's samples in those two stubs)."""
     g0, f0, nf, spp, width, height, ortho, near, ends, use_spans = P
-    A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, nv, fsg, tiec, wv0, wv1, box = S
+    A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, nv, fsg, tiec, wv0, wv1, box, hs = S
     clip_ptr = C[0]
     tests = 0
     in_boxes = 0
@@ -1057,7 +1085,7 @@ def _visit_band(j, j_hi, row_lo, row_hi, n, lst, boxes, merge, O, P, G, C, S, ma
         for i in range(need):
             cur_map[i] = -1
         cnt, ntest = _tve(k, n, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts,
-                          nv, fsg, tiec, wv0, wv1, box, prev_map, cur_map)
+                          nv, fsg, tiec, wv0, wv1, box, hs, prev_map, cur_map)
         n += cnt
         tests += ntest
         in_boxes += need
@@ -1081,7 +1109,7 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
     tests without the per-row spans), first row of each band).  A face's pieces continue from one
     interval into the next within a band.  P = (g0, f0, nf, spp, width, height, ortho, near, ends,
     use_spans): ends, write the end barycentrics and depths; use_spans, test only each row's span of
-    the hull (_hull_span) instead of the whole box.  The visits themselves run in _visit_band."""
+    the hull (_slab_span) instead of the whole box.  The visits themselves run in _visit_band."""
     g0, f0, nf, spp, width, height, ortho, near, ends, use_spans = P
     n = np.int64(0)  # not the literal 0: numba would compile _tve once for Literal[int](0), once for int64
     tests = 0
@@ -1104,7 +1132,8 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
          np.empty((2, 4)),              # parts
          np.empty((3, 12)),             # nv, per corner: N0 (3), N at tau = 1 (3), N1 (3), N2 (3)
          np.empty(3), np.empty(3, np.int64), np.empty(3), np.empty(3),   # fsg, tiec, wv0, wv1
-         np.zeros(12, np.int64))        # box: this visit, the previous one, previous TVE, map parity
+         np.zeros(12, np.int64),        # box: this visit, the previous one, previous TVE, map parity
+         np.empty((15, 4)))             # hs: the pairs of the hull's six points (_hull_pairs)
     box = S[17]
     starts = np.empty(b_hi - b_lo, np.int64)
     for b in range(b_lo, b_hi):

@@ -134,9 +134,26 @@ def test_output_growth_mid_band_changes_nothing(monkeypatch):
                     assert np.array_equal(getattr(got, f.name), getattr(ref, f.name)), (merge, ends, f.name)
 
 
-def test_hull_span_exact():
-    from motion_effects.tao.kernel import _hull_span
+def _hull_span(xs, ys, y0, y1):
+    from motion_effects.tao.kernel import _hull_pairs, _slab_span
 
+    hs = np.empty((15, 4))
+    _hull_pairs(xs, ys, hs)
+    return _slab_span(xs, ys, hs, y0, y1)
+
+
+def _hull_span_reference(xs, ys, y0, y1):
+    """Plain Python: the points in the slab and the crossings of its two lines by every segment."""
+    xs_in = [x for x, y in zip(xs, ys) if y0 <= y <= y1]
+    for a in range(6):
+        for b in range(a + 1, 6):
+            for yl in (y0, y1):
+                if min(ys[a], ys[b]) < yl < max(ys[a], ys[b]):
+                    xs_in.append(xs[a] + (yl - ys[a]) / (ys[b] - ys[a]) * (xs[b] - xs[a]))
+    return (min(xs_in), max(xs_in)) if xs_in else (np.inf, -np.inf)
+
+
+def test_hull_span_exact():
     # a triangle (0,0) (4,0) (0,4) moving by (2, 0): the hull's right edge runs from (6,0) to (2,4)
     xs = (0.0, 4.0, 0.0, 2.0, 6.0, 2.0)
     ys = (0.0, 0.0, 4.0, 0.0, 0.0, 4.0)
@@ -148,6 +165,21 @@ def test_hull_span_exact():
     assert _hull_span((3.0, 1.0, 2.0, 5.0, 4.0, 0.5), (1.0,) * 6, 0.0, 2.0) == (0.5, 5.0)
     assert _hull_span(xs, ys, 0.0, 0.0) == (0.0, 6.0)
     assert _hull_span(xs, ys, 4.0, 4.0) == (0.0, 2.0)
+    # a segment whose slope overflows (height 5e-324, width 1000) is left out; its ends stay
+    flat = (0.0, 1000.0, 500.0, 500.0, 500.0, 500.0)
+    assert _hull_span(flat, (3.0, 3.0 + 5e-324, 7.0, 7.0, 7.0, 7.0), 2.5, 3.5) == (0.0, 1000.0)
+    # random point sets: the reference's divisions per crossing, within rounding
+    rng = np.random.default_rng(5)
+    for i in range(300):
+        px = tuple(rng.uniform(-50, 1300, 6))
+        py = tuple(rng.uniform(-50, 800, 6)) if i % 3 else tuple(np.round(rng.uniform(-5, 20, 6)))
+        y0 = float(rng.integers(-10, 20)) if i % 3 == 0 else float(rng.uniform(-60, 810))
+        got = _hull_span(px, py, y0, y0 + 1.0)
+        ref = _hull_span_reference(px, py, y0, y0 + 1.0)
+        if ref[0] > ref[1]:
+            assert got[0] > got[1]
+        else:
+            assert got == pytest.approx(ref, rel=0, abs=1e-9)
 
 
 def test_row_spans_skip_only_samples_the_swept_triangle_misses(monkeypatch):
