@@ -731,11 +731,43 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                         sg[2, 2] = p22 * fs2
                         # --- hit pieces -> segments (lo, hi, kinds, crossing corners, sign)
                         nseg = 0
+                        kinds_done = False
                         if not any_roots:
                             seg[0, 0] = 0.0
                             seg[0, 1] = 1.0
                             segs[0] = const_sign
                             nseg = 1
+                        elif k0 + k1 + k2 == 1:
+                            # one edge changes sign, once, at r (the others keep const_sign): the hit is
+                            # the side of r where it has const_sign too, as the general path below finds
+                            # it, its crossing at r is that edge, its other end the sample time
+                            if k0 == 1:
+                                ce, r, g_before = 0, ra0, p00 * fs0
+                            elif k1 == 1:
+                                ce, r, g_before = 1, ra1, p10 * fs1
+                            else:
+                                ce, r, g_before = 2, ra2, p20 * fs2
+                            if g_before == const_sign:
+                                lo, hi = 0.0, r
+                            else:
+                                lo, hi = r, 1.0
+                            if hi > lo:
+                                seg[0, 0] = lo
+                                seg[0, 1] = hi
+                                segs[0] = const_sign
+                                nseg = 1
+                                for side in range(2):
+                                    x = lo if side == 0 else hi
+                                    if x == 0.0:
+                                        segk[0, side] = CROSS_SAMPLE
+                                        seg[0, 2 + side] = 0 if cc0 == 0.0 else (1 if cc1 == 0.0 else (2 if cc2 == 0.0 else -1))
+                                    elif x == 1.0:
+                                        segk[0, side] = CROSS_SAMPLE
+                                        seg[0, 2 + side] = 0 if ce0 == 0.0 else (1 if ce1 == 0.0 else (2 if ce2 == 0.0 else -1))
+                                    else:
+                                        segk[0, side] = CROSS_EDGE
+                                        seg[0, 2 + side] = ce
+                            kinds_done = True
                         else:
                             ncut = 1
                             cuts[0] = 0.0
@@ -784,7 +816,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                         if nseg == 0:
                             continue
                         # crossing kinds and corners at the ends
-                        for m in range(nseg):
+                        for m in range(0 if kinds_done else nseg):
                             for side in range(2):
                                 x = seg[m, side]
                                 corner = -1
