@@ -737,20 +737,49 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                             seg[0, 1] = 1.0
                             segs[0] = const_sign
                             nseg = 1
-                        elif k0 + k1 + k2 == 1:
-                            # one edge changes sign, once, at r (the others keep const_sign): the hit is
-                            # the side of r where it has const_sign too, as the general path below finds
-                            # it, its crossing at r is that edge, its other end the sample time
-                            if k0 == 1:
-                                ce, r, g_before = 0, ra0, p00 * fs0
-                            elif k1 == 1:
-                                ce, r, g_before = 1, ra1, p10 * fs1
+                        elif k0 < 2 and k1 < 2 and k2 < 2 and k0 + k1 + k2 <= 2:
+                            # one or two edges change sign, once each (the ray enters or leaves the face
+                            # within the interval, or both), the others keep const_sign: at most one of
+                            # the pieces between the cuts has every edge at const_sign (each cut flips
+                            # one edge), found here as the general path below finds it.  Its end at a
+                            # cut crosses that cut's edge; where both cut at the same tau the ray passes
+                            # through their shared vertex (no single edge, -1); an end at tau 0 or 1
+                            # names the first edge exactly 0 there
+                            if k0 + k1 + k2 == 1:
+                                if k0 == 1:
+                                    ea, xa, ga0, ga1 = 0, ra0, p00 * fs0, p01 * fs0
+                                elif k1 == 1:
+                                    ea, xa, ga0, ga1 = 1, ra1, p10 * fs1, p11 * fs1
+                                else:
+                                    ea, xa, ga0, ga1 = 2, ra2, p20 * fs2, p21 * fs2
+                                lo, hi = 1.0, 0.0
+                                if ga0 == const_sign:
+                                    lo, hi = 0.0, xa
+                                elif ga1 == const_sign:
+                                    lo, hi = xa, 1.0
+                                cl = ea
+                                ch = ea
                             else:
-                                ce, r, g_before = 2, ra2, p20 * fs2
-                            if g_before == const_sign:
-                                lo, hi = 0.0, r
-                            else:
-                                lo, hi = r, 1.0
+                                if k0 == 0:
+                                    ea, xa, ga0, ga1 = 1, ra1, p10 * fs1, p11 * fs1
+                                    eb, xb, gb0, gb1 = 2, ra2, p20 * fs2, p21 * fs2
+                                elif k1 == 0:
+                                    ea, xa, ga0, ga1 = 0, ra0, p00 * fs0, p01 * fs0
+                                    eb, xb, gb0, gb1 = 2, ra2, p20 * fs2, p21 * fs2
+                                else:
+                                    ea, xa, ga0, ga1 = 0, ra0, p00 * fs0, p01 * fs0
+                                    eb, xb, gb0, gb1 = 1, ra1, p10 * fs1, p11 * fs1
+                                if xb < xa:
+                                    ea, xa, ga0, ga1, eb, xb, gb0, gb1 = eb, xb, gb0, gb1, ea, xa, ga0, ga1
+                                lo, hi = 1.0, 0.0
+                                if ga0 == const_sign and gb0 == const_sign:
+                                    lo, hi = 0.0, xa
+                                elif ga1 == const_sign and gb0 == const_sign:
+                                    lo, hi = xa, xb
+                                elif ga1 == const_sign and gb1 == const_sign:
+                                    lo, hi = xb, 1.0
+                                cl = -1 if xa == xb else (ea if lo == xa else eb)
+                                ch = -1 if xa == xb else (ea if hi == xa else eb)
                             if hi > lo:
                                 seg[0, 0] = lo
                                 seg[0, 1] = hi
@@ -766,7 +795,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                                         seg[0, 2 + side] = 0 if ce0 == 0.0 else (1 if ce1 == 0.0 else (2 if ce2 == 0.0 else -1))
                                     else:
                                         segk[0, side] = CROSS_EDGE
-                                        seg[0, 2 + side] = ce
+                                        seg[0, 2 + side] = cl if side == 0 else ch
                             kinds_done = True
                         else:
                             ncut = 1
