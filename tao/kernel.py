@@ -450,6 +450,9 @@ _SPAN_PAD = 1e-3
 
 # per-row candidate spans in the kernel (False: whole boxes; tests compare the two)
 _ROW_SPANS = True
+# hits with at most two edges changing sign once each take the direct path in _tve (False: every
+# hit takes the general path; tests compare the two)
+_DIRECT_HITS = True
 
 
 @njit(cache=True, inline="always")
@@ -569,7 +572,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
     _front_parts gets scratch): with it, every array handed in takes an atomic incref and decref per
     visit, ~60 per visit (perf: 13% of the kernel's samples in those two stubs at 7-row bands, 21% at
     1-row bands)."""
-    g0, f0, nf, spp, width, height, ortho, near, ends, use_spans = P
+    g0, f0, nf, spp, width, height, ortho, near, ends, use_spans, direct = P
     D, frame, faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie = G
     clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi = C
     (o_sample, o_face, o_interval, o_tau0, o_tau1, o_t0, o_t1, o_bary0, o_bary1,
@@ -737,7 +740,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                             seg[0, 1] = 1.0
                             segs[0] = const_sign
                             nseg = 1
-                        elif k0 < 2 and k1 < 2 and k2 < 2 and k0 + k1 + k2 <= 2:
+                        elif direct and k0 < 2 and k1 < 2 and k2 < 2 and k0 + k1 + k2 <= 2:
                             # one or two edges change sign, once each (the ray enters or leaves the face
                             # within the interval, or both), the others keep const_sign: at most one of
                             # the pieces between the cuts has every edge at const_sign (each cut flips
@@ -1116,7 +1119,7 @@ def _visit_band(j, j_hi, row_lo, row_hi, n, lst, boxes, merge, O, P, G, C, S, ma
     visit stays in box and maps).  Compiled without numba's runtime, like _tve: the per-visit loop in
     _run_bands, which has it, took an atomic incref and decref of every array it handed _tve per
     visit (perf: 8% of a single-thread trace's samples in those two stubs)."""
-    g0, f0, nf, spp, width, height, ortho, near, ends, use_spans = P
+    g0, f0, nf, spp, width, height, ortho, near, ends, use_spans, direct = P
     A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, nv, fsg, tiec, wv0, wv1, box, hs = S
     clip_ptr = C[0]
     tests = 0
@@ -1169,9 +1172,10 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
     the near plane).  Returns (count, arrays, pixel-TVE tests, pixel samples in the TVEs' boxes (the
     tests without the per-row spans), first row of each band).  A face's pieces continue from one
     interval into the next within a band.  P = (g0, f0, nf, spp, width, height, ortho, near, ends,
-    use_spans): ends, write the end barycentrics and depths; use_spans, test only each row's span of
-    the hull (_slab_span) instead of the whole box.  The visits themselves run in _visit_band."""
-    g0, f0, nf, spp, width, height, ortho, near, ends, use_spans = P
+    use_spans, direct): ends, write the end barycentrics and depths; use_spans, test only each row's
+    span of the hull (_slab_span) instead of the whole box; direct, hits with at most two single
+    roots skip the general path (_DIRECT_HITS).  The visits themselves run in _visit_band."""
+    g0, f0, nf, spp, width, height, ortho, near, ends, use_spans, direct = P
     n = np.int64(0)  # not the literal 0: numba would compile _tve once for Literal[int](0), once for int64
     tests = 0
     in_boxes = 0
@@ -1613,7 +1617,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                          prep.frame, width, height, boxes)
             ptr, lst = _band_lists(boxes, n_int, nf, band_rows, n_bands)
             stats_acc["tves"] += int(np.count_nonzero((boxes[:, 1] >= boxes[:, 0]) & (boxes[:, 3] >= boxes[:, 2])))
-            P = (g0, f0, nf, spp, width, height, prep.ortho, prep.near, prep.ends, _ROW_SPANS)
+            P = (g0, f0, nf, spp, width, height, prep.ortho, prep.near, prep.ends, _ROW_SPANS, _DIRECT_HITS)
             G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.wT, prep.times,
                  Ns, N1, N2, tie)
             C = prep.clip

@@ -209,6 +209,29 @@ def test_row_spans_skip_only_samples_the_swept_triangle_misses(monkeypatch):
         assert stats["tests"] < most * stats["box_tests"]
 
 
+def test_direct_hits_are_the_general_paths_bits(monkeypatch):
+    """Hits where one or two edges change sign once take a direct path to their segment; every field
+    is the same bits as the general path's (cut sort, pieces, crossing search) gives, merged or not,
+    with the near plane cutting, orthographic, and on the ball at 2 spp with end attributes."""
+    from dataclasses import fields
+    from motion_effects.bench import scenes
+    from motion_effects.tao import kernel
+
+    ball = scenes.fig1_ball(width=96, height=54, spp=2, tao_samples=24)
+    cases = [(tumbling_cube(), grid_camera(24, half=0.45), True),
+             (tumbling_cube(), grid_camera(24, half=0.45, clip_start=4.9), False),
+             (tumbling_cube(), Camera(np.eye(4), 20, 16, (-2.0, -1.6, 2.0, 1.6), projection="ORTHO"), True),
+             (ball.objects[0].motion, ball.camera, True)]
+    for motion, cam, merge in cases:
+        got = trace_object(motion, cam, merge=merge)
+        monkeypatch.setattr(kernel, "_DIRECT_HITS", False)
+        ref = trace_object(motion, cam, merge=merge)
+        monkeypatch.undo()
+        assert len(got) > 500 and (got.kind0 == CROSS_EDGE).any() and (got.kind1 == CROSS_EDGE).any()
+        for f in fields(got):
+            assert np.array_equal(getattr(got, f.name), getattr(ref, f.name)), f.name
+
+
 def test_without_end_attributes_every_other_field_is_the_same_bits(monkeypatch):
     from dataclasses import fields
     from motion_effects.tao import kernel
