@@ -6,7 +6,8 @@ A 1200-triangle UV sphere spinning and translating (bench/scenes.py fig1_ball), 
 window covering all of them, 1280x720 at 1 spp.  Prints the machine, the first call (numba compile or
 cache load) separately, then medians over --runs of each stage of the trace as the render engine runs it
 (end_attributes=False: no end barycentrics and depths in the segments; the total with them,
-trace_object's default, is printed too): setup (camera space, windows, candidate boxes), kernel (one
+trace_object's default, is printed too, and the kernel stage of the same trace on one thread, the rate
+of one core): setup (camera space, windows, candidate boxes), kernel (one
 pass over bands of pixel rows), connectivity (connected traces, run inside the kernel's band tasks: the
 two share the kernel's wall time in proportion to their thread-seconds) and, when tao/fragments.py is
 there, the fragment stage (make_fragments, resampling + visibility) twice: with all attributes and
@@ -161,6 +162,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     load_package()
     from motion_effects.bench import scenes
+    import numba
     from motion_effects.tao import _numba
     from motion_effects.tao.kernel import trace_object
 
@@ -196,7 +198,7 @@ def main(argv=None):
           flush=True)
 
     rows = {"setup": [], "kernel": [], "connectivity": [], "trace total": [], "trace, + ends": [],
-            "fragments": [], "fragments min": []}
+            "kernel, 1 thread": [], "fragments": [], "fragments min": []}
     cpu_kernel = []
     n_frag = None
     band = None
@@ -217,6 +219,16 @@ def main(argv=None):
         rows["connectivity"].append(stats["time_connect"])
         rows["trace total"].append(total)
         cpu_kernel.append(stats["cpu_kernel"])
+        # the same trace on one thread: its kernel stage is the rate of one core, with no sharing of
+        # the machine's two between the tasks (and no thread of the tasks' copies waiting for the other)
+        seg = None
+        one = {}
+        numba.set_num_threads(1)
+        try:
+            seg = trace_object(motion, cam, stats=one, end_attributes=False)
+        finally:
+            numba.set_num_threads(threads)
+        rows["kernel, 1 thread"].append(one["time_kernel"])
         if make_fragments is not None:
             if band is None:
                 band = args.fragment_band or (1 if fragments_fit(seg, args.dt) else 8)
@@ -238,21 +250,23 @@ def main(argv=None):
           f"with bary0/bary1/depth0/depth1:")
     for name, vals in rows.items():
         if vals:
-            print(f"  {name:<14} {statistics.median(vals):8.3f}   (min {min(vals):.3f}, max {max(vals):.3f})")
+            print(f"  {name:<16} {statistics.median(vals):8.3f}   (min {min(vals):.3f}, max {max(vals):.3f})")
     if make_fragments is None:
-        print("  fragments      (not run)")
+        print("  fragments        (not run)")
     else:
         print(f"  (fragments: all attributes; fragments min: time, duration, bary, depth, visible only"
               + (f"; timed on every {band}th pixel row, scaled by segment count)" if band > 1 else "; whole image)"))
     kc = statistics.median(cpu_kernel)
-    print(f"  kernel CPU     {kc:8.3f}   (process CPU seconds, all threads: less sensitive to a loaded machine)")
+    print(f"  kernel CPU       {kc:8.3f}   (process CPU seconds, all threads: less sensitive to a loaded machine)")
     k = statistics.median(rows["kernel"])
     print(f"\npixel-TVE tests      {stats['tests']:,} evaluated over {stats['tves']:,} TVEs with candidate pixels; "
           f"{stats['box_tests']:,} pixel samples in their screen boxes (the candidates of earlier versions: the "
           f"kernel now tests only each row's span of the hull of a TVE's six projected vertices)")
+    k1 = statistics.median(rows["kernel, 1 thread"])
     for label, n in (("tests", stats["tests"]), ("box samples", stats["box_tests"])):
         print(f"{label + ' per second':<20} {n / k / 1e6:.1f} M total, {n / k / threads / 1e6:.1f} M per core by wall "
-              f"time ({threads} threads; one pass); {n / kc / 1e6:.1f} M per CPU-second (by kernel CPU time)")
+              f"time ({threads} threads; one pass); {n / kc / 1e6:.1f} M per CPU-second (by kernel CPU time); "
+              f"{n / k1 / 1e6:.1f} M on one thread (kernel stage of a one-thread trace)")
     print(f"segments             {stats['segments']:,}   ({seg.nbytes() / 2**20:.1f} MiB), traces "
           f"{int(seg.trace.max()) + 1 if len(seg) else 0:,}")
     if n_frag is not None:
