@@ -519,6 +519,12 @@ def _slab_span(xs, ys, hs, y0, y1):
 
 
 @njit(cache=True, inline="always")
+def _first_zero(v0, v1, v2):
+    """The first corner whose edge value is exactly 0 (-1: none)."""
+    return 0 if v0 == 0.0 else (1 if v1 == 0.0 else (2 if v2 == 0.0 else -1))
+
+
+@njit(cache=True, inline="always")
 def _edge_value_at(fs, a, b, c, e1, tau):
     if tau == 0.0:
         return fs * c
@@ -792,10 +798,10 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                                     x = lo if side == 0 else hi
                                     if x == 0.0:
                                         segk[0, side] = CROSS_SAMPLE
-                                        seg[0, 2 + side] = 0 if cc0 == 0.0 else (1 if cc1 == 0.0 else (2 if cc2 == 0.0 else -1))
+                                        seg[0, 2 + side] = _first_zero(cc0, cc1, cc2)
                                     elif x == 1.0:
                                         segk[0, side] = CROSS_SAMPLE
-                                        seg[0, 2 + side] = 0 if ce0 == 0.0 else (1 if ce1 == 0.0 else (2 if ce2 == 0.0 else -1))
+                                        seg[0, 2 + side] = _first_zero(ce0, ce1, ce2)
                                     else:
                                         segk[0, side] = CROSS_EDGE
                                         seg[0, 2 + side] = cl if side == 0 else ch
