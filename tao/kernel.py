@@ -754,41 +754,26 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                             # cut crosses that cut's edge; where both cut at the same tau the ray passes
                             # through their shared vertex (no single edge, -1); an end at tau 0 or 1
                             # names the first edge exactly 0 there
-                            if k0 + k1 + k2 == 1:
-                                if k0 == 1:
-                                    ea, xa, ga0, ga1 = 0, ra0, p00 * fs0, p01 * fs0
-                                elif k1 == 1:
-                                    ea, xa, ga0, ga1 = 1, ra1, p10 * fs1, p11 * fs1
-                                else:
-                                    ea, xa, ga0, ga1 = 2, ra2, p20 * fs2, p21 * fs2
-                                lo, hi = 1.0, 0.0
-                                if ga0 == const_sign:
-                                    lo, hi = 0.0, xa
-                                elif ga1 == const_sign:
-                                    lo, hi = xa, 1.0
-                                cl = ea
-                                ch = ea
-                            else:
-                                if k0 == 0:
-                                    ea, xa, ga0, ga1 = 1, ra1, p10 * fs1, p11 * fs1
-                                    eb, xb, gb0, gb1 = 2, ra2, p20 * fs2, p21 * fs2
-                                elif k1 == 0:
-                                    ea, xa, ga0, ga1 = 0, ra0, p00 * fs0, p01 * fs0
-                                    eb, xb, gb0, gb1 = 2, ra2, p20 * fs2, p21 * fs2
-                                else:
-                                    ea, xa, ga0, ga1 = 0, ra0, p00 * fs0, p01 * fs0
-                                    eb, xb, gb0, gb1 = 1, ra1, p10 * fs1, p11 * fs1
+                            # edge A: the first with a root; B: the second, or none (const_sign to tau 1)
+                            two = k0 + k1 + k2 == 2
+                            ea = 0 if k0 == 1 else (1 if k1 == 1 else 2)
+                            xa, ga0, ga1 = rr[ea, 0], sg[ea, 0], sg[ea, 1]
+                            eb, xb, gb0, gb1 = ea, 1.0, const_sign, const_sign
+                            if two:
+                                eb = 2 if k2 == 1 else 1
+                                xb, gb0, gb1 = rr[eb, 0], sg[eb, 0], sg[eb, 1]
                                 if xb < xa:
                                     ea, xa, ga0, ga1, eb, xb, gb0, gb1 = eb, xb, gb0, gb1, ea, xa, ga0, ga1
-                                lo, hi = 1.0, 0.0
-                                if ga0 == const_sign and gb0 == const_sign:
-                                    lo, hi = 0.0, xa
-                                elif ga1 == const_sign and gb0 == const_sign:
-                                    lo, hi = xa, xb
-                                elif ga1 == const_sign and gb1 == const_sign:
-                                    lo, hi = xb, 1.0
-                                cl = -1 if xa == xb else (ea if lo == xa else eb)
-                                ch = -1 if xa == xb else (ea if hi == xa else eb)
+                            lo, hi = 1.0, 0.0
+                            if ga0 == const_sign and gb0 == const_sign:
+                                lo, hi = 0.0, xa
+                            elif ga1 == const_sign and gb0 == const_sign:
+                                lo, hi = xa, xb
+                            elif ga1 == const_sign and gb1 == const_sign:
+                                lo, hi = xb, 1.0
+                            through_vertex = two and xa == xb
+                            cl = -1 if through_vertex else (ea if lo == xa else eb)
+                            ch = -1 if through_vertex else (ea if hi == xa else eb)
                             if hi > lo:
                                 seg[0, 0] = lo
                                 seg[0, 1] = hi
