@@ -91,9 +91,14 @@ def _sgn(x):
 @njit(cache=True)
 def _root(a, b, c, lo, hi, which):
     """The root of c + b t + a t^2 in the bracket [lo, hi] where the end signs differ.  which = -1 /
-    +1: the smaller / larger root (brackets left / right of the vertex), 0: the one nearest [lo, hi]
-    (monotone case).  q = -(b + sign(b) sqrt(D)) / 2, r1 = q / a, r2 = c / q never subtracts nearly
-    equal numbers; a root pushed just outside its bracket by rounding is clamped back in."""
+    +1: the smaller / larger root (brackets left / right of the vertex), 0: the one in [lo, hi] = [0, 1]
+    (monotone case: the vertex -b / 2a is not inside).  q = -(b + sign(b) sqrt(D)) / 2, r1 = q / a,
+    r2 = c / q never subtracts nearly equal numbers; a root pushed just outside its bracket by rounding
+    is clamped back in.  Which of the two a bracket holds follows from the signs alone, so only its
+    division runs: |q| >= |b| / 2, so r1 is the root of larger magnitude, of sign -sign(a b).  With the
+    vertex inside (0, 1) (a, b of opposite signs) r1 > 0 is the larger root and r2 the smaller; in the
+    monotone case r1 < 0 (a, b of one sign) or r1 >= -b / 2a >= 1, so the root in [0, 1] is r2.  (b = 0
+    has roots of both signs: the one nearer [lo, hi].)"""
     if a == 0.0:
         if b != 0.0:
             r = -c / b
@@ -105,15 +110,15 @@ def _root(a, b, c, lo, hi, which):
             disc = 0.0  # rounding below a double root: the two roots meet at the vertex
         sq = math.sqrt(disc)
         q = -0.5 * (b + math.copysign(sq, b))
-        r1 = q / a
-        r2 = c / q if q != 0.0 else r1
-        rlo = min(r1, r2)
-        rhi = max(r1, r2)
-        if which < 0:
-            r = rlo
-        elif which > 0:
-            r = rhi
+        if which > 0:
+            r = q / a
+        elif b != 0.0:
+            r = c / q
         else:
+            r1 = q / a
+            r2 = c / q if q != 0.0 else r1
+            rlo = min(r1, r2)
+            rhi = max(r1, r2)
             d1 = max(lo - rlo, rlo - hi, 0.0)
             d2 = max(lo - rhi, rhi - hi, 0.0)
             r = rlo if d1 <= d2 else rhi

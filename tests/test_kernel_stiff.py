@@ -351,3 +351,75 @@ def test_windows_validation_names_object():
         trace_object(m, cam, windows=[(2.0, 1.0)])
     with pytest.raises(ValueError, match="Cube.001"):
         trace_object(m, cam, windows=[(0.0, float("nan"))])
+
+
+# ---- the root of one edge quadratic in its bracket (DESIGN.md §3: q = -(b + sign(b) sqrt(D)) / 2,
+# r1 = q / a, r2 = c / q; each bracket holds one of them, chosen from the signs of a and b)
+def _exact_roots(a, b, c):
+    """Real roots of a t^2 + b t + c (a != 0) from the exact float inputs, to 60 digits."""
+    from decimal import Decimal, getcontext
+    getcontext().prec = 60
+    A, B, C = Decimal(a), Decimal(b), Decimal(c)
+    disc = B * B - 4 * A * C
+    if disc < 0:
+        return None
+    sq = disc.sqrt()
+    r = sorted(((-B - sq) / (2 * A), (-B + sq) / (2 * A)))
+    return float(r[0]), float(r[1])
+
+
+@pytest.mark.parametrize("a, b, c, lo, hi, which, root", [
+    (1.0, -0.75, 0.125, 0.0, 0.375, -1, 0.25),    # (t - 1/4)(t - 1/2): vertex 3/8 inside, left bracket
+    (1.0, -0.75, 0.125, 0.375, 1.0, 1, 0.5),      # ... right bracket
+    (-1.0, 0.75, -0.125, 0.0, 0.375, -1, 0.25),   # the same, negated
+    (-1.0, 0.75, -0.125, 0.375, 1.0, 1, 0.5),
+    (1.0, -3.5, 1.5, 0.0, 1.0, 0, 0.5),           # (t - 1/2)(t - 3): vertex 7/4 right of [0, 1]
+    (1.0, 1.5, -1.0, 0.0, 1.0, 0, 0.5),           # (t + 2)(t - 1/2): vertex -3/4 left of it
+    (-1.0, -1.5, 1.0, 0.0, 1.0, 0, 0.5),
+    (4.0, 0.0, -1.0, 0.0, 1.0, 0, 0.5),           # b = 0: roots -1/2 and 1/2
+    (-4.0, 0.0, 1.0, 0.0, 1.0, 0, 0.5),
+    (0.0, 2.0, -1.0, 0.0, 1.0, 0, 0.5),           # a = 0: linear
+    (0.0, 0.0, -1.0, 0.0, 1.0, 0, 0.5),           # constant (a sign change only by rounding): midpoint
+])
+def test_root_in_its_bracket_exact(a, b, c, lo, hi, which, root):
+    from motion_effects.tao.kernel import _root
+    assert _root(a, b, c, lo, hi, np.int64(which)) == root
+
+
+def test_root_random_quadratics_within_ulps_of_exact():
+    """Random quadratics (magnitudes over 12 decades, near-double roots included), bracketed as
+    _edge_signs brackets them: every root is in its bracket and within 4 ulps of the exact root
+    (clamped to the bracket), for the vertex inside (0, 1) (both brackets) and outside (monotone)."""
+    from motion_effects.tao.kernel import _root
+    rng = np.random.default_rng(7)
+    checked = {-1: 0, 0: 0, 1: 0}
+    for i in range(6000):
+        scale = 10.0 ** rng.uniform(-6, 6)
+        r0, r1 = rng.uniform(-1.5, 2.5, 2)
+        if i % 4 == 0:
+            r1 = r0 + 10.0 ** rng.uniform(-12, -4)     # nearly a double root
+        a = scale * rng.choice([-1.0, 1.0])
+        b, c = -a * (r0 + r1), a * r0 * r1
+        ex = _exact_roots(a, b, c)
+        if ex is None:
+            continue
+        e0, e1 = c, (a + b) + c
+        interior = b != 0.0 and (a > 0.0) != (b > 0.0) and abs(b) < 2.0 * abs(a)
+        cases = []
+        if interior:
+            tv = -b / (2.0 * a)
+            ev = (a * tv + b) * tv + c
+            if np.sign(e0) * np.sign(ev) < 0:
+                cases.append((0.0, tv, -1, ex[0]))
+            if np.sign(ev) * np.sign(e1) < 0:
+                cases.append((tv, 1.0, 1, ex[1]))
+        elif np.sign(e0) * np.sign(e1) < 0:
+            inside = [x for x in ex if 0.0 <= x <= 1.0]
+            cases.append((0.0, 1.0, 0, inside[0] if len(inside) == 1 else min(ex, key=lambda x: abs(x - 0.5))))
+        for lo, hi, which, want in cases:
+            got = _root(a, b, c, lo, hi, np.int64(which))
+            want = min(max(want, lo), hi)
+            assert lo <= got <= hi, (a, b, c, lo, hi, which, got)
+            assert abs(got - want) <= 4 * np.spacing(max(abs(want), 1e-300)), (a, b, c, which, got, want)
+            checked[which] += 1
+    assert min(checked.values()) > 300, checked
