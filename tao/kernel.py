@@ -1473,7 +1473,7 @@ class _Sink:
     its trace ids, offset by the traces before it) there.  Capacity is an estimate, grown (by doubling) when a
     part does not fit; untouched capacity costs no memory.  Trimmed views at the end."""
 
-    def __init__(self, cap, ends):
+    def __init__(self, cap, ends, obj):
         import threading
         self.cond = threading.Condition()
         self.next = 0          # index of the task whose part goes in next
@@ -1486,6 +1486,8 @@ class _Sink:
         self.fields = _out_fields(ends)
         self.arrays = _empty_out(self.cap, ends)
         self.trace = np.empty(self.cap, np.int64)
+        self.obj = obj
+        self.objs = np.empty(self.cap, np.int32)   # the obj column, filled part by part like the rest
 
     def put(self, index, n, O, ids, n_tr):
         with self.cond:
@@ -1504,10 +1506,12 @@ class _Sink:
                         grown[name][:self.n] = arr[:self.n]
                     trace = np.empty(cap, np.int64)
                     trace[:self.n] = self.trace[:self.n]
-                    self.arrays, self.trace, self.cap = grown, trace, cap
+                    objs = np.empty(cap, np.int32)
+                    objs[:self.n] = self.obj
+                    self.arrays, self.trace, self.objs, self.cap = grown, trace, objs, cap
                 a, b = self.n, self.n + n
                 base = self.n_traces
-                arrays, trace = self.arrays, self.trace
+                arrays, trace, objs = self.arrays, self.trace, self.objs
                 self.n = b
                 self.n_traces += n_tr
                 self.copying += 1
@@ -1522,6 +1526,7 @@ class _Sink:
                 np.add(ids, base, out=trace[a:b])
             else:
                 trace[a:b] = -1
+            objs[a:b] = self.obj
         finally:
             with self.cond:
                 self.copying -= 1
@@ -1543,7 +1548,7 @@ class _Sink:
         out = {name: arr[:self.n] for name, arr in self.arrays.items()}
         if not self.ends:
             out.update(_skipped_ends())
-        return out, self.trace[:self.n]
+        return out, self.trace[:self.n], self.objs[:self.n]
 
 
 def _band_rows(camera_width, spp):
@@ -1574,7 +1579,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
     band_rows = _band_rows(width, spp)
     n_bands = -(-height // band_rows)
     ratio = 0.25          # segments per box sample (est), re-estimated after every chunk (for capacities)
-    sink = _Sink(sum(c[4] for c in chunks) * ratio, prep.ends)
+    sink = _Sink(sum(c[4] for c in chunks) * ratio, prep.ends, prep.obj)
     local = threading.local()
     t_kernel = 0.0        # thread-seconds in the kernel proper / in connecting, to split the wall time
     t_conn = 0.0
@@ -1594,8 +1599,11 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             t1 = time.perf_counter()
             ids, n_tr = None, 0
             if inline_connect and n:
-                ids, n_tr = _connect_bands(n, starts, b_lo, band_rows, width, height, spp,
-                                           np.full(n, prep.obj, np.int32), O)
+                objs = getattr(local, "objs", None)   # one object: the obj column, reused by the thread's tasks
+                if objs is None or objs.shape[0] < n:
+                    objs = local.objs = np.full(max(n, 2 * (0 if objs is None else objs.shape[0])), prep.obj,
+                                                np.int32)
+                ids, n_tr = _connect_bands(n, starts, b_lo, band_rows, width, height, spp, objs, O)
             t2 = time.perf_counter()
         except BaseException:
             sink.skip(index)
@@ -1655,14 +1663,14 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                 ratio = max(0.02, min(1.0, 1.5 * n_chunk / b_chunk))
             stats_acc["tests"] += t_chunk
             stats_acc["box_tests"] += b_chunk
-    out, trace = sink.result()
+    out, trace, objs = sink.result()
     total = sink.n
     wall = time.perf_counter() - t_a
     share = t_conn / (t_kernel + t_conn) if t_kernel + t_conn > 0 else 0.0
     stats_acc["time_kernel"] += wall * (1.0 - share)
     stats_acc["time_connect"] += wall * share
     stats_acc["cpu_kernel"] += time.process_time() - c_a
-    seg = Segments(obj=np.full(total, prep.obj, np.int32), trace=trace, **out)
+    seg = Segments(obj=objs, trace=trace, **out)
     if prep.static:
         seg = _expand_static(seg, prep.windows)
     return seg, inline_connect
