@@ -1632,7 +1632,10 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                 continue
             n_task = int(min(used.shape[0], max(8 * threads, est // _TASK_TESTS)))
             load = np.cumsum(np.diff(ptr)[used])
-            cut = np.searchsorted(load, np.arange(1, n_task) * load[-1] / n_task, side="right")
+            # the last two tasks of each thread half as big: the threads run out of work closer together
+            weight = np.ones(n_task)
+            weight[max(0, n_task - 2 * threads):] = 0.5
+            cut = np.searchsorted(load, np.cumsum(weight)[:-1] / weight.sum() * load[-1], side="right")
             edges_b = np.unique(np.concatenate([[used[0]], used[np.minimum(cut, used.shape[0] - 1)],
                                                 [used[-1] + 1]]))
             cap = int(est * ratio / len(edges_b)) + 1024
