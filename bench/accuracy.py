@@ -26,21 +26,9 @@ import time
 import numpy as np
 
 if __package__:
-    from .benchutil import ROOT, load_package, machine
+    from .benchutil import ROOT, baseline_seconds, load_package, machine
 else:  # run as a script: python bench/<name>.py
-    from benchutil import ROOT, load_package, machine
-
-
-def baseline_seconds(runs: int = 5) -> float:
-    """A fixed single-threaded numpy workload (sort of 2M floats): median seconds."""
-    rng = np.random.default_rng(0)
-    x = rng.random(2_000_000)
-    ts = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        np.sort(x)
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+    from benchutil import ROOT, baseline_seconds, load_package, machine
 
 
 def rmse(a, b) -> float:

@@ -17,6 +17,8 @@ versions all tested), segment count and TAO memory (as stored, and what per-vert
 normals would take).
 The fragment stage runs on the whole image when /proc/meminfo's MemAvailable holds an estimate of its
 memory, else on every 8th pixel row, scaled by the segment count (--fragment-band N forces N).
+Before and after the runs it measures the machine's speed (benchutil: a numpy sort and a first write
+to fresh pages), since the same code runs up to twice as long from one hour to the next here.
 --fresh-compile also times a compile from an empty numba cache in a subprocess; --baseline REV times
 trace_object of another git revision (e.g. the previous stop's commit) against this checkout, alternated
 in fresh subprocesses in the same run, and prints the ratio.  Printed, never
@@ -33,9 +35,9 @@ import tempfile
 import time
 
 if __package__:
-    from .benchutil import ROOT, load_package, machine
+    from .benchutil import ROOT, baseline_seconds, fresh_memory_seconds, load_package, machine
 else:  # run as a script: python bench/<name>.py
-    from benchutil import ROOT, load_package, machine
+    from benchutil import ROOT, baseline_seconds, fresh_memory_seconds, load_package, machine
 
 
 _FRESH = """
@@ -178,6 +180,7 @@ def main(argv=None):
     motion = snap.objects[0].motion
     threads = _numba.thread_count()
     print("machine:", machine())
+    speed0 = baseline_seconds(), fresh_memory_seconds()
     print(f"numba threads {threads}, cache {_numba.CACHE_DIR}")
     print(f"scene: UV sphere, {motion.n_faces} triangles, {motion.n_vertices} vertices, {motion.n_samples} TAO "
           f"samples over frames {motion.times[0]:g}..{motion.times[-1]:g}, {cam.width}x{cam.height} at "
@@ -274,6 +277,9 @@ def main(argv=None):
               + f": {frag_bytes['fragments'] / 2**30:.2f} GiB with all attributes, "
                 f"{frag_bytes['fragments min'] / 2**30:.2f} GiB minimal")
     print("paper Table 1 (this case): 2.6 min on 8 cores at 2.8 GHz")
+    print(f"machine speed before / after the runs (benchutil, medians of 5): numpy sort of 2M floats "
+          f"{speed0[0] * 1e3:.1f} / {baseline_seconds() * 1e3:.1f} ms, first write to 256 MiB of fresh pages "
+          f"{speed0[1] * 1e3:.1f} / {fresh_memory_seconds() * 1e3:.1f} ms")
     if args.baseline:
         baseline_ratio(args.baseline, args)
 
