@@ -7,7 +7,9 @@ import importlib.util
 import os
 import pathlib
 import platform
+import statistics
 import sys
+import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PKG = "motion_effects"
@@ -41,37 +43,31 @@ def machine() -> str:
     return f"{platform.platform()}, Python {platform.python_version()}, {cpu}, {cores} cores available, {load}"
 
 
+
+def _median_seconds(work, runs: int) -> float:
+    ts = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        work()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
 def baseline_seconds(runs: int = 5) -> float:
     """A fixed single-threaded numpy workload (sort of 2M floats): median seconds.  Measured at the
     start and the end of a benchmark, it says how fast the shared machine ran meanwhile (the same
     code has run twice as long here from one hour to the next)."""
-    import statistics
-    import time
-
     import numpy as np
-    rng = np.random.default_rng(0)
-    x = rng.random(2_000_000)
-    ts = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        np.sort(x)
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+    x = np.random.default_rng(0).random(2_000_000)
+    return _median_seconds(lambda: np.sort(x), runs)
 
 
 def fresh_memory_seconds(runs: int = 5) -> float:
     """Median seconds to write one value into every 4 KiB page of 256 MiB freshly allocated: the page
     faults that the kernel's result arrays take, whose cost on this virtual machine moves more than
     its arithmetic does."""
-    import statistics
-    import time
-
     import numpy as np
-    ts = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        a = np.empty(1 << 25)
-        a[::512] = 1.0
-        ts.append(time.perf_counter() - t0)
-        del a
-    return statistics.median(ts)
+
+    def touch():
+        np.empty(1 << 25)[::512] = 1.0
+    return _median_seconds(touch, runs)

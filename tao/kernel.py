@@ -1470,7 +1470,7 @@ def _chunk_coeffs(prep, g0, n_int):
 class _Sink:
     """The result arrays, filled part by part in task order while later tasks are still being traced:
     each task, once its predecessor has taken its rows, takes the next rows and copies its part (and
-    its trace ids, offset by the traces before it) there.  Capacity is an estimate, grown (by doubling) when a
+    its trace ids, offset by the traces before it, and the object's index) there.  Capacity is an estimate, grown (by doubling) when a
     part does not fit; untouched capacity costs no memory.  Trimmed views at the end."""
 
     def __init__(self, cap, ends, obj):
@@ -1601,8 +1601,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             if inline_connect and n:
                 objs = getattr(local, "objs", None)   # one object: the obj column, reused by the thread's tasks
                 if objs is None or objs.shape[0] < n:
-                    objs = local.objs = np.full(max(n, 2 * (0 if objs is None else objs.shape[0])), prep.obj,
-                                                np.int32)
+                    objs = local.objs = np.full(2 * n, prep.obj, np.int32)
                 ids, n_tr = _connect_bands(n, starts, b_lo, band_rows, width, height, spp, objs, O)
             t2 = time.perf_counter()
         except BaseException:
