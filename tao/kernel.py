@@ -658,6 +658,13 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
             tie0 = tiec[0]
             tie1 = tiec[1]
             tie2 = tiec[2]
+            # D = (u, v, -1) (Camera.sample_directions), so d . N = (u N.x + v N.y) - N.z: the same
+            # bits as with the product by -1, one multiplication fewer; and v N.y is the same product
+            # along a row (and, with several samples per pixel, wherever v repeats): computed when v
+            # changes.  Of the 36 multiplications per test, 12 are left (a single-thread kernel
+            # spent ~20% of its time in these dot products)
+            ly = np.nan
+            y00 = y01 = y02 = y03 = y10 = y11 = y12 = y13 = y20 = y21 = y22 = y23 = 0.0
             for row in range(r0, r1 + 1):
                 cs0 = c0
                 cs1 = c1
@@ -679,33 +686,46 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                         p = (row * width + col) * spp + smp
                         dx = D[p, 0]
                         dy = D[p, 1]
-                        dz = D[p, 2]
+                        if dy != ly:
+                            ly = dy
+                            y00 = dy * n00y
+                            y01 = dy * n01y
+                            y02 = dy * n02y
+                            y03 = dy * n03y
+                            y10 = dy * n10y
+                            y11 = dy * n11y
+                            y12 = dy * n12y
+                            y13 = dy * n13y
+                            y20 = dy * n20y
+                            y21 = dy * n21y
+                            y22 = dy * n22y
+                            y23 = dy * n23y
                         # --- edge sign structures in registers, with early rejection on constant
                         # signs (most candidate pixels); only survivors are stored for the general path
-                        cc0 = dx * n00x + dy * n00y + dz * n00z
-                        ce0 = dx * n01x + dy * n01y + dz * n01z
-                        cb0 = dx * n02x + dy * n02y + dz * n02z
-                        ca0 = dx * n03x + dy * n03y + dz * n03z
+                        cc0 = dx * n00x + y00 - n00z
+                        ce0 = dx * n01x + y01 - n01z
+                        cb0 = dx * n02x + y02 - n02z
+                        ca0 = dx * n03x + y03 - n03z
                         k0, ra0, rb0, p00, p01, p02 = _edge_signs(ca0, cb0, cc0, ce0, tie0)
                         const_sign = 0
                         if k0 == 0:
                             const_sign = p00 * fs0
                             if const_sign == 0:
                                 continue
-                        cc1 = dx * n10x + dy * n10y + dz * n10z
-                        ce1 = dx * n11x + dy * n11y + dz * n11z
-                        cb1 = dx * n12x + dy * n12y + dz * n12z
-                        ca1 = dx * n13x + dy * n13y + dz * n13z
+                        cc1 = dx * n10x + y10 - n10z
+                        ce1 = dx * n11x + y11 - n11z
+                        cb1 = dx * n12x + y12 - n12z
+                        ca1 = dx * n13x + y13 - n13z
                         k1, ra1, rb1, p10, p11, p12 = _edge_signs(ca1, cb1, cc1, ce1, tie1)
                         if k1 == 0:
                             sf = p10 * fs1
                             if sf == 0 or (const_sign != 0 and sf != const_sign):
                                 continue
                             const_sign = sf
-                        cc2 = dx * n20x + dy * n20y + dz * n20z
-                        ce2 = dx * n21x + dy * n21y + dz * n21z
-                        cb2 = dx * n22x + dy * n22y + dz * n22z
-                        ca2 = dx * n23x + dy * n23y + dz * n23z
+                        cc2 = dx * n20x + y20 - n20z
+                        ce2 = dx * n21x + y21 - n21z
+                        cb2 = dx * n22x + y22 - n22z
+                        ca2 = dx * n23x + y23 - n23z
                         k2, ra2, rb2, p20, p21, p22 = _edge_signs(ca2, cb2, cc2, ce2, tie2)
                         if k2 == 0:
                             sf = p20 * fs2
@@ -1711,6 +1731,14 @@ def _check_inputs(motion, camera, obj_index):
         raise TypeError(f"trace: camera must be a tao.camera.Camera, got {type(camera).__name__}")
 
 
+def _kernel_directions(camera: Camera) -> np.ndarray:
+    """The pixel samples' kernel directions (u, v, -1), contiguous; _tve reads only u and v."""
+    D = np.ascontiguousarray(camera.sample_directions())
+    if D.shape[0] and not np.all(D[:, 2] == -1.0):
+        raise ValueError("the trace kernel needs directions (u, v, -1) from Camera.sample_directions")
+    return D
+
+
 def kernels_ready() -> bool:
     """Whether this process has the trace kernel ready (compiled, or loaded from numba's cache); before
     its first trace it has not: loading then takes a second or two, compiling (the first render after
@@ -1743,7 +1771,7 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     _check_inputs(motion, camera, obj_index)
     acc = _new_stats()
     t0 = time.perf_counter()
-    D = np.ascontiguousarray(camera.sample_directions())
+    D = _kernel_directions(camera)
     if windows is None and motion.n_samples == 1:
         windows = [(float(motion.times[0]), float(motion.times[0]))]
     prep = _Prepared(motion, camera, obj_index, windows, merge, end_attributes)
@@ -1773,7 +1801,7 @@ def trace_scene(motions: list, camera: Camera, windows: list, should_cancel=None
     per_obj = _per_object_windows(windows, len(motions))
     acc = _new_stats()
     t0 = time.perf_counter()
-    D = np.ascontiguousarray(camera.sample_directions())
+    D = _kernel_directions(camera)
     preps = []
     for k, m in enumerate(motions):
         _check_inputs(m, camera, k)
