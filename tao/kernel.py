@@ -58,7 +58,7 @@ import time
 
 import numpy as np
 
-from ._numba import difference_of_products, njit, prange
+from ._numba import difference_of_products, fma, njit, prange
 from .camera import Camera
 from .motion import MotionData, edges_of
 from .soa import CROSS_EDGE, CROSS_SAMPLE, CROSS_WINDOW, Segments, SkippedAttribute
@@ -658,11 +658,12 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
             tie0 = tiec[0]
             tie1 = tiec[1]
             tie2 = tiec[2]
-            # D = (u, v, -1) (Camera.sample_directions), so d . N = (u N.x + v N.y) - N.z: the same
-            # bits as with the product by -1, one multiplication fewer; and v N.y is the same product
-            # along a row (and, with several samples per pixel, wherever v repeats): computed when v
-            # changes.  Of the 36 multiplications per test, 12 are left (a single-thread kernel
-            # spent ~20% of its time in these dot products)
+            # D = (u, v, -1) (Camera.sample_directions), so d . N = u N.x + (v N.y - N.z), each step
+            # one FMA (two roundings instead of four), and the inner one is the same along a row (and,
+            # with several samples per pixel, wherever v repeats): computed when v changes.  Per test
+            # 12 FMAs remain of 36 multiplications and 24 additions (a single-thread kernel spent ~20%
+            # of its time in those).  Both faces of an edge, and E(1) of an interval and E(0) of the
+            # next, still evaluate one expression on the same numbers: the same bits
             ly = np.nan
             y00 = y01 = y02 = y03 = y10 = y11 = y12 = y13 = y20 = y21 = y22 = y23 = 0.0
             for row in range(r0, r1 + 1):
@@ -688,44 +689,44 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                         dy = D[p, 1]
                         if dy != ly:
                             ly = dy
-                            y00 = dy * n00y
-                            y01 = dy * n01y
-                            y02 = dy * n02y
-                            y03 = dy * n03y
-                            y10 = dy * n10y
-                            y11 = dy * n11y
-                            y12 = dy * n12y
-                            y13 = dy * n13y
-                            y20 = dy * n20y
-                            y21 = dy * n21y
-                            y22 = dy * n22y
-                            y23 = dy * n23y
+                            y00 = fma(dy, n00y, -n00z)
+                            y01 = fma(dy, n01y, -n01z)
+                            y02 = fma(dy, n02y, -n02z)
+                            y03 = fma(dy, n03y, -n03z)
+                            y10 = fma(dy, n10y, -n10z)
+                            y11 = fma(dy, n11y, -n11z)
+                            y12 = fma(dy, n12y, -n12z)
+                            y13 = fma(dy, n13y, -n13z)
+                            y20 = fma(dy, n20y, -n20z)
+                            y21 = fma(dy, n21y, -n21z)
+                            y22 = fma(dy, n22y, -n22z)
+                            y23 = fma(dy, n23y, -n23z)
                         # --- edge sign structures in registers, with early rejection on constant
                         # signs (most candidate pixels); only survivors are stored for the general path
-                        cc0 = dx * n00x + y00 - n00z
-                        ce0 = dx * n01x + y01 - n01z
-                        cb0 = dx * n02x + y02 - n02z
-                        ca0 = dx * n03x + y03 - n03z
+                        cc0 = fma(dx, n00x, y00)
+                        ce0 = fma(dx, n01x, y01)
+                        cb0 = fma(dx, n02x, y02)
+                        ca0 = fma(dx, n03x, y03)
                         k0, ra0, rb0, p00, p01, p02 = _edge_signs(ca0, cb0, cc0, ce0, tie0)
                         const_sign = 0
                         if k0 == 0:
                             const_sign = p00 * fs0
                             if const_sign == 0:
                                 continue
-                        cc1 = dx * n10x + y10 - n10z
-                        ce1 = dx * n11x + y11 - n11z
-                        cb1 = dx * n12x + y12 - n12z
-                        ca1 = dx * n13x + y13 - n13z
+                        cc1 = fma(dx, n10x, y10)
+                        ce1 = fma(dx, n11x, y11)
+                        cb1 = fma(dx, n12x, y12)
+                        ca1 = fma(dx, n13x, y13)
                         k1, ra1, rb1, p10, p11, p12 = _edge_signs(ca1, cb1, cc1, ce1, tie1)
                         if k1 == 0:
                             sf = p10 * fs1
                             if sf == 0 or (const_sign != 0 and sf != const_sign):
                                 continue
                             const_sign = sf
-                        cc2 = dx * n20x + y20 - n20z
-                        ce2 = dx * n21x + y21 - n21z
-                        cb2 = dx * n22x + y22 - n22z
-                        ca2 = dx * n23x + y23 - n23z
+                        cc2 = fma(dx, n20x, y20)
+                        ce2 = fma(dx, n21x, y21)
+                        cb2 = fma(dx, n22x, y22)
+                        ca2 = fma(dx, n23x, y23)
                         k2, ra2, rb2, p20, p21, p22 = _edge_signs(ca2, cb2, cc2, ce2, tie2)
                         if k2 == 0:
                             sf = p20 * fs2
