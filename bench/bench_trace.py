@@ -8,8 +8,9 @@ cache load) separately, then medians over --runs of each stage of the trace as t
 (end_attributes=False: no end barycentrics and depths in the segments; the total with them,
 trace_object's default, is printed too, and the kernel stage of the same trace on one thread, the rate
 of one core): setup (camera space, windows, candidate boxes), kernel (one
-pass over bands of pixel rows), connectivity (connected traces, run inside the kernel's band tasks: the
-two share the kernel's wall time in proportion to their thread-seconds) and, when tao/fragments.py is
+pass over bands of pixel rows), connectivity (connected traces, run inside the kernel's band tasks),
+output (each task's segments copied into the result arrays: the first touch of their fresh pages; the
+three share the tasks' wall time in proportion to their thread-seconds) and, when tao/fragments.py is
 there, the fragment stage (make_fragments, resampling + visibility) twice: with all attributes and
 with the minimal set (time, duration, bary, depth, visible: attributes=()); pixel-TVE tests per second
 per core (the tests evaluated, and the pixel samples in the TVEs' screen boxes, which earlier
@@ -197,10 +198,10 @@ def main(argv=None):
     seg = trace_object(motion, cam, stats=stats, end_attributes=False)
     print(f"first call (numba compile or cache load + one trace): {time.perf_counter() - t:.2f} s; "
           f"its stages: setup {stats['time_setup']:.2f} s, kernel {stats['time_kernel']:.2f} s, "
-          f"connectivity {stats['time_connect']:.2f} s; {stats['tests']:,} tests, {stats['segments']:,} segments",
+          f"connectivity {stats['time_connect']:.2f} s, output {stats['time_output']:.2f} s; {stats['tests']:,} tests, {stats['segments']:,} segments",
           flush=True)
 
-    rows = {"setup": [], "kernel": [], "connectivity": [], "trace total": [], "trace, + ends": [],
+    rows = {"setup": [], "kernel": [], "connectivity": [], "output": [], "trace total": [], "trace, + ends": [],
             "kernel, 1 thread": [], "fragments": [], "fragments min": []}
     cpu_kernel = []
     n_frag = None
@@ -220,6 +221,7 @@ def main(argv=None):
         rows["setup"].append(stats["time_setup"])
         rows["kernel"].append(stats["time_kernel"])
         rows["connectivity"].append(stats["time_connect"])
+        rows["output"].append(stats["time_output"])
         rows["trace total"].append(total)
         cpu_kernel.append(stats["cpu_kernel"])
         # the same trace on one thread: its kernel stage is the rate of one core, with no sharing of
@@ -254,6 +256,8 @@ def main(argv=None):
     for name, vals in rows.items():
         if vals:
             print(f"  {name:<16} {statistics.median(vals):8.3f}   (min {min(vals):.3f}, max {max(vals):.3f})")
+    print("  (output: each band task's segments copied into the result arrays, the first touch of their fresh "
+          "pages; the kernel stage is the kernel proper)")
     if make_fragments is None:
         print("  fragments        (not run)")
     else:

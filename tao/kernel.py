@@ -1602,8 +1602,9 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
     ratio = 0.25          # segments per box sample (est), re-estimated after every chunk (for capacities)
     sink = _Sink(sum(c[4] for c in chunks) * ratio, prep.ends, prep.obj)
     local = threading.local()
-    t_kernel = 0.0        # thread-seconds in the kernel proper / in connecting, to split the wall time
-    t_conn = 0.0
+    t_kernel = 0.0        # thread-seconds in the kernel proper / in connecting / in copying the parts
+    t_conn = 0.0          # into the result, to split the wall time
+    t_out = 0.0
     t_a = time.perf_counter()
     c_a = time.process_time()
     task_index = 0
@@ -1629,7 +1630,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             sink.skip(index)
             raise
         sink.put(index, n, O, ids, n_tr)
-        return n, tests, in_boxes, t1 - t0, t2 - t1
+        return n, tests, in_boxes, t1 - t0, t2 - t1, time.perf_counter() - t2
 
     with ThreadPoolExecutor(max_workers=threads) as pool:
         for g0, n_int, f0, nf, est in chunks:
@@ -1668,12 +1669,13 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             b_chunk = 0
             try:
                 for fu in futures:
-                    n, tests, in_boxes, tk, tc = fu.result()
+                    n, tests, in_boxes, tk, tc, to = fu.result()
                     n_chunk += n
                     t_chunk += tests
                     b_chunk += in_boxes
                     t_kernel += tk
                     t_conn += tc
+                    t_out += to
                     prog.advance(est / len(futures))
                     prog.check()
                     _check_memory(prep.motion.name, n)
@@ -1689,9 +1691,11 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
     out, trace, objs = sink.result()
     total = sink.n
     wall = time.perf_counter() - t_a
-    share = t_conn / (t_kernel + t_conn) if t_kernel + t_conn > 0 else 0.0
-    stats_acc["time_kernel"] += wall * (1.0 - share)
-    stats_acc["time_connect"] += wall * share
+    busy = t_kernel + t_conn + t_out
+    if busy > 0:
+        stats_acc["time_kernel"] += wall * t_kernel / busy
+        stats_acc["time_connect"] += wall * t_conn / busy
+        stats_acc["time_output"] += wall * t_out / busy
     stats_acc["cpu_kernel"] += time.process_time() - c_a
     seg = Segments(obj=objs, trace=trace, **out)
     if prep.static:
@@ -1722,7 +1726,7 @@ def _expand_static(seg: Segments, windows):
 
 def _new_stats():
     return {"tests": 0, "box_tests": 0, "tves": 0, "segments": 0, "time_setup": 0.0, "time_kernel": 0.0,
-            "time_connect": 0.0, "cpu_kernel": 0.0}
+            "time_connect": 0.0, "time_output": 0.0, "cpu_kernel": 0.0}
 
 
 def _check_inputs(motion, camera, obj_index):
@@ -1758,9 +1762,10 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     should_cancel() is polled between band tasks (TraceCancelled); progress(fraction) after each.
     stats (if given) receives 'tests' (pixel-TVE tests), 'box_tests' (the pixel samples in the TVEs'
     screen boxes: the kernel tests only those in each row's span of a TVE), 'tves' (TVEs with candidate pixels),
-    'segments', 'time_setup'/'time_kernel'/'time_connect' (wall seconds; when traces are connected
-    inside the kernel's band tasks, kernel and connect share that wall time in proportion to their
-    thread-seconds) and 'cpu_kernel' (process CPU seconds of the kernel and connecting, all threads).
+    'segments', 'time_setup'/'time_kernel'/'time_connect'/'time_output' (wall seconds; the band tasks'
+    wall time is shared by the kernel proper, connecting traces and copying each task's part into the
+    result arrays (the first touch of their fresh pages), in proportion to their thread-seconds) and
+    'cpu_kernel' (process CPU seconds of those three, all threads).
     merge: one segment for a ray that stays inside a face across TAO sample times (interval ..
     interval1); False gives one segment per interval (they abut bit-exactly at tau 1 / 0).
     end_attributes: compute bary0, bary1, depth0 and depth1 (the default).  False leaves them out

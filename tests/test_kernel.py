@@ -209,6 +209,23 @@ def test_row_spans_skip_only_samples_the_swept_triangle_misses(monkeypatch):
         assert stats["tests"] < most * stats["box_tests"]
 
 
+def test_stage_times_share_the_wall_time_of_the_trace():
+    """stats splits the band tasks' wall time between the kernel proper, connecting traces and copying
+    the parts into the result (time_output): each is positive on a trace with segments, and with the
+    setup they add up to no more than the call's wall time."""
+    import time
+    from motion_effects.bench import scenes
+    ball = scenes.fig1_ball(width=96, height=54, spp=2, tao_samples=24)
+    stats = {}
+    t = time.perf_counter()
+    seg = trace_object(ball.objects[0].motion, ball.camera, stats=stats)
+    wall = time.perf_counter() - t
+    assert len(seg) > 1000 and stats["segments"] == len(seg)
+    stages = [stats[k] for k in ("time_setup", "time_kernel", "time_connect", "time_output")]
+    assert all(x > 0.0 for x in stages), stages
+    assert sum(stages) <= wall
+
+
 def test_direct_hits_are_the_general_paths_bits(monkeypatch):
     """Hits where one or two edges change sign once take a direct path to their segment; every field
     is the same bits as the general path's (cut sort, pieces, crossing search) gives, merged or not,
