@@ -567,7 +567,7 @@ def _bary_depth(e0, e1, e2, d0, d1, d2):
     return b0, b1, b2, b0 * d0 + b1 * d1 + b2 * d2
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, nv, fsg, tiec,
          wv0, wv1, box, hs, prev_map, cur_map):
     """Segments of TVE k of the chunk over the candidate pixels in box, written from row out of O:
@@ -576,10 +576,12 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
     piece that starts at tau = 0 continuing a piece of that TVE which ended at tau = 1 at the same
     pixel sample (looked up in prev_map over the previous box) extends it instead of starting a
     segment; this TVE's open ends go to cur_map (over its own box), as (segment << 1) | front-facing,
-    -1 where none.  P as for _run_bands.  Kept out of the caller's loop (not even inlined into it:
-    numba's compile time grows steeply with the size of one function's IR; a call per visit costs ~3%
-    of the kernel, inlining ~17 s more of first compile), and its arguments packed in a few tuples
-    (first-call compile time).  Compiled without numba's runtime (_nrt=False; it allocates nothing,
+    -1 where none.  P as for _run_bands.  Inlined into _visit_band's loop (numba IR inlining): a call
+    per visit passes every array field by field, ~400 words; inlined, a single-thread kernel on the
+    Table 1 ball ran 0.922x as long (12 pairs in one process against 907f03b) and a first compile from
+    an empty cache took 55.0 instead of 38.9 s (numba's compile time grows steeply with the size of one
+    function's IR; not inlined into _run_bands, which has the runtime).  Its arguments are packed in a
+    few tuples (first-call compile time).  Compiled without numba's runtime (_nrt=False; it allocates nothing,
     _front_parts gets scratch): with it, every array handed in takes an atomic incref and decref per
     visit, ~60 per visit (perf: 13% of the kernel's samples in those two stubs at 7-row bands, 21% at
     1-row bands)."""
