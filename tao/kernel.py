@@ -461,15 +461,17 @@ _DIRECT_HITS = True
 
 
 @njit(cache=True, inline="always")
-def _pixel_xy(H, w, v, s, ortho, frame, width, height):
+def _pixel_xy(H, w, v, s, ortho, frame, sx, sy):
     """Continuous pixel coordinates of vertex v at sample s (in front of the camera), as _tve_bbox
-    projects it; w vertex-major."""
+    projects it up to rounding (one division, not four; sx, sy: pixels per unit of the frame); w
+    vertex-major."""
     x = H[s, v, 0]
     y = H[s, v, 1]
     if not ortho:
-        x = x / w[v, s]
-        y = y / w[v, s]
-    return ((x - frame[0]) / (frame[2] - frame[0]) * width, (y - frame[1]) / (frame[3] - frame[1]) * height)
+        iw = 1.0 / w[v, s]
+        x = x * iw
+        y = y * iw
+    return (x - frame[0]) * sx, (y - frame[1]) * sy
 
 
 @njit(cache=True, _nrt=False)
@@ -568,7 +570,7 @@ def _bary_depth(e0, e1, e2, d0, d1, d2):
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, nv, fsg, tiec,
+def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, fsg, tiec,
          wv0, wv1, box, hs, prev_map, cur_map):
     """Segments of TVE k of the chunk over the candidate pixels in box, written from row out of O:
     (number of new segments, pixel-TVE tests).  box = (c0, c1, r0, r1, state of this TVE, then pc0,
@@ -608,11 +610,6 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                 e = face_edges[f, c]
                 fsg[c] = face_sign[f, c]
                 tiec[c] = tie[e, s_loc]
-                for m in range(3):
-                    nv[c, m] = Ns[e, s_loc, m]
-                    nv[c, 3 + m] = Ns[e, s_loc + 1, m]
-                    nv[c, 6 + m] = N1[e, s_loc, m]
-                    nv[c, 9 + m] = N2[e, s_loc, m]
                 v = faces[f, c]
                 wv0[c] = w[v, g]     # w is vertex-major here (wT): consecutive samples side by side
                 wv1[c] = w[v, g + 1]
@@ -627,12 +624,15 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
             ys = xs
             pad = 0.0
             if spans:
-                x0, y0 = _pixel_xy(H, w, faces[f, 0], g, ortho, frame, width, height)
-                x1, y1 = _pixel_xy(H, w, faces[f, 1], g, ortho, frame, width, height)
-                x2, y2 = _pixel_xy(H, w, faces[f, 2], g, ortho, frame, width, height)
-                x3, y3 = _pixel_xy(H, w, faces[f, 0], g + 1, ortho, frame, width, height)
-                x4, y4 = _pixel_xy(H, w, faces[f, 1], g + 1, ortho, frame, width, height)
-                x5, y5 = _pixel_xy(H, w, faces[f, 2], g + 1, ortho, frame, width, height)
+                # the pad covers the rounding by which these differ from _tve_bbox's projection
+                sx = width / (frame[2] - frame[0])
+                sy = height / (frame[3] - frame[1])
+                x0, y0 = _pixel_xy(H, w, faces[f, 0], g, ortho, frame, sx, sy)
+                x1, y1 = _pixel_xy(H, w, faces[f, 1], g, ortho, frame, sx, sy)
+                x2, y2 = _pixel_xy(H, w, faces[f, 2], g, ortho, frame, sx, sy)
+                x3, y3 = _pixel_xy(H, w, faces[f, 0], g + 1, ortho, frame, sx, sy)
+                x4, y4 = _pixel_xy(H, w, faces[f, 1], g + 1, ortho, frame, sx, sy)
+                x5, y5 = _pixel_xy(H, w, faces[f, 2], g + 1, ortho, frame, sx, sy)
                 xs = (x0, x1, x2, x3, x4, x5)
                 ys = (y0, y1, y2, y3, y4, y5)
                 big = max(max(abs(x0), abs(x1), abs(x2), abs(x3), abs(x4), abs(x5)),
@@ -641,19 +641,24 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                 spans = math.isfinite(big)
                 if spans:
                     _hull_pairs(xs, ys, hs)
-            # loop invariants as scalars: corner c, N0 (c0), N at tau = 1 (c1), N1 (c2), N2 (c3)
-            n00x, n00y, n00z = nv[0, 0], nv[0, 1], nv[0, 2]
-            n01x, n01y, n01z = nv[0, 3], nv[0, 4], nv[0, 5]
-            n02x, n02y, n02z = nv[0, 6], nv[0, 7], nv[0, 8]
-            n03x, n03y, n03z = nv[0, 9], nv[0, 10], nv[0, 11]
-            n10x, n10y, n10z = nv[1, 0], nv[1, 1], nv[1, 2]
-            n11x, n11y, n11z = nv[1, 3], nv[1, 4], nv[1, 5]
-            n12x, n12y, n12z = nv[1, 6], nv[1, 7], nv[1, 8]
-            n13x, n13y, n13z = nv[1, 9], nv[1, 10], nv[1, 11]
-            n20x, n20y, n20z = nv[2, 0], nv[2, 1], nv[2, 2]
-            n21x, n21y, n21z = nv[2, 3], nv[2, 4], nv[2, 5]
-            n22x, n22y, n22z = nv[2, 6], nv[2, 7], nv[2, 8]
-            n23x, n23y, n23z = nv[2, 9], nv[2, 10], nv[2, 11]
+            # loop invariants as scalars, read straight from the edge coefficients: corner c, N0 (c0), N
+            # at tau = 1 (c1), N1 (c2), N2 (c3)
+            e0 = face_edges[f, 0]
+            e1 = face_edges[f, 1]
+            e2 = face_edges[f, 2]
+            s1 = s_loc + 1
+            n00x, n00y, n00z = Ns[e0, s_loc, 0], Ns[e0, s_loc, 1], Ns[e0, s_loc, 2]
+            n01x, n01y, n01z = Ns[e0, s1, 0], Ns[e0, s1, 1], Ns[e0, s1, 2]
+            n02x, n02y, n02z = N1[e0, s_loc, 0], N1[e0, s_loc, 1], N1[e0, s_loc, 2]
+            n03x, n03y, n03z = N2[e0, s_loc, 0], N2[e0, s_loc, 1], N2[e0, s_loc, 2]
+            n10x, n10y, n10z = Ns[e1, s_loc, 0], Ns[e1, s_loc, 1], Ns[e1, s_loc, 2]
+            n11x, n11y, n11z = Ns[e1, s1, 0], Ns[e1, s1, 1], Ns[e1, s1, 2]
+            n12x, n12y, n12z = N1[e1, s_loc, 0], N1[e1, s_loc, 1], N1[e1, s_loc, 2]
+            n13x, n13y, n13z = N2[e1, s_loc, 0], N2[e1, s_loc, 1], N2[e1, s_loc, 2]
+            n20x, n20y, n20z = Ns[e2, s_loc, 0], Ns[e2, s_loc, 1], Ns[e2, s_loc, 2]
+            n21x, n21y, n21z = Ns[e2, s1, 0], Ns[e2, s1, 1], Ns[e2, s1, 2]
+            n22x, n22y, n22z = N1[e2, s_loc, 0], N1[e2, s_loc, 1], N1[e2, s_loc, 2]
+            n23x, n23y, n23z = N2[e2, s_loc, 0], N2[e2, s_loc, 1], N2[e2, s_loc, 2]
             fs0 = int(fsg[0])
             fs1 = int(fsg[1])
             fs2 = int(fsg[2])
@@ -1139,7 +1144,7 @@ def _visit_band(j, j_hi, row_lo, row_hi, n, lst, boxes, merge, O, P, G, C, S, ma
     _run_bands, which has it, took an atomic incref and decref of every array it handed _tve per
     visit (perf: 8% of a single-thread trace's samples in those two stubs)."""
     g0, f0, nf, spp, width, height, ortho, near, ends, use_spans, direct = P
-    A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, nv, fsg, tiec, wv0, wv1, box, hs = S
+    A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, fsg, tiec, wv0, wv1, box, hs = S
     clip_ptr = C[0]
     tests = 0
     in_boxes = 0
@@ -1168,7 +1173,7 @@ def _visit_band(j, j_hi, row_lo, row_hi, n, lst, boxes, merge, O, P, G, C, S, ma
         for i in range(need):
             cur_map[i] = -1
         cnt, ntest = _tve(k, n, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts,
-                          nv, fsg, tiec, wv0, wv1, box, hs, prev_map, cur_map)
+                          fsg, tiec, wv0, wv1, box, hs, prev_map, cur_map)
         n += cnt
         tests += ntest
         in_boxes += need
@@ -1214,11 +1219,10 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
          np.empty((16, 4)),             # seg: lo, hi, corner_lo, corner_hi
          np.empty((16, 2), np.int64), np.empty(16, np.int64),     # segk, segs
          np.empty((2, 4)),              # parts
-         np.empty((3, 12)),             # nv, per corner: N0 (3), N at tau = 1 (3), N1 (3), N2 (3)
          np.empty(3), np.empty(3, np.int64), np.empty(3), np.empty(3),   # fsg, tiec, wv0, wv1
          np.zeros(12, np.int64),        # box: this visit, the previous one, previous TVE, map parity
          np.empty((15, 4)))             # hs: the pairs of the hull's six points (_hull_pairs)
-    box = S[17]
+    box = S[16]
     starts = np.empty(b_hi - b_lo, np.int64)
     for b in range(b_lo, b_hi):
         starts[b - b_lo] = n
