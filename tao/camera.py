@@ -138,7 +138,8 @@ class Camera:
         return pos.reshape(-1, 2)
 
     def sample_directions(self, positions: np.ndarray | None = None) -> np.ndarray:
-        """(P, 3) kernel directions D = (u, v, -1) of the pixel samples (camera space)."""
+        """(P, 3) kernel directions D = (u, v, -1) of the pixel samples (camera space).  The trace
+        kernel reads only u and v: it relies on the third component being exactly -1."""
         if positions is None:
             positions = self.sample_positions()
         u0, v0, u1, v1 = self.frame

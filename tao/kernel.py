@@ -583,9 +583,9 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
     Table 1 ball ran 0.922x as long (12 pairs in one process against 907f03b) and a first compile from
     an empty cache took 55.0 instead of 38.9 s (numba's compile time grows steeply with the size of one
     function's IR; not inlined into _run_bands, which has the runtime).  Its arguments are packed in a
-    few tuples (first-call compile time).  Compiled without numba's runtime (_nrt=False; it allocates nothing,
-    _front_parts gets scratch): with it, every array handed in takes an atomic incref and decref per
-    visit, ~60 per visit (perf: 13% of the kernel's samples in those two stubs at 7-row bands, 21% at
+    few tuples (first-call compile time).  Without numba's runtime (_nrt=False, as _visit_band it is
+    inlined into; it allocates nothing, _front_parts gets scratch): with it, every array handed to a
+    called _tve took an atomic incref and decref per visit, ~60 per visit (perf: 13% of the kernel's samples in those two stubs at 7-row bands, 21% at
     1-row bands)."""
     g0, f0, nf, spp, width, height, ortho, near, ends, use_spans, direct = P
     D, frame, faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie = G
@@ -1742,14 +1742,6 @@ def _check_inputs(motion, camera, obj_index):
         raise TypeError(f"trace: camera must be a tao.camera.Camera, got {type(camera).__name__}")
 
 
-def _kernel_directions(camera: Camera) -> np.ndarray:
-    """The pixel samples' kernel directions (u, v, -1), contiguous; _tve reads only u and v."""
-    D = np.ascontiguousarray(camera.sample_directions())
-    if D.shape[0] and not np.all(D[:, 2] == -1.0):
-        raise ValueError("the trace kernel needs directions (u, v, -1) from Camera.sample_directions")
-    return D
-
-
 def kernels_ready() -> bool:
     """Whether this process has the trace kernel ready (compiled, or loaded from numba's cache); before
     its first trace it has not: loading then takes a second or two, compiling (the first render after
@@ -1783,7 +1775,7 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     _check_inputs(motion, camera, obj_index)
     acc = _new_stats()
     t0 = time.perf_counter()
-    D = _kernel_directions(camera)
+    D = np.ascontiguousarray(camera.sample_directions())
     if windows is None and motion.n_samples == 1:
         windows = [(float(motion.times[0]), float(motion.times[0]))]
     prep = _Prepared(motion, camera, obj_index, windows, merge, end_attributes)
@@ -1813,7 +1805,7 @@ def trace_scene(motions: list, camera: Camera, windows: list, should_cancel=None
     per_obj = _per_object_windows(windows, len(motions))
     acc = _new_stats()
     t0 = time.perf_counter()
-    D = _kernel_directions(camera)
+    D = np.ascontiguousarray(camera.sample_directions())
     preps = []
     for k, m in enumerate(motions):
         _check_inputs(m, camera, k)
