@@ -741,36 +741,41 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                                 continue
                             const_sign = sf
                         any_roots = k0 + k1 + k2 > 0
-                        A3[0] = ca0
-                        A3[1] = ca1
-                        A3[2] = ca2
-                        B3[0] = cb0
-                        B3[1] = cb1
-                        B3[2] = cb2
-                        C3[0] = cc0
-                        C3[1] = cc1
-                        C3[2] = cc2
-                        E13[0] = ce0
-                        E13[1] = ce1
-                        E13[2] = ce2
-                        nr[0] = k0
-                        nr[1] = k1
-                        nr[2] = k2
-                        rr[0, 0] = ra0
-                        rr[0, 1] = rb0
-                        rr[1, 0] = ra1
-                        rr[1, 1] = rb1
-                        rr[2, 0] = ra2
-                        rr[2, 1] = rb2
-                        sg[0, 0] = p00 * fs0
-                        sg[0, 1] = p01 * fs0
-                        sg[0, 2] = p02 * fs0
-                        sg[1, 0] = p10 * fs1
-                        sg[1, 1] = p11 * fs1
-                        sg[1, 2] = p12 * fs1
-                        sg[2, 0] = p20 * fs2
-                        sg[2, 1] = p21 * fs2
-                        sg[2, 2] = p22 * fs2
+                        simple = not any_roots or (direct and k0 < 2 and k1 < 2 and k2 < 2 and
+                                                   k0 + k1 + k2 <= 2)
+                        # the scratch arrays only for what reads them: the general path, the near
+                        # plane and the end attributes (30 stores a test otherwise)
+                        if straddle or ends or not simple:
+                            A3[0] = ca0
+                            A3[1] = ca1
+                            A3[2] = ca2
+                            B3[0] = cb0
+                            B3[1] = cb1
+                            B3[2] = cb2
+                            C3[0] = cc0
+                            C3[1] = cc1
+                            C3[2] = cc2
+                            E13[0] = ce0
+                            E13[1] = ce1
+                            E13[2] = ce2
+                            nr[0] = k0
+                            nr[1] = k1
+                            nr[2] = k2
+                            rr[0, 0] = ra0
+                            rr[0, 1] = rb0
+                            rr[1, 0] = ra1
+                            rr[1, 1] = rb1
+                            rr[2, 0] = ra2
+                            rr[2, 1] = rb2
+                            sg[0, 0] = p00 * fs0
+                            sg[0, 1] = p01 * fs0
+                            sg[0, 2] = p02 * fs0
+                            sg[1, 0] = p10 * fs1
+                            sg[1, 1] = p11 * fs1
+                            sg[1, 2] = p12 * fs1
+                            sg[2, 0] = p20 * fs2
+                            sg[2, 1] = p21 * fs2
+                            sg[2, 2] = p22 * fs2
                         # --- hit pieces -> segments (lo, hi, kinds, crossing corners, sign)
                         nseg = 0
                         kinds_done = False
@@ -779,7 +784,12 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                             seg[0, 1] = 1.0
                             segs[0] = const_sign
                             nseg = 1
-                        elif direct and k0 < 2 and k1 < 2 and k2 < 2 and k0 + k1 + k2 <= 2:
+                            segk[0, 0] = CROSS_SAMPLE
+                            segk[0, 1] = CROSS_SAMPLE
+                            seg[0, 2] = _first_zero(cc0, cc1, cc2)
+                            seg[0, 3] = _first_zero(ce0, ce1, ce2)
+                            kinds_done = True
+                        elif simple:
                             # one or two edges change sign, once each (the ray enters or leaves the face
                             # within the interval, or both), the others keep const_sign: at most one of
                             # the pieces between the cuts has every edge at const_sign (each cut flips
@@ -789,12 +799,18 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                             # names the first edge exactly 0 there
                             # edge A: the first with a root; B: the second, or none (const_sign to tau 1)
                             two = k0 + k1 + k2 == 2
-                            ea = 0 if k0 == 1 else (1 if k1 == 1 else 2)
-                            xa, ga0, ga1 = rr[ea, 0], sg[ea, 0], sg[ea, 1]
+                            if k0 == 1:
+                                ea, xa, ga0, ga1 = 0, ra0, p00 * fs0, p01 * fs0
+                            elif k1 == 1:
+                                ea, xa, ga0, ga1 = 1, ra1, p10 * fs1, p11 * fs1
+                            else:
+                                ea, xa, ga0, ga1 = 2, ra2, p20 * fs2, p21 * fs2
                             eb, xb, gb0, gb1 = ea, 1.0, const_sign, const_sign
                             if two:
-                                eb = 2 if k2 == 1 else 1
-                                xb, gb0, gb1 = rr[eb, 0], sg[eb, 0], sg[eb, 1]
+                                if k2 == 1:
+                                    eb, xb, gb0, gb1 = 2, ra2, p20 * fs2, p21 * fs2
+                                else:
+                                    eb, xb, gb0, gb1 = 1, ra1, p10 * fs1, p11 * fs1
                                 if xb < xa:
                                     ea, xa, ga0, ga1, eb, xb, gb0, gb1 = eb, xb, gb0, gb1, ea, xa, ga0, ga1
                             lo, hi = 1.0, 0.0
