@@ -692,8 +692,9 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                 for col in range(cs0, cs1 + 1):
                     for smp in range(spp):
                         p = (row * width + col) * spp + smp
-                        dx = D[p, 0]
-                        dy = D[p, 1]
+                        pu = np.uint64(p)  # unsigned indices here and at the stores: no wraparound code
+                        dx = D[pu, 0]
+                        dy = D[pu, 1]
                         if dy != ly:
                             ly = dy
                             y00 = fma(dy, n00y, -n00z)
@@ -1007,7 +1008,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                                 o = -1
                                 if prev_ok and lo == 0.0 and kl == CROSS_SAMPLE and el < 0 and \
                                         pc0 <= col <= pc1 and pr0 <= row <= pr1:
-                                    v = prev_map[((row - pr0) * pcols + (col - pc0)) * spp + smp]
+                                    v = prev_map[np.uint64(((row - pr0) * pcols + (col - pc0)) * spp + smp)]
                                     if v >= 0 and (v & 1) == front:
                                         o = v >> 1
                                 merged = o >= 0
@@ -1015,23 +1016,24 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                                     o = out + cnt
                                     cnt += 1
                                 if hi == 1.0 and kh == CROSS_SAMPLE and eh < 0:
-                                    cur_map[((row - r0) * ccols + (col - c0)) * spp + smp] = (o << 1) | front
+                                    cur_map[np.uint64(((row - r0) * ccols + (col - c0)) * spp + smp)] = (o << 1) | front
                                 tl = _end_time(from_win_lo, clip_tlo[ci], lo, tg0, tg1)
                                 th = _end_time(from_win_hi, clip_thi[ci], hi, tg0, tg1)
+                                uo = np.uint64(o)  # o >= 0
                                 if not merged:
-                                    o_sample[o] = p
-                                    o_face[o] = f
-                                    o_interval[o] = g
-                                    o_tau0[o] = lo
-                                    o_t0[o] = tl
-                                    o_facing[o] = -segs[m]
-                                    o_kind0[o] = kl
-                                    o_edge0[o] = face_edges[f, el] if el >= 0 else -1
-                                o_interval1[o] = g
-                                o_tau1[o] = hi
-                                o_t1[o] = th
-                                o_kind1[o] = kh
-                                o_edge1[o] = face_edges[f, eh] if eh >= 0 else -1
+                                    o_sample[uo] = p
+                                    o_face[uo] = f
+                                    o_interval[uo] = g
+                                    o_tau0[uo] = lo
+                                    o_t0[uo] = tl
+                                    o_facing[uo] = -segs[m]
+                                    o_kind0[uo] = kl
+                                    o_edge0[uo] = face_edges[f, el] if el >= 0 else -1
+                                o_interval1[uo] = g
+                                o_tau1[uo] = hi
+                                o_t1[uo] = th
+                                o_kind1[uo] = kh
+                                o_edge1[uo] = face_edges[f, eh] if eh >= 0 else -1
                                 if not ends:
                                     continue
                                 for side in range(1 if merged else 0, 2):
