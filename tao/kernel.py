@@ -134,6 +134,10 @@ def _edge_signs(a, b, c, e1, tie):
     """Piecewise-constant sign of an edge function over [0, 1].  Returns (n, r0, r1, g0, g1, g2): n <= 2
     sorted cut points r and the n+1 signs g between them.  c = E(0), e1 = E(1) are the exact sample
     values; a sign 0 (E identically zero on a bracket) takes the edge's tie sign."""
+    # the usual case first, in one test: c and e1 of one sign and the vertex -b / 2a not inside (0, 1)
+    # (a b > 0 or |b| >= 2 |a|) is exactly what the code below returns as a constant sign
+    if (c * e1 > 0.0) & ((a * b > 0.0) | (abs(b) >= 2.0 * abs(a))):
+        return 0, 0.0, 0.0, 1 if c > 0.0 else -1, 0, 0
     sc = _sgn(c)
     s1 = _sgn(e1)
     if a != 0.0 and b != 0.0 and (a > 0.0) != (b > 0.0) and abs(b) < 2.0 * abs(a):
