@@ -423,3 +423,65 @@ def test_root_random_quadratics_within_ulps_of_exact():
             assert abs(got - want) <= 4 * np.spacing(max(abs(want), 1e-300)), (a, b, c, which, got, want)
             checked[which] += 1
     assert min(checked.values()) > 300, checked
+
+
+def _edge_signs_reference(a, b, c, e1, tie):
+    """What _edge_signs returned before its one-test shortcut for the usual constant case, in plain
+    Python (roots from the compiled _root): with the vertex inside (0, 1) a cut at each bracket whose
+    end signs differ strictly, and at the vertex where the sign on its two sides differs; else one
+    bracket."""
+    from motion_effects.tao.kernel import _root
+
+    def sgn(x):
+        return 1 if x > 0.0 else (-1 if x < 0.0 else 0)
+    sc, s1 = sgn(c), sgn(e1)
+    if not (a != 0.0 and b != 0.0 and (a > 0.0) != (b > 0.0) and abs(b) < 2.0 * abs(a)):
+        if sc * s1 < 0:
+            return 1, _root(a, b, c, 0.0, 1.0, np.int64(0)), 0.0, sc, s1, 0
+        return 0, 0.0, 0.0, (sc if sc != 0 else (s1 if s1 != 0 else tie)), 0, 0
+    tv = -b / (2.0 * a)
+    sv = sgn((a * tv + b) * tv + c)
+    cuts, signs = [], []
+    if sc * sv < 0:
+        cuts.append(_root(a, b, c, 0.0, tv, np.int64(-1)))
+        signs += [sc, sv]
+    else:
+        signs.append(sc if sc != 0 else (sv if sv != 0 else tie))
+    right = sv if sv != 0 else (s1 if s1 != 0 else tie)
+    if right != signs[-1]:
+        cuts.append(tv)
+        signs.append(right)
+    if sv * s1 < 0:
+        cuts.append(_root(a, b, c, tv, 1.0, np.int64(1)))
+        signs.append(s1)
+    n = len(cuts)
+    cuts += [0.0] * (2 - n)
+    signs += [0] * (3 - len(signs))
+    return n, cuts[0], cuts[1], signs[0], signs[1], signs[2]
+
+
+def test_edge_signs_shortcut_is_the_general_answer():
+    """_edge_signs answers c e1 > 0 with the vertex outside (0, 1) in one test: on random and
+    boundary coefficients (zeros, |b| = 2|a| exactly, products that underflow or overflow, e1 not
+    a + b + c) its answer is the general logic's, bit for bit, and the shortcut is taken often."""
+    from motion_effects.tao.kernel import _edge_signs
+    from numba import njit
+
+    call = njit(lambda a, b, c, e1, tie: _edge_signs(a, b, c, e1, tie))
+    rng = np.random.default_rng(11)
+    vals = [0.0, -0.0, 1.0, -1.0, 0.5, -2.0, 2.0, 1e-300, -1e-300, 5e-324, 1e300, -1e300, 3.0, -0.25]
+    cases = [(a, b, c, e1) for a in vals[:9] for b in vals[:9] for c in vals[2:6] for e1 in vals[2:6]]
+    cases += [(a, 2.0 * a, c, e1) for a in (1.0, -3.0, 1e-200) for c in (1.0, -1.0) for e1 in (1.0, -1.0)]
+    cases += [(a, -2.0 * a, c, e1) for a in (1.0, -3.0, 1e-200) for c in (1.0, -1.0) for e1 in (1.0, -1.0)]
+    for _ in range(20000):
+        a, b, c = rng.normal(size=3) * 10.0 ** rng.uniform(-8, 8, 3)
+        e1 = (a + b) + c if rng.random() < 0.8 else rng.normal()
+        cases.append((a, b, c, e1))
+    constant = 0
+    for a, b, c, e1 in cases:
+        for tie in (-1, 1):
+            got = tuple(call(a, b, c, e1, tie))
+            want = _edge_signs_reference(a, b, c, e1, tie)
+            assert got == want, (a, b, c, e1, tie, got, want)
+            constant += got[0] == 0 and c * e1 > 0.0
+    assert constant > 10000, constant
