@@ -574,7 +574,7 @@ def _bary_depth(e0, e1, e2, d0, d1, d2):
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, fsg, tiec,
+def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, fsg,
          wv0, wv1, box, hs, prev_map, cur_map):
     """Segments of TVE k of the chunk over the candidate pixels in box, written from row out of O:
     (number of new segments, pixel-TVE tests).  box = (c0, c1, r0, r1, state of this TVE, then pc0,
@@ -589,8 +589,8 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
     function's IR; not inlined into _run_bands, which has the runtime).  Its arguments are packed in a
     few tuples (first-call compile time).  Without numba's runtime (_nrt=False, as _visit_band it is
     inlined into; it allocates nothing, _front_parts gets scratch): with it, every array handed to a
-    called _tve took an atomic incref and decref per visit, ~60 per visit (perf: 13% of the kernel's samples in those two stubs at 7-row bands, 21% at
-    1-row bands)."""
+    called _tve took an atomic incref and decref per visit, ~60 per visit (perf: 13% of the kernel's
+    samples in those two stubs at 7-row bands, 21% at 1-row bands)."""
     g0, f0, nf, spp, width, height, ortho, near, ends, use_spans, direct = P
     D, frame, faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie = G
     clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi = C
@@ -611,9 +611,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
         if c1 >= c0 and r1 >= r0:
             straddle = state == 1
             for c in range(3):
-                e = face_edges[f, c]
                 fsg[c] = face_sign[f, c]
-                tiec[c] = tie[e, s_loc]
                 v = faces[f, c]
                 wv0[c] = w[v, g]     # w is vertex-major here (wT): consecutive samples side by side
                 wv1[c] = w[v, g + 1]
@@ -666,9 +664,9 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
             fs0 = int(fsg[0])
             fs1 = int(fsg[1])
             fs2 = int(fsg[2])
-            tie0 = tiec[0]
-            tie1 = tiec[1]
-            tie2 = tiec[2]
+            tie0 = tie[e0, s_loc]
+            tie1 = tie[e1, s_loc]
+            tie2 = tie[e2, s_loc]
             # D = (u, v, -1) (Camera.sample_directions), so d . N = u N.x + (v N.y - N.z), each step
             # one FMA (two roundings instead of four), and the inner one is the same along a row (and,
             # with several samples per pixel, wherever v repeats): computed when v changes.  Per test
@@ -1166,7 +1164,7 @@ def _visit_band(j, j_hi, row_lo, row_hi, n, lst, boxes, merge, O, P, G, C, S, ma
     _run_bands, which has it, took an atomic incref and decref of every array it handed _tve per
     visit (perf: 8% of a single-thread trace's samples in those two stubs)."""
     g0, f0, nf, spp, width, height, ortho, near, ends, use_spans, direct = P
-    A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, fsg, tiec, wv0, wv1, box, hs = S
+    A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, fsg, wv0, wv1, box, hs = S
     clip_ptr = C[0]
     tests = 0
     in_boxes = 0
@@ -1195,7 +1193,7 @@ def _visit_band(j, j_hi, row_lo, row_hi, n, lst, boxes, merge, O, P, G, C, S, ma
         for i in range(need):
             cur_map[i] = -1
         cnt, ntest = _tve(k, n, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts,
-                          fsg, tiec, wv0, wv1, box, hs, prev_map, cur_map)
+                          fsg, wv0, wv1, box, hs, prev_map, cur_map)
         n += cnt
         tests += ntest
         in_boxes += need
@@ -1241,10 +1239,10 @@ def _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
          np.empty((16, 4)),             # seg: lo, hi, corner_lo, corner_hi
          np.empty((16, 2), np.int64), np.empty(16, np.int64),     # segk, segs
          np.empty((2, 4)),              # parts
-         np.empty(3), np.empty(3, np.int64), np.empty(3), np.empty(3),   # fsg, tiec, wv0, wv1
+         np.empty(3), np.empty(3), np.empty(3),   # fsg, wv0, wv1
          np.zeros(12, np.int64),        # box: this visit, the previous one, previous TVE, map parity
          np.empty((15, 4)))             # hs: the pairs of the hull's six points (_hull_pairs)
-    box = S[16]
+    box = S[15]
     starts = np.empty(b_hi - b_lo, np.int64)
     for b in range(b_lo, b_hi):
         starts[b - b_lo] = n
