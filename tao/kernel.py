@@ -691,390 +691,396 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                     if hi < c1:
                         cs1 = int(hi)
                 ntest += (cs1 - cs0 + 1) * spp
-                for col in range(cs0, cs1 + 1):
-                    for smp in range(spp):
-                        p = (row * width + col) * spp + smp
-                        pu = np.uint64(p)  # unsigned indices here and at the stores: no wraparound code
-                        dx = D[pu, 0]
-                        dy = D[pu, 1]
-                        if dy != ly:
-                            ly = dy
-                            y00 = fma(dy, n00y, -n00z)
-                            y01 = fma(dy, n01y, -n01z)
-                            y02 = fma(dy, n02y, -n02z)
-                            y03 = fma(dy, n03y, -n03z)
-                            y10 = fma(dy, n10y, -n10z)
-                            y11 = fma(dy, n11y, -n11z)
-                            y12 = fma(dy, n12y, -n12z)
-                            y13 = fma(dy, n13y, -n13z)
-                            y20 = fma(dy, n20y, -n20z)
-                            y21 = fma(dy, n21y, -n21z)
-                            y22 = fma(dy, n22y, -n22z)
-                            y23 = fma(dy, n23y, -n23z)
-                        # --- edge sign structures in registers, with early rejection on constant
-                        # signs (most candidate pixels); only survivors are stored for the general path
-                        cc0 = fma(dx, n00x, y00)
-                        ce0 = fma(dx, n01x, y01)
-                        cb0 = fma(dx, n02x, y02)
-                        ca0 = fma(dx, n03x, y03)
-                        k0, ra0, rb0, p00, p01, p02 = _edge_signs(ca0, cb0, cc0, ce0, tie0)
-                        const_sign = 0
-                        if k0 == 0:
-                            const_sign = p00 * fs0
-                            if const_sign == 0:
-                                continue
-                        cc1 = fma(dx, n10x, y10)
-                        ce1 = fma(dx, n11x, y11)
-                        cb1 = fma(dx, n12x, y12)
-                        ca1 = fma(dx, n13x, y13)
-                        k1, ra1, rb1, p10, p11, p12 = _edge_signs(ca1, cb1, cc1, ce1, tie1)
-                        if k1 == 0:
-                            sf = p10 * fs1
-                            if sf == 0 or (const_sign != 0 and sf != const_sign):
-                                continue
-                            const_sign = sf
-                        cc2 = fma(dx, n20x, y20)
-                        ce2 = fma(dx, n21x, y21)
-                        cb2 = fma(dx, n22x, y22)
-                        ca2 = fma(dx, n23x, y23)
-                        k2, ra2, rb2, p20, p21, p22 = _edge_signs(ca2, cb2, cc2, ce2, tie2)
-                        if k2 == 0:
-                            sf = p20 * fs2
-                            if sf == 0 or (const_sign != 0 and sf != const_sign):
-                                continue
-                            const_sign = sf
-                        any_roots = k0 + k1 + k2 > 0
-                        simple = not any_roots or (direct and k0 < 2 and k1 < 2 and k2 < 2 and
-                                                   k0 + k1 + k2 <= 2)
-                        # the scratch arrays only for what reads them: the general path, the near
-                        # plane and the end attributes (30 stores a test otherwise)
-                        if straddle or ends or not simple:
-                            A3[0] = ca0
-                            A3[1] = ca1
-                            A3[2] = ca2
-                            B3[0] = cb0
-                            B3[1] = cb1
-                            B3[2] = cb2
-                            C3[0] = cc0
-                            C3[1] = cc1
-                            C3[2] = cc2
-                            E13[0] = ce0
-                            E13[1] = ce1
-                            E13[2] = ce2
-                            nr[0] = k0
-                            nr[1] = k1
-                            nr[2] = k2
-                            rr[0, 0] = ra0
-                            rr[0, 1] = rb0
-                            rr[1, 0] = ra1
-                            rr[1, 1] = rb1
-                            rr[2, 0] = ra2
-                            rr[2, 1] = rb2
-                            sg[0, 0] = p00 * fs0
-                            sg[0, 1] = p01 * fs0
-                            sg[0, 2] = p02 * fs0
-                            sg[1, 0] = p10 * fs1
-                            sg[1, 1] = p11 * fs1
-                            sg[1, 2] = p12 * fs1
-                            sg[2, 0] = p20 * fs2
-                            sg[2, 1] = p21 * fs2
-                            sg[2, 2] = p22 * fs2
-                        # --- hit pieces -> segments (lo, hi, kinds, crossing corners, sign)
-                        nseg = 0
-                        kinds_done = False
-                        if not any_roots:
-                            seg[0, 0] = 0.0
-                            seg[0, 1] = 1.0
+                # one loop over the row's samples (p = (row * width + col) * spp + smp; q = p - rq:
+                # col * spp + smp); the open-end maps are indexed from q
+                rq = row * width * spp
+                row_prev = prev_ok and pr0 <= row <= pr1
+                q_lo = pc0 * spp
+                q_hi = (pc1 + 1) * spp
+                prev_base = (row - pr0) * pcols * spp - q_lo
+                cur_base = (row - r0) * ccols * spp - c0 * spp
+                for p in range(rq + cs0 * spp, rq + (cs1 + 1) * spp):
+                    pu = np.uint64(p)  # unsigned indices here and at the stores: no wraparound code
+                    dx = D[pu, 0]
+                    dy = D[pu, 1]
+                    if dy != ly:
+                        ly = dy
+                        y00 = fma(dy, n00y, -n00z)
+                        y01 = fma(dy, n01y, -n01z)
+                        y02 = fma(dy, n02y, -n02z)
+                        y03 = fma(dy, n03y, -n03z)
+                        y10 = fma(dy, n10y, -n10z)
+                        y11 = fma(dy, n11y, -n11z)
+                        y12 = fma(dy, n12y, -n12z)
+                        y13 = fma(dy, n13y, -n13z)
+                        y20 = fma(dy, n20y, -n20z)
+                        y21 = fma(dy, n21y, -n21z)
+                        y22 = fma(dy, n22y, -n22z)
+                        y23 = fma(dy, n23y, -n23z)
+                    # --- edge sign structures in registers, with early rejection on constant
+                    # signs (most candidate pixels); only survivors are stored for the general path
+                    cc0 = fma(dx, n00x, y00)
+                    ce0 = fma(dx, n01x, y01)
+                    cb0 = fma(dx, n02x, y02)
+                    ca0 = fma(dx, n03x, y03)
+                    k0, ra0, rb0, p00, p01, p02 = _edge_signs(ca0, cb0, cc0, ce0, tie0)
+                    const_sign = 0
+                    if k0 == 0:
+                        const_sign = p00 * fs0
+                        if const_sign == 0:
+                            continue
+                    cc1 = fma(dx, n10x, y10)
+                    ce1 = fma(dx, n11x, y11)
+                    cb1 = fma(dx, n12x, y12)
+                    ca1 = fma(dx, n13x, y13)
+                    k1, ra1, rb1, p10, p11, p12 = _edge_signs(ca1, cb1, cc1, ce1, tie1)
+                    if k1 == 0:
+                        sf = p10 * fs1
+                        if sf == 0 or (const_sign != 0 and sf != const_sign):
+                            continue
+                        const_sign = sf
+                    cc2 = fma(dx, n20x, y20)
+                    ce2 = fma(dx, n21x, y21)
+                    cb2 = fma(dx, n22x, y22)
+                    ca2 = fma(dx, n23x, y23)
+                    k2, ra2, rb2, p20, p21, p22 = _edge_signs(ca2, cb2, cc2, ce2, tie2)
+                    if k2 == 0:
+                        sf = p20 * fs2
+                        if sf == 0 or (const_sign != 0 and sf != const_sign):
+                            continue
+                        const_sign = sf
+                    any_roots = k0 + k1 + k2 > 0
+                    simple = not any_roots or (direct and k0 < 2 and k1 < 2 and k2 < 2 and
+                                               k0 + k1 + k2 <= 2)
+                    # the scratch arrays only for what reads them: the general path, the near
+                    # plane and the end attributes (30 stores a test otherwise)
+                    if straddle or ends or not simple:
+                        A3[0] = ca0
+                        A3[1] = ca1
+                        A3[2] = ca2
+                        B3[0] = cb0
+                        B3[1] = cb1
+                        B3[2] = cb2
+                        C3[0] = cc0
+                        C3[1] = cc1
+                        C3[2] = cc2
+                        E13[0] = ce0
+                        E13[1] = ce1
+                        E13[2] = ce2
+                        nr[0] = k0
+                        nr[1] = k1
+                        nr[2] = k2
+                        rr[0, 0] = ra0
+                        rr[0, 1] = rb0
+                        rr[1, 0] = ra1
+                        rr[1, 1] = rb1
+                        rr[2, 0] = ra2
+                        rr[2, 1] = rb2
+                        sg[0, 0] = p00 * fs0
+                        sg[0, 1] = p01 * fs0
+                        sg[0, 2] = p02 * fs0
+                        sg[1, 0] = p10 * fs1
+                        sg[1, 1] = p11 * fs1
+                        sg[1, 2] = p12 * fs1
+                        sg[2, 0] = p20 * fs2
+                        sg[2, 1] = p21 * fs2
+                        sg[2, 2] = p22 * fs2
+                    # --- hit pieces -> segments (lo, hi, kinds, crossing corners, sign)
+                    nseg = 0
+                    kinds_done = False
+                    if not any_roots:
+                        seg[0, 0] = 0.0
+                        seg[0, 1] = 1.0
+                        segs[0] = const_sign
+                        nseg = 1
+                        segk[0, 0] = CROSS_SAMPLE
+                        segk[0, 1] = CROSS_SAMPLE
+                        seg[0, 2] = _first_zero(cc0, cc1, cc2)
+                        seg[0, 3] = _first_zero(ce0, ce1, ce2)
+                        kinds_done = True
+                    elif simple:
+                        # one or two edges change sign, once each (the ray enters or leaves the face
+                        # within the interval, or both), the others keep const_sign: at most one of
+                        # the pieces between the cuts has every edge at const_sign (each cut flips
+                        # one edge), found here as the general path below finds it.  Its end at a
+                        # cut crosses that cut's edge; where both cut at the same tau the ray passes
+                        # through their shared vertex (no single edge, -1); an end at tau 0 or 1
+                        # names the first edge exactly 0 there
+                        # edge A: the first with a root; B: the second, or none (const_sign to tau 1)
+                        two = k0 + k1 + k2 == 2
+                        if k0 == 1:
+                            ea, xa, ga0, ga1 = 0, ra0, p00 * fs0, p01 * fs0
+                        elif k1 == 1:
+                            ea, xa, ga0, ga1 = 1, ra1, p10 * fs1, p11 * fs1
+                        else:
+                            ea, xa, ga0, ga1 = 2, ra2, p20 * fs2, p21 * fs2
+                        eb, xb, gb0, gb1 = ea, 1.0, const_sign, const_sign
+                        if two:
+                            if k2 == 1:
+                                eb, xb, gb0, gb1 = 2, ra2, p20 * fs2, p21 * fs2
+                            else:
+                                eb, xb, gb0, gb1 = 1, ra1, p10 * fs1, p11 * fs1
+                            if xb < xa:
+                                ea, xa, ga0, ga1, eb, xb, gb0, gb1 = eb, xb, gb0, gb1, ea, xa, ga0, ga1
+                        lo, hi = 1.0, 0.0
+                        if ga0 == const_sign and gb0 == const_sign:
+                            lo, hi = 0.0, xa
+                        elif ga1 == const_sign and gb0 == const_sign:
+                            lo, hi = xa, xb
+                        elif ga1 == const_sign and gb1 == const_sign:
+                            lo, hi = xb, 1.0
+                        through_vertex = two and xa == xb
+                        cl = -1 if through_vertex else (ea if lo == xa else eb)
+                        ch = -1 if through_vertex else (ea if hi == xa else eb)
+                        if hi > lo:
+                            seg[0, 0] = lo
+                            seg[0, 1] = hi
                             segs[0] = const_sign
                             nseg = 1
-                            segk[0, 0] = CROSS_SAMPLE
-                            segk[0, 1] = CROSS_SAMPLE
-                            seg[0, 2] = _first_zero(cc0, cc1, cc2)
-                            seg[0, 3] = _first_zero(ce0, ce1, ce2)
-                            kinds_done = True
-                        elif simple:
-                            # one or two edges change sign, once each (the ray enters or leaves the face
-                            # within the interval, or both), the others keep const_sign: at most one of
-                            # the pieces between the cuts has every edge at const_sign (each cut flips
-                            # one edge), found here as the general path below finds it.  Its end at a
-                            # cut crosses that cut's edge; where both cut at the same tau the ray passes
-                            # through their shared vertex (no single edge, -1); an end at tau 0 or 1
-                            # names the first edge exactly 0 there
-                            # edge A: the first with a root; B: the second, or none (const_sign to tau 1)
-                            two = k0 + k1 + k2 == 2
-                            if k0 == 1:
-                                ea, xa, ga0, ga1 = 0, ra0, p00 * fs0, p01 * fs0
-                            elif k1 == 1:
-                                ea, xa, ga0, ga1 = 1, ra1, p10 * fs1, p11 * fs1
-                            else:
-                                ea, xa, ga0, ga1 = 2, ra2, p20 * fs2, p21 * fs2
-                            eb, xb, gb0, gb1 = ea, 1.0, const_sign, const_sign
-                            if two:
-                                if k2 == 1:
-                                    eb, xb, gb0, gb1 = 2, ra2, p20 * fs2, p21 * fs2
+                            for side in range(2):
+                                x = lo if side == 0 else hi
+                                if x == 0.0:
+                                    segk[0, side] = CROSS_SAMPLE
+                                    seg[0, 2 + side] = _first_zero(cc0, cc1, cc2)
+                                elif x == 1.0:
+                                    segk[0, side] = CROSS_SAMPLE
+                                    seg[0, 2 + side] = _first_zero(ce0, ce1, ce2)
                                 else:
-                                    eb, xb, gb0, gb1 = 1, ra1, p10 * fs1, p11 * fs1
-                                if xb < xa:
-                                    ea, xa, ga0, ga1, eb, xb, gb0, gb1 = eb, xb, gb0, gb1, ea, xa, ga0, ga1
-                            lo, hi = 1.0, 0.0
-                            if ga0 == const_sign and gb0 == const_sign:
-                                lo, hi = 0.0, xa
-                            elif ga1 == const_sign and gb0 == const_sign:
-                                lo, hi = xa, xb
-                            elif ga1 == const_sign and gb1 == const_sign:
-                                lo, hi = xb, 1.0
-                            through_vertex = two and xa == xb
-                            cl = -1 if through_vertex else (ea if lo == xa else eb)
-                            ch = -1 if through_vertex else (ea if hi == xa else eb)
-                            if hi > lo:
-                                seg[0, 0] = lo
-                                seg[0, 1] = hi
-                                segs[0] = const_sign
-                                nseg = 1
-                                for side in range(2):
-                                    x = lo if side == 0 else hi
-                                    if x == 0.0:
-                                        segk[0, side] = CROSS_SAMPLE
-                                        seg[0, 2 + side] = _first_zero(cc0, cc1, cc2)
-                                    elif x == 1.0:
-                                        segk[0, side] = CROSS_SAMPLE
-                                        seg[0, 2 + side] = _first_zero(ce0, ce1, ce2)
-                                    else:
-                                        segk[0, side] = CROSS_EDGE
-                                        seg[0, 2 + side] = cl if side == 0 else ch
-                            kinds_done = True
-                        else:
-                            ncut = 1
-                            cuts[0] = 0.0
+                                    segk[0, side] = CROSS_EDGE
+                                    seg[0, 2 + side] = cl if side == 0 else ch
+                        kinds_done = True
+                    else:
+                        ncut = 1
+                        cuts[0] = 0.0
+                        for c in range(3):
+                            for m in range(nr[c]):
+                                x = rr[c, m]
+                                j = ncut
+                                while j > 1 and cuts[j - 1] > x:
+                                    cuts[j] = cuts[j - 1]
+                                    j -= 1
+                                cuts[j] = x
+                                ncut += 1
+                        cuts[ncut] = 1.0
+                        ncut += 1
+                        open_ = False
+                        cur = 0
+                        for m in range(ncut - 1):
+                            lo = cuts[m]
+                            hi = cuts[m + 1]
+                            if not hi > lo:
+                                continue
+                            sigma = 0
+                            ok = True
                             for c in range(3):
-                                for m in range(nr[c]):
-                                    x = rr[c, m]
-                                    j = ncut
-                                    while j > 1 and cuts[j - 1] > x:
-                                        cuts[j] = cuts[j - 1]
-                                        j -= 1
-                                    cuts[j] = x
-                                    ncut += 1
-                            cuts[ncut] = 1.0
-                            ncut += 1
-                            open_ = False
-                            cur = 0
-                            for m in range(ncut - 1):
-                                lo = cuts[m]
-                                hi = cuts[m + 1]
+                                idx = 0
+                                for q in range(nr[c]):
+                                    if rr[c, q] <= lo:
+                                        idx += 1
+                                sc = sg[c, idx]
+                                if c == 0:
+                                    sigma = sc
+                                elif sc != sigma:
+                                    ok = False
+                            if ok and sigma != 0:
+                                if open_ and cur == sigma:
+                                    seg[nseg - 1, 1] = hi
+                                else:
+                                    seg[nseg, 0] = lo
+                                    seg[nseg, 1] = hi
+                                    segs[nseg] = sigma
+                                    nseg += 1
+                                    open_ = True
+                                    cur = sigma
+                            else:
+                                open_ = False
+                    if nseg == 0:
+                        continue
+                    # crossing kinds and corners at the ends
+                    for m in range(0 if kinds_done else nseg):
+                        for side in range(2):
+                            x = seg[m, side]
+                            corner = -1
+                            if x == 0.0 or x == 1.0:
+                                segk[m, side] = CROSS_SAMPLE
+                                # a crossing exactly at the sample time: name the edge so
+                                # connect_traces can follow it into the next interval
+                                for c in range(3):
+                                    val = C3[c] if x == 0.0 else E13[c]
+                                    if val == 0.0 and corner < 0:
+                                        corner = c
+                            else:
+                                segk[m, side] = CROSS_EDGE
+                                first = -1
+                                n_change = 0
+                                for c in range(3):
+                                    ib = 0
+                                    ia = 0
+                                    for q in range(nr[c]):
+                                        if rr[c, q] < x:
+                                            ib += 1
+                                        if rr[c, q] <= x:
+                                            ia += 1
+                                    if ia > ib:
+                                        if first < 0:
+                                            first = c
+                                        if sg[c, ib] != sg[c, ia]:
+                                            n_change += 1
+                                            if corner < 0:
+                                                corner = c
+                                if corner < 0:
+                                    corner = first
+                                if n_change > 1:
+                                    corner = -1  # through a vertex: no single edge crossed
+                            seg[m, 2 + side] = corner
+                    # --- near plane (straddling TVEs only): keep depth > near
+                    if straddle:
+                        nk = 0
+                        # at most 4 hit segments, each split into at most 2 parts
+                        tmp_n = nseg
+                        for m in range(tmp_n):
+                            seg[8 + m, 0] = seg[m, 0]
+                            seg[8 + m, 1] = seg[m, 1]
+                            seg[8 + m, 2] = seg[m, 2]
+                            seg[8 + m, 3] = seg[m, 3]
+                            segk[8 + m, 0] = segk[m, 0]
+                            segk[8 + m, 1] = segk[m, 1]
+                            segs[8 + m] = segs[m]
+                        for m in range(tmp_n):
+                            src = 8 + m
+                            sgm = segs[src]
+                            k3 = 0.0
+                            k2 = 0.0
+                            k1 = 0.0
+                            k0 = 0.0
+                            for c in range(3):
+                                fs = fsg[c] * sgm
+                                W0 = wv0[c] - near
+                                V0 = wv1[c] - wv0[c]
+                                k3 += fs * A3[c] * V0
+                                k2 += fs * (A3[c] * W0 + B3[c] * V0)
+                                k1 += fs * (B3[c] * W0 + C3[c] * V0)
+                                k0 += fs * C3[c] * W0
+                            npart = _front_parts(k3, k2, k1, k0, seg[src, 0], seg[src, 1], parts, cuts[8:20])
+                            for q in range(npart):
+                                seg[nk, 0] = parts[q, 0]
+                                seg[nk, 1] = parts[q, 1]
+                                if parts[q, 2] > 0.5:
+                                    segk[nk, 0] = CROSS_WINDOW
+                                    seg[nk, 2] = -1
+                                else:
+                                    segk[nk, 0] = segk[src, 0]
+                                    seg[nk, 2] = seg[src, 2]
+                                if parts[q, 3] > 0.5:
+                                    segk[nk, 1] = CROSS_WINDOW
+                                    seg[nk, 3] = -1
+                                else:
+                                    segk[nk, 1] = segk[src, 1]
+                                    seg[nk, 3] = seg[src, 3]
+                                segs[nk] = sgm
+                                nk += 1
+                        nseg = nk
+                    # --- window clip and output
+                    for m in range(nseg):
+                        p_lo = seg[m, 0]
+                        p_hi = seg[m, 1]
+                        for ci in range(cp0, cp1):
+                            wlo = clip_lo[ci]
+                            whi = clip_hi[ci]
+                            if whi > wlo:
+                                lo = max(p_lo, wlo)
+                                hi = min(p_hi, whi)
                                 if not hi > lo:
                                     continue
-                                sigma = 0
-                                ok = True
-                                for c in range(3):
-                                    idx = 0
-                                    for q in range(nr[c]):
-                                        if rr[c, q] <= lo:
-                                            idx += 1
-                                    sc = sg[c, idx]
-                                    if c == 0:
-                                        sigma = sc
-                                    elif sc != sigma:
-                                        ok = False
-                                if ok and sigma != 0:
-                                    if open_ and cur == sigma:
-                                        seg[nseg - 1, 1] = hi
-                                    else:
-                                        seg[nseg, 0] = lo
-                                        seg[nseg, 1] = hi
-                                        segs[nseg] = sigma
-                                        nseg += 1
-                                        open_ = True
-                                        cur = sigma
-                                else:
-                                    open_ = False
-                        if nseg == 0:
-                            continue
-                        # crossing kinds and corners at the ends
-                        for m in range(0 if kinds_done else nseg):
-                            for side in range(2):
-                                x = seg[m, side]
-                                corner = -1
-                                if x == 0.0 or x == 1.0:
-                                    segk[m, side] = CROSS_SAMPLE
-                                    # a crossing exactly at the sample time: name the edge so
-                                    # connect_traces can follow it into the next interval
-                                    for c in range(3):
-                                        val = C3[c] if x == 0.0 else E13[c]
-                                        if val == 0.0 and corner < 0:
-                                            corner = c
-                                else:
-                                    segk[m, side] = CROSS_EDGE
-                                    first = -1
-                                    n_change = 0
-                                    for c in range(3):
-                                        ib = 0
-                                        ia = 0
-                                        for q in range(nr[c]):
-                                            if rr[c, q] < x:
-                                                ib += 1
-                                            if rr[c, q] <= x:
-                                                ia += 1
-                                        if ia > ib:
-                                            if first < 0:
-                                                first = c
-                                            if sg[c, ib] != sg[c, ia]:
-                                                n_change += 1
-                                                if corner < 0:
-                                                    corner = c
-                                    if corner < 0:
-                                        corner = first
-                                    if n_change > 1:
-                                        corner = -1  # through a vertex: no single edge crossed
-                                seg[m, 2 + side] = corner
-                        # --- near plane (straddling TVEs only): keep depth > near
-                        if straddle:
-                            nk = 0
-                            # at most 4 hit segments, each split into at most 2 parts
-                            tmp_n = nseg
-                            for m in range(tmp_n):
-                                seg[8 + m, 0] = seg[m, 0]
-                                seg[8 + m, 1] = seg[m, 1]
-                                seg[8 + m, 2] = seg[m, 2]
-                                seg[8 + m, 3] = seg[m, 3]
-                                segk[8 + m, 0] = segk[m, 0]
-                                segk[8 + m, 1] = segk[m, 1]
-                                segs[8 + m] = segs[m]
-                            for m in range(tmp_n):
-                                src = 8 + m
-                                sgm = segs[src]
-                                k3 = 0.0
-                                k2 = 0.0
-                                k1 = 0.0
-                                k0 = 0.0
-                                for c in range(3):
-                                    fs = fsg[c] * sgm
-                                    W0 = wv0[c] - near
-                                    V0 = wv1[c] - wv0[c]
-                                    k3 += fs * A3[c] * V0
-                                    k2 += fs * (A3[c] * W0 + B3[c] * V0)
-                                    k1 += fs * (B3[c] * W0 + C3[c] * V0)
-                                    k0 += fs * C3[c] * W0
-                                npart = _front_parts(k3, k2, k1, k0, seg[src, 0], seg[src, 1], parts, cuts[8:20])
-                                for q in range(npart):
-                                    seg[nk, 0] = parts[q, 0]
-                                    seg[nk, 1] = parts[q, 1]
-                                    if parts[q, 2] > 0.5:
-                                        segk[nk, 0] = CROSS_WINDOW
-                                        seg[nk, 2] = -1
-                                    else:
-                                        segk[nk, 0] = segk[src, 0]
-                                        seg[nk, 2] = seg[src, 2]
-                                    if parts[q, 3] > 0.5:
-                                        segk[nk, 1] = CROSS_WINDOW
-                                        seg[nk, 3] = -1
-                                    else:
-                                        segk[nk, 1] = segk[src, 1]
-                                        seg[nk, 3] = seg[src, 3]
-                                    segs[nk] = sgm
-                                    nk += 1
-                            nseg = nk
-                        # --- window clip and output
-                        for m in range(nseg):
-                            p_lo = seg[m, 0]
-                            p_hi = seg[m, 1]
-                            for ci in range(cp0, cp1):
-                                wlo = clip_lo[ci]
-                                whi = clip_hi[ci]
-                                if whi > wlo:
-                                    lo = max(p_lo, wlo)
-                                    hi = min(p_hi, whi)
-                                    if not hi > lo:
-                                        continue
-                                else:
-                                    # a point window: half-open so one face claims a crossing
-                                    if not ((p_lo <= wlo < p_hi) or (wlo == 1.0 and p_hi == 1.0)):
-                                        continue
-                                    lo = wlo
-                                    hi = wlo
-                                kl = segk[m, 0]
-                                kh = segk[m, 1]
-                                el = int(seg[m, 2])
-                                eh = int(seg[m, 3])
-                                from_win_lo = (wlo >= p_lo and clip_klo[ci] == CROSS_WINDOW) or wlo > p_lo
-                                from_win_hi = (whi <= p_hi and clip_khi[ci] == CROSS_WINDOW) or whi < p_hi
-                                if from_win_lo:
-                                    kl = CROSS_WINDOW
-                                    el = -1
-                                if from_win_hi:
-                                    kh = CROSS_WINDOW
-                                    eh = -1
-                                front = 1 if segs[m] < 0 else 0
-                                # a start at the sample time, inside the window and off every edge,
-                                # continues this face's piece that ended there in the previous interval
-                                o = -1
-                                if prev_ok and lo == 0.0 and kl == CROSS_SAMPLE and el < 0 and \
-                                        pc0 <= col <= pc1 and pr0 <= row <= pr1:
-                                    v = prev_map[np.uint64(((row - pr0) * pcols + (col - pc0)) * spp + smp)]
-                                    if v >= 0 and (v & 1) == front:
-                                        o = v >> 1
-                                merged = o >= 0
-                                if not merged:
-                                    o = out + cnt
-                                    cnt += 1
-                                if hi == 1.0 and kh == CROSS_SAMPLE and eh < 0:
-                                    cur_map[np.uint64(((row - r0) * ccols + (col - c0)) * spp + smp)] = (o << 1) | front
-                                tl = _end_time(from_win_lo, clip_tlo[ci], lo, tg0, tg1)
-                                th = _end_time(from_win_hi, clip_thi[ci], hi, tg0, tg1)
-                                uo = np.uint64(o)  # o >= 0
-                                if not merged:
-                                    o_sample[uo] = p
-                                    o_face[uo] = f
-                                    o_interval[uo] = g
-                                    o_tau0[uo] = lo
-                                    o_t0[uo] = tl
-                                    o_facing[uo] = -segs[m]
-                                    o_kind0[uo] = kl
-                                    o_edge0[uo] = face_edges[f, el] if el >= 0 else -1
-                                o_interval1[uo] = g
-                                o_tau1[uo] = hi
-                                o_t1[uo] = th
-                                o_kind1[uo] = kh
-                                o_edge1[uo] = face_edges[f, eh] if eh >= 0 else -1
-                                if not ends:
+                            else:
+                                # a point window: half-open so one face claims a crossing
+                                if not ((p_lo <= wlo < p_hi) or (wlo == 1.0 and p_hi == 1.0)):
                                     continue
-                                for side in range(1 if merged else 0, 2):
-                                    tau = lo if side == 0 else hi
-                                    crossed = (el if kl == CROSS_EDGE else -1) if side == 0 else \
-                                        (eh if kh == CROSS_EDGE else -1)
-                                    e0v = 0.0
-                                    e1v = 0.0
-                                    e2v = 0.0
-                                    for c in range(3):
-                                        val = _edge_value_at(fsg[c], A3[c], B3[c], C3[c], E13[c], tau)
-                                        val = val * segs[m]  # all of sign sigma inside: make them positive
-                                        if c == crossed or not val > 0.0:
-                                            val = 0.0
-                                        if c == 0:
-                                            e0v = val
-                                        elif c == 1:
-                                            e1v = val
-                                        else:
-                                            e2v = val
-                                    if tau == 0.0:
-                                        d0, d1, d2 = wv0[0], wv0[1], wv0[2]
-                                    elif tau == 1.0:
-                                        d0, d1, d2 = wv1[0], wv1[1], wv1[2]
+                                lo = wlo
+                                hi = wlo
+                            kl = segk[m, 0]
+                            kh = segk[m, 1]
+                            el = int(seg[m, 2])
+                            eh = int(seg[m, 3])
+                            from_win_lo = (wlo >= p_lo and clip_klo[ci] == CROSS_WINDOW) or wlo > p_lo
+                            from_win_hi = (whi <= p_hi and clip_khi[ci] == CROSS_WINDOW) or whi < p_hi
+                            if from_win_lo:
+                                kl = CROSS_WINDOW
+                                el = -1
+                            if from_win_hi:
+                                kh = CROSS_WINDOW
+                                eh = -1
+                            front = 1 if segs[m] < 0 else 0
+                            # a start at the sample time, inside the window and off every edge,
+                            # continues this face's piece that ended there in the previous interval
+                            o = -1
+                            if row_prev and lo == 0.0 and kl == CROSS_SAMPLE and el < 0 and \
+                                    q_lo <= p - rq < q_hi:
+                                v = prev_map[np.uint64(prev_base + p - rq)]
+                                if v >= 0 and (v & 1) == front:
+                                    o = v >> 1
+                            merged = o >= 0
+                            if not merged:
+                                o = out + cnt
+                                cnt += 1
+                            if hi == 1.0 and kh == CROSS_SAMPLE and eh < 0:
+                                cur_map[np.uint64(cur_base + p - rq)] = (o << 1) | front
+                            tl = _end_time(from_win_lo, clip_tlo[ci], lo, tg0, tg1)
+                            th = _end_time(from_win_hi, clip_thi[ci], hi, tg0, tg1)
+                            uo = np.uint64(o)  # o >= 0
+                            if not merged:
+                                o_sample[uo] = p
+                                o_face[uo] = f
+                                o_interval[uo] = g
+                                o_tau0[uo] = lo
+                                o_t0[uo] = tl
+                                o_facing[uo] = -segs[m]
+                                o_kind0[uo] = kl
+                                o_edge0[uo] = face_edges[f, el] if el >= 0 else -1
+                            o_interval1[uo] = g
+                            o_tau1[uo] = hi
+                            o_t1[uo] = th
+                            o_kind1[uo] = kh
+                            o_edge1[uo] = face_edges[f, eh] if eh >= 0 else -1
+                            if not ends:
+                                continue
+                            for side in range(1 if merged else 0, 2):
+                                tau = lo if side == 0 else hi
+                                crossed = (el if kl == CROSS_EDGE else -1) if side == 0 else \
+                                    (eh if kh == CROSS_EDGE else -1)
+                                e0v = 0.0
+                                e1v = 0.0
+                                e2v = 0.0
+                                for c in range(3):
+                                    val = _edge_value_at(fsg[c], A3[c], B3[c], C3[c], E13[c], tau)
+                                    val = val * segs[m]  # all of sign sigma inside: make them positive
+                                    if c == crossed or not val > 0.0:
+                                        val = 0.0
+                                    if c == 0:
+                                        e0v = val
+                                    elif c == 1:
+                                        e1v = val
                                     else:
-                                        d0 = wv0[0] + tau * (wv1[0] - wv0[0])
-                                        d1 = wv0[1] + tau * (wv1[1] - wv0[1])
-                                        d2 = wv0[2] + tau * (wv1[2] - wv0[2])
-                                    b0, b1, b2, depth = _bary_depth(e0v, e1v, e2v, d0, d1, d2)
-                                    if side == 0:
-                                        o_bary0[o, 0] = b0
-                                        o_bary0[o, 1] = b1
-                                        o_bary0[o, 2] = b2
-                                        o_depth0[o] = depth
-                                    else:
-                                        o_bary1[o, 0] = b0
-                                        o_bary1[o, 1] = b1
-                                        o_bary1[o, 2] = b2
-                                        o_depth1[o] = depth
+                                        e2v = val
+                                if tau == 0.0:
+                                    d0, d1, d2 = wv0[0], wv0[1], wv0[2]
+                                elif tau == 1.0:
+                                    d0, d1, d2 = wv1[0], wv1[1], wv1[2]
+                                else:
+                                    d0 = wv0[0] + tau * (wv1[0] - wv0[0])
+                                    d1 = wv0[1] + tau * (wv1[1] - wv0[1])
+                                    d2 = wv0[2] + tau * (wv1[2] - wv0[2])
+                                b0, b1, b2, depth = _bary_depth(e0v, e1v, e2v, d0, d1, d2)
+                                if side == 0:
+                                    o_bary0[o, 0] = b0
+                                    o_bary0[o, 1] = b1
+                                    o_bary0[o, 2] = b2
+                                    o_depth0[o] = depth
+                                else:
+                                    o_bary1[o, 0] = b0
+                                    o_bary1[o, 1] = b1
+                                    o_bary1[o, 2] = b2
+                                    o_depth1[o] = depth
     return cnt, ntest
 
 @njit(cache=True)
