@@ -786,18 +786,24 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                         sg[2, 1] = p21 * fs2
                         sg[2, 2] = p22 * fs2
                     # --- hit pieces -> segments (lo, hi, kinds, crossing corners, sign)
+                    # the one piece of the whole hit and of the simple path stays in registers (r_*:
+                    # its ends, kinds and corners); the general path and the near plane build theirs
+                    # in the scratch arrays
                     nseg = 0
                     kinds_done = False
+                    in_regs = False
+                    r_lo = 0.0
+                    r_hi = 1.0
+                    r_kl = CROSS_SAMPLE
+                    r_kh = CROSS_SAMPLE
+                    r_el = -1
+                    r_eh = -1
                     if not any_roots:
-                        seg[0, 0] = 0.0
-                        seg[0, 1] = 1.0
-                        segs[0] = const_sign
                         nseg = 1
-                        segk[0, 0] = CROSS_SAMPLE
-                        segk[0, 1] = CROSS_SAMPLE
-                        seg[0, 2] = _first_zero(cc0, cc1, cc2)
-                        seg[0, 3] = _first_zero(ce0, ce1, ce2)
+                        r_el = _first_zero(cc0, cc1, cc2)
+                        r_eh = _first_zero(ce0, ce1, ce2)
                         kinds_done = True
+                        in_regs = True
                     elif simple:
                         # one or two edges change sign, once each (the ray enters or leaves the face
                         # within the interval, or both), the others keep const_sign: at most one of
@@ -833,22 +839,22 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                         cl = -1 if through_vertex else (ea if lo == xa else eb)
                         ch = -1 if through_vertex else (ea if hi == xa else eb)
                         if hi > lo:
-                            seg[0, 0] = lo
-                            seg[0, 1] = hi
-                            segs[0] = const_sign
+                            r_lo = lo
+                            r_hi = hi
                             nseg = 1
-                            for side in range(2):
-                                x = lo if side == 0 else hi
-                                if x == 0.0:
-                                    segk[0, side] = CROSS_SAMPLE
-                                    seg[0, 2 + side] = _first_zero(cc0, cc1, cc2)
-                                elif x == 1.0:
-                                    segk[0, side] = CROSS_SAMPLE
-                                    seg[0, 2 + side] = _first_zero(ce0, ce1, ce2)
-                                else:
-                                    segk[0, side] = CROSS_EDGE
-                                    seg[0, 2 + side] = cl if side == 0 else ch
+                            # 0 <= lo < 1 and 0 < hi <= 1 here
+                            if lo == 0.0:
+                                r_el = _first_zero(cc0, cc1, cc2)
+                            else:
+                                r_kl = CROSS_EDGE
+                                r_el = cl
+                            if hi == 1.0:
+                                r_eh = _first_zero(ce0, ce1, ce2)
+                            else:
+                                r_kh = CROSS_EDGE
+                                r_eh = ch
                         kinds_done = True
+                        in_regs = True
                     else:
                         ncut = 1
                         cuts[0] = 0.0
@@ -935,6 +941,15 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                             seg[m, 2 + side] = corner
                     # --- near plane (straddling TVEs only): keep depth > near
                     if straddle:
+                        if in_regs:
+                            seg[0, 0] = r_lo
+                            seg[0, 1] = r_hi
+                            seg[0, 2] = r_el
+                            seg[0, 3] = r_eh
+                            segk[0, 0] = r_kl
+                            segk[0, 1] = r_kh
+                            segs[0] = const_sign
+                            in_regs = False
                         nk = 0
                         # at most 4 hit segments, each split into at most 2 parts
                         tmp_n = nseg
@@ -982,8 +997,11 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                         nseg = nk
                     # --- window clip and output
                     for m in range(nseg):
-                        p_lo = seg[m, 0]
-                        p_hi = seg[m, 1]
+                        if in_regs:
+                            p_lo, p_hi, p_kl, p_kh, p_el, p_eh, sgm = r_lo, r_hi, r_kl, r_kh, r_el, r_eh, const_sign
+                        else:
+                            p_lo, p_hi, sgm = seg[m, 0], seg[m, 1], segs[m]
+                            p_kl, p_kh, p_el, p_eh = segk[m, 0], segk[m, 1], int(seg[m, 2]), int(seg[m, 3])
                         for ci in range(cp0, cp1):
                             wlo = clip_lo[ci]
                             whi = clip_hi[ci]
@@ -998,10 +1016,10 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                                     continue
                                 lo = wlo
                                 hi = wlo
-                            kl = segk[m, 0]
-                            kh = segk[m, 1]
-                            el = int(seg[m, 2])
-                            eh = int(seg[m, 3])
+                            kl = p_kl
+                            kh = p_kh
+                            el = p_el
+                            eh = p_eh
                             from_win_lo = (wlo >= p_lo and clip_klo[ci] == CROSS_WINDOW) or wlo > p_lo
                             from_win_hi = (whi <= p_hi and clip_khi[ci] == CROSS_WINDOW) or whi < p_hi
                             if from_win_lo:
@@ -1010,7 +1028,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                             if from_win_hi:
                                 kh = CROSS_WINDOW
                                 eh = -1
-                            front = 1 if segs[m] < 0 else 0
+                            front = 1 if sgm < 0 else 0
                             # a start at the sample time, inside the window and off every edge,
                             # continues this face's piece that ended there in the previous interval
                             o = -1
@@ -1034,7 +1052,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                                 o_interval[uo] = g
                                 o_tau0[uo] = lo
                                 o_t0[uo] = tl
-                                o_facing[uo] = -segs[m]
+                                o_facing[uo] = -sgm
                                 o_kind0[uo] = kl
                                 o_edge0[uo] = face_edges[f, el] if el >= 0 else -1
                             o_interval1[uo] = g
@@ -1053,7 +1071,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                                 e2v = 0.0
                                 for c in range(3):
                                     val = _edge_value_at(fsg[c], A3[c], B3[c], C3[c], E13[c], tau)
-                                    val = val * segs[m]  # all of sign sigma inside: make them positive
+                                    val = val * sgm  # all of sign sigma inside: make them positive
                                     if c == crossed or not val > 0.0:
                                         val = 0.0
                                     if c == 0:
