@@ -605,6 +605,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
     cp1 = clip_ptr[g + 1]
     if cp1 > cp0:
         c0, c1, r0, r1, state = box[0], box[1], box[2], box[3], box[4]
+        ncl = cp1 - cp0
         pc0, pc1, pr0, pr1, prev_ok = box[5], box[6], box[7], box[8], box[9]
         pcols = pc1 - pc0 + 1
         ccols = c1 - c0 + 1
@@ -996,109 +997,115 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                                 nk += 1
                         nseg = nk
                     # --- window clip and output
-                    for m in range(nseg):
+                    # pieces times window ranges in one loop (usually one of each)
+                    for j in range(nseg * ncl):
+                        if ncl == 1:
+                            m = j
+                            ci = cp0
+                        else:
+                            m = j // ncl
+                            ci = cp0 + j - m * ncl
                         if in_regs:
                             p_lo, p_hi, p_kl, p_kh, p_el, p_eh, sgm = r_lo, r_hi, r_kl, r_kh, r_el, r_eh, const_sign
                         else:
                             p_lo, p_hi, sgm = seg[m, 0], seg[m, 1], segs[m]
                             p_kl, p_kh, p_el, p_eh = segk[m, 0], segk[m, 1], int(seg[m, 2]), int(seg[m, 3])
-                        for ci in range(cp0, cp1):
-                            wlo = clip_lo[ci]
-                            whi = clip_hi[ci]
-                            if whi > wlo:
-                                lo = max(p_lo, wlo)
-                                hi = min(p_hi, whi)
-                                if not hi > lo:
-                                    continue
-                            else:
-                                # a point window: half-open so one face claims a crossing
-                                if not ((p_lo <= wlo < p_hi) or (wlo == 1.0 and p_hi == 1.0)):
-                                    continue
-                                lo = wlo
-                                hi = wlo
-                            kl = p_kl
-                            kh = p_kh
-                            el = p_el
-                            eh = p_eh
-                            from_win_lo = (wlo >= p_lo and clip_klo[ci] == CROSS_WINDOW) or wlo > p_lo
-                            from_win_hi = (whi <= p_hi and clip_khi[ci] == CROSS_WINDOW) or whi < p_hi
-                            if from_win_lo:
-                                kl = CROSS_WINDOW
-                                el = -1
-                            if from_win_hi:
-                                kh = CROSS_WINDOW
-                                eh = -1
-                            front = 1 if sgm < 0 else 0
-                            # a start at the sample time, inside the window and off every edge,
-                            # continues this face's piece that ended there in the previous interval
-                            o = -1
-                            if row_prev and lo == 0.0 and kl == CROSS_SAMPLE and el < 0 and \
-                                    q_lo <= p - rq < q_hi:
-                                v = prev_map[np.uint64(prev_base + p - rq)]
-                                if v >= 0 and (v & 1) == front:
-                                    o = v >> 1
-                            merged = o >= 0
-                            if not merged:
-                                o = out + cnt
-                                cnt += 1
-                            if hi == 1.0 and kh == CROSS_SAMPLE and eh < 0:
-                                cur_map[np.uint64(cur_base + p - rq)] = (o << 1) | front
-                            tl = _end_time(from_win_lo, clip_tlo[ci], lo, tg0, tg1)
-                            th = _end_time(from_win_hi, clip_thi[ci], hi, tg0, tg1)
-                            uo = np.uint64(o)  # o >= 0
-                            if not merged:
-                                o_sample[uo] = p
-                                o_face[uo] = f
-                                o_interval[uo] = g
-                                o_tau0[uo] = lo
-                                o_t0[uo] = tl
-                                o_facing[uo] = -sgm
-                                o_kind0[uo] = kl
-                                o_edge0[uo] = face_edges[f, el] if el >= 0 else -1
-                            o_interval1[uo] = g
-                            o_tau1[uo] = hi
-                            o_t1[uo] = th
-                            o_kind1[uo] = kh
-                            o_edge1[uo] = face_edges[f, eh] if eh >= 0 else -1
-                            if not ends:
+                        wlo = clip_lo[ci]
+                        whi = clip_hi[ci]
+                        if whi > wlo:
+                            lo = max(p_lo, wlo)
+                            hi = min(p_hi, whi)
+                            if not hi > lo:
                                 continue
-                            for side in range(1 if merged else 0, 2):
-                                tau = lo if side == 0 else hi
-                                crossed = (el if kl == CROSS_EDGE else -1) if side == 0 else \
-                                    (eh if kh == CROSS_EDGE else -1)
-                                e0v = 0.0
-                                e1v = 0.0
-                                e2v = 0.0
-                                for c in range(3):
-                                    val = _edge_value_at(fsg[c], A3[c], B3[c], C3[c], E13[c], tau)
-                                    val = val * sgm  # all of sign sigma inside: make them positive
-                                    if c == crossed or not val > 0.0:
-                                        val = 0.0
-                                    if c == 0:
-                                        e0v = val
-                                    elif c == 1:
-                                        e1v = val
-                                    else:
-                                        e2v = val
-                                if tau == 0.0:
-                                    d0, d1, d2 = wv0[0], wv0[1], wv0[2]
-                                elif tau == 1.0:
-                                    d0, d1, d2 = wv1[0], wv1[1], wv1[2]
+                        else:
+                            # a point window: half-open so one face claims a crossing
+                            if not ((p_lo <= wlo < p_hi) or (wlo == 1.0 and p_hi == 1.0)):
+                                continue
+                            lo = wlo
+                            hi = wlo
+                        kl = p_kl
+                        kh = p_kh
+                        el = p_el
+                        eh = p_eh
+                        from_win_lo = (wlo >= p_lo and clip_klo[ci] == CROSS_WINDOW) or wlo > p_lo
+                        from_win_hi = (whi <= p_hi and clip_khi[ci] == CROSS_WINDOW) or whi < p_hi
+                        if from_win_lo:
+                            kl = CROSS_WINDOW
+                            el = -1
+                        if from_win_hi:
+                            kh = CROSS_WINDOW
+                            eh = -1
+                        front = 1 if sgm < 0 else 0
+                        # a start at the sample time, inside the window and off every edge,
+                        # continues this face's piece that ended there in the previous interval
+                        o = -1
+                        if row_prev and lo == 0.0 and kl == CROSS_SAMPLE and el < 0 and \
+                                q_lo <= p - rq < q_hi:
+                            v = prev_map[np.uint64(prev_base + p - rq)]
+                            if v >= 0 and (v & 1) == front:
+                                o = v >> 1
+                        merged = o >= 0
+                        if not merged:
+                            o = out + cnt
+                            cnt += 1
+                        if hi == 1.0 and kh == CROSS_SAMPLE and eh < 0:
+                            cur_map[np.uint64(cur_base + p - rq)] = (o << 1) | front
+                        tl = _end_time(from_win_lo, clip_tlo[ci], lo, tg0, tg1)
+                        th = _end_time(from_win_hi, clip_thi[ci], hi, tg0, tg1)
+                        uo = np.uint64(o)  # o >= 0
+                        if not merged:
+                            o_sample[uo] = p
+                            o_face[uo] = f
+                            o_interval[uo] = g
+                            o_tau0[uo] = lo
+                            o_t0[uo] = tl
+                            o_facing[uo] = -sgm
+                            o_kind0[uo] = kl
+                            o_edge0[uo] = face_edges[f, el] if el >= 0 else -1
+                        o_interval1[uo] = g
+                        o_tau1[uo] = hi
+                        o_t1[uo] = th
+                        o_kind1[uo] = kh
+                        o_edge1[uo] = face_edges[f, eh] if eh >= 0 else -1
+                        if not ends:
+                            continue
+                        for side in range(1 if merged else 0, 2):
+                            tau = lo if side == 0 else hi
+                            crossed = (el if kl == CROSS_EDGE else -1) if side == 0 else \
+                                (eh if kh == CROSS_EDGE else -1)
+                            e0v = 0.0
+                            e1v = 0.0
+                            e2v = 0.0
+                            for c in range(3):
+                                val = _edge_value_at(fsg[c], A3[c], B3[c], C3[c], E13[c], tau)
+                                val = val * sgm  # all of sign sigma inside: make them positive
+                                if c == crossed or not val > 0.0:
+                                    val = 0.0
+                                if c == 0:
+                                    e0v = val
+                                elif c == 1:
+                                    e1v = val
                                 else:
-                                    d0 = wv0[0] + tau * (wv1[0] - wv0[0])
-                                    d1 = wv0[1] + tau * (wv1[1] - wv0[1])
-                                    d2 = wv0[2] + tau * (wv1[2] - wv0[2])
-                                b0, b1, b2, depth = _bary_depth(e0v, e1v, e2v, d0, d1, d2)
-                                if side == 0:
-                                    o_bary0[o, 0] = b0
-                                    o_bary0[o, 1] = b1
-                                    o_bary0[o, 2] = b2
-                                    o_depth0[o] = depth
-                                else:
-                                    o_bary1[o, 0] = b0
-                                    o_bary1[o, 1] = b1
-                                    o_bary1[o, 2] = b2
-                                    o_depth1[o] = depth
+                                    e2v = val
+                            if tau == 0.0:
+                                d0, d1, d2 = wv0[0], wv0[1], wv0[2]
+                            elif tau == 1.0:
+                                d0, d1, d2 = wv1[0], wv1[1], wv1[2]
+                            else:
+                                d0 = wv0[0] + tau * (wv1[0] - wv0[0])
+                                d1 = wv0[1] + tau * (wv1[1] - wv0[1])
+                                d2 = wv0[2] + tau * (wv1[2] - wv0[2])
+                            b0, b1, b2, depth = _bary_depth(e0v, e1v, e2v, d0, d1, d2)
+                            if side == 0:
+                                o_bary0[o, 0] = b0
+                                o_bary0[o, 1] = b1
+                                o_bary0[o, 2] = b2
+                                o_depth0[o] = depth
+                            else:
+                                o_bary1[o, 0] = b0
+                                o_bary1[o, 1] = b1
+                                o_bary1[o, 2] = b2
+                                o_depth1[o] = depth
     return cnt, ntest
 
 @njit(cache=True)
