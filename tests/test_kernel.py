@@ -134,6 +134,49 @@ def test_output_growth_mid_band_changes_nothing(monkeypatch):
                     assert np.array_equal(getattr(got, f.name), getattr(ref, f.name)), (merge, ends, f.name)
 
 
+def _join_pieces(seg):
+    """Plain Python: the pieces of merge=False joined where a face's piece ends at tau 1 of its
+    interval on no edge and the same face's piece of the next interval, at the same pixel sample and
+    facing, starts there at tau 0 (as merge=True joins them); rows of the fields compared."""
+    names = ("sample", "face", "interval", "interval1", "tau0", "tau1", "t0", "t1", "kind0", "kind1",
+             "edge0", "edge1", "facing")
+    cols = [np.asarray(getattr(seg, n)).tolist() for n in names]
+    rows = sorted(zip(*cols), key=lambda r: (r[0], r[1], r[2], r[4]))
+    out = []
+    for r in rows:
+        r = dict(zip(names, r))
+        last = out[-1] if out else None
+        if (last is not None and last["sample"] == r["sample"] and last["face"] == r["face"]
+                and last["facing"] == r["facing"] and last["interval1"] + 1 == r["interval"]
+                and last["tau1"] == 1.0 and last["kind1"] == CROSS_SAMPLE and last["edge1"] == -1
+                and r["tau0"] == 0.0 and r["kind0"] == CROSS_SAMPLE and r["edge0"] == -1):
+            for n in ("interval1", "tau1", "t1", "kind1", "edge1"):
+                last[n] = r[n]
+        else:
+            out.append(r)
+    return [tuple(r[n] for n in names) for r in out]
+
+
+def test_merged_segments_are_the_unmerged_pieces_joined():
+    """merge=True gives exactly the pieces of merge=False joined across sample times, at every pixel
+    sample of a pixel (3 per pixel here: the kernel's open-end maps are indexed per sample) and for
+    a face that spins through many intervals (the Table 1 ball)."""
+    from motion_effects.bench import scenes
+
+    ball = scenes.fig1_ball(width=40, height=24, spp=3, tao_samples=12)
+    m, cam = ball.objects[0].motion, ball.camera
+    pieces = trace_object(m, cam, merge=False, end_attributes=False)
+    merged = trace_object(m, cam, merge=True, end_attributes=False)
+    joined = _join_pieces(pieces)
+    assert len(pieces) - len(merged) > 2000       # many joins (4052): the test is not vacuous
+    assert len({r[0] % 3 for r in joined}) == 3   # every sample slot of a pixel is hit
+    names = ("sample", "face", "interval", "interval1", "tau0", "tau1", "t0", "t1", "kind0", "kind1",
+             "edge0", "edge1", "facing")
+    got = sorted(zip(*[np.asarray(getattr(merged, n)).tolist() for n in names]),
+                 key=lambda r: (r[0], r[1], r[2], r[4]))
+    assert got == joined
+
+
 def _hull_span(xs, ys, y0, y1):
     from motion_effects.tao.kernel import _hull_pairs, _slab_span
 
