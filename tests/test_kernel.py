@@ -134,12 +134,15 @@ def test_output_growth_mid_band_changes_nothing(monkeypatch):
                     assert np.array_equal(getattr(got, f.name), getattr(ref, f.name)), (merge, ends, f.name)
 
 
+_JOIN_FIELDS = ("sample", "face", "interval", "interval1", "tau0", "tau1", "t0", "t1", "kind0", "kind1",
+                "edge0", "edge1", "facing")
+
+
 def _join_pieces(seg):
     """Plain Python: the pieces of merge=False joined where a face's piece ends at tau 1 of its
     interval on no edge and the same face's piece of the next interval, at the same pixel sample and
     facing, starts there at tau 0 (as merge=True joins them); rows of the fields compared."""
-    names = ("sample", "face", "interval", "interval1", "tau0", "tau1", "t0", "t1", "kind0", "kind1",
-             "edge0", "edge1", "facing")
+    names = _JOIN_FIELDS
     cols = [np.asarray(getattr(seg, n)).tolist() for n in names]
     rows = sorted(zip(*cols), key=lambda r: (r[0], r[1], r[2], r[4]))
     out = []
@@ -170,9 +173,7 @@ def test_merged_segments_are_the_unmerged_pieces_joined():
     joined = _join_pieces(pieces)
     assert len(pieces) - len(merged) > 2000       # many joins (4052): the test is not vacuous
     assert len({r[0] % 3 for r in joined}) == 3   # every sample slot of a pixel is hit
-    names = ("sample", "face", "interval", "interval1", "tau0", "tau1", "t0", "t1", "kind0", "kind1",
-             "edge0", "edge1", "facing")
-    got = sorted(zip(*[np.asarray(getattr(merged, n)).tolist() for n in names]),
+    got = sorted(zip(*[np.asarray(getattr(merged, n)).tolist() for n in _JOIN_FIELDS]),
                  key=lambda r: (r[0], r[1], r[2], r[4]))
     assert got == joined
 
