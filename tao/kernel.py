@@ -997,7 +997,8 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                                 nk += 1
                         nseg = nk
                     # --- window clip and output
-                    # pieces times window ranges in one loop (usually one of each)
+                    # pieces times window ranges in one loop (usually one of each); each iteration takes
+                    # its piece's ends, kinds and corners afresh (a window cut overwrites kinds and corners)
                     for j in range(nseg * ncl):
                         if ncl == 1:
                             m = j
@@ -1006,10 +1007,10 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                             m = j // ncl
                             ci = cp0 + j - m * ncl
                         if in_regs:
-                            p_lo, p_hi, p_kl, p_kh, p_el, p_eh, sgm = r_lo, r_hi, r_kl, r_kh, r_el, r_eh, const_sign
+                            p_lo, p_hi, kl, kh, el, eh, sgm = r_lo, r_hi, r_kl, r_kh, r_el, r_eh, const_sign
                         else:
                             p_lo, p_hi, sgm = seg[m, 0], seg[m, 1], segs[m]
-                            p_kl, p_kh, p_el, p_eh = segk[m, 0], segk[m, 1], int(seg[m, 2]), int(seg[m, 3])
+                            kl, kh, el, eh = segk[m, 0], segk[m, 1], int(seg[m, 2]), int(seg[m, 3])
                         wlo = clip_lo[ci]
                         whi = clip_hi[ci]
                         if whi > wlo:
@@ -1023,10 +1024,6 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                                 continue
                             lo = wlo
                             hi = wlo
-                        kl = p_kl
-                        kh = p_kh
-                        el = p_el
-                        eh = p_eh
                         from_win_lo = (wlo >= p_lo and clip_klo[ci] == CROSS_WINDOW) or wlo > p_lo
                         from_win_hi = (whi <= p_hi and clip_khi[ci] == CROSS_WINDOW) or whi < p_hi
                         if from_win_lo:
