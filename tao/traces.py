@@ -258,20 +258,11 @@ def _connect(sample, obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, 
 
 
 @njit(cache=True, inline="always")
-def _slot(q, e, mask):
-    h = (np.uint64(q) * np.uint64(0x9E3779B97F4A7C15)) ^ (np.uint64(e) * np.uint64(0xC2B2AE3D27D4EB4F))
-    return np.int64((h ^ (h >> np.uint64(29))) & np.uint64(mask))
-
-
-_INDEX_MASK = (1 << 41) - 1
-
-
-@njit(cache=True, inline="always")
-def _tag(q, e):
-    """22 bits of (q, e) other than those of _slot's, kept in a table entry above the segment index
-    (< 2^41): most probes that cannot match are told apart without reading the segment."""
-    h = (np.uint64(q) * np.uint64(0xD6E8FEB86659FD93)) ^ (np.uint64(e) * np.uint64(0x9E3779B97F4A7C15))
-    return np.int64((h >> np.uint64(42)) << np.uint64(41))
+def _region_slot(e, size):
+    """Where in a region of size slots the probe for edge e starts: a multiplicative hash of e,
+    scaled to the region without a division."""
+    h = (np.uint64(e) * np.uint64(0x9E3779B1)) & np.uint64(0xFFFFFFFF)
+    return np.int64((h * np.uint64(size)) >> np.uint64(32))
 
 
 @njit(nogil=True, cache=True)
@@ -281,48 +272,66 @@ def connect_local(n, q_lo, q_hi, sample, obj, face, interval, interval1, tau0, t
     (one thread, no GIL; the kernel runs it on each band of rows it has just traced, while the data
     is in cache): (ids, number of traces), ids numbered like connect_traces from 0.
 
-    The edge rule, which joins nearly every crossing, goes through a hash table on (pixel sample,
-    edge) holding the starts (with a tag of the key beside each index, so most probes that cannot
-    match read no segment): each end looks up the starts crossing its edge at its bit-identical
-    time.  The segments with a crossing left unjoined, or at a sample time (same-face rule), then run
-    the general per-sample rules (_group) among themselves, with the edge-rule joins already made."""
+    The edge rule, which joins nearly every crossing, goes through a hash table of the starts keyed
+    by edge, one region of it per pixel sample (twice as many slots as the sample has starts, the
+    regions side by side in sample order): each end probes its own sample's region for the starts
+    crossing its edge at its bit-identical time.  A band's segments come face by face, and a face's
+    row by row, so consecutive probes land in neighbouring regions; a table hashed on (sample, edge)
+    over the whole band took 1.6 times as long on the Table 1 ball (its pixel samples have 64
+    segments each on average).  The segments with a crossing left unjoined, or at a sample time
+    (same-face rule), then run the general per-sample rules (_group) among themselves, with the
+    edge-rule joins already made."""
     m = q_hi - q_lo
     flag = np.empty(n, np.int64)
-    n_keys = 0
+    # the starts the edge rule can join, counted by pixel sample: region q of the table is
+    # 2 * kp[q] .. 2 * kp[q + 1]
+    kp = np.zeros(m + 1, np.int64)
     for i in range(n):
         flag[i] = _flags(kind0[i], kind1[i], tau0[i], tau1[i], facing[i])
         if edge0[i] >= 0 and not (flag[i] & _START_WINDOW):
-            n_keys += 1
-    size = 16
-    while size < 2 * n_keys:
-        size *= 2
-    mask = size - 1
-    table = np.full(size, -1, np.int64)
+            kp[sample[i] - q_lo + 1] += 1
+    for q in range(m):
+        kp[q + 1] += kp[q]
+    # an entry: edge << 32 | segment (n < 2^32 in a band)
+    table = np.full(2 * kp[m], -1, np.int64)
     for i in range(n):
         if edge0[i] >= 0 and not (flag[i] & _START_WINDOW):
-            h = _slot(sample[i], edge0[i], mask)
-            while table[h] >= 0:
-                h = (h + 1) & mask
-            table[h] = _tag(sample[i], edge0[i]) | i
+            q = sample[i] - q_lo
+            r0 = 2 * kp[q]
+            size = 2 * (kp[q + 1] - kp[q])
+            e = edge0[i]
+            h = _region_slot(e, size)
+            while table[r0 + h] >= 0:
+                h += 1
+                if h == size:
+                    h = 0
+            table[r0 + h] = (np.int64(e) << 32) | i
     parent = np.arange(n)
     end_done = np.zeros(n, np.bool_)
     start_done = np.zeros(n, np.bool_)
     for i in range(n):
         if edge1[i] < 0 or (flag[i] & _END_WINDOW):
             continue
-        q = sample[i]
+        q = sample[i] - q_lo
+        r0 = 2 * kp[q]
+        size = 2 * (kp[q + 1] - kp[q])
+        if size == 0:
+            continue
         e = edge1[i]
         x = t1[i]
-        h = _slot(q, e, mask)
-        tag = _tag(q, e)
-        while table[h] >= 0:
-            v = table[h]
-            j = v & _INDEX_MASK
-            if (v & ~_INDEX_MASK) == tag and sample[j] == q and edge0[j] == e and t0[j] == x:
+        h = _region_slot(e, size)
+        while True:   # ends at an empty slot: at least half of each region is empty
+            v = table[r0 + h]
+            if v < 0:
+                break
+            j = v & 0xFFFFFFFF
+            if (v >> 32) == e and t0[j] == x:
                 end_done[i] = True
                 start_done[j] = True
                 _union(parent, i, j)
-            h = (h + 1) & mask
+            h += 1
+            if h == size:
+                h = 0
     # what the edge rule left: unjoined crossings, and every sample-time end or start
     left = np.zeros(n, np.bool_)
     n_left = 0
@@ -332,18 +341,6 @@ def connect_local(n, q_lo, q_hi, sample, obj, face, interval, interval1, tau0, t
                 or (f & _START_SAMPLE_AT_0) or (f & _END_SAMPLE_AT_1):
             left[i] = True
             n_left += 1
-    # samples in order, each sample's segments in index order (stable counting sort)
-    ptr = np.zeros(m + 1, np.int64)
-    for i in range(n):
-        ptr[sample[i] - q_lo + 1] += 1
-    for q in range(m):
-        ptr[q + 1] += ptr[q]
-    order = np.empty(n, np.int64)
-    fillp = ptr[:-1].copy()
-    for i in range(n):
-        q = sample[i] - q_lo
-        order[fillp[q]] = i
-        fillp[q] += 1
     if n_left:
         # the leftovers of each sample, gathered in sample order
         lptr = np.zeros(m + 1, np.int64)
@@ -354,13 +351,13 @@ def connect_local(n, q_lo, q_hi, sample, obj, face, interval, interval1, tau0, t
         for q in range(m):
             kmax = max(kmax, lptr[q + 1])
             lptr[q + 1] += lptr[q]
-        lorder = np.empty(n_left, np.int64)
-        at = 0
-        for jj in range(n):
-            i = order[jj]
+        lorder = np.empty(n_left, np.int64)   # stable: a sample's leftovers in index order
+        fill = lptr[:-1].copy()
+        for i in range(n):
             if left[i]:
-                lorder[at] = i
-                at += 1
+                q = sample[i] - q_lo
+                lorder[fill[q]] = i
+                fill[q] += 1
         g_obj, g_face, g_int, g_int1, g_t0, g_t1, g_e0, g_e1, g_flag = _gathered(n_left)
         for j in range(n_left):
             _gather(j, lorder[j], obj, face, interval, interval1, tau0, tau1, t0, t1, kind0, kind1, edge0,
@@ -386,17 +383,24 @@ def connect_local(n, q_lo, q_hi, sample, obj, face, interval, interval1, tau0, t
                     first[c] = lorder[a + j]
                 else:
                     _union(parent, first[c], lorder[a + j])
-    # ids: by pixel sample, then by each trace's first segment
+    # ids: by pixel sample, then by each trace's first segment.  That segment is the trace's root
+    # (_union keeps the smaller root), so a sample's traces are numbered in the index order of their
+    # roots, after the traces of the samples before it (no pass in sample order)
     out = np.empty(n, np.int64)
-    lab_of = np.full(n, -1, np.int64)
-    base = 0
-    for jj in range(n):
-        i = order[jj]
-        r = _find(parent, i)
-        if lab_of[r] < 0:
-            lab_of[r] = base
-            base += 1
-        out[i] = lab_of[r]
+    tr_at = np.zeros(m + 1, np.int64)
+    for i in range(n):
+        if parent[i] == i:
+            tr_at[sample[i] - q_lo + 1] += 1
+    for q in range(m):
+        tr_at[q + 1] += tr_at[q]
+    base = tr_at[m]
+    for i in range(n):
+        if parent[i] == i:
+            q = sample[i] - q_lo
+            out[i] = tr_at[q]
+            tr_at[q] += 1
+        else:
+            out[i] = out[_find(parent, i)]
     return out, base
 
 

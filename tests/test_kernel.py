@@ -476,6 +476,45 @@ def test_connect_traces_rules():
     assert tr.min() == 0 and len(set(tr.tolist())) == tr.max() + 1
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_band_connect_equals_connect_traces_on_crowded_samples(seed):
+    # connect_local (each band's ids, in the kernel) against connect_traces on segment soups made to
+    # stress its per-sample regions: few samples, up to 200 segments each, a handful of edges and
+    # times, so that regions fill up, probes wrap around, one end meets several starts, and every
+    # kind of end (edge, sample time, window) and the leftover rules occur
+    from motion_effects.tao.soa import Segments
+    from motion_effects.tao.traces import connect_local
+    rng = np.random.default_rng(seed)
+    q_lo, q_hi = 40, 46
+    n = 900
+    s = Segments.empty(n)
+    s.sample[:] = rng.integers(q_lo, q_hi, n)
+    s.obj[:] = 0
+    s.face[:] = rng.integers(0, 4, n)
+    s.interval[:] = rng.integers(0, 3, n)
+    s.interval1[:] = s.interval
+    kinds = np.array([CROSS_EDGE, CROSS_SAMPLE, CROSS_WINDOW], np.int8)
+    s.kind0[:] = kinds[rng.integers(0, 3, n)]
+    s.kind1[:] = kinds[rng.integers(0, 3, n)]
+    s.tau0[:] = np.where(s.kind0 == CROSS_SAMPLE, 0.0, 0.5)
+    s.tau1[:] = np.where(s.kind1 == CROSS_SAMPLE, 1.0, 0.5)
+    times = np.array([0.25, 0.5, 1.0, 1.5])
+    s.t0[:] = times[rng.integers(0, 4, n)]
+    s.t1[:] = times[rng.integers(0, 4, n)]
+    # half the edge crossings on edge 3, whose probes start at 0.85 of a region: they wrap around
+    edges, p = np.arange(-1, 5), [0.1, 0.1, 0.1, 0.1, 0.5, 0.1]
+    s.edge0[:] = np.where(s.kind0 == CROSS_WINDOW, -1, rng.choice(edges, n, p=p))
+    s.edge1[:] = np.where(s.kind1 == CROSS_WINDOW, -1, rng.choice(edges, n, p=p))
+    s.facing[:] = rng.choice(np.array([-1, 1], np.int8), n)
+    ids, n_traces = connect_local(n, q_lo, q_hi, s.sample, s.obj, s.face, s.interval, s.interval1, s.tau0,
+                                  s.tau1, s.t0, s.t1, s.kind0, s.kind1, s.edge0, s.edge1, s.facing)
+    expect = connect_traces(s)
+    assert np.array_equal(ids, expect)
+    assert n_traces == expect.max() + 1
+    joined = n - n_traces
+    assert joined > n // 3, joined   # the soup really joins
+
+
 def test_two_windows_inside_one_interval_and_point_window():
     m = square_motion([(0, 0, 0), (4, 0, 0)], [0.0, 1.0])
     cam = pixel_camera([(0.3, 0.06)])
