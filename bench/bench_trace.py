@@ -21,8 +21,8 @@ memory, else on every 8th pixel row, scaled by the segment count (--fragment-ban
 Before and after the runs it measures the machine's speed (benchutil: a numpy sort and a first write
 to fresh pages), since the same code runs up to twice as long from one hour to the next here.
 --fresh-compile also times a compile from an empty numba cache in a subprocess; --baseline REV times
-trace_object of another git revision (e.g. the previous stop's commit) against this checkout, alternated
-in fresh subprocesses in the same run, and prints the ratio.  Printed, never
+trace_object of another git revision (e.g. the previous stop's commit) against this checkout in the same
+run, paired (two warm worker processes, one trace on each side in turn), and prints per-stage ratios.  Printed, never
 asserted.  The paper's Table 1 for this case: 12 MiB TAO, 2.6 min on 8 cores at 2.8 GHz.
 """
 from __future__ import annotations
@@ -95,56 +95,92 @@ def fragments_fit(seg, dt: float) -> bool:
     return need < 0.75 * avail
 
 
-_ONE_TRACE = """
-import sys, time, importlib.util
+_WORKER = """
+import json, sys, time, importlib.util, inspect
 root = {root!r}
 spec = importlib.util.spec_from_file_location('motion_effects', root + '/__init__.py',
                                               submodule_search_locations=[root])
 m = importlib.util.module_from_spec(spec); sys.modules['motion_effects'] = m; spec.loader.exec_module(m)
 from motion_effects.bench import scenes
-import inspect
 from motion_effects.tao.kernel import trace_object
 snap = scenes.fig1_ball(width={width}, height={height}, spp={spp}, tao_samples={samples})
 # as that revision's render engine traces (end barycentrics and depths left out where it can)
-kw = dict(end_attributes=False) if "end_attributes" in inspect.signature(trace_object).parameters else {{}}
-trace_object(snap.objects[0].motion, snap.camera, **kw)     # compile or cache load, and warm memory
-for _ in range({runs}):
-    t = time.perf_counter(); seg = trace_object(snap.objects[0].motion, snap.camera, **kw)
-    print(time.perf_counter() - t, len(seg), flush=True); del seg
+par = inspect.signature(trace_object).parameters
+kw = dict(end_attributes=False) if "end_attributes" in par else {{}}
+def once():
+    st = {{}}
+    extra = dict(stats=st) if "stats" in par else {{}}
+    t = time.perf_counter(); seg = trace_object(snap.objects[0].motion, snap.camera, **kw, **extra)
+    out = dict(total=time.perf_counter() - t, segments=len(seg))
+    for k in ("time_kernel", "time_connect", "time_output"):
+        if k in st:
+            out[k[5:]] = st[k]
+    return out
+once()     # compile or cache load, and warm memory
+print("ready", flush=True)
+for line in sys.stdin:
+    if line.strip() != "run":
+        break
+    print(json.dumps(once()), flush=True)
 """
 
 
 def baseline_ratio(rev: str, args) -> None:
     """trace_object on the same ball by the commit `rev` (a temporary git worktree, its own numba
-    cache) and by this checkout, each in a fresh subprocess, alternated twice, each as its render
-    engine traces (end_attributes=False where the revision has it); prints the medians and their
-    ratio (both measured in this run, on this machine)."""
+    cache) and by this checkout, paired: one warm worker process per side (each loads its tree, builds
+    its ball and traces once), then --runs pairs of traces, one on each side in turn, the side that
+    goes first alternating, so that both see the machine in the same state (on this shared VM the
+    same trace varies by up to 2x within minutes).  Each as its render engine traces
+    (end_attributes=False where the revision has it).  Prints per stage the medians and the median
+    and quartiles of the per-pair ratios (all measured in this run, on this machine)."""
+    import json
     import shutil
     with tempfile.TemporaryDirectory(prefix="bench_trace_base_") as d:
         tree = os.path.join(d, "tree")
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", tree, rev], check=True,
                        capture_output=True)
+        workers = {}
         try:
+            for name, root, cache in (("baseline", tree, os.path.join(d, "numba")),
+                                      ("this checkout", str(ROOT), None)):
+                env = dict(os.environ)
+                if cache:
+                    env["NUMBA_CACHE_DIR"] = cache
+                code = _WORKER.format(root=root, width=args.width, height=args.height, spp=args.spp,
+                                      samples=args.samples)
+                w = subprocess.Popen([sys.executable, "-c", code], env=env, stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True)
+                workers[name] = w
+                if w.stdout.readline().strip() != "ready":
+                    raise RuntimeError(f"bench_trace: the {name} worker failed to start (see its stderr)")
             times = {"baseline": [], "this checkout": []}
-            for _ in range(2):
-                for name, root, cache in (("baseline", tree, os.path.join(d, "numba")),
-                                          ("this checkout", str(ROOT), None)):
-                    env = dict(os.environ)
-                    if cache:
-                        env["NUMBA_CACHE_DIR"] = cache
-                    code = _ONE_TRACE.format(root=root, width=args.width, height=args.height, spp=args.spp,
-                                             samples=args.samples, runs=max(1, args.runs // 2 + 1))
-                    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                                         check=True)
-                    times[name] += [float(line.split()[0]) for line in out.stdout.strip().splitlines()]
+            for i in range(max(2, args.runs)):
+                order = ("baseline", "this checkout") if i % 2 == 0 else ("this checkout", "baseline")
+                for name in order:
+                    w = workers[name]
+                    w.stdin.write("run\n")
+                    w.stdin.flush()
+                    times[name].append(json.loads(w.stdout.readline()))
         finally:
+            for w in workers.values():
+                try:
+                    w.stdin.close()
+                    w.wait(timeout=60)
+                except Exception:
+                    w.kill()
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", tree], capture_output=True)
             shutil.rmtree(tree, ignore_errors=True)
-    b, n = statistics.median(times["baseline"]), statistics.median(times["this checkout"])
-    print(f"\nsame-run baseline ({rev}): trace_object median {b:.2f} s over {len(times['baseline'])} runs "
-          f"{sorted(round(x, 2) for x in times['baseline'])}; this checkout {n:.2f} s over "
-          f"{len(times['this checkout'])} runs {sorted(round(x, 2) for x in times['this checkout'])}; "
-          f"ratio {b / n:.2f}x")
+    base, this = times["baseline"], times["this checkout"]
+    print(f"\nsame-run baseline ({rev}), paired: {len(base)} pairs of traces, warm worker processes alternated "
+          f"(segments {base[0]['segments']:,} / {this[0]['segments']:,})")
+    for key in ("kernel", "connect", "output", "total"):
+        if key in base[0] and key in this[0]:
+            xb = [r[key] for r in base]
+            xt = [r[key] for r in this]
+            ratios = [t / b for b, t in zip(xb, xt)]
+            q = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else ratios * 3
+            print(f"  {key:<8} baseline {statistics.median(xb):.3f} s, this checkout {statistics.median(xt):.3f} s: "
+                  f"this / baseline {statistics.median(ratios):.3f} (quartiles {q[0]:.3f}-{q[2]:.3f})")
 
 
 def main(argv=None):
@@ -157,7 +193,7 @@ def main(argv=None):
     ap.add_argument("--dt", type=float, default=0.1, help="trace sampling distance for the fragment stage")
     ap.add_argument("--fresh-compile", action="store_true")
     ap.add_argument("--baseline", metavar="REV",
-                    help="also time trace_object of git revision REV against this checkout, alternated in this run")
+                    help="also time trace_object of git revision REV against this checkout, paired in this run")
     ap.add_argument("--no-fragments", action="store_true", help="skip the fragment stage")
     ap.add_argument("--fragment-band", type=int, default=0,
                     help="time fragments on every N-th pixel row and scale up (memory); 1 = all rows; "

@@ -4,6 +4,13 @@ Import numba only through this module.  `cache=True` kernels write their compile
 NUMBA_CACHE_DIR; inside an installed Blender extension the package directory may be read-only, so when
 the variable is unset we point it at a per-user cache directory (or a temporary one) *before* numba is
 imported, and also patch numba's config in case someone imported numba first.
+
+The compiled code goes into a subdirectory named by a digest of the package's compiled sources
+(tao/ and effects/).  numba checks a cached function against its own file only, while a function's
+cached machine code holds the code of what it calls from other files: after an edit of tao/traces.py
+alone, kernel.py's cached _connect_bands still ran the old connect_local (seen on 2026-12-18: a
+benchmark of a changed connect_local measured the unchanged one).  A new digest means one full compile,
+the same as after installing the extension.
 """
 from __future__ import annotations
 
@@ -23,15 +30,60 @@ def _writable(path: str) -> bool:
         return False
 
 
+def source_digest(root: str | None = None) -> str:
+    """16 hex digits of a SHA-256 over the package's compiled sources (every .py under tao/ and
+    effects/ of the package directory root, by relative path and content)."""
+    import hashlib
+    root = root or os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    h = hashlib.sha256()
+    for sub in ("tao", "effects"):
+        folder = os.path.join(root, sub)
+        for name in sorted(os.listdir(folder)):
+            if name.endswith(".py"):
+                h.update(f"{sub}/{name}\0".encode())
+                with open(os.path.join(folder, name), "rb") as fh:
+                    h.update(fh.read())
+                h.update(b"\0")
+    return h.hexdigest()[:16]
+
+
 def _choose_cache_dir() -> str:
-    current = os.environ.get("NUMBA_CACHE_DIR", "")
-    if current:
-        return current
-    for cand in (os.path.join(os.path.expanduser("~"), ".cache", "motion_effects", "numba"),
-                 os.path.join(tempfile.gettempdir(), "motion_effects_numba")):
-        if _writable(cand):
-            return cand
-    return tempfile.mkdtemp(prefix="motion_effects_numba_")
+    base = os.environ.get("NUMBA_CACHE_DIR", "")
+    if not base:
+        for cand in (os.path.join(os.path.expanduser("~"), ".cache", "motion_effects", "numba"),
+                     os.path.join(tempfile.gettempdir(), "motion_effects_numba")):
+            if _writable(cand):
+                base = cand
+                break
+        else:
+            return tempfile.mkdtemp(prefix="motion_effects_numba_")
+    name = "src-" + source_digest()
+    if os.path.basename(os.path.normpath(base)) == name:
+        return base     # set by a parent process that imported this module (the environment below)
+    sub = os.path.join(base, name)
+    if not _writable(sub):
+        return base
+    _prune(base, name)
+    return sub
+
+
+def _prune(base: str, keep: str, days: float = 30.0) -> None:
+    """Remove the caches of other sources (earlier versions of the extension, ~6 MB each) that no
+    process has written to in `days` days; best effort."""
+    import shutil
+    import time
+    try:
+        names = os.listdir(base)
+    except OSError:
+        return
+    old = time.time() - days * 86400.0
+    for other in names:
+        path = os.path.join(base, other)
+        try:
+            if other.startswith("src-") and other != keep and os.path.getmtime(path) < old:
+                shutil.rmtree(path, ignore_errors=True)
+        except OSError:
+            pass
 
 
 CACHE_DIR = _choose_cache_dir()
