@@ -178,7 +178,7 @@ def baseline_ratio(rev: str, args) -> None:
             xb = [r[key] for r in base]
             xt = [r[key] for r in this]
             ratios = [t / b for b, t in zip(xb, xt)]
-            q = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else ratios * 3
+            q = statistics.quantiles(ratios, n=4)   # at least 2 pairs
             print(f"  {key:<8} baseline {statistics.median(xb):.3f} s, this checkout {statistics.median(xt):.3f} s: "
                   f"this / baseline {statistics.median(ratios):.3f} (quartiles {q[0]:.3f}-{q[2]:.3f})")
 
