@@ -87,6 +87,7 @@ class RenderSettings:
     transparent   film transparent: background alpha 0
     layer_holdout effect layers are held out by everything in front of them (else each layer is
                   its effect's fragments composited alone)
+    memory_budget bytes the renderer's own arrays may use for one frame (None: unbounded)
     """
 
     frame: float = 0.0
@@ -96,6 +97,7 @@ class RenderSettings:
     world_color: tuple = (0.05, 0.05, 0.05)
     transparent: bool = False
     layer_holdout: bool = False
+    memory_budget: Optional[int] = None
 
 
 @dataclass

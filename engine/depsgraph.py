@@ -466,7 +466,8 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
     r = scene.render
     settings = RenderSettings(frame=frame, dt=float(st.trace_spacing), filter=st.filter_type,
                               filter_width=float(st.filter_width), world_color=read_world_color(scene),
-                              transparent=bool(r.film_transparent), layer_holdout=bool(st.layer_holdout))
+                              transparent=bool(r.film_transparent), layer_holdout=bool(st.layer_holdout),
+                              memory_budget=int(st.memory_budget) << 20)
     return SceneSnapshot(camera=camera, objects=snap_objects, lights=lights, settings=settings), warnings, stats
 
 

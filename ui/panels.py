@@ -36,6 +36,7 @@ class MOTIONEFFECTS_PT_render(_EnginePanel, bpy.types.Panel):
         col.prop(st, "pixel_samples")
         col.prop(st, "seed")
         col.prop(st, "trace_spacing")
+        col.prop(st, "memory_budget")
         col.prop(st, "emission_only")
 
 

@@ -304,6 +304,11 @@ class MotionEffectsSceneSettings(bpy.types.PropertyGroup):
         name="Emission Only", default=False,
         description="Ignore lights: every surface shows only its emission (colour times strength), "
                     "exactly as an Emission shader in Cycles (for comparisons with Cycles)")
+    memory_budget: IntProperty(
+        name="Memory Budget", default=1024, min=64, max=1 << 20, subtype="NONE",
+        description="MiB the renderer's own arrays may use for one frame (segments, fragments, "
+                    "compositing): the image is rendered in tiles of pixel samples that fit. Peak "
+                    "memory of the process is this plus Blender's own")
     layer_holdout: BoolProperty(
         name="Hold Out Effect Layers", default=False,
         description="Effect layers are hidden by whatever is in front of them in the combined image; "
