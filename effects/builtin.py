@@ -381,6 +381,9 @@ def motion_blur_program(frags: Fragments, ctx: EffectContext) -> Emitted:
     [r, r + Lr] (TRACE_START, r = its earliest time, x = 0 at r), with Lr = blur_length +
     blur_growth * |current - r|: the longer ago the object passed a pixel, the longer (and fainter)
     the blur there, so the trail's blur grows with its age.  A SPIKE then sits at r.
+
+    A zero-length window (past = future = 0) is the blur's limit, the instant itself: the surface
+    seen at that time with coverage the curve's integral over [0, 1] (1 for BOX) plus the spike.
     """
     n = len(frags)
     p = _resolved(MOTION_BLUR, ctx, n)
@@ -423,7 +426,14 @@ def motion_blur_program(frags: Fragments, ctx: EffectContext) -> Emitted:
     a, b = _ends(frags)
     sel = frags.visible & _in_window(frags, (lo, hi))
 
-    if p["reference"] == "CURRENT":
+    if hi - lo == 0.0:
+        # A zero-length window is the instant lo itself, the limit of the blur as the window shrinks
+        # (any reference): the surface seen at lo, with the whole curve's weight (1 for BOX), plus the
+        # spike.  The fragments holding lo lie within dt of it (as for INSTANT).
+        at = fragments_at(frags, lo, _in_window(frags, (lo - ctx.dt, hi + ctx.dt)))
+        whole = integral(at, np.zeros(at.size), np.ones(at.size))
+        cov[at] = (np.maximum(whole, 0.0) + _at(spike, at)) * _at(scale, at)
+    elif p["reference"] == "CURRENT":
         L = hi - lo
         if L > 0:
             ii = np.nonzero(sel)[0]

@@ -28,15 +28,17 @@ import numpy as np
 
 from ..tao.fragments import ATTRIBUTES, make_fragments
 from ..tao.kernel import TraceCancelled, kernels_ready, trace_object
-from ..tao.motion import MotionData
+from ..tao.motion import MotionData, MotionDataError
 from ..tao.soa import Segments
-from .api import EffectContext, get_effect
+from .api import EffectContext, EffectParamError, get_effect
 from .builtin import run_object_effects, shade_reads
 from .composite import Compositor, EmittedSet, over_background, rgba
 from .filter import pixel_filter
 from .instant import instant_fragments
 from .passes import COMBINED, DEPTH, list_passes
+from .scripted import ScriptError
 from .scene import SceneSnapshot
+from .seeds import SeedError
 from .shade import shade
 from .textures import TextureCache
 from .windows import effect_window, required_windows
@@ -87,7 +89,8 @@ def _max_speed(motion: MotionData) -> float:
     return float((step / np.diff(motion.times)[:, None]).max())
 
 
-def _check_scene(scene: SceneSnapshot):
+def _check_scene(scene: SceneSnapshot, warnings: list) -> SceneSnapshot:
+    """The scene without the objects whose MotionData is invalid (a warning each)."""
     if not isinstance(scene, SceneSnapshot):
         raise RenderError(f"render: expected a SceneSnapshot, got {type(scene).__name__}")
     s = scene.settings
@@ -99,11 +102,20 @@ def _check_scene(scene: SceneSnapshot):
         raise RenderError(f"render settings: pixel filter must be 'BOX' or 'BLACKMAN_HARRIS', got {s.filter!r}")
     if s.filter == "BLACKMAN_HARRIS" and not (np.isfinite(s.filter_width) and s.filter_width > 0):
         raise RenderError(f"render settings: filter width must be > 0 pixels, got {s.filter_width}")
+    kept = []
     for obj in scene.objects:
         if not isinstance(obj.motion, MotionData):
             raise RenderError(f"object '{obj.name}': has no valid motion data (got {type(obj.motion).__name__}); "
                               f"the engine must build a MotionData for it or leave it out")
-        obj.motion.validate()
+        try:
+            obj.motion.validate()
+        except MotionDataError as err:   # one bad object does not stop the frame
+            warnings.append(f"{err}; it is not rendered")
+            continue
+        kept.append(obj)
+    if len(kept) < len(scene.objects):
+        scene = dataclasses.replace(scene, objects=kept)   # a shallow copy: the caller's scene is unchanged
+    return scene
 
 
 def _rng_seed(obj_name: str, k: int, type_id: str) -> int:
@@ -131,7 +143,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     stats = {} if stats is None else stats
     clock = _Clock(stats)
     warnings = stats.setdefault("warnings", [])
-    _check_scene(scene)
+    scene = _check_scene(scene, warnings)
     # a rigid TAO computes its world positions on each read: read them once for this render (a
     # shallow copy; the caller's scene is not changed)
     if any(o.motion.is_rigid for o in scene.objects):
@@ -220,6 +232,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             del cid
         clock.add("fragments", _time.perf_counter() - t0)
         seed_cache: dict = {}
+        failed: dict = {}     # index of a traced object whose effects failed -> the warning given
         for c in range(len(chunks)):
             _cancelled(should_cancel)
             t0 = _time.perf_counter()
@@ -232,13 +245,22 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             report(0.7 + 0.15 * c / len(chunks), "effects")
             for part, after_shift in _run_effects(frags, traced, scene, camera, world, frame, dt, textures,
                                                   warnings, layer_index, clock, stats, seed_cache,
-                                                  should_cancel):
+                                                  should_cancel, failed):
                 parts.append(part)
                 shifted_parts.append(np.full(len(part), after_shift))
             del frags
         del segments
         if len(chunks) > 1:
             del order
+        if failed:
+            # what an earlier range of pixel samples emitted for them goes too: they render instantly
+            keep = [k for k, part in enumerate(parts) if int(part.obj[0]) not in failed]
+            parts = [parts[k] for k in keep]
+            shifted_parts = [shifted_parts[k] for k in keep]
+            instant.extend((i, obj) for i, obj, _ in traced if i in failed)
+            instant.sort(key=lambda io: io[0])
+            stats["n_objects_traced"] -= len(failed)
+            stats["n_objects_instant"] += len(failed)
     report(0.85, "instant render")
 
     # -- instant render of objects without effects -------------------------------------------
@@ -351,70 +373,97 @@ def _sample_chunks(sample: np.ndarray, n_samples: int, budget: int | None) -> li
     return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
 
 
+# Per-object errors of an effect run that depend on the object's data (no seeds on a zero-area mesh,
+# a per-fragment parameter out of range, a scripted program's own error): the object is rendered
+# without effects, with a warning, and the frame goes on.
+_OBJECT_ERRORS = (SeedError, MotionDataError, EffectParamError, ScriptError)
+
+
 def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warnings, layer_index, clock,
-                 stats, seed_cache, should_cancel) -> list:
+                 stats, seed_cache, should_cancel, failed=None) -> list:
     """The effect programs of every traced object on `frags` -> [(EmittedSet, after a time shift)];
-    times into clock."""
+    times into clock.  An object whose programs raise one of _OBJECT_ERRORS emits nothing: it is
+    added to `failed` (index -> warning; the warning is appended to warnings once) and skipped in
+    later calls, and the caller renders it instantly."""
     parts = []
+    failed = {} if failed is None else failed
     for k, (i, obj, effects) in enumerate(traced):
         _cancelled(should_cancel)
-        # one traced object (the common case) needs no copy of its fragments
-        fo = frags if len(traced) == 1 else frags.take(frags.obj == i)
-        shade_time = [0.0]
+        if i in failed:
+            continue
+        try:
+            parts.extend(_object_effects(frags, traced, i, obj, effects, scene, camera, world, frame, dt,
+                                         textures, warnings, layer_index, clock, stats, seed_cache))
+        except _OBJECT_ERRORS as err:
+            msg = str(err)
+            if f"'{obj.name}'" not in msg:
+                msg = f"object '{obj.name}': {msg}"
+            failed[i] = f"{msg}; rendering it without effects at frame {frame:g}"
+            warnings.append(failed[i])
+    return parts
 
-        def shade_fn(fr, obj=obj, shade_time=shade_time):
-            ts = _time.perf_counter()
-            out = shade(fr, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings,
-                        motion=obj.motion)
-            shade_time[0] += _time.perf_counter() - ts
-            return out
 
-        marks = []  # (type_id, start time, shading seconds so far) per effect context made
+def _object_effects(frags, traced, i, obj, effects, scene, camera, world, frame, dt, textures, warnings,
+                    layer_index, clock, stats, seed_cache) -> list:
+    """_run_effects for one traced object (index i)."""
+    parts = []
+    # one traced object (the common case) needs no copy of its fragments
+    fo = frags if len(traced) == 1 else frags.take(frags.obj == i)
+    shade_time = [0.0]
 
-        def ctx_factory(inst, obj=obj, i=i, marks=marks, shade_fn=shade_fn):
-            marks.append((inst.type_id, _time.perf_counter(), shade_time[0]))
-            decl = get_effect(inst.type_id)
-            params = decl.resolve(inst.params)
-            pos = _position(obj.effects, inst)
-            seeds = None
-            if "seed_mode" in params:
-                key = (i, pos)
-                if key not in seed_cache:   # the same seeds for every range of pixel samples
-                    from .seeds import make_seed_fn
-                    seed_cache[key] = make_seed_fn(obj.motion, params, seed_vertices=obj.seed_vertices)
-                seeds = seed_cache[key]
-            return EffectContext(current_time=frame, window=effect_window(inst, frame, dt), params=params,
-                                 shade=shade_fn, camera=camera, seeds=seeds, textures=textures, dt=dt,
-                                 obj_index=i, rng_seed=_rng_seed(obj.name, pos, inst.type_id),
-                                 extra={"object_name": obj.name, "material": obj.material})
+    def shade_fn(fr, obj=obj, shade_time=shade_time):
+        ts = _time.perf_counter()
+        out = shade(fr, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings,
+                    motion=obj.motion)
+        shade_time[0] += _time.perf_counter() - ts
+        return out
 
-        results = run_object_effects(fo, effects, ctx_factory)
-        first_shift = next((n for n, e in enumerate(effects)
-                            if getattr(e, "enabled", True) and get_effect(e.type_id).modifies_time), len(effects))
-        t_end = _time.perf_counter()
-        ends = [m[1] for m in marks[1:]] + [t_end]
-        shade_ends = [m[2] for m in marks[1:]] + [shade_time[0]]
-        for (tid, ts, sh0), te, sh1 in zip(marks, ends, shade_ends):
-            clock.add(f"effect:{tid}", (te - ts) - (sh1 - sh0))
-        clock.add("shading", shade_time[0])
+    marks = []  # (type_id, start time, shading seconds so far) per effect context made
 
-        for inst, em in results:
-            m = int(np.asarray(em.index).shape[0])
-            if m == 0:
-                continue
-            idx = np.asarray(em.index, dtype=np.int64)
-            if idx.min() < 0 or idx.max() >= len(fo):
-                raise RenderError(f"object '{obj.name}', effect '{inst.name or inst.type_id}': emitted "
-                                  f"indices must point into its {len(fo)} fragments")
-            layer = layer_index.get(get_effect(inst.type_id).layer, -1)
-            parts.append((EmittedSet(
-                sample=fo.sample[idx], depth=np.asarray(em.depth, dtype=np.float64),
-                coverage=np.asarray(em.coverage, dtype=np.float64),
-                color=np.asarray(em.color, dtype=np.float64).reshape(m, 3),
-                layer=np.full(m, layer, np.int32), obj=np.full(m, i, np.int32), time=fo.time[idx]),
-                _position(effects, inst) > first_shift))
-            stats[f"n_emitted:{inst.type_id}"] = stats.get(f"n_emitted:{inst.type_id}", 0) + m
-        del fo, results
+    def ctx_factory(inst, obj=obj, i=i, marks=marks, shade_fn=shade_fn):
+        marks.append((inst.type_id, _time.perf_counter(), shade_time[0]))
+        decl = get_effect(inst.type_id)
+        params = decl.resolve(inst.params)
+        pos = _position(obj.effects, inst)
+        seeds = None
+        if "seed_mode" in params:
+            key = (i, pos)
+            if key not in seed_cache:   # the same seeds for every range of pixel samples
+                from .seeds import make_seed_fn
+                seed_cache[key] = make_seed_fn(obj.motion, params, seed_vertices=obj.seed_vertices)
+            seeds = seed_cache[key]
+        return EffectContext(current_time=frame, window=effect_window(inst, frame, dt), params=params,
+                             shade=shade_fn, camera=camera, seeds=seeds, textures=textures, dt=dt,
+                             obj_index=i, rng_seed=_rng_seed(obj.name, pos, inst.type_id),
+                             extra={"object_name": obj.name, "material": obj.material})
+
+    results = run_object_effects(fo, effects, ctx_factory)
+    first_shift = next((n for n, e in enumerate(effects)
+                        if getattr(e, "enabled", True) and get_effect(e.type_id).modifies_time), len(effects))
+    t_end = _time.perf_counter()
+    ends = [m[1] for m in marks[1:]] + [t_end]
+    shade_ends = [m[2] for m in marks[1:]] + [shade_time[0]]
+    for (tid, ts, sh0), te, sh1 in zip(marks, ends, shade_ends):
+        clock.add(f"effect:{tid}", (te - ts) - (sh1 - sh0))
+    clock.add("shading", shade_time[0])
+
+    for inst, em in results:
+        m = int(np.asarray(em.index).shape[0])
+        if m == 0:
+            continue
+        idx = np.asarray(em.index, dtype=np.int64)
+        if idx.min() < 0 or idx.max() >= len(fo):
+            raise RenderError(f"object '{obj.name}', effect '{inst.name or inst.type_id}': emitted "
+                              f"indices must point into its {len(fo)} fragments")
+        layer = layer_index.get(get_effect(inst.type_id).layer, -1)
+        parts.append((EmittedSet(
+            sample=fo.sample[idx], depth=np.asarray(em.depth, dtype=np.float64),
+            coverage=np.asarray(em.coverage, dtype=np.float64),
+            color=np.asarray(em.color, dtype=np.float64).reshape(m, 3),
+            layer=np.full(m, layer, np.int32), obj=np.full(m, i, np.int32), time=fo.time[idx]),
+            _position(effects, inst) > first_shift))
+        stats[f"n_emitted:{inst.type_id}"] = stats.get(f"n_emitted:{inst.type_id}", 0) + m
+    del fo, results
     return parts
 
 

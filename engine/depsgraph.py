@@ -34,7 +34,10 @@ from ..ui import properties as props
 from . import sampling
 from .sampling import ReadCancelled, SampleCache, restored_frame
 
-GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META", "CURVES"}
+GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META", "CURVES", "POINTCLOUD"}
+# Object types Blender evaluates to a mesh that the depsgraph also lists as an instance of the object
+# itself (a MESH 'instance' whose parent is the object): read once, from the object's to_mesh.
+CONVERTED_TYPES = {"CURVE", "SURFACE", "FONT", "META"}
 # A vertex group of this name gives the object's own speed-line seeds (ObjectSnapshot.seed_vertices):
 # used by Speed Lines with Seeds = Vertices and an empty Seed Vertices list.
 SEED_GROUP = "Speed Line Seeds"
@@ -75,8 +78,12 @@ def _matrix(ob) -> np.ndarray:
 def _read_geometry(ob_eval, topology: bool, normals: bool):
     """Evaluated local mesh of ob_eval: (Sample fields, Topology or None).  foreach_get fills float32
     buffers of Blender's own type (a mismatched dtype falls back to a per-item copy); positions are
-    widened to float64 before any transform."""
-    mesh = ob_eval.to_mesh()
+    widened to float64 before any transform.  (None, None) when the object has no mesh (hair curves,
+    point clouds: to_mesh raises 'Object does not have geometry data')."""
+    try:
+        mesh = ob_eval.to_mesh()
+    except RuntimeError:
+        return None, None
     try:
         if mesh is None:
             return None, None
@@ -124,7 +131,7 @@ def _read_rest(ob_eval, mesh, nv):
         buf = np.empty(nv * 3, dtype=np.float32)
         attr.data.foreach_get("vector", buf)
         return buf.reshape(nv, 3).astype(np.float64)
-    orig = ob_eval.original.data if ob_eval.type == "MESH" else None
+    orig = ob_eval.original.data if ob_eval.original.type == "MESH" else None
     if orig is not None and len(orig.vertices) == nv:
         buf = np.empty(nv * 3, dtype=np.float32)
         orig.vertices.foreach_get("co", buf)
@@ -172,12 +179,19 @@ def _socket_value(node, name, default):
         return float(v)
 
 
-def _linked_image_path(socket):
+def _linked_image_path(socket, warn=None):
+    """The file of the Image Texture linked to socket, or None.  With warn(message), an image that
+    cannot be read (generated, unsaved) is reported through it and left out instead of raising."""
     if socket is None or not socket.is_linked:
         return None
     node = socket.links[0].from_node
     if node.bl_idname == "ShaderNodeTexImage" and node.image is not None:
-        return image_path(node.image)
+        if warn is None:
+            return image_path(node.image)
+        try:
+            return image_path(node.image)
+        except SceneReadError as e:
+            warn(f"{e}; rendering without this texture")
     return None
 
 
@@ -190,8 +204,23 @@ def image_path(img):
         raise SceneReadError(str(e)) from None
 
 
-def read_material(ob, emission_only: bool) -> Material:
-    """Principled BSDF base color / emission as values, or a linked Image Texture's file path."""
+def object_material(ob, emission_only: bool, warnings: list) -> Material:
+    """read_material for one object of the scene: a problem (an image it cannot read, a node setup it
+    does not expect) is a warning naming the object and material, never a failed frame; an unreadable
+    texture is left out, any other error gives the default material."""
+    mat = ob.active_material
+    label = f"object '{ob.name}', material '{mat.name}'" if mat is not None else f"object '{ob.name}'"
+    try:
+        return read_material(ob, emission_only, warn=lambda msg: warnings.append(f"{label}: {msg}"))
+    except Exception as e:   # noqa: BLE001  (a bad material must not fail the frame)
+        warnings.append(f"{label}: cannot be read ({type(e).__name__}: {e}); rendering the object with the "
+                        "default grey material")
+        return Material(emission_only=emission_only)
+
+
+def read_material(ob, emission_only: bool, warn=None) -> Material:
+    """Principled BSDF base color / emission as values, or a linked Image Texture's file path (an
+    image that cannot be read raises SceneReadError, or with warn(message) is reported and left out)."""
     mat = ob.active_material
     if mat is None and len(ob.material_slots):
         mat = ob.material_slots[0].material
@@ -209,7 +238,7 @@ def read_material(ob, emission_only: bool) -> Material:
         base = _socket_value(shader, "Base Color", (0.8, 0.8, 0.8, 1.0))[:3]
         return Material(
             base_color=base,
-            base_color_texture=_linked_image_path(shader.inputs.get("Base Color")),
+            base_color_texture=_linked_image_path(shader.inputs.get("Base Color"), warn),
             emission=_socket_value(shader, "Emission Color", (0.0, 0.0, 0.0, 1.0))[:3],
             emission_strength=_socket_value(shader, "Emission Strength", 0.0),
             roughness=_socket_value(shader, "Roughness", 0.5),
@@ -221,7 +250,7 @@ def read_material(ob, emission_only: bool) -> Material:
                         emission_strength=_socket_value(shader, "Strength", 1.0), emission_only=emission_only)
     if shader is not None and shader.bl_idname == "ShaderNodeBsdfDiffuse":
         return Material(base_color=_socket_value(shader, "Color", (0.8, 0.8, 0.8, 1.0))[:3],
-                        base_color_texture=_linked_image_path(shader.inputs.get("Color")),
+                        base_color_texture=_linked_image_path(shader.inputs.get("Color"), warn),
                         emission_only=emission_only)
     return Material(base_color=tuple(mat.diffuse_color[:3]), emission_only=emission_only)
 
@@ -354,12 +383,22 @@ class _Obj:
 def _instances(depsgraph, frame, emission_only, warnings):
     """Original objects to render (geometry objects of the depsgraph, and lights), and the instances
     (collection instances, particles, geometry-node instances) as instant ObjectSnapshots.  Instance
-    data is only valid while the iterator is on it, so instances are read inside the loop."""
+    data is only valid while the iterator is on it, so instances are read inside the loop.
+
+    A curve, surface, text or metaball object is listed twice: as itself and as an 'instance' of its
+    own evaluated mesh (parent = the object); it is read once, as the object (its to_mesh is that
+    mesh), so it can have effects.  Returns (geo, lights, instance snapshots, names of the objects
+    with such a mesh of their own)."""
     geo, lights, instance_snaps = [], [], []
-    seen = set()
+    seen, own_mesh = set(), set()
     meshes, warned = {}, set()
     for k, inst in enumerate(depsgraph.object_instances):
         if inst.is_instance:
+            parent = inst.parent.original if inst.parent is not None else None
+            if parent is not None and parent == inst.object.original:
+                own_mesh.add(parent.name)
+                if parent.type in CONVERTED_TYPES:
+                    continue
             if inst.object.type in GEOMETRY_TYPES:
                 snap = _read_instance(inst, k, meshes, warned, frame, emission_only, warnings)
                 if snap is not None:
@@ -373,7 +412,58 @@ def _instances(depsgraph, frame, emission_only, warnings):
             lights.append(ob)
         elif ob.type in GEOMETRY_TYPES and getattr(ob, "visible_camera", True):
             geo.append(ob)
-    return geo, lights, instance_snaps
+            _warn_particle_paths(ob, warnings)
+    return geo, lights, instance_snaps, own_mesh
+
+
+def _warn_particle_paths(ob, warnings):
+    """Particle systems Blender renders as strands (Render As: Path) have no surface to read."""
+    for mod in ob.modifiers:
+        if mod.type != "PARTICLE_SYSTEM" or not mod.show_render:
+            continue
+        ps = mod.particle_system.settings
+        if ps.render_type == "PATH":
+            warnings.append(f"object '{ob.name}', particle system '{mod.particle_system.name}': renders as "
+                            "paths (strands), which Motion Effects does not render; set its Render As to "
+                            "Object or Collection to render instances")
+
+
+def _metaball_basis(ob) -> Optional[str]:
+    """For a metaball that is not its family's basis (a name ending in a digit, Blender's rule), the
+    basis object's name (the name without its '.NNN' suffix): Blender evaluates one mesh for the
+    whole family, on the basis object, and none on the others."""
+    if ob.type != "META" or not ob.name[-1:].isdigit():
+        return None
+    base, dot, num = ob.name.rpartition(".")
+    return base if dot and num.isdigit() else ob.name.rstrip("0123456789")
+
+
+def _no_surface_warning(ob, ob_eval, frame, own_mesh) -> Optional[str]:
+    """The warning for an object with no faces to render (None: nothing to say, e.g. a metaball of a
+    family whose mesh is on its basis object, without effects)."""
+    n = ob.name
+    basis = _metaball_basis(ob)
+    if basis is not None:
+        if not any(e.enabled for e in ob.motion_effects.effects):
+            return None
+        return (f"metaball '{n}' is part of the surface of metaball '{basis}' (Blender makes one mesh per "
+                f"family, on the object whose name has no number): its effects are not used; give them to "
+                f"'{basis}'")
+    if ob.type in ("CURVES", "POINTCLOUD"):
+        if n in own_mesh:
+            return None     # its geometry nodes made a mesh: rendered as an instance, without effects
+        hair = ob.type == "CURVES"
+        count = len(ob_eval.data.curves) if hair else len(ob_eval.data.points)
+        unit = "curves" if hair else "points"
+        if count == 0:
+            return f"object '{n}': its {'hair curves' if hair else 'point cloud'} has 0 {unit} at frame {frame:g}; " \
+                   "nothing is rendered"
+        fix = ("give it a Curve to Mesh geometry node (or convert it to a mesh)" if hair else
+               "give it an Instance on Points or Points to Volume geometry node")
+        return (f"object '{n}': {'hair curves' if hair else 'a point cloud'} ({count} {unit}) "
+                f"{'are' if hair else 'is'} not rendered: "
+                f"Motion Effects renders surfaces only; {fix} to render it")
+    return f"object '{n}': has no faces at frame {frame:g}; it is not rendered"
 
 
 def _read_instance(inst, k, meshes, warned, frame, emission_only, warnings):
@@ -384,6 +474,11 @@ def _read_instance(inst, k, meshes, warned, frame, emission_only, warnings):
     if key not in meshes:
         s, topo = _read_geometry(inst.object, topology=True, normals=True)
         meshes[key] = (s, topo) if (s is not None and topo is not None and topo.faces.shape[0]) else None
+        if s is None and inst.object.type in ("CURVES", "POINTCLOUD") and key not in warned:
+            warned.add(key)
+            what = "hair curves" if inst.object.type == "CURVES" else "a point cloud"
+            warnings.append(f"object '{ob.name}' (instanced by '{parent}'): {what}, which Motion Effects does not "
+                            "render (surfaces only); turn it into a mesh (Curve to Mesh, Instance on Points)")
     if meshes[key] is None:
         return None
     if any(e.enabled for e in ob.motion_effects.effects) and ob.name not in warned:
@@ -398,7 +493,9 @@ def _read_instance(inst, k, meshes, warned, frame, emission_only, warnings):
     normals = normals_to_world(s.normals, matrix)[None] if (topo.smooth and s.normals is not None) else None
     md = MotionData(f"{parent}/{ob.name}.{k}", topo.faces, np.array([frame]), pos[None], uvs=topo.uvs,
                     normals=normals)
-    return ObjectSnapshot(md.name, md, read_material(ob, emission_only), [], None)
+    if ("material", ob.name) not in meshes:    # read (and warned about) once per instanced object
+        meshes[("material", ob.name)] = object_material(ob, emission_only, warnings)
+    return ObjectSnapshot(md.name, md, meshes[("material", ob.name)], [], None)
 
 
 def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: Optional[SampleCache] = None,
@@ -420,7 +517,7 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
     cam_ob = camera_override or scene.camera
     camera = read_camera(cam_ob.evaluated_get(depsgraph) if cam_ob else None, scene,
                          st.pixel_samples, st.seed)
-    geo, light_obs, instance_snaps = _instances(depsgraph, frame, st.emission_only, warnings)
+    geo, light_obs, instance_snaps, own_mesh = _instances(depsgraph, frame, st.emission_only, warnings)
     lights = [lt for lt in (read_light(o.evaluated_get(depsgraph)) for o in light_obs) if lt is not None]
     objs = []
     for ob in geo:
@@ -428,9 +525,12 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
         o.windows = effect_windows(o.effects, frame, float(st.trace_spacing), ob.name)
         if o.windows and st.tao_sampling == "UNIFORM":
             o.times = sampling.grid_times(o.windows, st.tao_samples_per_frame)
-        s, topo = _read_geometry(ob.evaluated_get(depsgraph), topology=True, normals=True)
+        ob_eval = ob.evaluated_get(depsgraph)
+        s, topo = _read_geometry(ob_eval, topology=True, normals=True)
         if s is None or topo is None or topo.faces.shape[0] == 0:
-            warnings.append(f"object '{ob.name}': has no faces at frame {frame:g}; it is not rendered")
+            warn = _no_surface_warning(ob, ob_eval, frame, own_mesh)
+            if warn:
+                warnings.append(warn)
             continue
         o.topology = topo
         cache.put(scene.name, o.name, frame, s)
@@ -440,7 +540,8 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
     with restored_frame(scene, frame_set) as guard:
         ev.guard = guard
         # Uniform objects: the union of their sample times, one frame_set per time for all of them.
-        uniform = [o for o in objs if o.times is not None and o.times.size > 1]
+        # (an object whose effects need one time, e.g. an offset Instant, is read at that time too)
+        uniform = [o for o in objs if o.times is not None]
         ev.ensure_times({t for o in uniform for t in o.times}, uniform, progress)
         if st.tao_sampling == "ADAPTIVE":
             _adaptive(ev, [o for o in objs if o.windows], st)
@@ -454,7 +555,7 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
     for o in objs:
         if o.times is not None:
             t_min = min(t_min, float(o.times[0]))
-        snap, warn, kind = _assemble(o, scene.name, cache, frame, st.emission_only)
+        snap, warn, kind = _assemble(o, scene.name, cache, frame, st.emission_only, warnings)
         stats["objects"][o.name] = kind
         if warn:
             warnings.append(warn)
@@ -563,31 +664,35 @@ def _adaptive(ev, objs, st):
         o.times = np.unique(np.array([sampling.time_key(t) for t in o.times]))
 
 
-def _assemble(o: _Obj, scene_name, cache, frame, emission_only):
+def _assemble(o: _Obj, scene_name, cache, frame, emission_only, warnings):
     """ObjectSnapshot from cached samples; a per-object problem gives a warning and the instant
-    fallback (current frame, no effects)."""
+    fallback (current frame, no effects), or leaves the object out when even the current frame has
+    no finite positions.  An object whose effects need one time only (an Instant effect with a time
+    offset, a zero-length window) is that one sample, at that time."""
     topo = o.topology
-    material = read_material(o.ob, emission_only)
+    material = object_material(o.ob, emission_only, warnings)
     current = cache.get(scene_name, o.name, frame)
+    current_world = _to_world(current.local, current.matrix)
 
     def instant(reason=None):
         normals = None
         if topo.smooth and current.normals is not None:
             normals = normals_to_world(current.normals, current.matrix)[None]
-        md = MotionData(o.name, topo.faces, np.array([frame]), _to_world(current.local, current.matrix)[None],
-                        uvs=topo.uvs, normals=normals, attributes=_attributes(topo))
+        try:
+            md = MotionData(o.name, topo.faces, np.array([frame]), current_world[None],
+                            uvs=topo.uvs, normals=normals, attributes=_attributes(topo))
+        except MotionDataError as e:     # e.g. NaN normals or UVs: nothing safe to render
+            return None, (f"object '{o.name}': {str(e).split(': ', 1)[-1]}; it is not rendered"
+                          + (f" (and {reason})" if reason else "")), "SKIPPED"
         warn = None
         if reason:
             warn = f"object '{o.name}': {reason}; rendering it without effects at frame {frame:g}"
         return ObjectSnapshot(o.name, md, material, [], None), warn, "INSTANT_FALLBACK" if reason else "STATIC"
 
-    if not np.all(np.isfinite(current.local)):
+    if not np.all(np.isfinite(current_world)):
         return _nan_object(o, frame)
-    if o.times is None or o.times.size <= 1:
-        snap, warn, kind = instant()
-        if o.times is not None:
-            snap.effects = o.effects
-        return snap, warn, kind
+    if o.times is None:
+        return instant()
 
     samples = [cache.get(scene_name, o.name, t) for t in o.times]
     for t, s in zip(o.times, samples):
@@ -605,16 +710,19 @@ def _assemble(o: _Obj, scene_name, cache, frame, emission_only):
                                   local_normals=local_normals, attributes=_attributes(topo))
             kind = "RIGID"
         else:
-            positions = np.stack([_to_world(s.local, s.matrix) for s in samples])
+            locals_ = [s.local if s.local is not None else current.local for s in samples]
+            positions = np.stack([_to_world(loc, s.matrix) for loc, s in zip(locals_, samples)])
             normals = None
             if topo.smooth and all(s.normals is not None for s in samples):
                 normals = np.stack([normals_to_world(s.normals, s.matrix) for s in samples])
-            locals_equal = all(np.array_equal(s.local, samples[0].local) for s in samples[1:])
+            locals_equal = all(np.array_equal(loc, locals_[0]) for loc in locals_[1:])
             kind = "RIGID" if locals_equal else "DEFORMING"
             md = MotionData(o.name, topo.faces, o.times.copy(), positions, uvs=topo.uvs, normals=normals,
                             matrices=mats if locals_equal else None, attributes=_attributes(topo))
     except MotionDataError as e:
         return instant(str(e).split(": ", 1)[-1])
+    if o.times.size == 1:
+        kind = "STATIC"
     return ObjectSnapshot(o.name, md, material, o.effects, read_seed_group(o.ob, topo.n_vertices)), None, kind
 
 
@@ -625,4 +733,4 @@ def _attributes(topo) -> dict:
 def _nan_object(o, frame):
     # No instant fallback exists without finite positions at the current frame: skip the object.
     return None, (f"object '{o.name}': vertex positions are NaN or inf at frame {frame:g}; it is not "
-                  "rendered (check its modifiers and drivers)"), "SKIPPED"
+                  "rendered (check its location, rotation, scale, parents, modifiers and drivers)"), "SKIPPED"

@@ -85,6 +85,9 @@ def render(engine, depsgraph):
 
         layers = render_snapshot(snapshot, progress=progress, should_cancel=should_cancel, stats=stats)
         LAST_STATS["render"] = dict(stats)
+        for w in stats.get("warnings", []):    # the renderer's own (an object rendered without effects ...)
+            engine.report({"WARNING"}, w)
+            LAST_STATS["warnings"].append(w)
         passes.add_passes(engine, view_layer)
         cam = snapshot.camera
         passes.write_result(engine, view_layer, layers, cam.width, cam.height,

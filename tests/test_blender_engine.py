@@ -861,7 +861,11 @@ def test_packed_and_generated_textures(empty_scene, tmp_path):
     assert path.endswith(".png") and open(path, "rb").read() == bytes(img.packed_file.data)
     tex.image = bpy.data.images.new("gen", 2, 2)
     with pytest.raises(dg.SceneReadError, match="image 'gen' is generated and has no file; save or pack it"):
-        read(empty_scene)
+        dg.read_material(ob, False)
+    # in a scene: a warning naming the object and material; the object renders without the texture
+    snap, warnings, _ = read(empty_scene)
+    assert snap.objects[0].material.base_color_texture is None
+    assert len(warnings) == 1 and warnings[0].startswith("object 'Tex', material 'T': image 'gen' is generated")
 
 
 def test_layer_holdout_setting_reaches_the_renderer(empty_scene, tmp_path):

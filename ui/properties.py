@@ -328,9 +328,13 @@ class MotionEffectsEntry(bpy.types.PropertyGroup):
     type: EnumProperty(name="Effect", items=type_items(), description="The effect program")
     enabled: BoolProperty(name="Enabled", default=True, description="Use this effect when rendering")
     window_past: FloatProperty(name="Past", default=0.0, min=0.0, soft_max=240.0,
-                               description="Frames before the current frame this effect sees")
+                               description="Frames before the current frame this effect sees (at least 0: "
+                                           "a negative value typed or set from Python is stored as 0). "
+                                           "Past and Future both 0 is the current instant")
     window_future: FloatProperty(name="Future", default=0.0, min=0.0, soft_max=240.0,
-                                 description="Frames after the current frame this effect sees")
+                                 description="Frames after the current frame this effect sees (at least 0: "
+                                             "a negative value typed or set from Python is stored as 0). "
+                                             "Past and Future both 0 is the current instant")
 
 
 class MotionEffectsObjectSettings(bpy.types.PropertyGroup):
