@@ -16,6 +16,11 @@ the composite of that effect type's fragments alone (all objects), on a transpar
 with holdout, every other emitted fragment in front takes up coverage without adding colour.  The
 instant render of objects without effects also goes to the Instant layer: it is the same effect.
 
+One bad object does not stop the frame: an object whose MotionData is invalid is left out, and one
+whose effect programs fail on its data (_OBJECT_ERRORS: no seeds on a zero-area mesh, a per-fragment
+parameter out of range, a scripted program's error) is rendered without effects; each gives a
+sentence in stats['warnings'] naming the object.
+
 The RenderEngine (engine/) and the tests both call render().
 """
 from __future__ import annotations

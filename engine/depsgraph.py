@@ -489,6 +489,10 @@ def _read_instance(inst, k, meshes, warned, frame, emission_only, warnings):
     matrix = np.array(inst.matrix_world, dtype=np.float64).reshape(4, 4)
     pos = _to_world(s.local, matrix)
     if not np.all(np.isfinite(pos)):
+        if ("nan", ob.name) not in warned:
+            warned.add(("nan", ob.name))
+            warnings.append(f"object '{ob.name}' (instanced by '{parent}'): an instance has NaN or inf vertex "
+                            f"positions at frame {frame:g}; it is not rendered (check the instancer's transforms)")
         return None
     normals = normals_to_world(s.normals, matrix)[None] if (topo.smooth and s.normals is not None) else None
     md = MotionData(f"{parent}/{ob.name}.{k}", topo.faces, np.array([frame]), pos[None], uvs=topo.uvs,

@@ -95,7 +95,9 @@ def test_bevelled_curve_renders_its_analytic_rectangle(empty_scene, tmp_path):
     alpha = layers["Combined"][:, :, 3]
     assert expect.sum() == 256
     assert np.array_equal(alpha, expect.astype(np.float32))
-    assert np.array_equal(layers["Instant"][:, :, 3], alpha)  # drawn once (not also as its own 'instance')
+    assert np.array_equal(layers["Instant"][:, :, 3], alpha)
+    snap, _, _ = read(empty_scene)
+    assert [o.name for o in snap.objects] == ["Tube"]          # once, not also as its own mesh 'instance'
 
 
 @pytest.mark.parametrize("kind", ["FONT", "META", "SURFACE"])
@@ -122,7 +124,9 @@ def test_text_metaball_surface_cover_their_evaluated_mesh(empty_scene, tmp_path,
     alpha = layers["Combined"][:, :, 3]
     assert 150 < expect.sum() < 0.8 * expect.size
     assert np.array_equal(alpha > 0.5, expect)
-    assert set(np.unique(alpha)) <= {0.0, 1.0}                # drawn once: opaque, not doubled
+    assert set(np.unique(alpha)) <= {0.0, 1.0}
+    snap, _, _ = read(empty_scene)
+    assert [o.name for o in snap.objects] == [ob.name]         # once, not also as its own mesh 'instance'
 
 
 def test_metaball_family_is_one_mesh_on_its_basis(empty_scene):
@@ -136,16 +140,27 @@ def test_metaball_family_is_one_mesh_on_its_basis(empty_scene):
     assert [o.name for o in snap.objects] == ["Mball"] and warnings == []
     xs = snap.objects[0].motion.positions[0, :, 0]
     assert xs.min() < -1.0 and xs.max() > 1.0                 # both balls in the basis mesh
-    # moving the member deforms the basis: its mesh is read per sample, not as a rigid object
-    key_location(member, [(1, (0.6, 0.0, 0.0)), (11, (2.6, 0.0, 0.0))])
+    # the family moving together (member parented to the basis): a metaball is never assumed rigid;
+    # its polygonised mesh is read at every sample (and differs in the last bits: DEFORMING)
+    member.parent = basis
+    member.location = (1.2, 0.0, 0.0)
+    key_location(basis, [(1, (-0.6, 0.0, 0.0)), (11, (3.4, 0.0, 0.0))])
     add_effect(basis, "MOTION_BLUR", past=2.0)
     empty_scene.frame_set(6)
     snap, warnings, stats = read(empty_scene)
     assert stats["objects"] == {"Mball": "DEFORMING"} and warnings == []
+    m = snap.objects[0].motion
+    assert m.n_samples == 9 and m.positions[-1, :, 0].mean() - m.positions[0, :, 0].mean() == pytest.approx(0.8)
+    # the member moving on its own reshapes the basis mesh: read per sample, it changes its vertex
+    # count (marching cubes), so the basis falls back to an instant render with a warning
+    key_location(member, [(1, (1.2, 0.0, 0.0)), (11, (2.2, 0.0, 0.0))])
+    snap, warnings, stats = read(empty_scene)
+    assert stats["objects"] == {"Mball": "INSTANT_FALLBACK"}
+    assert len(warnings) == 1 and "'Mball'" in warnings[0] and "vertex/face count changes" in warnings[0]
     # effects on a member are not used: say so, naming both
     add_effect(member, "SPEED_LINES", past=2.0)
     _, warnings, _ = read(empty_scene)
-    assert len(warnings) == 1 and "'Mball.001'" in warnings[0] and "give them to 'Mball'" in warnings[0]
+    assert len(warnings) == 2 and "'Mball.001'" in warnings[0] and "give them to 'Mball'" in warnings[0]
 
 
 def _analytic_box_blur(past=4.0, frame=6.0, w=32, h=24):
@@ -227,6 +242,22 @@ def test_nan_location_without_effects_is_left_out_of_every_frame(empty_scene, tm
     assert final.LAST_STATS["objects"]["Lost"] == "SKIPPED"
     assert len(final.LAST_STATS["warnings"]) == 1 and "'Lost'" in final.LAST_STATS["warnings"][0]
     assert (tmp_path / "anim_0001.png").exists() and (tmp_path / "anim_0002.png").exists()
+    # an instance (here of a collection, by an empty at a NaN location) is left out with a warning too
+    bpy.data.objects.remove(bad)
+    tile = add_square(empty_scene, "Tile")
+    col = bpy.data.collections.new("Tiles")
+    empty_scene.collection.children.link(col)
+    empty_scene.collection.objects.unlink(tile)
+    col.objects.link(tile)
+    empty_scene.view_layers[0].layer_collection.children["Tiles"].exclude = True
+    inst = bpy.data.objects.new("Inst", None)
+    inst.instance_type = "COLLECTION"
+    inst.instance_collection = col
+    inst.location = (math.nan, 0.0, 0.0)
+    empty_scene.collection.objects.link(inst)
+    snap, warnings, _ = read(empty_scene)
+    assert [o.name for o in snap.objects] == ["Square"]
+    assert len(warnings) == 1 and "'Tile' (instanced by 'Inst')" in warnings[0] and "NaN" in warnings[0]
 
 
 def test_zero_area_mesh_with_speed_lines_renders_without_effects(empty_scene, tmp_path):
