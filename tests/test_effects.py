@@ -209,6 +209,21 @@ def test_ramp_and_custom_weights_are_integrated_exactly_and_normalize_scales():
                                                  "normalize": True})
 
 
+@pytest.mark.parametrize("reference", ["CURRENT", "TRACE_END", "TRACE_START"])
+def test_zero_length_blur_is_the_instant(reference):
+    """Past = Future = 0: the blur's limit, the surface seen at that instant with the whole curve's
+    weight (BOX and RAMP 2x: 1; a flat 0.4: 0.4), not nothing; an instant the surface does not cover
+    gets nothing."""
+    f = sliding_square_pixel(0.1, None)                  # the ray is inside for t in [0.125, 0.625]
+    flat = {"weight": "CUSTOM", "curve": ((0.0, 0.4), (1.0, 0.4))}
+    for q, weight, expect in ((0.3, {"weight": "BOX"}, 1.0), (0.3, {"weight": "RAMP"}, 1.0), (0.3, flat, 0.4),
+                              (0.7, {"weight": "BOX"}, 0.0)):
+        em = run("MOTION_BLUR", f, q, (q, q), {**weight, "reference": reference}, dt=0.1)
+        assert coverage_per_sample(em, f, 1)[0] == pytest.approx(expect, abs=1e-12), (q, weight)
+        if expect:
+            assert np.array_equal(em.index, fragments_at(f, q))
+
+
 def _layered_scene(dt):
     """Several pixel samples, two surfaces (near square moving, far static plane), partial bins."""
     segs = []
