@@ -340,8 +340,11 @@ def test_instant_with_time_offset_shows_its_own_time(empty_scene, tmp_path):
     X, Y = pixel_centres(32, 24)
     expect = (np.abs(X + 0.4) < 0.5) & (np.abs(Y) < 0.5)
     assert np.array_equal(layers["Instant"][:, :, 3], expect.astype(np.float32))
-    snap, _, stats = read(empty_scene)
-    assert np.array_equal(snap.objects[0].motion.times, [5.0])
+    for mode in ("UNIFORM", "ADAPTIVE"):
+        empty_scene.motion_effects.tao_sampling = mode
+        snap, warnings, stats = read(empty_scene)
+        assert np.array_equal(snap.objects[0].motion.times, [5.0]) and warnings == [], mode
+        assert snap.objects[0].motion.positions[0, :, 0].mean() == pytest.approx(-0.4), mode
 
 
 # -- item 5: zero-length and negative windows ----------------------------------------------------------
