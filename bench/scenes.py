@@ -24,6 +24,7 @@ Cost scenes (ours only; their effects have no Cycles counterpart):
 from __future__ import annotations
 
 import math
+import pathlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,7 +34,7 @@ from motion_effects.effects.scene import (EffectInstance, Light, Material, Objec
 from motion_effects.tao.camera import Camera, look_at, perspective_frame
 from motion_effects.tao.motion import MotionData
 
-FOX_PATH = "/work/shared/assets/Fox.glb"
+FOX_PATH = str(pathlib.Path(__file__).resolve().parents[1] / "assets" / "Fox.glb")   # credits: assets/README.md
 
 
 # -- cameras --------------------------------------------------------------------------------------

@@ -2,6 +2,8 @@
 every test starting from an empty factory file, and small scene builders."""
 from __future__ import annotations
 
+import pathlib
+
 import numpy as np
 import pytest
 
@@ -154,7 +156,7 @@ def read_exr_layers(path):
     return out
 
 
-FOX = "/work/shared/assets/Fox.glb"
+FOX = str(pathlib.Path(__file__).resolve().parents[1] / "assets" / "Fox.glb")   # credits: assets/README.md
 
 
 def fox_scene(scene, action="Run", run_speed=6.0):

@@ -20,7 +20,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 W, H = 64, 36
-FOX = pathlib.Path("/work/shared/assets/Fox.glb")
+FOX = ROOT / "assets" / "Fox.glb"
 # Effects per object in the demo, in order; the EXR must carry one non-empty layer per emitting type.
 EXPECTED_EFFECTS = {
     "Ball": ["SPEED_LINES", "STROBOSCOPIC", "MOTION_BLUR"],

@@ -107,7 +107,7 @@ def test_zip_contents(built_zip):
     tops = {n.split("/", 1)[0] for n in names}
     for required in ("__init__.py", "blender_manifest.toml", "tao", "effects", "engine", "ui", "wheels"):
         assert required in tops, f"{required} missing from {sorted(tops)}"
-    for excluded in ("tests", "tools", "bench", "docs", ".ci", ".venv", ".git", "dist", "build", "out",
+    for excluded in ("tests", "tools", "bench", "docs", "assets", ".ci", ".venv", ".git", "dist", "build", "out",
                      "requirements-test.txt"):
         assert excluded not in tops, f"{excluded} must not ship"
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]

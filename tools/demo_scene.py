@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-FOX = pathlib.Path("/work/shared/assets/Fox.glb")
+FOX = ROOT / "assets" / "Fox.glb"      # in the repository; credits and licence in assets/README.md
 FRAME = 10
 
 
