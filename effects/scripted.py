@@ -13,8 +13,8 @@ new Fragments for the effects after it, like Time Shift).  The module namespace 
 Param, Fragments, EffectContext and curves/noise helpers, so a program needs no imports.
 
 Running stored Python is the user's decision, not ours: engine/nodes.py calls this only where Blender
-lets the file run scripts (auto-run / trusted paths, as for drivers).  Every failure raises ScriptError
-naming the text block and the line.
+would run the file's Python drivers (engine/trust.py asks Blender; see scripts_allowed below).  Every
+failure raises ScriptError naming the text block and the line.
 """
 from __future__ import annotations
 
@@ -194,27 +194,60 @@ SCRIPTED = register_effect(EffectDecl(
 
 
 # ---------------------------------------------------------------------------------------------
-# When stored scripts may run: Blender's rule for drivers and registered Texts, as plain logic.
+# When stored scripts may run: exactly when Blender would run a Python driver of the open file.
+#
+# Blender decides that from one global flag (G_FLAG_SCRIPT_AUTOEXEC): set from Auto Run Python Scripts
+# at start-up, overridden by -y / -Y on *its* command line, set by 'Trusted Source' (open_mainfile's
+# use_scripts) when a file is opened and cleared for a file under an Excluded Path, and set to the
+# preference whenever the preference is changed.  bpy has no reader for that flag, so engine.trust asks
+# Blender itself: it evaluates a probe driver and sees whether Blender ran it.  This module keeps the
+# last answer, for callers that cannot ask (the render thread of an interactive render, panel drawing),
+# and words the reason.
 
-def _cmdline_autoexec(argv) -> Optional[bool]:
-    """True for -y / --enable-autoexec, False for -Y / --disable-autoexec (the last one wins, as Blender
-    processes its arguments in order); None when neither is given.  Arguments after '--' are the
-    script's, not Blender's."""
-    state = None
-    for a in argv or ():
-        if a == "--":
-            break
-        if a in ("-y", "--enable-autoexec"):
-            state = True
-        elif a in ("-Y", "--disable-autoexec"):
-            state = False
-    return state
+class TrustCheck:
+    """Blender's answer for one opened file: `allowed` (the probe driver ran) with Auto Run Python
+    Scripts at `pref`; `file` counts file loads (file_loaded), so an answer for another file is stale."""
+    __slots__ = ("file", "pref", "allowed")
+
+    def __init__(self, file: int, pref: bool, allowed: bool):
+        self.file, self.pref, self.allowed = file, bool(pref), bool(allowed)
+
+
+_TRUST = {"file": 0, "check": None}
+
+
+def file_loaded() -> None:
+    """A file was opened (or a new one started): the last answer no longer holds."""
+    _TRUST["file"] += 1
+    _TRUST["check"] = None
+
+
+def record_check(allowed: bool, pref: bool) -> None:
+    _TRUST["check"] = TrustCheck(_TRUST["file"], pref, allowed)
+
+
+def forget_check() -> None:
+    _TRUST["check"] = None
+
+
+def known_trust(pref: bool) -> Optional[bool]:
+    """Does Blender run this file's Python drivers, from the last answer without asking again: None when
+    there is no answer for the open file.  A preference changed since the answer decides alone (Blender
+    sets its flag to the preference whenever it changes; engine.trust forgets the answer on every change
+    it hears of, so a change and its undo do not revive an answer that no longer holds)."""
+    c = _TRUST["check"]
+    if c is None or c.file != _TRUST["file"]:
+        return None
+    if c.pref != bool(pref):
+        return bool(pref)
+    return c.allowed
 
 
 def _excluded(blend_path: str, excluded, windows: bool) -> str:
     """The excluded path (Preferences > Save & Load > Auto Run Python Scripts > Excluded Paths) that
     matches blend_path, or ''.  Blender's BKE_autoexec_match: glob entries use fnmatch, others compare
-    as a path prefix; both case-insensitive on Windows."""
+    as a path prefix; both case-insensitive on Windows.  Only words the reason: Blender applies the
+    excluded paths when it opens a file, and the probe sees the result."""
     import fnmatch
     import os
     norm = (lambda s: s.lower()) if windows else (lambda s: s)
@@ -232,26 +265,27 @@ def _excluded(blend_path: str, excluded, windows: bool) -> str:
     return ""
 
 
-def scripts_allowed(*, use_auto_execute: bool, excluded=(), blend_path: str = "", argv=(),
-                    autoexec_fail: bool = False, autoexec_fail_message: str = "",
-                    windows: bool = False) -> tuple:
-    """(allowed, reason): may this file run its stored scripts, by the rule Blender applies to Python
-    drivers?  Blender runs them when --enable-autoexec was given, or when Auto Run Python Scripts is on
-    and the file is not under an excluded path (--disable-autoexec forbids); once it has blocked one
-    in this file (bpy.app.autoexec_fail) they stay blocked.  reason says what to change."""
-    if autoexec_fail:
-        what = f" ({autoexec_fail_message})" if autoexec_fail_message else ""
-        return False, (f"Blender blocked the scripts of this file{what}; reload it as trusted (File > Revert "
-                       "with 'Trusted Source') or enable Auto Run Python Scripts")
-    cmd = _cmdline_autoexec(argv)
-    if cmd is False:
-        return False, "Blender was started with --disable-autoexec (-Y); start it with -y to run scripts"
-    if cmd is True:
-        return True, "scripts enabled on the command line (--enable-autoexec)"
+def scripts_allowed(*, runs_drivers: Optional[bool], use_auto_execute: bool, excluded=(),
+                    blend_path: str = "", windows: bool = False) -> tuple:
+    """(allowed, reason): may this file run its stored scripts?  Exactly when Blender runs its Python
+    drivers (runs_drivers, Blender's answer; None: not known yet, so no).  reason says what to change."""
+    if runs_drivers is None:
+        return False, ("Blender has not been asked yet whether this file may run Python (it is asked when the "
+                       "file is opened or the scene changes); render again")
+    if runs_drivers:
+        if use_auto_execute:
+            return True, "Blender runs this file's Python drivers (Auto Run Python Scripts is on)"
+        return True, ("Blender runs this file's Python drivers (opened with 'Trusted Source', or Blender was "
+                      "started with -y)")
     if not use_auto_execute:
-        return False, ("Auto Run Python Scripts is off (Preferences > Save & Load); enable it, or render "
-                       "with blender -y, to run scripted effects")
+        return False, ("Auto Run Python Scripts is off (Preferences > Save & Load) and Blender does not run this "
+                       "file's Python drivers; enable it, reopen the file with 'Trusted Source' ticked (or Reload "
+                       "Trusted), or render with blender -y, to run scripted effects")
     hit = _excluded(blend_path, excluded, windows)
     if hit:
-        return False, f"this file is under the excluded path '{hit}' (Preferences > Save & Load > Auto Run)"
-    return True, "Auto Run Python Scripts is on"
+        return False, (f"this file is under the excluded path '{hit}' (Preferences > Save & Load > Auto Run "
+                       "Python Scripts), so Blender does not run its Python drivers; reopen it with 'Trusted "
+                       "Source' ticked to run scripted effects")
+    return False, ("Blender does not run this file's Python drivers: it was opened without 'Trusted Source' "
+                   "(or Blender was started with -Y); reopen it with 'Trusted Source' ticked (File > Revert, "
+                   "or Reload Trusted) to run scripted effects")

@@ -5,8 +5,8 @@ effects when object.motion_effects.node_tree is set (it replaces the effect list
 with its Scripted entries checked and loaded when it has any, else None (read the list as usual).
 
 Scripted programs (Text datablocks) run only where Blender would run the file's Python drivers
-(ui.nodes.script_trust -> effects.scripted.scripts_allowed); otherwise that effect is skipped, the
-report callable says why, and everything else renders.
+(engine.trust.script_trust asks Blender; effects.scripted.scripts_allowed words it); otherwise that
+effect is skipped, the report callable says why, and everything else renders.
 """
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from ..effects import nodegraph, scripted
 from ..effects.nodegraph import GraphDesc, LinkDesc, NodeDesc, NodeGraphError
 from ..ui import nodes as ui_nodes
 from ..ui import properties as props
+from . import trust
 
 
 def _error(msg):
@@ -151,8 +152,9 @@ def graph_from_tree(tree, trusted: bool = False) -> GraphDesc:
 # -- scripted effects ----------------------------------------------------------------------------
 
 def scripts_trusted() -> tuple:
-    """(allowed, reason): may the open file run scripted effects (Blender's driver rule)."""
-    return ui_nodes.script_trust()
+    """(allowed, reason): may the open file run scripted effects (exactly when Blender would run its
+    Python drivers; engine/trust.py asks Blender)."""
+    return trust.script_trust()
 
 
 def _script_loader(sources: dict, trusted: bool, reason: str):

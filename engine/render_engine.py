@@ -1,7 +1,7 @@
 """The RenderEngine class: thin, each callback calls one function (Cycles add-on style)."""
 import bpy
 
-from . import final
+from . import final, trust
 
 
 class MotionEffectsRenderEngine(bpy.types.RenderEngine):
@@ -22,7 +22,9 @@ class MotionEffectsRenderEngine(bpy.types.RenderEngine):
 
 def register_handlers():
     final.register_handlers()
+    trust.register_handlers()
 
 
 def unregister_handlers():
+    trust.unregister_handlers()
     final.unregister_handlers()

@@ -44,7 +44,8 @@ def _registered_state():
                          and "MOTION_EFFECTS" in getattr(bpy.types, n).COMPAT_ENGINES),
         "our_types": sorted(n for n in dir(bpy.types) if n.startswith(("MOTIONEFFECTS_", "MotionEffects"))),
         "ops": hasattr(bpy.ops.motion_effects, "effect_add") and "effect_add" in dir(bpy.ops.motion_effects),
-        "handlers": sum(1 for h in bpy.app.handlers.render_init if h.__module__.startswith("motion_effects")),
+        "handlers": {name: sum(1 for h in getattr(bpy.app.handlers, name) if h.__module__.startswith("motion_effects"))
+                     for name in ("render_init", "render_complete", "load_post", "depsgraph_update_post")},
     }
 
 
@@ -52,12 +53,15 @@ def test_register_unregister_twice_is_clean(addon):
     on = _registered_state()
     assert on["scene_prop"] and on["object_prop"] and on["view_layer_prop"] and on["engine"]
     assert "RENDER_PT_format" in on["panels"] and "RENDER_PT_color_management" in on["panels"]
-    assert "MOTIONEFFECTS_PT_object" in on["our_types"] and on["handlers"] == 1
+    assert "MOTIONEFFECTS_PT_object" in on["our_types"]
+    # engine.final (the sample cache) and engine.trust (one trust question per job) each hold one.
+    assert on["handlers"] == {"render_init": 2, "render_complete": 2, "load_post": 1, "depsgraph_update_post": 1}
     for _ in range(2):
         addon.unregister()
         off = _registered_state()
         assert off == {"scene_prop": False, "object_prop": False, "view_layer_prop": False, "engine": False,
-                       "panels": [], "our_types": [], "ops": False, "handlers": 0}, off
+                       "panels": [], "our_types": [], "ops": False,
+                       "handlers": dict.fromkeys(on["handlers"], 0)}, off
         addon.register()
         assert _registered_state() == on
 

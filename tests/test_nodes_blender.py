@@ -339,8 +339,9 @@ def test_scripted_effect_runs_in_trusted_file(empty_scene, tmp_path, auto_run, u
 def test_scripted_effect_blocked_with_auto_run_off(empty_scene, tmp_path, auto_run, use_tree):
     auto_run(False)
     scripted_scene(empty_scene, use_tree)
-    ok, reason = un.script_trust()
+    ok, reason = en.scripts_trusted()          # asks Blender
     assert not ok and "Auto Run Python Scripts is off" in reason
+    assert un.script_trust() == (ok, reason)  # what the panel shows: the same answer
     layers = render_to_exr(empty_scene, tmp_path / "s.exr")
     alpha = layers["Combined"][:, :, 3]
     # A's scripted effect is left out: A has no effect left, so it renders like any object without
@@ -363,19 +364,179 @@ def test_scripted_effect_error_names_text_and_line(empty_scene, auto_run):
         en.effects_from_object(a)
 
 
-def test_excluded_path_and_command_line_follow_blenders_rule():
+def test_trust_reason_follows_blenders_answer():
+    """scripts_allowed follows Blender's answer (runs_drivers) alone; the preference and the excluded
+    paths only word the reason.  Nothing is read from a command line."""
     allowed = scripted.scripts_allowed
-    assert allowed(use_auto_execute=True, blend_path="/p/a.blend")[0]
-    assert not allowed(use_auto_execute=True, excluded=[("/p/", False)], blend_path="/p/a.blend")[0]
-    assert not allowed(use_auto_execute=True, excluded=[("*/secret/*", True)], blend_path="/x/secret/a.blend")[0]
-    assert allowed(use_auto_execute=True, excluded=[("/q/", False)], blend_path="/p/a.blend")[0]
-    # -y overrides the preference and the excluded paths; -Y forbids; the last one given wins.
-    assert allowed(use_auto_execute=False, excluded=[("/p/", False)], blend_path="/p/a.blend", argv=["blender", "-y"])[0]
-    assert not allowed(use_auto_execute=True, argv=["blender", "-y", "-Y"])[0]
-    assert allowed(use_auto_execute=True, argv=["blender", "--", "-Y"])[0]      # a script's own argument
-    assert not allowed(use_auto_execute=True, autoexec_fail=True, autoexec_fail_message="Driver 'x'")[0]
-    assert not allowed(use_auto_execute=True, excluded=[("C:\\Users\\", False)], blend_path="c:\\users\\a.blend",
-                       windows=True)[0]
+    assert allowed(runs_drivers=True, use_auto_execute=True)[0]
+    assert allowed(runs_drivers=True, use_auto_execute=False)[0]          # trusted open, or blender -y
+    assert not allowed(runs_drivers=False, use_auto_execute=True)[0]      # untrusted open, or -Y
+    assert not allowed(runs_drivers=None, use_auto_execute=True)[0]       # not asked yet: no
+    ok, why = allowed(runs_drivers=False, use_auto_execute=False)
+    assert not ok and "Auto Run Python Scripts is off" in why
+    ok, why = allowed(runs_drivers=False, use_auto_execute=True, excluded=[("/p/", False)], blend_path="/p/a.blend")
+    assert not ok and "excluded path '/p/'" in why
+    ok, why = allowed(runs_drivers=False, use_auto_execute=True, excluded=[("*/secret/*", True)],
+                      blend_path="/x/secret/a.blend")
+    assert not ok and "excluded path '*/secret/*'" in why
+    ok, why = allowed(runs_drivers=False, use_auto_execute=True, excluded=[("/q/", False)], blend_path="/p/a.blend")
+    assert not ok and "Trusted Source" in why and "excluded" not in why
+    ok, why = allowed(runs_drivers=False, use_auto_execute=True, excluded=[("C:\\Users\\", False)],
+                      blend_path="c:\\users\\a.blend", windows=True)
+    assert "excluded path" in why
+
+
+def test_last_answer_is_per_file_and_follows_preference_changes():
+    """What the render thread of an interactive render and the panels use: the last answer, for the
+    open file only; a preference changed since then decides alone (Blender sets its flag to it)."""
+    scripted.file_loaded()
+    assert scripted.known_trust(True) is None
+    scripted.record_check(True, pref=False)           # e.g. opened with Trusted Source, preference off
+    assert scripted.known_trust(False) is True
+    assert scripted.known_trust(True) is True
+    scripted.record_check(False, pref=True)           # e.g. opened without Trusted Source
+    assert scripted.known_trust(True) is False
+    assert scripted.known_trust(False) is False
+    scripted.file_loaded()
+    assert scripted.known_trust(True) is None
+
+
+def test_trust_from_another_thread_uses_the_last_answer(empty_scene, auto_run):
+    """Off the main thread (an F12 render's thread) Blender cannot be asked: the last answer for this
+    file is used, and without one scripted effects do not run."""
+    import threading
+    from motion_effects.engine import trust
+    auto_run(True)
+    got = []
+    t = threading.Thread(target=lambda: got.append(trust.script_trust()))
+    scripted.file_loaded()
+    t.start()
+    t.join()
+    assert not got[0][0] and "not been asked" in got[0][1]
+    assert trust.script_trust()[0]                    # the main thread asks Blender (and records it)
+    t = threading.Thread(target=lambda: got.append(trust.script_trust()))
+    t.start()
+    t.join()
+    assert got[1][0]
+
+
+def test_file_with_scripted_effects_is_checked_when_opened_and_when_changed(empty_scene, tmp_path, auto_run):
+    """load_post asks Blender for a file with scripted effects (so an F12 render's thread finds an
+    answer); a scene change that adds one asks too."""
+    auto_run(True)
+    scripted_scene(empty_scene)
+    path = tmp_path / "scripted.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    assert scripted.known_trust(True) is True
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    auto_run(True)
+    assert scripted.known_trust(True) is None         # a new file, not asked yet
+    scene = bpy.context.scene
+    scene.render.engine = "MOTION_EFFECTS"
+    a = scripted_scene(scene, use_tree=False)
+    a.update_tag()                                    # what editing the effect list in the UI does
+    bpy.context.view_layer.update()                   # depsgraph_update_post
+    assert scripted.known_trust(True) is True
+
+
+# A file with a Python driver (custom property 'driver_ran': 1 when Blender runs it) and a scripted
+# effect on A whose Text writes a marker file whenever its code runs.  The child process opens it
+# under each case and renders; the scripted effect must run exactly when the driver runs.
+_TRUST_CHILD = r'''
+import importlib.util, json, os, sys
+root, folder, marker = sys.argv[-3:]
+spec = importlib.util.spec_from_file_location("motion_effects", os.path.join(root, "__init__.py"),
+                                              submodule_search_locations=[root])
+m = importlib.util.module_from_spec(spec); sys.modules["motion_effects"] = m; spec.loader.exec_module(m)
+import bpy
+m.register()
+from motion_effects.engine.final import LAST_STATS
+prefs = bpy.context.preferences
+out = {}
+for file, (name, pref, use_scripts, excluded) in json.loads(os.environ["TRUST_CASES"]):
+    blend = os.path.join(folder, file)
+    prefs.filepaths.use_scripts_auto_execute = pref
+    while len(prefs.autoexec_paths):
+        prefs.autoexec_paths.remove(prefs.autoexec_paths[0])
+    if excluded:
+        prefs.autoexec_paths.new().path = os.path.dirname(blend) + os.sep
+    kw = {} if use_scripts is None else {"use_scripts": use_scripts}
+    bpy.ops.wm.open_mainfile(filepath=blend, **kw)
+    if os.path.exists(marker):
+        os.remove(marker)
+    bpy.ops.render.render()
+    dg = bpy.context.evaluated_depsgraph_get()
+    oracle = bpy.data.scenes["Oracle"]          # not shown in the window: its driver runs only now
+    oracle.view_layers[0].update()
+    b = bpy.data.objects["B"]
+    out[file + ":" + name] = {"driver": b.evaluated_get(dg)["driver_ran"] == 1.0 if "driver_ran" in b else None,
+                 "late_driver": oracle.evaluated_get(oracle.view_layers[0].depsgraph)["driver_ran"] == 1.0,
+                 "script": os.path.exists(marker), "error": LAST_STATS.get("error"),
+                 "warnings": LAST_STATS.get("warnings", [])}
+print("REPORT " + json.dumps(out))
+'''
+
+# (name, Auto Run Python Scripts, open_mainfile use_scripts (None: not given), file under an excluded path)
+_TRUST_CASES = [
+    ("auto_run_off", False, None, False),
+    ("auto_run_on", True, None, False),
+    ("trusted_source_unticked_auto_run_on", True, False, False),
+    ("trusted_source_ticked_auto_run_off", False, True, False),
+    ("excluded_path_auto_run_on", True, None, True),
+]
+
+
+def test_scripted_effect_runs_exactly_when_blender_runs_the_files_python_driver(empty_scene, tmp_path, auto_run):
+    """Child processes through bpy, each with '-y' among its arguments (Blender as a module never reads
+    it): for every case the scripted effect runs iff the file's Python driver runs; Trusted Source
+    unticked blocks both even with Auto Run on, ticked runs both with Auto Run off."""
+    import json
+    import os
+    import pathlib
+    import subprocess
+    import sys
+    root = pathlib.Path(__file__).resolve().parents[1]
+    marker = tmp_path / "scripted_ran"
+    a = scripted_scene(empty_scene)
+    text = bpy.data.texts["box_blur.py"]
+    # The marker is written when the Text's code runs at all: when it is loaded, and by every program call.
+    touch = f"open({str(marker)!r}, 'w').close()"
+    text.from_string(touch + "\n" + BOX_SCRIPT.replace("    lo, hi = ctx.window", f"    {touch}\n    lo, hi = ctx.window"))
+    # Two files: a Python driver only on a second scene that no window shows (evaluated only after the
+    # render, so Blender has blocked nothing before the scene is read), and the same driver also on B
+    # (evaluated when the file is opened).
+    folder = tmp_path / "trust"
+    folder.mkdir()
+    for owner, file in ((bpy.data.scenes.new("Oracle"), "late_driver.blend"),
+                        (bpy.data.objects["B"], "drivers.blend")):
+        owner["driver_ran"] = 0.0
+        fc = owner.driver_add('["driver_ran"]')
+        fc.driver.type = "SCRIPTED"
+        fc.driver.expression = "bpy.app.version[0] > 0"     # attribute access: runs only when trusted
+        assert not fc.driver.is_simple_expression
+        bpy.ops.wm.save_as_mainfile(filepath=str(folder / file), copy=True)
+    script = tmp_path / "child.py"
+    script.write_text(_TRUST_CHILD)
+    cases = [(f, c) for f in ("late_driver.blend", "drivers.blend") for c in _TRUST_CASES]
+    env = dict(os.environ, TRUST_CASES=json.dumps(cases))
+    proc = subprocess.run([sys.executable, str(script), "-y", str(root), str(folder), str(marker)],
+                          capture_output=True, text=True, env=env, timeout=600)
+    line = next((l for l in proc.stdout.splitlines() if l.startswith("REPORT ")), None)
+    assert line is not None, proc.stdout[-3000:] + proc.stderr[-3000:]
+    got = json.loads(line[len("REPORT "):])
+    assert sorted(got) == sorted(f"{f}:{c[0]}" for f, c in cases)
+    for key, case in got.items():
+        assert case["error"] is None, (key, case)
+        assert case["script"] == case["late_driver"], (key, case)
+        assert case["driver"] in (None, case["late_driver"]), (key, case)
+        if not case["script"]:
+            assert any("scripted effect 'box_blur.py' skipped" in w for w in case["warnings"]), (key, case)
+    for f, _ in cases:
+        assert not got[f + ":auto_run_off"]["script"]                     # '-y' in sys.argv trusts nothing
+        assert got[f + ":auto_run_on"]["script"]
+        assert not got[f + ":trusted_source_unticked_auto_run_on"]["script"]
+        assert got[f + ":trusted_source_ticked_auto_run_off"]["script"]
 
 
 def test_linked_coverage_field_renders_scaled_coverage(empty_scene, tmp_path):
@@ -512,6 +673,8 @@ def test_node_buttons_and_panel_draw_name_real_properties(empty_scene, auto_run)
     auto_run(False)
     a = scripted_scene(empty_scene)
     bpy.context.view_layer.objects.active = a
+    a.update_tag()                      # as editing it in the UI: the scene update asks Blender
+    bpy.context.view_layer.update()
     calls = []
     panel = type("P", (), {"layout": _Layout(calls)})()
     un.MOTIONEFFECTS_PT_object_nodes.draw(panel, type("C", (), {"object": a})())

@@ -22,7 +22,7 @@ from bpy.props import PointerProperty, StringProperty
 
 from ..effects import nodegraph
 from ..effects.nodegraph import EFFECT
-from ..effects.scripted import scripts_allowed
+from ..effects.scripted import known_trust, scripts_allowed
 from . import properties as props
 
 TREE_ID = "MotionEffectNodeTree"
@@ -63,15 +63,18 @@ def is_text(ntype, p) -> bool:
 
 # -- trust (shared with engine/nodes.py) -----------------------------------------------------------
 
-def script_trust() -> tuple:
-    """(allowed, reason) for the open file, from Blender's own state (see effects.scripted)."""
+def script_trust(runs_drivers=None) -> tuple:
+    """(allowed, reason) for the open file.  runs_drivers: does Blender run this file's Python drivers
+    (engine.trust asks Blender); None: the last answer (effects.scripted.known_trust), which is what a
+    panel can use (drawing cannot ask)."""
     prefs = bpy.context.preferences
+    pref = bool(prefs.filepaths.use_scripts_auto_execute)
+    if runs_drivers is None:
+        runs_drivers = known_trust(pref)
     return scripts_allowed(
-        use_auto_execute=bool(prefs.filepaths.use_scripts_auto_execute),
+        runs_drivers=runs_drivers, use_auto_execute=pref,
         excluded=[(e.path, bool(e.use_glob)) for e in prefs.autoexec_paths],
-        blend_path=bpy.data.filepath, argv=list(sys.argv),
-        autoexec_fail=bool(bpy.app.autoexec_fail), autoexec_fail_message=bpy.app.autoexec_fail_message or "",
-        windows=sys.platform.startswith("win"))
+        blend_path=bpy.data.filepath, windows=sys.platform.startswith("win"))
 
 
 # -- helper nodes for curve and ramp widgets -----------------------------------------------------------
