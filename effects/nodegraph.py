@@ -9,7 +9,8 @@ and produces a CompiledTree: one CompiledEffect per effect the output collects. 
 FLOAT / VECTOR / COLOR input) compile into a FieldProgram, a topologically ordered list of Ops over
 named registers, run as numpy over all fragments at once.  Nothing is eval'd: each Op calls the
 evaluator function its node type declares.  Compiled trees are cached by a hash of the description
-(node types, values, links), so editing anything recompiles and an unchanged tree never does.
+(node types, values, links), so editing anything recompiles and an unchanged tree never does (except
+one that left a scripted effect out: it is compiled again, so the skip reason is the current one).
 
 Semantics of an effect node (one per registered effect type, generated from its EffectDecl):
 - FLOAT / COLOR / VECTOR parameters declared per_fragment (effects.api.Param; the default) are
@@ -1137,6 +1138,10 @@ def compile_graph(desc: GraphDesc, script_loader: Callable = None) -> CompiledTr
     key = desc.key()
     loader = script_loader or _no_scripts
     hit = _CACHE.get(key)
+    if hit is not None and hit.skipped:
+        # What was skipped, and why, is the loader's decision now (a trust reason changes with the
+        # preference while the description stays the same): compile again rather than repeat it.
+        hit = None
     if hit is not None:
         try:
             # A hit still (re)loads its scripts: the loaded-program table is the runtime's, not ours.

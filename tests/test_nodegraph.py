@@ -529,6 +529,23 @@ def test_scripted_node_runs_loaded_program_and_skips_without_loader():
         run(inst, fr)
 
 
+def test_skipped_scripted_node_gives_the_loaders_current_reason():
+    """A cached tree does not repeat an old skip reason: the same description compiled with a loader
+    that now gives another reason reports that one."""
+    desc = GraphDesc([N("s", "EFFECT_SCRIPTED", {"text": "half.py", "window_past": 6.0}),
+                      N("blur", "EFFECT_MOTION_BLUR", {"window_past": 6.0}), N("out", "OUTPUT")],
+                     [L("s", "effect", "out", "effects"), L("blur", "effect", "out", "effects")],
+                     scripts={"half.py": PROGRAM}, trusted=False)
+
+    def skip(reason):
+        def load(name):
+            raise ng.EffectSkipped(f"scripted effect '{name}' skipped: {reason}")
+        return load
+    assert "Auto Run Python Scripts is off" in ng.compile_graph(desc, skip("Auto Run Python Scripts is off")).skipped[0][1]
+    got = ng.compile_graph(desc, skip("opened without 'Trusted Source'")).skipped
+    assert len(got) == 1 and "Trusted Source" in got[0][1], got
+
+
 def test_every_node_type_is_documented():
     import pathlib
     doc = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "NODES.md").read_text()
