@@ -420,6 +420,21 @@ def test_trust_from_another_thread_uses_the_last_answer(empty_scene, auto_run):
     assert got[1][0]
 
 
+def test_preference_change_drops_the_last_answer_and_asks_again(empty_scene, auto_run):
+    """What the message bus delivers when Auto Run Python Scripts changes (the interactive Blender's
+    event loop calls engine.trust._pref_changed): a change and its undo cannot revive a stale answer.
+    Asking leaves the open file as it was."""
+    from motion_effects.engine import trust
+    auto_run(False)
+    scripted_scene(empty_scene)
+    scripted.record_check(True, pref=False)           # stale: say, trusted before an on / off toggle
+    assert scripted.known_trust(False) is True
+    before = (sorted(bpy.data.scenes.keys()), sorted(bpy.data.objects.keys()), empty_scene.frame_current)
+    trust._pref_changed()
+    assert scripted.known_trust(False) is False
+    assert (sorted(bpy.data.scenes.keys()), sorted(bpy.data.objects.keys()), empty_scene.frame_current) == before
+
+
 def test_file_with_scripted_effects_is_checked_when_opened_and_when_changed(empty_scene, tmp_path, auto_run):
     """load_post asks Blender for a file with scripted effects (so an F12 render's thread finds an
     answer); a scene change that adds one asks too."""
