@@ -222,6 +222,10 @@ def file_loaded() -> None:
     _TRUST["check"] = None
 
 
+def file_count() -> int:
+    return _TRUST["file"]
+
+
 def record_check(allowed: bool, pref: bool) -> None:
     _TRUST["check"] = TrustCheck(_TRUST["file"], pref, allowed)
 

@@ -64,16 +64,18 @@ def refresh() -> Optional[bool]:
     return ran
 
 
-_JOB = {"active": False, "answer": None}     # one question per render job (a still or an animation)
+# One question per render job (a still or an animation), for the same file and preference.
+_JOB = {"active": False, "answer": None, "key": None}
 
 
 def script_trust() -> tuple:
     """(allowed, reason) for the open file: Blender's answer now where it can be asked, else the last one."""
-    ran = _JOB["answer"] if _JOB["active"] else None
+    key = (scripted.file_count(), _pref())
+    ran = _JOB["answer"] if _JOB["active"] and _JOB["key"] == key else None
     if ran is None:
         ran = refresh()
         if _JOB["active"]:
-            _JOB["answer"] = ran
+            _JOB["answer"], _JOB["key"] = ran, key
     return ui_nodes.script_trust(ran)
 
 
@@ -114,8 +116,11 @@ def _pref_changed(*_):
 
 def _subscribe():
     bpy.msgbus.clear_by_owner(_OWNER)
-    bpy.msgbus.subscribe_rna(key=(bpy.types.PreferencesFilePaths, "use_scripts_auto_execute"), owner=_OWNER,
-                             args=(), notify=_pref_changed)
+    try:
+        bpy.msgbus.subscribe_rna(key=(bpy.types.PreferencesFilePaths, "use_scripts_auto_execute"),
+                                 owner=_OWNER, args=(), notify=_pref_changed)
+    except (RuntimeError, ValueError, TypeError):
+        pass    # no message bus yet (Blender starting): load_post subscribes when the first file is read
 
 
 @persistent
@@ -144,12 +149,12 @@ def _scene_changed(_scene, depsgraph=None):
 
 @persistent
 def _job_start(*_):
-    _JOB["active"], _JOB["answer"] = True, None
+    _JOB.update(active=True, answer=None, key=None)
 
 
 @persistent
 def _job_end(*_):
-    _JOB["active"], _JOB["answer"] = False, None
+    _JOB.update(active=False, answer=None, key=None)
 
 
 _HANDLERS = (("load_post", _file_loaded), ("depsgraph_update_post", _scene_changed),
