@@ -260,6 +260,11 @@ class EffectDecl:
               segment fields are always there.  A program that reads an attribute left out gets a
               tao.fragments.SkippedAttributeError naming it, never garbage; a time modifier's output
               carries the same attributes, and the effects after it read those.
+    motion_relative_to  the frame of reference an entry of this type uses when its own setting is
+              'AUTO' (effects.scene.EffectInstance.relative_to; RELATIVE_TO lists the choices):
+              'WORLD' (the paper: trails where the object was in the world, seen from the current
+              camera) or 'CAMERA' (motion relative to the moving camera, what a camera's shutter
+              records: Motion Blur's default).
     """
 
     type_id: str
@@ -270,6 +275,7 @@ class EffectDecl:
     layer: str
     modifies_time: bool = False
     reads: Any = None
+    motion_relative_to: str = "WORLD"
 
     def param(self, name: str) -> Param:
         for p in self.params:
@@ -302,6 +308,31 @@ class EffectDecl:
         if unknown:
             raise EffectParamError(f"effect '{self.type_id}': unknown parameter(s) {sorted(unknown)}", self.type_id)
         return {p.name: p.validate(self.type_id, values.get(p.name, p.default), n) for p in self.params}
+
+
+# Choices of EffectInstance.relative_to (identifier, label, description): the frame of reference an
+# effect sees the object's motion in.  ui/properties.py makes the entry's enum from these.
+RELATIVE_TO = (
+    ("AUTO", "Effect Default", "Camera for Motion Blur (what a camera's shutter records), World for "
+                               "the other effects (trails stay where the object was in the world)"),
+    ("CAMERA", "Camera", "Motion relative to the camera: each sample is placed where it was seen from "
+                         "the camera at that time (a moving camera blurs a world-static object and "
+                         "keeps an object it carries sharp), as Cycles' motion blur"),
+    ("WORLD", "World", "Motion in the world, seen from the current camera (the paper's trails): camera "
+                       "motion during the window is ignored"),
+)
+
+
+def relative_to(inst) -> str:
+    """'CAMERA' or 'WORLD': the frame of reference of one effect instance (its relative_to, 'AUTO'
+    resolved by its declaration's motion_relative_to)."""
+    value = getattr(inst, "relative_to", "AUTO") or "AUTO"
+    if value == "AUTO":
+        value = get_effect(inst.type_id).motion_relative_to
+    if value not in ("CAMERA", "WORLD"):
+        raise EffectParamError(f"effect '{getattr(inst, 'name', '') or inst.type_id}': Motion Relative to must be "
+                               f"one of {[r[0] for r in RELATIVE_TO]}, got {value!r}", inst.type_id, "relative_to")
+    return value
 
 
 _REGISTRY: dict = {}

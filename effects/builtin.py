@@ -986,7 +986,7 @@ INSTANT = register_effect(EffectDecl(
     instant_program, "Instant", reads=_colors_reads))
 MOTION_BLUR = register_effect(EffectDecl(
     "MOTION_BLUR", "Motion Blur", "Weighted motion blur: coverage = w(t) x time inside / window",
-    MOTION_BLUR_PARAMS, motion_blur_program, "MotionBlur", reads=_colors_reads))
+    MOTION_BLUR_PARAMS, motion_blur_program, "MotionBlur", reads=_colors_reads, motion_relative_to="CAMERA"))
 SPEED_LINES = register_effect(EffectDecl(
     "SPEED_LINES", "Speed Lines", "Lines traced by surface seed points back in time", SPEED_LINES_PARAMS,
     speed_lines_program, "SpeedLines", reads=_speed_lines_reads))

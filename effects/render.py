@@ -28,9 +28,10 @@ import numpy as np
 
 from ..tao.fragments import ATTRIBUTES, make_fragments
 from ..tao.kernel import TraceCancelled, kernels_ready, trace_object
-from ..tao.motion import MotionData
+from ..tao.motion import (MotionData, MotionDataError, camera_relative_matrices, camera_relative_positions,
+                          normals_to_world)
 from ..tao.soa import Segments
-from .api import EffectContext, get_effect
+from .api import EffectContext, EffectParamError, get_effect, relative_to
 from .builtin import run_object_effects, shade_reads
 from .composite import Compositor, EmittedSet, over_background, rgba
 from .filter import pixel_filter
@@ -151,24 +152,31 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     layer_names = [p.name for p in list_passes() if p.name not in (COMBINED.name, DEPTH.name)]
     layer_index = {name: i for i, name in enumerate(layer_names)}
 
-    traced, instant = [], []
-    windows = [None] * len(scene.objects)
+    # Each traced object is traced once per frame of reference its effects use (_by_reference):
+    # once in the common case, twice when its effects mix Camera and World and the camera moves.
+    # Fragments (and so the visibility among traced objects) are made per frame of reference.
+    traced, instant = [], []     # traced: (scene index, object in that frame, its effects there, frame)
+    windows = {}                 # frame of reference -> per scene index, the trace windows (or None)
     for i, obj in enumerate(scene.objects):
         effects = _enabled_effects(obj)
-        w = required_windows(effects, frame, max_speed=_max_speed(obj.motion), dt=dt) if effects else []
-        if effects and w:
-            traced.append((i, obj, effects))
-            windows[i] = w
-        else:
+        n_before = len(traced)
+        for ref, o, effs in (_by_reference(obj, effects, camera, scene.camera_motion, warnings)
+                             if effects else []):
+            w = required_windows(effs, frame, max_speed=_max_speed(o.motion), dt=dt)
+            if w:
+                traced.append((i, o, effs, ref))
+                windows.setdefault(ref, [None] * len(scene.objects))[i] = w
+        if len(traced) == n_before:
             instant.append((i, obj))
-    stats["n_objects_traced"] = len(traced)
+    stats["n_objects_traced"] = len({i for i, *_ in traced})
     stats["n_objects_instant"] = len(instant)
+    stats["n_traces"] = len(traced)
 
     # -- trace kernel --------------------------------------------------------------------------
-    segs = []
+    segs = {}               # frame of reference -> [Segments per traced object]
     kstats: dict = {}       # summed over objects (trace_object overwrites the dict it is given)
     t0 = _time.perf_counter()
-    for k, (i, obj, _) in enumerate(traced):
+    for k, (i, obj, _, ref) in enumerate(traced):
         _cancelled(should_cancel)
 
         def obj_progress(f, *_, k=k):
@@ -180,9 +188,9 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
 
         obj_progress(0.0)
         one: dict = {}
-        segs.append(trace_object(obj.motion, camera, obj_index=i, windows=windows[i],
-                                 should_cancel=should_cancel, progress=obj_progress, stats=one,
-                                 end_attributes=False))
+        segs.setdefault(ref, []).append(trace_object(obj.motion, camera, obj_index=i, windows=windows[ref][i],
+                                                     should_cancel=should_cancel, progress=obj_progress,
+                                                     stats=one, end_attributes=False))
         for key, value in one.items():
             if isinstance(value, (int, float)):
                 kstats[key] = kstats.get(key, 0) + value
@@ -190,24 +198,32 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     stats["kernel_stats"] = kstats
     report(0.7, "fragments")
 
-    # -- fragments and effect programs, per range of pixel samples ----------------------------
+    # -- fragments and effect programs, per frame of reference and range of pixel samples -----
     _cancelled(should_cancel)
     parts = []            # EmittedSet per effect run
     shifted_parts = []    # per part: (m,) bool, emitted by an effect after a time shift
     if traced:
-        segments = segs[0] if len(segs) == 1 else Segments.concat(segs)
-        del segs
-        stats["n_segments"] = len(segments)
+        stats["n_segments"] = 0
         stats["n_fragments"] = 0
-        motions = [o.motion if windows[i] is not None else None for i, o in enumerate(scene.objects)]
+        stats["n_chunks"] = 0
         attributes = _fragment_attributes(traced)
         stats["fragment_attributes"] = attributes
         budget = chunk_segments if chunk_segments is not None else CHUNK_SEGMENTS
-        if not all(_sample_local(effects) for _, _, effects in traced):
+        if not all(_sample_local(effects) for _, _, effects, _ in traced):
             budget = None
+        seed_cache: dict = {}
+    for ref in list(segs):
+        group = [t for t in traced if t[3] == ref]
+        ref_segs = segs.pop(ref)
+        segments = ref_segs[0] if len(ref_segs) == 1 else Segments.concat(ref_segs)
+        del ref_segs
+        stats["n_segments"] += len(segments)
+        motions = [None] * len(scene.objects)
+        for i, o, _, _ in group:
+            motions[i] = o.motion
         t0 = _time.perf_counter()
         chunks = _sample_chunks(segments.sample, n_samples, budget)
-        stats["n_chunks"] = len(chunks)
+        stats["n_chunks"] += len(chunks)
         if len(chunks) > 1:
             # segment rows grouped by range, increasing within each: a stable sort of small range
             # numbers (radix sort for int16, O(n))
@@ -219,18 +235,17 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             ends = np.cumsum(np.bincount(cid, minlength=len(chunks)))
             del cid
         clock.add("fragments", _time.perf_counter() - t0)
-        seed_cache: dict = {}
         for c in range(len(chunks)):
             _cancelled(should_cancel)
             t0 = _time.perf_counter()
             rows = None if len(chunks) == 1 else order[(ends[c - 1] if c else 0):ends[c]]
-            frags = make_fragments(segments, motions, camera, dt, windows=windows, rows=rows,
+            frags = make_fragments(segments, motions, camera, dt, windows=windows[ref], rows=rows,
                                    attributes=attributes)
             del rows
             clock.add("fragments", _time.perf_counter() - t0)
             stats["n_fragments"] += len(frags)
             report(0.7 + 0.15 * c / len(chunks), "effects")
-            for part, after_shift in _run_effects(frags, traced, scene, camera, world, frame, dt, textures,
+            for part, after_shift in _run_effects(frags, group, scene, camera, world, frame, dt, textures,
                                                   warnings, layer_index, clock, stats, seed_cache,
                                                   should_cancel):
                 parts.append(part)
@@ -303,13 +318,91 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     return out
 
 
+class _NoCameraFrame(ValueError):
+    """The object's motion cannot be expressed relative to the camera (the message says why)."""
+
+
+def _by_reference(obj, effects, camera, camera_motion, warnings) -> list:
+    """[(frame of reference, the object with its motion in that frame, its effects there)] for one
+    object with enabled effects: one entry per frame of reference ('CAMERA', 'WORLD') its effects use
+    (effects.api.relative_to), in the order they first appear.  A time modifier (Time Shift) changes
+    the fragments the effects after it see, so it joins every frame of reference of an effect after
+    it; one followed by none is left out.  When the camera does not move over the object's sample
+    times (or camera_motion is None) both frames are the same: one entry, 'WORLD', the object as it
+    is with all its effects.  The object keeps its full effect list (obj.effects: seeds and random
+    streams are keyed by an entry's position in it).  A camera motion that cannot be used (singular
+    or non-finite matrix, a sample time it lacks) gives a warning and the World frame for all."""
+    try:
+        refs = [None if get_effect(e.type_id).modifies_time else relative_to(e) for e in effects]
+    except EffectParamError as err:
+        raise RenderError(f"object '{obj.name}': {err}") from None
+    order = list(dict.fromkeys(r for r in refs if r is not None))
+    if not order:
+        return []
+    try:
+        rel = _camera_relative(obj, camera, camera_motion) if "CAMERA" in order else None
+    except _NoCameraFrame as err:
+        warnings.append(f"object '{obj.name}': {err}; its effects use Motion Relative to World in this frame")
+        rel = None
+    if rel is None:
+        return [("WORLD", obj, effects)]
+    out = []
+    for ref in order:
+        effs = [e for n, e in enumerate(effects) if refs[n] == ref or (refs[n] is None and ref in refs[n + 1:])]
+        effs = effects if len(effs) == len(effects) else effs
+        out.append((ref, dataclasses.replace(obj, motion=rel) if ref == "CAMERA" else obj, effs))
+    return out
+
+
+def _camera_relative(obj, camera, camera_motion):
+    """obj's motion seen from the moving camera, placed for the current camera: each sample p(t)
+    becomes C(f) C(t)^-1 p(t) (C(t): the camera's world matrix at t, from camera_motion; C(f):
+    camera.matrix_world), normals likewise.  None when the camera is the current one at every sample
+    time (nothing to change)."""
+    if camera_motion is None:
+        return None
+    m = obj.motion
+    ct = np.asarray(camera_motion.times, dtype=np.float64).reshape(-1)
+    cm = np.asarray(camera_motion.matrices, dtype=np.float64).reshape(-1, 4, 4)
+    if ct.shape[0] != cm.shape[0] or ct.shape[0] == 0:
+        raise _NoCameraFrame(f"the camera motion needs one (4, 4) matrix per time, got {ct.shape[0]} times "
+                             f"and {cm.shape[0]} matrices")
+    idx = np.clip(np.searchsorted(ct, m.times - 1e-9), 0, ct.shape[0] - 1)
+    missing = np.abs(ct[idx] - m.times) > 1e-9
+    if missing.any():
+        raise _NoCameraFrame(f"an effect with Motion Relative to Camera needs the camera at every sample time "
+                             f"of the object; the camera motion has none at frame {float(m.times[missing][0]):g}")
+    c_t = cm[idx]
+    current = np.asarray(camera.matrix_world, dtype=np.float64).reshape(4, 4)
+    if np.array_equal(c_t, np.broadcast_to(current, c_t.shape)):
+        return None
+    if not np.all(np.isfinite(c_t)):
+        raise _NoCameraFrame("the camera's world matrix is not finite at some sample time (check the camera's "
+                             "animation)")
+    try:
+        rel = camera_relative_matrices(current, c_t)
+    except np.linalg.LinAlgError:
+        raise _NoCameraFrame("the camera's world matrix is singular (scale 0) at some sample time (fix the "
+                             "camera's scale)") from None
+    pos = camera_relative_positions(rel, m.positions)
+    normals = None
+    if m.normals is not None:
+        normals = np.stack([normals_to_world(m.normals[s], rel[s]) for s in range(rel.shape[0])])
+    matrices = None if m.matrices is None else rel @ m.matrices
+    try:
+        return MotionData(m.name, m.faces, m.times, pos, uvs=m.uvs, normals=normals, attributes=m.attributes,
+                          matrices=matrices)
+    except MotionDataError as err:
+        raise _NoCameraFrame(f"relative to the camera: {str(err).split(': ', 1)[-1]}") from None
+
+
 def _fragment_attributes(traced) -> tuple:
     """The optional fragment attributes (tao.fragments.ATTRIBUTES, in that order) the traced objects'
     effects read: the union of each effect's EffectDecl.fragment_reads, given what SHADE reads for
     its object's material.  A ProgramInstance (a node effect with linked fields, a scripted effect)
     may read anything, so it asks for all.  One set for all objects: make_fragments takes one."""
     need = set()
-    for _, obj, effects in traced:
+    for _, obj, effects, _ in traced:
         shading = shade_reads(obj.material)
         for inst in effects:
             if getattr(inst, "program", None) is not None:
@@ -356,7 +449,7 @@ def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warni
     """The effect programs of every traced object on `frags` -> [(EmittedSet, after a time shift)];
     times into clock."""
     parts = []
-    for k, (i, obj, effects) in enumerate(traced):
+    for k, (i, obj, effects, _) in enumerate(traced):
         _cancelled(should_cancel)
         # one traced object (the common case) needs no copy of its fragments
         fo = frags if len(traced) == 1 else frags.take(frags.obj == i)

@@ -54,7 +54,13 @@ class Light:
 @dataclass
 class EffectInstance:
     """One effect on one object: a declared type, its window relative to the current frame (frames),
-    and its parameter values (missing ones take the declared defaults)."""
+    and its parameter values (missing ones take the declared defaults).
+
+    relative_to  the frame of reference of the motion the effect sees (effects.api.RELATIVE_TO):
+                 'CAMERA' (each sample where the camera saw it at that time; needs
+                 SceneSnapshot.camera_motion), 'WORLD' (where it was in the world, seen from the
+                 current camera), or 'AUTO': the type's EffectDecl.motion_relative_to (Camera for
+                 Motion Blur, World for the others)."""
 
     type_id: str
     window_past: float = 0.0
@@ -62,6 +68,7 @@ class EffectInstance:
     params: dict = field(default_factory=dict)
     enabled: bool = True
     name: str = ""
+    relative_to: str = "AUTO"
 
 
 @dataclass
@@ -101,8 +108,22 @@ class RenderSettings:
 
 
 @dataclass
+class CameraMotion:
+    """The camera's world matrices at sample times (frames): times (m,) increasing, matrices (m, 4, 4).
+    Effects with relative_to 'CAMERA' need the camera at every sample time of their object; the image
+    is still traced with SceneSnapshot.camera (the current frame's camera, projection included)."""
+
+    times: np.ndarray
+    matrices: np.ndarray
+
+
+@dataclass
 class SceneSnapshot:
+    """camera_motion: the camera over the objects' sample times (None: the camera does not move, and
+    Camera and World frames of reference are the same)."""
+
     camera: Camera
     objects: list
     lights: list = field(default_factory=list)
     settings: RenderSettings = field(default_factory=RenderSettings)
+    camera_motion: Optional[CameraMotion] = None

@@ -23,13 +23,14 @@ import math
 
 import numpy as np
 
-from ..effects.api import EffectParamError, get_effect
+from ..effects.api import EffectParamError, get_effect, relative_to
 from ..effects.seeds import REST_ATTRIBUTE
 from ..effects.windows import required_windows
-from ..effects.scene import (EffectInstance, Light, Material, ObjectSnapshot, RenderSettings,
+from ..effects.scene import (CameraMotion, EffectInstance, Light, Material, ObjectSnapshot, RenderSettings,
                              SceneSnapshot)
 from ..tao.camera import Camera, ortho_frame, perspective_frame
-from ..tao.motion import MotionData, MotionDataError, normals_to_world
+from ..tao.motion import (MotionData, MotionDataError, camera_relative_matrices, camera_relative_positions,
+                          normals_to_world)
 from ..ui import properties as props
 from . import sampling
 from .sampling import ReadCancelled, SampleCache, restored_frame
@@ -301,7 +302,8 @@ def read_effects(ob) -> list:
             raise SceneReadError(f"object '{ob.name}', effect {i + 1} ('{entry.name or entry.type}'): {e}") from None
         out.append(EffectInstance(type_id=entry.type, window_past=float(entry.window_past),
                                   window_future=float(entry.window_future), params=params,
-                                  enabled=bool(entry.enabled), name=entry.name or decl.label))
+                                  enabled=bool(entry.enabled), name=entry.name or decl.label,
+                                  relative_to=str(entry.relative_to)))
     return out
 
 
@@ -337,6 +339,21 @@ def effect_windows(effects, frame: float, dt: float, obj_name: str = ""):
 
 # -- the reader -------------------------------------------------------------------------------------
 
+def _references(effects, obj_name):
+    """The frames of reference ('CAMERA', 'WORLD') of the enabled effects that are not time modifiers
+    (a Time Shift follows the effects after it: effects.render._by_reference)."""
+    refs = set()
+    for e in effects:
+        if not getattr(e, "enabled", True):
+            continue
+        try:
+            if not get_effect(e.type_id).modifies_time:
+                refs.add(relative_to(e))
+        except (KeyError, EffectParamError) as err:
+            raise SceneReadError(f"object '{obj_name}': {err}") from None
+    return refs
+
+
 class _Obj:
     """Per-object bookkeeping while reading."""
 
@@ -344,6 +361,8 @@ class _Obj:
         self.ob = ob                 # original object (stable across frame_set)
         self.name = ob.name
         self.effects = effects
+        self.references = _references(effects, ob.name)
+        self.camera = "CAMERA" in self.references   # needs the camera at its sample times
         self.windows = []            # absolute (lo, hi) ranges the enabled effects need
         self.times = None            # sample times (None: instant at the current frame)
         self.rigid = _is_rigid_candidate(ob)
@@ -420,6 +439,7 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
     cam_ob = camera_override or scene.camera
     camera = read_camera(cam_ob.evaluated_get(depsgraph) if cam_ob else None, scene,
                          st.pixel_samples, st.seed)
+    cache.put(scene.name, _camera_key(cam_ob), frame, _read_camera_sample(cam_ob.evaluated_get(depsgraph)))
     geo, light_obs, instance_snaps = _instances(depsgraph, frame, st.emission_only, warnings)
     lights = [lt for lt in (read_light(o.evaluated_get(depsgraph)) for o in light_obs) if lt is not None]
     objs = []
@@ -436,7 +456,7 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
         cache.put(scene.name, o.name, frame, s)
         objs.append(o)
 
-    ev = _Evaluator(depsgraph, scene, frame_set, cache, should_cancel)
+    ev = _Evaluator(depsgraph, scene, frame_set, cache, should_cancel, cam_ob)
     with restored_frame(scene, frame_set) as guard:
         ev.guard = guard
         # Uniform objects: the union of their sample times, one frame_set per time for all of them.
@@ -460,6 +480,7 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
             warnings.append(warn)
         if snap is not None:
             snap_objects.append(snap)
+    camera_motion = _camera_motion(objs, scene.name, cam_ob, cache, frame, warnings)
     cache.evict_before(scene.name, t_min)
     snap_objects.extend(instance_snaps)
 
@@ -468,14 +489,57 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
                               filter_width=float(st.filter_width), world_color=read_world_color(scene),
                               transparent=bool(r.film_transparent), layer_holdout=bool(st.layer_holdout),
                               memory_budget=int(st.memory_budget) << 20)
-    return SceneSnapshot(camera=camera, objects=snap_objects, lights=lights, settings=settings), warnings, stats
+    return (SceneSnapshot(camera=camera, objects=snap_objects, lights=lights, settings=settings,
+                          camera_motion=camera_motion), warnings, stats)
+
+
+# -- the camera over the sample times (effects with Motion Relative to Camera) ----------------------
+
+@dataclass
+class CameraSample:
+    """The camera at one time: world matrix, and what sets its projection (compared with the
+    current frame's, which is the one the image is traced with)."""
+    matrix: np.ndarray
+    projection: tuple
+
+
+def _camera_key(cam_ob) -> str:
+    # not an object name Blender can give (they never hold a NUL), so it never meets an object's key
+    return "\0camera\0" + cam_ob.name
+
+
+def _read_camera_sample(cam_eval) -> CameraSample:
+    c = cam_eval.data
+    projection = (c.type, float(c.lens), float(c.ortho_scale), float(c.shift_x), float(c.shift_y),
+                  float(c.sensor_width), float(c.sensor_height), c.sensor_fit)
+    return CameraSample(_matrix(cam_eval), projection)
+
+
+def _camera_motion(objs, scene_name, cam_ob, cache, frame, warnings):
+    """CameraMotion at every sample time of the objects with a Camera-relative effect (None when
+    there is none).  The image is traced with the current frame's projection: a lens, sensor, shift
+    or orthographic scale that changes over those times gives a warning."""
+    times = sorted({float(t) for o in objs if o.camera and o.times is not None for t in o.times} | {frame})
+    if len(times) < 2:
+        return None
+    key = _camera_key(cam_ob)
+    samples = [cache.get(scene_name, key, t) for t in times]
+    current = cache.get(scene_name, key, frame)
+    changed = [t for t, s in zip(times, samples) if s.projection != current.projection]
+    if changed:
+        warnings.append(f"camera '{cam_ob.name}': its lens (focal length, sensor, shift or orthographic scale) "
+                        f"changes over the effect windows (frames {min(changed):g} to {max(changed):g}); effects "
+                        f"with Motion Relative to Camera follow its movement only, with the projection of frame "
+                        f"{frame:g}")
+    return CameraMotion(np.array(times), np.stack([s.matrix for s in samples]))
 
 
 class _Evaluator:
     """Moves the depsgraph with frame_set and reads every object that needs the time, once per time."""
 
-    def __init__(self, depsgraph, scene, frame_set, cache, should_cancel):
+    def __init__(self, depsgraph, scene, frame_set, cache, should_cancel, cam_ob):
         self.depsgraph, self.scene, self.frame_set = depsgraph, scene, frame_set
+        self.cam_ob, self.cam_key = cam_ob, _camera_key(cam_ob)
         self.cache, self.should_cancel = cache, should_cancel
         self.frame = float(scene.frame_current) + float(scene.frame_subframe)   # before any frame_set
         self.frame_sets = 0
@@ -484,15 +548,19 @@ class _Evaluator:
         self.guard = None
 
     def ensure_times(self, times, objs, progress=None):
-        """Make (o, t) cached for every t in times and every o in objs whose windows contain t."""
+        """Make (o, t) cached for every t in times and every o in objs whose windows contain t, and
+        the camera at t when one of those objects has a Camera-relative effect (the camera is one
+        more object read at the same frame_set)."""
         name = self.scene.name
         todo = {}
         for t in sorted({sampling.time_key(t) for t in times}):
             missing = [o for o in objs if _covers(o, t) and not self.cache.has(name, o.name, t)]
             self.hits += sum(1 for o in objs if _covers(o, t)) - len(missing)
-            if missing:
-                todo[t] = missing
-        for i, (t, missing) in enumerate(todo.items()):
+            camera = (any(o.camera and _covers(o, t) for o in objs)
+                      and not self.cache.has(name, self.cam_key, t))
+            if missing or camera:
+                todo[t] = (missing, camera)
+        for i, (t, (missing, camera)) in enumerate(todo.items()):
             if self.should_cancel is not None and self.should_cancel():
                 raise ReadCancelled()
             f, sub = sampling.split_frame(t)
@@ -502,6 +570,8 @@ class _Evaluator:
             self.evaluated.add(t)
             for o in missing:
                 self.cache.put(name, o.name, t, self._read(o))
+            if camera:
+                self.cache.put(name, self.cam_key, t, _read_camera_sample(self.cam_ob.evaluated_get(self.depsgraph)))
             if progress is not None:
                 progress((i + 1) / len(todo))
 
@@ -523,6 +593,17 @@ class _Evaluator:
                 raise _TopologyChanged(o, t, s)
             out.append(_to_world(s.local if s.local is not None else cur.local, s.matrix))
         return np.stack(out)
+
+    def camera_positions(self, positions, times):
+        """(m, V, 3) world positions at times as the current camera sees them relative to the
+        moving camera (tao.motion.camera_relative_positions); camera samples are cached."""
+        name = self.scene.name
+        c_t = np.stack([self.cache.get(name, self.cam_key, t).matrix for t in times])
+        try:
+            rel = camera_relative_matrices(self.cache.get(name, self.cam_key, self.frame).matrix, c_t)
+        except np.linalg.LinAlgError:
+            return positions    # effects.render reports the singular camera
+        return camera_relative_positions(rel, positions)
 
 
 class _TopologyChanged(Exception):
@@ -550,7 +631,13 @@ def _adaptive(ev, objs, st):
 
         def positions_at(ts, o=o):
             ev.ensure_times(ts, objs)
-            return ev.world_positions(o, ts)
+            pos = ev.world_positions(o, ts)
+            if not o.camera:
+                return pos
+            # the motion a Camera-relative effect sees (with the world one beside it when the object
+            # also has World effects: the times must suit both)
+            rel = ev.camera_positions(pos, ts)
+            return rel if o.references == {"CAMERA"} else np.concatenate([pos, rel], axis=1)
 
         try:
             o.times = adaptive_times(o.windows, positions_at, n_candidates=n_cand,

@@ -66,6 +66,18 @@ def rigid_normals(local_normals: np.ndarray, matrices: np.ndarray) -> np.ndarray
     return out
 
 
+def camera_relative_matrices(current: np.ndarray, camera_at: np.ndarray) -> np.ndarray:
+    """(m, 4, 4) C(f) C(t)^-1 for the current camera matrix C(f) and the camera's (m, 4, 4) matrices
+    C(t) at m times: what takes a world point at time t to where the current camera sees it as the
+    camera at t did (np.linalg.LinAlgError for a singular C(t))."""
+    return np.asarray(current, dtype=np.float64) @ np.linalg.inv(np.asarray(camera_at, dtype=np.float64))
+
+
+def camera_relative_positions(rel: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """(m, V, 3) positions (m samples) moved by the (m, 4, 4) camera_relative_matrices."""
+    return np.einsum("sij,svj->svi", rel[:, :3, :3], positions) + rel[:, None, :3, 3]
+
+
 class MotionData:
     """One object's sampled motion.
 

@@ -726,6 +726,7 @@ def test_object_panel_draws_every_declared_param(empty_scene):
         panels.MOTIONEFFECTS_PT_object.draw(panel, ctx)
         group = getattr(e, props.group_attr(type_id))
         drawn = {x[2] for x in log if x[0] in ("prop", "id") and x[1] == group}
+        assert ("prop", e, "relative_to") in log, type_id    # Motion Relative to
         for p in get_effect(type_id).params:
             if p.kind == "CURVE":
                 # the add operator made the helper node, so the real curve widget is drawn

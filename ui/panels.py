@@ -164,6 +164,11 @@ class MOTIONEFFECTS_PT_object(_EnginePanel, bpy.types.Panel):
         sub = col.column(align=True)
         sub.prop(e, "window_past")
         sub.prop(e, "window_future")
+        try:
+            if not get_effect(e.type).modifies_time:   # a Time Shift follows the effects after it
+                col.prop(e, "relative_to")
+        except KeyError:
+            pass
         col.separator()
         try:
             draw_params(col, e)

@@ -29,7 +29,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
 
 from ..effects import builtin, scripted  # noqa: F401  (register the built-in and SCRIPTED types on import)
-from ..effects.api import effect_types, get_effect
+from ..effects.api import RELATIVE_TO, effect_types, get_effect
 from ..effects.passes import list_passes
 
 CURVE_GROUP = ".MotionEffects Curves"
@@ -331,6 +331,14 @@ class MotionEffectsEntry(bpy.types.PropertyGroup):
                                description="Frames before the current frame this effect sees")
     window_future: FloatProperty(name="Future", default=0.0, min=0.0, soft_max=240.0,
                                  description="Frames after the current frame this effect sees")
+    relative_to: EnumProperty(
+        name="Motion Relative to", items=[(i, n, d, k) for k, (i, n, d) in enumerate(RELATIVE_TO)],
+        default="AUTO",
+        description="The frame of reference of the motion this effect sees. Camera: as a camera's shutter "
+                    "records it (a camera moving during the window blurs a still object and keeps an object it "
+                    "carries sharp), so it is the default for Motion Blur. World: where the object was in the "
+                    "world, seen from the current camera (the paper's trails, which should stay put when the "
+                    "camera pans), so it is the default for the other effects")
 
 
 class MotionEffectsObjectSettings(bpy.types.PropertyGroup):
@@ -398,5 +406,5 @@ def unregister():
         cls = _registered.pop()
         bpy.utils.unregister_class(cls)
     for key in [k for k in MotionEffectsEntry.__annotations__
-                if k not in ("type", "enabled", "window_past", "window_future")]:
+                if k not in ("type", "enabled", "window_past", "window_future", "relative_to")]:
         del MotionEffectsEntry.__annotations__[key]
