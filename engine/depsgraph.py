@@ -523,7 +523,10 @@ def _camera_motion(objs, scene_name, cam_ob, cache, frame, warnings):
     if len(times) < 2:
         return None
     key = _camera_key(cam_ob)
-    samples = [cache.get(scene_name, key, t) for t in times]
+    # (every time was read with its objects; one missing is reported by the renderer, which then
+    # uses the World frame for the object that needs it)
+    got = [(t, cache.get(scene_name, key, t)) for t in times]
+    times, samples = [t for t, s in got if s is not None], [s for _, s in got if s is not None]
     current = cache.get(scene_name, key, frame)
     changed = [t for t, s in zip(times, samples) if s.projection != current.projection]
     if changed:

@@ -157,6 +157,34 @@ def test_world_mode_ignores_camera_motion(empty_scene, tmp_path):
     assert sq.motion_effects.effects[0].relative_to == "WORLD"
 
 
+def test_occlusion_among_objects_relative_to_the_camera(empty_scene, tmp_path):
+    """Two blurred squares, one carried by the trucking camera in front of one standing still: the
+    image equals the same relative motion with a still camera (the front square still, the back one
+    sliding), occlusion between them included."""
+    def front_square(scene, name="Front"):
+        sq = add_square(scene, name=name, size=1.5, z=1.0)
+        sq.data.materials.append(emission_material("Red", color=(1.0, 0.0, 0.0)))
+        add_effect(sq, "MOTION_BLUR", past=PAST)
+        return sq
+
+    cam, _, _ = panning_camera_scene(empty_scene)
+    front = front_square(empty_scene)
+    front.parent = cam
+    front.matrix_parent_inverse = cam.matrix_world.inverted()
+    empty_scene.frame_set(FRAME)
+    pan = _render(empty_scene, tmp_path, "pan2")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.engine = "MOTION_EFFECTS"
+    sliding_square_scene(scene)
+    front_square(scene)
+    scene.frame_set(FRAME)
+    slide = _render(scene, tmp_path, "slide2")
+    assert slide["Combined"][:, :, 0].max() > 0.99 and 0.0 < slide["Combined"][:, :, 1].max() < 1.0
+    for name in ("Combined", "MotionBlur"):
+        assert np.abs(pan[name] - slide[name]).max() < 1e-6, name
+
+
 def test_defaults_per_effect_type(empty_scene):
     """AUTO: Camera for Motion Blur, World for every other built-in effect; node effects and Python
     EffectInstances default to AUTO too."""
