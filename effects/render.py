@@ -1,10 +1,12 @@
 """The one pure render entry point (DESIGN.md §1): SceneSnapshot -> layers.
 
 Pipeline, per frame:
-  objects with enabled effects: required windows -> trace kernel -> segments -> fragments (all
-  objects together, so visibility is marked across objects; only the optional attributes the
-  effects and their SHADE read, _fragment_attributes) -> effect programs (run_object_effects)
-  -> emitted fragments;
+  objects with enabled effects, in each frame of reference their effects use (_by_reference: the
+  motion as it is, World, or relative to the moving camera, Camera; one trace per object when its
+  effects agree or the camera is still): required windows -> trace kernel -> segments -> fragments
+  (all objects of that frame of reference together, so visibility is marked across them; only the
+  optional attributes the effects and their SHADE read, _fragment_attributes) -> effect programs
+  (run_object_effects) -> emitted fragments;
   objects without effects: the instant render at the current time (effects.instant, Embree);
   all emitted fragments -> compositing (effects.composite) -> pixel filter (effects.filter) -> layers.
 
@@ -119,7 +121,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     stages and inside the kernel (TraceCancelled is raised).  stats, when given, receives seconds
     per stage ('kernel', 'fragments', 'effect:<TYPE>' without its shading, 'shading', 'instant',
     'compositing', 'filter', 'total'), counts ('n_objects_traced', 'n_objects_instant',
-    'n_segments', 'n_fragments', 'n_emitted:<TYPE>', 'n_instant_hits', 'n_emitted'), the kernel's
+    'n_traces' (one per object and frame of reference), 'n_segments', 'n_fragments',
+    'n_emitted:<TYPE>', 'n_instant_hits', 'n_emitted'), the kernel's
     own 'kernel_stats', 'fragment_attributes' (the optional fragment attributes computed: what the
     traced objects' effects and their SHADE read, _fragment_attributes) and 'warnings' (a list of
     sentences).  layer_holdout: effect layers held out

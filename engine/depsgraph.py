@@ -5,7 +5,8 @@ their effects need; evaluated meshes (after modifiers, armatures, shape keys) ar
 foreach_get into preallocated arrays.  Rigid objects (no modifiers, no shape keys: the evaluated
 local mesh cannot change) are read once and sampled by matrix only; objects without effects and
 static objects are read once, at the current frame.  The frame and subframe are restored afterwards,
-also on error and on cancel.
+also on error and on cancel.  The camera is read in the same evaluations, at every sample time of an
+object with a Camera-relative effect (SceneSnapshot.camera_motion; engine/README.md).
 
 Per-object problems (vertex or face count changing over the window, no faces, NaN positions) are
 collected as warnings naming the object; that object falls back to an instant render at the current
