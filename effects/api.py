@@ -219,6 +219,28 @@ class EffectContext:
 
 
 @dataclass
+class EmitInputs:
+    """What an EffectDecl.emits declaration may read: the same values its program's EffectContext
+    gets, without the fragments.
+
+    current_time  the frame being rendered (float frames)
+    window        (start, end) absolute window of the effect (effects.windows.effect_window)
+    camera        tao.camera.Camera (pixel rectangles are in its pixels)
+    dt            trace sampling distance (frames)
+    motion        the object's tao.motion.MotionData
+    seeds         the object's seeds for this effect (effects.seeds.SeedFn) when its parameters have
+                  a seed_mode, else None
+    """
+
+    current_time: float
+    window: tuple
+    camera: Any
+    dt: float
+    motion: Any = None
+    seeds: Optional[Callable] = None
+
+
+@dataclass
 class Emitted:
     """What an effect program returns: one row per emitted fragment.
 
@@ -260,6 +282,18 @@ class EffectDecl:
               segment fields are always there.  A program that reads an attribute left out gets a
               tao.fragments.SkippedAttributeError naming it, never garbage; a time modifier's output
               carries the same attributes, and the effects after it read those.
+    emits     where on the screen and when the program can emit (effects.need): None (the default,
+              and what a program one cannot read through should keep) means it may read any of the
+              object's fragments, so the object is traced everywhere over all its windows, as
+              before; else callable(params, inputs: EmitInputs) -> a list of (t_lo, t_hi, rects):
+              every fragment it emits has its time in some [t_lo, t_hi] and its pixel sample inside
+              one of that entry's rects, an (m, 4) array of half-open pixel rectangles (x0, y0, x1,
+              y1) (row 0 at the bottom), or None for anywhere the object is; and it reads no other
+              fragments than the ones it emits and those of the same pixel sample in the same time
+              bins (visibility).  Conservative: a region too large only costs tracing time, one
+              too small loses what the program would have emitted there.  An empty list: it emits
+              nothing.  The renderer then traces the object only where some effect (of any
+              object) needs it (effects.need.trace_plan).
     """
 
     type_id: str
@@ -270,6 +304,7 @@ class EffectDecl:
     layer: str
     modifies_time: bool = False
     reads: Any = None
+    emits: Any = None
 
     def param(self, name: str) -> Param:
         for p in self.params:

@@ -332,6 +332,106 @@ def _stroboscopic_reads(p: dict, shade: frozenset) -> frozenset:
 
 
 # ---------------------------------------------------------------------------------------------
+# Where the programs can emit (EffectDecl.emits, effects.need), read off the programs below like
+# `reads`: INSTANT and MOTION_BLUR anywhere over their window (the fragments they emit have their
+# times in it), STROBOSCOPIC only at its strobe instants, SPEED_LINES only near its seeds' screen
+# paths.  tests/test_need.py checks each against what a full render emits.
+
+
+def _window_emits(p: dict, inp) -> list:
+    lo, hi = inp.window
+    return [(float(lo), float(hi), None)]
+
+
+def _stroboscopic_emits(p: dict, inp) -> list:
+    # copy k is the fragment holding T_k (to _TIME_TOL); effects.need pads each instant to whole
+    # bins, so the fragments holding it and the visibility of their bins are traced
+    c = float(inp.current_time)
+    ks = strobe_numbers(c, inp.window, p["spacing"], p["include_current"], p["max_copies"])
+    out = []
+    for k in ks.tolist():
+        t = c + k * p["spacing"]
+        tq = 4.0 * _TIME_TOL * max(1.0, abs(t))
+        out.append((t - tq, t + tq, None))
+    return out
+
+
+# length of the pieces of a speed line's time range for its screen region (effects.need), in frames
+# (rounded to whole bins): shorter pieces give thinner boxes along a curved seed path
+_LINE_PIECE_FRAMES = 0.1
+
+
+def _speed_lines_emits(p: dict, inp) -> list:
+    """Per piece [u_i, u_i+1] of the line's time range (whole bins of the dt grid, cut to the range):
+    that time and one pixel rectangle per seed.  A fragment the program emits lies within the line's
+    largest width width * max(1, width_tail) of the chord from the seed at a to the seed at b,
+    [a, b] its part of the line's time range, which lies in its bin and so in one piece; so its
+    surface point -- on its pixel sample's ray -- is inside the box around the seed's path over that
+    piece (a chord of a piecewise-linear path lies in the hull of the path's points there: the ends
+    and the TAO sample times between), grown by that width.  The rectangle bounds the projection of
+    the box's corners (convex in front of the camera) plus a pixel, which also covers the few ulp by
+    which a fragment's recomputed ends leave its bin.  A box reaching to the near plane or behind
+    gives the whole image.  Noise and fades only lower coverage; tubular only bends normals."""
+    seeds = inp.seeds
+    if seeds is None or not hasattr(seeds, "times"):
+        return None
+    c = float(inp.current_time)
+    lo, hi = float(inp.window[0]), float(inp.window[1])
+    head = c - p["gap"]
+    length = p["length"]
+    t_lo, t_hi = max(lo, head - length), min(hi, head)
+    if not (length > 0 and p["width"] > 0 and t_lo <= t_hi):
+        return []
+    dt = float(inp.dt)
+    reach = p["width"] * max(1.0, p["width_tail"])
+    m = max(1, int(round(_LINE_PIECE_FRAMES / dt)))
+    k0, k1 = int(np.floor(t_lo / dt)) + 1, int(np.ceil(t_hi / dt)) - 1
+    inner = np.arange(k0, k1 + 1, m, dtype=np.float64) * dt     # bin edges strictly inside, every m-th
+    u = np.unique(np.concatenate([[t_lo], inner[(inner > t_lo) & (inner < t_hi)], [t_hi]]))
+    n = u.shape[0] - 1
+    if n < 1:                                                    # an instant: one piece of no length
+        u = np.array([t_lo, t_hi])
+        n = 1
+    ts = np.asarray(seeds.times, dtype=np.float64)
+    times = np.unique(np.concatenate([u, ts[(ts > t_lo) & (ts < t_hi)]]))
+    P = np.asarray(seeds(times), dtype=np.float64)               # (m, k, 3)
+    pos = np.searchsorted(times, u)                               # u_i = times[pos[i]]
+    # box of piece i: the points with times in [u_i, u_i+1] (both ends)
+    lo3 = np.minimum(np.minimum.reduceat(P, pos[:-1], axis=0), P[pos[1:]]) - reach
+    hi3 = np.maximum(np.maximum.reduceat(P, pos[:-1], axis=0), P[pos[1:]]) + reach
+    cam = inp.camera
+    corners = np.stack([np.stack([np.where(m & 1, hi3[..., 0], lo3[..., 0]),
+                                  np.where(m & 2, hi3[..., 1], lo3[..., 1]),
+                                  np.where(m & 4, hi3[..., 2], lo3[..., 2])], axis=-1)
+                        for m in range(8)], axis=-2)             # (n, k, 8, 3)
+    cc = cam.to_camera(corners)
+    px = cam.project(cc)
+    with np.errstate(invalid="ignore"):
+        xmin, xmax = px[..., 0].min(axis=-1), px[..., 0].max(axis=-1)
+        ymin, ymax = px[..., 1].min(axis=-1), px[..., 1].max(axis=-1)
+    whole = ~(np.isfinite(xmin) & np.isfinite(xmax) & np.isfinite(ymin) & np.isfinite(ymax))
+    if not cam.is_ortho:
+        whole |= (-cc[..., 2]).min(axis=-1) <= max(float(cam.clip_start), 0.0)
+    W, H = cam.width, cam.height
+    big = float(max(W, H)) * 4.0 + 8.0
+    with np.errstate(invalid="ignore"):
+        x0 = np.clip(np.floor(np.nan_to_num(xmin, nan=0.0)) - 1, -1, big)
+        x1 = np.clip(np.floor(np.nan_to_num(xmax, nan=0.0)) + 2, -1, big)
+        y0 = np.clip(np.floor(np.nan_to_num(ymin, nan=0.0)) - 1, -1, big)
+        y1 = np.clip(np.floor(np.nan_to_num(ymax, nan=0.0)) + 2, -1, big)
+    rects = np.stack([np.clip(x0, 0, W), np.clip(y0, 0, H), np.clip(x1, 0, W), np.clip(y1, 0, H)],
+                     axis=-1).astype(np.int64)                   # (n, k, 4)
+    rects[whole] = (0, 0, W, H)
+    out = []
+    for i in range(n):
+        r = rects[i]
+        r = r[(r[:, 2] > r[:, 0]) & (r[:, 3] > r[:, 1])]
+        if r.shape[0]:
+            out.append((float(u[i]), float(u[i + 1]), r))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
 # INSTANT
 
 
@@ -983,16 +1083,17 @@ def make_context(inst, frame: float, shade, dt: float = 0.1, camera=None, motion
 
 INSTANT = register_effect(EffectDecl(
     "INSTANT", "Instant", "The object as it is at the current frame plus an offset", INSTANT_PARAMS,
-    instant_program, "Instant", reads=_colors_reads))
+    instant_program, "Instant", reads=_colors_reads, emits=_window_emits))
 MOTION_BLUR = register_effect(EffectDecl(
     "MOTION_BLUR", "Motion Blur", "Weighted motion blur: coverage = w(t) x time inside / window",
-    MOTION_BLUR_PARAMS, motion_blur_program, "MotionBlur", reads=_colors_reads))
+    MOTION_BLUR_PARAMS, motion_blur_program, "MotionBlur", reads=_colors_reads, emits=_window_emits))
 SPEED_LINES = register_effect(EffectDecl(
     "SPEED_LINES", "Speed Lines", "Lines traced by surface seed points back in time", SPEED_LINES_PARAMS,
-    speed_lines_program, "SpeedLines", reads=_speed_lines_reads))
+    speed_lines_program, "SpeedLines", reads=_speed_lines_reads, emits=_speed_lines_emits))
 STROBOSCOPIC = register_effect(EffectDecl(
     "STROBOSCOPIC", "Stroboscopic", "Copies of the object at regular times, fading with age",
-    STROBOSCOPIC_PARAMS, stroboscopic_program, "Stroboscopic", reads=_stroboscopic_reads))
+    STROBOSCOPIC_PARAMS, stroboscopic_program, "Stroboscopic", reads=_stroboscopic_reads,
+    emits=_stroboscopic_emits))
 # Time Shift emits nothing itself: its layer is what the effects after it emit from the shifted
 # fragments (those fragments also stay in their own effects' layers).
 TIME_SHIFT = register_effect(EffectDecl(

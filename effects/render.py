@@ -111,7 +111,8 @@ def _rng_seed(obj_name: str, k: int, type_id: str) -> int:
 
 
 def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict | None = None,
-           layer_holdout: bool | None = None, dtype=np.float32, chunk_segments: int | None = None) -> dict:
+           layer_holdout: bool | None = None, dtype=np.float32, chunk_segments: int | None = None,
+           need_driven: bool = True) -> dict:
     """Render one frame of `scene` into {pass name: float32 (H, W, C)} for every pass in list_passes().
 
     progress(fraction, message) is called with the overall fraction done and the stage; should_cancel() is polled between
@@ -126,7 +127,10 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     arrays (float32 for Blender; float64 keeps the full precision of compositing for tests).
     chunk_segments: segments per range of pixel samples rendered at once (default CHUNK_SEGMENTS);
     with only built-in effect programs the result does not depend on it (compositing is order
-    independent), it bounds memory; stats['n_chunks'] is the number of ranges."""
+    independent), it bounds memory; stats['n_chunks'] is the number of ranges.
+    need_driven: trace each object only where some effect can emit (effects.need; the same image);
+    False traces every object everywhere over its windows.  stats['n_trace_regions'] counts the
+    kernel regions (one per object traced everywhere)."""
     t_start = _time.perf_counter()
     stats = {} if stats is None else stats
     clock = _Clock(stats)
@@ -165,9 +169,12 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     stats["n_objects_instant"] = len(instant)
 
     # -- trace kernel --------------------------------------------------------------------------
+    seed_cache: dict = {}
     segs = []
     kstats: dict = {}       # summed over objects (trace_object overwrites the dict it is given)
     t0 = _time.perf_counter()
+    plans = _need_plans(traced, windows, camera, frame, dt, seed_cache, warnings) if need_driven else {}
+    stats["n_trace_regions"] = 0
     for k, (i, obj, _) in enumerate(traced):
         _cancelled(should_cancel)
 
@@ -180,9 +187,11 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
 
         obj_progress(0.0)
         one: dict = {}
-        segs.append(trace_object(obj.motion, camera, obj_index=i, windows=windows[i],
+        regions = plans.get(i)
+        segs.append(trace_object(obj.motion, camera, obj_index=i, windows=windows[i], regions=regions,
                                  should_cancel=should_cancel, progress=obj_progress, stats=one,
                                  end_attributes=False))
+        stats["n_trace_regions"] += 1 if regions is None else len(regions)
         for key, value in one.items():
             if isinstance(value, (int, float)):
                 kstats[key] = kstats.get(key, 0) + value
@@ -219,7 +228,6 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             ends = np.cumsum(np.bincount(cid, minlength=len(chunks)))
             del cid
         clock.add("fragments", _time.perf_counter() - t0)
-        seed_cache: dict = {}
         for c in range(len(chunks)):
             _cancelled(should_cancel)
             t0 = _time.perf_counter()
@@ -376,13 +384,7 @@ def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warni
             decl = get_effect(inst.type_id)
             params = decl.resolve(inst.params)
             pos = _position(obj.effects, inst)
-            seeds = None
-            if "seed_mode" in params:
-                key = (i, pos)
-                if key not in seed_cache:   # the same seeds for every range of pixel samples
-                    from .seeds import make_seed_fn
-                    seed_cache[key] = make_seed_fn(obj.motion, params, seed_vertices=obj.seed_vertices)
-                seeds = seed_cache[key]
+            seeds = _seeds(seed_cache, i, obj, inst, params) if "seed_mode" in params else None
             return EffectContext(current_time=frame, window=effect_window(inst, frame, dt), params=params,
                                  shade=shade_fn, camera=camera, seeds=seeds, textures=textures, dt=dt,
                                  obj_index=i, rng_seed=_rng_seed(obj.name, pos, inst.type_id),
@@ -416,6 +418,28 @@ def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warni
             stats[f"n_emitted:{inst.type_id}"] = stats.get(f"n_emitted:{inst.type_id}", 0) + m
         del fo, results
     return parts
+
+
+def _seeds(seed_cache, i, obj, inst, params):
+    """The seeds of effect inst of object i, made once per render (the same for every range of pixel
+    samples, and for effects.need's emit regions)."""
+    key = (i, _position(obj.effects, inst))
+    if key not in seed_cache:
+        from .seeds import make_seed_fn
+        seed_cache[key] = make_seed_fn(obj.motion, params, seed_vertices=obj.seed_vertices)
+    return seed_cache[key]
+
+
+def _need_plans(traced, windows, camera, frame, dt, seed_cache, warnings) -> dict:
+    """{object index: kernel regions (effects.need.trace_plan) or None (traced everywhere)}."""
+    from .need import object_needs, scene_needs, trace_plan
+    per_object = [None] * len(windows)
+    for i, obj, effects in traced:
+        per_object[i] = object_needs(obj.name, effects, frame, dt, camera, obj.motion,
+                                     lambda inst, params, i=i, obj=obj: _seeds(seed_cache, i, obj, inst, params),
+                                     warnings)
+    needs = scene_needs(per_object, windows, dt)
+    return {i: trace_plan(needs, windows[i], camera, dt) for i, _, _ in traced}
 
 
 def _position(effects, inst) -> int:

@@ -72,6 +72,9 @@ class TraceCancelled(Exception):
 # Work per task between cancel checks: at ~40-80 ns per pixel-TVE test on one busy core, 5e6 tests
 # take well under a second, so cancel answers within about a second.
 _TASK_TESTS = 5_000_000
+# candidate pixel samples per task at least, when a trace covers rectangles (trace_object(regions=)):
+# many small rectangles would otherwise each pay for 8 tasks per thread
+_RECT_TASK_SAMPLES = 20_000
 # Edge coefficient memory per chunk (N at the samples, N1, N2: 9 float64 per edge and interval).
 _CHUNK_COEFF_BYTES = 128 * 1024 * 1024
 
@@ -1336,6 +1339,17 @@ def _merge_windows(windows, name):
     return [(a, b) for a, b in merged]
 
 
+def _intersect_windows(a, b):
+    """Intersection of two merged lists of (lo, hi) windows (instants kept)."""
+    out = []
+    for lo, hi in a:
+        for blo, bhi in b:
+            x, y = max(lo, blo), min(hi, bhi)
+            if x <= y:
+                out.append((x, y))
+    return _merge_windows(out, "")
+
+
 def _clip_ranges(times, windows):
     """Per interval the tau ranges to keep (CSR), with the kind and absolute time at each end: a
     window end is CROSS_WINDOW at exactly the window's time, a sample inside a window CROSS_SAMPLE.
@@ -1635,14 +1649,37 @@ def _band_rows(camera_width, spp):
     return max(1, -(-6144 // max(1, camera_width * spp)))
 
 
-def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_acc: dict):
+def _check_rects(rects, width, height, name):
+    """rects as a list of (c0, c1, r0, r1) inclusive pixel bounds clipped to the image (empty ones
+    dropped); None: the whole image.  Input: (x0, y0, x1, y1) half-open pixel rectangles."""
+    if rects is None:
+        return [(0, width - 1, 0, height - 1)]
+    out = []
+    for r in rects:
+        try:
+            x0, y0, x1, y1 = (int(v) for v in r)
+        except (TypeError, ValueError):
+            raise ValueError(f"object '{name}': each traced rectangle must be (x0, y0, x1, y1) pixel "
+                             f"integers, got {r!r}")
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
+        if x1 > x0 and y1 > y0:
+            out.append((x0, x1 - 1, y0, y1 - 1))
+    return out
+
+
+def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_acc: dict, jobs=None):
     """One pass, band-major: per chunk of intervals the candidate boxes of its TVEs, binned into bands
     of pixel rows; tasks of consecutive bands run concurrently (numba nogil functions on a thread pool,
     each thread writing its segments once into a buffer of its own, reused from task to task), and
     when the object is one chunk each task connects its traces band by band (all of a pixel sample's
     segments are in its band).  Each task then copies its part into the result in task order, so the
-    result does not depend on the schedule.  Returns (segments, traced): traced tells whether the
-    trace ids are already set."""
+    result does not depend on the schedule.  jobs: None (prep.clip over the whole image), or a list
+    of (clip, rects), clip a _clip_ranges of windows inside prep.windows and rects a list of
+    (c0, c1, r0, r1) pixel bounds (_check_rects): the pixel samples inside rects are traced over
+    clip's windows, by clipping the candidate boxes of the TVEs of the intervals clip needs to each
+    rectangle in turn (the kernel tests only a box's samples, and a sample's tests do not depend on
+    the box, so its segments are the ones a whole-image trace over those windows gives it).
+    Returns (segments, traced): traced tells whether the trace ids are already set."""
     import threading
     from concurrent.futures import ThreadPoolExecutor
     from ._numba import thread_count
@@ -1662,6 +1699,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
     t_a = time.perf_counter()
     c_a = time.process_time()
     task_index = 0
+    chunk_key = None
 
     def work(index, b_lo, b_hi, cap, ptr, lst, boxes, P, G, C):
         try:
@@ -1686,26 +1724,72 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
         sink.put(index, n, O, ids, n_tr)
         return n, tests, in_boxes, t1 - t0, t2 - t1, time.perf_counter() - t2
 
+    def units():
+        # (chunk, clip, rectangle or None, first and last local interval the clip needs, share of est)
+        for c in chunks:
+            if jobs is None:
+                yield c, prep.clip, None, 0, c[1] - 1, 1.0
+                continue
+            g0, n_int = c[0], c[1]
+            n_rect = sum(len(r) for _, r in jobs)
+            for clip, rect_list in jobs:
+                used = np.flatnonzero(np.diff(clip[0])[g0:g0 + n_int] > 0)
+                if used.shape[0] == 0:
+                    continue
+                for rect in rect_list:
+                    yield c, clip, rect, int(used[0]), int(used[-1]), 1.0 / max(n_rect, 1)
+
     with ThreadPoolExecutor(max_workers=threads) as pool:
-        for g0, n_int, f0, nf, est in chunks:
+        for (g0, n_int, f0, nf, est_all), C, rect, s_lo, s_hi, share in units():
+            est = est_all * share
             prog.check()
             _check_memory(prep.motion.name, sink.n + int(est * ratio))
-            Ns, N1, N2, tie = _chunk_coeffs(prep, g0, n_int)
-            boxes = np.empty((n_int * nf, 5), np.int64)
-            _chunk_boxes(prep.H, prep.w, prep.faces, g0, n_int, f0, nf, prep.clip[0], prep.ortho, prep.near,
-                         prep.frame, width, height, boxes)
-            ptr, lst = _band_lists(boxes, n_int, nf, band_rows, n_bands)
-            stats_acc["tves"] += int(np.count_nonzero((boxes[:, 1] >= boxes[:, 0]) & (boxes[:, 3] >= boxes[:, 2])))
+            if chunk_key != (g0, n_int, f0, nf):
+                chunk_key = (g0, n_int, f0, nf)
+                Ns, N1, N2, tie = _chunk_coeffs(prep, g0, n_int)
+                all_boxes = np.empty((n_int * nf, 5), np.int64)
+                _chunk_boxes(prep.H, prep.w, prep.faces, g0, n_int, f0, nf, prep.clip[0], prep.ortho, prep.near,
+                             prep.frame, width, height, all_boxes)
+            if rect is None:
+                boxes = all_boxes
+                ptr, lst = _band_lists(boxes, n_int, nf, band_rows, n_bands)
+            else:
+                # the rows of the intervals this clip needs, clipped to the rectangle; the other rows
+                # are never read (lst does not name them)
+                rc0, rc1, rr0, rr1 = rect
+                boxes = np.empty_like(all_boxes)
+                view = boxes[s_lo * nf:(s_hi + 1) * nf]
+                view[:] = all_boxes[s_lo * nf:(s_hi + 1) * nf]
+                np.maximum(view[:, 0], rc0, out=view[:, 0])
+                np.minimum(view[:, 1], rc1, out=view[:, 1])
+                np.maximum(view[:, 2], rr0, out=view[:, 2])
+                np.minimum(view[:, 3], rr1, out=view[:, 3])
+                unused = np.diff(C[0])[g0 + s_lo:g0 + s_hi + 1] == 0
+                if unused.any():
+                    view[np.repeat(unused, nf), 1] = -1
+                ptr, lst = _band_lists(view, s_hi - s_lo + 1, nf, band_rows, n_bands)
+                lst += s_lo * nf
+                boxes_used = view
+                # a rectangle's own candidate samples (an upper bound of its tests): a small one is
+                # a task or two, not 8 per thread
+                area = np.maximum(view[:, 1] - view[:, 0] + 1, 0) * np.maximum(view[:, 3] - view[:, 2] + 1, 0)
+                est_tasks = float(area.sum()) * spp
+            stats_acc["tves"] += int(np.count_nonzero((boxes[:, 1] >= boxes[:, 0]) & (boxes[:, 3] >= boxes[:, 2]))) \
+                if rect is None else int(np.count_nonzero((boxes_used[:, 1] >= boxes_used[:, 0])
+                                                          & (boxes_used[:, 3] >= boxes_used[:, 2])))
             P = (g0, f0, nf, spp, width, height, prep.ortho, prep.near, prep.ends, _ROW_SPANS, _DIRECT_HITS)
             G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.wT, prep.times,
                  Ns, N1, N2, tie)
-            C = prep.clip
             # tasks of consecutive bands with about equal numbers of TVE visits, a few per thread
             used = np.nonzero(np.diff(ptr) > 0)[0]
             if used.shape[0] == 0:
                 prog.advance(est)
                 continue
-            n_task = int(min(used.shape[0], max(8 * threads, est // _TASK_TESTS)))
+            if rect is None:
+                n_task = int(min(used.shape[0], max(8 * threads, est // _TASK_TESTS)))
+            else:
+                n_task = int(min(used.shape[0], max(min(8 * threads, 1 + est_tasks // _RECT_TASK_SAMPLES),
+                                                    est_tasks // _TASK_TESTS)))
             load = np.cumsum(np.diff(ptr)[used])
             # the last two tasks of each thread half as big: the threads run out of work closer together
             weight = np.ones(n_task)
@@ -1799,8 +1883,8 @@ def kernels_ready() -> bool:
 
 def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows: list | None = None,
                  should_cancel=None, progress=None, stats: dict | None = None, merge: bool = True,
-                 end_attributes: bool = True) -> Segments:
-    """All trace segments of one object's TAO for every pixel sample of the camera.
+                 end_attributes: bool = True, regions=None) -> Segments:
+    """All trace segments of one object's TAO for every pixel sample of the camera (or of `regions`).
 
     windows: absolute (t_lo, t_hi) frame ranges (merged; clamped to the sampled range of a moving
     object); None = all sampled time.  A static object (one sample) is hit for each whole window (None:
@@ -1817,19 +1901,39 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     end_attributes: compute bary0, bary1, depth0 and depth1 (the default).  False leaves them out
     (SkippedAttribute stand-ins that raise SkippedAttributeError when read), as the render engine
     traces: fragments compute barycentrics and depth at their own times, and the kernel then writes
-    63 instead of 127 bytes per segment.  Every other field is the same bits either way."""
+    63 instead of 127 bytes per segment.  Every other field is the same bits either way.
+    regions: None (every pixel sample over `windows`), or a list of (windows_r, rects_r) for a moving
+    object: the pixel samples inside rects_r (half-open (x0, y0, x1, y1) pixel rectangles, row 0 at
+    the bottom, clipped to the image, disjoint; None: the whole image) are traced over windows_r, in
+    one preparation of the TAO over `windows` (None: the union of the windows_r), and each gets
+    exactly the segments a whole-image trace over windows_r gives it (in another order, with other
+    trace ids; the regions of one pixel sample should not overlap in time, or it gets both's).
+    A static object ignores regions (it is traced everywhere over `windows`, else their union)."""
     from .traces import connect_traces
 
     _check_inputs(motion, camera, obj_index)
+    if regions is not None:
+        regions = [(_merge_windows(w, motion.name),
+                    None if r is None else _check_rects(r, camera.width, camera.height, motion.name))
+                   for w, r in regions]
+        if windows is None:
+            windows = [x for w, _ in regions for x in w]
+        if motion.n_samples == 1:
+            regions = None
     acc = _new_stats()
     t0 = time.perf_counter()
     D = np.ascontiguousarray(camera.sample_directions())
     if windows is None and motion.n_samples == 1:
         windows = [(float(motion.times[0]), float(motion.times[0]))]
     prep = _Prepared(motion, camera, obj_index, windows, merge, end_attributes)
+    jobs = None
+    if regions is not None:
+        whole = [(0, camera.width - 1, 0, camera.height - 1)]
+        jobs = [(_clip_ranges(prep.times, _intersect_windows(w, prep.windows)), whole if r is None else r)
+                for w, r in regions]
     acc["time_setup"] += time.perf_counter() - t0
     prog = _Progress(prep.per_int.sum(), progress, should_cancel)
-    seg, traced = _trace_prepared(prep, camera, D, prog, acc)
+    seg, traced = _trace_prepared(prep, camera, D, prog, acc, jobs)
     t1 = time.perf_counter()
     if not traced:
         seg.trace = connect_traces(seg)

@@ -1,0 +1,255 @@
+"""Need-driven tracing: trace an object only at the pixel samples and times some effect can use.
+
+Each effect declares where it can emit (EffectDecl.emits): a list of needs (t_lo, t_hi, rects),
+rects an (m, 4) array of half-open pixel rectangles (x0, y0, x1, y1) or None for anywhere.
+INSTANT and MOTION_BLUR need their window anywhere, STROBOSCOPIC its strobe instants anywhere,
+SPEED_LINES thin boxes along its seeds' screen paths (effects.builtin).  An object whose effects do
+not all declare (a node or scripted program, an effect type without `emits`), whose list has a time
+modifier (TIME_SHIFT: the effects after it see shifted times), or that is static, needs everything:
+its windows anywhere (object_needs returns None).
+
+Visibility is decided per pixel sample and time bin across all objects (tao.fragments.mark_visible),
+so a need holds for every object: object A must be traced at (sample, t) wherever any object's
+effect may emit at (sample, bin of t), or A would no longer hide what is behind it there.  Every need
+is widened to the whole bins of the dt grid it touches (pad_to_bins): a fragment's part lies in one
+bin, and a trace cut at bin edges gives those bins' fragments exactly, so every fragment an effect
+can read, and the visibility among them, is the same as a full trace's.
+
+required_windows (effects.windows) stays the union of the windows: it decides the TAO sampling.
+tile_windows answers, for one pixel rectangle, the windows an object must be traced over there;
+trace_plan turns the needs into a few kernel passes for the whole image (one everywhere, one per
+time block over the rectangles the block's needs cover), disjoint in time at every pixel sample.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .api import EmitInputs, get_effect
+from .windows import effect_window, merge_ranges
+
+# time blocks of trace_plan, in frames (rounded to whole bins): a pixel sample near a seed path is
+# traced over the blocks its needs touch, so shorter blocks trace less time but make more regions
+BLOCK_FRAMES = 0.25
+# rectangles of a block are merged on a grid of TILE pixels (fewer, larger kernel rectangles)
+TILE = 4
+
+
+class NeedError(ValueError):
+    """A declaration that returned something unusable; the message names object, effect and fix."""
+
+
+def pad_to_bins(lo: float, hi: float, dt: float) -> tuple:
+    """[lo, hi] widened to the whole bins of the grid k*dt it touches (at least one); the ends are the
+    products float(k) * dt, the bin edges tao.fragments computes (with its correction of a division
+    that rounds across an edge), so a trace cut there gives the bins' fragments bit for bit."""
+    k0 = float(math.floor(lo / dt))
+    if k0 * dt > lo:
+        k0 -= 1.0
+    k1 = float(math.ceil(hi / dt))
+    if k1 * dt < hi:
+        k1 += 1.0
+    k1 = max(k1, k0 + 1.0)
+    return (k0 * dt, k1 * dt)
+
+
+def _intersect(a: list, b: list) -> list:
+    """Intersection of two merged lists of closed ranges (instants kept)."""
+    out = []
+    i = j = 0
+    while i < len(a) and j < len(b):
+        lo, hi = max(a[i][0], b[j][0]), min(a[i][1], b[j][1])
+        if lo <= hi:
+            out.append((lo, hi))
+        if a[i][1] < b[j][1]:
+            i += 1
+        else:
+            j += 1
+    return merge_ranges(out)
+
+
+def _subtract(a: list, b: list) -> list:
+    """a minus b (merged closed ranges; the cut ends are kept, so pieces abut b)."""
+    out = []
+    for lo, hi in a:
+        cur = lo
+        for blo, bhi in b:
+            if bhi < cur or blo > hi:
+                continue
+            if blo > cur:
+                out.append((cur, blo))
+            cur = max(cur, bhi)
+        if cur < hi:
+            out.append((cur, hi))
+    return out
+
+
+def _check_need(need, what: str):
+    try:
+        lo, hi, rects = need
+        lo, hi = float(lo), float(hi)
+    except (TypeError, ValueError):
+        raise NeedError(f"{what}: each need must be (t_lo, t_hi, rects), got {need!r}")
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+        raise NeedError(f"{what}: need times must be finite with t_lo <= t_hi, got ({lo}, {hi})")
+    if rects is not None:
+        r = np.asarray(rects)
+        if r.ndim != 2 or r.shape[1] != 4 or not np.issubdtype(r.dtype, np.number) \
+                or not np.all(np.isfinite(r)):
+            raise NeedError(f"{what}: need rects must be an (m, 4) array of pixel rectangles "
+                            f"(x0, y0, x1, y1), or None for anywhere; got shape {r.shape}")
+        rects = np.floor(r).astype(np.int64)
+    return lo, hi, rects
+
+
+def object_needs(name: str, effects, frame: float, dt: float, camera, motion, seeds_for=None,
+                 warnings=None):
+    """The needs of one object's enabled effects, (t_lo, t_hi, rects) each padded to bins, or None
+    when the object needs everything (see the module doc).  seeds_for(inst, params) -> the effect's
+    seeds (effects.seeds.SeedFn) for an effect with a seed_mode parameter.  A declaration that fails
+    or returns something unusable gives None (full tracing, which is always right) and a sentence in
+    `warnings`."""
+    if motion is None or motion.n_samples < 2:
+        return None
+    out = []
+    for inst in effects:
+        if not getattr(inst, "enabled", True):
+            continue
+        decl = get_effect(inst.type_id)
+        if getattr(inst, "program", None) is not None or decl.modifies_time or decl.emits is None:
+            return None
+        what = f"object '{name}', effect '{inst.name or inst.type_id}'"
+        try:
+            params = decl.resolve(inst.params)
+            seeds = seeds_for(inst, params) if (seeds_for is not None and "seed_mode" in params) else None
+            inp = EmitInputs(current_time=float(frame), window=effect_window(inst, frame, dt), camera=camera,
+                             dt=float(dt), motion=motion, seeds=seeds)
+            needs = decl.emits(params, inp)
+            if needs is None:
+                return None
+            for need in needs:
+                lo, hi, rects = _check_need(need, what)
+                out.append(pad_to_bins(lo, hi, dt) + (rects,))
+        except Exception as err:   # noqa: BLE001 - any failure falls back to full tracing
+            if warnings is not None:
+                warnings.append(f"{what}: its emit region could not be used ({err}); the object is traced "
+                                f"everywhere over its windows instead (slower, same image)")
+            return None
+    return out
+
+
+def scene_needs(per_object: list, windows: list, dt: float) -> list:
+    """All objects' needs together (what every object must be traced for): per_object[i] the needs of
+    object i (None: everything, i.e. its windows anywhere), windows[i] its required windows (None:
+    not traced)."""
+    out = []
+    for needs, w in zip(per_object, windows):
+        if w is None:
+            continue
+        if needs is None:
+            out.extend(pad_to_bins(lo, hi, dt) + (None,) for lo, hi in w)
+        else:
+            out.extend(needs)
+    return out
+
+
+def _hits(rects, rect) -> bool:
+    x0, y0, x1, y1 = rect
+    r = rects
+    return bool(np.any((r[:, 0] < x1) & (r[:, 2] > x0) & (r[:, 1] < y1) & (r[:, 3] > y0)))
+
+
+def tile_windows(needs: list, rect, windows: list) -> list:
+    """The windows an object with required windows `windows` must be traced over in the pixel
+    rectangle rect = (x0, y0, x1, y1) (half-open): its windows cut to the needs (scene_needs) that
+    are anywhere or have a rectangle meeting rect."""
+    times = [(lo, hi) for lo, hi, rects in needs if rects is None or _hits(rects, rect)]
+    return _intersect(merge_ranges(windows), merge_ranges(times))
+
+
+def _mask_rects(mask: np.ndarray, tile: int, width: int, height: int) -> list:
+    """Disjoint pixel rectangles covering the True tiles: runs along each tile row, merged with the
+    rows above while the runs are the same."""
+    out = []
+    open_runs: dict = {}    # (c0, c1) -> first tile row
+    for r in range(mask.shape[0] + 1):
+        runs = set()
+        if r < mask.shape[0]:
+            row = np.concatenate([[False], mask[r], [False]])
+            d = np.flatnonzero(row[1:] != row[:-1])
+            runs = set(zip(d[0::2].tolist(), d[1::2].tolist()))
+        for run in list(open_runs):
+            if run not in runs:
+                r0 = open_runs.pop(run)
+                out.append((run[0] * tile, r0 * tile, min(run[1] * tile, width), min(r * tile, height)))
+        for run in runs:
+            open_runs.setdefault(run, r)
+    return out
+
+
+def trace_plan(needs: list, windows: list, camera, dt: float, block: float = BLOCK_FRAMES,
+               tile: int = TILE):
+    """The kernel regions of one object (tao.kernel.trace_object(regions=...)): a list of
+    (windows, rects) (rects None: the whole image), or None when its windows everywhere are needed
+    (one ordinary trace).
+
+    The first region traces the times needed anywhere (E) over the whole image.  The rest of the
+    object's windows is cut into blocks of `block` frames on the bin grid; each tile of tile x tile
+    pixels gets the blocks whose time some rectangle need meeting the tile overlaps, and the tiles
+    with the same blocks form one region (their merged rectangles, over those blocks).  So every pixel
+    sample is traced over disjoint times that together cover tile_windows there."""
+    windows = merge_ranges(windows)
+    if not windows:
+        return None
+    every = _intersect(windows, merge_ranges([(lo, hi) for lo, hi, r in needs if r is None]))
+    if every == windows:
+        return None
+    regions = [(every, None)] if every else []
+    regional = [(lo, hi, r) for lo, hi, r in needs if r is not None and r.shape[0]]
+    rest = _subtract(windows, every)
+    if not rest or not regional:
+        return regions
+    nb = max(1, int(round(block / dt)))
+    blocks = []
+    for lo, hi in rest:
+        k = math.floor(lo / (nb * dt))
+        while float(k * nb) * dt < hi:
+            b0, b1 = max(lo, float(k * nb) * dt), min(hi, float((k + 1) * nb) * dt)
+            k += 1
+            if b1 > b0:
+                blocks.append((b0, b1))
+    if not blocks:
+        return regions
+    b_lo = np.array([b[0] for b in blocks])
+    b_hi = np.array([b[1] for b in blocks])
+    W, H = camera.width, camera.height
+    ty, tx = -(-H // tile), -(-W // tile)
+    mask = np.zeros((ty, tx, len(blocks)), bool)
+    for nlo, nhi, rects in regional:
+        # the blocks with time in common (a need padded to bins and a block share no bin when
+        # they only touch)
+        j0 = int(np.searchsorted(b_hi, nlo, side="right"))
+        j1 = int(np.searchsorted(b_lo, nhi, side="left"))
+        if j1 <= j0:
+            continue
+        r = rects.copy()
+        np.clip(r[:, 0::2], 0, W, out=r[:, 0::2])
+        np.clip(r[:, 1::2], 0, H, out=r[:, 1::2])
+        r = r[(r[:, 2] > r[:, 0]) & (r[:, 3] > r[:, 1])]
+        for x0, y0, x1, y1 in r.tolist():
+            mask[y0 // tile:(y1 - 1) // tile + 1, x0 // tile:(x1 - 1) // tile + 1, j0:j1] = True
+    flat = mask.reshape(ty * tx, len(blocks))
+    touched = np.flatnonzero(flat.any(axis=1))
+    if touched.shape[0] == 0:
+        return regions
+    keys, group = np.unique(np.packbits(flat[touched], axis=1), axis=0, return_inverse=True)
+    group = np.asarray(group).ravel()
+    for g in range(keys.shape[0]):
+        tiles = touched[group == g]
+        sel = flat[tiles[0]]
+        tmask = np.zeros(ty * tx, bool)
+        tmask[tiles] = True
+        win = merge_ranges([blocks[j] for j in np.flatnonzero(sel).tolist()])
+        regions.append((win, _mask_rects(tmask.reshape(ty, tx), tile, W, H)))
+    return regions

@@ -1,0 +1,277 @@
+"""Need-driven tracing (effects/need.py): objects are traced only where some effect can emit, and the
+image is the one a full trace gives."""
+import math
+
+import numpy as np
+import pytest
+
+from motion_effects.effects import need as need_module
+from motion_effects.effects.builtin import SPEED_LINES, STROBOSCOPIC
+from motion_effects.effects.need import pad_to_bins, tile_windows, trace_plan
+from motion_effects.effects.render import render
+from motion_effects.effects.seeds import make_seed_fn
+from motion_effects.effects.scene import (EffectInstance, Light, Material, ObjectSnapshot, RenderSettings,
+                                          SceneSnapshot)
+from motion_effects.tao.camera import Camera, look_at, perspective_frame
+from motion_effects.tao.kernel import trace_object
+from motion_effects.tao.motion import MotionData
+
+
+def _uv_sphere(segments=16, rings=10):
+    verts = [(0.0, 0.0, 1.0)]
+    for r in range(1, rings):
+        th = math.pi * r / rings
+        for s in range(segments):
+            ph = 2.0 * math.pi * s / segments
+            verts.append((math.sin(th) * math.cos(ph), math.sin(th) * math.sin(ph), math.cos(th)))
+    verts.append((0.0, 0.0, -1.0))
+    south = len(verts) - 1
+
+    def v(r, s):
+        return 1 + (r - 1) * segments + (s % segments)
+
+    faces = [(0, v(1, s), v(1, s + 1)) for s in range(segments)]
+    for r in range(1, rings - 1):
+        for s in range(segments):
+            a, b, c, d = v(r, s), v(r + 1, s), v(r + 1, s + 1), v(r, s + 1)
+            faces += [(a, b, c), (a, c, d)]
+    faces += [(v(rings - 1, s), south, v(rings - 1, s + 1)) for s in range(segments)]
+    return np.array(verts, float), np.array(faces, np.int64)
+
+
+def _rolling_ball(name="ball", x0=-6.0, x1=6.0, y=0.0, z=0.0, frames=(1.0, 48.0), turns=2.0, per_frame=2):
+    """The issue's ball: rolling along x from x0 to x1 over the frames (turns about the y axis),
+    sampled per_frame times per frame."""
+    verts, faces = _uv_sphere()
+    times = np.linspace(frames[0], frames[1], int((frames[1] - frames[0]) * per_frame) + 1)
+    pos = []
+    for t in times:
+        f = (t - frames[0]) / (frames[1] - frames[0])
+        ang = -2.0 * math.pi * turns * f
+        c, s = math.cos(ang), math.sin(ang)
+        rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+        pos.append(verts @ rot.T + [x0 + (x1 - x0) * f, y, z])
+    return MotionData(name, faces, times, np.array(pos))
+
+
+LIT = Material(base_color=(0.7, 0.5, 0.3))
+
+
+def _scene(objects, width=96, height=54, frame=30.0, dt=0.25, spp=1, eye=(0.0, -16.0, 0.0)):
+    cam = Camera(look_at(eye, (0.0, 0.0, 0.0), up=(0, 0, 1)), width, height, perspective_frame(width, height),
+                 samples=spp)
+    lights = [Light("SUN", direction=(0.3, 0.6, -1.0), energy=3.0)]
+    return SceneSnapshot(cam, objects, lights=lights,
+                         settings=RenderSettings(frame=frame, dt=dt, world_color=(0.05, 0.05, 0.08)))
+
+
+def _lines(past=20.0, **params):
+    p = {"width": 0.06, "length": 20.0, "seed_count": 12}
+    p.update(params)
+    return EffectInstance("SPEED_LINES", window_past=past, params=p)
+
+
+def _both(scene):
+    full_stats, need_stats = {}, {}
+    full = render(scene, stats=full_stats, dtype=np.float64, need_driven=False)
+    got = render(scene, stats=need_stats, dtype=np.float64)
+    return full, got, full_stats, need_stats
+
+
+def _assert_same(full, got, tol=1e-6):
+    for name in full:
+        d = np.abs(full[name].astype(np.float64) - got[name].astype(np.float64))
+        if name == "Depth":
+            assert np.array_equal(full[name], got[name]), name
+        else:
+            assert d.max() <= tol, (name, d.max())
+
+
+def test_speed_lines_and_short_blur_trace_less_and_give_the_same_image():
+    ball = ObjectSnapshot("ball", _rolling_ball(), material=LIT,
+                          effects=[_lines(), EffectInstance("MOTION_BLUR", window_past=2.0)])
+    full, got, fs, ns = _both(_scene([ball]))
+    _assert_same(full, got)
+    assert fs["n_emitted:SPEED_LINES"] > 50 and ns["n_emitted:SPEED_LINES"] == fs["n_emitted:SPEED_LINES"]
+    assert ns["n_emitted"] == fs["n_emitted"]
+    assert ns["n_trace_regions"] > 1 and fs["n_trace_regions"] == 1
+    assert ns["n_segments"] < 0.5 * fs["n_segments"], (ns["n_segments"], fs["n_segments"])
+    assert ns["kernel_stats"]["tests"] < 0.5 * fs["kernel_stats"]["tests"]
+
+
+def test_a_speed_line_hidden_by_its_own_object_stays_hidden():
+    # the ball rolls toward the camera's side at an angle, so the lines of seeds on its far side run
+    # behind the ball's own later positions: a full render hides part of them (visibility), and the
+    # need-driven one must trace the ball there too
+    ball = ObjectSnapshot("ball", _rolling_ball(x0=-6.0, x1=6.0, y=6.0, z=0.0), material=LIT,
+                          effects=[_lines(width=0.12, use_hidden=False)])
+    scene = _scene([ball], eye=(8.0, -16.0, 2.0))
+    full, got, fs, ns = _both(scene)
+    _assert_same(full, got)
+    hidden = dict(ball.effects[0].params, use_hidden=True)
+    ball_h = ObjectSnapshot("ball", ball.motion, material=LIT, effects=[_lines(**hidden)])
+    with_hidden = render(_scene([ball_h], eye=(8.0, -16.0, 2.0)), dtype=np.float64)
+    # the scene does hide some line: drawing hidden parts too changes the layer
+    assert np.abs(with_hidden["SpeedLines"] - full["SpeedLines"]).max() > 1e-3
+    assert ns["n_segments"] < fs["n_segments"]
+
+
+def test_strobe_traces_only_its_instants_and_gives_the_same_image():
+    ball = ObjectSnapshot("ball", _rolling_ball(), material=LIT,
+                          effects=[EffectInstance("STROBOSCOPIC", window_past=20.0, params={"spacing": 4.0}),
+                                   EffectInstance("MOTION_BLUR", window_past=1.0)])
+    full, got, fs, ns = _both(_scene([ball]))
+    _assert_same(full, got)
+    assert ns["n_emitted:STROBOSCOPIC"] == fs["n_emitted:STROBOSCOPIC"] > 0
+    assert ns["n_segments"] < 0.5 * fs["n_segments"]
+
+
+def test_blur_and_time_shift_scenes_are_traced_as_before():
+    blur = ObjectSnapshot("ball", _rolling_ball(), material=LIT,
+                          effects=[EffectInstance("MOTION_BLUR", window_past=3.0, params={"reference": "TRACE_END"})])
+    shift = ObjectSnapshot("ball2", _rolling_ball(z=2.5), material=LIT,
+                           effects=[EffectInstance("TIME_SHIFT", params={"magnitude": -2.0, "max_shift": 4.0}),
+                                    _lines(past=10.0, length=8.0)])
+    full, got, fs, ns = _both(_scene([blur, shift]))
+    _assert_same(full, got)
+    assert ns["n_segments"] == fs["n_segments"] and ns["n_trace_regions"] == 2
+
+
+def test_a_long_speed_line_window_on_one_object_keeps_another_objects_blur_occluded():
+    # a second ball, blurred over 20 frames, passes behind the first one's path: where the first
+    # ball was during that time (outside its own lines) it must still be traced, or the second
+    # ball's blur would show through it
+    front = ObjectSnapshot("front", _rolling_ball(x0=-6.0, x1=6.0, y=-2.0), material=LIT,
+                           effects=[_lines(), EffectInstance("MOTION_BLUR", window_past=1.0)])
+    back = ObjectSnapshot("back", _rolling_ball(x0=6.0, x1=-6.0, y=3.0), material=Material(base_color=(0.2, 0.3, 0.9)),
+                          effects=[EffectInstance("MOTION_BLUR", window_past=20.0)])
+    full, got, fs, ns = _both(_scene([front, back]))
+    _assert_same(full, got)
+
+
+def test_scripted_effect_without_a_declaration_gets_full_tracing(monkeypatch):
+    from motion_effects.effects import api
+    from motion_effects.effects.builtin import instant_program
+    decl = api.EffectDecl("NEED_TEST", "Need test", "", (), instant_program, "Instant")
+    api.register_effect(decl)
+    try:
+        ball = ObjectSnapshot("ball", _rolling_ball(), material=LIT, effects=[_lines(), EffectInstance("NEED_TEST")])
+        stats = {}
+        render(_scene([ball]), stats=stats, dtype=np.float64)
+        assert stats["n_trace_regions"] == 1
+    finally:
+        api.unregister_effect("NEED_TEST")
+
+
+def test_a_failing_declaration_falls_back_to_full_tracing_with_a_warning(monkeypatch):
+    import dataclasses
+    from motion_effects.effects import api
+
+    def broken(params, inp):
+        return [(0.0, float("nan"), None)]
+
+    monkeypatch.setitem(api._REGISTRY, "SPEED_LINES", dataclasses.replace(SPEED_LINES, emits=broken))
+    ball = ObjectSnapshot("ball", _rolling_ball(), material=LIT, effects=[_lines()])
+    stats = {}
+    render(_scene([ball]), stats=stats, dtype=np.float64)
+    assert stats["n_trace_regions"] == 1
+    assert any("object 'ball', effect 'SPEED_LINES'" in w and "traced everywhere" in w for w in stats["warnings"])
+
+
+def _spy_emitted():
+    """(list receiving each _run_effects result, the spying replacement)."""
+    from motion_effects.effects import render as render_module
+    seen = []
+    orig = render_module._run_effects
+
+    def spy(frags, *args, **kwargs):
+        parts = orig(frags, *args, **kwargs)
+        seen.append(parts)
+        return parts
+
+    return seen, spy
+
+
+def test_every_speed_line_fragment_of_a_full_render_lies_in_its_declared_region(monkeypatch):
+    from motion_effects.effects import render as render_module
+    scene = _scene([ObjectSnapshot("ball", _rolling_ball(), material=LIT, effects=[_lines(width=0.1)])], dt=0.5)
+    seen, spy = _spy_emitted()
+    monkeypatch.setattr(render_module, "_run_effects", spy)
+    render(scene, dtype=np.float64, need_driven=False)
+    cam = scene.camera
+    obj = scene.objects[0]
+    needs = need_module.object_needs("ball", obj.effects, 30.0, 0.5, cam, obj.motion,
+                                     lambda inst, params: make_seed_fn(obj.motion, params))
+    assert needs and all(r is not None for _, _, r in needs)
+    n = 0
+    for parts in seen:
+        for em, _ in parts:
+            for s, t in zip(em.sample.tolist(), em.time.tolist()):
+                px = s // cam.samples
+                x, y = px % cam.width, px // cam.width
+                assert any(lo <= t <= hi and _inside(r, x, y) for lo, hi, r in needs), (x, y, t)
+                n += 1
+    assert n > 50
+
+
+def _inside(rects, x, y):
+    return bool(np.any((rects[:, 0] <= x) & (x < rects[:, 2]) & (rects[:, 1] <= y) & (y < rects[:, 3])))
+
+
+def test_trace_plan_passes_are_disjoint_in_time_per_sample_and_cover_tile_windows():
+    cam = _scene([]).camera
+    dt = 0.25
+    needs = [pad_to_bins(28.0, 30.0, dt) + (None,),
+             pad_to_bins(14.0, 14.5, dt) + (np.array([[10, 10, 20, 14], [40, 0, 41, 54]]),),
+             pad_to_bins(21.2, 23.0, dt) + (np.array([[12, 12, 30, 30]]),)]
+    windows = [(10.0, 30.0)]
+    plan = trace_plan(needs, windows, cam, dt)
+    assert plan[0] == ([(pad_to_bins(28.0, 30.0, dt)[0], 30.0)], None)
+    for x in range(0, 96, 3):
+        for y in range(0, 54, 3):
+            traced = []
+            for w, rects in plan:
+                if rects is None or _inside(np.array(rects), x, y):
+                    traced += w
+            traced.sort()
+            for (a0, a1), (b0, b1) in zip(traced[:-1], traced[1:]):
+                assert a1 <= b0
+            want = tile_windows(needs, (x, y, x + 1, y + 1), windows)
+            for lo, hi in want:
+                assert any(a <= lo and hi <= b for a, b in need_module.merge_ranges(traced)), (x, y, lo, hi)
+
+
+def test_trace_object_in_regions_gives_each_sample_its_whole_image_segments():
+    # two regions of one trace: rectangles over 20..30 and a strip over 22.5..24 only; each sample
+    # gets the segments of a whole-image trace over its region's windows, bit for bit
+    cam = _scene([], spp=2).camera
+    motion = _rolling_ball()
+    rects = [(30, 10, 50, 30), (50, 20, 70, 25), (0, 0, 96, 3)]
+    strip = [(0, 30, 96, 40)]
+    part = trace_object(motion, cam, end_attributes=False,
+                        regions=[([(20.0, 30.0)], rects), ([(22.5, 24.0)], strip)])
+    full = trace_object(motion, cam, windows=[(20.0, 30.0)], end_attributes=False)
+    short = trace_object(motion, cam, windows=[(22.5, 24.0)], end_attributes=False)
+
+    def inside(seg, rs):
+        px = seg.sample // cam.samples
+        x, y = px % cam.width, px // cam.width
+        m = np.zeros(len(seg), bool)
+        for x0, y0, x1, y1 in rs:
+            m |= (x >= x0) & (x < x1) & (y >= y0) & (y < y1)
+        return m
+
+    a, b = inside(full, rects), inside(short, strip)
+    assert a.sum() > 100 and b.sum() > 100 and a.sum() + b.sum() == len(part)
+    expect = full.take(np.flatnonzero(a))
+    expect = type(full).concat([expect, short.take(np.flatnonzero(b))])
+
+    def rows(seg, sel=None):
+        sel = np.arange(len(seg)) if sel is None else np.flatnonzero(sel)
+        keys = [seg.sample[sel], seg.face[sel], seg.t0[sel], seg.t1[sel], seg.facing[sel], seg.kind0[sel],
+                seg.kind1[sel], seg.edge0[sel], seg.edge1[sel], seg.interval[sel], seg.interval1[sel]]
+        order = np.lexsort(keys[::-1])
+        return [k[order] for k in keys]
+
+    for x, y in zip(rows(expect), rows(part)):
+        assert np.array_equal(x, y)
