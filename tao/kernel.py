@@ -1640,6 +1640,26 @@ class _Sink:
         return out, self.trace[:self.n], self.objs[:self.n]
 
 
+class _Ran:
+    """A task run in the calling thread, answering like a finished concurrent.futures.Future."""
+
+    def __init__(self, fn, *args):
+        self._error = None
+        self._value = None
+        try:
+            self._value = fn(*args)
+        except BaseException as err:   # noqa: BLE001 - re-raised by result(), as a Future does
+            self._error = err
+
+    def result(self):
+        if self._error is not None:
+            raise self._error
+        return self._value
+
+    def cancel(self):
+        return False
+
+
 def _band_rows(camera_width, spp):
     """Rows per band: about 6144 pixel samples.  Smaller bands keep a band's segments in cache when
     its traces are connected, larger ones visit each TVE fewer times; on the Table 1 ball
@@ -1797,10 +1817,15 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             cut = np.searchsorted(load, np.cumsum(weight)[:-1] / weight.sum() * load[-1], side="right")
             edges_b = np.unique(np.concatenate([[used[0]], used[np.minimum(cut, used.shape[0] - 1)],
                                                 [used[-1] + 1]]))
-            cap = int(est * ratio / len(edges_b)) + 1024
+            cap = int((est if rect is None else est_tasks) * ratio / len(edges_b)) + 1024
             futures = []
             for lo, hi in zip(edges_b[:-1], edges_b[1:]):
-                futures.append(pool.submit(work, task_index, int(lo), int(hi), cap, ptr, lst, boxes, P, G, C))
+                if rect is not None and len(edges_b) == 2:
+                    # one small task: here, not handed to a worker thread (on a busy machine each
+                    # hand-over can wait a scheduler time slice)
+                    futures.append(_Ran(work, task_index, int(lo), int(hi), cap, ptr, lst, boxes, P, G, C))
+                else:
+                    futures.append(pool.submit(work, task_index, int(lo), int(hi), cap, ptr, lst, boxes, P, G, C))
                 task_index += 1
             n_chunk = 0
             t_chunk = 0

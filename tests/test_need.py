@@ -88,11 +88,12 @@ def _assert_same(full, got, tol=1e-6):
 
 
 def test_speed_lines_and_short_blur_trace_less_and_give_the_same_image():
+    # the ball at 192 x 108: lines over 20 frames, blur over 2
     ball = ObjectSnapshot("ball", _rolling_ball(), material=LIT,
-                          effects=[_lines(), EffectInstance("MOTION_BLUR", window_past=2.0)])
-    full, got, fs, ns = _both(_scene([ball]))
+                          effects=[_lines(width=0.03, seed_count=4), EffectInstance("MOTION_BLUR", window_past=2.0)])
+    full, got, fs, ns = _both(_scene([ball], width=192, height=108))
     _assert_same(full, got)
-    assert fs["n_emitted:SPEED_LINES"] > 50 and ns["n_emitted:SPEED_LINES"] == fs["n_emitted:SPEED_LINES"]
+    assert fs["n_emitted:SPEED_LINES"] > 100 and ns["n_emitted:SPEED_LINES"] == fs["n_emitted:SPEED_LINES"]
     assert ns["n_emitted"] == fs["n_emitted"]
     assert ns["n_trace_regions"] > 1 and fs["n_trace_regions"] == 1
     assert ns["n_segments"] < 0.5 * fs["n_segments"], (ns["n_segments"], fs["n_segments"])
@@ -104,13 +105,13 @@ def test_a_speed_line_hidden_by_its_own_object_stays_hidden():
     # behind the ball's own later positions: a full render hides part of them (visibility), and the
     # need-driven one must trace the ball there too
     ball = ObjectSnapshot("ball", _rolling_ball(x0=-6.0, x1=6.0, y=6.0, z=0.0), material=LIT,
-                          effects=[_lines(width=0.12, use_hidden=False)])
-    scene = _scene([ball], eye=(8.0, -16.0, 2.0))
+                          effects=[_lines(width=0.05, seed_count=6, use_hidden=False)])
+    scene = _scene([ball], eye=(8.0, -16.0, 2.0), width=192, height=108)
     full, got, fs, ns = _both(scene)
     _assert_same(full, got)
     hidden = dict(ball.effects[0].params, use_hidden=True)
     ball_h = ObjectSnapshot("ball", ball.motion, material=LIT, effects=[_lines(**hidden)])
-    with_hidden = render(_scene([ball_h], eye=(8.0, -16.0, 2.0)), dtype=np.float64)
+    with_hidden = render(_scene([ball_h], eye=(8.0, -16.0, 2.0), width=192, height=108), dtype=np.float64)
     # the scene does hide some line: drawing hidden parts too changes the layer
     assert np.abs(with_hidden["SpeedLines"] - full["SpeedLines"]).max() > 1e-3
     assert ns["n_segments"] < fs["n_segments"]
