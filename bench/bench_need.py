@@ -45,7 +45,7 @@ def uv_sphere(segments=32, rings=20):
     faces, uvs = [], []
     for s in range(segments):
         faces.append((0, v(1, s), v(1, s + 1)))
-        uvs.append(((s + 0.5) / segments, 1.0), uv(1, s), uv(1, s + 1))
+        uvs.append((((s + 0.5) / segments, 1.0), uv(1, s), uv(1, s + 1)))
     for r in range(1, rings - 1):
         for s in range(segments):
             a, b, c, d = v(r, s), v(r + 1, s), v(r + 1, s + 1), v(r, s + 1)
