@@ -1,7 +1,8 @@
 """The one pure render entry point (DESIGN.md §1): SceneSnapshot -> layers.
 
 Pipeline, per frame:
-  objects with enabled effects: required windows -> trace kernel -> segments -> fragments (all
+  objects with enabled effects: required windows -> where and when the effects can emit
+  (effects.need: kernel regions) -> trace kernel -> segments -> fragments (all
   objects together, so visibility is marked across objects; only the optional attributes the
   effects and their SHADE read, _fragment_attributes) -> effect programs (run_object_effects)
   -> emitted fragments;
