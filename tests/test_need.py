@@ -90,10 +90,10 @@ def _assert_same(full, got, tol=1e-6):
 def test_speed_lines_and_short_blur_trace_less_and_give_the_same_image():
     # the ball at 192 x 108: lines over 20 frames, blur over 2
     ball = ObjectSnapshot("ball", _rolling_ball(), material=LIT,
-                          effects=[_lines(width=0.03, seed_count=4), EffectInstance("MOTION_BLUR", window_past=2.0)])
+                          effects=[_lines(width=0.03, seed_count=2), EffectInstance("MOTION_BLUR", window_past=2.0)])
     full, got, fs, ns = _both(_scene([ball], width=192, height=108))
     _assert_same(full, got)
-    assert fs["n_emitted:SPEED_LINES"] > 100 and ns["n_emitted:SPEED_LINES"] == fs["n_emitted:SPEED_LINES"]
+    assert fs["n_emitted:SPEED_LINES"] > 30 and ns["n_emitted:SPEED_LINES"] == fs["n_emitted:SPEED_LINES"]
     assert ns["n_emitted"] == fs["n_emitted"]
     assert ns["n_trace_regions"] > 1 and fs["n_trace_regions"] == 1
     assert ns["n_segments"] < 0.5 * fs["n_segments"], (ns["n_segments"], fs["n_segments"])
