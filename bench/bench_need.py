@@ -9,6 +9,11 @@ The scene of issue 18, built as a SceneSnapshot (not through Blender): a UV sphe
 need_driven=False and once with need_driven=True (after a warm-up render that loads the kernels) and
 prints seconds per stage, segments, kernel tests, fragments, emitted fragments and the largest
 difference between the two images.  Numbers are printed, never asserted.
+
+2026-12-18 18:36 UTC, 2-core development machine under load (5-7), c5aedfd: full tracing 37.9 s
+(kernel 7.6 s, fragments 20.0 s), 5,687,964 segments, 14,404,206 fragments; need-driven 12.6 s
+(kernel 4.5 s, fragments 2.5 s), 178 kernel regions, 1,166,772 segments, 2,511,320 fragments; the
+same 700,951 emitted fragments and no difference in any layer.
 """
 from __future__ import annotations
 
