@@ -85,12 +85,15 @@ class Param:
         if self.is_array(value):
             return self._validate_array(value, n, bad)
 
+        lo, hi = self._bounds()
+
         def check_range(x):
-            if not np.isfinite(x):
+            # a Python int of any size (INT, INT_LIST) is finite; np.isfinite does not take big ones
+            if not isinstance(x, (int, np.integer)) and not np.isfinite(x):
                 bad(f"must be finite, got {x}")
-            if self.min is not None and x < self.min:
+            if lo is not None and x < lo:
                 bad(f"must be >= {self.min}, got {x}")
-            if self.max is not None and x > self.max:
+            if hi is not None and x > hi:
                 bad(f"must be <= {self.max}, got {x}")
 
         if k == "FLOAT":
@@ -156,6 +159,18 @@ class Param:
             return "" if value is None else str(value)
         bad(f"unknown parameter kind {k!r}")
 
+    def _bounds(self):
+        """(min, max) as compared: for the float kinds, widened to the float32 value Blender stores
+        for the bound (a FloatProperty with min=1e-6 holds 9.99999997e-07 at its slider's minimum), so
+        whatever the UI can set is accepted."""
+        lo, hi = self.min, self.max
+        if self.kind in ("FLOAT", "COLOR", "VECTOR", "CURVE"):
+            if lo is not None:
+                lo = min(float(lo), float(np.float32(lo)))
+            if hi is not None:
+                hi = max(float(hi), float(np.float32(hi)))
+        return lo, hi
+
     def _validate_array(self, value, n, bad):
         if not self.per_fragment:
             bad("cannot vary per fragment (it sets times shared by all fragments); give one value, "
@@ -179,10 +194,11 @@ class Param:
         fin = np.isfinite(flat)
         if not fin.all():
             first(~fin, "must be finite")
-        if self.min is not None and (flat < self.min).any():
-            first(flat < self.min, f"must be >= {self.min}")
-        if self.max is not None and (flat > self.max).any():
-            first(flat > self.max, f"must be <= {self.max}")
+        lo, hi = self._bounds()
+        if lo is not None and (flat < lo).any():
+            first(flat < lo, f"must be >= {self.min}")
+        if hi is not None and (flat > hi).any():
+            first(flat > hi, f"must be <= {self.max}")
         v.setflags(write=False)
         return v
 

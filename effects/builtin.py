@@ -95,7 +95,7 @@ SPEED_LINES_PARAMS = (
     Param("seed_count", "INT", 12, "Number of automatically distributed seed points", min=1, max=4096,
           label="Seed Count"),
     Param("seed_vertices", "INT_LIST", (), "Vertex indices used as seeds when Seeds is Vertices", min=0,
-          label="Seed Vertices"),
+          max=2**31 - 1, label="Seed Vertices"),
     Param("seed_random", "INT", 0, "Random seed of the automatic distribution", min=0, max=2**31 - 1,
           label="Seed Random"),
     Param("width", "FLOAT", 0.02,

@@ -88,10 +88,13 @@ def blackman_harris_filter(values: np.ndarray, camera, width: float, positions: 
     return out.reshape(h, w, -1)
 
 
-def pixel_filter(values: np.ndarray, camera, kind: str = "BOX", width: float = 1.5) -> np.ndarray:
-    """Filter (P, C) pixel-sample values into an (H, W, C) image (row 0 = bottom)."""
+def pixel_filter(values: np.ndarray, camera, kind: str = "BOX", width: float = 1.5,
+                 positions: np.ndarray | None = None) -> np.ndarray:
+    """Filter (P, C) pixel-sample values into an (H, W, C) image (row 0 = bottom).  Each channel is
+    filtered on its own, so filtering channel groups apart gives the same bits; positions (the
+    camera's sample_positions(), for BLACKMAN_HARRIS) may be passed to reuse them across calls."""
     if kind == "BOX":
         return box_filter(values, camera)
     if kind in ("BLACKMAN_HARRIS", "BLACKMAN-HARRIS"):
-        return blackman_harris_filter(values, camera, width)
+        return blackman_harris_filter(values, camera, width, positions)
     raise ValueError(f"render settings: pixel filter must be 'BOX' or 'BLACKMAN_HARRIS', got {kind!r}")

@@ -26,7 +26,7 @@ import zlib
 
 import numpy as np
 
-from ..tao.fragments import ATTRIBUTES, make_fragments
+from ..tao.fragments import ATTRIBUTES, FragmentBudgetError, make_fragments
 from ..tao.kernel import TraceCancelled, kernels_ready, trace_object
 from ..tao.motion import MotionData
 from ..tao.soa import Segments
@@ -35,6 +35,7 @@ from .builtin import run_object_effects, shade_reads
 from .composite import Compositor, EmittedSet, over_background, rgba
 from .filter import pixel_filter
 from .instant import instant_fragments
+from .limits import LimitError, check_object, check_windows
 from .passes import COMBINED, DEPTH, list_passes
 from .scene import SceneSnapshot
 from .shade import shade
@@ -155,7 +156,15 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     windows = [None] * len(scene.objects)
     for i, obj in enumerate(scene.objects):
         effects = _enabled_effects(obj)
-        w = required_windows(effects, frame, max_speed=_max_speed(obj.motion), dt=dt) if effects else []
+        try:
+            # hard limits and cost estimates before anything is traced (effects/limits.py)
+            check_windows(obj.name, effects)
+            w = required_windows(effects, frame, max_speed=_max_speed(obj.motion), dt=dt) if effects else []
+            if effects and w:
+                check_object(obj.name, effects, w, obj.motion, camera, settings)
+        except LimitError as err:
+            warnings.append(f"{err}; rendering it without effects at frame {frame:g}")
+            effects, w = [], []
         if effects and w:
             traced.append((i, obj, effects))
             windows[i] = w
@@ -224,8 +233,16 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             _cancelled(should_cancel)
             t0 = _time.perf_counter()
             rows = None if len(chunks) == 1 else order[(ends[c - 1] if c else 0):ends[c]]
-            frags = make_fragments(segments, motions, camera, dt, windows=windows, rows=rows,
-                                   attributes=attributes)
+            try:
+                frags = make_fragments(segments, motions, camera, dt, windows=windows, rows=rows,
+                                       attributes=attributes, max_bytes=settings.memory_budget)
+            except FragmentBudgetError as err:
+                names = ", ".join(f"'{o.name}'" for _, o, _ in traced)
+                raise RenderError(f"objects {names}: their effects' windows in time bins of Trace Spacing "
+                                  f"{dt:g} frames make {err.n_fragments:,} fragments ({err.nbytes >> 20:,} MiB), "
+                                  f"more than the memory budget of {settings.memory_budget >> 20:,} MiB; "
+                                  f"shorten the effects' windows (Past/Future), raise Render Properties > "
+                                  f"Motion Effects > Trace Spacing, or raise Memory Budget") from None
             del rows
             clock.add("fragments", _time.perf_counter() - t0)
             stats["n_fragments"] += len(frags)
@@ -251,6 +268,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         inst_layer = layer_index.get(get_effect("INSTANT").layer, -1)
         t0 = _time.perf_counter()
         for i, obj in instant:
+            _cancelled(should_cancel)
             sel = np.flatnonzero(fi.obj == i)
             if sel.size == 0:
                 continue
@@ -278,6 +296,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     planes = [over_background(rgb, alpha, world, settings.transparent)]
     shift_layer = layer_index.get(get_effect("TIME_SHIFT").layer, -1)
     for li in range(len(layer_names)):
+        _cancelled(should_cancel)     # one layer composite between polls
         if li == shift_layer:   # what the effects after a time shift emitted (see effects/builtin.py)
             lr, la, _ = comp.subset_composite(shifted, holdout=layer_holdout)
         else:
@@ -290,14 +309,20 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     report(0.95, "pixel filter")
 
     # -- pixel filter --------------------------------------------------------------------------
-    _cancelled(should_cancel)
+    # one layer at a time, polling cancel between them (the filter works per channel: the same bits
+    # as filtering all layers at once)
     t0 = _time.perf_counter()
-    filtered = pixel_filter(np.concatenate(planes, axis=1), camera, settings.filter, settings.filter_width)
+    positions = camera.sample_positions() if settings.filter != "BOX" else None
+    filtered = []
+    for plane in planes:
+        _cancelled(should_cancel)
+        filtered.append(pixel_filter(plane, camera, settings.filter, settings.filter_width, positions=positions))
+    del positions
     clock.add("filter", _time.perf_counter() - t0)
 
-    out = {COMBINED.name: filtered[:, :, 0:4].astype(dtype), DEPTH.name: depth[:, :, None].astype(dtype)}
+    out = {COMBINED.name: filtered[0].astype(dtype), DEPTH.name: depth[:, :, None].astype(dtype)}
     for li, name in enumerate(layer_names):
-        out[name] = filtered[:, :, 4 * (li + 1):4 * (li + 2)].astype(dtype)
+        out[name] = filtered[li + 1].astype(dtype)
     clock.add("total", _time.perf_counter() - t_start)
     report(1.0, "done")
     return out
@@ -363,6 +388,7 @@ def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warni
         shade_time = [0.0]
 
         def shade_fn(fr, obj=obj, shade_time=shade_time):
+            _cancelled(should_cancel)      # one SHADE call between polls
             ts = _time.perf_counter()
             out = shade(fr, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings,
                         motion=obj.motion)
@@ -372,6 +398,7 @@ def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warni
         marks = []  # (type_id, start time, shading seconds so far) per effect context made
 
         def ctx_factory(inst, obj=obj, i=i, marks=marks, shade_fn=shade_fn):
+            _cancelled(should_cancel)      # one effect program between polls
             marks.append((inst.type_id, _time.perf_counter(), shade_time[0]))
             decl = get_effect(inst.type_id)
             params = decl.resolve(inst.params)

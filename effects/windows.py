@@ -14,6 +14,8 @@ object's largest speed is known, else max_shift.
 """
 from __future__ import annotations
 
+import math
+
 from . import api
 
 
@@ -28,9 +30,9 @@ def effect_window(inst, frame: float, dt: float = 0.0) -> tuple:
     """(lo, hi) absolute window of one effect instance at `frame` (frames), in its own time."""
     decl = get_effect(inst.type_id)
     past, future = float(inst.window_past), float(inst.window_future)
-    if past < 0 or future < 0:
+    if not (0.0 <= past < math.inf and 0.0 <= future < math.inf):   # NaN fails both comparisons
         raise ValueError(f"effect '{inst.name or inst.type_id}': window_past and window_future must be "
-                         f">= 0 frames, got {past} and {future}")
+                         f"finite numbers of frames >= 0, got {past} and {future}")
     frame = float(frame)
     if decl.type_id == "INSTANT":
         q = frame + decl.resolve(inst.params)["time_offset"]

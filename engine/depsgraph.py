@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from ..effects import limits
 from ..effects.api import EffectParamError, get_effect
 from ..effects.seeds import REST_ATTRIBUTE
 from ..effects.windows import required_windows
@@ -423,15 +424,28 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
     geo, light_obs, instance_snaps = _instances(depsgraph, frame, st.emission_only, warnings)
     lights = [lt for lt in (read_light(o.evaluated_get(depsgraph)) for o in light_obs) if lt is not None]
     objs = []
+    budget = int(st.memory_budget) << 20
     for ob in geo:
+        if should_cancel is not None and should_cancel():   # one object's mesh between polls
+            raise ReadCancelled()
         o = _Obj(ob, _effects_of(ob, warnings))
-        o.windows = effect_windows(o.effects, frame, float(st.trace_spacing), ob.name)
-        if o.windows and st.tao_sampling == "UNIFORM":
-            o.times = sampling.grid_times(o.windows, st.tao_samples_per_frame)
         s, topo = _read_geometry(ob.evaluated_get(depsgraph), topology=True, normals=True)
         if s is None or topo is None or topo.faces.shape[0] == 0:
             warnings.append(f"object '{ob.name}': has no faces at frame {frame:g}; it is not rendered")
             continue
+        try:
+            # windows and TAO cost bounded before any time is made or evaluated (effects/limits.py)
+            limits.check_windows(ob.name, o.effects)
+            o.windows = effect_windows(o.effects, frame, float(st.trace_spacing), ob.name)
+            adaptive = st.tao_sampling == "ADAPTIVE"
+            limits.check_tao_samples(ob.name, o.effects, o.windows, topo.n_vertices, budget,
+                                     per_frame=st.tao_samples_per_frame,
+                                     max_samples=int(st.tao_max_samples) if adaptive else None)
+        except limits.LimitError as e:
+            warnings.append(f"{e}; rendering it without effects at frame {frame:g}")
+            o.effects, o.windows = [], []
+        if o.windows and st.tao_sampling == "UNIFORM":
+            o.times = sampling.grid_times(o.windows, st.tao_samples_per_frame)
         o.topology = topo
         cache.put(scene.name, o.name, frame, s)
         objs.append(o)
@@ -467,7 +481,7 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
     settings = RenderSettings(frame=frame, dt=float(st.trace_spacing), filter=st.filter_type,
                               filter_width=float(st.filter_width), world_color=read_world_color(scene),
                               transparent=bool(r.film_transparent), layer_holdout=bool(st.layer_holdout),
-                              memory_budget=int(st.memory_budget) << 20)
+                              memory_budget=budget)
     return SceneSnapshot(camera=camera, objects=snap_objects, lights=lights, settings=settings), warnings, stats
 
 

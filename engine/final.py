@@ -23,7 +23,7 @@ JOB_LOG = []
 
 
 def _cancelled_types():
-    types = [ReadCancelled]
+    types = [ReadCancelled, passes.WriteCancelled]
     try:
         from ..tao.kernel import TraceCancelled
         types.append(TraceCancelled)
@@ -85,10 +85,12 @@ def render(engine, depsgraph):
 
         layers = render_snapshot(snapshot, progress=progress, should_cancel=should_cancel, stats=stats)
         LAST_STATS["render"] = dict(stats)
+        for w in stats.get("warnings", []):   # the renderer's own (limits, shading, ...)
+            engine.report({"WARNING"}, w)
         passes.add_passes(engine, view_layer)
         cam = snapshot.camera
         passes.write_result(engine, view_layer, layers, cam.width, cam.height,
-                            passes.border_rect(scene.render, cam.width, cam.height))
+                            passes.border_rect(scene.render, cam.width, cam.height), should_cancel=should_cancel)
         engine.update_progress(1.0)
         LAST_STATS["seconds"] = time.perf_counter() - t0
         JOB_LOG.append((snapshot.settings.frame, read_stats["frame_sets"], read_stats["cache_hits"],

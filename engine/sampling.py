@@ -12,6 +12,8 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from ..effects.limits import MAX_TAO_SAMPLES, tao_sample_count
+
 # Times are compared by their value rounded to this many decimals: grid times are m/k with k <= 256,
 # computed as m/k in float64 (error < 1e-13 for |m/k| < 1e6), far inside 1e-9.
 _KEY_DECIMALS = 9
@@ -54,6 +56,12 @@ def grid_times(windows, per_frame: int) -> np.ndarray:
     k = int(per_frame)
     if k < 1:
         raise ValueError(f"TAO samples per frame must be >= 1, got {per_frame}")
+    if not all(math.isfinite(lo) and math.isfinite(hi) for lo, hi in windows):
+        raise ValueError(f"TAO sample windows must be finite, got {list(windows)}")
+    n = tao_sample_count(windows, k)
+    if n > MAX_TAO_SAMPLES:   # the callers check this first with a message naming the effect
+        raise ValueError(f"TAO sample windows {merge_windows(windows)} at {k} per frame need {n} samples, "
+                         f"more than {MAX_TAO_SAMPLES}")
     times = set()
     for lo, hi in merge_windows(windows):
         times.add(time_key(lo))

@@ -33,6 +33,18 @@ from .soa import SkippedAttribute, SkippedAttributeError  # noqa: F401  (public 
 
 # refuse grids that would need more fragments than this (memory: ~180 bytes each)
 MAX_FRAGMENTS = 200_000_000
+# bytes per fragment: the fields always made (sample, obj, face, segment, trace, bin, time, duration,
+# bary, depth, facing, visible) and each optional attribute (position, normal, uv, velocity)
+FRAGMENT_FIXED_BYTES = 90
+FRAGMENT_ATTRIBUTE_BYTES = (24, 24, 16, 24)
+
+
+class FragmentBudgetError(ValueError):
+    """make_fragments would need more memory than max_bytes; .n_fragments and .nbytes say how much."""
+
+    def __init__(self, message, n_fragments, nbytes):
+        super().__init__(message)
+        self.n_fragments, self.nbytes = n_fragments, nbytes
 
 
 def interpolate_positions(motion: MotionData, times: np.ndarray) -> np.ndarray:
@@ -381,7 +393,7 @@ def _fill(prows, pseg, pa, pb, pstart, dt,
 
 def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
                    windows: list | None = None, rows: np.ndarray | None = None,
-                   attributes=None) -> Fragments:
+                   attributes=None, max_bytes: int | None = None) -> Fragments:
     """Resample `segments` on the grid of spacing dt (frames); motions[o] is the MotionData of the
     segments with obj == o, windows[o] an optional list of (lo, hi) ranges the fragments are clipped
     to (None: the whole segment).  Visibility is marked across all objects (mark_visible).
@@ -393,7 +405,10 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
     attributes: the optional attributes to compute, a subset of ATTRIBUTES (position, normal, uv,
     velocity); None (the default) computes all.  The others are SkippedAttribute stand-ins that
     raise SkippedAttributeError when read.  The attributes computed are the same bits whatever the
-    subset (time, duration, bary, depth, visible and the segment fields are always made)."""
+    subset (time, duration, bary, depth, visible and the segment fields are always made).
+
+    max_bytes: the fragments' memory limit (None: only MAX_FRAGMENTS); the exact count is known
+    before anything is allocated, and more raises FragmentBudgetError."""
     want = _wanted(attributes)
     dt = float(dt)
     if not (np.isfinite(dt) and dt > 0.0):
@@ -457,6 +472,11 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
     if total > MAX_FRAGMENTS:
         raise ValueError(f"make_fragments: dt={dt:g} frames would make {total} fragments; raise the trace "
                          f"sampling distance")
+    nbytes = total * (FRAGMENT_FIXED_BYTES + sum(b for b, w in zip(FRAGMENT_ATTRIBUTE_BYTES, want) if w))
+    if max_bytes is not None and nbytes > max_bytes:
+        raise FragmentBudgetError(f"make_fragments: dt={dt:g} frames would make {total} fragments "
+                                  f"({nbytes >> 20} MiB), more than the {int(max_bytes) >> 20} MiB allowed",
+                                  total, nbytes)
     f8 = np.float64
 
     def optional(flag, name, width):

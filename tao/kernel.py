@@ -65,6 +65,10 @@ from .soa import CROSS_EDGE, CROSS_SAMPLE, CROSS_WINDOW, Segments, SkippedAttrib
 from .traces import connect_local
 
 
+# Longest wait for a band task before cancel is polled again (seconds).
+_POLL_SECONDS = 0.1
+
+
 class TraceCancelled(Exception):
     """Raised by trace_object / trace_scene when should_cancel() returned True."""
 
@@ -1645,6 +1649,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
     trace ids are already set."""
     import threading
     from concurrent.futures import ThreadPoolExecutor
+    from concurrent.futures import TimeoutError as FuturesTimeout
     from ._numba import thread_count
 
     chunks = list(prep.chunks())
@@ -1686,7 +1691,9 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
         sink.put(index, n, O, ids, n_tr)
         return n, tests, in_boxes, t1 - t0, t2 - t1, time.perf_counter() - t2
 
-    with ThreadPoolExecutor(max_workers=threads) as pool:
+    pool = ThreadPoolExecutor(max_workers=threads)
+    stopped = False
+    try:
         for g0, n_int, f0, nf, est in chunks:
             prog.check()
             _check_memory(prep.motion.name, sink.n + int(est * ratio))
@@ -1723,7 +1730,14 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             b_chunk = 0
             try:
                 for fu in futures:
-                    n, tests, in_boxes, tk, tc, to = fu.result()
+                    # wait in slices, polling cancel: a task (or the kernel's first load or compile, which
+                    # runs in the task) may take long, and Esc must answer within _POLL_SECONDS
+                    while True:
+                        try:
+                            n, tests, in_boxes, tk, tc, to = fu.result(timeout=_POLL_SECONDS)
+                            break
+                        except FuturesTimeout:
+                            prog.check()
                     n_chunk += n
                     t_chunk += tests
                     b_chunk += in_boxes
@@ -1737,11 +1751,16 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                 for fu in futures:
                     fu.cancel()
                 sink.abort()
+                stopped = True
                 raise
             if b_chunk:   # per box sample, as the estimates est count
                 ratio = max(0.02, min(1.0, 1.5 * n_chunk / b_chunk))
             stats_acc["tests"] += t_chunk
             stats_acc["box_tests"] += b_chunk
+    finally:
+        # after a cancel or an error the running tasks finish on their own (their results are
+        # dropped: the sink is aborted); the caller does not wait for them
+        pool.shutdown(wait=not stopped, cancel_futures=True)
     out, trace, objs = sink.result()
     total = sink.n
     wall = time.perf_counter() - t_a

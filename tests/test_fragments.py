@@ -616,3 +616,19 @@ def test_visibility_does_not_depend_on_the_thread_count(ball_fragments):
     np.testing.assert_array_equal(one.visible, fr.visible)
     np.testing.assert_array_equal(again.visible, fr.visible)
     np.testing.assert_array_equal(_bits(one.bary), _bits(fr.bary))
+
+
+def test_make_fragments_refuses_more_than_max_bytes():
+    """The exact count is known before any allocation: over max_bytes is a FragmentBudgetError that
+    says how many fragments and bytes; at exactly the need it renders."""
+    from motion_effects.tao.fragments import FragmentBudgetError
+
+    seg, m, cam = segments(SQUARE_SEGS), sliding_square(), ray_camera()
+    n = len(make_fragments(seg, [m], cam, 0.01))
+    need = n * (90 + 24 + 24 + 16 + 24)
+    assert len(make_fragments(seg, [m], cam, 0.01, max_bytes=need)) == n
+    with pytest.raises(FragmentBudgetError, match=f"would make {n} fragments") as err:
+        make_fragments(seg, [m], cam, 0.01, max_bytes=need - 1)
+    assert (err.value.n_fragments, err.value.nbytes) == (n, need)
+    # only the attributes asked for count
+    assert len(make_fragments(seg, [m], cam, 0.01, attributes=(), max_bytes=n * 90)) == n

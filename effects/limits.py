@@ -1,0 +1,264 @@
+"""Hard limits and cost estimates, checked before anything is allocated (issue 19, item 6).
+
+A user value that sizes an allocation or a loop is bounded here, early, with a message that names
+the object, the effect, the parameter and what to change:
+
+  window_past / window_future   finite, >= 0 and at most MAX_WINDOW_FRAMES (check_windows)
+  TAO samples                   the sample times the windows need (uniform: length x Samples per
+                                Frame; adaptive: Max Samples) at most MAX_TAO_SAMPLES per object,
+                                and times x vertices within the memory budget (check_tao_samples)
+  fragments                     time bins (window / Trace Spacing) x the pixel samples the object
+                                covers, within the memory budget (estimate_fragments, check_object)
+  Stroboscopic instants         window / Spacing instants, and the (fragment, instant) pairs its
+                                program tests when Spacing is below Trace Spacing
+  Speed Lines seeds             seeds x TAO samples (the seed paths), within the memory budget
+
+The memory budget is RenderSettings.memory_budget (bytes, None = unbounded: only the hard limits
+apply), from scene.motion_effects.memory_budget (MiB).  The estimates are of the renderer's own
+arrays for one object; they are estimates (the fragments' from screen boxes of the motion), not
+bounds, and tao.fragments.make_fragments checks the exact count again before it allocates.
+
+The engine (engine/depsgraph.py) and the pure renderer (effects/render.py) call these; a LimitError
+there is a warning and the object renders without effects (one bad object never fails the frame).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .api import get_effect
+from .windows import merge_ranges
+
+# A window longer than this (frames; ~69 minutes at 24 fps) is a typo or an overflow, not a shot.
+MAX_WINDOW_FRAMES = 1.0e5
+# TAO samples of one object: the same cap as the adaptive Max Samples property (ui/properties.py).
+MAX_TAO_SAMPLES = 100_000
+
+# Bytes per fragment with every optional attribute (tao.soa.Fragments: 16 int/float fields, 178 B).
+FRAGMENT_BYTES = 180
+# Per TAO sample and vertex: world positions and normals (float64 x 3 each), and the camera-space
+# copy the kernel and the fragments make of the positions.
+TAO_VERTEX_BYTES = 72
+# Per TAO sample of an object: its matrix, cache entry and time.
+TAO_SAMPLE_BYTES = 256
+# Per (fragment, strobe instant) pair the Stroboscopic program tests: its test arrays, and the copy it
+# emits (the fragment taken for shading, its colour, its emitted row and the compositing copies);
+# measured: 4.3 M pairs (Spacing 0.001 at Trace Spacing 0.1) peaked at 1.8 GiB.
+STROBE_PAIR_BYTES = 400
+# Per strobe instant (its number, time and membership test).
+STROBE_INSTANT_BYTES = 32
+# Per seed and TAO sample: seed positions at the samples and their face corners (12 float64).
+SEED_SAMPLE_BYTES = 96
+
+
+class LimitError(ValueError):
+    """A user value whose cost is out of bounds; the message names object, effect, parameter and fix
+    (also kept as .obj, .effect, .param)."""
+
+    def __init__(self, message: str, obj: str = "", effect: str = "", param: str = ""):
+        super().__init__(message)
+        self.obj, self.effect, self.param = obj, effect, param
+
+
+def _mib(nbytes) -> str:
+    return f"{nbytes / (1 << 20):,.0f} MiB"
+
+
+def _effect_name(inst) -> str:
+    name = getattr(inst, "name", "") or ""
+    if name:
+        return name
+    try:
+        return get_effect(inst.type_id).label
+    except KeyError:
+        return str(inst.type_id)
+
+
+_BUDGET_FIX = "or raise Render Properties > Motion Effects > Memory Budget"
+
+
+def check_windows(obj_name: str, effects) -> None:
+    """Every enabled effect's window_past / window_future is a finite number of frames in
+    [0, MAX_WINDOW_FRAMES] (a NaN, an inf or Blender's float32 maximum would size the sampling loops)."""
+    for inst in effects:
+        if not getattr(inst, "enabled", True):
+            continue
+        for attr, label in (("window_past", "Past"), ("window_future", "Future")):
+            raw = getattr(inst, attr, 0.0)
+            try:
+                v = float(raw)
+            except (TypeError, ValueError):
+                v = math.nan
+            if math.isfinite(v) and 0.0 <= v <= MAX_WINDOW_FRAMES:
+                continue
+            what = "a finite number of frames" if not math.isfinite(v) else \
+                "at least 0 frames" if v < 0 else f"at most {MAX_WINDOW_FRAMES:g} frames"
+            raise LimitError(f"object '{obj_name}', effect '{_effect_name(inst)}', parameter '{label}' "
+                             f"({attr}): must be {what}, got {raw!r}; set the effect's window "
+                             f"(Object Properties > Motion Effects > {label}) to the frames it should see",
+                             obj_name, _effect_name(inst), attr)
+
+
+def _longest(effects):
+    """The enabled effect with the longest window (past + future), for messages."""
+    best, length = None, -1.0
+    for inst in effects:
+        if getattr(inst, "enabled", True):
+            n = float(getattr(inst, "window_past", 0.0)) + float(getattr(inst, "window_future", 0.0))
+            if n > length:
+                best, length = inst, n
+    return best
+
+
+def windows_length(windows) -> float:
+    """Frames covered by the union of (lo, hi) windows."""
+    return float(sum(hi - lo for lo, hi in merge_ranges(windows)))
+
+
+def tao_sample_count(windows, per_frame: int) -> int:
+    """An upper bound of the uniform TAO sample times grid_times makes for windows (every grid time
+    inside plus both ends of each merged window), computed without making them."""
+    k = int(per_frame)
+    return int(sum(math.floor((hi - lo) * k) + 3 for lo, hi in merge_ranges(windows)))
+
+
+def check_tao_samples(obj_name: str, effects, windows, n_vertices: int, budget, *, per_frame: int = None,
+                      max_samples: int = None) -> int:
+    """The TAO of one object: at most MAX_TAO_SAMPLES sample times, and times x vertices within the
+    budget (bytes, None: unbounded).  Uniform sampling gives per_frame (Samples per Frame), adaptive
+    max_samples (its Max Samples, an upper bound).  Returns the sample count estimate."""
+    if not windows:
+        return 0
+    if max_samples is not None:
+        n = min(int(max_samples), tao_sample_count(windows, per_frame or 1))
+        knob = "Render Properties > Motion Effects > Time Sampling > Max Samples"
+    else:
+        n = tao_sample_count(windows, per_frame)
+        knob = "Render Properties > Motion Effects > Time Sampling > Samples per Frame"
+    inst = _longest(effects)
+    name = _effect_name(inst) if inst is not None else "?"
+    where = (f"object '{obj_name}', effect '{name}', parameters 'Past'/'Future' (window_past "
+             f"{float(inst.window_past):g}, window_future {float(inst.window_future):g} frames)"
+             if inst is not None else f"object '{obj_name}'")
+    length = windows_length(windows)
+    if n > MAX_TAO_SAMPLES:
+        raise LimitError(f"{where}: its windows ({length:g} frames) need {n:,} TAO samples, more than "
+                         f"{MAX_TAO_SAMPLES:,}; shorten the window or lower {knob}",
+                         obj_name, name, "window_past")
+    cost = n * (int(n_vertices) * TAO_VERTEX_BYTES + TAO_SAMPLE_BYTES)
+    if budget is not None and cost > budget:
+        raise LimitError(f"{where}: {n:,} TAO samples x {int(n_vertices):,} vertices need about {_mib(cost)}, "
+                         f"more than the memory budget of {_mib(budget)}; shorten the window, lower "
+                         f"{knob}, {_BUDGET_FIX}", obj_name, name, "window_past")
+    return n
+
+
+# -- fragments ---------------------------------------------------------------------------------
+
+def _boxes(motion, camera) -> np.ndarray:
+    """(N_t, 4) pixel box (x0, y0, x1, y1) of the object at each TAO sample, clipped to the image;
+    a sample with a vertex at or behind the eye (perspective) gets the whole image."""
+    W, H = float(camera.width), float(camera.height)
+    out = np.empty((motion.n_samples, 4))
+    pos = motion.positions
+    step = max(1, (1 << 22) // max(motion.n_vertices * 3, 1))      # bounded temporaries
+    for s in range(0, motion.n_samples, step):
+        cam = camera.to_camera(pos[s:s + step])
+        px = camera.project(cam)
+        bad = ~np.all(np.isfinite(px), axis=(1, 2))
+        if not camera.is_ortho:
+            bad |= np.any(cam[..., 2] > -float(camera.clip_start), axis=1)
+        with np.errstate(invalid="ignore"):
+            lo = np.nanmin(np.where(np.isfinite(px), px, np.nan), axis=1) if px.shape[1] else np.zeros((len(px), 2))
+            hi = np.nanmax(np.where(np.isfinite(px), px, np.nan), axis=1) if px.shape[1] else np.zeros((len(px), 2))
+        box = np.concatenate([lo, hi], axis=1)
+        box[bad] = (0.0, 0.0, W, H)
+        out[s:s + step] = box
+    out[:, [0, 2]] = np.clip(out[:, [0, 2]], 0.0, W)
+    out[:, [1, 3]] = np.clip(out[:, [1, 3]], 0.0, H)
+    return out
+
+
+def estimate_fragments(motion, camera, windows, dt: float) -> float:
+    """About how many fragments the object makes: per TAO interval, the pixel samples in the screen
+    box of the object at its two ends times the interval's time inside the windows in bins of dt
+    (at least one bin where it touches a window); a static object: its box times the windows."""
+    merged = merge_ranges(windows)
+    if not merged:
+        return 0.0
+    boxes = _boxes(motion, camera)
+    spp = float(camera.samples)
+    if motion.n_samples == 1:
+        area = (boxes[0, 2] - boxes[0, 0]) * (boxes[0, 3] - boxes[0, 1]) * spp
+        return float(sum(area * max((hi - lo) / dt, 1.0) for lo, hi in merged))
+    t = motion.times
+    b = np.concatenate([np.minimum(boxes[:-1, :2], boxes[1:, :2]), np.maximum(boxes[:-1, 2:], boxes[1:, 2:])], axis=1)
+    area = np.maximum(b[:, 2] - b[:, 0], 0.0) * np.maximum(b[:, 3] - b[:, 1], 0.0) * spp
+    total = 0.0
+    for lo, hi in merged:
+        overlap = np.minimum(t[1:], hi) - np.maximum(t[:-1], lo)
+        touch = overlap >= 0.0
+        total += float(np.sum(np.where(touch, area * np.maximum(overlap / dt, 1.0), 0.0)))
+    return total
+
+
+def check_object(obj_name: str, effects, windows, motion, camera, settings) -> float:
+    """Everything an object with effects costs in the renderer, before it is traced: its TAO (hard
+    limit), its fragments, its Stroboscopic pairs and its Speed Lines seed paths against the memory
+    budget.  `effects` are the enabled EffectInstances with resolved params (or raw: resolved here).
+    Returns the estimated bytes."""
+    check_windows(obj_name, effects)
+    budget = getattr(settings, "memory_budget", None)
+    dt = float(settings.dt)
+    if motion.n_samples > MAX_TAO_SAMPLES:
+        raise LimitError(f"object '{obj_name}': {motion.n_samples:,} TAO samples, more than "
+                         f"{MAX_TAO_SAMPLES:,}; shorten its effects' windows or lower Samples per Frame",
+                         obj_name)
+    frags = estimate_fragments(motion, camera, windows, dt)
+    inst = _longest(effects)
+    name = _effect_name(inst) if inst is not None else "?"
+    cost = frags * FRAGMENT_BYTES
+    if budget is not None and cost > budget:
+        raise LimitError(f"object '{obj_name}', effect '{name}': its windows ({windows_length(windows):g} frames) "
+                         f"in time bins of Trace Spacing {dt:g} frames over the pixel samples it covers make "
+                         f"about {frags:,.0f} fragments ({_mib(cost)}), more than the memory budget of "
+                         f"{_mib(budget)}; shorten the effect's window (Past/Future), raise Render Properties "
+                         f"> Motion Effects > Trace Spacing, {_BUDGET_FIX}",
+                         obj_name, name, "window_past")
+    for inst in effects:
+        if not getattr(inst, "enabled", True):
+            continue
+        if getattr(inst, "program", None) is not None:
+            continue        # a node or scripted program: its own parameters, no built-in costs
+        decl = get_effect(inst.type_id)
+        try:
+            params = decl.resolve(inst.params)
+        except ValueError:
+            continue        # reported with its object by the effect run itself
+        name = _effect_name(inst)
+        if decl.type_id == "STROBOSCOPIC":
+            sp = float(params["spacing"])
+            length = float(inst.window_past) + float(inst.window_future)
+            n_inst = length / sp + 1.0
+            if params["max_copies"] > 0:
+                n_inst = min(n_inst, params["max_copies"] + 1.0)
+            pairs = frags * (dt / sp + 1.0)
+            extra = pairs * STROBE_PAIR_BYTES + (length / sp + 1.0) * STROBE_INSTANT_BYTES
+            if budget is not None and extra > budget:
+                raise LimitError(f"object '{obj_name}', effect '{name}', parameter 'Spacing' (spacing): "
+                                 f"{sp:g} frames over its {length:g}-frame window gives {n_inst:,.0f} copies "
+                                 f"and about {pairs:,.0f} fragment-instant tests ({_mib(extra)}), more than "
+                                 f"the memory budget of {_mib(budget)}; raise Spacing (at least Trace "
+                                 f"Spacing, {dt:g}), shorten the window, {_BUDGET_FIX}",
+                                 obj_name, name, "spacing")
+        if "seed_mode" in params:
+            k = len(params["seed_vertices"]) if params["seed_mode"] == "VERTICES" else int(params["seed_count"])
+            extra = float(k) * motion.n_samples * SEED_SAMPLE_BYTES
+            if budget is not None and extra > budget:
+                param = "seed_vertices" if params["seed_mode"] == "VERTICES" else "seed_count"
+                raise LimitError(f"object '{obj_name}', effect '{name}', parameter '{param}': {k:,} seeds "
+                                 f"followed over {motion.n_samples:,} TAO samples need about {_mib(extra)}, "
+                                 f"more than the memory budget of {_mib(budget)}; use fewer seeds, shorten the "
+                                 f"window, {_BUDGET_FIX}", obj_name, name, param)
+    return cost
