@@ -180,34 +180,42 @@ def _boxes(motion, camera) -> np.ndarray:
     return out
 
 
-def estimate_fragments(motion, camera, windows, dt: float) -> float:
+def estimate_fragments(motion, camera, windows, dt: float, segments: bool = False):
     """About how many fragments the object makes: per TAO interval, the pixel samples in the screen
     box of the object at its two ends times the interval's time inside the windows in bins of dt
-    (at least one bin where it touches a window); a static object: its box times the windows."""
+    (at least one bin where it touches a window); a static object: its box times the windows.
+    segments=True returns (fragments, segments), the segments estimated as one per box sample and
+    interval touching a window (more than the kernel makes where it merges across intervals)."""
     merged = merge_ranges(windows)
     if not merged:
-        return 0.0
+        return (0.0, 0.0) if segments else 0.0
     boxes = _boxes(motion, camera)
     spp = float(camera.samples)
     if motion.n_samples == 1:
         area = (boxes[0, 2] - boxes[0, 0]) * (boxes[0, 3] - boxes[0, 1]) * spp
-        return float(sum(area * max((hi - lo) / dt, 1.0) for lo, hi in merged))
+        frags = float(sum(area * max((hi - lo) / dt, 1.0) for lo, hi in merged))
+        return (frags, float(area * len(merged))) if segments else frags
     t = motion.times
     b = np.concatenate([np.minimum(boxes[:-1, :2], boxes[1:, :2]), np.maximum(boxes[:-1, 2:], boxes[1:, 2:])], axis=1)
     area = np.maximum(b[:, 2] - b[:, 0], 0.0) * np.maximum(b[:, 3] - b[:, 1], 0.0) * spp
-    total = 0.0
+    total = n_seg = 0.0
     for lo, hi in merged:
         overlap = np.minimum(t[1:], hi) - np.maximum(t[:-1], lo)
         touch = overlap >= 0.0
         total += float(np.sum(np.where(touch, area * np.maximum(overlap / dt, 1.0), 0.0)))
-    return total
+        n_seg += float(np.sum(np.where(touch, area, 0.0)))
+    return (total, n_seg) if segments else total
 
 
-def check_object(obj_name: str, effects, windows, motion, camera, settings) -> float:
+def check_object(obj_name: str, effects, windows, motion, camera, settings, chunk_segments=None) -> float:
     """Everything an object with effects costs in the renderer, before it is traced: its TAO (hard
     limit), its fragments, its Stroboscopic pairs and its Speed Lines seed paths against the memory
     budget.  `effects` are the enabled EffectInstances with resolved params (or raw: resolved here).
-    Returns the estimated bytes."""
+
+    chunk_segments: the renderer makes fragments and runs the effects per range of pixel samples of
+    about this many segments (effects.render.CHUNK_SEGMENTS; None: all at once, as for node and
+    scripted programs), so the fragments and strobe copies held at once are the object's estimate
+    divided by the number of ranges its estimated segments fill.  Returns the estimated peak bytes."""
     check_windows(obj_name, effects)
     budget = getattr(settings, "memory_budget", None)
     dt = float(settings.dt)
@@ -215,14 +223,16 @@ def check_object(obj_name: str, effects, windows, motion, camera, settings) -> f
         raise LimitError(f"object '{obj_name}': {motion.n_samples:,} TAO samples, more than "
                          f"{MAX_TAO_SAMPLES:,}; shorten its effects' windows or lower Samples per Frame",
                          obj_name)
-    frags = estimate_fragments(motion, camera, windows, dt)
+    frags, n_seg = estimate_fragments(motion, camera, windows, dt, segments=True)
+    if chunk_segments:
+        frags /= max(1.0, math.floor(n_seg / float(chunk_segments)))     # held at once
     inst = _longest(effects)
     name = _effect_name(inst) if inst is not None else "?"
     cost = frags * FRAGMENT_BYTES
     if budget is not None and cost > budget:
         raise LimitError(f"object '{obj_name}', effect '{name}': its windows ({windows_length(windows):g} frames) "
                          f"in time bins of Trace Spacing {dt:g} frames over the pixel samples it covers make "
-                         f"about {frags:,.0f} fragments ({_mib(cost)}), more than the memory budget of "
+                         f"about {frags:,.0f} fragments at once ({_mib(cost)}), more than the memory budget of "
                          f"{_mib(budget)}; shorten the effect's window (Past/Future), raise Render Properties "
                          f"> Motion Effects > Trace Spacing, {_BUDGET_FIX}",
                          obj_name, name, "window_past")

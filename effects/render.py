@@ -161,7 +161,9 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             check_windows(obj.name, effects)
             w = required_windows(effects, frame, max_speed=_max_speed(obj.motion), dt=dt) if effects else []
             if effects and w:
-                check_object(obj.name, effects, w, obj.motion, camera, settings)
+                chunked = (chunk_segments if chunk_segments is not None else CHUNK_SEGMENTS) \
+                    if _sample_local(effects) else None
+                check_object(obj.name, effects, w, obj.motion, camera, settings, chunk_segments=chunked)
         except LimitError as err:
             warnings.append(f"{err}; rendering it without effects at frame {frame:g}")
             effects, w = [], []

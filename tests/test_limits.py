@@ -15,7 +15,6 @@ import bpy
 from blender_util import (add_camera, add_effect, add_square, addon, emission_material,  # noqa: F401
                           empty_scene, key_location, scene_frame_set)
 
-from motion_effects.effects import limits
 from motion_effects.effects.api import get_effect
 from motion_effects.engine import depsgraph as dg
 from motion_effects.engine import final, passes
@@ -60,6 +59,7 @@ def test_non_finite_window_warns_names_parameter_and_renders(empty_scene, value)
 
 
 def test_window_limits_in_the_pure_renderer_and_grid_times():
+    from motion_effects.effects import limits
     from motion_effects.effects.scene import EffectInstance
 
     with pytest.raises(limits.LimitError, match=r"effect 'Blur', parameter 'Future' \(window_future\): must be "
@@ -90,6 +90,7 @@ def test_tao_samples_over_the_limit_warn_before_sampling(empty_scene):
 
 def test_fragment_estimate_follows_the_real_count(empty_scene):
     """The estimate made before tracing is within a factor of two of the fragments made."""
+    from motion_effects.effects import limits
     from motion_effects.effects.render import render
     from motion_effects.effects.windows import required_windows
 
