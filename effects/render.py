@@ -34,7 +34,7 @@ import zlib
 
 import numpy as np
 
-from ..tao.fragments import ATTRIBUTES, make_fragments
+from ..tao.fragments import ATTRIBUTES, FragmentBudgetError, make_fragments
 from ..tao.kernel import TraceCancelled, kernels_ready, trace_object
 from ..tao.motion import (MotionData, MotionDataError, camera_relative_matrices, camera_relative_positions,
                           normals_to_world)
@@ -44,6 +44,7 @@ from .builtin import run_object_effects, shade_reads
 from .composite import Compositor, EmittedSet, over_background, rgba
 from .filter import pixel_filter
 from .instant import instant_fragments
+from .limits import LimitError, check_object, check_windows
 from .passes import COMBINED, DEPTH, list_passes
 from .scripted import ScriptError
 from .scene import SceneSnapshot
@@ -184,6 +185,17 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     windows = {}                 # frame of reference -> per scene index, the trace windows (or None)
     for i, obj in enumerate(scene.objects):
         effects = _enabled_effects(obj)
+        try:
+            # hard limits and cost estimates before anything is traced (effects/limits.py)
+            check_windows(obj.name, effects)
+            w = required_windows(effects, frame, max_speed=_max_speed(obj.motion), dt=dt) if effects else []
+            if effects and w:
+                chunked = (chunk_segments if chunk_segments is not None else CHUNK_SEGMENTS) \
+                    if _sample_local(effects) else None
+                check_object(obj.name, effects, w, obj.motion, camera, settings, chunk_segments=chunked)
+        except LimitError as err:
+            warnings.append(f"{err}; rendering it without effects at frame {frame:g}")
+            effects = []
         n_before = len(traced)
         for ref, o, effs in (_by_reference(obj, effects, camera, scene.camera_motion, warnings)
                              if effects else []):
@@ -273,8 +285,16 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             _cancelled(should_cancel)
             t0 = _time.perf_counter()
             rows = None if len(chunks) == 1 else order[(ends[c - 1] if c else 0):ends[c]]
-            frags = make_fragments(segments, motions, camera, dt, windows=windows[ref], rows=rows,
-                                   attributes=attributes)
+            try:
+                frags = make_fragments(segments, motions, camera, dt, windows=windows[ref], rows=rows,
+                                       attributes=attributes, max_bytes=settings.memory_budget)
+            except FragmentBudgetError as err:
+                names = ", ".join(f"'{o.name}'" for _, o, _, _ in group)
+                raise RenderError(f"objects {names}: their effects' windows in time bins of Trace Spacing "
+                                  f"{dt:g} frames make {err.n_fragments:,} fragments ({err.nbytes >> 20:,} MiB), "
+                                  f"more than the memory budget of {settings.memory_budget >> 20:,} MiB; "
+                                  f"shorten the effects' windows (Past/Future), raise Render Properties > "
+                                  f"Motion Effects > Trace Spacing, or raise Memory Budget") from None
             del rows
             clock.add("fragments", _time.perf_counter() - t0)
             stats["n_fragments"] += len(frags)
@@ -310,6 +330,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         inst_layer = layer_index.get(get_effect("INSTANT").layer, -1)
         t0 = _time.perf_counter()
         for i, obj in instant:
+            _cancelled(should_cancel)
             sel = np.flatnonzero(fi.obj == i)
             if sel.size == 0:
                 continue
@@ -337,6 +358,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     planes = [over_background(rgb, alpha, world, settings.transparent)]
     shift_layer = layer_index.get(get_effect("TIME_SHIFT").layer, -1)
     for li in range(len(layer_names)):
+        _cancelled(should_cancel)     # one layer composite between polls
         if li == shift_layer:   # what the effects after a time shift emitted (see effects/builtin.py)
             lr, la, _ = comp.subset_composite(shifted, holdout=layer_holdout)
         else:
@@ -349,14 +371,20 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     report(0.95, "pixel filter")
 
     # -- pixel filter --------------------------------------------------------------------------
-    _cancelled(should_cancel)
+    # one layer at a time, polling cancel between them (the filter works per channel: the same bits
+    # as filtering all layers at once)
     t0 = _time.perf_counter()
-    filtered = pixel_filter(np.concatenate(planes, axis=1), camera, settings.filter, settings.filter_width)
+    positions = camera.sample_positions() if settings.filter != "BOX" else None
+    filtered = []
+    for plane in planes:
+        _cancelled(should_cancel)
+        filtered.append(pixel_filter(plane, camera, settings.filter, settings.filter_width, positions=positions))
+    del positions
     clock.add("filter", _time.perf_counter() - t0)
 
-    out = {COMBINED.name: filtered[:, :, 0:4].astype(dtype), DEPTH.name: depth[:, :, None].astype(dtype)}
+    out = {COMBINED.name: filtered[0].astype(dtype), DEPTH.name: depth[:, :, None].astype(dtype)}
     for li, name in enumerate(layer_names):
-        out[name] = filtered[:, :, 4 * (li + 1):4 * (li + 2)].astype(dtype)
+        out[name] = filtered[li + 1].astype(dtype)
     clock.add("total", _time.perf_counter() - t_start)
     report(1.0, "done")
     return out
@@ -508,7 +536,8 @@ def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warni
             continue
         try:
             parts.extend(_object_effects(frags, traced, i, obj, effects, scene, camera, world, frame, dt,
-                                         textures, warnings, layer_index, clock, stats, seed_cache))
+                                         textures, warnings, layer_index, clock, stats, seed_cache,
+                                         should_cancel))
         except _OBJECT_ERRORS as err:
             msg = str(err)
             if f"'{obj.name}'" not in msg:
@@ -519,7 +548,7 @@ def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warni
 
 
 def _object_effects(frags, traced, i, obj, effects, scene, camera, world, frame, dt, textures, warnings,
-                    layer_index, clock, stats, seed_cache) -> list:
+                    layer_index, clock, stats, seed_cache, should_cancel) -> list:
     """_run_effects for one traced object (index i)."""
     parts = []
     # one traced object (the common case) needs no copy of its fragments
@@ -527,6 +556,7 @@ def _object_effects(frags, traced, i, obj, effects, scene, camera, world, frame,
     shade_time = [0.0]
 
     def shade_fn(fr, obj=obj, shade_time=shade_time):
+        _cancelled(should_cancel)      # one SHADE call between polls
         ts = _time.perf_counter()
         out = shade(fr, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings,
                     motion=obj.motion)
@@ -536,6 +566,7 @@ def _object_effects(frags, traced, i, obj, effects, scene, camera, world, frame,
     marks = []  # (type_id, start time, shading seconds so far) per effect context made
 
     def ctx_factory(inst, obj=obj, i=i, marks=marks, shade_fn=shade_fn):
+        _cancelled(should_cancel)      # one effect program between polls
         marks.append((inst.type_id, _time.perf_counter(), shade_time[0]))
         decl = get_effect(inst.type_id)
         params = decl.resolve(inst.params)
