@@ -36,7 +36,8 @@ def _square_scene(scene, type_id="MOTION_BLUR", past=4.0, **params):
 
 
 def _render_warnings():
-    return list(final.LAST_STATS.get("warnings", [])) + list(final.LAST_STATS.get("render", {}).get("warnings", []))
+    # the scene reader's and the renderer's warnings, as the user is shown them (engine/final.py)
+    return list(final.LAST_STATS.get("warnings", []))
 
 
 # -- item 6/8: windows -------------------------------------------------------------------------------
