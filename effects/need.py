@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from .api import EmitInputs, get_effect
+from .seeds import SeedError
 from .windows import effect_window, merge_ranges
 
 # time blocks of trace_plan, in frames (rounded to whole bins): a pixel sample near a seed path is
@@ -136,7 +137,9 @@ def object_needs(name: str, effects, frame: float, dt: float, camera, motion, se
                 lo, hi, rects = _check_need(need, what)
                 out.append(pad_to_bins(lo, hi, dt) + (rects,))
         except Exception as err:   # noqa: BLE001 - any failure falls back to full tracing
-            if warnings is not None:
+            # no seeds on this object's surface: its effect program meets the same error and the
+            # renderer reports it once (the object then renders without effects), so no warning here
+            if warnings is not None and not isinstance(err, SeedError):
                 warnings.append(f"{what}: its emit region could not be used ({err}); the object is traced "
                                 f"everywhere over its windows instead (slower, same image)")
             return None
