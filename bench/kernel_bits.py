@@ -36,7 +36,8 @@ _GRID = 2.0 ** -20
 
 
 def load_package(root: pathlib.Path):
-    """Import the repository at `root` as the package motion_effects (tests and bench do the same)."""
+    """Import the repository at `root` as the package motion_effects (benchutil.load_package for any
+    root: --against traces with another revision's package)."""
     if PKG not in sys.modules:
         spec = importlib.util.spec_from_file_location(PKG, root / "__init__.py",
                                                       submodule_search_locations=[str(root)])
@@ -51,6 +52,8 @@ def _grid(x) -> np.ndarray:
 
 
 def _sphere(segments=24, rings=10):
+    """A UV sphere, kept here rather than taken from bench/scenes.py: --against imports the package of
+    another revision, and the workloads must not change with the revision under test."""
     verts = [(0.0, 0.0, 1.0)]
     for r in range(1, rings):
         th = math.pi * r / rings
