@@ -622,7 +622,7 @@ def is_socket_param(p: Param) -> bool:
 
 
 def effect_node_type(decl: EffectDecl) -> NodeType:
-    """The node of one effect type, generated from its declaration (STYLE.md habit 3)."""
+    """The node of one effect type, generated from its declaration (each effect is declared once: docs/DESIGN.md §5)."""
     socks = tuple(_socket_from_param(p) for p in decl.params if is_socket_param(p))
     props = tuple(p for p in decl.params if not is_socket_param(p)) + WINDOW_PROPS
     emit = () if decl.modifies_time else EMIT_SOCKETS

@@ -1,4 +1,4 @@
-"""The one pass list (STYLE.md habit 4).
+"""The one pass list: registration and the render result both read it (docs/DESIGN.md §7).
 
 Every place that names a render pass (RenderEngine.update_render_passes, the render result, the
 EXR writer, tests) iterates this list; effect layers come from the effect declarations.

@@ -1,4 +1,4 @@
-"""Blender properties, generated from the effect declarations (STYLE.md habit 3).
+"""Blender properties, generated from the effect declarations (one declaration per effect: docs/DESIGN.md §5).
 
 One namespace PointerProperty per ID type (BlendLuxCore style):
 
