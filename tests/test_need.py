@@ -12,31 +12,15 @@ from motion_effects.effects.render import render
 from motion_effects.effects.seeds import make_seed_fn
 from motion_effects.effects.scene import (EffectInstance, Light, Material, ObjectSnapshot, RenderSettings,
                                           SceneSnapshot)
+from motion_effects.bench import scenes
 from motion_effects.tao.camera import Camera, look_at, perspective_frame
 from motion_effects.tao.kernel import trace_object
 from motion_effects.tao.motion import MotionData
 
 
 def _uv_sphere(segments=16, rings=10):
-    verts = [(0.0, 0.0, 1.0)]
-    for r in range(1, rings):
-        th = math.pi * r / rings
-        for s in range(segments):
-            ph = 2.0 * math.pi * s / segments
-            verts.append((math.sin(th) * math.cos(ph), math.sin(th) * math.sin(ph), math.cos(th)))
-    verts.append((0.0, 0.0, -1.0))
-    south = len(verts) - 1
-
-    def v(r, s):
-        return 1 + (r - 1) * segments + (s % segments)
-
-    faces = [(0, v(1, s), v(1, s + 1)) for s in range(segments)]
-    for r in range(1, rings - 1):
-        for s in range(segments):
-            a, b, c, d = v(r, s), v(r + 1, s), v(r + 1, s + 1), v(r, s + 1)
-            faces += [(a, b, c), (a, c, d)]
-    faces += [(v(rings - 1, s), south, v(rings - 1, s + 1)) for s in range(segments)]
-    return np.array(verts, float), np.array(faces, np.int64)
+    verts, faces, _ = scenes.uv_sphere(1.0, segments, rings)
+    return verts, faces
 
 
 def _rolling_ball(name="ball", x0=-6.0, x1=6.0, y=0.0, z=0.0, frames=(1.0, 48.0), turns=2.0, per_frame=2):
