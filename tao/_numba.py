@@ -6,7 +6,7 @@ the variable is unset we point it at a per-user cache directory (or a temporary 
 imported, and also patch numba's config in case someone imported numba first.
 
 The compiled code goes into a subdirectory named by a digest of the package's compiled sources
-(tao/ and effects/).  numba checks a cached function against its own file only, while a function's
+(compiled_sources: the modules of tao/ and effects/ that hold compiled code and what they import).  numba checks a cached function against its own file only, while a function's
 cached machine code holds the code of what it calls from other files: after an edit of tao/traces.py
 alone, kernel.py's cached _connect_bands still ran the old connect_local (seen on 2026-12-18: a
 benchmark of a changed connect_local measured the unchanged one).  A new digest means one full compile,
@@ -30,20 +30,65 @@ def _writable(path: str) -> bool:
         return False
 
 
-def source_digest(root: str | None = None) -> str:
-    """16 hex digits of a SHA-256 over the package's compiled sources (every .py under tao/ and
-    effects/ of the package directory root, by relative path and content)."""
-    import hashlib
+def compiled_sources(root: str | None = None) -> list[str]:
+    """The package's compiled sources, as paths relative to root: every .py under tao/ and effects/
+    that holds compiled code (mentions `njit`), and every package module those import, transitively.
+    A compiled function freezes the globals it reads (constants such as soa.CROSS_SAMPLE) and inlines
+    what it calls, so a change in any of these can leave a cached function stale; the other modules
+    (effects/render.py, need.py, the node graph ...) are plain Python and never reach cached code."""
+    import ast
     root = root or os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    h = hashlib.sha256()
+    texts = {}
     for sub in ("tao", "effects"):
         folder = os.path.join(root, sub)
         for name in sorted(os.listdir(folder)):
             if name.endswith(".py"):
-                h.update(f"{sub}/{name}\0".encode())
                 with open(os.path.join(folder, name), "rb") as fh:
-                    h.update(fh.read())
-                h.update(b"\0")
+                    texts[f"{sub}/{name}"] = fh.read()
+
+    def imports(rel: str) -> set[str]:
+        sub = rel.split("/")[0]
+        out = set()
+        try:
+            tree = ast.parse(texts[rel])
+        except SyntaxError:
+            return set(texts)   # unparsable: depend on everything (the digest still changes with it)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.level >= 1:
+                parts = (node.module or "").split(".") if node.module else []
+                base = sub if node.level == 1 else None
+                if node.level == 2 and parts:
+                    base, parts = parts[0], parts[1:]
+                if base is None:
+                    continue
+                names = [".".join(parts)] if parts else [a.name for a in node.names]
+                for mod in names:
+                    cand = f"{base}/{mod.split('.')[0]}.py" if mod else ""
+                    if cand in texts:
+                        out.add(cand)
+        return out
+
+    todo = [rel for rel, text in texts.items() if b"njit" in text]
+    seen = set(todo)
+    while todo:
+        for dep in imports(todo.pop()):
+            if dep not in seen:
+                seen.add(dep)
+                todo.append(dep)
+    return sorted(seen)
+
+
+def source_digest(root: str | None = None) -> str:
+    """16 hex digits of a SHA-256 over the package's compiled sources (compiled_sources: by relative
+    path and content)."""
+    import hashlib
+    root = root or os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    h = hashlib.sha256()
+    for rel in compiled_sources(root):
+        h.update(f"{rel}\0".encode())
+        with open(os.path.join(root, rel), "rb") as fh:
+            h.update(fh.read())
+        h.update(b"\0")
     return h.hexdigest()[:16]
 
 

@@ -29,7 +29,28 @@ def test_digest_follows_every_compiled_source(tmp_path):
     traces.write_text(traces.read_text() + "\n# an edit\n")
     d1 = _numba.source_digest(str(pkg))
     assert d1 != d0
-    (pkg / "effects" / "extra.py").write_text("x = 1\n")
+    (pkg / "effects" / "extra.py").write_text("from ..tao._numba import njit\n")
+    d2 = _numba.source_digest(str(pkg))
+    assert d2 not in (d0, d1)
+
+
+def test_digest_ignores_plain_python_that_no_compiled_code_reads(tmp_path):
+    # render.py is plain Python: editing it must not throw away the compiled kernels
+    pkg = _copy(tmp_path)
+    d0 = _numba.source_digest(str(pkg))
+    assert "effects/render.py" not in _numba.compiled_sources(str(pkg))
+    render = pkg / "effects" / "render.py"
+    render.write_text(render.read_text() + "\n# an edit\n")
+    assert _numba.source_digest(str(pkg)) == d0
+    # a module that a compiled one imports (its constants are frozen into the compiled code) counts
+    assert "tao/soa.py" in _numba.compiled_sources(str(pkg))
+    (pkg / "effects" / "consts.py").write_text("K = 2\n")
+    assert _numba.source_digest(str(pkg)) == d0
+    shade = pkg / "effects" / "shade.py"
+    shade.write_text("from .consts import K  # noqa\n" + shade.read_text())
+    d1 = _numba.source_digest(str(pkg))
+    assert d1 != d0 and "effects/consts.py" in _numba.compiled_sources(str(pkg))
+    (pkg / "effects" / "consts.py").write_text("K = 3\n")
     assert _numba.source_digest(str(pkg)) not in (d0, d1)
 
 
