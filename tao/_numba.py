@@ -8,7 +8,7 @@ imported, and also patch numba's config in case someone imported numba first.
 The compiled code goes into a subdirectory named by a digest of the package's compiled sources
 (compiled_sources: the modules of tao/ and effects/ that hold compiled code and what they import).  numba checks a cached function against its own file only, while a function's
 cached machine code holds the code of what it calls from other files: after an edit of tao/traces.py
-alone, kernel.py's cached _connect_bands still ran the old connect_local (seen on 2026-12-18: a
+alone, the kernel's cached _connect_bands still ran the old connect_local (seen on 2026-12-18: a
 benchmark of a changed connect_local measured the unchanged one).  A new digest means one full compile,
 the same as after installing the extension.
 """
@@ -40,14 +40,22 @@ def compiled_sources(root: str | None = None) -> list[str]:
     root = root or os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     texts = {}
     for sub in ("tao", "effects"):
-        folder = os.path.join(root, sub)
-        for name in sorted(os.listdir(folder)):
-            if name.endswith(".py"):
-                with open(os.path.join(folder, name), "rb") as fh:
-                    texts[f"{sub}/{name}"] = fh.read()
+        for folder, dirs, files in os.walk(os.path.join(root, sub)):
+            dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+            for name in sorted(files):
+                if name.endswith(".py"):
+                    path = os.path.join(folder, name)
+                    with open(path, "rb") as fh:
+                        texts[os.path.relpath(path, root).replace(os.sep, "/")] = fh.read()
 
-    def imports(rel: str) -> set[str]:
-        sub = rel.split("/")[0]
+    def module_file(parts: list) -> str | None:
+        for cand in ("/".join(parts) + ".py", "/".join(parts) + "/__init__.py"):
+            if cand in texts:
+                return cand
+        return None
+
+    def imports(rel: str) -> set:
+        package = rel.split("/")[:-1]           # tao/kernel/bands.py -> ["tao", "kernel"]
         out = set()
         try:
             tree = ast.parse(texts[rel])
@@ -55,16 +63,12 @@ def compiled_sources(root: str | None = None) -> list[str]:
             return set(texts)   # unparsable: depend on everything (the digest still changes with it)
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and node.level >= 1:
-                parts = (node.module or "").split(".") if node.module else []
-                base = sub if node.level == 1 else None
-                if node.level == 2 and parts:
-                    base, parts = parts[0], parts[1:]
-                if base is None:
-                    continue
-                names = [".".join(parts)] if parts else [a.name for a in node.names]
-                for mod in names:
-                    cand = f"{base}/{mod.split('.')[0]}.py" if mod else ""
-                    if cand in texts:
+                if node.level - 1 > len(package):
+                    continue            # above the package root
+                base = package[:len(package) - (node.level - 1)]
+                mod = base + (node.module.split(".") if node.module else [])
+                for cand in [module_file(mod)] + [module_file(mod + [a.name]) for a in node.names]:
+                    if cand is not None:
                         out.add(cand)
         return out
 

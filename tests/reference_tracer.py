@@ -1,4 +1,4 @@
-"""A brute-force reference for the trace kernel, written independently of tao/kernel.py.
+"""A brute-force reference for the trace kernel, written independently of tao/kernel/.
 
 Plain Python and numpy, one ray and one TVE at a time, with a different formulation: the moving
 triangle's vertices are interpolated in camera space at each tau and intersected with the ray by

@@ -80,7 +80,7 @@ def test_kernel_trace_ids_are_those_of_connect_traces():
 
 def test_bands_and_chunks_do_not_change_the_segments(monkeypatch):
     from dataclasses import fields
-    from motion_effects.tao import kernel
+    from motion_effects.tao.kernel import driver as kernel
 
     m, cam = tumbling_cube(), grid_camera(24, half=0.45)
     ref = {merge: _sorted(trace_object(m, cam, merge=merge)) for merge in (False, True)}
@@ -114,7 +114,7 @@ def test_output_growth_mid_band_changes_nothing(monkeypatch):
     does not fit, grows the buffer and resumes with the band's merge state (the previous visit's open
     ends) intact.  Same bits as the default capacity, merged or not, with and without end attributes."""
     from dataclasses import fields
-    from motion_effects.tao import kernel
+    from motion_effects.tao.kernel import driver as kernel
 
     m, cam = tumbling_cube(), grid_camera(24, half=0.45, clip_start=4.9)
     run = kernel._run_bands
@@ -179,7 +179,7 @@ def test_merged_segments_are_the_unmerged_pieces_joined():
 
 
 def _hull_span(xs, ys, y0, y1):
-    from motion_effects.tao.kernel import _hull_pairs, _slab_span
+    from motion_effects.tao.kernel.boxes import _hull_pairs, _slab_span
 
     hs = np.empty((15, 4))
     _hull_pairs(xs, ys, hs)
@@ -231,7 +231,7 @@ def test_row_spans_skip_only_samples_the_swept_triangle_misses(monkeypatch):
     vertices: the segments are the same bits as testing its whole box, with far fewer tests."""
     from dataclasses import fields
     from motion_effects.bench import scenes
-    from motion_effects.tao import kernel
+    from motion_effects.tao.kernel import driver as kernel
 
     ball = scenes.fig1_ball(width=96, height=54, spp=2, tao_samples=24)
     # (motion, camera, the most of the box samples the spans may keep: 0.58, 0.77, 0.59, 0.85 measured)
@@ -276,7 +276,7 @@ def test_direct_hits_are_the_general_paths_bits(monkeypatch):
     with the near plane cutting, orthographic, and on the ball at 2 spp with end attributes."""
     from dataclasses import fields
     from motion_effects.bench import scenes
-    from motion_effects.tao import kernel
+    from motion_effects.tao.kernel import driver as kernel
 
     ball = scenes.fig1_ball(width=96, height=54, spp=2, tao_samples=24)
     cases = [(tumbling_cube(), grid_camera(24, half=0.45), True),
@@ -295,7 +295,7 @@ def test_direct_hits_are_the_general_paths_bits(monkeypatch):
 
 def test_without_end_attributes_every_other_field_is_the_same_bits(monkeypatch):
     from dataclasses import fields
-    from motion_effects.tao import kernel
+    from motion_effects.tao.kernel import driver as kernel
     from motion_effects.tao.fragments import make_fragments
     from motion_effects.tao.soa import Segments, SkippedAttribute, SkippedAttributeError
 
@@ -545,7 +545,7 @@ def test_trace_scene_per_object_windows():
 
 
 def test_refuses_clearly_when_segments_would_not_fit(monkeypatch):
-    from motion_effects.tao import kernel
+    from motion_effects.tao.kernel import driver as kernel
     m = square_motion([(0, 0, 0), (4, 0, 0)], [0.0, 1.0], name="Huge")
     cam = grid_camera(8, half=0.3)
     monkeypatch.setattr(kernel, "_available_memory", lambda: 1000)

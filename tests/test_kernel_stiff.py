@@ -382,7 +382,7 @@ def _exact_roots(a, b, c):
     (0.0, 0.0, -1.0, 0.0, 1.0, 0, 0.5),           # constant (a sign change only by rounding): midpoint
 ])
 def test_root_in_its_bracket_exact(a, b, c, lo, hi, which, root):
-    from motion_effects.tao.kernel import _root
+    from motion_effects.tao.kernel.roots import _root
     assert _root(a, b, c, lo, hi, np.int64(which)) == root
 
 
@@ -390,7 +390,7 @@ def test_root_random_quadratics_within_ulps_of_exact():
     """Random quadratics (magnitudes over 12 decades, near-double roots included), bracketed as
     _edge_signs brackets them: every root is in its bracket and within 4 ulps of the exact root
     (clamped to the bracket), for the vertex inside (0, 1) (both brackets) and outside (monotone)."""
-    from motion_effects.tao.kernel import _root
+    from motion_effects.tao.kernel.roots import _root
     rng = np.random.default_rng(7)
     checked = {-1: 0, 0: 0, 1: 0}
     for i in range(6000):
@@ -430,7 +430,7 @@ def _edge_signs_reference(a, b, c, e1, tie):
     Python (roots from the compiled _root): with the vertex inside (0, 1) a cut at each bracket whose
     end signs differ strictly, and at the vertex where the sign on its two sides differs; else one
     bracket."""
-    from motion_effects.tao.kernel import _root
+    from motion_effects.tao.kernel.roots import _root
 
     def sgn(x):
         return 1 if x > 0.0 else (-1 if x < 0.0 else 0)
@@ -464,7 +464,7 @@ def test_edge_signs_shortcut_is_the_general_answer():
     """_edge_signs answers c e1 > 0 with the vertex outside (0, 1) in one test: on random and
     boundary coefficients (zeros, |b| = 2|a| exactly, products that underflow or overflow, e1 not
     a + b + c) its answer is the general logic's, bit for bit, and the shortcut is taken often."""
-    from motion_effects.tao.kernel import _edge_signs
+    from motion_effects.tao.kernel.roots import _edge_signs
     from numba import njit
 
     call = njit(lambda a, b, c, e1, tie: _edge_signs(a, b, c, e1, tie))

@@ -1,6 +1,6 @@
 """numba's cache directory is named by a digest of the compiled sources (tao/_numba.py): numba checks a
 cached function against its own file only, so an edit of one file (traces.py) left the cached code of
-its callers in another (kernel.py's _connect_bands) running the old version."""
+its callers in another (the kernel's _connect_bands) running the old version."""
 import os
 import pathlib
 import shutil
@@ -44,6 +44,9 @@ def test_digest_ignores_plain_python_that_no_compiled_code_reads(tmp_path):
     assert _numba.source_digest(str(pkg)) == d0
     # a module that a compiled one imports (its constants are frozen into the compiled code) counts
     assert "tao/soa.py" in _numba.compiled_sources(str(pkg))
+    # modules of subpackages too (the kernel's stages), but not the kernel's plain-Python driver
+    assert {"tao/kernel/tve.py", "tao/kernel/roots.py", "tao/kernel/bands.py"} <= set(_numba.compiled_sources(str(pkg)))
+    assert "tao/kernel/driver.py" not in _numba.compiled_sources(str(pkg))
     (pkg / "effects" / "consts.py").write_text("K = 2\n")
     assert _numba.source_digest(str(pkg)) == d0
     shade = pkg / "effects" / "shade.py"

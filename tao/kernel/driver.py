@@ -1,0 +1,742 @@
+"""The kernel's Python driver (DESIGN.md §3): windows and their clipping to sampling intervals, the
+object prepared in camera space, chunks, the thread pool of band tasks with progress and cancel, the
+result arrays, and the public trace_object / trace_scene."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..camera import Camera
+from ..motion import MotionData, edges_of
+from ..soa import CROSS_SAMPLE, CROSS_WINDOW, Segments
+from .bands import _band_lists, _connect_bands, _run_bands
+from .boxes import _chunk_boxes, _interval_tests
+from .edges import _edge_coeffs
+from .output import _SEGMENT_BYTES, _alloc_out, _empty_out, _out_fields, _skipped_ends
+
+
+# Longest wait for a band task before cancel is polled again (seconds).
+_POLL_SECONDS = 0.1
+
+
+class TraceCancelled(Exception):
+    """Raised by trace_object / trace_scene when should_cancel() returned True."""
+
+
+# Work per task between cancel checks: at ~40-80 ns per pixel-TVE test on one busy core, 5e6 tests
+# take well under a second, so cancel answers within about a second.
+_TASK_TESTS = 5_000_000
+# candidate pixel samples per task at least, when a trace covers rectangles (trace_object(regions=)):
+# many small rectangles would otherwise each pay for 8 tasks per thread
+_RECT_TASK_SAMPLES = 20_000
+# Edge coefficient memory per chunk (N at the samples, N1, N2: 9 float64 per edge and interval).
+_CHUNK_COEFF_BYTES = 128 * 1024 * 1024
+
+
+# per-row candidate spans in the kernel (False: whole boxes; tests compare the two)
+_ROW_SPANS = True
+# hits with at most two edges changing sign once each take the direct path in _tve (False: every
+# hit takes the general path; tests compare the two)
+_DIRECT_HITS = True
+
+
+def _merge_windows(windows, name):
+    out = []
+    for w in windows:
+        try:
+            lo, hi = (float(x) for x in w)
+        except (TypeError, ValueError):
+            raise ValueError(f"object '{name}': each window must be a (t_lo, t_hi) pair of frame numbers, got {w!r}")
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ValueError(f"object '{name}': window {w!r} is not finite; give finite frame numbers")
+        if hi < lo:
+            raise ValueError(f"object '{name}': window {w!r} ends before it starts; swap t_lo and t_hi")
+        out.append((lo, hi))
+    out.sort()
+    merged = []
+    for lo, hi in out:
+        if merged and lo <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], hi)
+        else:
+            merged.append([lo, hi])
+    return [(a, b) for a, b in merged]
+
+
+def _intersect_windows(a, b):
+    """Intersection of two merged lists of (lo, hi) windows (instants kept)."""
+    out = []
+    for lo, hi in a:
+        for blo, bhi in b:
+            x, y = max(lo, blo), min(hi, bhi)
+            if x <= y:
+                out.append((x, y))
+    return _merge_windows(out, "")
+
+
+def _clip_ranges(times, windows):
+    """Per interval the tau ranges to keep (CSR), with the kind and absolute time at each end: a
+    window end is CROSS_WINDOW at exactly the window's time, a sample inside a window CROSS_SAMPLE.
+    windows are merged (disjoint, sorted); vectorised over intervals."""
+    n_int = times.shape[0] - 1
+    t_first, t_last = float(times[0]), float(times[-1])
+    cols = [[] for _ in range(7)]  # interval, tau_lo, tau_hi, kind_lo, kind_hi, t_lo, t_hi
+    for lo, hi in windows:
+        lo = max(lo, t_first)
+        hi = min(hi, t_last)
+        if lo > hi:
+            continue
+        if lo == hi:
+            g = int(np.searchsorted(times, lo, side="right") - 1)
+            g = min(max(g, 0), n_int - 1)
+            a, b = float(times[g]), float(times[g + 1])
+            tau = 0.0 if lo == a else (1.0 if lo == b else (lo - a) / (b - a))
+            row = ([g], [tau], [tau], [CROSS_WINDOW], [CROSS_WINDOW], [lo], [lo])
+        else:
+            g_lo = max(int(np.searchsorted(times, lo, side="right") - 1), 0)
+            g_hi = min(int(np.searchsorted(times, hi, side="left")), n_int)
+            g = np.arange(g_lo, g_hi)
+            a, b = times[g], times[g + 1]
+            keep = (b > lo) & (a < hi)
+            g, a, b = g[keep], a[keep], b[keep]
+            cut_lo = lo > a
+            cut_hi = hi < b
+            row = (g,
+                   np.where(cut_lo, (lo - a) / (b - a), 0.0),
+                   np.where(cut_hi, (hi - a) / (b - a), 1.0),
+                   np.where(cut_lo | (lo == a), CROSS_WINDOW, CROSS_SAMPLE),
+                   np.where(cut_hi | (hi == b), CROSS_WINDOW, CROSS_SAMPLE),
+                   np.where(cut_lo, lo, a),
+                   np.where(cut_hi, hi, b))
+        for c, x in zip(cols, row):
+            c.append(np.asarray(x))
+    if cols[0]:
+        g, tlo, thi, klo, khi, wlo, whi = (np.concatenate(c) for c in cols)
+    else:
+        g = np.zeros(0, np.int64)
+        tlo = thi = wlo = whi = np.zeros(0)
+        klo = khi = np.zeros(0, np.int64)
+    order = np.lexsort((tlo, g))
+    ptr = np.zeros(n_int + 1, np.int64)
+    ptr[1:] = np.cumsum(np.bincount(g.astype(np.int64), minlength=n_int))
+    return (ptr, np.ascontiguousarray(tlo[order], np.float64), np.ascontiguousarray(thi[order], np.float64),
+            np.ascontiguousarray(klo[order], np.int64), np.ascontiguousarray(khi[order], np.int64),
+            np.ascontiguousarray(wlo[order], np.float64), np.ascontiguousarray(whi[order], np.float64))
+
+
+class _Progress:
+    def __init__(self, total, progress, should_cancel):
+        self.total = max(int(total), 1)
+        self.done = 0
+        self.progress = progress
+        self.should_cancel = should_cancel
+
+    def check(self):
+        if self.should_cancel is not None and self.should_cancel():
+            raise TraceCancelled("trace cancelled")
+
+    def advance(self, n):
+        self.done += float(n)
+        if self.progress is not None:
+            self.progress(min(1.0, self.done / self.total))
+
+    def finish(self):
+        if self.progress is not None:
+            self.progress(1.0)
+
+
+class _Prepared:
+    """Everything the kernel needs for one object, in camera space."""
+
+    def __init__(self, motion: MotionData, camera: Camera, obj_index, windows, merge=True, ends=True):
+        self.motion = motion
+        self.merge = bool(merge)
+        self.ends = bool(ends)
+        self.obj = int(obj_index)
+        self.static = motion.n_samples == 1
+        cam = camera.to_camera(motion.positions)
+        H = camera.to_homogeneous(cam)
+        w = -cam[..., 2]
+        times = motion.times
+        if windows is None:
+            windows = [(float(times[0]), float(times[-1]))]
+        self.windows = _merge_windows(windows, motion.name)
+        if self.static:
+            # one virtual interval with two bit-identical samples: every hit lasts the whole interval
+            H = np.concatenate([H, H], axis=0)
+            w = np.concatenate([w, w], axis=0)
+            times = np.array([0.0, 1.0])
+            clip = _clip_ranges(times, [(0.0, 1.0)] if self.windows else [])
+        else:
+            clip = _clip_ranges(times, self.windows)
+        self.H = np.ascontiguousarray(H)
+        self.w = np.ascontiguousarray(w)
+        self.wT = np.ascontiguousarray(self.w.T)
+        self.times = times
+        self.clip = clip
+        edges, face_edges, face_sign = edges_of(motion.faces)
+        # C order always: one layout means one compiled specialisation of the kernel
+        self.edges = np.ascontiguousarray(edges, np.int32)
+        self.face_edges = np.ascontiguousarray(face_edges, np.int32)
+        self.face_sign = np.ascontiguousarray(face_sign, np.int64)
+        self.faces = np.ascontiguousarray(motion.faces, np.int32)
+        self.ints = np.nonzero(np.diff(clip[0]) > 0)[0].astype(np.int64)
+        self.frame = np.array(camera.frame, dtype=np.float64)
+        self.ortho = bool(camera.is_ortho)
+        self.near = float(camera.clip_start)
+        self.width, self.height, self.spp = camera.width, camera.height, camera.samples
+        self.per_int = np.zeros(self.ints.shape[0], np.int64)
+        if self.ints.shape[0]:
+            _interval_tests(self.H, self.w, self.faces, self.ints, self.ortho, self.near, self.frame,
+                            self.width, self.height, self.spp, self.per_int)
+
+    def chunks(self):
+        """(first interval, n intervals, first face, n faces, tests) of runs of consecutive listed
+        intervals, split only where their edge coefficients would exceed _CHUNK_COEFF_BYTES (the
+        work inside a chunk is split in bands of pixel rows, see _trace_prepared)."""
+        nf = self.faces.shape[0]
+        ne = self.edges.shape[0]
+        max_int = max(1, _CHUNK_COEFF_BYTES // max(1, ne * 80))
+        ints, per = self.ints, self.per_int
+        n = ints.shape[0]
+        if n == 0:
+            return
+        brk = np.ones(n, bool)
+        brk[1:] = ints[1:] != ints[:-1] + 1
+        grp = np.cumsum(brk) - 1
+        first = np.nonzero(brk)[0]
+        pos = np.arange(n) - first[grp]
+        brk |= (pos % max_int) == 0
+        starts = np.nonzero(brk)[0]
+        ends = np.append(starts[1:], n)
+        csum = np.concatenate([[0], np.cumsum(per)])
+        for m0, m1 in zip(starts.tolist(), ends.tolist()):
+            yield int(ints[m0]), m1 - m0, 0, nf, int(csum[m1] - csum[m0])
+
+
+def _available_memory():
+    """Bytes the OS can still hand out (Linux MemAvailable), or None where unknown."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _check_memory(name, n_segments):
+    """Refuse (clearly) before allocating more segments than fit, instead of being killed by the OS."""
+    need = n_segments * _SEGMENT_BYTES
+    avail = _available_memory()
+    if avail is not None and need > 0.9 * avail:
+        raise MemoryError(
+            f"object '{name}': {n_segments:,} trace segments need {need / 2**30:.1f} GiB but only "
+            f"{avail / 2**30:.1f} GiB of memory is free; render fewer pixels at once (a border / lower "
+            f"resolution / fewer samples per pixel), use fewer TAO samples, or shorten the effect windows")
+
+
+def _chunk_coeffs(prep, g0, n_int):
+    ne = prep.edges.shape[0]
+    # edge-major: a face's TVEs are visited interval after interval, so its edges' coefficients for
+    # consecutive intervals sit side by side in memory
+    Ns = np.empty((ne, n_int + 1, 3))
+    N1 = np.empty((ne, n_int, 3))
+    N2 = np.empty((ne, n_int, 3))
+    tie = np.empty((ne, n_int), np.int64)
+    _edge_coeffs(prep.H, prep.edges, g0, n_int, Ns, N1, N2, tie)
+    return Ns, N1, N2, tie
+
+
+class _Sink:
+    """The result arrays, filled part by part in task order while later tasks are still being traced:
+    each task, once its predecessor has taken its rows, takes the next rows and copies its part (and
+    its trace ids, offset by the traces before it, and the object's index) there.  Capacity is an estimate, grown (by doubling) when a
+    part does not fit; untouched capacity costs no memory.  Trimmed views at the end."""
+
+    def __init__(self, cap, ends, obj):
+        import threading
+        self.cond = threading.Condition()
+        self.next = 0          # index of the task whose part goes in next
+        self.aborted = False   # set when the trace stops early (cancel, error): waiting tasks give up
+        self.copying = 0       # parts being copied right now (outside the lock)
+        self.n = 0
+        self.n_traces = 0
+        self.cap = max(int(cap), 1024)
+        self.ends = ends
+        self.fields = _out_fields(ends)
+        self.arrays = _empty_out(self.cap, ends)
+        self.trace = np.empty(self.cap, np.int64)
+        self.obj = obj
+        self.objs = np.empty(self.cap, np.int32)   # the obj column, filled part by part like the rest
+
+    def put(self, index, n, O, ids, n_tr):
+        with self.cond:
+            while self.next != index and not self.aborted:
+                self.cond.wait()
+            if self.aborted:
+                return
+            try:
+                if self.n + n > self.cap:
+                    # grow only when no copy is in flight (they write into the current arrays)
+                    while self.copying:
+                        self.cond.wait()
+                    cap = max(2 * self.cap, self.n + n)
+                    grown = _empty_out(cap, self.ends)
+                    for name, arr in self.arrays.items():
+                        grown[name][:self.n] = arr[:self.n]
+                    trace = np.empty(cap, np.int64)
+                    trace[:self.n] = self.trace[:self.n]
+                    objs = np.empty(cap, np.int32)
+                    objs[:self.n] = self.obj
+                    self.arrays, self.trace, self.objs, self.cap = grown, trace, objs, cap
+                a, b = self.n, self.n + n
+                base = self.n_traces
+                arrays, trace, objs = self.arrays, self.trace, self.objs
+                self.n = b
+                self.n_traces += n_tr
+                self.copying += 1
+            finally:
+                self.next = index + 1
+                self.cond.notify_all()
+        # the copy itself outside the lock: the next task reserves its rows meanwhile
+        try:
+            for j, name in self.fields:
+                arrays[name][a:b] = O[j][:n]
+            if ids is not None:
+                np.add(ids, base, out=trace[a:b])
+            else:
+                trace[a:b] = -1
+            objs[a:b] = self.obj
+        finally:
+            with self.cond:
+                self.copying -= 1
+                self.cond.notify_all()
+
+    def skip(self, index):
+        with self.cond:
+            while self.next != index and not self.aborted:
+                self.cond.wait()
+            self.next = index + 1
+            self.cond.notify_all()
+
+    def abort(self):
+        with self.cond:
+            self.aborted = True
+            self.cond.notify_all()
+
+    def result(self):
+        out = {name: arr[:self.n] for name, arr in self.arrays.items()}
+        if not self.ends:
+            out.update(_skipped_ends())
+        return out, self.trace[:self.n], self.objs[:self.n]
+
+
+class _Ran:
+    """A task run in the calling thread, answering like a finished concurrent.futures.Future."""
+
+    def __init__(self, fn, *args):
+        self._error = None
+        self._value = None
+        try:
+            self._value = fn(*args)
+        except BaseException as err:   # noqa: BLE001 - re-raised by result(), as a Future does
+            self._error = err
+
+    def result(self, timeout=None):
+        if self._error is not None:
+            raise self._error
+        return self._value
+
+    def cancel(self):
+        return False
+
+
+def _band_rows(camera_width, spp):
+    """Rows per band: about 6144 pixel samples.  Smaller bands keep a band's segments in cache when
+    its traces are connected, larger ones visit each TVE fewer times; on the Table 1 ball
+    (1280x720, 2 threads, trace_object as the render engine runs it, 5 alternated runs in one
+    process) 2, 3, 4, 5 and 7 rows took 4.97, 4.59, 4.12, 4.08 and 4.63 s (medians; kernel 3.67, 3.28,
+    2.71, 2.58, 2.84 s; connect 1.00, 1.12, 1.19, 1.21, 1.52 s)."""
+    return max(1, -(-6144 // max(1, camera_width * spp)))
+
+
+def _check_rects(rects, width, height, name):
+    """rects as a list of (c0, c1, r0, r1) inclusive pixel bounds clipped to the image (empty ones
+    dropped); None: the whole image.  Input: (x0, y0, x1, y1) half-open pixel rectangles."""
+    if rects is None:
+        return [(0, width - 1, 0, height - 1)]
+    out = []
+    for r in rects:
+        try:
+            x0, y0, x1, y1 = (int(v) for v in r)
+        except (TypeError, ValueError):
+            raise ValueError(f"object '{name}': each traced rectangle must be (x0, y0, x1, y1) pixel "
+                             f"integers, got {r!r}")
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
+        if x1 > x0 and y1 > y0:
+            out.append((x0, x1 - 1, y0, y1 - 1))
+    return out
+
+
+def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_acc: dict, jobs=None):
+    """One pass, band-major: per chunk of intervals the candidate boxes of its TVEs, binned into bands
+    of pixel rows; tasks of consecutive bands run concurrently (numba nogil functions on a thread pool,
+    each thread writing its segments once into a buffer of its own, reused from task to task), and
+    when the object is one chunk each task connects its traces band by band (all of a pixel sample's
+    segments are in its band).  Each task then copies its part into the result in task order, so the
+    result does not depend on the schedule.  jobs: None (prep.clip over the whole image), or a list
+    of (clip, rects), clip a _clip_ranges of windows inside prep.windows and rects a list of
+    (c0, c1, r0, r1) pixel bounds (_check_rects): the pixel samples inside rects are traced over
+    clip's windows, by clipping the candidate boxes of the TVEs of the intervals clip needs to each
+    rectangle in turn (the kernel tests only a box's samples, and a sample's tests do not depend on
+    the box, so its segments are the ones a whole-image trace over those windows gives it).
+    Returns (segments, traced): traced tells whether the trace ids are already set."""
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+    from concurrent.futures import TimeoutError as FuturesTimeout
+    from .._numba import thread_count
+
+    chunks = list(prep.chunks())
+    inline_connect = len(chunks) == 1 and not prep.static
+    threads = max(1, thread_count())
+    width, height, spp = prep.width, prep.height, prep.spp
+    band_rows = _band_rows(width, spp)
+    n_bands = -(-height // band_rows)
+    ratio = 0.25          # segments per box sample (est), re-estimated after every chunk (for capacities)
+    sink = _Sink(sum(c[4] for c in chunks) * ratio, prep.ends, prep.obj)
+    local = threading.local()
+    t_kernel = 0.0        # thread-seconds in the kernel proper / in connecting / in copying the parts
+    t_conn = 0.0          # into the result, to split the wall time
+    t_out = 0.0
+    t_a = time.perf_counter()
+    c_a = time.process_time()
+    task_index = 0
+    chunk_key = None
+
+    def work(index, b_lo, b_hi, cap, ptr, lst, boxes, P, G, C):
+        try:
+            t0 = time.perf_counter()
+            O = getattr(local, "buf", None)
+            if O is None:
+                O = _alloc_out(max(cap, 1024), prep.ends)
+            n, O, tests, in_boxes, starts = _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, prep.merge, O, P,
+                                                       G, C)
+            local.buf = O
+            t1 = time.perf_counter()
+            ids, n_tr = None, 0
+            if inline_connect and n:
+                objs = getattr(local, "objs", None)   # one object: the obj column, reused by the thread's tasks
+                if objs is None or objs.shape[0] < n:
+                    objs = local.objs = np.full(2 * n, prep.obj, np.int32)
+                ids, n_tr = _connect_bands(n, starts, b_lo, band_rows, width, height, spp, objs, O)
+            t2 = time.perf_counter()
+        except BaseException:
+            sink.skip(index)
+            raise
+        sink.put(index, n, O, ids, n_tr)
+        return n, tests, in_boxes, t1 - t0, t2 - t1, time.perf_counter() - t2
+
+    def units():
+        # (chunk, clip, rectangle or None, first and last local interval the clip needs, share of est)
+        for c in chunks:
+            if jobs is None:
+                yield c, prep.clip, None, 0, c[1] - 1, 1.0
+                continue
+            g0, n_int = c[0], c[1]
+            n_rect = sum(len(r) for _, r in jobs)
+            for clip, rect_list in jobs:
+                used = np.flatnonzero(np.diff(clip[0])[g0:g0 + n_int] > 0)
+                if used.shape[0] == 0:
+                    continue
+                for rect in rect_list:
+                    yield c, clip, rect, int(used[0]), int(used[-1]), 1.0 / max(n_rect, 1)
+
+    pool = ThreadPoolExecutor(max_workers=threads)
+    stopped = False
+    try:
+        for (g0, n_int, f0, nf, est_all), C, rect, s_lo, s_hi, share in units():
+            est = est_all * share
+            prog.check()
+            _check_memory(prep.motion.name, sink.n + int(est * ratio))
+            if chunk_key != (g0, n_int, f0, nf):
+                chunk_key = (g0, n_int, f0, nf)
+                Ns, N1, N2, tie = _chunk_coeffs(prep, g0, n_int)
+                all_boxes = np.empty((n_int * nf, 5), np.int64)
+                _chunk_boxes(prep.H, prep.w, prep.faces, g0, n_int, f0, nf, prep.clip[0], prep.ortho, prep.near,
+                             prep.frame, width, height, all_boxes)
+            if rect is None:
+                boxes = all_boxes
+                ptr, lst = _band_lists(boxes, n_int, nf, band_rows, n_bands)
+            else:
+                # the rows of the intervals this clip needs, clipped to the rectangle; the other rows
+                # are never read (lst does not name them)
+                rc0, rc1, rr0, rr1 = rect
+                boxes = np.empty_like(all_boxes)
+                view = boxes[s_lo * nf:(s_hi + 1) * nf]
+                view[:] = all_boxes[s_lo * nf:(s_hi + 1) * nf]
+                np.maximum(view[:, 0], rc0, out=view[:, 0])
+                np.minimum(view[:, 1], rc1, out=view[:, 1])
+                np.maximum(view[:, 2], rr0, out=view[:, 2])
+                np.minimum(view[:, 3], rr1, out=view[:, 3])
+                unused = np.diff(C[0])[g0 + s_lo:g0 + s_hi + 1] == 0
+                if unused.any():
+                    view[np.repeat(unused, nf), 1] = -1
+                ptr, lst = _band_lists(view, s_hi - s_lo + 1, nf, band_rows, n_bands)
+                lst += s_lo * nf
+                boxes_used = view
+                # a rectangle's own candidate samples (an upper bound of its tests): a small one is
+                # a task or two, not 8 per thread
+                area = np.maximum(view[:, 1] - view[:, 0] + 1, 0) * np.maximum(view[:, 3] - view[:, 2] + 1, 0)
+                est_tasks = float(area.sum()) * spp
+            stats_acc["tves"] += int(np.count_nonzero((boxes[:, 1] >= boxes[:, 0]) & (boxes[:, 3] >= boxes[:, 2]))) \
+                if rect is None else int(np.count_nonzero((boxes_used[:, 1] >= boxes_used[:, 0])
+                                                          & (boxes_used[:, 3] >= boxes_used[:, 2])))
+            P = (g0, f0, nf, spp, width, height, prep.ortho, prep.near, prep.ends, _ROW_SPANS, _DIRECT_HITS)
+            G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.wT, prep.times,
+                 Ns, N1, N2, tie)
+            # tasks of consecutive bands with about equal numbers of TVE visits, a few per thread
+            used = np.nonzero(np.diff(ptr) > 0)[0]
+            if used.shape[0] == 0:
+                prog.advance(est)
+                continue
+            if rect is None:
+                n_task = int(min(used.shape[0], max(8 * threads, est // _TASK_TESTS)))
+            else:
+                n_task = int(min(used.shape[0], max(min(8 * threads, 1 + est_tasks // _RECT_TASK_SAMPLES),
+                                                    est_tasks // _TASK_TESTS)))
+            load = np.cumsum(np.diff(ptr)[used])
+            # the last two tasks of each thread half as big: the threads run out of work closer together
+            weight = np.ones(n_task)
+            weight[max(0, n_task - 2 * threads):] = 0.5
+            cut = np.searchsorted(load, np.cumsum(weight)[:-1] / weight.sum() * load[-1], side="right")
+            edges_b = np.unique(np.concatenate([[used[0]], used[np.minimum(cut, used.shape[0] - 1)],
+                                                [used[-1] + 1]]))
+            cap = int((est if rect is None else est_tasks) * ratio / len(edges_b)) + 1024
+            futures = []
+            for lo, hi in zip(edges_b[:-1], edges_b[1:]):
+                if rect is not None and len(edges_b) == 2:
+                    # one small task: here, not handed to a worker thread (on a busy machine each
+                    # hand-over can wait a scheduler time slice)
+                    futures.append(_Ran(work, task_index, int(lo), int(hi), cap, ptr, lst, boxes, P, G, C))
+                else:
+                    futures.append(pool.submit(work, task_index, int(lo), int(hi), cap, ptr, lst, boxes, P, G, C))
+                task_index += 1
+            n_chunk = 0
+            t_chunk = 0
+            b_chunk = 0
+            try:
+                for fu in futures:
+                    # wait in slices, polling cancel: a task (or the kernel's first load or compile, which
+                    # runs in the task) may take long, and Esc must answer within _POLL_SECONDS
+                    while True:
+                        try:
+                            n, tests, in_boxes, tk, tc, to = fu.result(timeout=_POLL_SECONDS)
+                            break
+                        except FuturesTimeout:
+                            prog.check()
+                    n_chunk += n
+                    t_chunk += tests
+                    b_chunk += in_boxes
+                    t_kernel += tk
+                    t_conn += tc
+                    t_out += to
+                    prog.advance(est / len(futures))
+                    prog.check()
+                    _check_memory(prep.motion.name, n)
+            except BaseException:
+                for fu in futures:
+                    fu.cancel()
+                sink.abort()
+                stopped = True
+                raise
+            if b_chunk:   # per box sample, as the estimates est count
+                ratio = max(0.02, min(1.0, 1.5 * n_chunk / b_chunk))
+            stats_acc["tests"] += t_chunk
+            stats_acc["box_tests"] += b_chunk
+    finally:
+        # after a cancel or an error the running tasks finish on their own (their results are
+        # dropped: the sink is aborted); the caller does not wait for them
+        pool.shutdown(wait=not stopped, cancel_futures=True)
+    out, trace, objs = sink.result()
+    total = sink.n
+    wall = time.perf_counter() - t_a
+    busy = t_kernel + t_conn + t_out
+    if busy > 0:
+        stats_acc["time_kernel"] += wall * t_kernel / busy
+        stats_acc["time_connect"] += wall * t_conn / busy
+        stats_acc["time_output"] += wall * t_out / busy
+    stats_acc["cpu_kernel"] += time.process_time() - c_a
+    seg = Segments(obj=objs, trace=trace, **out)
+    if prep.static:
+        seg = _expand_static(seg, prep.windows)
+    return seg, inline_connect
+
+
+def _expand_static(seg: Segments, windows):
+    """A static object's hits last each whole window: one segment per hit and window."""
+    if not windows or len(seg) == 0:
+        return seg.take(np.zeros(0, np.int64))
+    parts = []
+    for lo, hi in windows:
+        s = seg.take(np.arange(len(seg)))
+        s.interval[:] = 0
+        s.interval1[:] = 0
+        s.tau0[:] = 0.0
+        s.tau1[:] = 1.0
+        s.t0[:] = lo
+        s.t1[:] = hi
+        s.kind0[:] = CROSS_WINDOW
+        s.kind1[:] = CROSS_WINDOW
+        s.edge0[:] = -1
+        s.edge1[:] = -1
+        parts.append(s)
+    return Segments.concat(parts)
+
+
+def _new_stats():
+    return {"tests": 0, "box_tests": 0, "tves": 0, "segments": 0, "time_setup": 0.0, "time_kernel": 0.0,
+            "time_connect": 0.0, "time_output": 0.0, "cpu_kernel": 0.0}
+
+
+def _check_inputs(motion, camera, obj_index):
+    if not isinstance(motion, MotionData):
+        raise TypeError(f"trace: object {obj_index} must be a MotionData, got {type(motion).__name__}")
+    if not isinstance(camera, Camera):
+        raise TypeError(f"trace: camera must be a tao.camera.Camera, got {type(camera).__name__}")
+
+
+def kernels_ready() -> bool:
+    """Whether this process has the trace kernel ready (compiled, or loaded from numba's cache); before
+    its first trace it has not: loading then takes a second or two, compiling (the first render after
+    installing or updating the extension) about half a minute on 2 cores."""
+    return bool(_run_bands.signatures)   # (_tve, which it calls, is compiled or loaded with it)
+
+
+def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows: list | None = None,
+                 should_cancel=None, progress=None, stats: dict | None = None, merge: bool = True,
+                 end_attributes: bool = True, regions=None) -> Segments:
+    """All trace segments of one object's TAO for every pixel sample of the camera (or of `regions`).
+
+    windows: absolute (t_lo, t_hi) frame ranges (merged; clamped to the sampled range of a moving
+    object); None = all sampled time.  A static object (one sample) is hit for each whole window (None:
+    the single instant times[0]).  Segments carry obj = obj_index and connected-trace ids.
+    should_cancel() is polled between band tasks (TraceCancelled); progress(fraction) after each.
+    stats (if given) receives 'tests' (pixel-TVE tests), 'box_tests' (the pixel samples in the TVEs'
+    screen boxes: the kernel tests only those in each row's span of a TVE), 'tves' (TVEs with candidate pixels),
+    'segments', 'time_setup'/'time_kernel'/'time_connect'/'time_output' (wall seconds; the band tasks'
+    wall time is shared by the kernel proper, connecting traces and copying each task's part into the
+    result arrays (the first touch of their fresh pages), in proportion to their thread-seconds) and
+    'cpu_kernel' (process CPU seconds of those three, all threads).
+    merge: one segment for a ray that stays inside a face across TAO sample times (interval ..
+    interval1); False gives one segment per interval (they abut bit-exactly at tau 1 / 0).
+    end_attributes: compute bary0, bary1, depth0 and depth1 (the default).  False leaves them out
+    (SkippedAttribute stand-ins that raise SkippedAttributeError when read), as the render engine
+    traces: fragments compute barycentrics and depth at their own times, and the kernel then writes
+    63 instead of 127 bytes per segment.  Every other field is the same bits either way.
+    regions: None (every pixel sample over `windows`), or a list of (windows_r, rects_r) for a moving
+    object: the pixel samples inside rects_r (half-open (x0, y0, x1, y1) pixel rectangles, row 0 at
+    the bottom, clipped to the image, disjoint; None: the whole image) are traced over windows_r, in
+    one preparation of the TAO over `windows` (None: the union of the windows_r), and each gets
+    exactly the segments a whole-image trace over windows_r gives it (in another order, with other
+    trace ids; the regions of one pixel sample should not overlap in time, or it gets both's).
+    A static object ignores regions (it is traced everywhere over `windows`, else their union)."""
+    from ..traces import connect_traces
+
+    _check_inputs(motion, camera, obj_index)
+    if regions is not None:
+        regions = [(_merge_windows(w, motion.name),
+                    None if r is None else _check_rects(r, camera.width, camera.height, motion.name))
+                   for w, r in regions]
+        if windows is None:
+            windows = [x for w, _ in regions for x in w]
+        if motion.n_samples == 1:
+            regions = None
+    acc = _new_stats()
+    t0 = time.perf_counter()
+    D = np.ascontiguousarray(camera.sample_directions())
+    if windows is None and motion.n_samples == 1:
+        windows = [(float(motion.times[0]), float(motion.times[0]))]
+    prep = _Prepared(motion, camera, obj_index, windows, merge, end_attributes)
+    jobs = None
+    if regions is not None:
+        whole = [(0, camera.width - 1, 0, camera.height - 1)]
+        jobs = [(_clip_ranges(prep.times, _intersect_windows(w, prep.windows)), whole if r is None else r)
+                for w, r in regions]
+    acc["time_setup"] += time.perf_counter() - t0
+    prog = _Progress(prep.per_int.sum(), progress, should_cancel)
+    seg, traced = _trace_prepared(prep, camera, D, prog, acc, jobs)
+    t1 = time.perf_counter()
+    if not traced:
+        seg.trace = connect_traces(seg)
+    prog.finish()
+    acc["time_connect"] += time.perf_counter() - t1
+    acc["segments"] = len(seg)
+    if stats is not None:
+        stats.update(acc)
+    return seg
+
+
+def trace_scene(motions: list, camera: Camera, windows: list, should_cancel=None, progress=None,
+                stats=None, merge: bool = True, end_attributes: bool = True) -> Segments:
+    """trace_object for every object (obj = its index in motions), with trace ids unique scene-wide.
+
+    windows: None (all sampled time for every object), a list of (t_lo, t_hi) pairs for all objects,
+    or one entry per object (each None or a list of pairs)."""
+    from ..traces import connect_traces
+
+    motions = list(motions)
+    per_obj = _per_object_windows(windows, len(motions))
+    acc = _new_stats()
+    t0 = time.perf_counter()
+    D = np.ascontiguousarray(camera.sample_directions())
+    preps = []
+    for k, m in enumerate(motions):
+        _check_inputs(m, camera, k)
+        win = per_obj[k]
+        if win is None and m.n_samples == 1:
+            win = [(float(m.times[0]), float(m.times[0]))]
+        preps.append(_Prepared(m, camera, k, win, merge, end_attributes))
+    acc["time_setup"] += time.perf_counter() - t0
+    prog = _Progress(sum(int(p.per_int.sum()) for p in preps), progress, should_cancel)
+    done = [_trace_prepared(p, camera, D, prog, acc) for p in preps]
+    segs = [d[0] for d in done]
+    t1 = time.perf_counter()
+    if all(d[1] for d in done):
+        # traced object by object: ids made unique scene-wide by an offset per object
+        base = 0
+        for sg in segs:
+            if len(sg):
+                sg.trace += base
+                base = int(sg.trace.max()) + 1
+        seg = segs[0] if len(segs) == 1 else Segments.concat(segs)
+    else:
+        seg = segs[0] if len(segs) == 1 else Segments.concat(segs)
+        seg.trace = connect_traces(seg)
+    prog.finish()
+    acc["time_connect"] += time.perf_counter() - t1
+    acc["segments"] = len(seg)
+    if stats is not None:
+        stats.update(acc)
+    return seg
+
+
+def _is_pair(x):
+    try:
+        return len(x) == 2 and all(isinstance(float(v), float) for v in x) and not hasattr(x[0], "__len__")
+    except (TypeError, ValueError):
+        return False
+
+
+def _per_object_windows(windows, n):
+    if windows is None:
+        return [None] * n
+    windows = list(windows)
+    if windows and all(_is_pair(w) for w in windows):
+        return [windows] * n
+    if len(windows) != n:
+        raise ValueError(f"trace_scene: windows must be None, a list of (t_lo, t_hi) pairs, or one entry "
+                         f"per object ({n} objects), got {len(windows)} entries")
+    return [None if w is None else list(w) for w in windows]
