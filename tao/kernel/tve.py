@@ -58,6 +58,262 @@ def _bary_depth(e0, e1, e2, d0, d1, d2):
     return b0, b1, b2, b0 * d0 + b1 * d1 + b2 * d2
 
 
+@njit(cache=True, inline="always")
+def _simple_piece(k0, k1, k2, ra0, ra1, ra2, p00, p01, p10, p11, p20, p21, fs0, fs1, fs2, const_sign,
+                  cc0, cc1, cc2, ce0, ce1, ce2):
+    """The direct path: (pieces 0 or 1, lo, hi, kind at lo, kind at hi, corner at lo, corner at hi) of
+    a hit where one or two edges change sign once each and the others keep const_sign."""
+    nseg = 0
+    r_lo = 0.0
+    r_hi = 1.0
+    r_kl = CROSS_SAMPLE
+    r_kh = CROSS_SAMPLE
+    r_el = -1
+    r_eh = -1
+    # one or two edges change sign, once each (the ray enters or leaves the face
+    # within the interval, or both), the others keep const_sign: at most one of
+    # the pieces between the cuts has every edge at const_sign (each cut flips
+    # one edge), found here as the general path below finds it.  Its end at a
+    # cut crosses that cut's edge; where both cut at the same tau the ray passes
+    # through their shared vertex (no single edge, -1); an end at tau 0 or 1
+    # names the first edge exactly 0 there
+    # edge A: the first with a root; B: the second, or none (const_sign to tau 1)
+    two = k0 + k1 + k2 == 2
+    if k0 == 1:
+        ea, xa, ga0, ga1 = 0, ra0, p00 * fs0, p01 * fs0
+    elif k1 == 1:
+        ea, xa, ga0, ga1 = 1, ra1, p10 * fs1, p11 * fs1
+    else:
+        ea, xa, ga0, ga1 = 2, ra2, p20 * fs2, p21 * fs2
+    eb, xb, gb0, gb1 = ea, 1.0, const_sign, const_sign
+    if two:
+        if k2 == 1:
+            eb, xb, gb0, gb1 = 2, ra2, p20 * fs2, p21 * fs2
+        else:
+            eb, xb, gb0, gb1 = 1, ra1, p10 * fs1, p11 * fs1
+        if xb < xa:
+            ea, xa, ga0, ga1, eb, xb, gb0, gb1 = eb, xb, gb0, gb1, ea, xa, ga0, ga1
+    lo, hi = 1.0, 0.0
+    if ga0 == const_sign and gb0 == const_sign:
+        lo, hi = 0.0, xa
+    elif ga1 == const_sign and gb0 == const_sign:
+        lo, hi = xa, xb
+    elif ga1 == const_sign and gb1 == const_sign:
+        lo, hi = xb, 1.0
+    through_vertex = two and xa == xb
+    cl = -1 if through_vertex else (ea if lo == xa else eb)
+    ch = -1 if through_vertex else (ea if hi == xa else eb)
+    if hi > lo:
+        r_lo = lo
+        r_hi = hi
+        nseg = 1
+        # 0 <= lo < 1 and 0 < hi <= 1 here
+        if lo == 0.0:
+            r_el = _first_zero(cc0, cc1, cc2)
+        else:
+            r_kl = CROSS_EDGE
+            r_el = cl
+        if hi == 1.0:
+            r_eh = _first_zero(ce0, ce1, ce2)
+        else:
+            r_kh = CROSS_EDGE
+            r_eh = ch
+    return nseg, r_lo, r_hi, r_kl, r_kh, r_el, r_eh
+
+
+@njit(cache=True, inline="always")
+def _general_pieces(nr, rr, sg, cuts, seg, segs):
+    """The general path: the hit pieces of one pixel sample (rows of seg: lo, hi; segs: sign) between
+    the sorted cuts (every edge's roots) where all three face-signed edge signs agree, adjacent pieces
+    of one sign merged; returns their count (at most 4)."""
+    nseg = 0
+    ncut = 1
+    cuts[0] = 0.0
+    for c in range(3):
+        for m in range(nr[c]):
+            x = rr[c, m]
+            j = ncut
+            while j > 1 and cuts[j - 1] > x:
+                cuts[j] = cuts[j - 1]
+                j -= 1
+            cuts[j] = x
+            ncut += 1
+    cuts[ncut] = 1.0
+    ncut += 1
+    open_ = False
+    cur = 0
+    for m in range(ncut - 1):
+        lo = cuts[m]
+        hi = cuts[m + 1]
+        if not hi > lo:
+            continue
+        sigma = 0
+        ok = True
+        for c in range(3):
+            idx = 0
+            for q in range(nr[c]):
+                if rr[c, q] <= lo:
+                    idx += 1
+            sc = sg[c, idx]
+            if c == 0:
+                sigma = sc
+            elif sc != sigma:
+                ok = False
+        if ok and sigma != 0:
+            if open_ and cur == sigma:
+                seg[nseg - 1, 1] = hi
+            else:
+                seg[nseg, 0] = lo
+                seg[nseg, 1] = hi
+                segs[nseg] = sigma
+                nseg += 1
+                open_ = True
+                cur = sigma
+        else:
+            open_ = False
+    return nseg
+
+
+@njit(cache=True, inline="always")
+def _end_corners(nseg, seg, segk, C3, E13, nr, rr, sg):
+    """Kinds (segk) and crossed corners (seg columns 2, 3) of the ends of the general path's pieces:
+    CROSS_SAMPLE at tau 0 / 1 (with the first edge exactly 0 there), else CROSS_EDGE with the edge
+    whose sign changes at that root (-1 where two change: the ray passes through their vertex)."""
+    for m in range(nseg):
+        for side in range(2):
+            x = seg[m, side]
+            corner = -1
+            if x == 0.0 or x == 1.0:
+                segk[m, side] = CROSS_SAMPLE
+                # a crossing exactly at the sample time: name the edge so
+                # connect_traces can follow it into the next interval
+                for c in range(3):
+                    val = C3[c] if x == 0.0 else E13[c]
+                    if val == 0.0 and corner < 0:
+                        corner = c
+            else:
+                segk[m, side] = CROSS_EDGE
+                first = -1
+                n_change = 0
+                for c in range(3):
+                    ib = 0
+                    ia = 0
+                    for q in range(nr[c]):
+                        if rr[c, q] < x:
+                            ib += 1
+                        if rr[c, q] <= x:
+                            ia += 1
+                    if ia > ib:
+                        if first < 0:
+                            first = c
+                        if sg[c, ib] != sg[c, ia]:
+                            n_change += 1
+                            if corner < 0:
+                                corner = c
+                if corner < 0:
+                    corner = first
+                if n_change > 1:
+                    corner = -1  # through a vertex: no single edge crossed
+            seg[m, 2 + side] = corner
+
+
+@njit(cache=True, inline="always")
+def _near_plane_parts(nseg, seg, segk, segs, fsg, wv0, wv1, near, A3, B3, C3, parts, cuts):
+    """A straddling TVE's pieces (rows 0..nseg-1 of seg, segk, segs) cut to where depth > near: each
+    piece's near-plane cubic from the edge quadratics and the corner depths, its positive parts
+    (_front_parts) replacing it, their cut ends CROSS_WINDOW; returns the new count (at most 8)."""
+    nk = 0
+    # at most 4 hit segments, each split into at most 2 parts
+    tmp_n = nseg
+    for m in range(tmp_n):
+        seg[8 + m, 0] = seg[m, 0]
+        seg[8 + m, 1] = seg[m, 1]
+        seg[8 + m, 2] = seg[m, 2]
+        seg[8 + m, 3] = seg[m, 3]
+        segk[8 + m, 0] = segk[m, 0]
+        segk[8 + m, 1] = segk[m, 1]
+        segs[8 + m] = segs[m]
+    for m in range(tmp_n):
+        src = 8 + m
+        sgm = segs[src]
+        k3 = 0.0
+        k2 = 0.0
+        k1 = 0.0
+        k0 = 0.0
+        for c in range(3):
+            fs = fsg[c] * sgm
+            W0 = wv0[c] - near
+            V0 = wv1[c] - wv0[c]
+            k3 += fs * A3[c] * V0
+            k2 += fs * (A3[c] * W0 + B3[c] * V0)
+            k1 += fs * (B3[c] * W0 + C3[c] * V0)
+            k0 += fs * C3[c] * W0
+        npart = _front_parts(k3, k2, k1, k0, seg[src, 0], seg[src, 1], parts, cuts[8:20])
+        for q in range(npart):
+            seg[nk, 0] = parts[q, 0]
+            seg[nk, 1] = parts[q, 1]
+            if parts[q, 2] > 0.5:
+                segk[nk, 0] = CROSS_WINDOW
+                seg[nk, 2] = -1
+            else:
+                segk[nk, 0] = segk[src, 0]
+                seg[nk, 2] = seg[src, 2]
+            if parts[q, 3] > 0.5:
+                segk[nk, 1] = CROSS_WINDOW
+                seg[nk, 3] = -1
+            else:
+                segk[nk, 1] = segk[src, 1]
+                seg[nk, 3] = seg[src, 3]
+            segs[nk] = sgm
+            nk += 1
+    return nk
+
+
+@njit(cache=True, inline="always")
+def _end_attributes(o, merged, lo, hi, kl, kh, el, eh, sgm, fsg, A3, B3, C3, E13, wv0, wv1, o_bary0,
+                    o_bary1, o_depth0, o_depth1):
+    """Barycentrics and depth at the ends of output segment o (only its end at hi when the segment
+    continues one of the previous interval): edge values at tau made positive inside, the crossed
+    edge's exactly 0, interpolating the corner depths."""
+    for side in range(1 if merged else 0, 2):
+        tau = lo if side == 0 else hi
+        crossed = (el if kl == CROSS_EDGE else -1) if side == 0 else \
+            (eh if kh == CROSS_EDGE else -1)
+        e0v = 0.0
+        e1v = 0.0
+        e2v = 0.0
+        for c in range(3):
+            val = _edge_value_at(fsg[c], A3[c], B3[c], C3[c], E13[c], tau)
+            val = val * sgm  # all of sign sigma inside: make them positive
+            if c == crossed or not val > 0.0:
+                val = 0.0
+            if c == 0:
+                e0v = val
+            elif c == 1:
+                e1v = val
+            else:
+                e2v = val
+        if tau == 0.0:
+            d0, d1, d2 = wv0[0], wv0[1], wv0[2]
+        elif tau == 1.0:
+            d0, d1, d2 = wv1[0], wv1[1], wv1[2]
+        else:
+            d0 = wv0[0] + tau * (wv1[0] - wv0[0])
+            d1 = wv0[1] + tau * (wv1[1] - wv0[1])
+            d2 = wv0[2] + tau * (wv1[2] - wv0[2])
+        b0, b1, b2, depth = _bary_depth(e0v, e1v, e2v, d0, d1, d2)
+        if side == 0:
+            o_bary0[o, 0] = b0
+            o_bary0[o, 1] = b1
+            o_bary0[o, 2] = b2
+            o_depth0[o] = depth
+        else:
+            o_bary1[o, 0] = b0
+            o_bary1[o, 1] = b1
+            o_bary1[o, 2] = b2
+            o_depth1[o] = depth
+
+
 @njit(cache=True, _nrt=False, inline="always")
 def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, fsg,
          wv0, wv1, box, hs, prev_map, cur_map):
@@ -291,140 +547,17 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                         kinds_done = True
                         in_regs = True
                     elif simple:
-                        # one or two edges change sign, once each (the ray enters or leaves the face
-                        # within the interval, or both), the others keep const_sign: at most one of
-                        # the pieces between the cuts has every edge at const_sign (each cut flips
-                        # one edge), found here as the general path below finds it.  Its end at a
-                        # cut crosses that cut's edge; where both cut at the same tau the ray passes
-                        # through their shared vertex (no single edge, -1); an end at tau 0 or 1
-                        # names the first edge exactly 0 there
-                        # edge A: the first with a root; B: the second, or none (const_sign to tau 1)
-                        two = k0 + k1 + k2 == 2
-                        if k0 == 1:
-                            ea, xa, ga0, ga1 = 0, ra0, p00 * fs0, p01 * fs0
-                        elif k1 == 1:
-                            ea, xa, ga0, ga1 = 1, ra1, p10 * fs1, p11 * fs1
-                        else:
-                            ea, xa, ga0, ga1 = 2, ra2, p20 * fs2, p21 * fs2
-                        eb, xb, gb0, gb1 = ea, 1.0, const_sign, const_sign
-                        if two:
-                            if k2 == 1:
-                                eb, xb, gb0, gb1 = 2, ra2, p20 * fs2, p21 * fs2
-                            else:
-                                eb, xb, gb0, gb1 = 1, ra1, p10 * fs1, p11 * fs1
-                            if xb < xa:
-                                ea, xa, ga0, ga1, eb, xb, gb0, gb1 = eb, xb, gb0, gb1, ea, xa, ga0, ga1
-                        lo, hi = 1.0, 0.0
-                        if ga0 == const_sign and gb0 == const_sign:
-                            lo, hi = 0.0, xa
-                        elif ga1 == const_sign and gb0 == const_sign:
-                            lo, hi = xa, xb
-                        elif ga1 == const_sign and gb1 == const_sign:
-                            lo, hi = xb, 1.0
-                        through_vertex = two and xa == xb
-                        cl = -1 if through_vertex else (ea if lo == xa else eb)
-                        ch = -1 if through_vertex else (ea if hi == xa else eb)
-                        if hi > lo:
-                            r_lo = lo
-                            r_hi = hi
-                            nseg = 1
-                            # 0 <= lo < 1 and 0 < hi <= 1 here
-                            if lo == 0.0:
-                                r_el = _first_zero(cc0, cc1, cc2)
-                            else:
-                                r_kl = CROSS_EDGE
-                                r_el = cl
-                            if hi == 1.0:
-                                r_eh = _first_zero(ce0, ce1, ce2)
-                            else:
-                                r_kh = CROSS_EDGE
-                                r_eh = ch
+                        nseg, r_lo, r_hi, r_kl, r_kh, r_el, r_eh = _simple_piece(
+                            k0, k1, k2, ra0, ra1, ra2, p00, p01, p10, p11, p20, p21, fs0, fs1, fs2, const_sign,
+                            cc0, cc1, cc2, ce0, ce1, ce2)
                         kinds_done = True
                         in_regs = True
                     else:
-                        ncut = 1
-                        cuts[0] = 0.0
-                        for c in range(3):
-                            for m in range(nr[c]):
-                                x = rr[c, m]
-                                j = ncut
-                                while j > 1 and cuts[j - 1] > x:
-                                    cuts[j] = cuts[j - 1]
-                                    j -= 1
-                                cuts[j] = x
-                                ncut += 1
-                        cuts[ncut] = 1.0
-                        ncut += 1
-                        open_ = False
-                        cur = 0
-                        for m in range(ncut - 1):
-                            lo = cuts[m]
-                            hi = cuts[m + 1]
-                            if not hi > lo:
-                                continue
-                            sigma = 0
-                            ok = True
-                            for c in range(3):
-                                idx = 0
-                                for q in range(nr[c]):
-                                    if rr[c, q] <= lo:
-                                        idx += 1
-                                sc = sg[c, idx]
-                                if c == 0:
-                                    sigma = sc
-                                elif sc != sigma:
-                                    ok = False
-                            if ok and sigma != 0:
-                                if open_ and cur == sigma:
-                                    seg[nseg - 1, 1] = hi
-                                else:
-                                    seg[nseg, 0] = lo
-                                    seg[nseg, 1] = hi
-                                    segs[nseg] = sigma
-                                    nseg += 1
-                                    open_ = True
-                                    cur = sigma
-                            else:
-                                open_ = False
+                        nseg = _general_pieces(nr, rr, sg, cuts, seg, segs)
                     if nseg == 0:
                         continue
-                    # crossing kinds and corners at the ends
-                    for m in range(0 if kinds_done else nseg):
-                        for side in range(2):
-                            x = seg[m, side]
-                            corner = -1
-                            if x == 0.0 or x == 1.0:
-                                segk[m, side] = CROSS_SAMPLE
-                                # a crossing exactly at the sample time: name the edge so
-                                # connect_traces can follow it into the next interval
-                                for c in range(3):
-                                    val = C3[c] if x == 0.0 else E13[c]
-                                    if val == 0.0 and corner < 0:
-                                        corner = c
-                            else:
-                                segk[m, side] = CROSS_EDGE
-                                first = -1
-                                n_change = 0
-                                for c in range(3):
-                                    ib = 0
-                                    ia = 0
-                                    for q in range(nr[c]):
-                                        if rr[c, q] < x:
-                                            ib += 1
-                                        if rr[c, q] <= x:
-                                            ia += 1
-                                    if ia > ib:
-                                        if first < 0:
-                                            first = c
-                                        if sg[c, ib] != sg[c, ia]:
-                                            n_change += 1
-                                            if corner < 0:
-                                                corner = c
-                                if corner < 0:
-                                    corner = first
-                                if n_change > 1:
-                                    corner = -1  # through a vertex: no single edge crossed
-                            seg[m, 2 + side] = corner
+                    if not kinds_done:
+                        _end_corners(nseg, seg, segk, C3, E13, nr, rr, sg)
                     # --- near plane (straddling TVEs only): keep depth > near
                     if straddle:
                         if in_regs:
@@ -436,51 +569,8 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                             segk[0, 1] = r_kh
                             segs[0] = const_sign
                             in_regs = False
-                        nk = 0
-                        # at most 4 hit segments, each split into at most 2 parts
-                        tmp_n = nseg
-                        for m in range(tmp_n):
-                            seg[8 + m, 0] = seg[m, 0]
-                            seg[8 + m, 1] = seg[m, 1]
-                            seg[8 + m, 2] = seg[m, 2]
-                            seg[8 + m, 3] = seg[m, 3]
-                            segk[8 + m, 0] = segk[m, 0]
-                            segk[8 + m, 1] = segk[m, 1]
-                            segs[8 + m] = segs[m]
-                        for m in range(tmp_n):
-                            src = 8 + m
-                            sgm = segs[src]
-                            k3 = 0.0
-                            k2 = 0.0
-                            k1 = 0.0
-                            k0 = 0.0
-                            for c in range(3):
-                                fs = fsg[c] * sgm
-                                W0 = wv0[c] - near
-                                V0 = wv1[c] - wv0[c]
-                                k3 += fs * A3[c] * V0
-                                k2 += fs * (A3[c] * W0 + B3[c] * V0)
-                                k1 += fs * (B3[c] * W0 + C3[c] * V0)
-                                k0 += fs * C3[c] * W0
-                            npart = _front_parts(k3, k2, k1, k0, seg[src, 0], seg[src, 1], parts, cuts[8:20])
-                            for q in range(npart):
-                                seg[nk, 0] = parts[q, 0]
-                                seg[nk, 1] = parts[q, 1]
-                                if parts[q, 2] > 0.5:
-                                    segk[nk, 0] = CROSS_WINDOW
-                                    seg[nk, 2] = -1
-                                else:
-                                    segk[nk, 0] = segk[src, 0]
-                                    seg[nk, 2] = seg[src, 2]
-                                if parts[q, 3] > 0.5:
-                                    segk[nk, 1] = CROSS_WINDOW
-                                    seg[nk, 3] = -1
-                                else:
-                                    segk[nk, 1] = segk[src, 1]
-                                    seg[nk, 3] = seg[src, 3]
-                                segs[nk] = sgm
-                                nk += 1
-                        nseg = nk
+                        nseg = _near_plane_parts(nseg, seg, segk, segs, fsg, wv0, wv1, near, A3, B3, C3,
+                                                 parts, cuts)
                     # --- window clip and output
                     # pieces times window ranges in one loop (usually one of each); each iteration takes
                     # its piece's ends, kinds and corners afresh (a window cut overwrites kinds and corners)
@@ -551,41 +641,6 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                         o_edge1[uo] = face_edges[f, eh] if eh >= 0 else -1
                         if not ends:
                             continue
-                        for side in range(1 if merged else 0, 2):
-                            tau = lo if side == 0 else hi
-                            crossed = (el if kl == CROSS_EDGE else -1) if side == 0 else \
-                                (eh if kh == CROSS_EDGE else -1)
-                            e0v = 0.0
-                            e1v = 0.0
-                            e2v = 0.0
-                            for c in range(3):
-                                val = _edge_value_at(fsg[c], A3[c], B3[c], C3[c], E13[c], tau)
-                                val = val * sgm  # all of sign sigma inside: make them positive
-                                if c == crossed or not val > 0.0:
-                                    val = 0.0
-                                if c == 0:
-                                    e0v = val
-                                elif c == 1:
-                                    e1v = val
-                                else:
-                                    e2v = val
-                            if tau == 0.0:
-                                d0, d1, d2 = wv0[0], wv0[1], wv0[2]
-                            elif tau == 1.0:
-                                d0, d1, d2 = wv1[0], wv1[1], wv1[2]
-                            else:
-                                d0 = wv0[0] + tau * (wv1[0] - wv0[0])
-                                d1 = wv0[1] + tau * (wv1[1] - wv0[1])
-                                d2 = wv0[2] + tau * (wv1[2] - wv0[2])
-                            b0, b1, b2, depth = _bary_depth(e0v, e1v, e2v, d0, d1, d2)
-                            if side == 0:
-                                o_bary0[o, 0] = b0
-                                o_bary0[o, 1] = b1
-                                o_bary0[o, 2] = b2
-                                o_depth0[o] = depth
-                            else:
-                                o_bary1[o, 0] = b0
-                                o_bary1[o, 1] = b1
-                                o_bary1[o, 2] = b2
-                                o_depth1[o] = depth
+                        _end_attributes(o, merged, lo, hi, kl, kh, el, eh, sgm, fsg, A3, B3, C3, E13, wv0,
+                                        wv1, o_bary0, o_bary1, o_depth0, o_depth1)
     return cnt, ntest
