@@ -1,4 +1,4 @@
-"""Cost of node-compiled effect programs (effects/nodegraph.py): compile time (cold, cached) and the
+"""Cost of node-compiled effect programs (effects/nodegraph/): compile time (cold, cached) and the
 per-fragment cost of evaluating fields, against the plain built-in program on the same fragments.
 
     .venv/bin/python bench/bench_nodes.py [n_fragments]

@@ -1,4 +1,4 @@
-"""Node-configurable and scripted effect programs (effects/nodegraph.py, effects/scripted.py), pure."""
+"""Node-configurable and scripted effect programs (effects/nodegraph/, effects/scripted.py), pure."""
 from __future__ import annotations
 
 import numpy as np

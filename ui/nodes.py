@@ -1,5 +1,5 @@
 """The node editor: the 'Motion Effect Nodes' tree type and its nodes, generated from the pure
-declarations in effects/nodegraph.py (Malt style: a node type is written down once, in the core).
+declarations in effects/nodegraph/library.py (Malt style: a node type is written down once, in the core).
 
 - MotionEffectNodeTree (bl_idname 'MotionEffectNodeTree'), one generated Node class per NodeType
   (bl_idname 'MotionEffectNode' + CamelCase(type id), e.g. MotionEffectNodeEffectMotionBlur), the
