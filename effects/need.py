@@ -33,10 +33,8 @@ from .windows import effect_window, merge_ranges
 # time blocks of trace_plan, in frames (rounded to whole bins): a pixel sample near a seed path is
 # traced over the blocks its needs touch, so shorter blocks trace less time but make more regions;
 # and needs are merged on a grid of TILE pixels: smaller tiles trace fewer samples in more
-# rectangles.  Each rectangle costs a kernel call (~10 ms of numba argument dispatch alone on the
-# loaded development machine).  Issue-18 ball, 960x540, kernel alone (one-off runs, 2026-12-18):
-# tile 4 / block 0.25: 0.92 M segments, 33 s (1000+ rectangles); 8 / 0.5: 1.17 M, 8.9 s (342);
-# 8 / 1.0: 1.35 M, 7.3 s; 16 / 1.0: 1.73 M, 8.0 s; the full trace: 5.69 M, 12.6 s.
+# rectangles, and each rectangle costs a kernel call (numba argument dispatch).  The values below
+# were the fastest of those measured (docs/PERFORMANCE.md).
 BLOCK_FRAMES = 0.5
 TILE = 8
 

@@ -8,8 +8,7 @@ imported, and also patch numba's config in case someone imported numba first.
 The compiled code goes into a subdirectory named by a digest of the package's compiled sources
 (compiled_sources: the modules of tao/ and effects/ that hold compiled code and what they import).  numba checks a cached function against its own file only, while a function's
 cached machine code holds the code of what it calls from other files: after an edit of tao/traces.py
-alone, the kernel's cached _connect_bands still ran the old connect_local (seen on 2026-12-18: a
-benchmark of a changed connect_local measured the unchanged one).  A new digest means one full compile,
+alone, the kernel's cached _connect_bands would still run the old connect_local (docs/PERFORMANCE.md).  A new digest means one full compile,
 the same as after installing the extension.
 """
 from __future__ import annotations

@@ -276,9 +276,8 @@ def connect_local(n, q_lo, q_hi, sample, obj, face, interval, interval1, tau0, t
     by edge, one region of it per pixel sample (twice as many slots as the sample has starts, the
     regions side by side in sample order): each end probes its own sample's region for the starts
     crossing its edge at its bit-identical time.  A band's segments come face by face, and a face's
-    row by row, so consecutive probes land in neighbouring regions; a table hashed on (sample, edge)
-    over the whole band took 1.6 times as long on the Table 1 ball (its covered pixel samples have
-    64 segments each on average).  The segments with a crossing left unjoined, or at a sample time
+    row by row, so consecutive probes land in neighbouring regions, which a table hashed on (sample, edge)
+    over the whole band does not (docs/PERFORMANCE.md).  The segments with a crossing left unjoined, or at a sample time
     (same-face rule), then run the general per-sample rules (_group) among themselves, with the
     edge-rule joins already made."""
     m = q_hi - q_lo

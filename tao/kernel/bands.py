@@ -42,8 +42,8 @@ def _visit_band(j, j_hi, row_lo, row_hi, n, lst, boxes, merge, O, P, G, C, S, ma
     (next j, n, tests, samples in boxes, 0), or, when the next TVE's worst case would not fit in O,
     its j and the capacity it needs (the caller grows O and calls again; the state of the band's last
     visit stays in box and maps).  Compiled without numba's runtime, like _tve: the per-visit loop in
-    _run_bands, which has it, took an atomic incref and decref of every array it handed _tve per
-    visit (perf: 8% of a single-thread trace's samples in those two stubs)."""
+    _run_bands, which has it, would take an atomic incref and decref of every array it hands _tve per
+    visit (docs/PERFORMANCE.md)."""
     g0, f0, nf, spp, width, height, ortho, near, ends, use_spans, direct = P
     A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs, parts, fsg, wv0, wv1, box, hs = S
     clip_ptr = C[0]

@@ -356,10 +356,8 @@ class _Ran:
 
 def _band_rows(camera_width, spp):
     """Rows per band: about 6144 pixel samples.  Smaller bands keep a band's segments in cache when
-    its traces are connected, larger ones visit each TVE fewer times; on the Table 1 ball
-    (1280x720, 2 threads, trace_object as the render engine runs it, 5 alternated runs in one
-    process) 2, 3, 4, 5 and 7 rows took 4.97, 4.59, 4.12, 4.08 and 4.63 s (medians; kernel 3.67, 3.28,
-    2.71, 2.58, 2.84 s; connect 1.00, 1.12, 1.19, 1.21, 1.52 s)."""
+    its traces are connected, larger ones visit each TVE fewer times (the trade measured in
+    docs/PERFORMANCE.md)."""
     return max(1, -(-6144 // max(1, camera_width * spp)))
 
 

@@ -323,15 +323,12 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
     piece that starts at tau = 0 continuing a piece of that TVE which ended at tau = 1 at the same
     pixel sample (looked up in prev_map over the previous box) extends it instead of starting a
     segment; this TVE's open ends go to cur_map (over its own box), as (segment << 1) | front-facing,
-    -1 where none.  P as for _run_bands.  Inlined into _visit_band's loop (numba IR inlining): a call
-    per visit passes every array field by field, ~400 words; inlined, a single-thread kernel on the
-    Table 1 ball ran 0.922x as long (12 pairs in one process against 907f03b) and a first compile from
-    an empty cache took 55.0 instead of 38.9 s (numba's compile time grows steeply with the size of one
-    function's IR; not inlined into _run_bands, which has the runtime).  Its arguments are packed in a
-    few tuples (first-call compile time).  Without numba's runtime (_nrt=False, as _visit_band it is
-    inlined into; it allocates nothing, _front_parts gets scratch): with it, every array handed to a
-    called _tve took an atomic incref and decref per visit, ~60 per visit (perf: 13% of the kernel's
-    samples in those two stubs at 7-row bands, 21% at 1-row bands)."""
+    -1 where none.  P as for _run_bands.  Inlined into _visit_band's loop (numba IR inlining), because a call
+    per visit passes every array field by field; not into _run_bands, whose IR would grow too large to
+    compile quickly.  Its arguments are packed in a few tuples (first-call compile time).  Without
+    numba's runtime (_nrt=False, as _visit_band it is inlined into; it allocates nothing, _front_parts
+    gets scratch), which would take an atomic incref and decref of every array per visit.
+    docs/PERFORMANCE.md has the measurements."""
     g0, f0, nf, spp, width, height, ortho, near, ends, use_spans, direct = P
     D, frame, faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie = G
     clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi = C
