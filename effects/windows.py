@@ -16,14 +16,7 @@ from __future__ import annotations
 
 import math
 
-from . import api
-
-
-def get_effect(type_id):
-    # The built-ins register on import of effects.builtin, which itself imports this module, so it
-    # is imported here lazily rather than at the top.
-    from . import builtin  # noqa: F401
-    return api.get_effect(type_id)
+from .api import get_effect   # the registry; the built-ins register when the effects package loads
 
 
 def effect_window(inst, frame: float, dt: float = 0.0) -> tuple:

@@ -17,9 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Optional
 
-import bpy
-import importlib
-import importlib.util
 import math
 
 import numpy as np
@@ -28,13 +25,15 @@ from ..effects import limits
 from ..effects.api import EffectParamError, get_effect, relative_to
 from ..effects.seeds import REST_ATTRIBUTE
 from ..effects.windows import required_windows
-from ..effects.scene import (CameraMotion, EffectInstance, Light, Material, ObjectSnapshot, RenderSettings,
+from ..effects.scene import (CameraMotion, Light, Material, ObjectSnapshot, RenderSettings,
                              SceneSnapshot)
 from ..tao.camera import Camera, ortho_frame, perspective_frame
 from ..tao.motion import (MotionData, MotionDataError, camera_relative_matrices, camera_relative_positions,
                           normals_to_world)
 from ..ui import properties as props
-from . import sampling
+from . import nodes, sampling
+from .effect_list import read_effects
+from .errors import SceneReadError
 from .sampling import ReadCancelled, SampleCache, restored_frame
 
 GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META", "CURVES", "POINTCLOUD"}
@@ -44,11 +43,6 @@ CONVERTED_TYPES = {"CURVE", "SURFACE", "FONT", "META"}
 # A vertex group of this name gives the object's own speed-line seeds (ObjectSnapshot.seed_vertices):
 # used by Speed Lines with Seeds = Vertices and an empty Seed Vertices list.
 SEED_GROUP = "Speed Line Seeds"
-
-
-class SceneReadError(ValueError):
-    """The scene cannot be rendered (no camera, unsupported camera type, a bad effect parameter);
-    the message says what to change."""
 
 
 @dataclass
@@ -322,41 +316,11 @@ def read_world_color(scene):
 
 # -- effects ----------------------------------------------------------------------------------------
 
-def read_effects(ob) -> list:
-    """The object's effect entries as EffectInstances with validated params (errors name the object)."""
-    out = []
-    for i, entry in enumerate(ob.motion_effects.effects):
-        try:
-            decl = get_effect(entry.type)
-            params = decl.resolve(props.entry_params(entry))
-        except (KeyError, ValueError, EffectParamError) as e:
-            raise SceneReadError(f"object '{ob.name}', effect {i + 1} ('{entry.name or entry.type}'): {e}") from None
-        out.append(EffectInstance(type_id=entry.type, window_past=float(entry.window_past),
-                                  window_future=float(entry.window_future), params=params,
-                                  enabled=bool(entry.enabled), name=entry.name or decl.label,
-                                  relative_to=str(entry.relative_to)))
-    return out
-
-
 def _effects_of(ob, warnings) -> list:
     """The object's effects: from its node tree or scripted entries (engine/nodes.py, the node
     editor's reader) when it has them, else from its effect list."""
-    if _nodes_reader() is not None:
-        effects = _nodes_reader().effects_from_object(ob, lambda _types, msg: warnings.append(msg))
-        if effects is not None:
-            return effects
-    return read_effects(ob)
-
-
-_NODES = []
-
-
-def _nodes_reader():
-    """engine/nodes.py when it exists (it belongs to the node editor and may land after this file)."""
-    if not _NODES:
-        spec = importlib.util.find_spec(f"{__package__}.nodes")
-        _NODES.append(importlib.import_module(".nodes", __package__) if spec is not None else None)
-    return _NODES[0]
+    effects = nodes.effects_from_object(ob, lambda _types, msg: warnings.append(msg))
+    return read_effects(ob) if effects is None else effects
 
 
 def effect_windows(effects, frame: float, dt: float, obj_name: str = ""):

@@ -17,10 +17,11 @@ from ..effects.nodegraph import GraphDesc, LinkDesc, NodeDesc, NodeGraphError
 from ..ui import nodes as ui_nodes
 from ..ui import properties as props
 from . import trust
+from .effect_list import read_effects
+from .errors import SceneReadError
 
 
 def _error(msg):
-    from .depsgraph import SceneReadError
     return SceneReadError(msg)
 
 
@@ -198,7 +199,6 @@ def effects_from_object(ob, report=None):
         return compiled.instances()
     if not any(e.type == "SCRIPTED" and e.enabled for e in s.effects):
         return None
-    from .depsgraph import read_effects
     return prepare_scripted(ob.name, read_effects(ob), report)
 
 
