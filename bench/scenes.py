@@ -626,7 +626,9 @@ def fox_run(width=640, height=360, spp=2, per_frame=4, dt=0.1, path=FOX_PATH) ->
     new = [o for o in bpy.data.objects if o not in before]
     arm = next(o for o in new if o.type == "ARMATURE")
     mesh = next(o for o in new if o.type == "MESH")
-    arm.animation_data.action = bpy.data.actions["Run"]
+    # Blender 4.4+'s glTF importer names the action "Run", 4.2's "Run_root"
+    arm.animation_data.action = bpy.data.actions.get("Run") or next(
+        a for a in bpy.data.actions if a.name.startswith("Run_"))
     arm.scale = (0.022, 0.022, 0.022)
     arm.rotation_euler = (0.0, 0.0, math.radians(90.0))
     scene = bpy.context.scene

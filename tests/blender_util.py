@@ -65,8 +65,17 @@ def add_square(scene, name="Square", size=1.0, z=0.0):
     return ob
 
 
-def emission_material(name, color=(1.0, 1.0, 1.0), strength=1.0):
+def new_material(name):
+    """A material with its default node tree (Principled BSDF into Material Output): Blender 5.0
+    creates one with every material, 4.2 only once use_nodes is set."""
     mat = bpy.data.materials.new(name)
+    if mat.node_tree is None:
+        mat.use_nodes = True
+    return mat
+
+
+def emission_material(name, color=(1.0, 1.0, 1.0), strength=1.0):
+    mat = new_material(name)
     nt = mat.node_tree
     for n in list(nt.nodes):
         nt.nodes.remove(n)
@@ -83,8 +92,11 @@ def linearize(id_data):
     from bpy_extras import anim_utils
 
     ad = id_data.animation_data
-    bag = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot)
-    for fc in bag.fcurves:
+    if hasattr(anim_utils, "action_get_channelbag_for_slot"):     # Blender 4.4+: layered actions
+        fcurves = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot).fcurves
+    else:                                                         # Blender 4.2: the action's own
+        fcurves = ad.action.fcurves
+    for fc in fcurves:
         for kp in fc.keyframe_points:
             kp.interpolation = "LINEAR"
         fc.update()
@@ -121,10 +133,34 @@ def scene_frame_set(scene):
     return lambda f, sub: scene.frame_set(f, subframe=sub)
 
 
+def set_media_type(settings, media):
+    """Blender 5.0's ImageFormatSettings.media_type ('IMAGE', 'MULTI_LAYER_IMAGE'); before 5.0 the
+    file format alone says it."""
+    if hasattr(settings, "media_type"):
+        settings.media_type = media
+
+
+def compositor_tree(scene):
+    """(node tree, node whose 'Image' input is the composite output) of a fresh compositor: Blender
+    5.0's scene.compositing_node_group with a Group Output, or 4.2's scene.node_tree with a Composite
+    node."""
+    if hasattr(scene, "compositing_node_group"):
+        ng = bpy.data.node_groups.new("Comp", "CompositorNodeTree")
+        scene.compositing_node_group = ng
+        out = ng.nodes.new("NodeGroupOutput")
+        ng.interface.new_socket("Image", in_out="OUTPUT", socket_type="NodeSocketColor")
+        return ng, out
+    scene.use_nodes = True
+    ng = scene.node_tree
+    for n in list(ng.nodes):
+        ng.nodes.remove(n)
+    return ng, ng.nodes.new("CompositorNodeComposite")
+
+
 def render_to_exr(scene, path):
     """F12 through bpy.ops.render.render(write_still=True) into a 32-bit multilayer EXR; returns its
     layers (read_exr_layers)."""
-    scene.render.image_settings.media_type = "MULTI_LAYER_IMAGE"   # Blender 5.0: multilayer EXR
+    set_media_type(scene.render.image_settings, "MULTI_LAYER_IMAGE")
     scene.render.image_settings.file_format = "OPEN_EXR_MULTILAYER"
     scene.render.image_settings.color_depth = "32"
     scene.render.image_settings.exr_codec = "ZIP"
@@ -159,13 +195,20 @@ def read_exr_layers(path):
 FOX = str(pathlib.Path(__file__).resolve().parents[1] / "assets" / "Fox.glb")   # credits: assets/README.md
 
 
+def gltf_action(name):
+    """The action of glTF animation `name`: Blender 4.4+'s importer names it as the animation, 4.2's
+    as the animation and the object ('Run_root')."""
+    act = bpy.data.actions.get(name)
+    return act if act is not None else next(a for a in bpy.data.actions if a.name.startswith(name + "_"))
+
+
 def fox_scene(scene, action="Run", run_speed=6.0):
     """The Fox (glTF import) playing `action`, carried forward along +y at run_speed units per frame
     by a keyed parent empty (so the run cycle's own keys stay as imported), under a side-on
     orthographic camera."""
     bpy.ops.import_scene.gltf(filepath=FOX)
     arm = next(o for o in bpy.data.objects if o.type == "ARMATURE")
-    arm.animation_data.action = bpy.data.actions[action]
+    arm.animation_data.action = gltf_action(action)
     fox = next(o for o in bpy.data.objects if o.type == "MESH" and o.parent is arm)
     for o in [o for o in bpy.data.objects if o.type == "MESH" and o is not fox]:
         bpy.data.objects.remove(o)

@@ -9,8 +9,8 @@ import pytest
 
 import bpy
 from blender_util import (add_camera, add_effect, add_square, addon, emission_material, fox_scene,  # noqa: F401,E501
-                          empty_scene, key_location, linearize, read_exr_layers, render_to_exr,
-                          scene_frame_set)
+                          compositor_tree, empty_scene, key_location, linearize, new_material, read_exr_layers,
+                          render_to_exr, scene_frame_set, set_media_type)
 
 from motion_effects.engine import depsgraph as dg
 from motion_effects.engine.sampling import ReadCancelled, SampleCache, grid_times, split_frame
@@ -373,13 +373,13 @@ def test_lights_and_materials(empty_scene, tmp_path):
     a = add_square(empty_scene, "Emit")
     a.data.materials.append(emission_material("E", (0.2, 0.4, 0.6), 3.0))
     b = add_square(empty_scene, "Principled")
-    mat = bpy.data.materials.new("P")
+    mat = new_material("P")
     bsdf = mat.node_tree.nodes["Principled BSDF"]
     bsdf.inputs["Base Color"].default_value = (0.1, 0.2, 0.3, 1.0)
     bsdf.inputs["Roughness"].default_value = 0.25
     b.data.materials.append(mat)
     c = add_square(empty_scene, "Textured")
-    mat2 = bpy.data.materials.new("T")
+    mat2 = new_material("T")
     img = bpy.data.images.new("tex", 4, 4)
     img.filepath_raw = str(tmp_path / "tex.png")
     img.file_format = "PNG"
@@ -456,8 +456,7 @@ def test_compositor_reads_effect_pass(empty_scene, tmp_path):
 
     sliding_square_scene(empty_scene)
     empty_scene.render.use_compositing = True
-    ng = bpy.data.node_groups.new("Comp", "CompositorNodeTree")   # Blender 5.0 compositor API
-    empty_scene.compositing_node_group = ng
+    ng, out = compositor_tree(empty_scene)
     rl = ng.nodes.new("CompositorNodeRLayers")
     names = [s.name for s in rl.outputs if s.enabled]
     for p in ("Image", "MotionBlur", "SpeedLines", "Stroboscopic", "Instant"):
@@ -465,11 +464,9 @@ def test_compositor_reads_effect_pass(empty_scene, tmp_path):
     empty_scene.view_layers[0].motion_effects.use_pass_stroboscopic = False   # requeried at once
     names = [s.name for s in rl.outputs if s.enabled]
     assert "Stroboscopic" not in names and "MotionBlur" in names
-    out = ng.nodes.new("NodeGroupOutput")
-    ng.interface.new_socket("Image", in_out="OUTPUT", socket_type="NodeSocketColor")
     ng.links.new(rl.outputs["MotionBlur"], out.inputs["Image"])
     s = empty_scene.render.image_settings
-    s.media_type = "IMAGE"
+    set_media_type(s, "IMAGE")
     s.file_format = "OPEN_EXR"
     s.color_depth = "32"
     empty_scene.render.filepath = str(tmp_path / "comp.exr")
@@ -791,7 +788,7 @@ def test_animation_render_reuses_samples(empty_scene, tmp_path):
 
     sliding_square_scene(empty_scene)
     s = empty_scene.render.image_settings
-    s.media_type = "MULTI_LAYER_IMAGE"
+    set_media_type(s, "MULTI_LAYER_IMAGE")
     s.file_format = "OPEN_EXR_MULTILAYER"
     s.color_depth = "32"
     empty_scene.frame_start, empty_scene.frame_end = 3, 5
@@ -815,7 +812,7 @@ def test_lit_scene_settings_reach_the_renderer(empty_scene, tmp_path):
     add_camera(empty_scene, location=(0.0, -8.0, 3.0), rotation=(math.radians(70), 0.0, 0.0))
     bpy.ops.mesh.primitive_uv_sphere_add(segments=12, ring_count=6, radius=0.8)
     ball = bpy.context.object
-    mat = bpy.data.materials.new("Red")
+    mat = new_material("Red")
     mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (0.8, 0.1, 0.1, 1.0)
     ball.data.materials.append(mat)
     key_location(ball, [(1, (-3.0, 0.0, 0.0)), (11, (3.0, 0.0, 0.0))])
@@ -848,7 +845,7 @@ def test_lit_scene_settings_reach_the_renderer(empty_scene, tmp_path):
 def test_packed_and_generated_textures(empty_scene, tmp_path):
     add_camera(empty_scene)
     ob = add_square(empty_scene, "Tex")
-    mat = bpy.data.materials.new("T")
+    mat = new_material("T")
     src = bpy.data.images.new("src", 4, 2)
     src.pixels = [0.25] * 32
     src.filepath_raw = str(tmp_path / "src.png")

@@ -129,6 +129,7 @@ print("REPORT " + json.dumps({
     "images": {i.name: [i.filepath, os.path.isfile(bpy.path.abspath(i.filepath)), i.packed_file is not None]
                for i in bpy.data.images if i.source == "FILE"},
 }))
+demo_scene._exit_past_bpy42_teardown()
 '''
 
 

@@ -11,7 +11,7 @@ import pytest
 
 import bpy
 from blender_util import (add_camera, add_effect, add_square, addon, emission_material, empty_scene,  # noqa: F401
-                          key_location, render_to_exr, scene_frame_set)
+                          key_location, new_material, render_to_exr, scene_frame_set)
 
 from motion_effects.engine import depsgraph as dg
 from motion_effects.engine import final
@@ -286,7 +286,7 @@ def test_unreadable_texture_is_a_warning_not_a_failed_frame(empty_scene, tmp_pat
     top_scene(empty_scene, w=32, h=24)
     empty_scene.motion_effects.emission_only = False
     ob = add_square(empty_scene, "Tex", size=2.0)
-    mat = bpy.data.materials.new("T")
+    mat = new_material("T")
     tex = mat.node_tree.nodes.new("ShaderNodeTexImage")
     tex.image = bpy.data.images.new("gen", 2, 2)                  # generated: no file to read
     mat.node_tree.links.new(tex.outputs["Color"], mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"])

@@ -19,6 +19,8 @@ m.register()
 heavy = [k for k in ('numba', 'llvmlite', 'embreex', 'OpenImageIO') if k in sys.modules]
 m.unregister()
 print('heavy:', heavy)
+if bpy.app.version < (4, 3, 0):   # bpy 4.2's module crashes in the interpreter's teardown (conftest.py)
+    import os; sys.stdout.flush(); os._exit(0)
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr

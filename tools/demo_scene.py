@@ -185,7 +185,9 @@ def _add_fox(scene, path: pathlib.Path, out_base: pathlib.Path):
     for o in new:
         if o not in (arm, mesh):          # the importer's bone-shape helper
             bpy.data.objects.remove(o)
-    arm.animation_data.action = bpy.data.actions["Run"]
+    # Blender 4.4+'s glTF importer names the action "Run", 4.2's "Run_root"
+    arm.animation_data.action = bpy.data.actions.get("Run") or next(
+        a for a in bpy.data.actions if a.name.startswith("Run_"))
     # The importer packs the texture into the file; the engine reads image textures from disk.
     for img in {n.image for m in mesh.data.materials if m and m.node_tree for n in m.node_tree.nodes
                 if n.bl_idname == "ShaderNodeTexImage" and n.image is not None}:
@@ -271,5 +273,17 @@ def main(argv=None):
         print(f"demo: {k}: {v:.2f}" if isinstance(v, float) else f"demo: {k}: {v}")
 
 
+def _exit_past_bpy42_teardown():
+    """bpy 4.2's Python module crashes (SIGSEGV) while Python shuts down once an add-on has
+    registered its properties (bpy 4.2.23; 4.4+ and Blender itself exit cleanly): there, when the
+    work is done and written, leave without the interpreter's teardown."""
+    bpy = sys.modules.get("bpy")
+    if bpy is not None and tuple(bpy.app.version[:2]) < (4, 3):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
+
+
 if __name__ == "__main__":
     main(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else None)
+    _exit_past_bpy42_teardown()

@@ -8,18 +8,28 @@ if ! "$_me_py" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' 2>/dev
        "Install python3.11 or set PYTHON=/path/to/python3.11." >&2
   return 1 2>/dev/null || exit 1
 fi
-_me_stamp=".venv/.requirements-test.txt"
-if [ ! -x .venv/bin/python ] || ! cmp -s requirements-test.txt "$_me_stamp"; then
-  _me_t0=$(date +%s)
-  echo "tools/venv.sh: installing requirements-test.txt into .venv (first run only) ..." >&2
-  "$_me_py" -m venv .venv
-  # The stamp is written only after a complete install, so an interrupted one is redone next time.
-  .venv/bin/python -m pip install -q -r requirements-test.txt
-  cp requirements-test.txt "$_me_stamp"
-  echo "tools/venv.sh: .venv ready in $(( $(date +%s) - _me_t0 )) s" >&2
+# ME_BPY=4.2.23 (say) makes a second environment, .venv-bpy4.2.23, with that bpy instead of the pinned
+# one: CI runs the bpy tests there too (Blender 4.2 LTS is the oldest version the manifest claims).
+_me_venv=".venv"
+_me_req="requirements-test.txt"
+if [ -n "${ME_BPY:-}" ]; then
+  _me_venv=".venv-bpy${ME_BPY}"
+  _me_req="$_me_venv/requirements.txt"
+  mkdir -p "$_me_venv"
+  sed "s/^bpy==.*/bpy==${ME_BPY}/" requirements-test.txt > "$_me_req"
 fi
-source .venv/bin/activate
+_me_stamp="$_me_venv/.requirements-test.txt"
+if [ ! -x "$_me_venv/bin/python" ] || ! cmp -s "$_me_req" "$_me_stamp"; then
+  _me_t0=$(date +%s)
+  echo "tools/venv.sh: installing $_me_req into $_me_venv (first run only) ..." >&2
+  "$_me_py" -m venv "$_me_venv"
+  # The stamp is written only after a complete install, so an interrupted one is redone next time.
+  "$_me_venv/bin/python" -m pip install -q -r "$_me_req"
+  cp "$_me_req" "$_me_stamp"
+  echo "tools/venv.sh: $_me_venv ready in $(( $(date +%s) - _me_t0 )) s" >&2
+fi
+source "$_me_venv/bin/activate"
 # numba's on-disk cache (cache=True kernels) must be writable; the package directory may not be.
-export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$PWD/.venv/numba-cache}"
+export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$PWD/$_me_venv/numba-cache}"
 mkdir -p "$NUMBA_CACHE_DIR"
-unset _me_py _me_stamp _me_t0
+unset _me_py _me_stamp _me_t0 _me_venv _me_req
