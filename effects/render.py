@@ -168,6 +168,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     camera = scene.camera
     frame, dt = float(settings.frame), float(settings.dt)
     world = tuple(float(x) for x in settings.world_color)
+    world_light = settings.world if getattr(settings, "world", None) is not None else world   # for SHADE
     if layer_holdout is None:
         layer_holdout = bool(getattr(settings, "layer_holdout", False))
     n_samples = camera.n_pixel_samples
@@ -299,7 +300,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             clock.add("fragments", _time.perf_counter() - t0)
             stats["n_fragments"] += len(frags)
             report(0.7 + 0.15 * c / len(chunks), "effects")
-            for part, after_shift in _run_effects(frags, group, scene, camera, world, frame, dt, textures,
+            for part, after_shift in _run_effects(frags, group, scene, camera, world_light, frame, dt, textures,
                                                   warnings, layer_index, clock, stats, seed_cache,
                                                   should_cancel, failed):
                 parts.append(part)
@@ -335,7 +336,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             if sel.size == 0:
                 continue
             fo = fi.take(sel)
-            col = shade(fo, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings,
+            col = shade(fo, obj.material, scene.lights, world_light, camera, textures=textures, warnings=warnings,
                         motion=obj.motion)
             parts.append(EmittedSet(sample=fo.sample, depth=fo.depth, coverage=np.ones(sel.size), color=col,
                                     layer=np.full(sel.size, inst_layer, np.int32),

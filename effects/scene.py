@@ -12,18 +12,28 @@ import numpy as np
 
 from ..tao.camera import Camera
 from ..tao.motion import MotionData
+from .world import World
 
 
 @dataclass
 class Material:
-    """The object's surface for SHADE (DESIGN.md §5).
+    """The object's surface for SHADE (DESIGN.md §5; effects/shade.py, effects/bsdf.py): Blender's
+    Principled BSDF for direct light.
 
+    shader              'PRINCIPLED', 'DIFFUSE' (Diffuse BSDF: Lambert, base_color) or 'EMISSION'
+                        (only emission)
     base_color          linear RGB
     base_color_texture  optional image file path, looked up by UV (filtered, mip-mapped)
     emission, emission_strength  emitted radiance = emission * strength
-    roughness, specular  the simple specular term
+    roughness           Principled Roughness (alpha = roughness^2)
+    specular            Specular IOR Level (0.5: F0 from the IOR; 0: no specular layer)
+    metallic, ior, specular_tint, transmission  Principled inputs of the same names
+                        (transmission: only the weight it takes from the layers below; the
+                        refracted light is not rendered)
+    multiscatter        distribution 'Multiscatter GGX' (True, Blender's default) or 'GGX'
     emission_only       ignore lights: output exactly emission * emission_strength, as an Emission
                         shader in Cycles does (for comparisons with Cycles)
+    name                the Blender material's name (for messages), "" when built directly
     """
 
     base_color: tuple = (0.8, 0.8, 0.8)
@@ -33,6 +43,60 @@ class Material:
     roughness: float = 0.5
     specular: float = 0.5
     emission_only: bool = False
+    shader: str = "PRINCIPLED"
+    metallic: float = 0.0
+    ior: float = 1.5
+    specular_tint: tuple = (1.0, 1.0, 1.0)
+    transmission: float = 0.0
+    multiscatter: bool = True
+    name: str = ""
+
+
+class MixMaterial:
+    """A Mix Shader of two surfaces: (1 - factor) a + factor b, per fragment (each a Material or a
+    MixMaterial)."""
+
+    def __init__(self, factor: float, a, b, name: str = ""):
+        self.factor, self.a, self.b, self.name = float(factor), a, b, name
+
+    @property
+    def emission_only(self) -> bool:
+        return self.a.emission_only and self.b.emission_only
+
+    @property
+    def base_color_texture(self):
+        return self.a.base_color_texture or self.b.base_color_texture
+
+    def __repr__(self):
+        return f"MixMaterial({self.factor!r}, {self.a!r}, {self.b!r})"
+
+
+class MaterialSlots:
+    """Several materials on one object: materials[k] is slot k (each a Material or MixMaterial), and
+    face_slot[f] the slot of triangle f of the object's MotionData (Blender's per-face material
+    index, kept by triangulation); an index out of range takes the last slot, as Blender does."""
+
+    def __init__(self, materials: list, face_slot):
+        if not materials:
+            raise ValueError("MaterialSlots needs at least one material")
+        self.materials = list(materials)
+        self.face_slot = np.clip(np.asarray(face_slot, dtype=np.int64), 0, len(self.materials) - 1)
+
+    def slots_of(self, face: np.ndarray) -> np.ndarray:
+        if self.face_slot.size == 0:
+            return np.zeros(face.shape[0], np.int64)
+        return self.face_slot[np.clip(face, 0, self.face_slot.size - 1)]
+
+    @property
+    def emission_only(self) -> bool:
+        return all(m.emission_only for m in self.materials)
+
+    @property
+    def base_color_texture(self):
+        return next((m.base_color_texture for m in self.materials if m.base_color_texture), None)
+
+    def __repr__(self):
+        return f"MaterialSlots({self.materials!r}, {self.face_slot.size} faces)"
 
 
 @dataclass
@@ -91,6 +155,8 @@ class RenderSettings:
     dt            trace sampling distance (frames) of the fragment time grid
     filter        'BOX' or 'BLACKMAN_HARRIS'; filter_width in pixels (Blender's filter size)
     world_color   background / ambient light colour (linear RGB)
+    world         the world's light for SHADE when it is more than world_color (an environment
+                  image: effects.world.World); None: the uniform world_color
     transparent   film transparent: background alpha 0
     layer_holdout effect layers are held out by everything in front of them (else each layer is
                   its effect's fragments composited alone)
@@ -102,6 +168,7 @@ class RenderSettings:
     filter: str = "BOX"
     filter_width: float = 1.5
     world_color: tuple = (0.05, 0.05, 0.05)
+    world: Optional[World] = None
     transparent: bool = False
     layer_holdout: bool = False
     memory_budget: Optional[int] = None

@@ -29,7 +29,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..tao._numba import njit, prange
+from .bsdf import Principled
+from .footprint import uv_footprint
+from .scene import MaterialSlots, MixMaterial
+from .world import World
 from .textures import TextureCache, TextureError
 
 _FOUR_PI = 4.0 * np.pi
@@ -50,87 +53,6 @@ def view_directions(positions: np.ndarray, camera) -> np.ndarray:
         return np.broadcast_to(camera.rotation[:, 2], positions.shape).copy()
     v, _ = _unit(camera.origin - positions)
     return v
-
-
-@njit(parallel=True, cache=True)
-def _footprint(face, i, w, cam_pos, faces, uvs, ortho, u0, v0, u1, v1, width, height, scale, out):
-    """Per fragment: the screen -> UV Jacobian of its face posed at lerp(sample i, i + 1, w), in
-    camera space (the camera map is affine, so posing there equals posing in the world and mapping),
-    projected to pixels; 0 where the face is edge-on or behind the eye.  One pass, no temporaries."""
-    n_t = cam_pos.shape[0]
-    for r in prange(face.shape[0]):
-        f = face[r]
-        k0 = i[r]
-        k1 = k0 + 1 if n_t > 1 else k0
-        wr = w[r]
-        px = np.empty(3)
-        py = np.empty(3)
-        bad = False
-        for c in range(3):
-            v = faces[f, c]
-            x = cam_pos[k0, v, 0] + wr * (cam_pos[k1, v, 0] - cam_pos[k0, v, 0])
-            y = cam_pos[k0, v, 1] + wr * (cam_pos[k1, v, 1] - cam_pos[k0, v, 1])
-            if not ortho:
-                z = -(cam_pos[k0, v, 2] + wr * (cam_pos[k1, v, 2] - cam_pos[k0, v, 2]))
-                if not z > 0.0:
-                    bad = True
-                    break
-                x = x / z
-                y = y / z
-            px[c] = (x - u0) / (u1 - u0) * width
-            py[c] = (y - v0) / (v1 - v0) * height
-        out[r, 0] = 0.0
-        out[r, 1] = 0.0
-        out[r, 2] = 0.0
-        out[r, 3] = 0.0
-        if bad:
-            continue
-        a00 = px[1] - px[0]
-        a01 = px[2] - px[0]
-        a10 = py[1] - py[0]
-        a11 = py[2] - py[0]
-        det = a00 * a11 - a01 * a10
-        if not (np.isfinite(det) and abs(det) > 1e-12):
-            continue
-        i00 = a11 / det
-        i01 = -a01 / det
-        i10 = -a10 / det
-        i11 = a00 / det
-        du0 = uvs[f, 1, 0] - uvs[f, 0, 0]
-        du1 = uvs[f, 2, 0] - uvs[f, 0, 0]
-        dv0 = uvs[f, 1, 1] - uvs[f, 0, 1]
-        dv1 = uvs[f, 2, 1] - uvs[f, 0, 1]
-        out[r, 0] = (du0 * i00 + du1 * i10) / scale     # du/dx
-        out[r, 1] = (dv0 * i00 + dv1 * i10) / scale     # dv/dx
-        out[r, 2] = (du0 * i01 + du1 * i11) / scale     # du/dy
-        out[r, 3] = (dv0 * i01 + dv1 * i11) / scale     # dv/dy
-
-
-def uv_footprint(frags, motion, camera) -> np.ndarray | None:
-    """(n, 4) (du/dx, dv/dx, du/dy, dv/dy) per pixel sample at each fragment, for filtered texture
-    lookups: the affine map from screen to UV of the fragment's face, posed at the fragment's time
-    (linear between TAO samples) and projected; divided by sqrt(samples per pixel), the spacing of
-    the samples.  Faces seen edge-on get 0 (a finest-level lookup).  None without UVs."""
-    if motion is None or motion.uvs is None or len(frags) == 0:
-        return None
-    face = np.asarray(frags.face, dtype=np.int64)
-    if face.min() < 0 or face.max() >= motion.n_faces:
-        return None  # synthetic fragments not on the object's faces: no footprint
-    times = motion.times
-    t = np.asarray(frags.time, dtype=np.float64)
-    if times.shape[0] == 1:
-        i = np.zeros(face.shape[0], np.int64)
-        w = np.zeros(face.shape[0])
-    else:
-        i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, times.shape[0] - 2)
-        w = np.clip((t - times[i]) / (times[i + 1] - times[i]), 0.0, 1.0)
-    cam_pos = camera.to_camera(motion.positions)
-    u0, v0, u1, v1 = (float(x) for x in camera.frame)
-    out = np.empty((face.shape[0], 4))
-    _footprint(face, i, w, cam_pos, np.asarray(motion.faces, dtype=np.int64),
-               np.asarray(motion.uvs, dtype=np.float64), bool(camera.is_ortho), u0, v0, u1, v1,
-               float(camera.width), float(camera.height), float(np.sqrt(camera.samples)), out)
-    return out
 
 
 def base_colors(frags, material, textures: TextureCache | None = None, warnings: list | None = None,
@@ -195,14 +117,37 @@ def light_irradiance(light, positions: np.ndarray, normals: np.ndarray):
     return e[:, None] * color, l
 
 
+def _mix_or_slots(material):
+    return isinstance(material, (MixMaterial, MaterialSlots))
+
+
 def shade(frags, material, lights, world_color, camera, textures: TextureCache | None = None,
           warnings: list | None = None, motion=None) -> np.ndarray:
     """(n, 3) scene-linear radiance of fragments (tao.soa.Fragments or anything with position,
-    normal, uv, facing) under `lights` with the world colour as ambient.  See the module doc for
-    units.  motion: the object's MotionData, which gives texture lookups their filter footprint."""
+    normal, uv, facing; `face` for a MaterialSlots) under `lights` with the world as ambient light.
+    material: a Material, a MixMaterial (two shaded and blended per fragment) or MaterialSlots (each
+    fragment shaded with its face's material).  world_color: an RGB tuple (uniform world) or a
+    World.  See the module doc for units.  motion: the object's MotionData, which gives texture
+    lookups their filter footprint."""
     n = len(frags)
+    if isinstance(material, MaterialSlots):
+        out = np.zeros((n, 3))
+        if n == 0:
+            return out
+        slot = material.slots_of(np.asarray(frags.face, dtype=np.int64))
+        for k in np.unique(slot):
+            idx = np.flatnonzero(slot == k)
+            sub = frags.take(idx) if len(idx) < n else frags
+            out[idx] = shade(sub, material.materials[int(k)], lights, world_color, camera, textures,
+                             warnings, motion)
+        return out
+    if isinstance(material, MixMaterial):
+        fac = float(np.clip(material.factor, 0.0, 1.0))
+        a = shade(frags, material.a, lights, world_color, camera, textures, warnings, motion) if fac < 1 else 0.0
+        b = shade(frags, material.b, lights, world_color, camera, textures, warnings, motion) if fac > 0 else 0.0
+        return (1.0 - fac) * a + fac * b + np.zeros((n, 3))
     emission = np.asarray(material.emission, dtype=np.float64) * float(material.emission_strength)
-    if material.emission_only:
+    if material.emission_only or material.shader == "EMISSION":
         return np.broadcast_to(emission, (n, 3)).copy()
     if n == 0:
         return np.zeros((0, 3))
@@ -215,20 +160,25 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
     # silhouettes of front faces) are shaded with the flipped normal, as Blender does
     flip = np.asarray(frags.facing) < 0
     nrm[flip] *= -1.0
-
-    out = albedo * np.asarray(world_color, dtype=np.float64)
-    diffuse = np.zeros((n, 3))
-    specular = np.zeros((n, 3))
-    ks = float(material.specular)
-    r = max(float(material.roughness), 1e-3)
-    k = 2.0 / r ** 4 - 2.0
-    norm = (k + 8.0) / (8.0 * np.pi)
+    mu = np.einsum("ij,ij->i", nrm, v)
+    if material.shader == "DIFFUSE":
+        bsdf = Principled(mu, albedo, specular_level=0.0, roughness=1.0, multiscatter=False)
+    else:
+        bsdf = Principled(mu, albedo, metallic=material.metallic, roughness=material.roughness,
+                          ior=material.ior, specular_level=material.specular,
+                          specular_tint=material.specular_tint, transmission=material.transmission,
+                          multiscatter=material.multiscatter)
+    world = world_color if isinstance(world_color, World) else World(color=tuple(world_color))
+    out = world.reflected(bsdf, nrm, v)
     for light in lights:
         e, l = light_irradiance(light, p, nrm)
-        diffuse += e
-        if ks > 0:
-            h, _ = _unit(l + v)
-            nh = np.maximum(np.einsum("ij,ij->i", nrm, h), 0.0)
-            specular += e * (ks * norm * nh ** k)[:, None]
-    out += albedo * diffuse / np.pi + specular + emission
-    return out
+        cos_nl = np.einsum("ij,ij->i", nrm, l)
+        lit = cos_nl > 0.0
+        if not lit.any():
+            continue
+        h, _ = _unit(l + v)
+        f = bsdf.direct(cos_nl, np.einsum("ij,ij->i", nrm, h), np.einsum("ij,ij->i", h, v))
+        # light_irradiance gives E = I cos(n.l) / d^2; the lobes already hold cos(n.l)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out += np.where(lit[:, None], e / np.where(lit, cos_nl, 1.0)[:, None] * f, 0.0)
+    return out + emission

@@ -46,8 +46,8 @@ def test_digest_ignores_plain_python_that_no_compiled_code_reads(tmp_path):
     assert "tao/soa.py" in _numba.compiled_sources(str(pkg))
     (pkg / "effects" / "consts.py").write_text("K = 2\n")
     assert _numba.source_digest(str(pkg)) == d0
-    shade = pkg / "effects" / "shade.py"
-    shade.write_text("from .consts import K  # noqa\n" + shade.read_text())
+    foot = pkg / "effects" / "footprint.py"
+    foot.write_text("from .consts import K  # noqa\n" + foot.read_text())
     d1 = _numba.source_digest(str(pkg))
     assert d1 != d0 and "effects/consts.py" in _numba.compiled_sources(str(pkg))
     (pkg / "effects" / "consts.py").write_text("K = 3\n")

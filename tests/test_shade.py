@@ -186,13 +186,73 @@ def test_spot_inside_cone_equals_point_and_area_on_axis():
     assert np.all(back == 0)
 
 
-def test_specular_peak_of_a_sun_mirrored_into_the_eye():
-    # eye straight above, sun straight down: n.h = 1, so the lobe adds specular * (k + 8) / (8 pi) * E
+def test_ggx_peak_of_a_sun_mirrored_into_the_eye():
+    # eye straight above, sun straight down: n.v = n.l = n.h = 1, so G2 = 1, D = 1 / (pi a2) and the
+    # dielectric Fresnel is F0 = ((1.5 - 1) / (1.5 + 1))^2 = 0.04: the lobe is F0 / (4 pi a2) x E
     f = _frags([[0, 0, 0]], [0, 0, 1])
-    m = Material(base_color=(0.0, 0.0, 0.0), specular=0.5, roughness=0.5)
+    m = Material(base_color=(0.0, 0.0, 0.0), specular=0.5, roughness=0.5, multiscatter=False)
     out = shade(f, m, [Light("SUN", direction=(0, 0, -1), energy=2.0)], (0, 0, 0), _camera())
-    k = 2.0 / 0.5 ** 4 - 2.0
-    np.testing.assert_allclose(out[0], 0.5 * (k + 8) / (8 * np.pi) * 2.0, rtol=1e-14)
+    np.testing.assert_allclose(out[0], 0.04 / (4 * np.pi * 0.5 ** 4) * 2.0, rtol=1e-13)
+    # Specular IOR Level scales F0 (0.25 halves it), the IOR sets it
+    m2 = Material(base_color=(0.0, 0.0, 0.0), specular=0.25, roughness=0.5, multiscatter=False, ior=2.0)
+    out2 = shade(f, m2, [Light("SUN", direction=(0, 0, -1), energy=2.0)], (0, 0, 0), _camera())
+    np.testing.assert_allclose(out2[0], (1.0 / 9.0) * 0.5 / (4 * np.pi * 0.5 ** 4) * 2.0, rtol=1e-13)
+
+
+def test_metal_peak_is_the_base_colour_at_normal_incidence():
+    f = _frags([[0, 0, 0]], [0, 0, 1])
+    m = Material(base_color=(0.9, 0.5, 0.2), metallic=1.0, roughness=0.3, multiscatter=False,
+                 specular_tint=(0.5, 0.5, 0.5))
+    out = shade(f, m, [Light("SUN", direction=(0, 0, -1), energy=1.0)], (0, 0, 0), _camera())
+    np.testing.assert_allclose(out[0], np.array([0.9, 0.5, 0.2]) / (4 * np.pi * 0.3 ** 4), rtol=1e-13)
+
+
+@pytest.mark.parametrize("rough", [0.05, 0.3, 0.7, 1.0])
+def test_white_furnace_of_a_multiscatter_white_metal_is_one(rough):
+    # F0 = 1: Fss = Fms = 1, and the multiscatter gain 1 / E exactly restores the lost energy
+    d = np.array([[0.0, np.sin(a), np.cos(a)] for a in (0.0, 0.6, 1.2, 1.5)])
+    f = _frags(np.zeros((4, 3)), d)
+    m = Material(base_color=(1.0, 1.0, 1.0), metallic=1.0, roughness=rough)
+    out = shade(f, m, [], (1.0, 1.0, 1.0), Camera(look_at((0, 0, 5), (0, 0, 0), up=(0, 1, 0)), 4, 4,
+                                                    perspective_frame(4, 4), projection="ORTHO"))
+    np.testing.assert_allclose(out, 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("rough,metallic", [(0.3, 0.0), (0.6, 0.0), (1.0, 0.0), (0.4, 1.0)])
+def test_lobe_albedo_tables_agree_with_integrating_the_lobe(rough, metallic):
+    # the uniform-world (ambient) glossy albedo comes from tables; the direct-light lobe integrated
+    # over the hemisphere of light directions must give the same number
+    from motion_effects.effects.bsdf import Principled
+    mu = np.array([0.9, 0.5])
+    base = np.array([0.9, 0.6, 0.3])
+    b = Principled(mu, base, metallic=metallic, roughness=rough)
+    n_t, n_p = 400, 400
+    th = (np.arange(n_t) + 0.5) / n_t * (np.pi / 2)
+    ph = (np.arange(n_p) + 0.5) / n_p * (2 * np.pi)
+    T, P = np.meshgrid(th, ph, indexing="ij")
+    l = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1).reshape(-1, 3)
+    dw = (np.sin(T) * (np.pi / 2 / n_t) * (2 * np.pi / n_p)).ravel()
+    got = []
+    for k, m in enumerate(mu):
+        v = np.array([np.sqrt(1 - m * m), 0.0, m])
+        h = l + v
+        h /= np.linalg.norm(h, axis=1, keepdims=True)
+        one = Principled(np.full(l.shape[0], m), base, metallic=metallic, roughness=rough)
+        one.diffuse[:] = 0.0
+        f = one.direct(l[:, 2], h[:, 2], h @ v)
+        got.append((f * dw[:, None]).sum(axis=0))
+    _, glossy = b.ambient_parts()
+    np.testing.assert_allclose(np.array(got), glossy, rtol=0.01)
+
+
+def test_diffuse_weight_is_what_the_specular_layer_leaves():
+    from motion_effects.effects.bsdf import Principled
+    b = Principled(np.array([1.0]), np.array([1.0, 1.0, 1.0]), roughness=0.5)
+    assert 0.9 < b.diffuse[0, 0] < 0.97            # about 1 - F0 - some of the Fresnel rise
+    none = Principled(np.array([1.0]), np.array([1.0, 1.0, 1.0]), roughness=0.5, specular_level=0.0)
+    assert np.array_equal(none.diffuse, [[1.0, 1.0, 1.0]])
+    metal = Principled(np.array([1.0]), np.array([1.0, 1.0, 1.0]), roughness=0.5, metallic=0.25)
+    np.testing.assert_allclose(metal.diffuse, 0.75 * b.diffuse, rtol=1e-15)
 
 
 def _ref_bilinear(img_bottom_up, u, v):

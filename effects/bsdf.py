@@ -1,0 +1,339 @@
+"""Blender's Principled BSDF for direct light, as Cycles evaluates it (DESIGN.md §5), in numpy.
+
+Plain Python (no compiled code), so editing it does not invalidate the numba cache.
+
+What Cycles does (read from intern/cycles/kernel/svm/closure.h, closure/bsdf_microfacet.h and
+closure/bsdf_util.h of Blender 4.x/5.0; re-derived here, not copied), for a Principled BSDF without
+coat, sheen, subsurface or transmission, weight w = 1:
+
+- alpha = roughness^2 (isotropic).  GGX distribution D = a2 / (pi (1 - c^2 + a2 c^2)^2), c = n.h;
+  height-correlated Smith G2 = 1 / (1 + Lambda(v) + Lambda(l)), Lambda = (sqrt(1 + a2 tan^2) - 1) / 2.
+  The lobe times cos(n.l) is F D G2 / (4 n.v).  Below a2 <= 2e-10 (roughness < 0.0038) Cycles
+  treats the lobe as a perfect mirror, which a point or sun light cannot reach: no highlight at all.
+  We do the same (documented in shade.py).
+- Metallic lobe (weight metallic): F82-tint Fresnel with F0 = base colour (clamped to 1) and
+  F82 tint = Specular Tint; the rest, w (1 - metallic), goes on.
+- Transmission (weight transmission of the rest): the rest becomes w (1 - transmission).
+- Dielectric specular: F0 = ((ior - 1) / (ior + 1))^2 scaled by 2 x Specular IOR Level (the IOR is
+  re-derived from that F0), times Specular Tint; Fresnel is the real dielectric curve remapped from
+  its own F0..1 onto F0..1.  No lobe when that F0 is 0 (level 0).
+- "Multiscatter GGX" (the default distribution) multiplies each lobe by 1 + Fms (1 - E) / E with
+  E = E(roughness, n.v) the directional albedo of the lobe with F = 1, Fms = Fss Eavg / (1 - Fss
+  (1 - Eavg)) and Fss the lobe's cosine-weighted mean Fresnel (Kulla-Conty, as Cycles).
+- Diffuse under the specular layer: weight w (1 - max_rgb(albedo)), albedo the specular layer's
+  estimated directional albedo: darkening x lerp(F0, 1, s(roughness, n.v, ior)), darkening =
+  (1 + Fms (1 - E) / E) / (1 / E), s the VNDF-averaged Fresnel interpolation factor.  Lambert
+  (Cycles' Oren-Nayar with Diffuse Roughness 0), colour = base colour.
+
+The tables E, Eavg and s are the same integrals Cycles tabulates (cycles_precompute.cpp: ggx_E 32x32,
+ggx_Eavg 32, ggx_gen_schlick_ior_s 16x16x16, read with Cycles' linear lookups at the same grid
+points), computed here by deterministic quadrature over the visible-normal distribution instead of
+Monte Carlo; for the uniform world the lobes' exact directional albedos come from the same quadrature.
+"""
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+# Cycles: alpha_x * alpha_y below this is a singular (mirror) lobe, not evaluated for lights
+ROUGHNESS_SQ_THRESH = 2e-10
+
+
+# -- Fresnel -------------------------------------------------------------------------------------
+
+def f0_from_ior(ior):
+    return ((ior - 1.0) / (ior + 1.0)) ** 2
+
+
+def ior_from_f0(f0):
+    s = np.sqrt(np.clip(f0, 0.0, 0.99))
+    return (1.0 + s) / (1.0 - s)
+
+
+def fresnel_dielectric(cos_i, eta):
+    """Unpolarised Fresnel reflectance of a dielectric of relative IOR eta at incidence cosine cos_i
+    (1 on total internal reflection)."""
+    c = np.abs(cos_i)
+    g2 = eta * eta - 1.0 + c * c
+    ok = g2 > 0.0
+    g = np.sqrt(np.where(ok, g2, 1.0))
+    a = (g - c) / (g + c)
+    b = (c * (g + c) - 1.0) / (c * (g - c) + 1.0)
+    return np.where(ok, 0.5 * a * a * (1.0 + b * b), 1.0)
+
+
+def fresnel_dielectric_fss(eta):
+    """Cosine-weighted mean of the dielectric Fresnel over the hemisphere (Kulla-Conty's fit, the
+    one Cycles uses)."""
+    if eta < 1.0:
+        return 0.997118 + eta * (0.1014 - eta * (0.965241 + eta * 0.130607))
+    return (eta - 1.0) / (4.08567 + 1.00071 * eta)
+
+
+def f82_tint_b(f0, tint):
+    """The B term of the F82-tint metal model: F(cos) = Schlick(F0, cos) - B cos (1 - cos)^6 with
+    F(acos(1/7)) = Schlick there x tint."""
+    f = 6.0 / 7.0
+    f5 = f ** 5
+    schlick = f0 + (1.0 - f0) * f5
+    return schlick * (7.0 / (f5 * f)) * (1.0 - tint)
+
+
+def fresnel_f82(cos_i, f0, b):
+    """(n,) cos, (n|1, 3) f0 and b -> (n, 3)."""
+    s = np.clip(1.0 - cos_i, 0.0, 1.0)[:, None]
+    s5 = s ** 5
+    return np.clip(f0 + (1.0 - f0) * s5 - b * cos_i[:, None] * s5 * s, 0.0, 1.0)
+
+
+def f82_fss(f0, b):
+    return f0 + (1.0 - f0) / 21.0 - b / 126.0
+
+
+# -- GGX -----------------------------------------------------------------------------------------
+
+def ggx_d(a2, cos_nh):
+    c2 = np.minimum(cos_nh * cos_nh, 1.0)
+    return a2 / (np.pi * (1.0 - c2 + a2 * c2) ** 2)
+
+
+def ggx_lambda(a2, cos_n):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t2 = np.maximum(1.0 / (cos_n * cos_n) - 1.0, 0.0)
+    return 0.5 * (np.sqrt(1.0 + a2 * t2) - 1.0)
+
+
+# -- tables ---------------------------------------------------------------------------------------
+
+_QUAD = 48   # quadrature points per axis of the visible-normal disk
+
+
+def _vndf_half_vectors(rough, mu, n=None):
+    """Half vectors of the GGX visible-normal distribution for view (sqrt(1 - mu^2), 0, mu) at
+    roughness `rough` (alpha = rough^2): (..., n*n, 3) on a midpoint grid of the unit disk (equal
+    weights: the disk's uniform measure is the VNDF's), for broadcastable rough and mu."""
+    n = n or _QUAD
+    alpha = (np.asarray(rough, dtype=np.float64) ** 2)[..., None]
+    mu = np.asarray(mu, dtype=np.float64)[..., None]
+    u = (np.arange(n) + 0.5) / n
+    r = np.sqrt(u)[:, None]
+    phi = 2.0 * np.pi * u[None, :]
+    t1 = (r * np.cos(phi)).ravel()
+    t2 = (r * np.sin(phi)).ravel()
+    vx = np.sqrt(np.maximum(1.0 - mu * mu, 0.0))
+    # stretched view; the basis (0, 1, 0), (-vz, 0, vx) x view is one of many valid ones
+    hx, hz = alpha * vx, mu
+    ln = np.sqrt(hx * hx + hz * hz)
+    hx, hz = hx / ln, hz / ln
+    s = 0.5 * (1.0 + hz)
+    t2 = (1.0 - s) * np.sqrt(np.maximum(1.0 - t1 * t1, 0.0)) + s * t2
+    w = np.sqrt(np.maximum(1.0 - t1 * t1 - t2 * t2, 0.0))
+    nx = t2 * (-hz) + w * hx
+    ny = t1 + 0.0 * hx
+    nz = t2 * hx + w * hz
+    h = np.stack(np.broadcast_arrays(alpha * nx, alpha * ny, np.maximum(nz, 0.0)), axis=-1)
+    h /= np.linalg.norm(h, axis=-1, keepdims=True)
+    v = np.stack(np.broadcast_arrays(vx, 0.0 * vx, mu), axis=-1)
+    return h, v
+
+
+def _lobe_terms(rough, mu, n=None):
+    """Per VNDF quadrature point: cos(h, v), the F = 1 estimator (1 + Li) / (1 + Li + Lo) of the
+    directional albedo, and validity (reflection above the surface)."""
+    h, v = _vndf_half_vectors(rough, mu, n)
+    cos_hv = np.sum(h * v, axis=-1)
+    lz = 2.0 * cos_hv * h[..., 2] - v[..., 2]
+    a2 = (np.asarray(rough, dtype=np.float64) ** 4)[..., None]
+    li = ggx_lambda(a2, v[..., 2])
+    lo = ggx_lambda(a2, np.where(lz > 0, lz, 1.0))
+    valid = (lz > 0.0) & (cos_hv > 0.0)
+    g = np.where(valid, (1.0 + li) / (1.0 + li + lo), 0.0)
+    return cos_hv, g, valid
+
+
+def _grid(size):
+    return np.clip(np.arange(size) / (size - 1), 1e-4, 1.0)
+
+
+@functools.lru_cache(maxsize=None)
+def tables() -> dict:
+    """The lookup tables (computed once per process, about a second).
+
+    E[mu, r]        directional albedo of the GGX lobe with F = 1 (32 x 32)
+    Eavg[r]         its cosine-weighted mean over mu (32)
+    s_ior[z, mu, r] Cycles' ggx_gen_schlick_ior_s: VNDF mean of the remapped dielectric Fresnel
+                    factor (0 for reflections below the surface), ior = ior_from_f0(z^4) (16^3)
+    Es_ior[z,mu,r]  the same factor weighted like E (exact albedo part, for uniform light)
+    Es5[mu, r], Eb[mu, r]  E-weighted means of (1 - c)^5 and c (1 - c)^6 (the F82 metal's terms)
+    s5[mu, r]       Cycles' ggx_gen_schlick_s read at z = 0.5 (mean of its slices 7 and 8)
+    """
+    e, es5, eb, eavg = (np.empty((32, 32)), np.empty((32, 32)), np.empty((32, 32)), np.empty(32))
+    mu_q = (np.arange(128) + 0.5) / 128
+    for j, r in enumerate(_grid(32)):           # one roughness at a time: bounded memory
+        cos_hv, g, _ = _lobe_terms(r, _grid(32))
+        c = np.clip(cos_hv, 0.0, 1.0)
+        e[:, j] = g.mean(axis=-1)
+        es5[:, j] = (g * (1.0 - c) ** 5).mean(axis=-1)
+        eb[:, j] = (g * c * (1.0 - c) ** 6).mean(axis=-1)
+        _, g_avg, _ = _lobe_terms(r, mu_q)
+        eavg[j] = (2.0 * mu_q * g_avg.mean(axis=-1)).mean()
+
+    z = np.clip(np.arange(16) / 15.0, 1e-4, 0.99)
+    iors = [float(ior_from_f0(zk ** 4)) for zk in z]
+    s_ior, es_ior, s5 = np.empty((16, 16, 16)), np.empty((16, 16, 16)), np.zeros((16, 16))
+    for j, r in enumerate(_grid(16)):
+        cos16, g16, valid16 = _lobe_terms(r, _grid(16))
+        for k, ior in enumerate(iors):
+            f0r = f0_from_ior(ior)
+            s = np.clip((fresnel_dielectric(cos16, ior) - f0r) / (1.0 - f0r), 0.0, 1.0)
+            s_ior[k, :, j] = np.where(valid16, s, 0.0).mean(axis=-1)
+            es_ior[k, :, j] = (g16 * s).mean(axis=-1)
+        c16 = np.clip(cos16, 0.0, 1.0)
+        for zk in (7.0 / 15.0, 8.0 / 15.0):
+            expo = 5.0 * (1.0 - zk) / zk
+            s5[:, j] += 0.5 * np.where(valid16, (1.0 - c16) ** expo, 0.0).mean(axis=-1)
+    out = dict(E=e, Eavg=eavg, s_ior=s_ior, Es_ior=es_ior, Es5=es5, Eb=eb, s5=s5)
+    return {k: np.clip(v, 0.0, 1.0) for k, v in out.items()}
+
+
+def _lerp_index(x, size):
+    x = np.clip(x, 0.0, 1.0) * (size - 1)
+    i = np.minimum(x.astype(np.int64), size - 1)
+    j = np.minimum(i + 1, size - 1)
+    return i, j, x - i
+
+
+def lookup_2d(table, x, y):
+    """Cycles' lookup_table_read_2D: x along the fast axis (roughness), y the slow one (mu)."""
+    ny, nx = table.shape
+    x0, x1, tx = _lerp_index(np.asarray(x, dtype=np.float64), nx)
+    y0, y1, ty = _lerp_index(np.asarray(y, dtype=np.float64), ny)
+    a = (1 - tx) * table[y0, x0] + tx * table[y0, x1]
+    b = (1 - tx) * table[y1, x0] + tx * table[y1, x1]
+    return (1 - ty) * a + ty * b
+
+
+def lookup_3d(table, x, y, z):
+    nz = table.shape[0]
+    z0, z1, tz = _lerp_index(np.asarray(z, dtype=np.float64), nz)
+    return (1 - tz) * lookup_2d(table[z0], x, y) + tz * lookup_2d(table[z1], x, y)
+
+
+def lookup_1d(table, x):
+    i, j, t = _lerp_index(np.asarray(x, dtype=np.float64), table.shape[0])
+    return (1 - t) * table[i] + t * table[j]
+
+
+# -- the Principled BSDF -----------------------------------------------------------------------
+
+class Principled:
+    """One Principled BSDF at n fragments with view cosines mu = n.v (n,) (per-fragment colours may
+    be (n, 3) or (3,)).  `direct(l_cos, h_cos_v, h_cos_n)` gives the lobes' BRDF x cos(n.l) for one
+    light direction per fragment; `ambient()` the directional albedo under uniform white light;
+    `emission` is added by the caller."""
+
+    def __init__(self, mu, base, metallic=0.0, roughness=0.5, ior=1.5, specular_level=0.5,
+                 specular_tint=(1.0, 1.0, 1.0), transmission=0.0, multiscatter=True):
+        n = mu.shape[0]
+        self.mu = np.clip(mu, 0.0, 1.0)
+        base = np.maximum(np.broadcast_to(np.asarray(base, dtype=np.float64), (n, 3)), 0.0)
+        tint = np.maximum(np.asarray(specular_tint, dtype=np.float64), 0.0)
+        self.rough = float(np.clip(roughness, 0.0, 1.0))
+        self.a2 = self.rough ** 4
+        self.metallic = float(np.clip(metallic, 0.0, 1.0))
+        transmission = float(np.clip(transmission, 0.0, 1.0))
+        t = tables()
+        mu_c = self.mu
+        if multiscatter:
+            e = lookup_2d(t["E"], self.rough, mu_c)
+            eavg = float(lookup_1d(t["Eavg"], self.rough))
+            missing = (1.0 - e) / np.maximum(e, 1e-6)
+        else:
+            e, eavg, missing = np.ones(n), 1.0, np.zeros(n)
+        self._e = e
+
+        def gain(fss):      # (1 + Fms (1 - E) / E): the multiscatter gain on the single-scatter lobe
+            if not multiscatter:
+                return np.ones((n, 3))
+            fms = fss * eavg / (1.0 - fss * (1.0 - eavg))
+            return 1.0 + fms * missing[:, None]
+
+        w = 1.0
+        # metallic lobe
+        self.metal_w = w * self.metallic
+        if self.metal_w > 0:
+            self.metal_f0 = np.minimum(base, 1.0)
+            f82 = np.minimum(tint, 1.0)
+            self.metal_b = np.zeros_like(self.metal_f0) if np.all(f82 == 1.0) else f82_tint_b(self.metal_f0, f82)
+            self.metal_gain = gain(np.clip(f82_fss(self.metal_f0, self.metal_b), 0.0, 1.0)) * self.metal_w
+        w *= 1.0 - self.metallic
+        w *= 1.0 - transmission
+        # dielectric specular layer
+        f0 = f0_from_ior(ior)
+        eta = ior
+        if specular_level != 0.5:
+            f0 *= 2.0 * specular_level
+            eta = float(ior_from_f0(f0))
+            if ior < 1.0:
+                eta = 1.0 / eta
+        self.spec_w = w if eta != 1.0 else 0.0
+        diffuse_w = np.full(n, w)
+        if self.spec_w > 0:
+            self.eta = eta
+            self.spec_f0 = np.clip(f0 * tint, 0.0, 1.0)
+            self.f0_real = f0_from_ior(eta)
+            fss_s = np.clip((fresnel_dielectric_fss(eta) - self.f0_real) / (1.0 - self.f0_real), 0.0, 1.0)
+            fss = self.spec_f0 + (1.0 - self.spec_f0) * fss_s
+            self.spec_gain = gain(np.broadcast_to(fss, (n, 3))) * self.spec_w
+            z = np.sqrt(abs((eta - 1.0) / (eta + 1.0)))
+            self._z = z
+            s = lookup_3d(t["s_ior"], self.rough, mu_c, z)
+            darkening = self.spec_gain / self.spec_w * (e[:, None] if multiscatter else 1.0)
+            albedo = darkening * (self.spec_f0 + (1.0 - self.spec_f0) * s[:, None])
+            diffuse_w = w * np.clip(1.0 - albedo.max(axis=1), 0.0, 1.0)
+        self.diffuse = base * diffuse_w[:, None]
+        self.multiscatter = multiscatter
+
+    def direct(self, cos_nl, cos_nh, cos_hv):
+        """(n, 3) BRDF x cos(n.l) for unit light directions with the given cosines (cos_nl > 0 where
+        lit; the caller multiplies by the light's irradiance / cos(n.l), i.e. its radiance
+        integral)."""
+        out = self.diffuse * (np.maximum(cos_nl, 0.0) / np.pi)[:, None]
+        if self.a2 > ROUGHNESS_SQ_THRESH and (self.metal_w > 0 or self.spec_w > 0):
+            ok = (cos_nl > 0.0) & (self.mu > 0.0)
+            mu = np.where(ok, self.mu, 1.0)
+            common = ggx_d(self.a2, cos_nh) / (4.0 * mu) / (1.0 + ggx_lambda(self.a2, mu)
+                                                            + ggx_lambda(self.a2, np.where(ok, cos_nl, 1.0)))
+            common = np.where(ok, common, 0.0)
+            if self.metal_w > 0:
+                out += self.metal_gain * fresnel_f82(cos_hv, self.metal_f0, self.metal_b) * common[:, None]
+            if self.spec_w > 0:
+                fr = fresnel_dielectric(cos_hv, self.eta)
+                s = np.clip((fr - self.f0_real) / (1.0 - self.f0_real), 0.0, 1.0)[:, None]
+                out += self.spec_gain * (self.spec_f0 + (1.0 - self.spec_f0) * s) * common[:, None]
+        return out
+
+    def ambient(self):
+        """(n, 3) reflected radiance under a uniform white environment of radiance 1: the diffuse
+        weight plus each lobe's exact directional albedo (quadrature tables) x its gain."""
+        d, g = self.ambient_parts()
+        return d + g
+
+    def ambient_parts(self):
+        """(diffuse, glossy): the two parts of ambient(), each (n, 3)."""
+        out = np.zeros_like(self.diffuse)
+        t = tables()
+        mu = self.mu
+        if self.metal_w > 0 or self.spec_w > 0:
+            e = lookup_2d(t["E"], self.rough, mu)[:, None]
+        if self.metal_w > 0:
+            es5 = lookup_2d(t["Es5"], self.rough, mu)[:, None]
+            eb = lookup_2d(t["Eb"], self.rough, mu)[:, None]
+            f0, b = self.metal_f0, self.metal_b
+            out += self.metal_gain * (f0 * e + (1.0 - f0) * es5 - b * eb)
+        if self.spec_w > 0:
+            es = lookup_3d(t["Es_ior"], self.rough, mu, self._z)[:, None]
+            f0 = self.spec_f0
+            out += self.spec_gain * (f0 * e + (1.0 - f0) * es)
+        return self.diffuse, out
