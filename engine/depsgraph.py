@@ -28,7 +28,8 @@ from ..effects import limits
 from ..effects.api import EffectParamError, get_effect, relative_to
 from ..effects.seeds import REST_ATTRIBUTE
 from ..effects.windows import required_windows
-from ..effects.scene import (CameraMotion, EffectInstance, Light, Material, ObjectSnapshot, RenderSettings,
+from ..effects.scene import (CameraMotion, EffectInstance, Light, Material, MaterialSlots, MixMaterial,
+                             ObjectSnapshot, RenderSettings,
                              SceneSnapshot)
 from ..tao.camera import Camera, ortho_frame, perspective_frame
 from ..tao.motion import (MotionData, MotionDataError, camera_relative_matrices, camera_relative_positions,
@@ -70,6 +71,7 @@ class Topology:
     smooth: bool
     n_vertices: int
     rest: Optional[np.ndarray] = None   # (V, 3) undeformed local positions (seed reference)
+    material_index: Optional[np.ndarray] = None   # (F,) material slot of each triangle
 
 
 # -- mesh reading ---------------------------------------------------------------------------------
@@ -118,7 +120,11 @@ def _read_geometry(ob_eval, topology: bool, normals: bool):
                 uv = np.empty(len(mesh.loops) * 2, dtype=np.float32)
                 layer.uv.foreach_get("vector", uv)
                 uvs = uv.reshape(-1, 2)[loops].reshape(nf, 3, 2).astype(np.float64)
-            topo = Topology(tri.reshape(nf, 3), uvs, smooth, nv, _read_rest(ob_eval, mesh, nv))
+            mat_index = np.zeros(nf, dtype=np.int32)
+            if nf and len(mesh.materials) > 1:     # triangles keep their polygon's material index
+                mesh.loop_triangles.foreach_get("material_index", mat_index)
+            topo = Topology(tri.reshape(nf, 3), uvs, smooth, nv, _read_rest(ob_eval, mesh, nv),
+                            material_index=mat_index)
         return Sample(_matrix(ob_eval), local, nrm, nv, nf), topo
     finally:
         ob_eval.to_mesh_clear()
@@ -207,55 +213,129 @@ def image_path(img):
         raise SceneReadError(str(e)) from None
 
 
-def object_material(ob, emission_only: bool, warnings: list) -> Material:
-    """read_material for one object of the scene: a problem (an image it cannot read, a node setup it
-    does not expect) is a warning naming the object and material, never a failed frame; an unreadable
-    texture is left out, any other error gives the default material."""
-    mat = ob.active_material
-    label = f"object '{ob.name}', material '{mat.name}'" if mat is not None else f"object '{ob.name}'"
-    try:
-        return read_material(ob, emission_only, warn=lambda msg: warnings.append(f"{label}: {msg}"))
-    except Exception as e:   # noqa: BLE001  (a bad material must not fail the frame)
-        warnings.append(f"{label}: cannot be read ({type(e).__name__}: {e}); rendering the object with the "
-                        "default grey material")
-        return Material(emission_only=emission_only)
+def object_material(ob, emission_only: bool, warnings: list, face_slot=None):
+    """The object's surface: read_material of each material slot, as a MaterialSlots by the per-face
+    material index (face_slot, one per triangle) when the object has several.  A problem (an image
+    it cannot read, a node setup it does not expect) is one warning naming the material, never a
+    failed frame; an unreadable texture is left out, any other error gives the default material."""
+    slots = [s.material for s in ob.material_slots] or [None]
+
+    def one(mat):
+        label = f"material '{mat.name}'" if mat is not None else f"object '{ob.name}'"
+
+        def warn(msg):
+            text = f"{label}: {msg}"
+            if text not in warnings:       # once per material, however many objects use it
+                warnings.append(text)
+        try:
+            return read_material(mat, emission_only, warn=warn)
+        except Exception as e:   # noqa: BLE001  (a bad material must not fail the frame)
+            warn(f"cannot be read ({type(e).__name__}: {e}); rendering it with the default grey material")
+            return Material(emission_only=emission_only)
+
+    mats = [one(m) for m in slots]
+    used = None if face_slot is None or len(mats) == 1 else np.unique(np.clip(face_slot, 0, len(mats) - 1))
+    if used is None or used.size <= 1:
+        return mats[0] if used is None else mats[int(used[0])]
+    return MaterialSlots(mats, face_slot)
 
 
-def read_material(ob, emission_only: bool, warn=None) -> Material:
-    """Principled BSDF base color / emission as values, or a linked Image Texture's file path (an
-    image that cannot be read raises SceneReadError, or with warn(message) is reported and left out)."""
-    mat = ob.active_material
-    if mat is None and len(ob.material_slots):
-        mat = ob.material_slots[0].material
+_IGNORED_INPUTS = (("Coat Weight", 0.0, "coat"), ("Sheen Weight", 0.0, "sheen"),
+                   ("Subsurface Weight", 0.0, "subsurface (rendered as diffuse)"),
+                   ("Thin Film Thickness", 0.0, "thin film"), ("Anisotropic", 0.0, "anisotropy"),
+                   ("Diffuse Roughness", 0.0, "diffuse roughness (rendered as Lambert)"))
+
+
+def _input(node, name, default, warn):
+    s = node.inputs.get(name)
+    if s is None:
+        return default
+    if s.is_linked and warn is not None and not (name in ("Base Color", "Color")
+                                                 and s.links[0].from_node.bl_idname == "ShaderNodeTexImage"):
+        warn(f"node '{node.name}' input '{name}' is linked to '{s.links[0].from_node.name}', which "
+             "Motion Effects does not evaluate; using the input's own value")
+    return _socket_value(node, name, default)
+
+
+def _shader(node, emission_only, warn, depth=0) -> Material:
+    """The Material (or MixMaterial) a shader node stands for."""
+    black = Material(shader="EMISSION", emission=(0.0, 0.0, 0.0), emission_only=emission_only)
+    if node is None:
+        return black     # an unlinked shader socket contributes nothing, as in Cycles
+    bl = node.bl_idname
+    if bl == "ShaderNodeBsdfPrincipled":
+        for name, neutral, what in _IGNORED_INPUTS:
+            v = _socket_value(node, name, neutral)
+            if v != neutral or (node.inputs.get(name) is not None and node.inputs[name].is_linked):
+                warn(f"the Principled BSDF's {what} is not rendered ({name} {v:g})")
+        transmission = float(_input(node, "Transmission Weight", 0.0, warn))
+        if transmission > 0:
+            warn(f"the Principled BSDF's transmission ({transmission:g}) is approximated: light through "
+                 "the surface is not rendered")
+        alpha = float(_input(node, "Alpha", 1.0, warn))
+        if alpha < 1.0:
+            warn(f"Alpha {alpha:g} is not rendered (the surface is opaque)")
+        dist = getattr(node, "distribution", "MULTI_GGX")
+        return Material(
+            base_color=_input(node, "Base Color", (0.8, 0.8, 0.8, 1.0), warn)[:3],
+            base_color_texture=_linked_image_path(node.inputs.get("Base Color"), warn),
+            emission=_input(node, "Emission Color", (0.0, 0.0, 0.0, 1.0), warn)[:3],
+            emission_strength=float(_input(node, "Emission Strength", 0.0, warn)),
+            roughness=float(_input(node, "Roughness", 0.5, warn)),
+            specular=float(_input(node, "Specular IOR Level", 0.5, warn)),
+            metallic=float(_input(node, "Metallic", 0.0, warn)),
+            ior=float(_input(node, "IOR", 1.5, warn)),
+            specular_tint=_input(node, "Specular Tint", (1.0, 1.0, 1.0, 1.0), warn)[:3],
+            transmission=transmission, multiscatter=(dist == "MULTI_GGX"),
+            emission_only=emission_only)
+    if bl == "ShaderNodeEmission":
+        return Material(shader="EMISSION", base_color=(0.0, 0.0, 0.0),
+                        emission=_input(node, "Color", (1.0, 1.0, 1.0, 1.0), warn)[:3],
+                        emission_strength=float(_input(node, "Strength", 1.0, warn)), emission_only=emission_only)
+    if bl == "ShaderNodeBsdfDiffuse":
+        if float(_socket_value(node, "Roughness", 0.0)) > 0:
+            warn("the Diffuse BSDF's roughness is not rendered (Lambert)")
+        return Material(shader="DIFFUSE", base_color=_input(node, "Color", (0.8, 0.8, 0.8, 1.0), warn)[:3],
+                        base_color_texture=_linked_image_path(node.inputs.get("Color"), warn),
+                        emission_only=emission_only)
+    if bl == "ShaderNodeMixShader" and depth < 8:
+        fac = float(_input(node, "Fac", 0.5, warn))
+        a, b = node.inputs[1], node.inputs[2]
+        ma = _shader(a.links[0].from_node if a.is_linked else None, emission_only, warn, depth + 1)
+        mb = _shader(b.links[0].from_node if b.is_linked else None, emission_only, warn, depth + 1)
+        return MixMaterial(fac, ma, mb)
+    warn(f"shader node '{node.name}' ({bl}) is not rendered by Motion Effects; using the material's "
+         "viewport colour as a diffuse surface")
+    return None
+
+
+def read_material(mat, emission_only: bool, warn=None):
+    """A Blender material as a Material (or MixMaterial): the shader linked to the active Material
+    Output, values of its inputs, a linked Image Texture's file path (an image that cannot be read
+    raises SceneReadError, or with warn(message) is reported and left out).  `mat` may also be an
+    object (its first material slot, for callers of the one-material API)."""
+    if mat is not None and not isinstance(mat, bpy.types.Material):
+        ob = mat
+        mat = ob.material_slots[0].material if len(ob.material_slots) else None
     if mat is None:
         return Material(emission_only=emission_only)
+    name = mat.name
     if mat.node_tree is None:   # (Material.use_nodes is deprecated in 5.0: node trees are always used)
         return Material(base_color=tuple(mat.diffuse_color[:3]), roughness=float(mat.roughness),
-                        specular=float(mat.specular_intensity), emission_only=emission_only)
+                        specular=float(mat.specular_intensity), emission_only=emission_only, name=name)
     nodes = mat.node_tree.nodes
     out = next((n for n in nodes if n.bl_idname == "ShaderNodeOutputMaterial" and n.is_active_output), None)
     out = out or next((n for n in nodes if n.bl_idname == "ShaderNodeOutputMaterial"), None)
     surf = out.inputs["Surface"] if out is not None else None
     shader = surf.links[0].from_node if (surf is not None and surf.is_linked) else None
-    if shader is not None and shader.bl_idname == "ShaderNodeBsdfPrincipled":
-        base = _socket_value(shader, "Base Color", (0.8, 0.8, 0.8, 1.0))[:3]
-        return Material(
-            base_color=base,
-            base_color_texture=_linked_image_path(shader.inputs.get("Base Color"), warn),
-            emission=_socket_value(shader, "Emission Color", (0.0, 0.0, 0.0, 1.0))[:3],
-            emission_strength=_socket_value(shader, "Emission Strength", 0.0),
-            roughness=_socket_value(shader, "Roughness", 0.5),
-            specular=_socket_value(shader, "Specular IOR Level", 0.5),
-            emission_only=emission_only)
-    if shader is not None and shader.bl_idname == "ShaderNodeEmission":
-        color = _socket_value(shader, "Color", (1.0, 1.0, 1.0, 1.0))[:3]
-        return Material(base_color=(0.0, 0.0, 0.0), emission=color,
-                        emission_strength=_socket_value(shader, "Strength", 1.0), emission_only=emission_only)
-    if shader is not None and shader.bl_idname == "ShaderNodeBsdfDiffuse":
-        return Material(base_color=_socket_value(shader, "Color", (0.8, 0.8, 0.8, 1.0))[:3],
-                        base_color_texture=_linked_image_path(shader.inputs.get("Color"), warn),
-                        emission_only=emission_only)
-    return Material(base_color=tuple(mat.diffuse_color[:3]), emission_only=emission_only)
+    if shader is None:
+        return Material(base_color=tuple(mat.diffuse_color[:3]), emission_only=emission_only, name=name)
+    res = _shader(shader, emission_only, warn if warn is not None else (lambda msg: None))
+    if res is None:
+        return Material(shader="DIFFUSE", base_color=tuple(mat.diffuse_color[:3]), emission_only=emission_only,
+                        name=name)
+    res.name = name
+    return res
 
 
 def read_light(ob) -> Optional[Light]:
@@ -305,6 +385,40 @@ def read_camera(cam_ob, scene, samples: int, seed: int) -> Camera:
                              "and orthographic cameras: set Camera > Lens > Type to one of them")
     return Camera(matrix_world=_matrix(cam_ob), width=w, height=h, frame=frame, projection=projection,
                   clip_start=float(cam.clip_start), clip_end=float(cam.clip_end), samples=samples, seed=seed)
+
+
+def read_world(scene, warnings: list):
+    """The world's light when it is an Environment Texture on the Background's Color (an
+    effects.world.World from the image's spherical harmonics x strength), else None (the uniform
+    read_world_color).  An image that cannot be read is a warning; the world is then its colour."""
+    world = scene.world
+    if world is None or world.node_tree is None:
+        return None
+    bg = next((n for n in world.node_tree.nodes if n.bl_idname == "ShaderNodeBackground"), None)
+    col = bg.inputs["Color"] if bg is not None else None
+    if col is None or not col.is_linked:
+        return None
+    node = col.links[0].from_node
+    label = f"world '{world.name}'"
+    if node.bl_idname != "ShaderNodeTexEnvironment" or node.image is None:
+        warnings.append(f"{label}: the Background colour comes from '{node.name}', which Motion Effects does not "
+                        "evaluate; using the Background's own colour as a uniform world")
+        return None
+    from ..effects.textures import TextureCache, TextureError, srgb_to_linear
+    from ..effects.world import World
+    try:
+        path = image_path(node.image)
+        tex = TextureCache()
+        _, srgb = tex.info(path)
+        img = np.asarray(tex.levels(path)[0][:, :, :3], dtype=np.float64)
+    except (SceneReadError, TextureError) as e:
+        warnings.append(f"{label}: {e}; using the Background's own colour as a uniform world")
+        return None
+    if srgb and node.image.colorspace_settings.name != "Non-Color":
+        img = srgb_to_linear(img)
+    if node.projection != "EQUIRECTANGULAR":
+        warnings.append(f"{label}: environment projection {node.projection} is read as equirectangular")
+    return World.from_equirect(img, float(bg.inputs["Strength"].default_value), name=world.name)
 
 
 def read_world_color(scene):
@@ -519,7 +633,7 @@ def _read_instance(inst, k, meshes, warned, frame, emission_only, warnings):
     md = MotionData(f"{parent}/{ob.name}.{k}", topo.faces, np.array([frame]), pos[None], uvs=topo.uvs,
                     normals=normals)
     if ("material", ob.name) not in meshes:    # read (and warned about) once per instanced object
-        meshes[("material", ob.name)] = object_material(ob, emission_only, warnings)
+        meshes[("material", ob.name)] = object_material(ob, emission_only, warnings, topo.material_index)
     return ObjectSnapshot(md.name, md, meshes[("material", ob.name)], [], None)
 
 
@@ -605,8 +719,10 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
     snap_objects.extend(instance_snaps)
 
     r = scene.render
+    env = read_world(scene, warnings)     # an environment image: its mean is the background colour
     settings = RenderSettings(frame=frame, dt=float(st.trace_spacing), filter=st.filter_type,
-                              filter_width=float(st.filter_width), world_color=read_world_color(scene),
+                              filter_width=float(st.filter_width),
+                              world_color=env.color if env is not None else read_world_color(scene), world=env,
                               transparent=bool(r.film_transparent), layer_holdout=bool(st.layer_holdout),
                               memory_budget=budget)
     return (SceneSnapshot(camera=camera, objects=snap_objects, lights=lights, settings=settings,
@@ -779,7 +895,7 @@ def _assemble(o: _Obj, scene_name, cache, frame, emission_only, warnings):
     no finite positions.  An object whose effects need one time only (an Instant effect with a time
     offset, a zero-length window) is that one sample, at that time."""
     topo = o.topology
-    material = object_material(o.ob, emission_only, warnings)
+    material = object_material(o.ob, emission_only, warnings, topo.material_index)
     current = cache.get(scene_name, o.name, frame)
     current_world = _to_world(current.local, current.matrix)
 

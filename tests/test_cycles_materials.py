@@ -1,0 +1,175 @@
+"""SHADE against Cycles direct light (DESIGN.md §8): the same bpy scene rendered by Cycles (max
+bounces 0, fixed samples, no denoising; linear float EXR) and by our engine (read through the
+depsgraph, rendered by effects.render), compared on the pixels both cover fully (the silhouette,
+where the two pixel filters differ, left out).
+
+Error = RMSE / mean over those pixels (all three channels).  Cycles' own noise is estimated from
+two seeds: the RMSE between them / sqrt(2) is one render's noise, relative to the same mean.  The
+bound is 2 % plus twice that noise (ours against one noisy Cycles render carries its noise once;
+the factor 2 covers the spread of a 64 x 64 estimate).  Single convex objects only: we have no
+shadows yet, and Cycles' self-shadowing of a convex surface is nil.
+"""
+import math
+
+import numpy as np
+import pytest
+
+import bpy  # noqa: F401
+from blender_util import add_camera, scene_frame_set  # noqa: F401
+from blender_util import addon, empty_scene  # noqa: F401  (fixtures)
+
+from motion_effects.bench import scenes as S
+from motion_effects.effects import builtin  # noqa: F401
+from motion_effects.effects.render import render
+from motion_effects.engine import depsgraph as dg
+
+W = H = 64
+CYCLES_SPP = 128
+
+
+def _setup(scene, world=(0.0, 0.0, 0.0)):
+    scene.render.resolution_x = W
+    scene.render.resolution_y = H
+    scene.render.film_transparent = True
+    scene.view_settings.view_transform = "Standard"
+    scene.motion_effects.pixel_samples = 64
+    scene.motion_effects.filter_type = "BOX"     # both integrate exactly the pixel's square
+    scene.cycles.pixel_filter_type = "BOX"
+    scene.cycles.filter_width = 1.0
+    c = scene.cycles
+    c.max_bounces = 0
+    c.use_denoising = False
+    c.use_adaptive_sampling = False
+    c.sample_clamp_direct = 0.0
+    c.sample_clamp_indirect = 0.0
+    c.device = "CPU"
+    if scene.world is None:
+        scene.world = bpy.data.worlds.new("World")
+    bg = scene.world.node_tree.nodes["Background"]
+    bg.inputs["Color"].default_value = (*world, 1.0)
+    bg.inputs["Strength"].default_value = 1.0
+    add_camera(scene, location=(0.0, 0.0, 4.5), lens=50.0)
+
+
+def _sphere(scene, mat):
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=96, ring_count=48, radius=1.0)
+    ob = bpy.context.object
+    bpy.ops.object.shade_smooth()
+    ob.data.materials.append(mat)
+    return ob
+
+
+def _principled(name, **inputs):
+    mat = bpy.data.materials.new(name)
+    p = mat.node_tree.nodes["Principled BSDF"]
+    for k, v in inputs.items():
+        if k == "distribution":
+            p.distribution = v
+            continue
+        p.inputs[k].default_value = (*v, 1.0) if isinstance(v, tuple) and len(v) == 3 else v
+    return mat
+
+
+def _light(scene, kind, energy, location=(0.0, 0.0, 0.0), rotation=(0.0, 0.0, 0.0)):
+    la = bpy.data.lights.new(kind, kind)
+    la.energy = energy
+    if kind == "SUN":
+        la.angle = 0.0
+    else:
+        la.shadow_soft_size = 0.0
+    ob = bpy.data.objects.new(kind, la)
+    scene.collection.objects.link(ob)
+    ob.location = location
+    ob.rotation_euler = rotation
+    return ob
+
+
+def _ours(scene):
+    snap, warnings, _ = dg.read_scene(bpy.context.evaluated_depsgraph_get(), scene_frame_set(scene))
+    return render(snap, dtype=np.float64)["Combined"], warnings
+
+
+def _cycles(scene, tmp_path, seed, spp=CYCLES_SPP):
+    scene.render.engine = "CYCLES"
+    try:
+        img, _ = S.render_cycles(scene, spp, str(tmp_path / f"c{seed}.exr"), seed=seed)
+    finally:
+        scene.render.engine = "MOTION_EFFECTS"
+    return img
+
+
+def _compare(scene, tmp_path, spp=CYCLES_SPP):
+    ours, warnings = _ours(scene)
+    c1, c2 = _cycles(scene, tmp_path, 1, spp), _cycles(scene, tmp_path, 2, spp)
+    # fully covered by ours, and every neighbour too (the filters differ at the silhouette)
+    full = ours[:, :, 3] > 1.0 - 1e-9
+    inner = full.copy()
+    for dy in (-2, -1, 0, 1, 2):
+        for dx in (-2, -1, 0, 1, 2):
+            inner &= np.roll(np.roll(full, dy, 0), dx, 1)
+    assert inner.sum() > 300
+    a, b1, b2 = ours[:, :, :3][inner], c1[inner], c2[inner]
+    mean = float(0.5 * (b1 + b2).mean())
+    err = math.sqrt(float(((a - 0.5 * (b1 + b2)) ** 2).mean())) / mean
+    noise = math.sqrt(float(((b1 - b2) ** 2).mean()) / 2.0) / mean
+    print(f"\nours vs Cycles: relative RMSE {err:.4f}, Cycles noise {noise:.4f}, mean {mean:.4f}, "
+          f"ours/Cycles {float(a.mean()) / mean:.4f}, pixels {int(inner.sum())}")
+    return err, noise, warnings
+
+
+CASES = {
+    # name: (material inputs, light)
+    "sun_r005": (dict(roughness=0.05), "SUN"),
+    "sun_r03": (dict(roughness=0.3), "SUN"),
+    "sun_r1": (dict(roughness=1.0), "SUN"),
+    "sun_metal_r03": (dict(roughness=0.3, metallic=1.0), "SUN"),
+    "point_r03": (dict(roughness=0.3), "POINT"),
+    "point_metal_r005": (dict(roughness=0.05, metallic=1.0), "POINT"),
+    "sun_gltf_r09_m01": (dict(roughness=0.9, metallic=0.1, **{"Base Color": (0.8, 0.3, 0.05)}), "SUN"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_principled_sphere_matches_cycles_direct_light(empty_scene, tmp_path, case):
+    inputs, kind = CASES[case]
+    inputs = dict(inputs)
+    inputs.setdefault("Base Color", (0.6, 0.45, 0.3))
+    rough = inputs.pop("roughness")
+    metallic = inputs.pop("metallic", 0.0)
+    _setup(empty_scene)
+    _sphere(empty_scene, _principled("M", Roughness=rough, Metallic=metallic, **inputs))
+    if kind == "SUN":   # from upper right: the highlight halfway out on the sphere
+        _light(empty_scene, "SUN", 3.0, rotation=(math.radians(-25.0), math.radians(30.0), 0.0))
+    else:
+        _light(empty_scene, "POINT", 400.0, location=(2.0, 1.5, 4.0))
+    spp = CYCLES_SPP
+    if rough < 0.1:
+        # a sub-pixel highlight (the lobe is ~0.003 rad wide): pixel sampling is most of both errors
+        empty_scene.motion_effects.pixel_samples = 400
+        spp = 2048
+    err, noise, warnings = _compare(empty_scene, tmp_path, spp)
+    assert not warnings
+    assert err < 0.02 + 2.0 * noise, (err, noise)
+
+
+def test_world_colour_lights_a_principled_sphere_like_cycles(empty_scene, tmp_path):
+    _setup(empty_scene, world=(0.3, 0.5, 0.8))
+    _sphere(empty_scene, _principled("M", Roughness=0.4, **{"Base Color": (0.7, 0.6, 0.2)}))
+    err, noise, _ = _compare(empty_scene, tmp_path)
+    assert err < 0.02 + 2.0 * noise, (err, noise)
+
+
+def test_two_material_cube_matches_cycles(empty_scene, tmp_path):
+    _setup(empty_scene)
+    bpy.ops.mesh.primitive_cube_add(size=1.6)
+    ob = bpy.context.object
+    ob.rotation_euler = (math.radians(35.0), math.radians(-25.0), math.radians(20.0))
+    ob.data.materials.append(_principled("Red", Roughness=0.5, **{"Base Color": (0.8, 0.1, 0.1)}))
+    ob.data.materials.append(_principled("Metal", Roughness=0.35, Metallic=1.0,
+                                         **{"Base Color": (0.3, 0.5, 0.9)}))
+    for k, poly in enumerate(ob.data.polygons):
+        poly.material_index = k % 2
+    _light(empty_scene, "SUN", 4.0, rotation=(math.radians(-30.0), math.radians(40.0), 0.0))
+    err, noise, warnings = _compare(empty_scene, tmp_path)
+    assert not warnings
+    assert err < 0.02 + 2.0 * noise, (err, noise)
