@@ -33,6 +33,7 @@ Monte Carlo; for the uniform world the lobes' exact directional albedos come fro
 from __future__ import annotations
 
 import functools
+import os
 
 import numpy as np
 
@@ -156,9 +157,26 @@ def _grid(size):
     return np.clip(np.arange(size) / (size - 1), 1e-4, 1.0)
 
 
+TABLES_FILE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "bsdf_tables.npz")
+TABLES_VERSION = 1     # bump with any change to compute_tables or _QUAD
+
+
 @functools.lru_cache(maxsize=None)
 def tables() -> dict:
-    """The lookup tables (computed once per process, about a second).
+    """The lookup tables: the shipped effects/bsdf_tables.npz when it holds this version, else
+    computed (compute_tables, a few seconds).  tests/test_shade.py checks the file against a fresh
+    computation; `python effects/bsdf.py` rewrites it."""
+    try:
+        with np.load(TABLES_FILE) as z:
+            if int(z["version"]) == TABLES_VERSION and int(z["quad"]) == _QUAD:
+                return {k: z[k] for k in z.files if k not in ("version", "quad")}
+    except (OSError, KeyError, ValueError):
+        pass
+    return compute_tables()
+
+
+def compute_tables() -> dict:
+    """The lookup tables, by quadrature.
 
     E[mu, r]        directional albedo of the GGX lobe with F = 1 (32 x 32)
     Eavg[r]         its cosine-weighted mean over mu (32)
@@ -337,3 +355,9 @@ class Principled:
             f0 = self.spec_f0
             out += self.spec_gain * (f0 * e + (1.0 - f0) * es)
         return self.diffuse, out
+
+
+if __name__ == "__main__":      # regenerate the shipped tables
+    t = compute_tables()
+    np.savez_compressed(TABLES_FILE, version=TABLES_VERSION, quad=_QUAD, **t)
+    print(f"wrote {TABLES_FILE}: " + ", ".join(f"{k} {v.shape}" for k, v in t.items()))

@@ -12,13 +12,18 @@ Light units (Blender's, documented here because every number in a comparison dep
   P / (4 A) over its area A, hence I(phi) = P cos(phi) / 4 at angle phi off its axis.
   (A small-source approximation; no Cycles comparison has been made for area lights.)
 Lights are unshadowed (no occlusion rays), and all are small sources: the radius of point and spot
-lights and the size of area lights do not soften anything.
+lights and the size of area lights do not soften anything (Cycles with radius 0 / angle 0 agrees).
 
-Surface: Lambert with albedo = base colour (or image texture by UV), BRDF albedo / pi, plus a simple
-specular lobe: normalised Blinn-Phong, specular * (k + 8) / (8 pi) * (n.h)^k with k = 2 / r^4 - 2
-(r = roughness, the usual alpha = r^2 mapping), uncoloured; plus the world colour as a uniform,
-unoccluded environment of radiance W, whose diffuse reflection is exactly albedo * W; plus
-emission * emission_strength.
+Surface (effects/bsdf.py, DESIGN.md §5): Blender's Principled BSDF for direct light as Cycles
+evaluates it -- GGX specular (alpha = roughness^2, height-correlated Smith G2) with the Principled
+v2 Fresnel (IOR, Specular IOR Level, Specular Tint), the F82-tint metal weighted by Metallic, the
+Multiscatter GGX energy gain, and Lambert diffuse with the weight the specular layer leaves, base
+colour from the value or an image texture by UV.  Roughness below 0.0038 is Cycles' mirror limit:
+its lobes then add nothing for lights (a delta lobe cannot meet a point or sun light).  A Diffuse
+BSDF is Lambert; an Emission shader only emits; a MixMaterial blends its two surfaces per fragment;
+MaterialSlots shades each fragment with its face's material.  World (effects/world.py): uniform
+radiance W reflects W x (diffuse weight + lobe albedos), an environment image through its
+spherical harmonics.  Plus emission * emission_strength.
 
 Emission-only (material.emission_only): exactly emission * emission_strength, like a pure Emission
 shader in Cycles, for comparisons with Cycles.

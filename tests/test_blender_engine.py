@@ -12,6 +12,7 @@ from blender_util import (add_camera, add_effect, add_square, addon, emission_ma
                           empty_scene, key_location, linearize, read_exr_layers, render_to_exr,
                           scene_frame_set)
 
+from motion_effects.effects.textures import TextureCache, srgb_to_linear
 from motion_effects.engine import depsgraph as dg
 from motion_effects.engine.sampling import ReadCancelled, SampleCache, grid_times, split_frame
 from motion_effects.ui import properties as props
@@ -864,13 +865,33 @@ def test_packed_and_generated_textures(empty_scene, tmp_path):
     snap, _, _ = read(empty_scene)
     path = snap.objects[0].material.base_color_texture
     assert path.endswith(".png") and open(path, "rb").read() == bytes(img.packed_file.data)
-    tex.image = bpy.data.images.new("gen", 2, 2)
-    with pytest.raises(dg.SceneReadError, match="image 'gen' is generated and has no file; save or pack it"):
-        dg.read_material(ob, False)
-    # in a scene: a warning naming the object and material; the object renders without the texture
+    # a generated image (no file) is read through its pixels, decoded as Blender decodes it
+    gen = bpy.data.images.new("gen", 4, 2)
+    px = np.array([[i / 7.0, j, 0.25, 1.0] for j in range(2) for i in range(4)], dtype=np.float32)
+    gen.pixels.foreach_set(px.ravel())
+    tex.image = gen
+    snap, warnings, _ = read(empty_scene)
+    assert not warnings
+    path = snap.objects[0].material.base_color_texture
+    ii, jj = np.meshgrid(np.arange(4), np.arange(2))
+    uv = np.stack([(ii.ravel() + 0.5) / 4, (jj.ravel() + 0.5) / 2], axis=1)
+    stored = np.round(px[:, :3] * 255.0) / 255.0              # a byte image keeps 8 bits
+    got = TextureCache().rgb(path, uv)
+    np.testing.assert_allclose(got, srgb_to_linear(stored), atol=1e-6)
+    # Non-Color: data, not decoded (set before the pixels: it regenerates a generated image)
+    data = bpy.data.images.new("data", 4, 2)
+    data.colorspace_settings.name = "Non-Color"
+    data.pixels.foreach_set(px.ravel())
+    tex.image = data
+    snap, _, _ = read(empty_scene)
+    np.testing.assert_allclose(TextureCache().rgb(snap.objects[0].material.base_color_texture, uv), stored,
+                               atol=1e-6)
+    # an image that cannot be read: a warning naming the material; the object renders without it
+    tex.image = bpy.data.images.new("bad", 2, 2)
+    tex.image.source = "MOVIE"
     snap, warnings, _ = read(empty_scene)
     assert snap.objects[0].material.base_color_texture is None
-    assert len(warnings) == 1 and warnings[0].startswith("object 'Tex', material 'T': image 'gen' is generated")
+    assert len(warnings) == 1 and warnings[0].startswith("material 'T': image 'bad'"), warnings
 
 
 def test_layer_holdout_setting_reaches_the_renderer(empty_scene, tmp_path):

@@ -173,3 +173,28 @@ def test_two_material_cube_matches_cycles(empty_scene, tmp_path):
     err, noise, warnings = _compare(empty_scene, tmp_path)
     assert not warnings
     assert err < 0.02 + 2.0 * noise, (err, noise)
+
+
+def _sky(w=128, h=64):
+    """A generated float equirectangular image, radiance 0.6 + 0.4 z + 0.25 x (bands <= 1: its SH
+    projection is exact), in Blender's mapping (effects.world)."""
+    from motion_effects.effects.world import equirect_directions
+    d, _ = equirect_directions(w, h)
+    rad = 0.6 + 0.4 * d[:, :, 2:3] + 0.25 * d[:, :, 0:1]
+    rgb = rad * np.array([0.9, 1.0, 1.2])
+    img = bpy.data.images.new("Sky", w, h, float_buffer=True)
+    img.pixels.foreach_set(np.concatenate([rgb, np.ones((h, w, 1))], axis=2).astype(np.float32).ravel())
+    return img
+
+
+def test_environment_world_lights_a_diffuse_sphere_like_cycles(empty_scene, tmp_path):
+    _setup(empty_scene)
+    nt = empty_scene.world.node_tree
+    env = nt.nodes.new("ShaderNodeTexEnvironment")
+    env.image = _sky()
+    nt.links.new(env.outputs["Color"], nt.nodes["Background"].inputs["Color"])
+    _sphere(empty_scene, _principled("M", Roughness=1.0, **{"Base Color": (0.7, 0.6, 0.5),
+                                                            "Specular IOR Level": 0.0}))
+    err, noise, warnings = _compare(empty_scene, tmp_path)
+    assert not warnings
+    assert err < 0.02 + 2.0 * noise, (err, noise)

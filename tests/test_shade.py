@@ -382,3 +382,15 @@ def test_compiled_lookup_equals_the_numpy_reference(tmp_path):
     np.testing.assert_allclose(far, ref, rtol=0, atol=1e-5)
     bad = tex.lookup(path, np.array([[np.nan, np.inf]]))
     np.testing.assert_allclose(bad, tex.lookup(path, np.zeros((1, 2))), rtol=0, atol=0)
+
+
+def test_shipped_bsdf_tables_are_the_quadrature():
+    from motion_effects.effects import bsdf
+    fresh = bsdf.compute_tables()
+    shipped = bsdf.tables()
+    assert sorted(fresh) == sorted(shipped)
+    for k in fresh:
+        np.testing.assert_allclose(shipped[k], fresh[k], rtol=0, atol=1e-12, err_msg=k)
+    # a mirror-smooth lobe loses nothing (single scattering is exact there); a rough one does
+    assert abs(fresh["E"][-1, 0] - 1.0) < 1e-3 and abs(fresh["Eavg"][0] - 1.0) < 1e-3
+    assert fresh["E"][-1, -1] < 0.5 and fresh["Eavg"][-1] < 0.6
