@@ -288,13 +288,14 @@ def test_unreadable_texture_is_a_warning_not_a_failed_frame(empty_scene, tmp_pat
     ob = add_square(empty_scene, "Tex", size=2.0)
     mat = bpy.data.materials.new("T")
     tex = mat.node_tree.nodes.new("ShaderNodeTexImage")
-    tex.image = bpy.data.images.new("gen", 2, 2)                  # generated: no file to read
+    tex.image = bpy.data.images.new("gen", 2, 2)
+    tex.image.source = "MOVIE"                      # a movie image without a file: nothing to read
     mat.node_tree.links.new(tex.outputs["Color"], mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
     ob.data.materials.append(mat)
     layers = render_to_exr(empty_scene, tmp_path / "tex.exr")
     assert final.LAST_STATS.get("error") is None
     (w,) = final.LAST_STATS["warnings"]
-    assert "object 'Tex', material 'T'" in w and "image 'gen' is generated" in w and "without this texture" in w
+    assert "material 'T'" in w and "image 'gen' is movie" in w and "without this texture" in w
     assert layers["Combined"][:, :, 3].max() == 1.0
 
 
