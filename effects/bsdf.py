@@ -245,37 +245,55 @@ def lookup_1d(table, x):
 
 # -- the Principled BSDF -----------------------------------------------------------------------
 
+@functools.lru_cache(maxsize=4096)
+def _mu_curve(name: str, rough: float, z: float = -1.0) -> np.ndarray:
+    """Table `name` read at one roughness (and z for the 3D ones) with Cycles' linear lookup: the
+    curve over its mu grid, so that per fragment only mu is interpolated (lookup_1d on it gives
+    exactly lookup_2d / lookup_3d)."""
+    t = tables()[name]
+    if t.ndim == 3:
+        z0, z1, tz = _lerp_index(np.asarray(z), t.shape[0])
+        t = (1 - tz) * t[int(z0)] + tz * t[int(z1)]
+    x0, x1, tx = _lerp_index(np.asarray(rough), t.shape[1])
+    return (1 - tx) * t[:, int(x0)] + tx * t[:, int(x1)]
+
+
 class Principled:
-    """One Principled BSDF at n fragments with view cosines mu = n.v (n,) (per-fragment colours may
-    be (n, 3) or (3,)).  `direct(l_cos, h_cos_v, h_cos_n)` gives the lobes' BRDF x cos(n.l) for one
-    light direction per fragment; `ambient()` the directional albedo under uniform white light;
-    `emission` is added by the caller."""
+    """One Principled BSDF at n fragments with view cosines mu = n.v (n,); base colour (3,) or
+    (n, 3).  `direct(cos_nl, cos_nh, cos_hv)` gives the lobes' BRDF x cos(n.l) for one light
+    direction per fragment; `ambient_parts()` the diffuse and glossy directional albedos under
+    uniform white light.  Emission is the caller's."""
 
     def __init__(self, mu, base, metallic=0.0, roughness=0.5, ior=1.5, specular_level=0.5,
                  specular_tint=(1.0, 1.0, 1.0), transmission=0.0, multiscatter=True):
         n = mu.shape[0]
+        self.n = n
         self.mu = np.clip(mu, 0.0, 1.0)
-        base = np.maximum(np.broadcast_to(np.asarray(base, dtype=np.float64), (n, 3)), 0.0)
+        base = np.maximum(np.asarray(base, dtype=np.float64), 0.0)
         tint = np.maximum(np.asarray(specular_tint, dtype=np.float64), 0.0)
         self.rough = float(np.clip(roughness, 0.0, 1.0))
         self.a2 = self.rough ** 4
         self.metallic = float(np.clip(metallic, 0.0, 1.0))
+        self.multiscatter = multiscatter
         transmission = float(np.clip(transmission, 0.0, 1.0))
-        t = tables()
         mu_c = self.mu
-        if multiscatter:
-            e = lookup_2d(t["E"], self.rough, mu_c)
-            eavg = float(lookup_1d(t["Eavg"], self.rough))
-            missing = (1.0 - e) / np.maximum(e, 1e-6)
+        lobes = self.metallic > 0 or specular_level > 0
+        if lobes:
+            e = lookup_1d(_mu_curve("E", self.rough), mu_c)
         else:
-            e, eavg, missing = np.ones(n), 1.0, np.zeros(n)
+            e = np.ones(n)
         self._e = e
+        if multiscatter and lobes:
+            eavg = float(lookup_1d(tables()["Eavg"], self.rough))
+            missing = ((1.0 - e) / np.maximum(e, 1e-6))[:, None]
+        else:
+            eavg, missing = 1.0, None
 
         def gain(fss):      # (1 + Fms (1 - E) / E): the multiscatter gain on the single-scatter lobe
-            if not multiscatter:
-                return np.ones((n, 3))
+            if missing is None:
+                return np.ones((1, 3))
             fms = fss * eavg / (1.0 - fss * (1.0 - eavg))
-            return 1.0 + fms * missing[:, None]
+            return 1.0 + fms * missing
 
         w = 1.0
         # metallic lobe
@@ -296,62 +314,62 @@ class Principled:
             if ior < 1.0:
                 eta = 1.0 / eta
         self.spec_w = w if eta != 1.0 else 0.0
-        diffuse_w = np.full(n, w)
         if self.spec_w > 0:
             self.eta = eta
             self.spec_f0 = np.clip(f0 * tint, 0.0, 1.0)
             self.f0_real = f0_from_ior(eta)
             fss_s = np.clip((fresnel_dielectric_fss(eta) - self.f0_real) / (1.0 - self.f0_real), 0.0, 1.0)
             fss = self.spec_f0 + (1.0 - self.spec_f0) * fss_s
-            self.spec_gain = gain(np.broadcast_to(fss, (n, 3))) * self.spec_w
-            z = np.sqrt(abs((eta - 1.0) / (eta + 1.0)))
-            self._z = z
-            s = lookup_3d(t["s_ior"], self.rough, mu_c, z)
-            darkening = self.spec_gain / self.spec_w * (e[:, None] if multiscatter else 1.0)
-            albedo = darkening * (self.spec_f0 + (1.0 - self.spec_f0) * s[:, None])
+            g = gain(fss)
+            self.spec_gain = g * self.spec_w
+            self._z = float(np.sqrt(abs((eta - 1.0) / (eta + 1.0))))
+            s = lookup_1d(_mu_curve("s_ior", self.rough, self._z), mu_c)[:, None]
+            darkening = g * e[:, None] if missing is not None else 1.0
+            albedo = darkening * (self.spec_f0 + (1.0 - self.spec_f0) * s)
             diffuse_w = w * np.clip(1.0 - albedo.max(axis=1), 0.0, 1.0)
-        self.diffuse = base * diffuse_w[:, None]
-        self.multiscatter = multiscatter
+            self.diffuse = base * diffuse_w[:, None]
+        else:
+            self.diffuse = np.empty((n, 3))
+            self.diffuse[:] = base * w
 
     def direct(self, cos_nl, cos_nh, cos_hv):
-        """(n, 3) BRDF x cos(n.l) for unit light directions with the given cosines (cos_nl > 0 where
-        lit; the caller multiplies by the light's irradiance / cos(n.l), i.e. its radiance
-        integral)."""
-        out = self.diffuse * (np.maximum(cos_nl, 0.0) / np.pi)[:, None]
+        """(n, 3) BRDF x cos(n.l) for unit light directions with the given cosines (the caller
+        multiplies by the light's irradiance / cos(n.l), i.e. its radiance integral); 0 where
+        cos_nl <= 0."""
+        out = self.diffuse * (np.maximum(cos_nl, 0.0) * (1.0 / np.pi))[:, None]
         if self.a2 > ROUGHNESS_SQ_THRESH and (self.metal_w > 0 or self.spec_w > 0):
             ok = (cos_nl > 0.0) & (self.mu > 0.0)
             mu = np.where(ok, self.mu, 1.0)
             common = ggx_d(self.a2, cos_nh) / (4.0 * mu) / (1.0 + ggx_lambda(self.a2, mu)
                                                             + ggx_lambda(self.a2, np.where(ok, cos_nl, 1.0)))
-            common = np.where(ok, common, 0.0)
+            common = np.where(ok, common, 0.0)[:, None]
             if self.metal_w > 0:
-                out += self.metal_gain * fresnel_f82(cos_hv, self.metal_f0, self.metal_b) * common[:, None]
+                out = out + self.metal_gain * fresnel_f82(cos_hv, self.metal_f0, self.metal_b) * common
             if self.spec_w > 0:
                 fr = fresnel_dielectric(cos_hv, self.eta)
-                s = np.clip((fr - self.f0_real) / (1.0 - self.f0_real), 0.0, 1.0)[:, None]
-                out += self.spec_gain * (self.spec_f0 + (1.0 - self.spec_f0) * s) * common[:, None]
+                s = np.clip((fr - self.f0_real) * (1.0 / (1.0 - self.f0_real)), 0.0, 1.0)[:, None]
+                out = out + self.spec_gain * (self.spec_f0 + (1.0 - self.spec_f0) * s) * common
         return out
 
     def ambient(self):
-        """(n, 3) reflected radiance under a uniform white environment of radiance 1: the diffuse
-        weight plus each lobe's exact directional albedo (quadrature tables) x its gain."""
+        """(n, 3) reflected radiance under a uniform white environment of radiance 1."""
         d, g = self.ambient_parts()
         return d + g
 
     def ambient_parts(self):
-        """(diffuse, glossy): the two parts of ambient(), each (n, 3)."""
-        out = np.zeros_like(self.diffuse)
-        t = tables()
+        """(diffuse, glossy), each (n, 3): the diffuse weight, and each lobe's exact directional
+        albedo (quadrature tables) x its gain."""
+        out = np.zeros((self.n, 3))
         mu = self.mu
         if self.metal_w > 0 or self.spec_w > 0:
-            e = lookup_2d(t["E"], self.rough, mu)[:, None]
+            e = self._e[:, None]
         if self.metal_w > 0:
-            es5 = lookup_2d(t["Es5"], self.rough, mu)[:, None]
-            eb = lookup_2d(t["Eb"], self.rough, mu)[:, None]
+            es5 = lookup_1d(_mu_curve("Es5", self.rough), mu)[:, None]
+            eb = lookup_1d(_mu_curve("Eb", self.rough), mu)[:, None]
             f0, b = self.metal_f0, self.metal_b
             out += self.metal_gain * (f0 * e + (1.0 - f0) * es5 - b * eb)
         if self.spec_w > 0:
-            es = lookup_3d(t["Es_ior"], self.rough, mu, self._z)[:, None]
+            es = lookup_1d(_mu_curve("Es_ior", self.rough, self._z), mu)[:, None]
             f0 = self.spec_f0
             out += self.spec_gain * (f0 * e + (1.0 - f0) * es)
         return self.diffuse, out

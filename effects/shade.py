@@ -44,10 +44,10 @@ _FOUR_PI = 4.0 * np.pi
 
 
 def _unit(v: np.ndarray) -> tuple:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        u = np.where(n > 0, v / np.where(n > 0, n, 1.0), 0.0)
-    return u, n[..., 0]
+    n = np.sqrt(np.einsum("...i,...i->...", v, v))
+    with np.errstate(divide="ignore"):
+        inv = np.where(n > 0, 1.0 / n, 0.0)
+    return v * inv[..., None], n
 
 
 def view_directions(positions: np.ndarray, camera) -> np.ndarray:
@@ -156,8 +156,11 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
         return np.broadcast_to(emission, (n, 3)).copy()
     if n == 0:
         return np.zeros((0, 3))
-    duv = uv_footprint(frags, motion, camera) if material.base_color_texture else None
-    albedo = base_colors(frags, material, textures, warnings, duv=duv)
+    if material.base_color_texture:
+        duv = uv_footprint(frags, motion, camera)
+        albedo = base_colors(frags, material, textures, warnings, duv=duv)
+    else:
+        albedo = np.asarray(material.base_color, dtype=np.float64)[:3]     # one colour: kept (3,)
     p = np.asarray(frags.position, dtype=np.float64)
     nrm, _ = _unit(np.asarray(frags.normal, dtype=np.float64))
     v = view_directions(p, camera)
