@@ -920,3 +920,51 @@ def test_layer_holdout_setting_reaches_the_renderer(empty_scene, tmp_path):
     assert np.array_equal(held["Combined"], alone["Combined"])
     pure = render(snap)
     assert np.array_equal(held["MotionBlur"], pure["MotionBlur"])
+
+
+def test_material_reader_principled_mix_slots_and_one_warning_per_material(empty_scene):
+    from motion_effects.effects.scene import MaterialSlots, MixMaterial
+    add_camera(empty_scene)
+    coat = bpy.data.materials.new("Coated")
+    p = coat.node_tree.nodes["Principled BSDF"]
+    p.inputs["Coat Weight"].default_value = 0.5
+    p.inputs["Metallic"].default_value = 0.25
+    p.inputs["IOR"].default_value = 1.8
+    p.inputs["Specular Tint"].default_value = (0.5, 0.6, 0.7, 1.0)
+    p.distribution = "GGX"
+    mix = bpy.data.materials.new("Mixed")
+    nt = mix.node_tree
+    for n in list(nt.nodes):
+        nt.nodes.remove(n)
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    m = nt.nodes.new("ShaderNodeMixShader")
+    m.inputs["Fac"].default_value = 0.3
+    d = nt.nodes.new("ShaderNodeBsdfDiffuse")
+    d.inputs["Color"].default_value = (0.1, 0.2, 0.3, 1.0)
+    e = nt.nodes.new("ShaderNodeEmission")
+    e.inputs["Strength"].default_value = 2.0
+    nt.links.new(d.outputs[0], m.inputs[1])
+    nt.links.new(e.outputs[0], m.inputs[2])
+    nt.links.new(m.outputs[0], out.inputs["Surface"])
+    obs = []
+    for k in range(2):       # two objects share the coated material: one warning
+        bpy.ops.mesh.primitive_cube_add(size=1.0, location=(3.0 * k, 0.0, 0.0))
+        ob = bpy.context.object
+        ob.data.materials.append(coat)
+        ob.data.materials.append(mix)
+        for i, poly in enumerate(ob.data.polygons):
+            poly.material_index = 1 if i < 2 else 0
+        obs.append(ob)
+    snap, warnings, _ = read(empty_scene)
+    assert [w for w in warnings if "coat" in w] == ["material 'Coated': the Principled BSDF's coat is not rendered "
+                                                    "(Coat Weight 0.5)"], warnings
+    mat = snap.objects[0].material
+    assert isinstance(mat, MaterialSlots) and len(mat.materials) == 2
+    # each quad is two triangles that keep the quad's material index
+    np.testing.assert_array_equal(mat.face_slot, [1, 1, 1, 1] + [0] * 8)
+    c, x = mat.materials
+    assert (c.metallic, c.ior, c.multiscatter) == (0.25, pytest.approx(1.8), False)
+    assert c.specular_tint == pytest.approx((0.5, 0.6, 0.7))
+    assert isinstance(x, MixMaterial) and x.factor == pytest.approx(0.3)
+    assert x.a.shader == "DIFFUSE" and x.a.base_color == pytest.approx((0.1, 0.2, 0.3))
+    assert x.b.shader == "EMISSION" and x.b.emission_strength == 2.0

@@ -125,6 +125,7 @@ CASES = {
     "sun_r1": (dict(roughness=1.0), "SUN"),
     "sun_metal_r03": (dict(roughness=0.3, metallic=1.0), "SUN"),
     "point_r03": (dict(roughness=0.3), "POINT"),
+    "spot_r03": (dict(roughness=0.3), "SPOT"),
     "point_metal_r005": (dict(roughness=0.05, metallic=1.0), "POINT"),
     "sun_gltf_r09_m01": (dict(roughness=0.9, metallic=0.1, **{"Base Color": (0.8, 0.3, 0.05)}), "SUN"),
 }
@@ -159,8 +160,14 @@ def test_principled_sphere_matches_cycles_direct_light(empty_scene, tmp_path, ca
         _sphere(empty_scene, mat)
         if kind == "SUN":   # from upper right: the highlight halfway out on the sphere
             _light(empty_scene, "SUN", 3.0, rotation=(math.radians(-25.0), math.radians(30.0), 0.0))
-        else:
+        elif kind == "POINT":
             _light(empty_scene, "POINT", 400.0, location=(2.0, 1.5, 4.0))
+        else:               # the cone's blended edge runs across the sphere
+            from mathutils import Vector
+            rot = Vector((-2.5, -1.5, -4.0)).to_track_quat("-Z", "Y").to_euler()
+            ob = _light(empty_scene, "SPOT", 400.0, location=(2.0, 1.5, 4.0), rotation=tuple(rot))
+            ob.data.spot_size = math.radians(25.0)
+            ob.data.spot_blend = 0.5
     err, noise, warnings = _compare(empty_scene, tmp_path)
     assert not warnings
     assert err < 0.02 + 2.0 * noise, (err, noise)
