@@ -122,10 +122,6 @@ def light_irradiance(light, positions: np.ndarray, normals: np.ndarray):
     return e[:, None] * color, l
 
 
-def _mix_or_slots(material):
-    return isinstance(material, (MixMaterial, MaterialSlots))
-
-
 def shade(frags, material, lights, world_color, camera, textures: TextureCache | None = None,
           warnings: list | None = None, motion=None) -> np.ndarray:
     """(n, 3) scene-linear radiance of fragments (tao.soa.Fragments or anything with position,

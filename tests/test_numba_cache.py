@@ -39,6 +39,8 @@ def test_digest_ignores_plain_python_that_no_compiled_code_reads(tmp_path):
     pkg = _copy(tmp_path)
     d0 = _numba.source_digest(str(pkg))
     assert "effects/render.py" not in _numba.compiled_sources(str(pkg))
+    # the surface model is plain Python too (its compiled UV footprint lives in effects/footprint.py)
+    assert not {"effects/shade.py", "effects/bsdf.py", "effects/world.py"} & set(_numba.compiled_sources(str(pkg)))
     render = pkg / "effects" / "render.py"
     render.write_text(render.read_text() + "\n# an edit\n")
     assert _numba.source_digest(str(pkg)) == d0
