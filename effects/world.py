@@ -11,9 +11,12 @@ Environment Texture (equirectangular, Blender's mapping: direction d -> u = 0.5 
 irradiance of that projection (Ramamoorthi and Hanrahan's convolution: band l scaled by pi, 2 pi / 3,
 pi / 4) / pi x the diffuse weight, exact for environments of bands <= 2 and within a few percent
 of the full irradiance for typical skies.  Glossy: the lobe's directional albedo x the projection
-evaluated in the mirror direction with band l scaled by lerp(1, A_l / pi, alpha) (alpha = roughness
-squared: a mirror sees the projection itself, roughness 1 about a cosine-blurred one) -- an
-approximation that does not resolve anything sharper than bands <= 2 (no sun disc in a reflection).
+evaluated in the lobe's dominant direction (the mirror direction leaned toward the normal as
+roughness grows) with band l scaled by lerp(1, A_l / pi, alpha) (alpha = roughness squared: a mirror
+sees the projection itself, roughness 1 about a cosine-blurred one) -- an approximation that does not
+resolve anything sharper than bands <= 2 (no sun disc in a reflection); on a band-1 sky against
+Cycles (tests/test_cycles_materials.py) a dielectric or a metal of roughness <= 0.4 is within 0.6 %
+RMSE, a metal of roughness 0.5-1 within about 5 %.
 """
 from __future__ import annotations
 
@@ -91,6 +94,11 @@ class World:
         if np.any(glossy):
             mirror = 2.0 * np.einsum("ij,ij->i", normals, view)[:, None] * normals - view
             a = bsdf.rough ** 2
+            # a rough lobe's bulk leans from the mirror direction toward the normal (the "dominant
+            # direction" fit of Lagarde and de Rousiers, Frostbite 2014)
+            f = (1.0 - a) * (np.sqrt(1.0 - a) + a)
+            mirror = normals + f * (mirror - normals)
+            mirror /= np.maximum(np.linalg.norm(mirror, axis=1, keepdims=True), 1e-300)
             scale = [1.0 + a * (_A[l] / np.pi - 1.0) for l in range(3)]
             out = out + glossy * np.maximum(self.radiance(mirror, scale), 0.0)
         return out

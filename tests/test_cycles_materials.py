@@ -245,3 +245,17 @@ def test_environment_world_lights_a_diffuse_sphere_like_cycles(empty_scene, tmp_
     err, noise, warnings = _compare(empty_scene, tmp_path)
     assert not warnings
     assert err < 0.02 + 2.0 * noise, (err, noise)
+
+
+@pytest.mark.parametrize("rough", [0.2, 0.5, 1.0])
+def test_environment_world_on_a_glossy_metal_is_close_to_cycles(empty_scene, tmp_path, rough):
+    """The glossy part of an environment is an approximation (effects/world.py: the SH projection
+    in the lobe's dominant direction, blurred by roughness): within 8 % RMSE, measured 0.6-5.3 %."""
+    _setup(empty_scene)
+    nt = empty_scene.world.node_tree
+    env = nt.nodes.new("ShaderNodeTexEnvironment")
+    env.image = _sky()
+    nt.links.new(env.outputs["Color"], nt.nodes["Background"].inputs["Color"])
+    _sphere(empty_scene, _principled("M", Roughness=rough, Metallic=1.0, **{"Base Color": (0.7, 0.6, 0.5)}))
+    err, noise, _ = _compare(empty_scene, tmp_path)
+    assert err < (0.02 if rough < 0.3 else 0.08) + 2.0 * noise, (err, noise)
