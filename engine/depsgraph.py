@@ -239,9 +239,11 @@ def _write_exr(path, pixels):
 
 
 def _baked_pixels(img, decode: bool) -> str:
+    """Image.pixels written once to Blender's temp directory: an sRGB byte image as an 8-bit PNG of
+    its very bytes (decoded after filtering, like an sRGB file), anything else as float EXR of the
+    scene-linear (or, for data, raw) values."""
     import hashlib
     import tempfile
-    from ..effects.textures import srgb_to_linear
     w, h = int(img.size[0]), int(img.size[1])
     c = int(img.channels)
     if w * h == 0 or c == 0:
@@ -252,12 +254,22 @@ def _baked_pixels(img, decode: bool) -> str:
     if c < 3:
         px = np.repeat(px[:, :, :1], 3, axis=2)
     px = np.ascontiguousarray(px[:, :, :3])
-    if decode and img.colorspace_settings.name != "Linear Rec.709":
-        px = srgb_to_linear(px).astype(np.float32)
-    digest = hashlib.sha1(px.tobytes() + img.name.encode()).hexdigest()[:16]
-    path = os.path.join(bpy.app.tempdir or tempfile.gettempdir(), f"motion_effects_px_{digest}.exr")
+    srgb = decode and img.colorspace_settings.name != "Linear Rec.709"
+    digest = hashlib.sha1(px.tobytes() + img.name.encode() + bytes([srgb])).hexdigest()[:16]
+    path = os.path.join(bpy.app.tempdir or tempfile.gettempdir(),
+                        f"motion_effects_px_{digest}" + (".png" if srgb else ".exr"))
     if not os.path.exists(path):
-        _write_exr(path, px)
+        if srgb:
+            import OpenImageIO as oiio
+            out = oiio.ImageOutput.create(path)
+            if out is None or not out.open(path, oiio.ImageSpec(w, h, 3, oiio.UINT8)):
+                raise SceneReadError(f"cannot write the image copy '{path}': {oiio.geterror()}")
+            try:
+                out.write_image(np.round(np.clip(px, 0.0, 1.0) * 255.0).astype(np.uint8))
+            finally:
+                out.close()
+        else:
+            _write_exr(path, px)
     return path
 
 

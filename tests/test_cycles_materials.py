@@ -259,3 +259,22 @@ def test_environment_world_on_a_glossy_metal_is_close_to_cycles(empty_scene, tmp
     _sphere(empty_scene, _principled("M", Roughness=rough, Metallic=1.0, **{"Base Color": (0.7, 0.6, 0.5)}))
     err, noise, _ = _compare(empty_scene, tmp_path)
     assert err < (0.02 if rough < 0.3 else 0.08) + 2.0 * noise, (err, noise)
+
+
+def test_generated_image_texture_matches_cycles(empty_scene, tmp_path):
+    """A generated (never saved) 8 x 4 byte image as Base Color: read through Image.pixels."""
+    _setup(empty_scene)
+    img = bpy.data.images.new("Checks", 8, 4)
+    i, j = np.meshgrid(np.arange(8), np.arange(4))
+    on = ((i + j) % 2 == 0)[:, :, None]
+    px = np.where(on, [0.9, 0.5, 0.1, 1.0], [0.2, 0.6, 0.9, 1.0]).astype(np.float32)
+    img.pixels.foreach_set(px.ravel())
+    mat = _principled("Tex", Roughness=0.6)
+    tex = mat.node_tree.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    mat.node_tree.links.new(tex.outputs["Color"], mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
+    _sphere(empty_scene, mat)
+    _light(empty_scene, "SUN", 3.0, rotation=(math.radians(-25.0), math.radians(30.0), 0.0))
+    err, noise, warnings = _compare(empty_scene, tmp_path)
+    assert not warnings
+    assert err < 0.02 + 2.0 * noise, (err, noise)
