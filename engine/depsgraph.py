@@ -191,11 +191,18 @@ def _socket_value(node, name, default):
 
 def _linked_image_path(socket, warn=None):
     """The file of the Image Texture linked to socket, or None.  With warn(message), an image that
-    cannot be read (generated, unsaved) is reported through it and left out instead of raising."""
+    cannot be read (a movie, a missing source) is reported through it and left out instead of
+    raising, and so are coordinates other than the active render UV map."""
     if socket is None or not socket.is_linked:
         return None
     node = socket.links[0].from_node
     if node.bl_idname == "ShaderNodeTexImage" and node.image is not None:
+        vec = node.inputs.get("Vector")
+        if warn is not None and vec is not None and vec.is_linked:
+            src = vec.links[0].from_node
+            what = f"UV map '{src.uv_map}'" if src.bl_idname == "ShaderNodeUVMap" else f"'{src.name}'"
+            warn(f"image texture '{node.name}' takes its coordinates from {what}; Motion Effects uses the "
+                 "mesh's active render UV map")
         if warn is None:
             return image_path(node.image)
         try:
