@@ -12,6 +12,7 @@ from blender_util import (add_camera, add_effect, add_square, addon, emission_ma
                           compositor_tree, empty_scene, key_location, linearize, new_material, read_exr_layers,
                           render_to_exr, scene_frame_set, set_media_type)
 
+from motion_effects.effects.textures import TextureCache, srgb_to_linear
 from motion_effects.engine import depsgraph as dg
 from motion_effects.engine.sampling import ReadCancelled, SampleCache, grid_times, split_frame
 from motion_effects.ui import properties as props
@@ -861,13 +862,33 @@ def test_packed_and_generated_textures(empty_scene, tmp_path):
     snap, _, _ = read(empty_scene)
     path = snap.objects[0].material.base_color_texture
     assert path.endswith(".png") and open(path, "rb").read() == bytes(img.packed_file.data)
-    tex.image = bpy.data.images.new("gen", 2, 2)
-    with pytest.raises(dg.SceneReadError, match="image 'gen' is generated and has no file; save or pack it"):
-        dg.read_material(ob, False)
-    # in a scene: a warning naming the object and material; the object renders without the texture
+    # a generated image (no file) is read through its pixels, decoded as Blender decodes it
+    gen = bpy.data.images.new("gen", 4, 2)
+    px = np.array([[i / 7.0, j, 0.25, 1.0] for j in range(2) for i in range(4)], dtype=np.float32)
+    gen.pixels.foreach_set(px.ravel())
+    tex.image = gen
+    snap, warnings, _ = read(empty_scene)
+    assert not warnings
+    path = snap.objects[0].material.base_color_texture
+    ii, jj = np.meshgrid(np.arange(4), np.arange(2))
+    uv = np.stack([(ii.ravel() + 0.5) / 4, (jj.ravel() + 0.5) / 2], axis=1)
+    stored = np.round(px[:, :3] * 255.0) / 255.0              # a byte image keeps 8 bits
+    got = TextureCache().rgb(path, uv)
+    np.testing.assert_allclose(got, srgb_to_linear(stored), atol=1e-6)
+    # Non-Color: data, not decoded (set before the pixels: it regenerates a generated image)
+    data = bpy.data.images.new("data", 4, 2)
+    data.colorspace_settings.name = "Non-Color"
+    data.pixels.foreach_set(px.ravel())
+    tex.image = data
+    snap, _, _ = read(empty_scene)
+    np.testing.assert_allclose(TextureCache().rgb(snap.objects[0].material.base_color_texture, uv), stored,
+                               atol=1e-6)
+    # an image that cannot be read: a warning naming the material; the object renders without it
+    tex.image = bpy.data.images.new("bad", 2, 2)
+    tex.image.source = "MOVIE"
     snap, warnings, _ = read(empty_scene)
     assert snap.objects[0].material.base_color_texture is None
-    assert len(warnings) == 1 and warnings[0].startswith("object 'Tex', material 'T': image 'gen' is generated")
+    assert len(warnings) == 1 and warnings[0].startswith("material 'T': image 'bad'"), warnings
 
 
 def test_layer_holdout_setting_reaches_the_renderer(empty_scene, tmp_path):
@@ -896,3 +917,51 @@ def test_layer_holdout_setting_reaches_the_renderer(empty_scene, tmp_path):
     assert np.array_equal(held["Combined"], alone["Combined"])
     pure = render(snap)
     assert np.array_equal(held["MotionBlur"], pure["MotionBlur"])
+
+
+def test_material_reader_principled_mix_slots_and_one_warning_per_material(empty_scene):
+    from motion_effects.effects.scene import MaterialSlots, MixMaterial
+    add_camera(empty_scene)
+    coat = bpy.data.materials.new("Coated")
+    p = coat.node_tree.nodes["Principled BSDF"]
+    p.inputs["Coat Weight"].default_value = 0.5
+    p.inputs["Metallic"].default_value = 0.25
+    p.inputs["IOR"].default_value = 1.8
+    p.inputs["Specular Tint"].default_value = (0.5, 0.6, 0.7, 1.0)
+    p.distribution = "GGX"
+    mix = bpy.data.materials.new("Mixed")
+    nt = mix.node_tree
+    for n in list(nt.nodes):
+        nt.nodes.remove(n)
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    m = nt.nodes.new("ShaderNodeMixShader")
+    m.inputs["Fac"].default_value = 0.3
+    d = nt.nodes.new("ShaderNodeBsdfDiffuse")
+    d.inputs["Color"].default_value = (0.1, 0.2, 0.3, 1.0)
+    e = nt.nodes.new("ShaderNodeEmission")
+    e.inputs["Strength"].default_value = 2.0
+    nt.links.new(d.outputs[0], m.inputs[1])
+    nt.links.new(e.outputs[0], m.inputs[2])
+    nt.links.new(m.outputs[0], out.inputs["Surface"])
+    obs = []
+    for k in range(2):       # two objects share the coated material: one warning
+        bpy.ops.mesh.primitive_cube_add(size=1.0, location=(3.0 * k, 0.0, 0.0))
+        ob = bpy.context.object
+        ob.data.materials.append(coat)
+        ob.data.materials.append(mix)
+        for i, poly in enumerate(ob.data.polygons):
+            poly.material_index = 1 if i < 2 else 0
+        obs.append(ob)
+    snap, warnings, _ = read(empty_scene)
+    assert [w for w in warnings if "coat" in w] == ["material 'Coated': the Principled BSDF's coat is not rendered "
+                                                    "(Coat Weight 0.5)"], warnings
+    mat = snap.objects[0].material
+    assert isinstance(mat, MaterialSlots) and len(mat.materials) == 2
+    # each quad is two triangles that keep the quad's material index
+    np.testing.assert_array_equal(mat.face_slot, [1, 1, 1, 1] + [0] * 8)
+    c, x = mat.materials
+    assert (c.metallic, c.ior, c.multiscatter) == (0.25, pytest.approx(1.8), False)
+    assert c.specular_tint == pytest.approx((0.5, 0.6, 0.7))
+    assert isinstance(x, MixMaterial) and x.factor == pytest.approx(0.3)
+    assert x.a.shader == "DIFFUSE" and x.a.base_color == pytest.approx((0.1, 0.2, 0.3))
+    assert x.b.shader == "EMISSION" and x.b.emission_strength == 2.0
