@@ -429,7 +429,7 @@ def _by_reference(obj, effects, camera, camera_motion, warnings) -> list:
 def _camera_relative(obj, camera, camera_motion):
     """obj's motion seen from the moving camera, placed for the current camera: each sample p(t)
     becomes C(f) C(t)^-1 p(t) (C(t): the camera's world matrix at t, from camera_motion; C(f):
-    camera.matrix_world), normals likewise.  None when the camera is the current one at every sample
+    camera_motion.reference, else camera.matrix_world), normals likewise.  None when the camera is the current one at every sample
     time (nothing to change)."""
     if camera_motion is None:
         return None
@@ -445,7 +445,8 @@ def _camera_relative(obj, camera, camera_motion):
         raise _NoCameraFrame(f"an effect with Motion Relative to Camera needs the camera at every sample time "
                              f"of the object; the camera motion has none at frame {float(m.times[missing][0]):g}")
     c_t = cm[idx]
-    current = np.asarray(camera.matrix_world, dtype=np.float64).reshape(4, 4)
+    ref = camera_motion.reference
+    current = np.asarray(camera.matrix_world if ref is None else ref, dtype=np.float64).reshape(4, 4)
     if np.array_equal(c_t, np.broadcast_to(current, c_t.shape)):
         return None
     if not np.all(np.isfinite(c_t)):

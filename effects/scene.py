@@ -115,6 +115,9 @@ class CameraMotion:
 
     times: np.ndarray
     matrices: np.ndarray
+    # C(f): the camera's world matrix at the current frame, which Camera-relative motion is placed
+    # for; None: SceneSnapshot.camera's (the same camera; the viewport traces another one)
+    reference: Optional[np.ndarray] = None
 
 
 @dataclass

@@ -524,12 +524,17 @@ def _read_instance(inst, k, meshes, warned, frame, emission_only, warnings):
 
 
 def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: Optional[SampleCache] = None,
-               should_cancel: Optional[Callable] = None, progress: Optional[Callable] = None):
+               should_cancel: Optional[Callable] = None, progress: Optional[Callable] = None,
+               view_camera: Optional[Camera] = None):
     """Read the scene of depsgraph (evaluated at its current frame) into a SceneSnapshot.
 
     frame_set(frame:int, subframe:float) moves the depsgraph to another time (RenderEngine.frame_set
     in a render, Scene.frame_set otherwise).  Returns (snapshot, warnings, stats); stats has
     'frame_sets', 'times' (sorted union of evaluated times), 'cache_hits'.
+
+    view_camera (the viewport, engine/view_render.py): the image is traced with this camera instead
+    of the scene camera's; the scene camera, when there is one, still gives Motion Relative to Camera
+    its motion (CameraMotion.reference); without one such effects see the motion as it is (World).
     """
     scene = depsgraph.scene
     st = scene.motion_effects
@@ -540,9 +545,15 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
 
     # Everything at the current frame first, while the depsgraph is still there.
     cam_ob = camera_override or scene.camera
-    camera = read_camera(cam_ob.evaluated_get(depsgraph) if cam_ob else None, scene,
-                         st.pixel_samples, st.seed)
-    cache.put(scene.name, _camera_key(cam_ob), frame, _read_camera_sample(cam_ob.evaluated_get(depsgraph)))
+    if view_camera is not None:
+        camera = view_camera
+        if cam_ob is not None and cam_ob.type != "CAMERA":
+            cam_ob = None
+    else:
+        camera = read_camera(cam_ob.evaluated_get(depsgraph) if cam_ob else None, scene,
+                             st.pixel_samples, st.seed)
+    if cam_ob is not None:
+        cache.put(scene.name, _camera_key(cam_ob), frame, _read_camera_sample(cam_ob.evaluated_get(depsgraph)))
     geo, light_obs, instance_snaps, own_mesh = _instances(depsgraph, frame, st.emission_only, warnings)
     lights = [lt for lt in (read_light(o.evaluated_get(depsgraph)) for o in light_obs) if lt is not None]
     objs = []
@@ -551,6 +562,7 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
         if should_cancel is not None and should_cancel():   # one object's mesh between polls
             raise ReadCancelled()
         o = _Obj(ob, _effects_of(ob, warnings))
+        o.camera = o.camera and cam_ob is not None
         ob_eval = ob.evaluated_get(depsgraph)
         s, topo = _read_geometry(ob_eval, topology=True, normals=True)
         if s is None or topo is None or topo.faces.shape[0] == 0:
@@ -654,7 +666,7 @@ def _camera_motion(objs, scene_name, cam_ob, cache, frame, warnings):
                         f"changes over the effect windows (frames {min(changed):g} to {max(changed):g}); effects "
                         f"with Motion Relative to Camera follow its movement only, with the projection of frame "
                         f"{frame:g}")
-    return CameraMotion(np.array(times), np.stack([s.matrix for s in samples]))
+    return CameraMotion(np.array(times), np.stack([s.matrix for s in samples]), reference=current.matrix)
 
 
 class _Evaluator:
@@ -662,7 +674,7 @@ class _Evaluator:
 
     def __init__(self, depsgraph, scene, frame_set, cache, should_cancel, cam_ob):
         self.depsgraph, self.scene, self.frame_set = depsgraph, scene, frame_set
-        self.cam_ob, self.cam_key = cam_ob, _camera_key(cam_ob)
+        self.cam_ob, self.cam_key = cam_ob, (_camera_key(cam_ob) if cam_ob is not None else None)
         self.cache, self.should_cancel = cache, should_cancel
         self.frame = float(scene.frame_current) + float(scene.frame_subframe)   # before any frame_set
         self.frame_sets = 0

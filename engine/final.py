@@ -13,7 +13,7 @@ import bpy
 from bpy.app.handlers import persistent
 
 from . import depsgraph as dg
-from . import passes
+from . import passes, viewport
 from .sampling import JOB_CACHE, ReadCancelled
 
 # Filled by the last render: what the benchmark and the tests read (read_scene stats + timings).
@@ -83,7 +83,8 @@ def render(engine, depsgraph):
             engine.update_stats("", f"Motion Effects: {message or 'tracing'} | {n_tao} TAOs"
                                     + (f", {counts}" if counts else ""))
 
-        layers = render_snapshot(snapshot, progress=progress, should_cancel=should_cancel, stats=stats)
+        with viewport.exclusive():     # a Rendered viewport's step stops and waits (one renderer)
+            layers = render_snapshot(snapshot, progress=progress, should_cancel=should_cancel, stats=stats)
         LAST_STATS["render"] = dict(stats)
         for w in stats.get("warnings", []):    # the renderer's own (an object rendered without effects ...)
             engine.report({"WARNING"}, w)

@@ -1,0 +1,279 @@
+"""The viewport's frame producer (Rendered shading): pure job logic, no bpy (DESIGN.md §7).
+
+engine/view_render.py is the Blender side: it reads the scene on the main thread and draws with the
+`gpu` module.  This module holds what can be tested without Blender's UI or a GPU:
+
+- FrameProducer: one background thread renders the latest request coarse to fine (every
+  `scales` step a finished image); a new request cancels the running one (the renderer polls
+  should_cancel), so only the newest scene state is ever worked on.
+- view_camera: an engine Camera from a 3D view's matrices (view matrix, window matrix, region size).
+- scaled_camera: the camera of one coarse step (pixels a multiple of the region's, the same view).
+- texture_pixels: a finished image as the flat float32 RGBA a GPU texture is filled from.
+- exclusive(): F12 and the viewport share one renderer; a final render waits for the viewport's
+  current step to stop (it is cancelled) and runs alone.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import time
+import traceback
+from contextlib import contextmanager
+from typing import Callable, Optional
+
+import numpy as np
+
+from ..tao.camera import Camera
+
+# Coarse to fine: every 8th pixel, every 4th, every 2nd, then the region's full resolution.
+SCALES = (8, 4, 2, 1)
+
+# -- one renderer for F12 and the viewport ----------------------------------------------------------
+
+_RENDER_LOCK = threading.Lock()
+_FINAL_WAITING = [0]
+
+
+@contextmanager
+def exclusive():
+    """Held by a final render around the pure renderer: viewport steps see final_waiting() and stop,
+    and no viewport step starts until the final render has finished."""
+    _FINAL_WAITING[0] += 1
+    try:
+        with _RENDER_LOCK:
+            yield
+    finally:
+        _FINAL_WAITING[0] -= 1
+
+
+def final_waiting() -> bool:
+    return _FINAL_WAITING[0] > 0
+
+
+class Cancelled(Exception):
+    """A viewport step stopped because a newer request (or a final render) came."""
+
+
+# -- the producer -------------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Image:
+    """A finished step: pixels (H, W, 4) float32 premultiplied RGBA, row 0 = bottom; scale (1 = the
+    requested resolution); generation of the request it belongs to; reason of that request."""
+    pixels: np.ndarray
+    scale: int
+    generation: int
+    reason: str
+    seconds: float          # from the request to this image
+    width: int              # the requested resolution (the full step)
+    height: int
+
+
+class FrameProducer:
+    """Renders the newest request coarse to fine in one background thread.
+
+    snapshot_fn(reason) -> snapshot is called by request() on the caller's thread (Blender's main
+    thread: the only one that may read the depsgraph); render_fn(snapshot, should_cancel) -> (H, W, 4)
+    float32 runs on the worker thread and must poll should_cancel (raising any exception when it is
+    true ends the step quietly).  snapshot.camera is the full-resolution camera; each step renders
+    dataclasses.replace(snapshot, camera=scaled_camera(snapshot.camera, s)) for s in scales, the last
+    (s = 1) being the snapshot exactly as given.  on_image(image), when given, is called on the worker
+    thread after each finished step (the Blender side only sets a flag there).
+    """
+
+    def __init__(self, snapshot_fn: Callable, render_fn: Callable, scales=SCALES,
+                 on_image: Optional[Callable] = None, coarse_samples: int = 1):
+        if not scales or scales[-1] != 1 or any(int(s) < 1 for s in scales):
+            raise ValueError(f"viewport scales must be positive and end with 1, got {scales!r}")
+        self.snapshot_fn, self.render_fn = snapshot_fn, render_fn
+        self.scales = tuple(int(s) for s in scales)
+        self.coarse_samples = int(coarse_samples)
+        self.on_image = on_image
+        self._cond = threading.Condition()
+        self._generation = 0
+        self._job = None            # (generation, snapshot, reason, t0) waiting for the worker
+        self._busy = False          # the worker is on a job
+        self._latest: Optional[Image] = None
+        self._closed = False
+        self.error: Optional[str] = None      # the last step's error (None after a good step)
+        self.log = []               # (generation, scale, 'done' | 'cancelled' | 'error', seconds)
+        self._thread = threading.Thread(target=self._run, name="motion-effects-viewport", daemon=True)
+        self._thread.start()
+
+    # -- main thread --------------------------------------------------------------------------------
+    def request(self, reason: str = "update"):
+        """Read the scene now (snapshot_fn, this thread) and make it the one job: a step of an older
+        request still running is cancelled.  A snapshot_fn error is kept in .error (no job)."""
+        t0 = time.perf_counter()
+        with self._cond:
+            self._generation += 1
+            gen = self._generation
+            self._job = None
+        try:
+            snapshot = self.snapshot_fn(reason)
+        except Exception as e:   # noqa: BLE001  (shown in the viewport; the next request retries)
+            with self._cond:
+                self.error = str(e) or type(e).__name__
+                self._cond.notify_all()
+            return gen
+        with self._cond:
+            if gen == self._generation and not self._closed:
+                self._job = (gen, snapshot, reason, t0)
+                self._cond.notify_all()
+        return gen
+
+    def latest(self) -> Optional[Image]:
+        """The newest finished step (of the newest request that finished one)."""
+        with self._cond:
+            return self._latest
+
+    @property
+    def generation(self) -> int:
+        return self._generation
+
+    @property
+    def pending(self) -> bool:
+        """A request is not finished at full resolution yet."""
+        with self._cond:
+            return self._job is not None or self._busy
+
+    def wait(self, timeout: float = 60.0) -> bool:
+        """Block until no work is pending (tests, benchmarks); False on timeout."""
+        end = time.monotonic() + timeout
+        with self._cond:
+            while self._job is not None or self._busy:
+                left = end - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(left)
+        return True
+
+    def close(self, timeout: float = 5.0):
+        """Cancel the work and end the thread (the viewport closed or changed engine)."""
+        with self._cond:
+            self._closed = True
+            self._generation += 1
+            self._job = None
+            self._cond.notify_all()
+        if threading.current_thread() is not self._thread:
+            self._thread.join(timeout)
+
+    # -- worker thread ------------------------------------------------------------------------------
+    def _stale(self, gen) -> bool:
+        return self._closed or gen != self._generation or final_waiting()
+
+    def _run(self):
+        while True:
+            with self._cond:
+                while self._job is None and not self._closed:
+                    self._cond.wait()
+                if self._closed:
+                    return
+                gen, snapshot, reason, t0 = self._job
+                self._job = None
+                self._busy = True
+            try:
+                self._steps(gen, snapshot, reason, t0)
+            finally:
+                with self._cond:
+                    self._busy = False
+                    self._cond.notify_all()
+
+    def _steps(self, gen, snapshot, reason, t0):
+        full = snapshot.camera
+        for s in self.scales:
+            if self._stale(gen):
+                self.log.append((gen, s, "cancelled", time.perf_counter() - t0))
+                return
+            snap = snapshot if s == 1 else dataclasses.replace(
+                snapshot, camera=scaled_camera(full, s, samples=min(self.coarse_samples, full.samples)))
+            with _RENDER_LOCK:
+                if self._stale(gen):
+                    self.log.append((gen, s, "cancelled", time.perf_counter() - t0))
+                    return
+                try:
+                    pixels = self.render_fn(snap, lambda: self._stale(gen))
+                except Exception as e:   # noqa: BLE001
+                    if self._stale(gen):     # the renderer's own cancel exception (or one it caused)
+                        self.log.append((gen, s, "cancelled", time.perf_counter() - t0))
+                        return
+                    traceback.print_exc()
+                    with self._cond:
+                        self.error = str(e) or type(e).__name__
+                    self.log.append((gen, s, "error", time.perf_counter() - t0))
+                    return
+            image = Image(np.ascontiguousarray(pixels, dtype=np.float32), s, gen, reason,
+                          time.perf_counter() - t0, full.width, full.height)
+            with self._cond:
+                if self._stale(gen):
+                    self.log.append((gen, s, "cancelled", time.perf_counter() - t0))
+                    return
+                self._latest = image
+                self.error = None
+            self.log.append((gen, s, "done", image.seconds))
+            if self.on_image is not None:
+                self.on_image(image)
+
+
+# -- cameras ------------------------------------------------------------------------------------------
+
+def scaled_camera(camera: Camera, scale: int, samples: Optional[int] = None) -> Camera:
+    """The camera of a coarse step: ceil(W / scale) x ceil(H / scale) pixels, each covering scale x
+    scale pixels of the full image, with the frame widened so the step's pixels are exactly those
+    (the step covers ceil(W / scale) * scale >= W full pixels; the extra sliver lies right of and
+    above the region and is drawn outside it).  scale 1 returns the camera itself."""
+    scale = int(scale)
+    if scale == 1 and samples in (None, camera.samples):
+        return camera
+    w, h = math.ceil(camera.width / scale), math.ceil(camera.height / scale)
+    u0, v0, u1, v1 = camera.frame
+    fu = (u1 - u0) * (w * scale) / camera.width
+    fv = (v1 - v0) * (h * scale) / camera.height
+    return dataclasses.replace(camera, width=w, height=h, frame=(u0, v0, u0 + fu, v0 + fv),
+                               samples=camera.samples if samples is None else int(samples))
+
+
+def view_camera(view_matrix, window_matrix, width: int, height: int, samples: int = 1, seed: int = 0) -> Camera:
+    """An engine Camera that sees what a 3D view shows: view_matrix (world -> view, 4x4), window_matrix
+    (the view's OpenGL projection), the region's width x height in pixels.  Perspective and
+    orthographic views (also a camera view: Blender builds its window matrix from the camera, its
+    zoom and offset in the region).  An orthographic view's near plane may lie behind its eye
+    (Blender clips from -clip_end / 2): the engine's eye is moved back onto that plane, so the same
+    depth range is seen."""
+    v = np.array(view_matrix, dtype=np.float64).reshape(4, 4)
+    p = np.array(window_matrix, dtype=np.float64).reshape(4, 4)
+    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(p))):
+        raise ValueError("viewport: the view or projection matrix is not finite")
+    m = np.linalg.inv(v)
+    if abs(p[3, 3]) < 0.5:      # perspective: the last row is (0, 0, -1, 0)
+        near, far = p[2, 3] / (p[2, 2] - 1.0), p[2, 3] / (p[2, 2] + 1.0)
+        frame = ((p[0, 2] - 1.0) / p[0, 0], (p[1, 2] - 1.0) / p[1, 1],
+                 (p[0, 2] + 1.0) / p[0, 0], (p[1, 2] + 1.0) / p[1, 1])
+        projection = "PERSP"
+    else:                       # orthographic: the last row is (0, 0, 0, 1)
+        near, far = (p[2, 3] + 1.0) / p[2, 2], (p[2, 3] - 1.0) / p[2, 2]
+        frame = ((-p[0, 3] - 1.0) / p[0, 0], (-p[1, 3] - 1.0) / p[1, 1],
+                 (-p[0, 3] + 1.0) / p[0, 0], (-p[1, 3] + 1.0) / p[1, 1])
+        projection = "ORTHO"
+        if near < 0.0:
+            m = m.copy()
+            m[:3, 3] = m[:3, 3] + m[:3, 2] / np.linalg.norm(m[:3, 2]) * (-near)
+            far, near = far - near, 0.0
+    near = max(float(near), 0.0)
+    return Camera(matrix_world=m, width=int(width), height=int(height), frame=frame, projection=projection,
+                  clip_start=near, clip_end=max(float(far), near + 1e-6), samples=samples, seed=seed)
+
+
+# -- drawing ------------------------------------------------------------------------------------------
+
+def texture_pixels(image: Image):
+    """(flat float32 RGBA in texture order, texture width, texture height, drawn width, drawn height)
+    for an Image: the texture holds the step's pixels as they are (row 0 = bottom, as GPU textures
+    and Blender's render result), drawn with the size of scale x its pixels from the region's
+    lower-left corner (so a coarse step's sliver beyond the region falls outside it)."""
+    px = np.ascontiguousarray(image.pixels, dtype=np.float32)
+    if px.ndim != 3 or px.shape[2] != 4:
+        raise ValueError(f"viewport: an image must be (H, W, 4), got {px.shape}")
+    h, w = px.shape[:2]
+    return px.reshape(-1), w, h, w * image.scale, h * image.scale

@@ -1,0 +1,289 @@
+"""The viewport (Rendered shading): the frame producer's job logic without a GPU, the view camera,
+and the Blender side's reading (engine/view_render.py) on a headless scene.
+
+What cannot be tested headless: the gpu module (GPUTexture, Buffer, the IMAGE shader, even
+gpu.types.Buffer) raises "GPU functions for drawing are not available in background mode" in the bpy
+module, and bpy.app.timers never fire without Blender's event loop.  So the draw call itself
+(engine/view_render._draw) is not run here; what it draws is tested (viewport.texture_pixels), and
+the timer callback (ViewState._read) is called directly.
+"""
+from __future__ import annotations
+
+import dataclasses
+import threading
+import types
+
+import numpy as np
+import pytest
+
+import bpy
+from blender_util import (addon, add_camera, add_effect, add_square, emission_material, empty_scene,  # noqa: F401
+                          key_location, render_to_exr)
+
+from motion_effects.engine import depsgraph as dg
+from motion_effects.engine import view_render, viewport
+from motion_effects.effects.scene import RenderSettings, SceneSnapshot
+from motion_effects.tao.camera import Camera, look_at, perspective_frame
+
+
+def _snapshot(w=37, h=23, samples=4):
+    cam = Camera(look_at((0, -5, 0), (0, 0, 0)), w, h, perspective_frame(w, h), samples=samples)
+    return SceneSnapshot(camera=cam, objects=[], settings=RenderSettings(frame=1.0))
+
+
+def _fake_render(snapshot, should_cancel):
+    """An image that says which camera rendered it: the pixel-centre directions' u, v."""
+    c = snapshot.camera
+    d = c.sample_directions().reshape(c.height, c.width, c.samples, 3).mean(axis=2)
+    return np.concatenate([d[..., :2], np.full((c.height, c.width, 1), c.samples),
+                           np.ones((c.height, c.width, 1))], axis=2).astype(np.float32)
+
+
+# -- the producer, pure ----------------------------------------------------------------------------
+
+def test_coarse_to_fine_ends_in_the_full_render():
+    snap = _snapshot()
+    seen = []
+    p = viewport.FrameProducer(lambda reason: snap, _fake_render, on_image=seen.append)
+    try:
+        gen = p.request("update")
+        assert p.wait(30)
+        assert [im.scale for im in seen] == [8, 4, 2, 1]
+        assert [(im.pixels.shape[1], im.pixels.shape[0]) for im in seen] == [(5, 3), (10, 6), (19, 12), (37, 23)]
+        assert all(im.generation == gen and im.reason == "update" for im in seen)
+        assert np.array_equal(p.latest().pixels, _fake_render(snap, None))
+        # coarse steps use one pixel sample, the last the snapshot's own
+        assert [float(im.pixels[0, 0, 2]) for im in seen] == [1.0, 1.0, 1.0, 4.0]
+        assert not p.pending and p.error is None
+    finally:
+        p.close()
+
+
+def test_scaled_camera_pixels_cover_the_full_pixels_exactly():
+    cam = _snapshot(37, 23).camera
+    c8 = viewport.scaled_camera(cam, 8, samples=1)
+    assert (c8.width, c8.height) == (5, 3)
+    # coarse pixel (i, j) has its centre at full-resolution pixel coordinate ((i + 0.5) 8, (j + 0.5) 8)
+    u0, v0, u1, v1 = cam.frame
+    ij = np.array([(i, j) for j in range(3) for i in range(5)], dtype=np.float64)
+    want_u = u0 + (ij[:, 0] + 0.5) * 8 / 37 * (u1 - u0)
+    want_v = v0 + (ij[:, 1] + 0.5) * 8 / 23 * (v1 - v0)
+    d = c8.sample_directions()
+    assert np.allclose(d[:, 0], want_u, rtol=0, atol=1e-14)
+    assert np.allclose(d[:, 1], want_v, rtol=0, atol=1e-14)
+    assert viewport.scaled_camera(cam, 1) is cam
+
+
+def test_texture_pixels_size_and_order():
+    px = np.arange(3 * 5 * 4, dtype=np.float32).reshape(3, 5, 4)
+    im = viewport.Image(px, 8, 1, "update", 0.0, 37, 23)
+    flat, tw, th, dw, dh = viewport.texture_pixels(im)
+    assert (tw, th, dw, dh) == (5, 3, 40, 24)
+    assert flat.dtype == np.float32 and np.array_equal(flat, px.ravel())   # row 0 = bottom, as GPU textures
+    with pytest.raises(ValueError, match=r"\(H, W, 4\)"):
+        viewport.texture_pixels(viewport.Image(px[..., :3], 1, 1, "", 0.0, 5, 3))
+
+
+def test_a_new_request_cancels_the_stale_job():
+    snaps = {"a": _snapshot(samples=1), "b": dataclasses.replace(_snapshot(samples=1), objects=[None])}
+    started, polled = threading.Event(), []
+    which = {"now": "a"}
+
+    def render(snapshot, should_cancel):
+        if snapshot.objects == [] and snapshot.camera.width == 5:     # job 'a', first step: hold it
+            started.set()
+            while not should_cancel():
+                threading.Event().wait(0.01)
+            polled.append(True)
+            raise RuntimeError("cancelled by the test's renderer")
+        return _fake_render(snapshot, should_cancel) + (10.0 if snapshot.objects else 0.0)
+
+    p = viewport.FrameProducer(lambda reason: snaps[which["now"]], render)
+    try:
+        p.request("update")
+        assert started.wait(10)
+        which["now"] = "b"
+        gen_b = p.request("frame")
+        assert p.wait(30)
+        assert polled == [True]
+        assert p.error is None                       # the stale job's exception is a cancel, not an error
+        assert p.latest().generation == gen_b and p.latest().scale == 1
+        assert np.array_equal(p.latest().pixels, _fake_render(snaps["b"], None) + 10.0)
+        states = [(g, s, what) for g, s, what, _ in p.log]
+        assert (gen_b - 1, 8, "cancelled") in states and not any(g == gen_b - 1 and w == "done" for g, _, w in states)
+        assert [s for g, s, w in states if g == gen_b and w == "done"] == [8, 4, 2, 1]
+    finally:
+        p.close()
+
+
+def test_a_final_render_stops_the_viewport_and_runs_alone():
+    started = threading.Event()
+
+    def render(snapshot, should_cancel):
+        started.set()
+        while not should_cancel():
+            threading.Event().wait(0.01)
+        raise RuntimeError("stopped")
+
+    p = viewport.FrameProducer(lambda reason: _snapshot(), render)
+    try:
+        p.request("update")
+        assert started.wait(10)
+        with viewport.exclusive():                    # F12 (engine/final.py) takes the renderer
+            assert viewport.final_waiting()
+        assert p.wait(10) and p.latest() is None and p.error is None
+    finally:
+        p.close()
+
+
+def test_a_snapshot_error_is_shown_not_raised():
+    def bad(reason):
+        raise dg.SceneReadError("scene 'X' has no active camera; set Scene > Camera")
+
+    p = viewport.FrameProducer(bad, _fake_render)
+    try:
+        p.request("update")
+        assert p.wait(5) and "no active camera" in p.error and p.latest() is None
+    finally:
+        p.close()
+
+
+# -- the view camera --------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("kind", ["PERSP", "ORTHO"])
+def test_view_camera_from_the_camera_matrices_is_the_scene_camera(empty_scene, kind):
+    cam = add_camera(empty_scene, location=(1, 2, 3), rotation=(0.3, 0.1, 0.2),
+                     ortho_scale=5.0 if kind == "ORTHO" else None, lens=35.0)
+    cam.data.shift_x = 0.1
+    if kind == "ORTHO":
+        cam.data.clip_start = 0.5
+    add_square(empty_scene)
+    w, h = 32, 24
+    dgraph = bpy.context.evaluated_depsgraph_get()
+    ref = dg.read_camera(cam.evaluated_get(dgraph), empty_scene, 1, 0)
+    proj = cam.calc_matrix_camera(dgraph, x=w, y=h)
+    vc = viewport.view_camera(cam.matrix_world.inverted(), proj, w, h)
+    assert vc.projection == kind and (vc.width, vc.height) == (w, h)
+    assert np.allclose(vc.frame, ref.frame, rtol=0, atol=2e-6)            # float32 matrices
+    assert np.allclose(vc.matrix_world, ref.matrix_world, rtol=0, atol=1e-6)
+    assert vc.clip_start == pytest.approx(ref.clip_start, rel=1e-4)
+    assert vc.clip_end == pytest.approx(ref.clip_end, rel=1e-4)
+
+
+def test_view_camera_orthographic_near_plane_behind_the_eye():
+    # Blender's orthographic views clip from -clip_end / 2: the eye moves back onto that plane
+    n, f = -50.0, 50.0
+    p = np.eye(4)
+    p[0, 0], p[1, 1] = 2.0 / 8.0, 2.0 / 6.0
+    p[2, 2], p[2, 3] = -2.0 / (f - n), -(f + n) / (f - n)
+    c = viewport.view_camera(np.eye(4), p, 32, 24)
+    assert c.projection == "ORTHO" and c.frame == (-4.0, -3.0, 4.0, 3.0)
+    assert (c.clip_start, c.clip_end) == (0.0, 100.0)
+    assert np.allclose(c.origin, (0.0, 0.0, 50.0))
+
+
+# -- the Blender side: reading on the main thread, rendering on the worker ----------------------------
+
+def _square_scene(scene):
+    add_camera(scene, location=(0.0, 0.0, 10.0), ortho_scale=8.0)
+    sq = add_square(scene)
+    sq.data.materials.append(emission_material("White"))
+    key_location(sq, [(1, (-2.0, 0.0, 0.0)), (11, (2.0, 0.0, 0.0))])
+    add_effect(sq, "MOTION_BLUR", past=4.0)
+    scene.motion_effects.emission_only = True
+    scene.render.film_transparent = True
+    scene.frame_set(6)
+    return sq
+
+
+def _fake_view(scene, w=32, h=24):
+    """The engine, context and region the viewport callbacks read, as a camera view of the scene's
+    camera (its matrices, as Blender's camera view gives them)."""
+    dgraph = bpy.context.evaluated_depsgraph_get()
+    cam = scene.camera
+    rv3d = types.SimpleNamespace(view_matrix=cam.matrix_world.inverted(),
+                                 window_matrix=cam.calc_matrix_camera(dgraph, x=w, y=h))
+    ctx = types.SimpleNamespace(region=types.SimpleNamespace(width=w, height=h), region_data=rv3d)
+    return types.SimpleNamespace(update_stats=lambda *a: None), ctx
+
+
+def _update(engine, ctx, scene):
+    view_render.view_update(engine, ctx, bpy.context.evaluated_depsgraph_get())
+    state = engine._motion_view
+    state._read()                  # the timer callback (timers do not run headless)
+    assert state.producer.wait(120)
+    assert state.producer.error is None, state.producer.error
+    return state
+
+
+def test_viewport_rerenders_on_edits_and_frame_changes(empty_scene):
+    sq = _square_scene(empty_scene)
+    engine, ctx = _fake_view(empty_scene)
+    state = _update(engine, ctx, empty_scene)
+    try:
+        first = state.producer.latest()
+        assert first.scale == 1 and first.pixels.shape == (24, 32, 4)
+        assert view_render.LAST_VIEW_STATS["reason"] == "update"
+        assert (empty_scene.frame_current, empty_scene.frame_subframe) == (6, 0.0)     # restored
+        assert first.pixels[..., 3].max() > 0.0
+
+        # a frame change: a new image, the samples of the previous frame reused
+        empty_scene.frame_set(8)
+        view_render.view_update(engine, ctx, bpy.context.evaluated_depsgraph_get())
+        assert state.dirty == "frame" and len(state.source.cache.data) > 0
+        state._read()
+        assert state.producer.wait(120)
+        second = state.producer.latest()
+        assert second.generation > first.generation and view_render.LAST_VIEW_STATS["reason"] == "frame"
+        assert view_render.LAST_VIEW_STATS["cache_hits"] > 0
+        assert not np.array_equal(second.pixels, first.pixels)
+
+        # an edit (the square's material made dark): the cache is dropped, a new image
+        sq.data.materials[0].node_tree.nodes["Emission"].inputs["Strength"].default_value = 0.5
+        view_render.view_update(engine, ctx, bpy.context.evaluated_depsgraph_get())
+        assert state.dirty == "update" and len(state.source.cache.data) == 0
+        state._read()
+        assert state.producer.wait(120)
+        third = state.producer.latest()
+        assert third.generation > second.generation
+        assert np.allclose(third.pixels[..., 0], 0.5 * second.pixels[..., 0], atol=1e-6)
+    finally:
+        state.close()
+
+
+def test_viewport_full_step_is_the_f12_image(empty_scene, tmp_path):
+    _square_scene(empty_scene)
+    f12 = render_to_exr(empty_scene, tmp_path / "f12.exr")["Combined"]
+    engine, ctx = _fake_view(empty_scene)
+    # the same camera as F12: the scene camera read as F12 reads it
+    view_render.view_update(engine, ctx, bpy.context.evaluated_depsgraph_get())
+    state = engine._motion_view
+    dgraph = bpy.context.evaluated_depsgraph_get()
+    st = empty_scene.motion_effects
+    state.source.camera_fn = lambda: dg.read_camera(empty_scene.camera.evaluated_get(dgraph), empty_scene,
+                                                    st.pixel_samples, st.seed)
+    state._read()
+    try:
+        assert state.producer.wait(120) and state.producer.error is None
+        assert [s for _, s, w, _ in state.producer.log if w == "done"] == [8, 4, 2, 1]
+        assert np.array_equal(state.producer.latest().pixels, f12)       # 32-bit EXR: bit-identical
+        # and through the view's own matrices (camera view): the same image up to float32 matrices
+        state.source.camera_fn = state.camera
+        state.producer.request("view")
+        assert state.producer.wait(120)
+        assert np.abs(state.producer.latest().pixels - f12).max() < 1e-3
+    finally:
+        state.close()
+
+
+def test_viewport_read_keeps_unkeyed_edits(empty_scene):
+    sq = _square_scene(empty_scene)
+    sq.location.y = 1.25            # not keyed: a frame change would reset it; the viewport must not
+    engine, ctx = _fake_view(empty_scene)
+    state = _update(engine, ctx, empty_scene)
+    try:
+        assert sq.location.y == 1.25
+        assert sq.location.x == pytest.approx(0.0, abs=1e-6)     # keyed at frame 6
+        assert view_render.LAST_VIEW_STATS["frame_sets"] > 1      # the frame did move
+    finally:
+        state.close()
