@@ -2,7 +2,7 @@
 
 Each setting is rendered in its own process (peak RSS is per process), with the same scene built by
 tools/demo_scene.build_scene and F12 (bpy.ops.render.render), warm numba cache.  Prints, per setting,
-the median render seconds over --runs renders, the peak RSS, and the ratio against the first setting
+the median render seconds over --runs renders after a warm-up render, the peak RSS, and the ratio against the first setting
 of the same run; --save DIR writes each setting's Combined as DIR/<name>.png for a look at the edges.
 
     .venv/bin/python bench/bench_defaults.py [--runs 2] [--resolution 960 540] [--save out/defaults]
@@ -43,6 +43,9 @@ def one(samples, filt, width, runs, resolution, save):
     st = scene.motion_effects
     st.pixel_samples, st.filter_type, st.filter_width = samples, filt, width
     from motion_effects.engine.final import LAST_STATS
+    t0 = time.perf_counter()
+    bpy.ops.render.render()          # warm-up: loads (or, on an empty cache, compiles) the kernels
+    first = time.perf_counter() - t0
     times = []
     for _ in range(runs):
         t0 = time.perf_counter()
@@ -54,7 +57,7 @@ def one(samples, filt, width, runs, resolution, save):
         img = bpy.data.images["Render Result"]
         scene.render.image_settings.file_format = "PNG"
         img.save_render(save, scene=scene)
-    return {"seconds": times, "median": statistics.median(times),
+    return {"first": first, "seconds": times, "median": statistics.median(times),
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
 
@@ -92,7 +95,8 @@ def main():
         r = json.loads(line[7:])
         base = base or r["median"]
         print(f"{label:>12}: {r['median']:6.2f} s (runs {', '.join(f'{t:.2f}' for t in r['seconds'])}), "
-              f"x{r['median'] / base:.2f} of {chosen[0][0]}, peak RSS {r['peak_rss_mib']:.0f} MiB")
+              f"x{r['median'] / base:.2f} of {chosen[0][0]}, peak RSS {r['peak_rss_mib']:.0f} MiB "
+              f"(warm-up render {r['first']:.2f} s)")
     print(f"after: {benchutil.machine()}")
 
 

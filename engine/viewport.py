@@ -160,8 +160,12 @@ class FrameProducer:
             self._thread.join(timeout)
 
     # -- worker thread ------------------------------------------------------------------------------
+    def _superseded(self, gen) -> bool:
+        return self._closed or gen != self._generation
+
     def _stale(self, gen) -> bool:
-        return self._closed or gen != self._generation or final_waiting()
+        """What the renderer polls: a newer request, close, or a final render waiting."""
+        return self._superseded(gen) or final_waiting()
 
     def _run(self):
         while True:
@@ -181,23 +185,30 @@ class FrameProducer:
                     self._cond.notify_all()
 
     def _steps(self, gen, snapshot, reason, t0):
+        """The steps of one request.  A step stopped by a final render (exclusive) is not lost: it
+        runs again once the final render has released the renderer; one stopped by a newer request
+        (or close) ends the job."""
         full = snapshot.camera
-        for s in self.scales:
-            if self._stale(gen):
-                self.log.append((gen, s, "cancelled", time.perf_counter() - t0))
-                return
+        k = 0
+        while k < len(self.scales):
+            s = self.scales[k]
             snap = snapshot if s == 1 else dataclasses.replace(
                 snapshot, camera=scaled_camera(full, s, samples=min(self.coarse_samples, full.samples)))
-            with _RENDER_LOCK:
-                if self._stale(gen):
+            while final_waiting() and not self._superseded(gen):
+                time.sleep(0.02)      # a final render has (or is about to take) the renderer
+            with _RENDER_LOCK:        # (a Lock is not fair: the wait above lets F12 take it first)
+                if self._superseded(gen):
                     self.log.append((gen, s, "cancelled", time.perf_counter() - t0))
                     return
                 try:
                     pixels = self.render_fn(snap, lambda: self._stale(gen))
                 except Exception as e:   # noqa: BLE001
-                    if self._stale(gen):     # the renderer's own cancel exception (or one it caused)
+                    if self._superseded(gen):   # the renderer's own cancel exception (or one it caused)
                         self.log.append((gen, s, "cancelled", time.perf_counter() - t0))
                         return
+                    if final_waiting():         # F12 took over: this step again after it
+                        self.log.append((gen, s, "paused", time.perf_counter() - t0))
+                        continue
                     traceback.print_exc()
                     with self._cond:
                         self.error = str(e) or type(e).__name__
@@ -206,7 +217,7 @@ class FrameProducer:
             image = Image(np.ascontiguousarray(pixels, dtype=np.float32), s, gen, reason,
                           time.perf_counter() - t0, full.width, full.height)
             with self._cond:
-                if self._stale(gen):
+                if self._superseded(gen):
                     self.log.append((gen, s, "cancelled", time.perf_counter() - t0))
                     return
                 self._latest = image
@@ -214,6 +225,7 @@ class FrameProducer:
             self.log.append((gen, s, "done", image.seconds))
             if self.on_image is not None:
                 self.on_image(image)
+            k += 1
 
 
 # -- cameras ------------------------------------------------------------------------------------------

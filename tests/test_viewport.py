@@ -116,14 +116,17 @@ def test_a_new_request_cancels_the_stale_job():
         p.close()
 
 
-def test_a_final_render_stops_the_viewport_and_runs_alone():
-    started = threading.Event()
+def test_a_final_render_stops_the_viewport_which_resumes_after_it():
+    started, calls, during = threading.Event(), [], []
 
     def render(snapshot, should_cancel):
-        started.set()
-        while not should_cancel():
-            threading.Event().wait(0.01)
-        raise RuntimeError("stopped")
+        calls.append(snapshot.camera.width)
+        if len(calls) == 1:                           # the first step runs until F12 stops it
+            started.set()
+            while not should_cancel():
+                threading.Event().wait(0.01)
+            raise RuntimeError("stopped")
+        return _fake_render(snapshot, should_cancel)
 
     p = viewport.FrameProducer(lambda reason: _snapshot(), render)
     try:
@@ -131,7 +134,13 @@ def test_a_final_render_stops_the_viewport_and_runs_alone():
         assert started.wait(10)
         with viewport.exclusive():                    # F12 (engine/final.py) takes the renderer
             assert viewport.final_waiting()
-        assert p.wait(10) and p.latest() is None and p.error is None
+            threading.Event().wait(0.2)
+            during.append(len(calls))                 # nothing of the viewport runs meanwhile
+        assert during == [1]
+        assert p.wait(10) and p.error is None
+        assert calls == [5, 5, 10, 19, 37]            # the stopped 1/8 step again, then the rest
+        assert [w for _, _, w, _ in p.log] == ["paused", "done", "done", "done", "done"]
+        assert p.latest().scale == 1
     finally:
         p.close()
 
