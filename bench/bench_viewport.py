@@ -1,0 +1,96 @@
+"""Viewport (Rendered shading) after a frame change on the demo scene: time to the first coarse image
+and to the full image (engine/view_render.py, engine/viewport.py), warm numba cache.
+
+The demo scene of tools/demo_scene.py; the viewport is a camera view of the scene camera (its view
+and projection matrices, as Blender's camera view gives them) over a region of --region pixels.
+Headless there is no event loop: the view_update callback and the read timer are called directly, as
+Blender would call them; the worker thread is the real one.  One warm-up request (the first image
+loads the kernels), then --changes frame changes (frame 10 -> 11 -> ...), each waited for.  Prints per
+change the seconds from the frame change to each step (the scene read on the main thread included),
+the medians, the read's depsgraph evaluations, and peak RSS.
+
+    .venv/bin/python bench/bench_viewport.py [--region 960 540] [--changes 4]
+"""
+from __future__ import annotations
+
+import argparse
+import pathlib
+import resource
+import statistics
+import sys
+import tempfile
+import time
+import types
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+sys.path.insert(0, str(ROOT / "tools"))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--region", type=int, nargs=2, default=(960, 540))
+    ap.add_argument("--changes", type=int, default=4)
+    args = ap.parse_args()
+    import benchutil
+    benchutil.load_package()
+    import bpy
+    import demo_scene
+    from motion_effects.engine import view_render
+
+    print(f"machine: {benchutil.machine()}")
+    tmp = pathlib.Path(tempfile.mkdtemp(prefix="bench_viewport_"))
+    scene = demo_scene.build_scene(tmp / "demo", (960, 540))
+    scene.frame_set(demo_scene.FRAME)
+    w, h = args.region
+    st = scene.motion_effects
+    print(f"demo scene, region {w}x{h}, pixel samples {st.pixel_samples} (coarse steps 1), "
+          f"filter {st.filter_type} {st.filter_width:g}")
+
+    def view():
+        dgraph = bpy.context.evaluated_depsgraph_get()
+        cam = scene.camera
+        rv3d = types.SimpleNamespace(view_matrix=cam.matrix_world.inverted(),
+                                     window_matrix=cam.calc_matrix_camera(dgraph, x=w, y=h))
+        return types.SimpleNamespace(region=types.SimpleNamespace(width=w, height=h), region_data=rv3d)
+
+    engine = types.SimpleNamespace(update_stats=lambda *a: None)
+    ctx = view()
+    marks = []
+
+    def change():
+        t0 = time.perf_counter()
+        view_render.view_update(engine, ctx, bpy.context.evaluated_depsgraph_get())
+        state = engine._motion_view
+        state.producer.on_image = lambda im: marks.append((im.scale, time.perf_counter()))
+        marks.clear()
+        state._read()                      # the timer: reads the scene, hands it to the worker
+        t_read = time.perf_counter() - t0
+        if not state.producer.wait(600):
+            raise RuntimeError("viewport: no full image within 600 s")
+        if state.producer.error:
+            raise RuntimeError(state.producer.error)
+        return t_read, {s: t - t0 for s, t in marks}, dict(view_render.LAST_VIEW_STATS)
+
+    t_read, steps, stats = change()
+    print(f"warm-up (first request, loads the kernels): read {t_read:.2f} s, full image {steps[1]:.2f} s")
+    rows = []
+    for k in range(args.changes):
+        scene.frame_set(demo_scene.FRAME + 1 + k)
+        t_read, steps, stats = change()
+        rows.append((t_read, steps))
+        print(f"frame {demo_scene.FRAME + 1 + k}: read {t_read:.2f} s ({stats['frame_sets']} depsgraph evaluations, "
+              f"{stats['cache_hits']} cached samples), "
+              + ", ".join(f"1/{s} {t:.2f} s" if s > 1 else f"full {t:.2f} s" for s, t in sorted(steps.items(),
+                                                                                            reverse=True)))
+    med = {s: statistics.median(r[1][s] for r in rows) for s in rows[0][1]}
+    print("median after a frame change: " + ", ".join(
+        (f"1/{s} {t:.2f} s" if s > 1 else f"full {t:.2f} s") for s, t in sorted(med.items(), reverse=True))
+        + f"; scene read on the main thread {statistics.median(r[0] for r in rows):.2f} s")
+    print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0:.0f} MiB")
+    print(f"after: {benchutil.machine()}")
+    engine._motion_view.close()
+
+
+if __name__ == "__main__":
+    main()
