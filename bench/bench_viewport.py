@@ -27,6 +27,16 @@ sys.path.insert(0, str(ROOT / "bench"))
 sys.path.insert(0, str(ROOT / "tools"))
 
 
+def _label(key):
+    scale, samples = key
+    return (f"1/{scale}" if scale > 1 else "full") + f" ({samples} spp)"
+
+
+def _order(item):
+    (scale, samples), _ = item
+    return (-scale, samples)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--region", type=int, nargs=2, default=(960, 540))
@@ -44,7 +54,7 @@ def main():
     scene.frame_set(demo_scene.FRAME)
     w, h = args.region
     st = scene.motion_effects
-    print(f"demo scene, region {w}x{h}, pixel samples {st.pixel_samples} (coarse steps 1), "
+    print(f"demo scene, region {w}x{h}, pixel samples {st.pixel_samples} (the steps before the last 1), "
           f"filter {st.filter_type} {st.filter_width:g}")
 
     def view():
@@ -62,7 +72,7 @@ def main():
         t0 = time.perf_counter()
         view_render.view_update(engine, ctx, bpy.context.evaluated_depsgraph_get())
         state = engine._motion_view
-        state.producer.on_image = lambda im: marks.append((im.scale, time.perf_counter()))
+        state.producer.on_image = lambda im: marks.append(((im.scale, im.samples), time.perf_counter()))
         marks.clear()
         state._read()                      # the timer: reads the scene, hands it to the worker
         t_read = time.perf_counter() - t0
@@ -73,7 +83,7 @@ def main():
         return t_read, {s: t - t0 for s, t in marks}, dict(view_render.LAST_VIEW_STATS)
 
     t_read, steps, stats = change()
-    print(f"warm-up (first request, loads the kernels): read {t_read:.2f} s, full image {steps[1]:.2f} s")
+    print(f"warm-up (first request, loads the kernels): read {t_read:.2f} s, last step {max(steps.values()):.2f} s")
     rows = []
     for k in range(args.changes):
         scene.frame_set(demo_scene.FRAME + 1 + k)
@@ -81,11 +91,10 @@ def main():
         rows.append((t_read, steps))
         print(f"frame {demo_scene.FRAME + 1 + k}: read {t_read:.2f} s ({stats['frame_sets']} depsgraph evaluations, "
               f"{stats['cache_hits']} cached samples), "
-              + ", ".join(f"1/{s} {t:.2f} s" if s > 1 else f"full {t:.2f} s" for s, t in sorted(steps.items(),
-                                                                                            reverse=True)))
-    med = {s: statistics.median(r[1][s] for r in rows) for s in rows[0][1]}
+              + ", ".join(f"{_label(k)} {t:.2f} s" for k, t in sorted(steps.items(), key=_order)))
+    med = {k: statistics.median(r[1][k] for r in rows) for k in rows[0][1]}
     print("median after a frame change: " + ", ".join(
-        (f"1/{s} {t:.2f} s" if s > 1 else f"full {t:.2f} s") for s, t in sorted(med.items(), reverse=True))
+        f"{_label(k)} {t:.2f} s" for k, t in sorted(med.items(), key=_order))
         + f"; scene read on the main thread {statistics.median(r[0] for r in rows):.2f} s")
     print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0:.0f} MiB")
     print(f"after: {benchutil.machine()}")

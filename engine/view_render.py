@@ -285,7 +285,8 @@ def _status(engine, state, image):
     elif image is None:
         text = "Motion Effects: rendering" + ("" if _kernels_ready() else " (loading the kernels)")
     else:
-        step = "full resolution" if image.scale == 1 else f"1/{image.scale} resolution"
+        step = (f"1/{image.scale} resolution" if image.scale > 1 else "full resolution") + \
+            f", {image.samples} pixel sample{'s' if image.samples > 1 else ''}"
         text = f"Motion Effects: {step}, {image.seconds:.2f} s" + (", refining" if p.pending else "")
     n = len(state.source.warnings) + len(state.source.render_warnings)
     if n:

@@ -3,8 +3,9 @@
 engine/view_render.py is the Blender side: it reads the scene on the main thread and draws with the
 `gpu` module.  This module holds what can be tested without Blender's UI or a GPU:
 
-- FrameProducer: one background thread renders the latest request coarse to fine (every
-  `scales` step a finished image); a new request cancels the running one (the renderer polls
+- FrameProducer: one background thread renders the latest request coarse to fine (1/8, 1/4, 1/2
+  and full resolution with one pixel sample each, then full resolution with the scene's pixel
+  samples when it has more; every step a finished image); a new request cancels the running one (the renderer polls
   should_cancel), so only the newest scene state is ever worked on.
 - view_camera: an engine Camera from a 3D view's matrices (view matrix, window matrix, region size).
 - scaled_camera: the camera of one coarse step (pixels a multiple of the region's, the same view).
@@ -68,6 +69,8 @@ class Image:
     seconds: float          # from the request to this image
     width: int              # the requested resolution (the full step)
     height: int
+    samples: int = 1        # pixel samples of this step
+    final: bool = True      # the last step of its request (the snapshot exactly as requested)
 
 
 class FrameProducer:
@@ -76,9 +79,10 @@ class FrameProducer:
     snapshot_fn(reason) -> snapshot is called by request() on the caller's thread (Blender's main
     thread: the only one that may read the depsgraph); render_fn(snapshot, should_cancel) -> (H, W, 4)
     float32 runs on the worker thread and must poll should_cancel (raising any exception when it is
-    true ends the step quietly).  snapshot.camera is the full-resolution camera; each step renders
-    dataclasses.replace(snapshot, camera=scaled_camera(snapshot.camera, s)) for s in scales, the last
-    (s = 1) being the snapshot exactly as given.  on_image(image), when given, is called on the worker
+    true ends the step quietly).  snapshot.camera is the full-resolution camera; the steps (plan())
+    render dataclasses.replace(snapshot, camera=scaled_camera(snapshot.camera, s, samples=n)) for each
+    scale s with n = coarse_samples pixel samples, and last the snapshot exactly as given (its own
+    pixel samples: F12's image for that camera).  on_image(image), when given, is called on the worker
     thread after each finished step (the Blender side only sets a flag there).
     """
 
@@ -160,6 +164,15 @@ class FrameProducer:
             self._thread.join(timeout)
 
     # -- worker thread ------------------------------------------------------------------------------
+    def plan(self, samples: int):
+        """[(scale, pixel samples)] of one request: every scale with coarse_samples (at most the
+        snapshot's samples), then, when the snapshot has more, the full resolution with its own."""
+        n = min(self.coarse_samples, int(samples))
+        out = [(s, n) for s in self.scales]
+        if n != samples:
+            out.append((1, int(samples)))
+        return out
+
     def _superseded(self, gen) -> bool:
         return self._closed or gen != self._generation
 
@@ -189,11 +202,12 @@ class FrameProducer:
         runs again once the final render has released the renderer; one stopped by a newer request
         (or close) ends the job."""
         full = snapshot.camera
+        plan = self.plan(full.samples)
         k = 0
-        while k < len(self.scales):
-            s = self.scales[k]
-            snap = snapshot if s == 1 else dataclasses.replace(
-                snapshot, camera=scaled_camera(full, s, samples=min(self.coarse_samples, full.samples)))
+        while k < len(plan):
+            s, n = plan[k]
+            last = k == len(plan) - 1
+            snap = snapshot if last else dataclasses.replace(snapshot, camera=scaled_camera(full, s, samples=n))
             while final_waiting() and not self._superseded(gen):
                 time.sleep(0.02)      # a final render has (or is about to take) the renderer
             with _RENDER_LOCK:        # (a Lock is not fair: the wait above lets F12 take it first)
@@ -215,7 +229,7 @@ class FrameProducer:
                     self.log.append((gen, s, "error", time.perf_counter() - t0))
                     return
             image = Image(np.ascontiguousarray(pixels, dtype=np.float32), s, gen, reason,
-                          time.perf_counter() - t0, full.width, full.height)
+                          time.perf_counter() - t0, full.width, full.height, n, last)
             with self._cond:
                 if self._superseded(gen):
                     self.log.append((gen, s, "cancelled", time.perf_counter() - t0))

@@ -48,12 +48,14 @@ def test_coarse_to_fine_ends_in_the_full_render():
     try:
         gen = p.request("update")
         assert p.wait(30)
-        assert [im.scale for im in seen] == [8, 4, 2, 1]
-        assert [(im.pixels.shape[1], im.pixels.shape[0]) for im in seen] == [(5, 3), (10, 6), (19, 12), (37, 23)]
+        assert [(im.scale, im.samples) for im in seen] == [(8, 1), (4, 1), (2, 1), (1, 1), (1, 4)]
+        assert [(im.pixels.shape[1], im.pixels.shape[0]) for im in seen] == [(5, 3), (10, 6), (19, 12), (37, 23),
+                                                                             (37, 23)]
         assert all(im.generation == gen and im.reason == "update" for im in seen)
+        assert [im.final for im in seen] == [False] * 4 + [True]
         assert np.array_equal(p.latest().pixels, _fake_render(snap, None))
-        # coarse steps use one pixel sample, the last the snapshot's own
-        assert [float(im.pixels[0, 0, 2]) for im in seen] == [1.0, 1.0, 1.0, 4.0]
+        # the steps use one pixel sample, the last the snapshot's own
+        assert [float(im.pixels[0, 0, 2]) for im in seen] == [1.0, 1.0, 1.0, 1.0, 4.0]
         assert not p.pending and p.error is None
     finally:
         p.close()
@@ -111,7 +113,7 @@ def test_a_new_request_cancels_the_stale_job():
         assert np.array_equal(p.latest().pixels, _fake_render(snaps["b"], None) + 10.0)
         states = [(g, s, what) for g, s, what, _ in p.log]
         assert (gen_b - 1, 8, "cancelled") in states and not any(g == gen_b - 1 and w == "done" for g, _, w in states)
-        assert [s for g, s, w in states if g == gen_b and w == "done"] == [8, 4, 2, 1]
+        assert [s for g, s, w in states if g == gen_b and w == "done"] == [8, 4, 2, 1]   # (1 sample: no 5th)
     finally:
         p.close()
 
@@ -138,8 +140,8 @@ def test_a_final_render_stops_the_viewport_which_resumes_after_it():
             during.append(len(calls))                 # nothing of the viewport runs meanwhile
         assert during == [1]
         assert p.wait(10) and p.error is None
-        assert calls == [5, 5, 10, 19, 37]            # the stopped 1/8 step again, then the rest
-        assert [w for _, _, w, _ in p.log] == ["paused", "done", "done", "done", "done"]
+        assert calls == [5, 5, 10, 19, 37, 37]        # the stopped 1/8 step again, then the rest
+        assert [w for _, _, w, _ in p.log] == ["paused", "done", "done", "done", "done", "done"]
         assert p.latest().scale == 1
     finally:
         p.close()
@@ -274,7 +276,7 @@ def test_viewport_full_step_is_the_f12_image(empty_scene, tmp_path):
     state._read()
     try:
         assert state.producer.wait(120) and state.producer.error is None
-        assert [s for _, s, w, _ in state.producer.log if w == "done"] == [8, 4, 2, 1]
+        assert [s for _, s, w, _ in state.producer.log if w == "done"][:4] == [8, 4, 2, 1]
         assert np.array_equal(state.producer.latest().pixels, f12)       # 32-bit EXR: bit-identical
         # and through the view's own matrices (camera view): the same image up to float32 matrices
         state.source.camera_fn = state.camera
