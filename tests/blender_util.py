@@ -34,6 +34,10 @@ def empty_scene(addon):
     scene.render.use_sequencer = False
     scene.frame_start = 1
     scene.frame_end = 24
+    # the exact oracles of these tests are at pixel centres: one sample, the box filter (not the
+    # engine's defaults, which anti-alias)
+    scene.motion_effects.pixel_samples = 1
+    scene.motion_effects.filter_type = "BOX"
     yield scene
 
 

@@ -269,8 +269,12 @@ def parse_int_list(text: str, type_id: str, name: str) -> tuple:
 
 class MotionEffectsSceneSettings(bpy.types.PropertyGroup):
     pixel_samples: IntProperty(
-        name="Pixel Samples", default=1, min=1, max=1024,
-        description="Pixel samples per pixel (1 = the pixel centre; more = stratified jitter)")
+        name="Pixel Samples", default=4, min=1, max=1024,
+        description="Pixel samples per pixel, stratified jitter inside the pixel: 1 = the pixel centre only "
+                    "(fastest, stair-stepped edges), 4 = anti-aliased edges (the default). Time and memory grow "
+                    "with it: the demo at 960x540 took 3.2 times as long and 2.6 times the peak memory with 4 "
+                    "(Blackman-Harris) as with 1 (Box) (bench/bench_defaults.py). The viewport shows 1 "
+                    "sample first and this many last")
     seed: IntProperty(name="Seed", default=0, min=0, description="Seed of the pixel-sample jitter")
     trace_spacing: FloatProperty(
         name="Trace Spacing", default=0.1, min=1e-4, max=10.0, precision=3,
@@ -295,20 +299,29 @@ class MotionEffectsSceneSettings(bpy.types.PropertyGroup):
         name="Max Samples", default=512, min=2, max=100000,
         description="Adaptive: upper bound on the TAO samples of one object")
     filter_type: EnumProperty(
-        name="Pixel Filter", default="BOX",
-        items=[("BOX", "Box", "Box filter over the pixel", 0),
-               ("BLACKMAN_HARRIS", "Blackman-Harris", "Blackman-Harris filter (Cycles' default)", 1)])
+        name="Pixel Filter", default="BLACKMAN_HARRIS",
+        items=[("BOX", "Box", "Each pixel averages its own samples: the sharpest image, but an edge shows "
+                "one step per sample (with 1 pixel sample, plain stair steps)", 0),
+               ("BLACKMAN_HARRIS", "Blackman-Harris", "Each sample counts for the pixels within half the "
+                "Filter Width, weighted (Cycles' default): smoother edges than Box at the same samples, a "
+                "little softer; one extra pass over the samples (the demo: 122 s against 110 s with Box "
+                "at 4 pixel samples, within the machine's noise)", 1)],
+        description="How pixel samples become pixels")
     filter_width: FloatProperty(name="Filter Width", default=1.5, min=0.01, max=10.0, subtype="PIXEL",
-                                description="Pixel filter width in pixels")
+                                description="Blackman-Harris: the filter's full width in pixels (1.5 = "
+                                            "Cycles' default; wider is softer, narrower sharper but more "
+                                            "aliased). Box ignores it")
     emission_only: BoolProperty(
         name="Emission Only", default=False,
         description="Ignore lights: every surface shows only its emission (colour times strength), "
                     "exactly as an Emission shader in Cycles (for comparisons with Cycles)")
     memory_budget: IntProperty(
-        name="Memory Budget", default=1024, min=64, max=1 << 20, subtype="NONE",
+        name="Memory Budget", default=2048, min=64, max=1 << 20, subtype="NONE",
         description="MiB the renderer's own arrays may use for one frame (segments, fragments, "
                     "compositing): the image is rendered in tiles of pixel samples that fit. Peak "
-                    "memory of the process is this plus Blender's own")
+                    "memory of the process is this plus Blender's own. An object whose estimate is over "
+                    "it renders without effects, with a warning (the default 2048 fits the demo's "
+                    "stroboscopic ball at 4 pixel samples, 1024 does not)")
     layer_holdout: BoolProperty(
         name="Hold Out Effect Layers", default=False,
         description="Effect layers are hidden by whatever is in front of them in the combined image; "
