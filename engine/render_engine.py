@@ -1,7 +1,7 @@
 """The RenderEngine class: thin, each callback calls one function (Cycles add-on style)."""
 import bpy
 
-from . import final, trust, view_render
+from . import final, trust, view_render, warmup
 
 
 class MotionEffectsRenderEngine(bpy.types.RenderEngine):
@@ -39,9 +39,11 @@ class MotionEffectsRenderEngine(bpy.types.RenderEngine):
 def register_handlers():
     final.register_handlers()
     trust.register_handlers()
+    warmup.register_handlers()
 
 
 def unregister_handlers():
+    warmup.unregister_handlers()
     trust.unregister_handlers()
     final.unregister_handlers()
     view_render.close_all()
