@@ -163,6 +163,9 @@ class ViewState:
         self.texture = None
         self.texture_key = None
         self.closed = False
+        # one bound method for the timer: bpy.app.timers knows a callback by identity, and every
+        # `self._read` is a new bound-method object
+        self._read_cb = self._read
         _STATES.add(self)
 
     def _on_image(self, _image):
@@ -192,7 +195,7 @@ class ViewState:
             self.dirty = reason
         if not self.scheduled:
             self.scheduled = True
-            bpy.app.timers.register(self._read, first_interval=0.0)
+            bpy.app.timers.register(self._read_cb, first_interval=0.0)
 
     def _read(self):
         """Timer (main thread): read the scene if something changed, then hand it to the producer."""
@@ -214,8 +217,8 @@ class ViewState:
 
     def close(self):
         self.closed = True
-        if bpy.app.timers.is_registered(self._read):
-            bpy.app.timers.unregister(self._read)
+        if bpy.app.timers.is_registered(self._read_cb):
+            bpy.app.timers.unregister(self._read_cb)
         self.producer.close(timeout=1.0)
         self.texture = None
         _STATES.discard(self)

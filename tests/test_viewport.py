@@ -298,3 +298,14 @@ def test_viewport_read_keeps_unkeyed_edits(empty_scene):
         assert view_render.LAST_VIEW_STATS["frame_sets"] > 1      # the frame did move
     finally:
         state.close()
+
+
+def test_closing_a_viewport_stops_its_timer_and_thread(empty_scene):
+    _square_scene(empty_scene)
+    engine, ctx = _fake_view(empty_scene)
+    view_render.view_update(engine, ctx, bpy.context.evaluated_depsgraph_get())
+    state = engine._motion_view
+    assert state.scheduled and bpy.app.timers.is_registered(state._read_cb)
+    view_render.free(engine)                         # RenderEngine.__del__
+    assert not bpy.app.timers.is_registered(state._read_cb)
+    assert not state.producer._thread.is_alive() and state not in view_render._STATES
