@@ -309,3 +309,34 @@ def test_closing_a_viewport_stops_its_timer_and_thread(empty_scene):
     view_render.free(engine)                         # RenderEngine.__del__
     assert not bpy.app.timers.is_registered(state._read_cb)
     assert not state.producer._thread.is_alive() and state not in view_render._STATES
+
+
+def test_a_free_view_keeps_camera_relative_motion_on_the_scene_camera(empty_scene):
+    _square_scene(empty_scene)
+    cam = empty_scene.camera
+    cam.location = (0.0, 0.0, 10.0)
+    cam.keyframe_insert("location", frame=1)
+    cam.location = (1.0, 0.0, 10.0)
+    cam.keyframe_insert("location", frame=11)
+    empty_scene.frame_set(6)
+    other = viewport.view_camera(np.linalg.inv(look_at((3.0, -8.0, 6.0), (0.0, 0.0, 0.0))),
+                                 np.array(cam.calc_matrix_camera(bpy.context.evaluated_depsgraph_get(), x=32, y=24)),
+                                 32, 24)
+    snap, _, _ = dg.read_scene(bpy.context.evaluated_depsgraph_get(),
+                               lambda f, sub: empty_scene.frame_set(f, subframe=sub), view_camera=other)
+    assert snap.camera is other
+    assert snap.camera_motion is not None                  # Motion Blur is relative to the camera
+    want = np.array(cam.matrix_world)
+    assert np.allclose(snap.camera_motion.reference, want, rtol=0, atol=1e-6)
+    assert not np.allclose(snap.camera_motion.reference, other.matrix_world)
+
+
+def test_a_view_renders_a_scene_without_camera(empty_scene):
+    _square_scene(empty_scene)
+    engine, ctx = _fake_view(empty_scene)
+    empty_scene.camera = None                              # the view's own matrices need none
+    state = _update(engine, ctx, empty_scene)
+    try:
+        assert state.producer.latest().pixels[..., 3].max() > 0.0
+    finally:
+        state.close()
