@@ -101,6 +101,8 @@ class FrameProducer:
         self._latest: Optional[Image] = None
         self._closed = False
         self.error: Optional[str] = None      # the last step's error (None after a good step)
+        self._requested = None      # the snapshot of the newest job
+        self.skipped = 0            # requests whose snapshot equalled the newest job's
         self.log = []               # (generation, scale, 'done' | 'cancelled' | 'error', seconds)
         self._thread = threading.Thread(target=self._run, name="motion-effects-viewport", daemon=True)
         self._thread.start()
@@ -108,21 +110,28 @@ class FrameProducer:
     # -- main thread --------------------------------------------------------------------------------
     def request(self, reason: str = "update"):
         """Read the scene now (snapshot_fn, this thread) and make it the one job: a step of an older
-        request still running is cancelled.  A snapshot_fn error is kept in .error (no job)."""
+        request still running is cancelled.  A snapshot_fn error is kept in .error (no job); a
+        snapshot equal to the last one requested (same_snapshot: a depsgraph update that changed
+        nothing the renderer reads, e.g. a selection) leaves the current job alone.  Returns the
+        generation of the job that now stands for the scene."""
         t0 = time.perf_counter()
-        with self._cond:
-            self._generation += 1
-            gen = self._generation
-            self._job = None
         try:
             snapshot = self.snapshot_fn(reason)
         except Exception as e:   # noqa: BLE001  (shown in the viewport; the next request retries)
             with self._cond:
+                self._generation += 1          # what was rendered no longer stands for the scene
+                self._job = None
                 self.error = str(e) or type(e).__name__
                 self._cond.notify_all()
-            return gen
+            return self._generation
         with self._cond:
-            if gen == self._generation and not self._closed:
+            if self._requested is not None and self.error is None and same_snapshot(snapshot, self._requested):
+                self.skipped += 1
+                return self._generation
+            self._generation += 1
+            gen = self._generation
+            self._requested = snapshot
+            if not self._closed:
                 self._job = (gen, snapshot, reason, t0)
                 self._cond.notify_all()
         return gen
@@ -240,6 +249,33 @@ class FrameProducer:
             if self.on_image is not None:
                 self.on_image(image)
             k += 1
+
+
+def same_snapshot(a, b) -> bool:
+    """a and b hold the same values: dataclasses field by field, plain objects (MotionData) by their
+    attributes, arrays by shape, dtype and bits (NaN equal to NaN), containers item by item, anything
+    else by ==.  Conservative: a value that cannot be compared counts as different."""
+    if a is b:
+        return True
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, np.ndarray):
+        return a.shape == b.shape and a.dtype == b.dtype and bool(
+            np.array_equal(a, b, equal_nan=a.dtype.kind in "fc"))
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(same_snapshot(x, y) for x, y in zip(a, b))
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(same_snapshot(a[k], b[k]) for k in a)
+    if dataclasses.is_dataclass(a):
+        return all(same_snapshot(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+    if isinstance(a, (str, bytes, int, float, complex, bool, type(None))):
+        return a == b or (isinstance(a, float) and a != a and b != b)
+    if hasattr(a, "__dict__") and not callable(a):
+        return same_snapshot(vars(a), vars(b))
+    try:
+        return bool(a == b)
+    except Exception:   # noqa: BLE001
+        return False
 
 
 # -- cameras ------------------------------------------------------------------------------------------

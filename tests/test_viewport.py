@@ -118,6 +118,41 @@ def test_a_new_request_cancels_the_stale_job():
         p.close()
 
 
+def test_an_unchanged_snapshot_leaves_the_running_job_alone():
+    started, release = threading.Event(), threading.Event()
+
+    def render(snapshot, should_cancel):
+        if snapshot.camera.width == 5 and not release.is_set():
+            started.set()
+            while not release.is_set():
+                if should_cancel():
+                    raise RuntimeError("cancelled")
+                threading.Event().wait(0.01)
+        return _fake_render(snapshot, should_cancel)
+
+    p = viewport.FrameProducer(lambda reason: _snapshot(), render)     # a new, equal snapshot each time
+    try:
+        gen = p.request("update")
+        assert started.wait(10)
+        assert p.request("update") == gen and p.skipped == 1             # e.g. a selection change
+        release.set()
+        assert p.wait(30) and p.latest().generation == gen and p.latest().final
+        assert not any(w == "cancelled" for _, _, w, _ in p.log)
+    finally:
+        p.close()
+
+
+def test_same_snapshot_compares_values():
+    a, b = _snapshot(), _snapshot()
+    assert a is not b and viewport.same_snapshot(a, b)
+    c = _snapshot()
+    c.camera.matrix_world[0, 3] += 1e-12
+    assert not viewport.same_snapshot(a, c)
+    assert not viewport.same_snapshot(a, dataclasses.replace(b, settings=RenderSettings(frame=2.0)))
+    nan = np.array([np.nan, 1.0])
+    assert viewport.same_snapshot({"x": nan}, {"x": nan.copy()})
+
+
 def test_a_final_render_stops_the_viewport_which_resumes_after_it():
     started, calls, during = threading.Event(), [], []
 
@@ -237,6 +272,14 @@ def test_viewport_rerenders_on_edits_and_frame_changes(empty_scene):
         assert view_render.LAST_VIEW_STATS["reason"] == "update"
         assert (empty_scene.frame_current, empty_scene.frame_subframe) == (6, 0.0)     # restored
         assert first.pixels[..., 3].max() > 0.0
+
+        # an update that changes nothing the renderer reads (a selection): no new image
+        bpy.context.view_layer.objects.active = sq
+        sq.select_set(True)
+        view_render.view_update(engine, ctx, bpy.context.evaluated_depsgraph_get())
+        state._read()
+        assert state.producer.wait(120)
+        assert state.producer.skipped == 1 and state.producer.latest() is first
 
         # a frame change: a new image, the samples of the previous frame reused
         empty_scene.frame_set(8)
