@@ -299,11 +299,10 @@ def _status(engine, state, image):
 
 
 def _kernels_ready() -> bool:
-    try:
-        from ..tao.kernel import kernels_ready
-        return bool(kernels_ready())
-    except ImportError:
-        return False
+    """Without importing the kernel module here (the main thread would wait for the worker's import)."""
+    import sys
+    kernel = sys.modules.get(f"{__package__.rpartition('.')[0]}.tao.kernel")
+    return kernel is not None and bool(getattr(kernel, "kernels_ready", lambda: False)())
 
 
 def _draw(engine, state, image, scene):
