@@ -429,8 +429,8 @@ def _by_reference(obj, effects, camera, camera_motion, warnings) -> list:
 def _camera_relative(obj, camera, camera_motion):
     """obj's motion seen from the moving camera, placed for the current camera: each sample p(t)
     becomes C(f) C(t)^-1 p(t) (C(t): the camera's world matrix at t, from camera_motion; C(f):
-    camera_motion.reference, else camera.matrix_world), normals likewise.  None when the camera is the current one at every sample
-    time (nothing to change)."""
+    camera_motion.reference, else camera.matrix_world), normals likewise.  None when the camera is
+    the current one at every sample time (nothing to change)."""
     if camera_motion is None:
         return None
     m = obj.motion
