@@ -54,8 +54,9 @@ def test_register_unregister_twice_is_clean(addon):
     assert on["scene_prop"] and on["object_prop"] and on["view_layer_prop"] and on["engine"]
     assert "RENDER_PT_format" in on["panels"] and "RENDER_PT_color_management" in on["panels"]
     assert "MOTIONEFFECTS_PT_object" in on["our_types"]
-    # engine.final (the sample cache) and engine.trust (one trust question per job) each hold one.
-    assert on["handlers"] == {"render_init": 2, "render_complete": 2, "load_post": 1, "depsgraph_update_post": 1}
+    # engine.final (the sample cache) and engine.trust (one trust question per job) each hold one;
+    # engine.warmup a load_post (a file that uses the engine makes the kernels ready).
+    assert on["handlers"] == {"render_init": 2, "render_complete": 2, "load_post": 2, "depsgraph_update_post": 1}
     for _ in range(2):
         addon.unregister()
         off = _registered_state()

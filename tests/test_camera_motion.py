@@ -27,6 +27,8 @@ def read(scene, **kw):
 
 def _setup(scene):
     scene.render.resolution_x, scene.render.resolution_y = W, H
+    scene.motion_effects.pixel_samples = 1         # the analytic oracles are at pixel centres
+    scene.motion_effects.filter_type = "BOX"
     scene.motion_effects.emission_only = True
     scene.render.film_transparent = True
 
