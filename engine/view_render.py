@@ -226,16 +226,16 @@ class ViewState:
 
 def _poll():
     """Tag the 3D views for redraw while a viewport has work pending or an image not drawn yet."""
-    busy = False
-    for state in list(_STATES):
-        if state.new_image or state.producer.pending:
-            busy = True
-    if any(s.new_image for s in list(_STATES)):
+    states = list(_STATES)
+    fresh = [s for s in states if s.new_image]
+    for s in fresh:
+        s.new_image = False       # tagged once; view_draw draws the newest image whenever it runs
+    if fresh:
         for window in bpy.context.window_manager.windows:
             for area in window.screen.areas:
                 if area.type == "VIEW_3D":
                     area.tag_redraw()
-    return POLL_SECONDS if busy else None
+    return POLL_SECONDS if fresh or any(s.producer.pending for s in states) else None
 
 
 def _ensure_poll():

@@ -383,3 +383,15 @@ def test_a_view_renders_a_scene_without_camera(empty_scene):
         assert state.producer.latest().pixels[..., 3].max() > 0.0
     finally:
         state.close()
+
+
+def test_poll_timer_tags_once_per_image_and_stops_when_idle(empty_scene):
+    _square_scene(empty_scene)
+    engine, ctx = _fake_view(empty_scene)
+    state = _update(engine, ctx, empty_scene)
+    try:
+        assert state.new_image                         # set by the worker after each step
+        assert view_render._poll() == view_render.POLL_SECONDS and not state.new_image
+        assert view_render._poll() is None             # nothing new, nothing pending: the timer ends
+    finally:
+        state.close()
