@@ -923,14 +923,14 @@ def test_layer_holdout_setting_reaches_the_renderer(empty_scene, tmp_path):
 def test_material_reader_principled_mix_slots_and_one_warning_per_material(empty_scene):
     from motion_effects.effects.scene import MaterialSlots, MixMaterial
     add_camera(empty_scene)
-    coat = bpy.data.materials.new("Coated")
+    coat = new_material("Coated")
     p = coat.node_tree.nodes["Principled BSDF"]
     p.inputs["Coat Weight"].default_value = 0.5
     p.inputs["Metallic"].default_value = 0.25
     p.inputs["IOR"].default_value = 1.8
     p.inputs["Specular Tint"].default_value = (0.5, 0.6, 0.7, 1.0)
     p.distribution = "GGX"
-    mix = bpy.data.materials.new("Mixed")
+    mix = new_material("Mixed")
     nt = mix.node_tree
     for n in list(nt.nodes):
         nt.nodes.remove(n)

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import bpy  # noqa: F401
-from blender_util import add_camera, scene_frame_set  # noqa: F401
+from blender_util import add_camera, new_material, scene_frame_set  # noqa: F401
 from blender_util import addon, empty_scene  # noqa: F401  (fixtures)
 
 from motion_effects.bench import scenes as S
@@ -46,6 +46,8 @@ def _setup(scene, world=(0.0, 0.0, 0.0)):
     c.device = "CPU"
     if scene.world is None:
         scene.world = bpy.data.worlds.new("World")
+    if scene.world.node_tree is None:       # Blender 4.2 makes node trees only with use_nodes
+        scene.world.use_nodes = True
     bg = scene.world.node_tree.nodes["Background"]
     bg.inputs["Color"].default_value = (*world, 1.0)
     bg.inputs["Strength"].default_value = 1.0
@@ -61,7 +63,7 @@ def _sphere(scene, mat):
 
 
 def _principled(name, **inputs):
-    mat = bpy.data.materials.new(name)
+    mat = new_material(name)
     p = mat.node_tree.nodes["Principled BSDF"]
     for k, v in inputs.items():
         if k == "distribution":
