@@ -224,7 +224,8 @@ def run_costs(cfg, tmp):
     from motion_effects.bench import scenes as S
     tex = S.checker_texture(str(pathlib.Path(tmp) / "checker.png"))
     jobs = [
-        ("fig5_checker_spot", "Fig. 5 checker square + spot light, box blur", lambda: S.fig5_checker_spot(*cfg["cost_res"], texture=tex), 3),
+        ("fig5_checker_spot", "Fig. 5 checker square + spot light, box blur",
+         lambda: S.fig5_checker_spot(*cfg["cost_res"], texture=tex), 3),
         ("fig1_ball_1280", "Fig. 1/6 ball (Table 1 row), speed lines + instant, N_t 160, dt 0.1" +
          (f", in bands of {cfg['ball1280_bands']} rows (memory)" if cfg.get("ball1280_bands") else ""),
          lambda: S.fig1_ball(*cfg["ball1280_res"], 1, 160, 0.1), 1 if cfg.get("ball1280_bands") else cfg["runs"]),

@@ -3,7 +3,8 @@
 Each setting (pixel samples, filter, Memory Budget) is rendered in its own process (peak RSS is per process), with the same scene built by
 tools/demo_scene.build_scene and F12 (bpy.ops.render.render), warm numba cache.  Prints, per setting,
 the median render seconds over --runs renders after a warm-up render, the peak RSS, and the ratio against the first setting
-of the same run, and the render's warnings (an object over the budget renders without effects); --save DIR writes each setting's Combined as DIR/<name>.png for a look at the edges.
+of the same run, and the render's warnings (an object over the budget renders without effects);
+--save DIR writes each setting's Combined as DIR/<name>.png for a look at the edges.
 
     .venv/bin/python bench/bench_defaults.py [--runs 2] [--resolution 960 540] [--save out/defaults]
 """

@@ -234,7 +234,8 @@ def main(argv=None):
     seg = trace_object(motion, cam, stats=stats, end_attributes=False)
     print(f"first call (numba compile or cache load + one trace): {time.perf_counter() - t:.2f} s; "
           f"its stages: setup {stats['time_setup']:.2f} s, kernel {stats['time_kernel']:.2f} s, "
-          f"connectivity {stats['time_connect']:.2f} s, output {stats['time_output']:.2f} s; {stats['tests']:,} tests, {stats['segments']:,} segments",
+          f"connectivity {stats['time_connect']:.2f} s, output {stats['time_output']:.2f} s; "
+          f"{stats['tests']:,} tests, {stats['segments']:,} segments",
           flush=True)
 
     rows = {"setup": [], "kernel": [], "connectivity": [], "output": [], "trace total": [], "trace, + ends": [],
@@ -297,7 +298,7 @@ def main(argv=None):
     if make_fragments is None:
         print("  fragments        (not run)")
     else:
-        print(f"  (fragments: all attributes; fragments min: time, duration, bary, depth, visible only"
+        print("  (fragments: all attributes; fragments min: time, duration, bary, depth, visible only"
               + (f"; timed on every {band}th pixel row, scaled by segment count)" if band > 1 else "; whole image)"))
     kc = statistics.median(cpu_kernel)
     print(f"  kernel CPU       {kc:8.3f}   (process CPU seconds, all threads: less sensitive to a loaded machine)")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 
+from ..tao.sampling import merge_windows
 from .api import get_effect   # the registry; the built-ins register when the effects package loads
 
 
@@ -49,15 +50,9 @@ def time_shift_extent(inst, max_speed=None) -> tuple:
 
 
 def merge_ranges(ranges) -> list:
-    """Union of closed ranges (lo, hi), sorted and merged where they touch or overlap."""
-    rs = sorted((float(a), float(b)) for a, b in ranges)
-    out = []
-    for a, b in rs:
-        if out and a <= out[-1][1]:
-            out[-1] = (out[-1][0], max(out[-1][1], b))
-        else:
-            out.append((a, b))
-    return out
+    """Union of closed ranges (lo, hi), sorted and merged where they touch or overlap
+    (tao.sampling.merge_windows)."""
+    return merge_windows(ranges, what="effect windows")
 
 
 def required_windows(effects, frame: float, max_speed=None, dt: float = 0.0) -> list:

@@ -13,6 +13,7 @@ from contextlib import contextmanager
 import numpy as np
 
 from ..effects.limits import MAX_TAO_SAMPLES, tao_sample_count
+from ..tao.sampling import merge_windows as _merge
 
 # Times are compared by their value rounded to this many decimals: grid times are m/k with k <= 256,
 # computed as m/k in float64 (error < 1e-13 for |m/k| < 1e6), far inside 1e-9.
@@ -38,15 +39,9 @@ def split_frame(t: float):
 
 
 def merge_windows(windows):
-    """Sorted, overlapping/touching (lo, hi) windows merged; empty windows (hi < lo) dropped."""
-    ws = sorted((float(lo), float(hi)) for lo, hi in windows if hi >= lo)
-    out = []
-    for lo, hi in ws:
-        if out and lo <= out[-1][1]:
-            out[-1] = (out[-1][0], max(out[-1][1], hi))
-        else:
-            out.append((lo, hi))
-    return out
+    """Sorted, overlapping/touching (lo, hi) windows merged; empty windows (hi < lo) dropped
+    (tao.sampling.merge_windows)."""
+    return _merge(windows, what="TAO sample windows", empty="drop")
 
 
 def grid_times(windows, per_frame: int) -> np.ndarray:

@@ -6,7 +6,8 @@ the variable is unset we point it at a per-user cache directory (or a temporary 
 imported, and also patch numba's config in case someone imported numba first.
 
 The compiled code goes into a subdirectory named by a digest of the package's compiled sources
-(compiled_sources: the modules of tao/ and effects/ that hold compiled code and what they import).  numba checks a cached function against its own file only, while a function's
+(compiled_sources: the modules of tao/ and effects/ that hold compiled code and what they import).
+numba checks a cached function against its own file only, while a function's
 cached machine code holds the code of what it calls from other files: after an edit of tao/traces.py
 alone, the kernel's cached _connect_bands would still run the old connect_local (docs/PERFORMANCE.md).  A new digest means one full compile,
 the same as after installing the extension.

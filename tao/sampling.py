@@ -18,7 +18,7 @@ from .motion import MotionData
 
 # -- time ranges -----------------------------------------------------------------------------------
 
-def _check_windows(windows, what="windows") -> list:
+def _check_windows(windows, what="windows", empty="raise") -> list:
     out = []
     if windows is None:
         raise ValueError(f"{what}: need a list of (lo, hi) time ranges, got None")
@@ -30,14 +30,22 @@ def _check_windows(windows, what="windows") -> list:
         if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ValueError(f"{what}: range ({lo}, {hi}) is not finite")
         if hi < lo:
+            if empty == "drop":
+                continue
             raise ValueError(f"{what}: range ({lo}, {hi}) has hi < lo; swap its ends")
         out.append((lo, hi))
     return out
 
 
-def merge_windows(windows: list) -> list:
-    """Union of (lo, hi) ranges: sorted, with overlapping or touching ranges merged into one."""
-    ws = sorted(_check_windows(windows))
+def merge_windows(windows: list, what: str = "windows", empty: str = "raise") -> list:
+    """Union of (lo, hi) ranges: sorted, with overlapping or touching ranges merged into one; an
+    instant (lo == hi) is a range too.  The one union of time ranges in the package (the kernel's,
+    the effects' and the engine's windows).  A range with hi < lo raises ValueError naming `what`,
+    or with empty="drop" is left out (an intersection that came out empty); so does a range that is
+    not a pair of finite numbers."""
+    if empty not in ("raise", "drop"):
+        raise ValueError(f"merge_windows: empty must be 'raise' or 'drop', got {empty!r}")
+    ws = sorted(_check_windows(windows, what, empty))
     merged = []
     for lo, hi in ws:
         if merged and lo <= merged[-1][1]:

@@ -1118,7 +1118,7 @@ def test_shade_reads_follow_the_material():
 
 
 def test_builtin_reads_are_functions_of_their_parameters_and_shade():
-    pn, pnu = frozenset({"position", "normal"}), frozenset({"position", "normal", "uv"})
+    pnu = frozenset({"position", "normal", "uv"})
     none = frozenset()
     for tid in ("INSTANT", "MOTION_BLUR"):
         assert _reads(tid, shade=pnu) == pnu and _reads(tid, shade=none) == none

@@ -11,7 +11,7 @@ import pytest
 from motion_effects.tao.camera import Camera, look_at
 from motion_effects.tao.fragments import _directions, interpolate_positions, make_fragments, mark_visible
 from motion_effects.tao.motion import MotionData
-from motion_effects.tao.soa import CROSS_EDGE, CROSS_WINDOW, Fragments, Segments
+from motion_effects.tao.soa import CROSS_EDGE, Fragments, Segments
 
 SQ = np.array([[-1, -1, -5], [1, -1, -5], [1, 1, -5], [-1, 1, -5]], float)
 FACES = [[0, 1, 2], [0, 2, 3]]

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from motion_effects.tao.camera import Camera, look_at
+from motion_effects.tao.camera import Camera
 from motion_effects.tao.kernel import TraceCancelled, trace_object, trace_scene
 from motion_effects.tao.motion import MotionData
 from motion_effects.tao.soa import CROSS_EDGE, CROSS_SAMPLE, CROSS_WINDOW

@@ -3,10 +3,9 @@ image is the one a full trace gives."""
 import math
 
 import numpy as np
-import pytest
 
 from motion_effects.effects import need as need_module
-from motion_effects.effects.builtin import SPEED_LINES, STROBOSCOPIC
+from motion_effects.effects.builtin import SPEED_LINES
 from motion_effects.effects.need import pad_to_bins, tile_windows, trace_plan
 from motion_effects.effects.render import render
 from motion_effects.effects.seeds import make_seed_fn

@@ -513,7 +513,7 @@ def test_scripted_effect_runs_exactly_when_blender_runs_the_files_python_driver(
     import sys
     root = pathlib.Path(__file__).resolve().parents[1]
     marker = tmp_path / "scripted_ran"
-    a = scripted_scene(empty_scene)
+    scripted_scene(empty_scene)
     text = bpy.data.texts["box_blur.py"]
     # The marker is written when the Text's code runs at all: when it is loaded, and by every program call.
     touch = f"open({str(marker)!r}, 'w').close()"

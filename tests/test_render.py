@@ -354,7 +354,7 @@ def test_time_shift_layer_holds_what_the_effects_after_the_shift_emit():
 # -- fragment attributes: render computes only what the effects and SHADE read ---------------------
 
 from motion_effects.effects import render as render_module  # noqa: E402
-from motion_effects.effects.api import EffectDecl, Emitted, Param, register_effect  # noqa: E402
+from motion_effects.effects.api import EffectDecl, Emitted, Param  # noqa: E402
 from motion_effects.effects.scene import Light  # noqa: E402
 from motion_effects.tao.fragments import ATTRIBUTES, SkippedAttributeError  # noqa: E402
 

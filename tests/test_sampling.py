@@ -34,6 +34,10 @@ def test_merge_windows_sorts_and_merges_overlapping_and_touching():
     assert merge_windows([(1, 5), (2, 3)]) == [(1.0, 5.0)]
     assert merge_windows([(2, 2)]) == [(2.0, 2.0)]
     assert merge_windows([]) == []
+    # the one union: empty ranges raise (naming what) or, asked to, are dropped
+    assert merge_windows([(3, 1), (0, 1)], empty="drop") == [(0.0, 1.0)]
+    with pytest.raises(ValueError, match="object 'Ball': windows: range \\(3.0, 1.0\\) has hi < lo"):
+        merge_windows([(3, 1)], what="object 'Ball': windows")
 
 
 @pytest.mark.parametrize("bad, msg", [([(2, 1)],"hi < lo"), ([(0, float("nan"))], "not finite"),

@@ -39,6 +39,9 @@ assert not LAST_STATS.get('error'), LAST_STATS.get('error')
 after = signatures()
 new = {{k: (before.get(k, 0), v) for k, v in after.items() if v != before.get(k, 0)}}
 print('kernels', sum(1 for v in before.values() if v), 'new', new, 'warm-up seconds', round(seconds, 2))
+import bpy
+if bpy.app.version < (4, 3, 0):   # bpy 4.2's module crashes in the interpreter's teardown (conftest.py)
+    import os; sys.stdout.flush(); os._exit(0)
 """
 
 

@@ -3,13 +3,13 @@ object prepared in camera space, chunks, the thread pool of band tasks with prog
 result arrays, and the public trace_object / trace_scene."""
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
 
 from ..camera import Camera
 from ..motion import MotionData, edges_of
+from ..sampling import merge_windows
 from ..soa import CROSS_SAMPLE, CROSS_WINDOW, Segments
 from .bands import _band_lists, _connect_bands, _run_bands
 from .boxes import _chunk_boxes, _interval_tests
@@ -43,25 +43,8 @@ _DIRECT_HITS = True
 
 
 def _merge_windows(windows, name):
-    out = []
-    for w in windows:
-        try:
-            lo, hi = (float(x) for x in w)
-        except (TypeError, ValueError):
-            raise ValueError(f"object '{name}': each window must be a (t_lo, t_hi) pair of frame numbers, got {w!r}")
-        if not (math.isfinite(lo) and math.isfinite(hi)):
-            raise ValueError(f"object '{name}': window {w!r} is not finite; give finite frame numbers")
-        if hi < lo:
-            raise ValueError(f"object '{name}': window {w!r} ends before it starts; swap t_lo and t_hi")
-        out.append((lo, hi))
-    out.sort()
-    merged = []
-    for lo, hi in out:
-        if merged and lo <= merged[-1][1]:
-            merged[-1][1] = max(merged[-1][1], hi)
-        else:
-            merged.append([lo, hi])
-    return [(a, b) for a, b in merged]
+    """tao.sampling.merge_windows, its errors naming the object."""
+    return merge_windows(windows, what=f"object '{name}': windows")
 
 
 def _intersect_windows(a, b):
@@ -559,7 +542,6 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
         # dropped: the sink is aborted); the caller does not wait for them
         pool.shutdown(wait=not stopped, cancel_futures=True)
     out, trace, objs = sink.result()
-    total = sink.n
     wall = time.perf_counter() - t_a
     busy = t_kernel + t_conn + t_out
     if busy > 0:
