@@ -24,9 +24,10 @@ def blackman_harris(x: np.ndarray, width: float) -> np.ndarray:
     return np.where(np.abs(x) < 0.5 * width, w, 0.0)
 
 
-def box_filter(values: np.ndarray, camera) -> np.ndarray:
-    """(P, C) sample values -> (H, W, C) per-pixel mean (row 0 = bottom)."""
-    h, w, s = camera.height, camera.width, camera.samples
+def box_filter(values: np.ndarray, camera, rows: int | None = None) -> np.ndarray:
+    """(P, C) sample values -> (H, W, C) per-pixel mean (row 0 = bottom); rows: the number of pixel
+    rows the values cover (default the camera's height)."""
+    h, w, s = camera.height if rows is None else int(rows), camera.width, camera.samples
     v = np.asarray(values, dtype=np.float64).reshape(h, w, s, -1)
     return v.sum(axis=2) / s
 
@@ -70,31 +71,63 @@ def _splat(vals, pos, h, w, width, reach):
     return num, den
 
 
-def blackman_harris_filter(values: np.ndarray, camera, width: float, positions: np.ndarray | None = None) -> np.ndarray:
-    """(P, C) sample values -> (H, W, C), splatting with normalised Blackman-Harris weights."""
+def filter_reach(kind: str, width: float) -> int:
+    """Pixel rows a sample reaches beyond its own row: the rows of samples pixel_filter needs above
+    and below the rows it writes (0 for BOX)."""
+    return int(np.ceil(0.5 * width)) if kind in ("BLACKMAN_HARRIS", "BLACKMAN-HARRIS") else 0
+
+
+def blackman_harris_filter(values: np.ndarray, camera, width: float, positions: np.ndarray | None = None,
+                           sample_rows=None, out_rows=None) -> np.ndarray:
+    """(P, C) sample values -> (H, W, C), splatting with normalised Blackman-Harris weights.
+    sample_rows=(s0, s1): the values (and positions) are those of the pixel rows s0..s1-1 only; the
+    result is then the pixel rows out_rows=(o0, o1) (default sample_rows), which need s0 <= o0 - reach
+    and o1 + reach <= s1 (filter_reach; clipped to the image): the same bits as those rows of the
+    whole image's filter, since a pixel's sums are accumulated in sample order either way."""
     if not (width > 0 and np.isfinite(width)):
         raise ValueError(f"pixel filter width must be a positive number of pixels, got {width}")
-    h, w = camera.height, camera.width
-    vals = np.ascontiguousarray(np.asarray(values, dtype=np.float64).reshape(h * w * camera.samples, -1))
-    pos = np.ascontiguousarray(camera.sample_positions() if positions is None else positions, dtype=np.float64)
+    w = camera.width
     reach = int(np.ceil(0.5 * width))
+    s0, s1 = (0, camera.height) if sample_rows is None else (int(sample_rows[0]), int(sample_rows[1]))
+    o0, o1 = (s0, s1) if out_rows is None else (int(out_rows[0]), int(out_rows[1]))
+    if not (s0 <= o0 <= o1 <= s1 and (s0 == 0 or s0 <= o0 - reach) and (s1 == camera.height or o1 + reach <= s1)):
+        raise ValueError(f"pixel filter: output rows {o0}..{o1} need the sample rows {max(o0 - reach, 0)}.."
+                         f"{min(o1 + reach, camera.height)} (filter reach {reach}), got {s0}..{s1}")
+    h = s1 - s0
+    vals = np.ascontiguousarray(np.asarray(values, dtype=np.float64).reshape(h * w * camera.samples, -1))
+    if positions is None:
+        positions = camera.sample_positions(rows=(s0, s1))
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    if s0:
+        # rows counted from s0: subtracting a whole number of rows is exact, and so is every weight
+        pos = pos - np.array([0.0, float(s0)])
     num, den = _splat(vals, pos, h, w, float(width), reach)
+    num, den = num[(o0 - s0) * w:(o1 - s0) * w], den[(o0 - s0) * w:(o1 - s0) * w]
     out = np.empty_like(num)
     has = den > 0
     out[has] = num[has] / den[has, None]
     if not has.all():
-        box = box_filter(vals, camera).reshape(h * w, -1)
+        box = box_filter(vals, camera, rows=h).reshape(h * w, -1)[(o0 - s0) * w:(o1 - s0) * w]
         out[~has] = box[~has]
-    return out.reshape(h, w, -1)
+    return out.reshape(o1 - o0, w, -1)
 
 
 def pixel_filter(values: np.ndarray, camera, kind: str = "BOX", width: float = 1.5,
-                 positions: np.ndarray | None = None) -> np.ndarray:
+                 positions: np.ndarray | None = None, sample_rows=None, out_rows=None) -> np.ndarray:
     """Filter (P, C) pixel-sample values into an (H, W, C) image (row 0 = bottom).  Each channel is
     filtered on its own, so filtering channel groups apart gives the same bits; positions (the
-    camera's sample_positions(), for BLACKMAN_HARRIS) may be passed to reuse them across calls."""
+    camera's sample_positions(), for BLACKMAN_HARRIS) may be passed to reuse them across calls.
+    sample_rows=(s0, s1): values and positions of those pixel rows only; the result is the pixel
+    rows out_rows=(o0, o1) (default sample_rows), bit-identical to those rows of the whole image's
+    filter when the sample rows reach filter_reach rows beyond them (see blackman_harris_filter)."""
     if kind == "BOX":
-        return box_filter(values, camera)
+        s0, s1 = (0, camera.height) if sample_rows is None else (int(sample_rows[0]), int(sample_rows[1]))
+        o0, o1 = (s0, s1) if out_rows is None else (int(out_rows[0]), int(out_rows[1]))
+        if not s0 <= o0 <= o1 <= s1:
+            raise ValueError(f"pixel filter: output rows {o0}..{o1} outside the sample rows {s0}..{s1}")
+        n = camera.width * camera.samples
+        v = np.asarray(values)
+        return box_filter(v.reshape(v.shape[0], -1)[(o0 - s0) * n:(o1 - s0) * n], camera, rows=o1 - o0)
     if kind in ("BLACKMAN_HARRIS", "BLACKMAN-HARRIS"):
-        return blackman_harris_filter(values, camera, width, positions)
+        return blackman_harris_filter(values, camera, width, positions, sample_rows, out_rows)
     raise ValueError(f"render settings: pixel filter must be 'BOX' or 'BLACKMAN_HARRIS', got {kind!r}")

@@ -67,81 +67,103 @@ def _hit_float64(o, d, a, b, c):
     return s, beta, gamma
 
 
-def instant_fragments(objects, camera, time: float) -> Fragments:
-    """Fragments of the nearest surface of `objects` at `time` for every pixel sample.
+def instant_fragments(objects, camera, time: float, rows=None) -> Fragments:
+    """Fragments of the nearest surface of `objects` at `time` for every pixel sample (of the pixel
+    rows rows=(r0, r1) only, when given: the same fragments those rows get from the whole image).
 
     objects: list of (obj_index, MotionData).  Returns Fragments with visible = True, duration 0,
     segment = trace = bin = -1."""
-    objects = [(int(i), m) for i, m in objects]
-    if not objects:
-        return Fragments.empty(0)
-    from embreex import rtcore_scene
-    from embreex.mesh_construction import TriangleMesh
+    return InstantScene(objects, camera, time).fragments(rows)
 
-    origin = camera.origin
-    scene = rtcore_scene.EmbreeScene()
-    posed = []
-    for obj_index, motion in objects:
-        p = positions_at(motion, time)
-        if not np.all(np.isfinite(p)):
-            raise ValueError(f"object '{motion.name}': positions at frame {time:g} are not finite")
-        posed.append(p)
-        rel = (p - origin).astype(np.float32)
-        TriangleMesh(scene, rel[motion.faces])
 
-    o_world, d_world = camera.world_rays()
-    fwd = -camera.rotation[:, 2]
-    # push every ray origin to the near plane: planar depth clip_start along the ray
-    step = camera.clip_start / (d_world @ fwd)
-    o_near = o_world + step[:, None] * d_world
-    hits = scene.run((o_near - origin).astype(np.float32), d_world.astype(np.float32), output=1)
-    prim = np.asarray(hits["primID"], dtype=np.int64)
-    geom = np.asarray(hits["geomID"], dtype=np.int64)
-    hit = np.flatnonzero(prim >= 0)
-    if hit.size == 0:
-        return Fragments.empty(0)
+class InstantScene:
+    """The objects without effects posed at `time` in one Embree scene, built once per frame and
+    asked band after band (effects/render.py): fragments(rows) casts the rows' rays only."""
 
-    parts = []
-    for g, (obj_index, motion) in enumerate(objects):
-        rows = hit[geom[hit] == g]
-        if rows.size == 0:
-            continue
-        face = prim[rows]
-        tri = motion.faces[face]
-        p = posed[g]
-        a, b, c = (p[tri[:, k]] - origin for k in range(3))
-        o = o_world[rows] - origin
-        d = d_world[rows]
-        s, beta, gamma = _hit_float64(o, d, a, b, c)
-        bary = np.stack([1.0 - beta - gamma, beta, gamma], axis=1)
-        # Embree's float32 hit may sit a rounding step outside the float64 triangle at an edge
-        bary = np.clip(bary, 0.0, 1.0)
-        bary /= bary.sum(axis=1, keepdims=True)
-        rel = bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c
-        pos = rel + origin
-        depth = -(rel @ camera.rotation[:, 2])
-        ok = np.isfinite(s) & (depth > camera.clip_start) & (depth <= camera.clip_end)
-        if not ok.all():
-            rows, face, tri, bary, rel, pos, depth = (x[ok] for x in (rows, face, tri, bary, rel, pos, depth))
-            a, b, c, d = a[ok], b[ok], c[ok], d[ok]
-        n = rows.size
-        if n == 0:
-            continue
-        geo_n = np.cross(b - a, c - a)
-        geo_n /= np.maximum(np.linalg.norm(geo_n, axis=1, keepdims=True), 1e-300)
-        facing = np.where(np.einsum("ij,ij->i", geo_n, d) < 0, 1, -1).astype(np.int8)
-        if motion.normals is not None:
-            vn = _lerp_samples(motion.times, motion.normals, float(time))
-            nrm = np.einsum("ij,ijk->ik", bary, vn[tri])
-            ln = np.linalg.norm(nrm, axis=1, keepdims=True)
-            nrm = np.where(ln > 0, nrm / np.where(ln > 0, ln, 1.0), geo_n)
-        else:
-            nrm = geo_n
-        uv = (np.einsum("ij,ijk->ik", bary, motion.uvs[face]) if motion.uvs is not None else np.zeros((n, 2)))
-        vel = np.einsum("ij,ijk->ik", bary, velocities_at(motion, float(time))[tri])
-        parts.append(Fragments(
-            sample=rows.astype(np.int64), obj=np.full(n, obj_index, np.int32), face=face.astype(np.int32),
-            segment=np.full(n, -1, np.int64), trace=np.full(n, -1, np.int64), bin=np.full(n, -1, np.int64),
-            time=np.full(n, float(time)), duration=np.zeros(n), bary=bary, depth=depth, position=pos,
-            normal=nrm, uv=uv, velocity=vel, facing=facing, visible=np.ones(n, bool)))
-    return Fragments.concat(parts)
+    def __init__(self, objects, camera, time: float):
+        self.objects = [(int(i), m) for i, m in objects]
+        self.camera = camera
+        self.time = float(time)
+        self.scene = None
+        if not self.objects:
+            return
+        from embreex import rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
+
+        origin = camera.origin
+        self.scene = rtcore_scene.EmbreeScene()
+        self.posed = []
+        for obj_index, motion in self.objects:
+            p = positions_at(motion, time)
+            if not np.all(np.isfinite(p)):
+                raise ValueError(f"object '{motion.name}': positions at frame {time:g} are not finite")
+            self.posed.append(p)
+            rel = (p - origin).astype(np.float32)
+            TriangleMesh(self.scene, rel[motion.faces])
+
+    def fragments(self, rows=None) -> Fragments:
+        if self.scene is None:
+            return Fragments.empty(0)
+        camera, time, objects, posed = self.camera, self.time, self.objects, self.posed
+        origin = camera.origin
+        p0 = camera.sample_range(rows)[0]
+        o_world, d_world = camera.world_rays(None if rows is None else camera.sample_positions(rows=rows))
+        fwd = -camera.rotation[:, 2]
+        # push every ray origin to the near plane: planar depth clip_start along the ray
+        step = camera.clip_start / (d_world @ fwd)
+        o_near = o_world + step[:, None] * d_world
+        hits = self.scene.run((o_near - origin).astype(np.float32), d_world.astype(np.float32), output=1)
+        prim = np.asarray(hits["primID"], dtype=np.int64)
+        geom = np.asarray(hits["geomID"], dtype=np.int64)
+        hit = np.flatnonzero(prim >= 0)
+        if hit.size == 0:
+            return Fragments.empty(0)
+        return self._hits(o_world, d_world, prim, geom, hit, p0)
+
+    def _hits(self, o_world, d_world, prim, geom, hit, p0) -> Fragments:
+        camera, time, objects, posed = self.camera, self.time, self.objects, self.posed
+        origin = camera.origin
+        parts = []
+        for g, (obj_index, motion) in enumerate(objects):
+            rows = hit[geom[hit] == g]
+            if rows.size == 0:
+                continue
+            face = prim[rows]
+            tri = motion.faces[face]
+            p = posed[g]
+            a, b, c = (p[tri[:, k]] - origin for k in range(3))
+            o = o_world[rows] - origin
+            d = d_world[rows]
+            s, beta, gamma = _hit_float64(o, d, a, b, c)
+            bary = np.stack([1.0 - beta - gamma, beta, gamma], axis=1)
+            # Embree's float32 hit may sit a rounding step outside the float64 triangle at an edge
+            bary = np.clip(bary, 0.0, 1.0)
+            bary /= bary.sum(axis=1, keepdims=True)
+            rel = bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c
+            pos = rel + origin
+            depth = -(rel @ camera.rotation[:, 2])
+            ok = np.isfinite(s) & (depth > camera.clip_start) & (depth <= camera.clip_end)
+            if not ok.all():
+                rows, face, tri, bary, rel, pos, depth = (x[ok] for x in (rows, face, tri, bary, rel, pos, depth))
+                a, b, c, d = a[ok], b[ok], c[ok], d[ok]
+            n = rows.size
+            if n == 0:
+                continue
+            geo_n = np.cross(b - a, c - a)
+            geo_n /= np.maximum(np.linalg.norm(geo_n, axis=1, keepdims=True), 1e-300)
+            facing = np.where(np.einsum("ij,ij->i", geo_n, d) < 0, 1, -1).astype(np.int8)
+            if motion.normals is not None:
+                vn = _lerp_samples(motion.times, motion.normals, float(time))
+                nrm = np.einsum("ij,ijk->ik", bary, vn[tri])
+                ln = np.linalg.norm(nrm, axis=1, keepdims=True)
+                nrm = np.where(ln > 0, nrm / np.where(ln > 0, ln, 1.0), geo_n)
+            else:
+                nrm = geo_n
+            uv = (np.einsum("ij,ijk->ik", bary, motion.uvs[face]) if motion.uvs is not None else np.zeros((n, 2)))
+            vel = np.einsum("ij,ijk->ik", bary, velocities_at(motion, float(time))[tri])
+            parts.append(Fragments(
+                sample=rows.astype(np.int64) + p0, obj=np.full(n, obj_index, np.int32), face=face.astype(np.int32),
+                segment=np.full(n, -1, np.int64), trace=np.full(n, -1, np.int64), bin=np.full(n, -1, np.int64),
+                time=np.full(n, float(time)), duration=np.zeros(n), bary=bary, depth=depth, position=pos,
+                normal=nrm, uv=uv, velocity=vel, facing=facing, visible=np.ones(n, bool)))
+        return Fragments.concat(parts)

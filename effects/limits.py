@@ -15,8 +15,10 @@ the object, the effect, the parameter and what to change:
 
 The memory budget is RenderSettings.memory_budget (bytes, None = unbounded: only the hard limits
 apply), from scene.motion_effects.memory_budget (MiB).  The estimates are of the renderer's own
-arrays for one object; they are estimates (the fragments' from screen boxes of the motion), not
-bounds, and tao.fragments.make_fragments checks the exact count again before it allocates.
+arrays; they are estimates (from screen boxes of the motion), not bounds.  The renderer works in
+bands of pixel rows sized from row_estimates (effects/render.py), so what must fit for one object
+is its costliest single row (check_object); the renderer measures what each band holds and splits a
+band that holds more, and tao.fragments.make_fragments checks the exact count before it allocates.
 
 The engine (engine/depsgraph.py) and the pure renderer (effects/render.py) call these; a LimitError
 there is a warning and the object renders without effects (one bad object never fails the frame).
@@ -207,15 +209,100 @@ def estimate_fragments(motion, camera, windows, dt: float, segments: bool = Fals
     return (total, n_seg) if segments else total
 
 
+def row_estimates(motion, camera, windows, dt: float, regions=None):
+    """(fragments, segments): (H,) float arrays, about how many of each the object makes in each
+    pixel row, the per-row form of estimate_fragments (the same per-interval screen boxes and time
+    bins, a box spreading its width x samples over each row it reaches).  regions: the object's
+    kernel regions (effects.need.trace_plan: a list of (windows_r, rects_r), rects_r None for the
+    whole image) to count only what a need-driven trace makes; None: traced everywhere over
+    windows."""
+    H, W = camera.height, camera.width
+    frags = np.zeros(H + 1)
+    segs = np.zeros(H + 1)
+    merged = merge_ranges(windows)
+    if not merged:
+        return frags[:H], segs[:H]
+    boxes = _boxes(motion, camera)
+    spp = float(camera.samples)
+    if regions is None:
+        regions = [(merged, None)]
+    if motion.n_samples == 1:
+        b = boxes[:1]
+        t_lo = t_hi = None
+    else:
+        t = motion.times
+        b = np.concatenate([np.minimum(boxes[:-1, :2], boxes[1:, :2]), np.maximum(boxes[:-1, 2:], boxes[1:, 2:])],
+                           axis=1)
+        t_lo, t_hi = t[:-1], t[1:]
+    for w_r, rects in regions:
+        tf = np.zeros(b.shape[0])
+        ns = np.zeros(b.shape[0])
+        for lo, hi in merge_ranges(w_r):
+            if t_lo is None:
+                tf += max((hi - lo) / dt, 1.0)
+                ns += 1.0
+                continue
+            overlap = np.minimum(t_hi, hi) - np.maximum(t_lo, lo)
+            touch = overlap >= 0.0
+            tf += np.where(touch, np.maximum(overlap / dt, 1.0), 0.0)
+            ns += touch
+        used = np.flatnonzero(ns > 0)
+        if used.shape[0] == 0:
+            continue
+        r = np.array([(0, 0, W, H)] if rects is None else rects, dtype=np.float64).reshape(-1, 4)
+        bu = b[used]
+        x0 = np.maximum(bu[:, None, 0], r[None, :, 0])
+        x1 = np.minimum(bu[:, None, 2], r[None, :, 2])
+        y0 = np.floor(np.maximum(bu[:, None, 1], r[None, :, 1]))
+        y1 = np.ceil(np.minimum(bu[:, None, 3], r[None, :, 3]))
+        width = np.maximum(x1 - x0, 0.0) * spp
+        ok = (width > 0) & (y1 > y0)
+        i, j = np.nonzero(ok)
+        lo_row = np.clip(y0[i, j], 0, H).astype(np.int64)
+        hi_row = np.clip(y1[i, j], 0, H).astype(np.int64)
+        wv = width[i, j]
+        np.add.at(frags, lo_row, wv * tf[used][i])
+        np.add.at(frags, hi_row, -wv * tf[used][i])
+        np.add.at(segs, lo_row, wv * ns[used][i])
+        np.add.at(segs, hi_row, -wv * ns[used][i])
+    return np.cumsum(frags)[:H], np.cumsum(segs)[:H]
+
+
+# Per segment a band holds (effects/render.py): its 63 bytes of fields (traced without end
+# attributes) and the kernel's output buffers around them.
+SEGMENT_BYTES = 80
+# Per emitted fragment: the EmittedSet row (64 B), the compositor's sorted copies and its sort keys.
+EMITTED_BYTES = 160
+# Per pixel sample of a band: the kernel's directions (24 B), the sample positions (16 B), the
+# composite's running sums and nearest depth (48 B), per layer plane 32 B more (band_sample_bytes).
+SAMPLE_BYTES = 88
+PLANE_BYTES = 32
+
+
+def band_sample_bytes(n_planes: int) -> int:
+    """Bytes per pixel sample of a band whatever it holds (SAMPLE_BYTES + n_planes x PLANE_BYTES)."""
+    return SAMPLE_BYTES + int(n_planes) * PLANE_BYTES
+
+
+def held_fragments(frags: float, segs: float, chunk_segments) -> float:
+    """Fragments held at once when fragments are made per range of about chunk_segments segments
+    (None: all at once)."""
+    if chunk_segments and segs > chunk_segments:
+        return frags * float(chunk_segments) / segs
+    return frags
+
+
 def check_object(obj_name: str, effects, windows, motion, camera, settings, chunk_segments=None) -> float:
     """Everything an object with effects costs in the renderer, before it is traced: its TAO (hard
     limit), its fragments, its Stroboscopic pairs and its Speed Lines seed paths against the memory
     budget.  `effects` are the enabled EffectInstances with resolved params (or raw: resolved here).
 
-    chunk_segments: the renderer makes fragments and runs the effects per range of pixel samples of
-    about this many segments (effects.render.CHUNK_SEGMENTS; None: all at once, as for node and
-    scripted programs), so the fragments and strobe copies held at once are the object's estimate
-    divided by the number of ranges its estimated segments fill.  Returns the estimated peak bytes."""
+    The renderer works in bands of pixel rows (effects/render.py) and makes fragments and runs the
+    effects per range of pixel samples of about chunk_segments segments (effects.render.CHUNK_SEGMENTS;
+    None: all of a band at once, as for node and scripted programs), so what must fit is the
+    object's costliest single pixel row (row_estimates, traced everywhere: an upper estimate of a
+    need-driven trace): its segments and the fragments and strobe copies held at once.  Returns the
+    estimated peak bytes of that row."""
     check_windows(obj_name, effects)
     budget = getattr(settings, "memory_budget", None)
     dt = float(settings.dt)
@@ -223,18 +310,22 @@ def check_object(obj_name: str, effects, windows, motion, camera, settings, chun
         raise LimitError(f"object '{obj_name}': {motion.n_samples:,} TAO samples, more than "
                          f"{MAX_TAO_SAMPLES:,}; shorten its effects' windows or lower Samples per Frame",
                          obj_name)
-    frags, n_seg = estimate_fragments(motion, camera, windows, dt, segments=True)
-    if chunk_segments:
-        frags /= max(1.0, math.floor(n_seg / float(chunk_segments)))     # held at once
+    f_row, s_row = row_estimates(motion, camera, windows, dt)
+    held = np.array([held_fragments(f, s_, chunk_segments) for f, s_ in zip(f_row, s_row)]) if f_row.size else f_row
+    row_cost = held * FRAGMENT_BYTES + s_row * SEGMENT_BYTES
+    j = int(np.argmax(row_cost)) if row_cost.size else 0
+    frags = float(held[j]) if row_cost.size else 0.0
+    n_seg = float(s_row[j]) if row_cost.size else 0.0
+    cost = float(row_cost[j]) if row_cost.size else 0.0
     inst = _longest(effects)
     name = _effect_name(inst) if inst is not None else "?"
-    cost = frags * FRAGMENT_BYTES
     if budget is not None and cost > budget:
         raise LimitError(f"object '{obj_name}', effect '{name}': its windows ({windows_length(windows):g} frames) "
-                         f"in time bins of Trace Spacing {dt:g} frames over the pixel samples it covers make "
-                         f"about {frags:,.0f} fragments at once ({_mib(cost)}), more than the memory budget of "
+                         f"in time bins of Trace Spacing {dt:g} frames make about {frags:,.0f} fragments at once "
+                         f"and {n_seg:,.0f} trace segments in one row of pixel samples ({_mib(cost)}; the image "
+                         f"is rendered in bands of rows, one row at least), more than the memory budget of "
                          f"{_mib(budget)}; shorten the effect's window (Past/Future), raise Render Properties "
-                         f"> Motion Effects > Trace Spacing, {_BUDGET_FIX}",
+                         f"> Motion Effects > Trace Spacing, lower the pixel samples, {_BUDGET_FIX}",
                          obj_name, name, "window_past")
     for inst in effects:
         if not getattr(inst, "enabled", True):
@@ -258,7 +349,8 @@ def check_object(obj_name: str, effects, windows, motion, camera, settings, chun
             if budget is not None and extra > budget:
                 raise LimitError(f"object '{obj_name}', effect '{name}', parameter 'Spacing' (spacing): "
                                  f"{sp:g} frames over its {length:g}-frame window gives {n_inst:,.0f} copies "
-                                 f"and about {pairs:,.0f} fragment-instant tests ({_mib(extra)}), more than "
+                                 f"and about {pairs:,.0f} fragment-instant tests in one row of pixel samples "
+                                 f"({_mib(extra)}), more than "
                                  f"the memory budget of {_mib(budget)}; raise Spacing (at least Trace "
                                  f"Spacing, {dt:g}), shorten the window, {_BUDGET_FIX}",
                                  obj_name, name, "spacing")

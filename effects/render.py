@@ -35,16 +35,17 @@ import zlib
 import numpy as np
 
 from ..tao.fragments import ATTRIBUTES, FragmentBudgetError, make_fragments
-from ..tao.kernel import TraceCancelled, kernels_ready, trace_object
+from ..tao.kernel import TraceCancelled, kernels_ready, prepare_object, trace_object
 from ..tao.motion import (MotionData, MotionDataError, camera_relative_matrices, camera_relative_positions,
                           normals_to_world)
 from ..tao.soa import Segments
 from .api import EffectContext, EffectParamError, get_effect, relative_to
 from .builtin import run_object_effects, shade_reads
 from .composite import Compositor, EmittedSet, over_background, rgba
-from .filter import pixel_filter
-from .instant import instant_fragments
-from .limits import LimitError, check_object, check_windows
+from .filter import filter_reach, pixel_filter
+from .instant import InstantScene
+from .limits import (EMITTED_BYTES, FRAGMENT_BYTES, SEGMENT_BYTES, LimitError, band_sample_bytes, check_object,
+                     check_windows, row_estimates)
 from .passes import COMBINED, DEPTH, list_passes
 from .scripted import ScriptError
 from .scene import SceneSnapshot
@@ -170,7 +171,6 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     world = tuple(float(x) for x in settings.world_color)
     if layer_holdout is None:
         layer_holdout = bool(getattr(settings, "layer_holdout", False))
-    n_samples = camera.n_pixel_samples
     report = progress if progress is not None else (lambda f, message='': None)
     textures = TextureCache()
 
@@ -209,17 +209,210 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     stats["n_objects_instant"] = len(instant)
     stats["n_traces"] = len(traced)
 
-    # -- trace kernel --------------------------------------------------------------------------
+    # -- per frame: need plans, the objects' TAOs in camera space, the instant scene --------------
+    # (made once; each band of pixel rows below traces, makes fragments, runs the effects,
+    # composites and filters its own rows only)
     seed_cache: dict = {}   # speed-line seeds per (object, effect): made once, for the need plan and the programs
-    segs = {}               # frame of reference -> [Segments per traced object]
-    kstats: dict = {}       # summed over objects (trace_object overwrites the dict it is given)
     t0 = _time.perf_counter()
     plans = {}              # frame of reference -> {object index: kernel regions or None}
     if need_driven:
         for ref in windows:
             plans[ref] = _need_plans([t for t in traced if t[3] == ref], windows[ref], camera, frame, dt,
                                      seed_cache, warnings)
-    stats["n_trace_regions"] = 0
+    prepared = [prepare_object(o.motion, camera, i, windows[ref][i], end_attributes=False)
+                for i, o, _, ref in traced]
+    clock.add("kernel", _time.perf_counter() - t0)
+    if traced:
+        stats["fragment_attributes"] = _fragment_attributes(traced)
+    attributes = stats.get("fragment_attributes", ())
+    chunk = chunk_segments if chunk_segments is not None else CHUNK_SEGMENTS
+    if chunk is not None and chunk < 1:
+        raise RenderError(f"render: chunk_segments must be >= 1, got {chunk}")
+    frag_chunk = chunk if all(_sample_local(effects) for _, _, effects, _ in traced) else None
+
+    # -- the output: full-size images, filled band by band -----------------------------------------
+    H, W = camera.height, camera.width
+    out = {COMBINED.name: np.empty((H, W, 4), dtype), DEPTH.name: np.empty((H, W, 1), dtype)}
+    for name in layer_names:
+        out[name] = np.empty((H, W, 4), dtype)
+    plane_names = [COMBINED.name] + layer_names
+    out_bytes = int(sum(a.nbytes for a in out.values()))
+    reach = filter_reach(settings.filter, settings.filter_width)
+    budget = getattr(settings, "memory_budget", None)
+    row_f, row_s = np.zeros(H), np.zeros(H)
+    for i, o, _, ref in traced:
+        f, s_ = row_estimates(o.motion, camera, windows[ref][i], dt, regions=plans.get(ref, {}).get(i))
+        row_f += f
+        row_s += s_
+    planner = _BandPlanner(row_f, row_s, W * camera.samples, band_sample_bytes(len(plane_names)), reach, frag_chunk,
+                           out_bytes, budget)
+
+    failed: dict = {}     # scene index of a traced object whose effects failed -> the warning given
+    while True:
+        # an object whose effect programs fail is rendered instantly, in every band: when that
+        # happens in a band, the bands start again (its warning is given once)
+        n_failed = len(failed)
+        instant_all = sorted(instant + [(i, scene.objects[i]) for i in failed], key=lambda io: io[0])
+        inst_scene = InstantScene([(i, o.motion) for i, o in instant_all], camera, frame) if instant_all else None
+        counts: dict = {}     # this pass's counts (a restart starts them again)
+        kstats: dict = {}     # the kernel's counts, summed over objects and bands
+        peak = out_bytes
+        n_bands = 0
+        o0 = 0
+        while o0 < H:
+            o1 = planner.next(o0)
+            while True:
+                _cancelled(should_cancel)
+                band_counts: dict = {}
+                band_k: dict = {}
+                try:
+                    held = _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attributes,
+                                 frag_chunk, inst_scene, instant_all, world, frame, dt, textures, warnings,
+                                 layer_index, layer_names, layer_holdout, settings, out, out_bytes, budget, clock,
+                                 band_counts, band_k, seed_cache, should_cancel, failed, report, n_bands)
+                except _Overflow as err:
+                    # the band holds more than the budget: half as many rows, and larger estimates
+                    planner.observe(o0, o1, err.held)
+                    o1 = o0 + max(1, (o1 - o0) // 2)
+                    continue
+                break
+            if len(failed) > n_failed:
+                break
+            planner.observe(o0, o1, held.peak)
+            if budget is not None and held.peak > budget and not any(w.startswith("render: one pixel row")
+                                                                     for w in warnings):
+                warnings.append(f"render: one pixel row (row {o0}) held {held.peak / (1 << 20):,.0f} MiB of "
+                                f"renderer arrays, more than the memory budget of {budget / (1 << 20):,.0f} MiB; "
+                                f"shorten the effects' windows, raise Trace Spacing, lower the pixel samples or "
+                                f"raise Memory Budget")
+            peak = max(peak, held.peak)
+            for key, value in band_counts.items():
+                counts[key] = counts.get(key, 0) + value
+            for key, value in band_k.items():
+                kstats[key] = kstats.get(key, 0) + value
+            n_bands += 1
+            o0 = o1
+        if len(failed) == n_failed:
+            break
+    for key in ("n_segments", "n_fragments", "n_chunks", "n_trace_regions"):
+        counts.setdefault(key, 0)
+    if not traced:
+        for key in ("n_segments", "n_fragments", "n_chunks"):
+            counts.pop(key)
+    stats.update(counts)
+    stats["kernel_stats"] = kstats
+    stats["bands"] = n_bands
+    stats["peak_bytes"] = int(peak)
+    if failed:
+        stats["n_objects_traced"] -= len(failed)
+        stats["n_objects_instant"] += len(failed)
+    stats["n_emitted"] = counts.get("n_emitted", 0)
+    clock.add("total", _time.perf_counter() - t_start)
+    report(1.0, "done")
+    return out
+
+
+class _Overflow(Exception):
+    """A band of more than one row held more than the memory budget (held: the bytes it reached)."""
+
+    def __init__(self, held: int):
+        super().__init__(held)
+        self.held = int(held)
+
+
+class _Held:
+    """Bytes of the renderer's own arrays held at once in one band (what the memory budget bounds):
+    the output images, the kernel's directions, segments, fragments, emitted fragments, the
+    compositor's sorted copies and per-sample sums, the layer planes; and their peak."""
+
+    def __init__(self, base: int):
+        self.now = int(base)
+        self.peak = int(base)
+        self.items: dict = {}
+
+    def add(self, key: str, nbytes: int):
+        self.items[key] = self.items.get(key, 0) + int(nbytes)
+        self.now += int(nbytes)
+        self.peak = max(self.peak, self.now)
+
+    def drop(self, key: str):
+        self.now -= self.items.pop(key, 0)
+
+
+class _BandPlanner:
+    """Bands of output pixel rows whose estimated arrays fit the memory budget.
+
+    The estimate of a band (its sample rows: the output rows and `reach` rows on either side, for the
+    pixel filter) is the output images plus, scaled, its segments and the fragments held at once
+    (effects.limits.row_estimates summed over the traced objects), a tenth of its fragments emitted,
+    and its pixel samples' fixed costs.  After each band the scale is 1.25 times the largest ratio of
+    what a band held to its estimate so far (starting at 1), so estimates that count too much (box
+    areas, segments not merged across TAO samples) give larger bands after the first, and a band
+    that held more than the budget (the renderer splits it) gives smaller ones.  Unbounded budget:
+    one band."""
+
+    EMIT_SHARE = 0.1
+
+    def __init__(self, row_f, row_s, samples_per_row, sample_bytes, reach, chunk, base, budget):
+        self.cf = np.concatenate([[0.0], np.cumsum(row_f)])
+        self.cs = np.concatenate([[0.0], np.cumsum(row_s)])
+        self.H = int(row_f.shape[0])
+        self.per_row = float(samples_per_row) * float(sample_bytes)
+        self.reach = int(reach)
+        self.chunk = chunk
+        self.base = int(base)
+        self.budget = budget
+        self.scale = 1.0
+        self.ratio = 0.0
+
+    def _var(self, o0, o1):
+        """Estimated bytes (unscaled, without the base) of the bands [o0, o1) (arrays of o1)."""
+        s0 = max(0, o0 - self.reach)
+        s1 = np.minimum(self.H, np.asarray(o1) + self.reach)
+        f = self.cf[s1] - self.cf[s0]
+        s = self.cs[s1] - self.cs[s0]
+        held = f if not self.chunk else np.where(s > self.chunk, f * float(self.chunk) / np.maximum(s, 1.0), f)
+        return (s * SEGMENT_BYTES + held * FRAGMENT_BYTES + self.EMIT_SHARE * f * EMITTED_BYTES
+                + (s1 - s0) * self.per_row)
+
+    def next(self, o0: int) -> int:
+        if self.budget is None:
+            return self.H
+        o1 = np.arange(o0 + 1, self.H + 1)
+        fits = self.base + self.scale * self._var(o0, o1) <= self.budget
+        k = self.H - o0 if fits.all() else int(np.argmin(fits))
+        return o0 + max(k, 1)
+
+    def observe(self, o0: int, o1: int, held: int):
+        est = float(self._var(o0, o1))
+        if self.budget is None or est < 0.05 * max(self.budget - self.base, 1):
+            return      # too small to tell
+        self.ratio = max(self.ratio, (held - self.base) / est)
+        self.scale = min(16.0, max(0.05, 1.25 * self.ratio))
+
+
+def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attributes, frag_chunk, inst_scene,
+          instant_all, world, frame, dt, textures, warnings, layer_index, layer_names, layer_holdout, settings,
+          out, out_bytes, budget, clock, counts, kstats, seed_cache, should_cancel, failed, report, band_no):
+    """Render the output pixel rows o0 <= row < o1 into `out`, from the sample rows s0..s1 (reach rows
+    more on either side, for the pixel filter): trace, fragments, effects, instant render,
+    compositing, depth and filter.  Counts into `counts` and `kstats`, seconds into clock.  Returns
+    the _Held of the band; raises _Overflow when a band of more than one row holds more than the
+    budget (before anything is written)."""
+    H, W, spp = camera.height, camera.width, camera.samples
+    s0, s1 = max(0, o0 - reach), min(H, o1 + reach)
+    rows = (s0, s1)
+    p0, p1 = camera.sample_range(rows)
+    n_band = p1 - p0
+    split = budget is not None and o1 - o0 > 1
+    held = _Held(out_bytes)
+
+    def progress(f, message):
+        report((o0 + f * (o1 - o0)) / H, f"band {band_no + 1} (rows {o0}..{o1 - 1} of {H}): {message}")
+
+    # -- trace kernel --------------------------------------------------------------------------
+    t0 = _time.perf_counter()
+    segs = {}               # frame of reference -> [Segments per traced object]
     for k, (i, obj, _, ref) in enumerate(traced):
         _cancelled(should_cancel)
 
@@ -228,54 +421,58 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             # until the next message)
             note = "" if kernels_ready() else " (loading, or after installing compiling the trace kernel: " \
                                               "up to a minute)"
-            report(0.7 * (k + float(f)) / max(len(traced), 1), f"tracing object {k + 1} of {len(traced)}{note}")
+            progress(0.6 * (k + float(f)) / max(len(traced), 1), f"tracing object {k + 1} of {len(traced)}{note}")
 
         obj_progress(0.0)
         one: dict = {}
         regions = plans.get(ref, {}).get(i)
-        segs.setdefault(ref, []).append(trace_object(obj.motion, camera, obj_index=i, windows=windows[ref][i],
-                                                     regions=regions, should_cancel=should_cancel,
-                                                     progress=obj_progress, stats=one, end_attributes=False))
-        stats["n_trace_regions"] += 1 if regions is None else len(regions)
+        held.add("directions", n_band * 24)
+        seg = trace_object(obj.motion, camera, obj_index=i, windows=windows[ref][i], regions=regions,
+                           should_cancel=should_cancel, progress=obj_progress, stats=one, end_attributes=False,
+                           prepared=prepared[k], rows=rows)
+        held.drop("directions")
+        held.add("segments", seg.nbytes())
+        segs.setdefault(ref, []).append(seg)
+        counts["n_trace_regions"] = counts.get("n_trace_regions", 0) + (1 if regions is None else len(regions))
         for key, value in one.items():
             if isinstance(value, (int, float)):
                 kstats[key] = kstats.get(key, 0) + value
+        if split and held.now > budget:
+            raise _Overflow(held.now)
     clock.add("kernel", _time.perf_counter() - t0)
-    stats["kernel_stats"] = kstats
-    report(0.7, "fragments")
+    progress(0.6, "fragments and effects")
 
     # -- fragments and effect programs, per frame of reference and range of pixel samples -----
-    _cancelled(should_cancel)
+    cam_rows = camera.in_rows(rows)
     parts = []            # EmittedSet per effect run
     shifted_parts = []    # per part: (m,) bool, emitted by an effect after a time shift
     if traced:
-        stats["n_segments"] = 0
-        stats["n_fragments"] = 0
-        stats["n_chunks"] = 0
-        attributes = _fragment_attributes(traced)
-        stats["fragment_attributes"] = attributes
-        budget = chunk_segments if chunk_segments is not None else CHUNK_SEGMENTS
-        if not all(_sample_local(effects) for _, _, effects, _ in traced):
-            budget = None
-    failed: dict = {}     # scene index of a traced object whose effects failed -> the warning given
+        counts.setdefault("n_segments", 0)
+        counts.setdefault("n_fragments", 0)
+        counts.setdefault("n_chunks", 0)
     for ref in list(segs):
         group = [t for t in traced if t[3] == ref]
         ref_segs = segs.pop(ref)
         segments = ref_segs[0] if len(ref_segs) == 1 else Segments.concat(ref_segs)
+        if len(ref_segs) > 1:
+            held.add("segments", segments.nbytes())
+            held.drop("segments")
+            held.add("segments", sum(s.nbytes() for seg_list in segs.values() for s in seg_list)
+                     + segments.nbytes())
         del ref_segs
-        stats["n_segments"] += len(segments)
+        counts["n_segments"] += len(segments)
         motions = [None] * len(scene.objects)
         for i, o, _, _ in group:
             motions[i] = o.motion
         t0 = _time.perf_counter()
-        chunks = _sample_chunks(segments.sample, n_samples, budget)
-        stats["n_chunks"] += len(chunks)
+        chunks = _sample_chunks(segments.sample, p0, p1, frag_chunk)
+        counts["n_chunks"] += len(chunks)
         if len(chunks) > 1:
             # segment rows grouped by range, increasing within each: a stable sort of small range
             # numbers (radix sort for int16, O(n))
             of_sample = np.repeat(np.arange(len(chunks), dtype=np.int16 if len(chunks) < 2 ** 15 else np.int64),
                                   [b - a for a, b in chunks])
-            cid = of_sample[segments.sample]
+            cid = of_sample[segments.sample - p0]
             del of_sample
             order = np.argsort(cid, kind="stable")
             ends = np.cumsum(np.bincount(cid, minlength=len(chunks)))
@@ -284,52 +481,57 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         for c in range(len(chunks)):
             _cancelled(should_cancel)
             t0 = _time.perf_counter()
-            rows = None if len(chunks) == 1 else order[(ends[c - 1] if c else 0):ends[c]]
+            sel = None if len(chunks) == 1 else order[(ends[c - 1] if c else 0):ends[c]]
+            max_bytes = max(budget - held.now, 0) if split else budget
             try:
-                frags = make_fragments(segments, motions, camera, dt, windows=windows[ref], rows=rows,
-                                       attributes=attributes, max_bytes=settings.memory_budget)
+                frags = make_fragments(segments, motions, cam_rows, dt, windows=windows[ref], rows=sel,
+                                       attributes=attributes, max_bytes=max_bytes)
             except FragmentBudgetError as err:
+                if split:
+                    raise _Overflow(held.now + err.nbytes) from None
                 names = ", ".join(f"'{o.name}'" for _, o, _, _ in group)
                 raise RenderError(f"objects {names}: their effects' windows in time bins of Trace Spacing "
-                                  f"{dt:g} frames make {err.n_fragments:,} fragments ({err.nbytes >> 20:,} MiB), "
-                                  f"more than the memory budget of {settings.memory_budget >> 20:,} MiB; "
+                                  f"{dt:g} frames make {err.n_fragments:,} fragments ({err.nbytes >> 20:,} MiB) in one "
+                                  f"row of pixel samples, more than the memory budget of {budget >> 20:,} MiB; "
                                   f"shorten the effects' windows (Past/Future), raise Render Properties > "
                                   f"Motion Effects > Trace Spacing, or raise Memory Budget") from None
-            del rows
+            del sel
+            held.add("fragments", frags.nbytes())
             clock.add("fragments", _time.perf_counter() - t0)
-            stats["n_fragments"] += len(frags)
-            report(0.7 + 0.15 * c / len(chunks), "effects")
+            counts["n_fragments"] += len(frags)
+            progress(0.6 + 0.25 * c / len(chunks), "effects")
             for part, after_shift in _run_effects(frags, group, scene, camera, world, frame, dt, textures,
-                                                  warnings, layer_index, clock, stats, seed_cache,
+                                                  warnings, layer_index, clock, counts, seed_cache,
                                                   should_cancel, failed):
                 parts.append(part)
                 shifted_parts.append(np.full(len(part), after_shift))
+                held.add("emitted", _emitted_bytes(part))
+            held.drop("fragments")
             del frags
+        held.drop("segments")
+        held.add("segments", sum(s.nbytes() for seg_list in segs.values() for s in seg_list))
         del segments
         if len(chunks) > 1:
             del order
     if failed:
-        # what an earlier range of pixel samples (or frame of reference) emitted for them goes too:
-        # they render instantly, as the scene gave them
+        # what this band emitted for an object whose effects failed goes (the caller starts the bands
+        # again when that is new): it renders instantly, as the scene gave it
         keep = [k for k, part in enumerate(parts) if int(part.obj[0]) not in failed]
         parts = [parts[k] for k in keep]
         shifted_parts = [shifted_parts[k] for k in keep]
-        instant.extend((i, scene.objects[i]) for i in sorted(failed))
-        instant.sort(key=lambda io: io[0])
-        stats["n_objects_traced"] -= len(failed)
-        stats["n_objects_instant"] += len(failed)
-    report(0.85, "instant render")
+    progress(0.85, "instant render")
 
     # -- instant render of objects without effects -------------------------------------------
     _cancelled(should_cancel)
-    if instant:
+    if inst_scene is not None:
         t0 = _time.perf_counter()
-        fi = instant_fragments([(i, o.motion) for i, o in instant], camera, frame)
+        fi = inst_scene.fragments(rows)
         clock.add("instant", _time.perf_counter() - t0)
-        stats["n_instant_hits"] = len(fi)
+        held.add("instant", fi.nbytes())
+        counts["n_instant_hits"] = counts.get("n_instant_hits", 0) + len(fi)
         inst_layer = layer_index.get(get_effect("INSTANT").layer, -1)
         t0 = _time.perf_counter()
-        for i, obj in instant:
+        for i, obj in instant_all:
             _cancelled(should_cancel)
             sel = np.flatnonzero(fi.obj == i)
             if sel.size == 0:
@@ -337,25 +539,39 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             fo = fi.take(sel)
             col = shade(fo, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings,
                         motion=obj.motion)
-            parts.append(EmittedSet(sample=fo.sample, depth=fo.depth, coverage=np.ones(sel.size), color=col,
-                                    layer=np.full(sel.size, inst_layer, np.int32),
-                                    obj=np.full(sel.size, i, np.int32), time=fo.time))
+            part = EmittedSet(sample=fo.sample, depth=fo.depth, coverage=np.ones(sel.size), color=col,
+                              layer=np.full(sel.size, inst_layer, np.int32), obj=np.full(sel.size, i, np.int32),
+                              time=fo.time)
+            parts.append(part)
             shifted_parts.append(np.zeros(sel.size, bool))
+            held.add("emitted", _emitted_bytes(part))
+        held.drop("instant")
+        del fi
         clock.add("shading", _time.perf_counter() - t0)
 
     # -- compositing ---------------------------------------------------------------------------
     _cancelled(should_cancel)
+    progress(0.9, "compositing")
     t0 = _time.perf_counter()
     emitted = EmittedSet.concat(parts)
+    held.add("emitted", _emitted_bytes(emitted))
+    del parts
+    held.drop("emitted")
+    held.add("emitted", _emitted_bytes(emitted))
+    emitted.sample = emitted.sample - p0          # the band's own sample numbers, from 0
     # EmittedSet.concat drops empty parts; so does this
-    shifted = np.concatenate([f for f, e in zip(shifted_parts, parts) if len(e)] or [np.zeros(0, bool)])
-    stats["n_emitted"] = len(emitted)
+    shifted = np.concatenate([f for f in shifted_parts if len(f)] or [np.zeros(0, bool)])
+    counts["n_emitted"] = counts.get("n_emitted", 0) + len(emitted)
     try:
-        comp = Compositor(emitted, n_samples)
+        comp = Compositor(emitted, n_band)
     except ValueError as err:
         raise RenderError(f"compositing: {err}") from None
+    held.add("compositor", len(emitted) * 60)
+    held.add("scan", n_band * 48)
     rgb, alpha, nearest = comp.composite()
     planes = [over_background(rgb, alpha, world, settings.transparent)]
+    del rgb, alpha
+    held.add("planes", n_band * 32)
     shift_layer = layer_index.get(get_effect("TIME_SHIFT").layer, -1)
     for li in range(len(layer_names)):
         _cancelled(should_cancel)     # one layer composite between polls
@@ -364,30 +580,40 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         else:
             lr, la, _ = comp.layer_composite(li, holdout=layer_holdout)
         planes.append(rgba(lr, la))
-    h, w, s = camera.height, camera.width, camera.samples
-    depth = nearest.reshape(h, w, s).min(axis=2)
+        held.add("planes", n_band * 32)
+    del comp, emitted, shifted
+    held.drop("compositor")
+    held.drop("emitted")
+    held.drop("scan")
+    if split and held.peak > budget:
+        raise _Overflow(held.peak)
+    depth = nearest.reshape(s1 - s0, W, spp)[o0 - s0:o1 - s0].min(axis=2)
     depth[~np.isfinite(depth)] = NO_DEPTH
+    out[DEPTH.name][o0:o1, :, 0] = depth
+    del nearest, depth
     clock.add("compositing", _time.perf_counter() - t0)
-    report(0.95, "pixel filter")
+    progress(0.95, "pixel filter")
 
     # -- pixel filter --------------------------------------------------------------------------
     # one layer at a time, polling cancel between them (the filter works per channel: the same bits
-    # as filtering all layers at once)
+    # as filtering all layers at once), the band's output rows from its sample rows
     t0 = _time.perf_counter()
-    positions = camera.sample_positions() if settings.filter != "BOX" else None
-    filtered = []
-    for plane in planes:
+    positions = camera.sample_positions(rows=rows) if settings.filter != "BOX" else None
+    if positions is not None:
+        held.add("positions", positions.nbytes)
+    names = [COMBINED.name] + list(layer_names)
+    for name, k in zip(names, range(len(planes))):
         _cancelled(should_cancel)
-        filtered.append(pixel_filter(plane, camera, settings.filter, settings.filter_width, positions=positions))
-    del positions
+        out[name][o0:o1] = pixel_filter(planes[k], camera, settings.filter, settings.filter_width,
+                                        positions=positions, sample_rows=rows, out_rows=(o0, o1))
+        planes[k] = None
+    del positions, planes
     clock.add("filter", _time.perf_counter() - t0)
+    return held
 
-    out = {COMBINED.name: filtered[0].astype(dtype), DEPTH.name: depth[:, :, None].astype(dtype)}
-    for li, name in enumerate(layer_names):
-        out[name] = filtered[li + 1].astype(dtype)
-    clock.add("total", _time.perf_counter() - t_start)
-    report(1.0, "done")
-    return out
+
+def _emitted_bytes(em) -> int:
+    return int(sum(getattr(em, f).nbytes for f in ("sample", "depth", "coverage", "color", "layer", "obj", "time")))
 
 
 class _NoCameraFrame(ValueError):
@@ -501,18 +727,16 @@ def _sample_local(effects) -> bool:
     return True
 
 
-def _sample_chunks(sample: np.ndarray, n_samples: int, budget: int | None) -> list:
-    """Ranges [s0, s1) of pixel samples holding about `budget` segments each, covering all samples
-    (one range when budget is None or everything fits)."""
+def _sample_chunks(sample: np.ndarray, p0: int, p1: int, budget: int | None) -> list:
+    """Ranges [a, b) of the pixel samples p0..p1-1 (a band's) holding about `budget` segments each,
+    covering them all (one range when budget is None or everything fits)."""
     n = int(sample.shape[0])
     if budget is None or n <= budget:
-        return [(0, n_samples)]
-    if budget < 1:
-        raise RenderError(f"render: chunk_segments must be >= 1, got {budget}")
-    cum = np.cumsum(np.bincount(sample, minlength=n_samples))
+        return [(p0, p1)]
+    cum = np.cumsum(np.bincount(sample - p0, minlength=p1 - p0))
     k = -(-n // int(budget))
     cuts = np.searchsorted(cum, np.arange(1, k) * (n / k), side="left") + 1
-    edges = np.unique(np.concatenate([[0], np.clip(cuts, 0, n_samples), [n_samples]]))
+    edges = np.unique(np.concatenate([[0], np.clip(cuts, 0, p1 - p0), [p1 - p0]])) + p0
     return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
 
 

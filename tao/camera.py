@@ -11,6 +11,7 @@ Depth is planar camera depth (-z), the same for both.
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,6 +30,9 @@ class Camera:
     samples       pixel samples per pixel (1 = the pixel centre exactly)
     seed          seed of the stratified jitter when samples > 1
     """
+
+    # rows (r0, r1) of a camera made by in_rows (not a field: None for every camera made directly)
+    band = None
 
     matrix_world: np.ndarray
     width: int
@@ -114,40 +118,93 @@ class Camera:
         return np.stack([px, py], axis=-1)
 
     # -- pixel samples ----------------------------------------------------------------------------
-    def sample_offsets(self) -> np.ndarray:
-        """(H*W, S, 2) sub-pixel offsets in [0, 1)^2.  S = 1 gives the pixel centre exactly;
-        otherwise stratified jitter on a ceil(sqrt(S)) grid with a fixed seed (deterministic)."""
-        n_pix = self.width * self.height
+    # rows: (r0, r1), the pixel rows r0 <= row < r1 only (a band of the image, effects/render.py):
+    # the same values, bit for bit, as the whole image's arrays give those rows, at the cost of the
+    # rows alone.
+    def _rows(self, rows):
+        if rows is None:
+            return 0, self.height
+        r0, r1 = (int(r) for r in rows)
+        if not 0 <= r0 <= r1 <= self.height:
+            raise ValueError(f"camera: rows must satisfy 0 <= r0 <= r1 <= {self.height}, got {rows!r}")
+        return r0, r1
+
+    def sample_offsets(self, rows=None) -> np.ndarray:
+        """(H*W, S, 2) sub-pixel offsets in [0, 1)^2 ((r1 - r0)*W, S, 2 for rows).  S = 1 gives the
+        pixel centre exactly; otherwise stratified jitter on a ceil(sqrt(S)) grid with a fixed seed
+        (deterministic): one draw of the seeded stream per value in pixel, sample, axis order, so a
+        band of rows skips the draws of the rows before it (PCG64.advance) and gets the same bits."""
+        r0, r1 = self._rows(rows)
+        n_pix = (r1 - r0) * self.width
         s = self.samples
         if s == 1:
             return np.full((n_pix, 1, 2), 0.5)
         m = int(np.ceil(np.sqrt(s)))
-        rows = int(np.ceil(s / m))
+        grid_rows = int(np.ceil(s / m))
         k = np.arange(s)
-        cell = np.stack([(k % m) / m, (k // m) / rows], axis=1)
+        cell = np.stack([(k % m) / m, (k // m) / grid_rows], axis=1)
         rng = np.random.default_rng(self.seed)
-        jitter = rng.random((n_pix, s, 2)) * np.array([1.0 / m, 1.0 / rows])
+        if r0:
+            rng.bit_generator.advance(r0 * self.width * s * 2)
+        jitter = rng.random((n_pix, s, 2)) * np.array([1.0 / m, 1.0 / grid_rows])
         return cell[None, :, :] + jitter
 
-    def sample_positions(self) -> np.ndarray:
+    def sample_positions(self, rows=None) -> np.ndarray:
         """(P, 2) continuous pixel coordinates of every pixel sample; sample index
-        p = (row * width + column) * samples + s."""
-        ys, xs = np.mgrid[0:self.height, 0:self.width]
+        p = (row * width + column) * samples + s.  rows=(r0, r1): the samples of those rows only,
+        p - r0 * width * samples."""
+        if rows is None and self.band is not None:
+            return self.sparse_rows(self.sample_positions(self.band), self.band)
+        r0, r1 = self._rows(rows)
+        ys, xs = np.mgrid[r0:r1, 0:self.width]
         base = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float64)
-        pos = base[:, None, :] + self.sample_offsets()
+        pos = base[:, None, :] + self.sample_offsets(rows)
         return pos.reshape(-1, 2)
 
-    def sample_directions(self, positions: np.ndarray | None = None) -> np.ndarray:
-        """(P, 3) kernel directions D = (u, v, -1) of the pixel samples (camera space).  The trace
-        kernel reads only u and v: it relies on the third component being exactly -1."""
+    def sample_directions(self, positions: np.ndarray | None = None, rows=None) -> np.ndarray:
+        """(P, 3) kernel directions D = (u, v, -1) of the pixel samples (camera space), of `positions`
+        when given, else of all samples or of the rows (r0, r1).  The trace kernel reads only u and v:
+        it relies on the third component being exactly -1."""
         if positions is None:
-            positions = self.sample_positions()
+            if rows is None and self.band is not None:
+                return self.sparse_rows(self.sample_directions(rows=self.band), self.band)
+            positions = self.sample_positions(rows)
         u0, v0, u1, v1 = self.frame
         d = np.empty((positions.shape[0], 3))
         d[:, 0] = u0 + positions[:, 0] / self.width * (u1 - u0)
         d[:, 1] = v0 + positions[:, 1] / self.height * (v1 - v0)
         d[:, 2] = -1.0
         return d
+
+    def sample_range(self, rows=None) -> tuple:
+        """[p0, p1): the pixel sample indices of the rows (r0, r1) (all samples: rows None)."""
+        r0, r1 = self._rows(rows)
+        n = self.width * self.samples
+        return r0 * n, r1 * n
+
+    def sparse_rows(self, values: np.ndarray, rows) -> np.ndarray:
+        """A (P, ...) array indexed by global pixel sample that holds `values` (the rows' samples,
+        e.g. sample_directions(rows=rows)) at the rows and 0 elsewhere.  The zeros are never written,
+        and numpy's np.zeros maps their pages only when they are touched, so the array costs the
+        memory of the rows alone; for code that indexes pixel samples globally but reads only these
+        rows (the trace kernel's directions, effects/render.py's bands)."""
+        p0, p1 = self.sample_range(rows)
+        values = np.asarray(values, dtype=np.float64)
+        if values.shape[0] != p1 - p0:
+            raise ValueError(f"camera: sparse_rows needs the {p1 - p0} samples of rows {rows!r}, got "
+                             f"{values.shape[0]}")
+        out = np.zeros((self.n_pixel_samples,) + values.shape[1:])
+        out[p0:p1] = values
+        return out
+
+    def in_rows(self, rows) -> "Camera":
+        """This camera for work on the pixel rows (r0, r1) only, by code that asks for every pixel
+        sample's position or direction (sample_positions() / sample_directions() without arguments)
+        and then reads only the rows' (tao/fragments.py, the trace kernel): those two return
+        sparse_rows arrays.  Everything else, sample indices included, is this camera's."""
+        cam = copy.copy(self)
+        cam.band = self._rows(rows)
+        return cam
 
     def world_rays(self, positions: np.ndarray | None = None):
         """(origins (P, 3), unit directions (P, 3)) in world space, for closest-hit ray casting."""

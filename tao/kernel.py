@@ -1925,9 +1925,20 @@ def kernels_ready() -> bool:
     return bool(_run_bands.signatures)   # (_tve, which it calls, is compiled or loaded with it)
 
 
+def prepare_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows: list | None = None,
+                   merge: bool = True, end_attributes: bool = True) -> _Prepared:
+    """One object's TAO in camera space, ready for trace_object(prepared=...): made once and traced
+    band after band (effects/render.py) instead of once per call.  The arguments are trace_object's."""
+    _check_inputs(motion, camera, obj_index)
+    if windows is None and motion.n_samples == 1:
+        windows = [(float(motion.times[0]), float(motion.times[0]))]
+    return _Prepared(motion, camera, obj_index, windows, merge, end_attributes)
+
+
 def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows: list | None = None,
                  should_cancel=None, progress=None, stats: dict | None = None, merge: bool = True,
-                 end_attributes: bool = True, regions=None) -> Segments:
+                 end_attributes: bool = True, regions=None, prepared: _Prepared | None = None,
+                 rows=None) -> Segments:
     """All trace segments of one object's TAO for every pixel sample of the camera (or of `regions`).
 
     windows: absolute (t_lo, t_hi) frame ranges (merged; clamped to the sampled range of a moving
@@ -1952,7 +1963,12 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     one preparation of the TAO over `windows` (None: the union of the windows_r), and each gets
     exactly the segments a whole-image trace over windows_r gives it (in another order, with other
     trace ids; the regions of one pixel sample should not overlap in time, or it gets both's).
-    A static object ignores regions (it is traced everywhere over `windows`, else their union)."""
+    A static object ignores regions (it is traced everywhere over `windows`, else their union).
+    prepared: prepare_object's result for this motion and camera (then windows, merge and
+    end_attributes are the prepared ones; regions still need their windows inside them).
+    rows: (r0, r1): only the pixel rows r0 <= row < r1 are traced (regions, or the whole image,
+    clipped to them), each sample getting the same segments as without rows; the kernel's
+    directions are made for those rows alone (Camera.sparse_rows)."""
     from .traces import connect_traces
 
     _check_inputs(motion, camera, obj_index)
@@ -1966,15 +1982,27 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
             regions = None
     acc = _new_stats()
     t0 = time.perf_counter()
-    D = np.ascontiguousarray(camera.sample_directions())
-    if windows is None and motion.n_samples == 1:
-        windows = [(float(motion.times[0]), float(motion.times[0]))]
-    prep = _Prepared(motion, camera, obj_index, windows, merge, end_attributes)
+    if rows is None:
+        D = np.ascontiguousarray(camera.sample_directions())
+    else:
+        D = camera.sparse_rows(camera.sample_directions(rows=rows), rows)
+    if prepared is not None:
+        if prepared.motion is not motion or prepared.obj != int(obj_index):
+            raise ValueError(f"trace_object: object '{motion.name}' was given another object's preparation")
+        prep = prepared
+    else:
+        prep = prepare_object(motion, camera, obj_index, windows, merge, end_attributes)
     jobs = None
-    if regions is not None:
+    if regions is not None or rows is not None:
         whole = [(0, camera.width - 1, 0, camera.height - 1)]
-        jobs = [(_clip_ranges(prep.times, _intersect_windows(w, prep.windows)), whole if r is None else r)
-                for w, r in regions]
+        if regions is None:
+            regions = [(prep.windows, None)]
+        jobs = [(_clip_ranges(prep.times, _intersect_windows(w, prep.windows)) if not prep.static else prep.clip,
+                 whole if r is None else r) for w, r in regions]
+        if rows is not None:
+            r0, r1 = int(rows[0]), int(rows[1]) - 1
+            jobs = [(clip, [(c0, c1, max(a, r0), min(b, r1)) for c0, c1, a, b in rects
+                            if max(a, r0) <= min(b, r1)]) for clip, rects in jobs]
     acc["time_setup"] += time.perf_counter() - t0
     prog = _Progress(prep.per_int.sum(), progress, should_cancel)
     seg, traced = _trace_prepared(prep, camera, D, prog, acc, jobs)
