@@ -478,28 +478,45 @@ def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attrib
             ends = np.cumsum(np.bincount(cid, minlength=len(chunks)))
             del cid
         clock.add("fragments", _time.perf_counter() - t0)
-        for c in range(len(chunks)):
+        queue = [(a, b, None if len(chunks) == 1 else order[(ends[c - 1] if c else 0):ends[c]])
+                 for c, (a, b) in enumerate(chunks)]
+        if len(chunks) > 1:
+            del order
+        n_done = 0
+        while queue:
             _cancelled(should_cancel)
             t0 = _time.perf_counter()
-            sel = None if len(chunks) == 1 else order[(ends[c - 1] if c else 0):ends[c]]
-            max_bytes = max(budget - held.now, 0) if split else budget
+            a, b, sel = queue.pop(0)
+            # a band of several rows that does not fit is split (_Overflow); in one of one row the
+            # fragments get what is left of the budget (a quarter of it at least), and a range of
+            # pixel samples whose fragments need more is halved (built-in programs work per sample)
+            max_bytes = None if budget is None else \
+                max(budget - held.now, 0) if split else max(budget - held.now, budget // 4)
             try:
                 frags = make_fragments(segments, motions, cam_rows, dt, windows=windows[ref], rows=sel,
                                        attributes=attributes, max_bytes=max_bytes)
             except FragmentBudgetError as err:
                 if split:
                     raise _Overflow(held.now + err.nbytes) from None
+                if frag_chunk is not None and b - a > 1:
+                    idx = np.arange(len(segments)) if sel is None else sel
+                    low = segments.sample[idx] < (a + b) // 2
+                    queue[:0] = [(a, (a + b) // 2, idx[low]), ((a + b) // 2, b, idx[~low])]
+                    counts["n_chunks"] += 1
+                    continue
                 names = ", ".join(f"'{o.name}'" for _, o, _, _ in group)
                 raise RenderError(f"objects {names}: their effects' windows in time bins of Trace Spacing "
-                                  f"{dt:g} frames make {err.n_fragments:,} fragments ({err.nbytes >> 20:,} MiB) in one "
-                                  f"row of pixel samples, more than the memory budget of {budget >> 20:,} MiB; "
-                                  f"shorten the effects' windows (Past/Future), raise Render Properties > "
-                                  f"Motion Effects > Trace Spacing, or raise Memory Budget") from None
+                                  f"{dt:g} frames make {err.n_fragments:,} fragments ({err.nbytes >> 20:,} MiB) in "
+                                  f"{'one pixel sample' if b - a == 1 else 'one row of pixel samples'}, more than "
+                                  f"the memory budget of {budget >> 20:,} MiB leaves; shorten the effects' windows "
+                                  f"(Past/Future), raise Render Properties > Motion Effects > Trace Spacing, or "
+                                  f"raise Memory Budget") from None
             del sel
             held.add("fragments", frags.nbytes())
             clock.add("fragments", _time.perf_counter() - t0)
             counts["n_fragments"] += len(frags)
-            progress(0.6 + 0.25 * c / len(chunks), "effects")
+            n_done += 1
+            progress(0.6 + 0.25 * min(n_done / len(chunks), 1.0), "effects")
             for part, after_shift in _run_effects(frags, group, scene, camera, world, frame, dt, textures,
                                                   warnings, layer_index, clock, counts, seed_cache,
                                                   should_cancel, failed):
@@ -511,8 +528,6 @@ def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attrib
         held.drop("segments")
         held.add("segments", sum(s.nbytes() for seg_list in segs.values() for s in seg_list))
         del segments
-        if len(chunks) > 1:
-            del order
     if failed:
         # what this band emitted for an object whose effects failed goes (the caller starts the bands
         # again when that is new): it renders instantly, as the scene gave it

@@ -61,3 +61,159 @@ def test_tiled_equals_untiled_bit_for_bit_box():
     for k in ("n_emitted:SPEED_LINES", "n_emitted:STROBOSCOPIC", "n_emitted:MOTION_BLUR", "n_instant_hits"):
         assert many[k] == one[k] > 0, k
     _assert_bit_identical(ref, got)
+
+
+def test_tiled_equals_untiled_with_a_blackman_harris_filter_of_radius_two():
+    # filter width 3.2: every pixel reads samples 2 rows away, so bands overlap by 2 sample rows
+    sc = _ball_scene(width=80, height=45, spp=2, filt="BLACKMAN_HARRIS", fw=3.2)
+    ref, one = _render(sc, UNBOUNDED)
+    budget = one["peak_bytes"] // 3
+    got, many = _render(sc, budget)
+    assert many["bands"] >= 4 and many["peak_bytes"] <= budget
+    _assert_bit_identical(ref, got)
+
+
+def test_need_driven_and_full_traces_are_each_tiled_bit_for_bit():
+    """The issue's rolling ball (effects/need.py traces the long speed-line window only near the
+    seeds' paths; need_driven=False everywhere): at a budget of a sixth of the untiled peak."""
+    sc = _issue_ball(72, 40, 2)
+    for need in (True, False):
+        ref, one = _render(sc, UNBOUNDED, need_driven=need)
+        budget = one["peak_bytes"] // 6
+        got, many = _render(sc, budget, need_driven=need)
+        assert many["bands"] >= 4 and many["peak_bytes"] <= budget, (need, many["bands"], many["peak_bytes"])
+        assert many["n_emitted"] == one["n_emitted"] > 0
+        _assert_bit_identical(ref, got)
+
+
+def _issue_ball(width, height, spp):
+    verts, faces, uvs = scenes.uv_sphere(1.0, 32, 20)
+    times = np.linspace(1.0, 48.0, 47 * 2 + 1)
+    pos = []
+    for t in times:
+        f = (t - 1.0) / 47.0
+        ang = -4.0 * math.pi * f
+        c, s = math.cos(ang), math.sin(ang)
+        rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+        pos.append(verts @ rot.T + [-6.0 + 12.0 * f, 0.0, 0.0])
+    motion = MotionData("Ball", faces, times, np.array(pos))
+    from motion_effects.effects.scene import Light, RenderSettings, SceneSnapshot
+    effects = [EffectInstance("SPEED_LINES", window_past=20.0, name="Lines"),
+               EffectInstance("MOTION_BLUR", window_past=2.0, name="Blur")]
+    ball = ObjectSnapshot("Ball", motion, material=Material(base_color=(0.8, 0.3, 0.1)), effects=effects)
+    cam = Camera(look_at((0.0, -16.0, 0.0), (0.0, 0.0, 0.0), up=(0, 0, 1)), width, height,
+                 perspective_frame(width, height), samples=spp)
+    return SceneSnapshot(cam, [ball], lights=[Light("SUN", direction=(0.3, 0.6, -1.0), energy=3.0)],
+                         settings=RenderSettings(frame=30.0, dt=0.1, world_color=(0.05, 0.05, 0.05)))
+
+
+def test_a_tiny_budget_is_kept_and_gives_the_unbounded_image():
+    """Budget 8 MiB at 120x68, 4 samples: the renderer's own arrays (output images, directions,
+    segments, fragments, emitted fragments, compositing) never held more in any band."""
+    sc = _issue_ball(120, 68, 4)
+    ref, one = _render(sc, UNBOUNDED)
+    got, many = _render(sc, 8 << 20)
+    print("untiled peak", one["peak_bytes"], "bands", many["bands"], "peak", many["peak_bytes"])
+    assert one["peak_bytes"] > 4 * (8 << 20)
+    assert many["peak_bytes"] <= 8 << 20 and many["bands"] >= 5
+    assert not [w for w in many["warnings"] if "memory budget" in w]
+    assert many["n_fragments"] == one["n_fragments"] and many["n_segments"] == one["n_segments"]
+    _assert_bit_identical(ref, got)
+
+
+def test_one_row_that_cannot_fit_names_object_and_effect():
+    """Trace Spacing 1e-4 over a 20-frame window: millions of fragments in one pixel row, more than a
+    1 MiB budget: LimitError naming the object and the longest effect, and the render gives that
+    sentence and draws the object without effects."""
+    sc = _issue_ball(64, 36, 1)
+    sc.settings.dt = 1e-4
+    sc.settings.memory_budget = 1 << 20
+    obj = sc.objects[0]
+    w = required_windows(obj.effects, sc.settings.frame, dt=sc.settings.dt)
+    with pytest.raises(LimitError, match=r"object 'Ball', effect 'Lines': .* in one row of pixel samples .* "
+                                         r"more than the memory budget of 1 MiB; shorten the effect's window") as err:
+        check_object("Ball", obj.effects, w, obj.motion, sc.camera, sc.settings)
+    assert err.value.obj == "Ball" and err.value.effect == "Lines"
+    stats = {}
+    render(sc, stats=stats)
+    msg = [m for m in stats["warnings"] if "in one row of pixel samples" in m]
+    assert len(msg) == 1 and "object 'Ball', effect 'Lines'" in msg[0] and "without effects" in msg[0]
+    assert stats["n_objects_traced"] == 0 and stats["n_objects_instant"] == 1
+
+
+def test_cancel_during_the_bands_stops_the_render():
+    sc = _issue_ball(96, 54, 2)
+    sc.settings.memory_budget = 2 << 20
+    seen = []
+
+    def progress(f, message=""):
+        seen.append(message)
+
+    def should_cancel():
+        # cancel once the third band has started
+        return any(m.startswith("band 3 ") for m in seen)
+
+    with pytest.raises(TraceCancelled):
+        render(sc, progress=progress, should_cancel=should_cancel)
+    assert any(m.startswith("band 2 ") for m in seen)
+    assert not any(m.startswith("band 4 ") for m in seen)
+
+
+def test_camera_rows_are_the_whole_image_rows():
+    cam = Camera(look_at((0.0, -5.0, 1.0), (0.0, 0.0, 0.0)), 37, 23, perspective_frame(37, 23), samples=5, seed=7)
+    pos = cam.sample_positions()
+    dirs = cam.sample_directions()
+    for r0, r1 in ((0, 1), (3, 9), (22, 23), (0, 23)):
+        p0, p1 = cam.sample_range((r0, r1))
+        assert (p0, p1) == (r0 * 37 * 5, r1 * 37 * 5)
+        assert np.array_equal(cam.sample_positions(rows=(r0, r1)), pos[p0:p1])
+        assert np.array_equal(cam.sample_directions(rows=(r0, r1)), dirs[p0:p1])
+        band = cam.in_rows((r0, r1))
+        assert np.array_equal(band.sample_positions()[p0:p1], pos[p0:p1])
+        assert np.array_equal(band.sample_directions()[p0:p1], dirs[p0:p1])
+        assert not band.sample_positions()[:p0].any() and not band.sample_positions()[p1:].any()
+    with pytest.raises(ValueError, match="rows"):
+        cam.sample_positions(rows=(5, 24))
+
+
+def test_trace_object_in_rows_with_a_preparation_gives_the_rows_segments():
+    from motion_effects.tao.kernel import prepare_object
+    sc = _issue_ball(48, 27, 2)
+    m, cam = sc.objects[0].motion, sc.camera
+    win = [(20.0, 30.0)]
+    full = trace_object(m, cam, windows=win, end_attributes=False)
+    prep = prepare_object(m, cam, windows=win, end_attributes=False)
+    n = cam.width * cam.samples
+    total = 0
+    for r0, r1 in ((0, 12), (12, 13), (13, 15), (15, 27)):
+        part = trace_object(m, cam, windows=win, end_attributes=False, prepared=prep, rows=(r0, r1))
+        sel = (full.sample >= r0 * n) & (full.sample < r1 * n)
+        assert len(part) == int(sel.sum())
+        total += len(part)
+        a, b = full.take(sel), part
+        ka = np.lexsort((a.t0, a.face, a.sample))
+        kb = np.lexsort((b.t0, b.face, b.sample))
+        for f in ("sample", "face", "t0", "t1", "tau0", "tau1", "kind0", "kind1", "edge0", "edge1"):
+            assert np.array_equal(getattr(a, f)[ka], getattr(b, f)[kb]), f
+    assert total == len(full) > 0
+    with pytest.raises(ValueError, match="another object's preparation"):
+        trace_object(m, cam, obj_index=3, windows=win, prepared=prep, rows=(0, 3))
+
+
+def test_pixel_filter_rows_are_the_whole_image_rows():
+    from motion_effects.effects.filter import filter_reach, pixel_filter
+    cam = Camera(look_at((0.0, -5.0, 1.0), (0.0, 0.0, 0.0)), 19, 17, perspective_frame(19, 17), samples=3)
+    vals = np.random.default_rng(1).random((cam.n_pixel_samples, 4))
+    for kind, width in (("BOX", 1.0), ("BLACKMAN_HARRIS", 1.5), ("BLACKMAN_HARRIS", 4.5)):
+        whole = pixel_filter(vals, cam, kind, width)
+        reach = filter_reach(kind, width)
+        for o0, o1 in ((0, 4), (4, 5), (5, 13), (13, 17)):
+            s0, s1 = max(0, o0 - reach), min(17, o1 + reach)
+            p0, p1 = cam.sample_range((s0, s1))
+            got = pixel_filter(vals[p0:p1], cam, kind, width, positions=cam.sample_positions(rows=(s0, s1)),
+                               sample_rows=(s0, s1), out_rows=(o0, o1))
+            assert np.array_equal(got, whole[o0:o1]), (kind, width, o0)
+        if reach:
+            with pytest.raises(ValueError, match="need the sample rows"):
+                pixel_filter(vals[:cam.sample_range((0, 5))[1]], cam, kind, width, sample_rows=(0, 5),
+                             out_rows=(0, 5))
