@@ -408,7 +408,7 @@ def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attrib
     held = _Held(out_bytes)
 
     def progress(f, message):
-        report((o0 + f * (o1 - o0)) / H, f"band {band_no + 1} (rows {o0}..{o1 - 1} of {H}): {message}")
+        report((o0 + f * (o1 - o0)) / H, f"{message}, band {band_no + 1} (rows {o0}..{o1 - 1} of {H})")
 
     # -- trace kernel --------------------------------------------------------------------------
     t0 = _time.perf_counter()

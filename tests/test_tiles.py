@@ -151,12 +151,12 @@ def test_cancel_during_the_bands_stops_the_render():
 
     def should_cancel():
         # cancel once the third band has started
-        return any(m.startswith("band 3 ") for m in seen)
+        return any(", band 3 (" in m for m in seen)
 
     with pytest.raises(TraceCancelled):
         render(sc, progress=progress, should_cancel=should_cancel)
-    assert any(m.startswith("band 2 ") for m in seen)
-    assert not any(m.startswith("band 4 ") for m in seen)
+    assert any(", band 2 (" in m for m in seen)
+    assert not any(", band 4 (" in m for m in seen)
 
 
 def test_camera_rows_are_the_whole_image_rows():
