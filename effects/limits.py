@@ -284,6 +284,23 @@ def band_sample_bytes(n_planes: int) -> int:
     return SAMPLE_BYTES + int(n_planes) * PLANE_BYTES
 
 
+def pairs_per_fragment(effects, dt: float) -> float:
+    """(fragment, strobe instant) pairs the object's Stroboscopic programs test per fragment
+    (each of their temporaries STROBE_PAIR_BYTES)."""
+    out = 0.0
+    for inst in effects:
+        if not getattr(inst, "enabled", True) or getattr(inst, "program", None) is not None:
+            continue
+        if inst.type_id != "STROBOSCOPIC":
+            continue
+        try:
+            sp = float(get_effect(inst.type_id).resolve(inst.params)["spacing"])
+        except (KeyError, ValueError):
+            continue
+        out += float(dt) / sp + 1.0
+    return out
+
+
 def held_fragments(frags: float, segs: float, chunk_segments) -> float:
     """Fragments held at once when fragments are made per range of about chunk_segments segments
     (None: all at once)."""

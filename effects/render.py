@@ -44,8 +44,8 @@ from .builtin import run_object_effects, shade_reads
 from .composite import Compositor, EmittedSet, over_background, rgba
 from .filter import filter_reach, pixel_filter
 from .instant import InstantScene
-from .limits import (EMITTED_BYTES, FRAGMENT_BYTES, SEGMENT_BYTES, LimitError, band_sample_bytes, check_object,
-                     check_windows, row_estimates)
+from .limits import (EMITTED_BYTES, FRAGMENT_BYTES, SEGMENT_BYTES, STROBE_PAIR_BYTES, LimitError, band_sample_bytes,
+                     check_object, check_windows, pairs_per_fragment, row_estimates)
 from .passes import COMBINED, DEPTH, list_passes
 from .scripted import ScriptError
 from .scene import SceneSnapshot
@@ -239,13 +239,14 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     out_bytes = int(sum(a.nbytes for a in out.values()))
     reach = filter_reach(settings.filter, settings.filter_width)
     budget = getattr(settings, "memory_budget", None)
-    row_f, row_s = np.zeros(H), np.zeros(H)
-    for i, o, _, ref in traced:
+    row_f, row_s, row_p = np.zeros(H), np.zeros(H), np.zeros(H)
+    for i, o, effs, ref in traced:
         f, s_ = row_estimates(o.motion, camera, windows[ref][i], dt, regions=plans.get(ref, {}).get(i))
         row_f += f
         row_s += s_
-    planner = _BandPlanner(row_f, row_s, W * camera.samples, band_sample_bytes(len(plane_names)), reach, frag_chunk,
-                           out_bytes, budget)
+        row_p += f * pairs_per_fragment(effs, dt)
+    planner = _BandPlanner(row_f, row_s, row_p, W * camera.samples, band_sample_bytes(len(plane_names)), reach,
+                           frag_chunk, out_bytes, budget)
 
     failed: dict = {}     # scene index of a traced object whose effects failed -> the warning given
     while True:
@@ -345,17 +346,19 @@ class _BandPlanner:
     The estimate of a band (its sample rows: the output rows and `reach` rows on either side, for the
     pixel filter) is the output images plus, scaled, its segments and the fragments held at once
     (effects.limits.row_estimates summed over the traced objects), a tenth of its fragments emitted,
-    and its pixel samples' fixed costs.  After each band the scale is 1.25 times the largest ratio of
-    what a band held to its estimate so far (starting at 1), so estimates that count too much (box
-    areas, segments not merged across TAO samples) give larger bands after the first, and a band
-    that held more than the budget (the renderer splits it) gives smaller ones.  Unbounded budget:
-    one band."""
+    its pixel samples' fixed costs, and the temporaries of the Stroboscopic programs' (fragment,
+    instant) tests (row_p: pairs per row, held like the fragments).  After each band the scale is
+    1.25 times the largest ratio so far of what a band held to the estimate of what is counted in
+    it (all but the strobe temporaries; starting at 1), so estimates that count too much (box areas,
+    segments not merged across TAO samples) give larger bands after the first, and a band that held
+    more than the budget (the renderer splits it) gives smaller ones.  Unbounded budget: one band."""
 
     EMIT_SHARE = 0.1
 
-    def __init__(self, row_f, row_s, samples_per_row, sample_bytes, reach, chunk, base, budget):
+    def __init__(self, row_f, row_s, row_p, samples_per_row, sample_bytes, reach, chunk, base, budget):
         self.cf = np.concatenate([[0.0], np.cumsum(row_f)])
         self.cs = np.concatenate([[0.0], np.cumsum(row_s)])
+        self.cp = np.concatenate([[0.0], np.cumsum(row_p)])
         self.H = int(row_f.shape[0])
         self.per_row = float(samples_per_row) * float(sample_bytes)
         self.reach = int(reach)
@@ -365,15 +368,18 @@ class _BandPlanner:
         self.scale = 1.0
         self.ratio = 0.0
 
-    def _var(self, o0, o1):
+    def _var(self, o0, o1, counted_only=False):
         """Estimated bytes (unscaled, without the base) of the bands [o0, o1) (arrays of o1)."""
         s0 = max(0, o0 - self.reach)
         s1 = np.minimum(self.H, np.asarray(o1) + self.reach)
         f = self.cf[s1] - self.cf[s0]
         s = self.cs[s1] - self.cs[s0]
-        held = f if not self.chunk else np.where(s > self.chunk, f * float(self.chunk) / np.maximum(s, 1.0), f)
-        return (s * SEGMENT_BYTES + held * FRAGMENT_BYTES + self.EMIT_SHARE * f * EMITTED_BYTES
-                + (s1 - s0) * self.per_row)
+        share = 1.0 if not self.chunk else np.where(s > self.chunk, float(self.chunk) / np.maximum(s, 1.0), 1.0)
+        out = (s * SEGMENT_BYTES + share * f * FRAGMENT_BYTES + self.EMIT_SHARE * f * EMITTED_BYTES
+               + (s1 - s0) * self.per_row)
+        if not counted_only:
+            out = out + share * (self.cp[s1] - self.cp[s0]) * STROBE_PAIR_BYTES
+        return out
 
     def next(self, o0: int) -> int:
         if self.budget is None:
@@ -384,7 +390,7 @@ class _BandPlanner:
         return o0 + max(k, 1)
 
     def observe(self, o0: int, o1: int, held: int):
-        est = float(self._var(o0, o1))
+        est = float(self._var(o0, o1, counted_only=True))
         if self.budget is None or est < 0.05 * max(self.budget - self.base, 1):
             return      # too small to tell
         self.ratio = max(self.ratio, (held - self.base) / est)

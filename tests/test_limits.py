@@ -122,15 +122,23 @@ def test_trace_spacing_over_budget_warns(empty_scene):
 
 def test_strobe_spacing_over_budget_warns(empty_scene):
     """Stroboscopic Spacing 0.01 over 240 frames at Trace Spacing 0.1: ~11 instants per fragment,
-    ~0.5 M copies (main emitted 384,016 of them); over a 64 MiB budget it is a warning naming the
-    Spacing parameter."""
-    _square_scene(empty_scene, "STROBOSCOPIC", past=240.0, spacing=0.01)
+    ~0.5 M copies (main emitted 384,016 of them), more than a 64 MiB budget at once: rendered in
+    bands of pixel rows that fit (effects/render.py).  Spacing 0.001 (~100 instants per fragment)
+    does not fit in one row: a warning naming the Spacing parameter, before tracing."""
+    sq, entry = _square_scene(empty_scene, "STROBOSCOPIC", past=240.0, spacing=0.01)
     empty_scene.motion_effects.memory_budget = 64
+    bpy.ops.render.render()
+    assert "error" not in final.LAST_STATS
+    assert not [w for w in _render_warnings() if "budget" in w]
+    st = final.LAST_STATS["render"]
+    assert st["n_emitted:STROBOSCOPIC"] > 300_000
+    assert st["bands"] > 1 and st["peak_bytes"] <= 64 << 20
+    entry.stroboscopic.spacing = 0.001
     bpy.ops.render.render()
     assert "error" not in final.LAST_STATS
     msg = [w for w in _render_warnings() if "'Spacing' (spacing)" in w]
     assert len(msg) == 1, _render_warnings()
-    assert "object 'Square', effect 'Stroboscopic'" in msg[0]
+    assert "object 'Square', effect 'Stroboscopic'" in msg[0] and "in one row of pixel samples" in msg[0]
     assert "n_emitted:STROBOSCOPIC" not in final.LAST_STATS["render"]
 
 
