@@ -1,0 +1,167 @@
+"""Benchmark: peak memory and time of the issue-18 ball rendered in bands under the memory budget.
+
+    .venv/bin/python bench/bench_memory.py [--configs 1920x1080x1:inf,1920x1080x1,1920x1080x4]
+
+Each configuration WxHxSPP[:BUDGET] (BUDGET in MiB; 'inf' = 1 TiB, one band; default: the scene
+setting's default) is rendered in a child process of its own, through bpy.ops.render.render (the
+engine as Blender runs it), so each peak RSS (the child's resource.getrusage ru_maxrss, Blender and
+Python included) is that render's alone.  The scene is issue 18's, built in Blender: a UV sphere of
+32 segments and 20 rings with a packed 64x64 checker image texture rolls along x from -6 to 6 with
+two turns over frames 1..48 (linear keys), one sun of strength 3, the camera 16 units away, frame 30,
+SPEED_LINES (window_past 20) and MOTION_BLUR (window_past 2), engine defaults otherwise.  Printed per
+configuration: seconds (the render call; the engine's own total beside it), peak RSS, bands, the
+renderer's own arrays at their peak (stats 'peak_bytes', what the budget bounds), the stage table and
+the segment / fragment / emitted counts.  Numbers are printed, never asserted.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import subprocess
+import sys
+import time
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from benchutil import ROOT, machine  # noqa: E402  (this folder: run as python bench/bench_memory.py)
+
+DEFAULT_CONFIGS = "1920x1080x1:inf,1920x1080x1,1920x1080x4"
+STAGES = ("kernel", "fragments", "effect:SPEED_LINES", "effect:MOTION_BLUR", "shading", "instant", "compositing",
+          "filter", "total")
+
+
+def build(width, height, spp, budget_mib):
+    """The issue's scene in the current (empty) Blender file, frame 30."""
+    import bpy
+    import numpy as np
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.engine = "MOTION_EFFECTS"
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+    scene.render.resolution_percentage = 100
+    scene.render.use_compositing = False
+    scene.render.use_sequencer = False
+    scene.frame_start, scene.frame_end = 1, 48
+    scene.motion_effects.pixel_samples = spp
+    if budget_mib is not None:
+        scene.motion_effects.memory_budget = budget_mib
+
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=32, ring_count=20, radius=1.0)
+    ball = bpy.context.active_object
+    ball.name = "Ball"
+    n = 64
+    i = np.arange(n) * 8 // n
+    odd = ((i[:, None] + i[None, :]) % 2).astype(bool)
+    rgb = np.where(odd[..., None], np.array([0.1, 0.1, 0.1]), np.array([0.9, 0.9, 0.9]))
+    img = bpy.data.images.new("Checker", n, n, alpha=False)
+    img.pixels.foreach_set(np.concatenate([rgb, np.ones((n, n, 1))], axis=2).astype(np.float32).ravel())
+    img.pack()
+    mat = bpy.data.materials.new("Checker")
+    if mat.node_tree is None:
+        mat.use_nodes = True
+    bsdf = next(nd for nd in mat.node_tree.nodes if nd.bl_idname == "ShaderNodeBsdfPrincipled")
+    tex = mat.node_tree.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    mat.node_tree.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+    ball.data.materials.append(mat)
+    for frame, x, turn in ((1, -6.0, 0.0), (48, 6.0, -4.0 * math.pi)):
+        ball.location = (x, 0.0, 0.0)
+        ball.rotation_euler = (0.0, turn, 0.0)
+        ball.keyframe_insert("location", frame=frame)
+        ball.keyframe_insert("rotation_euler", frame=frame)
+    _linear(ball)
+    for type_id, past in (("SPEED_LINES", 20.0), ("MOTION_BLUR", 2.0)):
+        e = ball.motion_effects.effects.add()
+        e.type = type_id
+        e.window_past = past
+
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    sun.data.energy = 3.0
+    sun.rotation_euler = (0.6, 0.2, 0.3)
+    scene.collection.objects.link(sun)
+    cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    cam.location = (0.0, -16.0, 0.0)
+    cam.rotation_euler = (math.pi / 2, 0.0, 0.0)
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    scene.frame_set(30)
+    return scene
+
+
+def _linear(ob):
+    """Linear interpolation on every key of ob's action (layered actions of Blender 4.4+ included)."""
+    act = ob.animation_data.action
+    curves = []
+    if hasattr(act, "layers") and act.layers:
+        for layer in act.layers:
+            for strip in layer.strips:
+                for bag in getattr(strip, "channelbags", []):
+                    curves.extend(bag.fcurves)
+    elif hasattr(act, "fcurves"):
+        curves = list(act.fcurves)
+    for fc in curves:
+        for kp in fc.keyframe_points:
+            kp.interpolation = "LINEAR"
+
+
+def child(width, height, spp, budget_mib):
+    import resource
+    import bpy
+    from benchutil import load_package
+    pkg = load_package()
+    pkg.register()
+    from motion_effects.engine import final
+    build(width, height, spp, budget_mib)
+    t0 = time.perf_counter()
+    bpy.ops.render.render()
+    seconds = time.perf_counter() - t0
+    st = final.LAST_STATS
+    r = st.get("render", {})
+    out = {"seconds": seconds, "engine_seconds": st.get("seconds"), "error": st.get("error"),
+           "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+           "budget": bpy.context.scene.motion_effects.memory_budget,
+           "stages": {k: r.get(k) for k in STAGES},
+           "counts": {k: r.get(k) for k in ("bands", "peak_bytes", "n_segments", "n_fragments", "n_emitted",
+                                            "n_emitted:SPEED_LINES", "n_emitted:MOTION_BLUR", "n_trace_regions")},
+           "warnings": st.get("warnings", [])}
+    print("RESULT " + json.dumps(out))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--configs", default=DEFAULT_CONFIGS, help="comma-separated WxHxSPP[:BUDGET_MIB|inf]")
+    ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child:
+        w, h, spp, budget = args.child
+        child(int(w), int(h), int(spp), None if budget == "default" else int(budget))
+        return
+    print("machine:", machine(), "(shared with other jobs: times move with the load)")
+    print("scene: issue-18 ball (UV sphere 32x20, packed 64x64 checker, x -6..6 with two turns over frames 1..48), "
+          "frame 30, SPEED_LINES past 20 + MOTION_BLUR past 2, engine defaults, through bpy.ops.render.render")
+    for cfg in args.configs.split(","):
+        size, _, budget = cfg.partition(":")
+        w, h, spp = (int(x) for x in size.split("x"))
+        b = "default" if not budget else str(1 << 20) if budget == "inf" else budget
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, __file__, "--child", str(w), str(h), str(spp), b],
+                              capture_output=True, text=True, cwd=str(ROOT))
+        wall = time.perf_counter() - t0
+        line = next((ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")), None)
+        if line is None:
+            print(f"{cfg}: child failed (exit {proc.returncode}, {wall:.0f} s)\n{proc.stderr[-2000:]}")
+            continue
+        r = json.loads(line[7:])
+        c = r["counts"]
+        print(f"\n{w}x{h}, {spp} spp, budget {r['budget']:,} MiB: {r['seconds']:.1f} s (engine {r['engine_seconds']:.1f} s), "
+              f"peak RSS {r['rss'] / 2**30:.2f} GiB, bands {c['bands']}, renderer arrays at peak "
+              f"{(c['peak_bytes'] or 0) / 2**20:,.0f} MiB" + (f", ERROR {r['error']}" if r["error"] else ""))
+        print("  stages (s): " + ", ".join(f"{k} {v:.2f}" for k, v in r["stages"].items() if v is not None))
+        print("  counts: " + ", ".join(f"{k} {v:,}" for k, v in c.items() if v is not None and k not in ("bands", "peak_bytes")))
+        for wmsg in r["warnings"]:
+            print("  warning:", wmsg)
+
+
+if __name__ == "__main__":
+    main()
