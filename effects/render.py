@@ -1,6 +1,11 @@
-"""The one pure render entry point (DESIGN.md §1): SceneSnapshot -> layers.
+"""The one pure render entry point (DESIGN.md §1, §10): SceneSnapshot -> layers.
 
-Pipeline, per frame:
+The frame is rendered in bands of pixel rows (DESIGN.md §10) sized so that the renderer's own arrays
+fit RenderSettings.memory_budget; per frame are made once: limits, windows, seeds, need plans, each
+traced object's TAO in camera space (tao.kernel.prepare_object) and the instant objects' Embree
+scene; per band, from its sample rows (the output rows and the pixel filter's reach on either side):
+
+Pipeline, per band:
   objects with enabled effects, in each frame of reference their effects use (_by_reference: the
   motion as it is, World, or relative to the moving camera, Camera; one trace per object when its
   effects agree or the camera is still): required windows -> where and when
@@ -143,15 +148,19 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     per stage ('kernel', 'fragments', 'effect:<TYPE>' without its shading, 'shading', 'instant',
     'compositing', 'filter', 'total'), counts ('n_objects_traced', 'n_objects_instant',
     'n_traces' (one per object and frame of reference), 'n_segments', 'n_fragments',
-    'n_emitted:<TYPE>', 'n_instant_hits', 'n_emitted'), the kernel's
+    'n_emitted:<TYPE>', 'n_instant_hits', 'n_emitted'), 'bands' (bands of pixel rows rendered) and
+    'peak_bytes' (the most bytes of the renderer's own arrays one band held: output layers,
+    directions, segments, fragments, emitted fragments, compositing; what memory_budget bounds), stage
+    seconds and counts summed over the bands, the kernel's
     own 'kernel_stats', 'fragment_attributes' (the optional fragment attributes computed: what the
     traced objects' effects and their SHADE read, _fragment_attributes) and 'warnings' (a list of
     sentences).  layer_holdout: effect layers held out
     by the rest (default: settings.layer_holdout when present, else False).  dtype: of the returned
     arrays (float32 for Blender; float64 keeps the full precision of compositing for tests).
-    chunk_segments: segments per range of pixel samples rendered at once (default CHUNK_SEGMENTS);
-    with only built-in effect programs the result does not depend on it (compositing is order
-    independent), it bounds memory; stats['n_chunks'] is the number of ranges.
+    chunk_segments: segments per range of pixel samples inside a band whose fragments are made and
+    run through the effects at once (default CHUNK_SEGMENTS); with only built-in effect programs the
+    result does not depend on it (compositing is order independent), nor on the bands, it bounds
+    memory; stats['n_chunks'] is the number of ranges.
     need_driven: trace each object only where some effect can emit (effects.need; the same image);
     False traces every object everywhere over its windows.  stats['n_trace_regions'] counts the
     kernel regions (one per object traced everywhere)."""

@@ -307,8 +307,9 @@ class MotionEffectsSceneSettings(bpy.types.PropertyGroup):
     memory_budget: IntProperty(
         name="Memory Budget", default=1024, min=64, max=1 << 20, subtype="NONE",
         description="MiB the renderer's own arrays may use for one frame (segments, fragments, "
-                    "compositing): the image is rendered in tiles of pixel samples that fit. Peak "
-                    "memory of the process is this plus Blender's own")
+                    "compositing, the output layers); default 1024. The image is rendered in bands of "
+                    "pixel rows that fit, from the trace to the pixel filter, and is the same whatever "
+                    "the budget. Peak memory of the process is this plus Blender's own")
     layer_holdout: BoolProperty(
         name="Hold Out Effect Layers", default=False,
         description="Effect layers are hidden by whatever is in front of them in the combined image; "
