@@ -317,6 +317,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         stats["n_objects_traced"] -= len(failed)
         stats["n_objects_instant"] += len(failed)
     stats["n_emitted"] = counts.get("n_emitted", 0)
+    # a sentence given by several bands (an unreadable texture, met by each band's SHADE) once
+    warnings[:] = list(dict.fromkeys(warnings))
     clock.add("total", _time.perf_counter() - t_start)
     report(1.0, "done")
     return out
