@@ -1716,7 +1716,12 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
     band_rows = _band_rows(width, spp)
     n_bands = -(-height // band_rows)
     ratio = 0.25          # segments per box sample (est), re-estimated after every chunk (for capacities)
-    sink = _Sink(sum(c[4] for c in chunks) * ratio, prep.ends, prep.obj)
+    cap = sum(c[4] for c in chunks) * ratio
+    if jobs is not None:
+        # rectangles (a band of rows): a few segments per sample of theirs to start with (the
+        # capacity grows by doubling), not a share of the whole image's estimate
+        cap = min(cap, 4 * spp * sum((c1 - c0 + 1) * (r1 - r0 + 1) for _, rl in jobs for c0, c1, r0, r1 in rl))
+    sink = _Sink(cap, prep.ends, prep.obj)
     local = threading.local()
     t_kernel = 0.0        # thread-seconds in the kernel proper / in connecting / in copying the parts
     t_conn = 0.0          # into the result, to split the wall time
@@ -1770,7 +1775,8 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
         for (g0, n_int, f0, nf, est_all), C, rect, s_lo, s_hi, share in units():
             est = est_all * share
             prog.check()
-            _check_memory(prep.motion.name, sink.n + int(est * ratio))
+            if rect is None:
+                _check_memory(prep.motion.name, sink.n + int(est * ratio))
             if chunk_key != (g0, n_int, f0, nf):
                 chunk_key = (g0, n_int, f0, nf)
                 Ns, N1, N2, tie = _chunk_coeffs(prep, g0, n_int)
@@ -1801,6 +1807,8 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                 # a task or two, not 8 per thread
                 area = np.maximum(view[:, 1] - view[:, 0] + 1, 0) * np.maximum(view[:, 3] - view[:, 2] + 1, 0)
                 est_tasks = float(area.sum()) * spp
+                # (the rectangle's own estimate: est is a share of the whole image's tests)
+                _check_memory(prep.motion.name, sink.n + int(min(est, est_tasks) * ratio))
             stats_acc["tves"] += int(np.count_nonzero((boxes[:, 1] >= boxes[:, 0]) & (boxes[:, 3] >= boxes[:, 2]))) \
                 if rect is None else int(np.count_nonzero((boxes_used[:, 1] >= boxes_used[:, 0])
                                                           & (boxes_used[:, 3] >= boxes_used[:, 2])))

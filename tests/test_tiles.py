@@ -217,3 +217,48 @@ def test_pixel_filter_rows_are_the_whole_image_rows():
             with pytest.raises(ValueError, match="need the sample rows"):
                 pixel_filter(vals[:cam.sample_range((0, 5))[1]], cam, kind, width, sample_rows=(0, 5),
                              out_rows=(0, 5))
+
+
+def test_an_object_whose_effects_fail_in_one_band_is_instant_in_every_band():
+    """A program that fails only on the lower rows' fragments: untiled, the object renders instantly;
+    tiled, the band that meets the failure starts the bands again, so every band draws it instantly
+    too (the same image), and the warning is given once."""
+    import dataclasses
+    from motion_effects.effects import api
+    from motion_effects.effects.builtin import MOTION_BLUR, motion_blur_program
+
+    sc = _issue_ball(64, 36, 1)
+    first_bad = sc.camera.sample_range((20, 21))[0]
+
+    def picky(frags, ctx):
+        if len(frags) and int(frags.sample.max()) >= first_bad:
+            raise api.EffectParamError("effect 'PICKY': fails on rows from 20")
+        return motion_blur_program(frags, ctx)
+
+    api.register_effect(dataclasses.replace(MOTION_BLUR, type_id="PICKY", label="Picky", program=picky))
+    try:
+        sc.objects[0].effects = [EffectInstance("PICKY", window_past=2.0)]
+        ref, one = _render(sc, UNBOUNDED)
+        got, many = _render(sc, 1 << 20)
+    finally:
+        api.unregister_effect("PICKY")
+    assert many["bands"] >= 4
+    for st in (one, many):
+        assert st["n_objects_instant"] == 1 and st["n_objects_traced"] == 0
+        msg = [w for w in st["warnings"] if "fails on rows from 20" in w]
+        assert len(msg) == 1 and "object 'Ball'" in msg[0] and "without effects" in msg[0]
+        assert st["n_instant_hits"] > 0 and "n_emitted:PICKY" not in st
+    _assert_bit_identical(ref, got)
+
+
+def test_row_estimates_add_up_to_the_frame_estimate():
+    from motion_effects.effects.limits import estimate_fragments, row_estimates
+    sc = _issue_ball(64, 36, 2)
+    obj = sc.objects[0]
+    w = required_windows(obj.effects, sc.settings.frame, dt=sc.settings.dt)
+    frags, segs = estimate_fragments(obj.motion, sc.camera, w, sc.settings.dt, segments=True)
+    f_row, s_row = row_estimates(obj.motion, sc.camera, w, sc.settings.dt)
+    assert f_row.shape == s_row.shape == (36,)
+    # whole rows instead of the boxes' fractional extent: a little more, never less
+    assert frags <= f_row.sum() <= 1.3 * frags and segs <= s_row.sum() <= 1.3 * segs
+    assert f_row[:3].sum() == 0 and f_row[-3:].sum() == 0 and f_row.max() > 0
