@@ -140,7 +140,7 @@ def _rng_seed(obj_name: str, k: int, type_id: str) -> int:
 
 def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict | None = None,
            layer_holdout: bool | None = None, dtype=np.float32, chunk_segments: int | None = None,
-           need_driven: bool = True) -> dict:
+           need_driven: bool = True, on_band=None) -> dict | None:
     """Render one frame of `scene` into {pass name: float32 (H, W, C)} for every pass in list_passes().
 
     progress(fraction, message) is called with the overall fraction done and the stage; should_cancel() is polled between
@@ -163,7 +163,12 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     memory; stats['n_chunks'] is the number of ranges.
     need_driven: trace each object only where some effect can emit (effects.need; the same image);
     False traces every object everywhere over its windows.  stats['n_trace_regions'] counts the
-    kernel regions (one per object traced everywhere)."""
+    kernel regions (one per object traced everywhere).
+    on_band(o0, o1, layers): when given, each band's output rows o0..o1-1 are handed to it as
+    {pass name: (o1 - o0, W, C) array} as soon as they are done (the engine writes them into
+    Blender's result), no full-size images are kept, and render returns None.  A band may be given
+    again (an object whose effects failed in a later band starts the bands again); the last call for
+    a row is the image's."""
     t_start = _time.perf_counter()
     stats = {} if stats is None else stats
     clock = _Clock(stats)
@@ -241,11 +246,14 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
 
     # -- the output: full-size images, filled band by band -----------------------------------------
     H, W = camera.height, camera.width
-    out = {COMBINED.name: np.empty((H, W, 4), dtype), DEPTH.name: np.empty((H, W, 1), dtype)}
-    for name in layer_names:
-        out[name] = np.empty((H, W, 4), dtype)
     plane_names = [COMBINED.name] + layer_names
-    out_bytes = int(sum(a.nbytes for a in out.values()))
+    row_out = W * (4 * len(plane_names) + 1) * np.dtype(dtype).itemsize    # output bytes per pixel row
+    out = None
+    if on_band is None:
+        out = {COMBINED.name: np.empty((H, W, 4), dtype), DEPTH.name: np.empty((H, W, 1), dtype)}
+        for name in layer_names:
+            out[name] = np.empty((H, W, 4), dtype)
+    out_bytes = H * row_out if on_band is None else 0
     reach = filter_reach(settings.filter, settings.filter_width)
     budget = getattr(settings, "memory_budget", None)
     row_f, row_s, row_p = np.zeros(H), np.zeros(H), np.zeros(H)
@@ -255,7 +263,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         row_s += s_
         row_p += f * pairs_per_fragment(effs, dt)
     planner = _BandPlanner(row_f, row_s, row_p, W * camera.samples, band_sample_bytes(len(plane_names)), reach,
-                           frag_chunk, out_bytes, budget)
+                           frag_chunk, out_bytes, budget, 0 if on_band is None else row_out)
 
     failed: dict = {}     # scene index of a traced object whose effects failed -> the warning given
     while True:
@@ -275,10 +283,17 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                 _cancelled(should_cancel)
                 band_counts: dict = {}
                 band_k: dict = {}
+                band_out = out
+                if on_band is not None:
+                    band_out = {COMBINED.name: np.empty((o1 - o0, W, 4), dtype),
+                                DEPTH.name: np.empty((o1 - o0, W, 1), dtype)}
+                    for name in layer_names:
+                        band_out[name] = np.empty((o1 - o0, W, 4), dtype)
                 try:
                     held = _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attributes,
                                  frag_chunk, inst_scene, instant_all, world, frame, dt, textures, warnings,
-                                 layer_index, layer_names, layer_holdout, settings, out, out_bytes, budget, clock,
+                                 layer_index, layer_names, layer_holdout, settings, band_out,
+                                 out_bytes if on_band is None else (o1 - o0) * row_out, budget, clock,
                                  band_counts, band_k, seed_cache, should_cancel, failed, report, n_bands)
                 except _Overflow as err:
                     # the band holds more than the budget: half as many rows, and larger estimates
@@ -288,6 +303,10 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                 break
             if len(failed) > n_failed:
                 break
+            if on_band is not None:
+                _cancelled(should_cancel)
+                on_band(o0, o1, band_out)
+            del band_out
             planner.observe(o0, o1, held.peak)
             if budget is not None and held.peak > budget and not any(w.startswith("render: one pixel row")
                                                                      for w in warnings):
@@ -366,7 +385,7 @@ class _BandPlanner:
 
     EMIT_SHARE = 0.1
 
-    def __init__(self, row_f, row_s, row_p, samples_per_row, sample_bytes, reach, chunk, base, budget):
+    def __init__(self, row_f, row_s, row_p, samples_per_row, sample_bytes, reach, chunk, base, budget, row_out=0):
         self.cf = np.concatenate([[0.0], np.cumsum(row_f)])
         self.cs = np.concatenate([[0.0], np.cumsum(row_s)])
         self.cp = np.concatenate([[0.0], np.cumsum(row_p)])
@@ -378,6 +397,7 @@ class _BandPlanner:
         self.budget = budget
         self.scale = 1.0
         self.ratio = 0.0
+        self.row_out = int(row_out)     # output bytes per row held by the band itself (on_band)
 
     def _var(self, o0, o1, counted_only=False):
         """Estimated bytes (unscaled, without the base) of the bands [o0, o1) (arrays of o1)."""
@@ -396,7 +416,7 @@ class _BandPlanner:
         if self.budget is None:
             return self.H
         o1 = np.arange(o0 + 1, self.H + 1)
-        fits = self.base + self.scale * self._var(o0, o1) <= self.budget
+        fits = self.base + (o1 - o0) * self.row_out + self.scale * self._var(o0, o1) <= self.budget
         k = self.H - o0 if fits.all() else int(np.argmin(fits))
         return o0 + max(k, 1)
 
@@ -404,7 +424,7 @@ class _BandPlanner:
         est = float(self._var(o0, o1, counted_only=True))
         if self.budget is None or est < 0.05 * max(self.budget - self.base, 1):
             return      # too small to tell
-        self.ratio = max(self.ratio, (held - self.base) / est)
+        self.ratio = max(self.ratio, (held - self.base - (o1 - o0) * self.row_out) / est)
         self.scale = min(16.0, max(0.05, 1.25 * self.ratio))
 
 
@@ -621,7 +641,8 @@ def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attrib
         raise _Overflow(held.peak)
     depth = nearest.reshape(s1 - s0, W, spp)[o0 - s0:o1 - s0].min(axis=2)
     depth[~np.isfinite(depth)] = NO_DEPTH
-    out[DEPTH.name][o0:o1, :, 0] = depth
+    base = 0 if out[DEPTH.name].shape[0] == H else o0    # full-size images or the band's own rows
+    out[DEPTH.name][o0 - base:o1 - base, :, 0] = depth
     del nearest, depth
     clock.add("compositing", _time.perf_counter() - t0)
     progress(0.95, "pixel filter")
@@ -636,7 +657,7 @@ def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attrib
     names = [COMBINED.name] + list(layer_names)
     for name, k in zip(names, range(len(planes))):
         _cancelled(should_cancel)
-        out[name][o0:o1] = pixel_filter(planes[k], camera, settings.filter, settings.filter_width,
+        out[name][o0 - base:o1 - base] = pixel_filter(planes[k], camera, settings.filter, settings.filter_width,
                                         positions=positions, sample_rows=rows, out_rows=(o0, o1))
         planes[k] = None
     del positions, planes

@@ -1,4 +1,5 @@
-"""A final render (F12 / bpy.ops.render.render): read the scene, call the pure renderer, write passes.
+"""A final render (F12 / bpy.ops.render.render): read the scene, call the pure renderer, write passes
+(band by band, as the renderer finishes each band of pixel rows: passes.BandWriter).
 
 One error boundary: any error reaches the user through report({'ERROR'}, ...) with the traceback
 printed to the console; a cancel (test_break) stops quietly; the frame is restored in every case
@@ -83,15 +84,16 @@ def render(engine, depsgraph):
             engine.update_stats("", f"Motion Effects: {message or 'tracing'} | {n_tao} TAOs"
                                     + (f", {counts}" if counts else ""))
 
-        layers = render_snapshot(snapshot, progress=progress, should_cancel=should_cancel, stats=stats)
+        # each band of pixel rows goes into Blender's result as soon as it is rendered
+        passes.add_passes(engine, view_layer)
+        cam = snapshot.camera
+        writer = passes.BandWriter(engine, view_layer, cam.width, cam.height,
+                                   passes.border_rect(scene.render, cam.width, cam.height), should_cancel=should_cancel)
+        render_snapshot(snapshot, progress=progress, should_cancel=should_cancel, stats=stats, on_band=writer.write)
         LAST_STATS["render"] = dict(stats)
         for w in stats.get("warnings", []):    # the renderer's own (an object rendered without effects ...)
             engine.report({"WARNING"}, w)
             LAST_STATS["warnings"].append(w)
-        passes.add_passes(engine, view_layer)
-        cam = snapshot.camera
-        passes.write_result(engine, view_layer, layers, cam.width, cam.height,
-                            passes.border_rect(scene.render, cam.width, cam.height), should_cancel=should_cancel)
         engine.update_progress(1.0)
         LAST_STATS["seconds"] = time.perf_counter() - t0
         JOB_LOG.append((snapshot.settings.frame, read_stats["frame_sets"], read_stats["cache_hits"],

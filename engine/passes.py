@@ -68,3 +68,42 @@ def write_result(engine, view_layer, layers: dict, width: int, height: int, rect
             rp.rect.foreach_set(np.ascontiguousarray(arr).ravel())
     finally:
         engine.end_result(result, cancel=cancelled)
+
+
+class BandWriter:
+    """Writes the renderer's bands of output rows (effects.render.render(on_band=)) into Blender's
+    result as they are done, each as a partial result (begin_result over the band's rows of rect,
+    end_result merges it), so the renderer keeps no full-size images.  should_cancel() is polled
+    before each pass; a cancel raises WriteCancelled (that band's part is discarded)."""
+
+    def __init__(self, engine, view_layer, width: int, height: int, rect=None, should_cancel=None):
+        self.engine, self.view_layer = engine, view_layer
+        self.width, self.height = int(width), int(height)
+        self.rect = rect if rect is not None else (0, 0, width, height)
+        self.should_cancel = should_cancel
+        self.rows = 0
+
+    def write(self, o0: int, o1: int, layers: dict):
+        x0, y0, x1, y1 = self.rect
+        a, b = max(o0, y0), min(o1, y1)
+        if b <= a:
+            return
+        result = self.engine.begin_result(0, a - y0, x1 - x0, b - a, layer=self.view_layer.name)
+        cancelled = False
+        try:
+            rl = result.layers[0]
+            for spec in enabled_passes(self.view_layer):
+                if self.should_cancel is not None and self.should_cancel():
+                    cancelled = True
+                    raise WriteCancelled()
+                rp = rl.passes.find_by_name(spec.name, "")
+                if rp is None:
+                    continue
+                arr = layers.get(spec.name)
+                if arr is None:
+                    arr = np.zeros((o1 - o0, self.width, spec.channels), dtype=np.float32)
+                arr = np.asarray(arr, dtype=np.float32).reshape(o1 - o0, self.width, spec.channels)
+                rp.rect.foreach_set(np.ascontiguousarray(arr[a - o0:b - o0, x0:x1]).ravel())
+        finally:
+            self.engine.end_result(result, cancel=cancelled)
+        self.rows += b - a

@@ -13,7 +13,7 @@ import pytest
 
 import bpy
 from blender_util import (add_camera, add_effect, add_square, addon, emission_material,  # noqa: F401
-                          empty_scene, key_location, scene_frame_set)
+                          empty_scene, key_location, render_to_exr, scene_frame_set)
 
 from motion_effects.effects.api import get_effect
 from motion_effects.engine import depsgraph as dg
@@ -142,6 +142,27 @@ def test_strobe_spacing_over_budget_warns(empty_scene):
     assert "n_emitted:STROBOSCOPIC" not in final.LAST_STATS["render"]
 
 
+def test_bands_written_into_blenders_result_give_the_one_band_image(empty_scene, tmp_path):
+    """The engine writes each band of rows into Blender's result as it is done (engine/passes.py
+    BandWriter): the strobe scene above in bands under 64 MiB, with a render border, gives the EXR
+    of one band (a budget far above the frame's), every layer bit for bit."""
+    _square_scene(empty_scene, "STROBOSCOPIC", past=240.0, spacing=0.01)
+    r = empty_scene.render
+    r.use_border, r.use_crop_to_border = True, True
+    r.border_min_x, r.border_max_x, r.border_min_y, r.border_max_y = 0.1, 0.9, 0.15, 0.8
+    empty_scene.motion_effects.memory_budget = 64
+    banded = render_to_exr(empty_scene, tmp_path / "banded.exr")
+    assert final.LAST_STATS["render"]["bands"] > 1
+    empty_scene.motion_effects.memory_budget = 1 << 16
+    one = render_to_exr(empty_scene, tmp_path / "one.exr")
+    assert final.LAST_STATS["render"]["bands"] == 1
+    assert banded.keys() == one.keys() and len(one) >= 3
+    for name in one:
+        assert one[name].shape[:2] == (int(0.8 * 24) - int(0.15 * 24), int(0.9 * 32) - int(0.1 * 32))
+        assert np.array_equal(banded[name], one[name]), name
+    assert np.abs(one["Combined"]).max() > 0
+
+
 # -- item 8: messages and float32 bounds ------------------------------------------------------------
 
 @pytest.mark.parametrize("type_id,name", [("MOTION_BLUR", "blur_length"), ("SPEED_LINES", "noise_scale")])
@@ -204,7 +225,7 @@ def test_cancel_polled_between_every_unit_of_work(empty_scene, monkeypatch):
     real_enabled = passes.enabled_passes
 
     def enabled(view_layer):
-        writing = sys._getframe(1).f_code.co_name == "write_result"
+        writing = sys._getframe(1).f_code.co_name in ("write_result", "write")   # at once, or by band
         for spec in real_enabled(view_layer):
             if writing:
                 events.append(("write", time.perf_counter() - t0))
