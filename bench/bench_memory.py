@@ -12,6 +12,23 @@ SPEED_LINES (window_past 20) and MOTION_BLUR (window_past 2), engine defaults ot
 configuration: seconds (the render call; the engine's own total beside it), peak RSS, bands, the
 renderer's own arrays at their peak (stats 'peak_bytes', what the budget bounds), the stage table and
 the segment / fragment / emitted counts.  Numbers are printed, never asserted.
+
+2026-12-23 20:01-20:11 UTC, 2-core AMD EPYC (Zen 3) VM shared with other jobs (load 4-7), one run
+each, default budget 1024 MiB unless said (issue 18's figures before bands: 1080p 1 spp 27-33 s,
+4.4 GiB; 4 spp 184 s, 14.9 GiB):
+
+| configuration | seconds | peak RSS | bands | renderer arrays at peak |
+|---|---|---|---|---|
+| 1920x1080, 1 spp, budget 1 TiB (untiled) | 14.5 | 1.78 GiB | 1 | 1,030 MiB |
+| 1920x1080, 1 spp | 24.5 | 1.70 GiB | 2 | 931 MiB |
+| 1920x1080, 4 spp | 114.0 | 1.99 GiB | 7 | 893 MiB |
+| 3840x2160, 4 spp | 353.5 | 2.61 GiB | 25 | 993 MiB |
+
+(The 1 spp pair ran back to back; every stage of the banded one took ~1.7x as long, shading and
+compositing included, which the bands do not repeat: the machine's load moved.  Segment and
+emitted counts differ by ~1% between any two runs through Blender, the untiled ones included, on
+main too: the scene read is not reproducible run to run; the pure pipeline's tiled == untiled is
+tests/test_tiles.py.)
 """
 from __future__ import annotations
 
