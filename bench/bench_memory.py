@@ -24,7 +24,7 @@ each, default budget 1024 MiB unless said (issue 18's figures before bands: 1080
 | 1920x1080, 4 spp | 114.0 | 1.99 GiB | 7 | 893 MiB |
 | 3840x2160, 4 spp | 353.5 | 2.61 GiB | 25 | 993 MiB |
 
-(The 1 spp pair ran back to back; every stage of the banded one took ~1.7x as long, shading and
+(The 1 spp pair ran back to back; every stage of the banded one took 1.5-1.9x as long, shading and
 compositing included, which the bands do not repeat: the machine's load moved.  Segment and
 emitted counts differ by ~1% between any two runs through Blender, the untiled ones included, on
 main too: the scene read is not reproducible run to run; the pure pipeline's tiled == untiled is
