@@ -13,16 +13,21 @@ configuration: seconds (the render call; the engine's own total beside it), peak
 renderer's own arrays at their peak (stats 'peak_bytes', what the budget bounds), the stage table and
 the segment / fragment / emitted counts.  Numbers are printed, never asserted.
 
-2026-12-23 20:01-20:11 UTC, 2-core AMD EPYC (Zen 3) VM shared with other jobs (load 4-7), one run
-each, default budget 1024 MiB unless said (issue 18's figures before bands: 1080p 1 spp 27-33 s,
-4.4 GiB; 4 spp 184 s, 14.9 GiB):
+2026-12-23 20:01-20:33 UTC, 2-core AMD EPYC (Zen 3) VM shared with other jobs (load 2-7), one run
+each (issue 18's figures before bands: 1080p 1 spp 27-33 s, 4.4 GiB; 4 spp 184 s, 14.9 GiB):
 
-| configuration | seconds | peak RSS | bands | renderer arrays at peak |
-|---|---|---|---|---|
-| 1920x1080, 1 spp, budget 1 TiB (untiled) | 14.5 | 1.78 GiB | 1 | 1,030 MiB |
-| 1920x1080, 1 spp | 24.5 | 1.70 GiB | 2 | 931 MiB |
-| 1920x1080, 4 spp | 114.0 | 1.99 GiB | 7 | 893 MiB |
-| 3840x2160, 4 spp | 353.5 | 2.61 GiB | 25 | 993 MiB |
+| configuration | budget | seconds | peak RSS | bands | renderer arrays at peak |
+|---|---|---|---|---|---|
+| 1920x1080, 1 spp (untiled) | 1 TiB | 14.5 | 1.78 GiB | 1 | 1,030 MiB |
+| 1920x1080, 1 spp | 1024 MiB | 24.5 | 1.70 GiB | 2 | 931 MiB |
+| 1920x1080, 4 spp | 1024 MiB | 114.0 | 1.99 GiB | 7 | 893 MiB |
+| 3840x2160, 4 spp | 1024 MiB | 353.5 | 2.61 GiB | 25 | 993 MiB |
+| 1920x1080, 4 spp | 768 MiB (default) | 92.8 | 1.89 GiB | 10 | 666 MiB |
+| 3840x2160, 4 spp | 768 MiB (default) | 235.4 | 2.56 GiB | 37 | 717 MiB |
+
+(The default is 768 MiB for a margin under the issue's 2 GiB at 1080p x 4; about 1.2 GiB of the
+peak RSS is Blender, Python, numba, Blender's own render result and temporaries the budget does
+not count.  The last two ran at load 2-4, the first four at 4-7.)
 
 (The 1 spp pair ran back to back; every stage of the banded one took 1.5-1.9x as long, shading and
 compositing included, which the bands do not repeat: the machine's load moved.  Segment and

@@ -305,9 +305,9 @@ class MotionEffectsSceneSettings(bpy.types.PropertyGroup):
         description="Ignore lights: every surface shows only its emission (colour times strength), "
                     "exactly as an Emission shader in Cycles (for comparisons with Cycles)")
     memory_budget: IntProperty(
-        name="Memory Budget", default=1024, min=64, max=1 << 20, subtype="NONE",
+        name="Memory Budget", default=768, min=64, max=1 << 20, subtype="NONE",
         description="MiB the renderer's own arrays may use for one frame (segments, fragments, "
-                    "compositing, the output layers); default 1024. The image is rendered in bands of "
+                    "compositing, the output layers); default 768. The image is rendered in bands of "
                     "pixel rows that fit, from the trace to the pixel filter, and is the same whatever "
                     "the budget. Peak memory of the process is this plus Blender's own")
     layer_holdout: BoolProperty(
