@@ -13,7 +13,7 @@ import pytest
 
 import bpy
 from blender_util import (add_camera, add_effect, add_square, addon, emission_material,  # noqa: F401
-                          empty_scene, key_location, scene_frame_set)
+                          empty_scene, key_location, render_to_exr, scene_frame_set)
 
 from motion_effects.effects.api import get_effect
 from motion_effects.engine import depsgraph as dg
@@ -122,16 +122,45 @@ def test_trace_spacing_over_budget_warns(empty_scene):
 
 def test_strobe_spacing_over_budget_warns(empty_scene):
     """Stroboscopic Spacing 0.01 over 240 frames at Trace Spacing 0.1: ~11 instants per fragment,
-    ~0.5 M copies (main emitted 384,016 of them); over a 64 MiB budget it is a warning naming the
-    Spacing parameter."""
-    _square_scene(empty_scene, "STROBOSCOPIC", past=240.0, spacing=0.01)
+    ~0.5 M copies (main emitted 384,016 of them), more than a 64 MiB budget at once: rendered in
+    bands of pixel rows that fit (effects/render.py).  Spacing 0.001 (~100 instants per fragment)
+    does not fit in one row: a warning naming the Spacing parameter, before tracing."""
+    sq, entry = _square_scene(empty_scene, "STROBOSCOPIC", past=240.0, spacing=0.01)
     empty_scene.motion_effects.memory_budget = 64
+    bpy.ops.render.render()
+    assert "error" not in final.LAST_STATS
+    assert not [w for w in _render_warnings() if "budget" in w]
+    st = final.LAST_STATS["render"]
+    assert st["n_emitted:STROBOSCOPIC"] > 300_000
+    assert st["bands"] > 1 and st["peak_bytes"] <= 64 << 20
+    entry.stroboscopic.spacing = 0.001
     bpy.ops.render.render()
     assert "error" not in final.LAST_STATS
     msg = [w for w in _render_warnings() if "'Spacing' (spacing)" in w]
     assert len(msg) == 1, _render_warnings()
-    assert "object 'Square', effect 'Stroboscopic'" in msg[0]
+    assert "object 'Square', effect 'Stroboscopic'" in msg[0] and "in one row of pixel samples" in msg[0]
     assert "n_emitted:STROBOSCOPIC" not in final.LAST_STATS["render"]
+
+
+def test_bands_written_into_blenders_result_give_the_one_band_image(empty_scene, tmp_path):
+    """The engine writes each band of rows into Blender's result as it is done (engine/passes.py
+    BandWriter): the strobe scene above in bands under 64 MiB, with a render border, gives the EXR
+    of one band (a budget far above the frame's), every layer bit for bit."""
+    _square_scene(empty_scene, "STROBOSCOPIC", past=240.0, spacing=0.01)
+    r = empty_scene.render
+    r.use_border, r.use_crop_to_border = True, True
+    r.border_min_x, r.border_max_x, r.border_min_y, r.border_max_y = 0.1, 0.9, 0.15, 0.8
+    empty_scene.motion_effects.memory_budget = 64
+    banded = render_to_exr(empty_scene, tmp_path / "banded.exr")
+    assert final.LAST_STATS["render"]["bands"] > 1
+    empty_scene.motion_effects.memory_budget = 1 << 16
+    one = render_to_exr(empty_scene, tmp_path / "one.exr")
+    assert final.LAST_STATS["render"]["bands"] == 1
+    assert banded.keys() == one.keys() and len(one) >= 3
+    for name in one:
+        assert one[name].shape[:2] == (int(0.8 * 24) - int(0.15 * 24), int(0.9 * 32) - int(0.1 * 32))
+        assert np.array_equal(banded[name], one[name]), name
+    assert np.abs(one["Combined"]).max() > 0
 
 
 # -- item 8: messages and float32 bounds ------------------------------------------------------------
@@ -196,7 +225,7 @@ def test_cancel_polled_between_every_unit_of_work(empty_scene, monkeypatch):
     real_enabled = passes.enabled_passes
 
     def enabled(view_layer):
-        writing = sys._getframe(1).f_code.co_name == "write_result"
+        writing = sys._getframe(1).f_code.co_name in ("write_result", "write")   # at once, or by band
         for spec in real_enabled(view_layer):
             if writing:
                 events.append(("write", time.perf_counter() - t0))

@@ -316,12 +316,11 @@ class MotionEffectsSceneSettings(bpy.types.PropertyGroup):
         description="Ignore lights: every surface shows only its emission (colour times strength), "
                     "exactly as an Emission shader in Cycles (for comparisons with Cycles)")
     memory_budget: IntProperty(
-        name="Memory Budget", default=2048, min=64, max=1 << 20, subtype="NONE",
+        name="Memory Budget", default=768, min=64, max=1 << 20, subtype="NONE",
         description="MiB the renderer's own arrays may use for one frame (segments, fragments, "
-                    "compositing): the image is rendered in tiles of pixel samples that fit. Peak "
-                    "memory of the process is this plus Blender's own. An object whose estimate is over "
-                    "it renders without effects, with a warning (the default 2048 fits the demo's "
-                    "stroboscopic ball at 4 pixel samples, 1024 does not)")
+                    "compositing, the output layers); default 768. The image is rendered in bands of "
+                    "pixel rows that fit, from the trace to the pixel filter, and is the same whatever "
+                    "the budget. Peak memory of the process is this plus Blender's own")
     layer_holdout: BoolProperty(
         name="Hold Out Effect Layers", default=False,
         description="Effect layers are hidden by whatever is in front of them in the combined image; "

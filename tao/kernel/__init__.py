@@ -64,6 +64,6 @@ Layout (pbrt-v4's split of a kernel: math, per-primitive test, scheduling, drive
     driver.py     Python: windows, the prepared object, chunks, thread pool, progress, cancel,
                   trace_object / trace_scene
 """
-from .driver import TraceCancelled, kernels_ready, trace_object, trace_scene
+from .driver import TraceCancelled, kernels_ready, prepare_object, trace_object, trace_scene
 
-__all__ = ["TraceCancelled", "kernels_ready", "trace_object", "trace_scene"]
+__all__ = ["TraceCancelled", "kernels_ready", "prepare_object", "trace_object", "trace_scene"]
