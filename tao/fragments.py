@@ -29,6 +29,7 @@ from ._numba import njit, prange
 from .camera import Camera
 from .motion import MotionData, edges_of
 from .soa import Fragments, Segments
+from .visibility import exact_visibility
 from .soa import SkippedAttribute, SkippedAttributeError  # noqa: F401  (public here too, where they began)
 
 # refuse grids that would need more fragments than this (memory: ~180 bytes each)
@@ -336,13 +337,14 @@ def _attributes(r, s, ds, ftime, i0, seg_interval, seg_interval1, seg_tau0, seg_
 
 
 @njit(parallel=True, cache=True)
-def _fill(prows, pseg, pa, pb, pstart, dt,
+def _fill(prows, pseg, pa, pb, pvis, pstart, dt,
           seg_sample, seg_obj, seg_face, seg_trace, seg_facing, seg_interval, seg_interval1, seg_tau0, seg_tau1,
           seg_dir, dir_by_sample,
           times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs, want,
-          o_segment, o_sample, o_obj, o_face, o_trace, o_facing, o_bin, o_time, o_duration,
+          o_segment, o_sample, o_obj, o_face, o_trace, o_facing, o_bin, o_time, o_duration, o_visible,
           bary, depth, position, normal, uv, velocity):
-    """Every fragment of the listed pieces: bin part, time, duration, copied segment fields and
+    """Every fragment of the listed pieces: bin part, time, duration, visible (pvis of its piece),
+    copied segment fields and
     the attributes flagged in want, written in place (rows pstart[p] .. pstart[p + 1] - 1 for piece p; one
     pass, no per-fragment temporaries).  seg_dir holds one kernel direction per pixel sample
     (dir_by_sample) or per segment."""
@@ -363,6 +365,7 @@ def _fill(prows, pseg, pa, pb, pstart, dt,
         ia = seg_interval[s]
         ib = max(seg_interval1[s], ia)
         i0 = ia
+        vis = pvis[p]
         for m in range(pstart[p + 1] - r0):
             r = r0 + m
             kf = k0 + m
@@ -379,6 +382,7 @@ def _fill(prows, pseg, pa, pb, pstart, dt,
             o_bin[r] = np.int64(kf)
             o_time[r] = t
             o_duration[r] = hi - lo
+            o_visible[r] = vis
             if n_t == 1:
                 i0 = 0
             else:
@@ -457,10 +461,52 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
 
     idx, a, b = _pieces(s_t0, s_t1, s_obj, windows, n_obj)
     n_pieces = idx.shape[0]
-    piece_obj = None if n_obj <= 1 else s_obj[idx]
     if rows is not None:
         idx = rows[idx]
     del s_obj, s_face, s_t0, s_t1
+    n_total = camera.n_pixel_samples
+    if n_seg:
+        smin, smax = int(s_sample.min()), int(s_sample.max())
+        if smin < 0 or smax >= n_total:
+            raise ValueError(f"make_fragments: segment pixel samples must lie in [0, {n_total}) for this "
+                             f"camera, got {smin}..{smax}; trace with the same camera")
+    dir_by_sample = n_total <= max(n_seg, len(segments) if rows is not None else 0)
+    if not n_pieces:
+        seg_dir = np.zeros((0, 3))
+    elif dir_by_sample:
+        # fewer pixel samples than segments: one direction per sample hit (each the same float as
+        # camera.sample_directions() gives it), indexed by the segment's sample in _fill
+        hit = np.zeros(n_total, bool)
+        hit[s_sample] = True
+        used = np.flatnonzero(hit)
+        del hit
+        seg_dir = np.zeros((n_total, 3))
+        seg_dir[used] = _directions(camera, used)
+    else:
+        seg_dir = _directions(camera, segments.sample)   # indexed by the segment itself
+    del s_sample
+    ortho = camera.is_ortho
+    # per object: camera-space positions and face edge signs (the visibility sweep and _fill share them)
+    object_data = [None] * n_obj
+    if n_pieces:
+        present = np.zeros(n_obj, bool)
+        present[segments.obj[idx]] = True
+        for o in np.flatnonzero(present):
+            m = motions[o]
+            _, _, signs = edges_of(m.faces)
+            positions = m.positions
+            object_data[o] = (m.times, camera.to_camera(positions), m.faces, signs, positions)
+    # exact visibility: pieces cut where the nearest surface of their pixel sample changes
+    from ._numba import numba
+    piece, a, b, pvis = exact_visibility(idx, a, b, segments.sample, segments.obj, segments.face,
+                                         segments.interval, segments.interval1, segments.tau0, segments.tau1,
+                                         seg_dir, dir_by_sample, [None if d is None else d[:4] for d in object_data],
+                                         ortho, numba.get_num_threads())
+    if piece is not None:
+        idx = idx[piece]
+        del piece
+    n_pieces = idx.shape[0]
+    piece_obj = None if n_obj <= 1 else segments.obj[idx]
     start = np.empty(n_pieces + 1, np.int64)
     n_blocks = min(n_pieces, 64)
     kmin = np.empty(n_blocks)
@@ -492,25 +538,6 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
                    visible=np.zeros(total, bool))
     if not total:
         return fr
-    n_total = camera.n_pixel_samples
-    smin, smax = int(s_sample.min()), int(s_sample.max())
-    if smin < 0 or smax >= n_total:
-        raise ValueError(f"make_fragments: segment pixel samples must lie in [0, {n_total}) for this "
-                         f"camera, got {smin}..{smax}; trace with the same camera")
-    dir_by_sample = n_total <= max(n_seg, len(segments) if rows is not None else 0)
-    if dir_by_sample:
-        # fewer pixel samples than segments: one direction per sample hit (each the same float as
-        # camera.sample_directions() gives it), indexed by the segment's sample in _fill
-        hit = np.zeros(n_total, bool)
-        hit[s_sample] = True
-        used = np.flatnonzero(hit)
-        del hit
-        seg_dir = np.zeros((n_total, 3))
-        seg_dir[used] = _directions(camera, used)
-    else:
-        seg_dir = _directions(camera, segments.sample)   # indexed by the segment itself
-    del s_sample
-    ortho = camera.is_ortho
     none3 = np.zeros((0, 3))
     outs = [fr.position if want[0] else none3, fr.normal if want[1] else none3,
             fr.uv if want[2] else np.zeros((0, 2)), fr.velocity if want[3] else none3]
@@ -519,32 +546,21 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
         if prows.shape[0] == 0:
             continue
         m = motions[o]
-        _, _, signs = edges_of(m.faces)
-        positions = m.positions
-        cam = camera.to_camera(positions)
+        _, cam, _, signs, positions = object_data[o]
         normals = m.normals if want[1] else None      # a rigid object computes them on access
         has_normals = normals is not None
         if not has_normals:
             normals = np.zeros((1, 1, 3))
         has_uvs = want[2] and m.uvs is not None
         uvs = m.uvs if has_uvs else np.zeros((1, 3, 2))
-        _fill(prows, idx, a, b, start, dt,
+        _fill(prows, idx, a, b, pvis, start, dt,
               segments.sample, segments.obj, segments.face, segments.trace, segments.facing,
               segments.interval, segments.interval1, segments.tau0, segments.tau1, seg_dir, dir_by_sample,
               m.times, cam, positions, ortho, normals, has_normals, uvs, has_uvs,
               m.faces, signs, want,
               fr.segment, fr.sample, fr.obj, fr.face, fr.trace, fr.facing, fr.bin, fr.time,
-              fr.duration, fr.bary, fr.depth, *outs)
+              fr.duration, fr.visible, fr.bary, fr.depth, *outs)
         del prows
-    del piece_obj, a, b
-    bmin = int(kmin.min())
-    nb = int(kmax.max()) - bmin + 1
-    if _compiled_visibility_fits(nb, smax - smin + 1, total):
-        # by pieces: a piece's fragments are consecutive rows, so sorting the pieces by pixel sample
-        # gives each sample's fragments in increasing row order, as mark_visible's sort does
-        _visible_compiled(fr, start, n_pieces, smin, smax - smin + 1, bmin, nb)
-    else:
-        mark_visible(fr)
     return fr
 
 

@@ -241,9 +241,18 @@ def test_durations_telescope_on_awkward_grids():
         assert np.all(fr.duration >= 0)
         assert np.all(fr.time >= fr.bin * dt - 1e-12) and np.all(fr.time <= (fr.bin + 1) * dt + 1e-12)
         assert np.bincount(fr.segment, minlength=n)[:5].tolist() == [1] * 5
-        # bins of one segment are consecutive and increasing
+        # a segment's fragments are consecutive and in time order; their bins do not decrease and skip
+        # none (the overlapping copies of one face here are cut where visibility changes, so two
+        # fragments of one segment may share a bin)
         same = fr.segment[1:] == fr.segment[:-1]
-        assert np.all(np.diff(fr.bin)[same] == 1)
+        assert np.all(np.isin(np.diff(fr.bin)[same], (0, 1)))
+        assert np.all(np.diff(fr.time)[same] > 0)
+        # the visible parts tile the union of the segments' times once: one copy at any time
+        vis_total = fr.duration[fr.visible].sum()
+        ends = np.sort(np.concatenate([t0, t1]))
+        union = sum(b - a for a, b in zip(ends[:-1], ends[1:])
+                    if np.any((t0 <= a) & (t1 >= b) & (t1 > t0)))
+        assert abs(vis_total - union) < 1e-9
 
 
 def test_directions_match_the_camera_bitwise():
