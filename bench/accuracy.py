@@ -192,7 +192,7 @@ def run_analytic(kind, cfg, tmp):
 
 def run_ball(cfg, tmp):
     """The ball against converged Cycles (an independent seed at cfg['ball_ref_spp']): both the TAO's
-    chord error and the per-bin visibility at the two objects' boundaries are then measured, not
+    chord error and the visibility at the two objects' boundaries are then measured, not
     assumed away; the reference's own noise is estimated and printed."""
     from motion_effects.bench import scenes as S
     w, h = cfg["ball_res"]
@@ -756,9 +756,9 @@ def findings(res, a):
             e_list = ", ".join(format(p["rmse"], ".2e") for p in dts)
             dt_list = ", ".join(format(p["dt"], "g") for p in dts)
             a(f"- Two coplanar objects sharing edges (the checker): RMSE {e_list} for dt "
-              f"{dt_list}: linear in dt, from the per-bin visibility between objects "
-              "(tao.fragments.mark_visible keeps one object's trace per pixel sample and bin).  A one-object mesh "
-              "has no such loss (its traces connect across edges).")
+              f"{dt_list}: visibility is exact per pixel sample over time (tao/visibility.py, the lower "
+              "envelope of the objects' depths), so dt no longer changes the error (before issue 18, per-bin "
+              "visibility made it linear in dt: 5.32e-02 at dt 0.2, 4.22e-03 at dt 0.0125).")
     fast = res.get("square_fast")
     if fast and sq:
         a(f"- A 6x longer blur raises Cycles' error at 64 spp from {next(p['rmse'] for p in sq['cycles'] if p['spp'] == 64):.2e} "
@@ -807,14 +807,14 @@ NOTES = {
               "sampling of the pixel (stratified jitter); Cycles samples space and time together.",
     "square_fast": "The same square 6x faster: the blur streak is long, so Cycles' noise covers many more pixels "
                    "while our time integral stays exact.",
-    "checker": "The two checker colours are two coplanar objects.  Visibility is decided per pixel sample and time "
-               "bin of length dt (paper 4.4; tao.fragments.mark_visible): where a cell boundary crosses a sample "
-               "inside a bin, only the nearer (tie: lower object index) object's trace is visible in that bin, so "
-               "the other object's part of that bin is lost.  The error therefore falls linearly with dt, and "
-               "the square above (the same geometry as one object) shows what remains without it.",
+    "checker": "The two checker colours are two coplanar objects sharing edges.  Visibility is exact per pixel "
+               "sample over time (tao/visibility.py: the nearest surface at each instant, ties to the lower "
+               "object): the two objects' segments abut at bit-identical edge roots, so each object's visible "
+               "time is exact and the error does not depend on dt; what remains is the spatial sampling, as "
+               "for the square above (the same geometry as one object).",
     "ball": "Rotation makes the TAO an approximation: vertices move linearly between samples (chord error ~ "
             "(omega dt_TAO)^2 / 8 of the radius), so N_t matters here; the two checker colours are again two "
-            "objects, so dt matters at their boundaries too.",
+            "objects, whose visibility is exact (tao/visibility.py), so dt no longer matters at their boundaries.",
 }
 
 

@@ -185,8 +185,8 @@ def checker_comparison(shutter: float = 1.0, speed: float = 0.5, distance: float
 
 def square_comparison(shutter: float = 1.0, speed: float = 0.5, distance: float = 8.0) -> ComparisonScene:
     """The checker's geometry as ONE object of one colour (a plain 2 x 2 square of 128 triangles):
-    the same analytic reference, without boundaries between objects (whose per-bin visibility,
-    paper 4.4, makes the two-object checker's error depend on dt)."""
+    the same analytic reference, without boundaries between objects (before exact visibility, the
+    per-bin visibility between objects made the two-object checker's error depend on dt)."""
     sc = checker_comparison(shutter, speed, distance)
     verts = np.concatenate([p.local for p in sc.parts])
     offs = np.cumsum([0] + [len(p.local) for p in sc.parts[:-1]])

@@ -315,6 +315,14 @@ class EffectDecl:
               too small loses what the program would have emitted there.  An empty list: it emits
               nothing.  The renderer then traces the object only where some effect (of any
               object) needs it (effects.need.trace_plan).
+    spans     True when the program's result does not depend on how a surface's time is cut into
+              fragments, as long as the attributes it and SHADE read do not change along a
+              fragment: it integrates its weights in closed form over [time - duration/2,
+              time + duration/2] and finds instants by containment (effects.builtin.fragments_at).
+              False (the default, and what a program one cannot read through should keep): it is
+              given fragments no longer than one time bin of dt.  An object whose effects all span,
+              share one window and read no attribute (an emission-only material without texture)
+              gets lean fragments: one per visible or hidden part of a trace segment (DESIGN.md §4).
     """
 
     type_id: str
@@ -327,6 +335,7 @@ class EffectDecl:
     reads: Any = None
     motion_relative_to: str = "WORLD"
     emits: Any = None
+    spans: bool = False
 
     def param(self, name: str) -> Param:
         for p in self.params:

@@ -1093,11 +1093,11 @@ def make_context(inst, frame: float, shade, dt: float = 0.1, camera=None, motion
 
 INSTANT = register_effect(EffectDecl(
     "INSTANT", "Instant", "The object as it is at the current frame plus an offset", INSTANT_PARAMS,
-    instant_program, "Instant", reads=_colors_reads, emits=_window_emits))
+    instant_program, "Instant", reads=_colors_reads, emits=_window_emits, spans=True))
 MOTION_BLUR = register_effect(EffectDecl(
     "MOTION_BLUR", "Motion Blur", "Weighted motion blur: coverage = w(t) x time inside / window",
     MOTION_BLUR_PARAMS, motion_blur_program, "MotionBlur", reads=_colors_reads, motion_relative_to="CAMERA",
-    emits=_window_emits))
+    emits=_window_emits, spans=True))
 SPEED_LINES = register_effect(EffectDecl(
     "SPEED_LINES", "Speed Lines", "Lines traced by surface seed points back in time", SPEED_LINES_PARAMS,
     speed_lines_program, "SpeedLines", reads=_speed_lines_reads, emits=_speed_lines_emits))

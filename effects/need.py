@@ -8,12 +8,13 @@ not all declare (a node or scripted program, an effect type without `emits`), wh
 modifier (TIME_SHIFT: the effects after it see shifted times), or that is static, needs everything:
 its windows anywhere (object_needs returns None).
 
-Visibility is decided per pixel sample and time bin across all objects (tao.fragments.mark_visible),
-so a need holds for every object: object A must be traced at (sample, t) wherever any object's
-effect may emit at (sample, bin of t), or A would no longer hide what is behind it there.  Every need
-is widened to the whole bins of the dt grid it touches (pad_to_bins): a fragment's part lies in one
-bin, and a trace cut at bin edges gives those bins' fragments exactly, so every fragment an effect
-can read, and the visibility among them, is the same as a full trace's.
+Visibility is decided per pixel sample over time across all objects (tao.visibility: the nearest
+surface at each instant), so a need holds for every object: object A must be traced at (sample, t)
+wherever any object's effect may emit at (sample, t), or A would no longer hide what is behind it
+there.  Every need is widened to the whole bins of the dt grid it touches (pad_to_bins): a fragment's
+part lies in one bin, and a trace cut at bin edges gives those bins' fragments exactly, so every
+fragment an effect can read, and the visibility among them (which at an instant depends only on the
+pieces under the ray at that instant), is the same as a full trace's.
 
 required_windows (effects.windows) stays the union of the windows: it decides the TAO sampling.
 tile_windows answers, for one pixel rectangle, the windows an object must be traced over there;

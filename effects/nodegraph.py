@@ -502,7 +502,8 @@ _FRAGMENT_OUTPUTS = (
     _S("depth", "FLOAT", doc="Planar camera depth"),
     _S("facing", "FLOAT", doc="+1 front-facing, -1 back-facing"),
     _S("visible", "FLOAT", label="Visibility",
-       doc="1 where the fragment is the nearest surface of its pixel sample in its time bin"),
+       doc="1 where the fragment is the nearest surface of its pixel sample over its whole time span "
+           "(exact: fragments are cut where the nearest surface changes)"),
     _S("seed_distance", "FLOAT", doc="World distance to the nearest seed point at the fragment's time"),
 )
 

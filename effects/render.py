@@ -267,6 +267,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         motions = [None] * len(scene.objects)
         for i, o, _, _ in group:
             motions[i] = o.motion
+        spans = _lean_objects(group, len(scene.objects), frame, dt)
+        stats["n_lean_objects"] = stats.get("n_lean_objects", 0) + sum(spans)
         t0 = _time.perf_counter()
         chunks = _sample_chunks(segments.sample, n_samples, budget)
         stats["n_chunks"] += len(chunks)
@@ -287,7 +289,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             rows = None if len(chunks) == 1 else order[(ends[c - 1] if c else 0):ends[c]]
             try:
                 frags = make_fragments(segments, motions, camera, dt, windows=windows[ref], rows=rows,
-                                       attributes=attributes, max_bytes=settings.memory_budget)
+                                       attributes=attributes, max_bytes=settings.memory_budget, spans=spans)
             except FragmentBudgetError as err:
                 names = ", ".join(f"'{o.name}'" for _, o, _, _ in group)
                 raise RenderError(f"objects {names}: their effects' windows in time bins of Trace Spacing "
@@ -486,6 +488,38 @@ def _fragment_attributes(traced) -> tuple:
             except ValueError as err:
                 raise RenderError(f"object '{obj.name}', effect '{inst.name or inst.type_id}': {err}") from None
     return tuple(a for a in ATTRIBUTES if a in need)
+
+
+def _lean_objects(group, n_objects: int, frame: float, dt: float) -> list:
+    """Per scene index, whether the object gets lean fragments (make_fragments(spans=)): every effect
+    is a built-in whose EffectDecl.spans is true, they all have the same window (so the object's
+    pieces are clipped to exactly that window and a whole piece's time lies in it), and neither they
+    nor SHADE read an attribute that changes along a fragment (fragment_reads empty: e.g. an
+    emission-only material without texture).  Everything else keeps fragments of one time bin."""
+    from .windows import effect_window
+    out = [False] * n_objects
+    for i, obj, effects, _ in group:
+        if not effects:
+            continue
+        shading = shade_reads(obj.material)
+        ok = True
+        wins = set()
+        for inst in effects:
+            if getattr(inst, "program", None) is not None:
+                ok = False
+                break
+            decl = get_effect(inst.type_id)
+            if not decl.spans or decl.modifies_time:
+                ok = False
+                break
+            params = decl.resolve(inst.params)
+            if decl.fragment_reads(params, shading):
+                ok = False
+                break
+            lo, hi = effect_window(inst, frame, 0.0)
+            wins.add((lo, hi))
+        out[i] = ok and len(wins) == 1
+    return out
 
 
 def _sample_local(effects) -> bool:

@@ -10,16 +10,21 @@ three edge functions e_c = D . (H_j(tau) x H_k(tau)) at that tau (the kernel's o
 canonical edge order with the face's signs from edges_of), normalised by their sum -- not from
 interpolating between the segment's ends, which is wrong as soon as the triangle moves in depth.
 
-Visibility (mark_visible) is per pixel sample and bin: the nearest fragment picks a surface (its
-connected trace), and all of that trace's fragments in the bin are visible, so they still tile its time.
+Visibility is exact (tao/visibility.py): before the grid, every piece is cut where the nearest
+surface of its pixel sample changes (the lower envelope of all objects' depths over time, split where
+they cross), so a fragment is wholly visible or wholly hidden and the visible fragments of a sample
+tile exactly the time some surface covers it, whatever dt.  mark_visible (per pixel sample and bin:
+the nearest fragment picks a connected trace) remains for fragments whose times a time modifier moved.
 
-Cost (the Table 1 ball: 19 M segments -> 41 M fragments): one compiled parallel pass plans the rows
-(bins and row starts per piece), one fills them; visibility counting-sorts the pieces (not the
-fragments: a piece's fragments are consecutive rows) into 32-byte run records by tile of pixel
-samples, since the kernel's face-major order scatters one sample's pieces over the arrays but keeps
-a tile's in a few runs per face.  Most of what is left
-is first-touch page faults of the output: make_fragments(attributes=...) leaves out the position,
-normal, uv and velocity a caller does not need (88 of ~186 bytes per fragment).
+Lean fragments: an object flagged in make_fragments(spans=...) gets one fragment per visible or
+hidden part of a piece instead of one per bin (its effects integrate their weights in closed form and
+read nothing that changes along the part).
+
+Cost: the visibility sweep counting-sorts the
+pieces by pixel sample and skips, without evaluating a depth, every sample whose pieces do not overlap
+in time; one compiled parallel pass plans the rows (bins and row starts per piece), one fills them.
+Most of what is left is first-touch page faults of the output: make_fragments(attributes=...) leaves
+out the position, normal, uv and velocity a caller does not need (88 of ~186 bytes per fragment).
 """
 from __future__ import annotations
 
@@ -193,9 +198,10 @@ def _bin_range(a, b, dt):
 
 
 @njit(parallel=True, cache=True)
-def _plan(pa, pb, dt, start, kmin, kmax):
+def _plan(pa, pb, pspan, dt, start, kmin, kmax):
     """One parallel pass over the pieces: start[p] = first fragment row of piece p (start[n] = the
-    total), and per block of pieces the smallest first bin (kmin) and largest last bin (kmax)."""
+    total), and per block of pieces the smallest first bin (kmin) and largest last bin (kmax).  A
+    piece with pspan[p] is one fragment, however long (lean fragments)."""
     n = pa.shape[0]
     n_blocks = kmin.shape[0]
     bsum = np.zeros(n_blocks, np.int64)
@@ -207,7 +213,7 @@ def _plan(pa, pb, dt, start, kmin, kmax):
         hi = -np.inf
         for p in range(p0, p1):
             klo, khi = _bin_range(pa[p], pb[p], dt)
-            acc += np.int64(khi - klo) + 1
+            acc += 1 if pspan[p] else np.int64(khi - klo) + 1
             start[p + 1] = acc
             lo = min(lo, klo)
             hi = max(hi, khi)
@@ -337,7 +343,7 @@ def _attributes(r, s, ds, ftime, i0, seg_interval, seg_interval1, seg_tau0, seg_
 
 
 @njit(parallel=True, cache=True)
-def _fill(prows, pseg, pa, pb, pvis, pstart, dt,
+def _fill(prows, pseg, pa, pb, pvis, pspan, pstart, dt,
           seg_sample, seg_obj, seg_face, seg_trace, seg_facing, seg_interval, seg_interval1, seg_tau0, seg_tau1,
           seg_dir, dir_by_sample,
           times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs, want,
@@ -366,13 +372,21 @@ def _fill(prows, pseg, pa, pb, pvis, pstart, dt,
         ib = max(seg_interval1[s], ia)
         i0 = ia
         vis = pvis[p]
+        span = pspan[p]
         for m in range(pstart[p + 1] - r0):
             r = r0 + m
-            kf = k0 + m
-            # bin edges as k*dt: the same float on both sides of an edge, so durations telescope
-            lo = max(a, kf * dt)
-            hi = min(b, (kf + 1.0) * dt)
-            t = 0.5 * (lo + hi)
+            if span:
+                # the whole piece: its bin is the one holding its time
+                lo = a
+                hi = b
+                t = 0.5 * (lo + hi)
+                kf, _ = _bin_range(t, t, dt)
+            else:
+                kf = k0 + m
+                # bin edges as k*dt: the same float on both sides of an edge, so durations telescope
+                lo = max(a, kf * dt)
+                hi = min(b, (kf + 1.0) * dt)
+                t = 0.5 * (lo + hi)
             o_segment[r] = s
             o_sample[r] = smp
             o_obj[r] = ob
@@ -397,10 +411,12 @@ def _fill(prows, pseg, pa, pb, pvis, pstart, dt,
 
 def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
                    windows: list | None = None, rows: np.ndarray | None = None,
-                   attributes=None, max_bytes: int | None = None) -> Fragments:
+                   attributes=None, max_bytes: int | None = None, spans=None) -> Fragments:
     """Resample `segments` on the grid of spacing dt (frames); motions[o] is the MotionData of the
     segments with obj == o, windows[o] an optional list of (lo, hi) ranges the fragments are clipped
-    to (None: the whole segment).  Visibility is marked across all objects (mark_visible).
+    to (None: the whole segment).  Visibility is exact across all objects (tao.visibility): pieces
+    are cut where the nearest surface of their pixel sample changes, so a fragment is wholly visible
+    or wholly hidden.
 
     rows: optional increasing indices of the segments to use (the others are ignored), e.g. those of
     a range of pixel samples, without copying the Segments; Fragments.segment still indexes
@@ -410,6 +426,13 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
     velocity); None (the default) computes all.  The others are SkippedAttribute stand-ins that
     raise SkippedAttributeError when read.  The attributes computed are the same bits whatever the
     subset (time, duration, bary, depth, visible and the segment fields are always made).
+
+    spans: optional per-object flags (None: all False).  An object with spans[o] true gets one
+    fragment per visible or hidden part of each piece, however long, instead of one per time bin:
+    for effects whose result does not depend on how a surface's time is cut (weights integrated in
+    closed form over [time - duration/2, time + duration/2]) and that read nothing that changes
+    along it (lean fragments; the renderer decides, effects.render._lean_objects).  Its fragments'
+    bin is the bin holding their time.
 
     max_bytes: the fragments' memory limit (None: only MAX_FRAGMENTS); the exact count is known
     before anything is allocated, and more raises FragmentBudgetError."""
@@ -512,8 +535,15 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
     kmin = np.empty(n_blocks)
     kmax = np.empty(n_blocks)
     start[0] = 0
+    if spans is not None and any(spans[o] for o in range(min(n_obj, len(spans)))):
+        flags = np.zeros(max(n_obj, 1), np.bool_)
+        for o in range(min(n_obj, len(spans))):
+            flags[o] = bool(spans[o])
+        pspan = flags[segments.obj[idx]]
+    else:
+        pspan = np.zeros(n_pieces, np.bool_)
     if n_pieces:
-        _plan(a, b, dt, start, kmin, kmax)
+        _plan(a, b, pspan, dt, start, kmin, kmax)
     total = int(start[-1])
     if total > MAX_FRAGMENTS:
         raise ValueError(f"make_fragments: dt={dt:g} frames would make {total} fragments; raise the trace "
@@ -553,7 +583,7 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
             normals = np.zeros((1, 1, 3))
         has_uvs = want[2] and m.uvs is not None
         uvs = m.uvs if has_uvs else np.zeros((1, 3, 2))
-        _fill(prows, idx, a, b, pvis, start, dt,
+        _fill(prows, idx, a, b, pvis, pspan, start, dt,
               segments.sample, segments.obj, segments.face, segments.trace, segments.facing,
               segments.interval, segments.interval1, segments.tau0, segments.tau1, seg_dir, dir_by_sample,
               m.times, cam, positions, ortho, normals, has_normals, uvs, has_uvs,

@@ -158,8 +158,10 @@ class Segments(_SoA):
 class Fragments(_SoA):
     """Trace fragments: segments resampled on the scene-wide time grid of spacing dt (DESIGN.md §4).
 
-    A fragment is the part of one segment inside one time bin [k*dt, (k+1)*dt); its time is the
-    midpoint of that part and its duration the part's length.  Nothing is deleted: effects decide.
+    A fragment is the part of one segment inside one time bin [k*dt, (k+1)*dt), further cut where
+    the segment's visibility changes (or, for lean objects, one whole visible or hidden part of the
+    segment); its time is the midpoint of that part and its duration the part's length.  Nothing is
+    deleted: effects decide.
 
     position, normal, uv and velocity are optional (tao.fragments.make_fragments(attributes=...),
     default all): one left out is a tao.fragments.SkippedAttribute, not an array.  Reading its values
@@ -181,10 +183,10 @@ class Fragments(_SoA):
     uv          (n, 2) float64 UV (0 when the object has none)
     velocity    (n, 3) float64 world velocity in units per frame (from the TAO samples)
     facing      (n,) int8    +1 front, -1 back
-    visible     (n,) bool    part of the nearest surface of its pixel sample in its time bin, across
-                             objects: the nearest fragment picks a connected trace, and every fragment of
-                             that trace in the bin is visible (a trace split by an edge or a sample time
-                             inside a bin keeps all its time)
+    visible     (n,) bool    the nearest surface of its pixel sample over its whole time span, across
+                             objects (tao.visibility: segments are cut where the nearest surface
+                             changes, so the visible fragments of a sample tile exactly the time some
+                             surface covers it); after a time modifier, per time bin (mark_visible)
     """
 
     sample: np.ndarray

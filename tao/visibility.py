@@ -10,6 +10,11 @@ Depth along a piece at time t is the kernel's own: in the TAO interval holding t
 are the three edge functions D . (H_j(tau) x H_k(tau)) normalised by their sum (as in
 tao.fragments), and depth = -(sum b_c z_c(tau)).
 
+Bounds first.  A piece's depth over its whole span lies within the range of its face's vertex
+depths over the TAO samples it touches (a convex combination of them); where one piece's range lies
+wholly in front of every other's under the ray (the front and back of a closed mesh, away from its
+silhouette), it is visible without evaluating a depth.
+
 Crossings.  Over an event interval [u, v] with k pieces under the ray, the depths of all k are taken
 at u and v (the value at u is the one computed at the previous event).  If one piece is strictly
 nearest at both ends it is visible over the whole interval.  Otherwise (a tie at an end, such as
@@ -19,7 +24,8 @@ strictly nearer than W at an end, the time where it stops being so is a brackete
 regula falsi on depth_j - depth_W between that end and the midpoint, on which the sign is known from
 the bracket ends, never from evaluating near the root); W is visible between the latest such root
 on the left and the earliest on the right, and the two rest intervals (each at most half the parent)
-are resolved the same way.  A pair whose depths cross twice inside one event interval without
+are resolved the same way; a switch within TIME_TIE (1e-12 relative) of an event is moved onto it
+(near a silhouette the two faces' depths are ill-conditioned).  A pair whose depths cross twice inside one event interval without
 changing their order at its ends is not split (that needs a surface to pass through another and
 back between two events of the sample; a rigid translation gives depths linear in time, which cross
 once at most).
@@ -43,6 +49,10 @@ from ._numba import njit, prange
 
 # depths closer than this (relative to their size) are equal and the tie rule decides
 DEPTH_TIE = 1.0e-12
+# a depth switch closer than this (relative, frames) to an event of the sweep is moved onto the
+# event: near a silhouette the depths of the two faces meeting there are ill-conditioned, and a
+# sliver of 1e-14 frames would only cost a fragment
+TIME_TIE = 1.0e-12
 # in-order resolution stack per block (entries; each level of halving adds at most two)
 _STACK = 512
 # Illinois iterations for a crossing (each at least halves the bracket in the worst case)
@@ -74,25 +84,30 @@ def _edge_rows(cam, base0, base1, va, vb, tau, ortho, dx, dy, dz):
     return dx * (hj1 * hk2 - hj2 * hk1) + dy * (hj2 * hk0 - hj0 * hk2) + dz * (hj0 * hk1 - hj1 * hk0)
 
 
+# per-sample scratch columns: li[i] = (segment row, object, face, first interval, last interval),
+# lf[i] = (start, end, tau at the start, tau at the end)
+_S, _O, _F, _IA, _IB = 0, 1, 2, 3, 4
+_A, _B, _T0, _T1 = 0, 1, 2, 3
+
+
 @njit(cache=True)
-def _depth(s, t, seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0, seg_tau1, seg_sample, seg_dir,
-           dir_by_sample, objinfo, times, cam, faces, signs, ortho):
-    """Planar camera depth of segment s's surface under its ray at time t (frames).  objinfo[o] =
-    (first row of o's times, its sample count, first row of its positions, its vertex count, first
-    row of its faces)."""
-    o = seg_obj[s]
+def _depth(i, t, li, lf, dx, dy, dz, objinfo, times, cam, faces, signs, ortho):
+    """Planar camera depth of local piece i's surface under the sample's ray at time t (frames).
+    objinfo[o] = (first row of o's times, its sample count, first row of its positions, its vertex
+    count, first row of its faces, first entry of its depth-range tables)."""
+    o = li[i, _O]
     toff = objinfo[o, 0]
     nt = objinfo[o, 1]
     coff = objinfo[o, 2]
     nv = objinfo[o, 3]
-    f = objinfo[o, 4] + seg_face[s]
+    f = objinfo[o, 4] + li[i, _F]
     if nt == 1:
         i0 = 0
         i1 = 0
         tau = 0.0
     else:
-        ia = seg_interval[s]
-        ib = max(seg_interval1[s], ia)
+        ia = li[i, _IA]
+        ib = li[i, _IB]
         lo = ia
         hi = ib
         while lo < hi:
@@ -105,19 +120,15 @@ def _depth(s, t, seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0, seg_t
         i1 = i0 + 1
         tau = (t - times[toff + i0]) / (times[toff + i1] - times[toff + i0])
         if ia == ib:
-            tlo = min(seg_tau0[s], seg_tau1[s])
-            thi = max(seg_tau0[s], seg_tau1[s])
+            tlo = min(lf[i, _T0], lf[i, _T1])
+            thi = max(lf[i, _T0], lf[i, _T1])
         else:
-            tlo = seg_tau0[s] if i0 == ia else 0.0
-            thi = seg_tau1[s] if i0 == ib else 1.0
+            tlo = lf[i, _T0] if i0 == ia else 0.0
+            thi = lf[i, _T1] if i0 == ib else 1.0
         if tau < tlo:
             tau = tlo
         if tau > thi:
             tau = thi
-    ds = seg_sample[s] if dir_by_sample else s
-    dx = seg_dir[ds, 0]
-    dy = seg_dir[ds, 1]
-    dz = seg_dir[ds, 2]
     b0 = coff + i0 * nv
     b1 = coff + i1 * nv
     v0 = faces[f, 0]
@@ -133,6 +144,30 @@ def _depth(s, t, seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0, seg_t
     if esum == 0.0:
         return -(z0 + z1 + z2) / 3.0
     return -(e0 * z0 + e1 * z1 + e2 * z2) / esum
+
+
+@njit(cache=True)
+def _depth_bounds(i, li, objinfo, zt_lo, zt_hi):
+    """(lo, hi) bounds of local piece i's depth over its whole span: the range of its face's vertex
+    depths over the TAO samples its intervals touch (a point of a linearly moving triangle is a
+    convex combination of those), from the per-face tables zt_lo / zt_hi (one row of samples per
+    face, contiguous), widened by the tie tolerance against rounding."""
+    o = li[i, _O]
+    nt = objinfo[o, 1]
+    base = objinfo[o, 5] + li[i, _F] * nt
+    if nt == 1:
+        i0 = 0
+        i1 = 0
+    else:
+        i0 = li[i, _IA]
+        i1 = li[i, _IB] + 1
+    lo = zt_lo[base + i0]
+    hi = zt_hi[base + i0]
+    for k in range(base + i0 + 1, base + i1 + 1):
+        lo = min(lo, zt_lo[k])
+        hi = max(hi, zt_hi[k])
+    tol = 4.0 * DEPTH_TIE * max(abs(lo), abs(hi))
+    return lo - tol, hi + tol
 
 
 @njit(cache=True, inline="always")
@@ -153,31 +188,31 @@ def _strictly(dp, dq):
 
 
 @njit(cache=True)
-def _heapsort(idx, n, key, tie):
-    """Sort idx[0:n] by (key[idx], tie[idx]) in place, without allocating."""
+def _heapsort(idx, n, lf):
+    """Sort idx[0:n] by (start lf[idx, 0], idx) in place, without allocating."""
     for start in range((n - 2) // 2, -1, -1):
-        _sift(idx, start, n, key, tie)
+        _sift(idx, start, n, lf)
     for end in range(n - 1, 0, -1):
         tmp = idx[0]
         idx[0] = idx[end]
         idx[end] = tmp
-        _sift(idx, 0, end, key, tie)
+        _sift(idx, 0, end, lf)
 
 
 @njit(cache=True, inline="always")
-def _less(key, tie, a, b):
-    return key[a] < key[b] or (key[a] == key[b] and tie[a] < tie[b])
+def _less(lf, a, b):
+    return lf[a, _A] < lf[b, _A] or (lf[a, _A] == lf[b, _A] and a < b)
 
 
 @njit(cache=True)
-def _sift(idx, root, end, key, tie):
+def _sift(idx, root, end, lf):
     while True:
         child = 2 * root + 1
         if child >= end:
             return
-        if child + 1 < end and _less(key, tie, idx[child], idx[child + 1]):
+        if child + 1 < end and _less(lf, idx[child], idx[child + 1]):
             child += 1
-        if _less(key, tie, idx[root], idx[child]):
+        if _less(lf, idx[root], idx[child]):
             tmp = idx[root]
             idx[root] = idx[child]
             idx[child] = tmp
@@ -186,353 +221,40 @@ def _sift(idx, root, end, key, tie):
             return
 
 
-@njit(cache=True)
-def _envelope(bstart, perm, kstart, pseg, pa, pb,
-              seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0, seg_tau1, seg_sample, seg_dir,
-              dir_by_sample, objinfo, times, cam, faces, signs, ortho,
-              obase, ocap, out_p, out_a, out_b, out_v, count, overflow, grow):
-    """Per block of pixel samples (block b: sample keys bstart[b] .. bstart[b + 1] - 1; key k's pieces
-    are perm[kstart[k] .. kstart[k + 1] - 1], in piece order), every piece cut into wholly visible
-    or hidden sub-pieces: rows obase[b] .. obase[b] + count[b] - 1 of out_* (out_p: the piece, out_a,
-    out_b: the sub-piece's times, out_v: visible).  A piece's sub-pieces are consecutive and in time
-    order.  A block that needs more than ocap[b] rows (or whose scratch is too small) sets
-    overflow[b] and stops; the caller runs it again with a larger grow."""
-    n_blocks = bstart.shape[0] - 1
-    for blk in prange(n_blocks):
-        k0 = bstart[blk]
-        k1 = bstart[blk + 1]
-        m_max = 1
-        for k in range(k0, k1):
-            m_max = max(m_max, kstart[k + 1] - kstart[k])
-        pos = np.empty(m_max, np.int64)          # local: positive-length pieces, sorted by start
-        zer = np.empty(m_max, np.int64)
-        act = np.empty(m_max, np.int64)          # indices into pos under the ray now
-        dcur = np.empty(m_max, np.float64)       # their depth at the current event time
-        dnext = np.empty(m_max, np.float64)
-        dm = np.empty(m_max, np.float64)
-        dlo = np.empty(m_max, np.float64)
-        dhi = np.empty(m_max, np.float64)
-        cnt = np.zeros(m_max + 1, np.int64)
-        capv = grow * (4 * m_max + 16)
-        vp = np.empty(capv, np.int64)            # visible intervals of the sample: local piece, times
-        vl = np.empty(capv, np.float64)
-        vr = np.empty(capv, np.float64)
-        vord = np.empty(capv, np.int64)
-        st_lo = np.empty(_STACK, np.float64)     # resolution stack: interval, or (piece, emit) entry
-        st_hi = np.empty(_STACK, np.float64)
-        st_w = np.empty(_STACK, np.int64)
-        gkey = np.empty(m_max, np.float64)       # start times of the local pieces (sort key)
-        gtie = np.empty(m_max, np.int64)
-        w = obase[blk]
-        wend = w + ocap[blk]
-        bad = False
-        for k in range(k0, k1):
-            q0 = kstart[k]
-            m = kstart[k + 1] - q0
-            if m == 0:
-                continue
-            if w + m > wend:
-                bad = True
-                break
-            if m == 1:
-                p = perm[q0]
-                out_p[w] = p
-                out_a[w] = pa[p]
-                out_b[w] = pb[p]
-                out_v[w] = True
-                w += 1
-                continue
-            npos = 0
-            nz = 0
-            for i in range(m):
-                p = perm[q0 + i]
-                gkey[i] = pa[p]
-                gtie[i] = i
-                if pb[p] > pa[p]:
-                    pos[npos] = i
-                    npos += 1
-                else:
-                    zer[nz] = i
-                    nz += 1
-            _heapsort(pos, npos, gkey, gtie)
-            overlap = False
-            maxb = -np.inf
-            for i in range(npos):
-                p = perm[q0 + pos[i]]
-                if pa[p] < maxb:
-                    overlap = True
-                    break
-                maxb = max(maxb, pb[p])
-            if not overlap:
-                for i in range(npos):
-                    p = perm[q0 + pos[i]]
-                    out_p[w] = p
-                    out_a[w] = pa[p]
-                    out_b[w] = pb[p]
-                    out_v[w] = True
-                    w += 1
-            else:
-                # -- the sweep: visible intervals (local piece, L, R) in time order ------------------
-                nvis = 0
-                nxt = 0
-                nact = 0
-                u = pa[perm[q0 + pos[0]]]
-                while True:
-                    # drop the pieces that end at u, then take in those that start there
-                    j = 0
-                    for i in range(nact):
-                        if pb[perm[q0 + act[i]]] > u:
-                            act[j] = act[i]
-                            dcur[j] = dcur[i]
-                            j += 1
-                    nact = j
-                    while nxt < npos and pa[perm[q0 + pos[nxt]]] <= u:
-                        act[nact] = pos[nxt]
-                        dcur[nact] = np.nan     # evaluated when needed
-                        nact += 1
-                        nxt += 1
-                    if nact == 0:
-                        if nxt >= npos:
-                            break
-                        u = pa[perm[q0 + pos[nxt]]]
-                        continue
-                    v = np.inf
-                    for i in range(nact):
-                        v = min(v, pb[perm[q0 + act[i]]])
-                    if nxt < npos:
-                        v = min(v, pa[perm[q0 + pos[nxt]]])
-                    if nact == 1:
-                        wi = act[0]
-                        dcur[0] = np.nan
-                        lo_ = u
-                        hi_ = v
-                        # emit
-                        if nvis > 0 and vp[nvis - 1] == wi and vr[nvis - 1] == lo_:
-                            vr[nvis - 1] = hi_
-                        else:
-                            if nvis >= capv:
-                                bad = True
-                                break
-                            vp[nvis] = wi
-                            vl[nvis] = lo_
-                            vr[nvis] = hi_
-                            nvis += 1
-                        u = v
-                        continue
-                    # depths at both ends
-                    bu = -1
-                    bv = -1
-                    for i in range(nact):
-                        s = pseg[perm[q0 + act[i]]]
-                        if dcur[i] != dcur[i]:
-                            dcur[i] = _depth(s, u, seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0,
-                                             seg_tau1, seg_sample, seg_dir, dir_by_sample, objinfo, times, cam,
-                                             faces, signs, ortho)
-                        dnext[i] = _depth(s, v, seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0,
-                                          seg_tau1, seg_sample, seg_dir, dir_by_sample, objinfo, times, cam,
-                                          faces, signs, ortho)
-                        if bu < 0 or dcur[i] < dcur[bu]:
-                            bu = i
-                        if bv < 0 or dnext[i] < dnext[bv]:
-                            bv = i
-                    simple = bu == bv
-                    if simple:
-                        for i in range(nact):
-                            if i != bu and not (_strictly(dcur[bu], dcur[i]) and _strictly(dnext[bu], dnext[i])):
-                                simple = False
-                                break
-                    if simple:
-                        wi = act[bu]
-                        if nvis > 0 and vp[nvis - 1] == wi and vr[nvis - 1] == u:
-                            vr[nvis - 1] = v
-                        else:
-                            if nvis >= capv:
-                                bad = True
-                                break
-                            vp[nvis] = wi
-                            vl[nvis] = u
-                            vr[nvis] = v
-                            nvis += 1
-                    else:
-                        # in-order resolution of [u, v]: st_w >= 0 is an emit entry of that act slot
-                        sp = 0
-                        st_lo[0] = u
-                        st_hi[0] = v
-                        st_w[0] = -1
-                        sp = 1
-                        while sp > 0:
-                            sp -= 1
-                            lo_ = st_lo[sp]
-                            hi_ = st_hi[sp]
-                            we = st_w[sp]
-                            if we < 0:
-                                mid = 0.5 * (lo_ + hi_)
-                                wb = _winner_at(mid, act, nact, perm, q0, pseg, dm, seg_obj, seg_face,
-                                                seg_interval, seg_interval1, seg_tau0, seg_tau1, seg_sample,
-                                                seg_dir, dir_by_sample, objinfo, times, cam, faces, signs, ortho)
-                                L = lo_
-                                R = hi_
-                                if mid > lo_ and mid < hi_ and sp + 3 <= _STACK:
-                                    sw = pseg[perm[q0 + act[wb]]]
-                                    for i in range(nact):
-                                        s = pseg[perm[q0 + act[i]]]
-                                        dlo[i] = _depth(s, lo_, seg_obj, seg_face, seg_interval, seg_interval1,
-                                                        seg_tau0, seg_tau1, seg_sample, seg_dir, dir_by_sample,
-                                                        objinfo, times, cam, faces, signs, ortho)
-                                        dhi[i] = _depth(s, hi_, seg_obj, seg_face, seg_interval, seg_interval1,
-                                                        seg_tau0, seg_tau1, seg_sample, seg_dir, dir_by_sample,
-                                                        objinfo, times, cam, faces, signs, ortho)
-                                    for i in range(nact):
-                                        if i == wb:
-                                            continue
-                                        s = pseg[perm[q0 + act[i]]]
-                                        tol = DEPTH_TIE * max(abs(dlo[i]), abs(dlo[wb]), abs(dm[i]), abs(dm[wb]),
-                                                              abs(dhi[i]), abs(dhi[wb]))
-                                        if _strictly(dlo[i], dlo[wb]) and L < mid:
-                                            r = _crossing(s, sw, lo_, mid, dlo[i] - dlo[wb], dm[i] - dm[wb], tol,
-                                                          True, seg_obj, seg_face, seg_interval, seg_interval1,
-                                                          seg_tau0, seg_tau1, seg_sample, seg_dir, dir_by_sample,
-                                                          objinfo, times, cam, faces, signs, ortho)
-                                            L = max(L, r)
-                                        if _strictly(dhi[i], dhi[wb]) and R > mid:
-                                            r = _crossing(s, sw, mid, hi_, dm[i] - dm[wb], dhi[i] - dhi[wb], tol,
-                                                          False, seg_obj, seg_face, seg_interval, seg_interval1,
-                                                          seg_tau0, seg_tau1, seg_sample, seg_dir, dir_by_sample,
-                                                          objinfo, times, cam, faces, signs, ortho)
-                                            R = min(R, r)
-                                    if L > mid:
-                                        L = mid
-                                    if R < mid:
-                                        R = mid
-                                if R < hi_:
-                                    st_lo[sp] = R
-                                    st_hi[sp] = hi_
-                                    st_w[sp] = -1
-                                    sp += 1
-                                st_lo[sp] = L
-                                st_hi[sp] = R
-                                st_w[sp] = wb
-                                sp += 1
-                                if L > lo_:
-                                    st_lo[sp] = lo_
-                                    st_hi[sp] = L
-                                    st_w[sp] = -1
-                                    sp += 1
-                            elif hi_ > lo_:
-                                wi = act[we]
-                                if nvis > 0 and vp[nvis - 1] == wi and vr[nvis - 1] == lo_:
-                                    vr[nvis - 1] = hi_
-                                else:
-                                    if nvis >= capv:
-                                        bad = True
-                                        break
-                                    vp[nvis] = wi
-                                    vl[nvis] = lo_
-                                    vr[nvis] = hi_
-                                    nvis += 1
-                        if bad:
-                            break
-                    for i in range(nact):
-                        dcur[i] = dnext[i]
-                    u = v
-                if bad:
-                    break
-                # -- each piece: its visible intervals in time order, the rest hidden ----------------
-                for i in range(m + 1):
-                    cnt[i] = 0
-                for q in range(nvis):
-                    cnt[vp[q] + 1] += 1
-                for i in range(m):
-                    cnt[i + 1] += cnt[i]
-                for q in range(nvis):
-                    li = vp[q]
-                    vord[cnt[li]] = q
-                    cnt[li] += 1
-                # cnt[li] is now the end of li's run; its start is the end of li - 1's
-                need = 0
-                for i in range(npos):
-                    li = pos[i]
-                    c0 = cnt[li - 1] if li > 0 else 0
-                    need += 1 + 2 * (cnt[li] - c0)
-                if w + need + nz > wend:
-                    bad = True
-                    break
-                for i in range(npos):
-                    li = pos[i]
-                    p = perm[q0 + li]
-                    c0 = cnt[li - 1] if li > 0 else 0
-                    cur = pa[p]
-                    for qq in range(c0, cnt[li]):
-                        q = vord[qq]
-                        if vl[q] > cur:
-                            out_p[w] = p
-                            out_a[w] = cur
-                            out_b[w] = vl[q]
-                            out_v[w] = False
-                            w += 1
-                        out_p[w] = p
-                        out_a[w] = vl[q]
-                        out_b[w] = vr[q]
-                        out_v[w] = True
-                        w += 1
-                        cur = vr[q]
-                    if cur < pb[p]:
-                        out_p[w] = p
-                        out_a[w] = cur
-                        out_b[w] = pb[p]
-                        out_v[w] = False
-                        w += 1
-            # -- instants (zero-length pieces): visible when nearest among the pieces holding them -----
-            for iz in range(nz):
-                li = zer[iz]
-                p = perm[q0 + li]
-                t = pa[p]
-                s = pseg[p]
-                d = _depth(s, t, seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0, seg_tau1, seg_sample,
-                           seg_dir, dir_by_sample, objinfo, times, cam, faces, signs, ortho)
-                vis = True
-                for i in range(m):
-                    if i == li:
-                        continue
-                    p2 = perm[q0 + i]
-                    if pa[p2] <= t and pb[p2] >= t:
-                        s2 = pseg[p2]
-                        d2 = _depth(s2, t, seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0, seg_tau1,
-                                    seg_sample, seg_dir, dir_by_sample, objinfo, times, cam, faces, signs, ortho)
-                        if _front(d2, seg_obj[s2], s2, d, seg_obj[s], s):
-                            vis = False
-                            break
-                out_p[w] = p
-                out_a[w] = t
-                out_b[w] = t
-                out_v[w] = vis
-                w += 1
-        count[blk] = w - obase[blk]
-        overflow[blk] = bad
+@njit(cache=True, inline="always")
+def _emit(vp, vl, vr, nvis, wi, lo, hi):
+    """Append the visible interval (local piece wi, lo, hi), merged with the last one when it
+    continues it; returns the new count, or -1 when the buffer is full."""
+    if nvis > 0 and vp[nvis - 1] == wi and vr[nvis - 1] == lo:
+        vr[nvis - 1] = hi
+        return nvis
+    if nvis >= vp.shape[0]:
+        return -1
+    vp[nvis] = wi
+    vl[nvis] = lo
+    vr[nvis] = hi
+    return nvis + 1
 
 
 @njit(cache=True)
-def _winner_at(t, act, nact, perm, q0, pseg, dm, seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0,
-               seg_tau1, seg_sample, seg_dir, dir_by_sample, objinfo, times, cam, faces, signs, ortho):
-    """The act slot nearest at time t by the tie rule; dm[i] = each slot's depth at t."""
+def _winner_at(t, act, nact, li, lf, dm, dx, dy, dz, objinfo, times, cam, faces, signs, ortho):
+    """The act slot nearest at time t by the tie rule; dm[k] = each slot's depth at t."""
     best = 0
-    for i in range(nact):
-        s = pseg[perm[q0 + act[i]]]
-        dm[i] = _depth(s, t, seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0, seg_tau1, seg_sample,
-                       seg_dir, dir_by_sample, objinfo, times, cam, faces, signs, ortho)
-        if i > 0:
-            sb = pseg[perm[q0 + act[best]]]
-            if _front(dm[i], seg_obj[s], s, dm[best], seg_obj[sb], sb):
-                best = i
+    for k in range(nact):
+        i = act[k]
+        dm[k] = _depth(i, t, li, lf, dx, dy, dz, objinfo, times, cam, faces, signs, ortho)
+        if k > 0:
+            j = act[best]
+            if _front(dm[k], li[i, _O], li[i, _S], dm[best], li[j, _O], li[j, _S]):
+                best = k
     return best
 
 
 @njit(cache=True)
-def _crossing(sj, sw, x0, x1, g0, g1, tol, left, seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0,
-              seg_tau1, seg_sample, seg_dir, dir_by_sample, objinfo, times, cam, faces, signs, ortho):
-    """Where surface sj stops being strictly nearer than sw inside [x0, x1]: g = depth_j - depth_w is
-    g0 at x0 and g1 at x1, strictly negative (below -tol) at x0 when `left`, else at x1, and not so
-    at the other end.  The function whose sign changes is g itself when its signs at the ends
+def _crossing(ij, iw, x0, x1, g0, g1, tol, left, li, lf, dx, dy, dz, objinfo, times, cam, faces, signs, ortho):
+    """Where local piece ij stops being strictly nearer than iw inside [x0, x1]: g = depth_j - depth_w
+    is g0 at x0 and g1 at x1, strictly negative (below -tol) at x0 when `left`, else at x1, and not
+    so at the other end.  The function whose sign changes is g itself when its signs at the ends
     differ (a real crossing: the switch is at the crossing), otherwise g + tol (j stops being
     strictly in front where it comes within the tie tolerance).  Illinois regula falsi, every step
     inside the bracket, bisection when it would not be; the signs come from the bracket ends.
@@ -553,11 +275,8 @@ def _crossing(sj, sw, x0, x1, g0, g1, tol, left, seg_obj, seg_face, seg_interval
             x = 0.5 * (x0 + x1)
             if not (x > x0 and x < x1):
                 break
-        dj = _depth(sj, x, seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0, seg_tau1, seg_sample,
-                    seg_dir, dir_by_sample, objinfo, times, cam, faces, signs, ortho)
-        dw = _depth(sw, x, seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0, seg_tau1, seg_sample,
-                    seg_dir, dir_by_sample, objinfo, times, cam, faces, signs, ortho)
-        fx = dj - dw + off
+        fx = (_depth(ij, x, li, lf, dx, dy, dz, objinfo, times, cam, faces, signs, ortho)
+              - _depth(iw, x, li, lf, dx, dy, dz, objinfo, times, cam, faces, signs, ortho) + off)
         if fx == 0.0:
             return x
         if (fx < 0.0) == (f0 < 0.0):
@@ -576,43 +295,430 @@ def _crossing(sj, sw, x0, x1, g0, g1, tol, left, seg_obj, seg_face, seg_interval
 
 
 @njit(cache=True)
-def _scatter_by_key(keys, kmin, counts, perm):
-    """Stable counting sort: perm = piece indices ordered by key (counts: (1, n_keys) offsets)."""
-    for i in range(keys.shape[0]):
-        k = keys[i] - kmin
-        q = counts[0, k]
-        counts[0, k] = q + 1
-        perm[q] = i
+def _sweep(m, li, lf, pos, npos, act, dcur, dnext, dm, dlo, dhi, zlo, zhi, vp, vl, vr, st_lo, st_hi, st_w,
+           dx, dy, dz, objinfo, times, cam, faces, signs, ortho, zt_lo, zt_hi):
+    """The visible intervals (local piece vp[q], vl[q] .. vr[q]) of one sample in time order, from its
+    positive-length pieces pos[0:npos] sorted by start.  Returns their count, -1 when a buffer is
+    too small."""
+    nvis = 0
+    nxt = 0
+    nact = 0
+    u = lf[pos[0], _A]
+    while True:
+        # drop the pieces that end at u, then take in those that start there
+        j = 0
+        for k in range(nact):
+            if lf[act[k], _B] > u:
+                act[j] = act[k]
+                dcur[j] = dcur[k]
+                zlo[j] = zlo[k]
+                zhi[j] = zhi[k]
+                j += 1
+        nact = j
+        while nxt < npos and lf[pos[nxt], _A] <= u:
+            i = pos[nxt]
+            act[nact] = i
+            dcur[nact] = np.nan     # evaluated when needed
+            zlo[nact], zhi[nact] = _depth_bounds(i, li, objinfo, zt_lo, zt_hi)
+            nact += 1
+            nxt += 1
+        if nact == 0:
+            if nxt >= npos:
+                return nvis
+            u = lf[pos[nxt], _A]
+            continue
+        v = np.inf
+        for k in range(nact):
+            v = min(v, lf[act[k], _B])
+        if nxt < npos:
+            v = min(v, lf[pos[nxt], _A])
+        if nact == 1:
+            dcur[0] = np.nan
+            nvis = _emit(vp, vl, vr, nvis, act[0], u, v)
+            if nvis < 0:
+                return -1
+            u = v
+            continue
+        # one piece nearer than all others over their whole spans: no depth to evaluate
+        bz = 0
+        for k in range(1, nact):
+            if zhi[k] < zhi[bz]:
+                bz = k
+        apart = True
+        for k in range(nact):
+            if k != bz and not (zhi[bz] < zlo[k]):
+                apart = False
+                break
+        if apart:
+            nvis = _emit(vp, vl, vr, nvis, act[bz], u, v)
+            if nvis < 0:
+                return -1
+            for k in range(nact):
+                dcur[k] = np.nan
+            u = v
+            continue
+        # depths at both ends
+        bu = -1
+        bv = -1
+        for k in range(nact):
+            i = act[k]
+            if dcur[k] != dcur[k]:
+                dcur[k] = _depth(i, u, li, lf, dx, dy, dz, objinfo, times, cam, faces, signs, ortho)
+            dnext[k] = _depth(i, v, li, lf, dx, dy, dz, objinfo, times, cam, faces, signs, ortho)
+            if bu < 0 or dcur[k] < dcur[bu]:
+                bu = k
+            if bv < 0 or dnext[k] < dnext[bv]:
+                bv = k
+        simple = bu == bv
+        if simple:
+            for k in range(nact):
+                if k != bu and not (_strictly(dcur[bu], dcur[k]) and _strictly(dnext[bu], dnext[k])):
+                    simple = False
+                    break
+        if simple:
+            nvis = _emit(vp, vl, vr, nvis, act[bu], u, v)
+            if nvis < 0:
+                return -1
+        else:
+            # in-order resolution of [u, v]: an entry with st_w >= 0 emits that act slot over it
+            st_lo[0] = u
+            st_hi[0] = v
+            st_w[0] = -1
+            sp = 1
+            while sp > 0:
+                sp -= 1
+                lo_ = st_lo[sp]
+                hi_ = st_hi[sp]
+                we = st_w[sp]
+                if we >= 0:
+                    if hi_ > lo_:
+                        nvis = _emit(vp, vl, vr, nvis, act[we], lo_, hi_)
+                        if nvis < 0:
+                            return -1
+                    continue
+                mid = 0.5 * (lo_ + hi_)
+                wb = _winner_at(mid, act, nact, li, lf, dm, dx, dy, dz, objinfo, times, cam, faces, signs, ortho)
+                L = lo_
+                R = hi_
+                teps = TIME_TIE * max(1.0, abs(u), abs(v))
+                if mid > lo_ and mid < hi_ and sp + 3 <= st_lo.shape[0]:
+                    iw = act[wb]
+                    for k in range(nact):
+                        i = act[k]
+                        dlo[k] = _depth(i, lo_, li, lf, dx, dy, dz, objinfo, times, cam, faces, signs, ortho)
+                        dhi[k] = _depth(i, hi_, li, lf, dx, dy, dz, objinfo, times, cam, faces, signs, ortho)
+                    for k in range(nact):
+                        if k == wb:
+                            continue
+                        i = act[k]
+                        tol = DEPTH_TIE * max(abs(dlo[k]), abs(dlo[wb]), abs(dm[k]), abs(dm[wb]),
+                                              abs(dhi[k]), abs(dhi[wb]))
+                        if _strictly(dlo[k], dlo[wb]) and L < mid:
+                            r = _crossing(i, iw, lo_, mid, dlo[k] - dlo[wb], dm[k] - dm[wb], tol, True,
+                                          li, lf, dx, dy, dz, objinfo, times, cam, faces, signs, ortho)
+                            if r - lo_ > teps:      # a switch within TIME_TIE of the event is the event
+                                L = max(L, r)
+                        if _strictly(dhi[k], dhi[wb]) and R > mid:
+                            r = _crossing(i, iw, mid, hi_, dm[k] - dm[wb], dhi[k] - dhi[wb], tol, False,
+                                          li, lf, dx, dy, dz, objinfo, times, cam, faces, signs, ortho)
+                            if hi_ - r > teps:
+                                R = min(R, r)
+                    if L > mid:
+                        L = mid
+                    if R < mid:
+                        R = mid
+                if R < hi_:
+                    st_lo[sp] = R
+                    st_hi[sp] = hi_
+                    st_w[sp] = -1
+                    sp += 1
+                st_lo[sp] = L
+                st_hi[sp] = R
+                st_w[sp] = wb
+                sp += 1
+                if L > lo_:
+                    st_lo[sp] = lo_
+                    st_hi[sp] = L
+                    st_w[sp] = -1
+                    sp += 1
+        for k in range(nact):
+            dcur[k] = dnext[k]
+        u = v
+
+
+@njit(parallel=True, cache=True)
+def _envelope(bstart, kstart, rp, ra, rb, rs,
+              seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0, seg_tau1, seg_sample, seg_dir,
+              dir_by_sample, objinfo, times, cam, faces, signs, ortho, zt_lo, zt_hi,
+              obase, ocap, out_p, out_a, out_b, out_v, count, overflow, grow):
+    """Per block of pixel samples (block b: sample keys bstart[b] .. bstart[b + 1] - 1; key k's pieces
+    are records kstart[k] .. kstart[k + 1] - 1, in piece order: rp the piece, ra, rb its times, rs its
+    segment row), every piece cut into wholly visible
+    or hidden sub-pieces: rows obase[b] .. obase[b] + count[b] - 1 of out_* (out_p: the piece, out_a,
+    out_b: the sub-piece's times, out_v: visible).  A piece's sub-pieces are consecutive and in time
+    order.  A block that needs more than ocap[b] rows (or whose scratch is too small) sets
+    overflow[b] and stops; the caller runs it again with a larger grow.
+
+    What a sample's sweep reads of the segments is first copied into small per-block arrays (li, lf),
+    in one tight loop per sample: the pieces of one sample lie scattered over the kernel's face-major
+    arrays."""
+    n_blocks = bstart.shape[0] - 1
+    for blk in prange(n_blocks):
+        k0 = bstart[blk]
+        k1 = bstart[blk + 1]
+        m_max = 1
+        for k in range(k0, k1):
+            m_max = max(m_max, kstart[k + 1] - kstart[k])
+        li = np.empty((m_max, 5), np.int64)
+        lf = np.empty((m_max, 4), np.float64)
+        pos = np.empty(m_max, np.int64)
+        zer = np.empty(m_max, np.int64)
+        act = np.empty(m_max, np.int64)
+        dcur = np.empty(m_max, np.float64)
+        dnext = np.empty(m_max, np.float64)
+        dm = np.empty(m_max, np.float64)
+        dlo = np.empty(m_max, np.float64)
+        dhi = np.empty(m_max, np.float64)
+        zlo = np.empty(m_max, np.float64)
+        zhi = np.empty(m_max, np.float64)
+        cnt = np.zeros(m_max + 1, np.int64)
+        capv = grow * (4 * m_max + 16)
+        vp = np.empty(capv, np.int64)
+        vl = np.empty(capv, np.float64)
+        vr = np.empty(capv, np.float64)
+        vord = np.empty(capv, np.int64)
+        st_lo = np.empty(_STACK, np.float64)
+        st_hi = np.empty(_STACK, np.float64)
+        st_w = np.empty(_STACK, np.int64)
+        w = obase[blk]
+        wend = w + ocap[blk]
+        bad = False
+        for k in range(k0, k1):
+            q0 = kstart[k]
+            m = kstart[k + 1] - q0
+            if m == 0:
+                continue
+            if w + m > wend:
+                bad = True
+                break
+            if m == 1:
+                out_p[w] = rp[q0]
+                out_a[w] = ra[q0]
+                out_b[w] = rb[q0]
+                out_v[w] = True
+                w += 1
+                continue
+            npos = 0
+            nz = 0
+            for i in range(m):
+                lf[i, _A] = ra[q0 + i]
+                lf[i, _B] = rb[q0 + i]
+            for i in range(m):
+                if lf[i, _B] > lf[i, _A]:
+                    pos[npos] = i
+                    npos += 1
+                else:
+                    zer[nz] = i
+                    nz += 1
+            _heapsort(pos, npos, lf)
+            overlap = False
+            maxb = -np.inf
+            for i in range(npos):
+                if lf[pos[i], _A] < maxb:
+                    overlap = True
+                    break
+                maxb = max(maxb, lf[pos[i], _B])
+            if overlap or nz > 0:
+                for i in range(m):
+                    s = rs[q0 + i]
+                    li[i, _S] = s
+                    li[i, _O] = seg_obj[s]
+                    li[i, _F] = seg_face[s]
+                    li[i, _IA] = seg_interval[s]
+                    li[i, _IB] = max(seg_interval1[s], seg_interval[s])
+                    lf[i, _T0] = seg_tau0[s]
+                    lf[i, _T1] = seg_tau1[s]
+                s0 = rs[q0]
+                ds = seg_sample[s0] if dir_by_sample else s0
+                dx = seg_dir[ds, 0]
+                dy = seg_dir[ds, 1]
+                dz = seg_dir[ds, 2]
+            else:
+                dx = 0.0
+                dy = 0.0
+                dz = 0.0
+            if not overlap:
+                for i in range(npos):
+                    li_ = pos[i]
+                    out_p[w] = rp[q0 + li_]
+                    out_a[w] = lf[li_, _A]
+                    out_b[w] = lf[li_, _B]
+                    out_v[w] = True
+                    w += 1
+            else:
+                nvis = _sweep(m, li, lf, pos, npos, act, dcur, dnext, dm, dlo, dhi, zlo, zhi, vp, vl, vr,
+                              st_lo, st_hi, st_w, dx, dy, dz, objinfo, times, cam, faces, signs, ortho,
+                              zt_lo, zt_hi)
+                if nvis < 0:
+                    bad = True
+                    break
+                # each piece: its visible intervals in time order, the rest hidden
+                for i in range(m + 1):
+                    cnt[i] = 0
+                for q in range(nvis):
+                    cnt[vp[q] + 1] += 1
+                for i in range(m):
+                    cnt[i + 1] += cnt[i]
+                for q in range(nvis):
+                    i = vp[q]
+                    vord[cnt[i]] = q
+                    cnt[i] += 1
+                # cnt[i] is now the end of local piece i's run; its start is the end of i - 1's
+                need = 0
+                for j in range(npos):
+                    i = pos[j]
+                    c0 = cnt[i - 1] if i > 0 else 0
+                    need += 1 + 2 * (cnt[i] - c0)
+                if w + need + nz > wend:
+                    bad = True
+                    break
+                for j in range(npos):
+                    i = pos[j]
+                    p = rp[q0 + i]
+                    c0 = cnt[i - 1] if i > 0 else 0
+                    cur = lf[i, _A]
+                    for qq in range(c0, cnt[i]):
+                        q = vord[qq]
+                        if vl[q] > cur:
+                            out_p[w] = p
+                            out_a[w] = cur
+                            out_b[w] = vl[q]
+                            out_v[w] = False
+                            w += 1
+                        out_p[w] = p
+                        out_a[w] = vl[q]
+                        out_b[w] = vr[q]
+                        out_v[w] = True
+                        w += 1
+                        cur = vr[q]
+                    if cur < lf[i, _B]:
+                        out_p[w] = p
+                        out_a[w] = cur
+                        out_b[w] = lf[i, _B]
+                        out_v[w] = False
+                        w += 1
+            # instants (zero-length pieces): visible when nearest among the pieces holding them
+            for iz in range(nz):
+                i = zer[iz]
+                t = lf[i, _A]
+                d = _depth(i, t, li, lf, dx, dy, dz, objinfo, times, cam, faces, signs, ortho)
+                vis = True
+                for j in range(m):
+                    if j == i or not (lf[j, _A] <= t and lf[j, _B] >= t):
+                        continue
+                    d2 = _depth(j, t, li, lf, dx, dy, dz, objinfo, times, cam, faces, signs, ortho)
+                    if _front(d2, li[j, _O], li[j, _S], d, li[i, _O], li[i, _S]):
+                        vis = False
+                        break
+                out_p[w] = rp[q0 + i]
+                out_a[w] = t
+                out_b[w] = t
+                out_v[w] = vis
+                w += 1
+        count[blk] = w - obase[blk]
+        overflow[blk] = bad
+
+
+@njit(parallel=True, cache=True)
+def _histogram(keys, kmin, counts):
+    """counts[c, k] = how many of chunk c's pieces have key kmin + k (chunks: equal ranges of pieces)."""
+    n = keys.shape[0]
+    n_chunks = counts.shape[0]
+    for c in prange(n_chunks):
+        for i in range(c * n // n_chunks, (c + 1) * n // n_chunks):
+            counts[c, keys[i] - kmin] += 1
 
 
 @njit(cache=True)
-def _regroup(out_p, out_a, out_b, out_v, blk_base, blk_count, n_pieces, pa, pb, pv):
-    """Sub-pieces back in piece order (a piece's own stay in time order): pa, pb, pv of length of the
-    total, returns the piece index of each row in order."""
-    cnt = np.zeros(n_pieces + 1, np.int64)
-    for b in range(blk_base.shape[0]):
-        for r in range(blk_base[b], blk_base[b] + blk_count[b]):
-            cnt[out_p[r] + 1] += 1
-    for i in range(n_pieces):
-        cnt[i + 1] += cnt[i]
-    idx = np.empty(cnt[n_pieces], np.int64)
-    for b in range(blk_base.shape[0]):
-        for r in range(blk_base[b], blk_base[b] + blk_count[b]):
+def _offsets(counts, kstart):
+    """counts -> each chunk's first record per key (keys in order, chunks in order within a key: a
+    stable sort whatever the number of chunks); kstart[k] = key k's first record."""
+    acc = np.int64(0)
+    n_chunks, n_keys = counts.shape
+    for k in range(n_keys):
+        kstart[k] = acc
+        for c in range(n_chunks):
+            v = counts[c, k]
+            counts[c, k] = acc
+            acc += v
+    kstart[n_keys] = acc
+
+
+@njit(parallel=True, cache=True)
+def _records(keys, kmin, counts, pa, pb, pseg, rp, ra, rb, rs):
+    """The pieces as records in pixel-sample order (stable): reads in piece order, writes scattered."""
+    n = keys.shape[0]
+    n_chunks = counts.shape[0]
+    for c in prange(n_chunks):
+        for i in range(c * n // n_chunks, (c + 1) * n // n_chunks):
+            k = keys[i] - kmin
+            q = counts[c, k]
+            counts[c, k] = q + 1
+            rp[q] = i
+            ra[q] = pa[i]
+            rb[q] = pb[i]
+            rs[q] = pseg[i]
+
+
+@njit(parallel=True, cache=True)
+def _runs(out_p, out_v, blk_base, blk_count, cnt, pv):
+    """Per piece p (its sub-pieces are one run of rows in one block): cnt[p + 1] = how many, pv[p] =
+    the first one's visibility (the piece's, when it was not cut)."""
+    for b in prange(blk_base.shape[0]):
+        r = blk_base[b]
+        end = r + blk_count[b]
+        while r < end:
             p = out_p[r]
-            q = cnt[p]
-            cnt[p] = q + 1
-            idx[q] = p
-            pa[q] = out_a[r]
-            pb[q] = out_b[r]
-            pv[q] = out_v[r]
-    return idx
+            e = r + 1
+            while e < end and out_p[e] == p:
+                e += 1
+            cnt[p + 1] = e - r
+            pv[p] = out_v[r]
+            r = e
 
 
-@njit(cache=True)
-def _scatter_flags(out_p, out_v, blk_base, blk_count, pv):
-    for b in range(blk_base.shape[0]):
-        for r in range(blk_base[b], blk_base[b] + blk_count[b]):
-            pv[out_p[r]] = out_v[r]
+@njit(parallel=True, cache=True)
+def _regroup(out_p, out_a, out_b, out_v, blk_base, blk_count, start, pa, pb, pv, idx, na, nb, nv):
+    """The sub-pieces in piece order (a piece's own in time order): piece p's at rows start[p] ..
+    start[p + 1] - 1; idx[row] = p.  Uncut pieces are copied in order from pa, pb, pv; the few cut
+    ones from the blocks' rows."""
+    n = pa.shape[0]
+    n_chunks = blk_base.shape[0]
+    for c in prange(n_chunks):
+        for p in range(c * n // n_chunks, (c + 1) * n // n_chunks):
+            q = start[p]
+            if start[p + 1] - q == 1:
+                idx[q] = p
+                na[q] = pa[p]
+                nb[q] = pb[p]
+                nv[q] = pv[p]
+    for b in prange(blk_base.shape[0]):
+        r = blk_base[b]
+        end = r + blk_count[b]
+        while r < end:
+            p = out_p[r]
+            e = r + 1
+            while e < end and out_p[e] == p:
+                e += 1
+            if e - r > 1:
+                q = start[p]
+                for k in range(r, e):
+                    idx[q] = p
+                    na[q] = out_a[k]
+                    nb[q] = out_b[k]
+                    nv[q] = out_v[k]
+                    q += 1
+            r = e
 
 
 def exact_visibility(pseg, pa, pb, seg_sample, seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0,
@@ -626,14 +732,20 @@ def exact_visibility(pseg, pa, pb, seg_sample, seg_obj, seg_face, seg_interval, 
     if n == 0:
         return None, pa, pb, np.zeros(0, bool)
     # per-object data, flat, with offsets (one object: views, no copies)
-    objinfo = np.zeros((max(len(object_data), 1), 5), np.int64)
-    tl, cl, fl, sl = [], [], [], []
-    toff = coff = foff = 0
+    objinfo = np.zeros((max(len(object_data), 1), 6), np.int64)
+    tl, cl, fl, sl, zl, zh = [], [], [], [], [], []
+    toff = coff = foff = zoff = 0
     for o, od in enumerate(object_data):
         if od is None:
             continue
         times, cam, faces, signs = od
-        objinfo[o] = (toff, times.shape[0], coff, cam.shape[1], foff)
+        objinfo[o] = (toff, times.shape[0], coff, cam.shape[1], foff, zoff)
+        # per face, its vertices' depth range at each TAO sample (rows of samples, contiguous)
+        zc = -cam[:, np.asarray(faces, np.int64), 2]          # (N_t, F, 3)
+        zl.append(np.ascontiguousarray(zc.min(axis=2).T).ravel())
+        zh.append(np.ascontiguousarray(zc.max(axis=2).T).ravel())
+        del zc
+        zoff += times.shape[0] * faces.shape[0]
         tl.append(np.asarray(times, np.float64))
         cl.append(cam.reshape(-1, 3))
         fl.append(np.asarray(faces, np.int64))
@@ -650,6 +762,9 @@ def exact_visibility(pseg, pa, pb, seg_sample, seg_obj, seg_face, seg_interval, 
     cam = np.ascontiguousarray(cat(cl, 3))
     faces = np.ascontiguousarray(cat(fl, 3))
     signs = np.ascontiguousarray(cat(sl, 3))
+    zt_lo = zl[0] if one else np.concatenate(zl)
+    zt_hi = zh[0] if one else np.concatenate(zh)
+    del zl, zh
 
     # pieces by pixel sample: a stable counting sort (sample keys compressed when sparse)
     keys = seg_sample[pseg]
@@ -659,12 +774,17 @@ def exact_visibility(pseg, pa, pb, seg_sample, seg_obj, seg_face, seg_interval, 
         uniq, keys = np.unique(keys, return_inverse=True)
         keys = keys.astype(np.int64)
         kmin, n_keys = 0, uniq.shape[0]
-    kstart = np.zeros(n_keys + 1, np.int64)
-    np.cumsum(np.bincount(keys - kmin, minlength=n_keys), out=kstart[1:])
-    offs = kstart[:-1].copy().reshape(1, -1)
-    perm = np.empty(n, np.int64)
-    _scatter_by_key(keys, kmin, offs, perm)
-    del offs, keys
+    n_chunks = max(1, min(threads, 16, n // max(n_keys, 1)))
+    counts = np.zeros((n_chunks, n_keys), np.int64)
+    _histogram(keys, kmin, counts)
+    kstart = np.empty(n_keys + 1, np.int64)
+    _offsets(counts, kstart)
+    rp = np.empty(n, np.int64)
+    ra = np.empty(n, np.float64)
+    rb = np.empty(n, np.float64)
+    rs = np.empty(n, np.int64)
+    _records(keys, kmin, counts, pa, pb, pseg, rp, ra, rb, rs)
+    del counts, keys
     # blocks of samples holding about equal numbers of pieces
     n_blocks = max(1, min(n_keys, 16 * threads, n // 64 + 1))
     targets = (np.arange(1, n_blocks, dtype=np.int64) * n) // n_blocks
@@ -673,7 +793,7 @@ def exact_visibility(pseg, pa, pb, seg_sample, seg_obj, seg_face, seg_interval, 
     bpieces = kstart[bstart[1:]] - kstart[bstart[:-1]]
     grow = 1
     while True:
-        ocap = grow * (3 * bpieces + 64)
+        ocap = grow * (bpieces + bpieces // 4 + 256)
         obase = np.zeros(n_blocks, np.int64)
         np.cumsum(ocap[:-1], out=obase[1:])
         total = int(ocap.sum())
@@ -683,20 +803,24 @@ def exact_visibility(pseg, pa, pb, seg_sample, seg_obj, seg_face, seg_interval, 
         out_v = np.empty(total, np.bool_)
         count = np.zeros(n_blocks, np.int64)
         overflow = np.zeros(n_blocks, np.bool_)
-        _envelope(bstart, perm, kstart, pseg, pa, pb, seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0,
-                  seg_tau1, seg_sample, seg_dir, dir_by_sample, objinfo, times, cam, faces, signs, ortho,
+        _envelope(bstart, kstart, rp, ra, rb, rs, seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0,
+                  seg_tau1, seg_sample, seg_dir, dir_by_sample, objinfo, times, cam, faces, signs, ortho, zt_lo, zt_hi,
                   obase, ocap, out_p, out_a, out_b, out_v, count, overflow, grow)
         if not overflow.any():
             break
         grow *= 4
-    del perm, kstart
+    del rp, ra, rb, rs, kstart
     n_out = int(count.sum())
+    cnt = np.zeros(n + 1, np.int64)
+    pv = np.empty(n, np.bool_)
+    _runs(out_p, out_v, obase, count, cnt, pv)
     if n_out == n:
-        pv = np.empty(n, np.bool_)
-        _scatter_flags(out_p, out_v, obase, count, pv)
         return None, pa, pb, pv
+    start = np.cumsum(cnt)
+    del cnt
+    piece = np.empty(n_out, np.int64)
     na = np.empty(n_out, np.float64)
     nb = np.empty(n_out, np.float64)
     nv = np.empty(n_out, np.bool_)
-    piece = _regroup(out_p, out_a, out_b, out_v, obase, count, n, na, nb, nv)
+    _regroup(out_p, out_a, out_b, out_v, obase, count, start, pa, pb, pv, piece, na, nb, nv)
     return piece, na, nb, nv

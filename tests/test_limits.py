@@ -101,6 +101,14 @@ def test_fragment_estimate_follows_the_real_count(empty_scene):
     est = limits.estimate_fragments(o.motion, snap.camera, required_windows(o.effects, 6.0), snap.settings.dt)
     stats = {}
     render(snap, stats=stats)
+    # emission only: lean fragments (one per visible or hidden part of a segment), so the estimate of
+    # fragments of one time bin is an upper bound
+    assert stats["n_lean_objects"] == 1 and est >= stats["n_fragments"]
+    empty_scene.motion_effects.emission_only = False     # lit: the shading reads the normal, bins again
+    snap, _, _ = dg.read_scene(bpy.context.evaluated_depsgraph_get(), scene_frame_set(empty_scene))
+    stats = {}
+    render(snap, stats=stats)
+    assert stats["n_lean_objects"] == 0
     assert 0.5 < est / stats["n_fragments"] < 2.0
 
 

@@ -254,3 +254,43 @@ def test_closed_mesh_shows_its_front_and_keeps_the_back_hidden():
     # every front piece is visible whole (nothing cuts a closed convex mesh's front)
     front = fr.facing == 1
     np.testing.assert_array_equal(fr.visible[front], True)
+
+
+# -- lean fragments ------------------------------------------------------------------------------------
+
+def _square_snapshot(weight, dt, material, extra_effects=()):
+    cam = grid_camera()
+    sq = sliding("Square", quad(-1.0, 1.0, -1.0, 1.0), SPEED, [0.0, 2.0])
+    lo, hi = WINDOW
+    c, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    fx = [EffectInstance("MOTION_BLUR", window_past=half, window_future=half, params={"weight": weight})]
+    fx += list(extra_effects)
+    obj = ObjectSnapshot("Square", sq, material=material, effects=fx)
+    return SceneSnapshot(cam, [obj], settings=RenderSettings(frame=c, dt=dt, filter="BOX", filter_width=1.0,
+                                                             world_color=(0.0, 0.0, 0.0), transparent=True))
+
+
+EMIT = Material(emission=(1.0, 1.0, 1.0), emission_strength=1.0, emission_only=True)
+
+
+@pytest.mark.parametrize("weight", ["BOX", "RAMP"])
+def test_lean_fragments_one_per_segment_and_the_same_image(weight):
+    """Emission-only blur: one fragment per segment whatever dt, and the image of the dt grid."""
+    imgs = []
+    for dt in (0.0125, 0.3):
+        stats = {}
+        imgs.append(render(_square_snapshot(weight, dt, EMIT), stats=stats, dtype=np.float64)["Combined"])
+        assert stats["n_lean_objects"] == 1
+        assert stats["n_fragments"] == stats["n_segments"]
+    np.testing.assert_allclose(imgs[0], imgs[1], rtol=0, atol=1e-12)
+
+
+def test_attribute_reads_or_mixed_windows_keep_fragments_of_one_bin():
+    lit = Material(base_color=(0.8, 0.2, 0.1))
+    stats = {}
+    render(_square_snapshot("BOX", 0.05, lit), stats=stats, dtype=np.float64)
+    assert stats["n_lean_objects"] == 0 and stats["n_fragments"] > 3 * stats["n_segments"]
+    stats = {}
+    other = EffectInstance("MOTION_BLUR", window_past=0.2, window_future=0.0, params={"weight": "BOX"})
+    render(_square_snapshot("BOX", 0.05, EMIT, [other]), stats=stats, dtype=np.float64)
+    assert stats["n_lean_objects"] == 0
