@@ -12,7 +12,8 @@
   window): RMSE against the analytic reference and seconds, for the equal-time comparison.
 
 Run it from a worktree of main as well to get the baseline of the same session (the script only uses
-render() and its stats).
+render() and its stats): `git worktree add --detach ../base main`, copy this file there, and run the
+two one after the other (the machine is shared: alternate them and compare medians).
 """
 from __future__ import annotations
 
