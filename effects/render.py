@@ -316,7 +316,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                                 f"raise Memory Budget")
             peak = max(peak, held.peak)
             for key, value in band_counts.items():
-                counts[key] = counts.get(key, 0) + value
+                # every band makes the same objects lean: a count of objects, not of work
+                counts[key] = max(counts.get(key, 0), value) if key == "n_lean_objects" else counts.get(key, 0) + value
             for key, value in band_k.items():
                 kstats[key] = kstats.get(key, 0) + value
             n_bands += 1
@@ -502,6 +503,8 @@ def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attrib
         motions = [None] * len(scene.objects)
         for i, o, _, _ in group:
             motions[i] = o.motion
+        spans = _lean_objects(group, len(scene.objects), frame, dt)
+        counts["n_lean_objects"] = counts.get("n_lean_objects", 0) + sum(spans)
         t0 = _time.perf_counter()
         chunks = _sample_chunks(segments.sample, p0, p1, frag_chunk)
         counts["n_chunks"] += len(chunks)
@@ -532,7 +535,7 @@ def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attrib
                 max(budget - held.now, 0) if split else max(budget - held.now, budget // 4)
             try:
                 frags = make_fragments(segments, motions, cam_rows, dt, windows=windows[ref], rows=sel,
-                                       attributes=attributes, max_bytes=max_bytes)
+                                       attributes=attributes, max_bytes=max_bytes, spans=spans)
             except FragmentBudgetError as err:
                 if split:
                     raise _Overflow(held.now + err.nbytes) from None
@@ -767,6 +770,38 @@ def _fragment_attributes(traced) -> tuple:
             except ValueError as err:
                 raise RenderError(f"object '{obj.name}', effect '{inst.name or inst.type_id}': {err}") from None
     return tuple(a for a in ATTRIBUTES if a in need)
+
+
+def _lean_objects(group, n_objects: int, frame: float, dt: float) -> list:
+    """Per scene index, whether the object gets lean fragments (make_fragments(spans=)): every effect
+    is a built-in whose EffectDecl.spans is true, they all have the same window (so the object's
+    pieces are clipped to exactly that window and a whole piece's time lies in it), and neither they
+    nor SHADE read an attribute that changes along a fragment (fragment_reads empty: e.g. an
+    emission-only material without texture).  Everything else keeps fragments of one time bin."""
+    from .windows import effect_window
+    out = [False] * n_objects
+    for i, obj, effects, _ in group:
+        if not effects:
+            continue
+        shading = shade_reads(obj.material)
+        ok = True
+        wins = set()
+        for inst in effects:
+            if getattr(inst, "program", None) is not None:
+                ok = False
+                break
+            decl = get_effect(inst.type_id)
+            if not decl.spans or decl.modifies_time:
+                ok = False
+                break
+            params = decl.resolve(inst.params)
+            if decl.fragment_reads(params, shading):
+                ok = False
+                break
+            lo, hi = effect_window(inst, frame, 0.0)
+            wins.add((lo, hi))
+        out[i] = ok and len(wins) == 1
+    return out
 
 
 def _sample_local(effects) -> bool:

@@ -10,16 +10,21 @@ three edge functions e_c = D . (H_j(tau) x H_k(tau)) at that tau (the kernel's o
 canonical edge order with the face's signs from edges_of), normalised by their sum -- not from
 interpolating between the segment's ends, which is wrong as soon as the triangle moves in depth.
 
-Visibility (mark_visible) is per pixel sample and bin: the nearest fragment picks a surface (its
-connected trace), and all of that trace's fragments in the bin are visible, so they still tile its time.
+Visibility is exact (tao/visibility.py): before the grid, every piece is cut where the nearest
+surface of its pixel sample changes (the lower envelope of all objects' depths over time, split where
+they cross), so a fragment is wholly visible or wholly hidden and the visible fragments of a sample
+tile exactly the time some surface covers it, whatever dt.  mark_visible (per pixel sample and bin:
+the nearest fragment picks a connected trace) remains for fragments whose times a time modifier moved.
 
-Cost (the Table 1 ball: 19 M segments -> 41 M fragments): one compiled parallel pass plans the rows
-(bins and row starts per piece), one fills them; visibility counting-sorts the pieces (not the
-fragments: a piece's fragments are consecutive rows) into 32-byte run records by tile of pixel
-samples, since the kernel's face-major order scatters one sample's pieces over the arrays but keeps
-a tile's in a few runs per face.  Most of what is left
-is first-touch page faults of the output: make_fragments(attributes=...) leaves out the position,
-normal, uv and velocity a caller does not need (88 of ~186 bytes per fragment).
+Lean fragments: an object flagged in make_fragments(spans=...) gets one fragment per visible or
+hidden part of a piece instead of one per bin (its effects integrate their weights in closed form and
+read nothing that changes along the part).
+
+Cost: the visibility sweep counting-sorts the
+pieces by pixel sample and skips, without evaluating a depth, every sample whose pieces do not overlap
+in time; one compiled parallel pass plans the rows (bins and row starts per piece), one fills them.
+Most of what is left is first-touch page faults of the output: make_fragments(attributes=...) leaves
+out the position, normal, uv and velocity a caller does not need (88 of ~186 bytes per fragment).
 """
 from __future__ import annotations
 
@@ -29,6 +34,7 @@ from ._numba import njit, prange
 from .camera import Camera
 from .motion import MotionData, edges_of
 from .soa import Fragments, Segments
+from .visibility import exact_visibility
 from .soa import SkippedAttribute, SkippedAttributeError  # noqa: F401  (public here too, where they began)
 
 # refuse grids that would need more fragments than this (memory: ~180 bytes each)
@@ -192,9 +198,10 @@ def _bin_range(a, b, dt):
 
 
 @njit(parallel=True, cache=True)
-def _plan(pa, pb, dt, start, kmin, kmax):
+def _plan(pa, pb, pspan, dt, start, kmin, kmax):
     """One parallel pass over the pieces: start[p] = first fragment row of piece p (start[n] = the
-    total), and per block of pieces the smallest first bin (kmin) and largest last bin (kmax)."""
+    total), and per block of pieces the smallest first bin (kmin) and largest last bin (kmax).  A
+    piece with pspan[p] is one fragment, however long (lean fragments)."""
     n = pa.shape[0]
     n_blocks = kmin.shape[0]
     bsum = np.zeros(n_blocks, np.int64)
@@ -206,7 +213,7 @@ def _plan(pa, pb, dt, start, kmin, kmax):
         hi = -np.inf
         for p in range(p0, p1):
             klo, khi = _bin_range(pa[p], pb[p], dt)
-            acc += np.int64(khi - klo) + 1
+            acc += 1 if pspan[p] else np.int64(khi - klo) + 1
             start[p + 1] = acc
             lo = min(lo, klo)
             hi = max(hi, khi)
@@ -336,13 +343,14 @@ def _attributes(r, s, ds, ftime, i0, seg_interval, seg_interval1, seg_tau0, seg_
 
 
 @njit(parallel=True, cache=True)
-def _fill(prows, pseg, pa, pb, pstart, dt,
+def _fill(prows, pseg, pa, pb, pvis, pspan, pstart, dt,
           seg_sample, seg_obj, seg_face, seg_trace, seg_facing, seg_interval, seg_interval1, seg_tau0, seg_tau1,
           seg_dir, dir_by_sample,
           times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs, want,
-          o_segment, o_sample, o_obj, o_face, o_trace, o_facing, o_bin, o_time, o_duration,
+          o_segment, o_sample, o_obj, o_face, o_trace, o_facing, o_bin, o_time, o_duration, o_visible,
           bary, depth, position, normal, uv, velocity):
-    """Every fragment of the listed pieces: bin part, time, duration, copied segment fields and
+    """Every fragment of the listed pieces: bin part, time, duration, visible (pvis of its piece),
+    copied segment fields and
     the attributes flagged in want, written in place (rows pstart[p] .. pstart[p + 1] - 1 for piece p; one
     pass, no per-fragment temporaries).  seg_dir holds one kernel direction per pixel sample
     (dir_by_sample) or per segment."""
@@ -363,13 +371,22 @@ def _fill(prows, pseg, pa, pb, pstart, dt,
         ia = seg_interval[s]
         ib = max(seg_interval1[s], ia)
         i0 = ia
+        vis = pvis[p]
+        span = pspan[p]
         for m in range(pstart[p + 1] - r0):
             r = r0 + m
-            kf = k0 + m
-            # bin edges as k*dt: the same float on both sides of an edge, so durations telescope
-            lo = max(a, kf * dt)
-            hi = min(b, (kf + 1.0) * dt)
-            t = 0.5 * (lo + hi)
+            if span:
+                # the whole piece: its bin is the one holding its time
+                lo = a
+                hi = b
+                t = 0.5 * (lo + hi)
+                kf, _ = _bin_range(t, t, dt)
+            else:
+                kf = k0 + m
+                # bin edges as k*dt: the same float on both sides of an edge, so durations telescope
+                lo = max(a, kf * dt)
+                hi = min(b, (kf + 1.0) * dt)
+                t = 0.5 * (lo + hi)
             o_segment[r] = s
             o_sample[r] = smp
             o_obj[r] = ob
@@ -379,6 +396,7 @@ def _fill(prows, pseg, pa, pb, pstart, dt,
             o_bin[r] = np.int64(kf)
             o_time[r] = t
             o_duration[r] = hi - lo
+            o_visible[r] = vis
             if n_t == 1:
                 i0 = 0
             else:
@@ -393,10 +411,12 @@ def _fill(prows, pseg, pa, pb, pstart, dt,
 
 def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
                    windows: list | None = None, rows: np.ndarray | None = None,
-                   attributes=None, max_bytes: int | None = None) -> Fragments:
+                   attributes=None, max_bytes: int | None = None, spans=None) -> Fragments:
     """Resample `segments` on the grid of spacing dt (frames); motions[o] is the MotionData of the
     segments with obj == o, windows[o] an optional list of (lo, hi) ranges the fragments are clipped
-    to (None: the whole segment).  Visibility is marked across all objects (mark_visible).
+    to (None: the whole segment).  Visibility is exact across all objects (tao.visibility): pieces
+    are cut where the nearest surface of their pixel sample changes, so a fragment is wholly visible
+    or wholly hidden.
 
     rows: optional increasing indices of the segments to use (the others are ignored), e.g. those of
     a range of pixel samples, without copying the Segments; Fragments.segment still indexes
@@ -406,6 +426,13 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
     velocity); None (the default) computes all.  The others are SkippedAttribute stand-ins that
     raise SkippedAttributeError when read.  The attributes computed are the same bits whatever the
     subset (time, duration, bary, depth, visible and the segment fields are always made).
+
+    spans: optional per-object flags (None: all False).  An object with spans[o] true gets one
+    fragment per visible or hidden part of each piece, however long, instead of one per time bin:
+    for effects whose result does not depend on how a surface's time is cut (weights integrated in
+    closed form over [time - duration/2, time + duration/2]) and that read nothing that changes
+    along it (lean fragments; the renderer decides, effects.render._lean_objects).  Its fragments'
+    bin is the bin holding their time.
 
     max_bytes: the fragments' memory limit (None: only MAX_FRAGMENTS); the exact count is known
     before anything is allocated, and more raises FragmentBudgetError."""
@@ -457,17 +484,66 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
 
     idx, a, b = _pieces(s_t0, s_t1, s_obj, windows, n_obj)
     n_pieces = idx.shape[0]
-    piece_obj = None if n_obj <= 1 else s_obj[idx]
     if rows is not None:
         idx = rows[idx]
     del s_obj, s_face, s_t0, s_t1
+    n_total = camera.n_pixel_samples
+    if n_seg:
+        smin, smax = int(s_sample.min()), int(s_sample.max())
+        if smin < 0 or smax >= n_total:
+            raise ValueError(f"make_fragments: segment pixel samples must lie in [0, {n_total}) for this "
+                             f"camera, got {smin}..{smax}; trace with the same camera")
+    dir_by_sample = n_total <= max(n_seg, len(segments) if rows is not None else 0)
+    if not n_pieces:
+        seg_dir = np.zeros((0, 3))
+    elif dir_by_sample:
+        # fewer pixel samples than segments: one direction per sample hit (each the same float as
+        # camera.sample_directions() gives it), indexed by the segment's sample in _fill
+        hit = np.zeros(n_total, bool)
+        hit[s_sample] = True
+        used = np.flatnonzero(hit)
+        del hit
+        seg_dir = np.zeros((n_total, 3))
+        seg_dir[used] = _directions(camera, used)
+    else:
+        seg_dir = _directions(camera, segments.sample)   # indexed by the segment itself
+    del s_sample
+    ortho = camera.is_ortho
+    # per object: camera-space positions and face edge signs (the visibility sweep and _fill share them)
+    object_data = [None] * n_obj
+    if n_pieces:
+        present = np.zeros(n_obj, bool)
+        present[segments.obj[idx]] = True
+        for o in np.flatnonzero(present):
+            m = motions[o]
+            _, _, signs = edges_of(m.faces)
+            positions = m.positions
+            object_data[o] = (m.times, camera.to_camera(positions), m.faces, signs, positions)
+    # exact visibility: pieces cut where the nearest surface of their pixel sample changes
+    from ._numba import numba
+    piece, a, b, pvis = exact_visibility(idx, a, b, segments.sample, segments.obj, segments.face,
+                                         segments.interval, segments.interval1, segments.tau0, segments.tau1,
+                                         seg_dir, dir_by_sample, [None if d is None else d[:4] for d in object_data],
+                                         ortho, numba.get_num_threads())
+    if piece is not None:
+        idx = idx[piece]
+        del piece
+    n_pieces = idx.shape[0]
+    piece_obj = None if n_obj <= 1 else segments.obj[idx]
     start = np.empty(n_pieces + 1, np.int64)
     n_blocks = min(n_pieces, 64)
     kmin = np.empty(n_blocks)
     kmax = np.empty(n_blocks)
     start[0] = 0
+    if spans is not None and any(spans[o] for o in range(min(n_obj, len(spans)))):
+        flags = np.zeros(max(n_obj, 1), np.bool_)
+        for o in range(min(n_obj, len(spans))):
+            flags[o] = bool(spans[o])
+        pspan = flags[segments.obj[idx]]
+    else:
+        pspan = np.zeros(n_pieces, np.bool_)
     if n_pieces:
-        _plan(a, b, dt, start, kmin, kmax)
+        _plan(a, b, pspan, dt, start, kmin, kmax)
     total = int(start[-1])
     if total > MAX_FRAGMENTS:
         raise ValueError(f"make_fragments: dt={dt:g} frames would make {total} fragments; raise the trace "
@@ -492,25 +568,6 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
                    visible=np.zeros(total, bool))
     if not total:
         return fr
-    n_total = camera.n_pixel_samples
-    smin, smax = int(s_sample.min()), int(s_sample.max())
-    if smin < 0 or smax >= n_total:
-        raise ValueError(f"make_fragments: segment pixel samples must lie in [0, {n_total}) for this "
-                         f"camera, got {smin}..{smax}; trace with the same camera")
-    dir_by_sample = n_total <= max(n_seg, len(segments) if rows is not None else 0)
-    if dir_by_sample:
-        # fewer pixel samples than segments: one direction per sample hit (each the same float as
-        # camera.sample_directions() gives it), indexed by the segment's sample in _fill
-        hit = np.zeros(n_total, bool)
-        hit[s_sample] = True
-        used = np.flatnonzero(hit)
-        del hit
-        seg_dir = np.zeros((n_total, 3))
-        seg_dir[used] = _directions(camera, used)
-    else:
-        seg_dir = _directions(camera, segments.sample)   # indexed by the segment itself
-    del s_sample
-    ortho = camera.is_ortho
     none3 = np.zeros((0, 3))
     outs = [fr.position if want[0] else none3, fr.normal if want[1] else none3,
             fr.uv if want[2] else np.zeros((0, 2)), fr.velocity if want[3] else none3]
@@ -519,32 +576,21 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
         if prows.shape[0] == 0:
             continue
         m = motions[o]
-        _, _, signs = edges_of(m.faces)
-        positions = m.positions
-        cam = camera.to_camera(positions)
+        _, cam, _, signs, positions = object_data[o]
         normals = m.normals if want[1] else None      # a rigid object computes them on access
         has_normals = normals is not None
         if not has_normals:
             normals = np.zeros((1, 1, 3))
         has_uvs = want[2] and m.uvs is not None
         uvs = m.uvs if has_uvs else np.zeros((1, 3, 2))
-        _fill(prows, idx, a, b, start, dt,
+        _fill(prows, idx, a, b, pvis, pspan, start, dt,
               segments.sample, segments.obj, segments.face, segments.trace, segments.facing,
               segments.interval, segments.interval1, segments.tau0, segments.tau1, seg_dir, dir_by_sample,
               m.times, cam, positions, ortho, normals, has_normals, uvs, has_uvs,
               m.faces, signs, want,
               fr.segment, fr.sample, fr.obj, fr.face, fr.trace, fr.facing, fr.bin, fr.time,
-              fr.duration, fr.bary, fr.depth, *outs)
+              fr.duration, fr.visible, fr.bary, fr.depth, *outs)
         del prows
-    del piece_obj, a, b
-    bmin = int(kmin.min())
-    nb = int(kmax.max()) - bmin + 1
-    if _compiled_visibility_fits(nb, smax - smin + 1, total):
-        # by pieces: a piece's fragments are consecutive rows, so sorting the pieces by pixel sample
-        # gives each sample's fragments in increasing row order, as mark_visible's sort does
-        _visible_compiled(fr, start, n_pieces, smin, smax - smin + 1, bmin, nb)
-    else:
-        mark_visible(fr)
     return fr
 
 
