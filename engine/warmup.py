@@ -29,7 +29,8 @@ _LOCK = threading.Lock()
 
 
 def tiny_scene(texture_path: str):
-    """The warm-up SceneSnapshot (pure): a textured unit square moving +x, every built-in effect."""
+    """The warm-up SceneSnapshot (pure): a textured unit square moving +x with every built-in effect,
+    in front of a still traced square (the visibility sweep) and a still instant one."""
     from ..effects.scene import EffectInstance as E
     from ..effects.scene import Light, Material, ObjectSnapshot, RenderSettings, SceneSnapshot
     from ..tao.camera import Camera, look_at, perspective_frame
@@ -55,7 +56,12 @@ def tiny_scene(texture_path: str):
     still = MotionData("Ground", faces, times[:1], (local * 3.0 + np.array([0.0, 0.0, -0.5]))[None])
     settings = RenderSettings(frame=4.0, dt=0.25, filter="BLACKMAN_HARRIS", filter_width=1.5,
                               world_color=(0.1, 0.1, 0.1), transparent=False)
+    # a still object with an effect, behind the moving square's path: traced too, so per pixel sample
+    # the square hides part of its segment and the visibility sweep cuts it (tao/visibility.py)
+    behind = MotionData("Behind", faces, times[:1], (local * 1.5 + np.array([0.0, 0.0, -0.25]))[None])
     return SceneSnapshot(cam, [ObjectSnapshot("WarmUp", motion, material=mat, effects=effects),
+                               ObjectSnapshot("Behind", behind, material=Material(),
+                                              effects=[E("MOTION_BLUR", window_past=1.0, name="Blur")]),
                                ObjectSnapshot("Ground", still, material=Material(), effects=[])],
                          lights=[Light("SUN", direction=(0.3, 0.2, -1.0), energy=2.0)], settings=settings)
 
