@@ -75,7 +75,16 @@ def distribute_seeds(motion: MotionData, n: int, rng_seed: int = 0, reference=No
     if hit is not None:
         return hit[0].copy(), hit[1].copy()
 
-    areas = _face_areas(ref, motion.faces)
+    # Candidates are drawn in a canonical order of the faces (each face's corners sorted by vertex
+    # index, the faces sorted by those triples), not the mesh's: Blender may store one mesh's
+    # polygons in another order from one process to the next (bpy 5.0's primitive_uv_sphere_add
+    # does), and the seeds, hence the speed lines, must not change with it.
+    src = np.asarray(motion.faces, dtype=np.int64)
+    corner = np.argsort(src, axis=1, kind="stable")          # canonical corner i = original corner[i]
+    canon = np.take_along_axis(src, corner, axis=1)
+    order = np.lexsort((canon[:, 2], canon[:, 1], canon[:, 0]))
+    canon, corner = canon[order], corner[order]
+    areas = _face_areas(ref, canon)
     total = float(areas.sum())
     if not total > 0:
         raise SeedError(f"object '{motion.name}': its surface has zero area, so no seeds can be placed; "
@@ -89,7 +98,7 @@ def distribute_seeds(motion: MotionData, n: int, rng_seed: int = 0, reference=No
     r1 = np.sqrt(rng.random(m))
     r2 = rng.random(m)
     barys = np.stack([1.0 - r1, r1 * (1.0 - r2), r1 * r2], axis=1)
-    pts = np.einsum("mk,mkd->md", barys, ref[motion.faces[faces]])
+    pts = np.einsum("mk,mkd->md", barys, ref[canon[faces]])
 
     chosen = np.empty(min(n, m), dtype=np.int64)
     # Start at the candidate nearest the centroid: independent of candidate order and of rigid motion.
@@ -101,7 +110,11 @@ def distribute_seeds(motion: MotionData, n: int, rng_seed: int = 0, reference=No
         chosen[i] = j
         diff = pts - pts[j]
         d2 = np.minimum(d2, np.einsum("md,md->m", diff, diff))
-    out = (faces[chosen].astype(np.int64), barys[chosen])
+    # back to the mesh's own face indices and corner order
+    pick = faces[chosen]
+    b_orig = np.empty((len(chosen), 3))
+    np.put_along_axis(b_orig, corner[pick], barys[chosen], axis=1)
+    out = (order[pick].astype(np.int64), b_orig)
     if len(_CACHE) >= _CACHE_SIZE:
         _CACHE.pop(next(iter(_CACHE)))
     _CACHE[key] = out

@@ -499,6 +499,23 @@ def test_distribute_seeds_is_deterministic_on_the_surface_and_well_spread():
     assert not np.array_equal(f1, f3)
 
 
+def test_distribute_seeds_does_not_depend_on_the_order_of_faces_or_corners():
+    """The same surface stored with its faces in another order and each face's corners rotated (as
+    Blender may store one mesh from one process to the next) gives the same seed points."""
+    m = _grid_motion()
+    f1, b1 = seeds.distribute_seeds(m, 16, rng_seed=3)
+    rng = np.random.default_rng(7)
+    perm = rng.permutation(m.n_faces)
+    rot = rng.integers(0, 3, m.n_faces)
+    faces = np.stack([np.roll(m.faces[p], -int(r)) for p, r in zip(perm, rot)])
+    shuffled = MotionData("grid", faces, m.times, m.positions)
+    f2, b2 = seeds.distribute_seeds(shuffled, 16, rng_seed=3)
+    p1 = seeds.seed_positions(m, f1, b1, [0.0])[0]
+    p2 = seeds.seed_positions(shuffled, f2, b2, [0.0])[0]
+    assert np.array_equal(perm[f2], f1)
+    np.testing.assert_allclose(p2, p1, rtol=0, atol=1e-12)
+
+
 def test_seed_positions_follow_the_linear_motion_and_vertex_seeds():
     m = _grid_motion()
     faces, barys = seeds.vertex_seeds(m, [0, 48])
