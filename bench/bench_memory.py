@@ -31,9 +31,10 @@ not count.  The last two ran at load 2-4, the first four at 4-7.)
 
 (The 1 spp pair ran back to back; every stage of the banded one took 1.5-1.9x as long, shading and
 compositing included, which the bands do not repeat: the machine's load moved.  Segment and
-emitted counts differ by ~1% between any two runs through Blender, the untiled ones included, on
-main too: the scene read is not reproducible run to run; the pure pipeline's tiled == untiled is
-tests/test_tiles.py.)
+emitted counts then differed by ~1% between any two runs through Blender: bpy 5.0 stores the
+operator-made sphere with its polygons in another order in each process, and the speed-line seeds
+followed the face order; since 563660c they do not, and the counts repeat.  The pure pipeline's
+tiled == untiled is tests/test_tiles.py.)
 """
 from __future__ import annotations
 
