@@ -33,7 +33,8 @@ not count.  The last two ran at load 2-4, the first four at 4-7.)
 compositing included, which the bands do not repeat: the machine's load moved.  Segment and
 emitted counts then differed by ~1% between any two runs through Blender: bpy 5.0 stores the
 operator-made sphere with its polygons in another order in each process, and the speed-line seeds
-followed the face order; since 563660c they do not, and the counts repeat.  The pure pipeline's
+followed the face order; now they are drawn over a canonical face order (effects/seeds.py) and
+the counts repeat.  The pure pipeline's
 tiled == untiled is tests/test_tiles.py.)
 """
 from __future__ import annotations
