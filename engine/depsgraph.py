@@ -174,14 +174,9 @@ def _to_world(local, matrix):
 # -- materials, lights, camera, world -------------------------------------------------------------
 
 def _socket_value(node, name, default):
+    """The unlinked value of node's input `name` (engine.nodes.socket_value), default without one."""
     s = node.inputs.get(name)
-    if s is None:
-        return default
-    v = s.default_value
-    try:
-        return tuple(float(x) for x in v)
-    except TypeError:
-        return float(v)
+    return default if s is None else nodes.socket_value(s)
 
 
 def _linked_image_path(socket, warn=None):

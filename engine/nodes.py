@@ -51,12 +51,16 @@ def ramp_elements(ramp, node_name: str) -> tuple:
     return tuple((float(e.position), tuple(float(c) for c in e.color)) for e in ramp.elements)
 
 
-def _socket_value(sock):
+def socket_value(sock, size: int | None = None):
+    """A socket's unlinked value as Python numbers: a float, or a tuple of floats (its first `size`
+    components when given: 3 takes a colour's RGB).  The one reader of socket values (the node
+    trees here, the materials in engine/depsgraph.py)."""
     v = sock.default_value
     try:
-        return tuple(float(x) for x in v)[:3]
+        out = tuple(float(x) for x in v)
     except TypeError:
         return float(v)
+    return out if size is None else out[:size]
 
 
 def _node_values(node, t, scripts: dict) -> dict:
@@ -67,7 +71,7 @@ def _node_values(node, t, scripts: dict) -> dict:
         sock = node.inputs.get(s.name)
         sock = next((x for x in node.inputs if x.identifier == s.identifier), sock)
         if sock is not None and hasattr(sock, "default_value"):
-            values[s.identifier] = _socket_value(sock)
+            values[s.identifier] = socket_value(sock, 3)
     for p in t.props:
         attr = ui_nodes.prop_attr(t, p)
         if t.type_id == "COLOR_RAMP" and p.name == "interpolation":
@@ -100,7 +104,7 @@ def _node_values(node, t, scripts: dict) -> dict:
             # compiler, naming the node and the socket.
             old = next((x for x in node.inputs if x.identifier == p.name and hasattr(x, "default_value")), None)
             if old is not None:
-                values[p.name] = _socket_value(old)
+                values[p.name] = socket_value(old, 3)
     return values
 
 
