@@ -17,6 +17,8 @@ real-time range the renderer samples, effects.windows.time_shift_extent).
 """
 from __future__ import annotations
 
+import zlib
+
 import numpy as np
 
 from ..tao.soa import Fragments
@@ -1076,20 +1078,33 @@ def run_object_effects(frags: Fragments, effects, ctx_factory) -> list:
     return out
 
 
+def rng_seed(obj_name: str, position: int, type_id: str) -> int:
+    """The deterministic random seed of the effect at `position` in an object's list: a CRC of the
+    object's name, the position and the effect type (not Python's salted str hash)."""
+    return zlib.crc32(f"{obj_name}\0{int(position)}\0{type_id}".encode())
+
+
+def effect_context(inst, frame: float, shade, dt: float, params: dict, seeds=None, camera=None, textures=None,
+                   obj_index: int = 0, obj_name: str = "", position: int = 0, extra=None) -> EffectContext:
+    """The EffectContext of one effect instance (the renderer's and make_context's): its resolved
+    `params`, its window (effects.windows.effect_window), the seed rule (rng_seed)."""
+    return EffectContext(current_time=float(frame), window=effect_window(inst, frame, dt), params=params,
+                         shade=shade, camera=camera, seeds=seeds, textures=textures, dt=float(dt),
+                         obj_index=int(obj_index), rng_seed=rng_seed(obj_name, position, inst.type_id),
+                         extra=dict(extra or {}))
+
+
 def make_context(inst, frame: float, shade, dt: float = 0.1, camera=None, motion=None, seed_vertices=None,
-                 textures=None, obj_index: int = 0, extra=None) -> EffectContext:
-    """A ready EffectContext for one effect instance: resolved parameters, its window
-    (effects.windows.effect_window) and, for SPEED_LINES given the object's motion, its seeds."""
+                 textures=None, obj_index: int = 0, extra=None, obj_name: str = "", position: int = 0) -> EffectContext:
+    """A ready EffectContext for one effect instance, as the renderer makes it (effect_context):
+    resolved parameters, its window and, for SPEED_LINES given the object's motion, its seeds."""
     decl = get_effect(inst.type_id)
     params = decl.resolve(inst.params)
     seeds = None
-    if decl.type_id == "SPEED_LINES" and motion is not None:
+    if "seed_mode" in params and motion is not None:
         seeds = make_seed_fn(motion, params, seed_vertices)
-    # A per-object, per-effect seed that does not depend on Python's salted str hash.
-    rng = (int(obj_index) * 1000003 + sum(ord(ch) * 31 ** i for i, ch in enumerate(decl.type_id))) & 0x7FFFFFFF
-    return EffectContext(current_time=float(frame), window=effect_window(inst, frame, dt), params=params,
-                         shade=shade, camera=camera, seeds=seeds, textures=textures, dt=float(dt),
-                         obj_index=int(obj_index), rng_seed=rng, extra=dict(extra or {}))
+    return effect_context(inst, frame, shade, dt, params, seeds=seeds, camera=camera, textures=textures,
+                          obj_index=obj_index, obj_name=obj_name, position=position, extra=extra)
 
 INSTANT = register_effect(EffectDecl(
     "INSTANT", "Instant", "The object as it is at the current frame plus an offset", INSTANT_PARAMS,

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import dataclasses
 import time as _time
-import zlib
 
 import numpy as np
 
@@ -44,8 +43,8 @@ from ..tao.kernel import TraceCancelled, kernels_ready, prepare_object, trace_ob
 from ..tao.motion import (MotionData, MotionDataError, camera_relative_matrices, camera_relative_positions,
                           normals_to_world)
 from ..tao.soa import Segments
-from .api import EffectContext, EffectParamError, get_effect, relative_to
-from .builtin import run_object_effects, shade_reads
+from .api import EffectParamError, get_effect, relative_to
+from .builtin import effect_context, run_object_effects, shade_reads
 from .composite import Compositor, EmittedSet, over_background, rgba
 from .filter import filter_reach, pixel_filter
 from .instant import InstantScene
@@ -132,10 +131,6 @@ def _check_scene(scene: SceneSnapshot, warnings: list) -> SceneSnapshot:
     if len(kept) < len(scene.objects):
         scene = dataclasses.replace(scene, objects=kept)   # a shallow copy: the caller's scene is unchanged
     return scene
-
-
-def _rng_seed(obj_name: str, k: int, type_id: str) -> int:
-    return zlib.crc32(f"{obj_name}\0{k}\0{type_id}".encode())
 
 
 def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict | None = None,
@@ -778,7 +773,6 @@ def _lean_objects(group, n_objects: int, frame: float, dt: float) -> list:
     pieces are clipped to exactly that window and a whole piece's time lies in it), and neither they
     nor SHADE read an attribute that changes along a fragment (fragment_reads empty: e.g. an
     emission-only material without texture).  Everything else keeps fragments of one time bin."""
-    from .windows import effect_window
     out = [False] * n_objects
     for i, obj, effects, _ in group:
         if not effects:
@@ -886,10 +880,9 @@ def _object_effects(frags, traced, i, obj, effects, scene, camera, world, frame,
         params = decl.resolve(inst.params)
         pos = _position(obj.effects, inst)
         seeds = _seeds(seed_cache, i, obj, inst, params) if "seed_mode" in params else None
-        return EffectContext(current_time=frame, window=effect_window(inst, frame, dt), params=params,
-                             shade=shade_fn, camera=camera, seeds=seeds, textures=textures, dt=dt,
-                             obj_index=i, rng_seed=_rng_seed(obj.name, pos, inst.type_id),
-                             extra={"object_name": obj.name, "material": obj.material})
+        return effect_context(inst, frame, shade_fn, dt, params, seeds=seeds, camera=camera, textures=textures,
+                              obj_index=i, obj_name=obj.name, position=pos,
+                              extra={"object_name": obj.name, "material": obj.material})
 
     results = run_object_effects(fo, effects, ctx_factory)
     first_shift = next((n for n, e in enumerate(effects)
