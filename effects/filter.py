@@ -11,7 +11,8 @@ narrower than the sample spacing) falls back to the box average of its own sampl
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from ..tao._numba import njit
 
 _BH = (0.35875, 0.48829, 0.14128, 0.01168)
 
