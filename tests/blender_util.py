@@ -96,7 +96,7 @@ def linearize(id_data):
     from bpy_extras import anim_utils
 
     ad = id_data.animation_data
-    if hasattr(anim_utils, "action_get_channelbag_for_slot"):     # Blender 4.4+: layered actions
+    if hasattr(anim_utils, "action_get_channelbag_for_slot"):     # layered actions (bpy 5.0)
         fcurves = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot).fcurves
     else:                                                         # Blender 4.2: the action's own
         fcurves = ad.action.fcurves
@@ -200,7 +200,7 @@ FOX = str(pathlib.Path(__file__).resolve().parents[1] / "assets" / "Fox.glb")   
 
 
 def gltf_action(name):
-    """The action of glTF animation `name`: Blender 4.4+'s importer names it as the animation, 4.2's
+    """The action of glTF animation `name`: bpy 5.0's importer names it as the animation, 4.2's
     as the animation and the object ('Run_root')."""
     act = bpy.data.actions.get(name)
     return act if act is not None else next(a for a in bpy.data.actions if a.name.startswith(name + "_"))

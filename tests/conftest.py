@@ -16,7 +16,7 @@ if PKG not in sys.modules:
 
 def pytest_sessionfinish(session, exitstatus):
     """bpy 4.2's Python module crashes (SIGSEGV) while Python shuts down once the add-on has
-    registered its properties (seen with bpy 4.2.23; 4.4+ and Blender itself exit cleanly): leave
+    registered its properties (seen with bpy 4.2.23; bpy 5.0.1 exits cleanly): leave
     without the interpreter's teardown there, with pytest's own exit status, after the report."""
     bpy = sys.modules.get("bpy")
     if bpy is not None and tuple(bpy.app.version[:2]) < (4, 3):

@@ -185,7 +185,7 @@ def _add_fox(scene, path: pathlib.Path, out_base: pathlib.Path):
     for o in new:
         if o not in (arm, mesh):          # the importer's bone-shape helper
             bpy.data.objects.remove(o)
-    # Blender 4.4+'s glTF importer names the action "Run", 4.2's "Run_root"
+    # bpy 5.0's glTF importer names the action "Run", 4.2's "Run_root"
     arm.animation_data.action = bpy.data.actions.get("Run") or next(
         a for a in bpy.data.actions if a.name.startswith("Run_"))
     # The importer packs the texture into the file; the engine reads image textures from disk.
@@ -275,7 +275,7 @@ def main(argv=None):
 
 def _exit_past_bpy42_teardown():
     """bpy 4.2's Python module crashes (SIGSEGV) while Python shuts down once an add-on has
-    registered its properties (bpy 4.2.23; 4.4+ and Blender itself exit cleanly): there, when the
+    registered its properties (bpy 4.2.23; bpy 5.0.1 exits cleanly): there, when the
     work is done and written, leave without the interpreter's teardown."""
     bpy = sys.modules.get("bpy")
     if bpy is not None and tuple(bpy.app.version[:2]) < (4, 3):
