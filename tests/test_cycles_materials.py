@@ -23,6 +23,8 @@ from motion_effects.effects import builtin  # noqa: F401
 from motion_effects.effects.render import render
 from motion_effects.engine import depsgraph as dg
 
+pytestmark = pytest.mark.slow    # every case renders Cycles references (5-14 s each)
+
 W = H = 64
 CYCLES_SPP = 128
 

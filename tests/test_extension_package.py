@@ -197,6 +197,7 @@ def _site_without_wheel_modules(tmp: pathlib.Path) -> pathlib.Path:
     return sandbox
 
 
+@pytest.mark.slow    # a fresh process compiles every kernel the render uses
 def test_install_into_fresh_user_dir_enable_and_render(built_zip, tmp_path):
     site = _site_without_wheel_modules(tmp_path)
     user = tmp_path / "user"
