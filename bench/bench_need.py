@@ -75,21 +75,14 @@ def checker(path, n=64, cells=8):
 
 
 def scene(width, height, spp, texture):
-    import numpy as np
     from motion_effects.effects.scene import (EffectInstance, Light, Material, ObjectSnapshot, RenderSettings,
                                               SceneSnapshot)
     from motion_effects.tao.camera import Camera, look_at, perspective_frame
+    from motion_effects.bench.scenes import issue18_roll
     from motion_effects.tao.motion import MotionData
     verts, faces, uvs = uv_sphere()
-    times = np.linspace(1.0, 48.0, 47 * 4 + 1)
-    pos = []
-    for t in times:
-        f = (t - 1.0) / 47.0
-        ang = -4.0 * math.pi * f
-        c, s = math.cos(ang), math.sin(ang)
-        rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-        pos.append(verts @ rot.T + [-6.0 + 12.0 * f, 0.0, 0.0])
-    motion = MotionData("Ball", faces, times, np.array(pos), uvs=uvs)
+    times, pos = issue18_roll(verts, per_frame=4)
+    motion = MotionData("Ball", faces, times, pos, uvs=uvs)
     effects = [EffectInstance("SPEED_LINES", window_past=20.0), EffectInstance("MOTION_BLUR", window_past=2.0)]
     ball = ObjectSnapshot("Ball", motion, material=Material(base_color_texture=texture), effects=effects)
     cam = Camera(look_at((0.0, -16.0, 0.0), (0.0, 0.0, 0.0), up=(0, 0, 1)), width, height,

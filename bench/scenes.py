@@ -197,6 +197,21 @@ def square_comparison(shutter: float = 1.0, speed: float = 0.5, distance: float 
     return sc
 
 
+def issue18_roll(verts, per_frame: int = 2):
+    """Issue 18's rolling ball: (times, positions (N_t, V, 3)) of verts rolling along x from -6 to 6
+    with two turns about y over frames 1..48, sampled per_frame times a frame."""
+    verts = np.asarray(verts, dtype=np.float64)
+    times = np.linspace(1.0, 48.0, 47 * int(per_frame) + 1)
+    pos = []
+    for t in times:
+        f = (t - 1.0) / 47.0
+        ang = -4.0 * math.pi * f
+        c, s = math.cos(ang), math.sin(ang)
+        rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+        pos.append(verts @ rot.T + [-6.0 + 12.0 * f, 0.0, 0.0])
+    return times, np.array(pos)
+
+
 def uv_sphere(radius=1.0, segments=40, rings=16):
     """(verts, faces, labels (F, 2) = (ring, segment)) of a closed UV sphere: segments * (2 rings - 2)
     triangles (40 x 16: 1200, the paper's ball)."""

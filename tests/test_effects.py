@@ -1130,8 +1130,8 @@ def test_shade_reads_follow_the_material():
     from motion_effects.effects.builtin import shade_reads
     from motion_effects.effects.scene import Material
     assert shade_reads(Material()) == {"position", "normal"}
-    assert shade_reads(Material(base_color_texture="/x/checker.png")) == {"position", "normal", "uv"}
-    assert shade_reads(Material(base_color_texture="/x/checker.png", emission_only=True)) == set()
+    assert shade_reads(Material(base_color_texture="checker.png")) == {"position", "normal", "uv"}
+    assert shade_reads(Material(base_color_texture="checker.png", emission_only=True)) == set()
 
 
 def test_builtin_reads_are_functions_of_their_parameters_and_shade():

@@ -368,7 +368,7 @@ def test_image_texture_node_uses_ctx_textures_by_uv():
         calls.append(name)
         return np.column_stack([uv[:, 0], uv[:, 1], np.zeros(len(uv)), np.full(len(uv), 0.5)])
 
-    desc = GraphDesc([N("img", "IMAGE", {"image": "/tmp/x.png"}), N("fx", "EFFECT_MOTION_BLUR", {"window_past": 6.0}),
+    desc = GraphDesc([N("img", "IMAGE", {"image": "x.png"}), N("fx", "EFFECT_MOTION_BLUR", {"window_past": 6.0}),
                       N("out", "OUTPUT")],
                      [L("img", "alpha", "fx", "coverage_factor"), L("img", "color", "fx", "emit_color"),
                       L("fx", "effect", "out", "effects")])
@@ -377,7 +377,7 @@ def test_image_texture_node_uses_ctx_textures_by_uv():
     ctx = ctx_for(EffectInstance("MOTION_BLUR", 6.0))
     ctx.textures = textures
     vals = e.emit_fields.run(fr, ctx)
-    assert calls == ["/tmp/x.png"]    # one lookup serves both outputs of the node
+    assert calls == ["x.png"]    # one lookup serves both outputs of the node
     np.testing.assert_array_equal(vals["emit_color"][:, :2], fr.uv)
     np.testing.assert_array_equal(vals["coverage_factor"], 0.5)
 

@@ -1,6 +1,5 @@
 """Bounded memory (issue 18 item 1): the renderer works in bands of pixel rows from kernel to
 filter (effects/render.py), and the image equals the untiled render bit for bit."""
-import math
 
 import numpy as np
 import pytest
@@ -88,15 +87,8 @@ def test_need_driven_and_full_traces_are_each_tiled_bit_for_bit():
 
 def _issue_ball(width, height, spp):
     verts, faces, uvs = scenes.uv_sphere(1.0, 32, 20)
-    times = np.linspace(1.0, 48.0, 47 * 2 + 1)
-    pos = []
-    for t in times:
-        f = (t - 1.0) / 47.0
-        ang = -4.0 * math.pi * f
-        c, s = math.cos(ang), math.sin(ang)
-        rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-        pos.append(verts @ rot.T + [-6.0 + 12.0 * f, 0.0, 0.0])
-    motion = MotionData("Ball", faces, times, np.array(pos))
+    times, pos = scenes.issue18_roll(verts, per_frame=2)
+    motion = MotionData("Ball", faces, times, pos)
     from motion_effects.effects.scene import Light, RenderSettings, SceneSnapshot
     effects = [EffectInstance("SPEED_LINES", window_past=20.0, name="Lines"),
                EffectInstance("MOTION_BLUR", window_past=2.0, name="Blur")]
