@@ -11,11 +11,23 @@ numba checks a cached function against its own file only, while a function's
 cached machine code holds the code of what it calls from other files: after an edit of tao/traces.py
 alone, the kernel's cached _connect_bands would still run the old connect_local (docs/PERFORMANCE.md).  A new digest means one full compile,
 the same as after installing the extension.
+
+numba's own locators name a function's cache by the absolute path of its file and check it against
+the file's stamp (mtime, size); an installed extension lives elsewhere and zip extraction does not keep
+mtimes, so a cache built at packaging time would never be found.  _PackageLocator (registered first
+in numba's locator list) names the package's caches by package name and path inside the package
+(CACHE_DIR/<package>/<subdir>) and stamps them with the source digest.  A zip built by
+tools/build_extension.py carries such a cache in numba_cache/, compiled for the platform's generic
+CPU (NUMBA_CPU_NAME=generic, no extra features: valid on every machine of that platform); seed_cache()
+copies it into the user's CACHE_DIR once (the installed package may be read-only) and makes numba
+compile for that generic CPU too, since numba's cache key holds the CPU name and features.
 """
 from __future__ import annotations
 
 import os
 import tempfile
+
+from ._sources import compiled_sources, source_digest
 
 
 def _writable(path: str) -> bool:
@@ -30,72 +42,6 @@ def _writable(path: str) -> bool:
         return False
 
 
-def compiled_sources(root: str | None = None) -> list[str]:
-    """The package's compiled sources, as paths relative to root: every .py under tao/ and effects/
-    that holds compiled code (mentions `njit`), and every package module those import, transitively.
-    A compiled function freezes the globals it reads (constants such as soa.CROSS_SAMPLE) and inlines
-    what it calls, so a change in any of these can leave a cached function stale; the other modules
-    (effects/render.py, need.py, the node graph ...) are plain Python and never reach cached code."""
-    import ast
-    root = root or os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    texts = {}
-    for sub in ("tao", "effects"):
-        for folder, dirs, files in os.walk(os.path.join(root, sub)):
-            dirs[:] = sorted(d for d in dirs if d != "__pycache__")
-            for name in sorted(files):
-                if name.endswith(".py"):
-                    path = os.path.join(folder, name)
-                    with open(path, "rb") as fh:
-                        texts[os.path.relpath(path, root).replace(os.sep, "/")] = fh.read()
-
-    def module_file(parts: list) -> str | None:
-        for cand in ("/".join(parts) + ".py", "/".join(parts) + "/__init__.py"):
-            if cand in texts:
-                return cand
-        return None
-
-    def imports(rel: str) -> set:
-        package = rel.split("/")[:-1]           # tao/kernel/bands.py -> ["tao", "kernel"]
-        out = set()
-        try:
-            tree = ast.parse(texts[rel])
-        except SyntaxError:
-            return set(texts)   # unparsable: depend on everything (the digest still changes with it)
-        for node in ast.walk(tree):
-            if isinstance(node, ast.ImportFrom) and node.level >= 1:
-                if node.level - 1 > len(package):
-                    continue            # above the package root
-                base = package[:len(package) - (node.level - 1)]
-                mod = base + (node.module.split(".") if node.module else [])
-                for cand in [module_file(mod)] + [module_file(mod + [a.name]) for a in node.names]:
-                    if cand is not None:
-                        out.add(cand)
-        return out
-
-    todo = [rel for rel, text in texts.items() if b"njit" in text]
-    seen = set(todo)
-    while todo:
-        for dep in imports(todo.pop()):
-            if dep not in seen:
-                seen.add(dep)
-                todo.append(dep)
-    return sorted(seen)
-
-
-def source_digest(root: str | None = None) -> str:
-    """16 hex digits of a SHA-256 over the package's compiled sources (compiled_sources: by relative
-    path and content)."""
-    import hashlib
-    root = root or os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    h = hashlib.sha256()
-    for rel in compiled_sources(root):
-        h.update(f"{rel}\0".encode())
-        with open(os.path.join(root, rel), "rb") as fh:
-            h.update(fh.read())
-        h.update(b"\0")
-    return h.hexdigest()[:16]
-
-
 def _choose_cache_dir() -> str:
     base = os.environ.get("NUMBA_CACHE_DIR", "")
     if not base:
@@ -106,7 +52,7 @@ def _choose_cache_dir() -> str:
                 break
         else:
             return tempfile.mkdtemp(prefix="motion_effects_numba_")
-    name = "src-" + source_digest()
+    name = "src-" + DIGEST
     if os.path.basename(os.path.normpath(base)) == name:
         return base     # set by a parent process that imported this module (the environment below)
     sub = os.path.join(base, name)
@@ -135,8 +81,70 @@ def _prune(base: str, keep: str, days: float = 30.0) -> None:
             pass
 
 
+PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# "motion_effects" in a checkout, "bl_ext.user_default.motion_effects" installed from disk: cached code
+# refers to its modules by this name, so it is part of the cache's location
+PACKAGE = (__package__ or "motion_effects.tao").rsplit(".", 1)[0]
+SHIPPED_DIR = os.path.join(PACKAGE_ROOT, "numba_cache")
+SHIPPED_INFO = "info.json"
+COMPILED_SOURCES = compiled_sources(PACKAGE_ROOT)
+DIGEST = source_digest(PACKAGE_ROOT, COMPILED_SOURCES)
+
+
+def shipped_info(shipped_dir: str = SHIPPED_DIR) -> dict | None:
+    """The shipped cache's description (written by tools/build_extension.py), or None when there is
+    none, it is unreadable, or it was built for other sources or another package name."""
+    import json
+    try:
+        with open(os.path.join(shipped_dir, SHIPPED_INFO), encoding="utf-8") as fh:
+            info = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    if not isinstance(info, dict) or info.get("digest") != DIGEST or info.get("package") != PACKAGE:
+        return None
+    return info
+
+
+def seed_cache(cache_dir: str, shipped_dir: str = SHIPPED_DIR) -> dict | None:
+    """Copy the shipped cache's files into cache_dir/<PACKAGE>/ (never over a file that is there);
+    the shipped info when it applies, else None.  Best effort: a failed copy only means a compile."""
+    import shutil
+    info = shipped_info(shipped_dir)
+    if info is None:
+        return None
+    dst_root = os.path.join(cache_dir, PACKAGE)
+    marker = os.path.join(dst_root, ".seeded")
+    if os.path.exists(marker):
+        return info
+    try:
+        for folder, _dirs, files in os.walk(shipped_dir):
+            rel = os.path.relpath(folder, shipped_dir)
+            for name in files:
+                if rel == "." and name == SHIPPED_INFO:
+                    continue
+                dst = os.path.normpath(os.path.join(dst_root, rel, name))
+                if os.path.exists(dst):
+                    continue
+                os.makedirs(os.path.dirname(dst), exist_ok=True)
+                tmp = f"{dst}.tmp{os.getpid()}"
+                shutil.copyfile(os.path.join(folder, name), tmp)
+                os.replace(tmp, dst)    # a concurrent reader sees no half-written file
+        with open(marker, "w") as fh:
+            fh.write(DIGEST)
+    except OSError:
+        pass
+    return info
+
+
 CACHE_DIR = _choose_cache_dir()
 os.environ["NUMBA_CACHE_DIR"] = CACHE_DIR
+SHIPPED = seed_cache(CACHE_DIR)
+if SHIPPED is not None:
+    # numba keys a cached function by the CPU it was compiled for: compile for the shipped cache's
+    # generic CPU as well (numba reads these when it is imported; set below too in case it was).
+    # This is process-wide: another add-on's numba code in this Blender compiles for it too.
+    os.environ.setdefault("NUMBA_CPU_NAME", SHIPPED.get("cpu_name", "generic"))
+    os.environ.setdefault("NUMBA_CPU_FEATURES", SHIPPED.get("cpu_features", ""))
 
 import functools  # noqa: E402
 
@@ -153,6 +161,52 @@ from numba.extending import intrinsic  # noqa: E402
 
 if not getattr(numba.config, "CACHE_DIR", ""):
     numba.config.CACHE_DIR = CACHE_DIR
+if SHIPPED is not None and numba.config.CPU_NAME is None:
+    numba.config.CPU_NAME = os.environ["NUMBA_CPU_NAME"]
+    numba.config.CPU_FEATURES = os.environ["NUMBA_CPU_FEATURES"]
+
+from numba.core import caching  # noqa: E402
+
+
+class _PackageLocator(caching._CacheLocator):
+    """numba's cache locator for the functions of the package's compiled sources: CACHE_DIR/<PACKAGE>/
+    <dir in the package>, stamped with the source digest (not the file's path and mtime, which differ
+    once installed).  Other files (tests, benchmarks) keep numba's own locators: the digest does not
+    cover them."""
+
+    def __init__(self, py_func, py_file):
+        self._lineno = py_func.__code__.co_firstlineno
+        rel = os.path.relpath(os.path.dirname(os.path.abspath(py_file)), PACKAGE_ROOT)
+        self._cache_path = os.path.join(CACHE_DIR, PACKAGE, "root" if rel == "." else rel.replace(os.sep, "_"))
+
+    def get_cache_path(self):
+        return self._cache_path
+
+    def get_source_stamp(self):
+        return DIGEST
+
+    def get_disambiguator(self):
+        return str(self._lineno)
+
+    @classmethod
+    def from_function(cls, py_func, py_file):
+        try:
+            rel = os.path.relpath(os.path.abspath(py_file), PACKAGE_ROOT).replace(os.sep, "/")
+        except ValueError:      # another drive (Windows)
+            return None
+        if rel not in _COMPILED:
+            return None         # not ours: numba's own locators
+        self = cls(py_func, py_file)
+        try:
+            self.ensure_cache_path()
+        except OSError:
+            return None
+        return self
+
+
+_COMPILED = frozenset(COMPILED_SOURCES)
+if _PackageLocator not in caching.CacheImpl._locator_classes:
+    caching.CacheImpl._locator_classes.insert(0, _PackageLocator)
 
 
 @intrinsic

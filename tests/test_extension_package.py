@@ -5,7 +5,8 @@ The build is the linux-x64 zip (one platform keeps it ~70 MB); its wheels are fe
 ./wheels/ by tools/fetch_wheels.py (CI's .ci/run does that before the tests, and pip's cache makes a
 repeat free).  The install runs in a subprocess whose sys.path holds the bpy module and its own
 dependencies but NOT numba, llvmlite, embreex or OpenImageIO, so the render can only succeed if the
-wheels inside the zip are installed and importable.
+wheels inside the zip are installed and importable.  The zip ships numba's cache of the kernels
+(tools/build_extension.py): the first render after installing compiles no function.
 """
 from __future__ import annotations
 
@@ -95,12 +96,16 @@ def test_subset_manifest_keeps_other_fields():
 
 @pytest.fixture(scope="module")
 def built_zip(tmp_path_factory):
+    # The zip ships numba's cache of the kernels: compiled once into build/ (minutes), reused by every
+    # later build while the compiled sources are unchanged (CI's second session, on bpy 4.2, too).
     tmp = tmp_path_factory.mktemp("ext_build")
-    zips = build_extension.build([PLATFORM], output_dir=tmp / "dist", quiet=True, stage_root=tmp / "stage")
+    zips = build_extension.build([PLATFORM], output_dir=tmp / "dist", quiet=True, stage_root=tmp / "stage",
+                                 cache_root=ROOT / "build")
     assert len(zips) == 1
     return zips[0]
 
 
+@pytest.mark.slow    # the build compiles the shipped numba cache unless build/ holds it
 def test_zip_contents(built_zip):
     assert built_zip.name == f"motion_effects-{_manifest()['version']}-linux_x64.zip"
     names = zipfile.ZipFile(built_zip).namelist()
@@ -120,6 +125,24 @@ def test_zip_contents(built_zip):
     assert sorted(pathlib.PurePosixPath(w).name for w in built["build"]["generated"]["wheels"]) == expected
 
 
+@pytest.mark.slow    # the build compiles the shipped numba cache unless build/ holds it
+def test_zip_ships_the_numba_cache_of_its_sources(built_zip):
+    # built on linux-x64 (as CI is): the zip carries numba's cache of the kernels, compiled for the
+    # generic CPU under the package name of an install from disk, for exactly these sources
+    assert build_extension.host_platform() == PLATFORM, "the shipped cache is built on the zip's platform"
+    z = zipfile.ZipFile(built_zip)
+    info = json.loads(z.read("numba_cache/info.json"))
+    assert info["digest"] == build_extension.source_digest(ROOT) and len(info["digest"]) == 16
+    assert info["package"] == build_extension.INSTALLED_PACKAGE == "bl_ext.user_default.motion_effects"
+    assert (info["cpu_name"], info["cpu_features"], info["platform"]) == ("generic", "", PLATFORM)
+    files = [n for n in z.namelist() if n.startswith("numba_cache/") and not n.endswith(("/", "info.json"))]
+    assert len(files) == info["files"] and sum(z.getinfo(n).file_size for n in files) == info["bytes"]
+    # the kernel's own entry point and the effect stages are in it, as index and code
+    assert any(n.startswith("numba_cache/tao_kernel/") and n.endswith(".nbc") for n in files), files
+    assert any(n.startswith("numba_cache/effects/") and n.endswith(".nbi") for n in files), files
+
+
+@pytest.mark.slow    # the build compiles the shipped numba cache unless build/ holds it
 def test_built_zip_validates(built_zip):
     assert "Success" in build_extension.validate(built_zip)
 
@@ -145,6 +168,17 @@ module = "bl_ext.user_default.motion_effects"
 report = {"enabled": module in bpy.context.preferences.addons}
 import numba, llvmlite, embreex, OpenImageIO
 report["wheel_modules"] = {m.__name__: m.__file__ for m in (numba, llvmlite, embreex, OpenImageIO)}
+
+# every function numba compiles from here on (a cache load is no compile: numba fires this event only
+# after its cache missed)
+compiled = []
+class CompileListener(numba.core.event.Listener):
+    def on_start(self, event):
+        d = event.data["dispatcher"].py_func
+        compiled.append(f"{d.__module__}.{d.__qualname__}")
+    def on_end(self, event):
+        pass
+numba.core.event.register("numba:compile", CompileListener())
 report["engines"] = sorted(getattr(e, "bl_idname", "") for e in bpy.types.RenderEngine.__subclasses__())
 
 scene = bpy.context.scene
@@ -180,6 +214,13 @@ report["alpha_covered"] = int((with_fx[..., 3] > 0.0).sum())
 report["pixels"] = int(with_fx.shape[0] * with_fx.shape[1])
 report["partial_alpha"] = int(((with_fx[..., 3] > 0.02) & (with_fx[..., 3] < 0.98)).sum())
 report["max_diff"] = float(np.abs(with_fx - without_fx).max())
+setup = sys.modules[module + ".tao._numba"]
+report["compiled"] = compiled
+report["shipped"] = setup.SHIPPED
+report["cpu"] = [numba.config.CPU_NAME, numba.config.CPU_FEATURES]
+report["cache_dir"] = setup.CACHE_DIR
+report["cache_files"] = sorted(os.path.relpath(os.path.join(d, f), os.path.join(setup.CACHE_DIR, setup.PACKAGE))
+                               for d, _, fs in os.walk(setup.CACHE_DIR) for f in fs)
 print("REPORT " + json.dumps(report))
 '''
 
@@ -197,7 +238,7 @@ def _site_without_wheel_modules(tmp: pathlib.Path) -> pathlib.Path:
     return sandbox
 
 
-@pytest.mark.slow    # a fresh process compiles every kernel the render uses
+@pytest.mark.slow    # a fresh Blender process installs the zip's wheels and loads every kernel
 def test_install_into_fresh_user_dir_enable_and_render(built_zip, tmp_path):
     site = _site_without_wheel_modules(tmp_path)
     user = tmp_path / "user"
@@ -226,3 +267,12 @@ def test_install_into_fresh_user_dir_enable_and_render(built_zip, tmp_path):
     assert report["partial_alpha"] > 20, report
     # ... and disabling the effect changes the image.
     assert report["max_diff"] > 0.1, report
+    # The first render compiled nothing: every kernel came from the zip's numba cache, copied into the
+    # (empty) user cache, and no cache file was written besides those copies and the copy's marker.
+    assert report["shipped"] and report["shipped"]["digest"] == build_extension.source_digest(ROOT), report
+    assert report["cpu"] == ["generic", ""], report
+    assert report["compiled"] == [], report["compiled"]
+    assert report["cache_dir"].startswith(str(tmp_path / "numba-cache")), report["cache_dir"]
+    shipped = sorted(os.path.relpath(n, "numba_cache") for n in zipfile.ZipFile(built_zip).namelist()
+                     if n.startswith("numba_cache/") and not n.endswith(("/", "info.json")))
+    assert report["cache_files"] == sorted(shipped + [".seeded"]), set(report["cache_files"]) ^ set(shipped)

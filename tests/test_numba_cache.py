@@ -86,3 +86,63 @@ def test_caches_of_other_sources_are_pruned_after_30_days(tmp_path):
         os.utime(tmp_path / name, (t, t))
     _numba._prune(str(tmp_path), keep)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([keep, "src-" + "2" * 16, "unrelated"])
+
+
+def _shipped(tmp_path, **info):
+    import json
+    shipped = tmp_path / "shipped"
+    (shipped / "tao_kernel").mkdir(parents=True)
+    (shipped / "tao_kernel" / "k.f-10.py311.nbi").write_bytes(b"index")
+    (shipped / "tao_kernel" / "k.f-10.py311.1.nbc").write_bytes(b"code")
+    base = {"digest": _numba.DIGEST, "package": _numba.PACKAGE, "cpu_name": "generic", "cpu_features": ""}
+    (shipped / "info.json").write_text(json.dumps({**base, **info}))
+    return shipped
+
+
+def test_a_shipped_cache_is_copied_into_the_user_cache_once_never_over_a_file(tmp_path):
+    shipped = _shipped(tmp_path)
+    cache = tmp_path / "cache"
+    kernel = cache / _numba.PACKAGE / "tao_kernel"
+    kernel.mkdir(parents=True)
+    (kernel / "k.f-10.py311.nbi").write_bytes(b"the user's own")
+    info = _numba.seed_cache(str(cache), str(shipped))
+    assert info["cpu_name"] == "generic"
+    assert (kernel / "k.f-10.py311.nbi").read_bytes() == b"the user's own"
+    assert (kernel / "k.f-10.py311.1.nbc").read_bytes() == b"code"
+    assert sorted(p.name for p in (cache / _numba.PACKAGE).iterdir()) == [".seeded", "tao_kernel"]
+    (kernel / "k.f-10.py311.1.nbc").unlink()      # numba's own business once copied
+    assert _numba.seed_cache(str(cache), str(shipped)) == info
+    assert not (kernel / "k.f-10.py311.1.nbc").exists()
+
+
+def test_a_shipped_cache_of_other_sources_or_another_package_name_is_ignored(tmp_path):
+    for i, other in enumerate(({"digest": "0" * 16}, {"package": "bl_ext.blender_org.motion_effects"})):
+        shipped = _shipped(tmp_path / str(i), **other)
+        cache = tmp_path / str(i) / "cache"
+        assert _numba.shipped_info(str(shipped)) is None
+        assert _numba.seed_cache(str(cache), str(shipped)) is None
+        assert not cache.exists()
+    assert _numba.seed_cache(str(tmp_path / "c"), str(tmp_path / "nothing")) is None
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "info.json").write_text("{not json")
+    assert _numba.shipped_info(str(tmp_path / "bad")) is None
+
+
+def test_the_package_locator_names_caches_by_package_path_and_digest_not_file_stamp(tmp_path):
+    # an installed extension has another absolute path and other mtimes than the build that compiled
+    # its shipped cache: the package's functions are cached by path inside the package and the digest
+    py_func = _numba.difference_of_products.py_func
+    loc = _numba._PackageLocator.from_function(py_func, _numba.__file__)
+    assert loc.get_cache_path() == os.path.join(_numba.CACHE_DIR, _numba.PACKAGE, "tao")
+    assert loc.get_source_stamp() == _numba.DIGEST
+    assert _numba.difference_of_products.stats.cache_path == loc.get_cache_path()
+    from motion_effects.tao.kernel import bands
+    fn = next(v for v in vars(bands).values()
+              if hasattr(v, "stats") and getattr(v, "py_func", None) and v.py_func.__module__ == bands.__name__)
+    assert fn.stats.cache_path == os.path.join(_numba.CACHE_DIR, _numba.PACKAGE, "tao_kernel")
+    # a function of another file keeps numba's own locators
+    outside = tmp_path / "other.py"
+    outside.write_text("def f():\n    return 1\n")
+    assert _numba._PackageLocator.from_function(py_func, str(outside)) is None
+    # nor a file inside the checkout that the digest does not cover (a test)
+    assert _numba._PackageLocator.from_function(py_func, __file__) is None
