@@ -1,7 +1,9 @@
 """Benchmark: SHADE's cost per fragment on the Table 1 ball (bench/scenes.py fig1_ball), before and after
-the Principled BSDF.
+the Principled BSDF; shadow rays' cost per fragment on the ball and the glTF Fox; a whole render
+with shadows off and on.
 
-    .venv/bin/python bench/bench_shade.py [--width 1280 --height 720] [--spp 1] [--runs 7]
+    .venv/bin/python bench/bench_shade.py [--width 1280 --height 720] [--spp 1] [--runs 7] [--no-fox]
+                                          [--render-width 480 --render-height 270 --render-runs 3]
 
 The fragments are the ball's closest hits at the current frame (effects.instant), one sun.  "before"
 is the surface model SHADE had until the Principled BSDF (Lambert + an uncoloured normalised
@@ -64,6 +66,10 @@ def main(argv=None):
     ap.add_argument("--height", type=int, default=720)
     ap.add_argument("--spp", type=int, default=1)
     ap.add_argument("--runs", type=int, default=7)
+    ap.add_argument("--no-fox", action="store_true", help="leave out the Fox (it needs bpy)")
+    ap.add_argument("--render-width", type=int, default=480)
+    ap.add_argument("--render-height", type=int, default=270)
+    ap.add_argument("--render-runs", type=int, default=3)
     args = ap.parse_args(argv)
     load_package()
     from motion_effects.bench import scenes as S
@@ -98,7 +104,71 @@ def main(argv=None):
         sec = _median(fn, args.runs)
         base = base or sec
         print(f"{name:32s} {sec * 1e3:8.2f} ms  {sec / n * 1e9:7.1f} ns/fragment  x{sec / base:.2f}")
+    _shadows(args, frags, m, snap, motion, "Table 1 ball (1200 triangles)")
+    if not args.no_fox:
+        fox = S.fox_run(args.width, args.height, args.spp)
+        fm = fox.objects[0].motion.per_vertex()
+        ff = instant_fragments([(0, fm)], fox.camera, float(fox.settings.frame))
+        _shadows(args, ff, fox.objects[0].material, fox, fm, f"glTF Fox ({fm.n_faces} triangles, skinned)")
+    _render_shadows(args, S.fig1_ball(args.render_width, args.render_height, args.spp))
     print(f"peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+
+
+def _shadows(args, frags, material, snap, motion, label):
+    """Shadow rays per fragment: SHADE without shadows, with a hard sun (one ray per lit fragment),
+    and a soft sun (angle 2 degrees, 16 rays); each call builds its occluder scene afresh (Embree
+    build included), as a render does once per sample time."""
+    import dataclasses
+    import math
+
+    from motion_effects.effects.shade import shade
+    from motion_effects.effects.shadows import ShadowScene
+
+    n = len(frags)
+    world = snap.settings.world_color
+    sun = snap.lights[0]
+    soft = dataclasses.replace(sun, angle=math.radians(2.0))
+    print(f"shadows, {label}: {n} fragments (closest hits at the current frame), one sun")
+    base = _median(lambda: shade(frags, material, [sun], world, snap.camera), args.runs)
+    print(f"  {'no shadows':30s} {base * 1e3:8.2f} ms  {base / n * 1e9:7.1f} ns/fragment")
+    for name, light in (("hard sun (1 ray)", sun), ("soft sun (2 deg, 16 rays)", soft)):
+        last = {}
+
+        def run(light=light, last=last):
+            sc = ShadowScene([(0, motion)], snap.camera.origin, float(snap.settings.frame))
+            shade(frags, material, [light], world, snap.camera, shadows=sc)
+            last["sc"] = sc
+
+        sec = _median(run, args.runs)
+        sc = last["sc"]
+        print(f"  {name:30s} {sec * 1e3:8.2f} ms  {sec / n * 1e9:7.1f} ns/fragment  x{sec / base:.2f}; "
+              f"shadow part {sc.seconds / n * 1e9:7.1f} ns/fragment, {sc.n_rays / n:.2f} rays/fragment, "
+              f"{sc.seconds / max(sc.n_rays, 1) * 1e9:.0f} ns/ray")
+
+
+def _render_shadows(args, snap):
+    """A whole render of the Table 1 ball (speed lines + instant) with shadows off and on: SHADE's
+    seconds, the shadow part, rays and occluder scenes built."""
+    import dataclasses
+
+    from motion_effects.effects.render import render
+
+    print(f"render, Table 1 ball {args.render_width}x{args.render_height} at {args.spp} spp (speed lines + "
+          f"instant), median of {args.render_runs}:")
+    for on in (False, True):
+        sc = dataclasses.replace(snap, settings=dataclasses.replace(snap.settings, shadows=on))
+        runs = []
+        for _ in range(args.render_runs):
+            st = {}
+            t0 = time.perf_counter()
+            render(sc, stats=st)
+            runs.append((time.perf_counter() - t0, st))
+        runs.sort(key=lambda r: r[0])
+        sec, st = runs[len(runs) // 2]
+        nf = st.get("n_fragments", 0) + st.get("n_instant_hits", 0)
+        print(f"  shadows {'on ' if on else 'off'}: total {sec:6.2f} s, shading {st.get('shading', 0.0):6.2f} s, "
+              f"shadow rays {st.get('shadow_rays', 0.0):6.2f} s, {st.get('n_shadow_rays', 0)} rays, "
+              f"{st.get('n_shadow_scenes', 0)} occluder scenes, {nf} fragments")
 
 
 if __name__ == "__main__":

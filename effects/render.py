@@ -55,6 +55,7 @@ from .scripted import ScriptError
 from .scene import SceneSnapshot
 from .seeds import SeedError
 from .shade import shade
+from .shadows import ShadowScene
 from .textures import TextureCache
 from .windows import effect_window, required_windows
 
@@ -141,9 +142,10 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     progress(fraction, message) is called with the overall fraction done and the stage; should_cancel() is polled between
     stages and inside the kernel (TraceCancelled is raised).  stats, when given, receives seconds
     per stage ('kernel', 'fragments', 'effect:<TYPE>' without its shading, 'shading', 'instant',
-    'compositing', 'filter', 'total'), counts ('n_objects_traced', 'n_objects_instant',
+    'compositing', 'filter', 'total'; 'shadow_rays': the part of SHADE spent building occluder
+    scenes and casting shadow rays), counts ('n_objects_traced', 'n_objects_instant',
     'n_traces' (one per object and frame of reference), 'n_segments', 'n_fragments',
-    'n_emitted:<TYPE>', 'n_instant_hits', 'n_emitted'), 'bands' (bands of pixel rows rendered) and
+    'n_emitted:<TYPE>', 'n_instant_hits', 'n_emitted', 'n_shadow_rays', 'n_shadow_scenes'), 'bands' (bands of pixel rows rendered) and
     'peak_bytes' (the most bytes of the renderer's own arrays one band held: output layers,
     directions, segments, fragments, emitted fragments, compositing; what memory_budget bounds), stage
     seconds and counts summed over the bands, the kernel's
@@ -267,6 +269,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         n_failed = len(failed)
         instant_all = sorted(instant + [(i, scene.objects[i]) for i in failed], key=lambda io: io[0])
         inst_scene = InstantScene([(i, o.motion) for i, o in instant_all], camera, frame) if instant_all else None
+        shadows = _shadow_scene(scene, camera, frame)
         counts: dict = {}     # this pass's counts (a restart starts them again)
         kstats: dict = {}     # the kernel's counts, summed over objects and bands
         peak = out_bytes
@@ -289,7 +292,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                                  frag_chunk, inst_scene, instant_all, world, frame, dt, textures, warnings,
                                  layer_index, layer_names, layer_holdout, settings, band_out,
                                  out_bytes if on_band is None else (o1 - o0) * row_out, budget, clock,
-                                 band_counts, band_k, seed_cache, should_cancel, failed, report, n_bands)
+                                 band_counts, band_k, seed_cache, should_cancel, failed, report, n_bands,
+                                 shadows=shadows)
                 except _Overflow as err:
                     # the band holds more than the budget: half as many rows, and larger estimates
                     planner.observe(o0, o1, err.held)
@@ -326,6 +330,10 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             counts.pop(key)
     stats.update(counts)
     stats["kernel_stats"] = kstats
+    if shadows is not None:
+        stats["n_shadow_rays"] = shadows.n_rays
+        stats["n_shadow_scenes"] = shadows.n_scenes
+        clock.add("shadow_rays", shadows.seconds)
     stats["bands"] = n_bands
     stats["peak_bytes"] = int(peak)
     if failed:
@@ -426,7 +434,8 @@ class _BandPlanner:
 
 def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attributes, frag_chunk, inst_scene,
           instant_all, world, frame, dt, textures, warnings, layer_index, layer_names, layer_holdout, settings,
-          out, out_bytes, budget, clock, counts, kstats, seed_cache, should_cancel, failed, report, band_no):
+          out, out_bytes, budget, clock, counts, kstats, seed_cache, should_cancel, failed, report, band_no,
+          shadows=None):
     """Render the output pixel rows o0 <= row < o1 into `out`, from the sample rows s0..s1 (reach rows
     more on either side, for the pixel filter): trace, fragments, effects, instant render,
     compositing, depth and filter.  Counts into `counts` and `kstats`, seconds into clock.  Returns
@@ -555,7 +564,7 @@ def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attrib
             progress(0.6 + 0.25 * min(n_done / len(chunks), 1.0), "effects")
             for part, after_shift in _run_effects(frags, group, scene, camera, world_light, frame, dt, textures,
                                                   warnings, layer_index, clock, counts, seed_cache,
-                                                  should_cancel, failed):
+                                                  should_cancel, failed, shadows=shadows):
                 parts.append(part)
                 shifted_parts.append(np.full(len(part), after_shift))
                 held.add("emitted", _emitted_bytes(part))
@@ -589,7 +598,7 @@ def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attrib
                 continue
             fo = fi.take(sel)
             col = shade(fo, obj.material, scene.lights, world_light, camera, textures=textures, warnings=warnings,
-                        motion=obj.motion)
+                        motion=obj.motion, shadows=shadows)
             part = EmittedSet(sample=fo.sample, depth=fo.depth, coverage=np.ones(sel.size), color=col,
                               layer=np.full(sel.size, inst_layer, np.int32), obj=np.full(sel.size, i, np.int32),
                               time=fo.time)
@@ -830,8 +839,20 @@ def _sample_chunks(sample: np.ndarray, p0: int, p1: int, budget: int | None) -> 
 _OBJECT_ERRORS = (SeedError, MotionDataError, EffectParamError, ScriptError)
 
 
+def _shadow_scene(scene: SceneSnapshot, camera, frame: float):
+    """The scene's occluders for SHADE (effects/shadows.py), or None: shadows off, no lights, or
+    nothing lit (every material emission-only).  Every object occludes, in world coordinates."""
+    settings = scene.settings
+    if not getattr(settings, "shadows", True) or not scene.lights or not scene.objects:
+        return None
+    if all(o.material.emission_only for o in scene.objects):
+        return None
+    return ShadowScene([(i, o.motion) for i, o in enumerate(scene.objects)], camera.origin, frame,
+                       samples=int(getattr(settings, "shadow_samples", 16)))
+
+
 def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warnings, layer_index, clock,
-                 stats, seed_cache, should_cancel, failed=None) -> list:
+                 stats, seed_cache, should_cancel, failed=None, shadows=None) -> list:
     """The effect programs of every traced object on `frags` -> [(EmittedSet, after a time shift)];
     times into clock.  An object whose programs raise one of _OBJECT_ERRORS emits nothing: it is
     added to `failed` (index -> warning; the warning is appended to warnings once) and skipped in
@@ -845,7 +866,7 @@ def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warni
         try:
             parts.extend(_object_effects(frags, traced, i, obj, effects, scene, camera, world, frame, dt,
                                          textures, warnings, layer_index, clock, stats, seed_cache,
-                                         should_cancel))
+                                         should_cancel, shadows))
         except _OBJECT_ERRORS as err:
             msg = str(err)
             if f"'{obj.name}'" not in msg:
@@ -856,7 +877,7 @@ def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warni
 
 
 def _object_effects(frags, traced, i, obj, effects, scene, camera, world, frame, dt, textures, warnings,
-                    layer_index, clock, stats, seed_cache, should_cancel) -> list:
+                    layer_index, clock, stats, seed_cache, should_cancel, shadows=None) -> list:
     """_run_effects for one traced object (index i)."""
     parts = []
     # one traced object (the common case) needs no copy of its fragments
@@ -867,7 +888,7 @@ def _object_effects(frags, traced, i, obj, effects, scene, camera, world, frame,
         _cancelled(should_cancel)      # one SHADE call between polls
         ts = _time.perf_counter()
         out = shade(fr, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings,
-                    motion=obj.motion)
+                    motion=obj.motion, shadows=shadows)
         shade_time[0] += _time.perf_counter() - ts
         return out
 

@@ -102,7 +102,12 @@ class MaterialSlots:
 @dataclass
 class Light:
     """type 'POINT', 'SUN', 'SPOT' or 'AREA'; energy in Blender's units (W for point/spot/area,
-    W/m^2 irradiance for sun); direction is where the light points (world)."""
+    W/m^2 irradiance for sun); direction is where the light points (world).
+
+    Sizes (soft shadows, effects/shadows.py): radius of a point or spot light's sphere; angle, the
+    sun disc's full angle (radians); an area light's shape ('SQUARE', 'RECTANGLE', 'DISK',
+    'ELLIPSE'), size (x) and size_y, along axis_x and axis_y (world vectors of the light object's
+    local x and y axes, its scale included)."""
 
     type: str
     position: tuple = (0.0, 0.0, 0.0)
@@ -113,6 +118,11 @@ class Light:
     spot_size: float = np.pi / 4
     spot_blend: float = 0.15
     size: float = 1.0
+    angle: float = 0.0
+    size_y: float = 1.0
+    shape: str = "SQUARE"
+    axis_x: tuple = (1.0, 0.0, 0.0)
+    axis_y: tuple = (0.0, 1.0, 0.0)
 
 
 @dataclass
@@ -161,6 +171,8 @@ class RenderSettings:
     layer_holdout effect layers are held out by everything in front of them (else each layer is
                   its effect's fragments composited alone)
     memory_budget bytes the renderer's own arrays may use for one frame (None: unbounded)
+    shadows       lights are occluded by the scene (effects/shadows.py); False: unshadowed lights
+    shadow_samples rays per fragment and light for a light with a size (soft shadows)
     """
 
     frame: float = 0.0
@@ -172,6 +184,8 @@ class RenderSettings:
     transparent: bool = False
     layer_holdout: bool = False
     memory_budget: Optional[int] = None
+    shadows: bool = True
+    shadow_samples: int = 16
 
 
 @dataclass

@@ -8,11 +8,14 @@ Light units (Blender's, documented here because every number in a comparison dep
   SPOT multiplies by its cone mask: 0 outside the half angle spot_size / 2, smoothstep over the
   inner fraction spot_blend of (1 - cos(half angle)) as in Cycles; the cone does not change I.
 - SUN: strength is irradiance in W/m^2 on a surface facing it: E = S cos(theta).
-- AREA: a one-sided emitter facing `direction`, at distances large against its size; radiance
-  P / (4 A) over its area A, hence I(phi) = P cos(phi) / 4 at angle phi off its axis.
-  (A small-source approximation; no Cycles comparison has been made for area lights.)
-Lights are unshadowed (no occlusion rays), and all are small sources: the radius of point and spot
-lights and the size of area lights do not soften anything (Cycles with radius 0 / angle 0 agrees).
+- AREA: a one-sided Lambertian emitter facing `direction`, at distances large against its size;
+  radiance P / (pi A) over its area A (its power P leaves through the hemisphere), hence
+  I(phi) = P cos(phi) / pi at angle phi off its axis (a small-source approximation; against
+  Cycles see tests/test_cycles_shadows.py).
+Shadows (effects/shadows.py, when shade() is given a ShadowScene): each light's contribution is
+multiplied by the fraction of it that reaches the point through the scene as it was at the
+fragment's time; the sizes of lights (sun angle, point and spot radius, area size) soften those
+shadows.  The unshadowed contribution itself treats every light as a small source.
 
 Surface (effects/bsdf.py, DESIGN.md §5): Blender's Principled BSDF for direct light as Cycles
 evaluates it -- GGX specular (alpha = roughness^2, height-correlated Smith G2) with the Principled
@@ -112,7 +115,7 @@ def light_irradiance(light, positions: np.ndarray, normals: np.ndarray):
     cos = np.maximum(np.einsum("ij,ij->i", normals, l), 0.0)
     if typ == "AREA":
         axis, _ = _unit(np.asarray(light.direction, dtype=np.float64))
-        intensity = 0.25 * np.maximum(-(l @ axis), 0.0)
+        intensity = np.maximum(-(l @ axis), 0.0) / np.pi
     else:
         intensity = np.full(positions.shape[0], 1.0 / _FOUR_PI)
         if typ == "SPOT":
@@ -123,13 +126,14 @@ def light_irradiance(light, positions: np.ndarray, normals: np.ndarray):
 
 
 def shade(frags, material, lights, world_color, camera, textures: TextureCache | None = None,
-          warnings: list | None = None, motion=None) -> np.ndarray:
+          warnings: list | None = None, motion=None, shadows=None) -> np.ndarray:
     """(n, 3) scene-linear radiance of fragments (tao.soa.Fragments or anything with position,
     normal, uv, facing; `face` for a MaterialSlots) under `lights` with the world as ambient light.
     material: a Material, a MixMaterial (two shaded and blended per fragment) or MaterialSlots (each
     fragment shaded with its face's material).  world_color: an RGB tuple (uniform world) or a
     World.  See the module doc for units.  motion: the object's MotionData, which gives texture
-    lookups their filter footprint."""
+    lookups their filter footprint.  shadows: an effects.shadows.ShadowScene (None: lights are
+    unshadowed); it needs the fragments' obj, face, bary, time and sample."""
     n = len(frags)
     if isinstance(material, MaterialSlots):
         out = np.zeros((n, 3))
@@ -140,12 +144,14 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
             idx = np.flatnonzero(slot == k)
             sub = frags.take(idx) if len(idx) < n else frags
             out[idx] = shade(sub, material.materials[int(k)], lights, world_color, camera, textures,
-                             warnings, motion)
+                             warnings, motion, shadows)
         return out
     if isinstance(material, MixMaterial):
         fac = float(np.clip(material.factor, 0.0, 1.0))
-        a = shade(frags, material.a, lights, world_color, camera, textures, warnings, motion) if fac < 1 else 0.0
-        b = shade(frags, material.b, lights, world_color, camera, textures, warnings, motion) if fac > 0 else 0.0
+        a = shade(frags, material.a, lights, world_color, camera, textures, warnings, motion, shadows) \
+            if fac < 1 else 0.0
+        b = shade(frags, material.b, lights, world_color, camera, textures, warnings, motion, shadows) \
+            if fac > 0 else 0.0
         return (1.0 - fac) * a + fac * b + np.zeros((n, 3))
     emission = np.asarray(material.emission, dtype=np.float64) * float(material.emission_strength)
     if material.emission_only or material.shader == "EMISSION":
@@ -174,12 +180,16 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
                           multiscatter=material.multiscatter)
     world = world_color if isinstance(world_color, World) else World(color=tuple(world_color))
     out = world.reflected(bsdf, nrm, v)
-    for light in lights:
+    for k, light in enumerate(lights):
         e, l = light_irradiance(light, p, nrm)
         cos_nl = np.einsum("ij,ij->i", nrm, l)
         lit = cos_nl > 0.0
+        if shadows is not None:
+            lit &= e.max(axis=1) > 0.0            # no rays where the light adds nothing
         if not lit.any():
             continue
+        if shadows is not None:
+            e = e * shadows.visibility(frags, k, light, lit)[:, None]
         h, _ = _unit(l + v)
         f = bsdf.direct(cos_nl, np.einsum("ij,ij->i", nrm, h), np.einsum("ij,ij->i", h, v))
         # light_irradiance gives E = I cos(n.l) / d^2; the lobes already hold cos(n.l)

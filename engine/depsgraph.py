@@ -424,12 +424,13 @@ def read_light(ob) -> Optional[Light]:
     if la.type == "POINT":
         return Light("POINT", radius=float(la.shadow_soft_size), **common)
     if la.type == "SUN":
-        return Light("SUN", **common)
+        return Light("SUN", angle=float(la.angle), **common)
     if la.type == "SPOT":
         return Light("SPOT", radius=float(la.shadow_soft_size), spot_size=float(la.spot_size),
                      spot_blend=float(la.spot_blend), **common)
     if la.type == "AREA":
-        return Light("AREA", size=float(la.size), **common)
+        return Light("AREA", size=float(la.size), size_y=float(la.size_y), shape=str(la.shape),
+                     axis_x=tuple(m[:3, 0]), axis_y=tuple(m[:3, 1]), **common)
     return None
 
 
@@ -781,7 +782,8 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
                               filter_width=float(st.filter_width),
                               world_color=env.color if env is not None else read_world_color(scene), world=env,
                               transparent=bool(r.film_transparent), layer_holdout=bool(st.layer_holdout),
-                              memory_budget=budget)
+                              memory_budget=budget, shadows=bool(st.shadows),
+                              shadow_samples=int(st.shadow_samples))
     return (SceneSnapshot(camera=camera, objects=snap_objects, lights=lights, settings=settings,
                           camera_motion=camera_motion), warnings, stats)
 

@@ -372,6 +372,11 @@ def test_lights_and_materials(empty_scene, tmp_path):
         lo.location = (1, 2, 3)
     bpy.data.lights["SPOT"].spot_size = 0.7
     bpy.data.lights["AREA"].size = 2.5
+    bpy.data.lights["AREA"].shape = "RECTANGLE"
+    bpy.data.lights["AREA"].size_y = 0.75
+    bpy.data.objects["AREA"].scale = (2.0, 1.0, 1.0)
+    bpy.data.lights["SUN"].angle = 0.05
+    bpy.data.lights["POINT"].shadow_soft_size = 0.3
     a = add_square(empty_scene, "Emit")
     a.data.materials.append(emission_material("E", (0.2, 0.4, 0.6), 3.0))
     b = add_square(empty_scene, "Principled")
@@ -397,6 +402,16 @@ def test_lights_and_materials(empty_scene, tmp_path):
     assert lights["SPOT"].spot_size == pytest.approx(0.7) and lights["AREA"].size == pytest.approx(2.5)
     assert lights["POINT"].position == pytest.approx((1, 2, 3)) and lights["SUN"].energy == pytest.approx(7.0)
     assert lights["SUN"].direction == pytest.approx((0.0, 0.0, -1.0))
+    # the sizes soft shadows use: the object's scale stretches an area light along its own axes
+    assert lights["SUN"].angle == pytest.approx(0.05) and lights["POINT"].radius == pytest.approx(0.3)
+    area = lights["AREA"]
+    assert (area.shape, area.size_y) == ("RECTANGLE", pytest.approx(0.75))
+    assert area.axis_x == pytest.approx((2.0, 0.0, 0.0)) and area.axis_y == pytest.approx((0.0, 1.0, 0.0))
+    assert snap.settings.shadows is True and snap.settings.shadow_samples == 16
+    empty_scene.motion_effects.shadows = False
+    empty_scene.motion_effects.shadow_samples = 4
+    snap2, _, _ = read(empty_scene)
+    assert snap2.settings.shadows is False and snap2.settings.shadow_samples == 4
     m = {o.name: o.material for o in snap.objects}
     assert m["Emit"].emission == pytest.approx((0.2, 0.4, 0.6)) and m["Emit"].emission_strength == 3.0
     assert m["Emit"].base_color == (0.0, 0.0, 0.0)

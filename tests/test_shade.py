@@ -178,9 +178,9 @@ def test_spot_inside_cone_equals_point_and_area_on_axis():
     spot = shade(f, m, [Light("SPOT", position=(0, 0, 2.0), direction=(0, 0, -1), energy=50.0,
                               spot_size=1.0, spot_blend=0.5)], (0, 0, 0), cam)
     assert np.array_equal(point, spot)
-    # area: I(phi) = P cos(phi) / 4; on its axis at distance 2: E = P / 4 / 4, L = E / pi
+    # area: I(phi) = P cos(phi) / pi; on its axis at distance 2: E = P / pi / 4, L = E / pi
     area = shade(f, m, [Light("AREA", position=(0, 0, 2.0), direction=(0, 0, -1), energy=50.0)], (0, 0, 0), cam)
-    np.testing.assert_allclose(area[0], 50.0 / 4 / 4 / np.pi, rtol=1e-15)
+    np.testing.assert_allclose(area[0], 50.0 / np.pi / 4 / np.pi, rtol=1e-15)
     # facing away from the surface: nothing
     back = shade(f, m, [Light("AREA", position=(0, 0, 2.0), direction=(0, 0, 1), energy=50.0)], (0, 0, 0), cam)
     assert np.all(back == 0)

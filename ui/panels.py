@@ -37,6 +37,10 @@ class MOTIONEFFECTS_PT_render(_EnginePanel, bpy.types.Panel):
         col.prop(st, "seed")
         col.prop(st, "trace_spacing")
         col.prop(st, "memory_budget")
+        col.prop(st, "shadows")
+        sub = col.column()
+        sub.active = st.shadows
+        sub.prop(st, "shadow_samples")
         col.prop(st, "emission_only")
 
 

@@ -1,0 +1,305 @@
+"""Shadows: occlusion rays from shaded points toward every light (DESIGN.md §5 "Shadows").
+
+A fragment is shadowed by the scene as it was at the fragment's time, within the TAO's sampling:
+its time is snapped to the nearest of the scene's sample times (the union of every object's TAO
+times and the current frame), and every object is posed there by the same piecewise-linear motion
+the kernel traces (held beyond an object's sampled range, so an object without effects stays as it
+is at the current frame).  The shaded point itself is posed there too, from its face and
+barycentrics, so the ray starts exactly on the surface the occluders are built from and a moving
+object shadows itself as it was, without acne from the gap between the fragment's own time and the
+snapped one.  One Embree scene per snapped time actually asked for is built once per render and
+kept (least recently used first out, within a bound on triangles held).
+
+Embree works in float32 on camera-relative geometry (effects/instant.py does the same for primary
+rays).  Ray origins are offset along the triangle's geometric normal, to the side of the ray, by a
+bound on how far the float32 triangle and the float32 origin can lie from the float64 point (pbrt-v4
+"Offset ray origin": the error bound dotted with |n|), here SELF_ERROR x 2^-24 x sum_i b_i |v_i|
+(camera-relative vertices v_i, barycentrics b_i), and by at least MIN_OFFSET x the scene's extent.
+
+Soft shadows: a light with a size is sampled at `samples` points per fragment on a stratified grid
+(m x m, m = ceil(sqrt(samples))) shifted per fragment by a hash of its pixel sample, the light and
+its time (deterministic, the same in every band): the sun over the cone of its angle, point and spot
+lights over the cone their sphere of `radius` subtends (uniform in solid angle, as Cycles samples
+them), area lights over their square, rectangle, disk or ellipse (uniform in area, each ray weighted
+by its cos at the light / distance^2).  The fragment's visibility is the (weighted) fraction of its
+rays that reach the light; SHADE multiplies the light's unshadowed contribution by it (exact for
+hard shadows; for a soft one it takes the shadowed fraction as the same for every lobe).  A light of
+size 0 casts one ray to its centre (a hard shadow).
+"""
+from __future__ import annotations
+
+import math
+import time as _time
+from collections import OrderedDict
+
+import numpy as np
+
+from ..tao.fragments import interpolate_positions
+
+SELF_ERROR = 64.0         # float32 ulps of the point's magnitude bound the origin's error (pbrt-v4 uses gamma(7))
+MIN_OFFSET = 1e-7         # the smallest offset, relative to the scene's extent
+MAX_TRIANGLES = 4_000_000  # triangles the cached Embree scenes may hold together
+RAYS_PER_CALL = 32768     # rays made and cast at once (bounds the per-ray arrays to a few MB)
+_EPS32 = 2.0 ** -24
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.sqrt(np.einsum("...i,...i->...", v, v))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return v * np.where(n > 0, 1.0 / np.where(n > 0, n, 1.0), 0.0)[..., None]
+
+
+def _frame(axis: np.ndarray):
+    """Two unit vectors perpendicular to each unit `axis` (n, 3) and to each other (Duff et al.)."""
+    x, y, z = axis[:, 0], axis[:, 1], axis[:, 2]
+    s = np.where(z >= 0.0, 1.0, -1.0)
+    a = -1.0 / (s + z)
+    b = x * y * a
+    e1 = np.stack([1.0 + s * x * x * a, s * b, -s * x], axis=1)
+    e2 = np.stack([b, s + y * y * a, -y], axis=1)
+    return e1, e2
+
+
+def _hash_uniform(key: np.ndarray, stream: int) -> np.ndarray:
+    """A float in [0, 1) per uint64 key (splitmix64 finaliser), independent across `stream`s."""
+    z = key + np.uint64((0x9E3779B97F4A7C15 * (stream + 1)) & 0xFFFFFFFFFFFFFFFF)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    z = z ^ (z >> np.uint64(31))
+    return (z >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
+
+
+def stratified_points(n_frag: int, samples: int, keys: np.ndarray) -> np.ndarray:
+    """(n_frag, m*m, 2) points in [0, 1)^2: the m x m grid of cell centres (m = ceil(sqrt(samples)))
+    shifted on the torus by a per-fragment offset from `keys` (one point per stratum, always)."""
+    m = max(1, int(math.ceil(math.sqrt(samples))))
+    g = (np.arange(m, dtype=np.float64) + 0.5) / m
+    grid = np.stack(np.meshgrid(g, g, indexing="ij"), axis=-1).reshape(-1, 2)
+    shift = np.stack([_hash_uniform(keys, 0), _hash_uniform(keys, 1)], axis=1) / m
+    return (grid[None, :, :] + shift[:, None, :]) % 1.0
+
+
+def concentric_disk(u: np.ndarray) -> np.ndarray:
+    """Shirley-Chiu: [0, 1)^2 -> unit disk, area preserving and keeping strata compact."""
+    a = 2.0 * u[..., 0] - 1.0
+    b = 2.0 * u[..., 1] - 1.0
+    big = np.abs(a) > np.abs(b)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(big, a, b)
+        phi = np.where(big, (np.pi / 4) * (b / np.where(a != 0, a, 1.0)),
+                       np.pi / 2 - (np.pi / 4) * (a / np.where(b != 0, b, 1.0)))
+    zero = (a == 0) & (b == 0)
+    r = np.where(zero, 0.0, r)
+    return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=-1)
+
+
+def cone_directions(axis: np.ndarray, cos_max: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(n, k, 3) unit directions uniform in solid angle within the cone of half-angle acos(cos_max)
+    about each unit axis (n, 3); u (n, k, 2) stratified points (through the concentric disk)."""
+    d = concentric_disk(u)
+    r2 = np.minimum(d[..., 0] ** 2 + d[..., 1] ** 2, 1.0)
+    cos_t = 1.0 - r2 * (1.0 - cos_max[:, None])
+    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t * cos_t))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.sqrt(r2)
+        s = np.where(r > 0, sin_t / np.where(r > 0, r, 1.0), 0.0)
+    e1, e2 = _frame(axis)
+    return (cos_t[..., None] * axis[:, None, :] + (s * d[..., 0])[..., None] * e1[:, None, :]
+            + (s * d[..., 1])[..., None] * e2[:, None, :])
+
+
+def light_has_size(light) -> bool:
+    if light.type == "SUN":
+        return float(getattr(light, "angle", 0.0)) > 0.0
+    if light.type == "AREA":
+        return float(light.size) > 0.0 or float(getattr(light, "size_y", 0.0)) > 0.0
+    return float(light.radius) > 0.0
+
+
+class ShadowScene:
+    """The scene's objects as occluders, posed at snapped sample times on demand (see the module doc).
+
+    objects: [(obj_index, MotionData)] in world coordinates (every object of the scene, whatever its
+    effects' frame of reference); origin: the camera position (geometry is given to Embree relative
+    to it); frame: the current frame (always one of the snap times); samples: rays per fragment for
+    a light with a size."""
+
+    def __init__(self, objects, origin, frame: float, samples: int = 16, max_triangles: int = MAX_TRIANGLES):
+        self.objects = [(int(i), m) for i, m in objects]
+        self.by_index = {i: k for k, (i, _) in enumerate(self.objects)}
+        self.origin = np.asarray(origin, dtype=np.float64)
+        self.samples = max(1, int(samples))
+        times = [np.array([float(frame)])] + [np.asarray(m.times, dtype=np.float64) for _, m in self.objects]
+        self.times = np.unique(np.concatenate(times))
+        self.max_triangles = int(max_triangles)
+        self._cache: OrderedDict = OrderedDict()      # time index -> (EmbreeScene, posed rel positions, n_tri)
+        self.n_rays = 0
+        self.n_scenes = 0
+        self.seconds = 0.0
+        lo = np.full(3, np.inf)
+        hi = np.full(3, -np.inf)
+        for _, m in self.objects:
+            p = np.asarray(m.positions, dtype=np.float64).reshape(-1, 3)
+            p = p[np.all(np.isfinite(p), axis=1)]
+            if p.size:
+                lo, hi = np.minimum(lo, p.min(axis=0)), np.maximum(hi, p.max(axis=0))
+        extent = float(np.linalg.norm(hi - lo)) if np.all(np.isfinite(lo)) else 1.0
+        self.min_offset = MIN_OFFSET * max(extent, 1e-30)
+
+    # -- the scenes --------------------------------------------------------------------------
+    def snap(self, times: np.ndarray) -> np.ndarray:
+        """Index into self.times of the nearest snap time (ties to the earlier)."""
+        t = np.asarray(times, dtype=np.float64)
+        j = np.clip(np.searchsorted(self.times, t), 1, max(1, self.times.size - 1))
+        if self.times.size == 1:
+            return np.zeros(t.shape, np.int64)
+        left = self.times[j - 1]
+        right = self.times[j]
+        return np.where(t - left <= right - t, j - 1, j).astype(np.int64)
+
+    def _scene(self, k: int):
+        hit = self._cache.get(k)
+        if hit is not None:
+            self._cache.move_to_end(k)
+            return hit
+        from embreex import rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
+
+        t = float(self.times[k])
+        scene = rtcore_scene.EmbreeScene(robust=True)
+        posed = []
+        n_tri = 0
+        for _, motion in self.objects:
+            p = np.asarray(interpolate_positions(motion, np.array([t])), dtype=np.float64)[0] - self.origin
+            posed.append(p)
+            tri = p[motion.faces]
+            ok = np.all(np.isfinite(tri), axis=(1, 2))
+            if ok.any():
+                TriangleMesh(scene, tri[ok].astype(np.float32))
+                n_tri += int(ok.sum())
+        entry = (scene, posed, n_tri)
+        self._cache[k] = entry
+        self.n_scenes += 1
+        held = sum(e[2] for e in self._cache.values())
+        while held > self.max_triangles and len(self._cache) > 1:
+            _, old = self._cache.popitem(last=False)
+            held -= old[2]
+        return entry
+
+    # -- the rays ----------------------------------------------------------------------------
+    def visibility(self, frags, light_index: int, light, mask=None) -> np.ndarray:
+        """(n,) fraction of `light` that reaches each fragment (1 where mask is False)."""
+        t0 = _time.perf_counter()
+        n = len(frags)
+        vis = np.ones(n)
+        idx = np.arange(n) if mask is None else np.flatnonzero(mask)
+        if idx.size == 0:
+            return vis
+        obj = np.asarray(frags.obj)[idx]
+        k_time = self.snap(np.asarray(frags.time)[idx])
+        for k in np.unique(k_time):
+            sel = idx[k_time == k]
+            scene, posed, _ = self._scene(int(k))
+            o = obj[k_time == k]
+            for i in np.unique(o):
+                g = self.by_index.get(int(i))
+                if g is None:
+                    continue
+                rows = sel[o == i]
+                # a bounded slice of fragments at a time: the per-ray arrays stay a few MB (and in
+                # cache) whatever the band holds
+                step = max(1, RAYS_PER_CALL // self.samples)
+                for c0 in range(0, rows.size, step):
+                    part = rows[c0:c0 + step]
+                    vis[part] = self._rays(scene, posed[g], self.objects[g][1], frags, part, light_index, light)
+        self.seconds += _time.perf_counter() - t0
+        return vis
+
+    def _rays(self, scene, rel, motion, frags, rows, light_index, light) -> np.ndarray:
+        face = np.asarray(frags.face, dtype=np.int64)[rows]
+        bary = np.asarray(frags.bary, dtype=np.float64)[rows]
+        v = rel[motion.faces[face]]                                   # (n, 3 corners, 3)
+        p = np.einsum("ij,ijk->ik", bary, v)
+        ng = _unit(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]))
+        err = SELF_ERROR * _EPS32 * np.einsum("ij,ijk->ik", bary, np.abs(v))
+        off = np.maximum(np.einsum("ij,ij->i", np.abs(ng), err), self.min_offset)
+        n = rows.size
+        soft = light_has_size(light) and self.samples > 1
+        if soft:
+            keys = (np.asarray(frags.sample, dtype=np.int64)[rows].astype(np.uint64) * np.uint64(0x100000001B3)
+                    ^ np.asarray(frags.time, dtype=np.float64)[rows].view(np.uint64)
+                    ^ np.uint64((light_index * 0x632BE59BD9B4E019) & 0xFFFFFFFFFFFFFFFF))
+            u = stratified_points(n, self.samples, keys)
+        dirs, dist, weight = self._light_rays(light, p, u if soft else None)
+        kk = dirs.shape[1]
+        side = np.where(np.einsum("ikj,ij->ik", dirs, ng) >= 0.0, 1.0, -1.0)
+        org = p[:, None, :] + (side * off[:, None])[..., None] * ng[:, None, :]
+        flat_o = org.reshape(-1, 3).astype(np.float32)
+        flat_d = dirs.reshape(-1, 3).astype(np.float32)
+        far = dist.reshape(-1)
+        far = np.where(np.isfinite(far), far, 3.0e38).astype(np.float32)
+        ok = np.all(np.isfinite(flat_o), axis=1) & np.all(np.isfinite(flat_d), axis=1) & (far > 0)
+        occluded = np.zeros(flat_o.shape[0], bool)
+        if ok.any():
+            res = scene.run(flat_o[ok], flat_d[ok], dists=far[ok], query="OCCLUDED")
+            occluded[ok] = np.asarray(res) >= 0
+        self.n_rays += int(ok.sum())
+        seen = (~occluded).reshape(n, kk).astype(np.float64)
+        if weight is None:
+            return seen.mean(axis=1)
+        total = weight.sum(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(total > 0, (weight * seen).sum(axis=1) / np.where(total > 0, total, 1.0), 1.0)
+
+    def _light_rays(self, light, p, u):
+        """Per point (n, 3) camera-relative: directions (n, k, 3), ray lengths (n, k) and weights
+        (n, k) or None (equal)."""
+        n = p.shape[0]
+        typ = light.type
+        if typ == "SUN":
+            axis = _unit(-np.broadcast_to(np.asarray(light.direction, dtype=np.float64), (n, 3)))
+            if u is None:
+                return axis[:, None, :], np.full((n, 1), np.inf), None
+            cos_max = np.full(n, math.cos(0.5 * float(light.angle)))
+            return cone_directions(axis, cos_max, u), np.full(u.shape[:2], np.inf), None
+        centre = np.asarray(light.position, dtype=np.float64) - self.origin
+        to_c = centre[None, :] - p
+        d_c = np.sqrt(np.einsum("ij,ij->i", to_c, to_c))
+        axis = _unit(to_c)
+        if typ == "AREA":
+            if u is None:
+                return axis[:, None, :], d_c[:, None], None
+            ax = np.asarray(getattr(light, "axis_x", (1.0, 0.0, 0.0)), dtype=np.float64)
+            ay = np.asarray(getattr(light, "axis_y", (0.0, 1.0, 0.0)), dtype=np.float64)
+            sx = float(light.size)
+            shape = getattr(light, "shape", "SQUARE")
+            sy = sx if shape in ("SQUARE", "DISK") else float(getattr(light, "size_y", sx))
+            if shape in ("DISK", "ELLIPSE"):
+                q = 0.5 * concentric_disk(u)
+            else:
+                q = u - 0.5
+            pts = centre + (q[..., 0] * sx)[..., None] * ax + (q[..., 1] * sy)[..., None] * ay
+            to = pts - p[:, None, :]
+            dist = np.sqrt(np.einsum("ikj,ikj->ik", to, to))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                dirs = to / np.where(dist > 0, dist, 1.0)[..., None]
+                lax = _unit(np.asarray(light.direction, dtype=np.float64)[None, :])[0]
+                w = np.where(dist > 0, np.maximum(-(dirs @ lax), 0.0) / np.where(dist > 0, dist * dist, 1.0), 0.0)
+            return dirs, dist, w
+        # POINT, SPOT: a sphere of `radius`, seen as the cone it subtends
+        r = float(light.radius)
+        if u is None or r <= 0.0:
+            return axis[:, None, :], d_c[:, None], None
+        inside = d_c <= r
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sin_max = np.where(inside, 0.0, r / np.where(inside, 1.0, d_c))
+        cos_max = np.sqrt(np.maximum(0.0, 1.0 - sin_max * sin_max))
+        dirs = cone_directions(axis, cos_max, u)
+        # distance along each direction to the sphere's near side
+        b = np.einsum("ikj,ij->ik", dirs, to_c)
+        c = (d_c * d_c - r * r)[:, None]
+        disc = np.maximum(b * b - c, 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            near = c / (b + np.sqrt(disc))          # the smaller root, without cancellation
+        dist = np.where(inside[:, None], d_c[:, None], near)
+        return dirs, np.maximum(dist, 0.0), None

@@ -1,0 +1,198 @@
+"""Shadows (effects/shadows.py, DESIGN.md §5): exact answers for hard shadows, the occluder posed at
+the fragment's time, no self-shadowing acne, soft-shadow sampling, and shadows off."""
+import math
+
+import numpy as np
+import pytest
+
+from motion_effects.effects import builtin  # noqa: F401  (registers the built-in effects)
+from motion_effects.effects.render import render
+from motion_effects.effects.scene import (EffectInstance, Light, Material, ObjectSnapshot, RenderSettings,
+                                          SceneSnapshot)
+from motion_effects.effects.shadows import ShadowScene, concentric_disk, cone_directions, stratified_points
+from motion_effects.tao.camera import Camera
+from motion_effects.tao.motion import MotionData
+from motion_effects.tao.soa import Fragments
+
+GREY = Material(shader="DIFFUSE", base_color=(0.5, 0.5, 0.5))
+N = 16                                       # pixels across the 2 x 2 view
+
+
+def _grid(name, x0, x1, y0, y1, z, n=8, times=(0.0,), dx=None):
+    """A flat n x n grid of quads (two triangles each) at height z; dx (per time) shifts it in x."""
+    xs, ys = np.linspace(x0, x1, n + 1), np.linspace(y0, y1, n + 1)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    p = np.stack([X.ravel(), Y.ravel(), np.full(X.size, z)], axis=1)
+    faces = []
+    for i in range(n):
+        for j in range(n):
+            a, b, c, d = i * (n + 1) + j, (i + 1) * (n + 1) + j, (i + 1) * (n + 1) + j + 1, i * (n + 1) + j + 1
+            faces += [(a, b, c), (a, c, d)]
+    pos = np.repeat(p[None], len(times), axis=0)
+    if dx is not None:
+        pos[:, :, 0] += np.asarray(dx, dtype=np.float64)[:, None]
+    return MotionData(name, np.array(faces, np.int32), np.array(times, np.float64), pos,
+                      normals=np.tile(np.array([0.0, 0.0, 1.0]), (len(times), p.shape[0], 1)))
+
+
+def _camera(samples=1):
+    """Orthographic, looking straight down at the plane z = 0 from z = 0.5 (an occluder at z = 1 is
+    behind it, so it is never seen, only its shadow)."""
+    m = np.eye(4)
+    m[2, 3] = 0.5
+    return Camera(m, N, N, (-1.0, -1.0, 1.0, 1.0), projection="ORTHO", clip_start=0.1, samples=samples)
+
+
+def _sun(tilt=0.0, angle=0.0, energy=3.0):
+    """A sun whose light travels down and toward +x by `tilt` (radians)."""
+    return Light("SUN", direction=(math.sin(tilt), 0.0, -math.cos(tilt)), energy=energy, angle=angle)
+
+
+def _scene(objects, lights, frame=0.0, **settings):
+    return SceneSnapshot(camera=_camera(), objects=objects, lights=lights,
+                         settings=RenderSettings(frame=frame, world_color=(0.0, 0.0, 0.0), **settings))
+
+
+def _luma(img):
+    return img[:, :, 0]
+
+
+def test_half_covered_plane_is_shadowed_exactly_where_the_occluder_projects():
+    """A plane [-1, 1]^2 under a square occluder at height 1 covering x < 0; the sun tilted so that
+    tan(tilt) = 1/4: the shadow's edge lies at x = 1/4 exactly, so the shadowed fraction of the
+    plane is (1 + 1/4) / 2 = 10 of 16 pixel columns (box filter, pixel centres)."""
+    plane = ObjectSnapshot("plane", _grid("plane", -1, 1, -1, 1, 0.0), material=GREY)
+    occ = ObjectSnapshot("occluder", _grid("occluder", -4, 0, -4, 4, 1.0, n=2), material=GREY)
+    tilt = math.atan(0.25)
+    on = render(_scene([plane, occ], [_sun(tilt)]), dtype=np.float64)["Combined"]
+    off = render(_scene([plane, occ], [_sun(tilt)], shadows=False), dtype=np.float64)["Combined"]
+    x = -1.0 + (np.arange(N) + 0.5) * (2.0 / N)             # pixel centres (columns)
+    shadowed = x < 0.25
+    assert shadowed.sum() == 10
+    # the unshadowed light: Lambert albedo / pi x sun strength x cos(tilt), exactly as without shadows
+    expect = 0.5 / math.pi * 3.0 * math.cos(tilt)
+    np.testing.assert_allclose(_luma(off), expect, rtol=1e-12)
+    assert np.all(_luma(on)[:, shadowed] == 0.0)
+    assert np.array_equal(_luma(on)[:, ~shadowed], _luma(off)[:, ~shadowed])
+    assert np.isclose(np.mean(_luma(on) == 0.0), 10 / 16)
+
+
+def test_shadows_off_is_the_unshadowed_image_bit_for_bit_and_casts_no_rays():
+    plane = ObjectSnapshot("plane", _grid("plane", -1, 1, -1, 1, 0.0), material=GREY)
+    occ = ObjectSnapshot("occluder", _grid("occluder", -4, 0, -4, 4, 1.0, n=2), material=GREY)
+    stats_off, stats_on = {}, {}
+    off = render(_scene([plane, occ], [_sun()], shadows=False), dtype=np.float64, stats=stats_off)
+    # the same plane alone (nothing to shadow it): shadows on changes no bit (visibility exactly 1, no acne)
+    alone = render(_scene([plane], [_sun(0.3), Light("POINT", position=(0.3, 0.2, 2.0), energy=50.0,
+                                                          radius=0.2)]), dtype=np.float64, stats=stats_on)
+    alone_off = render(_scene([plane], [_sun(0.3), Light("POINT", position=(0.3, 0.2, 2.0), energy=50.0,
+                                                              radius=0.2)], shadows=False), dtype=np.float64)
+    assert "n_shadow_rays" not in stats_off
+    assert stats_on["n_shadow_rays"] > 0
+    for name in off:
+        assert np.array_equal(alone[name], alone_off[name]), name
+    np.testing.assert_allclose(_luma(off["Combined"]), 0.5 / math.pi * 3.0, rtol=1e-12)
+
+
+def test_a_moving_occluder_shadows_each_fragment_where_it_was_at_the_fragments_time():
+    """The occluder's edge is at x = -0.5, 0.1 and 0.5 at its samples 6, 8 and 10.  The plane shown
+    at frame 6 (Instant, offset -4) is shadowed up to x = -0.5, at frame 8 up to 0.1, at frame 10
+    up to 0.5; at frame 7.6 by the occluder at its nearest sample (8): shadows are cast by the
+    scene posed at the TAO's sample times."""
+    occ_motion = _grid("occluder", -4, 0, -4, 4, 1.0, n=2, times=(6.0, 8.0, 10.0), dx=(-0.5, 0.1, 0.5))
+    x = -1.0 + (np.arange(N) + 0.5) * (2.0 / N)
+    for offset, edge in ((-4.0, -0.5), (0.0, 0.5), (-2.0, 0.1), (-2.4, 0.1)):
+        plane = ObjectSnapshot("plane", _grid("plane", -1, 1, -1, 1, 0.0, times=(5.0, 11.0)), material=GREY,
+                               effects=[EffectInstance("INSTANT", window_past=5.0, window_future=1.0,
+                                                       params={"time_offset": offset})])
+        occ = ObjectSnapshot("occluder", occ_motion, material=GREY,
+                             effects=[EffectInstance("MOTION_BLUR", window_past=4.0)])
+        img = render(_scene([plane, occ], [_sun()], frame=10.0), dtype=np.float64)["Combined"]
+        dark = _luma(img) == 0.0
+        assert np.array_equal(dark, np.broadcast_to(x < edge, dark.shape)), (offset, edge)
+
+
+def _frags(motion, points_xy, time=0.0):
+    """Fragments on the flat grid `motion` (z = const) at the given (x, y), found by face search."""
+    p = motion.positions[0]
+    f = motion.faces
+    rows = []
+    for q in points_xy:
+        for k, tri in enumerate(f):
+            a, b, c = p[tri, :2]
+            m = np.array([b - a, c - a]).T
+            l1, l2 = np.linalg.solve(m, np.asarray(q) - a)
+            if l1 >= -1e-12 and l2 >= -1e-12 and l1 + l2 <= 1 + 1e-12:
+                rows.append((k, (1 - l1 - l2, l1, l2)))
+                break
+    n = len(rows)
+    fr = Fragments.empty(n)
+    fr.face[:] = [r[0] for r in rows]
+    fr.bary[:] = [r[1] for r in rows]
+    fr.time[:] = time
+    fr.sample[:] = np.arange(n)
+    return fr
+
+
+def test_soft_shadow_of_an_area_light_is_the_visible_fraction_of_the_light():
+    """A 1 x 1 square area light at height 2 facing down over a plane; an occluder at height 1
+    covering x < 0.  Directly below the occluder's edge (x = 0) the light is seen half, the weights
+    symmetric about the edge: visibility 1/2 exactly for an even grid of samples.  Far outside the
+    penumbra (|x| > 0.25 + margin) it is 0 or 1."""
+    plane = _grid("plane", -1, 1, -1, 1, 0.0)
+    occ = _grid("occluder", -4, 0, -4, 4, 1.0, n=2)
+    sc = ShadowScene([(0, plane), (1, occ)], origin=(0.0, 0.0, 0.5), frame=0.0, samples=16)
+    light = Light("AREA", position=(0.0, 0.0, 2.0), direction=(0.0, 0.0, -1.0), size=1.0, size_y=1.0)
+    fr = _frags(plane, [(0.0, 0.1), (-0.5, 0.0), (0.5, 0.0), (0.1, 0.0), (-0.1, 0.0)])
+    fr.obj[:] = 0
+    v = sc.visibility(fr, 0, light)
+    # the light's shadow boundary: the rays from x through the occluder edge at height 1 reach the
+    # light at 2x - ... -> umbra for x < -0.25, fully lit for x > 0.25
+    assert v[1] == 0.0 and v[2] == 1.0
+    assert 0.0 < v[4] < v[0] < v[3] < 1.0
+    # at x = 0 every sample at light-x = u sees past the edge exactly when u > 0: half the strata
+    # (the per-fragment shift keeps one sample per stratum), equal weights on both sides up to the
+    # shift, so the fraction is within one stratum's share of 1/2
+    assert abs(v[0] - 0.5) <= 0.25 / 2 + 1e-12
+
+
+def test_sampling_patterns_are_stratified_and_deterministic():
+    keys = np.arange(50, dtype=np.uint64)
+    u = stratified_points(50, 16, keys)
+    assert u.shape == (50, 16, 2)
+    cells = np.floor(u * 4).astype(int)
+    for k in range(50):           # one point per cell of the 4 x 4 grid
+        assert len({(a, b) for a, b in cells[k]}) == 16
+    assert np.array_equal(u, stratified_points(50, 16, keys))
+    d = concentric_disk(u)
+    assert np.all(np.hypot(d[..., 0], d[..., 1]) <= 1.0 + 1e-12)
+    axis = np.tile([0.0, 0.0, 1.0], (50, 1))
+    cos_max = np.full(50, math.cos(0.1))
+    w = cone_directions(axis, cos_max, u)
+    np.testing.assert_allclose(np.linalg.norm(w, axis=-1), 1.0, rtol=1e-12)
+    assert np.all(w[..., 2] >= math.cos(0.1) - 1e-12)
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1.0, 1e3])
+def test_no_self_shadowing_on_a_tilted_plane_far_from_the_origin(scale):
+    """A plane tilted 30 degrees, 1000 scene units from the camera, lit at a grazing 80 degrees:
+    every ray leaves its own float32 triangle (the error-bound offset), none is occluded."""
+    plane = _grid("plane", -1, 1, -1, 1, 0.0, n=32)
+    c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
+    rot = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    far = np.array([0.0, 0.0, -1000.0])
+    pos = (plane.positions[0] @ rot.T + far / scale) * scale
+    m = MotionData("plane", plane.faces, plane.times, pos[None])
+    sc = ShadowScene([(0, m)], origin=(0.0, 0.0, 0.0), frame=0.0)
+    fr = _frags(plane, [(x, y) for x in np.linspace(-0.9, 0.9, 13) for y in np.linspace(-0.9, 0.9, 13)])
+    fr.obj[:] = 0
+    n = rot @ np.array([0.0, 0.0, 1.0])
+    grazing = math.radians(80)
+    tangent = rot @ np.array([1.0, 0.0, 0.0])
+    to_light = math.cos(grazing) * n + math.sin(grazing) * tangent
+    sun = Light("SUN", direction=tuple(-to_light), energy=1.0)
+    assert np.all(sc.visibility(fr, 0, sun) == 1.0)
+    # and from the other side the plane itself is in the way of nothing: a light behind it is
+    # blocked only by the plane when rays cross it, which they do not from the lit side
+    point = Light("POINT", position=tuple((rot @ np.array([0.0, 0.0, 0.3]) + far / scale) * scale), energy=1.0)
+    assert np.all(sc.visibility(fr, 0, point) == 1.0)
