@@ -15,7 +15,8 @@ Light units (Blender's, documented here because every number in a comparison dep
 Shadows (effects/shadows.py, when shade() is given a ShadowScene): each light's contribution is
 multiplied by the fraction of it that reaches the point through the scene as it was at the
 fragment's time; the sizes of lights (sun angle, point and spot radius, area size) soften those
-shadows.  The unshadowed contribution itself treats every light as a small source.
+shadows.  The unshadowed contribution itself treats every light as a small source; with shadows
+on, an area light with a size gets its near-field irradiance from the same samples.
 
 Surface (effects/bsdf.py, DESIGN.md §5): Blender's Principled BSDF for direct light as Cycles
 evaluates it -- GGX specular (alpha = roughness^2, height-correlated Smith G2) with the Principled
@@ -189,7 +190,7 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
         if not lit.any():
             continue
         if shadows is not None:
-            e = e * shadows.visibility(frags, k, light, lit)[:, None]
+            e = e * shadows.visibility(frags, k, light, lit, normals=nrm)[:, None]
         h, _ = _unit(l + v)
         f = bsdf.direct(cos_nl, np.einsum("ij,ij->i", nrm, h), np.einsum("ij,ij->i", h, v))
         # light_irradiance gives E = I cos(n.l) / d^2; the lobes already hold cos(n.l)

@@ -21,10 +21,12 @@ Soft shadows: a light with a size is sampled at `samples` points per fragment on
 its time (deterministic, the same in every band): the sun over the cone of its angle, point and spot
 lights over the cone their sphere of `radius` subtends (uniform in solid angle, as Cycles samples
 them), area lights over their square, rectangle, disk or ellipse (uniform in area, each ray weighted
-by its cos at the light / distance^2).  The fragment's visibility is the (weighted) fraction of its
-rays that reach the light; SHADE multiplies the light's unshadowed contribution by it (exact for
-hard shadows; for a soft one it takes the shadowed fraction as the same for every lobe).  A light of
-size 0 casts one ray to its centre (a hard shadow).
+by cos at the light x cos at the surface / distance^2).  The fragment's visibility is the fraction
+of its rays that reach the light; SHADE multiplies the light's small-source contribution by it
+(exact for hard shadows; for a soft one it takes the shadowed fraction as the same for every lobe).
+For an area light the factor is the sampled irradiance through the unblocked rays over the
+small-source irradiance from its centre, so a large or near area light gets its true (near-field)
+irradiance, not only its shadow.  A light of size 0 casts one ray to its centre (a hard shadow).
 """
 from __future__ import annotations
 
@@ -187,8 +189,11 @@ class ShadowScene:
         return entry
 
     # -- the rays ----------------------------------------------------------------------------
-    def visibility(self, frags, light_index: int, light, mask=None) -> np.ndarray:
-        """(n,) fraction of `light` that reaches each fragment (1 where mask is False)."""
+    def visibility(self, frags, light_index: int, light, mask=None, normals=None) -> np.ndarray:
+        """(n,) factor on `light`'s small-source contribution for each fragment (1 where mask is
+        False): the fraction of the light that reaches it; for an area light with a size and given
+        the (n, 3) shading normals, the sampled irradiance through the unblocked part over the
+        small-source one (the near field of a large light included, so it may exceed 1)."""
         t0 = _time.perf_counter()
         n = len(frags)
         vis = np.ones(n)
@@ -211,11 +216,12 @@ class ShadowScene:
                 step = max(1, RAYS_PER_CALL // self.samples)
                 for c0 in range(0, rows.size, step):
                     part = rows[c0:c0 + step]
-                    vis[part] = self._rays(scene, posed[g], self.objects[g][1], frags, part, light_index, light)
+                    vis[part] = self._rays(scene, posed[g], self.objects[g][1], frags, part, light_index, light,
+                                           None if normals is None else normals[part])
         self.seconds += _time.perf_counter() - t0
         return vis
 
-    def _rays(self, scene, rel, motion, frags, rows, light_index, light) -> np.ndarray:
+    def _rays(self, scene, rel, motion, frags, rows, light_index, light, nrm=None) -> np.ndarray:
         face = np.asarray(frags.face, dtype=np.int64)[rows]
         bary = np.asarray(frags.bary, dtype=np.float64)[rows]
         v = rel[motion.faces[face]]                                   # (n, 3 corners, 3)
@@ -231,6 +237,12 @@ class ShadowScene:
                     ^ np.uint64((light_index * 0x632BE59BD9B4E019) & 0xFFFFFFFFFFFFFFFF))
             u = stratified_points(n, self.samples, keys)
         dirs, dist, weight = self._light_rays(light, p, u if soft else None)
+        near = None
+        if weight is not None and nrm is not None:
+            # the near field: irradiance cos_l cos_s / d^2 averaged over the light's area, against
+            # the small-source value at its centre that SHADE computed
+            weight = weight * np.maximum(np.einsum("ikj,ij->ik", dirs, nrm), 0.0)
+            near = self._centre_weight(light, p, nrm)
         kk = dirs.shape[1]
         side = np.where(np.einsum("ikj,ij->ik", dirs, ng) >= 0.0, 1.0, -1.0)
         org = p[:, None, :] + (side * off[:, None])[..., None] * ng[:, None, :]
@@ -247,9 +259,23 @@ class ShadowScene:
         seen = (~occluded).reshape(n, kk).astype(np.float64)
         if weight is None:
             return seen.mean(axis=1)
+        if near is not None:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return np.where(near > 0, (weight * seen).mean(axis=1) / np.where(near > 0, near, 1.0), 1.0)
         total = weight.sum(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(total > 0, (weight * seen).sum(axis=1) / np.where(total > 0, total, 1.0), 1.0)
+
+    def _centre_weight(self, light, p, nrm):
+        """cos at the light x cos at the surface / d^2 toward an area light's centre (n,)."""
+        to_c = (np.asarray(light.position, dtype=np.float64) - self.origin)[None, :] - p
+        d2 = np.einsum("ij,ij->i", to_c, to_c)
+        ax = _unit(to_c)
+        lax = _unit(np.asarray(light.direction, dtype=np.float64)[None, :])[0]
+        cos_l = np.maximum(-(ax @ lax), 0.0)
+        cos_s = np.maximum(np.einsum("ij,ij->i", ax, nrm), 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(d2 > 0, cos_l * cos_s / np.where(d2 > 0, d2, 1.0), 0.0)
 
     def _light_rays(self, light, p, u):
         """Per point (n, 3) camera-relative: directions (n, k, 3), ray lengths (n, k) and weights

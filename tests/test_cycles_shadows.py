@@ -111,7 +111,7 @@ def test_fox_body_shadows_its_legs_like_cycles(empty_scene, tmp_path):
     bpy.ops.mesh.primitive_plane_add(size=20.0)
     bpy.context.object.data.materials.append(_principled("Ground", Roughness=0.8,
                                                           **{"Base Color": (0.5, 0.5, 0.5)}))
-    _light(scene, "SUN", 4.0, rotation=(math.radians(-15.0), math.radians(10.0), 0.0))
+    _light(scene, "SUN", 4.0, rotation=(math.radians(30.0), math.radians(15.0), 0.0))
     scene.frame_set(10)
     err, noise, warnings = _compare(scene, tmp_path)
     assert not warnings, warnings

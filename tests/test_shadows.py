@@ -196,3 +196,23 @@ def test_no_self_shadowing_on_a_tilted_plane_far_from_the_origin(scale):
     # blocked only by the plane when rays cross it, which they do not from the lit side
     point = Light("POINT", position=tuple((rot @ np.array([0.0, 0.0, 0.3]) + far / scale) * scale), energy=1.0)
     assert np.all(sc.visibility(fr, 0, point) == 1.0)
+
+
+def test_a_large_area_light_near_a_surface_gives_its_exact_irradiance():
+    """A 2 x 2 square area light 1 above a point, facing it: irradiance = P / A x the form factor of
+    the square, 4 x the corner formula (1 / 2 pi) [a / sqrt(1 + a^2) atan(b / sqrt(1 + a^2)) + (a <-> b)]
+    with a = b = 1, i.e. 0.435 of what a small source at its centre gives.  SHADE's small-source
+    value times the factor shadows return is that, to the sampling's accuracy (256 stratified)."""
+    plane = _grid("plane", -1, 1, -1, 1, 0.0)
+    sc = ShadowScene([(0, plane)], origin=(0.0, 0.0, 0.5), frame=0.0, samples=256)
+    power = 50.0
+    light = Light("AREA", position=(0.0, 0.0, 1.0), direction=(0.0, 0.0, -1.0), size=2.0, size_y=2.0, energy=power)
+    fr = _frags(plane, [(0.0, 0.0), (1e-3, -1e-3)])
+    fr.obj[:] = 0
+    up = np.tile([0.0, 0.0, 1.0], (len(fr), 1))
+    factor = sc.visibility(fr, 0, light, normals=up)
+    small = power / math.pi / 1.0 ** 2                  # I = P cos / pi on the axis, d = 1
+    corner = (1.0 / (2.0 * math.pi)) * 2.0 * (1.0 / math.sqrt(2.0)) * math.atan(1.0 / math.sqrt(2.0))
+    exact = power / 4.0 * 4.0 * corner
+    np.testing.assert_allclose(factor * small, exact, rtol=2e-3)
+    assert abs(exact / small - 0.435) < 1e-3
