@@ -1,8 +1,10 @@
 """Shadows against Cycles direct light (DESIGN.md §8): the measure of tests/test_cycles_materials.py
 (relative RMSE over fully covered pixels within 2 % plus twice Cycles' two-seed noise) on scenes
 where one surface shadows another: a sphere over a plane under a sun, a point, a spot and an area
-light (soft), and the glTF Fox (its own mesh and skin, one Principled material) lit from above, so
-its body shadows its legs."""
+light, the sun and the point light also with a size (6 degrees, a sphere of radius 0.4: soft
+shadows; a spot light with a radius is not compared: Cycles then softens its cone's edge too, which
+SHADE does not model, 19 % RMSE measured), and the glTF Fox (its own mesh and skin, one Principled
+material) lit from above, so its body shadows its legs."""
 import math
 import pathlib
 
@@ -54,8 +56,15 @@ def _area(scene):
     _aim(ob)
 
 
+def _soft_sun(scene):
+    LIGHTS["sun"](scene)
+    scene.objects["SUN"].data.angle = math.radians(6.0)
+
+
 LIGHTS["spot"] = _spot
 LIGHTS["area_soft"] = _area
+LIGHTS["sun_soft"] = _soft_sun
+LIGHTS["point_soft"] = lambda s: setattr(LIGHTS["point"](s).data, "shadow_soft_size", 0.4)
 
 
 @pytest.mark.parametrize("kind", sorted(LIGHTS))
