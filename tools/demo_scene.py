@@ -99,11 +99,17 @@ def add_effect(ob, type_id, window_past=0.0, window_future=0.0, **params):
     return entry
 
 
-def build_scene(out_base: pathlib.Path, resolution=(960, 540), fox: pathlib.Path | None = FOX):
-    """Build the demo scene in a fresh file; return it.  out_base: where the checker texture goes."""
+def build_scene(out_base: pathlib.Path, resolution=(960, 540), fox: pathlib.Path | None = FOX,
+                keep_preferences: bool = False):
+    """Build the demo scene in a fresh file; return it.  out_base: where the checker texture goes.
+    keep_preferences: start from the factory startup file but keep the preferences (an installed
+    extension stays enabled; bench/bench_first_render.py) instead of resetting both."""
     import bpy
     load_addon()
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+    if keep_preferences:
+        bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    else:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
     # read_factory_settings resets preferences; keyframes must stay linear so velocities are constant.
     bpy.context.preferences.edit.keyframe_new_interpolation_type = "LINEAR"
     scene = bpy.context.scene
