@@ -18,11 +18,14 @@ if [ -n "${ME_BPY:-}" ]; then
   mkdir -p "$_me_venv"
   sed "s/^bpy==.*/bpy==${ME_BPY}/" requirements-test.txt > "$_me_req"
 fi
-_me_stamp="$_me_venv/.requirements-test.txt"
+# One stamp per requirements text (its checksum in the name): a changed pin installs into the existing
+# environment, and checkouts of different requirements sharing one environment each keep their stamp.
+_me_stamp="$_me_venv/.requirements-test.$(cksum < "$_me_req" | cut -d' ' -f1).txt"
 if [ ! -x "$_me_venv/bin/python" ] || ! cmp -s "$_me_req" "$_me_stamp"; then
   _me_t0=$(date +%s)
-  echo "tools/venv.sh: installing $_me_req into $_me_venv (first run only) ..." >&2
-  "$_me_py" -m venv "$_me_venv"
+  echo "tools/venv.sh: installing $_me_req into $_me_venv (first run, or its pins changed) ..." >&2
+  # python -m venv refuses a symlinked directory; an existing environment needs only the install.
+  if [ ! -x "$_me_venv/bin/python" ]; then "$_me_py" -m venv "$_me_venv"; fi
   # The stamp is written only after a complete install, so an interrupted one is redone next time.
   "$_me_venv/bin/python" -m pip install -q -r "$_me_req"
   cp "$_me_req" "$_me_stamp"
