@@ -6,9 +6,10 @@ The demo (tools/demo_scene.py, with the Fox) at 320x180 and the engine's default
     (bpy.ops.render.render(animation=True), what `blender -b demo.blend -E MOTION_EFFECTS -a` does);
   * the farm with 2 workers (one Blender each, one thread) and chunks of 1, 4 and 12 frames.
 
-Prints wall time (the farm's includes starting its cluster), seconds per frame, depsgraph evaluations
-per frame (the engine's JOB_LOG: what the sample cache saves along a chunk) and peak RSS per process.
-One run of each (a 24-frame run is minutes on the 2-core machine); say the load beside the numbers.
+Prints wall time (the farm's includes starting its cluster), seconds per frame, CPU seconds per frame
+(the render processes' own, which a busy machine inflates less than wall time), depsgraph evaluations
+per frame (the engine's JOB_LOG: what the sample cache saves along a chunk), peak RSS per process and
+the load average.  One run of each (a 24-frame run is minutes on the 2-core machine).
 
     .venv/bin/python bench/bench_farm.py [--frames 1-24] [--res 320 180] [--chunks 1 4 12] [--workers 2]
 """
@@ -19,7 +20,6 @@ import json
 import os
 import pathlib
 import re
-import resource
 import subprocess
 import sys
 import tempfile
@@ -46,18 +46,35 @@ bpy.ops.render.render(animation=True)
 wall = time.perf_counter() - t0
 from motion_effects.engine.final import JOB_LOG
 print("RESULT " + json.dumps({"render_seconds": wall, "evaluations": [e for _, e, _, _ in JOB_LOG],
+      "cpu_seconds": time.process_time(),
       "max_rss_kib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
 demo_scene._exit_past_bpy42_teardown()
 '''
 
 
+_OUTPUT_BESIDE = r'''
+import sys
+sys.path.insert(0, sys.argv[2])
+import demo_scene
+demo_scene.load_addon()       # the file's effect settings are the add-on's properties
+import bpy
+bpy.ops.wm.open_mainfile(filepath=sys.argv[1])
+bpy.context.scene.render.filepath = "//frames/f_"
+bpy.context.preferences.filepaths.save_version = 0
+bpy.ops.wm.save_mainfile()
+demo_scene._exit_past_bpy42_teardown()
+'''
+
+
 def build_demo(folder: pathlib.Path, res) -> pathlib.Path:
+    """tools/demo_scene.py's scene in folder/demo.blend, its frames going to folder/frames/."""
     out = folder / "demo"
-    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "demo_scene.py"), "--output", str(out),
-                           "--resolution", str(res[0]), str(res[1]), "--no-render"],
-                          capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise SystemExit(f"bench_farm: building the demo failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
+    for cmd in ([sys.executable, str(ROOT / "tools" / "demo_scene.py"), "--output", str(out),
+                 "--resolution", str(res[0]), str(res[1]), "--no-render"],
+                [sys.executable, "-c", _OUTPUT_BESIDE, str(out.with_suffix(".blend")), str(ROOT / "tools")]):
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise SystemExit(f"bench_farm: building the demo failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
     return out.with_suffix(".blend")
 
 
@@ -72,7 +89,7 @@ def one_process(blend: pathlib.Path, out: pathlib.Path, frames) -> dict:
     if proc.returncode != 0 or not m:
         raise SystemExit(f"bench_farm: the one-process render failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
     res = json.loads(m.group(1))
-    return {"wall": wall, "evals": sum(res["evaluations"]) / len(res["evaluations"]),
+    return {"wall": wall, "cpu": res["cpu_seconds"], "evals": sum(res["evaluations"]) / len(res["evaluations"]),
             "rss_mib": [res["max_rss_kib"] / 1024]}
 
 
@@ -84,7 +101,8 @@ def on_farm(blend: pathlib.Path, frames, chunk: int, workers: int) -> dict:
     wall = time.perf_counter() - t0
     if s["failed"] or s["done"] != len(frames):
         raise SystemExit(f"bench_farm: the farm (chunk {chunk}) did not render every frame: {s}")
-    return {"wall": wall, "evals": s["evaluations_per_frame"],
+    return {"wall": wall, "cpu": sum(w["cpu_seconds"] for w in s["workers"].values()),
+            "evals": s["evaluations_per_frame"],
             "rss_mib": [w["max_rss_mib"] for w in s["workers"].values() if w.get("max_rss_mib")]}
 
 
@@ -98,24 +116,25 @@ def main(argv=None):
     frames = farm.parse_frames(args.frames)
     print(f"bench_farm: demo {args.res[0]}x{args.res[1]}, frames {frames[0]}-{frames[-1]}, "
           f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}")
-    rows = []
+    header = (f"{'':32s} {'wall s':>8s} {'s/frame':>8s} {'CPU s/frame':>12s} {'evals/frame':>12s} "
+              f"{'peak RSS MiB':>14s} {'load':>5s}")
+    print(header, flush=True)
     with tempfile.TemporaryDirectory(prefix="bench_farm_") as tmp:
         tmp = pathlib.Path(tmp)
-        blend = build_demo(tmp / "one", args.res)
-        (tmp / "one" / "frames").mkdir()
-        rows.append(("one process (-a)", one_process(blend, tmp / "one" / "frames", frames)))
-        for chunk in args.chunks:
-            blend = build_demo(tmp / f"chunk{chunk}", args.res)   # its own output folder
-            rows.append((f"farm, {args.workers} workers, chunk {chunk}", on_farm(blend, frames, chunk, args.workers)))
-            print(f"bench_farm: ... chunk {chunk} done, load {os.getloadavg()[0]:.1f}", flush=True)
-    base = rows[0][1]["wall"]
-    print(f"{'':32s} {'wall s':>8s} {'s/frame':>8s} {'vs one':>7s} {'evals/frame':>12s} {'peak RSS MiB':>14s}")
-    for name, r in rows:
-        rss = "/".join(f"{x:.0f}" for x in r["rss_mib"])
-        print(f"{name:32s} {r['wall']:8.1f} {r['wall'] / len(frames):8.2f} {base / r['wall']:6.2f}x "
-              f"{r['evals']:12.1f} {rss:>14s}")
-    print(f"bench_farm: load at the end {os.getloadavg()[0]:.1f}; children peak RSS "
-          f"{resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024:.0f} MiB")
+        runs = [("one process (-a)", None)] + [(f"farm, {args.workers} workers, chunk {c}", c) for c in args.chunks]
+        for name, chunk in runs:      # each row printed when measured: a slow hour still gives some
+            folder = tmp / (f"chunk{chunk}" if chunk else "one")
+            blend = build_demo(folder, args.res)          # its own output folder
+            if chunk is None:
+                (folder / "frames").mkdir()
+                r = one_process(blend, folder / "frames", frames)
+            else:
+                r = on_farm(blend, frames, chunk, args.workers)
+            rss = "/".join(f"{x:.0f}" for x in r["rss_mib"])
+            print(f"{name:32s} {r['wall']:8.1f} {r['wall'] / len(frames):8.2f} {r['cpu'] / len(frames):12.2f} "
+                  f"{r['evals']:12.1f} {rss:>14s} {os.getloadavg()[0]:5.1f}", flush=True)
+    print("bench_farm: CPU s/frame: the render processes' own CPU time (with the farm: all workers', "
+          "including opening the file and loading the extension), which other jobs on the machine do not inflate")
 
 
 if __name__ == "__main__":

@@ -280,10 +280,10 @@ def _complete(path: str) -> bool:
         inp.close()
 
 
-def plan_frames(blend: str, frames_text: str | None, source: str, version: str) -> dict:
+def plan_frames(blend: str, frames_text: str | None, source: str, version: str, resume: bool = False) -> dict:
     """Open the file on a worker: the frames (frames_text, or the scene's frame range), each one's
     output path as `blender -a` names it, its file's state now (so a re-run chunk can tell a file of
-    this job from an older one) and whether it is complete."""
+    this job from an older one) and, for resume, which files are complete (read back whole)."""
     load_extension(source, version)
     scene = _open_blend(blend)
     r = scene.render
@@ -296,7 +296,7 @@ def plan_frames(blend: str, frames_text: str | None, source: str, version: str) 
                         "frames to separate files: choose an image format in Output Properties")
     paths = {f: r.frame_path(frame=f) for f in frames}
     return {"scene": scene.name, "paths": paths, "before": {f: _stat(p) for f, p in paths.items()},
-            "complete": [f for f, p in paths.items() if _complete(p)]}
+            "complete": [f for f, p in paths.items() if resume and _complete(p)]}
 
 
 def _publish(tmp: str, final: str, before) -> bool:
@@ -321,7 +321,7 @@ def _publish(tmp: str, final: str, before) -> bool:
 
 def render_chunk(job: dict, frames: list[int]) -> dict:
     """Render frames (consecutive) of job['blend'] in one animation job; see the module docstring."""
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     _event({"kind": "start", "chunk": [frames[0], frames[-1]]})
     ext = load_extension(job["extension"], job["version"])
     scene = _open_blend(job["blend"])
@@ -380,6 +380,7 @@ def render_chunk(job: dict, frames: list[int]) -> dict:
     for f in missing:
         out["failed"][f] = "Blender wrote no file for this frame"
     out["seconds"] = time.perf_counter() - t0
+    out["cpu_seconds"] = time.process_time() - cpu0
     with contextlib.suppress(ImportError):       # not on Windows
         import resource
         out["max_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -449,7 +450,8 @@ def check_worker_blender(blender: str, source: str, version: str) -> dict:
 
 def plan_frames_blender(job: dict, frames_text: str | None) -> dict:
     """plan_frames in the Blender binary job['blender']."""
-    res = _blender_call(job["blender"], job["source"], job["blend"], ["--worker-plan", json.dumps([frames_text, job["version"]])])
+    res = _blender_call(job["blender"], job["source"], job["blend"],
+                        ["--worker-plan", json.dumps([frames_text, job["version"], job["resume"]])])
     if "error" in res:
         raise FarmError(f"{job['blender']} could not read {job['blend']}: {res['error']}")
     return res
@@ -462,9 +464,9 @@ def _blender_main(argv: list[str]):
             res = check_worker("installed", argv[1])
         elif argv[0] == "--worker-plan":
             import bpy
-            frames_text, version = json.loads(argv[1])
+            frames_text, version, resume = json.loads(argv[1])
             _state().blend = (bpy.data.filepath, os.stat(bpy.data.filepath).st_mtime_ns)
-            res = plan_frames(bpy.data.filepath, frames_text, "installed", version)
+            res = plan_frames(bpy.data.filepath, frames_text, "installed", version, resume)
         else:
             spec = json.loads(argv[1])
             import bpy
@@ -617,16 +619,17 @@ def _run(client, args, blend, extension, version, stream) -> dict:
     if bad:
         raise FarmError("workers failed the check, no frame was rendered:\n  " + "\n  ".join(bad))
     job = {"id": uuid.uuid4().hex[:10], "blend": blend, "extension": extension, "version": version,
-           "blender": args.blender, "source": SOURCE if args.blender else None}
+           "blender": args.blender, "source": SOURCE if args.blender else None, "resume": args.resume}
     if args.frames:
         parse_frames(args.frames)          # a bad --frames stops here, before any worker runs
     if args.blender:
         plan = client.submit(this.plan_frames_blender, job, args.frames, pure=False).result()
     else:
-        plan = client.submit(this.plan_frames, blend, args.frames, extension, version, pure=False).result()
+        plan = client.submit(this.plan_frames, blend, args.frames, extension, version, args.resume,
+                             pure=False).result()
     frames = sorted(int(f) for f in plan["paths"])
     paths = {int(f): p for f, p in plan["paths"].items()}
-    complete = set(plan["complete"]) if args.resume else set()
+    complete = set(plan["complete"])
     todo = [f for f in frames if f not in complete]
     job["paths"] = {f: paths[f] for f in todo}
     before = {int(f): b for f, b in plan["before"].items()}
@@ -660,9 +663,10 @@ def _summary(frames, complete, results, failed, progress, wall, chunks) -> dict:
     per_worker = {}
     rendered, evals = [], {}
     for res in results:
-        w = per_worker.setdefault(res["worker"], {"frames": 0, "seconds": 0.0})
+        w = per_worker.setdefault(res["worker"], {"frames": 0, "seconds": 0.0, "cpu_seconds": 0.0})
         w["frames"] += len(res["rendered"])
         w["seconds"] += res["seconds"]
+        w["cpu_seconds"] += res.get("cpu_seconds", 0.0)
         if res.get("max_rss_mib"):
             w["max_rss_mib"] = max(w.get("max_rss_mib", 0.0), res["max_rss_mib"])
         rendered += res["rendered"]
