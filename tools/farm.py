@@ -581,14 +581,18 @@ def _worker_module(client):
     path = os.path.join(folder, WORKER_MODULE + ".py")
     with open(path, "w") as fh:
         fh.write(SOURCE)
-    client.upload_file(path)
-    mod = sys.modules.get(WORKER_MODULE)     # a LocalCluster's scheduler, in this process, loaded it
-    if mod is None or getattr(mod, "SOURCE", None) != SOURCE:
-        sys.path.insert(0, folder)
-        try:
-            mod = importlib.reload(mod) if mod is not None else importlib.import_module(WORKER_MODULE)
-        finally:
-            sys.path.remove(folder)
+    try:
+        client.upload_file(path)
+        mod = sys.modules.get(WORKER_MODULE)     # a LocalCluster's scheduler, in this process, loaded it
+        if mod is None or getattr(mod, "SOURCE", None) != SOURCE:
+            sys.path.insert(0, folder)
+            try:
+                mod = importlib.reload(mod) if mod is not None else importlib.import_module(WORKER_MODULE)
+            finally:
+                sys.path.remove(folder)
+    finally:
+        import shutil
+        shutil.rmtree(folder, ignore_errors=True)    # sent and imported: the copy is not needed again
     return mod
 
 
