@@ -44,7 +44,7 @@ from ..tao.motion import (MotionData, MotionDataError, camera_relative_matrices,
                           normals_to_world)
 from ..tao.soa import Segments
 from .api import EffectParamError, get_effect, relative_to
-from .builtin import effect_context, run_object_effects, shade_reads
+from .builtin import BUILTIN_TYPE_IDS, effect_context, run_object_effects, shade_reads
 from .composite import Compositor, EmittedSet, over_background, rgba
 from .filter import filter_reach, pixel_filter
 from .instant import InstantScene
@@ -635,7 +635,7 @@ def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attrib
     shift_layer = layer_index.get(get_effect("TIME_SHIFT").layer, -1)
     for li in range(len(layer_names)):
         _cancelled(should_cancel)     # one layer composite between polls
-        if li == shift_layer:   # what the effects after a time shift emitted (see effects/builtin.py)
+        if li == shift_layer:   # what the effects after a time shift emitted (see effects/builtin/time_shift.py)
             lr, la, _ = comp.subset_composite(shifted, holdout=layer_holdout)
         else:
             lr, la, _ = comp.layer_composite(li, holdout=layer_holdout)
@@ -815,7 +815,7 @@ def _sample_local(effects) -> bool:
     for inst in effects:
         if getattr(inst, "program", None) is not None:
             return False
-        if getattr(get_effect(inst.type_id).program, "__module__", None) != run_object_effects.__module__:
+        if inst.type_id not in BUILTIN_TYPE_IDS:
             return False
     return True
 

@@ -12,7 +12,7 @@ import pytest
 
 from motion_effects.effects import builtin, curves, seeds, windows
 from motion_effects.effects.api import EffectContext, EffectParamError, effect_types, get_effect
-from motion_effects.effects.builtin import fragments_at, make_context, run_object_effects
+from motion_effects.effects.builtin import fragments_at, make_context, run_object_effects, speed_lines
 from motion_effects.effects.scene import EffectInstance
 from motion_effects.tao.motion import MotionData
 from motion_effects.tao.soa import Fragments
@@ -831,8 +831,8 @@ def test_culled_seed_search_equals_brute_force(span):
     # some parts span a sample time; with 3.0, parts of merged segments span up to all three intervals
     b = a + rng.uniform(0.0, span, n)
     pos = fn.positions_of(rng.uniform(0, 4, n), rng.integers(0, 9, n)) + rng.normal(0, 0.05, (n, 3))
-    j0, d0, t0, s0 = builtin._nearest_seed(lambda t: fn(t), a, b, pos)          # generic callable
-    j1, d1, t1, s1 = builtin._nearest_seed(fn, a, b, pos, margin=0.08)
+    j0, d0, t0, s0 = speed_lines._nearest_seed(lambda t: fn(t), a, b, pos)          # generic callable
+    j1, d1, t1, s1 = speed_lines._nearest_seed(fn, a, b, pos, margin=0.08)
     near = d0 < 0.08
     assert near.sum() > 200
     assert np.all((j1[~near] == -1) | (d1[~near] >= 0.08 - 1e-12))
@@ -846,7 +846,7 @@ def test_stable_order_is_argsort_stable():
     rng = np.random.default_rng(3)
     for bound in (1, 160, 1 << 15, 1 << 20):
         keys = rng.integers(0, bound, 5000)
-        got = builtin._stable_order(keys, bound)
+        got = speed_lines._stable_order(keys, bound)
         assert np.array_equal(got, np.argsort(keys, kind="stable")), bound
 
 

@@ -1,0 +1,180 @@
+"""The pieces the built-in effect programs share: parameter declarations (opacity, colour mode),
+fragment selection by time (fragments_at, the one time tolerance), parameter indexing, SHADE colours,
+the Emitted constructor, and the `reads` / `emits` rules of more than one program.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ...tao.soa import Fragments
+from ..api import EffectContext, EffectDecl, Emitted, Param
+
+# ---------------------------------------------------------------------------------------------
+# Shared parameter pieces.  Enum identifiers are stable: they are stored in .blend files.
+
+_COLOR_MODE_ITEMS = (
+    ("SHADE", "Shade", "Color from the object's material and lights (SHADE)"),
+    ("COLOR", "Color", "A flat color"),
+)
+
+
+def _opacity(doc="Overall opacity multiplied into every emitted fragment's coverage"):
+    return Param("opacity", "FLOAT", 1.0, doc, min=0.0, max=1.0, unit="FACTOR")
+
+
+def _color_params():
+    return (
+        Param("color_mode", "ENUM", "SHADE", "Where the emitted color comes from", items=_COLOR_MODE_ITEMS,
+              label="Color Mode"),
+        Param("color", "COLOR", (1.0, 1.0, 1.0), "Flat scene-linear color used when Color Mode is Color",
+              min=0.0, max=1.0e6),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Helpers shared by the programs.
+
+# Fragment ends are recomputed as time -+ duration/2 from the stored midpoint and length; that
+# differs from the generator's exact ends by a few ulp of the time, so containment of an instant q
+# is tested with a tolerance far above that rounding (1e-12 relative is ~4500 ulp) and far below
+# any meaningful time (a 1e-12 frame).  A q on the boundary of two abutting fragments then finds
+# both, and the nearest-per-sample rule picks one: never neither.
+_TIME_TOL = 1.0e-12
+
+
+def _tol(q) -> float:
+    return _TIME_TOL * max(1.0, float(np.max(np.abs(q))) if np.size(q) else 1.0)
+
+
+def _ends(frags: Fragments):
+    half = 0.5 * frags.duration
+    return frags.time - half, frags.time + half
+
+
+def _in_window(frags: Fragments, window) -> np.ndarray:
+    lo, hi = float(window[0]), float(window[1])
+    return (frags.time >= lo) & (frags.time <= hi)
+
+
+def _first_per_group(keys: np.ndarray, order_keys: tuple) -> np.ndarray:
+    """Positions (into keys) of the first element of each key group under lexsort(order_keys...)."""
+    if keys.shape[0] == 0:
+        return np.zeros(0, np.int64)
+    order = np.lexsort(order_keys + (keys,))
+    k = keys[order]
+    first = np.ones(k.shape[0], bool)
+    first[1:] = k[1:] != k[:-1]
+    return order[first]
+
+
+def fragments_at(frags: Fragments, q: float, candidates=None) -> np.ndarray:
+    """Indices of the surface seen at instant q: per pixel sample, the nearest fragment whose part
+    [time - duration/2, time + duration/2] contains q.  This is exact at q whatever dt is: a fragment
+    is a piece of a trace segment, and segments have exact end times (DESIGN.md §3)."""
+    a, b = _ends(frags)
+    tol = _tol(q)
+    mask = (a <= q + tol) & (b >= q - tol)
+    if candidates is not None:
+        mask &= candidates
+    idx = np.nonzero(mask)[0]
+    pick = _first_per_group(frags.sample[idx], (idx, frags.depth[idx]))
+    return np.sort(idx[pick])
+
+
+def _at(v, idx):
+    """A parameter value for the selected fragments idx: a per-fragment array indexed by them, a
+    single value unchanged (it broadcasts)."""
+    return v[idx] if isinstance(v, np.ndarray) and v.ndim >= 1 else v
+
+
+def _full(v, idx) -> np.ndarray:
+    """(len(idx),) float64 of a FLOAT parameter over the selected fragments."""
+    return np.array(v[idx], dtype=np.float64) if isinstance(v, np.ndarray) and v.ndim >= 1 \
+        else np.full(idx.shape[0], float(v))
+
+
+def _col(v):
+    """A FLOAT parameter as a column, to scale (m, k) rows: (m, 1) for an array, unchanged for a scalar."""
+    return v[:, None] if np.ndim(v) == 1 else v
+
+
+def _fade(num, k):
+    """clip(num / k, 0, 1) where k > 0, else 1 (no fade), for a scalar or per-fragment k.  Multiplying
+    by the 1 is exact, so a fragment with k = 0 keeps the coverage it would have had with the fade off."""
+    k = np.asarray(k, dtype=np.float64)
+    f = np.clip(num / np.where(k > 0, k, 1.0), 0.0, 1.0)
+    return np.where(k > 0, f, 1.0)
+
+
+def _any_pos(v) -> bool:
+    return bool(np.any(np.asarray(v) > 0))
+
+
+def _colors(frags: Fragments, idx: np.ndarray, p: dict, ctx: EffectContext, sub: Fragments = None):
+    n = idx.shape[0]
+    if p.get("color_mode", "SHADE") == "COLOR":
+        col = p["color"]
+        if isinstance(col, np.ndarray) and col.ndim == 2:
+            return np.array(col[idx], dtype=np.float64)
+        return np.tile(np.asarray(col, dtype=np.float64), (n, 1))
+    if n == 0:
+        return np.zeros((0, 3))
+    sub = frags.take(idx) if sub is None else sub
+    c = np.asarray(ctx.shade(sub), dtype=np.float64)
+    if c.shape != (n, 3):
+        raise ValueError(f"SHADE returned shape {c.shape} for {n} fragments; it must return (n, 3) RGB")
+    return c
+
+
+def _emit(frags, idx, color, coverage) -> Emitted:
+    idx = np.asarray(idx, dtype=np.int64)
+    coverage = np.clip(np.asarray(coverage, dtype=np.float64), 0.0, 1.0)
+    keep = coverage > 0.0
+    idx, color, coverage = idx[keep], np.asarray(color, dtype=np.float64)[keep], coverage[keep]
+    order = np.argsort(idx, kind="stable")
+    idx = idx[order]
+    return Emitted(index=idx, color=color[order], coverage=coverage[order], depth=frags.depth[idx].copy())
+
+
+def _resolved(decl: EffectDecl, ctx: EffectContext, n: int) -> dict:
+    # Resolving is idempotent, so a factory may pass raw or already-resolved values; per-fragment
+    # arrays must have one row per input fragment (n).
+    return decl.resolve(ctx.params, n)
+
+
+# ---------------------------------------------------------------------------------------------
+# What the programs read of the optional fragment attributes (EffectDecl.reads), so the renderer
+# computes no others.  Each is read off the program's code below; a read that is left out raises
+# tao.fragments.SkippedAttributeError, and tests render every built-in with these sets and with all
+# attributes and compare the bits.
+
+
+def shade_reads(material) -> frozenset:
+    """The optional fragment attributes effects.shade.shade reads for `material`: none when it is
+    emission-only (the emission alone); else position (lights, view direction) and normal, and uv
+    for a base-colour texture (its footprint comes from face and time, always there)."""
+    if material.emission_only:
+        return frozenset()
+    return frozenset(("position", "normal", "uv") if material.base_color_texture else ("position", "normal"))
+
+
+def _colors_reads(p: dict, shade: frozenset) -> frozenset:
+    # _colors: SHADE unless a flat colour is asked for (INSTANT and MOTION_BLUR always shade)
+    return frozenset() if p.get("color_mode", "SHADE") == "COLOR" else shade
+
+
+# ---------------------------------------------------------------------------------------------
+# Where the programs can emit (EffectDecl.emits, effects.need), read off the programs below like
+# `reads`: INSTANT and MOTION_BLUR anywhere over their window (the fragments they emit have their
+# times in it), STROBOSCOPIC only at its strobe instants, SPEED_LINES only near its seeds' screen
+# paths.  tests/test_need.py checks each against what a full render emits.
+
+
+def _window_emits(p: dict, inp) -> list:
+    lo, hi = inp.window
+    return [(float(lo), float(hi), None)]
+
+
+def _normalized(v):
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.where(n > 0, v / np.where(n > 0, n, 1.0), 0.0)
