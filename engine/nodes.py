@@ -54,7 +54,7 @@ def ramp_elements(ramp, node_name: str) -> tuple:
 def socket_value(sock, size: int | None = None):
     """A socket's unlinked value as Python numbers: a float, or a tuple of floats (its first `size`
     components when given: 3 takes a colour's RGB).  The one reader of socket values (the node
-    trees here, the materials in engine/depsgraph.py)."""
+    trees here, the materials in engine/shading.py)."""
     v = sock.default_value
     try:
         out = tuple(float(x) for x in v)

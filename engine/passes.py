@@ -43,33 +43,6 @@ class WriteCancelled(Exception):
     """The user cancelled while the result was being written (the partial result is discarded)."""
 
 
-def write_result(engine, view_layer, layers: dict, width: int, height: int, rect=None, should_cancel=None):
-    """Copy the renderer's (H, W, C) float32 layers (row 0 bottom, Blender's order) into the result,
-    cropped to rect (border_rect) whose origin is the result's (0, 0).  A layer the renderer did not
-    produce is written as zeros (an effect type no object uses).  should_cancel() is polled before
-    each pass; a cancel raises WriteCancelled and discards the result."""
-    x0, y0, x1, y1 = rect if rect is not None else (0, 0, width, height)
-    w, h = x1 - x0, y1 - y0
-    result = engine.begin_result(0, 0, w, h, layer=view_layer.name)
-    cancelled = False
-    try:
-        rl = result.layers[0]
-        for spec in enabled_passes(view_layer):
-            if should_cancel is not None and should_cancel():
-                cancelled = True
-                raise WriteCancelled()
-            rp = rl.passes.find_by_name(spec.name, "")
-            if rp is None:
-                continue
-            arr = layers.get(spec.name)
-            if arr is None:
-                arr = np.zeros((height, width, spec.channels), dtype=np.float32)
-            arr = np.asarray(arr, dtype=np.float32).reshape(height, width, spec.channels)[y0:y1, x0:x1]
-            rp.rect.foreach_set(np.ascontiguousarray(arr).ravel())
-    finally:
-        engine.end_result(result, cancel=cancelled)
-
-
 class BandWriter:
     """Writes the renderer's bands of output rows (effects.render.render(on_band=)) into Blender's
     result as they are done, each as a partial result (begin_result over the band's rows of rect,

@@ -13,7 +13,7 @@ from blender_util import (add_camera, add_effect, add_square, addon, emission_ma
                           render_to_exr, scene_frame_set, set_media_type)
 
 from motion_effects.effects.textures import TextureCache, srgb_to_linear
-from motion_effects.engine import depsgraph as dg
+from motion_effects.engine import depsgraph as dg, meshes
 from motion_effects.engine.sampling import ReadCancelled, SampleCache, grid_times, split_frame
 from motion_effects.ui import properties as props
 
@@ -509,7 +509,7 @@ def test_render_error_reported_and_frame_restored(empty_scene, tmp_path, monkeyp
 
     sliding_square_scene(empty_scene)
     empty_scene.frame_set(6, subframe=0.25)
-    real = dg._read_geometry
+    real = dg.read_geometry
     n = {"calls": 0}
 
     def flaky(*a, **k):
@@ -519,8 +519,8 @@ def test_render_error_reported_and_frame_restored(empty_scene, tmp_path, monkeyp
         return real(*a, **k)
 
     # the square is rigid; force per-sample mesh reads so the failure lands inside the sampling loop
-    monkeypatch.setattr(dg, "_is_rigid_candidate", lambda ob: False)
-    monkeypatch.setattr(dg, "_read_geometry", flaky)
+    monkeypatch.setattr(dg, "is_rigid_candidate", lambda ob: False)
+    monkeypatch.setattr(dg, "read_geometry", flaky)
     empty_scene.render.filepath = str(tmp_path / "err.exr")
     with pytest.raises(RuntimeError, match="Motion Effects: evaluation failed"):
         bpy.ops.render.render(write_still=False)
@@ -777,8 +777,8 @@ def test_nan_positions_in_window_fall_back(empty_scene, monkeypatch):
     empty_scene.frame_set(5)
     cache = SampleCache()
     bad = np.full((8, 3), np.nan)
-    cache.put(empty_scene.name, "Broken", 4.5, dg.Sample(np.eye(4), bad, None, 8, 12))
-    monkeypatch.setattr(dg, "_is_rigid_candidate", lambda o: False)   # read meshes, not matrices
+    cache.put(empty_scene.name, "Broken", 4.5, meshes.Sample(np.eye(4), bad, None, 8, 12))
+    monkeypatch.setattr(dg, "is_rigid_candidate", lambda o: False)   # read meshes, not matrices
     snap, warnings, stats = read(empty_scene, cache=cache)
     (o,) = snap.objects
     assert len(warnings) == 1 and "'Broken'" in warnings[0] and "NaN" in warnings[0]
@@ -788,7 +788,7 @@ def test_nan_positions_in_window_fall_back(empty_scene, monkeypatch):
 def test_seed_vertex_group(empty_scene):
     add_camera(empty_scene)
     ob = moving_cube(empty_scene, "Seeded")
-    vg = ob.vertex_groups.new(name=dg.SEED_GROUP)
+    vg = ob.vertex_groups.new(name=meshes.SEED_GROUP)
     vg.add([1, 6], 1.0, "REPLACE")
     vg.add([3], 0.0, "REPLACE")           # weight 0: not a seed
     add_effect(ob, "SPEED_LINES", past=2.0, seed_mode="VERTICES")

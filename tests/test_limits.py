@@ -233,7 +233,7 @@ def test_cancel_polled_between_every_unit_of_work(empty_scene, monkeypatch):
     real_enabled = passes.enabled_passes
 
     def enabled(view_layer):
-        writing = sys._getframe(1).f_code.co_name in ("write_result", "write")   # at once, or by band
+        writing = sys._getframe(1).f_code.co_name == "write"   # BandWriter.write, band by band
         for spec in real_enabled(view_layer):
             if writing:
                 events.append(("write", time.perf_counter() - t0))

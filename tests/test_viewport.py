@@ -21,6 +21,7 @@ from blender_util import (addon, add_camera, add_effect, add_square, emission_ma
                           key_location, render_to_exr)
 
 from motion_effects.engine import depsgraph as dg
+from motion_effects.engine.camera import read_camera
 from motion_effects.engine import view_render, viewport
 from motion_effects.effects.scene import RenderSettings, SceneSnapshot
 from motion_effects.tao.camera import Camera, look_at, perspective_frame
@@ -206,7 +207,7 @@ def test_view_camera_from_the_camera_matrices_is_the_scene_camera(empty_scene, k
     add_square(empty_scene)
     w, h = 32, 24
     dgraph = bpy.context.evaluated_depsgraph_get()
-    ref = dg.read_camera(cam.evaluated_get(dgraph), empty_scene, 1, 0)
+    ref = read_camera(cam.evaluated_get(dgraph), empty_scene, 1, 0)
     proj = cam.calc_matrix_camera(dgraph, x=w, y=h)
     vc = viewport.view_camera(cam.matrix_world.inverted(), proj, w, h)
     assert vc.projection == kind and (vc.width, vc.height) == (w, h)
@@ -314,7 +315,7 @@ def test_viewport_full_step_is_the_f12_image(empty_scene, tmp_path):
     state = engine._motion_view
     dgraph = bpy.context.evaluated_depsgraph_get()
     st = empty_scene.motion_effects
-    state.source.camera_fn = lambda: dg.read_camera(empty_scene.camera.evaluated_get(dgraph), empty_scene,
+    state.source.camera_fn = lambda: read_camera(empty_scene.camera.evaluated_get(dgraph), empty_scene,
                                                     st.pixel_samples, st.seed)
     state._read()
     try:

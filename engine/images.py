@@ -1,0 +1,96 @@
+"""Blender images as files OpenImageIO reads (DESIGN.md §5): an image's own file or packed bytes,
+or its pixels baked once to Blender's temp directory, decoded as Blender decodes them."""
+from __future__ import annotations
+
+import os
+
+import bpy
+import numpy as np
+
+from ..ui import properties as props
+from .errors import SceneReadError
+
+def image_path(img):
+    """A file OpenImageIO can read for a Blender image, decoded as Blender decodes it.
+
+    Its own file or packed bytes (ui.properties.image_file) when those are what Blender shows; a
+    generated image, or one painted and not saved, is read through Image.pixels and written once to
+    Blender's temp directory as a scene-linear float EXR (byte images are decoded by their colour
+    space first).  A 'Non-Color' image is data: its file is re-written as float with its values
+    unchanged, since an 8- or 16-bit file is otherwise read as sRGB."""
+    cs = img.colorspace_settings.name
+    if img.source == "GENERATED" or img.is_dirty or (img.source == "FILE" and not img.filepath
+                                                     and img.packed_file is None):
+        return _baked_pixels(img, decode=(not img.is_float) and cs != "Non-Color")
+    try:
+        path = props.image_file(img) or None
+    except ValueError as e:
+        raise SceneReadError(str(e)) from None
+    if path and cs == "Non-Color" and not path.lower().endswith((".exr", ".hdr")):
+        return _raw_copy(path)
+    return path
+
+
+def _write_exr(path, pixels):
+    import OpenImageIO as oiio
+    h, w, c = pixels.shape
+    out = oiio.ImageOutput.create(path)
+    if out is None or not out.open(path, oiio.ImageSpec(w, h, c, oiio.FLOAT)):
+        raise SceneReadError(f"cannot write the image copy '{path}': {oiio.geterror()}")
+    try:
+        out.write_image(np.ascontiguousarray(pixels, dtype=np.float32))
+    finally:
+        out.close()
+
+
+def _baked_pixels(img, decode: bool) -> str:
+    """Image.pixels written once to Blender's temp directory: an sRGB byte image as an 8-bit PNG of
+    its very bytes (decoded after filtering, like an sRGB file), anything else as float EXR of the
+    scene-linear (or, for data, raw) values."""
+    import hashlib
+    import tempfile
+    w, h = int(img.size[0]), int(img.size[1])
+    c = int(img.channels)
+    if w * h == 0 or c == 0:
+        raise SceneReadError(f"image '{img.name}' has no pixels (size {w} x {h})")
+    px = np.empty(w * h * c, dtype=np.float32)
+    img.pixels.foreach_get(px)
+    px = px.reshape(h, w, c)[::-1]            # Blender's rows run bottom up, a file's top down
+    if c < 3:
+        px = np.repeat(px[:, :, :1], 3, axis=2)
+    px = np.ascontiguousarray(px[:, :, :3])
+    srgb = decode and img.colorspace_settings.name != "Linear Rec.709"
+    digest = hashlib.sha1(px.tobytes() + img.name.encode() + bytes([srgb])).hexdigest()[:16]
+    path = os.path.join(bpy.app.tempdir or tempfile.gettempdir(),
+                        f"motion_effects_px_{digest}" + (".png" if srgb else ".exr"))
+    if not os.path.exists(path):
+        if srgb:
+            import OpenImageIO as oiio
+            out = oiio.ImageOutput.create(path)
+            if out is None or not out.open(path, oiio.ImageSpec(w, h, 3, oiio.UINT8)):
+                raise SceneReadError(f"cannot write the image copy '{path}': {oiio.geterror()}")
+            try:
+                out.write_image(np.round(np.clip(px, 0.0, 1.0) * 255.0).astype(np.uint8))
+            finally:
+                out.close()
+        else:
+            _write_exr(path, px)
+    return path
+
+
+def _raw_copy(path: str) -> str:
+    """The file's values as float, unchanged (a Non-Color image), once per file and modification."""
+    import hashlib
+    import tempfile
+    import OpenImageIO as oiio
+    st = os.stat(path)
+    key = hashlib.sha1(f"{os.path.abspath(path)}:{st.st_mtime_ns}:{st.st_size}".encode()).hexdigest()[:16]
+    out = os.path.join(bpy.app.tempdir or tempfile.gettempdir(), f"motion_effects_raw_{key}.exr")
+    if not os.path.exists(out):
+        buf = oiio.ImageBuf(path)
+        px = buf.get_pixels(oiio.FLOAT)
+        if px is None:
+            raise SceneReadError(f"image '{path}' cannot be read: {oiio.geterror()}")
+        px = np.asarray(px).reshape(buf.spec().height, buf.spec().width, -1)
+        _write_exr(out, px)
+    return out
