@@ -67,6 +67,10 @@ def _hit_float64(o, d, a, b, c):
     return s, beta, gamma
 
 
+# how many surfaces a pixel sample sees through objects whose material has alpha (InstantScene.fragments)
+SEE_THROUGH_LAYERS = 8
+
+
 def instant_fragments(objects, camera, time: float, rows=None) -> Fragments:
     """Fragments of the nearest surface of `objects` at `time` for every pixel sample (of the pixel
     rows rows=(r0, r1) only, when given: the same fragments those rows get from the whole image).
@@ -101,7 +105,9 @@ class InstantScene:
             rel = (p - origin).astype(np.float32)
             TriangleMesh(self.scene, rel[motion.faces])
 
-    def fragments(self, rows=None) -> Fragments:
+    def fragments(self, rows=None, see_through=()) -> Fragments:
+        """The nearest surface per pixel sample; behind a surface of an object in see_through (one
+        whose material has alpha below 1) also the next one, up to SEE_THROUGH_LAYERS deep."""
         if self.scene is None:
             return Fragments.empty(0)
         camera = self.camera
@@ -111,14 +117,30 @@ class InstantScene:
         fwd = -camera.rotation[:, 2]
         # push every ray origin to the near plane: planar depth clip_start along the ray
         step = camera.clip_start / (d_world @ fwd)
-        o_near = o_world + step[:, None] * d_world
-        hits = self.scene.run((o_near - origin).astype(np.float32), d_world.astype(np.float32), output=1)
-        prim = np.asarray(hits["primID"], dtype=np.int64)
-        geom = np.asarray(hits["geomID"], dtype=np.int64)
-        hit = np.flatnonzero(prim >= 0)
-        if hit.size == 0:
-            return Fragments.empty(0)
-        return self._hits(o_world, d_world, prim, geom, hit, p0)
+        o_near = (o_world + step[:, None] * d_world - origin).astype(np.float32)
+        d32 = d_world.astype(np.float32)
+        through = np.array(sorted({g for g, (i, _) in enumerate(self.objects) if i in set(see_through)}), np.int64)
+        parts = []
+        rays = np.arange(o_world.shape[0])
+        for _layer in range(SEE_THROUGH_LAYERS if through.size else 1):
+            hits = self.scene.run(o_near[rays], d32[rays], output=1)
+            prim = np.full(o_world.shape[0], -1, np.int64)
+            geom = np.full(o_world.shape[0], -1, np.int64)
+            prim[rays] = np.asarray(hits["primID"], dtype=np.int64)
+            geom[rays] = np.asarray(hits["geomID"], dtype=np.int64)
+            hit = rays[prim[rays] >= 0]
+            if hit.size == 0:
+                break
+            parts.append(self._hits(o_world, d_world, prim, geom, hit, p0))
+            # rays that hit a see-through object go on from just beyond the hit (Embree picks the
+            # next triangle; _hits recomputes each hit in float64 on the camera's own ray)
+            go = np.isin(geom[rays], through) & (prim[rays] >= 0)
+            tfar = np.asarray(hits["tfar"], dtype=np.float64)[go]
+            rays = rays[go]
+            if rays.size == 0:
+                break
+            o_near[rays] += (d32[rays] * (tfar * (1.0 + 1e-5) + 1e-6)[:, None]).astype(np.float32)
+        return Fragments.concat(parts) if parts else Fragments.empty(0)
 
     def _hits(self, o_world, d_world, prim, geom, hit, p0) -> Fragments:
         camera, time, objects, posed = self.camera, self.time, self.objects, self.posed

@@ -54,7 +54,7 @@ from .passes import COMBINED, DEPTH, list_passes
 from .scripted import ScriptError
 from .scene import SceneSnapshot
 from .seeds import SeedError
-from .shade import shade
+from .shade import coverage_alpha, has_alpha, shade
 from .shadows import ShadowScene
 from .textures import TextureCache
 from .windows import effect_window, required_windows
@@ -585,7 +585,7 @@ def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attrib
     _cancelled(should_cancel)
     if inst_scene is not None:
         t0 = _time.perf_counter()
-        fi = inst_scene.fragments(rows)
+        fi = inst_scene.fragments(rows, see_through={i for i, o in instant_all if has_alpha(o.material)})
         clock.add("instant", _time.perf_counter() - t0)
         held.add("instant", fi.nbytes())
         counts["n_instant_hits"] = counts.get("n_instant_hits", 0) + len(fi)
@@ -599,7 +599,9 @@ def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attrib
             fo = fi.take(sel)
             col = shade(fo, obj.material, scene.lights, world_light, camera, textures=textures, warnings=warnings,
                         motion=obj.motion, shadows=shadows)
-            part = EmittedSet(sample=fo.sample, depth=fo.depth, coverage=np.ones(sel.size), color=col,
+            alpha = coverage_alpha(fo, obj.material, textures, obj.motion, camera)
+            part = EmittedSet(sample=fo.sample, depth=fo.depth,
+                              coverage=np.ones(sel.size) if alpha is None else alpha, color=col,
                               layer=np.full(sel.size, inst_layer, np.int32), obj=np.full(sel.size, i, np.int32),
                               time=fo.time)
             parts.append(part)
@@ -924,9 +926,12 @@ def _object_effects(frags, traced, i, obj, effects, scene, camera, world, frame,
             raise RenderError(f"object '{obj.name}', effect '{inst.name or inst.type_id}': emitted "
                               f"indices must point into its {len(fo)} fragments")
         layer = layer_index.get(get_effect(inst.type_id).layer, -1)
+        coverage = np.asarray(em.coverage, dtype=np.float64)
+        if has_alpha(obj.material):      # the surface's alpha scales what the effect emitted
+            coverage = coverage * coverage_alpha(fo.take(idx), obj.material, textures, obj.motion, camera)
         parts.append((EmittedSet(
             sample=fo.sample[idx], depth=np.asarray(em.depth, dtype=np.float64),
-            coverage=np.asarray(em.coverage, dtype=np.float64),
+            coverage=coverage,
             color=np.asarray(em.color, dtype=np.float64).reshape(m, 3),
             layer=np.full(m, layer, np.int32), obj=np.full(m, i, np.int32), time=fo.time[idx]),
             _position(effects, inst) > first_shift))

@@ -34,6 +34,12 @@ class Material:
     emission_only       ignore lights: output exactly emission * emission_strength, as an Emission
                         shader in Cycles does (for comparisons with Cycles)
     name                the Blender material's name (for messages), "" when built directly
+    alpha               Principled Alpha: the surface's coverage (effects.shade.coverage_alpha), 1 opaque
+    inputs              per-fragment inputs: 'base_color' and / or 'emission' -> an
+                        effects.shadernodes node of kind COLOR (what a node tree links into Base
+                        Color / Emission Color), used instead of base_color (and its texture) /
+                        emission; 'alpha' -> a FLOAT node, used instead of alpha; 'normal' -> a
+                        VECTOR node (a Normal Map), the shading normal instead of the fragment's
     """
 
     base_color: tuple = (0.8, 0.8, 0.8)
@@ -50,6 +56,8 @@ class Material:
     transmission: float = 0.0
     multiscatter: bool = True
     name: str = ""
+    alpha: float = 1.0
+    inputs: dict = field(default_factory=dict)
 
 
 class MixMaterial:

@@ -22,7 +22,8 @@ Surface (effects/bsdf.py, DESIGN.md §5): Blender's Principled BSDF for direct l
 evaluates it -- GGX specular (alpha = roughness^2, height-correlated Smith G2) with the Principled
 v2 Fresnel (IOR, Specular IOR Level, Specular Tint), the F82-tint metal weighted by Metallic, the
 Multiscatter GGX energy gain, and Lambert diffuse with the weight the specular layer leaves, base
-colour from the value or an image texture by UV.  Roughness below 0.0038 is Cycles' mirror limit:
+colour from the value, an image texture by UV, or the shader nodes linked into Base Color
+(effects/shadernodes.py, Material.inputs; Emission Color likewise).  Roughness below 0.0038 is Cycles' mirror limit:
 its lobes then add nothing for lights (a delta lobe cannot meet a point or sun light).  A Diffuse
 BSDF is Lambert; an Emission shader only emits; a MixMaterial blends its two surfaces per fragment;
 MaterialSlots shades each fragment with its face's material.  World (effects/world.py): uniform
@@ -33,6 +34,9 @@ Emission-only (material.emission_only): exactly emission * emission_strength, li
 shader in Cycles, for comparisons with Cycles.
 
 Shading is two-sided: on back faces (facing < 0) the normal is flipped, as Blender does.
+
+Alpha (coverage_alpha): Principled Alpha scales a fragment's coverage in the composite, so what is
+behind shows through by 1 - alpha, as Cycles mixes in a transparent BSDF.
 """
 from __future__ import annotations
 
@@ -41,6 +45,7 @@ import numpy as np
 from .bsdf import Principled
 from .footprint import uv_footprint
 from .scene import MaterialSlots, MixMaterial
+from .shadernodes import Env
 from .world import World
 from .textures import TextureCache, TextureError
 
@@ -154,18 +159,26 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
         b = shade(frags, material.b, lights, world_color, camera, textures, warnings, motion, shadows) \
             if fac > 0 else 0.0
         return (1.0 - fac) * a + fac * b + np.zeros((n, 3))
-    emission = np.asarray(material.emission, dtype=np.float64) * float(material.emission_strength)
+    inputs = getattr(material, "inputs", None) or {}
+    env = Env(frags, textures, motion, camera) if inputs and n else None
+    if "emission" in inputs and n:
+        emission = inputs["emission"].evaluate(env) * float(material.emission_strength)
+    else:
+        emission = np.asarray(material.emission, dtype=np.float64) * float(material.emission_strength)
     if material.emission_only or material.shader == "EMISSION":
         return np.broadcast_to(emission, (n, 3)).copy()
     if n == 0:
         return np.zeros((0, 3))
-    if material.base_color_texture:
+    if "base_color" in inputs:
+        albedo = inputs["base_color"].evaluate(env)
+    elif material.base_color_texture:
         duv = uv_footprint(frags, motion, camera)
         albedo = base_colors(frags, material, textures, warnings, duv=duv)
     else:
         albedo = np.asarray(material.base_color, dtype=np.float64)[:3]     # one colour: kept (3,)
     p = np.asarray(frags.position, dtype=np.float64)
-    nrm, _ = _unit(np.asarray(frags.normal, dtype=np.float64))
+    nrm, _ = _unit(np.asarray(inputs["normal"].evaluate(env) if "normal" in inputs else frags.normal,
+                              dtype=np.float64))
     v = view_directions(p, camera)
     # back faces (geometric facing, not the interpolated normal, which may dip away from the eye at
     # silhouettes of front faces) are shaded with the flipped normal, as Blender does
@@ -197,3 +210,41 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
         with np.errstate(divide="ignore", invalid="ignore"):
             out += np.where(lit[:, None], e / np.where(lit, cos_nl, 1.0)[:, None] * f, 0.0)
     return out + emission
+
+
+def has_alpha(material) -> bool:
+    """True when some fragment of `material` may have alpha below 1 (coverage_alpha is not None)."""
+    if isinstance(material, MaterialSlots):
+        return any(has_alpha(m) for m in material.materials)
+    if isinstance(material, MixMaterial):
+        return has_alpha(material.a) or has_alpha(material.b)
+    return "alpha" in (getattr(material, "inputs", None) or {}) or float(getattr(material, "alpha", 1.0)) < 1.0
+
+
+def coverage_alpha(frags, material, textures: TextureCache | None = None, motion=None, camera=None):
+    """(n,) the material's Alpha at the fragments, in [0, 1], which scales their coverage in the
+    composite (Cycles mixes the surface with what is behind it by alpha: a transparent BSDF of
+    weight 1 - alpha); None when the material is opaque everywhere.  A MixMaterial blends its two
+    alphas by its factor, MaterialSlots takes each face's material."""
+    if not has_alpha(material):
+        return None
+    n = len(frags)
+    if isinstance(material, MaterialSlots):
+        out = np.ones(n)
+        slot = material.slots_of(np.asarray(frags.face, dtype=np.int64))
+        for k in np.unique(slot):
+            idx = np.flatnonzero(slot == k)
+            a = coverage_alpha(frags.take(idx) if len(idx) < n else frags, material.materials[int(k)], textures,
+                               motion, camera)
+            if a is not None:
+                out[idx] = a
+        return out
+    if isinstance(material, MixMaterial):
+        fac = float(np.clip(material.factor, 0.0, 1.0))
+        a = coverage_alpha(frags, material.a, textures, motion, camera)
+        b = coverage_alpha(frags, material.b, textures, motion, camera)
+        return (1.0 - fac) * (1.0 if a is None else a) + fac * (1.0 if b is None else b) + np.zeros(n)
+    node = material.inputs.get("alpha")
+    if node is None:
+        return np.full(n, float(np.clip(material.alpha, 0.0, 1.0)))
+    return np.clip(node.evaluate(Env(frags, textures, motion, camera)), 0.0, 1.0)

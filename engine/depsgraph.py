@@ -39,7 +39,7 @@ from .errors import SceneReadError
 from .meshes import (CONVERTED_TYPES, GEOMETRY_TYPES, Sample, is_rigid_candidate, no_surface_warning,
                      read_geometry, read_seed_group, to_world, warn_particle_paths, world_matrix)
 from .sampling import ReadCancelled, SampleCache, restored_frame
-from .shading import object_material, read_world, read_world_color
+from .shading import corner_keys, object_material, read_world, read_world_color
 
 
 # -- effects ----------------------------------------------------------------------------------------
@@ -135,7 +135,7 @@ def _read_instance(inst, k, meshes, warned, frame, emission_only, warnings):
     parent = inst.parent.name if inst.parent else ""
     key = (ob.name, inst.object.data.name if inst.object.data else "")
     if key not in meshes:
-        s, topo = read_geometry(inst.object, topology=True, normals=True)
+        s, topo = read_geometry(inst.object, topology=True, normals=True, corners=corner_keys(ob))
         meshes[key] = (s, topo) if (s is not None and topo is not None and topo.faces.shape[0]) else None
         if s is None and inst.object.type in ("CURVES", "POINTCLOUD") and key not in warned:
             warned.add(key)
@@ -161,7 +161,8 @@ def _read_instance(inst, k, meshes, warned, frame, emission_only, warnings):
     md = MotionData(f"{parent}/{ob.name}.{k}", topo.faces, np.array([frame]), pos[None], uvs=topo.uvs,
                     normals=normals)
     if ("material", ob.name) not in meshes:    # read (and warned about) once per instanced object
-        meshes[("material", ob.name)] = object_material(ob, emission_only, warnings, topo.material_index)
+        meshes[("material", ob.name)] = object_material(ob, emission_only, warnings, topo.material_index,
+                                                          corners=topo.corners, frame=frame)
     return ObjectSnapshot(md.name, md, meshes[("material", ob.name)], [], None)
 
 
@@ -206,7 +207,7 @@ def read_scene(depsgraph, frame_set: Callable, *, camera_override=None, cache: O
         o = _Obj(ob, _effects_of(ob, warnings))
         o.camera = o.camera and cam_ob is not None
         ob_eval = ob.evaluated_get(depsgraph)
-        s, topo = read_geometry(ob_eval, topology=True, normals=True)
+        s, topo = read_geometry(ob_eval, topology=True, normals=True, corners=corner_keys(ob))
         if s is None or topo is None or topo.faces.shape[0] == 0:
             warn = no_surface_warning(ob, ob_eval, frame, own_mesh)
             if warn:
@@ -392,7 +393,8 @@ def _assemble(o: _Obj, scene_name, cache, frame, emission_only, warnings):
     no finite positions.  An object whose effects need one time only (an Instant effect with a time
     offset, a zero-length window) is that one sample, at that time."""
     topo = o.topology
-    material = object_material(o.ob, emission_only, warnings, topo.material_index)
+    material = object_material(o.ob, emission_only, warnings, topo.material_index, corners=topo.corners,
+                               frame=frame)
     current = cache.get(scene_name, o.name, frame)
     current_world = to_world(current.local, current.matrix)
 

@@ -2,7 +2,9 @@
 or its pixels baked once to Blender's temp directory, decoded as Blender decodes them."""
 from __future__ import annotations
 
+import math
 import os
+import re
 
 import bpy
 import numpy as np
@@ -10,8 +12,39 @@ import numpy as np
 from ..ui import properties as props
 from .errors import SceneReadError
 
-def image_path(img):
+
+def sequence_frame(image_user, frame: float) -> int:
+    """The image number an image sequence shows at scene frame `frame`, as Blender computes it
+    (BKE_image_user_frame_get): counted from the user's Start Frame, cycled or held at the ends of
+    its Frames, plus its Offset."""
+    n = int(image_user.frame_duration)
+    if n <= 0:
+        return 0
+    k = int(math.floor(frame)) - int(image_user.frame_start) + 1
+    if image_user.use_cyclic:
+        k %= n
+        if k == 0:
+            k = n
+    k = min(max(k, 0), n)
+    return k + int(image_user.frame_offset)
+
+
+def sequence_file(path: str, number: int) -> str:
+    """The file of image `number` of the sequence whose file `path` is one (Blender's rule: the last
+    run of digits in the file name is the number, its width kept)."""
+    folder, name = os.path.split(path)
+    m = re.match(r"^(.*?)(\d+)(\D*)$", name)
+    if m is None:
+        return path
+    head, digits, tail = m.groups()
+    return os.path.join(folder, f"{head}{number:0{len(digits)}d}{tail}")
+
+
+def image_path(img, image_user=None, frame=None):
     """A file OpenImageIO can read for a Blender image, decoded as Blender decodes it.
+
+    An image sequence gives the file of its image at scene frame `frame` through `image_user` (the
+    Image Texture node's, sequence_frame); a movie is refused (SceneReadError naming it).
 
     Its own file or packed bytes (ui.properties.image_file) when those are what Blender shows; a
     generated image, or one painted and not saved, is read through Image.pixels and written once to
@@ -22,10 +55,15 @@ def image_path(img):
     if img.source == "GENERATED" or img.is_dirty or (img.source == "FILE" and not img.filepath
                                                      and img.packed_file is None):
         return _baked_pixels(img, decode=(not img.is_float) and cs != "Non-Color")
+    if img.source == "MOVIE":
+        raise SceneReadError(f"image '{img.name}' is a movie, which Motion Effects does not read; render its "
+                             "frames to an image sequence and use that")
     try:
         path = props.image_file(img) or None
     except ValueError as e:
         raise SceneReadError(str(e)) from None
+    if path and img.source == "SEQUENCE" and image_user is not None and frame is not None:
+        path = sequence_file(path, sequence_frame(image_user, frame))
     if path and cs == "Non-Color" and not path.lower().endswith((".exr", ".hdr")):
         return _raw_copy(path)
     return path

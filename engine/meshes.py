@@ -4,7 +4,7 @@ the speed-line seed vertex group, whether an object is rigid, and the warning fo
 surface to render."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
@@ -38,6 +38,9 @@ class Topology:
     n_vertices: int
     rest: Optional[np.ndarray] = None   # (V, 3) undeformed local positions (seed reference)
     material_index: Optional[np.ndarray] = None   # (F,) material slot of each triangle
+    # per-corner data the materials' shader nodes read (read_corners): ('UV', name) -> (F, 3, 2),
+    # ('COLOR', name) -> (F, 3, 4) linear RGBA; a name Blender does not have is absent
+    corners: dict = field(default_factory=dict)
 
 
 # -- mesh reading ---------------------------------------------------------------------------------
@@ -46,8 +49,9 @@ def world_matrix(ob) -> np.ndarray:
     return np.array(ob.matrix_world, dtype=np.float64).reshape(4, 4)
 
 
-def read_geometry(ob_eval, topology: bool, normals: bool):
-    """Evaluated local mesh of ob_eval: (Sample fields, Topology or None).  foreach_get fills float32
+def read_geometry(ob_eval, topology: bool, normals: bool, corners=frozenset()):
+    """Evaluated local mesh of ob_eval: (Sample fields, Topology or None), the Topology with the
+    corner data named in `corners` (read_corners).  foreach_get fills float32
     buffers of Blender's own type (a mismatched dtype falls back to a per-item copy); positions are
     widened to float64 before any transform.  (None, None) when the object has no mesh (hair curves,
     point clouds: to_mesh raises 'Object does not have geometry data')."""
@@ -90,10 +94,75 @@ def read_geometry(ob_eval, topology: bool, normals: bool):
             if nf and len(mesh.materials) > 1:     # triangles keep their polygon's material index
                 mesh.loop_triangles.foreach_get("material_index", mat_index)
             topo = Topology(tri.reshape(nf, 3), uvs, smooth, nv, _read_rest(ob_eval, mesh, nv),
-                            material_index=mat_index)
+                            material_index=mat_index,
+                            corners=read_corners(mesh, nf, corners, world_matrix(ob_eval)))
         return Sample(world_matrix(ob_eval), local, nrm, nv, nf), topo
     finally:
         ob_eval.to_mesh_clear()
+
+
+def read_corners(mesh, nf: int, keys, matrix=None) -> dict:
+    """Per-corner data of the loop triangles for each key: ('UV', name) a UV map as (F, 3, 2), name ''
+    the active render map; ('COLOR', name) a colour attribute as (F, 3, 4) scene-linear RGBA (point
+    or corner domain; Blender gives byte colours decoded), name '' the render colour attribute;
+    ('TANGENT', name) the MikkTSpace tangents of that UV map (Mesh.calc_tangents, as Cycles uses
+    them) as (F, 3, 4): the tangent in world space by `matrix` (the object's world matrix, the
+    current frame), and the bitangent sign.  A key whose data the mesh does not have is left out
+    (the shader reader warns)."""
+    out = {}
+    if not keys or not nf:
+        return out
+    loops = np.empty(nf * 3, dtype=np.int32)
+    mesh.loop_triangles.foreach_get("loops", loops)
+    tri = None
+    for kind, name in sorted(keys):
+        if kind == "UV":
+            layer = (mesh.uv_layers.get(name) if name else
+                     next((u for u in mesh.uv_layers if u.active_render), None) or mesh.uv_layers.active)
+            if layer is None:
+                continue
+            uv = np.empty(len(mesh.loops) * 2, dtype=np.float32)
+            layer.uv.foreach_get("vector", uv)
+            out[(kind, name)] = uv.reshape(-1, 2)[loops].reshape(nf, 3, 2).astype(np.float64)
+        elif kind == "TANGENT":
+            layer = (mesh.uv_layers.get(name) if name else
+                     next((u for u in mesh.uv_layers if u.active_render), None) or mesh.uv_layers.active)
+            if layer is None:
+                continue
+            try:
+                mesh.calc_tangents(uvmap=layer.name)
+            except RuntimeError:        # e.g. faces of more than four corners
+                continue
+            tan = np.empty(len(mesh.loops) * 3, dtype=np.float32)
+            sign = np.empty(len(mesh.loops), dtype=np.float32)
+            mesh.loops.foreach_get("tangent", tan)
+            mesh.loops.foreach_get("bitangent_sign", sign)
+            t = tan.reshape(-1, 3).astype(np.float64)
+            if matrix is not None:
+                t = t @ np.asarray(matrix, dtype=np.float64)[:3, :3].T
+            data = np.concatenate([t, sign[:, None].astype(np.float64)], axis=1)
+            out[(kind, name)] = data[loops].reshape(nf, 3, 4)
+        elif kind == "COLOR":
+            attrs = mesh.color_attributes
+            if name:
+                attr = attrs.get(name)
+            else:
+                k = attrs.render_color_index
+                attr = attrs[k] if 0 <= k < len(attrs) else None
+            if attr is None or attr.domain not in ("POINT", "CORNER"):
+                continue
+            buf = np.empty(len(attr.data) * 4, dtype=np.float32)
+            attr.data.foreach_get("color", buf)
+            buf = buf.reshape(-1, 4)
+            if attr.domain == "POINT":
+                if tri is None:
+                    tri = np.empty(nf * 3, dtype=np.int32)
+                    mesh.loop_triangles.foreach_get("vertices", tri)
+                idx = tri
+            else:
+                idx = loops
+            out[(kind, name)] = buf[idx].reshape(nf, 3, 4).astype(np.float64)
+    return out
 
 
 def _read_rest(ob_eval, mesh, nv):

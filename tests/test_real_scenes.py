@@ -295,7 +295,7 @@ def test_unreadable_texture_is_a_warning_not_a_failed_frame(empty_scene, tmp_pat
     layers = render_to_exr(empty_scene, tmp_path / "tex.exr")
     assert final.LAST_STATS.get("error") is None
     (w,) = final.LAST_STATS["warnings"]
-    assert "material 'T'" in w and "image 'gen' is movie" in w and "without this texture" in w
+    assert "material 'T'" in w and "image 'gen' is a movie" in w and "without this texture" in w
     assert layers["Combined"][:, :, 3].max() == 1.0
 
 

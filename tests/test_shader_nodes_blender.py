@@ -1,0 +1,150 @@
+"""Reading shader nodes from Blender materials (engine/shading.py): what is evaluated becomes an
+effects.shadernodes tree, constant trees fold, anything else is one warning naming the material and
+the node with the value used; image sequences give the current frame's file."""
+import types
+
+import numpy as np
+import pytest
+
+import bpy  # noqa: F401
+from blender_util import addon, empty_scene, new_material  # noqa: F401
+
+from motion_effects.effects import shadernodes as sn
+from motion_effects.engine import images, shading
+
+
+class _Corners(types.SimpleNamespace):
+    """Fragments as the shader nodes read them: face and barycentrics."""
+
+    def __len__(self):
+        return len(self.face)
+
+
+def _tree(name):
+    """A new material's (material, node tree, Principled BSDF)."""
+    mat = new_material(name)
+    return mat, mat.node_tree, mat.node_tree.nodes["Principled BSDF"]
+
+
+def _attribute(nt, layer, name=None):
+    node = nt.nodes.new("ShaderNodeVertexColor")
+    node.layer_name = layer
+    if name:
+        node.name = name
+    return node
+
+
+def _read(mat, corners=None, frame=None):
+    warnings = []
+    m = shading.read_material(mat, False, warn=warnings.append, corners=corners, frame=frame)
+    return m, warnings
+
+
+def test_unevaluated_node_is_one_warning_with_the_inputs_own_value(empty_scene):
+    mat, nt, bsdf = _tree("Noisy")
+    bsdf.inputs["Base Color"].default_value = (0.25, 0.5, 0.75, 1.0)
+    noise = nt.nodes.new("ShaderNodeTexNoise")
+    noise.name = "Clouds"
+    nt.links.new(noise.outputs["Color"], bsdf.inputs["Base Color"])
+    m, warnings = _read(mat)
+    assert m.base_color == (0.25, 0.5, 0.75) and "base_color" not in m.inputs
+    assert len(warnings) == 1
+    assert "node 'Clouds'" in warnings[0] and "ShaderNodeTexNoise" in warnings[0]
+    assert "'Base Color'" in warnings[0] and "(0.25, 0.5, 0.75)" in warnings[0]
+
+
+def test_constant_trees_fold_and_varying_single_values_warn(empty_scene):
+    mat, nt, bsdf = _tree("Folded")
+    math = nt.nodes.new("ShaderNodeMath")
+    math.operation = "MULTIPLY"
+    math.inputs[0].default_value, math.inputs[1].default_value = 0.5, 0.6
+    nt.links.new(math.outputs[0], bsdf.inputs["Roughness"])
+    rgb = nt.nodes.new("ShaderNodeRGB")
+    rgb.outputs[0].default_value = (0.1, 0.2, 0.3, 1.0)
+    nt.links.new(rgb.outputs[0], bsdf.inputs["Base Color"])
+    attr = _attribute(nt, "Col", "Paint")
+    nt.links.new(attr.outputs["Alpha"], bsdf.inputs["Metallic"])
+    corners = {("COLOR", "Col"): np.zeros((1, 3, 4))}
+    m, warnings = _read(mat, corners)
+    assert m.roughness == pytest.approx(0.3, abs=1e-7)
+    assert m.base_color == pytest.approx((0.1, 0.2, 0.3), abs=1e-7) and not m.inputs
+    assert len(warnings) == 1 and "'Metallic'" in warnings[0] and "varies over the surface" in warnings[0]
+    assert m.metallic == 0.0
+
+
+def test_color_nodes_become_a_per_fragment_tree(empty_scene):
+    mat, nt, bsdf = _tree("Tree")
+    attr = _attribute(nt, "Col")
+    hsv = nt.nodes.new("ShaderNodeHueSaturation")
+    reroute = nt.nodes.new("NodeReroute")
+    nt.links.new(attr.outputs["Color"], hsv.inputs["Color"])
+    nt.links.new(hsv.outputs["Color"], reroute.inputs[0])
+    nt.links.new(reroute.outputs[0], bsdf.inputs["Base Color"])
+    nt.links.new(attr.outputs["Alpha"], bsdf.inputs["Alpha"])
+    data = np.zeros((1, 3, 4))
+    data[0, :, :] = (0.2, 0.4, 0.6, 0.3)
+    m, warnings = _read(mat, {("COLOR", "Col"): data})
+    assert not warnings
+    assert isinstance(m.inputs["base_color"], sn.HueSaturation) and isinstance(m.inputs["alpha"], sn.Corner)
+    fr = _Corners(face=np.zeros(2, np.int32), bary=np.tile([0.2, 0.3, 0.5], (2, 1)))
+    np.testing.assert_allclose(m.inputs["base_color"].evaluate(sn.Env(fr)), [[0.2, 0.4, 0.6]] * 2, atol=1e-12)
+    np.testing.assert_allclose(m.inputs["alpha"].evaluate(sn.Env(fr)), [0.3, 0.3], atol=1e-15)
+
+
+def test_missing_corner_data_is_named(empty_scene):
+    mat = new_material("NoMap")
+    nt = mat.node_tree
+    uv = nt.nodes.new("ShaderNodeUVMap")
+    uv.name = "Second UV"
+    uv.uv_map = "Nope"
+    mix = nt.nodes.new("ShaderNodeMix")
+    mix.data_type = "RGBA"
+    nt.links.new(uv.outputs["UV"], mix.inputs["Factor"])
+    nt.links.new({s.identifier: s for s in mix.outputs}["Result_Color"], nt.nodes["Principled BSDF"].inputs["Base Color"])
+    m, warnings = _read(mat, {})
+    assert any("node 'Second UV'" in w and "UV map 'Nope'" in w for w in warnings), warnings
+
+
+def test_image_sequence_frame_is_blenders():
+    user = types.SimpleNamespace(frame_duration=10, frame_start=5, frame_offset=0, use_cyclic=False)
+    assert [images.sequence_frame(user, f) for f in (1, 5, 6, 14, 20)] == [0, 1, 2, 10, 10]
+    user.use_cyclic = True
+    assert [images.sequence_frame(user, f) for f in (5, 14, 15, 16, 4)] == [1, 10, 1, 2, 10]
+    user.frame_offset = 100
+    assert images.sequence_frame(user, 6) == 102
+    assert images.sequence_file("/r/shot_0001.exr", 37) == "/r/shot_0037.exr"
+    assert images.sequence_file("/r/v2/frame-9.png", 120) == "/r/v2/frame-120.png"
+
+
+def test_image_sequence_texture_reads_the_current_frames_file(empty_scene, tmp_path):
+    for k in (1, 2, 3):
+        img = bpy.data.images.new(f"f{k}", 2, 2)
+        img.pixels.foreach_set(np.full(16, 0.25 * k, np.float32))
+        img.filepath_raw = str(tmp_path / f"seq_{k:04d}.png")
+        img.file_format = "PNG"
+        img.save()
+    seq = bpy.data.images.load(str(tmp_path / "seq_0001.png"))
+    seq.source = "SEQUENCE"
+    mat = new_material("Seq")
+    nt = mat.node_tree
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = seq
+    tex.image_user.frame_duration = 3
+    tex.image_user.frame_start = 10
+    nt.links.new(tex.outputs["Color"], nt.nodes["Principled BSDF"].inputs["Base Color"])
+    for frame, want in ((10, "seq_0001.png"), (11, "seq_0002.png"), (30, "seq_0003.png")):
+        m, warnings = _read(mat, frame=frame)
+        assert not warnings and m.base_color_texture.endswith(want), (frame, m.base_color_texture)
+
+
+def test_movie_texture_is_one_warning(empty_scene, tmp_path):
+    img = bpy.data.images.new("clip", 2, 2)
+    mat = new_material("Movie")
+    nt = mat.node_tree
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    nt.links.new(tex.outputs["Color"], nt.nodes["Principled BSDF"].inputs["Base Color"])
+    img.source = "MOVIE"
+    m, warnings = _read(mat)
+    assert m.base_color_texture is None
+    assert len(warnings) == 1 and "movie" in warnings[0] and "image sequence" in warnings[0]
