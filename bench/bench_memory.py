@@ -1,6 +1,6 @@
 """Benchmark: peak memory and time of the issue-18 ball rendered in bands under the memory budget.
 
-    .venv/bin/python bench/bench_memory.py [--configs 1920x1080x1:inf,1920x1080x1,1920x1080x4]
+    .venv/bin/python bench/bench_memory.py [--configs 1920x1080x4,cycles:1920x1080x64] [--profile N]
 
 Each configuration WxHxSPP[:BUDGET] (BUDGET in MiB; 'inf' = 1 TiB, one band; default: the scene
 setting's default) is rendered in a child process of its own, through bpy.ops.render.render (the
@@ -11,7 +11,12 @@ two turns over frames 1..48 (linear keys), one sun of strength 3, the camera 16 
 SPEED_LINES (window_past 20) and MOTION_BLUR (window_past 2), engine defaults otherwise.  Printed per
 configuration: seconds (the render call; the engine's own total beside it), peak RSS, bands, the
 renderer's own arrays at their peak (stats 'peak_bytes', what the budget bounds), the stage table and
-the segment / fragment / emitted counts.  Numbers are printed, never asserted.
+the segment / fragment / emitted counts.  A configuration 'cycles:WxHxSPP' renders the same scene
+with Cycles (CPU, SPP samples, motion blur with a shutter of 2 frames ending at the frame, no
+denoising, Cycles' defaults otherwise), so the issue's target (ours at
+4 spp <= 0.5x Cycles at 64 spp) is a ratio measured in one run; the ratio is printed.  --profile N
+prints the N largest cumulative entries of a cProfile of the first configuration of ours.  Numbers are
+printed, never asserted.
 
 2026-12-23 20:01-20:33 UTC, 2-core AMD EPYC (Zen 3) VM shared with other jobs (load 2-7), one run
 each (issue 18's figures before bands: 1080p 1 spp 27-33 s, 4.4 GiB; 4 spp 184 s, 14.9 GiB):
@@ -50,8 +55,8 @@ import time
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from benchutil import ROOT, machine  # noqa: E402  (this folder: run as python bench/bench_memory.py)
 
-DEFAULT_CONFIGS = "1920x1080x1:inf,1920x1080x1,1920x1080x4"
-STAGES = ("kernel", "fragments", "effect:SPEED_LINES", "effect:MOTION_BLUR", "shading", "instant", "compositing",
+DEFAULT_CONFIGS = "1920x1080x4,cycles:1920x1080x64"
+STAGES = ("kernel", "fragments", "visibility", "effect:SPEED_LINES", "effect:MOTION_BLUR", "shading", "instant", "compositing",
           "filter", "total")
 
 
@@ -129,7 +134,29 @@ def _linear(ob):
             kp.interpolation = "LINEAR"
 
 
-def child(width, height, spp, budget_mib):
+def cycles_child(width, height, spp):
+    """The same scene through Cycles: CPU, spp samples, a 2-frame shutter ending at frame 30 (the
+    blur's window), no denoising; prints RESULT like child()."""
+    import resource
+    import bpy
+    from benchutil import load_package
+    load_package().register()
+    scene = build(width, height, 1, None)
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = int(spp)
+    scene.cycles.use_denoising = False
+    scene.cycles.use_adaptive_sampling = False
+    scene.render.use_motion_blur = True
+    scene.render.motion_blur_shutter = 2.0
+    scene.render.motion_blur_position = "END"
+    t0 = time.perf_counter()
+    bpy.ops.render.render()
+    seconds = time.perf_counter() - t0
+    print("RESULT " + json.dumps({"seconds": seconds, "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}))
+
+
+def child(width, height, spp, budget_mib, profile=0):
     import resource
     import bpy
     from benchutil import load_package
@@ -137,9 +164,19 @@ def child(width, height, spp, budget_mib):
     pkg.register()
     from motion_effects.engine import final
     build(width, height, spp, budget_mib)
+    prof = None
+    if profile:
+        import cProfile
+        prof = cProfile.Profile()
+        prof.enable()
     t0 = time.perf_counter()
     bpy.ops.render.render()
     seconds = time.perf_counter() - t0
+    if prof is not None:
+        import pstats
+        prof.disable()
+        pstats.Stats(prof, stream=sys.stderr).sort_stats("cumulative").print_stats(profile)
+        pstats.Stats(prof, stream=sys.stderr).sort_stats("tottime").print_stats(profile)
     st = final.LAST_STATS
     r = st.get("render", {})
     out = {"seconds": seconds, "engine_seconds": st.get("seconds"), "error": st.get("error"),
@@ -155,28 +192,48 @@ def child(width, height, spp, budget_mib):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--configs", default=DEFAULT_CONFIGS, help="comma-separated WxHxSPP[:BUDGET_MIB|inf]")
-    ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
+    ap.add_argument("--profile", type=int, default=0, help="print a cProfile (N entries) of the first of ours")
+    ap.add_argument("--child", nargs=5, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
-        w, h, spp, budget = args.child
-        child(int(w), int(h), int(spp), None if budget == "default" else int(budget))
+        kind, w, h, spp, budget = args.child
+        if kind == "cycles":
+            cycles_child(int(w), int(h), int(spp))
+        else:
+            child(int(w), int(h), int(spp), None if budget == "default" else int(budget), int(args.profile))
         return
     print("machine:", machine(), "(shared with other jobs: times move with the load)")
     print("scene: issue-18 ball (UV sphere 32x20, packed 64x64 checker, x -6..6 with two turns over frames 1..48), "
           "frame 30, SPEED_LINES past 20 + MOTION_BLUR past 2, engine defaults, through bpy.ops.render.render")
+    ours4 = cycles64 = None
+    profile = args.profile
     for cfg in args.configs.split(","):
-        size, _, budget = cfg.partition(":")
+        kind = "cycles" if cfg.startswith("cycles:") else "ours"
+        size, _, budget = cfg.removeprefix("cycles:").partition(":")
         w, h, spp = (int(x) for x in size.split("x"))
         b = "default" if not budget else str(1 << 20) if budget == "inf" else budget
         t0 = time.perf_counter()
-        proc = subprocess.run([sys.executable, __file__, "--child", str(w), str(h), str(spp), b],
-                              capture_output=True, text=True, cwd=str(ROOT))
+        cmd = [sys.executable, __file__, "--child", kind, str(w), str(h), str(spp), b]
+        if kind == "ours" and profile:
+            cmd += ["--profile", str(profile)]
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=str(ROOT))
         wall = time.perf_counter() - t0
         line = next((ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")), None)
         if line is None:
             print(f"{cfg}: child failed (exit {proc.returncode}, {wall:.0f} s)\n{proc.stderr[-2000:]}")
             continue
         r = json.loads(line[7:])
+        if kind == "cycles":
+            print(f"\nCycles {w}x{h}, {spp} spp, motion blur (shutter 2 frames): {r['seconds']:.1f} s, "
+                  f"peak RSS {r['rss'] / 2**30:.2f} GiB")
+            if (w, h, spp) == (1920, 1080, 64):
+                cycles64 = r["seconds"]
+            continue
+        if kind == "ours" and profile:
+            print(proc.stderr[proc.stderr.find("   Ordered by"):] if "Ordered by" in proc.stderr else proc.stderr[-8000:])
+            profile = 0
+        if (w, h, spp) == (1920, 1080, 4) and not budget:
+            ours4 = r["seconds"]
         c = r["counts"]
         print(f"\n{w}x{h}, {spp} spp, budget {r['budget']:,} MiB: {r['seconds']:.1f} s (engine {r['engine_seconds']:.1f} s), "
               f"peak RSS {r['rss'] / 2**30:.2f} GiB, bands {c['bands']}, renderer arrays at peak "
@@ -185,6 +242,8 @@ def main(argv=None):
         print("  counts: " + ", ".join(f"{k} {v:,}" for k, v in c.items() if v is not None and k not in ("bands", "peak_bytes")))
         for wmsg in r["warnings"]:
             print("  warning:", wmsg)
+    if ours4 is not None and cycles64 is not None:
+        print(f"\nours 1920x1080 4 spp / Cycles 64 spp, this run: {ours4 / cycles64:.2f} (target <= 0.5)")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..tao._numba import njit
+from ..tao._numba import njit, prange
 
 _BH = (0.35875, 0.48829, 0.14128, 0.01168)
 
@@ -41,30 +41,46 @@ def _bh(x, width):
     return 0.35875 + 0.48829 * np.cos(a) + 0.14128 * np.cos(2.0 * a) + 0.01168 * np.cos(3.0 * a)
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _splat(vals, pos, h, w, width, reach):
+    # Gathered by output pixel row, the rows in parallel: row py takes, in sample order, every sample
+    # whose splat reaches it.  Each pixel's sums are accumulated in sample order, as one sequential
+    # pass over the samples would (the same bits on every run and for any number of threads).
     nc = vals.shape[1]
+    n = vals.shape[0]
     num = np.zeros((h * w, nc))
     den = np.zeros(h * w)
-    wx = np.empty(2 * reach + 1)
-    wy = np.empty(2 * reach + 1)
-    # one sequential pass in sample order: every pixel's sums are accumulated in the same order on
-    # every run (deterministic), at the cost of the 2 cores a parallel splat could use
-    for p in range(vals.shape[0]):
-        bx = int(np.floor(pos[p, 0]))
-        by = int(np.floor(pos[p, 1]))
-        for k in range(2 * reach + 1):
-            wx[k] = _bh(bx + (k - reach) + 0.5 - pos[p, 0], width)
-            wy[k] = _bh(by + (k - reach) + 0.5 - pos[p, 1], width)
-        for ky in range(2 * reach + 1):
-            py = by + ky - reach
-            if py < 0 or py >= h or wy[ky] == 0.0:
+    per_row = n // h if h > 0 else 0
+    by = np.empty(n, np.int64)
+    for p in prange(n):
+        by[p] = int(np.floor(pos[p, 1]))
+    # samples are stored row by row; `dev` bounds how far a sample's pixel row is from its block's
+    dev = 0
+    for p in range(n):
+        r = p // per_row
+        d = abs(by[p] - r)
+        if d > dev:
+            dev = d
+    k = 2 * reach + 1
+    for py in prange(h):
+        wx = np.empty(k)
+        r0 = max(0, py - reach - dev)
+        r1 = min(h, py + reach + dev + 1)
+        for p in range(r0 * per_row, r1 * per_row):
+            ky = py - by[p] + reach
+            if ky < 0 or ky >= k:
                 continue
-            for kx in range(2 * reach + 1):
+            wy = _bh(by[p] + (ky - reach) + 0.5 - pos[p, 1], width)
+            if wy == 0.0:
+                continue
+            bx = int(np.floor(pos[p, 0]))
+            for kx in range(k):
+                wx[kx] = _bh(bx + (kx - reach) + 0.5 - pos[p, 0], width)
+            for kx in range(k):
                 px = bx + kx - reach
                 if px < 0 or px >= w or wx[kx] == 0.0:
                     continue
-                wt = wx[kx] * wy[ky]
+                wt = wx[kx] * wy
                 q = py * w + px
                 den[q] += wt
                 for c in range(nc):
@@ -132,3 +148,28 @@ def pixel_filter(values: np.ndarray, camera, kind: str = "BOX", width: float = 1
     if kind in ("BLACKMAN_HARRIS", "BLACKMAN-HARRIS"):
         return blackman_harris_filter(values, camera, width, positions, sample_rows, out_rows)
     raise ValueError(f"render settings: pixel filter must be 'BOX' or 'BLACKMAN_HARRIS', got {kind!r}")
+
+
+def filter_planes(planes: list, camera, kind: str = "BOX", width: float = 1.5, positions: np.ndarray | None = None,
+                  sample_rows=None, out_rows=None) -> list:
+    """pixel_filter of each (P, C_k) plane in `planes` (the same arguments), in one pass over the
+    samples: the planes that hold a non-zero value are filtered side by side as the channels of one
+    array (each channel is filtered on its own, so the same bits as one call per plane, at one
+    weight computation per sample instead of one per plane), and an all-zero plane (an effect layer
+    nothing was emitted to) is the zeros its filter gives, without a pass."""
+    s0, s1 = (0, camera.height) if sample_rows is None else (int(sample_rows[0]), int(sample_rows[1]))
+    o0, o1 = (s0, s1) if out_rows is None else (int(out_rows[0]), int(out_rows[1]))
+    flat = [np.asarray(v).reshape(np.asarray(v).shape[0], -1) for v in planes]
+    busy = [k for k, v in enumerate(flat) if v.any()]
+    out = [np.zeros((o1 - o0, camera.width, v.shape[1])) for v in flat]
+    if busy:
+        widths = [flat[k].shape[1] for k in busy]
+        both = flat[busy[0]] if len(busy) == 1 else np.concatenate([flat[k] for k in busy], axis=1)
+        res = pixel_filter(both, camera, kind, width, positions=positions, sample_rows=sample_rows,
+                           out_rows=out_rows)
+        c = 0
+        for k, n in zip(busy, widths):
+            out[k] = res[..., c:c + n]
+            c += n
+    return out
+

@@ -182,12 +182,32 @@ def _boxes(motion, camera) -> np.ndarray:
     return out
 
 
-def estimate_fragments(motion, camera, windows, dt: float, segments: bool = False):
+def _new_share(b: np.ndarray, touch: np.ndarray) -> np.ndarray:
+    """Per TAO interval of boxes b (N, 4) touching a window (touch), the share of its box that the
+    interval before it (when it touches too) did not cover: the pixel samples it newly reaches.  A
+    lean object (one fragment per piece of a segment in a window, however long; the kernel merges a
+    segment across intervals while it stays on a face) makes about one fragment per sample reached,
+    and per layer of its surface, over a window."""
+    area = np.maximum(b[:, 2] - b[:, 0], 0.0) * np.maximum(b[:, 3] - b[:, 1], 0.0)
+    share = np.ones(b.shape[0])
+    if b.shape[0] > 1:
+        ox = np.maximum(np.minimum(b[1:, 2], b[:-1, 2]) - np.maximum(b[1:, 0], b[:-1, 0]), 0.0)
+        oy = np.maximum(np.minimum(b[1:, 3], b[:-1, 3]) - np.maximum(b[1:, 1], b[:-1, 1]), 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            old = np.where(area[1:] > 0, ox * oy / np.where(area[1:] > 0, area[1:], 1.0), 0.0)
+        share[1:] = np.where(touch[:-1], 1.0 - np.minimum(old, 1.0), 1.0)
+    return np.where(touch, share, 0.0)
+
+
+def estimate_fragments(motion, camera, windows, dt: float, segments: bool = False, lean: bool = False):
     """About how many fragments the object makes: per TAO interval, the pixel samples in the screen
     box of the object at its two ends times the interval's time inside the windows in bins of dt
     (at least one bin where it touches a window); a static object: its box times the windows.
     segments=True returns (fragments, segments), the segments estimated as one per box sample and
-    interval touching a window (more than the kernel makes where it merges across intervals)."""
+    interval touching a window (more than the kernel makes where it merges across intervals).
+    lean=True: the object gets lean fragments (make_fragments(spans=), effects.render._lean_objects),
+    one per piece of a segment in a window however long: per interval, the pixel samples its box newly
+    reaches (_new_share) instead of its bins."""
     merged = merge_ranges(windows)
     if not merged:
         return (0.0, 0.0) if segments else 0.0
@@ -195,7 +215,7 @@ def estimate_fragments(motion, camera, windows, dt: float, segments: bool = Fals
     spp = float(camera.samples)
     if motion.n_samples == 1:
         area = (boxes[0, 2] - boxes[0, 0]) * (boxes[0, 3] - boxes[0, 1]) * spp
-        frags = float(sum(area * max((hi - lo) / dt, 1.0) for lo, hi in merged))
+        frags = float(sum(area * (1.0 if lean else max((hi - lo) / dt, 1.0)) for lo, hi in merged))
         return (frags, float(area * len(merged))) if segments else frags
     t = motion.times
     b = np.concatenate([np.minimum(boxes[:-1, :2], boxes[1:, :2]), np.maximum(boxes[:-1, 2:], boxes[1:, 2:])], axis=1)
@@ -204,18 +224,19 @@ def estimate_fragments(motion, camera, windows, dt: float, segments: bool = Fals
     for lo, hi in merged:
         overlap = np.minimum(t[1:], hi) - np.maximum(t[:-1], lo)
         touch = overlap >= 0.0
-        total += float(np.sum(np.where(touch, area * np.maximum(overlap / dt, 1.0), 0.0)))
+        bins = _new_share(b, touch) if lean else np.maximum(overlap / dt, 1.0)
+        total += float(np.sum(np.where(touch, area * bins, 0.0)))
         n_seg += float(np.sum(np.where(touch, area, 0.0)))
     return (total, n_seg) if segments else total
 
 
-def row_estimates(motion, camera, windows, dt: float, regions=None):
+def row_estimates(motion, camera, windows, dt: float, regions=None, lean: bool = False):
     """(fragments, segments): (H,) float arrays, about how many of each the object makes in each
     pixel row, the per-row form of estimate_fragments (the same per-interval screen boxes and time
     bins, a box spreading its width x samples over each row it reaches).  regions: the object's
     kernel regions (effects.need.trace_plan: a list of (windows_r, rects_r), rects_r None for the
     whole image) to count only what a need-driven trace makes; None: traced everywhere over
-    windows."""
+    windows.  lean: the object gets lean fragments (as estimate_fragments)."""
     H, W = camera.height, camera.width
     frags = np.zeros(H + 1)
     segs = np.zeros(H + 1)
@@ -239,12 +260,12 @@ def row_estimates(motion, camera, windows, dt: float, regions=None):
         ns = np.zeros(b.shape[0])
         for lo, hi in merge_ranges(w_r):
             if t_lo is None:
-                tf += max((hi - lo) / dt, 1.0)
+                tf += 1.0 if lean else max((hi - lo) / dt, 1.0)
                 ns += 1.0
                 continue
             overlap = np.minimum(t_hi, hi) - np.maximum(t_lo, lo)
             touch = overlap >= 0.0
-            tf += np.where(touch, np.maximum(overlap / dt, 1.0), 0.0)
+            tf += np.where(touch, _new_share(b, touch) if lean else np.maximum(overlap / dt, 1.0), 0.0)
             ns += touch
         used = np.flatnonzero(ns > 0)
         if used.shape[0] == 0:

@@ -17,6 +17,12 @@ fragment an effect can read, and the visibility among them (which at an instant 
 pieces under the ray at that instant), is the same as a full trace's.
 
 required_windows (effects.windows) stays the union of the windows: it decides the TAO sampling.
+needed_segments then keeps, of what was traced, the segments some effect can read: those that
+touch a need on a finer grid (tiles of FINE_TILE pixels, single bins), so fragments are made only
+for them.  A segment dropped lies wholly outside every need at its pixel sample, so every segment
+under the ray at a needed instant is kept and the visibility there is the same; an effect emits
+only at needed (sample, time), where its fragments are those of a full trace.
+
 tile_windows answers, for one pixel rectangle, the windows an object must be traced over there;
 trace_plan turns the needs into a few kernel passes for the whole image (one everywhere, one per
 time block over the rectangles the block's needs cover), disjoint in time at every pixel sample.
@@ -38,6 +44,10 @@ from .windows import effect_window, merge_ranges
 # were the fastest of those measured (docs/PERFORMANCE.md).
 BLOCK_FRAMES = 0.5
 TILE = 8
+# the grid of needed_segments: tiles of FINE_TILE pixels and single time bins (no kernel calls: a
+# mask per band of rows); at most FINE_CELLS cells over the image, else a coarser tile
+FINE_TILE = 4
+FINE_CELLS = 1 << 25
 
 
 class NeedError(ValueError):
@@ -259,3 +269,56 @@ def trace_plan(needs: list, windows: list, camera, dt: float, block: float = BLO
         win = merge_ranges([blocks[j] for j in np.flatnonzero(sel).tolist()])
         regions.append((win, _mask_rects(tmask.reshape(ty, tx), tile, W, H)))
     return regions
+
+
+def needed_segments(needs: list, camera, dt: float, rows, sample: np.ndarray, t0: np.ndarray, t1: np.ndarray,
+                    tile: int = FINE_TILE):
+    """Which of the segments (pixel sample, times [t0, t1]) of the pixel rows rows = (r0, r1) touch a
+    need (scene_needs: (lo, hi, rects) padded to bins, rects None for anywhere): a bool mask, or None
+    when all do.  Rectangle needs are rasterised onto tiles of `tile` pixels (counted from the image's
+    corner, so the answer for a segment does not depend on the band) and single time bins; a
+    segment touching a needed bin of its tile, or a need anywhere, is kept, with a margin of a part
+    in 1e9 of its times (keeping more is always right: it is what the trace gave)."""
+    n = int(sample.shape[0])
+    if n == 0:
+        return None
+    every = merge_ranges([(lo, hi) for lo, hi, r in needs if r is None])
+    regional = [(lo, hi, r) for lo, hi, r in needs if r is not None and r.shape[0]]
+    tol = 1e-9 * max(1.0, float(np.max(np.abs(t1))), float(np.max(np.abs(t0))))
+    keep = np.zeros(n, bool)
+    for lo, hi in every:
+        keep |= (t0 <= hi + tol) & (t1 >= lo - tol)
+    if not regional or keep.all():
+        return None if keep.all() else keep
+    W = camera.width
+    r0, r1 = int(rows[0]), int(rows[1])
+    k_lo = np.array([round(lo / dt) for lo, _, _ in regional], np.int64)
+    k_hi = np.array([max(round(hi / dt), round(lo / dt) + 1) for lo, hi, _ in regional], np.int64)
+    kmin, nb = int(k_lo.min()), int(k_hi.max() - k_lo.min())
+    # the tile is chosen for the whole image (the same in every band)
+    H = camera.height
+    while -(-H // tile) * -(-W // tile) * nb > FINE_CELLS and tile < max(W, H):
+        tile *= 2
+    if -(-H // tile) * -(-W // tile) * nb > FINE_CELLS:
+        return None
+    ty0, ty1 = r0 // tile, -(-r1 // tile)
+    tx = -(-W // tile)
+    mask = np.zeros((ty1 - ty0, tx, nb), bool)
+    for (lo, hi, rects), a, b in zip(regional, (k_lo - kmin).tolist(), (k_hi - kmin).tolist()):
+        r = np.asarray(rects, np.int64).copy()
+        np.clip(r[:, 0::2], 0, W, out=r[:, 0::2])
+        np.clip(r[:, 1::2], ty0 * tile, ty1 * tile, out=r[:, 1::2])    # whole tiles: as the whole image's
+        r = r[(r[:, 2] > r[:, 0]) & (r[:, 3] > r[:, 1])]
+        for x0, y0, x1, y1 in r.tolist():
+            mask[y0 // tile - ty0:(y1 - 1) // tile + 1 - ty0, x0 // tile:(x1 - 1) // tile + 1, a:b] = True
+    cum = np.zeros((mask.shape[0] * tx, nb + 1), np.int32)
+    np.cumsum(mask.reshape(-1, nb), axis=1, out=cum[:, 1:])
+    del mask
+    spp = camera.samples
+    pix = sample // spp
+    cell = (pix // W // tile - ty0) * tx + (pix % W) // tile
+    b0 = np.clip(np.floor((t0 - tol) / dt).astype(np.int64) - kmin, 0, nb)
+    b1 = np.clip(np.floor((t1 + tol) / dt).astype(np.int64) - kmin + 1, 0, nb)
+    keep |= cum[cell, b1] > cum[cell, b0]
+    return None if keep.all() else keep
+

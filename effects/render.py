@@ -46,7 +46,7 @@ from ..tao.soa import Segments
 from .api import EffectParamError, get_effect, relative_to
 from .builtin import BUILTIN_TYPE_IDS, effect_context, run_object_effects, shade_reads
 from .composite import Compositor, EmittedSet, over_background, rgba
-from .filter import filter_reach, pixel_filter
+from .filter import filter_planes, filter_reach
 from .instant import InstantScene
 from .limits import (EMITTED_BYTES, FRAGMENT_BYTES, SEGMENT_BYTES, STROBE_PAIR_BYTES, LimitError, band_sample_bytes,
                      check_object, check_windows, pairs_per_fragment, row_estimates)
@@ -226,10 +226,11 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     seed_cache: dict = {}   # speed-line seeds per (object, effect): made once, for the need plan and the programs
     t0 = _time.perf_counter()
     plans = {}              # frame of reference -> {object index: kernel regions or None}
+    needs = {}              # frame of reference -> its objects' needs together (effects.need.scene_needs)
     if need_driven:
         for ref in windows:
-            plans[ref] = _need_plans([t for t in traced if t[3] == ref], windows[ref], camera, frame, dt,
-                                     seed_cache, warnings)
+            plans[ref], needs[ref] = _need_plans([t for t in traced if t[3] == ref], windows[ref], camera, frame,
+                                                 dt, seed_cache, warnings)
     prepared = [prepare_object(o.motion, camera, i, windows[ref][i], end_attributes=False)
                 for i, o, _, ref in traced]
     clock.add("kernel", _time.perf_counter() - t0)
@@ -254,8 +255,10 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     reach = filter_reach(settings.filter, settings.filter_width)
     budget = getattr(settings, "memory_budget", None)
     row_f, row_s, row_p = np.zeros(H), np.zeros(H), np.zeros(H)
+    lean = {ref: _lean_objects([t for t in traced if t[3] == ref], len(scene.objects), frame, dt) for ref in windows}
     for i, o, effs, ref in traced:
-        f, s_ = row_estimates(o.motion, camera, windows[ref][i], dt, regions=plans.get(ref, {}).get(i))
+        f, s_ = row_estimates(o.motion, camera, windows[ref][i], dt, regions=plans.get(ref, {}).get(i),
+                              lean=lean[ref][i])
         row_f += f
         row_s += s_
         row_p += f * pairs_per_fragment(effs, dt)
@@ -288,7 +291,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                     for name in layer_names:
                         band_out[name] = np.empty((o1 - o0, W, 4), dtype)
                 try:
-                    held = _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attributes,
+                    held = _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared, attributes,
                                  frag_chunk, inst_scene, instant_all, world, frame, dt, textures, warnings,
                                  layer_index, layer_names, layer_holdout, settings, band_out,
                                  out_bytes if on_band is None else (o1 - o0) * row_out, budget, clock,
@@ -432,7 +435,7 @@ class _BandPlanner:
         self.scale = min(16.0, max(0.05, 1.25 * self.ratio))
 
 
-def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attributes, frag_chunk, inst_scene,
+def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared, attributes, frag_chunk, inst_scene,
           instant_all, world, frame, dt, textures, warnings, layer_index, layer_names, layer_holdout, settings,
           out, out_bytes, budget, clock, counts, kstats, seed_cache, should_cancel, failed, report, band_no,
           shadows=None):
@@ -504,26 +507,43 @@ def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attrib
                      + segments.nbytes())
         del ref_segs
         counts["n_segments"] += len(segments)
+        # of what was traced, the segments some effect can read (effects.need.needed_segments): only
+        # those become fragments
+        t0 = _time.perf_counter()
+        kept = None
+        if ref in needs and len(segments):
+            from .need import needed_segments
+            mask = needed_segments(needs[ref], camera, dt, rows, segments.sample, segments.t0, segments.t1)
+            if mask is not None:
+                kept = np.flatnonzero(mask)
+                del mask
+                held.add("segments", kept.nbytes)
+        counts["n_segments_read"] = counts.get("n_segments_read", 0) + (len(segments) if kept is None else len(kept))
+        clock.add("fragments", _time.perf_counter() - t0)
         motions = [None] * len(scene.objects)
         for i, o, _, _ in group:
             motions[i] = o.motion
         spans = _lean_objects(group, len(scene.objects), frame, dt)
         counts["n_lean_objects"] = counts.get("n_lean_objects", 0) + sum(spans)
         t0 = _time.perf_counter()
-        chunks = _sample_chunks(segments.sample, p0, p1, frag_chunk)
+        seg_sample = segments.sample if kept is None else segments.sample[kept]
+        chunks = _sample_chunks(seg_sample, p0, p1, frag_chunk)
         counts["n_chunks"] += len(chunks)
         if len(chunks) > 1:
             # segment rows grouped by range, increasing within each: a stable sort of small range
             # numbers (radix sort for int16, O(n))
             of_sample = np.repeat(np.arange(len(chunks), dtype=np.int16 if len(chunks) < 2 ** 15 else np.int64),
                                   [b - a for a, b in chunks])
-            cid = of_sample[segments.sample - p0]
+            cid = of_sample[seg_sample - p0]
             del of_sample
             order = np.argsort(cid, kind="stable")
+            if kept is not None:
+                order = kept[order]
             ends = np.cumsum(np.bincount(cid, minlength=len(chunks)))
             del cid
+        del seg_sample
         clock.add("fragments", _time.perf_counter() - t0)
-        queue = [(a, b, None if len(chunks) == 1 else order[(ends[c - 1] if c else 0):ends[c]])
+        queue = [(a, b, kept if len(chunks) == 1 else order[(ends[c - 1] if c else 0):ends[c]])
                  for c, (a, b) in enumerate(chunks)]
         if len(chunks) > 1:
             del order
@@ -658,19 +678,22 @@ def _band(o0, o1, reach, camera, scene, traced, plans, windows, prepared, attrib
     progress(0.95, "pixel filter")
 
     # -- pixel filter --------------------------------------------------------------------------
-    # one layer at a time, polling cancel between them (the filter works per channel: the same bits
-    # as filtering all layers at once), the band's output rows from its sample rows
+    # all layers in one pass (effects.filter.filter_planes: the layers holding something side by
+    # side, empty ones as zeros; the filter works per channel: the same bits as one layer at a
+    # time), the band's output rows from its sample rows
+    _cancelled(should_cancel)
     t0 = _time.perf_counter()
     positions = camera.sample_positions(rows=rows) if settings.filter != "BOX" else None
     if positions is not None:
         held.add("positions", positions.nbytes)
-    names = [COMBINED.name] + list(layer_names)
-    for name, k in zip(names, range(len(planes))):
-        _cancelled(should_cancel)
-        out[name][o0 - base:o1 - base] = pixel_filter(planes[k], camera, settings.filter, settings.filter_width,
-                                        positions=positions, sample_rows=rows, out_rows=(o0, o1))
-        planes[k] = None
+    held.add("planes", sum(p.nbytes for p in planes if p.any()))     # their side-by-side copy
+    filtered = filter_planes(planes, camera, settings.filter, settings.filter_width, positions=positions,
+                             sample_rows=rows, out_rows=(o0, o1))
     del positions, planes
+    names = [COMBINED.name] + list(layer_names)
+    for name, img in zip(names, filtered):
+        out[name][o0 - base:o1 - base] = img
+    del filtered
     clock.add("filter", _time.perf_counter() - t0)
     return held
 
@@ -950,8 +973,9 @@ def _seeds(seed_cache, i, obj, inst, params):
     return seed_cache[key]
 
 
-def _need_plans(traced, windows, camera, frame, dt, seed_cache, warnings) -> dict:
-    """{object index: kernel regions (effects.need.trace_plan) or None (traced everywhere)}."""
+def _need_plans(traced, windows, camera, frame, dt, seed_cache, warnings) -> tuple:
+    """({object index: kernel regions (effects.need.trace_plan) or None (traced everywhere)}, the
+    objects' needs together (effects.need.scene_needs))."""
     from .need import object_needs, scene_needs, trace_plan
     per_object = [None] * len(windows)
     for i, obj, effects, _ in traced:
@@ -959,7 +983,7 @@ def _need_plans(traced, windows, camera, frame, dt, seed_cache, warnings) -> dic
                                      lambda inst, params, i=i, obj=obj: _seeds(seed_cache, i, obj, inst, params),
                                      warnings)
     needs = scene_needs(per_object, windows, dt)
-    return {i: trace_plan(needs, windows[i], camera, dt) for i, *_ in traced}
+    return {i: trace_plan(needs, windows[i], camera, dt) for i, *_ in traced}, needs
 
 
 def _position(effects, inst) -> int:

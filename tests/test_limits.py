@@ -98,12 +98,15 @@ def test_fragment_estimate_follows_the_real_count(empty_scene):
     _square_scene(empty_scene, past=4.0)
     snap, _, _ = dg.read_scene(bpy.context.evaluated_depsgraph_get(), scene_frame_set(empty_scene))
     o = snap.objects[0]
-    est = limits.estimate_fragments(o.motion, snap.camera, required_windows(o.effects, 6.0), snap.settings.dt)
+    w = required_windows(o.effects, 6.0)
+    est = limits.estimate_fragments(o.motion, snap.camera, w, snap.settings.dt)
     stats = {}
     render(snap, stats=stats)
-    # emission only: lean fragments (one per visible or hidden part of a segment), so the estimate of
-    # fragments of one time bin is an upper bound
-    assert stats["n_lean_objects"] == 1 and est >= stats["n_fragments"]
+    # emission only: lean fragments (one per visible or hidden part of a segment): the estimate of
+    # fragments of one time bin is far above, the lean one (as many as segments) within a factor of 2
+    lean = limits.estimate_fragments(o.motion, snap.camera, w, snap.settings.dt, lean=True)
+    assert stats["n_lean_objects"] == 1 and est > 4 * stats["n_fragments"]
+    assert 0.5 < lean / stats["n_fragments"] < 2.0, (lean, stats["n_fragments"])
     empty_scene.motion_effects.emission_only = False     # lit: the shading reads the normal, bins again
     snap, _, _ = dg.read_scene(bpy.context.evaluated_depsgraph_get(), scene_frame_set(empty_scene))
     stats = {}
@@ -202,7 +205,8 @@ def test_huge_seed_vertex_names_the_limit(empty_scene):
 
 def test_cancel_polled_between_every_unit_of_work(empty_scene, monkeypatch):
     """The should_cancel calls of a real render, in order with the work they separate: no two SHADE
-    calls, layer composites, layer filters or written passes run without a poll between them, and
+    calls, layer composites, filter passes (one per band, all layers in it) or written passes run
+    without a poll between them, and
     the first trace load (compile) is polled while it runs.  On main all of compositing, the filter
     and the writing of the result ran without one (2.9 s at 2000x2000)."""
     from motion_effects.effects import render as rmod
@@ -228,7 +232,7 @@ def test_cancel_polled_between_every_unit_of_work(empty_scene, monkeypatch):
 
     monkeypatch.setattr(final, "engine_test_break", test_break)
     monkeypatch.setattr(rmod, "shade", logged("shade", rmod.shade))
-    monkeypatch.setattr(rmod, "pixel_filter", logged("filter", rmod.pixel_filter))
+    monkeypatch.setattr(rmod, "filter_planes", logged("filter", rmod.filter_planes))
     monkeypatch.setattr(Compositor, "composite", logged("composite", Compositor.composite))
     real_enabled = passes.enabled_passes
 
@@ -243,8 +247,9 @@ def test_cancel_polled_between_every_unit_of_work(empty_scene, monkeypatch):
     bpy.ops.render.render()
     assert "error" not in final.LAST_STATS and "seconds" in final.LAST_STATS
     kinds = [k for k, _ in events]
-    for kind in ("shade", "composite", "filter", "write"):
+    for kind in ("shade", "composite", "write"):
         assert kinds.count(kind) >= 3, (kind, kinds)
+    assert kinds.count("filter") >= 1, kinds
     # between consecutive polls (and after the last one) at most one unit of each kind of work
     run = {}
     worst = {}

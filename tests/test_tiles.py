@@ -211,6 +211,74 @@ def test_pixel_filter_rows_are_the_whole_image_rows():
                              out_rows=(0, 5))
 
 
+def _splat_reference(vals, pos, h, w, width, reach):
+    """The Blackman-Harris splat as one sequential pass in sample order, in plain Python."""
+    import math
+    num = [[0.0] * vals.shape[1] for _ in range(h * w)]
+    den = [0.0] * (h * w)
+
+    def bh(x):
+        if abs(x) >= 0.5 * width:
+            return 0.0
+        a = 2.0 * math.pi * x / width
+        return 0.35875 + 0.48829 * math.cos(a) + 0.14128 * math.cos(2.0 * a) + 0.01168 * math.cos(3.0 * a)
+
+    for p in range(vals.shape[0]):
+        bx, by = math.floor(pos[p, 0]), math.floor(pos[p, 1])
+        for ky in range(2 * reach + 1):
+            py = by + ky - reach
+            wy = bh(by + (ky - reach) + 0.5 - pos[p, 1])
+            if py < 0 or py >= h or wy == 0.0:
+                continue
+            for kx in range(2 * reach + 1):
+                px = bx + kx - reach
+                wx = bh(bx + (kx - reach) + 0.5 - pos[p, 0])
+                if px < 0 or px >= w or wx == 0.0:
+                    continue
+                q = py * w + px
+                den[q] += wx * wy
+                for c in range(vals.shape[1]):
+                    num[q][c] += wx * wy * float(vals[p, c])
+    return np.array(num), np.array(den)
+
+
+def test_the_parallel_splat_sums_in_sample_order():
+    """effects.filter._splat gathers by output row in parallel; each pixel's sums keep the order of
+    one sequential pass over the samples, so its bits are those of a plain sequential splat."""
+    from motion_effects.effects.filter import _splat
+    cam = Camera(look_at((0.0, -5.0, 1.0), (0.0, 0.0, 0.0)), 9, 7, perspective_frame(9, 7), samples=2)
+    vals = np.random.default_rng(4).normal(size=(cam.n_pixel_samples, 3))
+    pos = cam.sample_positions()
+    for width in (1.5, 3.0, 0.7):
+        reach = int(np.ceil(0.5 * width))
+        got = _splat(vals, pos, 7, 9, width, reach)
+        want = _splat_reference(vals, pos, 7, 9, width, reach)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]), width
+
+
+def test_filter_planes_equal_each_plane_filtered_alone():
+    """All layers filtered in one pass (effects.filter.filter_planes, as a band does) give each
+    layer's own pixel_filter bits, an all-zero layer included (zeros)."""
+    from motion_effects.effects.filter import filter_planes, filter_reach, pixel_filter
+    cam = Camera(look_at((0.0, -5.0, 1.0), (0.0, 0.0, 0.0)), 19, 17, perspective_frame(19, 17), samples=3)
+    rng = np.random.default_rng(2)
+    planes = [rng.random((cam.n_pixel_samples, 4)), np.zeros((cam.n_pixel_samples, 4)),
+              rng.random((cam.n_pixel_samples, 4)), np.zeros((cam.n_pixel_samples, 1))]
+    for kind, width in (("BOX", 1.0), ("BLACKMAN_HARRIS", 1.5), ("BLACKMAN_HARRIS", 4.5)):
+        reach = filter_reach(kind, width)
+        for o0, o1 in ((0, 17), (5, 13)):
+            s0, s1 = max(0, o0 - reach), min(17, o1 + reach)
+            p0, p1 = cam.sample_range((s0, s1))
+            pos = cam.sample_positions(rows=(s0, s1)) if kind != "BOX" else None
+            got = filter_planes([v[p0:p1] for v in planes], cam, kind, width, positions=pos,
+                                sample_rows=(s0, s1), out_rows=(o0, o1))
+            for v, g in zip(planes, got):
+                want = pixel_filter(v[p0:p1], cam, kind, width, positions=pos, sample_rows=(s0, s1),
+                                    out_rows=(o0, o1))
+                assert g.shape == want.shape and np.array_equal(g, want), (kind, width, o0)
+    assert not np.any(got[1]) and not np.any(got[3])
+
+
 def test_an_object_whose_effects_fail_in_one_band_is_instant_in_every_band():
     """A program that fails only on the lower rows' fragments: untiled, the object renders instantly;
     tiled, the band that meets the failure starts the bands again, so every band draws it instantly
@@ -254,3 +322,7 @@ def test_row_estimates_add_up_to_the_frame_estimate():
     # whole rows instead of the boxes' fractional extent: a little more, never less
     assert frags <= f_row.sum() <= 1.3 * frags and segs <= s_row.sum() <= 1.3 * segs
     assert f_row[:3].sum() == 0 and f_row[-3:].sum() == 0 and f_row.max() > 0
+    # lean fragments (one per piece of a segment in a window): fewer than the bins, rows adding up too
+    lean = estimate_fragments(obj.motion, sc.camera, w, sc.settings.dt, lean=True)
+    l_row, ls_row = row_estimates(obj.motion, sc.camera, w, sc.settings.dt, lean=True)
+    assert 0 < lean < 0.25 * frags and lean <= l_row.sum() <= 1.3 * lean and np.array_equal(ls_row, s_row)
