@@ -43,49 +43,58 @@ def _bh(x, width):
 
 @njit(cache=True, parallel=True)
 def _splat(vals, pos, h, w, width, reach):
-    # Gathered by output pixel row, the rows in parallel: row py takes, in sample order, every sample
-    # whose splat reaches it.  Each pixel's sums are accumulated in sample order, as one sequential
-    # pass over the samples would (the same bits on every run and for any number of threads).
+    # Each sample's weights first (in parallel), then gathered by output pixel row, the rows in
+    # parallel: row py takes, in sample order, every sample whose splat reaches it.  Each pixel's
+    # sums are accumulated in sample order, as one sequential pass over the samples would (the same
+    # bits on every run and for any number of threads).
     nc = vals.shape[1]
     n = vals.shape[0]
+    k = 2 * reach + 1
     num = np.zeros((h * w, nc))
     den = np.zeros(h * w)
     per_row = n // h if h > 0 else 0
+    bx = np.empty(n, np.int64)
     by = np.empty(n, np.int64)
+    wx = np.empty((n, k))
+    wy = np.empty((n, k))
     for p in prange(n):
+        bx[p] = int(np.floor(pos[p, 0]))
         by[p] = int(np.floor(pos[p, 1]))
+        for j in range(k):
+            wx[p, j] = _bh(bx[p] + (j - reach) + 0.5 - pos[p, 0], width)
+            wy[p, j] = _bh(by[p] + (j - reach) + 0.5 - pos[p, 1], width)
     # samples are stored row by row; `dev` bounds how far a sample's pixel row is from its block's
     dev = 0
     for p in range(n):
-        r = p // per_row
-        d = abs(by[p] - r)
+        d = abs(by[p] - p // per_row)
         if d > dev:
             dev = d
-    k = 2 * reach + 1
     for py in prange(h):
-        wx = np.empty(k)
         r0 = max(0, py - reach - dev)
         r1 = min(h, py + reach + dev + 1)
         for p in range(r0 * per_row, r1 * per_row):
             ky = py - by[p] + reach
             if ky < 0 or ky >= k:
                 continue
-            wy = _bh(by[p] + (ky - reach) + 0.5 - pos[p, 1], width)
-            if wy == 0.0:
+            wyk = wy[p, ky]
+            if wyk == 0.0:
                 continue
-            bx = int(np.floor(pos[p, 0]))
             for kx in range(k):
-                wx[kx] = _bh(bx + (kx - reach) + 0.5 - pos[p, 0], width)
-            for kx in range(k):
-                px = bx + kx - reach
-                if px < 0 or px >= w or wx[kx] == 0.0:
+                px = bx[p] + kx - reach
+                if px < 0 or px >= w or wx[p, kx] == 0.0:
                     continue
-                wt = wx[kx] * wy
+                wt = wx[p, kx] * wyk
                 q = py * w + px
                 den[q] += wt
                 for c in range(nc):
                     num[q, c] += wt * vals[p, c]
     return num, den
+
+
+def splat_bytes(reach: int) -> int:
+    """Bytes per pixel sample the Blackman-Harris splat holds besides its input and output: each
+    sample's pixel and its 2 x (2 reach + 1) weights."""
+    return 16 + 16 * (2 * int(reach) + 1)
 
 
 def filter_reach(kind: str, width: float) -> int:

@@ -314,11 +314,14 @@ def needed_segments(needs: list, camera, dt: float, rows, sample: np.ndarray, t0
     cum = np.zeros((mask.shape[0] * tx, nb + 1), np.int32)
     np.cumsum(mask.reshape(-1, nb), axis=1, out=cum[:, 1:])
     del mask
-    spp = camera.samples
-    pix = sample // spp
-    cell = (pix // W // tile - ty0) * tx + (pix % W) // tile
-    b0 = np.clip(np.floor((t0 - tol) / dt).astype(np.int64) - kmin, 0, nb)
-    b1 = np.clip(np.floor((t1 + tol) / dt).astype(np.int64) - kmin + 1, 0, nb)
-    keep |= cum[cell, b1] > cum[cell, b0]
+    # only the segments no need anywhere kept
+    rest = np.flatnonzero(~keep)
+    pix = sample[rest] // camera.samples
+    at = ((pix // W // tile - ty0) * tx + (pix % W) // tile) * (nb + 1)
+    del pix
+    flat = cum.reshape(-1)
+    b0 = np.clip(np.floor((t0[rest] - tol) / dt).astype(np.int64) - kmin, 0, nb)
+    b1 = np.clip(np.floor((t1[rest] + tol) / dt).astype(np.int64) - kmin + 1, 0, nb)
+    keep[rest] = flat[at + b1] > flat[at + b0]
     return None if keep.all() else keep
 

@@ -46,7 +46,7 @@ from ..tao.soa import Segments
 from .api import EffectParamError, get_effect, relative_to
 from .builtin import BUILTIN_TYPE_IDS, effect_context, run_object_effects, shade_reads
 from .composite import Compositor, EmittedSet, over_background, rgba
-from .filter import filter_planes, filter_reach
+from .filter import filter_planes, filter_reach, splat_bytes
 from .instant import InstantScene
 from .limits import (EMITTED_BYTES, FRAGMENT_BYTES, SEGMENT_BYTES, STROBE_PAIR_BYTES, LimitError, band_sample_bytes,
                      check_object, check_windows, pairs_per_fragment, row_estimates)
@@ -687,6 +687,8 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
     if positions is not None:
         held.add("positions", positions.nbytes)
     held.add("planes", sum(p.nbytes for p in planes if p.any()))     # their side-by-side copy
+    if positions is not None:
+        held.add("positions", n_band * splat_bytes(reach))
     filtered = filter_planes(planes, camera, settings.filter, settings.filter_width, positions=positions,
                              sample_rows=rows, out_rows=(o0, o1))
     del positions, planes
