@@ -1,4 +1,4 @@
-"""Hard limits and cost estimates, checked before anything is allocated (issue 19, item 6).
+"""Hard limits and cost estimates, checked before anything is allocated.
 
 A user value that sizes an allocation or a loop is bounded here, early, with a message that names
 the object, the effect, the parameter and what to change:

@@ -1,4 +1,4 @@
-"""The (fragment, seed) pairs of the speed-line seed search (builtin._nearest_seed_culled), compiled.
+"""The (fragment, seed) pairs of the speed-line seed search (effects/builtin/speed_lines.py, _nearest_seed_culled), compiled.
 
 Imported when a speed-line program runs, not when the add-on starts (numba).
 """
