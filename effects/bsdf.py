@@ -258,33 +258,86 @@ def _mu_curve(name: str, rough: float, z: float = -1.0) -> np.ndarray:
     return (1 - tx) * t[:, int(x0)] + tx * t[:, int(x1)]
 
 
+def _lookup_3d_rows(table, x, y, z):
+    """lookup_3d with one (x, y, z) per row: x, y, z (n,) (Cycles' trilinear read)."""
+    nz, ny, nx = table.shape
+    x0, x1, tx = _lerp_index(np.asarray(x, dtype=np.float64), nx)
+    y0, y1, ty = _lerp_index(np.asarray(y, dtype=np.float64), ny)
+    z0, z1, tz = _lerp_index(np.asarray(z, dtype=np.float64), nz)
+
+    def plane(k):
+        a = (1 - tx) * table[k, y0, x0] + tx * table[k, y0, x1]
+        b = (1 - tx) * table[k, y1, x0] + tx * table[k, y1, x1]
+        return (1 - ty) * a + ty * b
+    return (1 - tz) * plane(z0) + tz * plane(z1)
+
+
+def _curve(name, rough, mu, z=None):
+    """Table `name` at roughness `rough` (a float, or one per fragment) and view cosines mu (n,)
+    (and z for the 3D tables, a float or per fragment): one curve per material when the
+    parameters are single values, else one lookup per fragment."""
+    if np.ndim(rough) == 0 and np.ndim(z) == 0:
+        return lookup_1d(_mu_curve(name, float(rough), -1.0 if z is None else float(z)), mu)
+    t = tables()[name]
+    if t.ndim == 2:
+        return lookup_2d(t, rough, mu)
+    n = mu.shape[0]
+    return _lookup_3d_rows(t, np.broadcast_to(rough, (n,)), mu, np.broadcast_to(z, (n,)))
+
+
+def _col(x):
+    """A per-fragment (n,) parameter as a column (n, 1) against (n, 3) colours; a float as it is."""
+    return x[:, None] if np.ndim(x) == 1 else x
+
+
+def _fss_dielectric(eta):
+    """fresnel_dielectric_fss for a float or one eta per fragment."""
+    if np.ndim(eta) == 0:
+        return fresnel_dielectric_fss(float(eta))
+    lo = 0.997118 + eta * (0.1014 - eta * (0.965241 + eta * 0.130607))
+    return np.where(eta < 1.0, lo, (eta - 1.0) / (4.08567 + 1.00071 * eta))
+
+
 class Principled:
     """One Principled BSDF at n fragments with view cosines mu = n.v (n,); base colour (3,) or
-    (n, 3).  `direct(cos_nl, cos_nh, cos_hv)` gives the lobes' BRDF x cos(n.l) for one light
-    direction per fragment; `ambient_parts()` the diffuse and glossy directional albedos under
-    uniform white light.  Emission is the caller's."""
+    (n, 3); metallic, roughness, ior and specular_level each a float or one value per fragment
+    (n,) (an input driven by a texture or a node chain), specular_tint (3,) or (n, 3).
+    `direct(cos_nl, cos_nh, cos_hv)` gives the lobes' BRDF x cos(n.l) for one light direction per
+    fragment; `ambient_parts()` the diffuse and glossy directional albedos under uniform white
+    light.  Emission is the caller's.  Inputs are clamped as Cycles clamps them (roughness and
+    metallic to [0, 1], IOR to >= 1e-5, Specular IOR Level and colours to >= 0)."""
 
     def __init__(self, mu, base, metallic=0.0, roughness=0.5, ior=1.5, specular_level=0.5,
                  specular_tint=(1.0, 1.0, 1.0), transmission=0.0, multiscatter=True):
         n = mu.shape[0]
         self.n = n
+
+        def param(x, lo, hi):
+            a = np.asarray(x, dtype=np.float64)
+            if a.ndim == 0:
+                return float(np.clip(a, lo, hi))
+            return np.clip(np.broadcast_to(a.ravel() if a.size == n else a, (n,)), lo, hi).astype(np.float64)
         self.mu = np.clip(mu, 0.0, 1.0)
         base = np.maximum(np.asarray(base, dtype=np.float64), 0.0)
         tint = np.maximum(np.asarray(specular_tint, dtype=np.float64), 0.0)
-        self.rough = float(np.clip(roughness, 0.0, 1.0))
+        self.rough = param(roughness, 0.0, 1.0)
         self.a2 = self.rough ** 4
-        self.metallic = float(np.clip(metallic, 0.0, 1.0))
+        self.metallic = param(metallic, 0.0, 1.0)
+        ior = param(ior, 1e-5, np.inf)
+        specular_level = param(specular_level, 0.0, np.inf)
         self.multiscatter = multiscatter
         transmission = float(np.clip(transmission, 0.0, 1.0))
         mu_c = self.mu
-        lobes = self.metallic > 0 or specular_level > 0
+        lobes = bool(np.any(self.metallic > 0) or np.any(specular_level > 0))
         if lobes:
-            e = lookup_1d(_mu_curve("E", self.rough), mu_c)
+            e = _curve("E", self.rough, mu_c)
         else:
             e = np.ones(n)
         self._e = e
         if multiscatter and lobes:
-            eavg = float(lookup_1d(tables()["Eavg"], self.rough))
+            eavg = _col(lookup_1d(tables()["Eavg"], self.rough))
+            if np.ndim(eavg) == 0:
+                eavg = float(eavg)
             missing = ((1.0 - e) / np.maximum(e, 1e-6))[:, None]
         else:
             eavg, missing = 1.0, None
@@ -298,56 +351,69 @@ class Principled:
         w = 1.0
         # metallic lobe
         self.metal_w = w * self.metallic
-        if self.metal_w > 0:
+        if np.any(self.metal_w > 0):
             self.metal_f0 = np.minimum(base, 1.0)
             f82 = np.minimum(tint, 1.0)
             self.metal_b = np.zeros_like(self.metal_f0) if np.all(f82 == 1.0) else f82_tint_b(self.metal_f0, f82)
-            self.metal_gain = gain(np.clip(f82_fss(self.metal_f0, self.metal_b), 0.0, 1.0)) * self.metal_w
+            self.metal_gain = gain(np.clip(f82_fss(self.metal_f0, self.metal_b), 0.0, 1.0)) * _col(self.metal_w)
         w *= 1.0 - self.metallic
         w *= 1.0 - transmission
         # dielectric specular layer
         f0 = f0_from_ior(ior)
         eta = ior
-        if specular_level != 0.5:
-            f0 *= 2.0 * specular_level
-            eta = float(ior_from_f0(f0))
-            if ior < 1.0:
-                eta = 1.0 / eta
-        self.spec_w = w if eta != 1.0 else 0.0
-        if self.spec_w > 0:
+        if np.ndim(specular_level) == 0 and np.ndim(ior) == 0:
+            if specular_level != 0.5:
+                f0 *= 2.0 * specular_level
+                eta = float(ior_from_f0(f0))
+                if ior < 1.0:
+                    eta = 1.0 / eta
+            self.spec_w = w if eta != 1.0 else 0.0
+        else:
+            adjust = np.broadcast_to(specular_level != 0.5, (n,))
+            f0 = np.where(adjust, f0 * 2.0 * specular_level, f0)
+            eta_adj = ior_from_f0(f0)
+            eta = np.where(adjust, np.where(ior < 1.0, 1.0 / eta_adj, eta_adj), ior)
+            self.spec_w = np.where(eta != 1.0, w, 0.0)
+        if np.any(self.spec_w > 0):
             self.eta = eta
-            self.spec_f0 = np.clip(f0 * tint, 0.0, 1.0)
+            self.spec_f0 = np.clip(_col(f0) * tint, 0.0, 1.0)
             self.f0_real = f0_from_ior(eta)
-            fss_s = np.clip((fresnel_dielectric_fss(eta) - self.f0_real) / (1.0 - self.f0_real), 0.0, 1.0)
-            fss = self.spec_f0 + (1.0 - self.spec_f0) * fss_s
+            fss_s = np.clip((_fss_dielectric(eta) - self.f0_real) / (1.0 - self.f0_real), 0.0, 1.0)
+            fss = self.spec_f0 + (1.0 - self.spec_f0) * _col(fss_s)
             g = gain(fss)
-            self.spec_gain = g * self.spec_w
-            self._z = float(np.sqrt(abs((eta - 1.0) / (eta + 1.0))))
-            s = lookup_1d(_mu_curve("s_ior", self.rough, self._z), mu_c)[:, None]
+            self.spec_gain = g * _col(self.spec_w)
+            self._z = np.sqrt(np.abs((eta - 1.0) / (eta + 1.0)))
+            if np.ndim(self._z) == 0:
+                self._z = float(self._z)
+            s = _curve("s_ior", self.rough, mu_c, self._z)[:, None]
             darkening = g * e[:, None] if missing is not None else 1.0
             albedo = darkening * (self.spec_f0 + (1.0 - self.spec_f0) * s)
             diffuse_w = w * np.clip(1.0 - albedo.max(axis=1), 0.0, 1.0)
+            if np.ndim(self.spec_w) == 1:      # no specular layer where eta is 1: nothing taken
+                diffuse_w = np.where(self.spec_w > 0, diffuse_w, w)
             self.diffuse = base * diffuse_w[:, None]
         else:
             self.diffuse = np.empty((n, 3))
-            self.diffuse[:] = base * w
+            self.diffuse[:] = base * _col(w)
 
     def direct(self, cos_nl, cos_nh, cos_hv):
         """(n, 3) BRDF x cos(n.l) for unit light directions with the given cosines (the caller
         multiplies by the light's irradiance / cos(n.l), i.e. its radiance integral); 0 where
         cos_nl <= 0."""
         out = self.diffuse * (np.maximum(cos_nl, 0.0) * (1.0 / np.pi))[:, None]
-        if self.a2 > ROUGHNESS_SQ_THRESH and (self.metal_w > 0 or self.spec_w > 0):
-            ok = (cos_nl > 0.0) & (self.mu > 0.0)
+        glossy = self.a2 > ROUGHNESS_SQ_THRESH
+        if np.any(glossy) and (np.any(self.metal_w > 0) or np.any(self.spec_w > 0)):
+            ok = (cos_nl > 0.0) & (self.mu > 0.0) & glossy
             mu = np.where(ok, self.mu, 1.0)
-            common = ggx_d(self.a2, cos_nh) / (4.0 * mu) / (1.0 + ggx_lambda(self.a2, mu)
-                                                            + ggx_lambda(self.a2, np.where(ok, cos_nl, 1.0)))
+            a2 = np.where(ok, self.a2, 1.0) if np.ndim(self.a2) == 1 else self.a2
+            common = ggx_d(a2, cos_nh) / (4.0 * mu) / (1.0 + ggx_lambda(a2, mu)
+                                                       + ggx_lambda(a2, np.where(ok, cos_nl, 1.0)))
             common = np.where(ok, common, 0.0)[:, None]
-            if self.metal_w > 0:
+            if np.any(self.metal_w > 0):
                 out = out + self.metal_gain * fresnel_f82(cos_hv, self.metal_f0, self.metal_b) * common
-            if self.spec_w > 0:
+            if np.any(self.spec_w > 0):
                 fr = fresnel_dielectric(cos_hv, self.eta)
-                s = np.clip((fr - self.f0_real) * (1.0 / (1.0 - self.f0_real)), 0.0, 1.0)[:, None]
+                s = _col(np.clip((fr - self.f0_real) * (1.0 / (1.0 - self.f0_real)), 0.0, 1.0))
                 out = out + self.spec_gain * (self.spec_f0 + (1.0 - self.spec_f0) * s) * common
         return out
 
@@ -361,15 +427,15 @@ class Principled:
         albedo (quadrature tables) x its gain."""
         out = np.zeros((self.n, 3))
         mu = self.mu
-        if self.metal_w > 0 or self.spec_w > 0:
+        if np.any(self.metal_w > 0) or np.any(self.spec_w > 0):
             e = self._e[:, None]
-        if self.metal_w > 0:
-            es5 = lookup_1d(_mu_curve("Es5", self.rough), mu)[:, None]
-            eb = lookup_1d(_mu_curve("Eb", self.rough), mu)[:, None]
+        if np.any(self.metal_w > 0):
+            es5 = _curve("Es5", self.rough, mu)[:, None]
+            eb = _curve("Eb", self.rough, mu)[:, None]
             f0, b = self.metal_f0, self.metal_b
             out += self.metal_gain * (f0 * e + (1.0 - f0) * es5 - b * eb)
-        if self.spec_w > 0:
-            es = lookup_1d(_mu_curve("Es_ior", self.rough, self._z), mu)[:, None]
+        if np.any(self.spec_w > 0):
+            es = _curve("Es_ior", self.rough, mu, self._z)[:, None]
             f0 = self.spec_f0
             out += self.spec_gain * (f0 * e + (1.0 - f0) * es)
         return self.diffuse, out

@@ -39,7 +39,10 @@ class Material:
                         effects.shadernodes node of kind COLOR (what a node tree links into Base
                         Color / Emission Color), used instead of base_color (and its texture) /
                         emission; 'alpha' -> a FLOAT node, used instead of alpha; 'normal' -> a
-                        VECTOR node (a Normal Map), the shading normal instead of the fragment's
+                        VECTOR node (a Normal Map), the shading normal instead of the fragment's;
+                        'roughness', 'metallic', 'specular', 'ior', 'emission_strength' -> FLOAT
+                        nodes and 'specular_tint' -> a COLOR node (a texture or node chain linked
+                        into those Principled inputs), evaluated per fragment instead of the value
     """
 
     base_color: tuple = (0.8, 0.8, 0.8)

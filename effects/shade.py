@@ -161,10 +161,12 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
         return (1.0 - fac) * a + fac * b + np.zeros((n, 3))
     inputs = getattr(material, "inputs", None) or {}
     env = Env(frags, textures, motion, camera) if inputs and n else None
+    strength = inputs["emission_strength"].evaluate(env)[:, None] if "emission_strength" in inputs and n else \
+        float(material.emission_strength)
     if "emission" in inputs and n:
-        emission = inputs["emission"].evaluate(env) * float(material.emission_strength)
+        emission = inputs["emission"].evaluate(env) * strength
     else:
-        emission = np.asarray(material.emission, dtype=np.float64) * float(material.emission_strength)
+        emission = np.asarray(material.emission, dtype=np.float64) * strength
     if material.emission_only or material.shader == "EMISSION":
         return np.broadcast_to(emission, (n, 3)).copy()
     if n == 0:
@@ -188,9 +190,12 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
     if material.shader == "DIFFUSE":
         bsdf = Principled(mu, albedo, specular_level=0.0, roughness=1.0, multiscatter=False)
     else:
-        bsdf = Principled(mu, albedo, metallic=material.metallic, roughness=material.roughness,
-                          ior=material.ior, specular_level=material.specular,
-                          specular_tint=material.specular_tint, transmission=material.transmission,
+        # an input linked to a texture or node chain is evaluated per fragment like Base Color
+        par = {k: (inputs[k].evaluate(env) if k in inputs else getattr(material, k))
+               for k in ("roughness", "metallic", "ior", "specular", "specular_tint")}
+        bsdf = Principled(mu, albedo, metallic=par["metallic"], roughness=par["roughness"],
+                          ior=par["ior"], specular_level=par["specular"],
+                          specular_tint=par["specular_tint"], transmission=material.transmission,
                           multiscatter=material.multiscatter)
     world = world_color if isinstance(world_color, World) else World(color=tuple(world_color))
     out = world.reflected(bsdf, nrm, v)

@@ -93,12 +93,17 @@ class World:
         out = diffuse * self.irradiance(normals) / np.pi
         if np.any(glossy):
             mirror = 2.0 * np.einsum("ij,ij->i", normals, view)[:, None] * normals - view
-            a = bsdf.rough ** 2
+            a = bsdf.rough ** 2          # a float, or one per fragment (a texture into Roughness)
             # a rough lobe's bulk leans from the mirror direction toward the normal (the "dominant
             # direction" fit of Lagarde and de Rousiers, Frostbite 2014)
             f = (1.0 - a) * (np.sqrt(1.0 - a) + a)
-            mirror = normals + f * (mirror - normals)
+            mirror = normals + (f[:, None] if np.ndim(f) else f) * (mirror - normals)
             mirror /= np.maximum(np.linalg.norm(mirror, axis=1, keepdims=True), 1e-300)
-            scale = [1.0 + a * (_A[l] / np.pi - 1.0) for l in range(3)]
-            out = out + glossy * np.maximum(self.radiance(mirror, scale), 0.0)
+            if np.ndim(a) == 0:
+                scale = [1.0 + a * (_A[l] / np.pi - 1.0) for l in range(3)]
+                rad = self.radiance(mirror, scale)
+            else:
+                scale = 1.0 + a[:, None] * (np.asarray(_A)[_BAND][None, :] / np.pi - 1.0)   # (n, 9)
+                rad = (sh9(mirror) * scale) @ self.sh
+            out = out + glossy * np.maximum(rad, 0.0)
         return out

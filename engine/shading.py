@@ -334,23 +334,27 @@ def _shader(node, emission_only, rd, depth=0) -> Material:
         dist = getattr(node, "distribution", "MULTI_GGX")
         base, texture, base_expr = _color(node, "Base Color", (0.8, 0.8, 0.8, 1.0), rd)
         emission, _, emission_expr = _color(node, "Emission Color", (0.0, 0.0, 0.0, 1.0), rd, direct_texture=False)
+        strength, strength_expr = _float(node, "Emission Strength", 0.0, rd)
+        roughness, roughness_expr = _float(node, "Roughness", 0.5, rd)
+        specular, specular_expr = _float(node, "Specular IOR Level", 0.5, rd)
+        metallic, metallic_expr = _float(node, "Metallic", 0.0, rd)
+        ior, ior_expr = _float(node, "IOR", 1.5, rd)
+        tint, _, tint_expr = _color(node, "Specular Tint", (1.0, 1.0, 1.0, 1.0), rd, direct_texture=False)
         inputs = {k: e for k, e in (("base_color", base_expr), ("emission", emission_expr), ("alpha", alpha_expr),
-                                    ("normal", _normal(node, rd))) if e is not None}
+                                    ("emission_strength", strength_expr), ("roughness", roughness_expr),
+                                    ("specular", specular_expr), ("metallic", metallic_expr), ("ior", ior_expr),
+                                    ("specular_tint", tint_expr), ("normal", _normal(node, rd))) if e is not None}
         return Material(
-            base_color=base, base_color_texture=texture, emission=emission,
-            emission_strength=float(_input(node, "Emission Strength", 0.0, rd)),
-            roughness=float(_input(node, "Roughness", 0.5, rd)),
-            specular=float(_input(node, "Specular IOR Level", 0.5, rd)),
-            metallic=float(_input(node, "Metallic", 0.0, rd)),
-            ior=float(_input(node, "IOR", 1.5, rd)),
-            specular_tint=tuple(_input(node, "Specular Tint", (1.0, 1.0, 1.0, 1.0), rd)[:3]),
+            base_color=base, base_color_texture=texture, emission=emission, emission_strength=strength,
+            roughness=roughness, specular=specular, metallic=metallic, ior=ior, specular_tint=tint,
             transmission=transmission, multiscatter=(dist == "MULTI_GGX"),
             emission_only=emission_only, alpha=alpha, inputs=inputs)
     if bl == "ShaderNodeEmission":
         emission, _, expr = _color(node, "Color", (1.0, 1.0, 1.0, 1.0), rd, direct_texture=False)
+        strength, strength_expr = _float(node, "Strength", 1.0, rd)
+        inputs = {k: e for k, e in (("emission", expr), ("emission_strength", strength_expr)) if e is not None}
         return Material(shader="EMISSION", base_color=(0.0, 0.0, 0.0), emission=emission,
-                        emission_strength=float(_input(node, "Strength", 1.0, rd)), emission_only=emission_only,
-                        inputs={"emission": expr} if expr is not None else {})
+                        emission_strength=strength, emission_only=emission_only, inputs=inputs)
     if bl == "ShaderNodeBsdfDiffuse":
         if float(_socket_value(node, "Roughness", 0.0)) > 0:
             warn("the Diffuse BSDF's roughness is not rendered (Lambert)")

@@ -197,3 +197,44 @@ def test_tangent_space_normal_map_matches_cycles(empty_scene, tmp_path):
     err, noise, warnings = _compare(empty_scene, tmp_path)
     assert not warnings
     assert err < 0.02 + 2.0 * noise, (err, noise)
+
+
+def test_checker_into_roughness_matches_cycles(empty_scene, tmp_path):
+    """A Non-Color generated checker (0.15 and 0.7) through an Image Texture into Roughness, so
+    the highlight is sharp on some squares and broad on others."""
+    img = bpy.data.images.new("RoughChecks", 8, 4, float_buffer=True)
+    img.colorspace_settings.name = "Non-Color"
+    i, j = np.meshgrid(np.arange(8), np.arange(4))
+    on = ((i + j) % 2 == 0)[:, :, None]
+    img.pixels.foreach_set(np.where(on, [0.15, 0.15, 0.15, 1.0], [0.7, 0.7, 0.7, 1.0]).astype(np.float32).ravel())
+    mat = _principled("RoughTex", **{"Base Color": (0.8, 0.35, 0.1)})
+    nt = mat.node_tree
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    _link(mat, tex.outputs["Color"], nt.nodes["Principled BSDF"].inputs["Roughness"])
+    _lit_sphere(empty_scene, mat)
+    err, noise, warnings = _compare(empty_scene, tmp_path)
+    assert not warnings
+    assert err < 0.02 + 2.0 * noise, (err, noise)
+
+
+def test_gradient_into_metallic_and_specular_matches_cycles(empty_scene, tmp_path):
+    """A Color Attribute gradient (0 to 1 across the sphere) into Metallic, and 1 - it through a
+    Math node into Specular IOR Level, at roughness 0.35."""
+    mat = _principled("MetalGrad", Roughness=0.35, **{"Base Color": (0.9, 0.6, 0.2)})
+    nt = mat.node_tree
+    bsdf = nt.nodes["Principled BSDF"]
+    attr = nt.nodes.new("ShaderNodeVertexColor")
+    attr.layer_name = "Grad"
+    inv = nt.nodes.new("ShaderNodeMath")
+    inv.operation = "SUBTRACT"
+    inv.inputs[0].default_value = 1.0
+    _link(mat, attr.outputs["Color"], bsdf.inputs["Metallic"])
+    _link(mat, attr.outputs["Color"], inv.inputs[1])
+    _link(mat, inv.outputs[0], bsdf.inputs["Specular IOR Level"])
+    ob = _lit_sphere(empty_scene, mat)
+    _corner_colors(ob, "Grad", lambda p: np.repeat(np.clip(0.5 + 0.5 * p[:, :1], 0.0, 1.0), 3, axis=1),
+                   domain="POINT")
+    err, noise, warnings = _compare(empty_scene, tmp_path)
+    assert not warnings
+    assert err < 0.02 + 2.0 * noise, (err, noise)

@@ -394,3 +394,71 @@ def test_shipped_bsdf_tables_are_the_quadrature():
     # a mirror-smooth lobe loses nothing (single scattering is exact there); a rough one does
     assert abs(fresh["E"][-1, 0] - 1.0) < 1e-3 and abs(fresh["Eavg"][0] - 1.0) < 1e-3
     assert fresh["E"][-1, -1] < 0.5 and fresh["Eavg"][-1] < 0.6
+
+
+def _per_fragment_case(n=7):
+    rng = np.random.default_rng(20)
+    mu = rng.uniform(0.05, 1.0, n)
+    base = rng.uniform(0.0, 1.0, (n, 3))
+    rough = np.array([0.0, 0.002, 0.05, 0.3, 0.55, 0.8, 1.0])[:n]
+    metallic = np.array([0.0, 1.0, 0.3, 0.0, 1.0, 0.6, 0.0])[:n]
+    level = np.array([0.5, 0.0, 0.2, 1.0, 0.5, 0.0, 0.8])[:n]
+    ior = np.array([1.5, 1.33, 0.8, 2.2, 1.0, 1.45, 1.5])[:n]
+    tint = rng.uniform(0.3, 1.0, (n, 3))
+    cos_nl = rng.uniform(-0.2, 1.0, n)
+    cos_nh = rng.uniform(0.3, 1.0, n)
+    cos_hv = rng.uniform(0.1, 1.0, n)
+    return mu, base, rough, metallic, level, ior, tint, (cos_nl, cos_nh, cos_hv)
+
+
+@pytest.mark.parametrize("multiscatter", [True, False])
+def test_per_fragment_parameters_equal_one_bsdf_per_fragment(multiscatter):
+    """Roughness, Metallic, Specular IOR Level, IOR and Specular Tint driven per fragment (a texture
+    into those inputs) give at each fragment exactly what one BSDF with that fragment's values gives:
+    direct light and both ambient parts, across the mirror limit, metal, no specular layer, IOR 1."""
+    from motion_effects.effects.bsdf import Principled
+    mu, base, rough, metallic, level, ior, tint, cosines = _per_fragment_case()
+    b = Principled(mu, base, metallic=metallic, roughness=rough, ior=ior, specular_level=level,
+                   specular_tint=tint, multiscatter=multiscatter)
+    direct = b.direct(*cosines)
+    diffuse, glossy = b.ambient_parts()
+    for k in range(mu.shape[0]):
+        one = Principled(mu[k:k + 1], base[k], metallic=float(metallic[k]), roughness=float(rough[k]),
+                         ior=float(ior[k]), specular_level=float(level[k]), specular_tint=tint[k],
+                         multiscatter=multiscatter)
+        np.testing.assert_allclose(direct[k], one.direct(*(c[k:k + 1] for c in cosines))[0], rtol=1e-12, atol=1e-15)
+        d1, g1 = one.ambient_parts()
+        np.testing.assert_allclose(diffuse[k], d1[0], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(glossy[k], g1[0], rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("sky", [False, True])
+def test_per_fragment_inputs_reach_the_bsdf_through_shade(sky):
+    """A Material whose Roughness and Metallic are shader nodes (effects.shadernodes) shades each
+    fragment as the Material with that fragment's values (under a uniform world and an environment's
+    spherical harmonics); a constant node equals the plain value."""
+    from motion_effects.effects import shadernodes as sn
+    from motion_effects.effects.world import World
+    world = (0.05, 0.05, 0.05)
+    if sky:
+        world = World(sh=np.linspace(-0.2, 0.6, 27).reshape(9, 3) * [[1.0, 0.8, 0.5]])
+    n = 5
+    f = _frags(np.stack([np.linspace(-0.5, 0.5, n), np.zeros(n), np.zeros(n)], axis=1), [0.0, 0.3, 1.0])
+    f.normal /= np.linalg.norm(f.normal, axis=1, keepdims=True)
+    f.face = np.arange(n, dtype=np.int32)
+    f.bary = np.tile([1.0, 0.0, 0.0], (n, 1))
+    r = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
+    m = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
+    corner = lambda v: sn.Corner(np.repeat(v[:, None, None], 3, axis=1), "FLOAT", slice(0, 1), "v")   # noqa: E731
+    lights = [Light("SUN", direction=(0.3, 0.2, -1.0), energy=3.0)]
+    cam = _camera()
+    mat = Material(base_color=(0.8, 0.4, 0.2), inputs={"roughness": corner(r), "metallic": corner(m)})
+    got = shade(f, mat, lights, world, cam)
+    for k in range(n):
+        want = shade(f.take(np.array([k])), Material(base_color=(0.8, 0.4, 0.2), roughness=r[k], metallic=m[k]),
+                     lights, world, cam)
+        np.testing.assert_allclose(got[k], want[0], rtol=1e-12)
+    const = Material(base_color=(0.8, 0.4, 0.2), inputs={"roughness": sn.Value(0.4, "FLOAT")})
+    np.testing.assert_allclose(shade(f, const, lights, world, cam),
+                               shade(f, Material(base_color=(0.8, 0.4, 0.2), roughness=0.4), lights,
+                                     world, cam), rtol=1e-12)

@@ -53,7 +53,10 @@ def test_unevaluated_node_is_one_warning_with_the_inputs_own_value(empty_scene):
     assert "'Base Color'" in warnings[0] and "(0.25, 0.5, 0.75)" in warnings[0]
 
 
-def test_constant_trees_fold_and_varying_single_values_warn(empty_scene):
+def test_constant_trees_fold_and_varying_inputs_are_per_fragment(empty_scene):
+    """A constant tree folds to its value; what varies over the surface is evaluated per fragment
+    on every Principled input SHADE takes per fragment (Metallic here), and is one warning with the
+    input's own value on the single-valued ones (Transmission Weight)."""
     mat, nt, bsdf = _tree("Folded")
     math = nt.nodes.new("ShaderNodeMath")
     math.operation = "MULTIPLY"
@@ -64,12 +67,17 @@ def test_constant_trees_fold_and_varying_single_values_warn(empty_scene):
     nt.links.new(rgb.outputs[0], bsdf.inputs["Base Color"])
     attr = _attribute(nt, "Col", "Paint")
     nt.links.new(attr.outputs["Alpha"], bsdf.inputs["Metallic"])
-    corners = {("COLOR", "Col"): np.zeros((1, 3, 4))}
-    m, warnings = _read(mat, corners)
+    nt.links.new(attr.outputs["Alpha"], bsdf.inputs["Transmission Weight"])
+    data = np.zeros((1, 3, 4))
+    data[0, :, 3] = (0.2, 0.5, 0.9)
+    m, warnings = _read(mat, {("COLOR", "Col"): data})
     assert m.roughness == pytest.approx(0.3, abs=1e-7)
-    assert m.base_color == pytest.approx((0.1, 0.2, 0.3), abs=1e-7) and not m.inputs
-    assert len(warnings) == 1 and "'Metallic'" in warnings[0] and "varies over the surface" in warnings[0]
-    assert m.metallic == 0.0
+    assert m.base_color == pytest.approx((0.1, 0.2, 0.3), abs=1e-7) and set(m.inputs) == {"metallic"}
+    fr = _Corners(face=np.zeros(2, np.int32), bary=np.array([[1.0, 0.0, 0.0], [0.0, 0.5, 0.5]]))
+    np.testing.assert_allclose(m.inputs["metallic"].evaluate(sn.Env(fr)), [0.2, 0.7], atol=1e-12)
+    assert len(warnings) == 1      # its own value (0) is taken: nothing approximated
+    assert any("'Transmission Weight'" in w and "varies over the surface" in w for w in warnings)
+    assert m.metallic == 0.0 and m.transmission == 0.0
 
 
 def test_color_nodes_become_a_per_fragment_tree(empty_scene):
