@@ -44,20 +44,20 @@ def image_path(img, image_user=None, frame=None):
     """A file OpenImageIO can read for a Blender image, decoded as Blender decodes it.
 
     An image sequence gives the file of its image at scene frame `frame` through `image_user` (the
-    Image Texture node's, sequence_frame); a movie is refused (SceneReadError naming it).
+    Image Texture node's, sequence_frame); a movie gives its frame of that number (movie_frame_file).
 
     Its own file or packed bytes (ui.properties.image_file) when those are what Blender shows; a
     generated image, or one painted and not saved, is read through Image.pixels and written once to
     Blender's temp directory as a scene-linear float EXR (byte images are decoded by their colour
     space first).  A 'Non-Color' image is data: its file is re-written as float with its values
     unchanged, since an 8- or 16-bit file is otherwise read as sRGB."""
+    if img.source == "MOVIE":
+        number = sequence_frame(image_user, frame) if image_user is not None and frame is not None else 1
+        return movie_frame_file(img, number)
     cs = img.colorspace_settings.name
     if img.source == "GENERATED" or img.is_dirty or (img.source == "FILE" and not img.filepath
                                                      and img.packed_file is None):
         return _baked_pixels(img, decode=(not img.is_float) and cs != "Non-Color")
-    if img.source == "MOVIE":
-        raise SceneReadError(f"image '{img.name}' is a movie, which Motion Effects does not read; render its "
-                             "frames to an image sequence and use that")
     try:
         path = props.image_file(img) or None
     except ValueError as e:
@@ -67,6 +67,29 @@ def image_path(img, image_user=None, frame=None):
     if path and cs == "Non-Color" and not path.lower().endswith((".exr", ".hdr")):
         return _raw_copy(path)
     return path
+
+
+def movie_frame_file(img, number: int) -> str:
+    """Frame `number` of a movie image (1 its first; before it the first, past the end the last,
+    as Blender's movie reader clamps) baked to a file like a generated image (_baked_pixels).
+
+    Blender decodes the frame (its own FFmpeg reader, the frame Cycles reads): Image.scale to the
+    image's own size at that frame makes it the image's buffer, which Image.pixels then reads.  That
+    marks the buffer changed, so it is freed afterwards (Blender reloads it from the file when it is
+    next shown): the image is left as it was.  A movie whose frame cannot be read (no file, a format
+    Blender's FFmpeg does not decode) raises SceneReadError naming it."""
+    if img.is_dirty:
+        raise SceneReadError(f"image '{img.name}' is a movie with unsaved changes, which Motion Effects does "
+                             "not read; save or reload it")
+    w, h = int(img.size[0]), int(img.size[1])     # (loads the movie: its colour space is known after)
+    if w * h == 0:
+        raise SceneReadError(f"image '{img.name}' is a movie whose frames cannot be read (file "
+                             f"'{img.filepath}'); check the file, or render its frames to an image sequence")
+    try:
+        img.scale(w, h, frame=max(int(number), 0))
+        return _baked_pixels(img, decode=img.colorspace_settings.name != "Non-Color" and not img.is_float)
+    finally:
+        img.buffers_free()
 
 
 def _write_exr(path, pixels):

@@ -424,7 +424,7 @@ def read_world(scene, warnings: list):
     from ..effects.textures import TextureCache, TextureError, srgb_to_linear
     from ..effects.world import World
     try:
-        path = image_path(node.image)
+        path = image_path(node.image, node.image_user, scene.frame_current)
         tex = TextureCache()
         _, srgb = tex.info(path)
         img = np.asarray(tex.levels(path)[0][:, :, :3], dtype=np.float64)

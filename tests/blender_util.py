@@ -227,3 +227,36 @@ def fox_scene(scene, action="Run", run_speed=6.0):
     sun.rotation_euler = (0.6, 0.3, 0.8)
     scene.collection.objects.link(sun)
     return fox, arm
+
+
+def write_movie(path, colors, size=(32, 16)):
+    """A movie of len(colors) frames, frame k all colors[k] (display RGB in [0, 1], stored as those
+    sRGB bytes: view transform Standard), written by Blender's own FFmpeg output (PNG frames in a
+    QuickTime file: lossless, no YUV) from a scratch scene of colour strips, which is then removed.
+    Returns the file's path (Blender appends the frame range to `path`)."""
+    import os
+    sc = bpy.data.scenes.new("MovieMaker")
+    try:
+        sc.render.resolution_x, sc.render.resolution_y = size
+        sc.render.resolution_percentage = 100
+        sc.view_settings.view_transform = "Standard"
+        sc.frame_start, sc.frame_end = 1, len(colors)
+        se = sc.sequence_editor_create()
+        strips = se.strips if hasattr(se, "strips") else se.sequences     # 'sequences' before 4.4
+        for k, c in enumerate(colors):
+            s = strips.new_effect(name=f"c{k}", type="COLOR", channel=1, frame_start=1 + k, length=1)
+            s.color = c
+        sc.render.use_sequencer = True
+        set_media_type(sc.render.image_settings, "VIDEO")
+        sc.render.image_settings.file_format = "FFMPEG"
+        sc.render.ffmpeg.format = "QUICKTIME"
+        sc.render.ffmpeg.codec = "PNG"
+        sc.render.image_settings.color_mode = "RGB"
+        sc.render.filepath = str(path)
+        before = set(os.listdir(os.path.dirname(str(path)) or "."))
+        bpy.ops.render.render(animation=True, scene=sc.name)
+        made = sorted(set(os.listdir(os.path.dirname(str(path)) or ".")) - before)
+        assert len(made) == 1, made
+        return os.path.join(os.path.dirname(str(path)), made[0])
+    finally:
+        bpy.data.scenes.remove(sc)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import bpy  # noqa: F401
-from blender_util import addon, empty_scene  # noqa: F401  (fixtures)
+from blender_util import addon, empty_scene, write_movie  # noqa: F401  (fixtures)
 from test_cycles_materials import _compare, _light, _ours, _principled, _setup, _sphere
 
 pytestmark = pytest.mark.slow    # every case renders Cycles references
@@ -238,3 +238,23 @@ def test_gradient_into_metallic_and_specular_matches_cycles(empty_scene, tmp_pat
     err, noise, warnings = _compare(empty_scene, tmp_path)
     assert not warnings
     assert err < 0.02 + 2.0 * noise, (err, noise)
+
+
+def test_movie_frame_matches_cycles(empty_scene, tmp_path):
+    """A movie written by Blender (one colour per frame) on Base Color, its Image User starting at
+    scene frame 3 with offset 1: at scene frames 3 and 9 both renderers show Blender's frame (2 and
+    the last, held), which a wrong frame would miss by far more than the bound."""
+    colors = [(0.9, 0.2, 0.1), (0.2, 0.8, 0.3), (0.1, 0.3, 0.9), (0.8, 0.7, 0.2)]
+    clip = bpy.data.images.load(write_movie(tmp_path / "clip_", colors))
+    mat = _principled("Movie", Roughness=0.5)
+    nt = mat.node_tree
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = clip
+    tex.image_user.frame_duration, tex.image_user.frame_start, tex.image_user.frame_offset = 4, 3, 1
+    _link(mat, tex.outputs["Color"], nt.nodes["Principled BSDF"].inputs["Base Color"])
+    _lit_sphere(empty_scene, mat)
+    for frame in (3, 9):
+        empty_scene.frame_set(frame)
+        err, noise, warnings = _compare(empty_scene, tmp_path)
+        assert not warnings
+        assert err < 0.02 + 2.0 * noise, (frame, err, noise)

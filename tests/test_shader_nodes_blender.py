@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import bpy  # noqa: F401
-from blender_util import addon, empty_scene, new_material  # noqa: F401
+from blender_util import addon, empty_scene, new_material, write_movie  # noqa: F401
 
 from motion_effects.effects import shadernodes as sn
 from motion_effects.engine import images, shading
@@ -145,7 +145,7 @@ def test_image_sequence_texture_reads_the_current_frames_file(empty_scene, tmp_p
         assert not warnings and m.base_color_texture.endswith(want), (frame, m.base_color_texture)
 
 
-def test_movie_texture_is_one_warning(empty_scene, tmp_path):
+def test_movie_without_a_file_is_one_warning(empty_scene, tmp_path):
     img = bpy.data.images.new("clip", 2, 2)
     mat = new_material("Movie")
     nt = mat.node_tree
@@ -155,4 +155,35 @@ def test_movie_texture_is_one_warning(empty_scene, tmp_path):
     img.source = "MOVIE"
     m, warnings = _read(mat)
     assert m.base_color_texture is None
-    assert len(warnings) == 1 and "movie" in warnings[0] and "image sequence" in warnings[0]
+    assert len(warnings) == 1 and "image 'clip' is a movie whose frames cannot be read" in warnings[0]
+
+
+def test_movie_texture_reads_the_current_frame(empty_scene, tmp_path):
+    """A movie written by Blender (4 frames of one colour each) on an Image Texture whose Image User
+    starts at frame 10 (offset 1; cyclic with offset 0): the frame Blender shows at each scene frame,
+    its bytes decoded as sRGB; the image is left unchanged and no data-block is added."""
+    from motion_effects.effects.textures import TextureCache, srgb_to_linear
+    colors = [(1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0), (0.4, 0.2, 1.0)]
+    clip = bpy.data.images.load(write_movie(tmp_path / "clip_", colors))
+    assert clip.source == "MOVIE"
+    mat = new_material("Movie")
+    nt = mat.node_tree
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = clip
+    user = tex.image_user
+    user.frame_duration, user.frame_start, user.frame_offset = 4, 10, 1
+    nt.links.new(tex.outputs["Color"], nt.nodes["Principled BSDF"].inputs["Base Color"])
+    n_images = len(bpy.data.images)
+    uv = np.array([[0.5, 0.5], [0.1, 0.9]])
+    # Blender's numbers: (frame - start + 1), wrapped when cyclic (0 -> 4), then + offset; the
+    # movie holds its first and last frames beyond its ends
+    for cyclic, offset, frames in ((False, 1, {9: 0, 10: 1, 11: 2, 12: 3, 13: 3, 30: 3}),
+                                   (True, 0, {9: 3, 10: 0, 13: 3, 14: 0, 16: 2, 17: 3})):
+        user.use_cyclic, user.frame_offset = cyclic, offset
+        for frame, k in frames.items():
+            m, warnings = _read(mat, frame=frame)
+            assert not warnings
+            want = srgb_to_linear(np.round(np.array(colors[k]) * 255.0) / 255.0)
+            got = TextureCache().rgb(m.base_color_texture, uv)
+            np.testing.assert_allclose(got, [want, want], atol=1e-6, err_msg=f"cyclic {cyclic} frame {frame}")
+    assert not clip.is_dirty and len(bpy.data.images) == n_images
