@@ -43,6 +43,9 @@ class Material:
                         'roughness', 'metallic', 'specular', 'ior', 'emission_strength' -> FLOAT
                         nodes and 'specular_tint' -> a COLOR node (a texture or node chain linked
                         into those Principled inputs), evaluated per fragment instead of the value
+    bump_model, bump_correction  how lights meet a normal the nodes replaced (Normal Map, Bump), as
+                        Cycles' bump_shadowing_term of that Blender version ('4.5': 4.5 and later,
+                        '4.2': before) with the material's Bump Map Correction (effects.shade)
     """
 
     base_color: tuple = (0.8, 0.8, 0.8)
@@ -61,6 +64,8 @@ class Material:
     name: str = ""
     alpha: float = 1.0
     inputs: dict = field(default_factory=dict)
+    bump_model: str = "4.5"
+    bump_correction: bool = True
 
 
 class MixMaterial:

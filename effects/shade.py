@@ -33,7 +33,9 @@ spherical harmonics.  Plus emission * emission_strength.
 Emission-only (material.emission_only): exactly emission * emission_strength, like a pure Emission
 shader in Cycles, for comparisons with Cycles.
 
-Shading is two-sided: on back faces (facing < 0) the normal is flipped, as Blender does.
+Shading is two-sided: on back faces (facing < 0) the normal is flipped, as Blender does.  Where
+the nodes replace the normal (Normal Map, Bump), each light is weighted by Cycles' bump shadowing
+term (bump_shadowing) against the smooth normal.
 
 Alpha (coverage_alpha): Principled Alpha scales a fragment's coverage in the composite, so what is
 behind shows through by 1 - alpha, as Cycles mixes in a transparent BSDF.
@@ -186,6 +188,10 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
     # silhouettes of front faces) are shaded with the flipped normal, as Blender does
     flip = np.asarray(frags.facing) < 0
     nrm[flip] *= -1.0
+    smooth = None
+    if "normal" in inputs:              # the nodes replaced the normal: Cycles' bump shadowing applies
+        smooth, _ = _unit(np.asarray(frags.normal, dtype=np.float64))
+        smooth[flip] *= -1.0
     mu = np.einsum("ij,ij->i", nrm, v)
     if material.shader == "DIFFUSE":
         bsdf = Principled(mu, albedo, specular_level=0.0, roughness=1.0, multiscatter=False)
@@ -211,10 +217,51 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
             e = e * shadows.visibility(frags, k, light, lit, normals=nrm)[:, None]
         h, _ = _unit(l + v)
         f = bsdf.direct(cos_nl, np.einsum("ij,ij->i", nrm, h), np.einsum("ij,ij->i", h, v))
+        if smooth is not None:
+            every, diffuse = bump_shadowing(smooth, nrm, l, material.bump_model, material.bump_correction)
+            f = (f - (1.0 - diffuse)[:, None] * bsdf.diffuse * (np.maximum(cos_nl, 0.0) / np.pi)[:, None]) \
+                * every[:, None]
         # light_irradiance gives E = I cos(n.l) / d^2; the lobes already hold cos(n.l)
         with np.errstate(divide="ignore", invalid="ignore"):
             out += np.where(lit[:, None], e / np.where(lit, cos_nl, 1.0)[:, None] * f, 0.0)
     return out + emission
+
+
+def bump_shadowing(smooth: np.ndarray, normal: np.ndarray, l: np.ndarray, model: str = "4.5",
+                   correction: bool = True) -> tuple:
+    """Cycles' bump_shadowing_term for light directions l at fragments whose shading normal the
+    nodes replaced (`normal`, unit) on the smooth normal `smooth` (unit): (every, diffuse), each
+    (n,), the factors on all lobes and on the diffuse lobe alone.
+
+    model '4.5' (Blender 4.5 and later): a light on the other side of the smooth surface than the
+    normal is rejected for every lobe (dot(Ns, l) dot(Ns, N) dot(N, l) < 0); with Bump Map
+    Correction the diffuse lobe is further scaled by the GGX masking G1(alpha^2, |Ns.l|) with
+    alpha^2 = clamp(tan^2(angle between N and Ns) / 8, 0, 1), and by 0 where |Ns.l| < 1e-6.
+    model '4.2' (before 4.5): only the diffuse lobe, by g = (Ns.l) / ((N.l)(Ns.N)) (Ns flipped where
+    N.l < 0): 1 for g >= 1, 0 for g < 0, else (with Bump Map Correction) g + g^2 - g^3."""
+    from .bsdf import ggx_lambda
+    cos_si = np.einsum("ij,ij->i", smooth, l)
+    cos_sn = np.einsum("ij,ij->i", smooth, normal)
+    cos_ni = np.einsum("ij,ij->i", normal, l)
+    one = np.ones(l.shape[0])
+    same = np.all(smooth == normal, axis=1)          # Cycles: isequal(sc->N, sd->N) -> no term
+    if model == "4.2":
+        s = np.where(cos_ni < 0.0, -1.0, 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            den = cos_ni * (s * cos_sn)
+            g = np.where(den != 0.0, (s * cos_si) / np.where(den != 0.0, den, 1.0), 0.0)
+        d = np.where(g >= 1.0, 1.0, np.where(g < 0.0, 0.0, (g + g * g - g * g * g) if correction else 1.0))
+        return one, np.where(same, 1.0, d)
+    every = np.where(same | ~(cos_si * cos_sn * cos_ni < 0.0), 1.0, 0.0)
+    d = one
+    if correction:
+        cos_i, cos_d = np.abs(cos_si), np.abs(cos_sn)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tan2 = np.where(cos_d > 0.0, 1.0 / (cos_d * cos_d) - 1.0, np.inf)
+            a2 = np.clip(0.125 * tan2, 0.0, 1.0)
+            g1 = 1.0 / (1.0 + ggx_lambda(a2, np.where(cos_i > 0.0, cos_i, 1.0)))
+        d = np.where((cos_d >= 1.0) | (cos_i >= 1.0), 1.0, np.where(cos_i < 1e-6, 0.0, g1))
+    return every, np.where(same, 1.0, d)
 
 
 def has_alpha(material) -> bool:

@@ -12,7 +12,9 @@ fragments (Material.inputs).  Each node computes what Blender's shader node comp
 - Mix (every blend mode of the Mix node on colours, as Cycles' svm_mix; the ones the effect node
   graph also has come from effects.nodegraph.library.MIX_BLEND),
 - ColorRamp (effects.nodegraph.library.eval_color_ramp), Math (effects.nodegraph.library.MATH_OPS),
-- HueSaturation (Hue/Saturation/Value), NormalMap (tangent space, for the Normal input).
+- HueSaturation (Hue/Saturation/Value), Separate / Combine (Separate and Combine Color in RGB, HSV
+  or HSL, Separate and Combine XYZ), NormalMap (tangent space) and Bump (for the Normal input);
+  the Attribute node is a Corner of the attribute's Cycles outputs (engine.meshes.read_corners).
 
 Values are float64: FLOAT (n,), COLOR and VECTOR (n, 3).  `constant()` folds a tree without
 per-fragment leaves to its value (engine/shading.py uses it for the inputs taken as one value).
@@ -415,3 +417,161 @@ class NormalMap(Node):
         lo = np.linalg.norm(out, axis=1, keepdims=True)
         ok = (lo > 0) & np.isfinite(lo)
         return np.where(ok, out / np.where(ok, lo, 1.0), nh)
+
+
+def rgb_to_hsl(rgb: np.ndarray) -> np.ndarray:
+    """Cycles' rgb_to_hsl, per row: h in [0, 1), s, l = min(1, (max + min) / 2)."""
+    cmax, cmin = rgb.max(axis=1), rgb.min(axis=1)
+    l = np.minimum(1.0, 0.5 * (cmax + cmin))
+    d = cmax - cmin
+    chroma = d != 0.0
+    dd = np.where(chroma, d, 1.0)
+    s = np.where(l > 0.5, d / np.where(chroma, 2.0 - cmax - cmin, 1.0), d / np.where(chroma, cmax + cmin, 1.0))
+    r, g, b = rgb[:, 0], rgb[:, 1], rgb[:, 2]
+    h = np.where(r == cmax, (g - b) / dd + np.where(g < b, 6.0, 0.0),
+                 np.where(g == cmax, (b - r) / dd + 2.0, (r - g) / dd + 4.0))
+    return np.stack([np.where(chroma, h, 0.0) / 6.0, np.where(chroma, s, 0.0), l], axis=1)
+
+
+def hsl_to_rgb(hsl: np.ndarray) -> np.ndarray:
+    """Cycles' hsl_to_rgb, per row."""
+    h, s, l = hsl[:, 0], hsl[:, 1], hsl[:, 2]
+    nr = np.clip(np.abs(h * 6.0 - 3.0) - 1.0, 0.0, 1.0)
+    ng = np.clip(2.0 - np.abs(h * 6.0 - 2.0), 0.0, 1.0)
+    nb = np.clip(2.0 - np.abs(h * 6.0 - 4.0), 0.0, 1.0)
+    chroma = (1.0 - np.abs(2.0 * l - 1.0)) * s
+    return np.stack([(nr - 0.5) * chroma + l, (ng - 0.5) * chroma + l, (nb - 0.5) * chroma + l], axis=1)
+
+
+_TO_MODE = {"RGB": lambda c: c, "HSV": rgb_to_hsv, "HSL": rgb_to_hsl}
+_FROM_MODE = {"RGB": lambda c: c, "HSV": hsv_to_rgb, "HSL": hsl_to_rgb}
+
+
+class Separate(Node):
+    """Separate Color (mode RGB, HSV or HSL, as Cycles' svm_separate_color) or Separate XYZ (mode
+    RGB on a vector): channel `index` (0, 1, 2) of the input, a FLOAT."""
+
+    kind = "FLOAT"
+
+    def __init__(self, mode: str, source: Node, index: int):
+        if mode not in _TO_MODE:
+            raise ValueError(f"Separate mode {mode!r} is not RGB, HSV or HSL")
+        self.mode, self.source, self.index = mode, source, int(index)
+
+    def inputs(self):
+        return (self.source,)
+
+    def evaluate(self, env):
+        return _TO_MODE[self.mode](self.source.evaluate(env))[:, self.index].copy()
+
+
+class Combine(Node):
+    """Combine Color (mode RGB, HSV or HSL: Cycles' svm_combine_color, no clamping) or Combine XYZ
+    (kind VECTOR, mode RGB) of three floats."""
+
+    def __init__(self, mode: str, a: Node, b: Node, c: Node, kind: str = "COLOR"):
+        if mode not in _FROM_MODE:
+            raise ValueError(f"Combine mode {mode!r} is not RGB, HSV or HSL")
+        self.mode, self.kind = mode, kind
+        self.a, self.b, self.c = (as_kind(x, "FLOAT") for x in (a, b, c))
+
+    def inputs(self):
+        return (self.a, self.b, self.c)
+
+    def evaluate(self, env):
+        v = np.stack([self.a.evaluate(env), self.b.evaluate(env), self.c.evaluate(env)], axis=1)
+        return _FROM_MODE[self.mode](v)
+
+
+class _Shifted:
+    """The fragments with their barycentrics moved (what the Bump node's height is evaluated at)."""
+
+    def __init__(self, frags, bary):
+        self._frags, self.bary = frags, bary
+
+    def __len__(self):
+        return len(self._frags)
+
+    def __getattr__(self, name):
+        return getattr(self._frags, name)
+
+
+def triangle_edges(frags, motion):
+    """(e1, e2), each (n, 3): the edges P1 - P0 and P2 - P0 of each fragment's triangle posed at the
+    fragment's time (linear between the MotionData samples, as the trace poses it)."""
+    face = np.clip(np.asarray(frags.face, dtype=np.int64), 0, motion.faces.shape[0] - 1)
+    tri = np.asarray(motion.faces, dtype=np.int64)[face]
+    times = np.asarray(motion.times, dtype=np.float64)
+    pos = np.asarray(motion.positions, dtype=np.float64)
+    if times.shape[0] == 1:
+        p = pos[0][tri]
+    else:
+        t = np.asarray(frags.time, dtype=np.float64)
+        i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, times.shape[0] - 2)
+        w = np.clip((t - times[i]) / (times[i + 1] - times[i]), 0.0, 1.0)[:, None, None]
+        p0, p1 = pos[i[:, None], tri], pos[i[:, None] + 1, tri]
+        p = p0 + w * (p1 - p0)
+    return p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+
+
+BUMP_STEP = 1.0e-3     # the barycentric step of the Bump node's finite differences
+
+
+class Bump(Node):
+    """The Bump node (Cycles' svm_node_set_bump): the height's surface gradient perturbs the normal,
+    N' = normalize(|det| N - distance sign(det) (dh_x Rx + dh_y Ry)) with Rx = dPy x N, Ry = N x dPx,
+    det = dPx . Rx (distance negated by Invert), mixed as normalize(strength N' + (1 - strength) N)
+    with strength clamped to >= 0; N where N' is 0.  dPx, dPy are steps along the fragment's
+    triangle edges (posed at its time, from the object's MotionData) and dh_x, dh_y the height's
+    changes over them, the height evaluated at barycentrics moved by BUMP_STEP: for a height linear
+    over the triangle (a Color Attribute, an attribute) this is exactly Cycles' result whatever the
+    step (Cycles steps by the pixel's ray differential); for a texture, its derivative at the point.
+    N is the Normal input (a Normal Map) or the fragment's normal, taken on the side the fragment is
+    seen from (facing), as Cycles flips the normal of back faces before evaluating nodes.  Without
+    the object's motion (no triangle to step on) the normal is N."""
+
+    kind = "VECTOR"
+
+    def __init__(self, strength: Node, distance: Node, height: Node, normal: Node | None = None, invert=False):
+        self.strength, self.distance, self.height = (as_kind(x, "FLOAT") for x in (strength, distance, height))
+        self.normal, self.invert = normal, bool(invert)
+
+    def inputs(self):
+        return (self.strength, self.distance, self.height) + ((self.normal,) if self.normal is not None else ())
+
+    def varying(self):
+        return True
+
+    def evaluate(self, env):
+        fr = env.frags
+        n = np.asarray(self.normal.evaluate(env) if self.normal is not None else fr.normal, dtype=np.float64)
+        ln = np.linalg.norm(n, axis=1, keepdims=True)
+        n = n / np.where(ln > 0, ln, 1.0)
+        side = np.where(np.asarray(fr.facing) < 0, -1.0, 1.0)[:, None]
+        if env.motion is None or getattr(env.motion, "positions", None) is None or not self.height.varying():
+            return n
+        n = n * side
+        e1, e2 = triangle_edges(fr, env.motion)
+        b = np.asarray(fr.bary, dtype=np.float64)
+        h_c = self.height.evaluate(env)
+        dh = []
+        for k in (1, 2):
+            step = np.zeros(3)
+            step[0], step[k] = -BUMP_STEP, BUMP_STEP
+            sub = Env(_Shifted(fr, b + step), env.textures, env.motion, env.camera)
+            sub._footprints = env._footprints       # the filter footprint of the point itself
+            dh.append(self.height.evaluate(sub) - h_c)
+        rx = np.cross(e2, n)
+        ry = np.cross(n, e1)
+        det = np.einsum("ij,ij->i", e1, rx)
+        surfgrad = dh[0][:, None] * rx + dh[1][:, None] * ry
+        dist = self.distance.evaluate(env) * (-1.0 if self.invert else 1.0)
+        out = (np.abs(det) * BUMP_STEP)[:, None] * n - (dist * np.sign(det))[:, None] * surfgrad
+        lo = np.linalg.norm(out, axis=1, keepdims=True)
+        ok = (lo > 0) & np.isfinite(lo)
+        out = np.where(ok, out / np.where(ok, lo, 1.0), n)
+        s = np.maximum(self.strength.evaluate(env), 0.0)[:, None]
+        mixed = s * out + (1.0 - s) * n
+        lm = np.linalg.norm(mixed, axis=1, keepdims=True)
+        mixed = np.where(ok & (lm > 0), mixed / np.where(lm > 0, lm, 1.0), n)
+        return mixed * side       # in the fragment's own orientation: SHADE flips back faces

@@ -101,14 +101,41 @@ def read_geometry(ob_eval, topology: bool, normals: bool, corners=frozenset()):
         ob_eval.to_mesh_clear()
 
 
+# generic attribute types the Attribute node reads: (foreach_get property, components, buffer dtype)
+_ATTR_LAYOUT = {"FLOAT": ("value", 1, np.float32), "INT": ("value", 1, np.int32), "INT8": ("value", 1, np.int32),
+                "BOOLEAN": ("value", 1, bool), "FLOAT2": ("vector", 2, np.float32),
+                "FLOAT_VECTOR": ("vector", 3, np.float32), "FLOAT_COLOR": ("color", 4, np.float32),
+                "BYTE_COLOR": ("color", 4, np.float32)}
+
+
+def _attribute_outputs(v: np.ndarray) -> np.ndarray:
+    """(k, 5) Color/Vector, Fac, Alpha of Cycles' Attribute node (svm_node_attr_store) from (k, c)."""
+    k, c = v.shape
+    out = np.zeros((k, 5))
+    out[:, 4] = 1.0
+    if c == 1:
+        out[:, :4] = v[:, :1]
+    elif c == 2:
+        out[:, :2] = v
+        out[:, 3] = v[:, 0]
+    else:
+        out[:, :3] = v[:, :3]
+        out[:, 3] = v[:, :3].mean(axis=1)
+        if c == 4:
+            out[:, 4] = v[:, 3]
+    return out
+
+
 def read_corners(mesh, nf: int, keys, matrix=None) -> dict:
     """Per-corner data of the loop triangles for each key: ('UV', name) a UV map as (F, 3, 2), name ''
     the active render map; ('COLOR', name) a colour attribute as (F, 3, 4) scene-linear RGBA (point
     or corner domain; Blender gives byte colours decoded), name '' the render colour attribute;
     ('TANGENT', name) the MikkTSpace tangents of that UV map (Mesh.calc_tangents, as Cycles uses
     them) as (F, 3, 4): the tangent in world space by `matrix` (the object's world matrix, the
-    current frame), and the bitangent sign.  A key whose data the mesh does not have is left out
-    (the shader reader warns)."""
+    current frame), and the bitangent sign; ('ATTR', name) a generic attribute (point, corner or
+    face domain) as (F, 3, 5): what Cycles' Attribute node outputs from it, Color / Vector (3),
+    Fac (a float itself, a 2D vector's x, else the mean of x, y, z) and Alpha (a colour's, else 1).
+    A key whose data the mesh does not have is left out (the shader reader warns)."""
     out = {}
     if not keys or not nf:
         return out
@@ -142,6 +169,27 @@ def read_corners(mesh, nf: int, keys, matrix=None) -> dict:
                 t = t @ np.asarray(matrix, dtype=np.float64)[:3, :3].T
             data = np.concatenate([t, sign[:, None].astype(np.float64)], axis=1)
             out[(kind, name)] = data[loops].reshape(nf, 3, 4)
+        elif kind == "ATTR":
+            attr = mesh.attributes.get(name) if name else None
+            spec = _ATTR_LAYOUT.get(attr.data_type) if attr is not None else None
+            if spec is None or attr.domain not in ("POINT", "CORNER", "FACE"):
+                continue
+            prop, width, dtype = spec
+            buf = np.empty(len(attr.data) * width, dtype=dtype)
+            attr.data.foreach_get(prop, buf)
+            v = buf.reshape(-1, width).astype(np.float64)
+            if attr.domain == "POINT":
+                if tri is None:
+                    tri = np.empty(nf * 3, dtype=np.int32)
+                    mesh.loop_triangles.foreach_get("vertices", tri)
+                v = v[tri]
+            elif attr.domain == "CORNER":
+                v = v[loops]
+            else:
+                poly = np.empty(nf, dtype=np.int32)
+                mesh.loop_triangles.foreach_get("polygon_index", poly)
+                v = np.repeat(v[poly], 3, axis=0)
+            out[(kind, name)] = _attribute_outputs(v).reshape(nf, 3, 5)
         elif kind == "COLOR":
             attrs = mesh.color_attributes
             if name:

@@ -184,19 +184,70 @@ def _read_normal_map(rd, node, out, depth):
     return sn.NormalMap(rd.inp(node, "Strength", "FLOAT", depth), rd.inp(node, "Color", "COLOR", depth), data)
 
 
+def _read_attribute(rd, node, out, depth):
+    if node.attribute_type != "GEOMETRY":
+        raise _Unsupported(f"(Attribute) reads a {node.attribute_type.lower().replace('_', ' ')} attribute; "
+                           "Motion Effects reads geometry attributes")
+    name = node.attribute_name
+    data = rd.corner(("ATTR", name), node, f"attribute '{name}'" if name else "an attribute without a name")
+    data = data if data is not None else np.zeros((1, 3, 5))
+    if out.identifier == "Fac":
+        return sn.Corner(data, "FLOAT", slice(3, 4), name)
+    if out.identifier == "Alpha":
+        return sn.Corner(data, "FLOAT", slice(4, 5), name)
+    return sn.Corner(data, "VECTOR" if out.identifier == "Vector" else "COLOR", slice(0, 3), name)
+
+
+# Separate / Combine nodes: bl_idname -> (mode or None for the node's own, kind of the colour side)
+_SEPCOMB = {"ShaderNodeSeparateColor": (None, "COLOR"), "ShaderNodeCombineColor": (None, "COLOR"),
+            "ShaderNodeSeparateXYZ": ("RGB", "VECTOR"), "ShaderNodeCombineXYZ": ("RGB", "VECTOR"),
+            "ShaderNodeSeparateRGB": ("RGB", "COLOR"), "ShaderNodeCombineRGB": ("RGB", "COLOR"),
+            "ShaderNodeSeparateHSV": ("HSV", "COLOR"), "ShaderNodeCombineHSV": ("HSV", "COLOR")}
+
+
+def _sepcomb_mode(node):
+    mode, kind = _SEPCOMB[node.bl_idname]
+    mode = mode or node.mode
+    if mode not in ("RGB", "HSV", "HSL"):
+        raise _Unsupported(f"has mode {mode}, which Motion Effects does not evaluate")
+    return mode, kind
+
+
+def _read_separate(rd, node, out, depth):
+    mode, kind = _sepcomb_mode(node)
+    index = [o.identifier for o in node.outputs].index(out.identifier)
+    return sn.Separate(mode, rd.expr(node.inputs[0], kind, depth), index)
+
+
+def _read_combine(rd, node, out, depth):
+    mode, kind = _sepcomb_mode(node)
+    return sn.Combine(mode, *(rd.expr(node.inputs[i], "FLOAT", depth) for i in range(3)), kind=kind)
+
+
+def _read_bump(rd, node, out, depth):
+    normal = _normal(node, rd)
+    return sn.Bump(rd.inp(node, "Strength", "FLOAT", depth), rd.inp(node, "Distance", "FLOAT", depth),
+                   rd.inp(node, "Height", "FLOAT", depth), normal, invert=node.invert)
+
+
+_NORMAL_READERS = {"ShaderNodeNormalMap": _read_normal_map, "ShaderNodeBump": _read_bump}
+
+
 def _normal(node, rd):
-    """The shader node for a BSDF's Normal input, or None (the surface's own normal): a Normal Map
-    is evaluated, anything else linked there (bump, ...) gives one warning and the own normal."""
+    """The shader node for a BSDF's (or a Bump's) Normal input, or None (the surface's own normal): a
+    Normal Map or a Bump is evaluated, anything else linked there gives one warning and the own
+    normal."""
     s = node.inputs.get("Normal")
     if s is None or not s.is_linked:
         return None
     src = s.links[0].from_node
-    if src.bl_idname != "ShaderNodeNormalMap":
+    reader = _NORMAL_READERS.get(src.bl_idname)
+    if reader is None or src.mute:
         rd.warn(f"node '{src.name}' ({src.bl_idname}) linked into '{node.name}' input 'Normal' is not "
                 "evaluated by Motion Effects; using the surface's own normal")
         return None
     try:
-        return _read_normal_map(rd, src, s.links[0].from_socket, 1)
+        return reader(rd, src, s.links[0].from_socket, 1)
     except _Unsupported as e:
         rd.warn(f"node '{src.name}' {e}; using the surface's own normal")
         return None
@@ -206,14 +257,16 @@ _NODE_READERS = {
     "ShaderNodeValue": _read_value, "ShaderNodeRGB": _read_rgb, "ShaderNodeUVMap": _read_uv_map,
     "ShaderNodeVertexColor": _read_color_attribute, "ShaderNodeTexImage": _read_image,
     "ShaderNodeMix": _read_mix, "ShaderNodeMixRGB": _read_mix, "ShaderNodeValToRGB": _read_ramp,
-    "ShaderNodeMath": _read_math, "ShaderNodeHueSaturation": _read_hsv,
+    "ShaderNodeMath": _read_math, "ShaderNodeHueSaturation": _read_hsv, "ShaderNodeAttribute": _read_attribute,
+    **{k: (_read_separate if "Separate" in k else _read_combine) for k in _SEPCOMB},
 }
 
 
 def corner_keys(ob) -> frozenset:
     """The per-corner data the shader nodes of ob's materials read (engine.meshes.read_corners keys):
     UV maps of UV Map nodes and of Image Textures without a linked Vector (the active render map,
-    ''), colour attributes of Color Attribute nodes, tangents of tangent-space Normal Maps."""
+    ''), colour attributes of Color Attribute nodes, tangents of tangent-space Normal Maps, the
+    named attributes of Attribute nodes (geometry type)."""
     keys = set()
     for slot in ob.material_slots:
         mat = slot.material
@@ -228,6 +281,8 @@ def corner_keys(ob) -> frozenset:
                 keys.add(("COLOR", n.layer_name))
             elif n.bl_idname == "ShaderNodeNormalMap" and n.space == "TANGENT":
                 keys.add(("TANGENT", n.uv_map))
+            elif n.bl_idname == "ShaderNodeAttribute" and n.attribute_type == "GEOMETRY" and n.attribute_name:
+                keys.add(("ATTR", n.attribute_name))
     return frozenset(keys)
 
 
@@ -401,7 +456,23 @@ def read_material(mat, emission_only: bool, warn=None, corners=None, frame=None)
         return Material(shader="DIFFUSE", base_color=tuple(mat.diffuse_color[:3]), emission_only=emission_only,
                         name=name)
     res.name = name
+    _set_bump_model(res, mat)
     return res
+
+
+def _set_bump_model(res, mat):
+    """Cycles' bump shadowing of this Blender version and the material's Bump Map Correction
+    (Material.bump_model, bump_correction) on every surface of res."""
+    cyc = getattr(mat, "cycles", None)
+    correction = bool(getattr(cyc, "use_bump_map_correction", True))
+    model = "4.5" if tuple(bpy.app.version[:2]) >= (4, 5) else "4.2"
+    stack = [res]
+    while stack:
+        m = stack.pop()
+        if isinstance(m, MixMaterial):
+            stack += [m.a, m.b]
+        else:
+            m.bump_model, m.bump_correction = model, correction
 
 
 def read_world(scene, warnings: list):

@@ -244,7 +244,10 @@ def write_movie(path, colors, size=(32, 16)):
         se = sc.sequence_editor_create()
         strips = se.strips if hasattr(se, "strips") else se.sequences     # 'sequences' before 4.4
         for k, c in enumerate(colors):
-            s = strips.new_effect(name=f"c{k}", type="COLOR", channel=1, frame_start=1 + k, length=1)
+            try:
+                s = strips.new_effect(name=f"c{k}", type="COLOR", channel=1, frame_start=1 + k, length=1)
+            except TypeError:                                                  # before 4.4: an end frame
+                s = strips.new_effect(name=f"c{k}", type="COLOR", channel=1, frame_start=1 + k, frame_end=2 + k)
             s.color = c
         sc.render.use_sequencer = True
         set_media_type(sc.render.image_settings, "VIDEO")

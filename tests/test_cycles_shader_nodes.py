@@ -258,3 +258,110 @@ def test_movie_frame_matches_cycles(empty_scene, tmp_path):
         err, noise, warnings = _compare(empty_scene, tmp_path)
         assert not warnings
         assert err < 0.02 + 2.0 * noise, (frame, err, noise)
+
+
+def _attribute(ob, name, data_type, domain, fn):
+    """A generic attribute on ob's mesh: fn(positions (k, 3) of its domain's elements: vertices,
+    face centres or corner vertices) -> (k,) or (k, c) values."""
+    me = ob.data
+    attr = me.attributes.new(name=name, type=data_type, domain=domain)
+    co = np.empty(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", co)
+    co = co.reshape(-1, 3).astype(np.float64)
+    if domain == "FACE":
+        co = np.array([p.center[:] for p in me.polygons])
+    elif domain == "CORNER":
+        vi = np.empty(len(me.loops), np.int32)
+        me.loops.foreach_get("vertex_index", vi)
+        co = co[vi]
+    prop = "value" if data_type == "FLOAT" else ("color" if "COLOR" in data_type else "vector")
+    attr.data.foreach_set(prop, np.asarray(fn(co), np.float32).ravel())
+    return attr
+
+
+def _attr_node(nt, name):
+    node = nt.nodes.new("ShaderNodeAttribute")
+    node.attribute_type = "GEOMETRY"
+    node.attribute_name = name
+    return node
+
+
+def test_separate_combine_color_and_xyz_match_cycles(empty_scene, tmp_path):
+    """Color Attribute -> Separate Color (HSV) -> hue halved by a Math node -> Combine Color (HSV) ->
+    Base Color; the same colour through Separate XYZ -> Combine XYZ (channels swapped) -> Separate
+    Color (RGB) green -> Roughness."""
+    mat = _principled("SepComb")
+    nt = mat.node_tree
+    bsdf = nt.nodes["Principled BSDF"]
+    attr = nt.nodes.new("ShaderNodeVertexColor")
+    attr.layer_name = "Paint"
+    sep = nt.nodes.new("ShaderNodeSeparateColor")
+    sep.mode = "HSV"
+    half = nt.nodes.new("ShaderNodeMath")
+    half.operation = "MULTIPLY"
+    half.inputs[1].default_value = 0.5
+    comb = nt.nodes.new("ShaderNodeCombineColor")
+    comb.mode = "HSV"
+    _link(mat, attr.outputs["Color"], sep.inputs["Color"])
+    _link(mat, sep.outputs[0], half.inputs[0])
+    _link(mat, half.outputs[0], comb.inputs[0])
+    _link(mat, sep.outputs[1], comb.inputs[1])
+    _link(mat, sep.outputs[2], comb.inputs[2])
+    _link(mat, comb.outputs["Color"], bsdf.inputs["Base Color"])
+    sxyz = nt.nodes.new("ShaderNodeSeparateXYZ")
+    cxyz = nt.nodes.new("ShaderNodeCombineXYZ")
+    srgb = nt.nodes.new("ShaderNodeSeparateColor")
+    _link(mat, attr.outputs["Color"], sxyz.inputs["Vector"])
+    _link(mat, sxyz.outputs["X"], cxyz.inputs["Y"])
+    _link(mat, sxyz.outputs["Y"], cxyz.inputs["Z"])
+    _link(mat, sxyz.outputs["Z"], cxyz.inputs["X"])
+    _link(mat, cxyz.outputs["Vector"], srgb.inputs["Color"])
+    _link(mat, srgb.outputs[1], bsdf.inputs["Roughness"])      # the colour's red channel
+    ob = _lit_sphere(empty_scene, mat)
+    _corner_colors(ob, "Paint", lambda p: np.stack([0.5 + 0.4 * p[:, 0], 0.4 + 0.3 * p[:, 1],
+                                                    0.3 + 0.25 * p[:, 2]], axis=1))
+    err, noise, warnings = _compare(empty_scene, tmp_path)
+    assert not warnings
+    assert err < 0.02 + 2.0 * noise, (err, noise)
+
+
+def test_attribute_node_matches_cycles(empty_scene, tmp_path):
+    """Attribute nodes: a face-domain vector attribute's Color into Base Color, a point-domain float
+    attribute's Fac through a Math node into Roughness."""
+    mat = _principled("Attrs")
+    nt = mat.node_tree
+    bsdf = nt.nodes["Principled BSDF"]
+    tint, rough = _attr_node(nt, "tint"), _attr_node(nt, "rough")
+    ma = nt.nodes.new("ShaderNodeMath")
+    ma.operation = "MULTIPLY_ADD"
+    ma.inputs[1].default_value, ma.inputs[2].default_value = 0.6, 0.2
+    _link(mat, tint.outputs["Color"], bsdf.inputs["Base Color"])
+    _link(mat, rough.outputs["Fac"], ma.inputs[0])
+    _link(mat, ma.outputs[0], bsdf.inputs["Roughness"])
+    ob = _lit_sphere(empty_scene, mat)
+    _attribute(ob, "tint", "FLOAT_VECTOR", "FACE", lambda p: np.stack([0.5 + 0.4 * np.sign(p[:, 0]) * p[:, 0] ** 2,
+                                                                      0.3 + 0.2 * p[:, 1], 0.4 + 0.3 * p[:, 2]], 1))
+    _attribute(ob, "rough", "FLOAT", "POINT", lambda p: 0.5 + 0.5 * p[:, 0] * p[:, 1])
+    err, noise, warnings = _compare(empty_scene, tmp_path)
+    assert not warnings
+    assert err < 0.02 + 2.0 * noise, (err, noise)
+
+
+@pytest.mark.parametrize("invert", [False, True])
+def test_bump_matches_cycles(empty_scene, tmp_path, invert):
+    """A Bump node (strength 0.8, distance 0.25, optionally inverted) on a point attribute's waves
+    into the Principled Normal, under a low sun so that the bumps show."""
+    mat = _principled("Bumped", Roughness=0.4, **{"Base Color": (0.7, 0.55, 0.4)})
+    nt = mat.node_tree
+    h = _attr_node(nt, "height")
+    bump = nt.nodes.new("ShaderNodeBump")
+    bump.inputs["Strength"].default_value = 0.8
+    bump.inputs["Distance"].default_value = 0.25
+    bump.invert = invert
+    _link(mat, h.outputs["Fac"], bump.inputs["Height"])
+    _link(mat, bump.outputs["Normal"], nt.nodes["Principled BSDF"].inputs["Normal"])
+    ob = _lit_sphere(empty_scene, mat)
+    _attribute(ob, "height", "FLOAT", "POINT", lambda p: 0.5 + 0.5 * np.sin(7.0 * p[:, 0]) * np.cos(5.0 * p[:, 1]))
+    err, noise, warnings = _compare(empty_scene, tmp_path)
+    assert not warnings
+    assert err < 0.02 + 2.0 * noise, (err, noise)

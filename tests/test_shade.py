@@ -462,3 +462,29 @@ def test_per_fragment_inputs_reach_the_bsdf_through_shade(sky):
     np.testing.assert_allclose(shade(f, const, lights, world, cam),
                                shade(f, Material(base_color=(0.8, 0.4, 0.2), roughness=0.4), lights,
                                      world, cam), rtol=1e-12)
+
+
+def test_bump_shadowing_is_cycles_term():
+    """Cycles' bump_shadowing_term with the smooth normal +z, a bumped normal 30 degrees toward +x
+    and lights 60 and 100 degrees from +z toward +x (the latter below the smooth surface, above the
+    bumped one); worked by hand."""
+    from motion_effects.effects.shade import bump_shadowing
+    d = np.radians(30.0)
+    smooth = np.tile([0.0, 0.0, 1.0], (3, 1))
+    normal = np.array([[np.sin(d), 0.0, np.cos(d)]] * 2 + [[0.0, 0.0, 1.0]])
+    phi = np.radians([60.0, 100.0, 100.0])
+    l = np.stack([np.sin(phi), np.zeros(3), np.cos(phi)], axis=1)
+    # 4.5: rejected below the smooth surface (all lobes); diffuse x G1(tan^2(30) / 8, cos 60)
+    every, diffuse = bump_shadowing(smooth, normal, l, "4.5", True)
+    g1 = 1.0 / (1.0 + 0.5 * (np.sqrt(1.0 + (1.0 / 24.0) * 3.0) - 1.0))
+    np.testing.assert_allclose(every, [1.0, 0.0, 1.0], atol=0)
+    np.testing.assert_allclose((every * diffuse)[:2], [g1, 0.0], rtol=1e-14)
+    assert diffuse[2] == 1.0 and every[2] == 1.0          # the normal not replaced: no term
+    every, diffuse = bump_shadowing(smooth, normal, l, "4.5", False)
+    np.testing.assert_allclose(diffuse, 1.0, atol=0)
+    # 4.2: g = cos 60 / (cos 30 cos 30) = 2/3 -> g + g^2 - g^3 = 22/27; below: 0; diffuse only
+    every, diffuse = bump_shadowing(smooth, normal, l, "4.2", True)
+    np.testing.assert_allclose(every, 1.0, atol=0)
+    np.testing.assert_allclose(diffuse, [22.0 / 27.0, 0.0, 1.0], rtol=1e-14)
+    _, diffuse = bump_shadowing(smooth, normal, l, "4.2", False)
+    np.testing.assert_allclose(diffuse, [1.0, 0.0, 1.0], rtol=1e-14)

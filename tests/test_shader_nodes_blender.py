@@ -187,3 +187,72 @@ def test_movie_texture_reads_the_current_frame(empty_scene, tmp_path):
             got = TextureCache().rgb(m.base_color_texture, uv)
             np.testing.assert_allclose(got, [want, want], atol=1e-6, err_msg=f"cyclic {cyclic} frame {frame}")
     assert not clip.is_dirty and len(bpy.data.images) == n_images
+
+
+def test_attribute_node_data_is_cycles_outputs(empty_scene):
+    """engine.meshes.read_corners ('ATTR', name): Color/Vector, Fac and Alpha as Cycles' Attribute
+    node gives them, for each attribute type and domain, on a quad's two triangles."""
+    from motion_effects.engine import meshes
+    bpy.ops.mesh.primitive_plane_add(size=2.0)
+    me = bpy.context.object.data
+    me.calc_loop_triangles()
+    tri = np.empty(6, np.int32)
+    me.loop_triangles.foreach_get("vertices", tri)
+    loops = np.empty(6, np.int32)
+    me.loop_triangles.foreach_get("loops", loops)
+    vals = {"f": ("FLOAT", "POINT", "value", np.array([0.1, 0.2, 0.3, 0.4])),
+            "uv2": ("FLOAT2", "CORNER", "vector", np.arange(8, dtype=float).reshape(4, 2) / 10.0),
+            "vec": ("FLOAT_VECTOR", "FACE", "vector", np.array([[0.3, 0.6, 1.2]])),
+            "col": ("FLOAT_COLOR", "POINT", "color", np.array([[0.1, 0.2, 0.3, 0.5]] * 2 + [[0.9, 0.6, 0.3, 0.25]] * 2)),
+            "i": ("INT", "FACE", "value", np.array([7])), "b": ("BOOLEAN", "POINT", "value", np.array([1, 0, 1, 0]))}
+    for name, (t, dom, prop, v) in vals.items():
+        a = me.attributes.new(name=name, type=t, domain=dom)
+        a.data.foreach_set(prop, v.astype(bool if t == "BOOLEAN" else (np.int32 if t == "INT" else np.float32)).ravel())
+    got = meshes.read_corners(me, 2, {("ATTR", k) for k in vals} | {("ATTR", "nope")})
+    assert ("ATTR", "nope") not in got
+    f = vals["f"][3][tri].reshape(2, 3)
+    np.testing.assert_allclose(got[("ATTR", "f")], np.stack([f, f, f, f, np.ones_like(f)], -1), atol=1e-7)
+    uv = vals["uv2"][3][loops].reshape(2, 3, 2)
+    np.testing.assert_allclose(got[("ATTR", "uv2")], np.concatenate([uv, np.zeros((2, 3, 1)), uv[..., :1],
+                                                                     np.ones((2, 3, 1))], -1), atol=1e-7)
+    np.testing.assert_allclose(got[("ATTR", "vec")], np.tile([0.3, 0.6, 1.2, 0.7, 1.0], (2, 3, 1)), atol=1e-7)
+    c = vals["col"][3][tri].reshape(2, 3, 4)
+    np.testing.assert_allclose(got[("ATTR", "col")], np.concatenate([c[..., :3], c[..., :3].mean(-1, keepdims=True),
+                                                                     c[..., 3:]], -1), atol=1e-7)
+    np.testing.assert_allclose(got[("ATTR", "i")], np.tile([7.0, 7.0, 7.0, 7.0, 1.0], (2, 3, 1)), atol=0)
+    b = vals["b"][3][tri].reshape(2, 3).astype(float)
+    np.testing.assert_allclose(got[("ATTR", "b")][..., 3], b, atol=0)
+
+
+def test_separate_combine_attribute_and_bump_are_read(empty_scene):
+    mat, nt, bsdf = _tree("Nodes")
+    attr = nt.nodes.new("ShaderNodeAttribute")
+    attr.attribute_name = "h"
+    sep = nt.nodes.new("ShaderNodeSeparateColor")
+    sep.mode = "HSL"
+    comb = nt.nodes.new("ShaderNodeCombineXYZ")
+    nt.links.new(attr.outputs["Color"], sep.inputs["Color"])
+    nt.links.new(sep.outputs[2], comb.inputs["Z"])
+    nt.links.new(comb.outputs["Vector"], bsdf.inputs["Base Color"])
+    bump = nt.nodes.new("ShaderNodeBump")
+    bump.invert = True
+    nt.links.new(attr.outputs["Fac"], bump.inputs["Height"])
+    nm = nt.nodes.new("ShaderNodeNormalMap")
+    nt.links.new(nm.outputs["Normal"], bump.inputs["Normal"])
+    nt.links.new(bump.outputs["Normal"], bsdf.inputs["Normal"])
+    assert ("ATTR", "h") in shading.corner_keys(types.SimpleNamespace(material_slots=[types.SimpleNamespace(material=mat)]))
+    data = np.zeros((1, 3, 5))
+    data[0, :, :] = (0.2, 0.4, 0.6, 0.4, 1.0)
+    tangents = np.tile([1.0, 0.0, 0.0, 1.0], (1, 3, 1))
+    m, warnings = _read(mat, {("ATTR", "h"): data, ("TANGENT", ""): tangents})
+    assert not warnings, warnings
+    base, normal = m.inputs["base_color"], m.inputs["normal"]
+    assert isinstance(base, sn.Convert) and base.node.kind == "VECTOR"       # Combine XYZ into a colour
+    assert isinstance(base.node, sn.Combine) and isinstance(base.node.c, sn.Separate) and base.node.c.mode == "HSL"
+    assert isinstance(normal, sn.Bump) and normal.invert and isinstance(normal.normal, sn.NormalMap)
+    fr = _Corners(face=np.zeros(1, np.int32), bary=np.array([[1.0, 0.0, 0.0]]))
+    np.testing.assert_allclose(base.evaluate(sn.Env(fr)), [[0.0, 0.0, 0.4]], atol=1e-12)   # lightness 0.4
+    # an object attribute is one warning naming the node, and the input's own value
+    attr.attribute_type = "OBJECT"
+    m, warnings = _read(mat, {("ATTR", "h"): data, ("TANGENT", ""): tangents})
+    assert any("(Attribute) reads a object attribute" in w for w in warnings), warnings

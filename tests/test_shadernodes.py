@@ -207,3 +207,69 @@ def test_normal_map_follows_svm_node_normal_map():
     np.testing.assert_allclose(nm((0.5, 1.0, 0.5)), (0.0, 1.0, 0.0), atol=1e-15)
     np.testing.assert_allclose(nm((0.5, 1.0, 0.5), sign=-1.0), (0.0, -1.0, 0.0), atol=1e-15)
     np.testing.assert_allclose(nm((0.5, 0.5, 0.5)), (0.0, 0.0, 1.0), atol=1e-15)   # zero: the own normal
+
+
+def test_separate_and_combine_color_are_cycles():
+    c = sn.Value((0.2, 0.4, 0.6), "COLOR")
+    # HSL by hand: max 0.6 (blue), min 0.2, l 0.4, s 0.4 / 0.8, h (r - g) / 0.4 + 4 = 3.5 sixths
+    want = {"RGB": (0.2, 0.4, 0.6), "HSV": (7.0 / 12.0, 2.0 / 3.0, 0.6), "HSL": (7.0 / 12.0, 0.5, 0.4)}
+    for mode, hsx in want.items():
+        got = [float(_val(sn.Separate(mode, c, k))[0]) for k in range(3)]
+        np.testing.assert_allclose(got, hsx, atol=1e-15, err_msg=mode)
+        back = sn.Combine(mode, *(sn.Value(x, "FLOAT") for x in hsx))
+        np.testing.assert_allclose(_val(back)[0], (0.2, 0.4, 0.6), atol=1e-15, err_msg=mode)
+    # grey and red: the achromatic case, and a hue at 0
+    np.testing.assert_allclose(sn.rgb_to_hsl(np.array([[0.3, 0.3, 0.3], [1.0, 0.0, 0.0]])),
+                               [[0.0, 0.0, 0.3], [0.0, 1.0, 0.5]], atol=1e-15)
+    # no clamping: Combine RGB of out-of-range values keeps them; Combine XYZ is a vector
+    v = sn.Combine("RGB", sn.Value(-1.0, "FLOAT"), sn.Value(2.5, "FLOAT"), sn.Value(0.0, "FLOAT"), kind="VECTOR")
+    assert v.kind == "VECTOR" and _val(v)[0].tolist() == [-1.0, 2.5, 0.0]
+    assert float(_val(sn.Separate("RGB", v, 1))[0]) == 2.5
+
+
+def _bump_case(facing=1, invert=False, strength=1.0, distance=0.5):
+    """A triangle (0,0,0), (2,0,0), (0,1,0) in the plane z = 0, normal +z, with a height linear over
+    it, h = 0.3 x + 0.2 y, as per-corner data; fragments at three points inside it."""
+    import types
+    corners = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    height = sn.Corner((0.3 * corners[:, 0] + 0.2 * corners[:, 1])[None, :, None], "FLOAT", slice(0, 1), "h")
+    bary = np.array([[0.6, 0.2, 0.2], [0.2, 0.7, 0.1], [1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0]])
+    fr = _Frags(np.zeros(3), bary, position=bary @ corners)
+    fr.facing[:] = facing
+    fr.time = np.zeros(3)
+    motion = types.SimpleNamespace(times=np.array([0.0]), positions=corners[None], faces=np.array([[0, 1, 2]]))
+    node = sn.Bump(sn.Value(strength, "FLOAT"), sn.Value(distance, "FLOAT"), height, invert=invert)
+    return node.evaluate(sn.Env(fr, motion=motion))
+
+
+@pytest.mark.parametrize("invert", [False, True])
+def test_bump_of_a_linear_height_is_the_surface_gradient(invert):
+    """For a height linear over the triangle Cycles' finite differences are exact: the normal is
+    normalize(N - distance grad h) (distance negated by Invert), whatever the step."""
+    d = -0.5 if invert else 0.5
+    want = np.array([-0.3 * d, -0.2 * d, 1.0]) / np.sqrt(1.0 + 0.13 * d * d)
+    np.testing.assert_allclose(_bump_case(invert=invert), np.tile(want, (3, 1)), atol=1e-12)
+
+
+def test_bump_strength_back_faces_and_a_flat_height():
+    n = np.array([0.0, 0.0, 1.0])
+    full = np.array([-0.15, -0.1, 1.0]) / np.sqrt(1.0 + 0.13 * 0.25)
+    half = 0.3 * full + 0.7 * n
+    np.testing.assert_allclose(_bump_case(strength=0.3), np.tile(half / np.linalg.norm(half), (3, 1)), atol=1e-12)
+    np.testing.assert_allclose(_bump_case(strength=-2.0), np.tile(n, (3, 1)), atol=1e-15)     # clamped to 0
+    # a back face: evaluated on the flipped normal as Cycles does; returned in the fragment's own
+    # orientation (SHADE flips it), so the seen normal is -(N + d grad h) normalised
+    back = np.array([0.15, 0.1, 1.0]) / np.sqrt(1.0 + 0.13 * 0.25)
+    np.testing.assert_allclose(_bump_case(facing=-1), np.tile(back, (3, 1)), atol=1e-12)
+    np.testing.assert_allclose(_bump_case(distance=0.0), np.tile(n, (3, 1)), atol=1e-15)
+
+
+def test_triangle_edges_are_posed_at_the_fragment_time():
+    import types
+    p0 = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    motion = types.SimpleNamespace(times=np.array([1.0, 3.0]), positions=np.stack([p0, 3.0 * p0 + 1.0]),
+                                   faces=np.array([[0, 1, 2]]))
+    fr = types.SimpleNamespace(face=np.zeros(2, np.int32), time=np.array([2.0, 5.0]))
+    e1, e2 = sn.triangle_edges(fr, motion)
+    np.testing.assert_allclose(e1, [[2.0, 0.0, 0.0], [3.0, 0.0, 0.0]], atol=1e-15)    # halfway; held after
+    np.testing.assert_allclose(e2, [[0.0, 2.0, 0.0], [0.0, 3.0, 0.0]], atol=1e-15)
