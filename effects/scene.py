@@ -123,7 +123,10 @@ class Light:
     Sizes (soft shadows, effects/shadows.py): radius of a point or spot light's sphere; angle, the
     sun disc's full angle (radians); an area light's shape ('SQUARE', 'RECTANGLE', 'DISK',
     'ELLIPSE'), size (x) and size_y, along axis_x and axis_y (world vectors of the light object's
-    local x and y axes, its scale included)."""
+    local x and y axes, its scale included).  soft_falloff: Blender's Soft Falloff of a point or
+    spot light with a radius (Cycles then samples a disk of that radius facing the point, not the
+    sphere: the near field falls off more softly); False here (a sphere, the point's irradiance),
+    engine/camera.py reads Blender's (default on)."""
 
     type: str
     position: tuple = (0.0, 0.0, 0.0)
@@ -139,6 +142,7 @@ class Light:
     shape: str = "SQUARE"
     axis_x: tuple = (1.0, 0.0, 0.0)
     axis_y: tuple = (0.0, 1.0, 0.0)
+    soft_falloff: bool = False
 
 
 @dataclass

@@ -7,6 +7,10 @@ Light units (Blender's, documented here because every number in a comparison dep
   I = P / (4 pi) W/sr, so irradiance at distance d and incidence angle theta is I cos(theta) / d^2.
   SPOT multiplies by its cone mask: 0 outside the half angle spot_size / 2, smoothstep over the
   inner fraction spot_blend of (1 - cos(half angle)) as in Cycles; the cone does not change I.
+  A spot with a radius and soft shadows takes the cone per shadow ray, from each sampled point of
+  its sphere (as Cycles evaluates it per light sample: a softer edge); with shadows off, or one
+  shadow sample, from its centre.  A point or spot light with a radius and Soft Falloff (Blender's
+  default) is a disk facing the point for Cycles: irradiance x d^2 / (d^2 + r^2).
 - SUN: strength is irradiance in W/m^2 on a surface facing it: E = S cos(theta).
 - AREA: a one-sided Lambertian emitter facing `direction`, at distances large against its size;
   radiance P / (pi A) over its area A (its power P leaves through the hemisphere), hence
@@ -106,8 +110,19 @@ def spot_mask(light, l_to_surface: np.ndarray) -> np.ndarray:
     return np.where(t > 0, m, 0.0)
 
 
-def light_irradiance(light, positions: np.ndarray, normals: np.ndarray):
-    """Per point: (E (n, 3) irradiance on the surface incl. cos theta, l (n, 3) unit direction to light)."""
+def spot_reach(light, positions: np.ndarray) -> np.ndarray:
+    """(n,) bool: where some point of a spot light's sphere of `radius` sees the point inside its
+    cone (the centre's angle off the axis below the half angle plus the sphere's angular radius)."""
+    axis, _ = _unit(np.asarray(light.direction, dtype=np.float64))
+    d, dist = _unit(positions - np.asarray(light.position, dtype=np.float64))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        spread = np.arcsin(np.clip(float(light.radius) / np.where(dist > 0, dist, 1.0), 0.0, 1.0))
+    return np.arccos(np.clip(d @ axis, -1.0, 1.0)) < 0.5 * float(light.spot_size) + spread + 1e-9
+
+
+def light_irradiance(light, positions: np.ndarray, normals: np.ndarray, cone: bool = True):
+    """Per point: (E (n, 3) irradiance on the surface incl. cos theta, l (n, 3) unit direction to light).
+    cone=False leaves a spot light's cone out (the shadow rays apply it per ray)."""
     typ = light.type
     color = np.asarray(light.color, dtype=np.float64) * float(light.energy)
     if typ == "SUN":
@@ -126,8 +141,13 @@ def light_irradiance(light, positions: np.ndarray, normals: np.ndarray):
         intensity = np.maximum(-(l @ axis), 0.0) / np.pi
     else:
         intensity = np.full(positions.shape[0], 1.0 / _FOUR_PI)
-        if typ == "SPOT":
+        if typ == "SPOT" and cone:
             intensity = intensity * spot_mask(light, -l)
+    r = float(getattr(light, "radius", 0.0)) if typ != "AREA" else 0.0
+    if r > 0.0 and getattr(light, "soft_falloff", False):
+        # Cycles' soft falloff samples a disk of the radius facing the point: its irradiance is
+        # the small source's x d^2 / (d^2 + r^2) (the disk's cone, pi sin^2 x cos over pi r^2)
+        intensity = intensity * (d2 / (d2 + r * r))
     with np.errstate(divide="ignore", invalid="ignore"):
         e = np.where(d2 > 0, intensity * cos / np.where(d2 > 0, d2, 1.0), 0.0)
     return e[:, None] * color, l
@@ -206,11 +226,16 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
     world = world_color if isinstance(world_color, World) else World(color=tuple(world_color))
     out = world.reflected(bsdf, nrm, v)
     for k, light in enumerate(lights):
-        e, l = light_irradiance(light, p, nrm)
+        # a spot light with a radius and soft shadows: its cone is applied per shadow ray, from each
+        # sampled point of the light, which softens the cone's edge as Cycles does
+        per_ray = shadows is not None and shadows.cone_per_ray(light)
+        e, l = light_irradiance(light, p, nrm, cone=not per_ray)
         cos_nl = np.einsum("ij,ij->i", nrm, l)
         lit = cos_nl > 0.0
         if shadows is not None:
             lit &= e.max(axis=1) > 0.0            # no rays where the light adds nothing
+            if per_ray:
+                lit &= spot_reach(light, p)
         if not lit.any():
             continue
         if shadows is not None:

@@ -19,11 +19,14 @@ bound on how far the float32 triangle and the float32 origin can lie from the fl
 Soft shadows: a light with a size is sampled at `samples` points per fragment on a stratified grid
 (m x m, m = ceil(sqrt(samples))) shifted per fragment by a hash of its pixel sample, the light and
 its time (deterministic, the same in every band): the sun over the cone of its angle, point and spot
-lights over the cone their sphere of `radius` subtends (uniform in solid angle, as Cycles samples
-them), area lights over their square, rectangle, disk or ellipse (uniform in area, each ray weighted
-by cos at the light x cos at the surface / distance^2).  The fragment's visibility is the fraction
-of its rays that reach the light; SHADE multiplies the light's small-source contribution by it
-(exact for hard shadows; for a soft one it takes the shadowed fraction as the same for every lobe).
+lights over the cone their sphere of `radius` subtends, or with soft_falloff (Blender's Soft Falloff)
+the disk of that radius facing the point (uniform in solid angle, as Cycles samples them), area
+lights over their square, rectangle, disk or ellipse (uniform in area, each ray weighted by cos at
+the light x cos at the surface / distance^2).  The fragment's visibility is the fraction of its rays
+that reach the light (for point and spot lights weighted by cos at the surface; a spot with a radius
+also takes its cone per ray, from the ray's point of the light: cone_per_ray); SHADE multiplies the
+light's small-source contribution by it (exact for hard shadows; for a soft one it takes the
+shadowed fraction as the same for every lobe).
 For an area light the factor is the sampled irradiance through the unblocked rays over the
 small-source irradiance from its centre, so a large or near area light gets its true (near-field)
 irradiance, not only its shadow.  A light of size 0 casts one ray to its centre (a hard shadow).
@@ -189,17 +192,28 @@ class ShadowScene:
         return entry
 
     # -- the rays ----------------------------------------------------------------------------
+    def cone_per_ray(self, light) -> bool:
+        """True when `light` is a spot with a radius and several rays per fragment: visibility then
+        includes its cone, per ray (SHADE leaves it out of the small-source contribution)."""
+        return light.type == "SPOT" and float(light.radius) > 0.0 and self.samples > 1
+
     def visibility(self, frags, light_index: int, light, mask=None, normals=None) -> np.ndarray:
         """(n,) factor on `light`'s small-source contribution for each fragment (1 where mask is
         False): the fraction of the light that reaches it; for an area light with a size and given
         the (n, 3) shading normals, the sampled irradiance through the unblocked part over the
-        small-source one (the near field of a large light included, so it may exceed 1)."""
+        small-source one (the near field of a large light included, so it may exceed 1); for a
+        spot light with cone_per_ray, the mean over its rays of unblocked x the cone seen from the
+        ray's point of the light (the centre's cone for a fragment with no occluders here)."""
         t0 = _time.perf_counter()
         n = len(frags)
         vis = np.ones(n)
         idx = np.arange(n) if mask is None else np.flatnonzero(mask)
         if idx.size == 0:
             return vis
+        if self.cone_per_ray(light):
+            from .shade import spot_mask
+            to_p = np.asarray(frags.position, dtype=np.float64)[idx] - np.asarray(light.position, dtype=np.float64)
+            vis[idx] = spot_mask(light, _unit(to_p))
         obj = np.asarray(frags.obj)[idx]
         k_time = self.snap(np.asarray(frags.time)[idx])
         for k in np.unique(k_time):
@@ -237,6 +251,10 @@ class ShadowScene:
                     ^ np.uint64((light_index * 0x632BE59BD9B4E019) & 0xFFFFFFFFFFFFFFFF))
             u = stratified_points(n, self.samples, keys)
         dirs, dist, weight = self._light_rays(light, p, u if soft else None)
+        cone = None
+        if self.cone_per_ray(light):
+            from .shade import spot_mask
+            cone = spot_mask(light, -dirs.reshape(-1, 3)).reshape(dirs.shape[:2])
         near = None
         if weight is not None and nrm is not None:
             # the near field: irradiance cos_l cos_s / d^2 averaged over the light's area, against
@@ -257,6 +275,16 @@ class ShadowScene:
             occluded[ok] = np.asarray(res) >= 0
         self.n_rays += int(ok.sum())
         seen = (~occluded).reshape(n, kk).astype(np.float64)
+        if cone is not None:
+            seen = seen * cone
+        if weight is None and soft and light.type in ("POINT", "SPOT") and nrm is not None:
+            # the rays' share of the irradiance: each weighs cos at the surface (exactly 1 where
+            # nothing blocks and no cone cuts, so shadows on then changes no bit)
+            c = np.maximum(np.einsum("ikj,ij->ik", dirs, nrm), 0.0)
+            total = c.sum(axis=1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return np.where(total > 0, (c * seen).sum(axis=1) / np.where(total > 0, total, 1.0),
+                                seen.mean(axis=1))
         if weight is None:
             return seen.mean(axis=1)
         if near is not None:
@@ -316,6 +344,14 @@ class ShadowScene:
         r = float(light.radius)
         if u is None or r <= 0.0:
             return axis[:, None, :], d_c[:, None], None
+        if getattr(light, "soft_falloff", False):
+            # Cycles' soft falloff: a disk of `radius` facing the point, sampled uniformly in the
+            # solid angle it subtends (its cone), rays ending on the disk
+            cos_max = d_c / np.sqrt(d_c * d_c + r * r)
+            dirs = cone_directions(axis, cos_max, u)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                dist = np.where(cos_max[:, None] > 0, d_c[:, None] / np.einsum("ikj,ij->ik", dirs, axis), 0.0)
+            return dirs, np.maximum(dist, 0.0), None
         inside = d_c <= r
         with np.errstate(divide="ignore", invalid="ignore"):
             sin_max = np.where(inside, 0.0, r / np.where(inside, 1.0, d_c))

@@ -20,13 +20,14 @@ def read_light(ob) -> Optional[Light]:
     direction = direction / n if n > 0 else np.array([0.0, 0.0, -1.0])
     common = dict(position=tuple(m[:3, 3]), direction=tuple(direction), color=tuple(la.color),
                   energy=float(la.energy))
+    soft = bool(getattr(la, "use_soft_falloff", True))
     if la.type == "POINT":
-        return Light("POINT", radius=float(la.shadow_soft_size), **common)
+        return Light("POINT", radius=float(la.shadow_soft_size), soft_falloff=soft, **common)
     if la.type == "SUN":
         return Light("SUN", angle=float(la.angle), **common)
     if la.type == "SPOT":
         return Light("SPOT", radius=float(la.shadow_soft_size), spot_size=float(la.spot_size),
-                     spot_blend=float(la.spot_blend), **common)
+                     spot_blend=float(la.spot_blend), soft_falloff=soft, **common)
     if la.type == "AREA":
         return Light("AREA", size=float(la.size), size_y=float(la.size_y), shape=str(la.shape),
                      axis_x=tuple(m[:3, 0]), axis_y=tuple(m[:3, 1]), **common)

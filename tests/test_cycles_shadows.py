@@ -1,9 +1,9 @@
 """Shadows against Cycles direct light (DESIGN.md §8): the measure of tests/test_cycles_materials.py
 (relative RMSE over fully covered pixels within 2 % plus twice Cycles' two-seed noise) on scenes
 where one surface shadows another: a sphere over a plane under a sun, a point, a spot and an area
-light, the sun and the point light also with a size (6 degrees, a sphere of radius 0.4: soft
-shadows; a spot light with a radius is not compared: Cycles then softens its cone's edge too, which
-SHADE does not model, 19 % RMSE measured), and the glTF Fox (its own mesh and skin, one Principled
+light, the sun, the point and the spot light also with a size (6 degrees; radius 0.4 with Blender's
+Soft Falloff, and the spot also without it: soft shadows, and the spot's cone softened as Cycles
+takes it from each light sample), and the glTF Fox (its own mesh and skin, one Principled
 material) lit from above, so its body shadows its legs."""
 import math
 import pathlib
@@ -65,6 +65,20 @@ LIGHTS["spot"] = _spot
 LIGHTS["area_soft"] = _area
 LIGHTS["sun_soft"] = _soft_sun
 LIGHTS["point_soft"] = lambda s: setattr(LIGHTS["point"](s).data, "shadow_soft_size", 0.4)
+
+
+def _soft_spot(scene):
+    _spot(scene)
+    scene.objects["SPOT"].data.shadow_soft_size = 0.4
+
+
+def _sphere_spot(scene):
+    _soft_spot(scene)
+    scene.objects["SPOT"].data.use_soft_falloff = False      # a sphere light for Cycles
+
+
+LIGHTS["spot_soft"] = _soft_spot
+LIGHTS["spot_sphere"] = _sphere_spot
 
 
 @pytest.mark.parametrize("kind", sorted(LIGHTS))

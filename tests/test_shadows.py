@@ -83,10 +83,10 @@ def test_shadows_off_is_the_unshadowed_image_bit_for_bit_and_casts_no_rays():
     stats_off, stats_on = {}, {}
     off = render(_scene([plane, occ], [_sun()], shadows=False), dtype=np.float64, stats=stats_off)
     # the same plane alone (nothing to shadow it): shadows on changes no bit (visibility exactly 1, no acne)
-    alone = render(_scene([plane], [_sun(0.3), Light("POINT", position=(0.3, 0.2, 2.0), energy=50.0,
-                                                          radius=0.2)]), dtype=np.float64, stats=stats_on)
-    alone_off = render(_scene([plane], [_sun(0.3), Light("POINT", position=(0.3, 0.2, 2.0), energy=50.0,
-                                                              radius=0.2)], shadows=False), dtype=np.float64)
+    lights = [_sun(0.3), Light("POINT", position=(0.3, 0.2, 2.0), energy=50.0, radius=0.2),
+              Light("POINT", position=(-0.4, 0.1, 1.5), energy=30.0, radius=0.3, soft_falloff=True)]
+    alone = render(_scene([plane], lights), dtype=np.float64, stats=stats_on)
+    alone_off = render(_scene([plane], lights, shadows=False), dtype=np.float64)
     assert "n_shadow_rays" not in stats_off
     assert stats_on["n_shadow_rays"] > 0
     for name in off:
@@ -216,3 +216,48 @@ def test_a_large_area_light_near_a_surface_gives_its_exact_irradiance():
     exact = power / 4.0 * 4.0 * corner
     np.testing.assert_allclose(factor * small, exact, rtol=2e-3)
     assert abs(exact / small - 0.435) < 1e-3
+
+
+def test_soft_falloff_is_a_disk_facing_the_point():
+    """A point or spot light with a radius and Soft Falloff (Cycles samples a disk of that radius
+    facing the point): its unshadowed irradiance is the small source's x d^2 / (d^2 + r^2) exactly
+    (the disk's cone: pi sin^2 cos / (pi r^2)); without Soft Falloff (a sphere), the small source's."""
+    from motion_effects.effects.shade import light_irradiance
+    p = np.array([[0.0, 0.0, 0.0], [0.5, -0.2, 0.0]])
+    up = np.tile([0.0, 0.0, 1.0], (2, 1))
+    for typ in ("POINT", "SPOT"):
+        kw = dict(position=(0.1, 0.2, 1.5), direction=(0.0, 0.0, -1.0), energy=40.0, spot_size=2.5, spot_blend=0.0)
+        sphere, _ = light_irradiance(Light(typ, radius=0.6, **kw), p, up)
+        disk, _ = light_irradiance(Light(typ, radius=0.6, soft_falloff=True, **kw), p, up)
+        small, _ = light_irradiance(Light(typ, radius=0.0, **kw), p, up)
+        d2 = np.sum((p - np.array(kw["position"])) ** 2, axis=1)
+        np.testing.assert_allclose(disk, small * (d2 / (d2 + 0.36))[:, None], rtol=1e-15)
+        assert np.array_equal(sphere, small)
+
+
+def test_a_spot_with_a_radius_softens_its_cone_edge_through_its_rays():
+    """A spot of radius 0.3 (60 degree cone, blend 0) 1 above a plane: with soft shadows its cone is
+    taken from each sampled point of the light, so the edge is soft: lit a little outside the cone
+    its centre sees (where the hard spot gives exactly 0), a little dimmed inside it, and exactly
+    the hard spot's value well inside (every ray in the cone, nothing blocks)."""
+    from motion_effects.effects.shade import light_irradiance
+    plane = _grid("plane", -2, 2, -2, 2, 0.0)
+    sc = ShadowScene([(0, plane)], origin=(0.0, 0.0, 0.5), frame=0.0, samples=64)
+    half = math.radians(30.0)
+    edge = math.tan(half)                               # the cone's edge on the plane, from the centre
+    spot = Light("SPOT", position=(0.0, 0.0, 1.0), direction=(0.0, 0.0, -1.0), energy=50.0, radius=0.3,
+                 spot_size=2.0 * half, spot_blend=0.0)
+    hard = Light("SPOT", position=(0.0, 0.0, 1.0), direction=(0.0, 0.0, -1.0), energy=50.0, radius=0.0,
+                 spot_size=2.0 * half, spot_blend=0.0)
+    fr = _frags(plane, [(0.05, 0.0), (edge - 0.05, 0.0), (edge + 0.05, 0.0)])
+    fr.obj[:] = 0
+    fr.position = np.column_stack([[0.05, edge - 0.05, edge + 0.05], np.zeros(3), np.zeros(3)])
+    up = np.tile([0.0, 0.0, 1.0], (3, 1))
+    assert sc.cone_per_ray(spot) and not sc.cone_per_ray(hard)
+    vis = sc.visibility(fr, 0, spot, normals=up)
+    e_open, _ = light_irradiance(spot, fr.position, up, cone=False)
+    e_hard, _ = light_irradiance(hard, fr.position, up)
+    soft = e_open[:, 0] * vis
+    assert soft[0] == e_hard[0, 0]                                  # well inside: exactly the hard spot
+    assert 0.05 * e_hard[1, 0] < soft[1] < 0.95 * e_hard[1, 0]      # just inside: dimmed
+    assert e_hard[2, 0] == 0.0 and soft[2] > 0.02 * e_hard[1, 0]    # just outside: lit
