@@ -9,7 +9,8 @@ The fragments are the ball's closest hits at the current frame (effects.instant)
 is the surface model SHADE had until the Principled BSDF (Lambert + an uncoloured normalised
 Blinn-Phong lobe + uniform world), re-stated below in the same numpy style so both run on the same
 fragments in the same process; "after" is effects.shade.shade with a dielectric, a metal, a Mix of
-the two and two material slots.  Prints the machine, the one-off table build (first use per
+the two, two material slots, Roughness and Metallic varying per fragment (per-corner data, as a
+texture or Color Attribute linked there) and a Bump node on per-corner heights.  Prints the machine, the one-off table build (first use per
 process), the median seconds over --runs calls and ns per fragment, and the peak RSS.  Numbers are
 printed, never asserted.
 """
@@ -93,12 +94,26 @@ def main(argv=None):
     m = obj.material
     metal = Material(base_color=(0.9, 0.6, 0.3), metallic=1.0, roughness=0.3)
     slots = MaterialSlots([m, metal], np.arange(motion.n_faces) % 2)
+    # inputs that vary over the surface (as a texture or Color Attribute linked there would)
+    from motion_effects.effects import shadernodes as sn
+    rng = np.random.default_rng(20)
+
+    def per_corner(lo, hi):
+        return sn.Corner(rng.uniform(lo, hi, (motion.n_faces, 3, 1)), "FLOAT", slice(0, 1), "bench")
+    varying = Material(base_color=m.base_color, specular=m.specular,
+                       inputs={"roughness": per_corner(0.1, 0.9), "metallic": per_corner(0.0, 1.0)})
+    bumped = Material(base_color=m.base_color, roughness=m.roughness, specular=m.specular,
+                      inputs={"normal": sn.Bump(sn.Value(1.0, "FLOAT"), sn.Value(0.05, "FLOAT"),
+                                                per_corner(0.0, 1.0))})
     cases = [("before: Lambert + Blinn-Phong", lambda: _before(frags, m, snap.lights, world, snap.camera)),
              ("after: Principled dielectric", lambda: shade(frags, m, snap.lights, world, snap.camera)),
              ("after: Principled metal", lambda: shade(frags, metal, snap.lights, world, snap.camera)),
              ("after: Mix of the two", lambda: shade(frags, MixMaterial(0.5, m, metal), snap.lights, world,
                                                     snap.camera)),
-             ("after: two material slots", lambda: shade(frags, slots, snap.lights, world, snap.camera))]
+             ("after: two material slots", lambda: shade(frags, slots, snap.lights, world, snap.camera)),
+             ("after: roughness, metallic varying", lambda: shade(frags, varying, snap.lights, world, snap.camera)),
+             ("after: Bump on an attribute", lambda: shade(frags, bumped, snap.lights, world, snap.camera,
+                                                          motion=motion))]
     base = None
     for name, fn in cases:
         sec = _median(fn, args.runs)
