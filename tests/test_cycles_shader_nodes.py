@@ -365,3 +365,28 @@ def test_bump_matches_cycles(empty_scene, tmp_path, invert):
     err, noise, warnings = _compare(empty_scene, tmp_path)
     assert not warnings
     assert err < 0.02 + 2.0 * noise, (err, noise)
+
+
+def test_bump_from_an_image_matches_cycles(empty_scene, tmp_path):
+    """A Bump node (strength 0.8, distance 0.05) on a Non-Color image of smooth waves: a height that
+    is not linear over a triangle, so ours (the filtered texture's derivative) and Cycles (a finite
+    difference over a fraction of the pixel) differ a little."""
+    w, h = 128, 64
+    u, v = np.meshgrid((np.arange(w) + 0.5) / w, (np.arange(h) + 0.5) / h)
+    hh = 0.5 + 0.5 * np.sin(2.0 * np.pi * 4.0 * u) * np.cos(2.0 * np.pi * 3.0 * v)
+    img = bpy.data.images.new("Heights", w, h, float_buffer=True)
+    img.colorspace_settings.name = "Non-Color"
+    img.pixels.foreach_set(np.stack([hh, hh, hh, np.ones_like(hh)], 2).astype(np.float32).ravel())
+    mat = _principled("BumpImage", Roughness=0.4, **{"Base Color": (0.7, 0.55, 0.4)})
+    nt = mat.node_tree
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    bump = nt.nodes.new("ShaderNodeBump")
+    bump.inputs["Strength"].default_value = 0.8
+    bump.inputs["Distance"].default_value = 0.05
+    _link(mat, tex.outputs["Color"], bump.inputs["Height"])
+    _link(mat, bump.outputs["Normal"], nt.nodes["Principled BSDF"].inputs["Normal"])
+    _lit_sphere(empty_scene, mat)
+    err, noise, warnings = _compare(empty_scene, tmp_path)
+    assert not warnings
+    assert err < 0.02 + 2.0 * noise, (err, noise)
