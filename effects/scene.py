@@ -192,7 +192,8 @@ class RenderSettings:
                   its effect's fragments composited alone)
     memory_budget bytes the renderer's own arrays may use for one frame (None: unbounded)
     shadows       lights are occluded by the scene (effects/shadows.py); False: unshadowed lights
-    shadow_samples rays per fragment and light for a light with a size (soft shadows)
+    shadow_samples rays per pixel sample and light for a light with a size (soft shadows; the
+                  fragments one pixel sample blends share them, effects/shadows.py)
     """
 
     frame: float = 0.0

@@ -16,20 +16,33 @@ bound on how far the float32 triangle and the float32 origin can lie from the fl
 "Offset ray origin": the error bound dotted with |n|), here SELF_ERROR x 2^-24 x sum_i b_i |v_i|
 (camera-relative vertices v_i, barycentrics b_i), and by at least MIN_OFFSET x the scene's extent.
 
-Soft shadows: a light with a size is sampled at `samples` points per fragment on a stratified grid
-(m x m, m = ceil(sqrt(samples))) shifted per fragment by a hash of its pixel sample, the light and
-its time (deterministic, the same in every band): the sun over the cone of its angle, point and spot
-lights over the cone their sphere of `radius` subtends, or with soft_falloff (Blender's Soft Falloff)
-the disk of that radius facing the point (uniform in solid angle, as Cycles samples them), area
-lights over their square, rectangle, disk or ellipse (uniform in area, each ray weighted by cos at
-the light x cos at the surface / distance^2).  The fragment's visibility is the fraction of its rays
-that reach the light (for point and spot lights weighted by cos at the surface; a spot with a radius
-also takes its cone per ray, from the ray's point of the light: cone_per_ray); SHADE multiplies the
-light's small-source contribution by it (exact for hard shadows; for a soft one it takes the
-shadowed fraction as the same for every lobe).
+Soft shadows: a light with a size is sampled at `samples` points per pixel sample on a stratified
+grid (m x m strata, m = ceil(sqrt(samples))), each point shifted within its stratum per fragment by
+a hash of its pixel sample, the light and its time (deterministic, the same in every band).  The
+fragments of one pixel sample that one SHADE call gets (a blur's or trail's fragments over time,
+which the effect blends) share the strata (share_strata): with F of them each casts ceil(k / F) of
+the k strata, consecutive fragments in time taking runs of a spread order (strata_order), so the
+pixel sample casts about k rays in all, as a Cycles pixel sample casts one per time sample; a
+fragment alone (an instant image) casts all k.  The sun is sampled over the cone of its angle, point
+and spot lights over the cone their sphere of `radius` subtends, or with soft_falloff (Blender's Soft
+Falloff) the disk of that radius facing the point (uniform in solid angle, as Cycles samples them),
+area lights over their square, rectangle, disk or ellipse (uniform in area, each ray weighted by cos
+at the light x cos at the surface / distance^2).  The fragment's visibility is the fraction of its
+rays that reach the light (for point and spot lights weighted by cos at the surface; a spot with a
+radius also takes its cone per ray, from the ray's point of the light: cone_per_ray); SHADE
+multiplies the light's small-source contribution by it (exact for hard shadows; for a soft one it
+takes the shadowed fraction as the same for every lobe).
 For an area light the factor is the sampled irradiance through the unblocked rays over the
 small-source irradiance from its centre, so a large or near area light gets its true (near-field)
 irradiance, not only its shadow.  A light of size 0 casts one ray to its centre (a hard shadow).
+
+Pilot rays (pilot_strata): with 16 or more samples, a checkerboard of 8 strata spread over the
+light is cast first; a fragment whose pilots agree (the light wholly seen or wholly hidden, most
+fragments) takes that for every stratum, and only the others (in a penumbra) cast the rest.  This is
+exact wherever an occluder's outline that crosses the light also covers a pilot; it can miss an
+outline that clips only the gap between neighbouring pilots, so at the outer edge of a penumbra a
+fragment may read fully lit where the full grid would read slightly shadowed (measured against
+Cycles in tests/test_cycles_shadows.py).  It halves the rays of a soft light on a typical frame.
 """
 from __future__ import annotations
 
@@ -84,6 +97,51 @@ def stratified_points(n_frag: int, samples: int, keys: np.ndarray) -> np.ndarray
     return (grid[None, :, :] + shift[:, None, :]) % 1.0
 
 
+def strata_points(strata: np.ndarray, m: int, keys: np.ndarray) -> np.ndarray:
+    """(n, k, 2) points in [0, 1)^2 for the chosen strata (n, k) of the m x m grid (index i * m + j),
+    each the stratum's cell centre shifted on the torus by the per-fragment offset from `keys`: the
+    same points stratified_points gives those strata."""
+    g = (np.arange(m, dtype=np.float64) + 0.5) / m
+    shift = np.stack([_hash_uniform(keys, 0), _hash_uniform(keys, 1)], axis=1) / m
+    cell = np.stack([g[strata // m], g[strata % m]], axis=-1)
+    return (cell + shift[:, None, :]) % 1.0
+
+
+def strata_order(k: int) -> np.ndarray:
+    """The k strata in the order the fragments of one pixel sample take them (share_strata): by the
+    base-2 radical inverse of their position, so consecutive runs spread over the light."""
+    def radical(i):
+        r, f = 0.0, 0.5
+        while i:
+            r += f * (i & 1)
+            i >>= 1
+            f *= 0.5
+        return r
+    return np.argsort([radical(i) for i in range(k)], kind="stable").astype(np.int64)
+
+
+def share_strata(sample: np.ndarray, time: np.ndarray, k: int):
+    """How the fragments of one pixel sample share a soft light's k strata: per fragment (n,) the
+    number of strata it casts, ceil(k / F) for the F fragments of its pixel sample in this call
+    (at least 1), and its first position in strata_order (its rank in time x that number, mod k).
+    A pixel sample whose fragments a blur or trail blends then casts about k rays in all, spread
+    over the light, instead of k per fragment; one fragment alone (an instant image) casts all k."""
+    n = sample.shape[0]
+    if n == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    order = np.lexsort((time, sample))
+    s = sample[order]
+    starts = np.flatnonzero(np.r_[True, s[1:] != s[:-1]])
+    counts = np.diff(np.r_[starts, n])
+    rank_sorted = np.arange(n) - np.repeat(starts, counts)
+    per = np.repeat(-(-k // counts), counts)            # ceil(k / F)
+    rank = np.empty(n, np.int64)
+    rank[order] = rank_sorted
+    n_strata = np.empty(n, np.int64)
+    n_strata[order] = per
+    return n_strata, (rank * n_strata) % k
+
+
 def concentric_disk(u: np.ndarray) -> np.ndarray:
     """Shirley-Chiu: [0, 1)^2 -> unit disk, area preserving and keeping strata compact."""
     a = 2.0 * u[..., 0] - 1.0
@@ -121,13 +179,26 @@ def light_has_size(light) -> bool:
     return float(light.radius) > 0.0
 
 
+def pilot_strata(k: int):
+    """The strata (indices into stratified_points' k = m x m) cast first, or None to cast all at once:
+    for m >= 4 the checkerboard of the sub-grid of every (m // 4)-th row and column (8 of 16 or of
+    64 samples), itself spread over the whole light.  When its rays agree (all reach the light, or
+    none), the others are taken to agree too and are not cast; otherwise they are cast."""
+    m = int(round(math.sqrt(k)))
+    if m * m != k or m < 4:
+        return None
+    s = m // 4
+    return np.array([i * m + j for i in range(0, m, s) for j in range(0, m, s) if (i // s + j // s) % 2 == 0],
+                    dtype=np.int64)
+
+
 class ShadowScene:
     """The scene's objects as occluders, posed at snapped sample times on demand (see the module doc).
 
     objects: [(obj_index, MotionData)] in world coordinates (every object of the scene, whatever its
     effects' frame of reference); origin: the camera position (geometry is given to Embree relative
-    to it); frame: the current frame (always one of the snap times); samples: rays per fragment for
-    a light with a size."""
+    to it); frame: the current frame (always one of the snap times); samples: the strata of a light
+    with a size, shared by the fragments of a pixel sample (share_strata)."""
 
     def __init__(self, objects, origin, frame: float, samples: int = 16, max_triangles: int = MAX_TRIANGLES):
         self.objects = [(int(i), m) for i, m in objects]
@@ -139,6 +210,7 @@ class ShadowScene:
         self.max_triangles = int(max_triangles)
         self._cache: OrderedDict = OrderedDict()      # time index -> (EmbreeScene, posed rel positions, n_tri)
         self.n_rays = 0
+        self.n_mixed = 0        # fragments whose pilot rays disagreed (pilot_strata)
         self.n_scenes = 0
         self.seconds = 0.0
         lo = np.full(3, np.inf)
@@ -216,26 +288,49 @@ class ShadowScene:
             vis[idx] = spot_mask(light, _unit(to_p))
         obj = np.asarray(frags.obj)[idx]
         k_time = self.snap(np.asarray(frags.time)[idx])
+        soft = light_has_size(light) and self.samples > 1
+        kk = self._strata()
+        if soft:
+            n_strata, first = share_strata(np.asarray(frags.sample, dtype=np.int64)[idx],
+                                           np.asarray(frags.time, dtype=np.float64)[idx], kk)
+        else:
+            n_strata = np.ones(idx.size, np.int64)
+            first = np.zeros(idx.size, np.int64)
+        order = strata_order(kk) if soft else None
         for k in np.unique(k_time):
-            sel = idx[k_time == k]
+            at_k = k_time == k
             scene, posed, _ = self._scene(int(k))
-            o = obj[k_time == k]
-            for i in np.unique(o):
+            for i in np.unique(obj[at_k]):
                 g = self.by_index.get(int(i))
                 if g is None:
                     continue
-                rows = sel[o == i]
-                # a bounded slice of fragments at a time: the per-ray arrays stay a few MB (and in
-                # cache) whatever the band holds
-                step = max(1, RAYS_PER_CALL // self.samples)
-                for c0 in range(0, rows.size, step):
-                    part = rows[c0:c0 + step]
-                    vis[part] = self._rays(scene, posed[g], self.objects[g][1], frags, part, light_index, light,
-                                           None if normals is None else normals[part])
+                here = at_k & (obj == i)
+                for c in np.unique(n_strata[here]):
+                    pick = np.flatnonzero(here & (n_strata == c))
+                    rows = idx[pick]
+                    # a bounded slice of fragments at a time: the per-ray arrays stay a few MB (and
+                    # in cache) whatever the band holds
+                    step = max(1, RAYS_PER_CALL // int(c))
+                    for c0 in range(0, rows.size, step):
+                        part = rows[c0:c0 + step]
+                        strata = None
+                        if soft and int(c) == kk:
+                            # every stratum, in grid order (the pilots are grid positions)
+                            strata = np.broadcast_to(np.arange(kk), (part.size, kk))
+                        elif soft:
+                            strata = order[(first[pick[c0:c0 + step], None] + np.arange(int(c))[None, :]) % kk]
+                        vis[part] = self._rays(scene, posed[g], self.objects[g][1], frags, part, light_index,
+                                               light, None if normals is None else normals[part], strata)
         self.seconds += _time.perf_counter() - t0
         return vis
 
-    def _rays(self, scene, rel, motion, frags, rows, light_index, light, nrm=None) -> np.ndarray:
+    def _strata(self) -> int:
+        m = max(1, int(math.ceil(math.sqrt(self.samples))))
+        return m * m
+
+    def _rays(self, scene, rel, motion, frags, rows, light_index, light, nrm=None, strata=None) -> np.ndarray:
+        """The factor of `light` for fragments `rows`: strata (n, c) the strata each casts (all of them
+        when c is every stratum: then the pilots first, pilot_strata), None for a light without size."""
         face = np.asarray(frags.face, dtype=np.int64)[rows]
         bary = np.asarray(frags.bary, dtype=np.float64)[rows]
         v = rel[motion.faces[face]]                                   # (n, 3 corners, 3)
@@ -244,40 +339,60 @@ class ShadowScene:
         err = SELF_ERROR * _EPS32 * np.einsum("ij,ijk->ik", bary, np.abs(v))
         off = np.maximum(np.einsum("ij,ij->i", np.abs(ng), err), self.min_offset)
         n = rows.size
-        soft = light_has_size(light) and self.samples > 1
-        if soft:
+        soft = strata is not None
+        weight = near = None
+        if not soft:
+            dirs, dist, weight = self._light_rays(light, p, None)
+            seen = self._cast(scene, p, ng, off, dirs, dist)
+        else:
             keys = (np.asarray(frags.sample, dtype=np.int64)[rows].astype(np.uint64) * np.uint64(0x100000001B3)
                     ^ np.asarray(frags.time, dtype=np.float64)[rows].view(np.uint64)
                     ^ np.uint64((light_index * 0x632BE59BD9B4E019) & 0xFFFFFFFFFFFFFFFF))
-            u = stratified_points(n, self.samples, keys)
-        dirs, dist, weight = self._light_rays(light, p, u if soft else None)
-        cone = None
-        if self.cone_per_ray(light):
+            m = int(round(math.sqrt(self._strata())))
+            u = strata_points(strata, m, keys)
+            kk = u.shape[1]
+            cone_rays = self.cone_per_ray(light)
+            if light.type == "AREA" or cone_rays or (light.type in ("POINT", "SPOT") and nrm is not None):
+                # a factor per ray besides the occlusion (area weights and near field, the spot's
+                # cone, cos at the surface): every stratum's direction; rays only where
+                # pilot_strata says
+                dirs, dist, weight = self._light_rays(light, p, u)
+
+                def rays_of(sel, cols):
+                    return dirs[sel][:, cols], dist[sel][:, cols]
+            else:
+                dirs = None
+
+                def rays_of(sel, cols):
+                    d, r, _ = self._light_rays(light, p[sel], u[sel][:, cols])
+                    return d, r
+            pilots = pilot_strata(kk) if kk == self._strata() else None
+            everyone = np.arange(n)
+            if pilots is None:
+                seen = self._cast(scene, p, ng, off, *rays_of(everyone, np.arange(kk)))
+            else:
+                rest = np.setdiff1d(np.arange(kk), pilots)
+                first = self._cast(scene, p, ng, off, *rays_of(everyone, pilots))
+                seen = np.empty((n, kk), bool)
+                seen[:, pilots] = first
+                seen[:, rest] = first[:, :1]            # the pilots agree: so do the others
+                mixed = np.flatnonzero(first.any(axis=1) & ~first.all(axis=1))
+                self.n_mixed += int(mixed.size)
+                if mixed.size:
+                    seen[np.ix_(mixed, rest)] = self._cast(scene, p[mixed], ng[mixed], off[mixed],
+                                                           *rays_of(mixed, rest))
+        seen = seen.astype(np.float64)
+        if not soft:
+            return seen.mean(axis=1)
+        if cone_rays:
             from .shade import spot_mask
-            cone = spot_mask(light, -dirs.reshape(-1, 3)).reshape(dirs.shape[:2])
-        near = None
+            seen = seen * spot_mask(light, -dirs.reshape(-1, 3)).reshape(dirs.shape[:2])
         if weight is not None and nrm is not None:
             # the near field: irradiance cos_l cos_s / d^2 averaged over the light's area, against
             # the small-source value at its centre that SHADE computed
             weight = weight * np.maximum(np.einsum("ikj,ij->ik", dirs, nrm), 0.0)
             near = self._centre_weight(light, p, nrm)
-        kk = dirs.shape[1]
-        side = np.where(np.einsum("ikj,ij->ik", dirs, ng) >= 0.0, 1.0, -1.0)
-        org = p[:, None, :] + (side * off[:, None])[..., None] * ng[:, None, :]
-        flat_o = org.reshape(-1, 3).astype(np.float32)
-        flat_d = dirs.reshape(-1, 3).astype(np.float32)
-        far = dist.reshape(-1)
-        far = np.where(np.isfinite(far), far, 3.0e38).astype(np.float32)
-        ok = np.all(np.isfinite(flat_o), axis=1) & np.all(np.isfinite(flat_d), axis=1) & (far > 0)
-        occluded = np.zeros(flat_o.shape[0], bool)
-        if ok.any():
-            res = scene.run(flat_o[ok], flat_d[ok], dists=far[ok], query="OCCLUDED")
-            occluded[ok] = np.asarray(res) >= 0
-        self.n_rays += int(ok.sum())
-        seen = (~occluded).reshape(n, kk).astype(np.float64)
-        if cone is not None:
-            seen = seen * cone
-        if weight is None and soft and light.type in ("POINT", "SPOT") and nrm is not None:
+        if weight is None and light.type in ("POINT", "SPOT") and nrm is not None:
             # the rays' share of the irradiance: each weighs cos at the surface (exactly 1 where
             # nothing blocks and no cone cuts, so shadows on then changes no bit)
             c = np.maximum(np.einsum("ikj,ij->ik", dirs, nrm), 0.0)
@@ -293,6 +408,24 @@ class ShadowScene:
         total = weight.sum(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(total > 0, (weight * seen).sum(axis=1) / np.where(total > 0, total, 1.0), 1.0)
+
+    def _cast(self, scene, p, ng, off, dirs, dist) -> np.ndarray:
+        """(n, k) bool: whether ray j of point i (direction dirs[i, j], length dist[i, j]) reaches its
+        end; each starts on the side of the triangle it leaves by, offset by off[i] along ng[i]."""
+        n, kk = dirs.shape[:2]
+        side = np.where(np.einsum("ikj,ij->ik", dirs, ng) >= 0.0, 1.0, -1.0)
+        org = p[:, None, :] + (side * off[:, None])[..., None] * ng[:, None, :]
+        flat_o = org.reshape(-1, 3).astype(np.float32)
+        flat_d = dirs.reshape(-1, 3).astype(np.float32)
+        far = dist.reshape(-1)
+        far = np.where(np.isfinite(far), far, 3.0e38).astype(np.float32)
+        ok = np.all(np.isfinite(flat_o), axis=1) & np.all(np.isfinite(flat_d), axis=1) & (far > 0)
+        occluded = np.zeros(flat_o.shape[0], bool)
+        if ok.any():
+            res = scene.run(flat_o[ok], flat_d[ok], dists=far[ok], query="OCCLUDED")
+            occluded[ok] = np.asarray(res) >= 0
+        self.n_rays += int(ok.sum())
+        return ~occluded.reshape(n, kk)
 
     def _centre_weight(self, light, p, nrm):
         """cos at the light x cos at the surface / d^2 toward an area light's centre (n,)."""

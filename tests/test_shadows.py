@@ -9,7 +9,8 @@ from motion_effects.effects import builtin  # noqa: F401  (registers the built-i
 from motion_effects.effects.render import render
 from motion_effects.effects.scene import (EffectInstance, Light, Material, ObjectSnapshot, RenderSettings,
                                           SceneSnapshot)
-from motion_effects.effects.shadows import ShadowScene, concentric_disk, cone_directions, stratified_points
+from motion_effects.effects.shadows import (ShadowScene, concentric_disk, cone_directions, pilot_strata, share_strata,
+                                           strata_order, strata_points, stratified_points)
 from motion_effects.tao.camera import Camera
 from motion_effects.tao.motion import MotionData
 from motion_effects.tao.soa import Fragments
@@ -261,3 +262,71 @@ def test_a_spot_with_a_radius_softens_its_cone_edge_through_its_rays():
     assert soft[0] == e_hard[0, 0]                                  # well inside: exactly the hard spot
     assert 0.05 * e_hard[1, 0] < soft[1] < 0.95 * e_hard[1, 0]      # just inside: dimmed
     assert e_hard[2, 0] == 0.0 and soft[2] > 0.02 * e_hard[1, 0]    # just outside: lit
+
+
+def test_strata_points_are_the_grid_points_of_the_chosen_strata():
+    keys = np.arange(7, dtype=np.uint64) * np.uint64(977)
+    full = stratified_points(7, 16, keys)
+    strata = np.array([[0, 5, 15], [3, 3, 8], [1, 2, 4], [9, 10, 11], [12, 0, 6], [7, 14, 13], [2, 2, 2]])
+    np.testing.assert_array_equal(strata_points(strata, 4, keys), np.take_along_axis(full, strata[..., None], 1))
+
+
+def test_share_strata_gives_each_pixel_sample_every_stratum_once_spread():
+    # pixel sample 4 has 16 fragments (a blur), 9 has 5, 2 has one (an instant image)
+    sample = np.array([4] * 16 + [9] * 5 + [2])
+    time = np.r_[np.linspace(1.0, 0.0, 16), np.arange(5.0), 0.0]
+    n_strata, first = share_strata(sample, time, 16)
+    assert n_strata.tolist() == [1] * 16 + [4] * 5 + [16]
+    # the blur's fragments, in time order, take positions 0..15 of strata_order: all 16 strata once
+    by_time = np.argsort(time[:16])
+    assert first[:16][by_time].tolist() == list(range(16))
+    order = strata_order(16)
+    assert sorted(order.tolist()) == list(range(16))
+    # runs of consecutive positions spread over the 4 x 4 grid: each run of 4 hits every row once
+    for r in range(4):
+        assert sorted(order[4 * r:4 * r + 4] // 4) == [0, 1, 2, 3]
+    # 5 fragments x 4 strata: positions 0, 4, 8, 12, 0 (wrapping)
+    assert first[16:21].tolist() == [0, 4, 8, 12, 0]
+    assert first[21] == 0
+
+
+def _edge_scene(samples=16):
+    plane = _grid("plane", -1, 1, -1, 1, 0.0)
+    occ = _grid("occluder", -4, 0, -4, 4, 1.0, n=2)
+    sc = ShadowScene([(0, plane), (1, occ)], origin=(0.0, 0.0, 0.5), frame=0.0, samples=samples)
+    light = Light("AREA", position=(0.0, 0.0, 2.0), direction=(0.0, 0.0, -1.0), size=1.0, size_y=1.0)
+    return plane, sc, light
+
+
+def test_the_fragments_of_one_pixel_sample_share_the_light_and_cast_its_rays_once():
+    """16 fragments of one pixel sample under the occluder's edge (a blur over time of one point):
+    one ray each, 16 in all, and their mean is the half-seen light (within one stratum's share, as
+    the 16 rays of a single fragment are).  The same 16 fragments in 16 pixel samples: 16 strata
+    each, of which the 8 pilots agree for none (the edge halves the light), so 256 rays."""
+    plane, sc, light = _edge_scene()
+    fr = _frags(plane, [(0.0, 0.05)] * 16)
+    fr.obj[:] = 0
+    fr.time[:] = np.linspace(0.0, 1e-6, 16)     # distinct times, the same point and snap time
+    fr.sample[:] = 3
+    v = sc.visibility(fr, 0, light)
+    assert sc.n_rays == 16
+    assert set(np.unique(v).tolist()) <= {0.0, 1.0}
+    assert abs(v.mean() - 0.5) <= 0.25 / 2 + 1e-12
+    plane, sc, light = _edge_scene()
+    fr.sample[:] = np.arange(16)
+    v_each = sc.visibility(fr, 0, light)
+    assert sc.n_rays == 256 and sc.n_mixed == 16
+    assert np.all(np.abs(v_each - 0.5) <= 0.25 / 2 + 1e-12)
+
+
+def test_pilot_rays_decide_a_fully_lit_or_fully_hidden_light_alone():
+    """Fragments far outside the penumbra (wholly lit at x = 0.5, wholly hidden at x = -0.5), each the
+    only fragment of its pixel sample: 8 pilot rays each, none mixed, and the exact 1 and 0."""
+    plane, sc, light = _edge_scene()
+    fr = _frags(plane, [(0.5, 0.0), (-0.5, 0.0), (0.6, 0.2), (-0.6, -0.2)])
+    fr.obj[:] = 0
+    v = sc.visibility(fr, 0, light)
+    assert v.tolist() == [1.0, 0.0, 1.0, 0.0]
+    assert sc.n_rays == 4 * 8 and sc.n_mixed == 0
+    assert pilot_strata(16).tolist() == [0, 2, 5, 7, 8, 10, 13, 15]
+    assert pilot_strata(9) is None

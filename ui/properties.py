@@ -325,12 +325,13 @@ class MotionEffectsSceneSettings(bpy.types.PropertyGroup):
         name="Shadows", default=True,
         description="Lights are shadowed by the scene as it was at each shaded point's time (occlusion "
                     "rays; soft for lights with a size). Costs rays per shaded fragment and light: one "
-                    "for a light of size 0, Shadow Samples for one with a size; off renders every "
-                    "light unshadowed")
+                    "for a light of size 0, up to Shadow Samples for one with a size; off renders "
+                    "every light unshadowed")
     shadow_samples: IntProperty(
         name="Shadow Samples", default=16, min=1, max=256,
-        description="Occlusion rays per shaded fragment for each light with a size (sun angle, point or "
-                    "spot radius, area size): more gives smoother soft shadows at proportional cost")
+        description="Occlusion rays per pixel sample for each light with a size (sun angle, point or "
+                    "spot radius, area size); the moments of a blur or trail in one pixel sample share "
+                    "them. More gives smoother soft shadows at proportional cost")
     layer_holdout: BoolProperty(
         name="Hold Out Effect Layers", default=False,
         description="Effect layers are hidden by whatever is in front of them in the combined image; "
