@@ -295,14 +295,18 @@ SEGMENT_BYTES = 80
 # Per emitted fragment: the EmittedSet row (64 B), the compositor's sorted copies and its sort keys.
 EMITTED_BYTES = 160
 # Per pixel sample of a band: the kernel's directions (24 B), the sample positions (16 B), the
-# composite's running sums and nearest depth (48 B), per layer plane 32 B more (band_sample_bytes).
+# composite's running sums and nearest depth (48 B), per layer plane 32 B more and as much again for
+# the pixel filter's side-by-side copy of the planes, and the filter's splat (band_sample_bytes).
 SAMPLE_BYTES = 88
 PLANE_BYTES = 32
 
 
-def band_sample_bytes(n_planes: int) -> int:
-    """Bytes per pixel sample of a band whatever it holds (SAMPLE_BYTES + n_planes x PLANE_BYTES)."""
-    return SAMPLE_BYTES + int(n_planes) * PLANE_BYTES
+def band_sample_bytes(n_planes: int, reach: int = 0) -> int:
+    """Bytes per pixel sample of a band whatever it holds: SAMPLE_BYTES, each of the n_planes layer
+    planes (the combined image included) and the filter's copy of it, and the Blackman-Harris splat
+    of a filter reaching `reach` rows (effects.filter.splat_bytes; none for a box, reach 0)."""
+    from .filter import splat_bytes
+    return SAMPLE_BYTES + 2 * int(n_planes) * PLANE_BYTES + (splat_bytes(reach) if reach else 0)
 
 
 def pairs_per_fragment(effects, dt: float) -> float:
@@ -402,3 +406,33 @@ def check_object(obj_name: str, effects, windows, motion, camera, settings, chun
                                  f"more than the memory budget of {_mib(budget)}; use fewer seeds, shorten the "
                                  f"window, {_BUDGET_FIX}", obj_name, name, param)
     return cost
+
+
+_TRIM = None        # glibc's malloc_trim, False where there is none (resolved on first use)
+
+
+def release_freed_memory() -> bool:
+    """Give the memory the C allocator holds free back to the system (glibc malloc_trim(0)); True
+    when that was done, False on a C library without it (macOS, Windows: nothing to do there).
+
+    glibc raises its mmap threshold to the size of each large block freed (up to 32 MiB), so after
+    the first band most of a band's temporaries come from the heap, and what a band frees stays
+    mapped: without a trim between bands the process kept about 0.7 GiB more than the renderer's
+    arrays on the issue-18 ball at 1920x1080, 4 spp (docs/PERFORMANCE.md)."""
+    global _TRIM
+    if _TRIM is None:
+        _TRIM = False
+        try:
+            import ctypes
+            import ctypes.util
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+            fn = libc.malloc_trim
+            fn.argtypes = [ctypes.c_size_t]
+            fn.restype = ctypes.c_int
+            _TRIM = fn
+        except (OSError, AttributeError):
+            pass
+    if not _TRIM:
+        return False
+    _TRIM(0)
+    return True

@@ -49,6 +49,7 @@ from .composite import Compositor, EmittedSet, over_background, rgba
 from .filter import filter_planes, filter_reach, splat_bytes
 from .instant import InstantScene
 from .limits import (EMITTED_BYTES, FRAGMENT_BYTES, SEGMENT_BYTES, STROBE_PAIR_BYTES, LimitError, band_sample_bytes,
+                     release_freed_memory,
                      check_object, check_windows, pairs_per_fragment, row_estimates)
 from .passes import COMBINED, DEPTH, list_passes
 from .scripted import ScriptError
@@ -262,7 +263,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         row_f += f
         row_s += s_
         row_p += f * pairs_per_fragment(effs, dt)
-    planner = _BandPlanner(row_f, row_s, row_p, W * camera.samples, band_sample_bytes(len(plane_names)), reach,
+    planner = _BandPlanner(row_f, row_s, row_p, W * camera.samples, band_sample_bytes(len(plane_names), reach), reach,
                            frag_chunk, out_bytes, budget, 0 if on_band is None else row_out)
 
     failed: dict = {}     # scene index of a traced object whose effects failed -> the warning given
@@ -309,10 +310,13 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                 _cancelled(should_cancel)
                 on_band(o0, o1, band_out)
             del band_out
+            # what the band freed goes back to the system before the next one allocates
+            release_freed_memory()
             planner.observe(o0, o1, held.peak)
-            if budget is not None and held.peak > budget and not any(w.startswith("render: one pixel row")
+            if budget is not None and held.peak > budget and not any(w.startswith("render: ") and " of renderer arrays, more than" in w
                                                                      for w in warnings):
-                warnings.append(f"render: one pixel row (row {o0}) held {held.peak / (1 << 20):,.0f} MiB of "
+                rows_text = f"one pixel row (row {o0})" if o1 - o0 == 1 else f"the band of pixel rows {o0}..{o1 - 1}"
+                warnings.append(f"render: {rows_text} held {held.peak / (1 << 20):,.0f} MiB of "
                                 f"renderer arrays, more than the memory budget of {budget / (1 << 20):,.0f} MiB; "
                                 f"shorten the effects' windows, raise Trace Spacing, lower the pixel samples or "
                                 f"raise Memory Budget")
@@ -600,6 +604,7 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
         parts = [parts[k] for k in keep]
         shifted_parts = [shifted_parts[k] for k in keep]
     progress(0.85, "instant render")
+    release_freed_memory()      # the fragments' and effects' temporaries, before compositing allocates
 
     # -- instant render of objects without effects -------------------------------------------
     _cancelled(should_cancel)

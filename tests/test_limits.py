@@ -5,6 +5,7 @@ between every unit of work of every stage; values the UI can set are accepted.""
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 
@@ -263,3 +264,27 @@ def test_cancel_polled_between_every_unit_of_work(empty_scene, monkeypatch):
     assert worst == {"shade": 1, "composite": 1, "filter": 1, "write": 1}, worst
     times = [t for k, t in events if k == "poll"]
     print("polls", len(times), "longest gap between polls (s):", max(np.diff(times)) if len(times) > 1 else None)
+
+
+def _rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="needs Linux's /proc to read the resident size")
+def test_release_freed_memory_gives_a_freed_heap_back():
+    """glibc keeps freed heap blocks mapped: 160 MiB of 1 MiB arrays freed behind a live one stay
+    resident until release_freed_memory (malloc_trim) hands them back."""
+    from motion_effects.effects.limits import release_freed_memory
+    big = np.ones(16 << 17)          # 16 MiB from mmap: freeing it raises glibc's mmap threshold to that
+    del big
+    blocks = [np.ones(1 << 17) for _ in range(160)]     # 1 MiB each, now from the heap
+    pin = np.ones(1 << 17)                               # keeps the heap's top in use
+    before = _rss_bytes()
+    del blocks
+    held = _rss_bytes()
+    assert before - held < 40 << 20            # freed, but still resident
+    assert release_freed_memory() is True
+    after = _rss_bytes()
+    assert held - after >= 120 << 20, (before >> 20, held >> 20, after >> 20)
+    del pin
