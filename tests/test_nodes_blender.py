@@ -364,7 +364,7 @@ def test_scripted_effect_error_names_text_and_line(empty_scene, auto_run):
         en.effects_from_object(a)
 
 
-def test_trust_reason_follows_blenders_answer():
+def test_trust_reason_follows_blenders_answer(tmp_path):
     """scripts_allowed follows Blender's answer (runs_drivers) alone; the preference and the excluded
     paths only word the reason.  Nothing is read from a command line."""
     allowed = scripted.scripts_allowed
@@ -374,12 +374,14 @@ def test_trust_reason_follows_blenders_answer():
     assert not allowed(runs_drivers=None, use_auto_execute=True)[0]       # not asked yet: no
     ok, why = allowed(runs_drivers=False, use_auto_execute=False)
     assert not ok and "Auto Run Python Scripts is off" in why
-    ok, why = allowed(runs_drivers=False, use_auto_execute=True, excluded=[("/p/", False)], blend_path="/p/a.blend")
-    assert not ok and "excluded path '/p/'" in why
+    p_dir, q_dir = f"{tmp_path / 'p'}/", f"{tmp_path / 'q'}/"
+    blend = str(tmp_path / "p" / "a.blend")
+    ok, why = allowed(runs_drivers=False, use_auto_execute=True, excluded=[(p_dir, False)], blend_path=blend)
+    assert not ok and f"excluded path '{p_dir}'" in why
     ok, why = allowed(runs_drivers=False, use_auto_execute=True, excluded=[("*/secret/*", True)],
-                      blend_path="/x/secret/a.blend")
+                      blend_path=str(tmp_path / "x" / "secret" / "a.blend"))
     assert not ok and "excluded path '*/secret/*'" in why
-    ok, why = allowed(runs_drivers=False, use_auto_execute=True, excluded=[("/q/", False)], blend_path="/p/a.blend")
+    ok, why = allowed(runs_drivers=False, use_auto_execute=True, excluded=[(q_dir, False)], blend_path=blend)
     assert not ok and "Trusted Source" in why and "excluded" not in why
     ok, why = allowed(runs_drivers=False, use_auto_execute=True, excluded=[("C:\\Users\\", False)],
                       blend_path="c:\\users\\a.blend", windows=True)
