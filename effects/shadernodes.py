@@ -514,7 +514,45 @@ def triangle_edges(frags, motion):
     return p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
 
 
-BUMP_STEP = 1.0e-3     # the barycentric step of the Bump node's finite differences
+BUMP_STEP = 1.0e-3     # the barycentric step of the Bump node's finite differences without a camera
+
+
+def _triangle_points(frags, motion):
+    """(n, 3, 3) each fragment's triangle posed at its time (as triangle_edges)."""
+    face = np.clip(np.asarray(frags.face, dtype=np.int64), 0, motion.faces.shape[0] - 1)
+    tri = np.asarray(motion.faces, dtype=np.int64)[face]
+    times = np.asarray(motion.times, dtype=np.float64)
+    pos = np.asarray(motion.positions, dtype=np.float64)
+    if times.shape[0] == 1:
+        return pos[0][tri]
+    t = np.asarray(frags.time, dtype=np.float64)
+    i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, times.shape[0] - 2)
+    w = np.clip((t - times[i]) / (times[i + 1] - times[i]), 0.0, 1.0)[:, None, None]
+    p0, p1 = pos[i[:, None], tri], pos[i[:, None] + 1, tri]
+    return p0 + w * (p1 - p0)
+
+
+def pixel_bary_steps(points, camera):
+    """(db_dx, db_dy, ok): the change of barycentrics (b1, b2) per pixel in x and y on each triangle
+    (n, 3, 3) as the camera sees it (a camera ray's differential, per pixel as Cycles' is), each
+    (n, 2); ok False where a triangle is edge-on or behind the eye."""
+    c = camera.to_camera(points)
+    x, y = c[..., 0], c[..., 1]
+    ok = np.ones(points.shape[0], bool)
+    if not camera.is_ortho:
+        z = -c[..., 2]
+        ok &= np.all(z > 0.0, axis=1)
+        zs = np.where(z > 0.0, z, 1.0)
+        x, y = x / zs, y / zs
+    u0, v0, u1, v1 = (float(q) for q in camera.frame)
+    px = (x - u0) / (u1 - u0) * float(camera.width)
+    py = (y - v0) / (v1 - v0) * float(camera.height)
+    a00, a01 = px[:, 1] - px[:, 0], px[:, 2] - px[:, 0]
+    a10, a11 = py[:, 1] - py[:, 0], py[:, 2] - py[:, 0]
+    det = a00 * a11 - a01 * a10
+    ok &= np.isfinite(det) & (np.abs(det) > 1e-12)
+    d = np.where(ok, det, 1.0)
+    return np.stack([a11 / d, -a10 / d], axis=1), np.stack([-a01 / d, a00 / d], axis=1), ok
 
 
 class Bump(Node):
@@ -527,14 +565,18 @@ class Bump(Node):
     over the triangle (a Color Attribute, an attribute) this is exactly Cycles' result whatever the
     step (Cycles steps by the pixel's ray differential); for a texture, its derivative at the point.
     N is the Normal input (a Normal Map) or the fragment's normal, taken on the side the fragment is
-    seen from (facing), as Cycles flips the normal of back faces before evaluating nodes.  Without
-    the object's motion (no triangle to step on) the normal is N."""
+    seen from (facing), as Cycles flips the normal of back faces before evaluating nodes.  With the
+    camera the steps are Cycles': dPx, dPy one pixel in x and y on the triangle (pixel_bary_steps),
+    the height evaluated filter_width of that step away and |det| scaled by filter_width (Blender
+    4.5 and later: the node's Filter Width, default 0.1; before: a whole pixel, filter_width 1).
+    Without the object's motion (no triangle to step on) the normal is N."""
 
     kind = "VECTOR"
 
-    def __init__(self, strength: Node, distance: Node, height: Node, normal: Node | None = None, invert=False):
+    def __init__(self, strength: Node, distance: Node, height: Node, normal: Node | None = None, invert=False,
+                 filter_width: float = 0.1):
         self.strength, self.distance, self.height = (as_kind(x, "FLOAT") for x in (strength, distance, height))
-        self.normal, self.invert = normal, bool(invert)
+        self.normal, self.invert, self.filter_width = normal, bool(invert), float(filter_width)
 
     def inputs(self):
         return (self.strength, self.distance, self.height) + ((self.normal,) if self.normal is not None else ())
@@ -551,22 +593,33 @@ class Bump(Node):
         if env.motion is None or getattr(env.motion, "positions", None) is None or not self.height.varying():
             return n
         n = n * side
-        e1, e2 = triangle_edges(fr, env.motion)
+        pts = _triangle_points(fr, env.motion)
+        e1, e2 = pts[:, 1] - pts[:, 0], pts[:, 2] - pts[:, 0]
         b = np.asarray(fr.bary, dtype=np.float64)
+        m = b.shape[0]
+        # per row: the bary steps of dPx, dPy (b1, b2) and the filter width; without a camera (or on
+        # an edge-on triangle) steps of BUMP_STEP along the edges with width 1 (the same for a
+        # height linear over the triangle)
+        sx = np.tile([BUMP_STEP, 0.0], (m, 1))
+        sy = np.tile([0.0, BUMP_STEP], (m, 1))
+        fw = np.ones(m)
+        if env.camera is not None:
+            dx, dy, ok = pixel_bary_steps(pts, env.camera)
+            sx[ok], sy[ok], fw[ok] = dx[ok], dy[ok], self.filter_width
         h_c = self.height.evaluate(env)
-        dh = []
-        for k in (1, 2):
-            step = np.zeros(3)
-            step[0], step[k] = -BUMP_STEP, BUMP_STEP
-            sub = Env(_Shifted(fr, b + step), env.textures, env.motion, env.camera)
+        dh, dp = [], []
+        for st in (sx, sy):
+            moved = b + (fw[:, None] * np.stack([-(st[:, 0] + st[:, 1]), st[:, 0], st[:, 1]], axis=1))
+            sub = Env(_Shifted(fr, moved), env.textures, env.motion, env.camera)
             sub._footprints = env._footprints       # the filter footprint of the point itself
             dh.append(self.height.evaluate(sub) - h_c)
-        rx = np.cross(e2, n)
-        ry = np.cross(n, e1)
-        det = np.einsum("ij,ij->i", e1, rx)
+            dp.append(st[:, :1] * e1 + st[:, 1:] * e2)
+        rx = np.cross(dp[1], n)
+        ry = np.cross(n, dp[0])
+        det = np.einsum("ij,ij->i", dp[0], rx)
         surfgrad = dh[0][:, None] * rx + dh[1][:, None] * ry
         dist = self.distance.evaluate(env) * (-1.0 if self.invert else 1.0)
-        out = (np.abs(det) * BUMP_STEP)[:, None] * n - (dist * np.sign(det))[:, None] * surfgrad
+        out = (fw * np.abs(det))[:, None] * n - (dist * np.sign(det))[:, None] * surfgrad
         lo = np.linalg.norm(out, axis=1, keepdims=True)
         ok = (lo > 0) & np.isfinite(lo)
         out = np.where(ok, out / np.where(ok, lo, 1.0), n)

@@ -226,8 +226,10 @@ def _read_combine(rd, node, out, depth):
 
 def _read_bump(rd, node, out, depth):
     normal = _normal(node, rd)
+    fw = node.inputs.get("Filter Width")          # Blender 4.5 and later; before, a whole pixel
     return sn.Bump(rd.inp(node, "Strength", "FLOAT", depth), rd.inp(node, "Distance", "FLOAT", depth),
-                   rd.inp(node, "Height", "FLOAT", depth), normal, invert=node.invert)
+                   rd.inp(node, "Height", "FLOAT", depth), normal, invert=node.invert,
+                   filter_width=float(nodes.socket_value(fw)) if fw is not None else 1.0)
 
 
 _NORMAL_READERS = {"ShaderNodeNormalMap": _read_normal_map, "ShaderNodeBump": _read_bump}
