@@ -8,8 +8,8 @@ pressed after --setup seconds (at the earliest when the build is done):
   no warm-up    F12 compiles (cold) or loads (warm) the kernels itself;
   warm-up       engine.warmup.warm_up() is started at registration (what enabling the add-on with a
                 scene that uses the engine does in the interactive Blender; timers do not run here).
-Prints per case: seconds from registering to the image, the F12 render itself, the warm-up's own
-seconds, peak RSS.
+Prints per case: seconds from registering to the first image shown (F12's coarse preview,
+engine/final.py) and to the final image, the F12 render itself, the warm-up's own seconds, peak RSS.
 
 The zip cases install the linux-x64 zip (tools/build_extension.py, built here; it reuses the numba
 cache compiled into build/) into a fresh Blender user directory, as a user does, and time installing
@@ -65,10 +65,12 @@ def child(warm_up: bool, setup: float):
     from motion_effects.engine.final import LAST_STATS
     if LAST_STATS.get("error"):
         raise RuntimeError(LAST_STATS["error"])
+    preview = LAST_STATS.get("preview_clock")
     if warm_up:
         warmup.STATE["thread"].join()
     import numba
-    return {"to_image": t2 - t0, "f12": t2 - t1, "built": t_built, "warmup": warmup.STATE.get("seconds"),
+    return {"to_image": t2 - t0, "to_preview": None if preview is None else preview - t0,
+            "f12": t2 - t1, "built": t_built, "warmup": warmup.STATE.get("seconds"),
             "compiled": len(compiled), "shipped": numba_setup.SHIPPED is not None, "cpu": numba.config.CPU_NAME,
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
@@ -126,9 +128,11 @@ def child_zip(mode: str, zip_path: str):
     stats = importlib.import_module(INSTALLED + ".engine.final").LAST_STATS
     if stats.get("error"):
         raise RuntimeError(stats["error"])
+    preview = stats.get("preview_clock")
     numba_setup = sys.modules[INSTALLED + ".tao._numba"]
     import numba
-    return {"to_image": t2 - t0, "f12": t2 - t1, "built": t_built, "enabled": t_enabled, "warmup": None,
+    return {"to_image": t2 - t0, "to_preview": None if preview is None else preview - t0,
+            "f12": t2 - t1, "built": t_built, "enabled": t_enabled, "warmup": None,
             "compiled": len(compiled), "shipped": numba_setup.SHIPPED is not None, "cpu": numba.config.CPU_NAME,
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
@@ -202,7 +206,8 @@ def main():
         wu = f", warm-up {r['warmup']:.2f} s" if r["warmup"] is not None else ""
         extra = (f", {r['compiled']} functions compiled, {'shipped cache' if r['shipped'] else 'no shipped cache'}, "
                  f"CPU {r['cpu'] or 'host'}") if "compiled" in r else ""
-        print(f"{case:>12}: {what} -> image {r['to_image']:7.2f} s (scene built at {r['built']:.2f} s, "
+        first = f"first (preview) image {r['to_preview']:7.2f} s, " if r.get("to_preview") is not None else ""
+        print(f"{case:>12}: {what} -> {first}final image {r['to_image']:7.2f} s (scene built at {r['built']:.2f} s, "
               f"F12 {r['f12']:.2f} s{wu}{extra}), peak RSS {r['peak_rss_mib']:.0f} MiB", flush=True)
     if args.repeat > 1:
         import statistics
@@ -211,6 +216,9 @@ def main():
             if f12:
                 print(f"{case:>12}: median F12 {statistics.median(f12):.2f} s over {len(f12)} runs "
                       f"({', '.join(f'{x:.2f}' for x in f12)})")
+            first = [r["to_preview"] for r in results.get(case, []) if r.get("to_preview") is not None]
+            if first:
+                print(f"{case:>12}: median to the first (preview) image {statistics.median(first):.2f} s")
         if "zip-warm" in results and "warm" in results:
             ratio = statistics.median(r["f12"] for r in results["zip-warm"]) / statistics.median(
                 r["f12"] for r in results["warm"])

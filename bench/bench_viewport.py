@@ -7,9 +7,13 @@ Headless there is no event loop: the view_update callback and the read timer are
 Blender would call them; the worker thread is the real one.  One warm-up request (the first image
 loads the kernels), then --changes frame changes (frame 10 -> 11 -> ...), each waited for.  Prints per
 change the seconds from the frame change to each step (the scene read on the main thread included),
-the medians, the read's depsgraph evaluations, and peak RSS.
+the medians, the read's depsgraph evaluations, and peak RSS.  --until full-1spp stops each change
+after its full-resolution 1-spp step (the last step, at the scene's pixel samples, is F12's image
+and costs what F12 costs): a request whose scene read fails cancels the running job
+(FrameProducer.request), which is how the stop is made, with the producer's public calls only, so
+the same script measures an older checkout.
 
-    .venv/bin/python bench/bench_viewport.py [--region 960 540] [--changes 4]
+    .venv/bin/python bench/bench_viewport.py [--region 960 540] [--changes 4] [--until full-1spp]
 """
 from __future__ import annotations
 
@@ -41,6 +45,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--region", type=int, nargs=2, default=(960, 540))
     ap.add_argument("--changes", type=int, default=4)
+    ap.add_argument("--until", choices=("all", "full-1spp"), default="all")
     args = ap.parse_args()
     import benchutil
     benchutil.load_package()
@@ -55,7 +60,7 @@ def main():
     w, h = args.region
     st = scene.motion_effects
     print(f"demo scene, region {w}x{h}, pixel samples {st.pixel_samples} (the steps before the last 1), "
-          f"filter {st.filter_type} {st.filter_width:g}")
+          f"filter {st.filter_type} {st.filter_width:g}, steps until {args.until}")
 
     def view():
         dgraph = bpy.context.evaluated_depsgraph_get()
@@ -68,22 +73,39 @@ def main():
     ctx = view()
     marks = []
 
+    stop_message = "bench: stopped after the full-resolution 1-spp step"
+
+    def stop_read(_reason):
+        raise RuntimeError(stop_message)
+
     def change():
         t0 = time.perf_counter()
         view_render.view_update(engine, ctx, bpy.context.evaluated_depsgraph_get())
         state = engine._motion_view
-        state.producer.on_image = lambda im: marks.append(((im.scale, im.samples), time.perf_counter()))
+        producer = state.producer
+
+        def on_image(im):
+            marks.append(((im.scale, im.samples), time.perf_counter()))
+            if args.until == "full-1spp" and im.scale == 1 and im.samples == 1 and not im.final:
+                read, producer.snapshot_fn = producer.snapshot_fn, stop_read
+                try:
+                    producer.request("stop")   # the read fails: the rest of the job is cancelled
+                finally:
+                    producer.snapshot_fn = read
+
+        producer.on_image = on_image
         marks.clear()
         state._read()                      # the timer: reads the scene, hands it to the worker
         t_read = time.perf_counter() - t0
-        if not state.producer.wait(600):
-            raise RuntimeError("viewport: no full image within 600 s")
-        if state.producer.error:
-            raise RuntimeError(state.producer.error)
+        if not producer.wait(900):
+            raise RuntimeError("viewport: no full image within 900 s")
+        if producer.error and producer.error != stop_message:
+            raise RuntimeError(producer.error)
         return t_read, {s: t - t0 for s, t in marks}, dict(view_render.LAST_VIEW_STATS)
 
     t_read, steps, stats = change()
-    print(f"warm-up (first request, loads the kernels): read {t_read:.2f} s, last step {max(steps.values()):.2f} s")
+    print(f"warm-up (first request, loads the kernels): read {t_read:.2f} s, last step {max(steps.values()):.2f} s, "
+          + ", ".join(f"{_label(k)} {t:.2f} s" for k, t in sorted(steps.items(), key=_order)))
     rows = []
     for k in range(args.changes):
         scene.frame_set(demo_scene.FRAME + 1 + k)

@@ -137,7 +137,7 @@ def _check_scene(scene: SceneSnapshot, warnings: list) -> SceneSnapshot:
 
 def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict | None = None,
            layer_holdout: bool | None = None, dtype=np.float32, chunk_segments: int | None = None,
-           need_driven: bool = True, on_band=None) -> dict | None:
+           need_driven: bool = True, on_band=None, reuse: dict | None = None) -> dict | None:
     """Render one frame of `scene` into {pass name: float32 (H, W, C)} for every pass in list_passes().
 
     progress(fraction, message) is called with the overall fraction done and the stage; should_cancel() is polled between
@@ -166,8 +166,14 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     {pass name: (o1 - o0, W, C) array} as soon as they are done (the engine writes them into
     Blender's result), no full-size images are kept, and render returns None.  A band may be given
     again (an object whose effects failed in a later band starts the bands again); the last call for
-    a row is the image's."""
+    a row is the image's.
+    reuse: a dict the caller keeps across renders of one snapshot (the same objects list and frame;
+    the camera's resolution and pixel samples and the shadow samples may differ, as in the viewport's
+    coarse-to-fine steps or a preview before a final render): the images read for textures and the
+    shadow occluder scenes are kept in it and used again (the same image; the shadow counts and
+    seconds in stats are this render's own)."""
     t_start = _time.perf_counter()
+    source_objects = scene.objects
     stats = {} if stats is None else stats
     clock = _Clock(stats)
     warnings = stats.setdefault("warnings", [])
@@ -184,7 +190,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     if layer_holdout is None:
         layer_holdout = bool(getattr(settings, "layer_holdout", False))
     report = progress if progress is not None else (lambda f, message='': None)
-    textures = TextureCache()
+    textures = TextureCache() if reuse is None else reuse.setdefault("textures", TextureCache())
 
     # effect layers: the pass list is the one source of names and order
     layer_names = [p.name for p in list_passes() if p.name not in (COMBINED.name, DEPTH.name)]
@@ -273,7 +279,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         n_failed = len(failed)
         instant_all = sorted(instant + [(i, scene.objects[i]) for i in failed], key=lambda io: io[0])
         inst_scene = InstantScene([(i, o.motion) for i, o in instant_all], camera, frame) if instant_all else None
-        shadows = _shadow_scene(scene, camera, frame)
+        shadows = _shadow_scene(scene, camera, frame, reuse, source_objects)
+        shadow_base = (0, 0, 0.0) if shadows is None else (shadows.n_rays, shadows.n_scenes, shadows.seconds)
         counts: dict = {}     # this pass's counts (a restart starts them again)
         kstats: dict = {}     # the kernel's counts, summed over objects and bands
         peak = out_bytes
@@ -338,9 +345,9 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     stats.update(counts)
     stats["kernel_stats"] = kstats
     if shadows is not None:
-        stats["n_shadow_rays"] = shadows.n_rays
-        stats["n_shadow_scenes"] = shadows.n_scenes
-        clock.add("shadow_rays", shadows.seconds)
+        stats["n_shadow_rays"] = shadows.n_rays - shadow_base[0]
+        stats["n_shadow_scenes"] = shadows.n_scenes - shadow_base[1]
+        clock.add("shadow_rays", shadows.seconds - shadow_base[2])
     stats["bands"] = n_bands
     stats["peak_bytes"] = int(peak)
     if failed:
@@ -871,16 +878,28 @@ def _sample_chunks(sample: np.ndarray, p0: int, p1: int, budget: int | None) -> 
 _OBJECT_ERRORS = (SeedError, MotionDataError, EffectParamError, ScriptError)
 
 
-def _shadow_scene(scene: SceneSnapshot, camera, frame: float):
+def _shadow_scene(scene: SceneSnapshot, camera, frame: float, reuse=None, source_objects=None):
     """The scene's occluders for SHADE (effects/shadows.py), or None: shadows off, no lights, or
-    nothing lit (every material emission-only).  Every object occludes, in world coordinates."""
+    nothing lit (every material emission-only).  Every object occludes, in world coordinates.
+    reuse (render's): the occluders of an earlier render of the same objects list (source_objects,
+    by identity), frame and camera position are used again with this render's shadow samples."""
     settings = scene.settings
     if not getattr(settings, "shadows", True) or not scene.lights or not scene.objects:
         return None
     if all(o.material.emission_only for o in scene.objects):
         return None
-    return ShadowScene([(i, o.motion) for i, o in enumerate(scene.objects)], camera.origin, frame,
-                       samples=int(getattr(settings, "shadow_samples", 16)))
+    samples = int(getattr(settings, "shadow_samples", 16))
+    origin = tuple(float(x) for x in camera.origin)
+    if reuse is not None:
+        held = reuse.get("shadows")
+        if held is not None and held[0] is source_objects and held[1] == (float(frame), origin):
+            held[2].samples = max(1, samples)
+            return held[2]
+    shadows = ShadowScene([(i, o.motion) for i, o in enumerate(scene.objects)], camera.origin, frame,
+                          samples=samples)
+    if reuse is not None:
+        reuse["shadows"] = (source_objects, (float(frame), origin), shadows)
+    return shadows
 
 
 def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warnings, layer_index, clock,

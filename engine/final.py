@@ -1,6 +1,14 @@
 """A final render (F12 / bpy.ops.render.render): read the scene, call the pure renderer, write passes
 (band by band, as the renderer finishes each band of pixel rows: passes.BandWriter).
 
+A still of at least PREVIEW_MIN_PIXEL_SAMPLES pixel samples first shows a preview: the viewport's
+coarse step (engine/viewport.coarse_snapshot) at 1/PREVIEW_SCALE of the resolution with one pixel
+sample, each of its pixels written over PREVIEW_SCALE x PREVIEW_SCALE pixels of Combined (the other
+passes zero), so the shot shows within seconds; the bands of the render proper then overwrite every
+row of every pass, so the final image and passes are the same as without it.  The preview and the
+render share the texture images and shadow occluders (effects.render's reuse), so the preview costs
+little more than its own tracing.  An animation (render -a) has no preview.
+
 One error boundary: any error reaches the user through report({'ERROR'}, ...) with the traceback
 printed to the console; a cancel (test_break) stops quietly; the frame is restored in every case
 (engine/depsgraph.read_scene) and the result is always ended.
@@ -11,6 +19,7 @@ import time
 import traceback
 
 import bpy
+import numpy as np
 from bpy.app.handlers import persistent
 
 from . import depsgraph as dg
@@ -19,6 +28,10 @@ from .sampling import JOB_CACHE, ReadCancelled
 
 # Filled by the last render: what the benchmark and the tests read (read_scene stats + timings).
 LAST_STATS = {}
+# The preview before a still (see the module doc): its scale, and the fewest pixel samples
+# (width x height x pixel samples) a render must have to get one.
+PREVIEW_SCALE = 8
+PREVIEW_MIN_PIXEL_SAMPLES = 200_000
 # One entry per frame of the current render job: (frame, depsgraph evaluations, cache hits, seconds).
 JOB_LOG = []
 
@@ -89,9 +102,15 @@ def render(engine, depsgraph):
         cam = snapshot.camera
         writer = passes.BandWriter(engine, view_layer, cam.width, cam.height,
                                    passes.border_rect(scene.render, cam.width, cam.height), should_cancel=should_cancel)
+        reuse = {}
         with viewport.exclusive():     # a Rendered viewport's step stops and waits (one renderer)
+            if wants_preview(engine, cam):
+                engine.update_stats("", "Motion Effects: preview")
+                preview(snapshot, writer, should_cancel, reuse)
+                LAST_STATS["preview_clock"] = time.perf_counter()
+                LAST_STATS["preview_seconds"] = LAST_STATS["preview_clock"] - t0
             render_snapshot(snapshot, progress=progress, should_cancel=should_cancel, stats=stats,
-                            on_band=writer.write)
+                            on_band=writer.write, reuse=reuse)
         LAST_STATS["render"] = dict(stats)
         for w in stats.get("warnings", []):    # the renderer's own (an object rendered without effects ...)
             engine.report({"WARNING"}, w)
@@ -108,6 +127,34 @@ def render(engine, depsgraph):
         engine.report({"ERROR"}, f"Motion Effects: {e}")
     finally:
         engine.update_stats("", "")
+
+
+def wants_preview(engine, camera) -> bool:
+    """A still large enough that its preview is worth its cost (about 1/64 of the tracing)."""
+    if bool(getattr(engine, "is_animation", False)):
+        return False
+    return camera.width * camera.height * camera.samples >= PREVIEW_MIN_PIXEL_SAMPLES
+
+
+def preview(snapshot, writer, should_cancel, reuse):
+    """Render the coarse step of snapshot and write it, enlarged, into Combined (writer: the
+    render's BandWriter).  A cancel propagates; any other error is left to the render proper,
+    which meets and reports it."""
+    from ..effects.render import render as render_snapshot
+
+    cam = snapshot.camera
+    s = int(PREVIEW_SCALE)
+    coarse = viewport.coarse_snapshot(snapshot, viewport.scaled_camera(cam, s, samples=1))
+    try:
+        layers = render_snapshot(coarse, should_cancel=should_cancel, reuse=reuse)
+    except _cancelled_types():
+        raise
+    except Exception:   # noqa: BLE001  (the render proper reports it)
+        return False
+    px = layers["Combined"]      # row 0 = bottom; the step's sliver lies right of and above the frame
+    big = np.repeat(np.repeat(px, s, axis=0), s, axis=1)[:cam.height, :cam.width]
+    writer.write(0, cam.height, {"Combined": big})
+    return True
 
 
 # -- the sample cache lives for one render job (a still or a whole animation) -------------------

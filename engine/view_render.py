@@ -108,6 +108,7 @@ class ViewportSource:
         self.warnings = []
         self.render_warnings = []
         self.frame = None
+        self._reuse = (None, None)    # (objects list, effects.render reuse dict): the steps of one snapshot
 
     def depsgraph(self):
         scene = bpy.data.scenes.get(self.scene_name)
@@ -143,7 +144,11 @@ class ViewportSource:
     def render(self, snapshot, should_cancel):
         from ..effects.render import render
         stats = {}
-        layers = render(snapshot, should_cancel=should_cancel, stats=stats)
+        # the steps of one snapshot (the same objects list) share the texture images and shadow
+        # occluders; a new read (a frame change, an edit) starts a new dict
+        if self._reuse[0] is not snapshot.objects:
+            self._reuse = (snapshot.objects, {})
+        layers = render(snapshot, should_cancel=should_cancel, stats=stats, reuse=self._reuse[1])
         self.render_warnings = list(stats.get("warnings", []))
         return layers["Combined"]
 

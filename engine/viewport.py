@@ -3,10 +3,12 @@
 engine/view_render.py is the Blender side: it reads the scene on the main thread and draws with the
 `gpu` module.  This module holds what can be tested without Blender's UI or a GPU:
 
-- FrameProducer: one background thread renders the latest request coarse to fine (1/8, 1/4, 1/2
-  and full resolution with one pixel sample each, then full resolution with the scene's pixel
+- FrameProducer: one background thread renders the latest request coarse to fine (1/16, 1/8, 1/4,
+  1/2 and full resolution with one pixel sample each, then full resolution with the scene's pixel
   samples when it has more; every step a finished image); a new request cancels the running one (the renderer polls
-  should_cancel), so only the newest scene state is ever worked on.
+  should_cancel), so only the newest scene state is ever worked on.  The steps before the last are
+  previews (coarse_snapshot): one shadow ray per light and fragment (hard shadows), the first step
+  unshadowed; the last step is the snapshot exactly as given, F12's image.
 - view_camera: an engine Camera from a 3D view's matrices (view matrix, window matrix, region size).
 - scaled_camera: the camera of one coarse step (pixels a multiple of the region's, the same view).
 - texture_pixels: a finished image as the flat float32 RGBA a GPU texture is filled from.
@@ -27,8 +29,11 @@ import numpy as np
 
 from ..tao.camera import Camera
 
-# Coarse to fine: every 8th pixel, every 4th, every 2nd, then the region's full resolution.
-SCALES = (8, 4, 2, 1)
+# Coarse to fine: every 16th pixel, every 8th, 4th, 2nd, then the region's full resolution.
+SCALES = (16, 8, 4, 2, 1)
+# Shadow rays per fragment and light of the preview steps (all but the last; the first has none):
+# shadows cost about half of a step's time at the default 16 (bench/bench_viewport.py).
+PREVIEW_SHADOW_SAMPLES = 1
 
 # -- one renderer for F12 and the viewport ----------------------------------------------------------
 
@@ -216,7 +221,7 @@ class FrameProducer:
         while k < len(plan):
             s, n = plan[k]
             last = k == len(plan) - 1
-            snap = snapshot if last else dataclasses.replace(snapshot, camera=scaled_camera(full, s, samples=n))
+            snap = snapshot if last else coarse_snapshot(snapshot, scaled_camera(full, s, samples=n), first=k == 0)
             while final_waiting() and not self._superseded(gen):
                 time.sleep(0.02)      # a final render has (or is about to take) the renderer
             with _RENDER_LOCK:        # (a Lock is not fair: the wait above lets F12 take it first)
@@ -249,6 +254,23 @@ class FrameProducer:
             if self.on_image is not None:
                 self.on_image(image)
             k += 1
+
+
+def coarse_snapshot(snapshot, camera, first: bool = False):
+    """A preview step of snapshot with `camera`: its shadow samples lowered to PREVIEW_SHADOW_SAMPLES
+    (a light's shadow from one ray to its centre) and, for the first step, shadows off, when its
+    settings have them (effects.scene.RenderSettings); everything else as the snapshot has it."""
+    settings = getattr(snapshot, "settings", None)
+    changes = {}
+    if dataclasses.is_dataclass(settings):
+        names = {f.name for f in dataclasses.fields(settings)}
+        if "shadow_samples" in names:
+            changes["shadow_samples"] = min(int(settings.shadow_samples), PREVIEW_SHADOW_SAMPLES)
+        if first and "shadows" in names:
+            changes["shadows"] = False
+    if changes:
+        return dataclasses.replace(snapshot, camera=camera, settings=dataclasses.replace(settings, **changes))
+    return dataclasses.replace(snapshot, camera=camera)
 
 
 def same_snapshot(a, b) -> bool:

@@ -49,17 +49,97 @@ def test_coarse_to_fine_ends_in_the_full_render():
     try:
         gen = p.request("update")
         assert p.wait(30)
-        assert [(im.scale, im.samples) for im in seen] == [(8, 1), (4, 1), (2, 1), (1, 1), (1, 4)]
-        assert [(im.pixels.shape[1], im.pixels.shape[0]) for im in seen] == [(5, 3), (10, 6), (19, 12), (37, 23),
-                                                                             (37, 23)]
+        assert [(im.scale, im.samples) for im in seen] == [(16, 1), (8, 1), (4, 1), (2, 1), (1, 1), (1, 4)]
+        assert [(im.pixels.shape[1], im.pixels.shape[0]) for im in seen] == [(3, 2), (5, 3), (10, 6), (19, 12),
+                                                                             (37, 23), (37, 23)]
         assert all(im.generation == gen and im.reason == "update" for im in seen)
-        assert [im.final for im in seen] == [False] * 4 + [True]
+        assert [im.final for im in seen] == [False] * 5 + [True]
         assert np.array_equal(p.latest().pixels, _fake_render(snap, None))
         # the steps use one pixel sample, the last the snapshot's own
-        assert [float(im.pixels[0, 0, 2]) for im in seen] == [1.0, 1.0, 1.0, 1.0, 4.0]
+        assert [float(im.pixels[0, 0, 2]) for im in seen] == [1.0, 1.0, 1.0, 1.0, 1.0, 4.0]
         assert not p.pending and p.error is None
     finally:
         p.close()
+
+
+def test_preview_steps_lower_the_shadow_samples_and_the_last_step_is_the_snapshot():
+    snap = _snapshot()
+    snap = dataclasses.replace(snap, settings=dataclasses.replace(snap.settings, shadow_samples=9))
+    seen = []
+    p = viewport.FrameProducer(lambda reason: snap, lambda sn, _: seen.append(sn) or _fake_render(sn, None))
+    try:
+        p.request("update")
+        assert p.wait(30)
+    finally:
+        p.close()
+    assert [(sn.settings.shadows, sn.settings.shadow_samples) for sn in seen] == \
+        [(False, 1)] + [(True, viewport.PREVIEW_SHADOW_SAMPLES)] * 4 + [(True, 9)]
+    assert seen[-1] is snap and snap.settings.shadow_samples == 9        # the snapshot itself unchanged
+    assert all(sn.objects is snap.objects for sn in seen)
+    # settings without those fields (a test double): only the camera changes
+    plain = types.SimpleNamespace()
+    cam = viewport.scaled_camera(snap.camera, 4)
+    other = viewport.coarse_snapshot(dataclasses.replace(snap, settings=plain), cam, first=True)
+    assert other.settings is plain and other.camera is cam
+
+
+def _shadowed_scene():
+    """A plane under a moving occluder (TAO samples at 0 and 1, the frame at 0.5), lit by a soft sun
+    and a point light with a radius (soft shadows, 16 rays each)."""
+    from motion_effects.effects.scene import Light, Material, ObjectSnapshot
+    from motion_effects.tao.motion import MotionData
+
+    def grid(name, x0, x1, z, n, dx=(0.0, 0.0)):
+        xs = np.linspace(x0, x1, n + 1)
+        X, Y = np.meshgrid(xs, np.linspace(-2, 2, n + 1), indexing="ij")
+        pts = np.stack([X.ravel(), Y.ravel(), np.full(X.size, z)], axis=1)
+        faces = [(i * (n + 1) + j, (i + 1) * (n + 1) + j, (i + 1) * (n + 1) + j + 1) for i in range(n)
+                 for j in range(n)] + [(i * (n + 1) + j, (i + 1) * (n + 1) + j + 1, i * (n + 1) + j + 1)
+                                       for i in range(n) for j in range(n)]
+        pos = np.repeat(pts[None], 2, axis=0)
+        pos[:, :, 0] += np.asarray(dx)[:, None]
+        return MotionData(name, np.array(faces, np.int32), np.array([0.0, 1.0]), pos,
+                          normals=np.tile(np.array([0.0, 0.0, 1.0]), (2, pts.shape[0], 1)))
+
+    grey = Material(shader="DIFFUSE", base_color=(0.5, 0.5, 0.5))
+    plane = ObjectSnapshot("plane", grid("plane", -2, 2, 0.0, 6), material=grey)
+    occ = ObjectSnapshot("occluder", grid("occluder", -3, 0, 1.0, 2, dx=(0.0, 0.5)), material=grey)
+    m = np.eye(4)
+    m[2, 3] = 0.5
+    cam = Camera(m, 24, 20, (-1.2, -1.0, 1.2, 1.0), projection="ORTHO", clip_start=0.1, samples=2)
+    lights = [Light("SUN", direction=(0.2, 0.0, -1.0), energy=3.0, angle=0.2),
+              Light("POINT", position=(0.5, 0.3, 3.0), energy=60.0, radius=0.3)]
+    return SceneSnapshot(camera=cam, objects=[plane, occ], lights=lights,
+                         settings=RenderSettings(frame=0.5, world_color=(0.0, 0.0, 0.0), shadow_samples=16))
+
+
+def test_steps_sharing_textures_and_occluders_give_the_fresh_render_bit_for_bit():
+    from motion_effects.effects import builtin  # noqa: F401  (registers the built-in effects)
+    from motion_effects.effects.render import render
+
+    snap = _shadowed_scene()
+    fresh_stats, coarse_stats, reused_stats = {}, {}, {}
+    fresh = render(snap, dtype=np.float64, stats=fresh_stats)
+    reuse = {}
+    coarse = viewport.coarse_snapshot(snap, viewport.scaled_camera(snap.camera, 4, samples=1))
+    render(coarse, dtype=np.float64, stats=coarse_stats, reuse=reuse)
+    reused = render(snap, dtype=np.float64, stats=reused_stats, reuse=reuse)
+    assert set(reused) == set(fresh)
+    for name in fresh:
+        assert np.array_equal(reused[name], fresh[name]), name
+    assert fresh_stats["n_shadow_scenes"] == coarse_stats["n_shadow_scenes"] == 1      # the frame's
+    assert reused_stats["n_shadow_scenes"] == 0                        # the preview's occluders, again
+    assert reused_stats["n_shadow_rays"] == fresh_stats["n_shadow_rays"] > coarse_stats["n_shadow_rays"] > 0
+    assert reuse["shadows"][2].samples == 16
+    # another objects list (a new read) or another camera position: new occluders
+    new_list, new_origin = {}, {}
+    render(dataclasses.replace(snap, objects=list(snap.objects)), stats=new_list, reuse=reuse)
+    assert new_list["n_shadow_scenes"] == 1
+    moved = snap.camera.matrix_world.copy()
+    moved[0, 3] = 0.25
+    render(dataclasses.replace(snap, camera=dataclasses.replace(snap.camera, matrix_world=moved)),
+           stats=new_origin, reuse=reuse)
+    assert new_origin["n_shadow_scenes"] == 1
 
 
 def test_scaled_camera_pixels_cover_the_full_pixels_exactly():
@@ -93,7 +173,7 @@ def test_a_new_request_cancels_the_stale_job():
     which = {"now": "a"}
 
     def render(snapshot, should_cancel):
-        if snapshot.objects == [] and snapshot.camera.width == 5:     # job 'a', first step: hold it
+        if snapshot.objects == [] and snapshot.camera.width == 3:     # job 'a', first step: hold it
             started.set()
             while not should_cancel():
                 threading.Event().wait(0.01)
@@ -113,8 +193,8 @@ def test_a_new_request_cancels_the_stale_job():
         assert p.latest().generation == gen_b and p.latest().scale == 1
         assert np.array_equal(p.latest().pixels, _fake_render(snaps["b"], None) + 10.0)
         states = [(g, s, what) for g, s, what, _ in p.log]
-        assert (gen_b - 1, 8, "cancelled") in states and not any(g == gen_b - 1 and w == "done" for g, _, w in states)
-        assert [s for g, s, w in states if g == gen_b and w == "done"] == [8, 4, 2, 1]   # (1 sample: no 5th)
+        assert (gen_b - 1, 16, "cancelled") in states and not any(g == gen_b - 1 and w == "done" for g, _, w in states)
+        assert [s for g, s, w in states if g == gen_b and w == "done"] == [16, 8, 4, 2, 1]   # (1 sample: no 6th)
     finally:
         p.close()
 
@@ -176,8 +256,8 @@ def test_a_final_render_stops_the_viewport_which_resumes_after_it():
             during.append(len(calls))                 # nothing of the viewport runs meanwhile
         assert during == [1]
         assert p.wait(10) and p.error is None
-        assert calls == [5, 5, 10, 19, 37, 37]        # the stopped 1/8 step again, then the rest
-        assert [w for _, _, w, _ in p.log] == ["paused", "done", "done", "done", "done", "done"]
+        assert calls == [3, 3, 5, 10, 19, 37, 37]     # the stopped 1/16 step again, then the rest
+        assert [w for _, _, w, _ in p.log] == ["paused"] + ["done"] * 6
         assert p.latest().scale == 1
     finally:
         p.close()
@@ -320,7 +400,7 @@ def test_viewport_full_step_is_the_f12_image(empty_scene, tmp_path):
     state._read()
     try:
         assert state.producer.wait(120) and state.producer.error is None
-        assert [s for _, s, w, _ in state.producer.log if w == "done"][:4] == [8, 4, 2, 1]
+        assert [s for _, s, w, _ in state.producer.log if w == "done"][:5] == [16, 8, 4, 2, 1]
         assert np.array_equal(state.producer.latest().pixels, f12)       # 32-bit EXR: bit-identical
         # and through the view's own matrices (camera view): the same image up to float32 matrices
         state.source.camera_fn = state.camera
@@ -329,6 +409,43 @@ def test_viewport_full_step_is_the_f12_image(empty_scene, tmp_path):
         assert np.abs(state.producer.latest().pixels - f12).max() < 1e-3
     finally:
         state.close()
+
+
+def test_f12_preview_is_shown_first_and_leaves_the_final_image_and_passes_unchanged(empty_scene, tmp_path,
+                                                                                  monkeypatch):
+    from motion_effects.engine import final, passes
+
+    _square_scene(empty_scene)
+    empty_scene.render.resolution_x, empty_scene.render.resolution_y = 40, 24
+    monkeypatch.setattr(final, "PREVIEW_MIN_PIXEL_SAMPLES", 10 ** 9)
+    plain = render_to_exr(empty_scene, tmp_path / "plain.exr")
+    assert "preview_seconds" not in final.LAST_STATS
+    writes = []
+    write = passes.BandWriter.write
+
+    def spy(self, o0, o1, layers):
+        writes.append((o0, o1, {k: np.array(v) for k, v in layers.items()}))
+        return write(self, o0, o1, layers)
+
+    monkeypatch.setattr(passes.BandWriter, "write", spy)
+    monkeypatch.setattr(final, "PREVIEW_MIN_PIXEL_SAMPLES", 0)
+    shown = render_to_exr(empty_scene, tmp_path / "preview.exr")
+    assert final.LAST_STATS["preview_seconds"] > 0.0 and "error" not in final.LAST_STATS
+    assert set(shown) == set(plain)
+    for name in plain:
+        assert np.array_equal(shown[name], plain[name]), name
+    # the first write is the preview: all rows, Combined only, 8 x 8 blocks of one value (40 x 24
+    # pixels: 5 x 3 blocks), and something of the square in it; then the bands
+    o0, o1, layers = writes[0]
+    assert (o0, o1) == (0, 24) and set(layers) == {"Combined"}
+    big = layers["Combined"]
+    assert big.shape == (24, 40, 4) and big[..., 3].max() > 0.0
+    blocks = big.reshape(3, 8, 5, 8, 4)
+    assert np.array_equal(blocks, np.broadcast_to(blocks[:, :1, :, :1], blocks.shape))
+    assert "Depth" in writes[1][2] and writes[1][0] == 0
+    # an animation has no preview
+    assert not final.wants_preview(types.SimpleNamespace(is_animation=True), read_camera(
+        empty_scene.camera, empty_scene, 4, 0))
 
 
 def test_viewport_read_keeps_unkeyed_edits(empty_scene):
