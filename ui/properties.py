@@ -331,7 +331,9 @@ class MotionEffectsSceneSettings(bpy.types.PropertyGroup):
         name="Shadow Samples", default=16, min=1, max=256,
         description="Occlusion rays per pixel sample for each light with a size (sun angle, point or "
                     "spot radius, area size); the moments of a blur or trail in one pixel sample share "
-                    "them. More gives smoother soft shadows at proportional cost")
+                    "them. More gives smoother soft shadows at proportional cost. The viewport's preview "
+                    "steps (all but its last) and F12's first preview use 1 (hard shadows), the first "
+                    "viewport step none")
     layer_holdout: BoolProperty(
         name="Hold Out Effect Layers", default=False,
         description="Effect layers are hidden by whatever is in front of them in the combined image; "
