@@ -25,6 +25,7 @@ code on the same render.
 
     .venv/bin/python bench/bench_first_render.py [--setup 0] [--cases cold,cold-warmup,warm,warm-warmup]
     .venv/bin/python bench/bench_first_render.py --cases zip-cold,zip-shipped,zip-warm,warm --repeat 3
+    .venv/bin/python bench/bench_first_render.py --cases warm --numba-cache DIR   # DIR already warm
 """
 from __future__ import annotations
 
@@ -157,6 +158,8 @@ def main():
                     help="seconds after registering at which F12 is pressed (at the earliest when the scene is built)")
     ap.add_argument("--cases", default="cold,cold-warmup,warm,warm-warmup")
     ap.add_argument("--repeat", type=int, default=1, help="runs of each warm case (medians printed)")
+    ap.add_argument("--numba-cache", default=None,
+                    help="the warm cases use this numba cache directory as it is (no untimed run to fill one)")
     ap.add_argument("--child", nargs=2, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--zip-child", nargs=2, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -192,7 +195,9 @@ def main():
         else:
             cold = case.startswith("cold")
             fresh = cold or cold_dir is None
-            if fresh:
+            if not cold and args.numba_cache:
+                cold_dir, fresh = args.numba_cache, False
+            elif fresh:
                 cold_dir = tempfile.mkdtemp(prefix="bench_first_numba_")
             env = dict(os.environ, NUMBA_CACHE_DIR=cold_dir)
             cmd = [sys.executable, __file__, "--child", "1" if case.endswith("warmup") else "0", str(args.setup)]

@@ -109,6 +109,13 @@ class ViewportSource:
         self.render_warnings = []
         self.frame = None
         self._reuse = (None, None)    # (objects list, effects.render reuse dict): the steps of one snapshot
+        self.textures = None          # texture images kept across frame changes (None: read them again)
+
+    def edited(self):
+        """Main thread, on an edit: every sample and image may have changed (the worker keeps the old
+        objects until its job ends: they are replaced, not cleared in place)."""
+        self.cache.clear()
+        self.textures = None
 
     def depsgraph(self):
         scene = bpy.data.scenes.get(self.scene_name)
@@ -145,9 +152,13 @@ class ViewportSource:
         from ..effects.render import render
         stats = {}
         # the steps of one snapshot (the same objects list) share the texture images and shadow
-        # occluders; a new read (a frame change, an edit) starts a new dict
+        # occluders; a new read starts a new dict, with the images of the last one unless an edit
+        # came between (a frame change reads the same files)
         if self._reuse[0] is not snapshot.objects:
-            self._reuse = (snapshot.objects, {})
+            from ..effects.textures import TextureCache
+            if self.textures is None:
+                self.textures = TextureCache()
+            self._reuse = (snapshot.objects, {"textures": self.textures})
         layers = render(snapshot, should_cancel=should_cancel, stats=stats, reuse=self._reuse[1])
         self.render_warnings = list(stats.get("warnings", []))
         return layers["Combined"]
@@ -264,7 +275,7 @@ def view_update(engine, context, depsgraph):
     if state.source.frame is not None and frame != state.source.frame and state.dirty != "update":
         state.mark("frame")           # samples at other times stay valid: keep the cache
     else:
-        state.source.cache.clear()    # an edit: every sample may have changed
+        state.source.edited()         # an edit: every sample (and image) may have changed
         state.mark("update")
 
 

@@ -372,11 +372,17 @@ def test_viewport_rerenders_on_edits_and_frame_changes(empty_scene):
         assert second.generation > first.generation and view_render.LAST_VIEW_STATS["reason"] == "frame"
         assert view_render.LAST_VIEW_STATS["cache_hits"] > 0
         assert not np.array_equal(second.pixels, first.pixels)
+        # a new read without an edit between (a frame change) keeps the texture images
+        textures = state.source.textures
+        assert textures is not None and state.source._reuse[1]["textures"] is textures
+        state.source.render(dataclasses.replace(state.source.base, objects=list(state.source.base.objects)),
+                            lambda: False)
+        assert state.source.textures is textures and state.source._reuse[1]["textures"] is textures
 
         # an edit (the square's material made dark): the cache is dropped, a new image
         sq.data.materials[0].node_tree.nodes["Emission"].inputs["Strength"].default_value = 0.5
         view_render.view_update(engine, ctx, bpy.context.evaluated_depsgraph_get())
-        assert state.dirty == "update" and len(state.source.cache.data) == 0
+        assert state.dirty == "update" and len(state.source.cache.data) == 0 and state.source.textures is None
         state._read()
         assert state.producer.wait(120)
         third = state.producer.latest()
