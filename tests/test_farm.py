@@ -3,7 +3,10 @@
 One small shot (the demo without the Fox, 64x36, one pixel sample, 6 frames) is rendered once the way
 `blender -b -a` does, in this process (the reference), and then by the farm: the same files, pixel for
 pixel and byte for byte; with a worker killed mid-chunk; resumed after a partial job; and refused,
-naming the worker, when a worker lacks the extension or has another version.
+naming the worker, when a worker lacks the extension or has another version.  The same with
+--blender, against a shim of Blender's command line (there is no Blender binary here; see
+_BLENDER_SHIM): frames byte for byte those of the shim's own `-b shot.blend -E MOTION_EFFECTS -a`, and
+a machine whose Blender lacks the extension, or has another version, named before any frame.
 """
 from __future__ import annotations
 
@@ -205,3 +208,229 @@ def test_a_worker_without_the_extension_stops_the_job_naming_it(addon, tmp_path)
     text = str(mismatch.value)
     assert worker in text and "0.0.1" in text and farm.manifest_version(ROOT) in text, text
     assert not (tmp_path / "frames").exists(), "no frame may be rendered"
+
+
+# -- --blender: a stand-in for the Blender binary ---------------------------------------------------
+# No Blender binary on the test machines: the shim below implements the part of Blender's command line
+# that tools/farm.py and docs/FARM.md use, by running the bpy module (Blender as a Python module) in a
+# fresh Python process.  What it does as Blender does: it finds its user folders through
+# BLENDER_USER_RESOURCES / _CONFIG / _SCRIPTS; it starts with the preferences saved there (the add-ons
+# and extensions enabled there are enabled); it handles its arguments in order (-b, the .blend file,
+# -E, -s, -e, -a, --python-exit-code, --python, and everything after `--` left to the script); a
+# script sees sys.argv as the whole command line and runs as __main__; a script that raises makes it
+# exit with the --python-exit-code; `--command extension ...` runs Blender's own extension command
+# (the bl_pkg add-on's handler, the code `blender --command extension` runs).  Any other argument
+# stops it with exit status 64, so a farm.py that needs more of Blender fails here, not on a farm.
+_BLENDER_SHIM = r'''#!{python}
+import os
+import sys
+import traceback
+
+
+def leave(code):
+    sys.stdout.flush()
+    sys.stderr.flush()
+    bpy = sys.modules.get("bpy")
+    if bpy is not None and tuple(bpy.app.version[:2]) < (4, 3):
+        os._exit(code)               # bpy 4.2's module crashes in the interpreter's teardown
+    sys.exit(code)
+
+
+def run_script(path, exit_code):
+    with open(path) as fh:
+        code = compile(fh.read(), path, "exec")
+    try:
+        exec(code, {{"__name__": "__main__", "__file__": path, "__builtins__": __builtins__}})
+    except SystemExit as e:
+        leave(e.code if isinstance(e.code, int) else (0 if e.code is None else 1))
+    except BaseException:
+        traceback.print_exc()
+        if exit_code:
+            leave(exit_code)
+
+
+def main(argv):
+    import bpy
+    prefs = os.path.join(bpy.utils.user_resource("CONFIG"), "userpref.blend")
+    if os.path.isfile(prefs):
+        bpy.ops.wm.read_userpref()
+    sys.argv = [sys.argv[0]] + argv
+    exit_code, i = 0, 0
+    while i < len(argv):
+        a = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else None
+        if a == "--":
+            break
+        if a in ("-c", "--command"):
+            if nxt != "extension":
+                print(f"blender shim: no command {{nxt!r}}", file=sys.stderr)
+                leave(64)
+            import bl_pkg.bl_extension_cli
+            leave(bl_pkg.bl_extension_cli.cli_extension_handler(argv[i + 2:]))
+        if a in ("-b", "--background"):
+            i += 1
+        elif a == "--python-exit-code":
+            exit_code, i = int(nxt), i + 2
+        elif a in ("-P", "--python"):
+            run_script(os.path.abspath(nxt), exit_code)
+            i += 2
+        elif a in ("-E", "--engine"):
+            bpy.context.scene.render.engine, i = nxt, i + 2
+        elif a in ("-s", "--frame-start"):
+            bpy.context.scene.frame_start, i = int(nxt), i + 2
+        elif a in ("-e", "--frame-end"):
+            bpy.context.scene.frame_end, i = int(nxt), i + 2
+        elif a in ("-a", "--render-anim"):
+            bpy.ops.render.render(animation=True)
+            i += 1
+        elif not a.startswith("-"):
+            bpy.ops.wm.open_mainfile(filepath=os.path.abspath(a))
+            i += 1
+        else:
+            print(f"blender shim: argument {{a!r}} is not implemented", file=sys.stderr)
+            leave(64)
+    leave(0)
+
+
+main(sys.argv[1:])
+'''
+
+
+def machine(folder: pathlib.Path) -> dict:
+    """The environment of a worker machine's Blender: its own user folders (and numba cache)."""
+    return {"BLENDER_USER_RESOURCES": str(folder / "resources"), "BLENDER_USER_CONFIG": str(folder / "config"),
+            "BLENDER_USER_SCRIPTS": str(folder / "scripts"), "NUMBA_CACHE_DIR": str(folder / "numba-cache")}
+
+
+def blender_shim(folder: pathlib.Path) -> pathlib.Path:
+    """An executable named blender in folder: the shim above, running this test's Python."""
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "blender"
+    path.write_text(_BLENDER_SHIM.format(python=sys.executable))
+    path.chmod(0o755)
+    return path
+
+
+def shim_run(blender, env: dict, *args, timeout=900):
+    import subprocess
+    return subprocess.run([str(blender), *map(str, args)], env=dict(os.environ, **env), capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def install(blender, env: dict, zip_path):
+    """The worker set-up of docs/FARM.md: Blender's own extension command installs and enables the zip."""
+    proc = shim_run(blender, env, "--command", "extension", "install-file", "-r", "user_default", "-e", zip_path)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+
+
+def older_zip(folder: pathlib.Path) -> pathlib.Path:
+    """An extension with the id motion_effects at version 0.0.1 (another build), as a zip."""
+    import zipfile
+    zip_path = folder / "motion_effects-0.0.1.zip"
+    folder.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(zip_path, "w") as z:
+        z.writestr("blender_manifest.toml", 'schema_version = "1.0.0"\nid = "motion_effects"\nversion = "0.0.1"\n'
+                   'name = "Motion Effects"\ntagline = "An older build"\nmaintainer = "tests"\ntype = "add-on"\n'
+                   'blender_version_min = "4.2.0"\nlicense = ["SPDX:GPL-3.0-or-later"]\n')
+        z.writestr("__init__.py", "def register():\n    pass\n\n\ndef unregister():\n    pass\n")
+    return zip_path
+
+
+@pytest.fixture(scope="module")
+def extension_zip(tmp_path_factory):
+    """This checkout's extension zip for this platform, as tools/build_extension.py builds it (the
+    numba cache it ships is compiled once into build/ and reused, as by tests/test_extension_package.py)."""
+    import build_extension
+    tmp = tmp_path_factory.mktemp("ext_build")
+    (zip_path,) = build_extension.build(["linux-x64"], output_dir=tmp / "dist", quiet=True, stage_root=tmp / "stage",
+                                        cache_root=ROOT / "build")
+    return zip_path
+
+
+def test_the_blender_shim_keeps_blenders_command_line(tmp_path):
+    """The shim itself: sys.argv is the whole command line, a raising script exits with
+    --python-exit-code, an argument it does not implement stops it."""
+    blender = blender_shim(tmp_path / "bin")
+    env = machine(tmp_path / "machine")
+    script = tmp_path / "script.py"
+    script.write_text("import sys\nprint('ARGV', sys.argv)\nif sys.argv[-1] == 'raise':\n    raise RuntimeError('no')\n")
+    proc = shim_run(blender, env, "-b", "--python-exit-code", "3", "--python", script, "--", "a", "b")
+    assert proc.returncode == 0, proc.stderr
+    assert f"ARGV {[str(blender), '-b', '--python-exit-code', '3', '--python', str(script), '--', 'a', 'b']}" \
+        in proc.stdout, proc.stdout
+    proc = shim_run(blender, env, "-b", "--python-exit-code", "3", "--python", script, "--", "raise")
+    assert proc.returncode == 3 and "RuntimeError: no" in proc.stderr, (proc.returncode, proc.stderr[-2000:])
+    proc = shim_run(blender, env, "-b", "--python", script, "--", "raise")
+    assert proc.returncode == 0, "without --python-exit-code Blender carries on"
+    proc = shim_run(blender, env, "-b", "--render-output", "/x")
+    assert proc.returncode == 64 and "not implemented" in proc.stderr, proc.stderr
+
+
+def _shim_cluster(envs: list[dict]):
+    """A scheduler and one worker (one thread) per environment: machines set up differently."""
+    from distributed import Nanny, Scheduler, SpecCluster
+    workers = {f"machine-{i}": {"cls": Nanny, "options": {"nthreads": 1, "env": env}} for i, env in enumerate(envs)}
+    return SpecCluster(workers=workers, scheduler={"cls": Scheduler, "options": {"dashboard_address": ":0"}})
+
+
+@pytest.mark.slow
+def test_blender_binary_per_chunk_renders_the_same_frames(addon, reference, extension_zip, tmp_path):  # noqa: F811
+    """--blender with 2 workers, each running the shim (the zip installed by Blender's extension
+    command on that machine): the frames of a one-process `blender -b shot.blend -E MOTION_EFFECTS -a`
+    with the same Blender, pixel for pixel and byte for byte, and the pixels of the reference."""
+    blender = blender_shim(tmp_path / "bin")
+    env = machine(tmp_path / "machine")
+    install(blender, env, extension_zip)
+    one = make_shot(tmp_path / "one")
+    proc = shim_run(blender, env, "-b", one, "-E", "MOTION_EFFECTS", "-s", FRAMES[0], "-e", FRAMES[-1], "-a")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    blend = make_shot(tmp_path / "farm")
+    with _shim_cluster([env, env]) as lc:
+        summary = farm.run([str(blend), "--frames", f"{FRAMES[0]}-{FRAMES[-1]}", "--scheduler", lc.scheduler_address,
+                            "--blender", str(blender), "--chunk", "3"])
+    assert summary["done"] == 6 and not summary["failed"] and summary["chunks"] == 2, summary
+    assert len(summary["workers"]) == 2, summary["workers"]
+    ev = summary["evaluations"]
+    assert sorted(ev) == FRAMES and ev[2] < ev[1] and ev[5] < ev[4], ev
+    assert_same_frames(blend, {f: frame_file(one, f) for f in FRAMES})
+    for f in FRAMES:
+        np.testing.assert_array_equal(pixels(frame_file(blend, f)), pixels(reference[f]), err_msg=f"frame {f}")
+
+
+@pytest.mark.slow
+def test_a_blender_without_the_extension_stops_the_job_naming_the_worker(extension_zip, tmp_path):
+    """Two machines, one with the zip installed, the other with nothing (then with version 0.0.1):
+    the job stops before any frame, naming the second worker."""
+    blender = blender_shim(tmp_path / "bin")
+    good, bad = machine(tmp_path / "good"), machine(tmp_path / "bad")
+    install(blender, good, extension_zip)
+    blend = make_shot(tmp_path / "shot")
+    args = [str(blend), "--frames", "1-6", "--blender", str(blender)]
+    with _shim_cluster([good, bad]) as lc:
+        names = {w["name"]: addr for addr, w in lc.scheduler_info["workers"].items()}
+        with pytest.raises(farm.FarmError) as missing:
+            farm.run(args + ["--scheduler", lc.scheduler_address])
+        install(blender, bad, older_zip(tmp_path / "older"))
+        with pytest.raises(farm.FarmError) as mismatch:
+            farm.run(args + ["--scheduler", lc.scheduler_address])
+    for err, words in ((missing, ["not installed", "extension install-file"]),
+                       (mismatch, ["0.0.1", farm.manifest_version(ROOT)])):
+        text = str(err.value)
+        assert "no frame was rendered" in text and all(w in text for w in words), text
+        assert names["machine-1"] in text and names["machine-0"] not in text, (names, text)
+    assert not (blend.parent / "frames").exists(), "no frame may be rendered"
+
+
+def test_a_chunk_sends_its_own_frames_to_blender(tmp_path):
+    """render_chunk_blender hands Blender the chunk's frames, not the shot's: a shot of 4000 frames
+    with long paths would not fit in one command-line argument (128 KiB on Linux)."""
+    echo = tmp_path / "blender"
+    echo.write_text(f"#!{sys.executable}\nimport json, sys\nspec = json.loads(sys.argv[-1])\n"
+                    "print('FARM-RESULT ' + json.dumps({'paths': sorted(spec['job']['paths']), "
+                    "'before': sorted(spec['job']['before']), 'frames': spec['frames']}))\n")
+    echo.chmod(0o755)
+    long = str(tmp_path / ("shot_" + "x" * 80) / "f_")
+    job = {"id": "j", "blender": str(echo), "source": "# farm.py", "blend": str(tmp_path / "shot.blend"),
+           "paths": {f: f"{long}{f:05d}.png" for f in range(1, 4001)}, "before": {f: None for f in range(1, 4001)}}
+    res = farm.render_chunk_blender(job, [17, 18, 19])
+    assert res["frames"] == [17, 18, 19] and res["paths"] == res["before"] == ["17", "18", "19"], res

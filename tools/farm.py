@@ -393,7 +393,11 @@ def render_chunk_blender(job: dict, frames: list[int]) -> dict:
     """render_chunk in a Blender binary (job['blender']): `-b FILE --python this file -- --chunk`."""
     import subprocess
     script = _script_file(job["source"])
-    spec = json.dumps({"job": dict(job, source=None), "frames": list(frames)})
+    # the chunk's frames only: one command-line argument holds at most 128 KiB on Linux, and a shot's
+    # paths of every frame would not fit
+    mine = {str(f) for f in frames}
+    part = {k: {f: v for f, v in job[k].items() if str(f) in mine} for k in ("paths", "before")}
+    spec = json.dumps({"job": dict(job, source=None, **part), "frames": list(frames)})
     cmd = [job["blender"], "-b", job["blend"], "--python-exit-code", "3", "--python", script,
            "--", "--worker-chunk", spec]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
