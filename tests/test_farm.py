@@ -30,8 +30,10 @@ import demo_scene  # noqa: E402
 import farm  # noqa: E402
 
 FRAMES = list(range(1, 7))
-# Render metadata that differs between two renders of the same image (time, host, file name):
-# off, so two renders of one frame are the same file byte for byte.
+# Render metadata that differs between two renders of one frame (the date, the render time; the
+# hostname and the memory, off by default) or between copies of the shot in two folders (the .blend's
+# path), and the frame's timecode: off, so two renders of one frame are the same file byte for byte
+# (docs/FARM.md, test_default_stamps_change_the_bytes_not_the_pixels).
 _STAMPS = ("date", "time", "render_time", "memory", "hostname", "filename")
 
 
@@ -434,3 +436,60 @@ def test_a_chunk_sends_its_own_frames_to_blender(tmp_path):
            "paths": {f: f"{long}{f:05d}.png" for f in range(1, 4001)}, "before": {f: None for f in range(1, 4001)}}
     res = farm.render_chunk_blender(job, [17, 18, 19])
     assert res["frames"] == [17, 18, 19] and res["paths"] == res["before"] == ["17", "18", "19"], res
+
+
+def png_text(path: pathlib.Path) -> dict:
+    """The tEXt chunks of a PNG (where Blender writes the render's metadata stamps)."""
+    import struct
+    data, i, text = path.read_bytes(), 8, {}
+    while i < len(data):
+        n, kind = struct.unpack(">I4s", data[i:i + 8])
+        if kind == b"tEXt":
+            key, _, value = data[i + 8:i + 8 + n].partition(b"\0")
+            text[key.decode("latin-1")] = value.decode("latin-1")
+        i += 12 + n
+    return text
+
+
+def test_default_stamps_change_the_bytes_not_the_pixels(addon, tmp_path):  # noqa: F811
+    """docs/FARM.md: with Blender's default metadata, two renders of one frame are the same pixels in
+    different files (the date and the render time are written into the PNG); with the date and the
+    render time off (the hostname and the memory are off by default) the files are the same bytes."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    r = bpy.context.scene.render
+    assert (r.use_stamp_date, r.use_stamp_render_time, r.use_stamp_hostname, r.use_stamp_memory) == \
+        (True, True, False, False), "Blender's factory metadata stamps"
+    factory = {k: getattr(r, k) for k in dir(r) if k.startswith("use_stamp")}
+    blend = make_shot(tmp_path)
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    scene = bpy.context.scene
+    scene.render.engine = "MOTION_EFFECTS"
+    scene.frame_set(3)
+
+    def render_twice(name):
+        files = []
+        for k in range(2):
+            if k:
+                time.sleep(1.1)              # the date is written to the second
+            scene.render.filepath = str(tmp_path / f"{name}{k}.png")
+            bpy.ops.render.render(write_still=True)
+            files.append(pathlib.Path(scene.render.filepath))
+        return files
+
+    try:
+        for k, v in factory.items():              # make_shot turned some off
+            setattr(scene.render, k, v)
+        a, b = render_twice("default")
+        np.testing.assert_array_equal(pixels(a), pixels(b))
+        assert a.read_bytes() != b.read_bytes()
+        ta, tb = png_text(a), png_text(b)
+        assert "Date" in ta and "RenderTime" in ta, ta
+        assert ta["Date"] != tb["Date"], (ta, tb)
+        assert {k for k in ta if ta[k] != tb.get(k)} <= {"Date", "RenderTime"}, (ta, tb)
+        scene.render.use_stamp_date = scene.render.use_stamp_render_time = False     # docs/FARM.md
+        c, d = render_twice("stable")
+        assert c.read_bytes() == d.read_bytes()
+        assert "Date" not in png_text(c) and "RenderTime" not in png_text(c), png_text(c)
+        np.testing.assert_array_equal(pixels(c), pixels(a))
+    finally:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
