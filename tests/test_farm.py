@@ -493,3 +493,17 @@ def test_default_stamps_change_the_bytes_not_the_pixels(addon, tmp_path):  # noq
         np.testing.assert_array_equal(pixels(c), pixels(a))
     finally:
         bpy.ops.wm.read_factory_settings(use_empty=True)
+
+
+def test_progress_counts_each_frame_once_and_each_retry():
+    import io
+    out = io.StringIO()
+    bar = farm.Progress(4, out, width=8)
+    for ev in ({"kind": "start", "chunk": [1, 2]}, {"kind": "frame", "frame": 1},
+               {"kind": "start", "chunk": [1, 2]},          # the chunk's worker died: a second attempt
+               {"kind": "frame", "frame": 1}, {"kind": "frame", "frame": 2}):   # frame 1 reported again
+        bar.event(ev)
+    bar.finish()
+    assert bar.done == 2 and bar.frames == {1, 2} and bar.starts == {(1, 2): 2}
+    assert "frames [####....] 2/4" in out.getvalue(), out.getvalue()
+    assert out.getvalue().count("\r") == 3, "drawn once per new frame, and once at the end when short"
