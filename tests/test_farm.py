@@ -217,7 +217,8 @@ def test_a_worker_without_the_extension_stops_the_job_naming_it(addon, tmp_path)
 # that tools/farm.py and docs/FARM.md use, by running the bpy module (Blender as a Python module) in a
 # fresh Python process.  What it does as Blender does: it finds its user folders through
 # BLENDER_USER_RESOURCES / _CONFIG / _SCRIPTS; it starts with the preferences saved there (the add-ons
-# and extensions enabled there are enabled); it handles its arguments in order (-b, the .blend file,
+# and extensions enabled there are enabled; bpy 4.2's module crashes reading them, and there the shim
+# enables the extensions installed there instead); it handles its arguments in order (-b, the .blend file,
 # -E, -s, -e, -a, --python-exit-code, --python, and everything after `--` left to the script); a
 # script sees sys.argv as the whole command line and runs as __main__; a script that raises makes it
 # exit with the --python-exit-code; `--command extension ...` runs Blender's own extension command
@@ -254,8 +255,15 @@ def run_script(path, exit_code):
 def main(argv):
     import bpy
     prefs = os.path.join(bpy.utils.user_resource("CONFIG"), "userpref.blend")
-    if os.path.isfile(prefs):
+    if os.path.isfile(prefs) and tuple(bpy.app.version[:2]) >= (4, 3):
         bpy.ops.wm.read_userpref()
+    elif os.path.isfile(prefs):
+        # bpy 4.2's module crashes (SIGSEGV) in read_userpref: enable instead what the user's
+        # extension repositories hold (the extensions installed here, with -e)
+        import addon_utils
+        for m in addon_utils.modules():
+            if m.__name__.startswith("bl_ext.") and m.__name__ not in bpy.context.preferences.addons:
+                addon_utils.enable(m.__name__, default_set=True)
     sys.argv = [sys.argv[0]] + argv
     exit_code, i = 0, 0
     while i < len(argv):
