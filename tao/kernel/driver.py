@@ -165,6 +165,7 @@ class _Prepared:
         self.face_sign = np.ascontiguousarray(face_sign, np.int64)
         self.faces = np.ascontiguousarray(motion.faces, np.int32)
         self.ints = np.nonzero(np.diff(clip[0]) > 0)[0].astype(np.int64)
+        self._clips = {}      # merged windows -> their _clip_ranges inside self.windows (clip_for)
         self.frame = np.array(camera.frame, dtype=np.float64)
         self.ortho = bool(camera.is_ortho)
         self.near = float(camera.clip_start)
@@ -173,6 +174,15 @@ class _Prepared:
         if self.ints.shape[0]:
             _interval_tests(self.H, self.w, self.faces, self.ints, self.ortho, self.near, self.frame,
                             self.width, self.height, self.spp, self.per_int)
+
+    def clip_for(self, windows):
+        """_clip_ranges of the merged `windows` inside self.windows, made once per preparation (a
+        render traces the same regions in every band of rows)."""
+        key = tuple((float(lo), float(hi)) for lo, hi in windows)
+        clip = self._clips.get(key)
+        if clip is None:
+            clip = self._clips[key] = _clip_ranges(self.times, _intersect_windows(windows, self.windows))
+        return clip
 
     def chunks(self):
         """(first interval, n intervals, first face, n faces, tests) of runs of consecutive listed
@@ -210,10 +220,22 @@ def _available_memory():
     return None
 
 
+# _check_memory reads MemAvailable at most once per _MEM_SECONDS (a trace checks before every task,
+# thousands of times on a need-driven trace, and each read of /proc/meminfo costs about 0.1 ms)
+_MEM_SECONDS = 0.05
+_mem_seen = [0.0, None, None]     # when, by which reader (a test may replace it), the bytes read
+
+
 def _check_memory(name, n_segments):
     """Refuse (clearly) before allocating more segments than fit, instead of being killed by the OS."""
     need = n_segments * _SEGMENT_BYTES
-    avail = _available_memory()
+    now = time.monotonic()
+    reader = _available_memory
+    if _mem_seen[1] is reader and now - _mem_seen[0] < _MEM_SECONDS:
+        avail = _mem_seen[2]
+    else:
+        avail = reader()
+        _mem_seen[:] = [now, reader, avail]
     if avail is not None and need > 0.9 * avail:
         raise MemoryError(
             f"object '{name}': {n_segments:,} trace segments need {need / 2**30:.1f} GiB but only "
@@ -454,35 +476,56 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                 all_boxes = np.empty((n_int * nf, 5), np.int64)
                 _chunk_boxes(prep.H, prep.w, prep.faces, g0, n_int, f0, nf, prep.clip[0], prep.ortho, prep.near,
                              prep.frame, width, height, all_boxes)
+                scratch = None
             if rect is None:
                 boxes = all_boxes
                 ptr, lst = _band_lists(boxes, n_int, nf, band_rows, n_bands)
+                stats_acc["tves"] += int(np.count_nonzero((boxes[:, 1] >= boxes[:, 0]) & (boxes[:, 3] >= boxes[:, 2])))
             else:
-                # the rows of the intervals this clip needs, clipped to the rectangle; the other rows
-                # are never read (lst does not name them)
+                # the boxes of the intervals this clip needs, clipped to the rectangle; every other row
+                # of the scratch boxes is empty (and lst does not name it).  Candidates (a box in an
+                # interval the clip needs) are found once per chunk and clip, then each rectangle
+                # clips only those: a need-driven render traces thousands of small rectangles
+                if scratch is None:
+                    scratch = np.empty_like(all_boxes)
+                    scratch[:, 0] = 0
+                    scratch[:, 1] = -1
+                    cand_key = None
+                else:
+                    # the previous rectangle's rows empty again (its tasks are done)
+                    scratch[rows_hit, 0] = 0
+                    scratch[rows_hit, 1] = -1
+                if cand_key != (s_lo, s_hi, id(C)):
+                    cand_key = (s_lo, s_hi, id(C))
+                    sub = all_boxes[s_lo * nf:(s_hi + 1) * nf]
+                    ok = (sub[:, 1] >= sub[:, 0]) & (sub[:, 3] >= sub[:, 2])
+                    ok &= np.repeat(np.diff(C[0])[g0 + s_lo:g0 + s_hi + 1] > 0, nf)
+                    cand = np.flatnonzero(ok) + s_lo * nf
+                    cand_boxes = all_boxes[cand]
                 rc0, rc1, rr0, rr1 = rect
-                boxes = np.empty_like(all_boxes)
-                view = boxes[s_lo * nf:(s_hi + 1) * nf]
-                view[:] = all_boxes[s_lo * nf:(s_hi + 1) * nf]
-                np.maximum(view[:, 0], rc0, out=view[:, 0])
-                np.minimum(view[:, 1], rc1, out=view[:, 1])
-                np.maximum(view[:, 2], rr0, out=view[:, 2])
-                np.minimum(view[:, 3], rr1, out=view[:, 3])
-                unused = np.diff(C[0])[g0 + s_lo:g0 + s_hi + 1] == 0
-                if unused.any():
-                    view[np.repeat(unused, nf), 1] = -1
+                clipped = cand_boxes.copy()
+                np.maximum(clipped[:, 0], rc0, out=clipped[:, 0])
+                np.minimum(clipped[:, 1], rc1, out=clipped[:, 1])
+                np.maximum(clipped[:, 2], rr0, out=clipped[:, 2])
+                np.minimum(clipped[:, 3], rr1, out=clipped[:, 3])
+                hit = (clipped[:, 1] >= clipped[:, 0]) & (clipped[:, 3] >= clipped[:, 2])
+                rows_hit = cand[hit]
+                if rows_hit.shape[0] == 0:
+                    prog.advance(est)      # nothing of this chunk reaches into the rectangle
+                    continue
+                clipped = clipped[hit]
+                scratch[rows_hit] = clipped
+                boxes = scratch
+                view = scratch[s_lo * nf:(s_hi + 1) * nf]
                 ptr, lst = _band_lists(view, s_hi - s_lo + 1, nf, band_rows, n_bands)
                 lst += s_lo * nf
-                boxes_used = view
+                stats_acc["tves"] += int(rows_hit.shape[0])
                 # a rectangle's own candidate samples (an upper bound of its tests): a small one is
                 # a task or two, not 8 per thread
-                area = np.maximum(view[:, 1] - view[:, 0] + 1, 0) * np.maximum(view[:, 3] - view[:, 2] + 1, 0)
+                area = (clipped[:, 1] - clipped[:, 0] + 1) * (clipped[:, 3] - clipped[:, 2] + 1)
                 est_tasks = float(area.sum()) * spp
                 # (the rectangle's own estimate: est is a share of the whole image's tests)
                 _check_memory(prep.motion.name, sink.n + int(min(est, est_tasks) * ratio))
-            stats_acc["tves"] += int(np.count_nonzero((boxes[:, 1] >= boxes[:, 0]) & (boxes[:, 3] >= boxes[:, 2]))) \
-                if rect is None else int(np.count_nonzero((boxes_used[:, 1] >= boxes_used[:, 0])
-                                                          & (boxes_used[:, 3] >= boxes_used[:, 2])))
             P = (g0, f0, nf, spp, width, height, prep.ortho, prep.near, prep.ends, _ROW_SPANS, _DIRECT_HITS)
             G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.wT, prep.times,
                  Ns, N1, N2, tie)
@@ -675,8 +718,7 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
         whole = [(0, camera.width - 1, 0, camera.height - 1)]
         if regions is None:
             regions = [(prep.windows, None)]
-        jobs = [(_clip_ranges(prep.times, _intersect_windows(w, prep.windows)) if not prep.static else prep.clip,
-                 whole if r is None else r) for w, r in regions]
+        jobs = [(prep.clip_for(w) if not prep.static else prep.clip, whole if r is None else r) for w, r in regions]
         if rows is not None:
             r0, r1 = int(rows[0]), int(rows[1]) - 1
             jobs = [(clip, [(c0, c1, max(a, r0), min(b, r1)) for c0, c1, a, b in rects
