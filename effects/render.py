@@ -306,9 +306,11 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                                  band_counts, band_k, seed_cache, should_cancel, failed, report, n_bands,
                                  shadows=shadows)
                 except _Overflow as err:
-                    # the band holds more than the budget: half as many rows, and larger estimates
+                    # the band holds more than the budget: larger estimates, and the rows that fit by
+                    # them, at most three quarters of the rows (what was held when the budget ran out
+                    # is only part of what the band holds; halving cut bands to a fifth of the budget)
                     planner.observe(o0, o1, err.held)
-                    o1 = o0 + max(1, (o1 - o0) // 2)
+                    o1 = o0 + max(1, min(planner.next(o0) - o0, 3 * (o1 - o0) // 4))
                     continue
                 break
             if len(failed) > n_failed:
@@ -397,11 +399,15 @@ class _BandPlanner:
     its pixel samples' fixed costs, and the temporaries of the Stroboscopic programs' (fragment,
     instant) tests (row_p: pairs per row, held like the fragments).  After each band the scale is
     1.25 times the largest ratio so far of what a band held to the estimate of what is counted in
-    it (all but the strobe temporaries; starting at 1), so estimates that count too much (box areas,
+    it (all but the strobe temporaries; starting at FIRST_SCALE), so estimates that count too much (box areas,
     segments not merged across TAO samples) give larger bands after the first, and a band that held
     more than the budget (the renderer splits it) gives smaller ones.  Unbounded budget: one band."""
 
     EMIT_SHARE = 0.1
+    # the scale before any band was observed: the estimates counted 0.5 to 0.8 of what bands of the
+    # Table 1 ball held (docs/PERFORMANCE.md), and a first band planned to fill the budget exactly
+    # was traced twice (it overflowed, and was split)
+    FIRST_SCALE = 1.5
 
     def __init__(self, row_f, row_s, row_p, samples_per_row, sample_bytes, reach, chunk, base, budget, row_out=0):
         self.cf = np.concatenate([[0.0], np.cumsum(row_f)])
@@ -413,7 +419,7 @@ class _BandPlanner:
         self.chunk = chunk
         self.base = int(base)
         self.budget = budget
-        self.scale = 1.0
+        self.scale = self.FIRST_SCALE
         self.ratio = 0.0
         self.row_out = int(row_out)     # output bytes per row held by the band itself (on_band)
 
