@@ -33,11 +33,13 @@ The RenderEngine (engine/) and the tests both call render().
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import time as _time
 
 import numpy as np
 
+from ..tao.camera import Camera
 from ..tao.fragments import ATTRIBUTES, FragmentBudgetError, make_fragments
 from ..tao.kernel import TraceCancelled, kernels_ready, prepare_object, trace_object
 from ..tao.motion import (MotionData, MotionDataError, camera_relative_matrices, camera_relative_positions,
@@ -363,6 +365,27 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     return out
 
 
+class _BandCamera(Camera):
+    """A band's camera (Camera.in_rows) whose sample positions are made once for the band: make_fragments
+    asks for all of them in every range of pixel samples (its directions come from the positions of the
+    samples hit), and with several samples per pixel each ask drew the band's jitter again.  The same
+    array every time (its rows outside the band never touched, Camera.sparse_rows)."""
+
+    @classmethod
+    def of(cls, cam: Camera) -> "_BandCamera":
+        out = copy.copy(cam)
+        out.__class__ = cls
+        out._positions = None
+        return out
+
+    def sample_positions(self, rows=None) -> np.ndarray:
+        if rows is not None or self.samples == 1:
+            return super().sample_positions(rows)
+        if self._positions is None:
+            self._positions = super().sample_positions()
+        return self._positions
+
+
 class _Overflow(Exception):
     """A band of more than one row held more than the memory budget (held: the bytes it reached)."""
 
@@ -506,7 +529,9 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
     progress(0.6, "fragments and effects")
 
     # -- fragments and effect programs, per frame of reference and range of pixel samples -----
-    cam_rows = camera.in_rows(rows)
+    cam_rows = _BandCamera.of(camera.in_rows(rows))
+    if traced and spp > 1:
+        held.add("band positions", n_band * 16)     # made by the first make_fragments, kept for the band
     parts = []            # EmittedSet per effect run
     shifted_parts = []    # per part: (m,) bool, emitted by an effect after a time shift
     if traced:
@@ -610,6 +635,8 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
         held.drop("segments")
         held.add("segments", sum(s.nbytes() for seg_list in segs.values() for s in seg_list))
         del segments
+    cam_rows._positions = None
+    held.drop("band positions")
     if failed:
         # what this band emitted for an object whose effects failed goes (the caller starts the bands
         # again when that is new): it renders instantly, as the scene gave it
