@@ -384,6 +384,24 @@ def _check_rects(rects, width, height, name):
     return out
 
 
+def _row_band_lists(rows, boxes, nf, band_rows, n_bands):
+    """bands._band_lists of the TVE rows `rows` (increasing) with non-empty `boxes` (one per row), every
+    other row empty: the same CSR lists (per band, face by face, each face in interval order), made
+    with numpy from the few rows a small rectangle reaches instead of a compiled pass over every row."""
+    order = np.lexsort((rows // nf, rows % nf))      # face, then interval
+    rows, boxes = rows[order], boxes[order]
+    b0 = boxes[:, 2] // band_rows
+    cnt = boxes[:, 3] // band_rows - b0 + 1
+    total = int(cnt.sum())
+    first = np.cumsum(cnt) - cnt
+    band = np.repeat(b0, cnt) + (np.arange(total) - np.repeat(first, cnt))
+    by_band = np.argsort(band, kind="stable")
+    lst = np.ascontiguousarray(np.repeat(rows, cnt)[by_band], np.int64)
+    ptr = np.zeros(n_bands + 1, np.int64)
+    ptr[1:] = np.cumsum(np.bincount(band, minlength=n_bands))
+    return ptr, lst
+
+
 def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_acc: dict, jobs=None):
     """One pass, band-major: per chunk of intervals the candidate boxes of its TVEs, binned into bands
     of pixel rows; tasks of consecutive bands run concurrently (numba nogil functions on a thread pool,
@@ -482,26 +500,24 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                 ptr, lst = _band_lists(boxes, n_int, nf, band_rows, n_bands)
                 stats_acc["tves"] += int(np.count_nonzero((boxes[:, 1] >= boxes[:, 0]) & (boxes[:, 3] >= boxes[:, 2])))
             else:
-                # the boxes of the intervals this clip needs, clipped to the rectangle; every other row
-                # of the scratch boxes is empty (and lst does not name it).  Candidates (a box in an
-                # interval the clip needs) are found once per chunk and clip, then each rectangle
-                # clips only those: a need-driven render traces thousands of small rectangles
+                # the boxes of the intervals this clip needs, clipped to the rectangle, written into
+                # scratch rows (the kernel reads only the rows lst names).  The chunk's candidates
+                # (non-empty boxes) are found once, those of the intervals a clip needs once per clip,
+                # and each rectangle clips only those: a need-driven render traces thousands of small
+                # rectangles
                 if scratch is None:
                     scratch = np.empty_like(all_boxes)
-                    scratch[:, 0] = 0
-                    scratch[:, 1] = -1
+                    ok = (all_boxes[:, 1] >= all_boxes[:, 0]) & (all_boxes[:, 3] >= all_boxes[:, 2])
+                    cand_all = np.flatnonzero(ok)
+                    cand_all_boxes = all_boxes[cand_all]
+                    cand_all_int = cand_all // nf
                     cand_key = None
-                else:
-                    # the previous rectangle's rows empty again (its tasks are done)
-                    scratch[rows_hit, 0] = 0
-                    scratch[rows_hit, 1] = -1
-                if cand_key != (s_lo, s_hi, id(C)):
-                    cand_key = (s_lo, s_hi, id(C))
-                    sub = all_boxes[s_lo * nf:(s_hi + 1) * nf]
-                    ok = (sub[:, 1] >= sub[:, 0]) & (sub[:, 3] >= sub[:, 2])
-                    ok &= np.repeat(np.diff(C[0])[g0 + s_lo:g0 + s_hi + 1] > 0, nf)
-                    cand = np.flatnonzero(ok) + s_lo * nf
-                    cand_boxes = all_boxes[cand]
+                if cand_key != id(C):
+                    cand_key = id(C)
+                    need_int = np.diff(C[0])[g0:g0 + n_int] > 0
+                    keep = need_int[cand_all_int]
+                    cand = cand_all[keep]
+                    cand_boxes = cand_all_boxes[keep]
                 rc0, rc1, rr0, rr1 = rect
                 clipped = cand_boxes.copy()
                 np.maximum(clipped[:, 0], rc0, out=clipped[:, 0])
@@ -514,11 +530,18 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                     prog.advance(est)      # nothing of this chunk reaches into the rectangle
                     continue
                 clipped = clipped[hit]
-                scratch[rows_hit] = clipped
-                boxes = scratch
-                view = scratch[s_lo * nf:(s_hi + 1) * nf]
-                ptr, lst = _band_lists(view, s_hi - s_lo + 1, nf, band_rows, n_bands)
-                lst += s_lo * nf
+                if rows_hit.shape[0] * 16 < all_boxes.shape[0]:
+                    scratch[rows_hit] = clipped
+                    boxes = scratch
+                    ptr, lst = _row_band_lists(rows_hit, clipped, nf, band_rows, n_bands)
+                else:
+                    # a large rectangle (a band of rows of the whole image): the compiled pass over
+                    # boxes whose other rows are empty (the same lists)
+                    boxes = np.empty_like(all_boxes)
+                    boxes[:, 0] = 0
+                    boxes[:, 1] = -1
+                    boxes[rows_hit] = clipped
+                    ptr, lst = _band_lists(boxes, n_int, nf, band_rows, n_bands)
                 stats_acc["tves"] += int(rows_hit.shape[0])
                 # a rectangle's own candidate samples (an upper bound of its tests): a small one is
                 # a task or two, not 8 per thread
