@@ -1,6 +1,7 @@
 """Benchmark: peak memory and time of the issue-18 ball rendered in bands under the memory budget.
 
     .venv/bin/python bench/bench_memory.py [--configs 1920x1080x4,cycles:1920x1080x64] [--profile N]
+    .venv/bin/python bench/bench_memory.py --configs 3840x2160x4,cycles:3840x2160x64
 
 Each configuration WxHxSPP[:BUDGET] (BUDGET in MiB; 'inf' = 1 TiB, one band; default: the scene
 setting's default) is rendered in a child process of its own, through bpy.ops.render.render (the
@@ -14,7 +15,8 @@ renderer's own arrays at their peak (stats 'peak_bytes', what the budget bounds)
 the segment / fragment / emitted counts.  A configuration 'cycles:WxHxSPP' renders the same scene
 with Cycles (CPU, SPP samples, motion blur with a shutter of 2 frames ending at the frame, no
 denoising, Cycles' defaults otherwise), so the issue's target (ours at
-4 spp <= 0.5x Cycles at 64 spp) is a ratio measured in one run; the ratio is printed.  --profile N
+4 spp <= 0.5x Cycles at 64 spp) is a ratio measured in one run; the ratio of ours (default budget)
+to Cycles is printed for every resolution given both ways.  --profile N
 prints the N largest cumulative entries of a cProfile of the first configuration of ours.  Numbers are
 printed, never asserted.
 
@@ -205,7 +207,7 @@ def main(argv=None):
     print("machine:", machine(), "(shared with other jobs: times move with the load)")
     print("scene: issue-18 ball (UV sphere 32x20, packed 64x64 checker, x -6..6 with two turns over frames 1..48), "
           "frame 30, SPEED_LINES past 20 + MOTION_BLUR past 2, engine defaults, through bpy.ops.render.render")
-    ours4 = cycles64 = None
+    ours_at, cycles_at = {}, {}     # (width, height) -> (spp, seconds): ours at the default budget, Cycles
     profile = args.profile
     for cfg in args.configs.split(","):
         kind = "cycles" if cfg.startswith("cycles:") else "ours"
@@ -226,14 +228,13 @@ def main(argv=None):
         if kind == "cycles":
             print(f"\nCycles {w}x{h}, {spp} spp, motion blur (shutter 2 frames): {r['seconds']:.1f} s, "
                   f"peak RSS {r['rss'] / 2**30:.2f} GiB")
-            if (w, h, spp) == (1920, 1080, 64):
-                cycles64 = r["seconds"]
+            cycles_at[(w, h)] = (spp, r["seconds"])
             continue
         if kind == "ours" and profile:
             print(proc.stderr[proc.stderr.find("   Ordered by"):] if "Ordered by" in proc.stderr else proc.stderr[-8000:])
             profile = 0
-        if (w, h, spp) == (1920, 1080, 4) and not budget:
-            ours4 = r["seconds"]
+        if not budget:
+            ours_at[(w, h)] = (spp, r["seconds"])
         c = r["counts"]
         print(f"\n{w}x{h}, {spp} spp, budget {r['budget']:,} MiB: {r['seconds']:.1f} s (engine {r['engine_seconds']:.1f} s), "
               f"peak RSS {r['rss'] / 2**30:.2f} GiB, bands {c['bands']}, renderer arrays at peak "
@@ -242,8 +243,11 @@ def main(argv=None):
         print("  counts: " + ", ".join(f"{k} {v:,}" for k, v in c.items() if v is not None and k not in ("bands", "peak_bytes")))
         for wmsg in r["warnings"]:
             print("  warning:", wmsg)
-    if ours4 is not None and cycles64 is not None:
-        print(f"\nours 1920x1080 4 spp / Cycles 64 spp, this run: {ours4 / cycles64:.2f} (target <= 0.5)")
+    for (w, h), (spp, sec) in ours_at.items():
+        if (w, h) in cycles_at:
+            c_spp, c_sec = cycles_at[(w, h)]
+            print(f"\nours {w}x{h} {spp} spp / Cycles {c_spp} spp, this run: {sec / c_sec:.2f}"
+                  + (" (target <= 0.5)" if (w, h, spp, c_spp) == (1920, 1080, 4, 64) else ""))
 
 
 if __name__ == "__main__":
