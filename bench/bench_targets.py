@@ -11,7 +11,8 @@
 Each render runs through effects.render.render() in a child process of its own (after a small
 warm-up render there: the numba cache load), with the scene's memory budget set to --budget (default
 768 MiB, the Render Properties default; 'inf' renders in one band).  Printed per run: total seconds,
-the seconds of every stage render() reports, segment / fragment / emitted counts, bands, peak RSS of
+the process CPU seconds of the render (all threads: on a machine shared with other jobs it moves
+less with the load than the wall time), the seconds of every stage render() reports, segment / fragment / emitted counts, bands, peak RSS of
 the child.  --baseline-root DIR runs the same cases from another checkout (e.g. a worktree of main)
 too, alternating with this one run by run, and prints the medians side by side with their ratios.
 The machine and its load are printed at the start and the end.
@@ -50,9 +51,11 @@ render(make(64, 36))     # warm-up: numba cache load
 snap = make(1280, 720)
 snap.settings.memory_budget = None if budget == 'inf' else int(float(budget) * (1 << 20))
 st = {}
+c0 = time.process_time()
 t0 = time.perf_counter()
 render(snap, stats=st)
 st['wall'] = time.perf_counter() - t0
+st['cpu'] = time.process_time() - c0
 st['peak_rss_mib'] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 print('RESULT ' + json.dumps({k: v for k, v in st.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}))
 """
@@ -89,10 +92,10 @@ def main(argv=None):
                 st = run_child(root, case, args.budget)
                 res[name].append(st)
                 stages = ", ".join(f"{k} {v:.2f}" for k, v in st.items()
-                                   if isinstance(v, float) and k not in ("wall", "total", "peak_rss_mib"))
+                                   if isinstance(v, float) and k not in ("wall", "total", "cpu", "peak_rss_mib"))
                 counts = ", ".join(f"{k} {int(st[k])}" for k in COUNTS if k in st)
-                print(f"{case} [{name}] run {r + 1}: total {st['total']:.2f} s, peak RSS {st['peak_rss_mib']:.0f} "
-                      f"MiB; {stages}; {counts}", flush=True)
+                print(f"{case} [{name}] run {r + 1}: total {st['total']:.2f} s, process CPU {st['cpu']:.2f} s, peak RSS "
+                      f"{st['peak_rss_mib']:.0f} MiB; {stages}; {counts}", flush=True)
         keys = [k for k in res[roots[-1][0]][0] if isinstance(res[roots[-1][0]][0][k], float)]
         print(f"\n{case}: medians of {args.runs} runs" + (" (ratio this / baseline)" if len(roots) > 1 else ""))
         for k in keys:
