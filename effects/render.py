@@ -366,24 +366,35 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
 
 
 class _BandCamera(Camera):
-    """A band's camera (Camera.in_rows) whose sample positions are made once for the band: make_fragments
-    asks for all of them in every range of pixel samples (its directions come from the positions of the
-    samples hit), and with several samples per pixel each ask drew the band's jitter again.  The same
-    array every time (its rows outside the band never touched, Camera.sparse_rows)."""
+    """A band's camera (Camera.in_rows) whose sample positions are made once for the band: the kernel's
+    directions take the band's rows, and make_fragments asks for all of them in every range of pixel
+    samples (its directions come from the positions of the samples hit); with several samples per
+    pixel each ask drew the band's jitter again.  The same arrays every time (the whole-image one
+    with its rows outside the band never touched, Camera.sparse_rows)."""
 
     @classmethod
     def of(cls, cam: Camera) -> "_BandCamera":
         out = copy.copy(cam)
         out.__class__ = cls
-        out._positions = None
+        out.forget()
         return out
 
+    def forget(self):
+        self._band_positions = None
+        self._positions = None
+
     def sample_positions(self, rows=None) -> np.ndarray:
-        if rows is not None or self.samples == 1:
+        if self.samples == 1:
             return super().sample_positions(rows)
-        if self._positions is None:
-            self._positions = super().sample_positions()
-        return self._positions
+        if rows is None:
+            if self._positions is None:
+                self._positions = super().sample_positions()
+            return self._positions
+        if self._rows(rows) != self.band:
+            return super().sample_positions(rows)
+        if self._band_positions is None:
+            self._band_positions = super().sample_positions(rows)
+        return self._band_positions
 
 
 class _Overflow(Exception):
@@ -496,6 +507,12 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
     def progress(f, message):
         report((o0 + f * (o1 - o0)) / H, f"{message}, band {band_no + 1} (rows {o0}..{o1 - 1} of {H})")
 
+    # the band's camera: its sample positions are made once (_BandCamera), for the kernel's directions
+    # and the fragments
+    cam_rows = _BandCamera.of(camera.in_rows(rows))
+    if traced and spp > 1:
+        held.add("band positions", n_band * 32)     # the band's rows, and their whole-image sparse copy
+
     # -- trace kernel --------------------------------------------------------------------------
     t0 = _time.perf_counter()
     segs = {}               # frame of reference -> [Segments per traced object]
@@ -513,7 +530,7 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
         one: dict = {}
         regions = plans.get(ref, {}).get(i)
         held.add("directions", n_band * 24)
-        seg = trace_object(obj.motion, camera, obj_index=i, windows=windows[ref][i], regions=regions,
+        seg = trace_object(obj.motion, cam_rows, obj_index=i, windows=windows[ref][i], regions=regions,
                            should_cancel=should_cancel, progress=obj_progress, stats=one, end_attributes=False,
                            prepared=prepared[k], rows=rows)
         held.drop("directions")
@@ -529,9 +546,6 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
     progress(0.6, "fragments and effects")
 
     # -- fragments and effect programs, per frame of reference and range of pixel samples -----
-    cam_rows = _BandCamera.of(camera.in_rows(rows))
-    if traced and spp > 1:
-        held.add("band positions", n_band * 16)     # made by the first make_fragments, kept for the band
     parts = []            # EmittedSet per effect run
     shifted_parts = []    # per part: (m,) bool, emitted by an effect after a time shift
     if traced:
@@ -635,7 +649,7 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
         held.drop("segments")
         held.add("segments", sum(s.nbytes() for seg_list in segs.values() for s in seg_list))
         del segments
-    cam_rows._positions = None
+    cam_rows.forget()
     held.drop("band positions")
     if failed:
         # what this band emitted for an object whose effects failed goes (the caller starts the bands
