@@ -40,6 +40,18 @@ def _link(mat, out, inp):
     mat.node_tree.links.new(out, inp)
 
 
+def _data_texture(mat, name, rgba):
+    """An Image Texture node in `mat` reading a generated Non-Color float image of the (h, w, 4)
+    pixels `rgba` (row 0 at the bottom, as Blender stores them)."""
+    rgba = np.asarray(rgba, dtype=np.float32)
+    img = bpy.data.images.new(name, rgba.shape[1], rgba.shape[0], float_buffer=True)
+    img.colorspace_settings.name = "Non-Color"
+    img.pixels.foreach_set(rgba.ravel())
+    tex = mat.node_tree.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    return tex
+
+
 def test_color_attribute_matches_cycles(empty_scene, tmp_path):
     mat = _principled("Attr", Roughness=0.5)
     nt = mat.node_tree
@@ -181,14 +193,10 @@ def test_tangent_space_normal_map_matches_cycles(empty_scene, tmp_path):
     u, v = np.meshgrid((np.arange(w) + 0.5) / w, (np.arange(h) + 0.5) / h)
     nx, ny = 0.35 * np.sin(2.0 * np.pi * 3.0 * u), 0.3 * np.cos(2.0 * np.pi * 2.0 * v)
     nz = np.sqrt(1.0 - nx ** 2 - ny ** 2)
-    img = bpy.data.images.new("Bumps", w, h, float_buffer=True)
-    img.colorspace_settings.name = "Non-Color"
     px = np.stack([0.5 + 0.5 * nx, 0.5 + 0.5 * ny, 0.5 + 0.5 * nz, np.ones_like(nx)], axis=2)
-    img.pixels.foreach_set(px.astype(np.float32).ravel())
     mat = _principled("Bumpy", Roughness=0.45, **{"Base Color": (0.7, 0.5, 0.3)})
     nt = mat.node_tree
-    tex = nt.nodes.new("ShaderNodeTexImage")
-    tex.image = img
+    tex = _data_texture(mat, "Bumps", px)
     nm = nt.nodes.new("ShaderNodeNormalMap")
     nm.inputs["Strength"].default_value = 0.8
     _link(mat, tex.outputs["Color"], nm.inputs["Color"])
@@ -202,15 +210,11 @@ def test_tangent_space_normal_map_matches_cycles(empty_scene, tmp_path):
 def test_checker_into_roughness_matches_cycles(empty_scene, tmp_path):
     """A Non-Color generated checker (0.15 and 0.7) through an Image Texture into Roughness, so
     the highlight is sharp on some squares and broad on others."""
-    img = bpy.data.images.new("RoughChecks", 8, 4, float_buffer=True)
-    img.colorspace_settings.name = "Non-Color"
     i, j = np.meshgrid(np.arange(8), np.arange(4))
     on = ((i + j) % 2 == 0)[:, :, None]
-    img.pixels.foreach_set(np.where(on, [0.15, 0.15, 0.15, 1.0], [0.7, 0.7, 0.7, 1.0]).astype(np.float32).ravel())
     mat = _principled("RoughTex", **{"Base Color": (0.8, 0.35, 0.1)})
     nt = mat.node_tree
-    tex = nt.nodes.new("ShaderNodeTexImage")
-    tex.image = img
+    tex = _data_texture(mat, "RoughChecks", np.where(on, [0.15, 0.15, 0.15, 1.0], [0.7, 0.7, 0.7, 1.0]))
     _link(mat, tex.outputs["Color"], nt.nodes["Principled BSDF"].inputs["Roughness"])
     _lit_sphere(empty_scene, mat)
     err, noise, warnings = _compare(empty_scene, tmp_path)
@@ -376,13 +380,9 @@ def test_bump_from_an_image_matches_cycles(empty_scene, tmp_path):
     w, h = 128, 64
     u, v = np.meshgrid((np.arange(w) + 0.5) / w, (np.arange(h) + 0.5) / h)
     hh = 0.5 + 0.5 * np.sin(2.0 * np.pi * 2.0 * u) * np.cos(2.0 * np.pi * 1.5 * v)
-    img = bpy.data.images.new("Heights", w, h, float_buffer=True)
-    img.colorspace_settings.name = "Non-Color"
-    img.pixels.foreach_set(np.stack([hh, hh, hh, np.ones_like(hh)], 2).astype(np.float32).ravel())
     mat = _principled("BumpImage", Roughness=0.4, **{"Base Color": (0.7, 0.55, 0.4)})
     nt = mat.node_tree
-    tex = nt.nodes.new("ShaderNodeTexImage")
-    tex.image = img
+    tex = _data_texture(mat, "Heights", np.stack([hh, hh, hh, np.ones_like(hh)], 2))
     bump = nt.nodes.new("ShaderNodeBump")
     bump.inputs["Strength"].default_value = 0.8
     bump.inputs["Distance"].default_value = 0.05
