@@ -113,15 +113,15 @@ def test_missing_corner_data_is_named(empty_scene):
     assert any("node 'Second UV'" in w and "UV map 'Nope'" in w for w in warnings), warnings
 
 
-def test_image_sequence_frame_is_blenders():
+def test_image_sequence_frame_is_blenders(tmp_path):
     user = types.SimpleNamespace(frame_duration=10, frame_start=5, frame_offset=0, use_cyclic=False)
     assert [images.sequence_frame(user, f) for f in (1, 5, 6, 14, 20)] == [0, 1, 2, 10, 10]
     user.use_cyclic = True
     assert [images.sequence_frame(user, f) for f in (5, 14, 15, 16, 4)] == [1, 10, 1, 2, 10]
     user.frame_offset = 100
     assert images.sequence_frame(user, 6) == 102
-    assert images.sequence_file("/r/shot_0001.exr", 37) == "/r/shot_0037.exr"
-    assert images.sequence_file("/r/v2/frame-9.png", 120) == "/r/v2/frame-120.png"
+    assert images.sequence_file(str(tmp_path / "shot_0001.exr"), 37) == str(tmp_path / "shot_0037.exr")
+    assert images.sequence_file(str(tmp_path / "v2" / "frame-9.png"), 120) == str(tmp_path / "v2" / "frame-120.png")
 
 
 def test_image_sequence_texture_reads_the_current_frames_file(empty_scene, tmp_path):
