@@ -16,7 +16,9 @@ the segment / fragment / emitted counts.  A configuration 'cycles:WxHxSPP' rende
 with Cycles (CPU, SPP samples, motion blur with a shutter of 2 frames ending at the frame, no
 denoising, Cycles' defaults otherwise), so the issue's target (ours at
 4 spp <= 0.5x Cycles at 64 spp) is a ratio measured in one run; the ratio of ours (default budget)
-to Cycles is printed for every resolution given both ways.  --profile N
+to Cycles is printed for every resolution given both ways.  A configuration 'grid:WxHxSPP' renders
+ours with adaptive fragments off (effects.render.ADAPTIVE_FRAGMENTS: one fragment per time bin, as
+before them); the ratio of ours to it is printed too, wall and process CPU.  --profile N
 prints the N largest cumulative entries of a cProfile of the first configuration of ours.  Numbers are
 printed, never asserted.
 
@@ -158,13 +160,16 @@ def cycles_child(width, height, spp):
     print("RESULT " + json.dumps({"seconds": seconds, "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}))
 
 
-def child(width, height, spp, budget_mib, profile=0):
+def child(width, height, spp, budget_mib, profile=0, grid=False):
     import resource
     import bpy
     from benchutil import load_package
     pkg = load_package()
     pkg.register()
     from motion_effects.engine import final
+    if grid:
+        from motion_effects.effects import render as render_module
+        render_module.ADAPTIVE_FRAGMENTS = False
     build(width, height, spp, budget_mib)
     prof = None
     if profile:
@@ -172,8 +177,10 @@ def child(width, height, spp, budget_mib, profile=0):
         prof = cProfile.Profile()
         prof.enable()
     t0 = time.perf_counter()
+    c0 = time.process_time()
     bpy.ops.render.render()
     seconds = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     if prof is not None:
         import pstats
         prof.disable()
@@ -181,12 +188,13 @@ def child(width, height, spp, budget_mib, profile=0):
         pstats.Stats(prof, stream=sys.stderr).sort_stats("tottime").print_stats(profile)
     st = final.LAST_STATS
     r = st.get("render", {})
-    out = {"seconds": seconds, "engine_seconds": st.get("seconds"), "error": st.get("error"),
+    out = {"seconds": seconds, "cpu": cpu, "engine_seconds": st.get("seconds"), "error": st.get("error"),
            "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
            "budget": bpy.context.scene.motion_effects.memory_budget,
            "stages": {k: r.get(k) for k in STAGES},
            "counts": {k: r.get(k) for k in ("bands", "peak_bytes", "n_segments", "n_fragments", "n_emitted",
-                                            "n_emitted:SPEED_LINES", "n_emitted:MOTION_BLUR", "n_trace_regions")},
+                                            "n_emitted:SPEED_LINES", "n_emitted:MOTION_BLUR", "n_trace_regions",
+                                            "n_adaptive_objects")},
            "warnings": st.get("warnings", [])}
     print("RESULT " + json.dumps(out))
 
@@ -202,16 +210,17 @@ def main(argv=None):
         if kind == "cycles":
             cycles_child(int(w), int(h), int(spp))
         else:
-            child(int(w), int(h), int(spp), None if budget == "default" else int(budget), int(args.profile))
+            child(int(w), int(h), int(spp), None if budget == "default" else int(budget), int(args.profile),
+                  grid=kind == "grid")
         return
     print("machine:", machine(), "(shared with other jobs: times move with the load)")
     print("scene: issue-18 ball (UV sphere 32x20, packed 64x64 checker, x -6..6 with two turns over frames 1..48), "
           "frame 30, SPEED_LINES past 20 + MOTION_BLUR past 2, engine defaults, through bpy.ops.render.render")
-    ours_at, cycles_at = {}, {}     # (width, height) -> (spp, seconds): ours at the default budget, Cycles
-    profile = args.profile
+    ours_at, cycles_at, grid_at = {}, {}, {}   # (width, height) -> (spp, seconds): ours at the default budget,
+    profile = args.profile                     # Cycles, ours with the grid (adaptive fragments off)
     for cfg in args.configs.split(","):
-        kind = "cycles" if cfg.startswith("cycles:") else "ours"
-        size, _, budget = cfg.removeprefix("cycles:").partition(":")
+        kind = next((k for k in ("cycles", "grid") if cfg.startswith(k + ":")), "ours")
+        size, _, budget = cfg.removeprefix(kind + ":").partition(":")
         w, h, spp = (int(x) for x in size.split("x"))
         b = "default" if not budget else str(1 << 20) if budget == "inf" else budget
         t0 = time.perf_counter()
@@ -234,16 +243,20 @@ def main(argv=None):
             print(proc.stderr[proc.stderr.find("   Ordered by"):] if "Ordered by" in proc.stderr else proc.stderr[-8000:])
             profile = 0
         if not budget:
-            ours_at[(w, h)] = (spp, r["seconds"])
+            (grid_at if kind == "grid" else ours_at)[(w, h)] = (spp, r["seconds"], r["cpu"])
         c = r["counts"]
-        print(f"\n{w}x{h}, {spp} spp, budget {r['budget']:,} MiB: {r['seconds']:.1f} s (engine {r['engine_seconds']:.1f} s), "
+        print(f"\n{'grid (adaptive fragments off) ' if kind == 'grid' else ''}{w}x{h}, {spp} spp, budget "
+              f"{r['budget']:,} MiB: {r['seconds']:.1f} s (engine {r['engine_seconds']:.1f} s, CPU {r['cpu']:.1f} s), "
               f"peak RSS {r['rss'] / 2**30:.2f} GiB, bands {c['bands']}, renderer arrays at peak "
               f"{(c['peak_bytes'] or 0) / 2**20:,.0f} MiB" + (f", ERROR {r['error']}" if r["error"] else ""))
         print("  stages (s): " + ", ".join(f"{k} {v:.2f}" for k, v in r["stages"].items() if v is not None))
         print("  counts: " + ", ".join(f"{k} {v:,}" for k, v in c.items() if v is not None and k not in ("bands", "peak_bytes")))
         for wmsg in r["warnings"]:
             print("  warning:", wmsg)
-    for (w, h), (spp, sec) in ours_at.items():
+    for (w, h), (spp, sec, cpu) in ours_at.items():
+        if (w, h) in grid_at:
+            g_spp, g_sec, g_cpu = grid_at[(w, h)]
+            print(f"\nours {w}x{h} {spp} spp / grid {g_spp} spp, this run: wall {sec / g_sec:.2f}, CPU {cpu / g_cpu:.2f}")
         if (w, h) in cycles_at:
             c_spp, c_sec = cycles_at[(w, h)]
             print(f"\nours {w}x{h} {spp} spp / Cycles {c_spp} spp, this run: {sec / c_sec:.2f}"

@@ -283,6 +283,10 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         inst_scene = InstantScene([(i, o.motion) for i, o in instant_all], camera, frame) if instant_all else None
         shadows = _shadow_scene(scene, camera, frame, reuse, source_objects)
         shadow_base = (0, 0, 0.0) if shadows is None else (shadows.n_rays, shadows.n_scenes, shadows.seconds)
+        # adaptive fragments (effects.adapt): per frame of reference, per object Adapt or None, and
+        # the needs of its effects that keep the grid
+        adapt = {ref: _adapt_objects([t for t in traced if t[3] == ref], len(scene.objects), frame, dt, camera,
+                                     textures, shadows, lean[ref], seed_cache, warnings) for ref in windows}
         counts: dict = {}     # this pass's counts (a restart starts them again)
         kstats: dict = {}     # the kernel's counts, summed over objects and bands
         peak = out_bytes
@@ -306,7 +310,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                                  layer_index, layer_names, layer_holdout, settings, band_out,
                                  out_bytes if on_band is None else (o1 - o0) * row_out, budget, clock,
                                  band_counts, band_k, seed_cache, should_cancel, failed, report, n_bands,
-                                 shadows=shadows)
+                                 shadows=shadows, adapt=adapt)
                 except _Overflow as err:
                     # the band holds more than the budget: larger estimates, and the rows that fit by
                     # them, at most three quarters of the rows (what was held when the budget ran out
@@ -489,7 +493,7 @@ class _BandPlanner:
 def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared, attributes, frag_chunk, inst_scene,
           instant_all, world, frame, dt, textures, warnings, layer_index, layer_names, layer_holdout, settings,
           out, out_bytes, budget, clock, counts, kstats, seed_cache, should_cancel, failed, report, band_no,
-          shadows=None):
+          shadows=None, adapt=None):
     """Render the output pixel rows o0 <= row < o1 into `out`, from the sample rows s0..s1 (reach rows
     more on either side, for the pixel filter): trace, fragments, effects, instant render,
     compositing, depth and filter.  Counts into `counts` and `kstats`, seconds into clock.  Returns
@@ -581,6 +585,11 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
             motions[i] = o.motion
         spans = _lean_objects(group, len(scene.objects), frame, dt)
         counts["n_lean_objects"] = counts.get("n_lean_objects", 0) + sum(spans)
+        ref_adapt, grid_needs = (adapt or {}).get(ref, (None, {}))
+        grid = None
+        if ref_adapt is not None:
+            counts["n_adaptive_objects"] = counts.get("n_adaptive_objects", 0) + sum(a is not None for a in ref_adapt)
+            grid = _grid_parts(grid_needs, camera, dt, rows)
         t0 = _time.perf_counter()
         seg_sample = segments.sample if kept is None else segments.sample[kept]
         chunks = _sample_chunks(seg_sample, p0, p1, frag_chunk)
@@ -615,7 +624,8 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
                 max(budget - held.now, 0) if split else max(budget - held.now, budget // 4)
             try:
                 frags = make_fragments(segments, motions, cam_rows, dt, windows=windows[ref], rows=sel,
-                                       attributes=attributes, max_bytes=max_bytes, spans=spans)
+                                       attributes=attributes, max_bytes=max_bytes, spans=spans, adapt=ref_adapt,
+                                       grid=grid)
             except FragmentBudgetError as err:
                 if split:
                     raise _Overflow(held.now + err.nbytes) from None
@@ -891,6 +901,88 @@ def _lean_objects(group, n_objects: int, frame: float, dt: float) -> list:
             wins.add((lo, hi))
         out[i] = ok and len(wins) == 1
     return out
+
+
+# adaptive fragments on (effects.adapt); off: every object keeps the grid of dt (benchmarks compare)
+ADAPTIVE_FRAGMENTS = True
+
+
+def _adapt_objects(group, n_objects: int, frame: float, dt: float, camera, textures, shadows, lean, seed_cache,
+                   warnings) -> tuple:
+    """(per scene index a tao.fragments.Adapt or None, {scene index: the needs (effects.need) of its
+    effects that keep the grid}) for the objects of one frame of reference, or (None, {}) when none
+    adapts.  An object adapts (effects.adapt) when it is not lean, every enabled effect is a
+    built-in without a time modifier, some span (EffectDecl.spans) and read nothing but position,
+    normal and uv, and the others declare where they emit (EffectDecl.emits): their fragments there
+    keep the grid.  Its fragments are cut at its effects' window edges and, when shadows are cast
+    and something moves, are no longer than the occluders' time sampling (effects/shadows.py poses
+    them at snapped sample times) or a bin, whichever is longer."""
+    from ..tao.fragments import Adapt
+    from .adapt import NORMAL_TOLERANCE, texel_uvs
+    from .need import object_needs
+    if not ADAPTIVE_FRAGMENTS:
+        return None, {}
+    out = [None] * n_objects
+    grid_needs = {}
+    shadow_step = np.inf
+    if shadows is not None and shadows.times.size > 1:
+        # shadows come from occluders posed at snapped sample times: a fragment no longer than
+        # their typical spacing (at least a bin) keeps its shadow's time as near as a bin's
+        shadow_step = max(float(dt), float(np.median(np.diff(shadows.times))))
+    for i, obj, effects, _ in group:
+        if lean[i] or not effects:
+            continue
+        shading = shade_reads(obj.material)
+        on = [inst for inst in effects if getattr(inst, "enabled", True)]
+        spanning, gridded, reads, ok = [], [], set(), True
+        for inst in on:
+            decl = get_effect(inst.type_id)
+            if getattr(inst, "program", None) is not None or decl.modifies_time:
+                ok = False
+                break
+            if decl.spans:
+                spanning.append(inst)
+                reads |= decl.fragment_reads(decl.resolve(inst.params), shading)
+            elif decl.emits is None:
+                ok = False
+                break
+            else:
+                gridded.append(inst)
+        if not ok or not spanning or not reads <= {"position", "normal", "uv"}:
+            continue
+        maps = texel_uvs(obj.material, obj.motion, textures)
+        if maps is False:
+            continue
+        if gridded:
+            need = object_needs(obj.name, gridded, frame, dt, camera, obj.motion,
+                                lambda inst, params, i=i, obj=obj: _seeds(seed_cache, i, obj, inst, params), warnings)
+            if need is None:
+                continue
+            grid_needs[i] = need
+        out[i] = Adapt(texel_uvs=maps if maps.shape[0] else None, angle=NORMAL_TOLERANCE if "normal" in reads else 0.0,
+                       max_length=np.inf if obj.material.emission_only else shadow_step,
+                       cuts=[x for inst in on for x in effect_window(inst, frame, dt)])
+    if not any(a is not None for a in out):
+        return None, {}
+    return out, grid_needs
+
+
+def _grid_parts(grid_needs: dict, camera, dt: float, rows):
+    """make_fragments(grid=): of object o's parts (pixel samples, ends a, b), those an effect that
+    keeps the grid may read (effects.need.needed_segments of its grid needs: the same answer for a
+    part whatever segment it came from, so a full trace and a need-driven one cut alike); None when
+    no object has such effects."""
+    if not grid_needs:
+        return None
+    from .need import needed_segments
+
+    def grid(o, sample, a, b):
+        need = grid_needs.get(int(o))
+        if need is None or not sample.shape[0]:
+            return np.zeros(sample.shape[0], bool)
+        m = needed_segments(need, camera, dt, rows, sample, a, b)
+        return np.ones(sample.shape[0], bool) if m is None else m
+    return grid
 
 
 def _sample_local(effects) -> bool:

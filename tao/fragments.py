@@ -198,10 +198,11 @@ def _bin_range(a, b, dt):
 
 
 @njit(parallel=True, cache=True)
-def _plan(pa, pb, pspan, dt, start, kmin, kmax):
+def _plan(pa, pb, pn, dt, start, kmin, kmax):
     """One parallel pass over the pieces: start[p] = first fragment row of piece p (start[n] = the
     total), and per block of pieces the smallest first bin (kmin) and largest last bin (kmax).  A
-    piece with pspan[p] is one fragment, however long (lean fragments)."""
+    piece with pn[p] = 0 gets one fragment per time bin it touches, one with pn[p] = n > 0 n
+    fragments of equal length (n = 1: lean fragments, one however long)."""
     n = pa.shape[0]
     n_blocks = kmin.shape[0]
     bsum = np.zeros(n_blocks, np.int64)
@@ -213,7 +214,7 @@ def _plan(pa, pb, pspan, dt, start, kmin, kmax):
         hi = -np.inf
         for p in range(p0, p1):
             klo, khi = _bin_range(pa[p], pb[p], dt)
-            acc += 1 if pspan[p] else np.int64(khi - klo) + 1
+            acc += pn[p] if pn[p] > 0 else np.int64(khi - klo) + 1
             start[p + 1] = acc
             lo = min(lo, klo)
             hi = max(hi, khi)
@@ -343,13 +344,14 @@ def _attributes(r, s, ds, ftime, i0, seg_interval, seg_interval1, seg_tau0, seg_
 
 
 @njit(parallel=True, cache=True)
-def _fill(prows, pseg, pa, pb, pvis, pspan, pstart, dt,
+def _fill(prows, pseg, pa, pb, pvis, pn, pstart, dt,
           seg_sample, seg_obj, seg_face, seg_trace, seg_facing, seg_interval, seg_interval1, seg_tau0, seg_tau1,
           seg_dir, dir_by_sample,
           times, cam, world, ortho, normals, has_normals, uvs, has_uvs, faces, signs, want,
           o_segment, o_sample, o_obj, o_face, o_trace, o_facing, o_bin, o_time, o_duration, o_visible,
           bary, depth, position, normal, uv, velocity):
-    """Every fragment of the listed pieces: bin part, time, duration, visible (pvis of its piece),
+    """Every fragment of the listed pieces (pn as for _plan): bin part or equal part, time, duration,
+    visible (pvis of its piece),
     copied segment fields and
     the attributes flagged in want, written in place (rows pstart[p] .. pstart[p + 1] - 1 for piece p; one
     pass, no per-fragment temporaries).  seg_dir holds one kernel direction per pixel sample
@@ -372,13 +374,14 @@ def _fill(prows, pseg, pa, pb, pvis, pspan, pstart, dt,
         ib = max(seg_interval1[s], ia)
         i0 = ia
         vis = pvis[p]
-        span = pspan[p]
+        n_eq = pn[p]
         for m in range(pstart[p + 1] - r0):
             r = r0 + m
-            if span:
-                # the whole piece: its bin is the one holding its time
-                lo = a
-                hi = b
+            if n_eq > 0:
+                # n_eq equal parts of the piece (one: the whole piece); an inner edge is the same
+                # expression on both sides, so durations telescope.  The bin is the one holding t.
+                lo = a if m == 0 else a + (b - a) * (m / n_eq)
+                hi = b if m == n_eq - 1 else a + (b - a) * ((m + 1) / n_eq)
                 t = 0.5 * (lo + hi)
                 kf, _ = _bin_range(t, t, dt)
             else:
@@ -409,9 +412,179 @@ def _fill(prows, pseg, pa, pb, pvis, pspan, pstart, dt,
                         bary, depth, position, normal, uv, velocity)
 
 
+class Adapt:
+    """How an object's fragments adapt to what its shading reads (make_fragments(adapt=)).
+
+    texel_uvs   (M, F, 3, 2) per UV map the shading's image textures read: each face's corner UVs
+                times the texture's size in texels over the texel tolerance; None: no texture
+    angle       the tolerance on the shading normal's turn along a fragment, radians (0: not read)
+    max_length  the longest fragment, frames (inf: no bound), e.g. the occluders' time sampling
+    cuts        sorted times every fragment is cut at (the edges of the effects' windows)"""
+
+    def __init__(self, texel_uvs=None, angle: float = 0.0, max_length: float = np.inf, cuts=()):
+        self.texel_uvs = None if texel_uvs is None else np.ascontiguousarray(texel_uvs, dtype=np.float64)
+        if self.texel_uvs is not None and (self.texel_uvs.ndim != 4 or self.texel_uvs.shape[2:] != (3, 2)
+                                           or not np.all(np.isfinite(self.texel_uvs))):
+            raise ValueError("Adapt: texel_uvs must be finite (M, F, 3, 2) corner UVs in texels")
+        self.angle = float(angle)
+        if not (np.isfinite(self.angle) and self.angle >= 0.0):
+            raise ValueError(f"Adapt: the normal tolerance must be a finite angle >= 0, got {angle}")
+        self.max_length = float(max_length)
+        if not self.max_length > 0.0:
+            raise ValueError(f"Adapt: max_length must be > 0 frames, got {max_length}")
+        self.cuts = np.unique(np.asarray(cuts, dtype=np.float64))
+        if not np.all(np.isfinite(self.cuts)):
+            raise ValueError("Adapt: cut times must be finite")
+
+
+def _split_at(a, b, cuts, rows):
+    """For pieces `rows` (ends a, b): the number of cut times strictly inside each and the index of
+    the first in `cuts`."""
+    first = np.searchsorted(cuts, a[rows], side="right")
+    last = np.searchsorted(cuts, b[rows], side="left")
+    return np.maximum(last - first, 0), first
+
+
+def _adapted(idx, a, b, pvis, pn, segments, adapt, grid, dt, object_data, motions, seg_dir, dir_by_sample,
+             ortho, n_obj):
+    """The pieces of adapted objects (not lean) cut at their Adapt.cuts, and pn of each part that
+    grid does not claim from _adaptive_counts; other pieces as they were, in the same order."""
+    n = idx.shape[0]
+    sobj = segments.obj[idx] if n_obj > 1 else np.zeros(n, np.int32)
+    live = pn == 0
+    extra = np.zeros(n, np.int64)
+    first = np.zeros(n, np.int64)
+    cut_list, offset = [], 0
+    chosen = np.zeros(n, bool)
+    for o in range(min(n_obj, len(adapt))):
+        ad = adapt[o]
+        if ad is None or object_data[o] is None:
+            continue
+        rows = np.flatnonzero(live & (sobj == o))
+        if not rows.size:
+            continue
+        chosen[rows] = True
+        if ad.cuts.size:
+            k, f0 = _split_at(a, b, ad.cuts, rows)
+            extra[rows] = k
+            first[rows] = f0 + offset
+            cut_list.append(ad.cuts)
+            offset += ad.cuts.size
+    if not chosen.any():
+        return idx, a, b, pvis, pn
+    if extra.any():
+        cuts = np.concatenate(cut_list)
+        rep = extra + 1
+        src = np.repeat(np.arange(n), rep)
+        start = np.cumsum(rep) - rep
+        j = np.arange(src.shape[0]) - start[src]          # part j of its piece, 0 .. extra
+        ci = first[src] + j                               # the cut ending part j (when j < extra)
+        na = np.where(j == 0, a[src], cuts[np.clip(ci - 1, 0, cuts.size - 1)])
+        nb = np.where(j == extra[src], b[src], cuts[np.clip(ci, 0, cuts.size - 1)])
+        idx, a, b, pvis, pn, chosen, sobj = idx[src], na, nb, pvis[src], pn[src], chosen[src], sobj[src]
+    for o in range(min(n_obj, len(adapt))):
+        ad = adapt[o]
+        if ad is None or object_data[o] is None:
+            continue
+        rows = np.flatnonzero(chosen & (sobj == o))
+        if rows.size and grid is not None:
+            keep = np.asarray(grid(o, segments.sample[idx[rows]], a[rows], b[rows]), bool)
+            if keep.shape != rows.shape:
+                raise ValueError(f"make_fragments: grid gave {keep.shape} flags for {rows.shape[0]} parts")
+            rows = rows[~keep]
+        if not rows.size:
+            continue
+        m = motions[o]
+        times, cam, faces, signs, positions = object_data[o]
+        normals = m.normals if ad.angle > 0.0 else None
+        has_normals = normals is not None
+        if not has_normals:
+            normals = np.zeros((1, 1, 3))
+        texel_uvs = ad.texel_uvs if ad.texel_uvs is not None else np.zeros((0, m.n_faces, 3, 2))
+        if texel_uvs.shape[1] != m.n_faces:
+            raise ValueError(f"make_fragments: object '{m.name}': Adapt.texel_uvs has {texel_uvs.shape[1]} faces, "
+                             f"the mesh {m.n_faces}")
+        _adaptive_counts(rows, idx, a, b, dt, segments.sample, segments.face, segments.interval,
+                         segments.interval1, segments.tau0, segments.tau1, seg_dir, dir_by_sample, times, cam,
+                         positions, ortho, normals, has_normals, faces, signs, texel_uvs,
+                         1.0 / ad.angle if ad.angle > 0.0 else 0.0,
+                         1.0 / ad.max_length if np.isfinite(ad.max_length) else 0.0, pn)
+    return idx, a, b, pvis, pn
+
+
+@njit(parallel=True, cache=True)
+def _adaptive_counts(prows, pseg, pa, pb, dt, seg_sample, seg_face, seg_interval, seg_interval1, seg_tau0, seg_tau1,
+                     seg_dir, dir_by_sample, times, cam, world, ortho, normals, has_normals, faces, signs,
+                     texel_uvs, inv_angle, inv_length, pn):
+    """pn[p] for the listed pieces of one object: the fewest equal parts that keep, along each, the
+    travel of every texture under the pixel sample (texel_uvs (M, F, 3, 2): the corner UVs of each
+    map in texels over the texel tolerance, so the travel is |sum_c db_c uv_c| for the change db of
+    the barycentrics between the piece's ends), the angle between the shading normals at its ends
+    times inv_angle (1 / the angle tolerance; 0: not read) and its length times inv_length at most 1
+    per part; 0 (one fragment per time bin, as without adaptation) when that is as many parts as
+    the piece has bins."""
+    n_t = times.shape[0]
+    want = (False, inv_angle > 0.0, False, False)
+    none3 = np.zeros((0, 3))
+    none2 = np.zeros((0, 2))
+    no_uvs = np.zeros((1, 3, 2))
+    n = prows.shape[0]
+    n_blocks = min(n, 256)
+    for blk in prange(n_blocks):
+        # scratch rows for the two ends, once per block of pieces
+        bary = np.empty((2, 3))
+        depth = np.empty(2)
+        normal = np.empty((2, 3))
+        for q in range(blk * n // n_blocks, (blk + 1) * n // n_blocks):
+            p = prows[q]
+            a = pa[p]
+            b = pb[p]
+            klo, khi = _bin_range(a, b, dt)
+            n_bins = np.int64(khi - klo) + 1
+            if n_bins <= 1:
+                pn[p] = 0
+                continue
+            s = pseg[p]
+            ds = seg_sample[s] if dir_by_sample else s
+            f = seg_face[s]
+            ia = seg_interval[s]
+            ib = max(seg_interval1[s], ia)
+            for e in range(2):
+                t = a if e == 0 else b
+                i0 = ia
+                if n_t == 1:
+                    i0 = 0
+                else:
+                    while i0 < ib and times[i0 + 1] <= t:
+                        i0 += 1
+                _attributes(e, s, ds, t, i0, seg_interval, seg_interval1, seg_tau0, seg_tau1, seg_dir,
+                            times, cam, world, ortho, normals, has_normals, no_uvs, False, faces, signs, f, want,
+                            bary, depth, none3, normal, none2, none3)
+            d0 = bary[1, 0] - bary[0, 0]
+            d1 = bary[1, 1] - bary[0, 1]
+            d2 = bary[1, 2] - bary[0, 2]
+            need = (b - a) * inv_length
+            for mp in range(texel_uvs.shape[0]):
+                for x in range(2):
+                    d = abs(d0 * texel_uvs[mp, f, 0, x] + d1 * texel_uvs[mp, f, 1, x] + d2 * texel_uvs[mp, f, 2, x])
+                    need = max(need, d)
+            if inv_angle > 0.0:
+                c = normal[0, 0] * normal[1, 0] + normal[0, 1] * normal[1, 1] + normal[0, 2] * normal[1, 2]
+                c = min(1.0, max(-1.0, c))
+                need = max(need, np.arccos(c) * inv_angle)
+            if need != need:
+                k = n_bins          # NaN: no bound on the change, so the bins
+            elif need > 1.0:
+                k = np.int64(np.ceil(min(need, 1e18)))
+            else:
+                k = np.int64(1)
+            pn[p] = 0 if k >= n_bins else k
+
+
 def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
                    windows: list | None = None, rows: np.ndarray | None = None,
-                   attributes=None, max_bytes: int | None = None, spans=None) -> Fragments:
+                   attributes=None, max_bytes: int | None = None, spans=None, adapt=None,
+                   grid=None) -> Fragments:
     """Resample `segments` on the grid of spacing dt (frames); motions[o] is the MotionData of the
     segments with obj == o, windows[o] an optional list of (lo, hi) ranges the fragments are clipped
     to (None: the whole segment).  Visibility is exact across all objects (tao.visibility): pieces
@@ -433,6 +606,14 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
     closed form over [time - duration/2, time + duration/2]) and that read nothing that changes
     along it (lean fragments; the renderer decides, effects.render._lean_objects).  Its fragments'
     bin is the bin holding their time.
+
+    adapt: optional per-object Adapt (None: one fragment per bin).  An object's pieces are cut at
+    adapt[o].cuts (times where its effects' windows change), and each
+    part gets as many fragments of equal length as keep the change of what its shading reads under
+    the tolerance along each one (Adapt; _adaptive_counts), never more than its bins (then it is cut
+    on the grid, as without adapt).  grid: optional callable(o, sample, a, b) -> bool per part of
+    object o (pixel samples, ends): the parts that keep the grid (an effect that does not span may
+    read them).  Fragments of an adapted part carry the bin holding their time.
 
     max_bytes: the fragments' memory limit (None: only MAX_FRAGMENTS); the exact count is known
     before anything is allocated, and more raises FragmentBudgetError."""
@@ -530,20 +711,24 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
         del piece
     n_pieces = idx.shape[0]
     piece_obj = None if n_obj <= 1 else segments.obj[idx]
+    pn = np.zeros(n_pieces, np.int64)     # 0: one fragment per bin; n > 0: n equal parts (_plan)
+    if spans is not None and any(spans[o] for o in range(min(n_obj, len(spans)))):
+        flags = np.zeros(max(n_obj, 1), np.bool_)
+        for o in range(min(n_obj, len(spans))):
+            flags[o] = bool(spans[o])
+        pn[flags[segments.obj[idx]]] = 1
+    if adapt is not None and n_pieces and any(adapt[o] is not None for o in range(min(n_obj, len(adapt)))):
+        idx, a, b, pvis, pn = _adapted(idx, a, b, pvis, pn, segments, adapt, grid, dt, object_data, motions,
+                                       seg_dir, dir_by_sample, ortho, n_obj)
+        n_pieces = idx.shape[0]
+        piece_obj = None if n_obj <= 1 else segments.obj[idx]
     start = np.empty(n_pieces + 1, np.int64)
     n_blocks = min(n_pieces, 64)
     kmin = np.empty(n_blocks)
     kmax = np.empty(n_blocks)
     start[0] = 0
-    if spans is not None and any(spans[o] for o in range(min(n_obj, len(spans)))):
-        flags = np.zeros(max(n_obj, 1), np.bool_)
-        for o in range(min(n_obj, len(spans))):
-            flags[o] = bool(spans[o])
-        pspan = flags[segments.obj[idx]]
-    else:
-        pspan = np.zeros(n_pieces, np.bool_)
     if n_pieces:
-        _plan(a, b, pspan, dt, start, kmin, kmax)
+        _plan(a, b, pn, dt, start, kmin, kmax)
     total = int(start[-1])
     if total > MAX_FRAGMENTS:
         raise ValueError(f"make_fragments: dt={dt:g} frames would make {total} fragments; raise the trace "
@@ -583,7 +768,7 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
             normals = np.zeros((1, 1, 3))
         has_uvs = want[2] and m.uvs is not None
         uvs = m.uvs if has_uvs else np.zeros((1, 3, 2))
-        _fill(prows, idx, a, b, pvis, pspan, start, dt,
+        _fill(prows, idx, a, b, pvis, pn, start, dt,
               segments.sample, segments.obj, segments.face, segments.trace, segments.facing,
               segments.interval, segments.interval1, segments.tau0, segments.tau1, seg_dir, dir_by_sample,
               m.times, cam, positions, ortho, normals, has_normals, uvs, has_uvs,

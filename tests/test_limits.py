@@ -108,11 +108,21 @@ def test_fragment_estimate_follows_the_real_count(empty_scene):
     lean = limits.estimate_fragments(o.motion, snap.camera, w, snap.settings.dt, lean=True)
     assert stats["n_lean_objects"] == 1 and est > 4 * stats["n_fragments"]
     assert 0.5 < lean / stats["n_fragments"] < 2.0, (lean, stats["n_fragments"])
-    empty_scene.motion_effects.emission_only = False     # lit: the shading reads the normal, bins again
+    empty_scene.motion_effects.emission_only = False     # lit: the shading reads the normal
     snap, _, _ = dg.read_scene(bpy.context.evaluated_depsgraph_get(), scene_frame_set(empty_scene))
     stats = {}
     render(snap, stats=stats)
-    assert stats["n_lean_objects"] == 0
+    # its fragments adapt (a flat square: nothing its shading reads changes along a piece), so the
+    # estimate of one fragment per bin bounds them; on the grid it is within a factor of 2
+    assert stats["n_lean_objects"] == 0 and stats["n_adaptive_objects"] == 1
+    assert stats["n_fragments"] < est
+    from motion_effects.effects import render as render_module
+    try:
+        render_module.ADAPTIVE_FRAGMENTS = False
+        stats = {}
+        render(snap, stats=stats)
+    finally:
+        render_module.ADAPTIVE_FRAGMENTS = True
     assert 0.5 < est / stats["n_fragments"] < 2.0
 
 

@@ -299,7 +299,7 @@ def test_an_object_whose_effects_fail_in_one_band_is_instant_in_every_band():
     try:
         sc.objects[0].effects = [EffectInstance("PICKY", window_past=2.0)]
         ref, one = _render(sc, UNBOUNDED)
-        got, many = _render(sc, 1 << 20)
+        got, many = _render(sc, 1 << 19)
     finally:
         api.unregister_effect("PICKY")
     assert many["bands"] >= 4

@@ -285,11 +285,14 @@ def test_lean_fragments_one_per_segment_and_the_same_image(weight):
     np.testing.assert_allclose(imgs[0], imgs[1], rtol=0, atol=1e-12)
 
 
-def test_attribute_reads_or_mixed_windows_keep_fragments_of_one_bin():
+def test_attribute_reads_or_mixed_windows_are_not_lean():
+    # a lit square reads its normal and position: not lean; its fragments adapt instead (nothing it
+    # reads changes along a piece: one each, tests/test_adaptive.py), and with that off keep the grid
     lit = Material(base_color=(0.8, 0.2, 0.1))
     stats = {}
     render(_square_snapshot("BOX", 0.05, lit), stats=stats, dtype=np.float64)
-    assert stats["n_lean_objects"] == 0 and stats["n_fragments"] > 3 * stats["n_segments"]
+    assert stats["n_lean_objects"] == 0 and stats["n_adaptive_objects"] == 1
+    assert stats["n_fragments"] == stats["n_segments"]
     stats = {}
     other = EffectInstance("MOTION_BLUR", window_past=0.2, window_future=0.0, params={"weight": "BOX"})
     render(_square_snapshot("BOX", 0.05, EMIT, [other]), stats=stats, dtype=np.float64)
