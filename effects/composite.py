@@ -8,9 +8,10 @@ sum coverage.
 Order independence.  The sort key is (sample, depth, then the layer, object, time, coverage and
 colour of the fragment): every field that can change the result.  Two fragments that agree on all
 keys are interchangeable, so any permutation of the input gives a bit-identical result.  The sort is
-one numpy lexsort; the running sums per sample are one compiled sequential pass over the sorted
-rows, so each sample's sum is accumulated exactly as a per-sample loop would (a global cumsum minus
-group offsets would lose ~eps * total coverage, far above the 1e-9 the analytic tests need).
+one lexsort (compiled for the two primary keys, effects/sorting.py); the running sums per sample
+are one compiled sequential pass over the sorted rows, so each sample's sum is accumulated exactly
+as a per-sample loop would (a global cumsum minus group offsets would lose ~eps * total coverage,
+far above the 1e-9 the analytic tests need).
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..tao._numba import njit
+from .sorting import lex_order
 
 
 class CompositeError(ValueError):
@@ -95,8 +97,10 @@ def front_to_back_order(em: EmittedSet) -> np.ndarray:
 
     Sorting by the two primary keys first and then fully sorting only the runs of equal (sample,
     depth) gives the same permutation as one nine-key lexsort (the runs are contiguous and already
-    in place), at a quarter of the cost when ties are rare."""
-    order = np.lexsort((em.depth, em.sample))
+    in place), at a quarter of the cost when ties are rare.  The two-key sort is
+    effects.sorting.lex_order: np.lexsort((depth, sample))'s permutation, by a compiled counting
+    sort on the sample and a sort of each sample's few fragments by depth."""
+    order = lex_order(em.sample, em.depth)
     s, d = em.sample[order], em.depth[order]
     eq = (s[1:] == s[:-1]) & (d[1:] == d[:-1])
     if eq.any():

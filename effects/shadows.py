@@ -53,6 +53,7 @@ from collections import OrderedDict
 import numpy as np
 
 from ..tao.fragments import interpolate_positions
+from .sorting import share_counts
 
 SELF_ERROR = 64.0         # float32 ulps of the point's magnitude bound the origin's error (pbrt-v4 uses gamma(7))
 MIN_OFFSET = 1e-7         # the smallest offset, relative to the scene's extent
@@ -129,17 +130,9 @@ def share_strata(sample: np.ndarray, time: np.ndarray, k: int):
     n = sample.shape[0]
     if n == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    order = np.lexsort((time, sample))
-    s = sample[order]
-    starts = np.flatnonzero(np.r_[True, s[1:] != s[:-1]])
-    counts = np.diff(np.r_[starts, n])
-    rank_sorted = np.arange(n) - np.repeat(starts, counts)
-    per = np.repeat(-(-k // counts), counts)            # ceil(k / F)
-    rank = np.empty(n, np.int64)
-    rank[order] = rank_sorted
-    n_strata = np.empty(n, np.int64)
-    n_strata[order] = per
-    return n_strata, (rank * n_strata) % k
+    # ranks in time within each pixel sample by np.lexsort((time, sample))'s order, in one compiled
+    # pass (effects/sorting.py; tests/test_sorting.py checks it against the numpy formula)
+    return share_counts(sample, time, k)
 
 
 def concentric_disk(u: np.ndarray) -> np.ndarray:

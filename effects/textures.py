@@ -29,6 +29,7 @@ import os
 import numpy as np
 
 from ..tao._numba import njit, prange
+from .sorting import srgb_to_linear_inplace
 
 
 class TextureError(RuntimeError):
@@ -273,11 +274,13 @@ class TextureCache:
             out = self._lookup_numpy(levels, uv, duv)
         if out.shape[1] < nc:
             raise TextureError(f"image texture '{path}' has {out.shape[1]} channels, {nc} were asked for")
-        out = out[:, :nc]
         if srgb:
             c = min(nc, 3)
-            out[:, :c] = srgb_to_linear(out[:, :c])
-        return out
+            if out.dtype == np.float64 and out.flags.c_contiguous:
+                srgb_to_linear_inplace(out, c)      # the same bits, one compiled pass
+            else:
+                out[:, :c] = srgb_to_linear(out[:, :c])
+        return out[:, :nc]
 
     def _lookup_numpy(self, levels: list, uv: np.ndarray, duv) -> np.ndarray:
         """The lookup in numpy (CLOSEST, and the reference the compiled BILINEAR path follows)."""
