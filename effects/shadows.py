@@ -53,6 +53,7 @@ from collections import OrderedDict
 import numpy as np
 
 from ..tao.fragments import interpolate_positions
+from .shadowrays import sun_rays
 from .sorting import share_counts
 
 SELF_ERROR = 64.0         # float32 ulps of the point's magnitude bound the origin's error (pbrt-v4 uses gamma(7))
@@ -79,9 +80,28 @@ def _frame(axis: np.ndarray):
     return e1, e2
 
 
+def _float32_rays(p, ng, off, dirs, dist):
+    """The rays _cast gives Embree: float32 origins (N, 3) offset by off along ng to the side each
+    direction leaves by, float32 directions (N, 3) and lengths (N,) (infinite ones 3e38), and
+    which rays are finite and of positive length (N,) bool; N = n k for dirs (n, k, 3)."""
+    side = np.where(np.einsum("ikj,ij->ik", dirs, ng) >= 0.0, 1.0, -1.0)
+    org = p[:, None, :] + (side * off[:, None])[..., None] * ng[:, None, :]
+    flat_o = org.reshape(-1, 3).astype(np.float32)
+    flat_d = dirs.reshape(-1, 3).astype(np.float32)
+    far = dist.reshape(-1)
+    far = np.where(np.isfinite(far), far, 3.0e38).astype(np.float32)
+    ok = np.all(np.isfinite(flat_o), axis=1) & np.all(np.isfinite(flat_d), axis=1) & (far > 0)
+    return flat_o, flat_d, far, ok
+
+
+def _stream(stream: int) -> int:
+    """The constant _hash_uniform adds to its keys for `stream`."""
+    return (0x9E3779B97F4A7C15 * (stream + 1)) & 0xFFFFFFFFFFFFFFFF
+
+
 def _hash_uniform(key: np.ndarray, stream: int) -> np.ndarray:
     """A float in [0, 1) per uint64 key (splitmix64 finaliser), independent across `stream`s."""
-    z = key + np.uint64((0x9E3779B97F4A7C15 * (stream + 1)) & 0xFFFFFFFFFFFFFFFF)
+    z = key + np.uint64(_stream(stream))
     z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
     z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
     z = z ^ (z >> np.uint64(31))
@@ -183,6 +203,21 @@ def pilot_strata(k: int):
     s = m // 4
     return np.array([i * m + j for i in range(0, m, s) for j in range(0, m, s) if (i // s + j // s) % 2 == 0],
                     dtype=np.int64)
+
+
+def _groups(k_time: np.ndarray, obj: np.ndarray, n_strata: np.ndarray):
+    """(snap time, object, strata count, positions) for each distinct triple, in increasing order of
+    the three, each group's positions increasing: what looping over np.unique of each key with
+    masks gives, from one stable sort instead of a pass over all fragments per group."""
+    n = k_time.shape[0]
+    if n == 0:
+        return
+    order = np.lexsort((n_strata, obj, k_time))
+    kt, ob, ns = k_time[order], obj[order], n_strata[order]
+    cut = np.flatnonzero((kt[1:] != kt[:-1]) | (ob[1:] != ob[:-1]) | (ns[1:] != ns[:-1])) + 1
+    bounds = np.concatenate([[0], cut, [n]])
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        yield kt[a], ob[a], ns[a], order[a:b]
 
 
 class ShadowScene:
@@ -290,30 +325,28 @@ class ShadowScene:
             n_strata = np.ones(idx.size, np.int64)
             first = np.zeros(idx.size, np.int64)
         order = strata_order(kk) if soft else None
-        for k in np.unique(k_time):
-            at_k = k_time == k
-            scene, posed, _ = self._scene(int(k))
-            for i in np.unique(obj[at_k]):
-                g = self.by_index.get(int(i))
-                if g is None:
-                    continue
-                here = at_k & (obj == i)
-                for c in np.unique(n_strata[here]):
-                    pick = np.flatnonzero(here & (n_strata == c))
-                    rows = idx[pick]
-                    # a bounded slice of fragments at a time: the per-ray arrays stay a few MB (and
-                    # in cache) whatever the band holds
-                    step = max(1, RAYS_PER_CALL // int(c))
-                    for c0 in range(0, rows.size, step):
-                        part = rows[c0:c0 + step]
-                        strata = None
-                        if soft and int(c) == kk:
-                            # every stratum, in grid order (the pilots are grid positions)
-                            strata = np.broadcast_to(np.arange(kk), (part.size, kk))
-                        elif soft:
-                            strata = order[(first[pick[c0:c0 + step], None] + np.arange(int(c))[None, :]) % kk]
-                        vis[part] = self._rays(scene, posed[g], self.objects[g][1], frags, part, light_index,
-                                               light, None if normals is None else normals[part], strata)
+        last_k = None
+        for k, i, c, pick in _groups(k_time, obj, n_strata):
+            if k != last_k:     # each snap time's scene once, in time order, as before any object
+                scene, posed, _ = self._scene(int(k))
+                last_k = k
+            g = self.by_index.get(int(i))
+            if g is None:
+                continue
+            rows = idx[pick]
+            # a bounded slice of fragments at a time: the per-ray arrays stay a few MB (and in
+            # cache) whatever the band holds
+            step = max(1, RAYS_PER_CALL // int(c))
+            for c0 in range(0, rows.size, step):
+                part = rows[c0:c0 + step]
+                strata = None
+                if soft and int(c) == kk:
+                    # every stratum, in grid order (the pilots are grid positions)
+                    strata = np.broadcast_to(np.arange(kk), (part.size, kk))
+                elif soft:
+                    strata = order[(first[pick[c0:c0 + step], None] + np.arange(int(c))[None, :]) % kk]
+                vis[part] = self._rays(scene, posed[g], self.objects[g][1], frags, part, light_index,
+                                       light, None if normals is None else normals[part], strata)
         self.seconds += _time.perf_counter() - t0
         return vis
 
@@ -342,10 +375,28 @@ class ShadowScene:
                     ^ np.asarray(frags.time, dtype=np.float64)[rows].view(np.uint64)
                     ^ np.uint64((light_index * 0x632BE59BD9B4E019) & 0xFFFFFFFFFFFFFFFF))
             m = int(round(math.sqrt(self._strata())))
-            u = strata_points(strata, m, keys)
-            kk = u.shape[1]
+            kk = strata.shape[1]
             cone_rays = self.cone_per_ray(light)
-            if light.type == "AREA" or cone_rays or (light.type in ("POINT", "SPOT") and nrm is not None):
+            sun = light.type == "SUN"
+            # a sun's rays are made in one compiled pass (effects/shadowrays.py: the same bits as
+            # strata_points, _light_rays and _cast's numpy chain), straight from the strata
+            u = None if sun else strata_points(strata, m, keys)
+            if sun:
+                axis1 = _unit(-np.asarray(light.direction, dtype=np.float64)[None, :])
+                e1, e2 = _frame(axis1)
+                cos_max = math.cos(0.5 * float(light.angle))
+                dirs = None
+
+                def cast_of(sel, cols):
+                    whole = sel is everyone
+                    c = len(cols)
+                    org, d, ok = sun_rays(p if whole else p[sel], ng if whole else ng[sel],
+                                          off if whole else off[sel], strata[sel][:, cols], m,
+                                          keys if whole else keys[sel], _stream(0), _stream(1),
+                                          axis1[0], e1[0], e2[0], cos_max)
+                    far = np.full(org.shape[0], np.float32(3.0e38))
+                    return self._run(scene, org, d, far, ok).reshape(len(sel), c)
+            elif light.type == "AREA" or cone_rays or (light.type in ("POINT", "SPOT") and nrm is not None):
                 # a factor per ray besides the occlusion (area weights and near field, the spot's
                 # cone, cos at the surface): every stratum's direction; rays only where
                 # pilot_strata says
@@ -359,21 +410,23 @@ class ShadowScene:
                 def rays_of(sel, cols):
                     d, r, _ = self._light_rays(light, p[sel], u[sel][:, cols])
                     return d, r
+            if not sun:
+                def cast_of(sel, cols):
+                    return self._cast(scene, p[sel], ng[sel], off[sel], *rays_of(sel, cols))
             pilots = pilot_strata(kk) if kk == self._strata() else None
             everyone = np.arange(n)
             if pilots is None:
-                seen = self._cast(scene, p, ng, off, *rays_of(everyone, np.arange(kk)))
+                seen = cast_of(everyone, np.arange(kk))
             else:
                 rest = np.setdiff1d(np.arange(kk), pilots)
-                first = self._cast(scene, p, ng, off, *rays_of(everyone, pilots))
+                first = cast_of(everyone, pilots)
                 seen = np.empty((n, kk), bool)
                 seen[:, pilots] = first
                 seen[:, rest] = first[:, :1]            # the pilots agree: so do the others
                 mixed = np.flatnonzero(first.any(axis=1) & ~first.all(axis=1))
                 self.n_mixed += int(mixed.size)
                 if mixed.size:
-                    seen[np.ix_(mixed, rest)] = self._cast(scene, p[mixed], ng[mixed], off[mixed],
-                                                           *rays_of(mixed, rest))
+                    seen[np.ix_(mixed, rest)] = cast_of(mixed, rest)
         seen = seen.astype(np.float64)
         if not soft:
             return seen.mean(axis=1)
@@ -406,19 +459,19 @@ class ShadowScene:
         """(n, k) bool: whether ray j of point i (direction dirs[i, j], length dist[i, j]) reaches its
         end; each starts on the side of the triangle it leaves by, offset by off[i] along ng[i]."""
         n, kk = dirs.shape[:2]
-        side = np.where(np.einsum("ikj,ij->ik", dirs, ng) >= 0.0, 1.0, -1.0)
-        org = p[:, None, :] + (side * off[:, None])[..., None] * ng[:, None, :]
-        flat_o = org.reshape(-1, 3).astype(np.float32)
-        flat_d = dirs.reshape(-1, 3).astype(np.float32)
-        far = dist.reshape(-1)
-        far = np.where(np.isfinite(far), far, 3.0e38).astype(np.float32)
-        ok = np.all(np.isfinite(flat_o), axis=1) & np.all(np.isfinite(flat_d), axis=1) & (far > 0)
+        return self._run(scene, *_float32_rays(p, ng, off, dirs, dist)).reshape(n, kk)
+
+    def _run(self, scene, flat_o, flat_d, far, ok) -> np.ndarray:
+        """(N,) bool: whether each float32 ray reaches its end (False where not ok: not cast)."""
+        n_ok = int(np.count_nonzero(ok))
+        self.n_rays += n_ok
+        if n_ok == ok.shape[0]:         # every ray: no copies
+            return ~(np.asarray(scene.run(flat_o, flat_d, dists=far, query="OCCLUDED")) >= 0)
         occluded = np.zeros(flat_o.shape[0], bool)
-        if ok.any():
+        if n_ok:
             res = scene.run(flat_o[ok], flat_d[ok], dists=far[ok], query="OCCLUDED")
             occluded[ok] = np.asarray(res) >= 0
-        self.n_rays += int(ok.sum())
-        return ~occluded.reshape(n, kk)
+        return ~occluded
 
     def _centre_weight(self, light, p, nrm):
         """cos at the light x cos at the surface / d^2 toward an area light's centre (n,)."""

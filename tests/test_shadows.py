@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from motion_effects.effects import builtin  # noqa: F401  (registers the built-in effects)
+from motion_effects.effects import shadows
 from motion_effects.effects.render import render
 from motion_effects.effects.scene import (EffectInstance, Light, Material, ObjectSnapshot, RenderSettings,
                                           SceneSnapshot)
@@ -330,3 +331,73 @@ def test_pilot_rays_decide_a_fully_lit_or_fully_hidden_light_alone():
     assert sc.n_rays == 4 * 8 and sc.n_mixed == 0
     assert pilot_strata(16).tolist() == [0, 2, 5, 7, 8, 10, 13, 15]
     assert pilot_strata(9) is None
+
+
+def _sun_rays_numpy(p, ng, off, strata, m, keys, add0, add1, axis, e1, e2, cos_max):
+    """effects.shadowrays.sun_rays as the numpy chain it replaces: strata_points, the soft sun's
+    _light_rays (cone_directions about the axis, per row) and _cast's float32 rays."""
+    from motion_effects.effects.shadows import _float32_rays
+    assert (add0, add1) == (shadows._stream(0), shadows._stream(1))
+    u = strata_points(strata, m, keys)
+    n = p.shape[0]
+    dirs = cone_directions(np.ascontiguousarray(np.broadcast_to(axis, (n, 3))), np.full(n, cos_max), u)
+    org, d, far, ok = _float32_rays(p, ng, off, dirs, np.full(strata.shape, np.inf))
+    assert np.all(far == np.float32(3.0e38))
+    return org, d, ok
+
+
+@pytest.mark.parametrize("direction,angle", [((0.3, -0.2, -0.9), 0.05), ((0.0, 0.0, 1.0), 0.3),
+                                             ((0.0, 0.0, -1.0), 0.0092), ((1.0, 0.0, 0.0), 1.0),
+                                             ((-0.6, 0.8, 0.0), 2.0)])
+def test_compiled_sun_rays_are_the_numpy_chain_bit_for_bit(direction, angle):
+    """sun_rays against strata_points + cone_directions + _cast's float32 rays, on random points,
+    normals, offsets, keys and strata (a few points not finite): the same float32 rays."""
+    from motion_effects.effects.shadows import _frame, _stream
+    from motion_effects.effects.shadowrays import sun_rays
+    rng = np.random.default_rng(int(angle * 1000))
+    n, m = 4000, 4
+    p = rng.normal(size=(n, 3)) * 50.0
+    p[:3] = [np.nan, np.inf, -np.inf]
+    ng = shadows._unit(rng.normal(size=(n, 3)))
+    ng[5] = 0.0
+    off = rng.random(n) * 1e-3
+    keys = rng.integers(0, 2 ** 64 - 1, n, dtype=np.uint64, endpoint=True)
+    strata = rng.integers(0, m * m, (n, 5))
+    axis1 = shadows._unit(-np.asarray(direction, dtype=np.float64)[None, :])
+    e1, e2 = _frame(axis1)
+    # the broadcast axis and frame are the per-row ones the numpy chain computes
+    axis_n = shadows._unit(-np.broadcast_to(np.asarray(direction, dtype=np.float64), (n, 3)))
+    f1, f2 = _frame(axis_n)
+    assert np.array_equal(axis_n, np.broadcast_to(axis1, (n, 3)))
+    assert np.array_equal(f1, np.broadcast_to(e1, (n, 3))) and np.array_equal(f2, np.broadcast_to(e2, (n, 3)))
+    cos_max = math.cos(0.5 * angle)
+    got = sun_rays(p, ng, off, strata, m, keys, _stream(0), _stream(1), axis1[0], e1[0], e2[0], cos_max)
+    want = _sun_rays_numpy(p, ng, off, strata, m, keys, _stream(0), _stream(1), axis1[0], e1[0], e2[0], cos_max)
+    np.testing.assert_array_equal(got[2], want[2])
+    assert not got[2][:3 * 5].any() and got[2][3 * 5:].all()
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])
+
+
+def test_a_soft_sun_gives_the_numpy_chains_visibility(monkeypatch):
+    """ShadowScene.visibility for a soft sun over the occluder's edge, fragments alone (pilots, then
+    the mixed ones' other strata) and sharing pixel samples: the compiled rays give exactly what
+    the numpy chain gives, ray counts included."""
+    from motion_effects.effects import shadowrays
+    plane = _grid("plane", -1, 1, -1, 1, 0.0)
+    occ = _grid("occluder", -4, 0, -4, 4, 1.0, n=2)
+    sun = _sun(tilt=0.1, angle=0.4)
+    xs = np.linspace(-0.6, 0.6, 41)
+    fr = _frags(plane, [(x, 0.3 * x) for x in xs])
+    fr.obj[:] = 0
+    fr.sample[:] = np.arange(len(fr)) // 3 * (np.arange(len(fr)) % 2)     # some alone, some shared
+    fr.time[:] = np.arange(len(fr)) * 1e-3
+    results = []
+    for fn in (shadowrays.sun_rays, _sun_rays_numpy):
+        monkeypatch.setattr(shadows, "sun_rays", fn)
+        sc = ShadowScene([(0, plane), (1, occ)], origin=(0.0, 0.0, 0.5), frame=0.0, samples=16)
+        results.append((sc.visibility(fr, 0, sun), sc.n_rays, sc.n_mixed))
+    (v0, r0, m0), (v1, r1, m1) = results
+    np.testing.assert_array_equal(v0, v1)
+    assert (r0, m0) == (r1, m1) and m0 > 0
+    assert v0.min() == 0.0 and v0.max() == 1.0 and np.any((v0 > 0) & (v0 < 1))
