@@ -1,6 +1,8 @@
 """Blender's Principled BSDF for direct light, as Cycles evaluates it (DESIGN.md §5), in numpy.
 
-Plain Python (no compiled code), so editing it does not invalidate the numba cache.
+Plain Python (no compiled code), so editing it does not invalidate the numba cache; the compiled
+passes of its commonest case, the dielectric with single-valued parameters, are in
+effects/bsdf_kernels.py.
 
 What Cycles does (read from intern/cycles/kernel/svm/closure.h, closure/bsdf_microfacet.h and
 closure/bsdf_util.h of Blender 4.x/5.0; re-derived here, not copied), for a Principled BSDF without
@@ -37,8 +39,13 @@ import os
 
 import numpy as np
 
+from . import bsdf_kernels as _kernels
+
 # Cycles: alpha_x * alpha_y below this is a singular (mirror) lobe, not evaluated for lights
 ROUGHNESS_SQ_THRESH = 2e-10
+# the dielectric with single-valued parameters through effects/bsdf_kernels.py (the same numbers as
+# the numpy below; tests/test_shade.py compares the two with this set to False)
+COMPILED = True
 
 
 # -- Fresnel -------------------------------------------------------------------------------------
@@ -317,7 +324,6 @@ class Principled:
             if a.ndim == 0:
                 return float(np.clip(a, lo, hi))
             return np.clip(np.broadcast_to(a.ravel() if a.size == n else a, (n,)), lo, hi).astype(np.float64)
-        self.mu = np.clip(mu, 0.0, 1.0)
         base = np.maximum(np.asarray(base, dtype=np.float64), 0.0)
         tint = np.maximum(np.asarray(specular_tint, dtype=np.float64), 0.0)
         self.rough = param(roughness, 0.0, 1.0)
@@ -327,6 +333,10 @@ class Principled:
         specular_level = param(specular_level, 0.0, np.inf)
         self.multiscatter = multiscatter
         transmission = float(np.clip(transmission, 0.0, 1.0))
+        self._fast = False
+        if COMPILED and self._dielectric(mu, base, tint, ior, specular_level, transmission):
+            return
+        self.mu = np.clip(mu, 0.0, 1.0)
         mu_c = self.mu
         lobes = bool(np.any(self.metallic > 0) or np.any(specular_level > 0))
         if lobes:
@@ -396,10 +406,66 @@ class Principled:
             self.diffuse = np.empty((n, 3))
             self.diffuse[:] = base * _col(w)
 
+    def _dielectric(self, mu, base, tint, ior, specular_level, transmission) -> bool:
+        """The set-up of __init__ by effects/bsdf_kernels.py's compiled pass, for the dielectric with
+        single-valued parameters (base colour per fragment or not): the scalars as __init__ computes
+        them, then the per-fragment arrays in one pass, the same numbers.  False (nothing set) for
+        any other case, and where some view cosine is NaN, which __init__'s numpy handles."""
+        n = self.n
+        mu = np.asarray(mu)
+        if (n == 0 or mu.dtype != np.float64 or mu.ndim != 1 or np.ndim(self.rough) or np.ndim(self.metallic)
+                or np.ndim(ior) or np.ndim(specular_level) or self.metallic != 0.0 or tint.shape != (3,)
+                or base.shape not in ((3,), (n, 3))):
+            return False
+        lobes = specular_level > 0
+        w = 1.0
+        w *= 1.0 - self.metallic
+        w *= 1.0 - transmission
+        f0 = f0_from_ior(ior)
+        eta = ior
+        if specular_level != 0.5:
+            f0 *= 2.0 * specular_level
+            eta = float(ior_from_f0(f0))
+            if ior < 1.0:
+                eta = 1.0 / eta
+        spec_w = w if eta != 1.0 else 0.0
+        if not spec_w > 0:
+            return False
+        ms = bool(self.multiscatter and lobes)
+        eavg = float(lookup_1d(tables()["Eavg"], self.rough)) if ms else 1.0
+        spec_f0 = np.clip(f0 * tint, 0.0, 1.0)
+        f0_real = f0_from_ior(eta)
+        fss_s = np.clip((_fss_dielectric(eta) - f0_real) / (1.0 - f0_real), 0.0, 1.0)
+        fss = spec_f0 + (1.0 - spec_f0) * fss_s
+        fms = fss * eavg / (1.0 - fss * (1.0 - eavg)) if ms else np.zeros(3)
+        z = float(np.sqrt(np.abs((eta - 1.0) / (eta + 1.0))))
+        mu_c, e, gain, diffuse = np.empty(n), np.empty(n), np.empty((n, 3)), np.empty((n, 3))
+        if not _kernels.dielectric_setup(np.ascontiguousarray(mu), np.ascontiguousarray(base.reshape(-1, 3)),
+                                         _mu_curve("E", float(self.rough), -1.0),
+                                         _mu_curve("s_ior", float(self.rough), z), np.asarray(fms, dtype=np.float64),
+                                         ms, np.ascontiguousarray(spec_f0, dtype=np.float64), float(spec_w),
+                                         float(w), mu_c, e, gain, diffuse):
+            return False
+        self.mu, self._e = mu_c, e
+        self.metal_w = 1.0 * self.metallic        # as __init__: w (still 1) x metallic
+        self.spec_w, self.eta, self.spec_f0, self.f0_real = spec_w, eta, spec_f0, f0_real
+        self.spec_gain, self._z, self.diffuse = gain, z, diffuse
+        self._fast = True
+        return True
+
     def direct(self, cos_nl, cos_nh, cos_hv):
         """(n, 3) BRDF x cos(n.l) for unit light directions with the given cosines (the caller
         multiplies by the light's irradiance / cos(n.l), i.e. its radiance integral); 0 where
         cos_nl <= 0."""
+        if self._fast and all(isinstance(x, np.ndarray) and x.dtype == np.float64 and x.shape == (self.n,)
+                              for x in (cos_nl, cos_nh, cos_hv)):
+            out = np.empty((self.n, 3))
+            _kernels.dielectric_direct(np.ascontiguousarray(cos_nl), np.ascontiguousarray(cos_nh),
+                                       np.ascontiguousarray(cos_hv), self.mu, self.diffuse, self.spec_gain,
+                                       self.spec_f0, float(self.a2), bool(self.a2 > ROUGHNESS_SQ_THRESH),
+                                       self.eta * self.eta - 1.0, float(self.f0_real),
+                                       1.0 / (1.0 - self.f0_real), out)
+            return out
         out = self.diffuse * (np.maximum(cos_nl, 0.0) * (1.0 / np.pi))[:, None]
         glossy = self.a2 > ROUGHNESS_SQ_THRESH
         if np.any(glossy) and (np.any(self.metal_w > 0) or np.any(self.spec_w > 0)):
@@ -425,6 +491,11 @@ class Principled:
     def ambient_parts(self):
         """(diffuse, glossy), each (n, 3): the diffuse weight, and each lobe's exact directional
         albedo (quadrature tables) x its gain."""
+        if self._fast:
+            out = np.empty((self.n, 3))
+            _kernels.dielectric_ambient(self.mu, self._e, _mu_curve("Es_ior", float(self.rough), float(self._z)),
+                                        self.spec_gain, self.spec_f0, out)
+            return self.diffuse, out
         out = np.zeros((self.n, 3))
         mu = self.mu
         if np.any(self.metal_w > 0) or np.any(self.spec_w > 0):
