@@ -63,7 +63,10 @@ def tiny_scene(texture_path: str):
                                ObjectSnapshot("Behind", behind, material=Material(),
                                               effects=[E("MOTION_BLUR", window_past=1.0, name="Blur")]),
                                ObjectSnapshot("Ground", still, material=Material(), effects=[])],
-                         lights=[Light("SUN", direction=(0.3, 0.2, -1.0), energy=2.0)], settings=settings)
+                         # a sun with an angle (Blender's default sun has one): the soft shadows'
+                         # strata shares and compiled rays (effects/shadowrays.py) are warmed too
+                         lights=[Light("SUN", direction=(0.3, 0.2, -1.0), energy=2.0, angle=0.05)],
+                         settings=settings)
 
 
 def _texture(directory: str) -> str:
