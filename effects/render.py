@@ -905,6 +905,10 @@ def _lean_objects(group, n_objects: int, frame: float, dt: float) -> list:
 
 # adaptive fragments on (effects.adapt); off: every object keeps the grid of dt (benchmarks compare)
 ADAPTIVE_FRAGMENTS = True
+# built-in spanning effects that read only visible fragments (Motion Blur's selection is visible,
+# Instant's the nearest fragment holding its instant, which is the visible one): an adapted object
+# with only these leaves its hidden parts out (a Speed Lines' grid parts keep theirs)
+VISIBLE_ONLY = frozenset(("MOTION_BLUR", "INSTANT"))
 
 
 def _adapt_objects(group, n_objects: int, frame: float, dt: float, camera, textures, shadows, lean, seed_cache,
@@ -961,7 +965,8 @@ def _adapt_objects(group, n_objects: int, frame: float, dt: float, camera, textu
             grid_needs[i] = need
         out[i] = Adapt(texel_uvs=maps if maps.shape[0] else None, angle=NORMAL_TOLERANCE if "normal" in reads else 0.0,
                        max_length=np.inf if obj.material.emission_only else shadow_step,
-                       cuts=[x for inst in on for x in effect_window(inst, frame, dt)])
+                       cuts=[x for inst in on for x in effect_window(inst, frame, dt)],
+                       keep_hidden=not all(inst.type_id in VISIBLE_ONLY for inst in spanning))
     if not any(a is not None for a in out):
         return None, {}
     return out, grid_needs

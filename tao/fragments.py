@@ -419,9 +419,13 @@ class Adapt:
                 times the texture's size in texels over the texel tolerance; None: no texture
     angle       the tolerance on the shading normal's turn along a fragment, radians (0: not read)
     max_length  the longest fragment, frames (inf: no bound), e.g. the occluders' time sampling
-    cuts        sorted times every fragment is cut at (the edges of the effects' windows)"""
+    cuts        sorted times every fragment is cut at (the edges of the effects' windows)
+    keep_hidden False: the hidden parts are left out (the object's effects read only what is
+                visible there; the parts a grid callable claims keep theirs)"""
 
-    def __init__(self, texel_uvs=None, angle: float = 0.0, max_length: float = np.inf, cuts=()):
+    def __init__(self, texel_uvs=None, angle: float = 0.0, max_length: float = np.inf, cuts=(),
+                 keep_hidden: bool = True):
+        self.keep_hidden = bool(keep_hidden)
         self.texel_uvs = None if texel_uvs is None else np.ascontiguousarray(texel_uvs, dtype=np.float64)
         if self.texel_uvs is not None and (self.texel_uvs.ndim != 4 or self.texel_uvs.shape[2:] != (3, 2)
                                            or not np.all(np.isfinite(self.texel_uvs))):
@@ -482,6 +486,7 @@ def _adapted(idx, a, b, pvis, pn, segments, adapt, grid, dt, object_data, motion
         na = np.where(j == 0, a[src], cuts[np.clip(ci - 1, 0, cuts.size - 1)])
         nb = np.where(j == extra[src], b[src], cuts[np.clip(ci, 0, cuts.size - 1)])
         idx, a, b, pvis, pn, chosen, sobj = idx[src], na, nb, pvis[src], pn[src], chosen[src], sobj[src]
+    drop = None
     for o in range(min(n_obj, len(adapt))):
         ad = adapt[o]
         if ad is None or object_data[o] is None:
@@ -492,6 +497,12 @@ def _adapted(idx, a, b, pvis, pn, segments, adapt, grid, dt, object_data, motion
             if keep.shape != rows.shape:
                 raise ValueError(f"make_fragments: grid gave {keep.shape} flags for {rows.shape[0]} parts")
             rows = rows[~keep]
+        if not ad.keep_hidden and rows.size:
+            hidden = rows[~pvis[rows]]
+            if hidden.size:
+                drop = np.zeros(idx.shape[0], bool) if drop is None else drop
+                drop[hidden] = True
+                rows = rows[pvis[rows]]
         if not rows.size:
             continue
         m = motions[o]
@@ -509,6 +520,9 @@ def _adapted(idx, a, b, pvis, pn, segments, adapt, grid, dt, object_data, motion
                          positions, ortho, normals, has_normals, faces, signs, texel_uvs,
                          1.0 / ad.angle if ad.angle > 0.0 else 0.0,
                          1.0 / ad.max_length if np.isfinite(ad.max_length) else 0.0, pn)
+    if drop is not None:
+        keep = ~drop
+        idx, a, b, pvis, pn = idx[keep], a[keep], b[keep], pvis[keep], pn[keep]
     return idx, a, b, pvis, pn
 
 

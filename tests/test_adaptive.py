@@ -229,3 +229,41 @@ def test_node_programs_and_time_shifts_keep_the_grid():
     st = {}
     render(_scene(mat, [shift, _blur()], 0.05), stats=st, dtype=np.float64)
     assert st.get("n_adaptive_objects", 0) == 0
+
+
+def test_a_blurred_closed_mesh_leaves_its_hidden_parts_out_with_the_same_image(monkeypatch):
+    """A rolling sphere under Motion Blur: its back is hidden, and nothing reads it; the fragments
+    are only the visible parts and the image is the one made with the hidden parts kept."""
+    from motion_effects.bench import scenes
+    from motion_effects.tao.camera import look_at, perspective_frame
+    verts, faces, _ = scenes.uv_sphere(1.0, 16, 10)
+    times = np.linspace(0.0, 4.0, 9)
+    pos = []
+    for t in times:
+        a = -0.4 * t
+        rot = np.array([[math.cos(a), 0.0, math.sin(a)], [0.0, 1.0, 0.0], [-math.sin(a), 0.0, math.cos(a)]])
+        pos.append(verts @ rot.T + [0.4 * t - 0.8, 0.0, 0.0])
+    ball = MotionData("Ball", faces, times, np.array(pos))
+    cam = Camera(look_at((0.0, -8.0, 0.0), (0.0, 0.0, 0.0), up=(0, 0, 1)), 40, 30, perspective_frame(40, 30))
+    obj = ObjectSnapshot("Ball", ball, material=Material(base_color=(0.6, 0.5, 0.4)),
+                         effects=[EffectInstance("MOTION_BLUR", window_past=1.0)])
+    scene = SceneSnapshot(cam, [obj], lights=[Light("SUN", direction=(0.3, 0.6, -1.0), energy=3.0)],
+                          settings=RenderSettings(frame=3.0, dt=0.05, world_color=(0.05, 0.05, 0.08)))
+    spy = []
+    real = render_module.make_fragments
+
+    def spying(*args, **kw):
+        fr = real(*args, **kw)
+        spy.append(fr)
+        return fr
+
+    monkeypatch.setattr(render_module, "make_fragments", spying)
+    lean = render(scene, dtype=np.float64)
+    assert spy and all(bool(fr.visible.all()) for fr in spy)
+    n_lean = sum(len(fr) for fr in spy)
+    spy.clear()
+    monkeypatch.setattr(render_module, "VISIBLE_ONLY", frozenset())
+    kept = render(scene, dtype=np.float64)
+    assert not all(bool(fr.visible.all()) for fr in spy) and sum(len(fr) for fr in spy) > 1.5 * n_lean
+    for name in kept:
+        np.testing.assert_array_equal(lean[name], kept[name], err_msg=name)
