@@ -107,6 +107,7 @@ class ViewportSource:
         self.base = None              # the last snapshot read from the depsgraph
         self.warnings = []
         self.render_warnings = []
+        self.last_stats = {}          # effects.render.render's stats of the last step (bench/)
         self.frame = None
         self._reuse = (None, None)    # (objects list, effects.render reuse dict): the steps of one snapshot
         self.textures = None          # texture images kept across frame changes (None: read them again)
@@ -161,6 +162,7 @@ class ViewportSource:
             self._reuse = (snapshot.objects, {"textures": self.textures})
         layers = render(snapshot, should_cancel=should_cancel, stats=stats, reuse=self._reuse[1])
         self.render_warnings = list(stats.get("warnings", []))
+        self.last_stats = stats
         return layers["Combined"]
 
 

@@ -11,10 +11,18 @@ from ..camera import Camera
 from ..motion import MotionData, edges_of
 from ..sampling import merge_windows
 from ..soa import CROSS_SAMPLE, CROSS_WINDOW, Segments
-from .bands import _band_lists, _connect_bands, _run_bands
+from .bands import _band_lists
+from .bands import _connect_bands as _connect_bands_compiled
+from .bands import _run_bands as _run_bands_compiled
 from .boxes import _chunk_boxes, _interval_tests
+from .dispatch import FastCall
 from .edges import _edge_coeffs
 from .output import _SEGMENT_BYTES, _alloc_out, _empty_out, _out_fields, _skipped_ends
+
+# the band tasks' compiled functions take tuples of many arrays (O, G, C), which numba's dispatcher
+# types in Python at every call (tao/kernel/dispatch.py): called through FastCall instead
+_run_bands = FastCall(_run_bands_compiled)
+_connect_bands = FastCall(_connect_bands_compiled)
 
 
 # Longest wait for a band task before cancel is polled again (seconds).

@@ -1,0 +1,102 @@
+"""Where the viewport's first coarse step after a frame change spends its time (demo scene).
+
+The code path of engine/view_render.py without the worker thread: ViewportSource.snapshot("frame")
+(the scene read on the main thread, as the read timer makes it) and ViewportSource.render of the first
+step (engine/viewport.coarse_snapshot at scale 1/16), called here on the main thread so that cProfile
+sees them.  One warm-up frame (loads the kernels, fills the caches a frame change keeps), then
+--changes frame changes; prints per change the read's and the render's seconds, the render's stage
+seconds (effects.render.render's stats), and for the last change the --top functions by cumulative
+time.  Process CPU seconds beside wall seconds (the machine is shared).
+
+    .venv/bin/python bench/profile_viewport.py [--region 960 540] [--changes 2] [--scale 16] [--top 30]
+"""
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import pathlib
+import pstats
+import resource
+import sys
+import tempfile
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+sys.path.insert(0, str(ROOT / "tools"))
+
+STAGES = ("kernel", "fragments", "shading", "shadow_rays", "instant", "compositing", "filter", "total")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--region", type=int, nargs=2, default=(960, 540))
+    ap.add_argument("--changes", type=int, default=2)
+    ap.add_argument("--scale", type=int, default=16)
+    ap.add_argument("--step", type=int, default=0, help="the step's index in the plan (0: the first, unshadowed)")
+    ap.add_argument("--top", type=int, default=30)
+    args = ap.parse_args()
+    import benchutil
+    benchutil.load_package()
+    import bpy
+    import demo_scene
+    from motion_effects.engine import view_render, viewport
+
+    print(f"machine: {benchutil.machine()}")
+    tmp = pathlib.Path(tempfile.mkdtemp(prefix="profile_viewport_"))
+    scene = demo_scene.build_scene(tmp / "demo", (960, 540))
+    scene.frame_set(demo_scene.FRAME)
+    w, h = args.region
+    dgraph = bpy.context.evaluated_depsgraph_get()
+    cam = scene.camera
+    vm, wm = cam.matrix_world.inverted(), cam.calc_matrix_camera(dgraph, x=w, y=h)
+    st = scene.motion_effects
+
+    def camera():
+        return viewport.view_camera(vm, wm, w, h, samples=int(st.pixel_samples), seed=int(st.seed))
+
+    source = view_render.ViewportSource(scene.name, bpy.context.view_layer.name, camera)
+
+    def step(reason, profile=None):
+        t0, c0 = time.perf_counter(), time.process_time()
+        snap = source.snapshot(reason)
+        t1, c1 = time.perf_counter(), time.process_time()
+        full = snap.camera
+        coarse = viewport.coarse_snapshot(snap, viewport.scaled_camera(full, args.scale, samples=1),
+                                          first=args.step == 0)
+        if profile is not None:
+            profile.enable()
+        source.render(coarse, lambda: False)
+        if profile is not None:
+            profile.disable()
+        stats = dict(source.last_stats)
+        t2, c2 = time.perf_counter(), time.process_time()
+        return (t1 - t0, c1 - c0), (t2 - t1, c2 - c1), stats
+
+    (rw, rc), (tw, tc), stats = step("update")
+    print(f"warm-up (loads the kernels): read {rw:.2f} s, 1/{args.scale} render {tw:.2f} s")
+    for k in range(args.changes):
+        scene.frame_set(demo_scene.FRAME + 1 + k)
+        last = k == args.changes - 1
+        prof = cProfile.Profile() if last else None
+        (rw, rc), (tw, tc), stats = step("frame", prof)
+        stages = ", ".join(f"{s} {stats[s]:.3f}" for s in STAGES if s in stats)
+        print(f"frame {demo_scene.FRAME + 1 + k}: read {rw:.3f} s (cpu {rc:.3f}), 1/{args.scale} render "
+              f"{tw:.3f} s (cpu {tc:.3f}); stages: {stages}")
+        if last:
+            out = io.StringIO()
+            pstats.Stats(prof, stream=out).sort_stats("cumulative").print_stats(args.top)
+            print(out.getvalue())
+            out = io.StringIO()
+            pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(args.top)
+            print(out.getvalue())
+            out = io.StringIO()
+            pstats.Stats(prof, stream=out).sort_stats("cumulative").print_callers("typeof_pyval")
+            print(out.getvalue())
+    print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0:.0f} MiB")
+    print(f"after: {benchutil.machine()}")
+
+
+if __name__ == "__main__":
+    main()
