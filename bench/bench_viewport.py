@@ -13,7 +13,13 @@ and costs what F12 costs): a request whose scene read fails cancels the running 
 (FrameProducer.request), which is how the stop is made, with the producer's public calls only, so
 the same script measures an older checkout.
 
+--scrub SECONDS measures scrubbing instead: per change a frame change, SECONDS later (the job is in
+a later step by then) the next frame, and the seconds from that second change to its first image
+(the old job's step has to stop first: FrameProducer cancels it); the step the old job was in is
+printed.
+
     .venv/bin/python bench/bench_viewport.py [--region 960 540] [--changes 4] [--until full-1spp]
+                                             [--scrub SECONDS]
 """
 from __future__ import annotations
 
@@ -46,6 +52,7 @@ def main():
     ap.add_argument("--region", type=int, nargs=2, default=(960, 540))
     ap.add_argument("--changes", type=int, default=4)
     ap.add_argument("--until", choices=("all", "full-1spp"), default="all")
+    ap.add_argument("--scrub", type=float, default=None)
     args = ap.parse_args()
     import benchutil
     benchutil.load_package()
@@ -60,7 +67,9 @@ def main():
     w, h = args.region
     st = scene.motion_effects
     print(f"demo scene, region {w}x{h}, pixel samples {st.pixel_samples} (the steps before the last 1), "
-          f"filter {st.filter_type} {st.filter_width:g}, steps until {args.until}")
+          f"filter {st.filter_type} {st.filter_width:g}, "
+          + (f"scrubbing: a frame change {args.scrub:g} s after the last" if args.scrub is not None
+             else f"steps until {args.until}"))
 
     def view():
         dgraph = bpy.context.evaluated_depsgraph_get()
@@ -103,6 +112,13 @@ def main():
             raise RuntimeError(producer.error)
         return t_read, {s: t - t0 for s, t in marks}, dict(view_render.LAST_VIEW_STATS)
 
+    if args.scrub is not None:
+        args.until = "full-1spp"
+        t_read, steps, stats = change()
+        print(f"warm-up (first request, loads the kernels): last step {max(steps.values()):.2f} s")
+        scrub(args, scene, engine, ctx, demo_scene, view_render, stop_read, stop_message)
+        return
+
     t_read, steps, stats = change()
     print(f"warm-up (first request, loads the kernels): read {t_read:.2f} s, last step {max(steps.values()):.2f} s, "
           + ", ".join(f"{_label(k)} {t:.2f} s" for k, t in sorted(steps.items(), key=_order)))
@@ -121,6 +137,55 @@ def main():
     print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0:.0f} MiB")
     print(f"after: {benchutil.machine()}")
     engine._motion_view.close()
+
+
+def scrub(args, scene, engine, ctx, demo_scene, view_render, stop_read, stop_message):
+    """--scrub: the first image after a frame change that comes while the previous one's job runs."""
+    import bpy
+    producer = engine._motion_view.producer
+    firsts = []
+    for k in range(args.changes):
+        f_a, f_b = demo_scene.FRAME + 1 + 2 * k, demo_scene.FRAME + 2 + 2 * k
+        images = []
+        producer.on_image = lambda im: images.append((im.generation, im.scale, time.perf_counter()))
+        scene.frame_set(f_a)
+        view_render.view_update(engine, ctx, bpy.context.evaluated_depsgraph_get())
+        engine._motion_view._read()
+        time.sleep(args.scrub)
+        in_step = min((s for g, s, _ in images if g == producer.generation), default=None)
+        scene.frame_set(f_b)
+        t1 = time.perf_counter()
+        view_render.view_update(engine, ctx, bpy.context.evaluated_depsgraph_get())
+        engine._motion_view._read()
+        t_read = time.perf_counter() - t1
+        gen = producer.generation
+        while not any(g == gen for g, _, _ in images):
+            if time.perf_counter() - t1 > 600:
+                raise RuntimeError("viewport: no image within 600 s of a frame change")
+            time.sleep(0.002)
+        first = next((s, t) for g, s, t in images if g == gen)
+        firsts.append(first[1] - t1)
+        # stop the rest of the job (a failing read cancels it) and wait for the workers
+        read, producer.snapshot_fn = producer.snapshot_fn, stop_read
+        try:
+            producer.request("stop")
+        finally:
+            producer.snapshot_fn = read
+        if not producer.wait(900):
+            raise RuntimeError("viewport: the job did not stop within 900 s")
+        step = "none yet" if in_step is None else (f"1/{in_step}" if in_step > 1 else "full")
+        print(f"frame {f_a} -> {f_b} after {args.scrub:g} s (the last image of {f_a}: {step}): first image "
+              f"1/{first[0]} after {firsts[-1]:.2f} s (the scene read on the main thread {t_read:.2f} s)")
+    print(f"median first image when the frame changes during a job: {statistics.median(firsts):.2f} s "
+          f"(min {min(firsts):.2f}, max {max(firsts):.2f})")
+    print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0:.0f} MiB")
+    print(f"after: {benchutil_machine()}")
+    engine._motion_view.close()
+
+
+def benchutil_machine():
+    import benchutil
+    return benchutil.machine()
 
 
 if __name__ == "__main__":
