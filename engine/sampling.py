@@ -121,6 +121,15 @@ class SampleCache:
     def has(self, scene_name, obj_name, t):
         return (scene_name, obj_name, time_key(t)) in self.data
 
+    def drop_objects(self, scene_name, keys) -> int:
+        """Drop every sample of the objects (cache keys: object names, camera_key) in `keys`; the
+        number dropped."""
+        keys = set(keys)
+        gone = [k for k in self.data if k[0] == scene_name and k[1] in keys]
+        for k in gone:
+            del self.data[k]
+        return len(gone)
+
     def evict_before(self, scene_name, t_min):
         """Drop samples older than t_min (an animation renders forward; memory stays bounded by the
         widest window)."""

@@ -2,7 +2,8 @@
 
 What runs where:
 - view_update (main thread, called by Blender from inside the depsgraph update): notes what changed
-  (a frame change, or an edit, which drops the viewport's sample cache) and schedules a read.
+  (a frame change, or an edit, which drops the samples of the viewport's sample cache it may have
+  changed: edit_scope) and schedules a read.
 - the read (main thread, a bpy.app.timers callback, outside any depsgraph evaluation and drawing):
   engine/depsgraph.read_scene with Scene.frame_set, the same reader F12 uses, into the viewport's
   own SampleCache (a frame change reuses the samples of the previous frame); then
@@ -96,6 +97,43 @@ def restore_unkeyed(saved) -> int:
     return n
 
 
+# ID types whose updates change no evaluated geometry (what SampleCache holds): a material, shader
+# node or world edit, a light's settings, a collection's contents (samples are per object), the
+# effect node trees (what they change is read anew each time); an Image's update also drops the
+# texture images.  A mesh's update without a geometry change (a material slot's shading) and a
+# Scene's without a transform or geometry change (a selection, the active object, a setting) change
+# no sample either.  An Object's update drops its own samples when its transform or geometry
+# changed.  Any other update (mesh geometry, curve or armature data, shape keys, an action, a
+# geometry node tree ...) may change what several objects evaluate to: everything is read again.
+_SAMPLE_FREE_TYPES = frozenset(("Material", "ShaderNodeTree", "MotionEffectNodeTree", "Image", "World",
+                                "Light", "Texture", "Collection"))
+_UNMOVED_FREE_TYPES = frozenset(("Scene", "Mesh"))
+
+
+def edit_scope(updates):
+    """What a depsgraph update (view_update's depsgraph.updates, not a frame change) invalidates:
+    (original objects whose samples to drop, whether the texture images go), or None for everything
+    (no updates given: an update Blender did not describe, or an ID type or change not known to
+    leave the samples alone)."""
+    if not updates:
+        return None
+    objects, images = [], False
+    for u in updates:
+        idb = getattr(u.id, "original", None) or u.id
+        kinds = {c.__name__ for c in type(idb).__mro__}      # (a PointLight is a Light)
+        moved = bool(u.is_updated_geometry or u.is_updated_transform)
+        if isinstance(idb, bpy.types.Object):
+            if moved:
+                objects.append(idb)
+        elif kinds & _SAMPLE_FREE_TYPES:
+            images = images or "Image" in kinds
+        elif kinds & _UNMOVED_FREE_TYPES and not moved:
+            continue
+        else:
+            return None
+    return objects, images
+
+
 class ViewportSource:
     """The snapshot and render functions of one viewport: reads its scene with the viewport's own
     sample cache, traces with the view's camera (camera_fn() -> tao Camera, full region resolution)."""
@@ -112,11 +150,23 @@ class ViewportSource:
         self._reuse = (None, None)    # (objects list, effects.render reuse dict): the steps of one snapshot
         self.textures = None          # texture images kept across frame changes (None: read them again)
 
-    def edited(self):
-        """Main thread, on an edit: every sample and image may have changed (the worker keeps the old
-        objects until its job ends: they are replaced, not cleared in place)."""
-        self.cache.clear()
-        self.textures = None
+    def edited(self, updates=None):
+        """Main thread, on an edit: drop what it may have changed (the worker keeps the old objects
+        until its job ends: they are replaced, not cleared in place).  updates: the depsgraph's
+        updates (edit_scope); None or unknown ones: every sample and image."""
+        scope = edit_scope(updates)
+        if scope is None:
+            self.cache.clear()
+            self.textures = None
+            return None
+        objects, images = scope
+        if objects:
+            from .camera import camera_key
+            names = [n for o in objects for n in (o.name, camera_key(o))]
+            self.cache.drop_objects(self.scene_name, names)
+        if images:
+            self.textures = None
+        return scope
 
     def depsgraph(self):
         scene = bpy.data.scenes.get(self.scene_name)
@@ -277,7 +327,8 @@ def view_update(engine, context, depsgraph):
     if state.source.frame is not None and frame != state.source.frame and state.dirty != "update":
         state.mark("frame")           # samples at other times stay valid: keep the cache
     else:
-        state.source.edited()         # an edit: every sample (and image) may have changed
+        # an edit: what it changed is read again (edit_scope; all of it when Blender gave no updates)
+        state.source.edited(list(getattr(depsgraph, "updates", None) or []))
         state.mark("update")
 
 

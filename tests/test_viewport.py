@@ -392,6 +392,110 @@ def test_viewport_rerenders_on_edits_and_frame_changes(empty_scene):
         state.close()
 
 
+def _edit(engine, ctx, change):
+    """Make an edit and hand view_update the depsgraph Blender's update gives (its .updates describe
+    the edit only inside the update handlers: a handler stands in for Blender's view_update call)."""
+    calls = []
+
+    def handler(scene, depsgraph):
+        calls.append([(type(u.id.original).__name__, u.is_updated_geometry, u.is_updated_transform)
+                      for u in depsgraph.updates])
+        view_render.view_update(engine, ctx, depsgraph)
+
+    bpy.app.handlers.depsgraph_update_post.append(handler)
+    try:
+        change()
+        bpy.context.evaluated_depsgraph_get()
+    finally:
+        bpy.app.handlers.depsgraph_update_post.remove(handler)
+    assert calls, "the edit caused no depsgraph update"
+    return calls
+
+
+def _fresh_image(state, empty_scene):
+    """The full image a new viewport (empty sample cache) renders for the same view."""
+    src = view_render.ViewportSource(empty_scene.name, bpy.context.view_layer.name, state.camera)
+    return src.render(src.snapshot("update"), lambda: False)
+
+
+def test_an_edit_drops_only_the_samples_it_changed(empty_scene):
+    sq = _square_scene(empty_scene)
+    other = add_square(empty_scene, "Still", size=0.5, z=-0.5)     # a static object with no effects
+    other.location = (0.0, 2.0, 0.0)
+    other.data.materials.append(emission_material("Grey", strength=0.25))
+    engine, ctx = _fake_view(empty_scene)
+    state = _update(engine, ctx, empty_scene)
+    try:
+        first = state.producer.latest()
+        cached = set(state.source.cache.data)
+        assert {k[1] for k in cached} >= {"Square", "Still"}
+        textures = state.source.textures
+
+        # a material edit: no sample changed, none is read again; the image is the new material's
+        calls = _edit(engine, ctx, lambda: setattr(
+            sq.data.materials[0].node_tree.nodes["Emission"].inputs["Strength"], "default_value", 0.5))
+        assert any(kind == "Material" for c in calls for kind, *_ in c)
+        assert state.dirty == "update" and set(state.source.cache.data) == cached
+        assert state.source.textures is textures
+        state._read()
+        assert state.producer.wait(120) and state.producer.error is None
+        assert view_render.LAST_VIEW_STATS["frame_sets"] == 0          # every sample from the cache
+        second = state.producer.latest()
+        assert second.generation > first.generation
+        assert np.array_equal(second.pixels, _fresh_image(state, empty_scene))
+        assert not np.array_equal(second.pixels, first.pixels)
+
+        # the animated square scaled (not keyed): its samples at every time go, the other square's
+        # stay; the image is the scaled square's motion
+        _edit(engine, ctx, lambda: setattr(sq, "scale", (1.5, 1.0, 1.0)))
+        kept = set(state.source.cache.data)
+        assert not any(k[1] == "Square" for k in kept) and any(k[1] == "Still" for k in kept)
+        assert kept == {k for k in cached if k[1] != "Square"}
+        state._read()
+        assert state.producer.wait(120) and state.producer.error is None
+        third = state.producer.latest()
+        assert np.array_equal(third.pixels, _fresh_image(state, empty_scene))
+        assert not np.array_equal(third.pixels, second.pixels)
+
+        # a mesh edit (its vertices): every sample goes, the image is the new mesh's
+        def move_vertex():
+            sq.data.vertices[0].co.x -= 0.5
+            sq.data.update()
+        _edit(engine, ctx, move_vertex)
+        assert len(state.source.cache.data) == 0 and state.source.textures is None
+        state._read()
+        assert state.producer.wait(120) and state.producer.error is None
+        fourth = state.producer.latest()
+        assert np.array_equal(fourth.pixels, _fresh_image(state, empty_scene))
+        assert not np.array_equal(fourth.pixels, third.pixels)
+    finally:
+        state.close()
+
+
+def test_edit_scope_of_updates():
+    upd = lambda idb, geometry=False, transform=False, shading=False: types.SimpleNamespace(  # noqa: E731
+        id=idb, is_updated_geometry=geometry, is_updated_transform=transform, is_updated_shading=shading)
+    mat, img = bpy.data.materials.new("M"), bpy.data.images.new("I", 2, 2)
+    mesh = bpy.data.meshes.new("Me")
+    ob = bpy.data.objects.new("Ob", mesh)
+    light = bpy.data.lights.new("L", "POINT")
+    try:
+        assert view_render.edit_scope([]) is None and view_render.edit_scope(None) is None
+        assert view_render.edit_scope([upd(mat, shading=True), upd(mesh, shading=True),
+                                       upd(ob, shading=True)]) == ([], False)
+        assert view_render.edit_scope([upd(ob, transform=True), upd(light)]) == ([ob], False)
+        assert view_render.edit_scope([upd(img)]) == ([], True)
+        assert view_render.edit_scope([upd(bpy.context.scene)]) == ([], False)      # a selection
+        assert view_render.edit_scope([upd(mesh, geometry=True)]) is None
+        assert view_render.edit_scope([upd(bpy.data.actions.new("A"))]) is None
+        assert view_render.edit_scope([upd(bpy.context.scene, transform=True)]) is None
+    finally:
+        bpy.data.objects.remove(ob)
+        for coll, idb in ((bpy.data.materials, mat), (bpy.data.images, img), (bpy.data.meshes, mesh),
+                          (bpy.data.lights, light)):
+            coll.remove(idb)
+
+
 def test_viewport_full_step_is_the_f12_image(empty_scene, tmp_path):
     _square_scene(empty_scene)
     f12 = render_to_exr(empty_scene, tmp_path / "f12.exr")["Combined"]
