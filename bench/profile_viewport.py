@@ -8,7 +8,8 @@ sees them.  One warm-up frame (loads the kernels, fills the caches a frame chang
 seconds (effects.render.render's stats), and for the last change the --top functions by cumulative
 time.  Process CPU seconds beside wall seconds (the machine is shared).
 
-    .venv/bin/python bench/profile_viewport.py [--region 960 540] [--changes 2] [--scale 16] [--top 30]
+    .venv/bin/python bench/profile_viewport.py [--region 960 540] [--changes 2] [--scale 16] [--step 0]
+                                               [--top 30] [--no-profile]
 """
 from __future__ import annotations
 
@@ -36,6 +37,7 @@ def main():
     ap.add_argument("--scale", type=int, default=16)
     ap.add_argument("--step", type=int, default=0, help="the step's index in the plan (0: the first, unshadowed)")
     ap.add_argument("--top", type=int, default=30)
+    ap.add_argument("--no-profile", action="store_true", help="time every change, profile none")
     args = ap.parse_args()
     import benchutil
     benchutil.load_package()
@@ -70,20 +72,23 @@ def main():
         source.render(coarse, lambda: False)
         if profile is not None:
             profile.disable()
-        stats = dict(source.last_stats)
+        stats = dict(getattr(source, "last_stats", {}))   # (older checkouts keep none)
         t2, c2 = time.perf_counter(), time.process_time()
         return (t1 - t0, c1 - c0), (t2 - t1, c2 - c1), stats
 
     (rw, rc), (tw, tc), stats = step("update")
     print(f"warm-up (loads the kernels): read {rw:.2f} s, 1/{args.scale} render {tw:.2f} s")
+    timed = []
     for k in range(args.changes):
         scene.frame_set(demo_scene.FRAME + 1 + k)
-        last = k == args.changes - 1
+        last = k == args.changes - 1 and not args.no_profile
         prof = cProfile.Profile() if last else None
         (rw, rc), (tw, tc), stats = step("frame", prof)
         stages = ", ".join(f"{s} {stats[s]:.3f}" for s in STAGES if s in stats)
         print(f"frame {demo_scene.FRAME + 1 + k}: read {rw:.3f} s (cpu {rc:.3f}), 1/{args.scale} render "
               f"{tw:.3f} s (cpu {tc:.3f}); stages: {stages}")
+        if not last:
+            timed.append((tw, tc))
         if last:
             out = io.StringIO()
             pstats.Stats(prof, stream=out).sort_stats("cumulative").print_stats(args.top)
@@ -94,6 +99,10 @@ def main():
             out = io.StringIO()
             pstats.Stats(prof, stream=out).sort_stats("cumulative").print_callers("typeof_pyval")
             print(out.getvalue())
+    if timed:
+        import statistics
+        print(f"median of {len(timed)} unprofiled changes: 1/{args.scale} render "
+              f"{statistics.median(t for t, _ in timed):.3f} s, process CPU {statistics.median(c for _, c in timed):.3f} s")
     print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0:.0f} MiB")
     print(f"after: {benchutil.machine()}")
 
