@@ -386,6 +386,14 @@ class _BandCamera(Camera):
     def forget(self):
         self._band_positions = None
         self._positions = None
+        self._band_dirs = None
+
+    def band_directions(self) -> tuple:
+        """(the kernel directions of the band's pixel samples, the first one's index), made once
+        (tao.fragments takes its directions from them: the same floats, row by row)."""
+        if self._band_dirs is None:
+            self._band_dirs = (Camera.sample_directions(self, rows=self.band), self.sample_range(self.band)[0])
+        return self._band_dirs
 
     def sample_positions(self, rows=None) -> np.ndarray:
         if self.samples == 1:
@@ -514,8 +522,10 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
     # the band's camera: its sample positions are made once (_BandCamera), for the kernel's directions
     # and the fragments
     cam_rows = _BandCamera.of(camera.in_rows(rows))
-    if traced and spp > 1:
-        held.add("band positions", n_band * 32)     # the band's rows, and their whole-image sparse copy
+    if traced:
+        # the band's rows' positions (several samples per pixel) and their whole-image sparse copy,
+        # and their directions (_BandCamera.band_directions)
+        held.add("band positions", n_band * ((32 if spp > 1 else 0) + 24))
 
     # -- trace kernel --------------------------------------------------------------------------
     t0 = _time.perf_counter()

@@ -73,7 +73,14 @@ def _interpolate(st: np.ndarray, data: np.ndarray, times) -> np.ndarray:
 
 
 def _directions(camera: Camera, samples: np.ndarray) -> np.ndarray:
-    """Kernel directions D of the given pixel samples, bit-identical to camera.sample_directions()."""
+    """Kernel directions D of the given pixel samples, bit-identical to camera.sample_directions().
+    A camera with band_directions() (effects.render's band camera: the directions of its band's
+    samples, made once, and the first sample's index) gives them by indexing."""
+    band = getattr(camera, "band_directions", None)
+    if band is not None and samples.shape[0]:
+        d, p0 = band()
+        if int(samples.min()) >= p0 and int(samples.max()) < p0 + d.shape[0]:
+            return d[samples - p0]
     if camera.samples == 1:
         # the pixel centre: exactly the sample_positions() value, without building all of them
         pix = samples
