@@ -18,7 +18,9 @@ denoising, Cycles' defaults otherwise), so the issue's target (ours at
 4 spp <= 0.5x Cycles at 64 spp) is a ratio measured in one run; the ratio of ours (default budget)
 to Cycles is printed for every resolution given both ways.  A configuration 'grid:WxHxSPP' renders
 ours with adaptive fragments off (effects.render.ADAPTIVE_FRAGMENTS: one fragment per time bin, as
-before them); the ratio of ours to it is printed too, wall and process CPU.  --profile N
+before them); the ratio of ours to it is printed too, wall and process CPU.  A configuration 'serial:WxHxSPP'
+renders ours one band at a time (effects.render.BAND_WORKERS = 1, as before two bands ran at once in
+threads, effects/bandpool.py); the ratio of ours to it is printed the same way.  --profile N
 prints the N largest cumulative entries of a cProfile of the first configuration of ours.  Numbers are
 printed, never asserted.
 
@@ -160,7 +162,7 @@ def cycles_child(width, height, spp):
     print("RESULT " + json.dumps({"seconds": seconds, "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}))
 
 
-def child(width, height, spp, budget_mib, profile=0, grid=False):
+def child(width, height, spp, budget_mib, profile=0, grid=False, serial=False):
     import resource
     import bpy
     from benchutil import load_package
@@ -170,6 +172,9 @@ def child(width, height, spp, budget_mib, profile=0, grid=False):
     if grid:
         from motion_effects.effects import render as render_module
         render_module.ADAPTIVE_FRAGMENTS = False
+    if serial:
+        from motion_effects.effects import render as render_module
+        render_module.BAND_WORKERS = 1
     build(width, height, spp, budget_mib)
     prof = None
     if profile:
@@ -211,15 +216,16 @@ def main(argv=None):
             cycles_child(int(w), int(h), int(spp))
         else:
             child(int(w), int(h), int(spp), None if budget == "default" else int(budget), int(args.profile),
-                  grid=kind == "grid")
+                  grid=kind == "grid", serial=kind == "serial")
         return
     print("machine:", machine(), "(shared with other jobs: times move with the load)")
     print("scene: issue-18 ball (UV sphere 32x20, packed 64x64 checker, x -6..6 with two turns over frames 1..48), "
           "frame 30, SPEED_LINES past 20 + MOTION_BLUR past 2, engine defaults, through bpy.ops.render.render")
     ours_at, cycles_at, grid_at = {}, {}, {}   # (width, height) -> (spp, seconds): ours at the default budget,
-    profile = args.profile                     # Cycles, ours with the grid (adaptive fragments off)
+    serial_at = {}                             # Cycles, ours with the grid (adaptive fragments off), one band
+    profile = args.profile                     # at a time
     for cfg in args.configs.split(","):
-        kind = next((k for k in ("cycles", "grid") if cfg.startswith(k + ":")), "ours")
+        kind = next((k for k in ("cycles", "grid", "serial") if cfg.startswith(k + ":")), "ours")
         size, _, budget = cfg.removeprefix(kind + ":").partition(":")
         w, h, spp = (int(x) for x in size.split("x"))
         b = "default" if not budget else str(1 << 20) if budget == "inf" else budget
@@ -243,9 +249,10 @@ def main(argv=None):
             print(proc.stderr[proc.stderr.find("   Ordered by"):] if "Ordered by" in proc.stderr else proc.stderr[-8000:])
             profile = 0
         if not budget:
-            (grid_at if kind == "grid" else ours_at)[(w, h)] = (spp, r["seconds"], r["cpu"])
+            {"grid": grid_at, "serial": serial_at}.get(kind, ours_at)[(w, h)] = (spp, r["seconds"], r["cpu"])
         c = r["counts"]
-        print(f"\n{'grid (adaptive fragments off) ' if kind == 'grid' else ''}{w}x{h}, {spp} spp, budget "
+        label = {"grid": "grid (adaptive fragments off) ", "serial": "serial (one band at a time) "}.get(kind, "")
+        print(f"\n{label}{w}x{h}, {spp} spp, budget "
               f"{r['budget']:,} MiB: {r['seconds']:.1f} s (engine {r['engine_seconds']:.1f} s, CPU {r['cpu']:.1f} s), "
               f"peak RSS {r['rss'] / 2**30:.2f} GiB, bands {c['bands']}, renderer arrays at peak "
               f"{(c['peak_bytes'] or 0) / 2**20:,.0f} MiB" + (f", ERROR {r['error']}" if r["error"] else ""))
@@ -257,6 +264,9 @@ def main(argv=None):
         if (w, h) in grid_at:
             g_spp, g_sec, g_cpu = grid_at[(w, h)]
             print(f"\nours {w}x{h} {spp} spp / grid {g_spp} spp, this run: wall {sec / g_sec:.2f}, CPU {cpu / g_cpu:.2f}")
+        if (w, h) in serial_at:
+            s_spp, s_sec, s_cpu = serial_at[(w, h)]
+            print(f"\nours {w}x{h} {spp} spp / serial {s_spp} spp, this run: wall {sec / s_sec:.2f}, CPU {cpu / s_cpu:.2f}")
         if (w, h) in cycles_at:
             c_spp, c_sec = cycles_at[(w, h)]
             print(f"\nours {w}x{h} {spp} spp / Cycles {c_spp} spp, this run: {sec / c_sec:.2f}"

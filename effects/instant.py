@@ -104,6 +104,9 @@ class InstantScene:
             self.posed.append(p)
             rel = (p - origin).astype(np.float32)
             TriangleMesh(self.scene, rel[motion.faces])
+        # committed here, once: Embree builds a scene at its first query, and two bands of rows may
+        # query it at once (effects/bandpool.py)
+        self.scene.run(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), output=1)
 
     def fragments(self, rows=None, see_through=()) -> Fragments:
         """The nearest surface per pixel sample; behind a surface of an object in see_through (one

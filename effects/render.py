@@ -46,6 +46,7 @@ from ..tao.motion import (MotionData, MotionDataError, camera_relative_matrices,
                           normals_to_world)
 from ..tao.soa import Segments
 from .api import EffectParamError, get_effect, relative_to
+from .bandpool import BandPool, threadsafe_numba
 from .builtin import BUILTIN_TYPE_IDS, effect_context, run_object_effects, shade_reads
 from .composite import Compositor, EmittedSet, over_background, rgba
 from .filter import filter_planes, filter_reach, splat_bytes
@@ -83,6 +84,10 @@ class _Clock:
 
     def add(self, key: str, seconds: float):
         self.stats[key] = self.stats.get(key, 0.0) + seconds
+
+    def merge(self, other: "_Clock"):
+        for key, seconds in other.stats.items():
+            self.add(key, seconds)
 
 
 def _cancelled(should_cancel):
@@ -271,8 +276,13 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         row_f += f
         row_s += s_
         row_p += f * pairs_per_fragment(effs, dt)
+    # two bands at once in threads where that pays (_band_workers), each under its share of the
+    # budget (the output images, when kept whole, are held once)
+    workers = _band_workers(H * W * camera.samples, traced)
+    band_budget = budget if budget is None or workers == 1 else out_bytes + max(budget - out_bytes, 0) // workers
     planner = _BandPlanner(row_f, row_s, row_p, W * camera.samples, band_sample_bytes(len(plane_names), reach), reach,
-                           frag_chunk, out_bytes, budget, 0 if on_band is None else row_out)
+                           frag_chunk, out_bytes, band_budget, 0 if on_band is None else row_out,
+                           max_rows=H if workers == 1 else max(1, -(-H // (2 * workers))))
 
     failed: dict = {}     # scene index of a traced object whose effects failed -> the warning given
     while True:
@@ -289,62 +299,105 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                                      textures, shadows, lean[ref], seed_cache, warnings) for ref in windows}
         counts: dict = {}     # this pass's counts (a restart starts them again)
         kstats: dict = {}     # the kernel's counts, summed over objects and bands
-        peak = out_bytes
+        done = []             # (start, end, peak bytes) of each band, for the bytes held at once
         n_bands = 0
-        o0 = 0
-        while o0 < H:
-            o1 = planner.next(o0)
-            while True:
-                _cancelled(should_cancel)
-                band_counts: dict = {}
-                band_k: dict = {}
-                band_out = out
-                if on_band is not None:
-                    band_out = {COMBINED.name: np.empty((o1 - o0, W, 4), dtype),
-                                DEPTH.name: np.empty((o1 - o0, W, 1), dtype)}
-                    for name in layer_names:
-                        band_out[name] = np.empty((o1 - o0, W, 4), dtype)
-                try:
-                    held = _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared, attributes,
-                                 frag_chunk, inst_scene, instant_all, world, frame, dt, textures, warnings,
-                                 layer_index, layer_names, layer_holdout, settings, band_out,
-                                 out_bytes if on_band is None else (o1 - o0) * row_out, budget, clock,
-                                 band_counts, band_k, seed_cache, should_cancel, failed, report, n_bands,
-                                 shadows=shadows, adapt=adapt)
-                except _Overflow as err:
-                    # the band holds more than the budget: larger estimates, and the rows that fit by
-                    # them, at most three quarters of the rows (what was held when the budget ran out
-                    # is only part of what the band holds; halving cut bands to a fifth of the budget)
-                    planner.observe(o0, o1, err.held)
-                    o1 = o0 + max(1, min(planner.next(o0) - o0, 3 * (o1 - o0) // 4))
-                    continue
-                break
-            if len(failed) > n_failed:
-                break
+        pending = [(0, H, H)]  # output rows no band has been given yet: (first, end, most rows in one band)
+        pool = BandPool(workers, should_cancel, report)
+        alone = False         # a band running by itself, under the whole budget
+
+        def job(o0, o1, n_band, whole=False):
+            """One band in a worker: (o0, o1, _Held or _Overflow, its output, counts, kernel counts,
+            seconds per stage, start and end)."""
+            band_counts: dict = {}
+            band_k: dict = {}
+            band_clock = _Clock({})
+            band_out = out
             if on_band is not None:
-                _cancelled(should_cancel)
-                on_band(o0, o1, band_out)
-            del band_out
+                band_out = {COMBINED.name: np.empty((o1 - o0, W, 4), dtype),
+                            DEPTH.name: np.empty((o1 - o0, W, 1), dtype)}
+                for name in layer_names:
+                    band_out[name] = np.empty((o1 - o0, W, 4), dtype)
+            t_0 = _time.perf_counter()
+            try:
+                _cancelled(pool.cancelled)
+                held = _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared, attributes,
+                             frag_chunk, inst_scene, instant_all, world, frame, dt, textures, warnings,
+                             layer_index, layer_names, layer_holdout, settings, band_out,
+                             out_bytes if on_band is None else (o1 - o0) * row_out,
+                             budget if whole else band_budget, band_clock,
+                             band_counts, band_k, seed_cache, pool.cancelled, failed, pool.progress, n_band,
+                             shadows=shadows, adapt=adapt)
+            except _Overflow as err:
+                # a new one, without the traceback that holds the band's frame and so its arrays
+                return _Overflow(err.held), None, None, None, band_clock, t_0, _time.perf_counter()
             # what the band freed goes back to the system before the next one allocates
             release_freed_memory()
-            planner.observe(o0, o1, held.peak)
-            if budget is not None and held.peak > budget and not any(w.startswith("render: ") and " of renderer arrays, more than" in w
-                                                                     for w in warnings):
-                rows_text = f"one pixel row (row {o0})" if o1 - o0 == 1 else f"the band of pixel rows {o0}..{o1 - 1}"
-                warnings.append(f"render: {rows_text} held {held.peak / (1 << 20):,.0f} MiB of "
-                                f"renderer arrays, more than the memory budget of {budget / (1 << 20):,.0f} MiB; "
-                                f"shorten the effects' windows, raise Trace Spacing, lower the pixel samples or "
-                                f"raise Memory Budget")
-            peak = max(peak, held.peak)
-            for key, value in band_counts.items():
-                # every band makes the same objects lean: a count of objects, not of work
-                counts[key] = max(counts.get(key, 0), value) if key == "n_lean_objects" else counts.get(key, 0) + value
-            for key, value in band_k.items():
-                kstats[key] = kstats.get(key, 0) + value
-            n_bands += 1
-            o0 = o1
+            return held, band_out, band_counts, band_k, band_clock, t_0, _time.perf_counter()
+
+        try:
+            while True:
+                while pending and not pool.full() and not alone:
+                    if workers > 1:
+                        _cancelled(should_cancel)   # (one worker: the band polls it itself)
+                    a, b, most = pending[0]
+                    c = min(planner.next(a), b, a + most)
+                    whole = workers > 1 and c - a == 1 and band_budget != budget
+                    if whole:
+                        # not even one row fits a share of the budget: this band runs by itself,
+                        # under all of it, once the bands before it are done
+                        if len(pool):
+                            break
+                        c = min(planner.next(a, budget), b, a + most)
+                        alone = True
+                    pending.pop(0)
+                    if c < b:
+                        # the rest of the range, without the cap of a split band; it joins the range
+                        # after it when no band has taken that yet
+                        if pending and pending[0][0] == b:
+                            pending[0] = (c, pending[0][1], H)
+                        else:
+                            pending.insert(0, (c, b, H))
+                    pool.submit((a, c), lambda a=a, c=c, n=n_bands + len(pool), w=whole: job(a, c, n, w))
+                if not len(pool):
+                    break
+                (o0, o1), (held, band_out, band_counts, band_k, band_clock, t_0, t_1) = pool.next()
+                alone = False
+                clock.merge(band_clock)
+                if isinstance(held, _Overflow):
+                    # the band holds more than its budget: larger estimates, and the rows that fit by
+                    # them, at most three quarters of the rows (what was held when the budget ran out
+                    # is only part of what the band holds; halving cut bands to a fifth of the budget);
+                    # its rows are planned again, first
+                    planner.observe(o0, o1, held.held)
+                    pending.insert(0, (o0, o1, max(1, 3 * (o1 - o0) // 4)))
+                    continue
+                if len(failed) > n_failed:
+                    break
+                if on_band is not None:
+                    _cancelled(should_cancel)
+                    on_band(o0, o1, band_out)
+                del band_out
+                release_freed_memory()      # the band's rows, handed over, and the writer's copies
+                planner.observe(o0, o1, held.peak)
+                if budget is not None and held.peak > budget and not any(
+                        w.startswith("render: ") and " of renderer arrays, more than" in w for w in warnings):
+                    rows_text = f"one pixel row (row {o0})" if o1 - o0 == 1 else f"the band of pixel rows {o0}..{o1 - 1}"
+                    warnings.append(f"render: {rows_text} held {held.peak / (1 << 20):,.0f} MiB of "
+                                    f"renderer arrays, more than the memory budget of {budget / (1 << 20):,.0f} MiB; "
+                                    f"shorten the effects' windows, raise Trace Spacing, lower the pixel samples or "
+                                    f"raise Memory Budget")
+                done.append((t_0, t_1, held.peak))
+                for key, value in band_counts.items():
+                    # every band makes the same objects lean or adaptive: a count of objects, not of work
+                    counts[key] = max(counts.get(key, 0), value) if key in _OBJECT_COUNTS else counts.get(key, 0) + value
+                for key, value in band_k.items():
+                    kstats[key] = kstats.get(key, 0) + value
+                n_bands += 1
+        finally:
+            pool.close()
         if len(failed) == n_failed:
             break
+    peak = max([out_bytes] + [_held_at_once(done, k, out_bytes if on_band is None else 0) for k in range(len(done))])
     for key in ("n_segments", "n_fragments", "n_chunks", "n_trace_regions"):
         counts.setdefault(key, 0)
     if not traced:
@@ -455,7 +508,8 @@ class _BandPlanner:
     # was traced twice (it overflowed, and was split)
     FIRST_SCALE = 1.5
 
-    def __init__(self, row_f, row_s, row_p, samples_per_row, sample_bytes, reach, chunk, base, budget, row_out=0):
+    def __init__(self, row_f, row_s, row_p, samples_per_row, sample_bytes, reach, chunk, base, budget, row_out=0,
+                 max_rows=None):
         self.cf = np.concatenate([[0.0], np.cumsum(row_f)])
         self.cs = np.concatenate([[0.0], np.cumsum(row_s)])
         self.cp = np.concatenate([[0.0], np.cumsum(row_p)])
@@ -468,6 +522,7 @@ class _BandPlanner:
         self.scale = self.FIRST_SCALE
         self.ratio = 0.0
         self.row_out = int(row_out)     # output bytes per row held by the band itself (on_band)
+        self.max_rows = self.H if max_rows is None else max(1, int(max_rows))   # rows per band at most
 
     def _var(self, o0, o1, counted_only=False):
         """Estimated bytes (unscaled, without the base) of the bands [o0, o1) (arrays of o1)."""
@@ -482,12 +537,15 @@ class _BandPlanner:
             out = out + share * (self.cp[s1] - self.cp[s0]) * STROBE_PAIR_BYTES
         return out
 
-    def next(self, o0: int) -> int:
-        if self.budget is None:
-            return self.H
-        o1 = np.arange(o0 + 1, self.H + 1)
-        fits = self.base + (o1 - o0) * self.row_out + self.scale * self._var(o0, o1) <= self.budget
-        k = self.H - o0 if fits.all() else int(np.argmin(fits))
+    def next(self, o0: int, budget: int | None = None) -> int:
+        """The end of the band that starts at row o0 (under `budget`, default the planner's)."""
+        budget = self.budget if budget is None else budget
+        last = min(self.H, o0 + self.max_rows)
+        if budget is None:
+            return last
+        o1 = np.arange(o0 + 1, last + 1)
+        fits = self.base + (o1 - o0) * self.row_out + self.scale * self._var(o0, o1) <= budget
+        k = last - o0 if fits.all() else int(np.argmin(fits))
         return o0 + max(k, 1)
 
     def observe(self, o0: int, o1: int, held: int):
@@ -777,6 +835,37 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
     del filtered
     clock.add("filter", _time.perf_counter() - t0)
     return held
+
+
+# counts of objects, not of work: a band gives all of them (the largest over the bands is kept)
+_OBJECT_COUNTS = ("n_lean_objects", "n_adaptive_objects")
+
+# bands rendered at once (effects.bandpool) by a render of at least PARALLEL_MIN_SAMPLES pixel samples
+BAND_WORKERS = 2
+PARALLEL_MIN_SAMPLES = 200_000
+
+
+def _band_workers(n_samples: int, traced) -> int:
+    """Bands to render at once: BAND_WORKERS for a large enough frame whose effect programs are all
+    built in (a scripted or node program runs one band at a time, as it always did) on a machine of
+    two cores or more whose numba threading layer is threadsafe; else 1."""
+    if n_samples < PARALLEL_MIN_SAMPLES or BAND_WORKERS < 2:
+        return 1
+    if not all(_sample_local(effects) for _, _, effects, _ in traced):
+        return 1
+    from ..tao._numba import thread_count
+    if thread_count() < 2 or not threadsafe_numba():
+        return 1
+    return BAND_WORKERS
+
+
+def _held_at_once(done: list, k: int, base: int) -> int:
+    """Bytes held while band k ran: its peak and the peaks of the bands that ran beside it (the
+    largest BAND_WORKERS - 1 of those overlapping it in time), each without the shared base (the
+    whole output images).  An upper bound: their peaks need not have coincided."""
+    t0, t1, p = done[k]
+    beside = sorted((q - base for j, (s0, s1, q) in enumerate(done) if j != k and s0 < t1 and t0 < s1), reverse=True)
+    return int(p + sum(beside[:max(BAND_WORKERS - 1, 0)]))
 
 
 def _emitted_bytes(em) -> int:

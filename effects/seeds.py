@@ -13,6 +13,7 @@ small face).
 from __future__ import annotations
 
 import hashlib
+import threading
 
 import numpy as np
 
@@ -26,6 +27,7 @@ class SeedError(ValueError):
 REST_ATTRIBUTE = "rest_position"
 _CACHE: dict = {}
 _CACHE_SIZE = 32
+_CACHE_LOCK = threading.Lock()     # two bands of rows may ask at once (effects/bandpool.py)
 
 
 def reference_positions(motion: MotionData) -> np.ndarray:
@@ -71,7 +73,8 @@ def distribute_seeds(motion: MotionData, n: int, rng_seed: int = 0, reference=No
     for arr in (motion.faces, ref):
         h.update(np.ascontiguousarray(arr).tobytes())
     key = (h.hexdigest(), n, int(rng_seed))
-    hit = _CACHE.get(key)
+    with _CACHE_LOCK:
+        hit = _CACHE.get(key)
     if hit is not None:
         return hit[0].copy(), hit[1].copy()
 
@@ -115,9 +118,10 @@ def distribute_seeds(motion: MotionData, n: int, rng_seed: int = 0, reference=No
     b_orig = np.empty((len(chosen), 3))
     np.put_along_axis(b_orig, corner[pick], barys[chosen], axis=1)
     out = (order[pick].astype(np.int64), b_orig)
-    if len(_CACHE) >= _CACHE_SIZE:
-        _CACHE.pop(next(iter(_CACHE)))
-    _CACHE[key] = out
+    with _CACHE_LOCK:
+        if len(_CACHE) >= _CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = out
     return out[0].copy(), out[1].copy()
 
 

@@ -47,6 +47,7 @@ Cycles in tests/test_cycles_shadows.py).  It halves the rays of a soft light on 
 from __future__ import annotations
 
 import math
+import threading
 import time as _time
 from collections import OrderedDict
 
@@ -237,6 +238,8 @@ class ShadowScene:
         self.times = np.unique(np.concatenate(times))
         self.max_triangles = int(max_triangles)
         self._cache: OrderedDict = OrderedDict()      # time index -> (EmbreeScene, posed rel positions, n_tri)
+        # two bands of rows shade at once (effects/bandpool.py): the scenes and the counts are shared
+        self._lock = threading.RLock()
         self.n_rays = 0
         self.n_mixed = 0        # fragments whose pilot rays disagreed (pilot_strata)
         self.n_scenes = 0
@@ -263,6 +266,10 @@ class ShadowScene:
         return np.where(t - left <= right - t, j - 1, j).astype(np.int64)
 
     def _scene(self, k: int):
+        with self._lock:
+            return self._scene_locked(k)
+
+    def _scene_locked(self, k: int):
         hit = self._cache.get(k)
         if hit is not None:
             self._cache.move_to_end(k)
@@ -282,6 +289,8 @@ class ShadowScene:
             if ok.any():
                 TriangleMesh(scene, tri[ok].astype(np.float32))
                 n_tri += int(ok.sum())
+        # committed here, once (Embree builds the scene at its first query; two threads may query it)
+        scene.run(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), query="OCCLUDED")
         entry = (scene, posed, n_tri)
         self._cache[k] = entry
         self.n_scenes += 1
@@ -347,7 +356,8 @@ class ShadowScene:
                     strata = order[(first[pick[c0:c0 + step], None] + np.arange(int(c))[None, :]) % kk]
                 vis[part] = self._rays(scene, posed[g], self.objects[g][1], frags, part, light_index,
                                        light, None if normals is None else normals[part], strata)
-        self.seconds += _time.perf_counter() - t0
+        with self._lock:
+            self.seconds += _time.perf_counter() - t0
         return vis
 
     def _strata(self) -> int:
@@ -424,7 +434,8 @@ class ShadowScene:
                 seen[:, pilots] = first
                 seen[:, rest] = first[:, :1]            # the pilots agree: so do the others
                 mixed = np.flatnonzero(first.any(axis=1) & ~first.all(axis=1))
-                self.n_mixed += int(mixed.size)
+                with self._lock:
+                    self.n_mixed += int(mixed.size)
                 if mixed.size:
                     seen[np.ix_(mixed, rest)] = cast_of(mixed, rest)
         seen = seen.astype(np.float64)
@@ -464,7 +475,8 @@ class ShadowScene:
     def _run(self, scene, flat_o, flat_d, far, ok) -> np.ndarray:
         """(N,) bool: whether each float32 ray reaches its end (False where not ok: not cast)."""
         n_ok = int(np.count_nonzero(ok))
-        self.n_rays += n_ok
+        with self._lock:
+            self.n_rays += n_ok
         if n_ok == ok.shape[0]:         # every ray: no copies
             return ~(np.asarray(scene.run(flat_o, flat_d, dists=far, query="OCCLUDED")) >= 0)
         occluded = np.zeros(flat_o.shape[0], bool)
