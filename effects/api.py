@@ -323,6 +323,14 @@ class EffectDecl:
               given fragments no longer than one time bin of dt.  An object whose effects all span,
               share one window and read no attribute (an emission-only material without texture)
               gets lean fragments: one per visible or hidden part of a trace segment (DESIGN.md §4).
+    faces     which of the object's fragments in its window the program can emit from: None (the
+              default) any; else callable(params, inputs: EmitInputs) -> (faces, visible_only):
+              faces a bool (n_faces,) array (None: every face) such that no fragment of another
+              face is emitted, and visible_only True when only visible fragments are (the program
+              reads the others for nothing).  Conservative like emits.  When every effect of an
+              object declares what it reads (Time Shift and programs of one's own: never), the
+              renderer makes no fragments of the parts of traces none of them reads (they still
+              count for visibility; effects.render._piece_readers).
     """
 
     type_id: str
@@ -336,6 +344,7 @@ class EffectDecl:
     motion_relative_to: str = "WORLD"
     emits: Any = None
     spans: bool = False
+    faces: Any = None
 
     def param(self, name: str) -> Param:
         for p in self.params:

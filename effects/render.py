@@ -270,6 +270,9 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     budget = getattr(settings, "memory_budget", None)
     row_f, row_s, row_p = np.zeros(H), np.zeros(H), np.zeros(H)
     lean = {ref: _lean_objects([t for t in traced if t[3] == ref], len(scene.objects), frame, dt) for ref in windows}
+    # what each traced object's effects read: the pieces none reads make no fragments
+    readers = {ref: _piece_readers([t for t in traced if t[3] == ref], frame, dt, camera, seed_cache)
+               for ref in windows}
     for i, o, effs, ref in traced:
         f, s_ = row_estimates(o.motion, camera, windows[ref][i], dt, regions=plans.get(ref, {}).get(i),
                               lean=lean[ref][i])
@@ -326,7 +329,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                              out_bytes if on_band is None else (o1 - o0) * row_out,
                              budget if whole else band_budget, band_clock,
                              band_counts, band_k, seed_cache, pool.cancelled, failed, pool.progress, n_band,
-                             shadows=shadows, adapt=adapt)
+                             shadows=shadows, adapt=adapt, readers=readers)
             except _Overflow as err:
                 # a new one, without the traceback that holds the band's frame and so its arrays
                 return _Overflow(err.held), None, None, None, band_clock, t_0, _time.perf_counter()
@@ -559,7 +562,7 @@ class _BandPlanner:
 def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared, attributes, frag_chunk, inst_scene,
           instant_all, world, frame, dt, textures, warnings, layer_index, layer_names, layer_holdout, settings,
           out, out_bytes, budget, clock, counts, kstats, seed_cache, should_cancel, failed, report, band_no,
-          shadows=None, adapt=None):
+          shadows=None, adapt=None, readers=None):
     """Render the output pixel rows o0 <= row < o1 into `out`, from the sample rows s0..s1 (reach rows
     more on either side, for the pixel filter): trace, fragments, effects, instant render,
     compositing, depth and filter.  Counts into `counts` and `kstats`, seconds into clock.  Returns
@@ -693,7 +696,7 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
             try:
                 frags = make_fragments(segments, motions, cam_rows, dt, windows=windows[ref], rows=sel,
                                        attributes=attributes, max_bytes=max_bytes, spans=spans, adapt=ref_adapt,
-                                       grid=grid)
+                                       grid=grid, keep=(readers or {}).get(ref))
             except FragmentBudgetError as err:
                 if split:
                     raise _Overflow(held.now + err.nbytes) from None
@@ -1008,6 +1011,67 @@ ADAPTIVE_FRAGMENTS = True
 # Instant's the nearest fragment holding its instant, which is the visible one): an adapted object
 # with only these leaves its hidden parts out (a Speed Lines' grid parts keep theirs)
 VISIBLE_ONLY = frozenset(("MOTION_BLUR", "INSTANT"))
+
+# make no fragments of the parts of traces no effect of the object reads (EffectDecl.faces)
+PIECE_READERS = True
+
+
+def _piece_readers(group, frame: float, dt: float, camera, seed_cache):
+    """make_fragments(keep=) for one frame of reference, or None: per traced object of `group`, what
+    its effects read -- for each, its window, the faces it can emit from (EffectDecl.faces; None:
+    any) and whether only visible fragments -- so that the pieces none of them reads make no
+    fragments.  An object with a time-changing effect or a program that is not built in reads all
+    of its fragments, and so does one whose declaration fails."""
+    from .api import EmitInputs
+    if not PIECE_READERS:
+        return None
+    per = {}
+    for i, obj, effects, _ in group:
+        entries = []
+        for inst in effects:
+            if not getattr(inst, "enabled", True):
+                continue
+            decl = get_effect(inst.type_id)
+            if getattr(inst, "program", None) is not None or decl.modifies_time or inst.type_id not in BUILTIN_TYPE_IDS:
+                entries = None
+                break
+            lo, hi = effect_window(inst, frame, dt)
+            faces, visible_only = None, False
+            if decl.faces is not None:
+                try:
+                    params = decl.resolve(inst.params)
+                    seeds = _seeds(seed_cache, i, obj, inst, params) if "seed_mode" in params else None
+                    inp = EmitInputs(current_time=float(frame), window=(lo, hi), camera=camera, dt=float(dt),
+                                     motion=obj.motion, seeds=seeds)
+                    faces, visible_only = decl.faces(params, inp)
+                    if faces is not None:
+                        faces = np.asarray(faces, bool)
+                        if faces.shape != (obj.motion.n_faces,):
+                            faces = None
+                except Exception:    # noqa: BLE001 - its program meets the error and reports it
+                    faces, visible_only = None, False
+            entries.append((float(lo), float(hi), faces, bool(visible_only)))
+        if entries is not None:
+            per[i] = entries
+    if not per:
+        return None
+
+    def keep(o, face, sample, a, b, visible):
+        entries = per.get(o)
+        if entries is None:
+            return None
+        mask = np.zeros(face.shape[0], bool)
+        for lo, hi, faces, visible_only in entries:
+            tol = 1e-9 * max(1.0, abs(lo), abs(hi))
+            sel = (a <= hi + tol) & (b >= lo - tol)
+            if faces is not None:
+                sel &= faces[face]
+            if visible_only:
+                sel &= visible
+            mask |= sel
+        return mask
+
+    return keep
 
 
 def _adapt_objects(group, n_objects: int, frame: float, dt: float, camera, textures, shadows, lean, seed_cache,

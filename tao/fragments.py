@@ -602,10 +602,35 @@ def _adaptive_counts(prows, pseg, pa, pb, dt, seg_sample, seg_face, seg_interval
             pn[p] = 0 if k >= n_bins else k
 
 
+def _kept(keep, idx, a, b, pvis, segments, n_obj):
+    """The pieces keep() says some effect reads (make_fragments(keep=))."""
+    mask = np.ones(idx.shape[0], bool)
+    po = segments.obj[idx]
+    for o in (range(n_obj) if n_obj > 1 else (int(po[0]),)):
+        sel = np.flatnonzero(po == o) if n_obj > 1 else None
+        rows = idx if sel is None else idx[sel]
+        if rows.shape[0] == 0:
+            continue
+        r = keep(int(o), segments.face[rows], segments.sample[rows], a if sel is None else a[sel],
+                 b if sel is None else b[sel], pvis if sel is None else pvis[sel])
+        if r is None:
+            continue
+        r = np.asarray(r, bool)
+        if r.shape != rows.shape:
+            raise ValueError(f"make_fragments: keep() gave {r.shape} flags for {rows.shape[0]} pieces of object {o}")
+        if sel is None:
+            mask = r.copy()
+        else:
+            mask[sel] = r
+    if mask.all():
+        return idx, a, b, pvis
+    return idx[mask], a[mask], b[mask], pvis[mask]
+
+
 def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
                    windows: list | None = None, rows: np.ndarray | None = None,
                    attributes=None, max_bytes: int | None = None, spans=None, adapt=None,
-                   grid=None) -> Fragments:
+                   grid=None, keep=None) -> Fragments:
     """Resample `segments` on the grid of spacing dt (frames); motions[o] is the MotionData of the
     segments with obj == o, windows[o] an optional list of (lo, hi) ranges the fragments are clipped
     to (None: the whole segment).  Visibility is exact across all objects (tao.visibility): pieces
@@ -635,6 +660,11 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
     on the grid, as without adapt).  grid: optional callable(o, sample, a, b) -> bool per part of
     object o (pixel samples, ends): the parts that keep the grid (an effect that does not span may
     read them).  Fragments of an adapted part carry the bin holding their time.
+
+    keep: optional callable(o, face, sample, a, b, visible) -> bool mask or None, called once per
+    object o with its pieces after visibility (arrays of their faces, pixel samples, ends and
+    visibility): the pieces no effect reads (False) give no fragments; None keeps all of them.  They
+    still took part in visibility, so the others are cut and marked as without it.
 
     max_bytes: the fragments' memory limit (None: only MAX_FRAGMENTS); the exact count is known
     before anything is allocated, and more raises FragmentBudgetError."""
@@ -730,6 +760,8 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
     if piece is not None:
         idx = idx[piece]
         del piece
+    if keep is not None and idx.shape[0]:
+        idx, a, b, pvis = _kept(keep, idx, a, b, pvis, segments, n_obj)
     n_pieces = idx.shape[0]
     piece_obj = None if n_obj <= 1 else segments.obj[idx]
     pn = np.zeros(n_pieces, np.int64)     # 0: one fragment per bin; n > 0: n equal parts (_plan)

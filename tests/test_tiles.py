@@ -74,11 +74,13 @@ def test_tiled_equals_untiled_with_a_blackman_harris_filter_of_radius_two():
 
 def test_need_driven_and_full_traces_are_each_tiled_bit_for_bit():
     """The issue's rolling ball (effects/need.py traces the long speed-line window only near the
-    seeds' paths; need_driven=False everywhere): at a budget of a sixth of the untiled peak."""
+    seeds' paths; need_driven=False everywhere): at a budget of a quarter of the untiled peak (the
+    speed lines make fragments of the faces near their seeds only, so a sixth would be less than
+    one pixel row holds)."""
     sc = _issue_ball(72, 40, 2)
     for need in (True, False):
         ref, one = _render(sc, UNBOUNDED, need_driven=need)
-        budget = one["peak_bytes"] // 6
+        budget = one["peak_bytes"] // 4
         got, many = _render(sc, budget, need_driven=need)
         assert many["bands"] >= 4 and many["peak_bytes"] <= budget, (need, many["bands"], many["peak_bytes"])
         assert many["n_emitted"] == one["n_emitted"] > 0
@@ -100,9 +102,9 @@ def _issue_ball(width, height, spp):
 
 
 def test_a_tiny_budget_is_kept_and_gives_the_unbounded_image():
-    """Budget 8 MiB at 120x68, 4 samples: the renderer's own arrays (output images, directions,
+    """Budget 8 MiB at 160x90, 4 samples: the renderer's own arrays (output images, directions,
     segments, fragments, emitted fragments, compositing) never held more in any band."""
-    sc = _issue_ball(120, 68, 4)
+    sc = _issue_ball(160, 90, 4)
     ref, one = _render(sc, UNBOUNDED)
     got, many = _render(sc, 8 << 20)
     print("untiled peak", one["peak_bytes"], "bands", many["bands"], "peak", many["peak_bytes"])

@@ -170,6 +170,11 @@ def _colors_reads(p: dict, shade: frozenset) -> frozenset:
 # paths.  tests/test_need.py checks each against what a full render emits.
 
 
+def _visible_faces(p: dict, inp) -> tuple:
+    """EffectDecl.faces of a program that reads only visible fragments, of any face."""
+    return None, True
+
+
 def _window_emits(p: dict, inp) -> list:
     lo, hi = inp.window
     return [(float(lo), float(hi), None)]

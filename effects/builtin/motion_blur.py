@@ -8,7 +8,7 @@ from .. import curves
 from ..api import EffectContext, EffectDecl, EffectParamError, Emitted, Param, register_effect
 from .common import (
     _opacity, _tol, _ends, _in_window, _first_per_group, fragments_at, _at, _any_pos, _colors, _emit,
-    _resolved, _colors_reads, _window_emits
+    _resolved, _colors_reads, _window_emits, _visible_faces
 )
 
 MOTION_BLUR_PARAMS = (
@@ -191,4 +191,4 @@ def _group_reduce(ufunc, values, g, ng):
 MOTION_BLUR = register_effect(EffectDecl(
     "MOTION_BLUR", "Motion Blur", "Weighted motion blur: coverage = w(t) x time inside / window",
     MOTION_BLUR_PARAMS, motion_blur_program, "MotionBlur", reads=_colors_reads, motion_relative_to="CAMERA",
-    emits=_window_emits, spans=True))
+    emits=_window_emits, spans=True, faces=_visible_faces))

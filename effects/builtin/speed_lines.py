@@ -137,6 +137,61 @@ def _speed_lines_emits(p: dict, inp) -> list:
     return out
 
 
+# face x seed x time-step box tests _speed_lines_faces makes at most (else: every face)
+_FACE_TESTS = 1 << 27
+
+
+def _speed_lines_faces(p: dict, inp):
+    """(faces, visible_only) for EffectDecl.faces: the faces that come within the line's largest
+    width of a seed during its time range, and whether hidden fragments are read (use_hidden).
+
+    A fragment the program emits has its surface point, on face f at a time t of its part [a, b]
+    (at most a time bin, inside the line's range), within the width of the chord from the seed at a
+    to the seed at b.  Between consecutive times of the object's and the seeds' samples both move
+    linearly, so over any stretch of those times the face lies in the box of its corners at them and
+    the chord in the box of the seed's positions at them; a face is kept when for some stretch (one
+    step of those times widened by a bin on either side) its box comes within the width of some
+    seed's.  Every face when the seeds have no sample times or the tests would be too many."""
+    seeds, motion = inp.seeds, inp.motion
+    visible_only = not bool(p["use_hidden"])
+    if seeds is None or not hasattr(seeds, "times") or motion is None or not np.isscalar(p["width"]) \
+            or not np.isscalar(p["width_tail"]) or not np.isscalar(p["length"]) or not np.isscalar(p["gap"]):
+        return None, visible_only
+    n_faces = int(motion.n_faces)
+    c = float(inp.current_time)
+    lo, hi = float(inp.window[0]), float(inp.window[1])
+    head = c - float(p["gap"])
+    length = float(p["length"])
+    t_lo, t_hi = max(lo, head - length), min(hi, head)
+    if not (length > 0 and float(p["width"]) > 0 and t_lo <= t_hi):
+        return np.zeros(n_faces, bool), visible_only       # it emits nothing
+    dt = float(inp.dt)
+    reach = float(p["width"]) * max(1.0, float(p["width_tail"]))
+    a0, a1 = t_lo - dt, t_hi + dt
+    ts = np.unique(np.concatenate([np.asarray(motion.times, np.float64), np.asarray(seeds.times, np.float64)]))
+    times = np.unique(np.concatenate([[a0, a1], ts[(ts > a0) & (ts < a1)]]))
+    k = int(np.asarray(seeds(times[:1])).shape[1])
+    if k == 0:
+        return np.zeros(n_faces, bool), visible_only
+    if n_faces * k * times.shape[0] > _FACE_TESTS:
+        return None, visible_only
+    from ...tao.fragments import interpolate_positions
+    S = np.asarray(seeds(times), np.float64)                     # (m, k, 3)
+    P = np.asarray(interpolate_positions(motion, times), np.float64)[:, motion.faces]  # (m, F, 3, 3)
+    f_lo, f_hi = P.min(axis=2), P.max(axis=2)                    # (m, F, 3)
+    del P
+    near = np.zeros(n_faces, bool)
+    for q in range(times.shape[0] - 1):
+        # the stretch: this step and a bin on either side, from the sample times around them
+        j0 = max(0, int(np.searchsorted(times, times[q] - dt, side="right")) - 1)
+        j1 = min(times.shape[0], int(np.searchsorted(times, times[q + 1] + dt, side="left")) + 1)
+        fl, fh = f_lo[j0:j1].min(axis=0), f_hi[j0:j1].max(axis=0)          # (F, 3)
+        sl, sh = S[j0:j1].min(axis=0), S[j0:j1].max(axis=0)                # (k, 3)
+        gap = np.maximum(np.maximum(fl[:, None, :] - sh[None], sl[None] - fh[:, None, :]), 0.0)
+        near |= (np.einsum("fkd,fkd->fk", gap, gap) <= reach * reach * (1.0 + 1e-9) + 1e-300).any(axis=1)
+    return near, visible_only
+
+
 # Gradient noise has a standard deviation of about 0.11 around 0.5 (effects/noise.py); stretching
 # it by 4 about 0.5 spreads typical values over [0, 1] so that noise_amount = 1 can blank a line.
 _NOISE_CONTRAST = 4.0
@@ -368,4 +423,5 @@ def speed_lines_program(frags: Fragments, ctx: EffectContext) -> Emitted:
 
 SPEED_LINES = register_effect(EffectDecl(
     "SPEED_LINES", "Speed Lines", "Lines traced by surface seed points back in time", SPEED_LINES_PARAMS,
-    speed_lines_program, "SpeedLines", reads=_speed_lines_reads, emits=_speed_lines_emits))
+    speed_lines_program, "SpeedLines", reads=_speed_lines_reads, emits=_speed_lines_emits,
+    faces=_speed_lines_faces))
