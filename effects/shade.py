@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import shade_kernels as _k
 from .bsdf import Principled
 from .footprint import uv_footprint
 from .scene import MaterialSlots, MixMaterial
@@ -59,6 +60,8 @@ _FOUR_PI = 4.0 * np.pi
 
 
 def _unit(v: np.ndarray) -> tuple:
+    if _k.contiguous_rows(v):       # one compiled pass, the same bits (effects/shade_kernels.py)
+        return _k.unit_rows(v)
     n = np.sqrt(np.einsum("...i,...i->...", v, v))
     with np.errstate(divide="ignore"):
         inv = np.where(n > 0, 1.0 / n, 0.0)
@@ -71,8 +74,31 @@ def view_directions(positions: np.ndarray, camera) -> np.ndarray:
         raise ValueError("shade: a camera is needed for view-dependent shading")
     if camera.is_ortho:
         return np.broadcast_to(camera.rotation[:, 2], positions.shape).copy()
+    origin = np.asarray(camera.origin)
+    if (isinstance(positions, np.ndarray) and positions.dtype == np.float64 and positions.ndim == 2
+            and positions.shape[1] == 3 and origin.shape == (3,) and origin.dtype.kind == "f"):
+        return _k.view_dirs(origin, positions)      # _unit(origin - positions), one pass
     v, _ = _unit(camera.origin - positions)
     return v
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.einsum("ij,ij->i", a, b), in one compiled pass for contiguous rows (the same bits)."""
+    if _k.contiguous_rows(a) and _k.contiguous_rows(b):
+        return _k.dot_rows(a, b)
+    return np.einsum("ij,ij->i", a, b)
+
+
+def _light_terms(nrm: np.ndarray, l: np.ndarray, v: np.ndarray):
+    """(n.l, n.h, h.v) with h the unit half vector of l and v: one compiled pass where the rows
+    allow it (effects/shade_kernels.py, the same bits), else numpy's."""
+    row = isinstance(l, np.ndarray) and l.ndim == 2 and l.shape == nrm.shape and l.dtype == np.float64
+    if row and _k.contiguous_rows(nrm) and _k.contiguous_rows(v) and (
+            _k.contiguous_rows(l) or (l.strides == (0, 8) and l.shape[0] > 0)):
+        return _k.light_terms(nrm, l, v)
+    cos_nl = np.einsum("ij,ij->i", nrm, l)
+    h, _ = _unit(l + v)
+    return cos_nl, np.einsum("ij,ij->i", nrm, h), np.einsum("ij,ij->i", h, v)
 
 
 def base_colors(frags, material, textures: TextureCache | None = None, warnings: list | None = None,
@@ -212,7 +238,7 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
     if "normal" in inputs:              # the nodes replaced the normal: Cycles' bump shadowing applies
         smooth, _ = _unit(np.asarray(frags.normal, dtype=np.float64))
         smooth[flip] *= -1.0
-    mu = np.einsum("ij,ij->i", nrm, v)
+    mu = _dot(nrm, v)
     if material.shader == "DIFFUSE":
         bsdf = Principled(mu, albedo, specular_level=0.0, roughness=1.0, multiscatter=False)
     else:
@@ -230,7 +256,7 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
         # sampled point of the light, which softens the cone's edge as Cycles does
         per_ray = shadows is not None and shadows.cone_per_ray(light)
         e, l = light_irradiance(light, p, nrm, cone=not per_ray)
-        cos_nl = np.einsum("ij,ij->i", nrm, l)
+        cos_nl, cos_nh, cos_hv = _light_terms(nrm, l, v)
         lit = cos_nl > 0.0
         if shadows is not None:
             lit &= e.max(axis=1) > 0.0            # no rays where the light adds nothing
@@ -240,15 +266,18 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
             continue
         if shadows is not None:
             e = e * shadows.visibility(frags, k, light, lit, normals=nrm)[:, None]
-        h, _ = _unit(l + v)
-        f = bsdf.direct(cos_nl, np.einsum("ij,ij->i", nrm, h), np.einsum("ij,ij->i", h, v))
+        f = bsdf.direct(cos_nl, cos_nh, cos_hv)
         if smooth is not None:
             every, diffuse = bump_shadowing(smooth, nrm, l, material.bump_model, material.bump_correction)
             f = (f - (1.0 - diffuse)[:, None] * bsdf.diffuse * (np.maximum(cos_nl, 0.0) / np.pi)[:, None]) \
                 * every[:, None]
         # light_irradiance gives E = I cos(n.l) / d^2; the lobes already hold cos(n.l)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            out += np.where(lit[:, None], e / np.where(lit, cos_nl, 1.0)[:, None] * f, 0.0)
+        if (isinstance(out, np.ndarray) and out.shape == (n, 3) and out.dtype == np.float64
+                and out.flags.writeable and np.shape(e) == (n, 3) and np.shape(f) == (n, 3)):
+            _k.add_lobes(out, lit, e, cos_nl, f)        # the same sum in one compiled pass
+        else:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                out += np.where(lit[:, None], e / np.where(lit, cos_nl, 1.0)[:, None] * f, 0.0)
     return out + emission
 
 

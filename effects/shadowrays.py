@@ -110,3 +110,151 @@ def sun_rays(p, ng, off, strata, m, keys, add0, add1, axis, e1, e2, cos_max):
                   np.ascontiguousarray(axis, dtype=np.float64), np.ascontiguousarray(e1, dtype=np.float64),
                   np.ascontiguousarray(e2, dtype=np.float64), float(1.0 - cos_max), org, dirs, ok)
     return org, dirs, ok
+
+
+# -- every shadow ray: the point on its triangle, and hard shadows ------------------------------
+# Dot products of 3-vectors here add the products as ((0 + x) + z) + y: what np.einsum("ij,ij->i") and
+# np.einsum("...i,...i->...") give on C-contiguous float64 (n, 3) rows (its two-lane sum over the
+# three, from +0), and sums over corners ((0 + b0 v0) + b1 v1) + b2 v2 as np.einsum("ij,ijk->ik"):
+# the numpy chain of effects.shadows; tests/test_shadow_kernels.py checks the bits.
+
+@njit(cache=True, inline="always")
+def _dot3(a0, a1, a2, b0, b1, b2):
+    return ((0.0 + a0 * b0) + a2 * b2) + a1 * b1
+
+
+@njit(cache=True, nogil=True)
+def _surface(rel, faces, face, bary, err_scale, min_offset, p, ng, off):
+    n = face.shape[0]
+    for i in range(n):
+        f = face[i]
+        i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+        b0, b1, b2 = bary[i, 0], bary[i, 1], bary[i, 2]
+        e = np.empty(3)
+        for k in range(3):
+            x0, x1, x2 = rel[i0, k], rel[i1, k], rel[i2, k]
+            p[i, k] = ((0.0 + b0 * x0) + b1 * x1) + b2 * x2
+            e[k] = err_scale * (((0.0 + b0 * abs(x0)) + b1 * abs(x1)) + b2 * abs(x2))
+        a0 = rel[i1, 0] - rel[i0, 0]
+        a1 = rel[i1, 1] - rel[i0, 1]
+        a2 = rel[i1, 2] - rel[i0, 2]
+        c0 = rel[i2, 0] - rel[i0, 0]
+        c1 = rel[i2, 1] - rel[i0, 1]
+        c2 = rel[i2, 2] - rel[i0, 2]
+        n0 = a1 * c2 - a2 * c1              # np.cross
+        n1 = a2 * c0 - a0 * c2
+        n2 = a0 * c1 - a1 * c0
+        ln = np.sqrt(_dot3(n0, n1, n2, n0, n1, n2))
+        inv = 1.0 / ln if ln > 0 else 0.0
+        n0, n1, n2 = n0 * inv, n1 * inv, n2 * inv
+        ng[i, 0], ng[i, 1], ng[i, 2] = n0, n1, n2
+        o = _dot3(abs(n0), abs(n1), abs(n2), e[0], e[1], e[2])
+        if o < min_offset:                  # np.maximum(o, min_offset): NaN kept
+            o = min_offset
+        off[i] = o
+
+
+def _ints(a):
+    """a as a contiguous int32 or int64 array (no copy when it is one already)."""
+    a = np.asarray(a)
+    return np.ascontiguousarray(a if a.dtype in (np.int32, np.int64) else a.astype(np.int64))
+
+
+def surface_points(rel, faces, face, bary, err_scale, min_offset):
+    """Per shadow ray's fragment (face (n,), bary (n, 3)) on the posed camera-relative vertices rel
+    (V, 3) of the triangles faces (F, 3): the point p (n, 3) = sum_i b_i v_i, the unit geometric
+    normal ng (n, 3) (0 for a degenerate triangle) and the origin offset off (n,) =
+    max(|ng| . err_scale sum_i b_i |v_i|, min_offset), in one pass: the same bits as effects.shadows'
+    numpy chain (einsum, np.cross, _unit, np.maximum)."""
+    face = _ints(face)
+    n = face.shape[0]
+    p = np.empty((n, 3))
+    ng = np.empty((n, 3))
+    off = np.empty(n)
+    if n:
+        _surface(np.ascontiguousarray(rel, dtype=np.float64), _ints(faces), face,
+                 np.ascontiguousarray(bary, dtype=np.float64), float(err_scale), float(min_offset), p, ng, off)
+    return p, ng, off
+
+
+@njit(cache=True, nogil=True)
+def _hard_rays(p, ng, off, light, sun, org, dirs, far, ok):
+    n = p.shape[0]
+    if sun:     # the one direction toward the sun, -light (light: the sun's direction)
+        s0, s1, s2 = -light[0], -light[1], -light[2]
+        ln = np.sqrt(_dot3(s0, s1, s2, s0, s1, s2))
+        inv = 1.0 / ln if ln > 0 else 0.0
+        s0, s1, s2 = s0 * inv, s1 * inv, s2 * inv
+    for i in range(n):
+        if sun:
+            x, y, z = s0, s1, s2
+            d = np.inf
+        else:   # toward the light's centre (light: camera-relative), ending there
+            t0 = light[0] - p[i, 0]
+            t1 = light[1] - p[i, 1]
+            t2 = light[2] - p[i, 2]
+            d = np.sqrt(_dot3(t0, t1, t2, t0, t1, t2))
+            inv = 1.0 / d if d > 0 else 0.0
+            x, y, z = t0 * inv, t1 * inv, t2 * inv
+        dot = _dot3(x, y, z, ng[i, 0], ng[i, 1], ng[i, 2])
+        so = (1.0 if dot >= 0.0 else -1.0) * off[i]
+        org[i, 0] = np.float32(p[i, 0] + so * ng[i, 0])
+        org[i, 1] = np.float32(p[i, 1] + so * ng[i, 1])
+        org[i, 2] = np.float32(p[i, 2] + so * ng[i, 2])
+        dirs[i, 0] = np.float32(x)
+        dirs[i, 1] = np.float32(y)
+        dirs[i, 2] = np.float32(z)
+        far[i] = np.float32(d if np.isfinite(d) else _FAR32)
+        good = far[i] > 0
+        for t in range(3):
+            if not (np.isfinite(org[i, t]) and np.isfinite(dirs[i, t])):
+                good = False
+        ok[i] = good
+
+
+def hard_rays(p, ng, off, light, sun: bool):
+    """One shadow ray per point p (n, 3) leaving its triangle (geometric normal ng, offset off): toward
+    a sun (sun=True, light its direction (3,)) or a light's centre (light (3,) camera-relative),
+    as float32 origins (n, 3), directions (n, 3), lengths (n,) (3e38 for a sun) and which rays are
+    finite and of positive length (n,) bool: the same bits as effects.shadows' _light_rays and
+    _float32_rays for a light without size."""
+    n = p.shape[0]
+    org = np.empty((n, 3), np.float32)
+    dirs = np.empty((n, 3), np.float32)
+    far = np.empty(n, np.float32)
+    ok = np.empty(n, np.bool_)
+    if n:
+        _hard_rays(np.ascontiguousarray(p, dtype=np.float64), np.ascontiguousarray(ng, dtype=np.float64),
+                   np.ascontiguousarray(off, dtype=np.float64), np.ascontiguousarray(light, dtype=np.float64),
+                   bool(sun), org, dirs, far, ok)
+    return org, dirs, far, ok
+
+
+@njit(cache=True, nogil=True)
+def _snap(times, t, out):
+    m = times.shape[0]
+    for i in range(t.shape[0]):
+        x = t[i]
+        if x != x:
+            j = m               # np.searchsorted puts NaN after every (finite) time
+        else:
+            lo, hi = 0, m
+            while lo < hi:      # the first time >= x (side='left')
+                mid = (lo + hi) >> 1
+                if times[mid] < x:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            j = lo
+        j = min(max(j, 1), m - 1)
+        out[i] = j - 1 if x - times[j - 1] <= times[j] - x else j
+
+
+def snap_indices(times, t):
+    """effects.shadows.ShadowScene.snap for sorted finite `times` (at least 2) in one pass: the
+    index of the nearest time to each t (ties to the earlier; NaN to the last)."""
+    t = np.ascontiguousarray(t, dtype=np.float64)
+    out = np.empty(t.shape, np.int64)
+    if t.size:
+        _snap(np.ascontiguousarray(times, dtype=np.float64), t.reshape(-1), out.reshape(-1))
+    return out

@@ -54,7 +54,7 @@ from collections import OrderedDict
 import numpy as np
 
 from ..tao.fragments import interpolate_positions
-from .shadowrays import sun_rays
+from .shadowrays import hard_rays, snap_indices, sun_rays, surface_points
 from .sorting import share_counts
 
 SELF_ERROR = 64.0         # float32 ulps of the point's magnitude bound the origin's error (pbrt-v4 uses gamma(7))
@@ -236,6 +236,7 @@ class ShadowScene:
         self.samples = max(1, int(samples))
         times = [np.array([float(frame)])] + [np.asarray(m.times, dtype=np.float64) for _, m in self.objects]
         self.times = np.unique(np.concatenate(times))
+        self._finite_times = bool(np.all(np.isfinite(self.times)))
         self.max_triangles = int(max_triangles)
         self._cache: OrderedDict = OrderedDict()      # time index -> (EmbreeScene, posed rel positions, n_tri)
         # two bands of rows shade at once (effects/bandpool.py): the scenes and the counts are shared
@@ -258,6 +259,8 @@ class ShadowScene:
     def snap(self, times: np.ndarray) -> np.ndarray:
         """Index into self.times of the nearest snap time (ties to the earlier)."""
         t = np.asarray(times, dtype=np.float64)
+        if self._finite_times and self.times.size > 1:
+            return snap_indices(self.times, t)      # the same, in one compiled pass
         j = np.clip(np.searchsorted(self.times, t), 1, max(1, self.times.size - 1))
         if self.times.size == 1:
             return np.zeros(t.shape, np.int64)
@@ -367,19 +370,22 @@ class ShadowScene:
     def _rays(self, scene, rel, motion, frags, rows, light_index, light, nrm=None, strata=None) -> np.ndarray:
         """The factor of `light` for fragments `rows`: strata (n, c) the strata each casts (all of them
         when c is every stratum: then the pilots first, pilot_strata), None for a light without size."""
-        face = np.asarray(frags.face, dtype=np.int64)[rows]
-        bary = np.asarray(frags.bary, dtype=np.float64)[rows]
-        v = rel[motion.faces[face]]                                   # (n, 3 corners, 3)
-        p = np.einsum("ij,ijk->ik", bary, v)
-        ng = _unit(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]))
-        err = SELF_ERROR * _EPS32 * np.einsum("ij,ijk->ik", bary, np.abs(v))
-        off = np.maximum(np.einsum("ij,ij->i", np.abs(ng), err), self.min_offset)
+        # the point on its triangle as posed (p = sum b_i v_i), the triangle's unit normal ng and the
+        # origin's offset, in one compiled pass (effects/shadowrays.py: the same bits as the numpy
+        # chain einsum, np.cross, _unit; tests/test_shadow_kernels.py)
+        p, ng, off = surface_points(rel, motion.faces, np.asarray(frags.face)[rows],
+                                    np.asarray(frags.bary, dtype=np.float64)[rows], SELF_ERROR * _EPS32,
+                                    self.min_offset)
         n = rows.size
         soft = strata is not None
         weight = near = None
         if not soft:
-            dirs, dist, weight = self._light_rays(light, p, None)
-            seen = self._cast(scene, p, ng, off, dirs, dist)
+            # one ray to the light's centre (or toward the sun), made in one compiled pass: the same
+            # bits as _light_rays(light, p, None) and _float32_rays
+            sun = light.type == "SUN"
+            target = np.asarray(light.direction if sun else light.position, dtype=np.float64)
+            org, d, far, ok = hard_rays(p, ng, off, target if sun else target - self.origin, sun)
+            seen = self._run(scene, org, d, far, ok).reshape(n, 1)
         else:
             keys = (np.asarray(frags.sample, dtype=np.int64)[rows].astype(np.uint64) * np.uint64(0x100000001B3)
                     ^ np.asarray(frags.time, dtype=np.float64)[rows].view(np.uint64)

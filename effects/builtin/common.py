@@ -110,6 +110,15 @@ def _any_pos(v) -> bool:
     return bool(np.any(np.asarray(v) > 0))
 
 
+def _every_row(idx: np.ndarray, n: int) -> bool:
+    """True when the integer index array idx is 0, 1, ..., n - 1 (taking it would copy every field of
+    the fragments for nothing)."""
+    idx = np.asarray(idx)
+    if idx.dtype.kind not in "iu" or idx.ndim != 1 or idx.shape[0] != n:
+        return False
+    return n == 0 or (int(idx[0]) == 0 and int(idx[-1]) == n - 1 and bool(np.all(idx[1:] > idx[:-1])))
+
+
 def _colors(frags: Fragments, idx: np.ndarray, p: dict, ctx: EffectContext, sub: Fragments = None):
     n = idx.shape[0]
     if p.get("color_mode", "SHADE") == "COLOR":
@@ -119,7 +128,8 @@ def _colors(frags: Fragments, idx: np.ndarray, p: dict, ctx: EffectContext, sub:
         return np.tile(np.asarray(col, dtype=np.float64), (n, 1))
     if n == 0:
         return np.zeros((0, 3))
-    sub = frags.take(idx) if sub is None else sub
+    if sub is None:
+        sub = frags if _every_row(idx, len(frags)) else frags.take(idx)
     c = np.asarray(ctx.shade(sub), dtype=np.float64)
     if c.shape != (n, 3):
         raise ValueError(f"SHADE returned shape {c.shape} for {n} fragments; it must return (n, 3) RGB")

@@ -1,0 +1,131 @@
+"""effects/shadowrays.py's surface_points, hard_rays and snap_indices against the numpy chains of
+effects/shadows.py they replace, bit for bit, on random input with edge values."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from motion_effects.effects import shadows
+from motion_effects.effects.shadowrays import hard_rays, snap_indices, surface_points
+
+
+def _unit(v):
+    n = np.sqrt(np.einsum("...i,...i->...", v, v))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return v * np.where(n > 0, 1.0 / np.where(n > 0, n, 1.0), 0.0)[..., None]
+
+
+def _surface_numpy(rel, faces, face, bary, err_scale, min_offset):
+    """The start of ShadowScene._rays before the compiled pass."""
+    v = rel[faces[face]]
+    p = np.einsum("ij,ijk->ik", bary, v)
+    ng = _unit(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]))
+    err = err_scale * np.einsum("ij,ijk->ik", bary, np.abs(v))
+    off = np.maximum(np.einsum("ij,ij->i", np.abs(ng), err), min_offset)
+    return p, ng, off
+
+
+def _hard_numpy(p, ng, off, light, sun):
+    """_light_rays (u None) then _float32_rays, as ShadowScene._rays cast a light without size."""
+    n = p.shape[0]
+    if sun:
+        axis = _unit(-np.broadcast_to(np.asarray(light, dtype=np.float64), (n, 3)))
+        dirs, dist = axis[:, None, :], np.full((n, 1), np.inf)
+    else:
+        to_c = np.asarray(light, dtype=np.float64)[None, :] - p
+        d_c = np.sqrt(np.einsum("ij,ij->i", to_c, to_c))
+        dirs, dist = _unit(to_c)[:, None, :], d_c[:, None]
+    with np.errstate(invalid="ignore", over="ignore"):
+        return shadows._float32_rays(p, ng, off, dirs, dist)
+
+
+def _mesh(rng, n_vert, n_face, scale):
+    rel = rng.standard_normal((n_vert, 3)) * scale
+    rel[rng.random((n_vert, 3)) < 0.05] = 0.0
+    rel[rng.random((n_vert, 3)) < 0.02] *= -0.0
+    faces = rng.integers(0, n_vert, (n_face, 3))
+    faces[0] = (0, 0, 1)                            # degenerate: a zero normal
+    rel[1] = rel[0]
+    faces[1] = (2, 3, 3)
+    return rel, faces
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 7, 64, 1000, 32768])
+@pytest.mark.parametrize("scale", [1.0, 1e-6, 1e5])
+def test_surface_points_are_the_numpy_chain_bit_for_bit(n, scale):
+    rng = np.random.default_rng(n + int(scale * 7) % 97)
+    rel, faces = _mesh(rng, 50, 80, scale)
+    face = rng.integers(0, 80, n)
+    face[: min(n, 2)] = [0, 1][: min(n, 2)]
+    bary = rng.random((n, 3))
+    bary /= bary.sum(axis=1, keepdims=True)
+    bary[rng.random((n, 3)) < 0.1] = 0.0
+    if n > 3:
+        bary[3] = (1.0, 0.0, 0.0)
+        bary[2] = (-0.0, 0.5, 0.5)
+    err_scale = shadows.SELF_ERROR * shadows._EPS32
+    got = surface_points(rel, faces.astype(np.int32), face.astype(np.int32), bary, err_scale, 1e-7 * scale)
+    want = _surface_numpy(rel, faces, face, bary, err_scale, 1e-7 * scale)
+    for g, w in zip(got, want):
+        np.testing.assert_array_equal(g, w)
+        assert np.array_equal(np.signbit(g), np.signbit(w))
+
+
+def test_surface_points_keep_nan_as_numpy_does():
+    rel = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, np.nan, 0.0], [np.inf, 0.0, 1.0]])
+    faces = np.array([[0, 1, 2], [0, 1, 3]])
+    face = np.array([0, 1, 1])
+    bary = np.array([[0.2, 0.3, 0.5], [0.5, 0.5, 0.0], [0.1, 0.1, 0.8]])
+    with np.errstate(invalid="ignore"):
+        want = _surface_numpy(rel, faces, face, bary, 1e-6, 1e-9)
+    got = surface_points(rel, faces, face, bary, 1e-6, 1e-9)
+    for g, w in zip(got, want):
+        np.testing.assert_array_equal(g, w)
+
+
+@pytest.mark.parametrize("n", [1, 3, 6, 100, 5000])
+@pytest.mark.parametrize("sun", [True, False])
+def test_hard_rays_are_the_numpy_chain_bit_for_bit(n, sun):
+    rng = np.random.default_rng(3 * n + sun)
+    p = rng.standard_normal((n, 3)) * 10.0 ** rng.integers(-4, 4, (n, 1))
+    ng = _unit(rng.standard_normal((n, 3)))
+    ng[rng.random(n) < 0.05] = 0.0
+    off = rng.random(n) * 1e-4
+    light = np.array([0.3, 0.5, -0.8]) if sun else np.array([1.5, -2.0, 3.0])
+    if not sun and n > 2:
+        p[1] = light                     # at the light: a zero-length ray, not cast
+        p[2] = (1e39, 0.0, 0.0)          # beyond float32: not cast
+    got = hard_rays(p, ng, off, light, sun)
+    want = _hard_numpy(p, ng, off, light, sun)
+    for g, w in zip(got, want):
+        assert g.dtype == w.dtype
+        np.testing.assert_array_equal(g, w)
+    if not sun and n > 2:
+        assert not got[3][1] and not got[3][2]
+
+
+@pytest.mark.parametrize("sun", [True, False])
+def test_hard_rays_of_a_zero_or_nan_light_vector(sun):
+    p = np.array([[0.0, 0.0, 0.0], [1.0, 2.0, 3.0]])
+    ng = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    off = np.array([1e-6, 1e-6])
+    for light in (np.zeros(3), np.array([np.nan, 0.0, 1.0])):
+        got = hard_rays(p, ng, off, light, sun)
+        want = _hard_numpy(p, ng, off, light, sun)
+        for g, w in zip(got, want):
+            np.testing.assert_array_equal(g, w)
+
+
+def _snap_numpy(times, t):
+    j = np.clip(np.searchsorted(times, t), 1, max(1, times.size - 1))
+    return np.where(t - times[j - 1] <= times[j] - t, j - 1, j).astype(np.int64)
+
+
+@pytest.mark.parametrize("m", [2, 3, 61])
+def test_snap_indices_are_searchsorted_and_nearest(m):
+    rng = np.random.default_rng(m)
+    times = np.unique(np.concatenate([rng.random(m - 1) * 10.0, [5.0]]))
+    t = np.concatenate([rng.random(500) * 12.0 - 1.0, times, 0.5 * (times[1:] + times[:-1]),
+                        [np.nan, np.inf, -np.inf, -0.0]])
+    np.testing.assert_array_equal(snap_indices(times, t), _snap_numpy(times, t))
+    assert snap_indices(times, np.zeros(0)).shape == (0,)
