@@ -4,14 +4,16 @@ sun_rays makes, in one pass per ray, what effects.shadows' numpy chain makes for
 strata_points (the stratum's cell centre shifted by the fragment's hash), concentric_disk,
 cone_directions about the one axis toward the sun, and _cast's origin offset and float32 rays,
 with the same floating-point operations in the same order, so the same bits (tests/test_shadows.py
-compares it with that chain).  Kept apart from effects/shadows.py, which stays plain Python, so that
+compares it with that chain).  Every pass here is serial and nogil: SHADE calls them once per group
+of fragments (hundreds of times a frame), where a parallel launch per call waited on a busy core,
+and two bands shade at once in two threads.  Kept apart from effects/shadows.py, which stays plain Python, so that
 the numba cache digest (tao/_numba.py compiled_sources) does not change when that module does.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from ..tao._numba import njit, prange
+from ..tao._numba import njit
 
 _M30 = np.uint64(30)
 _M27 = np.uint64(27)
@@ -35,10 +37,10 @@ def _hash(key, add):
     return np.float64(z >> _M11) * _INV53
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
 def _sun_rays(p, ng, off, strata, m, keys, add0, add1, axis, e1, e2, one_minus_cos, org, dirs, ok):
     n, c = strata.shape
-    for i in prange(n):
+    for i in range(n):
         sh0 = _hash(keys[i], add0) / m
         sh1 = _hash(keys[i], add1) / m
         for j in range(c):

@@ -206,6 +206,19 @@ def pilot_strata(k: int):
                     dtype=np.int64)
 
 
+def _lex3(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """np.lexsort((c, b, a)) for integer keys (a first): one stable argsort of the keys packed into
+    one integer, which numpy sorts by radix when it fits 16 bits -- the same order (a stable sort
+    of an order-preserving packing)."""
+    lo = [int(x.min()) for x in (a, b, c)]
+    span = [int(x.max()) - m + 1 for x, m in zip((a, b, c), lo)]
+    total = span[0] * span[1] * span[2]
+    if total >= 1 << 62:
+        return np.lexsort((c, b, a))
+    key = ((a.astype(np.int64) - lo[0]) * span[1] + (b.astype(np.int64) - lo[1])) * span[2] + (c - lo[2])
+    return np.argsort(key.astype(np.uint16) if total <= 1 << 16 else key, kind="stable")
+
+
 def _groups(k_time: np.ndarray, obj: np.ndarray, n_strata: np.ndarray):
     """(snap time, object, strata count, positions) for each distinct triple, in increasing order of
     the three, each group's positions increasing: what looping over np.unique of each key with
@@ -213,7 +226,7 @@ def _groups(k_time: np.ndarray, obj: np.ndarray, n_strata: np.ndarray):
     n = k_time.shape[0]
     if n == 0:
         return
-    order = np.lexsort((n_strata, obj, k_time))
+    order = _lex3(k_time, obj, n_strata)
     kt, ob, ns = k_time[order], obj[order], n_strata[order]
     cut = np.flatnonzero((kt[1:] != kt[:-1]) | (ob[1:] != ob[:-1]) | (ns[1:] != ns[:-1])) + 1
     bounds = np.concatenate([[0], cut, [n]])

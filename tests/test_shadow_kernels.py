@@ -129,3 +129,15 @@ def test_snap_indices_are_searchsorted_and_nearest(m):
                         [np.nan, np.inf, -np.inf, -0.0]])
     np.testing.assert_array_equal(snap_indices(times, t), _snap_numpy(times, t))
     assert snap_indices(times, np.zeros(0)).shape == (0,)
+
+
+@pytest.mark.parametrize("spans", [(1, 1, 1), (61, 1, 1), (161, 2, 16), (300, 300, 16), (1 << 20, 1 << 20, 1 << 21)])
+def test_lex3_is_lexsort(spans):
+    rng = np.random.default_rng(sum(spans) % 1000)
+    n = 5000
+    a = rng.integers(0, spans[0], n) + 3
+    b = (rng.integers(0, spans[1], n) - 7).astype(np.int32)
+    c = rng.integers(1, spans[2] + 1, n)
+    for x, s in zip((a, b, c), spans):        # the whole span present (its min and max)
+        x[:2] = (x.min(), x.max()) if s > 1 else x[:2]
+    np.testing.assert_array_equal(shadows._lex3(a, b, c), np.lexsort((c, b, a)))
