@@ -141,3 +141,34 @@ def test_lex3_is_lexsort(spans):
     for x, s in zip((a, b, c), spans):        # the whole span present (its min and max)
         x[:2] = (x.min(), x.max()) if s > 1 else x[:2]
     np.testing.assert_array_equal(shadows._lex3(a, b, c), np.lexsort((c, b, a)))
+
+
+def test_an_indexed_occluder_mesh_blocks_exactly_the_rays_its_triangle_soup_does():
+    """ShadowScene._scene gives Embree a finite mesh as vertices and indices: the same float32
+    triangles as the soup of p[faces], so every ray (grazing ones included) gives the same answer."""
+    from embreex import rtcore_scene
+    from embreex.mesh_construction import TriangleMesh
+    rng = np.random.default_rng(5)
+    n = 24
+    g = np.linspace(-1.0, 1.0, n)
+    x, y = np.meshgrid(g, g, indexing="ij")
+    verts = np.stack([x.ravel(), y.ravel(), 0.2 * np.sin(3.0 * x.ravel()) * np.cos(2.0 * y.ravel())], axis=1)
+    q = np.arange(n * n).reshape(n, n)
+    faces = np.concatenate([np.stack([q[:-1, :-1].ravel(), q[1:, :-1].ravel(), q[1:, 1:].ravel()], 1),
+                            np.stack([q[:-1, :-1].ravel(), q[1:, 1:].ravel(), q[:-1, 1:].ravel()], 1)]).astype(np.int32)
+    soup = rtcore_scene.EmbreeScene(robust=True)
+    TriangleMesh(soup, verts[faces].astype(np.float32))
+    indexed = rtcore_scene.EmbreeScene(robust=True)
+    TriangleMesh(indexed, verts.astype(np.float32), faces)
+    m = 200_000
+    f = rng.integers(0, faces.shape[0], m)
+    w = rng.random((m, 3))
+    w /= w.sum(axis=1, keepdims=True)
+    o = np.einsum("ij,ijk->ik", w, verts[faces[f]]) + rng.standard_normal((m, 3)) * 1e-4
+    d = rng.standard_normal((m, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o, d, far = o.astype(np.float32), d.astype(np.float32), np.full(m, 3e38, np.float32)
+    a = np.asarray(soup.run(o, d, dists=far, query="OCCLUDED")) >= 0
+    b = np.asarray(indexed.run(o, d, dists=far, query="OCCLUDED")) >= 0
+    assert 0.2 < a.mean() < 0.8
+    np.testing.assert_array_equal(a, b)
