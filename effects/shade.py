@@ -146,14 +146,19 @@ def spot_reach(light, positions: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(d @ axis, -1.0, 1.0)) < 0.5 * float(light.spot_size) + spread + 1e-9
 
 
+def sun_direction(light) -> np.ndarray:
+    """(3,) the unit direction toward a sun."""
+    l, _ = _unit(-np.asarray(light.direction, dtype=np.float64))
+    return l
+
+
 def light_irradiance(light, positions: np.ndarray, normals: np.ndarray, cone: bool = True):
     """Per point: (E (n, 3) irradiance on the surface incl. cos theta, l (n, 3) unit direction to light).
     cone=False leaves a spot light's cone out (the shadow rays apply it per ray)."""
     typ = light.type
     color = np.asarray(light.color, dtype=np.float64) * float(light.energy)
     if typ == "SUN":
-        l, _ = _unit(-np.asarray(light.direction, dtype=np.float64))
-        l = np.broadcast_to(l, positions.shape)
+        l = np.broadcast_to(sun_direction(light), positions.shape)
         cos = np.maximum(np.einsum("ij,ij->i", normals, l), 0.0)
         return cos[:, None] * color, l
     if typ not in ("POINT", "SPOT", "AREA"):
@@ -255,11 +260,19 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
         # a spot light with a radius and soft shadows: its cone is applied per shadow ray, from each
         # sampled point of the light, which softens the cone's edge as Cycles does
         per_ray = shadows is not None and shadows.cone_per_ray(light)
-        e, l = light_irradiance(light, p, nrm, cone=not per_ray)
-        cos_nl, cos_nh, cos_hv = _light_terms(nrm, l, v)
+        if light.type == "SUN":
+            # light_irradiance's, from the n.l of the light's terms (the same einsum, computed once)
+            l = np.broadcast_to(sun_direction(light), p.shape)
+            cos_nl, cos_nh, cos_hv = _light_terms(nrm, l, v)
+            e = np.maximum(cos_nl, 0.0)[:, None] * (np.asarray(light.color, dtype=np.float64) * float(light.energy))
+        else:
+            e, l = light_irradiance(light, p, nrm, cone=not per_ray)
+            cos_nl, cos_nh, cos_hv = _light_terms(nrm, l, v)
         lit = cos_nl > 0.0
         if shadows is not None:
-            lit &= e.max(axis=1) > 0.0            # no rays where the light adds nothing
+            # no rays where the light adds nothing: e.max(axis=1) > 0 (NaN propagating alike), by
+            # columns
+            lit &= np.maximum(np.maximum(e[:, 0], e[:, 1]), e[:, 2]) > 0.0
             if per_ray:
                 lit &= spot_reach(light, p)
         if not lit.any():

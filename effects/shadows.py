@@ -463,9 +463,9 @@ class ShadowScene:
                     self.n_mixed += int(mixed.size)
                 if mixed.size:
                     seen[np.ix_(mixed, rest)] = cast_of(mixed, rest)
-        seen = seen.astype(np.float64)
         if not soft:
-            return seen.mean(axis=1)
+            return seen[:, 0].astype(np.float64)      # the mean of its one ray
+        seen = seen.astype(np.float64)
         if cone_rays:
             from .shade import spot_mask
             seen = seen * spot_mask(light, -dirs.reshape(-1, 3)).reshape(dirs.shape[:2])
