@@ -5,7 +5,8 @@
 
 A child process per checkout renders the scene once (bench/scenes.py: `wave` is wave_mesh, ~37k
 deforming triangles, a hard sun, a box blur of 1 frame, 1 pixel sample; `ball` is fig1_ball with a
-64x64 checker texture (scenes.checker_texture, UVs 0: one texel's lookup cost) and a sun of angle 0.5 degrees, 4 pixel samples, speed lines + motion blur),
+64x64 checker texture (scenes.checker_texture; the ball has no UVs: one texel's lookup cost) and a
+sun of angle 0.5 degrees, 4 pixel samples, speed lines + motion blur),
 recording every call effects.render makes to SHADE (fragments, material, lights, shadow scene),
 then calls SHADE on them again --runs times and prints the median process CPU seconds and wall
 seconds of one replay of all the calls (Embree scenes already built: the shadow scene's cache is
