@@ -57,10 +57,13 @@ from .world import World
 from .textures import TextureCache, TextureError
 
 _FOUR_PI = 4.0 * np.pi
+# SHADE's compiled passes (effects/shade_kernels.py) where the rows allow them; False: numpy's chain
+# through _unit everywhere (a test swaps _unit for Cycles' float32 one)
+_COMPILED = True
 
 
 def _unit(v: np.ndarray) -> tuple:
-    if _k.contiguous_rows(v):       # one compiled pass, the same bits (effects/shade_kernels.py)
+    if _COMPILED and _k.contiguous_rows(v):   # one compiled pass, the same bits (effects/shade_kernels.py)
         return _k.unit_rows(v)
     n = np.sqrt(np.einsum("...i,...i->...", v, v))
     with np.errstate(divide="ignore"):
@@ -75,7 +78,7 @@ def view_directions(positions: np.ndarray, camera) -> np.ndarray:
     if camera.is_ortho:
         return np.broadcast_to(camera.rotation[:, 2], positions.shape).copy()
     origin = np.asarray(camera.origin)
-    if (isinstance(positions, np.ndarray) and positions.dtype == np.float64 and positions.ndim == 2
+    if (_COMPILED and isinstance(positions, np.ndarray) and positions.dtype == np.float64 and positions.ndim == 2
             and positions.shape[1] == 3 and origin.shape == (3,) and origin.dtype.kind == "f"):
         return _k.view_dirs(origin, positions)      # _unit(origin - positions), one pass
     v, _ = _unit(camera.origin - positions)
@@ -84,7 +87,7 @@ def view_directions(positions: np.ndarray, camera) -> np.ndarray:
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """np.einsum("ij,ij->i", a, b), in one compiled pass for contiguous rows (the same bits)."""
-    if _k.contiguous_rows(a) and _k.contiguous_rows(b):
+    if _COMPILED and _k.contiguous_rows(a) and _k.contiguous_rows(b):
         return _k.dot_rows(a, b)
     return np.einsum("ij,ij->i", a, b)
 
@@ -93,7 +96,7 @@ def _light_terms(nrm: np.ndarray, l: np.ndarray, v: np.ndarray):
     """(n.l, n.h, h.v) with h the unit half vector of l and v: one compiled pass where the rows
     allow it (effects/shade_kernels.py, the same bits), else numpy's."""
     row = isinstance(l, np.ndarray) and l.ndim == 2 and l.shape == nrm.shape and l.dtype == np.float64
-    if row and _k.contiguous_rows(nrm) and _k.contiguous_rows(v) and (
+    if _COMPILED and row and _k.contiguous_rows(nrm) and _k.contiguous_rows(v) and (
             _k.contiguous_rows(l) or (l.strides == (0, 8) and l.shape[0] > 0)):
         return _k.light_terms(nrm, l, v)
     cos_nl = np.einsum("ij,ij->i", nrm, l)

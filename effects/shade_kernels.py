@@ -109,7 +109,7 @@ def light_terms(nrm: np.ndarray, l: np.ndarray, v: np.ndarray):
     fragment: a (3,) vector or its np.broadcast_to (n, 3)."""
     n = nrm.shape[0]
     if l.ndim == 1 or (n and l.strides[0] == 0):
-        l = np.ascontiguousarray(np.asarray(l, dtype=np.float64).reshape(-1, 3)[:1])
+        l = np.array(np.asarray(l, dtype=np.float64).reshape(-1, 3)[:1])   # a writable copy: one signature
     cos_nl, nh, hv = np.empty(n), np.empty(n), np.empty(n)
     if n:
         _light_terms(nrm, l, v, cos_nl, nh, hv)

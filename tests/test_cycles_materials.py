@@ -159,6 +159,7 @@ def test_principled_sphere_matches_cycles_direct_light(empty_scene, tmp_path, ca
         ours64, _ = _ours(empty_scene)
         from motion_effects.effects import shade as shade_module
         monkeypatch.setattr(shade_module, "_unit", _unit_float32)
+        monkeypatch.setattr(shade_module, "_COMPILED", False)     # every unit vector through _unit
     else:
         _setup(empty_scene)
         _sphere(empty_scene, mat)
