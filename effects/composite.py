@@ -8,7 +8,9 @@ sum coverage.
 Order independence.  The sort key is (sample, depth, then the layer, object, time, coverage and
 colour of the fragment): every field that can change the result.  Two fragments that agree on all
 keys are interchangeable, so any permutation of the input gives a bit-identical result.  The sort is
-one lexsort (compiled for the two primary keys, effects/sorting.py); the running sums per sample
+that nine-key lexsort's permutation, made by the compiled two-key sort (effects/sorting.py) on
+(sample, depth) and then on (layer and object packed in one integer, time) within the runs that tie,
+numpy's lexsort only for what still ties (front_to_back_order); the running sums per sample
 are one compiled sequential pass over the sorted rows, so each sample's sum is accumulated exactly
 as a per-sample loop would (a global cumsum minus group offsets would lose ~eps * total coverage,
 far above the 1e-9 the analytic tests need).
@@ -92,6 +94,41 @@ def _full_key_order(em: EmittedSet, rows: np.ndarray) -> np.ndarray:
                        em.layer[rows], em.depth[rows], em.sample[rows]))
 
 
+def _tied_order(em: EmittedSet, rows: np.ndarray, run: np.ndarray) -> np.ndarray | None:
+    """_full_key_order(em, rows) for rows that lie in runs of equal (sample, depth), given each row's
+    run number `run` (non-decreasing from 0, in the order of the runs): the runs keep their places, so
+    the order within them is by (layer, object, time), packed as (run, layer, object) into one integer
+    and sorted with time by effects.sorting.lex_order (the two-key sort), and then by the remaining
+    keys (coverage, colour) only where those three tie too.  The same permutation as the nine-key
+    lexsort (both are stable: rows equal on every key keep their order).  None when the packed key
+    would not fit an int64 (object or layer numbers billions apart)."""
+    lay = em.layer[rows].astype(np.int64)
+    obj = em.obj[rows].astype(np.int64)
+    l0, o0 = int(lay.min()), int(obj.min())
+    n_lay, n_obj = int(lay.max()) - l0 + 1, int(obj.max()) - o0 + 1
+    if (int(run[-1]) + 1) * n_lay * n_obj >= 1 << 62:
+        return None
+    key = run * (n_lay * n_obj)
+    if n_lay > 1:
+        key += (lay - l0) * n_obj
+    if n_obj > 1:
+        key += obj - o0
+    time = em.time[rows]
+    sub = lex_order(key, time)
+    k, t = key[sub], time[sub]
+    eq = (k[1:] == k[:-1]) & (t[1:] == t[:-1])
+    if eq.any():
+        tied = np.zeros(sub.shape[0], dtype=bool)
+        tied[1:] |= eq
+        tied[:-1] |= eq
+        pos = np.flatnonzero(tied)
+        r = sub[pos]
+        c = em.color[rows[r]]
+        # np.lexsort: the last key is the primary one; (key, time) keep the groups apart and in place
+        sub[pos] = r[np.lexsort((c[:, 2], c[:, 1], c[:, 0], em.coverage[rows[r]], t[pos], k[pos]))]
+    return sub
+
+
 def front_to_back_order(em: EmittedSet) -> np.ndarray:
     """The permutation sorting by (sample, depth) with the value tie-break described in the module doc.
 
@@ -99,7 +136,11 @@ def front_to_back_order(em: EmittedSet) -> np.ndarray:
     depth) gives the same permutation as one nine-key lexsort (the runs are contiguous and already
     in place), at a quarter of the cost when ties are rare.  The two-key sort is
     effects.sorting.lex_order: np.lexsort((depth, sample))'s permutation, by a compiled counting
-    sort on the sample and a sort of each sample's few fragments by depth."""
+    sort on the sample and a sort of each sample's few fragments by depth.  The tied runs (on a flat
+    object facing the camera every fragment ties: they lie at one depth) are ordered by
+    _tied_order: (run, layer, object) packed in one integer and time, by the same two-key sort, and
+    the remaining keys only where those tie too (the nine-key np.lexsort of them took 0.06 s of a
+    0.29 s render of the accuracy report's square, docs/PERFORMANCE.md)."""
     order = lex_order(em.sample, em.depth)
     s, d = em.sample[order], em.depth[order]
     eq = (s[1:] == s[:-1]) & (d[1:] == d[:-1])
@@ -109,7 +150,12 @@ def front_to_back_order(em: EmittedSet) -> np.ndarray:
         tied[:-1] |= eq
         pos = np.flatnonzero(tied)
         rows = order[pos]
-        order[pos] = rows[_full_key_order(em, rows)]
+        # a tied position starts a run unless it continues the one before it (eq[p - 1])
+        cont = np.zeros(pos.shape[0], dtype=bool)
+        cont[1:] = eq[pos[1:] - 1]
+        run = np.cumsum(~cont) - 1
+        sub = _tied_order(em, rows, run)
+        order[pos] = rows[_full_key_order(em, rows) if sub is None else sub]
     return order
 
 

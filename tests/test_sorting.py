@@ -136,3 +136,38 @@ def test_front_to_back_order_is_the_nine_key_lexsort():
                         layer=rng.integers(0, 2, n).astype(np.int32), obj=rng.integers(0, 2, n).astype(np.int32),
                         time=rng.integers(0, 3, n).astype(np.float64))
         np.testing.assert_array_equal(front_to_back_order(em), _full_order(em))
+
+
+def _em(rng, n, n_samples, depths, layers, objs, times, coverages=(0.0, 0.5, 1.0), colors=(0.0, 1.0)):
+    pick = lambda vals, size: np.asarray(vals)[rng.integers(0, len(vals), size)]
+    return EmittedSet(sample=rng.integers(0, n_samples, n).astype(np.int64), depth=pick(depths, n).astype(np.float64),
+                      coverage=pick(coverages, n).astype(np.float64),
+                      color=pick(colors, (n, 3)).astype(np.float64),
+                      layer=pick(layers, n).astype(np.int32), obj=pick(objs, n).astype(np.int32),
+                      time=pick(times, n).astype(np.float64))
+
+
+@pytest.mark.parametrize("case", ["flat", "layers", "edge_ints", "signed_zeros", "all_tied", "few_ties"])
+def test_tied_runs_order_is_the_nine_key_lexsort(case):
+    """The tied runs of equal (sample, depth) ordered by the packed (run, layer, object) key and time,
+    then coverage and colour where those tie too: the nine-key lexsort's permutation itself, on input
+    where (nearly) every fragment ties, with edge values of every key."""
+    rng = np.random.default_rng(hash(case) % (1 << 32))
+    big = np.iinfo(np.int32)
+    n = 20000
+    if case == "flat":           # one object at one depth (the accuracy report's square)
+        em = _em(rng, n, 4000, [5.0], [1], [0], rng.integers(0, 50, 60) * 0.125)
+    elif case == "layers":
+        em = _em(rng, n, 500, [1.0, 2.0], [-1, 0, 3, 4], [0, 1, 2, 7], [0.0, 0.5, 1.0])
+    elif case == "edge_ints":     # layer and object numbers at the ends of int32: the packed key cannot fit
+        em = _em(rng, n, 300, [2.0], [big.min, big.max, 0], [big.min, -1, big.max], [0.0, 1.0])
+    elif case == "signed_zeros":  # -0.0 == 0.0 for every float key, as np.lexsort has it
+        em = _em(rng, n, 200, [0.0, -0.0, 1.0], [0, 1], [0, 1], [0.0, -0.0, np.finfo(float).tiny, 1.0],
+                 coverages=(0.0, -0.0, 1.0), colors=(0.0, -0.0, 5e-324, 1e300))
+    elif case == "all_tied":      # every key equal: the input order
+        em = _em(rng, n, 1, [3.0], [2], [5], [0.25], coverages=(0.5,), colors=(0.25,))
+    else:
+        em = _em(rng, n, 20000, rng.random(50), [0, 1], [0, 1, 2], rng.random(1000))
+    np.testing.assert_array_equal(front_to_back_order(em), _full_order(em))
+    if case == "all_tied":
+        np.testing.assert_array_equal(front_to_back_order(em), np.arange(n))
