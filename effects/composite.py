@@ -159,10 +159,10 @@ def front_to_back_order(em: EmittedSet) -> np.ndarray:
     return order
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _scan(sample, coverage, color, depth, include, contribute, n_samples):
-    rgb = np.zeros((n_samples, 3))
-    alpha = np.zeros(n_samples)
+    # rgb in columns 0..2, alpha in column 3: one array, which rgba() hands on without a copy
+    out = np.zeros((n_samples, 4))
     acc = np.zeros(n_samples)          # coverage accumulated, contributing or not (holdout)
     nearest = np.full(n_samples, np.inf)
     for i in range(sample.shape[0]):
@@ -181,17 +181,17 @@ def _scan(sample, coverage, color, depth, include, contribute, n_samples):
         else:
             acc[p] += c
         if contribute[i]:
-            alpha[p] += c
-            rgb[p, 0] += c * color[i, 0]
-            rgb[p, 1] += c * color[i, 1]
-            rgb[p, 2] += c * color[i, 2]
+            out[p, 3] += c
+            out[p, 0] += c * color[i, 0]
+            out[p, 1] += c * color[i, 1]
+            out[p, 2] += c * color[i, 2]
             if nearest[p] == np.inf:
                 nearest[p] = depth[i]
     # a + (1 - a) can round to 1 + ulp; coverage never exceeds 1
     for p in range(n_samples):
-        if alpha[p] > 1.0:
-            alpha[p] = 1.0
-    return rgb, alpha, nearest
+        if out[p, 3] > 1.0:
+            out[p, 3] = 1.0
+    return out, nearest
 
 
 class Compositor:
@@ -216,7 +216,8 @@ class Compositor:
         n = self.sample.shape[0]
         inc = np.ones(n, bool) if include is None else np.ascontiguousarray(include, dtype=bool)
         con = np.ones(n, bool) if contribute is None else np.ascontiguousarray(contribute, dtype=bool)
-        return _scan(self.sample, self.coverage, self.color, self.depth, inc, con, self.n_samples)
+        out, nearest = _scan(self.sample, self.coverage, self.color, self.depth, inc, con, self.n_samples)
+        return out[:, :3], out[:, 3], nearest
 
     def layer_composite(self, layer_index: int, holdout: bool = False):
         """The composite restricted to one layer's fragments; with holdout, every other fragment in
@@ -232,6 +233,11 @@ class Compositor:
         return self._restricted(mask[self.order], holdout)
 
     def _restricted(self, mine: np.ndarray, holdout: bool):
+        if not mine.any():
+            # nothing of the subset contributes: what the scan gives (zeros, no depth) without it
+            # (most layers of a frame are empty; zeros are pages the system maps only when read)
+            out = np.zeros((self.n_samples, 4))
+            return out[:, :3], out[:, 3], np.full(self.n_samples, np.inf)
         if holdout:
             return self.composite(include=None, contribute=mine)
         return self.composite(include=mine, contribute=mine)
@@ -250,12 +256,23 @@ def over_background(rgb: np.ndarray, alpha: np.ndarray, world_color, transparent
         out[:, :3] = rgb
         out[:, 3] = alpha
     else:
-        rest = 1.0 - alpha
-        out[:, :3] = rgb + rest[:, None] * np.asarray(world_color, dtype=np.float64)
+        # rgb + (1 - alpha) * world, written in place (a + b is b + a, bit for bit)
+        np.subtract(1.0, alpha, out=out[:, 3])
+        np.multiply(out[:, 3:4], np.asarray(world_color, dtype=np.float64), out=out[:, :3])
+        out[:, :3] += rgb
         out[:, 3] = 1.0
     return out
 
 
 def rgba(rgb: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-    """(P, 4) premultiplied RGBA of a layer without background."""
+    """(P, 4) premultiplied RGBA of a layer without background: the array itself when rgb and alpha
+    are its columns (as Compositor's composites give them), else a new one."""
+    base = rgb.base
+    if (base is not None and base is alpha.base and isinstance(base, np.ndarray) and base.ndim == 2
+            and base.shape == (rgb.shape[0], 4) and base.dtype == rgb.dtype == alpha.dtype
+            and rgb.shape == (base.shape[0], 3) and rgb.strides == base.strides
+            and rgb.__array_interface__["data"][0] == base.__array_interface__["data"][0]
+            and alpha.strides == (base.strides[0],)
+            and alpha.__array_interface__["data"][0] == base.__array_interface__["data"][0] + 3 * base.itemsize):
+        return base
     return np.concatenate([rgb, alpha[:, None]], axis=1)

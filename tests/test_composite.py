@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from motion_effects.effects.composite import (CompositeError, Compositor, EmittedSet, composite,
-                                              over_background)
+                                              over_background, rgba)
 from motion_effects.effects.filter import blackman_harris, blackman_harris_filter, box_filter, pixel_filter
 from motion_effects.tao.camera import Camera, look_at, perspective_frame
 
@@ -149,3 +149,69 @@ def test_two_stage_sort_equals_the_full_key_sort():
     keys = lambda o: np.stack([em.sample[o], em.depth[o], em.layer[o], em.obj[o], em.time[o], em.coverage[o],
                                em.color[o, 0], em.color[o, 1], em.color[o, 2]], axis=1)
     assert np.array_equal(keys(two), keys(full))
+
+
+def _reference_scan(em, n_samples, include, contribute):
+    """The composite as a plain per-fragment loop in the nine-key order (the module doc's definition)."""
+    c = em.color
+    order = np.lexsort((c[:, 2], c[:, 1], c[:, 0], em.coverage, em.time, em.obj, em.layer, em.depth, em.sample))
+    rgb, alpha, acc = np.zeros((n_samples, 3)), np.zeros(n_samples), np.zeros(n_samples)
+    near = np.full(n_samples, np.inf)
+    for i in order:
+        if not include[i]:
+            continue
+        p = em.sample[i]
+        room = 1.0 - acc[p]
+        cov = em.coverage[i]
+        if room <= 0.0 or cov <= 0.0:
+            continue
+        if cov >= room:
+            cov, acc[p] = room, 1.0
+        else:
+            acc[p] += cov
+        if contribute[i]:
+            alpha[p] += cov
+            rgb[p] += cov * em.color[i]
+            if near[p] == np.inf:
+                near[p] = em.depth[i]
+    return rgb, np.minimum(alpha, 1.0), near
+
+
+@pytest.mark.parametrize("holdout", [False, True])
+def test_layer_composites_and_rgba_equal_the_reference(holdout):
+    """Every layer's composite (the empty ones without a scan) and its RGBA plane (the scan's own
+    array, no copy) equal the per-fragment loop, bit for bit; an empty layer is zeros with no depth."""
+    rng = np.random.default_rng(21)
+    n, n_samples = 4000, 300
+    em = _set(rng.integers(0, n_samples, n), np.round(rng.random(n) * 4) / 4, np.round(rng.random(n), 1),
+              rng.random((n, 3)), layer=rng.choice([0, 2], n), obj=rng.integers(0, 3, n), time=rng.random(n))
+    comp = Compositor(em, n_samples)
+    for li in (0, 1, 2):
+        mine = em.layer == li
+        want = _reference_scan(em, n_samples, np.ones(n, bool) if holdout else mine, mine)
+        rgb, alpha, near = comp.layer_composite(li, holdout=holdout)
+        np.testing.assert_array_equal(rgb, want[0])
+        np.testing.assert_array_equal(alpha, want[1])
+        np.testing.assert_array_equal(near, want[2])
+        plane = rgba(rgb, alpha)
+        np.testing.assert_array_equal(plane, np.concatenate([want[0], want[1][:, None]], axis=1))
+        assert plane.shape == (n_samples, 4)
+        if li == 1:
+            assert not plane.any() and np.isinf(near).all()
+    # arrays that are not one array's columns are copied side by side
+    a, b = rng.random((5, 3)), rng.random(5)
+    np.testing.assert_array_equal(rgba(a, b), np.concatenate([a, b[:, None]], axis=1))
+    four = rng.random((5, 4))
+    np.testing.assert_array_equal(rgba(four[:, 1:], four[:, 0]), np.concatenate([four[:, 1:], four[:, :1]], axis=1))
+
+
+def test_over_background_is_rgb_plus_remaining_coverage_times_world():
+    rng = np.random.default_rng(4)
+    rgb, alpha = rng.random((1000, 3)), rng.random(1000)
+    alpha[:3] = (0.0, 1.0, 0.5)
+    world = (0.05, 0.25, 3.0)
+    got = over_background(rgb, alpha, world, transparent=False)
+    np.testing.assert_array_equal(got[:, :3], rgb + (1.0 - alpha)[:, None] * np.asarray(world))
+    np.testing.assert_array_equal(got[:, 3], 1.0)
+    got = over_background(rgb, alpha, world, transparent=True)
+    np.testing.assert_array_equal(got, np.concatenate([rgb, alpha[:, None]], axis=1))
