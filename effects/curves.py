@@ -74,6 +74,13 @@ def antiderivative(points, x) -> np.ndarray:
     xs, ys = p[:, 0], p[:, 1]
     if p.shape[0] == 1:
         return (x - xs[0]) * ys[0]
+    if p.shape[0] == 2:
+        return _antiderivative_one_piece(p, x)
+    return _antiderivative_pieces(p, x)
+
+
+def _antiderivative_pieces(p: np.ndarray, x: np.ndarray) -> np.ndarray:
+    xs, ys = p[:, 0], p[:, 1]
     cum = _cumulative(p)
     i = np.clip(np.searchsorted(xs, x, side="right") - 1, 0, len(xs) - 2)
     x0, x1, y0, y1 = xs[i], xs[i + 1], ys[i], ys[i + 1]
@@ -85,6 +92,24 @@ def antiderivative(points, x) -> np.ndarray:
     left = (x - xs[0]) * ys[0]
     right = cum[-1] + (x - xs[-1]) * ys[-1]
     return np.where(x < xs[0], left, np.where(x > xs[-1], right, inside))
+
+
+def _antiderivative_one_piece(p: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """_antiderivative_pieces for a curve of two control points (the BOX, RAMP and FADE presets): every
+    x lies on piece 0, so the piece's ends are scalars, not gathered per x; the same operations in the
+    same order, so the same bits (tests/test_effects.py)."""
+    x0, x1, y0, y1 = p[0, 0], p[1, 0], p[0, 1], p[1, 1]
+    cum = _cumulative(p)
+    width = x1 - x0
+    xc = np.clip(x, x0, x1)
+    if width > 0:
+        yx = y0 + (y1 - y0) * (xc - x0) / width
+    else:
+        yx = np.full(np.shape(xc), y1)
+    inside = cum[0] + (xc - x0) * (y0 + yx) * 0.5
+    left = (x - x0) * y0
+    right = cum[-1] + (x - x1) * y1
+    return np.where(x < x0, left, np.where(x > x1, right, inside))
 
 
 def integrate(points, x0, x1) -> np.ndarray:

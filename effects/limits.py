@@ -409,30 +409,70 @@ def check_object(obj_name: str, effects, windows, motion, camera, settings, chun
 
 
 _TRIM = None        # glibc's malloc_trim, False where there is none (resolved on first use)
+_INFO = None        # glibc's mallinfo2 (2.33 and later), False where there is none
+
+# the heap's free bytes below which a trim is skipped: giving back a few tens of MiB costs more than it
+# saves (the trim walks the heap, ~5 ms, and the next band faults the pages in again), and at most
+# this much stays mapped beyond the renderer's arrays
+TRIM_MIN_FREE = 96 << 20
 
 
-def release_freed_memory() -> bool:
+def _resolve_libc():
+    """Look up malloc_trim and mallinfo2 once; assigned together at the end (two bands' threads may
+    race here: both find the same functions)."""
+    global _TRIM, _INFO
+    trim = info = False
+    try:
+        import ctypes
+        import ctypes.util
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        trim = libc.malloc_trim
+        trim.argtypes = [ctypes.c_size_t]
+        trim.restype = ctypes.c_int
+    except (OSError, AttributeError):
+        trim = False
+    if trim:
+        try:
+            class _MallInfo2(ctypes.Structure):
+                _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks", "hblkhd",
+                                                                  "usmblks", "fsmblks", "uordblks", "fordblks",
+                                                                  "keepcost")]
+            info = libc.mallinfo2
+            info.argtypes = []
+            info.restype = _MallInfo2
+        except AttributeError:
+            info = False
+    _INFO, _TRIM = info, trim
+
+
+def heap_free_bytes() -> int | None:
+    """The bytes the C allocator holds free in its heaps (glibc mallinfo2's fordblks, all arenas), or
+    None where that cannot be asked (another C library, glibc before 2.33)."""
+    if _TRIM is None:
+        _resolve_libc()
+    if not _INFO:
+        return None
+    return int(_INFO().fordblks)
+
+
+def release_freed_memory(min_free: int = TRIM_MIN_FREE) -> bool:
     """Give the memory the C allocator holds free back to the system (glibc malloc_trim(0)); True
-    when that was done, False on a C library without it (macOS, Windows: nothing to do there).
+    when that was done, False on a C library without it (macOS, Windows: nothing to do there) or when
+    the heaps hold less than min_free bytes free (heap_free_bytes; unknown: trimmed).
 
     glibc raises its mmap threshold to the size of each large block freed (up to 32 MiB), so after
     the first band most of a band's temporaries come from the heap, and what a band frees stays
     mapped: without a trim between bands the process kept about 0.7 GiB more than the renderer's
-    arrays on the issue-18 ball at 1920x1080, 4 spp (docs/PERFORMANCE.md)."""
-    global _TRIM
+    arrays on the issue-18 ball at 1920x1080, 4 spp (docs/PERFORMANCE.md).  A small render frees
+    less than TRIM_MIN_FREE (about 50 MiB on the accuracy report's square at 16 spp): its two trims
+    took 8 ms of a 0.3 s render, and it keeps those pages for the next render instead."""
     if _TRIM is None:
-        _TRIM = False
-        try:
-            import ctypes
-            import ctypes.util
-            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-            fn = libc.malloc_trim
-            fn.argtypes = [ctypes.c_size_t]
-            fn.restype = ctypes.c_int
-            _TRIM = fn
-        except (OSError, AttributeError):
-            pass
+        _resolve_libc()
     if not _TRIM:
         return False
+    if min_free > 0:
+        free = heap_free_bytes()
+        if free is not None and free < min_free:
+            return False
     _TRIM(0)
     return True

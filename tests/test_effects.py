@@ -178,6 +178,27 @@ def test_curve_integral_is_exact_for_piecewise_linear():
     assert curves.evaluate(((0.0, 0.0), (1.0, 1.0)), 0.25, smooth=True) == pytest.approx(0.15625)
 
 
+@pytest.mark.parametrize("pts", [curves.PRESETS["BOX"], curves.PRESETS["RAMP"], curves.PRESETS["FADE_OUT"],
+                                 ((0.25, -1.5), (0.75, 3.0)), ((0.5, 2.0), (0.5, 1.0)), ((-2.0, 0.0), (0.0, 0.0))])
+def test_two_point_antiderivative_is_the_general_formula(pts):
+    """The one-piece path (scalar piece ends) gives the general formula's bits, for x inside, at and
+    beyond the ends, at a step (zero-width piece), for any shape of x (0-d included); and exact values."""
+    p = curves.as_points(pts)
+    rng = np.random.default_rng(2)
+    x = np.concatenate([rng.random(5000) * 3.0 - 1.0, p[:, 0], np.nextafter(p[:, 0], -np.inf),
+                        np.nextafter(p[:, 0], np.inf), [0.0, -0.0, 1.0, 1e300, -1e300]])
+    got = curves.antiderivative(p, x)
+    np.testing.assert_array_equal(got, curves._antiderivative_pieces(p, x))
+    grid = x.reshape(-1, 1)[: 5000].reshape(50, 100)
+    np.testing.assert_array_equal(curves.antiderivative(p, grid), curves._antiderivative_pieces(p, grid))
+    for v in (0.3, p[0, 0], p[1, 0] + 1.0):
+        assert curves.antiderivative(p, v) == curves._antiderivative_pieces(p, np.float64(v))
+        assert np.ndim(curves.antiderivative(p, v)) == 0
+    assert curves.integrate(curves.preset("BOX"), 0.25, 0.75) == 0.5
+    assert curves.integrate(curves.preset("RAMP"), 0.5, 1.0) == 0.75
+    assert curves.antiderivative(curves.preset("BOX"), -0.5) == -0.5    # constant extension to the left
+
+
 # ------------------------------------------------------------------------------------------------
 # Motion blur
 

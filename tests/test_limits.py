@@ -298,3 +298,26 @@ def test_release_freed_memory_gives_a_freed_heap_back():
     after = _rss_bytes()
     assert held - after >= 120 << 20, (before >> 20, held >> 20, after >> 20)
     del pin
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="needs Linux's /proc to read the resident size")
+def test_release_freed_memory_skips_a_heap_with_little_free():
+    """Below min_free free bytes in the heaps nothing is trimmed (and the freed blocks stay resident);
+    at or above it the trim runs."""
+    from motion_effects.effects.limits import heap_free_bytes, release_freed_memory
+    free = heap_free_bytes()
+    if free is None:
+        pytest.skip("the C library cannot report its free heap bytes (glibc < 2.33 or not glibc)")
+    big = np.ones(16 << 17)
+    del big
+    blocks = [np.ones(1 << 17) for _ in range(64)]      # 64 MiB from the heap
+    pin = np.ones(1 << 17)
+    del blocks
+    free = heap_free_bytes()
+    assert free >= 60 << 20
+    held = _rss_bytes()
+    assert release_freed_memory(min_free=free + (1 << 30)) is False
+    assert held - _rss_bytes() < 16 << 20            # still resident
+    assert release_freed_memory(min_free=free) is True
+    assert held - _rss_bytes() >= 48 << 20
+    del pin
