@@ -620,6 +620,8 @@ def write_markdown(res, path):
     a(f"- numpy baseline (sort of 2M floats, median of 5): {res['baseline_start'] * 1e3:.1f} ms at the start, "
       f"{res['baseline_end'] * 1e3:.1f} ms at the end (a larger end value means the shared machine got busier)")
     a(f"- report run time: {res['report_seconds'] / 60:.1f} min; Blender {res.get('blender', '?')}")
+    if res.get("plots_skipped"):
+        a(f"- {res['plots_skipped']} (they show an earlier run)")
     a("- times are medians of several runs; ours = `effects.render.render()` on a SceneSnapshot "
       "(no depsgraph read); Cycles = `bpy.ops.render.render()` wall time in the same process (scene sync, BVH and "
       "EXR write included: that is what a user waits for).")
@@ -908,6 +910,9 @@ def main(argv=None):
     if args.merge:
         old = json.loads(pathlib.Path(args.merge).read_text())
         old.update({k: v for k, v in res.items() if k not in ("machine", "baseline_start")})
+        # the machine line keeps the earlier run's and says which sections this run re-measured, where
+        old["machine"] = (f"{old.get('machine', '?')}; the {', '.join(args.only or ['all'])} section(s) re-measured "
+                          f"on {time.strftime('%Y-%m-%d', time.gmtime())} on {res['machine']}")
         res = old
     from motion_effects.tao._numba import thread_count
     res["numba_threads"] = thread_count()
@@ -940,8 +945,15 @@ def main(argv=None):
 
 def finish(res, out):
     summarize(res)
+    try:
+        import matplotlib  # noqa: F401
+        res.pop("plots_skipped", None)
+    except ImportError:
+        # the plots are optional (matplotlib is not a test or CI dependency): the tables are written
+        res["plots_skipped"] = "the plots (accuracy_*.png) were not redrawn: matplotlib is not installed"
+        log(f"{res['plots_skipped']} (pip install matplotlib to draw them)")
     for key, title in TITLES.items():
-        if res.get(key):
+        if res.get(key) and "plots_skipped" not in res:
             plot(res[key], out / f"accuracy_{key}.png", title)
     (out / "accuracy_results.json").write_text(json.dumps(res, indent=1, default=float))
     write_markdown(res, out / "ACCURACY.md")
