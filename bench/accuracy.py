@@ -900,6 +900,7 @@ def main(argv=None):
     out = pathlib.Path(args.out)
     if args.from_json:
         res = json.loads(pathlib.Path(args.from_json).read_text())
+        out.mkdir(parents=True, exist_ok=True)
         finish(res, out)
         return
     cfg = CONFIGS["quick" if args.quick else "full"]

@@ -234,10 +234,13 @@ class Compositor:
 
     def _restricted(self, mine: np.ndarray, holdout: bool):
         if not mine.any():
-            # nothing of the subset contributes: what the scan gives (zeros, no depth) without it
-            # (most layers of a frame are empty; zeros are pages the system maps only when read)
-            out = np.zeros((self.n_samples, 4))
-            return out[:, :3], out[:, 3], np.full(self.n_samples, np.inf)
+            # nothing of the subset contributes: what the scan gives (zeros, no depth) without it.
+            # Most layers of a frame are empty: their zeros are read-only broadcasts of one value,
+            # no memory (reading even never-written pages of np.zeros faults each of them in: 2-10 ms
+            # per (P, 4) layer on the square at 16 spp), and rgba() keeps them so
+            n = self.n_samples
+            return (np.broadcast_to(np.zeros(3), (n, 3)), np.broadcast_to(np.zeros(1), (n,)),
+                    np.full(n, np.inf))
         if holdout:
             return self.composite(include=None, contribute=mine)
         return self.composite(include=mine, contribute=mine)
@@ -256,17 +259,31 @@ def over_background(rgb: np.ndarray, alpha: np.ndarray, world_color, transparent
         out[:, :3] = rgb
         out[:, 3] = alpha
     else:
-        # rgb + (1 - alpha) * world, written in place (a + b is b + a, bit for bit)
-        np.subtract(1.0, alpha, out=out[:, 3])
-        np.multiply(out[:, 3:4], np.asarray(world_color, dtype=np.float64), out=out[:, :3])
-        out[:, :3] += rgb
-        out[:, 3] = 1.0
+        # rgb + (1 - alpha) * world: numpy's (P, 3) broadcasts run an inner loop of 3; one compiled
+        # pass does the same operations in the same order (the same bits)
+        _over(np.asarray(rgb, dtype=np.float64), np.asarray(alpha, dtype=np.float64),
+              np.ascontiguousarray(np.broadcast_to(np.asarray(world_color, dtype=np.float64), (3,))), out)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _over(rgb, alpha, world, out):
+    for p in range(out.shape[0]):
+        rest = 1.0 - alpha[p]
+        for c in range(3):
+            out[p, c] = rgb[p, c] + rest * world[c]
+        out[p, 3] = 1.0
 
 
 def rgba(rgb: np.ndarray, alpha: np.ndarray) -> np.ndarray:
     """(P, 4) premultiplied RGBA of a layer without background: the array itself when rgb and alpha
-    are its columns (as Compositor's composites give them), else a new one."""
+    are its columns (as Compositor's composites give them), a read-only broadcast of one row when both
+    are constant broadcasts (an empty layer's zeros), else a new array."""
+    if rgb.ndim == 2 and rgb.shape[0] and rgb.strides[0] == 0 and alpha.strides == (0,) \
+            and alpha.shape == rgb.shape[:1] and rgb.dtype == alpha.dtype:
+        # every row the same (an empty layer's broadcast zeros): a broadcast of the one row they hold
+        row = np.concatenate([rgb[0], alpha[:1]])
+        return np.broadcast_to(row, (rgb.shape[0], rgb.shape[1] + 1))
     base = rgb.base
     if (base is not None and base is alpha.base and isinstance(base, np.ndarray) and base.ndim == 2
             and base.shape == (rgb.shape[0], 4) and base.dtype == rgb.dtype == alpha.dtype

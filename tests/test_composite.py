@@ -196,8 +196,9 @@ def test_layer_composites_and_rgba_equal_the_reference(holdout):
         plane = rgba(rgb, alpha)
         np.testing.assert_array_equal(plane, np.concatenate([want[0], want[1][:, None]], axis=1))
         assert plane.shape == (n_samples, 4)
-        if li == 1:
+        if li == 1:      # empty: a read-only broadcast of zeros, no memory
             assert not plane.any() and np.isinf(near).all()
+            assert plane.strides[0] == 0 and not plane.flags.writeable
     # arrays that are not one array's columns are copied side by side
     a, b = rng.random((5, 3)), rng.random(5)
     np.testing.assert_array_equal(rgba(a, b), np.concatenate([a, b[:, None]], axis=1))
@@ -213,5 +214,11 @@ def test_over_background_is_rgb_plus_remaining_coverage_times_world():
     got = over_background(rgb, alpha, world, transparent=False)
     np.testing.assert_array_equal(got[:, :3], rgb + (1.0 - alpha)[:, None] * np.asarray(world))
     np.testing.assert_array_equal(got[:, 3], 1.0)
+    for w in (0.5, [0.5]):      # a grey world colour broadcasts as numpy does
+        np.testing.assert_array_equal(over_background(rgb, alpha, w, transparent=False)[:, :3],
+                                      rgb + (1.0 - alpha)[:, None] * np.asarray(w))
+    view = np.concatenate([rgb, alpha[:, None]], axis=1)       # the scan's columns
+    np.testing.assert_array_equal(over_background(view[:, :3], view[:, 3], world, transparent=False)[:, :3],
+                                  rgb + (1.0 - alpha)[:, None] * np.asarray(world))
     got = over_background(rgb, alpha, world, transparent=True)
     np.testing.assert_array_equal(got, np.concatenate([rgb, alpha[:, None]], axis=1))
