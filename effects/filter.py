@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..tao._numba import njit, prange
+from ..tao._numba import njit, prange, serial_below
 
 _BH = (0.35875, 0.48829, 0.14128, 0.01168)
 
@@ -127,7 +127,8 @@ def blackman_harris_filter(values: np.ndarray, camera, width: float, positions: 
     if s0:
         # rows counted from s0: subtracting a whole number of rows is exact, and so is every weight
         pos = pos - np.array([0.0, float(s0)])
-    num, den = _splat(vals, pos, h, w, float(width), reach)
+    with serial_below(vals.shape[0]):
+        num, den = _splat(vals, pos, h, w, float(width), reach)
     num, den = num[(o0 - s0) * w:(o1 - s0) * w], den[(o0 - s0) * w:(o1 - s0) * w]
     out = np.empty_like(num)
     has = den > 0

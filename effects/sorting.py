@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..tao._numba import njit, prange
+from ..tao._numba import njit, prange, serial_below
 
 # groups up to this size are sorted by insertion, larger ones by a merge sort
 _INSERTION = 24
@@ -90,7 +90,8 @@ def lex_order(major: np.ndarray, minor: np.ndarray) -> np.ndarray:
         order = np.argsort(major, kind="stable").astype(np.int64)
         s = major[order]
         starts = np.concatenate([[0], np.flatnonzero(s[1:] != s[:-1]) + 1, [n]]).astype(np.int64)
-    _sort_runs(order, minor, starts)
+    with serial_below(n):
+        _sort_runs(order, minor, starts)
     return order
 
 

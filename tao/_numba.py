@@ -235,3 +235,36 @@ def difference_of_products(a, b, c, d):
 
 def thread_count() -> int:
     return int(numba.get_num_threads())
+
+
+# work (array elements a pass visits) below which a parallel region is run on the calling thread alone:
+# handing a region to the other worker thread costs a wake-up, tens of microseconds on an idle machine
+# but a scheduler time slice on a busy one (median 6 ms per region at load 4 on 2 cores), more than a
+# pass over a small render's ~10^5 elements takes on one core
+SERIAL_WORK = 1 << 18
+
+
+class serial_below:
+    """Context manager: while `work` < limit, numba's parallel regions entered by this thread run
+    with one thread (numba.set_num_threads is per calling thread: other threads keep theirs).  The
+    compiled passes give the same bits for any number of threads, so only the time changes."""
+
+    __slots__ = ("_serial", "_prev")
+
+    def __init__(self, work: int, limit: int = SERIAL_WORK):
+        self._serial = int(work) < limit
+        self._prev = None
+
+    def __enter__(self):
+        if self._serial:
+            prev = int(numba.get_num_threads())
+            if prev > 1:
+                self._prev = prev
+                numba.set_num_threads(1)
+        return self
+
+    def __exit__(self, *exc):
+        if self._prev is not None:
+            numba.set_num_threads(self._prev)
+            self._prev = None
+        return False

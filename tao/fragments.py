@@ -667,7 +667,17 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
     still took part in visibility, so the others are cut and marked as without it.
 
     max_bytes: the fragments' memory limit (None: only MAX_FRAGMENTS); the exact count is known
-    before anything is allocated, and more raises FragmentBudgetError."""
+    before anything is allocated, and more raises FragmentBudgetError.
+
+    A small call (fewer segments than tao._numba.SERIAL_WORK) runs its compiled passes on the calling
+    thread alone (serial_below): the same fragments."""
+    from ._numba import serial_below
+    with serial_below(len(segments) if rows is None else np.shape(rows)[0]):
+        return _make_fragments(segments, motions, camera, dt, windows, rows, attributes, max_bytes, spans, adapt,
+                               grid)
+
+
+def _make_fragments(segments, motions, camera, dt, windows, rows, attributes, max_bytes, spans, adapt, grid):
     want = _wanted(attributes)
     dt = float(dt)
     if not (np.isfinite(dt) and dt > 0.0):

@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from .._numba import serial_below
 from ..camera import Camera
 from ..motion import MotionData, edges_of
 from ..sampling import merge_windows
@@ -180,8 +181,10 @@ class _Prepared:
         self.width, self.height, self.spp = camera.width, camera.height, camera.samples
         self.per_int = np.zeros(self.ints.shape[0], np.int64)
         if self.ints.shape[0]:
-            _interval_tests(self.H, self.w, self.faces, self.ints, self.ortho, self.near, self.frame,
-                            self.width, self.height, self.spp, self.per_int)
+            # a small object's set-up on this thread alone (serial_below; the same counts)
+            with serial_below(self.ints.shape[0] * self.faces.shape[0]):
+                _interval_tests(self.H, self.w, self.faces, self.ints, self.ortho, self.near, self.frame,
+                                self.width, self.height, self.spp, self.per_int)
 
     def clip_for(self, windows):
         """_clip_ranges of the merged `windows` inside self.windows, made once per preparation (a
@@ -259,7 +262,8 @@ def _chunk_coeffs(prep, g0, n_int):
     N1 = np.empty((ne, n_int, 3))
     N2 = np.empty((ne, n_int, 3))
     tie = np.empty((ne, n_int), np.int64)
-    _edge_coeffs(prep.H, prep.edges, g0, n_int, Ns, N1, N2, tie)
+    with serial_below(ne * n_int):
+        _edge_coeffs(prep.H, prep.edges, g0, n_int, Ns, N1, N2, tie)
     return Ns, N1, N2, tie
 
 
@@ -500,8 +504,9 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                 chunk_key = (g0, n_int, f0, nf)
                 Ns, N1, N2, tie = _chunk_coeffs(prep, g0, n_int)
                 all_boxes = np.empty((n_int * nf, 5), np.int64)
-                _chunk_boxes(prep.H, prep.w, prep.faces, g0, n_int, f0, nf, prep.clip[0], prep.ortho, prep.near,
-                             prep.frame, width, height, all_boxes)
+                with serial_below(n_int * nf):
+                    _chunk_boxes(prep.H, prep.w, prep.faces, g0, n_int, f0, nf, prep.clip[0], prep.ortho,
+                                 prep.near, prep.frame, width, height, all_boxes)
                 scratch = None
             if rect is None:
                 boxes = all_boxes
