@@ -245,14 +245,15 @@ SERIAL_WORK = 1 << 18
 
 
 class serial_below:
-    """Context manager: while `work` < limit, numba's parallel regions entered by this thread run
+    """Context manager: while `work` < limit (default SERIAL_WORK, read at each use), numba's parallel
+    regions entered by this thread run
     with one thread (numba.set_num_threads is per calling thread: other threads keep theirs).  The
     compiled passes give the same bits for any number of threads, so only the time changes."""
 
     __slots__ = ("_serial", "_prev")
 
-    def __init__(self, work: int, limit: int = SERIAL_WORK):
-        self._serial = int(work) < limit
+    def __init__(self, work: int, limit: int | None = None):
+        self._serial = int(work) < (SERIAL_WORK if limit is None else limit)
         self._prev = None
 
     def __enter__(self):

@@ -609,22 +609,59 @@ def test_reading_a_skipped_attribute_fails_clearly():
         make_fragments(segments(SQUARE_SEGS), [m], cam, 0.1, attributes={"depth"})
 
 
-def test_visibility_does_not_depend_on_the_thread_count(ball_fragments):
-    """The counting sort runs one histogram per thread chunk; one chunk must give the same bits."""
+def test_visibility_does_not_depend_on_the_thread_count(ball_fragments, monkeypatch):
+    """The counting sort runs one histogram per thread chunk; one chunk must give the same bits.  The
+    fixture is small enough to run on one thread (serial_below): SERIAL_WORK = 0 makes it parallel."""
+    from dataclasses import fields
+
+    from motion_effects.tao import _numba
     from motion_effects.tao._numba import numba
     seg, m, camera, windows, fr = ball_fragments
     assert numba.get_num_threads() > 1 or numba.config.NUMBA_NUM_THREADS == 1
+    assert len(seg) < _numba.SERIAL_WORK
+    monkeypatch.setattr(_numba, "SERIAL_WORK", 0)
+    par = make_fragments(seg, [m], camera, 0.1, windows=windows)
     before = numba.get_num_threads()
     try:
         numba.set_num_threads(1)
         one = make_fragments(seg, [m], camera, 0.1, windows=windows)
-        again = fr.take(np.arange(len(fr)))
+        again = par.take(np.arange(len(par)))
         mark_visible(again)
     finally:
         numba.set_num_threads(before)
-    np.testing.assert_array_equal(one.visible, fr.visible)
-    np.testing.assert_array_equal(again.visible, fr.visible)
-    np.testing.assert_array_equal(_bits(one.bary), _bits(fr.bary))
+    np.testing.assert_array_equal(one.visible, par.visible)
+    np.testing.assert_array_equal(again.visible, par.visible)
+    for f in fields(Fragments):
+        if isinstance(getattr(fr, f.name), np.ndarray):
+            np.testing.assert_array_equal(_bits(getattr(one, f.name)), _bits(getattr(par, f.name)), err_msg=f.name)
+            np.testing.assert_array_equal(_bits(getattr(fr, f.name)), _bits(getattr(par, f.name)), err_msg=f.name)
+
+
+def test_serial_below_sets_one_thread_for_small_work_only_on_this_thread():
+    import threading
+    from motion_effects.tao._numba import SERIAL_WORK, numba, serial_below
+    before = numba.get_num_threads()
+    if before < 2:
+        pytest.skip("numba runs with one thread here")
+    seen = []
+    with serial_below(SERIAL_WORK - 1):
+        assert numba.get_num_threads() == 1
+        th = threading.Thread(target=lambda: seen.append(numba.get_num_threads()))
+        th.start()
+        th.join()
+        with serial_below(0):       # nested: stays one, and the outer restores
+            assert numba.get_num_threads() == 1
+        assert numba.get_num_threads() == 1
+    assert numba.get_num_threads() == before
+    assert seen == [before]                   # another thread keeps its count
+    with serial_below(SERIAL_WORK):
+        assert numba.get_num_threads() == before
+    with serial_below(5, limit=5):
+        assert numba.get_num_threads() == before
+    with pytest.raises(RuntimeError):
+        with serial_below(1):
+            raise RuntimeError("restored on an error too")
+    assert numba.get_num_threads() == before
 
 
 def test_make_fragments_refuses_more_than_max_bytes():

@@ -581,3 +581,23 @@ def test_first_render_in_a_process_says_the_kernel_may_compile():
     assert "ready before False" in lines
     assert "run 1 True True" in lines and "run 2 False True" in lines
     assert "ready after True" in lines
+
+
+@pytest.mark.parametrize("filt", ["BOX", "BLACKMAN_HARRIS"])
+def test_small_passes_on_one_thread_give_the_parallel_image(monkeypatch, filt):
+    """tao._numba.serial_below runs a small render's compiled passes on the calling thread: every layer
+    equals the render with every pass parallel (SERIAL_WORK = 0), bit for bit."""
+    from motion_effects.bench import scenes
+    from motion_effects.tao import _numba
+    sc = scenes.square_fast_comparison()
+
+    def run():
+        return render(scenes.comparison_snapshot(sc, 40, 30, spp=4, tao_samples=3, dt=0.1, filt=filt),
+                      dtype=np.float64)
+    serial = run()
+    monkeypatch.setattr(_numba, "SERIAL_WORK", 0)
+    parallel = run()
+    assert set(serial) == set(parallel)
+    assert serial["Combined"][..., 3].max() > 0
+    for name in serial:
+        assert np.array_equal(serial[name], parallel[name]), name
