@@ -910,7 +910,7 @@ def main(argv=None):
     res = {"machine": machine(), "config": "quick" if args.quick else "full", "baseline_start": baseline_seconds()}
     if args.merge:
         old = json.loads(pathlib.Path(args.merge).read_text())
-        old.update({k: v for k, v in res.items() if k not in ("machine", "baseline_start")})
+        old.update({k: v for k, v in res.items() if k != "machine"})     # this run's numpy baselines
         # the machine line keeps the earlier run's and says which sections this run re-measured, where
         old["machine"] = (f"{old.get('machine', '?')}; the {', '.join(args.only or ['all'])} section(s) re-measured "
                           f"on {time.strftime('%Y-%m-%d', time.gmtime())} on {res['machine']}")
