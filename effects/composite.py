@@ -238,9 +238,10 @@ class Compositor:
             # Most layers of a frame are empty: their zeros are read-only broadcasts of one value,
             # no memory (reading even never-written pages of np.zeros faults each of them in: 2-10 ms
             # per (P, 4) layer on the square at 16 spp), and rgba() keeps them so
+            # (strides all 0: numpy's any() then runs one inner loop over them, 0.5 ms, not 2 ms)
             n = self.n_samples
-            return (np.broadcast_to(np.zeros(3), (n, 3)), np.broadcast_to(np.zeros(1), (n,)),
-                    np.full(n, np.inf))
+            zero = np.float64(0.0)
+            return np.broadcast_to(zero, (n, 3)), np.broadcast_to(zero, (n,)), np.full(n, np.inf)
         if holdout:
             return self.composite(include=None, contribute=mine)
         return self.composite(include=mine, contribute=mine)
@@ -283,7 +284,10 @@ def rgba(rgb: np.ndarray, alpha: np.ndarray) -> np.ndarray:
             and alpha.shape == rgb.shape[:1] and rgb.dtype == alpha.dtype:
         # every row the same (an empty layer's broadcast zeros): a broadcast of the one row they hold
         row = np.concatenate([rgb[0], alpha[:1]])
-        return np.broadcast_to(row, (rgb.shape[0], rgb.shape[1] + 1))
+        shape = (rgb.shape[0], rgb.shape[1] + 1)
+        if np.all(row.view(np.int64) == row[:1].view(np.int64)):
+            return np.broadcast_to(row[0], shape)       # one value, bit for bit: strides all 0
+        return np.broadcast_to(row, shape)
     base = rgb.base
     if (base is not None and base is alpha.base and isinstance(base, np.ndarray) and base.ndim == 2
             and base.shape == (rgb.shape[0], 4) and base.dtype == rgb.dtype == alpha.dtype

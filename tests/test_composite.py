@@ -198,7 +198,16 @@ def test_layer_composites_and_rgba_equal_the_reference(holdout):
         assert plane.shape == (n_samples, 4)
         if li == 1:      # empty: a read-only broadcast of zeros, no memory
             assert not plane.any() and np.isinf(near).all()
-            assert plane.strides[0] == 0 and not plane.flags.writeable
+            assert plane.strides == (0, 0) and not plane.flags.writeable
+    # constant columns stay a broadcast: of the one value, or of the row when its values differ
+    n = 7
+    one = rgba(np.broadcast_to(np.float64(-0.0), (n, 3)), np.broadcast_to(np.float64(-0.0), (n,)))
+    assert one.strides == (0, 0) and np.signbit(one).all() and one.shape == (n, 4)
+    mixed = rgba(np.broadcast_to(np.float64(0.0), (n, 3)), np.broadcast_to(np.float64(-0.0), (n,)))
+    assert mixed.strides == (0, 8)
+    np.testing.assert_array_equal(np.signbit(mixed), np.tile([False, False, False, True], (n, 1)))
+    row = rgba(np.broadcast_to(np.array([1.0, 2.0, 3.0]), (n, 3)), np.broadcast_to(np.float64(0.5), (n,)))
+    np.testing.assert_array_equal(row, np.tile([1.0, 2.0, 3.0, 0.5], (n, 1)))
     # arrays that are not one array's columns are copied side by side
     a, b = rng.random((5, 3)), rng.random(5)
     np.testing.assert_array_equal(rgba(a, b), np.concatenate([a, b[:, None]], axis=1))
