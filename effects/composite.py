@@ -207,16 +207,26 @@ class Compositor:
         self.depth = np.ascontiguousarray(emitted.depth[order], dtype=np.float64)
         self.layer = emitted.layer[order]
         self.order = order
+        self._full = None       # the composite of every fragment (scan array, nearest), made once
 
     def composite(self, include: np.ndarray | None = None, contribute: np.ndarray | None = None):
         """(rgb (P, 3) premultiplied, alpha (P,), nearest depth (P,) with inf where nothing).
 
         include: rows taking part (default all).  contribute: rows whose colour and alpha count;
-        included rows that do not contribute still take up coverage (a holdout)."""
+        included rows that do not contribute still take up coverage (a holdout).  The composite of
+        every fragment (both None) is made once and shared, read-only: a layer that holds every
+        fragment (one effect type in the frame) is the same scan."""
+        if include is None and contribute is None and self._full is not None:
+            out, nearest = self._full
+            return out[:, :3], out[:, 3], nearest
         n = self.sample.shape[0]
         inc = np.ones(n, bool) if include is None else np.ascontiguousarray(include, dtype=bool)
         con = np.ones(n, bool) if contribute is None else np.ascontiguousarray(contribute, dtype=bool)
         out, nearest = _scan(self.sample, self.coverage, self.color, self.depth, inc, con, self.n_samples)
+        if include is None and contribute is None:
+            out.flags.writeable = False
+            nearest.flags.writeable = False
+            self._full = (out, nearest)
         return out[:, :3], out[:, 3], nearest
 
     def layer_composite(self, layer_index: int, holdout: bool = False):
@@ -242,6 +252,8 @@ class Compositor:
             n = self.n_samples
             zero = np.float64(0.0)
             return np.broadcast_to(zero, (n, 3)), np.broadcast_to(zero, (n,)), np.full(n, np.inf)
+        if mine.all():
+            return self.composite()     # every fragment is the subset's: the full composite, held out or not
         if holdout:
             return self.composite(include=None, contribute=mine)
         return self.composite(include=mine, contribute=mine)

@@ -199,6 +199,13 @@ def test_layer_composites_and_rgba_equal_the_reference(holdout):
         if li == 1:      # empty: a read-only broadcast of zeros, no memory
             assert not plane.any() and np.isinf(near).all()
             assert plane.strides == (0, 0) and not plane.flags.writeable
+    # a subset holding every fragment is the full composite's scan itself (made once, read-only)
+    full = comp.composite()
+    every = comp.subset_composite(np.ones(n, bool), holdout=holdout)
+    assert every[0].base is full[0].base and not full[0].flags.writeable
+    want = _reference_scan(em, n_samples, np.ones(n, bool), np.ones(n, bool))
+    for got, exp in zip(every, want):
+        np.testing.assert_array_equal(got, exp)
     # constant columns stay a broadcast: of the one value, or of the row when its values differ
     n = 7
     one = rgba(np.broadcast_to(np.float64(-0.0), (n, 3)), np.broadcast_to(np.float64(-0.0), (n,)))
