@@ -297,7 +297,7 @@ def rgba(rgb: np.ndarray, alpha: np.ndarray) -> np.ndarray:
         # every row the same (an empty layer's broadcast zeros): a broadcast of the one row they hold
         row = np.concatenate([rgb[0], alpha[:1]])
         shape = (rgb.shape[0], rgb.shape[1] + 1)
-        if np.all(row.view(np.int64) == row[:1].view(np.int64)):
+        if np.all(row == row[0]) and np.all(np.signbit(row) == np.signbit(row[0])):
             return np.broadcast_to(row[0], shape)       # one value, bit for bit: strides all 0
         return np.broadcast_to(row, shape)
     base = rgb.base

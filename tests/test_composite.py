@@ -213,6 +213,10 @@ def test_layer_composites_and_rgba_equal_the_reference(holdout):
     mixed = rgba(np.broadcast_to(np.float64(0.0), (n, 3)), np.broadcast_to(np.float64(-0.0), (n,)))
     assert mixed.strides == (0, 8)
     np.testing.assert_array_equal(np.signbit(mixed), np.tile([False, False, False, True], (n, 1)))
+    f32 = rgba(np.broadcast_to(np.float32(0.0), (n, 3)), np.broadcast_to(np.float32(0.0), (n,)))
+    assert f32.dtype == np.float32 and f32.strides == (0, 0) and not f32.any()
+    nan = rgba(np.broadcast_to(np.float64(np.nan), (n, 3)), np.broadcast_to(np.float64(np.nan), (n,)))
+    assert nan.shape == (n, 4) and np.isnan(nan).all()
     row = rgba(np.broadcast_to(np.array([1.0, 2.0, 3.0]), (n, 3)), np.broadcast_to(np.float64(0.5), (n,)))
     np.testing.assert_array_equal(row, np.tile([1.0, 2.0, 3.0, 0.5], (n, 1)))
     # arrays that are not one array's columns are copied side by side
