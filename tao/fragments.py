@@ -674,10 +674,10 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
     from ._numba import serial_below
     with serial_below(len(segments) if rows is None else np.shape(rows)[0]):
         return _make_fragments(segments, motions, camera, dt, windows, rows, attributes, max_bytes, spans, adapt,
-                               grid)
+                               grid, keep)
 
 
-def _make_fragments(segments, motions, camera, dt, windows, rows, attributes, max_bytes, spans, adapt, grid):
+def _make_fragments(segments, motions, camera, dt, windows, rows, attributes, max_bytes, spans, adapt, grid, keep):
     want = _wanted(attributes)
     dt = float(dt)
     if not (np.isfinite(dt) and dt > 0.0):
