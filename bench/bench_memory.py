@@ -207,7 +207,9 @@ def child(width, height, spp, budget_mib, profile=0, grid=False, serial=False):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--configs", default=DEFAULT_CONFIGS, help="comma-separated WxHxSPP[:BUDGET_MIB|inf]")
-    ap.add_argument("--profile", type=int, default=0, help="print a cProfile (N entries) of the first of ours")
+    ap.add_argument("--profile", type=int, default=0,
+                    help="print a cProfile (N entries) of the first of ours (serial: all of its work; with two "
+                         "bands at once only the calling thread is profiled)")
     ap.add_argument("--child", nargs=5, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
@@ -231,7 +233,7 @@ def main(argv=None):
         b = "default" if not budget else str(1 << 20) if budget == "inf" else budget
         t0 = time.perf_counter()
         cmd = [sys.executable, __file__, "--child", kind, str(w), str(h), str(spp), b]
-        if kind == "ours" and profile:
+        if kind in ("ours", "serial") and profile:
             cmd += ["--profile", str(profile)]
         proc = subprocess.run(cmd, capture_output=True, text=True, cwd=str(ROOT))
         wall = time.perf_counter() - t0
@@ -245,7 +247,7 @@ def main(argv=None):
                   f"peak RSS {r['rss'] / 2**30:.2f} GiB")
             cycles_at[(w, h)] = (spp, r["seconds"])
             continue
-        if kind == "ours" and profile:
+        if kind in ("ours", "serial") and profile:
             print(proc.stderr[proc.stderr.find("   Ordered by"):] if "Ordered by" in proc.stderr else proc.stderr[-8000:])
             profile = 0
         if not budget:

@@ -324,10 +324,12 @@ class EffectDecl:
               share one window and read no attribute (an emission-only material without texture)
               gets lean fragments: one per visible or hidden part of a trace segment (DESIGN.md §4).
     faces     which of the object's fragments in its window the program can emit from: None (the
-              default) any; else callable(params, inputs: EmitInputs) -> (faces, visible_only):
-              faces a bool (n_faces,) array (None: every face) such that no fragment of another
-              face is emitted, and visible_only True when only visible fragments are (the program
-              reads the others for nothing).  Conservative like emits.  When every effect of an
+              default) any; else callable(params, inputs: EmitInputs) -> (faces, visible_only) or
+              (faces, visible_only, instants): faces a bool (n_faces,) array (None: every face)
+              such that no fragment of another face is emitted, visible_only True when only
+              visible fragments are (the program reads the others for nothing), instants the
+              times (None: any) one of which every fragment it reads holds (Instant, the strobe
+              copies).  Conservative like emits.  When every effect of an
               object declares what it reads (Time Shift and programs of one's own: never), the
               renderer makes no fragments of the parts of traces none of them reads (they still
               count for visibility; effects.render._piece_readers).

@@ -1019,7 +1019,8 @@ PIECE_READERS = True
 def _piece_readers(group, frame: float, dt: float, camera, seed_cache):
     """make_fragments(keep=) for one frame of reference, or None: per traced object of `group`, what
     its effects read -- for each, its window, the faces it can emit from (EffectDecl.faces; None:
-    any) and whether only visible fragments -- so that the pieces none of them reads make no
+    any), whether only visible fragments and the instants they hold -- so that the pieces none of
+    them reads make no
     fragments.  An object with a time-changing effect or a program that is not built in reads all
     of its fragments, and so does one whose declaration fails."""
     from .api import EmitInputs
@@ -1036,21 +1037,27 @@ def _piece_readers(group, frame: float, dt: float, camera, seed_cache):
                 entries = None
                 break
             lo, hi = effect_window(inst, frame, dt)
-            faces, visible_only = None, False
+            faces, visible_only, instants = None, False, None
             if decl.faces is not None:
                 try:
                     params = decl.resolve(inst.params)
                     seeds = _seeds(seed_cache, i, obj, inst, params) if "seed_mode" in params else None
                     inp = EmitInputs(current_time=float(frame), window=(lo, hi), camera=camera, dt=float(dt),
                                      motion=obj.motion, seeds=seeds)
-                    faces, visible_only = decl.faces(params, inp)
+                    got = tuple(decl.faces(params, inp))
+                    faces, visible_only = got[0], bool(got[1])
+                    instants = got[2] if len(got) > 2 else None
                     if faces is not None:
                         faces = np.asarray(faces, bool)
                         if faces.shape != (obj.motion.n_faces,):
                             faces = None
+                    if instants is not None:
+                        instants = np.unique(np.asarray(instants, np.float64).ravel())
+                        if not np.all(np.isfinite(instants)):
+                            instants = None
                 except Exception:    # noqa: BLE001 - its program meets the error and reports it
-                    faces, visible_only = None, False
-            entries.append((float(lo), float(hi), faces, bool(visible_only)))
+                    faces, visible_only, instants = None, False, None
+            entries.append((float(lo), float(hi), faces, visible_only, instants))
         if entries is not None:
             per[i] = entries
     if not per:
@@ -1061,9 +1068,16 @@ def _piece_readers(group, frame: float, dt: float, camera, seed_cache):
         if entries is None:
             return None
         mask = np.zeros(face.shape[0], bool)
-        for lo, hi, faces, visible_only in entries:
+        for lo, hi, faces, visible_only, instants in entries:
             tol = 1e-9 * max(1.0, abs(lo), abs(hi))
             sel = (a <= hi + tol) & (b >= lo - tol)
+            if instants is not None:
+                # a piece holding one of the instants (to far more than the programs' tolerance)
+                if instants.shape[0] == 0:
+                    continue
+                tq = 1e-9 * max(1.0, float(np.abs(instants).max()))
+                j = np.minimum(np.searchsorted(instants, a - tq), instants.shape[0] - 1)
+                sel &= instants[j] <= b + tq
             if faces is not None:
                 sel &= faces[face]
             if visible_only:

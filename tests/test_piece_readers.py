@@ -33,7 +33,20 @@ def _issue_ball(width, height, spp):
                          settings=RenderSettings(frame=30.0, dt=0.1, world_color=(0.05, 0.05, 0.05)))
 
 
+def _strobe_ball():
+    """fig1's ball with speed lines, a blur and stroboscopic copies (each copy: the fragments holding
+    its instant, hidden ones too), and a still object without effects in front."""
+    sc = scenes.fig1_ball(width=160, height=90, spp=2, tao_samples=64)
+    sc.objects[0].effects = [
+        EffectInstance("SPEED_LINES", window_past=10.0, params={"length": 8.0, "width": 0.08, "seed_count": 12}),
+        EffectInstance("MOTION_BLUR", window_past=2.0),
+        EffectInstance("STROBOSCOPIC", window_past=6.0, params={"spacing": 2.0}),
+        EffectInstance("INSTANT", params={"time_offset": -1.0})]
+    return sc
+
+
 SCENES = {
+    "strobe": _strobe_ball,
     # speed lines + instant, rigid
     "fig1": lambda: scenes.fig1_ball(width=160, height=90, spp=2, tao_samples=64),
     # speed lines + instant on a skinned, deforming mesh

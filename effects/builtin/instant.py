@@ -31,6 +31,11 @@ def instant_program(frags: Fragments, ctx: EffectContext) -> Emitted:
     return _emit(frags, idx, _colors(frags, idx, p, ctx), _full(p["opacity"], idx))
 
 
+def _instant_faces(p: dict, inp) -> tuple:
+    """EffectDecl.faces: any face, hidden fragments too, only those holding q."""
+    return None, False, [float(inp.current_time) + float(p["time_offset"])]
+
+
 INSTANT = register_effect(EffectDecl(
     "INSTANT", "Instant", "The object as it is at the current frame plus an offset", INSTANT_PARAMS,
-    instant_program, "Instant", reads=_colors_reads, emits=_window_emits, spans=True))
+    instant_program, "Instant", reads=_colors_reads, emits=_window_emits, spans=True, faces=_instant_faces))

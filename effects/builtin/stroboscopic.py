@@ -52,6 +52,14 @@ def _stroboscopic_emits(p: dict, inp) -> list:
     return out
 
 
+def _stroboscopic_faces(p: dict, inp) -> tuple:
+    """EffectDecl.faces: any face, hidden fragments too (the nearest holding T_k is taken by depth),
+    but only the fragments holding a strobe time T_k."""
+    c = float(inp.current_time)
+    ks = strobe_numbers(c, inp.window, p["spacing"], p["include_current"], p["max_copies"])
+    return None, False, c + ks.astype(np.float64) * float(p["spacing"])
+
+
 def strobe_numbers(current: float, window, spacing: float, include_current: bool = True,
                    max_copies: int = 0) -> np.ndarray:
     """The integers k with strobe time current + k * spacing inside the window: 0 first (if
@@ -147,4 +155,4 @@ def stroboscopic_program(frags: Fragments, ctx: EffectContext) -> Emitted:
 STROBOSCOPIC = register_effect(EffectDecl(
     "STROBOSCOPIC", "Stroboscopic", "Copies of the object at regular times, fading with age",
     STROBOSCOPIC_PARAMS, stroboscopic_program, "Stroboscopic", reads=_stroboscopic_reads,
-    emits=_stroboscopic_emits))
+    emits=_stroboscopic_emits, faces=_stroboscopic_faces))
