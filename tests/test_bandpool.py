@@ -18,6 +18,7 @@ from motion_effects.effects.scene import EffectInstance, Light, Material, Object
 from motion_effects.tao.camera import Camera, look_at, perspective_frame
 from motion_effects.tao.kernel import TraceCancelled
 from motion_effects.tao.motion import MotionData
+from test_tiles import _assert_bit_identical as _same, _render as render_tiles
 
 
 def _ball(width=160, height=90, spp=2):
@@ -45,16 +46,7 @@ def two_bands_at_once(monkeypatch):
 
 
 def _render(sc, budget=None, **kw):
-    sc.settings.memory_budget = budget
-    stats = {}
-    out = render(sc, stats=stats, dtype=np.float64, **kw)
-    return out, stats
-
-
-def _same(a, b):
-    assert a.keys() == b.keys()
-    for name in a:
-        assert np.array_equal(a[name], b[name]), name
+    return render_tiles(sc, budget, **kw)
 
 
 def test_workers_follow_size_programs_and_the_threading_layer(monkeypatch):
