@@ -30,7 +30,7 @@ else:  # run as a script: python bench/<name>.py
     from benchutil import ROOT, machine
 
 _CHILD = r"""
-import importlib.util, json, sys, tempfile, time
+import importlib.util, json, os, sys, tempfile, time
 import numpy as np
 root, case, size, runs = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
 spec = importlib.util.spec_from_file_location('motion_effects', root + '/__init__.py',
@@ -42,7 +42,7 @@ from motion_effects.effects import render as R
 from motion_effects.effects.scene import EffectInstance, Light
 
 w, h = (int(x) for x in size.split('x'))
-tex = S.checker_texture(tempfile.mkdtemp(prefix='bench_shade_calls_') + '/checker.png', 64, 8)
+tex = S.checker_texture(os.path.join(tempfile.mkdtemp(prefix='bench_shade_calls_'), 'checker.png'), 64, 8)
 
 def make(w, h):
     if case == 'wave':
