@@ -392,7 +392,13 @@ def _draw(engine, state, image, scene):
 
 
 def free(engine):
-    state = getattr(engine, "_motion_view", None)
+    """Stop the engine's viewport worker (RenderEngine.__del__).  Blender may remove the engine's RNA
+    before Python collects it: then nothing of it can be read, and its state, if it had one, is
+    closed with the others by close_all (it stays in _STATES); no 'Exception ignored' is printed."""
+    try:
+        state = getattr(engine, "_motion_view", None)
+    except ReferenceError:
+        return
     if state is not None:
         state.close()
 

@@ -623,3 +623,17 @@ def test_poll_timer_tags_once_per_image_and_stops_when_idle(empty_scene):
         assert view_render._poll() is None             # nothing new, nothing pending: the timer ends
     finally:
         state.close()
+
+
+def test_freeing_an_engine_whose_blender_data_is_gone_says_nothing():
+    """RenderEngine.__del__ after Blender removed the engine's RNA: reading it raises ReferenceError;
+    free() returns quietly (the state, if any, is closed by close_all at unregister)."""
+    class Removed:
+        def __getattr__(self, name):
+            raise ReferenceError("StructRNA of type MotionEffectsRenderEngine has been removed")
+
+    assert view_render.free(Removed()) is None
+    closed = []
+    state = types.SimpleNamespace(close=lambda: closed.append(True))
+    view_render.free(types.SimpleNamespace(_motion_view=state))
+    assert closed == [True]
