@@ -17,17 +17,13 @@ Numbers are printed, never asserted; the machine and its load are printed at the
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import pathlib
 import statistics
-import subprocess
-import sys
 
 if __package__:
-    from .benchutil import ROOT, machine
+    from .benchutil import ROOT, machine, run_script_child
 else:  # run as a script: python bench/<name>.py
-    from benchutil import ROOT, machine
+    from benchutil import ROOT, machine, run_script_child
 
 _CHILD = r"""
 import importlib.util, json, os, sys, tempfile, time
@@ -76,12 +72,7 @@ print('RESULT ' + json.dumps({'cpu': sorted(cpu)[len(cpu) // 2], 'wall': sorted(
 
 
 def run_child(root, case, size, runs):
-    p = subprocess.run([sys.executable, "-c", _CHILD, str(root), case, size, str(runs)], capture_output=True,
-                       text=True, env=dict(os.environ))
-    for line in p.stdout.splitlines():
-        if line.startswith("RESULT "):
-            return json.loads(line[7:])
-    raise RuntimeError(f"{root} {case}: no result\n{p.stdout[-2000:]}\n{p.stderr[-4000:]}")
+    return run_script_child(_CHILD, (root, case, size, runs), f"{root} {case}")
 
 
 def main(argv=None):

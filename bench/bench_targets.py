@@ -20,17 +20,13 @@ The machine and its load are printed at the start and the end.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import pathlib
 import statistics
-import subprocess
-import sys
 
 if __package__:
-    from .benchutil import ROOT, baseline_seconds, machine
+    from .benchutil import ROOT, baseline_seconds, machine, run_script_child
 else:  # run as a script: python bench/<name>.py
-    from benchutil import ROOT, baseline_seconds, machine
+    from benchutil import ROOT, baseline_seconds, machine, run_script_child
 
 _CHILD = r"""
 import importlib.util, json, resource, sys, time
@@ -64,13 +60,7 @@ COUNTS = ("n_segments", "n_segments_read", "n_fragments", "n_emitted", "bands")
 
 
 def run_child(root: pathlib.Path, case: str, budget: str) -> dict:
-    env = dict(os.environ)
-    p = subprocess.run([sys.executable, "-c", _CHILD, str(root), case, budget], capture_output=True, text=True,
-                       env=env)
-    for line in p.stdout.splitlines():
-        if line.startswith("RESULT "):
-            return json.loads(line[7:])
-    raise RuntimeError(f"{root} {case}: no result\n{p.stdout[-2000:]}\n{p.stderr[-4000:]}")
+    return run_script_child(_CHILD, (root, case, budget), f"{root} {case}")
 
 
 def main(argv=None):

@@ -71,3 +71,17 @@ def fresh_memory_seconds(runs: int = 5) -> float:
     def touch():
         np.empty(1 << 25)[::512] = 1.0
     return _median_seconds(touch, runs)
+
+
+def run_script_child(script: str, args, what: str) -> dict:
+    """Run `script` (python -c) in a child process with args, in this environment, and return the
+    JSON dict it printed on its line starting with 'RESULT '; RuntimeError naming `what` (with the
+    tails of its output) when it printed none."""
+    import json
+    import subprocess
+    p = subprocess.run([sys.executable, "-c", script, *[str(a) for a in args]], capture_output=True, text=True,
+                       env=dict(os.environ))
+    for line in p.stdout.splitlines():
+        if line.startswith("RESULT "):
+            return json.loads(line[7:])
+    raise RuntimeError(f"{what}: no result\n{p.stdout[-2000:]}\n{p.stderr[-4000:]}")

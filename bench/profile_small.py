@@ -18,17 +18,13 @@ and its load are printed at the start and the end.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import pathlib
 import statistics
-import subprocess
-import sys
 
 if __package__:
-    from .benchutil import ROOT, baseline_seconds, machine
+    from .benchutil import ROOT, baseline_seconds, machine, run_script_child
 else:  # run as a script: python bench/<name>.py
-    from benchutil import ROOT, baseline_seconds, machine
+    from benchutil import ROOT, baseline_seconds, machine, run_script_child
 
 _CHILD = r"""
 import cProfile, importlib.util, io, json, pstats, resource, sys, time
@@ -76,12 +72,7 @@ print('RESULT ' + json.dumps({'runs': out, 'peak_rss_mib': rss, 'checksum': floa
 
 
 def run_child(root: pathlib.Path, scene: str, spp: int, runs: int, prof: bool, top: int) -> dict:
-    p = subprocess.run([sys.executable, "-c", _CHILD, str(root), scene, str(spp), str(runs), "1" if prof else "0",
-                        str(top)], capture_output=True, text=True, env=dict(os.environ))
-    for line in p.stdout.splitlines():
-        if line.startswith("RESULT "):
-            return json.loads(line[7:])
-    raise RuntimeError(f"{root}: no result\n{p.stdout[-2000:]}\n{p.stderr[-4000:]}")
+    return run_script_child(_CHILD, (root, scene, spp, runs, "1" if prof else "0", top), str(root))
 
 
 def main(argv=None):
