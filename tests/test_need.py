@@ -262,3 +262,99 @@ def test_trace_object_in_regions_gives_each_sample_its_whole_image_segments():
 
     for x, y in zip(rows(expect), rows(part)):
         assert np.array_equal(x, y)
+
+
+def test_many_small_regions_traced_in_flight_give_the_whole_image_segments():
+    # hundreds of small rectangles over three windows (the shape of a speed-line trace plan): the
+    # calling thread prepares the next rectangles while earlier ones are traced, and every sample
+    # still gets its whole-image segments over its region's windows, bit for bit
+    cam = _scene([], spp=2).camera
+    motion = _rolling_ball()
+    rng = np.random.default_rng(7)
+    wins = [[(20.0, 22.0)], [(22.0, 25.0)], [(26.0, 28.5)]]
+    regions, masks = [], []
+    taken = np.zeros((cam.height, cam.width), bool)
+    taken[-1] = True      # the top row: one strip wider than the candidate grid's cells, below
+    for w in wins:
+        rects = [(0, cam.height - 1, cam.width, cam.height)] if w is wins[0] else []
+        for _ in range(120):
+            x, y = int(rng.integers(0, cam.width - 4)), int(rng.integers(0, cam.height - 4))
+            sx, sy = int(rng.integers(1, 5)), int(rng.integers(1, 5))
+            if taken[y:y + sy, x:x + sx].any():
+                continue
+            taken[y:y + sy, x:x + sx] = True
+            rects.append((x, y, x + sx, y + sy))
+        regions.append((w, rects))
+    part = trace_object(motion, cam, end_attributes=False, regions=regions)
+    expect = []
+    for w, rects in regions:
+        full = trace_object(motion, cam, windows=w, end_attributes=False)
+        px = full.sample // cam.samples
+        x, y = px % cam.width, px // cam.width
+        m = np.zeros(len(full), bool)
+        for x0, y0, x1, y1 in rects:
+            m |= (x >= x0) & (x < x1) & (y >= y0) & (y < y1)
+        expect.append(full.take(np.flatnonzero(m)))
+    expect = type(part).concat(expect)
+    assert len(expect) > 1000 and len(part) == len(expect)
+
+    def rows(seg):
+        keys = [seg.sample, seg.face, seg.t0, seg.t1, seg.facing, seg.kind0, seg.kind1, seg.edge0, seg.edge1,
+                seg.interval, seg.interval1]
+        order = np.lexsort(keys[::-1])
+        return [k[order] for k in keys]
+
+    for a, b in zip(rows(expect), rows(part)):
+        assert np.array_equal(a, b)
+
+
+def test_candidate_grid_finds_exactly_the_boxes_meeting_a_rectangle():
+    from motion_effects.tao.kernel.driver import _CandidateGrid
+    rng = np.random.default_rng(3)
+    nf, n_int, W, H = 50, 6, 300, 200
+    boxes = np.zeros((nf * n_int, 5), np.int64)
+    boxes[:, 1] = -1                                    # empty
+    full = rng.random(nf * n_int) < 0.7
+    c0 = rng.integers(0, W, nf * n_int)
+    r0 = rng.integers(0, H, nf * n_int)
+    boxes[full, 0] = c0[full]
+    boxes[full, 1] = np.minimum(W - 1, c0 + rng.integers(0, 40, nf * n_int))[full]
+    boxes[full, 2] = r0[full]
+    boxes[full, 3] = np.minimum(H - 1, r0 + rng.integers(0, 40, nf * n_int))[full]
+    boxes[:, 4] = np.arange(nf * n_int)
+    for big in (False, True):
+        if big:   # boxes of the whole image: the cells grow until the entries are few
+            boxes[full.nonzero()[0][::3], :4] = (0, W - 1, 0, H - 1)
+        grid = _CandidateGrid(boxes, nf, W, H)
+        for _ in range(200):
+            x0, y0 = int(rng.integers(0, W)), int(rng.integers(0, H))
+            rect = (x0, min(W - 1, x0 + int(rng.integers(0, 90))), y0, min(H - 1, y0 + int(rng.integers(0, 9))))
+            need = rng.random(n_int) < 0.6
+            rows, clipped = grid.select(rect, need)
+            ok = (boxes[:, 1] >= boxes[:, 0]) & need[np.arange(nf * n_int) // nf]
+            ok &= (boxes[:, 0] <= rect[1]) & (boxes[:, 1] >= rect[0]) & (boxes[:, 2] <= rect[3]) & (boxes[:, 3] >= rect[2])
+            want = np.flatnonzero(ok)
+            assert np.array_equal(rows, want)
+            assert np.array_equal(clipped[:, 0], np.maximum(boxes[want, 0], rect[0]))
+            assert np.array_equal(clipped[:, 3], np.minimum(boxes[want, 3], rect[3]))
+            assert np.array_equal(clipped[:, 4], boxes[want, 4])
+
+
+def test_cancel_during_a_many_region_trace_answers_at_once():
+    from motion_effects.tao.kernel import TraceCancelled
+    cam = _scene([], spp=2).camera
+    motion = _rolling_ball()
+    rects = [(x, y, x + 3, y + 3) for x in range(0, 93, 4) for y in range(0, 51, 4)]
+    calls = []
+
+    def cancel():
+        calls.append(1)
+        return len(calls) > 20
+
+    try:
+        trace_object(motion, cam, end_attributes=False, regions=[([(20.0, 30.0)], rects)], should_cancel=cancel)
+    except TraceCancelled:
+        pass
+    else:
+        raise AssertionError("the trace was not cancelled")
+    assert len(calls) == 21

@@ -3,6 +3,7 @@ object prepared in camera space, chunks, the thread pool of band tasks with prog
 result arrays, and the public trace_object / trace_scene."""
 from __future__ import annotations
 
+import collections
 import time
 
 import numpy as np
@@ -351,26 +352,6 @@ class _Sink:
         return out, self.trace[:self.n], self.objs[:self.n]
 
 
-class _Ran:
-    """A task run in the calling thread, answering like a finished concurrent.futures.Future."""
-
-    def __init__(self, fn, *args):
-        self._error = None
-        self._value = None
-        try:
-            self._value = fn(*args)
-        except BaseException as err:   # noqa: BLE001 - re-raised by result(), as a Future does
-            self._error = err
-
-    def result(self, timeout=None):
-        if self._error is not None:
-            raise self._error
-        return self._value
-
-    def cancel(self):
-        return False
-
-
 def _band_rows(camera_width, spp):
     """Rows per band: about 6144 pixel samples.  Smaller bands keep a band's segments in cache when
     its traces are connected, larger ones visit each TVE fewer times (the trade measured in
@@ -412,6 +393,69 @@ def _row_band_lists(rows, boxes, nf, band_rows, n_bands):
     ptr = np.zeros(n_bands + 1, np.int64)
     ptr[1:] = np.cumsum(np.bincount(band, minlength=n_bands))
     return ptr, lst
+
+
+class _CandidateGrid:
+    """The non-empty candidate boxes of one chunk of TVEs (rows of _chunk_boxes' output: interval-major
+    row = local interval * nf + face; columns c0, c1, r0, r1 inclusive, then the test count) binned on
+    a grid of square cells, so a small rectangle finds the boxes that reach into it by looking at the
+    few cells it covers instead of at every box of the chunk."""
+
+    def __init__(self, all_boxes, nf, width, height):
+        ok = (all_boxes[:, 1] >= all_boxes[:, 0]) & (all_boxes[:, 3] >= all_boxes[:, 2])
+        self.rows = np.flatnonzero(ok)
+        self.boxes = all_boxes[self.rows]
+        self.interval = self.rows // nf
+        b = self.boxes
+        n = b.shape[0]
+        # cells of `cell` pixels, doubled while the boxes' cell entries are many more than the boxes
+        # (large boxes: an object near the camera)
+        cell = 32
+        while True:
+            cx = b[:, 1] // cell - b[:, 0] // cell + 1
+            cy = b[:, 3] // cell - b[:, 2] // cell + 1
+            per = cx * cy
+            if int(per.sum()) <= 8 * n + 65536 or cell >= max(width, height):
+                break
+            cell *= 2
+        self.cell = cell
+        self.ncx = -(-width // cell)
+        ncy = -(-height // cell)
+        # every (box, cell) pair: box j covers cells (x0 + i % cx, y0 + i // cx), i < cx * cy
+        total = int(per.sum())
+        owner = np.repeat(np.arange(n), per)
+        i = np.arange(total) - np.repeat(np.cumsum(per) - per, per)
+        x = b[owner, 0] // cell + i % cx[owner]
+        y = b[owner, 2] // cell + i // cx[owner]
+        cell_id = y * self.ncx + x
+        order = np.argsort(cell_id, kind="stable")
+        self.members = owner[order]
+        self.ptr = np.zeros(self.ncx * ncy + 1, np.int64)
+        np.cumsum(np.bincount(cell_id, minlength=self.ncx * ncy), out=self.ptr[1:])
+
+    def select(self, rect, need_int):
+        """(rows, boxes clipped to rect) of the candidates of the intervals need_int marks (a bool per
+        local interval) whose boxes meet rect = (c0, c1, r0, r1), rows increasing."""
+        c0, c1, r0, r1 = rect
+        cell = self.cell
+        xs = np.arange(c0 // cell, c1 // cell + 1)
+        ys = np.arange(r0 // cell, r1 // cell + 1)
+        ids = (ys[:, None] * self.ncx + xs[None, :]).ravel()
+        lo, hi = self.ptr[ids], self.ptr[ids + 1]
+        cnt = hi - lo
+        total = int(cnt.sum())
+        if total == 0:
+            return self.rows[:0], self.boxes[:0]
+        at = np.repeat(lo - (np.cumsum(cnt) - cnt), cnt) + np.arange(total)
+        j = np.unique(self.members[at])
+        j = j[need_int[self.interval[j]]]
+        clipped = self.boxes[j]
+        np.maximum(clipped[:, 0], c0, out=clipped[:, 0])
+        np.minimum(clipped[:, 1], c1, out=clipped[:, 1])
+        np.maximum(clipped[:, 2], r0, out=clipped[:, 2])
+        np.minimum(clipped[:, 3], r1, out=clipped[:, 3])
+        hit = (clipped[:, 1] >= clipped[:, 0]) & (clipped[:, 3] >= clipped[:, 2])
+        return self.rows[j[hit]], clipped[hit]
 
 
 def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_acc: dict, jobs=None):
@@ -494,10 +538,52 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
 
     pool = ThreadPoolExecutor(max_workers=threads)
     stopped = False
+    # tasks in flight, oldest first: (future, share of its unit's estimate); the calling thread
+    # prepares the next units (boxes, band lists) while the pool traces, so a need-driven trace of
+    # thousands of small rectangles keeps every thread busy; results are taken in task order
+    inflight = collections.deque()
+    max_inflight = 4 * threads
+
+    def free_scratch():
+        # a scratch box array no task in flight reads (tasks of earlier rectangles still read theirs)
+        busy = {id(b) for *_, b in inflight}
+        for arr in scratch:
+            if id(arr) not in busy:
+                return arr
+        scratch.append(np.empty_like(all_boxes))
+        return scratch[-1]
+    done = {"n": 0, "tests": 0, "boxes": 0}
+
+    def drain(limit):
+        nonlocal ratio, t_kernel, t_conn, t_out
+        while len(inflight) > limit:
+            fu, adv, _ = inflight[0]
+            while True:
+                # wait in slices, polling cancel: a task (or the kernel's first load or compile,
+                # which runs in the task) may take long, and Esc must answer within _POLL_SECONDS
+                try:
+                    n, tests, in_boxes, tk, tc, to = fu.result(timeout=_POLL_SECONDS)
+                    break
+                except FuturesTimeout:
+                    prog.check()
+            inflight.popleft()
+            done["n"] += n
+            done["tests"] += tests
+            done["boxes"] += in_boxes
+            t_kernel += tk
+            t_conn += tc
+            t_out += to
+            if done["boxes"]:   # per box sample, as the estimates est count
+                ratio = max(0.02, min(1.0, 1.5 * done["n"] / done["boxes"]))
+            prog.advance(adv)
+            prog.check()
+            _check_memory(prep.motion.name, n)
+
     try:
         for (g0, n_int, f0, nf, est_all), C, rect, s_lo, s_hi, share in units():
             est = est_all * share
             prog.check()
+            drain(max_inflight)
             if rect is None:
                 _check_memory(prep.motion.name, sink.n + int(est * ratio))
             if chunk_key != (g0, n_int, f0, nf):
@@ -514,38 +600,23 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                 stats_acc["tves"] += int(np.count_nonzero((boxes[:, 1] >= boxes[:, 0]) & (boxes[:, 3] >= boxes[:, 2])))
             else:
                 # the boxes of the intervals this clip needs, clipped to the rectangle, written into
-                # scratch rows (the kernel reads only the rows lst names).  The chunk's candidates
-                # (non-empty boxes) are found once, those of the intervals a clip needs once per clip,
-                # and each rectangle clips only those: a need-driven render traces thousands of small
-                # rectangles
+                # scratch rows (the kernel reads only the rows lst names); the chunk's candidates
+                # are binned on a grid once (_CandidateGrid), and each rectangle looks only at those
+                # of the cells it covers: a need-driven render traces thousands of small rectangles
                 if scratch is None:
-                    scratch = np.empty_like(all_boxes)
-                    ok = (all_boxes[:, 1] >= all_boxes[:, 0]) & (all_boxes[:, 3] >= all_boxes[:, 2])
-                    cand_all = np.flatnonzero(ok)
-                    cand_all_boxes = all_boxes[cand_all]
-                    cand_all_int = cand_all // nf
+                    scratch = []    # scratch box arrays: one per rectangle whose tasks are in flight
+                    grid = _CandidateGrid(all_boxes, nf, width, height)
                     cand_key = None
                 if cand_key != id(C):
                     cand_key = id(C)
                     need_int = np.diff(C[0])[g0:g0 + n_int] > 0
-                    keep = need_int[cand_all_int]
-                    cand = cand_all[keep]
-                    cand_boxes = cand_all_boxes[keep]
-                rc0, rc1, rr0, rr1 = rect
-                clipped = cand_boxes.copy()
-                np.maximum(clipped[:, 0], rc0, out=clipped[:, 0])
-                np.minimum(clipped[:, 1], rc1, out=clipped[:, 1])
-                np.maximum(clipped[:, 2], rr0, out=clipped[:, 2])
-                np.minimum(clipped[:, 3], rr1, out=clipped[:, 3])
-                hit = (clipped[:, 1] >= clipped[:, 0]) & (clipped[:, 3] >= clipped[:, 2])
-                rows_hit = cand[hit]
+                rows_hit, clipped = grid.select(rect, need_int)
                 if rows_hit.shape[0] == 0:
                     prog.advance(est)      # nothing of this chunk reaches into the rectangle
                     continue
-                clipped = clipped[hit]
                 if rows_hit.shape[0] * 16 < all_boxes.shape[0]:
-                    scratch[rows_hit] = clipped
-                    boxes = scratch
+                    boxes = free_scratch()
+                    boxes[rows_hit] = clipped
                     ptr, lst = _row_band_lists(rows_hit, clipped, nf, band_rows, n_bands)
                 else:
                     # a large rectangle (a band of rows of the whole image): the compiled pass over
@@ -583,51 +654,24 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             edges_b = np.unique(np.concatenate([[used[0]], used[np.minimum(cut, used.shape[0] - 1)],
                                                 [used[-1] + 1]]))
             cap = int((est if rect is None else est_tasks) * ratio / len(edges_b)) + 1024
-            futures = []
+            n_fu = len(edges_b) - 1
             for lo, hi in zip(edges_b[:-1], edges_b[1:]):
-                if rect is not None and len(edges_b) == 2:
-                    # one small task: here, not handed to a worker thread (on a busy machine each
-                    # hand-over can wait a scheduler time slice)
-                    futures.append(_Ran(work, task_index, int(lo), int(hi), cap, ptr, lst, boxes, P, G, C))
-                else:
-                    futures.append(pool.submit(work, task_index, int(lo), int(hi), cap, ptr, lst, boxes, P, G, C))
+                inflight.append((pool.submit(work, task_index, int(lo), int(hi), cap, ptr, lst, boxes, P, G, C),
+                                 est / n_fu, boxes))
                 task_index += 1
-            n_chunk = 0
-            t_chunk = 0
-            b_chunk = 0
-            try:
-                for fu in futures:
-                    # wait in slices, polling cancel: a task (or the kernel's first load or compile, which
-                    # runs in the task) may take long, and Esc must answer within _POLL_SECONDS
-                    while True:
-                        try:
-                            n, tests, in_boxes, tk, tc, to = fu.result(timeout=_POLL_SECONDS)
-                            break
-                        except FuturesTimeout:
-                            prog.check()
-                    n_chunk += n
-                    t_chunk += tests
-                    b_chunk += in_boxes
-                    t_kernel += tk
-                    t_conn += tc
-                    t_out += to
-                    prog.advance(est / len(futures))
-                    prog.check()
-                    _check_memory(prep.motion.name, n)
-            except BaseException:
-                for fu in futures:
-                    fu.cancel()
-                sink.abort()
-                stopped = True
-                raise
-            if b_chunk:   # per box sample, as the estimates est count
-                ratio = max(0.02, min(1.0, 1.5 * n_chunk / b_chunk))
-            stats_acc["tests"] += t_chunk
-            stats_acc["box_tests"] += b_chunk
+        drain(0)
+    except BaseException:
+        for fu, *_ in inflight:
+            fu.cancel()
+        sink.abort()
+        stopped = True
+        raise
     finally:
         # after a cancel or an error the running tasks finish on their own (their results are
         # dropped: the sink is aborted); the caller does not wait for them
         pool.shutdown(wait=not stopped, cancel_futures=True)
+    stats_acc["tests"] += done["tests"]
+    stats_acc["box_tests"] += done["boxes"]
     out, trace, objs = sink.result()
     wall = time.perf_counter() - t_a
     busy = t_kernel + t_conn + t_out
