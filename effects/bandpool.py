@@ -27,6 +27,11 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 
 POLL = 0.05       # seconds between the caller's polls of should_cancel while it waits for a band
+# each worker's numba parallel regions (and the kernel's thread pool, sized by them) use the caller's
+# thread count divided among the workers: two bands at once on two cores, each with two threads of
+# its own, had four compute threads on two cores (False: every worker keeps the caller's count;
+# benchmarks compare the two)
+SPLIT_THREADS = True
 
 _LAYER: list = []  # [bool] once known: whether numba's threading layer is threadsafe
 
@@ -48,6 +53,21 @@ def threadsafe_numba() -> bool:
     return _LAYER[0]
 
 
+def _thread_share(workers: int):
+    """An initializer giving a worker thread its share of the calling thread's numba threads
+    (numba.set_num_threads is per thread), or None when numba is not there."""
+    try:
+        import numba
+    except ImportError:
+        return None
+    share = max(1, int(numba.get_num_threads()) // workers)
+
+    def init():
+        numba.set_num_threads(share)
+
+    return init
+
+
 class BandPool:
     """Up to `workers` jobs at once in threads, their results taken in submission order."""
 
@@ -59,8 +79,15 @@ class BandPool:
         self._lock = threading.Lock()
         self._latest: list = []     # (fraction, message) the jobs reported, not yet forwarded
         self._jobs: collections.deque = collections.deque()
-        self._pool = ThreadPoolExecutor(self.workers, thread_name_prefix="motion-effects-band") \
-            if self.workers > 1 else None
+        self._pool = None
+        if self.workers > 1:
+            init = None
+            if SPLIT_THREADS:
+                share = _thread_share(self.workers)
+                if share is not None:
+                    init = share
+            self._pool = ThreadPoolExecutor(self.workers, thread_name_prefix="motion-effects-band",
+                                            initializer=init)
 
     # -- what a job calls ------------------------------------------------------------------
     def cancelled(self) -> bool:

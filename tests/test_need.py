@@ -326,9 +326,11 @@ def test_candidate_grid_finds_exactly_the_boxes_meeting_a_rectangle():
         if big:   # boxes of the whole image: the cells grow until the entries are few
             boxes[full.nonzero()[0][::3], :4] = (0, W - 1, 0, H - 1)
         grid = _CandidateGrid(boxes, nf, W, H)
-        for _ in range(200):
+        for k in range(200):
             x0, y0 = int(rng.integers(0, W)), int(rng.integers(0, H))
             rect = (x0, min(W - 1, x0 + int(rng.integers(0, 90))), y0, min(H - 1, y0 + int(rng.integers(0, 9))))
+            if k % 10 == 0:   # a band of rows: every candidate looked at, not the cells
+                rect = (0, W - 1, y0 // 2, y0 // 2 + 60)
             need = rng.random(n_int) < 0.6
             rows, clipped = grid.select(rect, need)
             ok = (boxes[:, 1] >= boxes[:, 0]) & need[np.arange(nf * n_int) // nf]

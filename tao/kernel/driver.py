@@ -406,8 +406,13 @@ class _CandidateGrid:
         self.rows = np.flatnonzero(ok)
         self.boxes = all_boxes[self.rows]
         self.interval = self.rows // nf
+        self.width, self.height = width, height
+        self.members = None     # the cell index, made at the first small rectangle (_index)
+
+    def _index(self):
         b = self.boxes
         n = b.shape[0]
+        width, height = self.width, self.height
         # cells of `cell` pixels, doubled while the boxes' cell entries are many more than the boxes
         # (large boxes: an object near the camera)
         cell = 32
@@ -437,17 +442,24 @@ class _CandidateGrid:
         """(rows, boxes clipped to rect) of the candidates of the intervals need_int marks (a bool per
         local interval) whose boxes meet rect = (c0, c1, r0, r1), rows increasing."""
         c0, c1, r0, r1 = rect
-        cell = self.cell
-        xs = np.arange(c0 // cell, c1 // cell + 1)
-        ys = np.arange(r0 // cell, r1 // cell + 1)
-        ids = (ys[:, None] * self.ncx + xs[None, :]).ravel()
-        lo, hi = self.ptr[ids], self.ptr[ids + 1]
-        cnt = hi - lo
-        total = int(cnt.sum())
-        if total == 0:
-            return self.rows[:0], self.boxes[:0]
-        at = np.repeat(lo - (np.cumsum(cnt) - cnt), cnt) + np.arange(total)
-        j = np.unique(self.members[at])
+        if (c1 - c0 + 1) * (r1 - r0 + 1) * 16 >= self.width * self.height:
+            # a large rectangle (a band of rows of the whole image): every candidate is looked at
+            j = np.flatnonzero((self.boxes[:, 0] <= c1) & (self.boxes[:, 1] >= c0) & (self.boxes[:, 2] <= r1)
+                               & (self.boxes[:, 3] >= r0))
+        else:
+            if self.members is None:
+                self._index()
+            cell = self.cell
+            xs = np.arange(c0 // cell, c1 // cell + 1)
+            ys = np.arange(r0 // cell, r1 // cell + 1)
+            ids = (ys[:, None] * self.ncx + xs[None, :]).ravel()
+            lo, hi = self.ptr[ids], self.ptr[ids + 1]
+            cnt = hi - lo
+            total = int(cnt.sum())
+            if total == 0:
+                return self.rows[:0], self.boxes[:0]
+            at = np.repeat(lo - (np.cumsum(cnt) - cnt), cnt) + np.arange(total)
+            j = np.unique(self.members[at])
         j = j[need_int[self.interval[j]]]
         clipped = self.boxes[j]
         np.maximum(clipped[:, 0], c0, out=clipped[:, 0])
