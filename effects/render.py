@@ -245,8 +245,9 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         for ref in windows:
             plans[ref], needs[ref] = _need_plans([t for t in traced if t[3] == ref], windows[ref], camera, frame,
                                                  dt, seed_cache, warnings)
-    prepared = [prepare_object(o.motion, camera, i, windows[ref][i], end_attributes=False)
-                for i, o, _, ref in traced]
+    prepared = [prepare_object(o.motion, camera, i, windows[ref][i], end_attributes=False,
+                               cull_back=CULL_BACK_FACES and _reads_no_hidden(o, effects))
+                for i, o, effects, ref in traced]
     clock.add("kernel", _time.perf_counter() - t0)
     if traced:
         stats["fragment_attributes"] = _fragment_attributes(traced)
@@ -1014,6 +1015,48 @@ VISIBLE_ONLY = frozenset(("MOTION_BLUR", "INSTANT"))
 
 # make no fragments of the parts of traces no effect of the object reads (EffectDecl.faces)
 PIECE_READERS = True
+
+
+# an opaque object whose effects read no hidden fragment is traced without the TVEs of its closed mesh
+# that face away from the eye (tao.kernel.prepare_object(cull_back=)); False traces them (tests and
+# benchmarks compare the two)
+CULL_BACK_FACES = True
+# built-in effects that read the nearest fragment of the object holding an instant, hidden or not:
+# of a closed mesh seen from outside that is one facing the eye
+_NEAREST_AT_INSTANTS = ("INSTANT", "STROBOSCOPIC")
+
+
+def _reads_no_hidden(obj, effects) -> bool:
+    """True when nothing the renderer does with the object can show a piece of it hidden behind
+    itself: an opaque material, and only built-in effects that read visible fragments (their
+    EffectDecl.faces says visible_only: Motion Blur, Speed Lines without Use Hidden) or the nearest
+    one at an instant (Instant, Stroboscopic).  A time modifier, a node or scripted program, a
+    failing declaration: False."""
+    if has_alpha(obj.material):
+        return False
+    any_effect = False
+    for inst in effects:
+        if not getattr(inst, "enabled", True):
+            continue
+        decl = get_effect(inst.type_id)
+        if getattr(inst, "program", None) is not None or decl.modifies_time or inst.type_id not in BUILTIN_TYPE_IDS:
+            return False
+        any_effect = True
+        if inst.type_id in _NEAREST_AT_INSTANTS:
+            continue
+        if decl.faces is None:
+            return False
+        try:
+            params = decl.resolve(inst.params)
+            if inst.type_id == "SPEED_LINES":
+                visible_only = not bool(params["use_hidden"])
+            else:
+                visible_only = bool(decl.faces(params, None)[1])
+        except Exception:      # noqa: BLE001 - its program meets the error and reports it
+            return False
+        if not visible_only:
+            return False
+    return any_effect
 
 
 def _piece_readers(group, frame: float, dt: float, camera, seed_cache):

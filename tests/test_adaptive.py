@@ -264,6 +264,7 @@ def test_a_blurred_closed_mesh_leaves_its_hidden_parts_out_with_the_same_image(m
     spy.clear()
     monkeypatch.setattr(render_module, "VISIBLE_ONLY", frozenset())
     monkeypatch.setattr(render_module, "PIECE_READERS", False)   # (it would leave them out too)
+    monkeypatch.setattr(render_module, "CULL_BACK_FACES", False)  # (and so would this)
     kept = render(scene, dtype=np.float64)
     assert not all(bool(fr.visible.all()) for fr in spy) and sum(len(fr) for fr in spy) > 1.5 * n_lean
     for name in kept:

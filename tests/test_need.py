@@ -272,7 +272,7 @@ def test_many_small_regions_traced_in_flight_give_the_whole_image_segments():
     motion = _rolling_ball()
     rng = np.random.default_rng(7)
     wins = [[(20.0, 22.0)], [(22.0, 25.0)], [(26.0, 28.5)]]
-    regions, masks = [], []
+    regions = []
     taken = np.zeros((cam.height, cam.width), bool)
     taken[-1] = True      # the top row: one strip wider than the candidate grid's cells, below
     for w in wins:

@@ -59,6 +59,9 @@ SCENES = {
 @pytest.mark.parametrize("name", sorted(SCENES))
 def test_the_image_of_all_fragments_from_fewer(name, monkeypatch):
     sc = SCENES[name]()
+    # the back faces' hidden pieces traced too (tests/test_back_faces.py leaves them out): the
+    # fragments counted here are all of those the kernel gives
+    monkeypatch.setattr(render_module, "CULL_BACK_FACES", False)
     monkeypatch.setattr(render_module, "PIECE_READERS", False)
     every, st_all = {}, {}
     every = render(sc, stats=st_all, dtype=np.float64)

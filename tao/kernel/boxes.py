@@ -177,16 +177,66 @@ def _slab_span(xs, ys, hs, y0, y1):
     return lo, hi
 
 
+@njit(cache=True, inline="always")
+def _det3(a0, a1, a2, b0, b1, b2, c0, c1, c2):
+    return a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0)
+
+
+@njit(cache=True)
+def _back_throughout(H, faces, f, g, cull):
+    """True when face f faces away from the eye over all of interval g: cull * det(H_a, H_b, H_c) > 0
+    for every tau in [0, 1], shown by its four Bernstein coefficients (the determinant of three
+    linearly moving vertices is a cubic in tau, trilinear in them, so its coefficient k is the mean
+    of the determinants with k of the vertices at the interval's end), each beyond a margin far above
+    their rounding.  False says nothing (near edge-on, turning, or facing the eye)."""
+    ia = faces[f, 0]
+    ib = faces[f, 1]
+    ic = faces[f, 2]
+    b0 = 0.0
+    b1 = 0.0
+    b2 = 0.0
+    b3 = 0.0
+    scale = 0.0
+    for m in range(8):
+        sa = g + (m & 1)
+        sb = g + ((m >> 1) & 1)
+        sc = g + ((m >> 2) & 1)
+        d = _det3(H[sa, ia, 0], H[sa, ia, 1], H[sa, ia, 2], H[sb, ib, 0], H[sb, ib, 1], H[sb, ib, 2],
+                  H[sc, ic, 0], H[sc, ic, 1], H[sc, ic, 2])
+        k = (m & 1) + ((m >> 1) & 1) + ((m >> 2) & 1)
+        if k == 0:
+            b0 = d
+        elif k == 1:
+            b1 += d
+        elif k == 2:
+            b2 += d
+        else:
+            b3 = d
+    for m in range(2):
+        s = g + m
+        na = math.sqrt(H[s, ia, 0] ** 2 + H[s, ia, 1] ** 2 + H[s, ia, 2] ** 2)
+        nb = math.sqrt(H[s, ib, 0] ** 2 + H[s, ib, 1] ** 2 + H[s, ib, 2] ** 2)
+        nc = math.sqrt(H[s, ic, 0] ** 2 + H[s, ic, 1] ** 2 + H[s, ic, 2] ** 2)
+        scale = max(scale, max(na, max(nb, nc)))
+    margin = 1e-9 * scale * scale * scale
+    # b1, b2 are sums of three determinants (three times the coefficient): three margins
+    return cull * b0 > margin and cull * b1 > 3.0 * margin and cull * b2 > 3.0 * margin and cull * b3 > margin
+
+
 @njit(parallel=True, cache=True)
-def _chunk_boxes(H, w, faces, g0, n_int, f0, nf, clip_ptr, ortho, near, frame, width, height, out):
+def _chunk_boxes(H, w, faces, g0, n_int, f0, nf, clip_ptr, ortho, near, frame, width, height, cull, out):
     """Candidate box (c0, c1, r0, r1, near-plane state) of every TVE k = s * nf + f of a chunk; empty
-    (c1 < c0) for intervals no window needs."""
+    (c1 < c0) for intervals no window needs, and where cull (+1 or -1, 0: none) says the object's
+    back faces are never seen (tao/kernel/driver.py _back_sign) for a TVE facing away from the eye
+    over its whole interval (_back_throughout)."""
     for k in prange(n_int * nf):
         g = g0 + k // nf
         f = f0 + k % nf
         c0, c1, r0, r1, st = 0, -1, 0, -1, 2
         if clip_ptr[g + 1] > clip_ptr[g]:
             c0, c1, r0, r1, st = _tve_bbox(H, w, faces, f, g, ortho, near, frame, width, height)
+            if cull != 0.0 and c1 >= c0 and r1 >= r0 and _back_throughout(H, faces, f, g, cull):
+                c0, c1, r0, r1 = 0, -1, 0, -1
         out[k, 0] = c0
         out[k, 1] = c1
         out[k, 2] = r0

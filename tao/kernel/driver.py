@@ -142,7 +142,8 @@ class _Progress:
 class _Prepared:
     """Everything the kernel needs for one object, in camera space."""
 
-    def __init__(self, motion: MotionData, camera: Camera, obj_index, windows, merge=True, ends=True):
+    def __init__(self, motion: MotionData, camera: Camera, obj_index, windows, merge=True, ends=True,
+                 cull_back=False):
         self.motion = motion
         self.merge = bool(merge)
         self.ends = bool(ends)
@@ -179,6 +180,7 @@ class _Prepared:
         self.frame = np.array(camera.frame, dtype=np.float64)
         self.ortho = bool(camera.is_ortho)
         self.near = float(camera.clip_start)
+        self.cull = _back_sign(motion.faces, cam, w, self.near) if cull_back else 0.0
         self.width, self.height, self.spp = camera.width, camera.height, camera.samples
         self.per_int = np.zeros(self.ints.shape[0], np.int64)
         if self.ints.shape[0]:
@@ -218,6 +220,52 @@ class _Prepared:
         csum = np.concatenate([[0], np.cumsum(per)])
         for m0, m1 in zip(starts.tolist(), ends.tolist()):
             yield int(ints[m0]), m1 - m0, 0, nf, int(csum[m1] - csum[m0])
+
+
+def _closed_oriented(faces) -> bool:
+    """Every edge of the triangle mesh is used by exactly two faces, once in each direction: a closed
+    surface, consistently oriented (no degenerate face, no edge used by three faces)."""
+    f = np.asarray(faces, np.int64)
+    if f.shape[0] == 0 or np.any(f[:, 0] == f[:, 1]) or np.any(f[:, 1] == f[:, 2]) or np.any(f[:, 0] == f[:, 2]):
+        return False
+    a = f.ravel()
+    b = f[:, [1, 2, 0]].ravel()
+    n = int(f.max()) + 1
+    fwd = np.sort(a * n + b)
+    if np.any(fwd[1:] == fwd[:-1]):
+        return False        # a directed edge twice: inconsistent orientation or a non-manifold edge
+    return bool(np.array_equal(fwd, np.sort(b * n + a)))
+
+
+def _back_sign(faces, cam, w, near) -> float:
+    """The sign of det(H_a, H_b, H_c) of the faces that can never be the nearest surface, or 0.0.
+
+    A closed, consistently oriented mesh wholly in front of the near plane at every sample (it moves
+    linearly between them, so also in between) is seen from outside: along any ray the first
+    surface it meets is entered, so faces whose normal points away from the eye are always behind
+    one of its faces that point towards it.  With camera-space vertices p (eye at the origin) a face
+    points away when its normal n = (p_b - p_a) x (p_c - p_a) has n . p_a > 0, and n . p_a =
+    det(p_a, p_b, p_c) (also for the orthographic H = (x, y, -1): the same sign); outward normals
+    are those of a positive signed volume.  0.0 when the mesh is not closed or oriented, reaches
+    within a margin of the near plane, or its signed volume is small or changes sign over the
+    samples (a deforming mesh turned inside out).  The caller allows culling only for an opaque
+    object whose effects read no hidden fragment."""
+    if not _closed_oriented(faces):
+        return 0.0
+    if not np.all(w > near + 1e-9 * max(1.0, abs(near))):
+        return 0.0
+    f = np.asarray(faces, np.int64)
+    sign = 0.0
+    for p in cam:       # sample by sample: a few arrays of the faces' size, not of the whole TAO
+        vol = float(np.einsum("fi,fi->", p[f[:, 0]], np.cross(p[f[:, 1]], p[f[:, 2]]))) / 6.0
+        box = float(np.prod(p.max(axis=0) - p.min(axis=0)))
+        if not box > 0.0:
+            return 0.0
+        s = 1.0 if vol > 1e-6 * box else -1.0 if vol < -1e-6 * box else 0.0
+        if s == 0.0 or (sign != 0.0 and s != sign):
+            return 0.0
+        sign = s
+    return sign
 
 
 def _available_memory():
@@ -604,7 +652,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                 all_boxes = np.empty((n_int * nf, 5), np.int64)
                 with serial_below(n_int * nf):
                     _chunk_boxes(prep.H, prep.w, prep.faces, g0, n_int, f0, nf, prep.clip[0], prep.ortho,
-                                 prep.near, prep.frame, width, height, all_boxes)
+                                 prep.near, prep.frame, width, height, prep.cull, all_boxes)
                 scratch = None
             if rect is None:
                 boxes = all_boxes
@@ -739,13 +787,19 @@ def kernels_ready() -> bool:
 
 
 def prepare_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows: list | None = None,
-                   merge: bool = True, end_attributes: bool = True) -> _Prepared:
+                   merge: bool = True, end_attributes: bool = True, cull_back: bool = False) -> _Prepared:
     """One object's TAO in camera space, ready for trace_object(prepared=...): made once and traced
-    band after band (effects/render.py) instead of once per call.  The arguments are trace_object's."""
+    band after band (effects/render.py) instead of once per call.  The arguments are trace_object's.
+
+    cull_back: the caller reads no hidden piece of this object (it is opaque and its effects read
+    only what is visible or the nearest surface at an instant): where the mesh is closed, oriented
+    and in front of the near plane throughout (_back_sign), a TVE facing away from the eye over its
+    whole interval is not traced.  Such a TVE is behind a face of the same mesh at every instant, so
+    what is visible, and each visible piece, is the same; the hidden pieces are fewer."""
     _check_inputs(motion, camera, obj_index)
     if windows is None and motion.n_samples == 1:
         windows = [(float(motion.times[0]), float(motion.times[0]))]
-    return _Prepared(motion, camera, obj_index, windows, merge, end_attributes)
+    return _Prepared(motion, camera, obj_index, windows, merge, end_attributes, cull_back)
 
 
 def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows: list | None = None,
