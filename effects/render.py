@@ -1017,6 +1017,9 @@ VISIBLE_ONLY = frozenset(("MOTION_BLUR", "INSTANT"))
 PIECE_READERS = True
 
 
+# fragments per SHADE call at most (effects call ctx.shade with all they emit): a band's shading
+# temporaries are those of this many fragments
+SHADE_ROWS = 1 << 17
 # an opaque object whose effects read no hidden fragment is traced without the TVEs of its closed mesh
 # that face away from the eye (tao.kernel.prepare_object(cull_back=)); False traces them (tests and
 # benchmarks compare the two)
@@ -1302,8 +1305,20 @@ def _object_effects(frags, traced, i, obj, effects, scene, camera, world, frame,
     def shade_fn(fr, obj=obj, shade_time=shade_time):
         _cancelled(should_cancel)      # one SHADE call between polls
         ts = _time.perf_counter()
-        out = shade(fr, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings,
-                    motion=obj.motion, shadows=shadows)
+        n = len(fr)
+        if n <= SHADE_ROWS or not hasattr(fr, "take"):
+            out = shade(fr, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings,
+                        motion=obj.motion, shadows=shadows)
+        else:
+            # in runs of rows (views, no copies): SHADE's temporaries, tens of arrays of the
+            # fragments' length, stay the size of one run whatever the band's size; every fragment
+            # is shaded by itself, so the colours are the same
+            out = np.empty((n, 3))
+            for s in range(0, n, SHADE_ROWS):
+                _cancelled(should_cancel)
+                out[s:s + SHADE_ROWS] = shade(fr.take(slice(s, s + SHADE_ROWS)), obj.material, scene.lights,
+                                              world, camera, textures=textures, warnings=warnings,
+                                              motion=obj.motion, shadows=shadows)
         shade_time[0] += _time.perf_counter() - ts
         return out
 

@@ -156,3 +156,23 @@ def test_trace_object_culls_only_when_asked():
     # and every segment facing the eye is kept
     front = full.take(np.flatnonzero(full.facing == np.bincount(culled.facing + 1).argmax() - 1))
     assert key(front) <= key(culled)
+
+
+def test_shading_in_runs_of_rows_gives_the_same_colours(monkeypatch):
+    # effects/render.py shades at most SHADE_ROWS fragments per SHADE call (a band's temporaries
+    # bounded): the same image as one call, bit for bit, on a lit, textured, shadowed scene
+    sc = SCENES["issue"]()
+    whole = render(sc, dtype=np.float64)
+    calls = []
+    real = render_module.shade
+
+    def counting(fr, *a, **k):
+        calls.append(len(fr))
+        return real(fr, *a, **k)
+
+    monkeypatch.setattr(render_module, "SHADE_ROWS", 997)
+    monkeypatch.setattr(render_module, "shade", counting)
+    runs = render(sc, dtype=np.float64)
+    assert max(calls) <= 997 and len(calls) > 10
+    for layer in whole:
+        np.testing.assert_array_equal(whole[layer], runs[layer], err_msg=layer)
