@@ -187,20 +187,35 @@ def tile_windows(needs: list, rect, windows: list) -> list:
 def _mask_rects(mask: np.ndarray, tile: int, width: int, height: int) -> list:
     """Disjoint pixel rectangles covering the True tiles: runs along each tile row, merged with the
     rows above while the runs are the same."""
+    r, c = np.nonzero(mask)
+    return _tile_rects(r, c, tile, width, height)
+
+
+def _tile_rects(r: np.ndarray, c: np.ndarray, tile: int, width: int, height: int) -> list:
+    """_mask_rects of the tiles (r[i], c[i]) (row-major order, as np.nonzero gives them): the runs
+    of each tile row found at once, and only the rows where runs start or end visited."""
     out = []
+    if r.shape[0] == 0:
+        return out
+    brk = np.ones(r.shape[0], bool)
+    brk[1:] = (r[1:] != r[:-1]) | (c[1:] != c[:-1] + 1)
+    st = np.flatnonzero(brk)
+    en = np.append(st[1:], r.shape[0])
+    run_r = r[st].tolist()
+    run_c = list(zip(c[st].tolist(), (c[en - 1] + 1).tolist()))
+    by_row: dict = {}
+    for row, run in zip(run_r, run_c):
+        by_row.setdefault(row, []).append(run)
+    rows = sorted(set(by_row) | {row + 1 for row in by_row})
     open_runs: dict = {}    # (c0, c1) -> first tile row
-    for r in range(mask.shape[0] + 1):
-        runs = set()
-        if r < mask.shape[0]:
-            row = np.concatenate([[False], mask[r], [False]])
-            d = np.flatnonzero(row[1:] != row[:-1])
-            runs = set(zip(d[0::2].tolist(), d[1::2].tolist()))
+    for row in rows:
+        runs = set(by_row.get(row, ()))
         for run in list(open_runs):
             if run not in runs:
                 r0 = open_runs.pop(run)
-                out.append((run[0] * tile, r0 * tile, min(run[1] * tile, width), min(r * tile, height)))
+                out.append((run[0] * tile, r0 * tile, min(run[1] * tile, width), min(row * tile, height)))
         for run in runs:
-            open_runs.setdefault(run, r)
+            open_runs.setdefault(run, row)
     return out
 
 
@@ -261,13 +276,14 @@ def trace_plan(needs: list, windows: list, camera, dt: float, block: float = BLO
         return regions
     keys, group = np.unique(np.packbits(flat[touched], axis=1), axis=0, return_inverse=True)
     group = np.asarray(group).ravel()
+    # the tiles of each group, in increasing (row-major) order
+    by_group = np.argsort(group, kind="stable")
+    bounds = np.searchsorted(group[by_group], np.arange(keys.shape[0] + 1))
     for g in range(keys.shape[0]):
-        tiles = touched[group == g]
+        tiles = touched[by_group[bounds[g]:bounds[g + 1]]]
         sel = flat[tiles[0]]
-        tmask = np.zeros(ty * tx, bool)
-        tmask[tiles] = True
         win = merge_ranges([blocks[j] for j in np.flatnonzero(sel).tolist()])
-        regions.append((win, _mask_rects(tmask.reshape(ty, tx), tile, W, H)))
+        regions.append((win, _tile_rects(tiles // tx, tiles % tx, tile, W, H)))
     return regions
 
 

@@ -360,3 +360,38 @@ def test_cancel_during_a_many_region_trace_answers_at_once():
     else:
         raise AssertionError("the trace was not cancelled")
     assert len(calls) == 21
+
+
+def _mask_rects_reference(mask, tile, width, height):
+    # row by row: the runs of each tile row, merged with the rows above while the same
+    out, open_runs = [], {}
+    for r in range(mask.shape[0] + 1):
+        runs = set()
+        if r < mask.shape[0]:
+            row = np.concatenate([[False], mask[r], [False]])
+            d = np.flatnonzero(row[1:] != row[:-1])
+            runs = set(zip(d[0::2].tolist(), d[1::2].tolist()))
+        for run in list(open_runs):
+            if run not in runs:
+                r0 = open_runs.pop(run)
+                out.append((run[0] * tile, r0 * tile, min(run[1] * tile, width), min(r * tile, height)))
+        for run in runs:
+            open_runs.setdefault(run, r)
+    return out
+
+
+def test_tile_rectangles_are_the_row_by_row_ones_in_the_same_order():
+    rng = np.random.default_rng(5)
+    for k in range(300):
+        ty, tx = int(rng.integers(1, 14)), int(rng.integers(1, 20))
+        mask = rng.random((ty, tx)) < rng.random()
+        if k % 3 == 0:     # blocks: runs repeated over rows (vertical merges)
+            mask = np.repeat(np.repeat(mask[: -(-ty // 3), : -(-tx // 2)], 3, axis=0), 2, axis=1)[:ty, :tx]
+        W, H = tx * 8 - int(rng.integers(0, 8)), ty * 8 - int(rng.integers(0, 8))
+        got = need_module._mask_rects(mask, 8, W, H)
+        assert got == _mask_rects_reference(mask, 8, W, H)
+        cover = np.zeros((H, W), int)
+        for x0, y0, x1, y1 in got:
+            cover[y0:y1, x0:x1] += 1
+        want = np.repeat(np.repeat(mask, 8, axis=0), 8, axis=1)[:H, :W]
+        assert np.array_equal(cover, want.astype(int))
