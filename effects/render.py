@@ -1305,20 +1305,20 @@ def _object_effects(frags, traced, i, obj, effects, scene, camera, world, frame,
     def shade_fn(fr, obj=obj, shade_time=shade_time):
         _cancelled(should_cancel)      # one SHADE call between polls
         ts = _time.perf_counter()
-        n = len(fr)
-        if n <= SHADE_ROWS or not hasattr(fr, "take"):
+        runs = _shade_runs(fr)
+        if runs is None:
             out = shade(fr, obj.material, scene.lights, world, camera, textures=textures, warnings=warnings,
                         motion=obj.motion, shadows=shadows)
         else:
-            # in runs of rows (views, no copies): SHADE's temporaries, tens of arrays of the
-            # fragments' length, stay the size of one run whatever the band's size; every fragment
-            # is shaded by itself, so the colours are the same
-            out = np.empty((n, 3))
-            for s in range(0, n, SHADE_ROWS):
+            # in runs of whole pixel samples: SHADE's temporaries, tens of arrays of the fragments'
+            # length, stay the size of one run whatever the band's size; a pixel sample's fragments
+            # stay in one call, in their order (they share a soft light's strata), so the colours
+            # are the same
+            out = np.empty((len(fr), 3))
+            for rows in runs:
                 _cancelled(should_cancel)
-                out[s:s + SHADE_ROWS] = shade(fr.take(slice(s, s + SHADE_ROWS)), obj.material, scene.lights,
-                                              world, camera, textures=textures, warnings=warnings,
-                                              motion=obj.motion, shadows=shadows)
+                out[rows] = shade(fr.take(rows), obj.material, scene.lights, world, camera,
+                                  textures=textures, warnings=warnings, motion=obj.motion, shadows=shadows)
         shade_time[0] += _time.perf_counter() - ts
         return out
 
@@ -1366,6 +1366,33 @@ def _object_effects(frags, traced, i, obj, effects, scene, camera, world, frame,
         stats[f"n_emitted:{inst.type_id}"] = stats.get(f"n_emitted:{inst.type_id}", 0) + m
     del fo, results
     return parts
+
+
+def _shade_runs(fr):
+    """The rows of `fr` in runs of about SHADE_ROWS fragments of whole pixel samples (slices when
+    its samples are in order, else increasing index arrays: each run keeps its fragments' order), or
+    None (one SHADE call) for a small one or one without take."""
+    if len(fr) <= SHADE_ROWS or not hasattr(fr, "take"):
+        return None
+    smp = np.asarray(fr.sample)
+    if smp.ndim != 1:
+        return None
+    ordered = not np.any(smp[1:] < smp[:-1])
+    order = None if ordered else np.argsort(smp, kind="stable")
+    key = smp if ordered else smp[order]
+    n = key.shape[0]
+    cuts = [0]
+    while n - cuts[-1] > SHADE_ROWS:
+        c = int(np.searchsorted(key, key[cuts[-1] + SHADE_ROWS], side="left"))
+        if c <= cuts[-1]:       # one pixel sample of more than SHADE_ROWS fragments: whole
+            c = int(np.searchsorted(key, key[cuts[-1] + SHADE_ROWS], side="right"))
+        if c >= n:
+            break
+        cuts.append(c)
+    cuts.append(n)
+    if ordered:
+        return [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
+    return [np.sort(order[a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
 
 
 def _seeds(seed_cache, i, obj, inst, params):

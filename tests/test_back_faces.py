@@ -159,20 +159,39 @@ def test_trace_object_culls_only_when_asked():
 
 
 def test_shading_in_runs_of_rows_gives_the_same_colours(monkeypatch):
-    # effects/render.py shades at most SHADE_ROWS fragments per SHADE call (a band's temporaries
-    # bounded): the same image as one call, bit for bit, on a lit, textured, shadowed scene
+    # effects/render.py shades at most about SHADE_ROWS fragments per SHADE call (a band's
+    # temporaries bounded), cut between pixel samples (they share a soft light's strata): the same
+    # image as one call, bit for bit, on a lit, shadowed scene with a soft sun
     sc = SCENES["issue"]()
+    sc.lights[0].angle = 0.2
     whole = render(sc, dtype=np.float64)
     calls = []
     real = render_module.shade
 
     def counting(fr, *a, **k):
-        calls.append(len(fr))
+        calls.append(np.asarray(fr.sample).copy())
         return real(fr, *a, **k)
 
     monkeypatch.setattr(render_module, "SHADE_ROWS", 997)
     monkeypatch.setattr(render_module, "shade", counting)
     runs = render(sc, dtype=np.float64)
-    assert max(calls) <= 997 and len(calls) > 10
+    assert len(calls) > 10 and max(len(c) for c in calls) < 997 + 64
+    # no pixel sample in two calls of one effect's run
+    for a, b in zip(calls[:-1], calls[1:]):
+        if len(a) and len(b) and b[0] > a[-1]:
+            assert not np.intersect1d(a, b).size
     for layer in whole:
         np.testing.assert_array_equal(whole[layer], runs[layer], err_msg=layer)
+    # and the runs themselves: whole pixel samples, every row once, each run in its rows' order
+    rng = np.random.default_rng(2)
+    smp = np.repeat(np.arange(50), np.arange(50) % 7 + 1)
+    monkeypatch.setattr(render_module, "SHADE_ROWS", 20)
+    for s in (smp, rng.permutation(smp)):
+        fr = type("F", (), {"sample": s, "take": None, "__len__": lambda self, n=s.shape[0]: n})()
+        runs = render_module._shade_runs(fr)
+        rows = [np.arange(s.shape[0])[r] for r in runs]
+        assert np.array_equal(np.sort(np.concatenate(rows)), np.arange(s.shape[0]))
+        for r in rows:
+            assert 0 < r.shape[0] <= 20 + 7 and np.all(np.diff(r) > 0)
+        for a, b in zip(rows[:-1], rows[1:]):
+            assert not np.intersect1d(s[a], s[b]).size
