@@ -177,6 +177,7 @@ class _Prepared:
         self.faces = np.ascontiguousarray(motion.faces, np.int32)
         self.ints = np.nonzero(np.diff(clip[0]) > 0)[0].astype(np.int64)
         self._clips = {}      # merged windows -> their _clip_ranges inside self.windows (clip_for)
+        self.regions_seen = None   # (regions given to trace_object, the same checked)
         self.frame = np.array(camera.frame, dtype=np.float64)
         self.ortho = bool(camera.is_ortho)
         self.near = float(camera.clip_start)
@@ -840,9 +841,17 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
 
     _check_inputs(motion, camera, obj_index)
     if regions is not None:
-        regions = [(_merge_windows(w, motion.name),
-                    None if r is None else _check_rects(r, camera.width, camera.height, motion.name))
-                   for w, r in regions]
+        # a render traces the same regions with one preparation band after band: checked once
+        seen = getattr(prepared, "regions_seen", None)
+        if seen is not None and seen[0] is regions:
+            regions = seen[1]
+        else:
+            given = regions
+            regions = [(_merge_windows(w, motion.name),
+                        None if r is None else _check_rects(r, camera.width, camera.height, motion.name))
+                       for w, r in regions]
+            if prepared is not None:
+                prepared.regions_seen = (given, regions)
         if windows is None:
             windows = [x for w, _ in regions for x in w]
         if motion.n_samples == 1:
