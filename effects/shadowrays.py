@@ -125,34 +125,47 @@ def _dot3(a0, a1, a2, b0, b1, b2):
     return ((0.0 + a0 * b0) + a2 * b2) + a1 * b1
 
 
+@njit(cache=True, inline="always")
+def _corner(rel, i0, i1, i2, k, b0, b1, b2, err_scale):
+    """Coordinate k of sum_i b_i v_i and of its error bound err_scale sum_i b_i |v_i|."""
+    x0, x1, x2 = rel[i0, k], rel[i1, k], rel[i2, k]
+    return (((0.0 + b0 * x0) + b1 * x1) + b2 * x2,
+            err_scale * (((0.0 + b0 * abs(x0)) + b1 * abs(x1)) + b2 * abs(x2)))
+
+
+@njit(cache=True, inline="always")
+def _surface1(rel, i0, i1, i2, b0, b1, b2, err_scale, min_offset):
+    """One fragment's point p, unit geometric normal ng and origin offset (surface_points)."""
+    p0, e0 = _corner(rel, i0, i1, i2, 0, b0, b1, b2, err_scale)
+    p1, e1 = _corner(rel, i0, i1, i2, 1, b0, b1, b2, err_scale)
+    p2, e2 = _corner(rel, i0, i1, i2, 2, b0, b1, b2, err_scale)
+    a0 = rel[i1, 0] - rel[i0, 0]
+    a1 = rel[i1, 1] - rel[i0, 1]
+    a2 = rel[i1, 2] - rel[i0, 2]
+    c0 = rel[i2, 0] - rel[i0, 0]
+    c1 = rel[i2, 1] - rel[i0, 1]
+    c2 = rel[i2, 2] - rel[i0, 2]
+    n0 = a1 * c2 - a2 * c1              # np.cross
+    n1 = a2 * c0 - a0 * c2
+    n2 = a0 * c1 - a1 * c0
+    ln = np.sqrt(_dot3(n0, n1, n2, n0, n1, n2))
+    inv = 1.0 / ln if ln > 0 else 0.0
+    n0, n1, n2 = n0 * inv, n1 * inv, n2 * inv
+    o = _dot3(abs(n0), abs(n1), abs(n2), e0, e1, e2)
+    if o < min_offset:                  # np.maximum(o, min_offset): NaN kept
+        o = min_offset
+    return p0, p1, p2, n0, n1, n2, o
+
+
 @njit(cache=True, nogil=True)
 def _surface(rel, faces, face, bary, err_scale, min_offset, p, ng, off):
     n = face.shape[0]
     for i in range(n):
         f = face[i]
-        i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
-        b0, b1, b2 = bary[i, 0], bary[i, 1], bary[i, 2]
-        e = np.empty(3)
-        for k in range(3):
-            x0, x1, x2 = rel[i0, k], rel[i1, k], rel[i2, k]
-            p[i, k] = ((0.0 + b0 * x0) + b1 * x1) + b2 * x2
-            e[k] = err_scale * (((0.0 + b0 * abs(x0)) + b1 * abs(x1)) + b2 * abs(x2))
-        a0 = rel[i1, 0] - rel[i0, 0]
-        a1 = rel[i1, 1] - rel[i0, 1]
-        a2 = rel[i1, 2] - rel[i0, 2]
-        c0 = rel[i2, 0] - rel[i0, 0]
-        c1 = rel[i2, 1] - rel[i0, 1]
-        c2 = rel[i2, 2] - rel[i0, 2]
-        n0 = a1 * c2 - a2 * c1              # np.cross
-        n1 = a2 * c0 - a0 * c2
-        n2 = a0 * c1 - a1 * c0
-        ln = np.sqrt(_dot3(n0, n1, n2, n0, n1, n2))
-        inv = 1.0 / ln if ln > 0 else 0.0
-        n0, n1, n2 = n0 * inv, n1 * inv, n2 * inv
+        p0, p1, p2, n0, n1, n2, o = _surface1(rel, faces[f, 0], faces[f, 1], faces[f, 2], bary[i, 0],
+                                              bary[i, 1], bary[i, 2], err_scale, min_offset)
+        p[i, 0], p[i, 1], p[i, 2] = p0, p1, p2
         ng[i, 0], ng[i, 1], ng[i, 2] = n0, n1, n2
-        o = _dot3(abs(n0), abs(n1), abs(n2), e[0], e[1], e[2])
-        if o < min_offset:                  # np.maximum(o, min_offset): NaN kept
-            o = min_offset
         off[i] = o
 
 
@@ -179,39 +192,66 @@ def surface_points(rel, faces, face, bary, err_scale, min_offset):
     return p, ng, off
 
 
+@njit(cache=True, inline="always")
+def _sun_axis(light):
+    """The unit direction toward a sun, -light (light: the sun's direction), as _unit gives it."""
+    s0, s1, s2 = -light[0], -light[1], -light[2]
+    ln = np.sqrt(_dot3(s0, s1, s2, s0, s1, s2))
+    inv = 1.0 / ln if ln > 0 else 0.0
+    return s0 * inv, s1 * inv, s2 * inv
+
+
+@njit(cache=True, inline="always")
+def _hard1(p0, p1, p2, n0, n1, n2, o, light, sun, s0, s1, s2, org, dirs, far, ok, i):
+    """Ray i of hard_rays from the point p leaving its triangle (normal n, offset o)."""
+    if sun:
+        x, y, z = s0, s1, s2
+        d = np.inf
+    else:   # toward the light's centre (light: camera-relative), ending there
+        t0 = light[0] - p0
+        t1 = light[1] - p1
+        t2 = light[2] - p2
+        d = np.sqrt(_dot3(t0, t1, t2, t0, t1, t2))
+        inv = 1.0 / d if d > 0 else 0.0
+        x, y, z = t0 * inv, t1 * inv, t2 * inv
+    dot = _dot3(x, y, z, n0, n1, n2)
+    so = (1.0 if dot >= 0.0 else -1.0) * o
+    org[i, 0] = np.float32(p0 + so * n0)
+    org[i, 1] = np.float32(p1 + so * n1)
+    org[i, 2] = np.float32(p2 + so * n2)
+    dirs[i, 0] = np.float32(x)
+    dirs[i, 1] = np.float32(y)
+    dirs[i, 2] = np.float32(z)
+    far[i] = np.float32(d if np.isfinite(d) else _FAR32)
+    good = far[i] > 0
+    for t in range(3):
+        if not (np.isfinite(org[i, t]) and np.isfinite(dirs[i, t])):
+            good = False
+    ok[i] = good
+
+
 @njit(cache=True, nogil=True)
 def _hard_rays(p, ng, off, light, sun, org, dirs, far, ok):
     n = p.shape[0]
-    if sun:     # the one direction toward the sun, -light (light: the sun's direction)
-        s0, s1, s2 = -light[0], -light[1], -light[2]
-        ln = np.sqrt(_dot3(s0, s1, s2, s0, s1, s2))
-        inv = 1.0 / ln if ln > 0 else 0.0
-        s0, s1, s2 = s0 * inv, s1 * inv, s2 * inv
+    s0 = s1 = s2 = 0.0
+    if sun:
+        s0, s1, s2 = _sun_axis(light)
     for i in range(n):
-        if sun:
-            x, y, z = s0, s1, s2
-            d = np.inf
-        else:   # toward the light's centre (light: camera-relative), ending there
-            t0 = light[0] - p[i, 0]
-            t1 = light[1] - p[i, 1]
-            t2 = light[2] - p[i, 2]
-            d = np.sqrt(_dot3(t0, t1, t2, t0, t1, t2))
-            inv = 1.0 / d if d > 0 else 0.0
-            x, y, z = t0 * inv, t1 * inv, t2 * inv
-        dot = _dot3(x, y, z, ng[i, 0], ng[i, 1], ng[i, 2])
-        so = (1.0 if dot >= 0.0 else -1.0) * off[i]
-        org[i, 0] = np.float32(p[i, 0] + so * ng[i, 0])
-        org[i, 1] = np.float32(p[i, 1] + so * ng[i, 1])
-        org[i, 2] = np.float32(p[i, 2] + so * ng[i, 2])
-        dirs[i, 0] = np.float32(x)
-        dirs[i, 1] = np.float32(y)
-        dirs[i, 2] = np.float32(z)
-        far[i] = np.float32(d if np.isfinite(d) else _FAR32)
-        good = far[i] > 0
-        for t in range(3):
-            if not (np.isfinite(org[i, t]) and np.isfinite(dirs[i, t])):
-                good = False
-        ok[i] = good
+        _hard1(p[i, 0], p[i, 1], p[i, 2], ng[i, 0], ng[i, 1], ng[i, 2], off[i], light, sun, s0, s1, s2,
+               org, dirs, far, ok, i)
+
+
+@njit(cache=True, nogil=True)
+def _surface_hard_rays(rel, faces, face, bary, rows, err_scale, min_offset, light, sun, org, dirs, far, ok):
+    s0 = s1 = s2 = 0.0
+    if sun:
+        s0, s1, s2 = _sun_axis(light)
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        f = face[r]
+        p0, p1, p2, n0, n1, n2, o = _surface1(rel, faces[f, 0], faces[f, 1], faces[f, 2], bary[r, 0],
+                                              bary[r, 1], bary[r, 2], err_scale, min_offset)
+        _hard1(p0, p1, p2, n0, n1, n2, o, light, sun, s0, s1, s2, org, dirs, far, ok, i)
 
 
 def hard_rays(p, ng, off, light, sun: bool):
@@ -230,6 +270,72 @@ def hard_rays(p, ng, off, light, sun: bool):
                    np.ascontiguousarray(off, dtype=np.float64), np.ascontiguousarray(light, dtype=np.float64),
                    bool(sun), org, dirs, far, ok)
     return org, dirs, far, ok
+
+
+def surface_hard_rays(rel, faces, face, bary, rows, err_scale, min_offset, light, sun: bool, out=None):
+    """surface_points then hard_rays of the fragments rows (r,) of the whole band's face (n,) and bary
+    (n, 3) in one pass, without gathering them: the same bits.  out: four arrays of at least r rows
+    (origins, directions, lengths, ok) to fill and return views of, or None for new ones."""
+    n = rows.shape[0]
+    if out is None:
+        out = (np.empty((n, 3), np.float32), np.empty((n, 3), np.float32), np.empty(n, np.float32),
+               np.empty(n, np.bool_))
+    org, dirs, far, ok = (a[:n] for a in out)
+    if n:
+        _surface_hard_rays(np.ascontiguousarray(rel, dtype=np.float64), _ints(faces), _ints(face),
+                           np.ascontiguousarray(bary, dtype=np.float64), _ints(rows), float(err_scale),
+                           float(min_offset), np.ascontiguousarray(light, dtype=np.float64), bool(sun),
+                           org, dirs, far, ok)
+    return org, dirs, far, ok
+
+
+@njit(cache=True, nogil=True)
+def _group_rows(key, idx, span, rows, starts):
+    n = key.shape[0]
+    for i in range(n):
+        starts[key[i] + 1] += 1
+    for k in range(span):
+        starts[k + 1] += starts[k]
+    fill = starts[:span].copy()
+    for i in range(n):
+        k = key[i]
+        rows[fill[k]] = idx[i]
+        fill[k] += 1
+
+
+@njit(cache=True, nogil=True)
+def _pair_keys(a, b, b_lo, b_span, key):
+    for i in range(a.shape[0]):
+        key[i] = a[i] * b_span + (b[i] - b_lo)
+
+
+def group_rows(a, b, idx):
+    """idx (n,) ordered by the pair (a, b) of non-negative a and integer b (n,), stably (a counting
+    sort: the order np.lexsort((b, a)) gives), as (rows, groups): rows = idx in that order, groups a
+    list of (a, b, start, stop) for each pair present, in increasing order."""
+    n = idx.shape[0]
+    if n == 0:
+        return np.zeros(0, np.int64), []
+    a = _ints(a)
+    b = _ints(b)
+    b_lo = int(b.min())
+    b_span = int(b.max()) - b_lo + 1
+    span = (int(a.max()) + 1) * b_span
+    if span > max(4 * n, 1 << 20):      # sparse keys: a sort instead of a table of every pair
+        order = np.lexsort((b, a))
+        ka, kb = a[order], b[order]
+        cut = np.flatnonzero((ka[1:] != ka[:-1]) | (kb[1:] != kb[:-1])) + 1
+        bounds = [0] + cut.tolist() + [n]
+        return (np.asarray(idx, dtype=np.int64)[order],
+                [(int(ka[s0]), int(kb[s0]), s0, s1) for s0, s1 in zip(bounds[:-1], bounds[1:])])
+    key = np.empty(n, np.int64)
+    _pair_keys(a, b, b_lo, b_span, key)
+    rows = np.empty(n, np.int64)
+    starts = np.zeros(span + 1, np.int64)
+    _group_rows(key, _ints(idx), span, rows, starts)
+    present = np.flatnonzero(starts[1:] > starts[:-1])
+    groups = [(int(k) // b_span, int(k) % b_span + b_lo, int(starts[k]), int(starts[k + 1])) for k in present]
+    return rows, groups
 
 
 @njit(cache=True, nogil=True)

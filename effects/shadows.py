@@ -54,13 +54,14 @@ from collections import OrderedDict
 import numpy as np
 
 from ..tao.fragments import interpolate_positions
-from .shadowrays import hard_rays, snap_indices, sun_rays, surface_points
+from .shadowrays import group_rows, hard_rays, snap_indices, sun_rays, surface_hard_rays, surface_points
 from .sorting import share_counts
 
 SELF_ERROR = 64.0         # float32 ulps of the point's magnitude bound the origin's error (pbrt-v4 uses gamma(7))
 MIN_OFFSET = 1e-7         # the smallest offset, relative to the scene's extent
 MAX_TRIANGLES = 4_000_000  # triangles the cached Embree scenes may hold together
 RAYS_PER_CALL = 32768     # rays made and cast at once (bounds the per-ray arrays to a few MB)
+BOXED_TRIANGLES = 1 << 20  # triangles whose indices are kept as Python tuples (about 72 bytes each)
 _EPS32 = 2.0 ** -24
 
 
@@ -254,6 +255,8 @@ class ShadowScene:
         self._cache: OrderedDict = OrderedDict()      # time index -> (EmbreeScene, posed rel positions, n_tri)
         # two bands of rows shade at once (effects/bandpool.py): the scenes and the counts are shared
         self._lock = threading.RLock()
+        self._boxed = {}            # id(faces) -> (faces, boxed faces) (_boxed_faces)
+        self._boxed_held = 0
         self.n_rays = 0
         self.n_mixed = 0        # fragments whose pilot rays disagreed (pilot_strata)
         self.n_scenes = 0
@@ -281,6 +284,28 @@ class ShadowScene:
         right = self.times[j]
         return np.where(t - left <= right - t, j - 1, j).astype(np.int64)
 
+    def _boxed_faces(self, faces):
+        """faces (F, 3) as an object array of F tuples of Python ints, made once per mesh, or None
+        past BOXED_TRIANGLES held.  embreex's TriangleMesh copies the vertices and indices it is
+        given element by element through Python indexing: a tuple of an object array and the
+        Python floats of v32.astype(object) (each float32 value exactly) are read several times
+        faster than numpy scalars, for the same float32 triangles (tests/test_shadow_kernels.py).
+        Called under the lock; the tuples share one int per vertex."""
+        key = id(faces)
+        hit = self._boxed.get(key)
+        if hit is not None and hit[0] is faces:
+            return hit[1]
+        f = np.asarray(faces)
+        if (f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu" or self._boxed_held + f.shape[0] > BOXED_TRIANGLES
+                or (f.size and int(f.min()) < 0)):
+            return None
+        ints = list(range(int(f.max()) + 1)) if f.size else []
+        boxed = np.empty(f.shape[0], object)
+        boxed[:] = [(ints[a], ints[b], ints[c]) for a, b, c in f.tolist()]
+        self._boxed[key] = (faces, boxed)
+        self._boxed_held += f.shape[0]
+        return boxed
+
     def _scene(self, k: int):
         with self._lock:
             return self._scene_locked(k)
@@ -303,7 +328,12 @@ class ShadowScene:
             if motion.faces.shape[0] and np.all(np.isfinite(p)):
                 # the vertices and their indices: the same float32 triangles as the soup below,
                 # built in about 0.6x the time (embreex copies a soup triangle by triangle)
-                TriangleMesh(scene, p.astype(np.float32), np.ascontiguousarray(motion.faces, dtype=np.int32))
+                v32 = p.astype(np.float32)
+                boxed = self._boxed_faces(motion.faces)
+                if boxed is None:
+                    TriangleMesh(scene, v32, np.ascontiguousarray(motion.faces, dtype=np.int32))
+                else:
+                    TriangleMesh(scene, v32.astype(object), boxed)
                 n_tri += int(motion.faces.shape[0])
                 continue
             tri = p[motion.faces]
@@ -348,6 +378,11 @@ class ShadowScene:
         obj = np.asarray(frags.obj)[idx]
         k_time = self.snap(np.asarray(frags.time)[idx])
         soft = light_has_size(light) and self.samples > 1
+        if not soft:
+            self._hard(frags, idx, k_time, obj, light, vis)
+            with self._lock:
+                self.seconds += _time.perf_counter() - t0
+            return vis
         kk = self._strata()
         if soft:
             n_strata, first = share_strata(np.asarray(frags.sample, dtype=np.int64)[idx],
@@ -381,6 +416,36 @@ class ShadowScene:
         with self._lock:
             self.seconds += _time.perf_counter() - t0
         return vis
+
+    def _hard(self, frags, idx, k_time, obj, light, vis):
+        """visibility for a light without size (or one shadow sample): one ray per fragment idx to
+        the light's centre or toward the sun, written into vis.  The fragments are ordered by snap
+        time and object in one counting sort (the order _groups gives), and each run of them is made
+        into rays in one compiled pass straight from the band's face and bary (effects/shadowrays.py:
+        the same bits as surface_points then hard_rays) into buffers kept for the call."""
+        sun = light.type == "SUN"
+        target = np.asarray(light.direction if sun else light.position, dtype=np.float64)
+        lt = target if sun else target - self.origin
+        face = np.asarray(frags.face)
+        bary = np.ascontiguousarray(frags.bary, dtype=np.float64)
+        rows, groups = group_rows(k_time, obj, idx)
+        m = min(RAYS_PER_CALL, rows.size)
+        buf = (np.empty((m, 3), np.float32), np.empty((m, 3), np.float32), np.empty(m, np.float32),
+               np.empty(m, np.bool_))
+        last_k = None
+        for k, i, a, b in groups:
+            if k != last_k:     # each snap time's scene once, in time order, as before any object
+                scene, posed, _ = self._scene(k)
+                last_k = k
+            g = self.by_index.get(i)
+            if g is None:
+                continue
+            faces = self.objects[g][1].faces
+            for c0 in range(a, b, RAYS_PER_CALL):
+                part = rows[c0:min(b, c0 + RAYS_PER_CALL)]
+                org, d, far, ok = surface_hard_rays(posed[g], faces, face, bary, part, SELF_ERROR * _EPS32,
+                                                    self.min_offset, lt, sun, buf)
+                vis[part] = self._run(scene, org, d, far, ok)
 
     def _strata(self) -> int:
         m = max(1, int(math.ceil(math.sqrt(self.samples))))

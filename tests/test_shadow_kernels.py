@@ -1,12 +1,14 @@
-"""effects/shadowrays.py's surface_points, hard_rays and snap_indices against the numpy chains of
-effects/shadows.py they replace, bit for bit, on random input with edge values."""
+"""effects/shadowrays.py's surface_points, hard_rays, surface_hard_rays, snap_indices and group_rows
+against the numpy chains of effects/shadows.py they replace, bit for bit, on random input with edge
+values, and ShadowScene's boxed occluder meshes against the numeric ones."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from motion_effects.effects import shadows
-from motion_effects.effects.shadowrays import hard_rays, snap_indices, surface_points
+from motion_effects.effects.shadowrays import (group_rows, hard_rays, snap_indices, surface_hard_rays,
+                                               surface_points)
 
 
 def _unit(v):
@@ -172,3 +174,115 @@ def test_an_indexed_occluder_mesh_blocks_exactly_the_rays_its_triangle_soup_does
     b = np.asarray(indexed.run(o, d, dists=far, query="OCCLUDED")) >= 0
     assert 0.2 < a.mean() < 0.8
     np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 64, 5000])
+@pytest.mark.parametrize("sun", [True, False])
+@pytest.mark.parametrize("scale", [1.0, 1e-6, 1e5])
+def test_surface_hard_rays_are_surface_points_then_hard_rays_bit_for_bit(n, sun, scale):
+    """The fused pass of ShadowScene._hard reads the rows of the band's face and bary itself: the
+    same bits as gathering them and running surface_points then hard_rays (hence the numpy chain)."""
+    rng = np.random.default_rng(11 * n + 2 * sun + int(scale > 1))
+    rel, faces = _mesh(rng, 50, 80, scale)
+    big = n + 37
+    face = rng.integers(0, 80, big).astype(np.int32)
+    face[:2] = (0, 1)
+    bary = rng.random((big, 3))
+    bary /= bary.sum(axis=1, keepdims=True)
+    bary[rng.random((big, 3)) < 0.1] = 0.0
+    bary[2] = (1.0, 0.0, 0.0)
+    bary[3] = (-0.0, 0.5, 0.5)
+    bary[4] = (np.nan, 0.5, 0.5)
+    rows = np.sort(rng.choice(big, n, replace=False))
+    rows[: min(n, 5)] = np.arange(min(n, 5))        # the edge rows always
+    rows = np.unique(rows)
+    err_scale = shadows.SELF_ERROR * shadows._EPS32
+    light = np.array([0.3, 0.5, -0.8]) if sun else rel[faces[face[7], 0]] * 0.999 + 1.0 * scale
+    if not sun:
+        rel = rel.copy()
+        rel[faces[0, 0]] = light                   # a point at the light: a zero-length ray
+    with np.errstate(invalid="ignore", over="ignore"):
+        p, ng, off = surface_points(rel, faces, face[rows], bary[rows], err_scale, 1e-7 * scale)
+        want = hard_rays(p, ng, off, light, sun)
+        got = surface_hard_rays(rel, faces.astype(np.int32), face, bary, rows, err_scale, 1e-7 * scale, light, sun)
+        m = rows.size + 3
+        buf = (np.empty((m, 3), np.float32), np.empty((m, 3), np.float32), np.empty(m, np.float32),
+               np.empty(m, np.bool_))
+        into = surface_hard_rays(rel, faces, face, bary, rows, err_scale, 1e-7 * scale, light, sun, buf)
+    for g, b, w in zip(got, into, want):
+        assert g.dtype == w.dtype and g.shape == w.shape and b.shape == w.shape
+        np.testing.assert_array_equal(g, w)
+        np.testing.assert_array_equal(b, w)
+        assert np.array_equal(np.signbit(g), np.signbit(w))
+    if n >= 5:
+        assert not want[3][4]                         # the NaN barycentric: not cast
+
+
+@pytest.mark.parametrize("spans", [(1, 1), (61, 1), (61, 3), (7, 5000), (3000, 3000)])
+def test_group_rows_is_a_stable_sort_by_the_pair(spans):
+    rng = np.random.default_rng(spans[0] * 31 + spans[1])
+    n = 4000
+    a = rng.integers(0, spans[0], n)
+    b = (rng.integers(0, spans[1], n) - 2).astype(np.int32)
+    idx = np.sort(rng.choice(10 * n, n, replace=False))
+    order = np.lexsort((b, a))
+    rows, groups = group_rows(a, b, idx)
+    np.testing.assert_array_equal(rows, idx[order])
+    pairs = sorted(set(zip(a.tolist(), b.tolist())))
+    assert [(ga, gb) for ga, gb, _, _ in groups] == pairs
+    assert groups[0][2] == 0 and groups[-1][3] == n
+    for ga, gb, s0, s1 in groups:
+        sel = np.flatnonzero((a == ga) & (b == gb))
+        assert s1 - s0 == sel.size
+        np.testing.assert_array_equal(rows[s0:s1], idx[sel])
+    r0, g0 = group_rows(a[:0], b[:0], idx[:0])
+    assert r0.shape == (0,) and g0 == []
+
+
+def test_a_boxed_occluder_mesh_blocks_exactly_the_rays_the_numeric_one_does():
+    """ShadowScene._scene hands embreex's TriangleMesh the vertices as Python floats and the faces as
+    tuples (_boxed_faces): the same float32 triangles as the numeric arrays, so the same answers."""
+    from embreex import rtcore_scene
+    from embreex.mesh_construction import TriangleMesh
+    rng = np.random.default_rng(9)
+    n = 30
+    g = np.linspace(-1.0, 1.0, n)
+    x, y = np.meshgrid(g, g, indexing="ij")
+    verts = np.stack([x.ravel(), y.ravel(), 0.3 * np.sin(4.0 * x.ravel()) * np.cos(3.0 * y.ravel())], axis=1)
+    verts[0] = (np.float32(1e30), -0.0, np.float32(1.4e-45))     # huge, negative zero, subnormal
+    q = np.arange(n * n).reshape(n, n)
+    faces = np.concatenate([np.stack([q[:-1, :-1].ravel(), q[1:, :-1].ravel(), q[1:, 1:].ravel()], 1),
+                            np.stack([q[:-1, :-1].ravel(), q[1:, 1:].ravel(), q[:-1, 1:].ravel()], 1)]).astype(np.int32)
+    sc = shadows.ShadowScene([], np.zeros(3), 0.0)
+    boxed = sc._boxed_faces(faces)
+    assert boxed is sc._boxed_faces(faces)                     # made once per mesh
+    assert [tuple(t) for t in boxed] == [tuple(r) for r in faces.tolist()]
+    v32 = verts.astype(np.float32)
+    vo = v32.astype(object)
+    np.testing.assert_array_equal(np.array(vo.tolist(), dtype=np.float32).view(np.uint32), v32.view(np.uint32))
+    plain = rtcore_scene.EmbreeScene(robust=True)
+    TriangleMesh(plain, v32, faces)
+    box = rtcore_scene.EmbreeScene(robust=True)
+    TriangleMesh(box, vo, boxed)
+    m = 200_000
+    f = rng.integers(0, faces.shape[0], m)
+    w = rng.random((m, 3))
+    w /= w.sum(axis=1, keepdims=True)
+    o = np.einsum("ij,ijk->ik", w, verts[faces[f]]) + rng.standard_normal((m, 3)) * 1e-4
+    d = rng.standard_normal((m, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o, d, far = o.astype(np.float32), d.astype(np.float32), np.full(m, 3e38, np.float32)
+    a = np.asarray(plain.run(o, d, dists=far, query="OCCLUDED")) >= 0
+    b = np.asarray(box.run(o, d, dists=far, query="OCCLUDED")) >= 0
+    assert 0.2 < a.mean() < 0.8
+    np.testing.assert_array_equal(a, b)
+
+
+def test_boxed_faces_are_bounded_and_skip_what_they_cannot_hold(monkeypatch):
+    monkeypatch.setattr(shadows, "BOXED_TRIANGLES", 10)
+    sc = shadows.ShadowScene([], np.zeros(3), 0.0)
+    small = np.array([[0, 1, 2], [2, 1, 3]], np.int32)
+    assert sc._boxed_faces(small) is not None
+    assert sc._boxed_faces(np.zeros((9, 3), np.int32)) is None           # past the bound: numeric
+    assert sc._boxed_faces(np.array([[0, -1, 2]], np.int32)) is None     # a bad index: numeric
+    assert sc._boxed_faces(np.zeros((3, 3))) is None                      # not integers
