@@ -290,17 +290,25 @@ def surface_hard_rays(rel, faces, face, bary, rows, err_scale, min_offset, light
 
 
 @njit(cache=True, nogil=True)
-def _group_rows(key, idx, span, rows, starts):
+def _group_rows(key, idx, span, rows, starts, face, bary, face_out, bary_out):
     n = key.shape[0]
     for i in range(n):
         starts[key[i] + 1] += 1
     for k in range(span):
         starts[k + 1] += starts[k]
     fill = starts[:span].copy()
+    gather = face_out.shape[0] == n
     for i in range(n):
         k = key[i]
-        rows[fill[k]] = idx[i]
-        fill[k] += 1
+        j = fill[k]
+        r = idx[i]
+        rows[j] = r
+        if gather:      # the rows' face and bary in the same order, read in idx's (increasing) order
+            face_out[j] = face[r]
+            bary_out[j, 0] = bary[r, 0]
+            bary_out[j, 1] = bary[r, 1]
+            bary_out[j, 2] = bary[r, 2]
+        fill[k] = j + 1
 
 
 @njit(cache=True, nogil=True)
@@ -309,13 +317,17 @@ def _pair_keys(a, b, b_lo, b_span, key):
         key[i] = a[i] * b_span + (b[i] - b_lo)
 
 
-def group_rows(a, b, idx):
+def group_rows(a, b, idx, face=None, bary=None):
     """idx (n,) ordered by the pair (a, b) of non-negative a and integer b (n,), stably (a counting
     sort: the order np.lexsort((b, a)) gives), as (rows, groups): rows = idx in that order, groups a
-    list of (a, b, start, stop) for each pair present, in increasing order."""
+    list of (a, b, start, stop) for each pair present, in increasing order.  Given the band's face
+    (N,) and bary (N, 3), also face[rows] and bary[rows] (float64), gathered in the same pass:
+    (rows, groups, face_rows, bary_rows)."""
     n = idx.shape[0]
+    with_rows = face is not None
     if n == 0:
-        return np.zeros(0, np.int64), []
+        empty = (np.zeros(0, np.int64), [])
+        return empty + ((np.zeros(0, np.int64), np.zeros((0, 3))) if with_rows else ())
     a = _ints(a)
     b = _ints(b)
     b_lo = int(b.min())
@@ -326,16 +338,27 @@ def group_rows(a, b, idx):
         ka, kb = a[order], b[order]
         cut = np.flatnonzero((ka[1:] != ka[:-1]) | (kb[1:] != kb[:-1])) + 1
         bounds = [0] + cut.tolist() + [n]
-        return (np.asarray(idx, dtype=np.int64)[order],
-                [(int(ka[s0]), int(kb[s0]), s0, s1) for s0, s1 in zip(bounds[:-1], bounds[1:])])
+        rows = np.asarray(idx, dtype=np.int64)[order]
+        groups = [(int(ka[s0]), int(kb[s0]), s0, s1) for s0, s1 in zip(bounds[:-1], bounds[1:])]
+        if not with_rows:
+            return rows, groups
+        return rows, groups, np.asarray(face)[rows], np.asarray(bary, dtype=np.float64)[rows]
     key = np.empty(n, np.int64)
     _pair_keys(a, b, b_lo, b_span, key)
     rows = np.empty(n, np.int64)
     starts = np.zeros(span + 1, np.int64)
-    _group_rows(key, _ints(idx), span, rows, starts)
+    if with_rows:
+        face = _ints(face)
+        face_out = np.empty(n, face.dtype)
+        bary = np.ascontiguousarray(bary, dtype=np.float64)
+        bary_out = np.empty((n, 3))
+    else:
+        face, face_out = np.zeros(0, np.int64), np.zeros(0, np.int64)
+        bary, bary_out = np.zeros((0, 3)), np.zeros((0, 3))
+    _group_rows(key, _ints(idx), span, rows, starts, face, bary, face_out, bary_out)
     present = np.flatnonzero(starts[1:] > starts[:-1])
     groups = [(int(k) // b_span, int(k) % b_span + b_lo, int(starts[k]), int(starts[k + 1])) for k in present]
-    return rows, groups
+    return (rows, groups, face_out, bary_out) if with_rows else (rows, groups)
 
 
 @njit(cache=True, nogil=True)

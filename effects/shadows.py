@@ -420,18 +420,19 @@ class ShadowScene:
     def _hard(self, frags, idx, k_time, obj, light, vis):
         """visibility for a light without size (or one shadow sample): one ray per fragment idx to
         the light's centre or toward the sun, written into vis.  The fragments are ordered by snap
-        time and object in one counting sort (the order _groups gives), and each run of them is made
-        into rays in one compiled pass straight from the band's face and bary (effects/shadowrays.py:
+        time and object in one counting sort (the order _groups gives) that also gathers their face
+        and bary, and each run of them is made into rays in one compiled pass (effects/shadowrays.py:
         the same bits as surface_points then hard_rays) into buffers kept for the call."""
         sun = light.type == "SUN"
         target = np.asarray(light.direction if sun else light.position, dtype=np.float64)
         lt = target if sun else target - self.origin
-        face = np.asarray(frags.face)
-        bary = np.ascontiguousarray(frags.bary, dtype=np.float64)
-        rows, groups = group_rows(k_time, obj, idx)
+        # the rows in group order with their face and bary, gathered in one pass in the band's
+        # order (the ray pass then reads them in sequence, not one cache line per fragment)
+        rows, groups, face, bary = group_rows(k_time, obj, idx, frags.face, frags.bary)
         m = min(RAYS_PER_CALL, rows.size)
         buf = (np.empty((m, 3), np.float32), np.empty((m, 3), np.float32), np.empty(m, np.float32),
                np.empty(m, np.bool_))
+        seq = np.arange(m)
         last_k = None
         for k, i, a, b in groups:
             if k != last_k:     # each snap time's scene once, in time order, as before any object
@@ -442,10 +443,10 @@ class ShadowScene:
                 continue
             faces = self.objects[g][1].faces
             for c0 in range(a, b, RAYS_PER_CALL):
-                part = rows[c0:min(b, c0 + RAYS_PER_CALL)]
-                org, d, far, ok = surface_hard_rays(posed[g], faces, face, bary, part, SELF_ERROR * _EPS32,
-                                                    self.min_offset, lt, sun, buf)
-                vis[part] = self._run(scene, org, d, far, ok)
+                c1 = min(b, c0 + RAYS_PER_CALL)
+                org, d, far, ok = surface_hard_rays(posed[g], faces, face[c0:c1], bary[c0:c1], seq[:c1 - c0],
+                                                    SELF_ERROR * _EPS32, self.min_offset, lt, sun, buf)
+                vis[rows[c0:c1]] = self._run(scene, org, d, far, ok)
 
     def _strata(self) -> int:
         m = max(1, int(math.ceil(math.sqrt(self.samples))))

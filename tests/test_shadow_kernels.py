@@ -235,8 +235,19 @@ def test_group_rows_is_a_stable_sort_by_the_pair(spans):
         sel = np.flatnonzero((a == ga) & (b == gb))
         assert s1 - s0 == sel.size
         np.testing.assert_array_equal(rows[s0:s1], idx[sel])
+    face = rng.integers(0, 1 << 30, 10 * n).astype(np.int32)
+    bary = rng.standard_normal((10 * n, 3))
+    bary[::7] = (-0.0, np.nan, np.inf)
+    r2, g2, f2, b2 = group_rows(a, b, idx, face, bary)
+    np.testing.assert_array_equal(r2, rows)
+    assert g2 == groups
+    assert f2.dtype == np.int32
+    np.testing.assert_array_equal(f2, face[rows])
+    np.testing.assert_array_equal(b2.view(np.uint64), bary[rows].view(np.uint64))
     r0, g0 = group_rows(a[:0], b[:0], idx[:0])
     assert r0.shape == (0,) and g0 == []
+    r0, g0, f0, b0 = group_rows(a[:0], b[:0], idx[:0], face, bary)
+    assert r0.shape == (0,) and g0 == [] and f0.shape == (0,) and b0.shape == (0, 3)
 
 
 def test_a_boxed_occluder_mesh_blocks_exactly_the_rays_the_numeric_one_does():
