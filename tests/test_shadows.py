@@ -401,3 +401,67 @@ def test_a_soft_sun_gives_the_numpy_chains_visibility(monkeypatch):
     np.testing.assert_array_equal(v0, v1)
     assert (r0, m0) == (r1, m1) and m0 > 0
     assert v0.min() == 0.0 and v0.max() == 1.0 and np.any((v0 > 0) & (v0 < 1))
+
+
+class _Frags:
+    """The fragment fields ShadowScene reads, as plain arrays."""
+
+    def __init__(self, **fields):
+        self.__dict__.update(fields)
+
+    def __len__(self):
+        return self.obj.shape[0]
+
+
+def _old_hard_visibility(sc, frags, light_index, light, mask):
+    """ShadowScene.visibility for a light without size as it was before ShadowScene._hard: a group
+    per (snap time, object) from _groups, and _rays of each bounded slice of it."""
+    n = len(frags)
+    vis = np.ones(n)
+    idx = np.flatnonzero(mask)
+    obj = np.asarray(frags.obj)[idx]
+    k_time = sc.snap(np.asarray(frags.time)[idx])
+    for k, i, c, pick in shadows._groups(k_time, obj, np.ones(idx.size, np.int64)):
+        scene, posed, _ = sc._scene(int(k))
+        g = sc.by_index.get(int(i))
+        if g is None:
+            continue
+        rows = idx[pick]
+        for c0 in range(0, rows.size, shadows.RAYS_PER_CALL):
+            part = rows[c0:c0 + shadows.RAYS_PER_CALL]
+            vis[part] = sc._rays(scene, posed[g], sc.objects[g][1], frags, part, light_index, light)
+    return vis
+
+
+@pytest.mark.parametrize("light", [Light("SUN", direction=(0.35, 0.2, -0.9), energy=3.0),
+                                   Light("POINT", position=(0.2, -0.1, 1.6), energy=50.0),
+                                   Light("SUN", direction=(0.0, 0.0, -1.0), angle=0.2, energy=3.0)])
+def test_hard_visibility_is_the_group_loop_it_replaces_bit_for_bit(light, monkeypatch):
+    """ShadowScene._hard (one counting sort, one fused compiled pass per run of rays) gives exactly
+    the visibility of the per-group _rays loop before it, on random fragments of two moving
+    occluders and a still floor, with an object index no occluder has, runs longer than one call's
+    rays, and fragments masked out; the sized sun with one shadow sample takes the same path."""
+    monkeypatch.setattr(shadows, "RAYS_PER_CALL", 700)
+    times = (0.0, 0.5, 1.0)
+    floor = _grid("Floor", -1.5, 1.5, -1.5, 1.5, 0.0, n=12)
+    wave = _grid("Wave", -0.6, 0.6, -0.6, 0.6, 0.5, n=10, times=times, dx=(0.0, 0.3, 0.7))
+    wave.positions[:, :, 2] += 0.2 * np.sin(4.0 * wave.positions[:, :, 0])
+    slab = _grid("Slab", -0.2, 0.4, -1.0, 0.2, 0.9, n=4, times=(0.25, 0.75), dx=(-0.4, 0.4))
+    sc = ShadowScene([(0, floor), (1, wave), (3, slab)], np.array([0.1, -0.2, 0.5]), 0.5, samples=1)
+    rng = np.random.default_rng(2)
+    n = 6000
+    obj = rng.choice(np.array([0, 1, 3, 5], np.int32), n, p=[0.6, 0.2, 0.15, 0.05])
+    n_faces = {0: floor.faces.shape[0], 1: wave.faces.shape[0], 3: slab.faces.shape[0], 5: 1}
+    face = np.array([rng.integers(0, n_faces[int(o)]) for o in obj], np.int32)
+    bary = rng.random((n, 3))
+    bary /= bary.sum(axis=1, keepdims=True)
+    bary[:5] = [(1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0), (0.5, 0.5, 0.0), (-0.0, 0.5, 0.5)]
+    time = np.round(rng.random(n) * 1.4 - 0.2, 3)
+    time[5:9] = (0.125, 0.375, np.nan, 0.25)         # ties between snap times, a NaN time
+    frags = _Frags(obj=obj, face=face, bary=bary, time=time, sample=rng.integers(0, 500, n))
+    mask = rng.random(n) < 0.9
+    want = _old_hard_visibility(sc, frags, 0, light, mask)
+    got = sc.visibility(frags, 0, light, mask)
+    assert 0.05 < np.mean(got[mask] == 0.0) < 0.95      # both shadowed and lit fragments
+    np.testing.assert_array_equal(got, want)
+    assert np.all(got[~mask] == 1.0)
