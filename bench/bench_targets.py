@@ -1,7 +1,7 @@
 """Issue 18's end-to-end targets for the trace and fragment stages: printed, never asserted.
 
     .venv/bin/python bench/bench_targets.py [--cases ball,wave] [--runs 3] [--baseline-root DIR]
-                                            [--budget MIB|inf]
+                                            [--budget MIB|inf] [--size 1280x720]
 
 - ball: the Table 1 ball (bench/scenes.fig1_ball: 1200 triangles, 160 TAO samples, dt 0.1, speed
   lines + instant) at 1280x720, 1 pixel sample (target: <= 5 s end to end).
@@ -12,9 +12,11 @@ Each render runs through effects.render.render() in a child process of its own (
 warm-up render there: the numba cache load), with the scene's memory budget set to --budget (default
 768 MiB, the Render Properties default; 'inf' renders in one band).  Printed per run: total seconds,
 the process CPU seconds of the render (all threads: on a machine shared with other jobs it moves
-less with the load than the wall time), the seconds of every stage render() reports, segment / fragment / emitted counts, bands, peak RSS of
-the child.  --baseline-root DIR runs the same cases from another checkout (e.g. a worktree of main)
-too, alternating with this one run by run, and prints the medians side by side with their ratios.
+less with the load than the wall time), the seconds of every stage render() reports, segment /
+fragment / emitted counts, bands, peak RSS of the child.  --size renders another resolution (to
+iterate at 960x540).  --baseline-root DIR runs the same cases from another checkout (e.g. a
+worktree of main) too, alternating with this one run by run, and prints the medians side by side
+with their ratios.
 The machine and its load are printed at the start and the end.
 """
 from __future__ import annotations
@@ -30,7 +32,7 @@ else:  # run as a script: python bench/<name>.py
 
 _CHILD = r"""
 import importlib.util, json, resource, sys, time
-root, case, budget = sys.argv[1], sys.argv[2], sys.argv[3]
+root, case, budget, size = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4]
 spec = importlib.util.spec_from_file_location('motion_effects', root + '/__init__.py',
                                               submodule_search_locations=[root])
 m = importlib.util.module_from_spec(spec); sys.modules['motion_effects'] = m; spec.loader.exec_module(m)
@@ -44,7 +46,7 @@ def make(w, h):
     return S.wave_mesh(37_000, w, h, 1, 60, 0.1)
 
 render(make(64, 36))     # warm-up: numba cache load
-snap = make(1280, 720)
+snap = make(*(int(x) for x in size.split('x')))
 snap.settings.memory_budget = None if budget == 'inf' else int(float(budget) * (1 << 20))
 st = {}
 c0 = time.process_time()
@@ -59,8 +61,8 @@ print('RESULT ' + json.dumps({k: v for k, v in st.items() if isinstance(v, (int,
 COUNTS = ("n_segments", "n_segments_read", "n_fragments", "n_emitted", "bands")
 
 
-def run_child(root: pathlib.Path, case: str, budget: str) -> dict:
-    return run_script_child(_CHILD, (root, case, budget), f"{root} {case}")
+def run_child(root: pathlib.Path, case: str, budget: str, size: str = "1280x720") -> dict:
+    return run_script_child(_CHILD, (root, case, budget, size), f"{root} {case}")
 
 
 def main(argv=None):
@@ -69,6 +71,7 @@ def main(argv=None):
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--budget", default="768", help="memory budget in MiB, or inf (one band)")
     ap.add_argument("--baseline-root", default=None, help="another checkout to measure alternately")
+    ap.add_argument("--size", default="1280x720", help="the image's WIDTHxHEIGHT (the targets are at 1280x720)")
     args = ap.parse_args(argv)
     roots = [("this", ROOT)]
     if args.baseline_root:
@@ -79,7 +82,7 @@ def main(argv=None):
         res = {name: [] for name, _ in roots}
         for r in range(args.runs):
             for name, root in (roots if r % 2 == 0 else roots[::-1]):
-                st = run_child(root, case, args.budget)
+                st = run_child(root, case, args.budget, args.size)
                 res[name].append(st)
                 stages = ", ".join(f"{k} {v:.2f}" for k, v in st.items()
                                    if isinstance(v, float) and k not in ("wall", "total", "cpu", "peak_rss_mib"))
