@@ -145,6 +145,22 @@ def test_lex3_is_lexsort(spans):
     np.testing.assert_array_equal(shadows._lex3(a, b, c), np.lexsort((c, b, a)))
 
 
+def _assert_same_occlusion(rng, verts, faces, first, second, m=200_000):
+    """Both Embree scenes of the mesh answer the same to m occlusion rays from points just off its
+    surface in random directions (some blocked, some not)."""
+    f = rng.integers(0, faces.shape[0], m)
+    w = rng.random((m, 3))
+    w /= w.sum(axis=1, keepdims=True)
+    o = np.einsum("ij,ijk->ik", w, verts[faces[f]]) + rng.standard_normal((m, 3)) * 1e-4
+    d = rng.standard_normal((m, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o, d, far = o.astype(np.float32), d.astype(np.float32), np.full(m, 3e38, np.float32)
+    a = np.asarray(first.run(o, d, dists=far, query="OCCLUDED")) >= 0
+    b = np.asarray(second.run(o, d, dists=far, query="OCCLUDED")) >= 0
+    assert 0.2 < a.mean() < 0.8
+    np.testing.assert_array_equal(a, b)
+
+
 def test_an_indexed_occluder_mesh_blocks_exactly_the_rays_its_triangle_soup_does():
     """ShadowScene._scene gives Embree a finite mesh as vertices and indices: the same float32
     triangles as the soup of p[faces], so every ray (grazing ones included) gives the same answer."""
@@ -162,18 +178,7 @@ def test_an_indexed_occluder_mesh_blocks_exactly_the_rays_its_triangle_soup_does
     TriangleMesh(soup, verts[faces].astype(np.float32))
     indexed = rtcore_scene.EmbreeScene(robust=True)
     TriangleMesh(indexed, verts.astype(np.float32), faces)
-    m = 200_000
-    f = rng.integers(0, faces.shape[0], m)
-    w = rng.random((m, 3))
-    w /= w.sum(axis=1, keepdims=True)
-    o = np.einsum("ij,ijk->ik", w, verts[faces[f]]) + rng.standard_normal((m, 3)) * 1e-4
-    d = rng.standard_normal((m, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    o, d, far = o.astype(np.float32), d.astype(np.float32), np.full(m, 3e38, np.float32)
-    a = np.asarray(soup.run(o, d, dists=far, query="OCCLUDED")) >= 0
-    b = np.asarray(indexed.run(o, d, dists=far, query="OCCLUDED")) >= 0
-    assert 0.2 < a.mean() < 0.8
-    np.testing.assert_array_equal(a, b)
+    _assert_same_occlusion(rng, verts, faces, soup, indexed)
 
 
 @pytest.mark.parametrize("n", [1, 2, 5, 64, 5000])
@@ -275,18 +280,7 @@ def test_a_boxed_occluder_mesh_blocks_exactly_the_rays_the_numeric_one_does():
     TriangleMesh(plain, v32, faces)
     box = rtcore_scene.EmbreeScene(robust=True)
     TriangleMesh(box, vo, boxed)
-    m = 200_000
-    f = rng.integers(0, faces.shape[0], m)
-    w = rng.random((m, 3))
-    w /= w.sum(axis=1, keepdims=True)
-    o = np.einsum("ij,ijk->ik", w, verts[faces[f]]) + rng.standard_normal((m, 3)) * 1e-4
-    d = rng.standard_normal((m, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    o, d, far = o.astype(np.float32), d.astype(np.float32), np.full(m, 3e38, np.float32)
-    a = np.asarray(plain.run(o, d, dists=far, query="OCCLUDED")) >= 0
-    b = np.asarray(box.run(o, d, dists=far, query="OCCLUDED")) >= 0
-    assert 0.2 < a.mean() < 0.8
-    np.testing.assert_array_equal(a, b)
+    _assert_same_occlusion(rng, verts, faces, plain, box)
 
 
 def test_boxed_faces_are_bounded_and_skip_what_they_cannot_hold(monkeypatch):
