@@ -20,8 +20,9 @@ _BH = (0.35875, 0.48829, 0.14128, 0.01168)
 def blackman_harris(x: np.ndarray, width: float) -> np.ndarray:
     """Centred Blackman-Harris window of full width `width`, zero for |x| >= width / 2."""
     x = np.asarray(x, dtype=np.float64)
-    a = 2.0 * np.pi * x / width
-    w = _BH[0] + _BH[1] * np.cos(a) + _BH[2] * np.cos(2.0 * a) + _BH[3] * np.cos(3.0 * a)
+    c = np.cos(2.0 * np.pi * x / width)
+    c2 = 2.0 * c * c - 1.0
+    w = _BH[0] + _BH[1] * c + _BH[2] * c2 + _BH[3] * (c * (2.0 * c2 - 1.0))     # as _bh: one cosine
     return np.where(np.abs(x) < 0.5 * width, w, 0.0)
 
 
@@ -37,39 +38,55 @@ def box_filter(values: np.ndarray, camera, rows: int | None = None) -> np.ndarra
 def _bh(x, width):
     if abs(x) >= 0.5 * width:
         return 0.0
-    a = 2.0 * np.pi * x / width
-    return 0.35875 + 0.48829 * np.cos(a) + 0.14128 * np.cos(2.0 * a) + 0.01168 * np.cos(3.0 * a)
+    # cos 2a and cos 3a from cos a (Chebyshev: 2c^2 - 1 and c (2 cos 2a - 1)): one cosine, not three
+    c = np.cos(2.0 * np.pi * x / width)
+    c2 = 2.0 * c * c - 1.0
+    return 0.35875 + 0.48829 * c + 0.14128 * c2 + 0.01168 * (c * (2.0 * c2 - 1.0))
 
 
-@njit(cache=True, parallel=True)
-def _splat(vals, pos, h, w, width, reach):
-    # Each sample's weights first (in parallel), then gathered by output pixel row, the rows in
-    # parallel: row py takes, in sample order, every sample whose splat reaches it.  Each pixel's
-    # sums are accumulated in sample order, as one sequential pass over the samples would (the same
-    # bits on every run and for any number of threads).
+@njit(cache=True, parallel=True, nogil=True)
+def _splat(vals, pos, yoff, h, w, width, reach, o0, o1, gstart):
+    # Each sample's weights first (in parallel), then gathered by output pixel row, the rows o0..o1-1
+    # in parallel: row py takes, in sample order, every sample whose splat reaches it, and is
+    # normalised as soon as it is complete.  Each pixel's sums are accumulated in sample order, as
+    # one sequential pass over the samples would (the same bits on every run and for any number of
+    # threads).  The channels come in groups (gstart: a layer's columns): a sample's group whose
+    # channels are all zero adds nothing to the sums (adding the +0.0 products changes no bit) and
+    # is skipped.  Sample positions are taken yoff rows down (a band's rows counted from its first).
+    # Returns the rows' normalised values and whether each pixel received weight.
     nc = vals.shape[1]
     n = vals.shape[0]
     k = 2 * reach + 1
-    num = np.zeros((h * w, nc))
-    den = np.zeros(h * w)
+    ng = gstart.shape[0] - 1
     per_row = n // h if h > 0 else 0
     bx = np.empty(n, np.int64)
     by = np.empty(n, np.int64)
     wx = np.empty((n, k))
     wy = np.empty((n, k))
+    busy = np.zeros((n, ng), np.bool_)
     for p in prange(n):
+        y = pos[p, 1] - yoff
         bx[p] = int(np.floor(pos[p, 0]))
-        by[p] = int(np.floor(pos[p, 1]))
+        by[p] = int(np.floor(y))
         for j in range(k):
             wx[p, j] = _bh(bx[p] + (j - reach) + 0.5 - pos[p, 0], width)
-            wy[p, j] = _bh(by[p] + (j - reach) + 0.5 - pos[p, 1], width)
+            wy[p, j] = _bh(by[p] + (j - reach) + 0.5 - y, width)
+        for g in range(ng):
+            for c in range(gstart[g], gstart[g + 1]):
+                if vals[p, c] != 0.0:       # NaN too
+                    busy[p, g] = True
+                    break
     # samples are stored row by row; `dev` bounds how far a sample's pixel row is from its block's
     dev = 0
     for p in range(n):
         d = abs(by[p] - p // per_row)
         if d > dev:
             dev = d
-    for py in prange(h):
+    out = np.zeros((o1 - o0, w, nc))
+    has = np.zeros((o1 - o0, w), np.bool_)
+    for py in prange(o0, o1):
+        num = np.zeros((w, nc))
+        den = np.zeros(w)
         r0 = max(0, py - reach - dev)
         r1 = min(h, py + reach + dev + 1)
         for p in range(r0 * per_row, r1 * per_row):
@@ -84,17 +101,25 @@ def _splat(vals, pos, h, w, width, reach):
                 if px < 0 or px >= w or wx[p, kx] == 0.0:
                     continue
                 wt = wx[p, kx] * wyk
-                q = py * w + px
-                den[q] += wt
+                den[px] += wt
+                for g in range(ng):
+                    if busy[p, g]:
+                        for c in range(gstart[g], gstart[g + 1]):
+                            num[px, c] += wt * vals[p, c]
+        r = py - o0
+        for px in range(w):
+            if den[px] > 0.0:
+                has[r, px] = True
                 for c in range(nc):
-                    num[q, c] += wt * vals[p, c]
-    return num, den
+                    out[r, px, c] = num[px, c] / den[px]
+    return out, has
 
 
 def splat_bytes(reach: int) -> int:
     """Bytes per pixel sample the Blackman-Harris splat holds besides its input and output: each
-    sample's pixel and its 2 x (2 reach + 1) weights."""
-    return 16 + 16 * (2 * int(reach) + 1)
+    sample's pixel, its 2 x (2 reach + 1) weights and which of its column groups (up to 8 layers
+    counted) hold something."""
+    return 24 + 16 * (2 * int(reach) + 1)
 
 
 def filter_reach(kind: str, width: float) -> int:
@@ -104,12 +129,15 @@ def filter_reach(kind: str, width: float) -> int:
 
 
 def blackman_harris_filter(values: np.ndarray, camera, width: float, positions: np.ndarray | None = None,
-                           sample_rows=None, out_rows=None) -> np.ndarray:
+                           sample_rows=None, out_rows=None, groups=None) -> np.ndarray:
     """(P, C) sample values -> (H, W, C), splatting with normalised Blackman-Harris weights.
     sample_rows=(s0, s1): the values (and positions) are those of the pixel rows s0..s1-1 only; the
     result is then the pixel rows out_rows=(o0, o1) (default sample_rows), which need s0 <= o0 - reach
     and o1 + reach <= s1 (filter_reach; clipped to the image): the same bits as those rows of the
-    whole image's filter, since a pixel's sums are accumulated in sample order either way."""
+    whole image's filter, since a pixel's sums are accumulated in sample order either way.
+    groups: the first column of each group of columns and then the number of columns (a layer's
+    RGBA side by side with others', filter_planes): a sample's group that holds only zeros is not
+    splatted (the same bits); default one group."""
     if not (width > 0 and np.isfinite(width)):
         raise ValueError(f"pixel filter width must be a positive number of pixels, got {width}")
     w = camera.width
@@ -123,30 +151,27 @@ def blackman_harris_filter(values: np.ndarray, camera, width: float, positions: 
     vals = np.ascontiguousarray(np.asarray(values, dtype=np.float64).reshape(h * w * camera.samples, -1))
     if positions is None:
         positions = camera.sample_positions(rows=(s0, s1))
+    # rows counted from s0 (in the splat: subtracting a whole number of rows is exact, and so is
+    # every weight)
     pos = np.ascontiguousarray(positions, dtype=np.float64)
-    if s0:
-        # rows counted from s0: subtracting a whole number of rows is exact, and so is every weight
-        pos = pos - np.array([0.0, float(s0)])
+    gstart = np.array([0, vals.shape[1]] if groups is None else groups, dtype=np.int64)
     with serial_below(vals.shape[0]):
-        num, den = _splat(vals, pos, h, w, float(width), reach)
-    num, den = num[(o0 - s0) * w:(o1 - s0) * w], den[(o0 - s0) * w:(o1 - s0) * w]
-    out = np.empty_like(num)
-    has = den > 0
-    out[has] = num[has] / den[has, None]
+        out, has = _splat(vals, pos, float(s0), h, w, float(width), reach, o0 - s0, o1 - s0, gstart)
     if not has.all():
-        box = box_filter(vals, camera, rows=h).reshape(h * w, -1)[(o0 - s0) * w:(o1 - s0) * w]
+        box = box_filter(vals, camera, rows=h)[o0 - s0:o1 - s0]
         out[~has] = box[~has]
-    return out.reshape(o1 - o0, w, -1)
+    return out
 
 
 def pixel_filter(values: np.ndarray, camera, kind: str = "BOX", width: float = 1.5,
-                 positions: np.ndarray | None = None, sample_rows=None, out_rows=None) -> np.ndarray:
+                 positions: np.ndarray | None = None, sample_rows=None, out_rows=None, groups=None) -> np.ndarray:
     """Filter (P, C) pixel-sample values into an (H, W, C) image (row 0 = bottom).  Each channel is
     filtered on its own, so filtering channel groups apart gives the same bits; positions (the
     camera's sample_positions(), for BLACKMAN_HARRIS) may be passed to reuse them across calls.
     sample_rows=(s0, s1): values and positions of those pixel rows only; the result is the pixel
     rows out_rows=(o0, o1) (default sample_rows), bit-identical to those rows of the whole image's
-    filter when the sample rows reach filter_reach rows beyond them (see blackman_harris_filter)."""
+    filter when the sample rows reach filter_reach rows beyond them (see blackman_harris_filter;
+    groups: its column groups, the same bits whatever they are)."""
     if kind == "BOX":
         s0, s1 = (0, camera.height) if sample_rows is None else (int(sample_rows[0]), int(sample_rows[1]))
         o0, o1 = (s0, s1) if out_rows is None else (int(out_rows[0]), int(out_rows[1]))
@@ -156,7 +181,7 @@ def pixel_filter(values: np.ndarray, camera, kind: str = "BOX", width: float = 1
         v = np.asarray(values)
         return box_filter(v.reshape(v.shape[0], -1)[(o0 - s0) * n:(o1 - s0) * n], camera, rows=o1 - o0)
     if kind in ("BLACKMAN_HARRIS", "BLACKMAN-HARRIS"):
-        return blackman_harris_filter(values, camera, width, positions, sample_rows, out_rows)
+        return blackman_harris_filter(values, camera, width, positions, sample_rows, out_rows, groups)
     raise ValueError(f"render settings: pixel filter must be 'BOX' or 'BLACKMAN_HARRIS', got {kind!r}")
 
 
@@ -176,7 +201,7 @@ def filter_planes(planes: list, camera, kind: str = "BOX", width: float = 1.5, p
         widths = [flat[k].shape[1] for k in busy]
         both = flat[busy[0]] if len(busy) == 1 else np.concatenate([flat[k] for k in busy], axis=1)
         res = pixel_filter(both, camera, kind, width, positions=positions, sample_rows=sample_rows,
-                           out_rows=out_rows)
+                           out_rows=out_rows, groups=np.concatenate([[0], np.cumsum(widths)]))
         c = 0
         for k, n in zip(busy, widths):
             out[k] = res[..., c:c + n]

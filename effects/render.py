@@ -44,7 +44,7 @@ from ..tao.fragments import ATTRIBUTES, FragmentBudgetError, make_fragments
 from ..tao.kernel import TraceCancelled, kernels_ready, prepare_object, trace_object
 from ..tao.motion import (MotionData, MotionDataError, camera_relative_matrices, camera_relative_positions,
                           normals_to_world)
-from ..tao.soa import Segments
+from ..tao.soa import Segments, take_rows
 from .api import EffectParamError, get_effect, relative_to
 from .bandpool import BandPool, threadsafe_numba
 from .builtin import BUILTIN_TYPE_IDS, effect_context, run_object_effects, shade_reads
@@ -440,10 +440,16 @@ class _BandCamera(Camera):
         out.forget()
         return out
 
-    def forget(self):
-        self._band_positions = None
+    def forget(self, keep_positions: bool = False):
+        """Drop what was made; keep_positions: all but the band's own sample positions."""
+        if not keep_positions:
+            self._band_positions = None
         self._positions = None
         self._band_dirs = None
+
+    def kept_positions(self):
+        """The band's sample positions if made (and not forgotten), else None."""
+        return self._band_positions
 
     def band_directions(self) -> tuple:
         """(the kernel directions of the band's pixel samples, the first one's index), made once
@@ -731,8 +737,12 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
         held.drop("segments")
         held.add("segments", sum(s.nbytes() for seg_list in segs.values() for s in seg_list))
         del segments
-    cam_rows.forget()
+    # the band's sample positions stay for the pixel filter (the same array: its jitter drawn once)
+    keep_positions = bool(traced) and spp > 1 and settings.filter != "BOX"
+    cam_rows.forget(keep_positions=keep_positions)
     held.drop("band positions")
+    if keep_positions:
+        held.add("band positions", n_band * 16)
     if failed:
         # what this band emitted for an object whose effects failed goes (the caller starts the bands
         # again when that is new): it renders instantly, as the scene gave it
@@ -824,8 +834,9 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
     # time), the band's output rows from its sample rows
     _cancelled(should_cancel)
     t0 = _time.perf_counter()
-    positions = camera.sample_positions(rows=rows) if settings.filter != "BOX" else None
-    if positions is not None:
+    made = cam_rows.kept_positions() is None
+    positions = cam_rows.sample_positions(rows=rows) if settings.filter != "BOX" else None
+    if positions is not None and made:
         held.add("positions", positions.nbytes)
     held.add("planes", sum(p.nbytes for p in planes if p.any()))     # their side-by-side copy
     if positions is not None:
@@ -1317,7 +1328,7 @@ def _object_effects(frags, traced, i, obj, effects, scene, camera, world, frame,
             out = np.empty((len(fr), 3))
             for rows in runs:
                 _cancelled(should_cancel)
-                out[rows] = shade(fr.take(rows), obj.material, scene.lights, world, camera,
+                out[rows] = shade(take_rows(fr, rows), obj.material, scene.lights, world, camera,
                                   textures=textures, warnings=warnings, motion=obj.motion, shadows=shadows)
         shade_time[0] += _time.perf_counter() - ts
         return out

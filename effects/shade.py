@@ -55,6 +55,7 @@ from .scene import MaterialSlots, MixMaterial
 from .shadernodes import Env
 from .world import World
 from .textures import TextureCache, TextureError
+from ..tao.soa import take_rows
 
 _FOUR_PI = 4.0 * np.pi
 # SHADE's compiled passes (effects/shade_kernels.py) where the rows allow them; False: numpy's chain
@@ -187,6 +188,7 @@ def light_irradiance(light, positions: np.ndarray, normals: np.ndarray, cone: bo
     return e[:, None] * color, l
 
 
+
 def shade(frags, material, lights, world_color, camera, textures: TextureCache | None = None,
           warnings: list | None = None, motion=None, shadows=None) -> np.ndarray:
     """(n, 3) scene-linear radiance of fragments (tao.soa.Fragments or anything with position,
@@ -204,7 +206,7 @@ def shade(frags, material, lights, world_color, camera, textures: TextureCache |
         slot = material.slots_of(np.asarray(frags.face, dtype=np.int64))
         for k in np.unique(slot):
             idx = np.flatnonzero(slot == k)
-            sub = frags.take(idx) if len(idx) < n else frags
+            sub = take_rows(frags, idx) if len(idx) < n else frags
             out[idx] = shade(sub, material.materials[int(k)], lights, world_color, camera, textures,
                              warnings, motion, shadows)
         return out
@@ -356,7 +358,7 @@ def coverage_alpha(frags, material, textures: TextureCache | None = None, motion
         slot = material.slots_of(np.asarray(frags.face, dtype=np.int64))
         for k in np.unique(slot):
             idx = np.flatnonzero(slot == k)
-            a = coverage_alpha(frags.take(idx) if len(idx) < n else frags, material.materials[int(k)], textures,
+            a = coverage_alpha(take_rows(frags, idx) if len(idx) < n else frags, material.materials[int(k)], textures,
                                motion, camera)
             if a is not None:
                 out[idx] = a

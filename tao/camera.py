@@ -146,8 +146,10 @@ class Camera:
         rng = np.random.default_rng(self.seed)
         if r0:
             rng.bit_generator.advance(r0 * self.width * s * 2)
-        jitter = rng.random((n_pix, s, 2)) * np.array([1.0 / m, 1.0 / grid_rows])
-        return cell[None, :, :] + jitter
+        out = rng.random((n_pix, s, 2))
+        out *= np.array([1.0 / m, 1.0 / grid_rows])     # in place: the bits of cell + jitter * scale
+        out += cell[None, :, :]
+        return out
 
     def sample_positions(self, rows=None) -> np.ndarray:
         """(P, 2) continuous pixel coordinates of every pixel sample; sample index
@@ -156,9 +158,10 @@ class Camera:
         if rows is None and self.band is not None:
             return self.sparse_rows(self.sample_positions(self.band), self.band)
         r0, r1 = self._rows(rows)
-        ys, xs = np.mgrid[r0:r1, 0:self.width]
-        base = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float64)
-        pos = base[:, None, :] + self.sample_offsets(rows)
+        pos = self.sample_offsets(rows).reshape(r1 - r0, self.width, self.samples, 2)
+        # each pixel's corner added in place (the bits of corner + offset)
+        pos[..., 0] += np.arange(self.width, dtype=np.float64)[None, :, None]
+        pos[..., 1] += np.arange(r0, r1, dtype=np.float64)[:, None, None]
         return pos.reshape(-1, 2)
 
     def sample_directions(self, positions: np.ndarray | None = None, rows=None) -> np.ndarray:

@@ -71,6 +71,21 @@ for _op in ("array", "array_ufunc", "len", "iter", "bool", "setitem", "contains"
 del _op
 
 
+def take_rows(container, index):
+    """container.take_lazy(index) where it has one (the fields copied as they are read), else
+    container.take(index): for a reader that reads a few fields of the rows and keeps nothing."""
+    lazy = getattr(container, "take_lazy", None)
+    return lazy(index) if lazy is not None else container.take(index)
+
+
+def _field_names(cls) -> frozenset:
+    names = cls.__dict__.get("_FIELD_NAMES")
+    if names is None:
+        names = frozenset(f.name for f in fields(cls))
+        cls._FIELD_NAMES = names
+    return names
+
+
 class _SoA:
     def __len__(self) -> int:
         return int(getattr(self, fields(self)[0].name).shape[0])
@@ -78,6 +93,41 @@ class _SoA:
     def take(self, index):
         """A new container holding the rows selected by index (a boolean mask or integer array)."""
         return type(self)(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+
+    def take_lazy(self, index):
+        """take(index) whose fields are copied when first read: a reader of a few fields (SHADE reads
+        the fragments' geometry, not their trace bookkeeping) copies only those.  The same values as
+        take(index), provided the source's fields are not changed while the result is in use; taking
+        from such a result again keeps one index into the first source."""
+        lazy = self.__dict__.get("_lazy")
+        if isinstance(index, slice):
+            if lazy is None:
+                return self.take(index)         # views: nothing to save
+        else:
+            index = np.asarray(index)
+            if index.dtype == bool:
+                index = np.flatnonzero(index)
+        new = object.__new__(type(self))
+        if lazy is None:
+            new.__dict__["_lazy"] = (self, index)
+            return new
+        base, first = lazy
+        new.__dict__["_lazy"] = (base, first[index])
+        # the fields read (or assigned) here already: taken from here
+        for name, val in self.__dict__.items():
+            if name != "_lazy":
+                new.__dict__[name] = val[index]
+        return new
+
+    def __getattr__(self, name):
+        # reached only for an attribute normal lookup did not find: a field take_lazy has not copied yet
+        lazy = self.__dict__.get("_lazy")
+        if lazy is None or name not in _field_names(type(self)):
+            raise AttributeError(name)
+        base, index = lazy
+        val = getattr(base, name)[index]
+        self.__dict__[name] = val
+        return val
 
     @classmethod
     def concat(cls, parts):

@@ -126,6 +126,24 @@ def test_blackman_harris_window_and_normalised_weights():
     np.testing.assert_allclose(out[1, 2, 0], (wt @ vals[:, 0]) / wt.sum(), rtol=1e-13)
 
 
+
+def test_blackman_harris_from_one_cosine_is_the_three_cosine_window():
+    """The filter's window takes cos 2a and cos 3a from cos a (Chebyshev): the 4-term Blackman-Harris
+    window as Cycles defines it, to 1e-15 over its support, exactly 0 outside, and the compiled
+    splat's weight is the numpy one's."""
+    from motion_effects.effects.filter import _bh
+    rng = np.random.default_rng(7)
+    for width in (0.5, 1.5, 2.0, 4.5):
+        x = np.concatenate([rng.uniform(-0.5 * width, 0.5 * width, 20000), [0.0, 0.5 * width, -0.5 * width]])
+        a = 2.0 * np.pi * x / width
+        three = 0.35875 + 0.48829 * np.cos(a) + 0.14128 * np.cos(2.0 * a) + 0.01168 * np.cos(3.0 * a)
+        three = np.where(np.abs(x) < 0.5 * width, three, 0.0)
+        got = blackman_harris(x, width)
+        assert np.max(np.abs(got - three)) <= 1e-15, width
+        assert got[-1] == 0.0 and got[-2] == 0.0 and got[-3] == pytest.approx(1.0, abs=1e-15)
+        compiled = np.array([_bh(v, width) for v in x[:500]])
+        assert np.max(np.abs(compiled - got[:500])) <= 1e-16, width
+
 def test_single_centre_sample_filters_to_itself():
     cam = _camera(spp=1)
     vals = np.random.default_rng(4).random((cam.n_pixel_samples, 3))

@@ -678,3 +678,45 @@ def test_make_fragments_refuses_more_than_max_bytes():
     assert (err.value.n_fragments, err.value.nbytes) == (n, need)
     # only the attributes asked for count
     assert len(make_fragments(seg, [m], cam, 0.01, attributes=(), max_bytes=n * 90)) == n
+
+
+def test_take_lazy_gives_take_field_by_field_copying_only_what_is_read():
+    """Fragments.take_lazy (SHADE's subsets): every field equals take()'s, for a mask, an index
+    array and a slice, taken again from its result; a field is copied only when read; a field
+    assigned on the result is what a later take of it holds; a skipped field stays skipped."""
+    from motion_effects.tao.soa import SkippedAttribute, take_rows
+    rng = np.random.default_rng(3)
+    n = 40
+    fr = Fragments.empty(n)
+    for f in ("sample", "face", "segment", "trace", "bin"):
+        setattr(fr, f, rng.integers(0, 1000, n).astype(getattr(fr, f).dtype))
+    for f in ("time", "duration", "depth"):
+        setattr(fr, f, rng.random(n))
+    fr.bary, fr.position = rng.random((n, 3)), rng.random((n, 3))
+    fr.normal = SkippedAttribute("normal")
+    mask = rng.random(n) < 0.5
+    idx = np.flatnonzero(rng.random(n) < 0.6)[::-1].copy()
+    for index in (mask, idx, slice(3, 31, 2)):
+        lazy, eager = fr.take_lazy(index), fr.take(index)
+        assert "time" not in vars(lazy) or isinstance(index, slice)
+        assert len(lazy) == len(eager)
+        again_index = np.arange(len(eager))[::3]
+        lazy2, eager2 = lazy.take_lazy(again_index), eager.take(again_index)
+        assert np.array_equal(lazy2.depth, eager2.depth)
+        lazy.depth = lazy.depth * 2.0                   # assigned: seen by a take after it
+        eager_depth = eager.depth * 2.0
+        lazy3 = lazy.take_lazy(again_index)
+        for f in ("sample", "obj", "face", "segment", "trace", "bin", "time", "duration", "bary",
+                  "position", "uv", "velocity", "facing", "visible"):
+            assert np.array_equal(getattr(lazy, f), getattr(eager, f)), f
+            assert np.array_equal(getattr(lazy2, f), getattr(eager2, f)), f
+            assert getattr(lazy, f).dtype == getattr(eager, f).dtype
+        assert np.array_equal(lazy.depth, eager_depth)
+        assert np.array_equal(lazy3.depth, eager_depth[again_index])
+        assert isinstance(lazy.normal, SkippedAttribute) and isinstance(lazy2.normal, SkippedAttribute)
+    read = fr.take_lazy(idx)
+    _ = read.time
+    assert set(vars(read)) == {"_lazy", "time"}         # only what was read was copied
+    assert np.array_equal(take_rows(fr, idx).face, fr.face[idx])
+    with pytest.raises(AttributeError):
+        _ = read.not_a_field

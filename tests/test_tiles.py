@@ -222,8 +222,9 @@ def _splat_reference(vals, pos, h, w, width, reach):
     def bh(x):
         if abs(x) >= 0.5 * width:
             return 0.0
-        a = 2.0 * math.pi * x / width
-        return 0.35875 + 0.48829 * math.cos(a) + 0.14128 * math.cos(2.0 * a) + 0.01168 * math.cos(3.0 * a)
+        c = math.cos(2.0 * math.pi * x / width)     # cos 2a and cos 3a from cos a, as effects.filter
+        c2 = 2.0 * c * c - 1.0
+        return 0.35875 + 0.48829 * c + 0.14128 * c2 + 0.01168 * (c * (2.0 * c2 - 1.0))
 
     for p in range(vals.shape[0]):
         bx, by = math.floor(pos[p, 0]), math.floor(pos[p, 1])
@@ -246,16 +247,30 @@ def _splat_reference(vals, pos, h, w, width, reach):
 
 def test_the_parallel_splat_sums_in_sample_order():
     """effects.filter._splat gathers by output row in parallel; each pixel's sums keep the order of
-    one sequential pass over the samples, so its bits are those of a plain sequential splat."""
+    one sequential pass over the samples, so its bits are those of a plain sequential splat; the
+    column groups whose values are all zero at a sample (skipped there) change no bit."""
     from motion_effects.effects.filter import _splat
     cam = Camera(look_at((0.0, -5.0, 1.0), (0.0, 0.0, 0.0)), 9, 7, perspective_frame(9, 7), samples=2)
-    vals = np.random.default_rng(4).normal(size=(cam.n_pixel_samples, 3))
+    rng = np.random.default_rng(4)
+    vals = rng.normal(size=(cam.n_pixel_samples, 6))
+    # sparse groups: columns 0-1 zero at most samples, columns 2-4 at some (-0.0 among them), 5 never
+    vals[rng.random(cam.n_pixel_samples) < 0.8, 0:2] = 0.0
+    vals[rng.random(cam.n_pixel_samples) < 0.4, 2:5] = -0.0
     pos = cam.sample_positions()
     for width in (1.5, 3.0, 0.7):
         reach = int(np.ceil(0.5 * width))
-        got = _splat(vals, pos, 7, 9, width, reach)
-        want = _splat_reference(vals, pos, 7, 9, width, reach)
-        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]), width
+        num, den = _splat_reference(vals, pos, 7, 9, width, reach)
+        want = num / np.where(den > 0, den, 1.0)[:, None]
+        for groups in ((0, 6), (0, 2, 5, 6), (0, 1, 2, 3, 4, 5, 6)):
+            got, has = _splat(vals, pos, 0.0, 7, 9, width, reach, 0, 7, np.array(groups, np.int64))
+            assert np.array_equal(has.ravel(), den > 0), (width, groups)
+            assert np.array_equal(got.reshape(63, 6)[den > 0], want[den > 0]), (width, groups)
+        # rows 2..5 of the same samples, counted from row 1 (a band's positions): the same rows' bits
+        p0, p1 = cam.sample_range((1, 7))
+        got, has = _splat(vals[p0:p1], pos[p0:p1], 1.0, 6, 9, width, reach, 1, 4, np.array((0, 2, 6), np.int64))
+        if reach == 1:
+            rows = slice(2 * 9, 5 * 9)
+            assert np.array_equal(got.reshape(27, 6)[has.ravel()], want[rows][(den > 0)[rows]]), width
 
 
 def test_filter_planes_equal_each_plane_filtered_alone():
@@ -266,6 +281,7 @@ def test_filter_planes_equal_each_plane_filtered_alone():
     rng = np.random.default_rng(2)
     planes = [rng.random((cam.n_pixel_samples, 4)), np.zeros((cam.n_pixel_samples, 4)),
               rng.random((cam.n_pixel_samples, 4)), np.zeros((cam.n_pixel_samples, 1))]
+    planes[2][rng.random(cam.n_pixel_samples) < 0.7] = 0.0      # a layer empty at most samples
     for kind, width in (("BOX", 1.0), ("BLACKMAN_HARRIS", 1.5), ("BLACKMAN_HARRIS", 4.5)):
         reach = filter_reach(kind, width)
         for o0, o1 in ((0, 17), (5, 13)):

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...tao.soa import Fragments
+from ...tao.soa import Fragments, take_rows
 from ..api import EffectContext, EffectDecl, Emitted, Param
 
 # ---------------------------------------------------------------------------------------------
@@ -129,7 +129,7 @@ def _colors(frags: Fragments, idx: np.ndarray, p: dict, ctx: EffectContext, sub:
     if n == 0:
         return np.zeros((0, 3))
     if sub is None:
-        sub = frags if _every_row(idx, len(frags)) else frags.take(idx)
+        sub = frags if _every_row(idx, len(frags)) else take_rows(frags, idx)
     c = np.asarray(ctx.shade(sub), dtype=np.float64)
     if c.shape != (n, 3):
         raise ValueError(f"SHADE returned shape {c.shape} for {n} fragments; it must return (n, 3) RGB")
