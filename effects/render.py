@@ -70,6 +70,10 @@ NO_DEPTH = 1.0e10   # Blender's depth for pixels where nothing was hit
 # bounds the fragments (~180 bytes each, about 1.2 per segment) and the programs' temporaries to a
 # few hundred MB instead of all of a frame's at once (15.8 M fragments, 2.8 GB, on the bench ball).
 CHUNK_SEGMENTS = 1_000_000
+# The traced objects' candidate boxes, made once per frame for every band (tao.kernel.prepare_object
+# .share: 16 bytes per TVE, about 35 MB for the 37k-triangle wave over 59 intervals), at most this
+# and a sixteenth of the memory budget; an object whose boxes would take more makes them band by band.
+SHARED_KERNEL_BYTES = 512 << 20
 
 
 class RenderError(ValueError):
@@ -154,8 +158,9 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     scenes and casting shadow rays), counts ('n_objects_traced', 'n_objects_instant',
     'n_traces' (one per object and frame of reference), 'n_segments', 'n_fragments',
     'n_emitted:<TYPE>', 'n_instant_hits', 'n_emitted', 'n_shadow_rays', 'n_shadow_scenes'), 'bands' (bands of pixel rows rendered) and
-    'peak_bytes' (the most bytes of the renderer's own arrays one band held: output layers,
-    directions, segments, fragments, emitted fragments, compositing; what memory_budget bounds), stage
+    'peak_bytes' (the most bytes of the renderer's own arrays one band held: output layers, the
+    kernel's candidate boxes shared by the bands ('shared_bytes'), directions, segments, fragments,
+    emitted fragments, compositing; what memory_budget bounds), stage
     seconds and counts summed over the bands, the kernel's
     own 'kernel_stats', 'fragment_attributes' (the optional fragment attributes computed: what the
     traced objects' effects and their SHADE read, _fragment_attributes) and 'warnings' (a list of
@@ -248,6 +253,10 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     prepared = [prepare_object(o.motion, camera, i, windows[ref][i], end_attributes=False,
                                cull_back=CULL_BACK_FACES and _reads_no_hidden(o, effects))
                 for i, o, effects, ref in traced]
+    # each preparation's candidate boxes, made once for every band (counted like the output images)
+    budget = getattr(settings, "memory_budget", None)
+    share_cap = (SHARED_KERNEL_BYTES if budget is None else min(budget // 16, SHARED_KERNEL_BYTES)) // max(len(prepared), 1)
+    shared_bytes = sum(p.share(share_cap) for p in prepared)
     clock.add("kernel", _time.perf_counter() - t0)
     if traced:
         stats["fragment_attributes"] = _fragment_attributes(traced)
@@ -266,9 +275,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         out = {COMBINED.name: np.empty((H, W, 4), dtype), DEPTH.name: np.empty((H, W, 1), dtype)}
         for name in layer_names:
             out[name] = np.empty((H, W, 4), dtype)
-    out_bytes = H * row_out if on_band is None else 0
+    out_bytes = (H * row_out if on_band is None else 0) + shared_bytes
     reach = filter_reach(settings.filter, settings.filter_width)
-    budget = getattr(settings, "memory_budget", None)
     row_f, row_s, row_p = np.zeros(H), np.zeros(H), np.zeros(H)
     lean = {ref: _lean_objects([t for t in traced if t[3] == ref], len(scene.objects), frame, dt) for ref in windows}
     # what each traced object's effects read: the pieces none reads make no fragments
@@ -327,7 +335,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                 held = _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared, attributes,
                              frag_chunk, inst_scene, instant_all, world, frame, dt, textures, warnings,
                              layer_index, layer_names, layer_holdout, settings, band_out,
-                             out_bytes if on_band is None else (o1 - o0) * row_out,
+                             out_bytes if on_band is None else out_bytes + (o1 - o0) * row_out,
                              budget if whole else band_budget, band_clock,
                              band_counts, band_k, seed_cache, pool.cancelled, failed, pool.progress, n_band,
                              shadows=shadows, adapt=adapt, readers=readers)
@@ -401,7 +409,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             pool.close()
         if len(failed) == n_failed:
             break
-    peak = max([out_bytes] + [_held_at_once(done, k, out_bytes if on_band is None else 0) for k in range(len(done))])
+    peak = max([out_bytes] + [_held_at_once(done, k, out_bytes) for k in range(len(done))])
     for key in ("n_segments", "n_fragments", "n_chunks", "n_trace_regions"):
         counts.setdefault(key, 0)
     if not traced:
@@ -414,6 +422,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         stats["n_shadow_scenes"] = shadows.n_scenes - shadow_base[1]
         clock.add("shadow_rays", shadows.seconds - shadow_base[2])
     stats["bands"] = n_bands
+    stats["shared_bytes"] = shared_bytes
     stats["peak_bytes"] = int(peak)
     if failed:
         stats["n_objects_traced"] -= len(failed)

@@ -66,7 +66,8 @@ def test_tiled_equals_untiled_with_a_blackman_harris_filter_of_radius_two():
     # filter width 3.2: every pixel reads samples 2 rows away, so bands overlap by 2 sample rows
     sc = _ball_scene(width=80, height=45, spp=2, filt="BLACKMAN_HARRIS", fw=3.2)
     ref, one = _render(sc, UNBOUNDED)
-    budget = one["peak_bytes"] // 3
+    # a third of what one band held beside the kernel's boxes shared by every band (held once)
+    budget = (one["peak_bytes"] - one["shared_bytes"]) // 3 + one["shared_bytes"]
     got, many = _render(sc, budget)
     assert many["bands"] >= 4 and many["peak_bytes"] <= budget
     _assert_bit_identical(ref, got)

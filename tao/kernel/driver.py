@@ -184,11 +184,32 @@ class _Prepared:
         self.cull = _back_sign(motion.faces, cam, w, self.near) if cull_back else 0.0
         self.width, self.height, self.spp = camera.width, camera.height, camera.samples
         self.per_int = np.zeros(self.ints.shape[0], np.int64)
+        self.shared = None    # per chunk its candidate boxes, made once for every band (share())
         if self.ints.shape[0]:
             # a small object's set-up on this thread alone (serial_below; the same counts)
             with serial_below(self.ints.shape[0] * self.faces.shape[0]):
                 _interval_tests(self.H, self.w, self.faces, self.ints, self.ortho, self.near, self.frame,
                                 self.width, self.height, self.spp, self.per_int)
+
+    def share(self, max_bytes=None) -> int:
+        """Make each chunk's candidate boxes (_SharedBoxes) once, for every trace of this preparation
+        (a render traces it band of rows after band, two at once): a trace with rows or regions then
+        looks only at the candidates reaching into its rows, and computes the edge coefficients of
+        their faces' edges only.  Not made (0) when they could take more than max_bytes.  Returns
+        the bytes they hold (read-only, shared by the threads tracing bands)."""
+        if self.shared is None:
+            n_tve = int(self.ints.shape[0]) * int(self.faces.shape[0])
+            if max_bytes is not None and n_tve * _SharedBoxes.bytes_per(self.width, self.height) > max_bytes:
+                return 0
+            shared = {}
+            for g0, n_int, f0, nf, _ in self.chunks():
+                all_boxes = _all_boxes(self, g0, n_int, f0, nf)
+                shared[(g0, n_int, f0, nf)] = _SharedBoxes(all_boxes)
+                del all_boxes
+            if max_bytes is not None and sum(b.nbytes for b in shared.values()) > max_bytes:
+                return 0        # (a box beyond 32767 pixels: int32 columns)
+            self.shared = shared
+        return sum(b.nbytes for b in self.shared.values())
 
     def clip_for(self, windows):
         """_clip_ranges of the merged `windows` inside self.windows, made once per preparation (a
@@ -304,7 +325,10 @@ def _check_memory(name, n_segments):
             f"resolution / fewer samples per pixel), use fewer TAO samples, or shorten the effect windows")
 
 
-def _chunk_coeffs(prep, g0, n_int):
+def _chunk_coeffs(prep, g0, n_int, used=None):
+    """The edge coefficients of a chunk's intervals g0 .. g0+n_int-1 for every edge, or only for the
+    edges `used` (increasing edge indices; the other rows are left unwritten, and untouched pages
+    cost no memory): each edge's coefficients are its own arithmetic, the same bits either way."""
     ne = prep.edges.shape[0]
     # edge-major: a face's TVEs are visited interval after interval, so its edges' coefficients for
     # consecutive intervals sit side by side in memory
@@ -312,9 +336,65 @@ def _chunk_coeffs(prep, g0, n_int):
     N1 = np.empty((ne, n_int, 3))
     N2 = np.empty((ne, n_int, 3))
     tie = np.empty((ne, n_int), np.int64)
-    with serial_below(ne * n_int):
-        _edge_coeffs(prep.H, prep.edges, g0, n_int, Ns, N1, N2, tie)
+    if used is None or 2 * used.shape[0] > ne:
+        with serial_below(ne * n_int):
+            _edge_coeffs(prep.H, prep.edges, g0, n_int, Ns, N1, N2, tie)
+        return Ns, N1, N2, tie
+    m = used.shape[0]
+    if m:
+        ns, n1, n2, ti = np.empty((m, n_int + 1, 3)), np.empty((m, n_int, 3)), np.empty((m, n_int, 3)), \
+            np.empty((m, n_int), np.int64)
+        with serial_below(m * n_int):
+            _edge_coeffs(prep.H, np.ascontiguousarray(prep.edges[used]), g0, n_int, ns, n1, n2, ti)
+        Ns[used] = ns
+        N1[used] = n1
+        N2[used] = n2
+        tie[used] = ti
     return Ns, N1, N2, tie
+
+
+def _all_boxes(prep, g0, n_int, f0, nf):
+    """_chunk_boxes of a chunk: per TVE (row local interval * nf + face) its candidate box c0, c1, r0,
+    r1 (inclusive; empty when c1 < c0 or r1 < r0) and its test count."""
+    all_boxes = np.empty((n_int * nf, 5), np.int64)
+    with serial_below(n_int * nf):
+        _chunk_boxes(prep.H, prep.w, prep.faces, g0, n_int, f0, nf, prep.clip[0], prep.ortho,
+                     prep.near, prep.frame, prep.width, prep.height, prep.cull, all_boxes)
+    return all_boxes
+
+
+class _SharedBoxes:
+    """One chunk's non-empty candidate boxes (_chunk_boxes rows: c0, c1, r0, r1, test count), sorted by
+    their first row, with the running maximum of their last rows: the candidates reaching into rows
+    r0..r1 lie in one slice of them (rows(r0, r1)).  Made once per preparation (_Prepared.share),
+    read-only; int16 and int32 where the values fit (16 bytes per candidate below 32768 pixels)."""
+
+    @staticmethod
+    def bytes_per(width, height):
+        return 16 if max(width, height) < 2**15 - 1 else 28
+
+    def __init__(self, all_boxes):
+        ok = (all_boxes[:, 1] >= all_boxes[:, 0]) & (all_boxes[:, 3] >= all_boxes[:, 2])
+        rows = np.flatnonzero(ok)
+        boxes = all_boxes[rows]
+        order = np.argsort(boxes[:, 2], kind="stable")
+        big = int(np.abs(boxes).max()) if boxes.shape[0] else 0
+        self.rows = np.ascontiguousarray(rows[order], np.int32 if all_boxes.shape[0] < 2**31 else np.int64)
+        # column by column: c0, c1, r0, r1, near-plane state (pixel indices: int16 below 32768 pixels)
+        self.cols = np.ascontiguousarray(boxes[order].T, np.int16 if big < 2**15 else np.int32 if big < 2**31
+                                         else np.int64)
+        self.r1max = np.maximum.accumulate(self.cols[3])
+        self.nbytes = self.rows.nbytes + self.cols.nbytes + self.r1max.nbytes
+
+    def rows_meeting(self, r0, r1):
+        """(rows increasing, boxes as int64) of the candidates whose boxes reach into pixel rows r0..r1."""
+        lo = int(np.searchsorted(self.r1max, r0, side="left"))     # before lo every box ends above r0
+        hi = int(np.searchsorted(self.cols[2], r1, side="right"))  # from hi on every box starts below r1
+        if hi <= lo:
+            return np.zeros(0, np.int64), np.zeros((0, 5), np.int64)
+        j = lo + np.flatnonzero(self.cols[3, lo:hi] >= r0)
+        j = j[np.argsort(self.rows[j], kind="stable")]
+        return self.rows[j].astype(np.int64), np.ascontiguousarray(self.cols[:, j].T, np.int64)
 
 
 class _Sink:
@@ -450,11 +530,16 @@ class _CandidateGrid:
     a grid of square cells, so a small rectangle finds the boxes that reach into it by looking at the
     few cells it covers instead of at every box of the chunk."""
 
-    def __init__(self, all_boxes, nf, width, height):
-        ok = (all_boxes[:, 1] >= all_boxes[:, 0]) & (all_boxes[:, 3] >= all_boxes[:, 2])
-        self.rows = np.flatnonzero(ok)
-        self.boxes = all_boxes[self.rows]
+    def __init__(self, all_boxes, nf, width, height, rows=None, scan=False):
+        if rows is None:
+            ok = (all_boxes[:, 1] >= all_boxes[:, 0]) & (all_boxes[:, 3] >= all_boxes[:, 2])
+            self.rows = np.flatnonzero(ok)
+            self.boxes = all_boxes[self.rows]
+        else:
+            # rows (increasing) and their non-empty boxes given (_SharedBoxes.rows_meeting)
+            self.rows, self.boxes = rows, all_boxes
         self.interval = self.rows // nf
+        self.scan = bool(scan)  # every rectangle looks at every candidate (a few rectangles only)
         self.width, self.height = width, height
         self.members = None     # the cell index, made at the first small rectangle (_index)
 
@@ -491,7 +576,7 @@ class _CandidateGrid:
         """(rows, boxes clipped to rect) of the candidates of the intervals need_int marks (a bool per
         local interval) whose boxes meet rect = (c0, c1, r0, r1), rows increasing."""
         c0, c1, r0, r1 = rect
-        if (c1 - c0 + 1) * (r1 - r0 + 1) * 16 >= self.width * self.height:
+        if self.scan or (c1 - c0 + 1) * (r1 - r0 + 1) * 16 >= self.width * self.height:
             # a large rectangle (a band of rows of the whole image): every candidate is looked at
             j = np.flatnonzero((self.boxes[:, 0] <= c1) & (self.boxes[:, 1] >= c0) & (self.boxes[:, 2] <= r1)
                                & (self.boxes[:, 3] >= r0))
@@ -558,6 +643,9 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
     c_a = time.process_time()
     task_index = 0
     chunk_key = None
+    # the pixel rows the rectangles of jobs reach (a band of rows: its rows), for prep.shared
+    rects_all = [r for _, rl in jobs for r in rl] if jobs is not None else []
+    span = (min(r[2] for r in rects_all), max(r[3] for r in rects_all)) if rects_all else (0, -1)
 
     def work(index, b_lo, b_hi, cap, ptr, lst, boxes, P, G, C):
         try:
@@ -611,7 +699,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
         for arr in scratch:
             if id(arr) not in busy:
                 return arr
-        scratch.append(np.empty_like(all_boxes))
+        scratch.append(np.empty((n_rows, 5), np.int64))
         return scratch[-1]
     done = {"n": 0, "tests": 0, "boxes": 0}
 
@@ -649,12 +737,22 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                 _check_memory(prep.motion.name, sink.n + int(est * ratio))
             if chunk_key != (g0, n_int, f0, nf):
                 chunk_key = (g0, n_int, f0, nf)
-                Ns, N1, N2, tie = _chunk_coeffs(prep, g0, n_int)
-                all_boxes = np.empty((n_int * nf, 5), np.int64)
-                with serial_below(n_int * nf):
-                    _chunk_boxes(prep.H, prep.w, prep.faces, g0, n_int, f0, nf, prep.clip[0], prep.ortho,
-                                 prep.near, prep.frame, width, height, prep.cull, all_boxes)
+                n_rows = n_int * nf
+                shared = None if (prep.shared is None or rect is None) else prep.shared[chunk_key]
                 scratch = None
+                if shared is None:
+                    Ns, N1, N2, tie = _chunk_coeffs(prep, g0, n_int)
+                    all_boxes = _all_boxes(prep, g0, n_int, f0, nf)
+                else:
+                    # the candidates made once for every band (_Prepared.share): those reaching
+                    # into the rows of this trace's rectangles, binned on this trace's grid, and
+                    # the coefficients of their faces' edges only
+                    rows_in, boxes_in = shared.rows_meeting(span[0], span[1])
+                    used = np.unique(prep.face_edges[f0 + rows_in % nf].ravel())
+                    Ns, N1, N2, tie = _chunk_coeffs(prep, g0, n_int, used)
+                    scratch = []
+                    grid = _CandidateGrid(boxes_in, nf, width, height, rows=rows_in, scan=len(rects_all) <= 4)
+                    cand_key = None
             if rect is None:
                 boxes = all_boxes
                 ptr, lst = _band_lists(boxes, n_int, nf, band_rows, n_bands)
@@ -675,7 +773,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                 if rows_hit.shape[0] == 0:
                     prog.advance(est)      # nothing of this chunk reaches into the rectangle
                     continue
-                if rows_hit.shape[0] * 16 < all_boxes.shape[0]:
+                if shared is not None or rows_hit.shape[0] * 16 < all_boxes.shape[0]:
                     boxes = free_scratch()
                     boxes[rows_hit] = clipped
                     ptr, lst = _row_band_lists(rows_hit, clipped, nf, band_rows, n_bands)
