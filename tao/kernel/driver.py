@@ -510,14 +510,17 @@ def _row_band_lists(rows, boxes, nf, band_rows, n_bands):
     """bands._band_lists of the TVE rows `rows` (increasing) with non-empty `boxes` (one per row), every
     other row empty: the same CSR lists (per band, face by face, each face in interval order), made
     with numpy from the few rows a small rectangle reaches instead of a compiled pass over every row."""
-    order = np.lexsort((rows // nf, rows % nf))      # face, then interval
+    # face, then interval: rows increase, so a stable sort by face keeps each face's intervals in
+    # order (keys of 16 bits or less take numpy's radix sort)
+    face = rows % nf
+    order = np.argsort(face.astype(np.uint16) if nf <= 2**16 else face, kind="stable")
     rows, boxes = rows[order], boxes[order]
     b0 = boxes[:, 2] // band_rows
     cnt = boxes[:, 3] // band_rows - b0 + 1
     total = int(cnt.sum())
     first = np.cumsum(cnt) - cnt
     band = np.repeat(b0, cnt) + (np.arange(total) - np.repeat(first, cnt))
-    by_band = np.argsort(band, kind="stable")
+    by_band = np.argsort(band.astype(np.uint16) if n_bands <= 2**16 else band, kind="stable")
     lst = np.ascontiguousarray(np.repeat(rows, cnt)[by_band], np.int64)
     ptr = np.zeros(n_bands + 1, np.int64)
     ptr[1:] = np.cumsum(np.bincount(band, minlength=n_bands))
