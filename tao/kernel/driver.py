@@ -741,7 +741,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             if chunk_key != (g0, n_int, f0, nf):
                 chunk_key = (g0, n_int, f0, nf)
                 n_rows = n_int * nf
-                shared = None if (prep.shared is None or rect is None) else prep.shared[chunk_key]
+                shared = None if (prep.shared is None or rect is None) else prep.shared.get(chunk_key)
                 scratch = None
                 if shared is None:
                     Ns, N1, N2, tie = _chunk_coeffs(prep, g0, n_int)
