@@ -62,6 +62,8 @@ MIN_OFFSET = 1e-7         # the smallest offset, relative to the scene's extent
 MAX_TRIANGLES = 4_000_000  # triangles the cached Embree scenes may hold together
 RAYS_PER_CALL = 32768     # rays made and cast at once (bounds the per-ray arrays to a few MB)
 BOXED_TRIANGLES = 1 << 20  # triangles whose indices are kept as Python tuples (about 72 bytes each)
+FREE_FACE_WORK = 1 << 23   # faces x occluder vertices tested for free faces per object and snap time
+FREE_FACES = True          # skip the rays that free faces (_free_faces) let through whatever the scene
 _EPS32 = 2.0 ** -24
 
 
@@ -256,6 +258,8 @@ class ShadowScene:
         # two bands of rows shade at once (effects/bandpool.py): the scenes and the counts are shared
         self._lock = threading.RLock()
         self._boxed = {}            # id(faces) -> (faces, boxed faces) (_boxed_faces)
+        self._free = {}             # (snap time, object, light) -> free faces or None (_free_faces)
+        self.n_free = 0             # fragments whose rays were known to reach the light (free faces)
         self._boxed_held = 0
         self.n_rays = 0
         self.n_mixed = 0        # fragments whose pilot rays disagreed (pilot_strata)
@@ -378,18 +382,26 @@ class ShadowScene:
         obj = np.asarray(frags.obj)[idx]
         k_time = self.snap(np.asarray(frags.time)[idx])
         soft = light_has_size(light) and self.samples > 1
+        # fragments on a free face (every ray it casts reaches the light whatever else the scene
+        # holds) take 1, the value their rays would give, without rays: only for lights whose factor
+        # of all-unblocked rays is exactly 1
+        exact_one = light.type == "SUN" or not soft or (light.type in ("POINT", "SPOT") and not self.cone_per_ray(light))
+        free = self._free_rows(frags, idx, k_time, obj, light, light_index) if FREE_FACES and exact_one else None
         if not soft:
+            if free is not None:
+                idx, k_time, obj = idx[~free], k_time[~free], obj[~free]
             self._hard(frags, idx, k_time, obj, light, vis)
             with self._lock:
                 self.seconds += _time.perf_counter() - t0
             return vis
         kk = self._strata()
-        if soft:
-            n_strata, first = share_strata(np.asarray(frags.sample, dtype=np.int64)[idx],
-                                           np.asarray(frags.time, dtype=np.float64)[idx], kk)
-        else:
-            n_strata = np.ones(idx.size, np.int64)
-            first = np.zeros(idx.size, np.int64)
+        # the strata are shared among all of a pixel sample's fragments, free ones included (the
+        # same strata for the others as without free faces)
+        n_strata, first = share_strata(np.asarray(frags.sample, dtype=np.int64)[idx],
+                                       np.asarray(frags.time, dtype=np.float64)[idx], kk)
+        if free is not None:
+            keep = ~free
+            idx, k_time, obj, n_strata, first = idx[keep], k_time[keep], obj[keep], n_strata[keep], first[keep]
         order = strata_order(kk) if soft else None
         last_k = None
         for k, i, c, pick in _groups(k_time, obj, n_strata):
@@ -416,6 +428,183 @@ class ShadowScene:
         with self._lock:
             self.seconds += _time.perf_counter() - t0
         return vis
+
+    def _free_rows(self, frags, idx, k_time, obj, light, light_index: int):
+        """(len(idx),) bool: the fragments idx whose face is free at their snap time for `light`
+        (_free_faces), or None when none is."""
+        free = np.zeros(idx.size, bool)
+        face = None
+        for k, i, _, pick in _groups(k_time, obj, np.zeros(idx.size, np.int64)):
+            g = self.by_index.get(int(i))
+            if g is None:
+                continue
+            faces_free = self._free_faces(int(k), g, light, light_index)
+            if faces_free is None:
+                continue
+            if face is None:
+                face = np.asarray(frags.face, dtype=np.int64)[idx]
+            free[pick] = faces_free[face[pick]]
+        n = int(np.count_nonzero(free))
+        if not n:
+            return None
+        with self._lock:
+            self.n_free += n
+        return free
+
+    def _free_faces(self, k: int, g: int, light, light_index: int):
+        """(F,) bool per face of object g posed at snap time k, or None (no face is): True where
+        every ray toward `light` that leaves the face, offset as _rays offsets it, provably reaches
+        the light.  A face is free when every occluder (its own object included) is out of reach of
+        its rays: either every vertex, in float32 as Embree holds it, lies on the side of the face's
+        plane away from the rays, below the height every ray origin of the face starts at (the
+        origin offset SELF_ERROR x 2^-24 x its vertices' magnitudes per coordinate along |ng|, at
+        least min_offset, less float32 rounding), while the light lies wholly on the rays' side (a
+        sun's cone of directions, half its angle for a soft sun, strictly away from the plane, or a
+        light's centre beyond every origin), so each ray stays in an open half-space that holds none
+        of the occluder's triangles; or, for a sun, the occluder lies wholly below the face's lowest
+        origin along the sun's axis (the rays climb along it).  So a convex object's lit faces are
+        free, alone or above a ground.  The plane tests stop at FREE_FACE_WORK faces x vertices."""
+        # the light as it shapes the rays (a scene shared by renders of other shadow samples, the
+        # viewport's steps, may see one light hard and soft)
+        key = (k, g, int(light_index), light.type, tuple(np.asarray(light.direction, dtype=np.float64).tolist()),
+               tuple(np.asarray(light.position, dtype=np.float64).tolist()),
+               float(getattr(light, "angle", 0.0)) if self.samples > 1 else 0.0)
+        with self._lock:
+            if key in self._free:
+                return self._free[key]
+        out = self._free_faces_of(k, g, light)
+        with self._lock:
+            self._free[key] = out
+        return out
+
+    def _free_faces_of(self, k: int, g: int, light):
+        _, posed, _ = self._scene(k)
+        faces = np.asarray(self.objects[g][1].faces, dtype=np.int64)
+        verts = [np.asarray(q, dtype=np.float64).reshape(-1, 3) for q in posed]
+        if not faces.shape[0] or not all(np.all(np.isfinite(v)) for v in verts if v.size):
+            return None
+        p = verts[g]
+        a, b, c = p[faces[:, 0]], p[faces[:, 1]], p[faces[:, 2]]
+        n = np.cross(b - a, c - a)
+        ln = np.linalg.norm(n, axis=1)
+        good = ln > 0
+        n = n / np.where(good, ln, 1.0)[:, None]
+        plane = np.einsum("ij,ij->i", n, a)
+        # each face's origin offsets, |ng| . SELF_ERROR 2^-24 sum_i b_i |v_i| (per coordinate) and at
+        # least min_offset: their least and greatest.  float32 rounding moves an origin by at most
+        # 2^-24 |o_k| per coordinate: along the face's normal that is far less than the offset
+        # (SELF_ERROR = 64 times the vertices' share) unless min_offset alone holds it off
+        tri = np.stack([a, b, c])
+        mag = np.linalg.norm(tri, axis=2)
+        an = np.abs(n)
+        lowest = np.maximum(SELF_ERROR * _EPS32 * np.einsum("ij,ij->i", an, np.abs(tri).min(axis=0)),
+                            self.min_offset)
+        highest = np.maximum(SELF_ERROR * _EPS32 * np.einsum("ij,ij->i", an, np.abs(tri).max(axis=0)),
+                             self.min_offset)
+        good &= 2.0 * _EPS32 * (np.einsum("ij,ij->i", an, np.abs(tri).max(axis=0)) + highest) < 0.25 * lowest
+        room = 0.5 * lowest
+        # an origin's rounding in any direction, for the tests along the sun's axis and lids
+        slack = 4.0 * _EPS32 * (mag.max(axis=0) + highest)
+        # the side every ray of a face leaves by (+1: its front), where all of them leave by one
+        toward = None
+        if light.type == "SUN":
+            toward = _unit(-np.asarray(light.direction, dtype=np.float64)[None, :])[0]
+            half = 0.5 * float(getattr(light, "angle", 0.0)) if self.samples > 1 else 0.0
+            if not np.all(np.isfinite(toward)) or not 0.0 <= half < 0.25 * math.pi:
+                return None
+            cos_nl = n @ toward
+            good &= np.abs(cos_nl) >= math.sin(half) + 1e-6     # the whole cone strictly on one side
+            side = np.where(cos_nl > 0, 1.0, -1.0)
+            # every direction d of the cone has toward . d >= cos(half) > 0: along a ray, toward . x
+            # only grows from the lowest origin's
+            start = (tri @ toward).min(axis=0) - highest - slack
+        else:
+            centre = np.asarray(light.position, dtype=np.float64) - self.origin
+            # a point or spot light with a radius is sampled within that sphere
+            radius = float(light.radius) if light_has_size(light) and self.samples > 1 else 0.0
+            if not (np.all(np.isfinite(centre)) and np.isfinite(radius) and radius >= 0.0):
+                return None
+            height = n @ centre - plane
+            good &= np.abs(height) >= highest + slack + radius     # the whole light beyond every origin
+            side = np.where(height > 0, 1.0, -1.0)
+        free = good
+        budget = FREE_FACE_WORK
+        for j, v in enumerate(verts):
+            if not free.any():
+                return None
+            if not v.size:
+                continue
+            v_round = 4.0 * _EPS32 * float(np.linalg.norm(v, axis=1).max())      # the occluder's, any direction
+            cand = free & ((v @ toward).max() + v_round >= start) if toward is not None else free
+            cand = np.flatnonzero(cand)          # faces this occluder is not wholly below along the light
+            if cand.size and j != g:
+                # the occluder wholly behind one of its own faces' planes that the rays climb away
+                # from (a ground) or that has the light above: out of reach of a face whose every
+                # origin lies above that plane
+                planes = self._lids(k, j, toward, half) if toward is not None else \
+                    self._lids(k, j, None, radius, centre)
+                if planes is not None:
+                    ht = np.einsum("fij,pj->fip", tri.transpose(1, 0, 2)[cand], planes[:, :3]) - planes[None, None, :, 3]
+                    above = (ht.min(axis=1) > (highest + slack)[cand][:, None]).any(axis=1)
+                    cand = cand[~above]
+            if not cand.size:
+                continue
+            if cand.size * v.shape[0] > budget:
+                free[cand] = False
+                continue
+            budget -= cand.size * v.shape[0]
+            # the occluder wholly on the far side of each face's plane from its rays, in chunks
+            step = max(1, (1 << 20) // v.shape[0])
+            for f0 in range(0, cand.size, step):
+                fc = cand[f0:f0 + step]
+                # the height on the rays' side, plus the float32 rounding of the vertex along the
+                # normal (2^-24 |v_k| per coordinate, doubled)
+                h = (v @ n[fc].T - plane[fc][None, :]) * side[fc][None, :] + 2.0 * _EPS32 * (np.abs(v) @ an[fc].T)
+                free[fc[h.max(axis=0) > room[fc]]] = False
+        return free if free.any() else None
+
+    def _lids(self, k: int, j: int, toward, half: float, centre=None):
+        """(P, 4) planes (unit normal, height) that hold the whole of object j posed at snap time k
+        on or below them (every vertex, float32 rounding included, at most the height): its faces'
+        planes, either way round, that it lies wholly behind (a ground's plane, a convex object's
+        faces).  For a sun (toward, half) only those rays within `half` of `toward` climb away
+        from; for a light at `centre`, those that have it above.  At most 16, or None."""
+        key = ("lids", k, j, None if toward is None else tuple(toward.tolist()), half,
+               None if centre is None else tuple(np.asarray(centre).tolist()))
+        with self._lock:
+            if key in self._free:
+                return self._free[key]
+        _, posed, _ = self._scene(k)
+        p = np.asarray(posed[j], dtype=np.float64).reshape(-1, 3)
+        faces = np.asarray(self.objects[j][1].faces, dtype=np.int64)
+        out = None
+        if faces.shape[0] and p.shape[0] and np.all(np.isfinite(p)) and faces.shape[0] * p.shape[0] <= FREE_FACE_WORK:
+            a, b, c = p[faces[:, 0]], p[faces[:, 1]], p[faces[:, 2]]
+            n = np.cross(b - a, c - a)
+            ln = np.linalg.norm(n, axis=1)
+            keep = ln > 0
+            n = n[keep] / ln[keep][:, None]
+            n = np.concatenate([n, -n])                     # either way round
+            plane = np.einsum("ij,ij->i", n, np.concatenate([a[keep], a[keep]]))
+            heights = p @ n.T                               # (V, P)
+            rounding = 4.0 * _EPS32 * float(np.linalg.norm(p, axis=1).max())
+            top = heights.max(axis=0) + rounding
+            use = heights.max(axis=0) <= plane + rounding   # the object on or below the plane
+            if toward is not None:
+                use &= n @ toward >= math.sin(half) + 1e-6
+                score = n @ toward
+            else:
+                # the light's sphere (half: its radius) above, its rays' ends rounded
+                reach = n @ centre - half - top - 4.0 * _EPS32 * (float(np.linalg.norm(centre)) + half)
+                use &= reach > 0
+                score = reach
+            cand = np.flatnonzero(use)
+            if cand.size:
+                cand = cand[np.argsort(-score[cand], kind="stable")][:16]
+                out = np.concatenate([n[cand], top[cand, None]], axis=1)
+        with self._lock:
+            self._free[key] = out
+        return out
 
     def _hard(self, frags, idx, k_time, obj, light, vis):
         """visibility for a light without size (or one shadow sample): one ray per fragment idx to

@@ -79,20 +79,24 @@ def test_half_covered_plane_is_shadowed_exactly_where_the_occluder_projects():
     assert np.isclose(np.mean(_luma(on) == 0.0), 10 / 16)
 
 
-def test_shadows_off_is_the_unshadowed_image_bit_for_bit_and_casts_no_rays():
+def test_shadows_off_is_the_unshadowed_image_bit_for_bit_and_casts_no_rays(monkeypatch):
     plane = ObjectSnapshot("plane", _grid("plane", -1, 1, -1, 1, 0.0), material=GREY)
     occ = ObjectSnapshot("occluder", _grid("occluder", -4, 0, -4, 4, 1.0, n=2), material=GREY)
-    stats_off, stats_on = {}, {}
+    stats_off = {}
     off = render(_scene([plane, occ], [_sun()], shadows=False), dtype=np.float64, stats=stats_off)
-    # the same plane alone (nothing to shadow it): shadows on changes no bit (visibility exactly 1, no acne)
+    assert "n_shadow_rays" not in stats_off
+    # the same plane alone (nothing to shadow it): shadows on changes no bit (visibility exactly 1,
+    # no acne), with every ray cast, and with none (its faces free: nothing can block them)
     lights = [_sun(0.3), Light("POINT", position=(0.3, 0.2, 2.0), energy=50.0, radius=0.2),
               Light("POINT", position=(-0.4, 0.1, 1.5), energy=30.0, radius=0.3, soft_falloff=True)]
-    alone = render(_scene([plane], lights), dtype=np.float64, stats=stats_on)
     alone_off = render(_scene([plane], lights, shadows=False), dtype=np.float64)
-    assert "n_shadow_rays" not in stats_off
-    assert stats_on["n_shadow_rays"] > 0
-    for name in off:
-        assert np.array_equal(alone[name], alone_off[name]), name
+    for free in (False, True):
+        monkeypatch.setattr(shadows, "FREE_FACES", free)
+        stats_on = {}
+        alone = render(_scene([plane], lights), dtype=np.float64, stats=stats_on)
+        assert (stats_on["n_shadow_rays"] > 0) == (not free)
+        for name in off:
+            assert np.array_equal(alone[name], alone_off[name]), (name, free)
     np.testing.assert_allclose(_luma(off["Combined"]), 0.5 / math.pi * 3.0, rtol=1e-12)
 
 
@@ -465,3 +469,90 @@ def test_hard_visibility_is_the_group_loop_it_replaces_bit_for_bit(light, monkey
     assert 0.05 < np.mean(got[mask] == 0.0) < 0.95      # both shadowed and lit fragments
     np.testing.assert_array_equal(got, want)
     assert np.all(got[~mask] == 1.0)
+
+
+def _sphere(name, centre, radius, n_lat=10, n_lon=16, times=(0.0,), dx=None):
+    """A closed UV sphere (outward triangles) at centre; dx (per time) shifts it in x."""
+    rows = [np.array([[0.0, 0.0, radius]])]
+    for i in range(1, n_lat):
+        th = math.pi * i / n_lat
+        ph = 2.0 * math.pi * np.arange(n_lon) / n_lon
+        rows.append(np.stack([radius * math.sin(th) * np.cos(ph), radius * math.sin(th) * np.sin(ph),
+                              np.full(n_lon, radius * math.cos(th))], axis=1))
+    rows.append(np.array([[0.0, 0.0, -radius]]))
+    p = np.concatenate(rows) + np.asarray(centre, dtype=np.float64)
+    bottom = p.shape[0] - 1
+    faces = [(0, 1 + j, 1 + (j + 1) % n_lon) for j in range(n_lon)]
+    for i in range(n_lat - 2):
+        r0, r1 = 1 + i * n_lon, 1 + (i + 1) * n_lon
+        for j in range(n_lon):
+            a, b, c, d = r0 + j, r1 + j, r1 + (j + 1) % n_lon, r0 + (j + 1) % n_lon
+            faces += [(a, b, c), (a, c, d)]
+    r0 = 1 + (n_lat - 2) * n_lon
+    faces += [(r0 + j, bottom, r0 + (j + 1) % n_lon) for j in range(n_lon)]
+    pos = np.repeat(p[None], len(times), axis=0)
+    if dx is not None:
+        pos[:, :, 0] += np.asarray(dx, dtype=np.float64)[:, None]
+    return MotionData(name, np.array(faces, np.int32), np.array(times, np.float64), pos)
+
+
+@pytest.mark.parametrize("light", [Light("SUN", direction=(0.35, 0.2, -0.9), energy=3.0),
+                                   Light("SUN", direction=(0.3, -0.1, -0.9), angle=0.1, energy=3.0),
+                                   Light("SUN", direction=(1.0, 0.0, -1e-3), energy=3.0),
+                                   Light("POINT", position=(-2.5, -0.5, 2.0), energy=50.0)])
+def test_free_faces_skip_rays_without_changing_any_answer(light, monkeypatch):
+    """Rays from free faces (ShadowScene._free_faces: every occluder provably out of their reach)
+    are not cast and read 1, as the rays would: a moving convex ball above a floor, a slab that
+    shadows part of the ball and of the floor, a second floor coplanar with the first, random
+    fragments on all of them, hard and soft suns (one at grazing incidence) and a point light.
+    Equal, bit for bit, to casting every ray; the ball's lit side is free, the slab's shadow on
+    the ball is still cast and found."""
+    monkeypatch.setattr(shadows, "RAYS_PER_CALL", 900)
+    times = (0.0, 0.5, 1.0)
+    floor = _grid("Floor", -2.0, 0.0, -2.0, 2.0, 0.0, n=6)
+    floor2 = _grid("Floor2", 0.0, 2.0, -2.0, 2.0, 0.0, n=5)
+    ball = _sphere("Ball", (0.0, 0.0, 0.7), 0.5, times=times, dx=(-0.3, 0.0, 0.3))
+    slab = _grid("Slab", 0.1, 0.9, -0.6, 0.6, 1.6, n=2)
+    objs = [(0, floor), (1, floor2), (2, ball), (4, slab)]
+    rng = np.random.default_rng(5)
+    n = 9000
+    obj = rng.choice(np.array([0, 1, 2, 4], np.int32), n, p=[0.2, 0.2, 0.5, 0.1])
+    n_faces = {0: floor.faces.shape[0], 1: floor2.faces.shape[0], 2: ball.faces.shape[0], 4: slab.faces.shape[0]}
+    face = np.array([rng.integers(0, n_faces[int(o)]) for o in obj], np.int32)
+    bary = rng.random((n, 3))
+    bary /= bary.sum(axis=1, keepdims=True)
+    bary[:3] = [(1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.5, 0.5)]
+    frags = _Frags(obj=obj, face=face, bary=bary, time=np.round(rng.random(n), 2),
+                   sample=rng.integers(0, 700, n))
+    mask = rng.random(n) < 0.95
+    got = {}
+    for free in (False, True):
+        monkeypatch.setattr(shadows, "FREE_FACES", free)
+        sc = ShadowScene(objs, np.array([0.2, -3.0, 1.0]), 0.5, samples=16)
+        got[free] = (sc.visibility(frags, 0, light, mask), sc.n_rays, sc.n_free)
+    np.testing.assert_array_equal(got[True][0], got[False][0])
+    assert got[False][2] == 0 and got[True][2] > 0.1 * n       # about half the ball's fragments: its lit side
+    assert got[True][1] < got[False][1]
+    on_ball = mask & (obj == 2)
+    if light.type == "SUN" and light.direction[0] < 1.0:
+        assert np.any(got[True][0][on_ball] < 1.0)      # the slab's shadow on the ball, still cast
+
+
+def test_no_face_is_free_when_an_occluder_sits_just_above_its_plane(monkeypatch):
+    """A stiff case: a sheet lying 1e-4 above the floor's plane (a few ray offsets: no plane test may
+    clear it) over part of the floor, under a sun straight above: the floor's rays there are cast
+    and blocked, exactly as without free faces; no floor face is free (the sheet is above every
+    floor face's plane, and no plane of the sheet has the floor above it)."""
+    floor = _grid("Floor", -1.0, 1.0, -1.0, 1.0, 0.0, n=4)
+    sheet = _grid("Sheet", -0.5, 0.5, -0.5, 0.5, 1e-4, n=1)
+    fr = _frags(floor, [(0.0, 0.0), (0.8, 0.8), (-0.9, 0.1)])
+    fr.obj[:] = 0
+    sun = Light("SUN", direction=(0.0, 0.0, -1.0), energy=3.0)
+    out = {}
+    for free in (False, True):
+        monkeypatch.setattr(shadows, "FREE_FACES", free)
+        sc = ShadowScene([(0, floor), (1, sheet)], np.array([0.0, -3.0, 1.0]), 0.0, samples=1)
+        out[free] = (sc.visibility(fr, 0, sun), sc.n_free)
+    np.testing.assert_array_equal(out[True][0], out[False][0])
+    assert out[True][0][0] == 0.0 and out[True][0][1] == 1.0
+    assert out[True][1] == 0
