@@ -64,6 +64,7 @@ RAYS_PER_CALL = 32768     # rays made and cast at once (bounds the per-ray array
 BOXED_TRIANGLES = 1 << 20  # triangles whose indices are kept as Python tuples (about 72 bytes each)
 FREE_FACE_WORK = 1 << 23   # faces x occluder vertices tested for free faces per object and snap time
 FREE_FACES = True          # skip the rays that free faces (_free_faces) let through whatever the scene
+FREE_FACE_RAYS = 1.0 / 64  # rays a group must cast per face x occluder vertex for its free faces to be tested
 _EPS32 = 2.0 ** -24
 
 
@@ -259,6 +260,8 @@ class ShadowScene:
         self._lock = threading.RLock()
         self._boxed = {}            # id(faces) -> (faces, boxed faces) (_boxed_faces)
         self._free = {}             # (snap time, object, light) -> free faces or None (_free_faces)
+        self._free_lock = threading.Lock()
+        self._n_vertices = sum(int(m.n_vertices) for _, m in self.objects)      # the occluders' vertices
         self.n_free = 0             # fragments whose rays were known to reach the light (free faces)
         self._boxed_held = 0
         self.n_rays = 0
@@ -386,7 +389,10 @@ class ShadowScene:
         # holds) take 1, the value their rays would give, without rays: only for lights whose factor
         # of all-unblocked rays is exactly 1
         exact_one = light.type == "SUN" or not soft or (light.type in ("POINT", "SPOT") and not self.cone_per_ray(light))
-        free = self._free_rows(frags, idx, k_time, obj, light, light_index) if FREE_FACES and exact_one else None
+        # (a soft light's fragment casts its pilots at least: 8 of 16 strata)
+        rays_each = min(8, self._strata()) if soft else 1
+        free = self._free_rows(frags, idx, k_time, obj, light, light_index, rays_each) \
+            if FREE_FACES and exact_one else None
         if not soft:
             if free is not None:
                 idx, k_time, obj = idx[~free], k_time[~free], obj[~free]
@@ -429,16 +435,20 @@ class ShadowScene:
             self.seconds += _time.perf_counter() - t0
         return vis
 
-    def _free_rows(self, frags, idx, k_time, obj, light, light_index: int):
+    def _free_rows(self, frags, idx, k_time, obj, light, light_index: int, rays_each: int = 1):
         """(len(idx),) bool: the fragments idx whose face is free at their snap time for `light`
-        (_free_faces), or None when none is."""
+        (_free_faces), or None when none is.  A (snap time, object, light) whose free faces are not
+        known yet is tested only when its fragments here would cast more rays (rays_each per
+        fragment) than the test costs (FREE_FACE_RAYS per face x occluder vertex): the same answers
+        either way, only the time differs."""
         free = np.zeros(idx.size, bool)
         face = None
         for k, i, _, pick in _groups(k_time, obj, np.zeros(idx.size, np.int64)):
             g = self.by_index.get(int(i))
             if g is None:
                 continue
-            faces_free = self._free_faces(int(k), g, light, light_index)
+            worth = pick.size * rays_each >= FREE_FACE_RAYS * self.objects[g][1].faces.shape[0] * self._n_vertices
+            faces_free = self._free_faces(int(k), g, light, light_index, test=worth)
             if faces_free is None:
                 continue
             if face is None:
@@ -451,7 +461,7 @@ class ShadowScene:
             self.n_free += n
         return free
 
-    def _free_faces(self, k: int, g: int, light, light_index: int):
+    def _free_faces(self, k: int, g: int, light, light_index: int, test: bool = True):
         """(F,) bool per face of object g posed at snap time k, or None (no face is): True where
         every ray toward `light` that leaves the face, offset as _rays offsets it, provably reaches
         the light.  A face is free when every occluder (its own object included) is out of reach of
@@ -472,13 +482,29 @@ class ShadowScene:
         with self._lock:
             if key in self._free:
                 return self._free[key]
-        out = self._free_faces_of(k, g, light)
-        with self._lock:
-            self._free[key] = out
+        if not test:
+            return None
+        with self._free_lock:       # one thread tests, another waiting for it takes its answer
+            with self._lock:
+                if key in self._free:
+                    return self._free[key]
+            out = self._free_faces_of(k, g, light)
+            with self._lock:
+                self._free[key] = out
         return out
 
+    def _posed(self, k: int) -> list:
+        """Every object's vertices posed at snap time k, camera-relative: those of the cached
+        Embree scene if it is built, else posed afresh (not building a scene no ray may need)."""
+        with self._lock:
+            hit = self._cache.get(k)
+        if hit is not None:
+            return hit[1]
+        t = np.array([float(self.times[k])])
+        return [np.asarray(interpolate_positions(m, t), dtype=np.float64)[0] - self.origin for _, m in self.objects]
+
     def _free_faces_of(self, k: int, g: int, light):
-        _, posed, _ = self._scene(k)
+        posed = self._posed(k)
         faces = np.asarray(self.objects[g][1].faces, dtype=np.int64)
         verts = [np.asarray(q, dtype=np.float64).reshape(-1, 3) for q in posed]
         if not faces.shape[0] or not all(np.all(np.isfinite(v)) for v in verts if v.size):
@@ -574,8 +600,7 @@ class ShadowScene:
         with self._lock:
             if key in self._free:
                 return self._free[key]
-        _, posed, _ = self._scene(k)
-        p = np.asarray(posed[j], dtype=np.float64).reshape(-1, 3)
+        p = np.asarray(self._posed(k)[j], dtype=np.float64).reshape(-1, 3)
         faces = np.asarray(self.objects[j][1].faces, dtype=np.int64)
         out = None
         if faces.shape[0] and p.shape[0] and np.all(np.isfinite(p)) and faces.shape[0] * p.shape[0] <= FREE_FACE_WORK:

@@ -530,6 +530,12 @@ def test_free_faces_skip_rays_without_changing_any_answer(light, monkeypatch):
         monkeypatch.setattr(shadows, "FREE_FACES", free)
         sc = ShadowScene(objs, np.array([0.2, -3.0, 1.0]), 0.5, samples=16)
         got[free] = (sc.visibility(frags, 0, light, mask), sc.n_rays, sc.n_free)
+    # a group too small to be worth the test (FREE_FACE_RAYS) casts its rays: the same answers
+    monkeypatch.setattr(shadows, "FREE_FACE_RAYS", 1e6)
+    sc = ShadowScene(objs, np.array([0.2, -3.0, 1.0]), 0.5, samples=16)
+    untested = sc.visibility(frags, 0, light, mask)
+    assert sc.n_free == 0 and sc.n_rays == got[False][1]
+    np.testing.assert_array_equal(untested, got[False][0])
     np.testing.assert_array_equal(got[True][0], got[False][0])
     assert got[False][2] == 0 and got[True][2] > 0.1 * n       # about half the ball's fragments: its lit side
     assert got[True][1] < got[False][1]
