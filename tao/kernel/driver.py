@@ -366,7 +366,7 @@ def _all_boxes(prep, g0, n_int, f0, nf):
 class _SharedBoxes:
     """One chunk's non-empty candidate boxes (_chunk_boxes rows: c0, c1, r0, r1, test count), sorted by
     their first row, with the running maximum of their last rows: the candidates reaching into rows
-    r0..r1 lie in one slice of them (rows(r0, r1)).  Made once per preparation (_Prepared.share),
+    r0..r1 lie in one slice of them (rows_meeting).  Made once per preparation (_Prepared.share),
     read-only; int16 and int32 where the values fit (16 bytes per candidate below 32768 pixels)."""
 
     @staticmethod
@@ -376,13 +376,17 @@ class _SharedBoxes:
     def __init__(self, all_boxes):
         ok = (all_boxes[:, 1] >= all_boxes[:, 0]) & (all_boxes[:, 3] >= all_boxes[:, 2])
         rows = np.flatnonzero(ok)
-        boxes = all_boxes[rows]
-        order = np.argsort(boxes[:, 2], kind="stable")
-        big = int(np.abs(boxes).max()) if boxes.shape[0] else 0
-        self.rows = np.ascontiguousarray(rows[order], np.int32 if all_boxes.shape[0] < 2**31 else np.int64)
+        r0 = all_boxes[rows, 2]
+        # (a stable sort: keys of 16 bits take numpy's radix sort)
+        order = np.argsort(r0.astype(np.uint16) if rows.shape[0] and 0 <= int(r0.min()) and int(r0.max()) < 2**16
+                           else r0, kind="stable")
+        rows = rows[order]
+        big = max(int(all_boxes.max()), -int(all_boxes.min())) if all_boxes.shape[0] else 0
+        self.rows = np.ascontiguousarray(rows, np.int32 if all_boxes.shape[0] < 2**31 else np.int64)
         # column by column: c0, c1, r0, r1, near-plane state (pixel indices: int16 below 32768 pixels)
-        self.cols = np.ascontiguousarray(boxes[order].T, np.int16 if big < 2**15 else np.int32 if big < 2**31
-                                         else np.int64)
+        self.cols = np.empty((5, rows.shape[0]), np.int16 if big < 2**15 else np.int32 if big < 2**31 else np.int64)
+        for k in range(5):
+            self.cols[k] = all_boxes[rows, k]
         self.r1max = np.maximum.accumulate(self.cols[3])
         self.nbytes = self.rows.nbytes + self.cols.nbytes + self.r1max.nbytes
 
