@@ -7,7 +7,7 @@ same float and the durations of a segment telescope to t1 - t0 up to one roundin
 
 Attributes at a fragment's time are exact for the TVE's linear motion: barycentrics come from the
 three edge functions e_c = D . (H_j(tau) x H_k(tau)) at that tau (the kernel's own polynomial, in the
-canonical edge order with the face's signs from edges_of), normalised by their sum -- not from
+canonical edge order with the face's signs of tao.motion.edges_of), normalised by their sum -- not from
 interpolating between the segment's ends, which is wrong as soon as the triangle moves in depth.
 
 Visibility is exact (tao/visibility.py): before the grid, every piece is cut where the nearest
@@ -32,7 +32,7 @@ import numpy as np
 
 from ._numba import njit, prange
 from .camera import Camera
-from .motion import MotionData, edges_of
+from .motion import MotionData
 from .soa import Fragments, Segments
 from .visibility import exact_visibility
 from .soa import SkippedAttribute, SkippedAttributeError  # noqa: F401  (public here too, where they began)
@@ -115,6 +115,14 @@ def _wanted(attributes) -> tuple:
                          f"the optional ones are {', '.join(ATTRIBUTES)} (time, duration, bary, depth and "
                          f"visible are always made)")
     return tuple(n in names for n in ATTRIBUTES)
+
+
+def _face_edge_signs(faces: np.ndarray) -> np.ndarray:
+    """tao.motion.edges_of's face_edge_sign alone, (F, 3) int8 (the same formula, without finding the
+    unique edges: made per call for the whole mesh): +1 where corner c's edge (v[(c+1)%3],
+    v[(c+2)%3]) runs from the lower vertex index to the higher, else -1."""
+    faces = np.asarray(faces, dtype=np.int64)
+    return np.where(faces[:, [1, 2, 0]] < faces[:, [2, 0, 1]], 1, -1).astype(np.int8)
 
 
 def _pieces(t0: np.ndarray, t1: np.ndarray, obj: np.ndarray, windows, n_obj: int):
@@ -758,7 +766,7 @@ def _make_fragments(segments, motions, camera, dt, windows, rows, attributes, ma
         present[segments.obj[idx]] = True
         for o in np.flatnonzero(present):
             m = motions[o]
-            _, _, signs = edges_of(m.faces)
+            signs = _face_edge_signs(m.faces)
             positions = m.positions
             object_data[o] = (m.times, camera.to_camera(positions), m.faces, signs, positions)
     # exact visibility: pieces cut where the nearest surface of their pixel sample changes

@@ -735,16 +735,27 @@ def exact_visibility(pseg, pa, pb, seg_sample, seg_obj, seg_face, seg_interval, 
     objinfo = np.zeros((max(len(object_data), 1), 6), np.int64)
     tl, cl, fl, sl, zl, zh = [], [], [], [], [], []
     toff = coff = foff = zoff = 0
+    p_obj = seg_obj[pseg] if len(object_data) > 1 else None
+    p_face = seg_face[pseg]
     for o, od in enumerate(object_data):
         if od is None:
             continue
         times, cam, faces, signs = od
         objinfo[o] = (toff, times.shape[0], coff, cam.shape[1], foff, zoff)
-        # per face, its vertices' depth range at each TAO sample (rows of samples, contiguous)
-        zc = -cam[:, np.asarray(faces, np.int64), 2]          # (N_t, F, 3)
-        zl.append(np.ascontiguousarray(zc.min(axis=2).T).ravel())
-        zh.append(np.ascontiguousarray(zc.max(axis=2).T).ravel())
-        del zc
+        # per face, its vertices' depth range at each TAO sample (rows of samples, contiguous), for
+        # the faces of the pieces only (a band of rows meets a few of a large mesh's faces; the
+        # other rows are never read)
+        used = np.zeros(faces.shape[0], np.bool_)
+        used[p_face if p_obj is None else p_face[p_obj == o]] = True
+        used = np.flatnonzero(used)
+        lo = np.empty((faces.shape[0], times.shape[0]))
+        hi = np.empty((faces.shape[0], times.shape[0]))
+        zc = -cam[:, np.asarray(faces, np.int64)[used], 2]          # (N_t, used faces, 3)
+        lo[used] = zc.min(axis=2).T
+        hi[used] = zc.max(axis=2).T
+        zl.append(lo.ravel())
+        zh.append(hi.ravel())
+        del zc, lo, hi
         zoff += times.shape[0] * faces.shape[0]
         tl.append(np.asarray(times, np.float64))
         cl.append(cam.reshape(-1, 3))

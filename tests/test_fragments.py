@@ -720,3 +720,15 @@ def test_take_lazy_gives_take_field_by_field_copying_only_what_is_read():
     assert np.array_equal(take_rows(fr, idx).face, fr.face[idx])
     with pytest.raises(AttributeError):
         _ = read.not_a_field
+
+
+def test_face_edge_signs_are_edges_of_signs():
+    from motion_effects.tao.fragments import _face_edge_signs
+    from motion_effects.tao.motion import edges_of
+    rng = np.random.default_rng(5)
+    faces = rng.integers(0, 40, (300, 3))
+    faces[:5, 1] = faces[:5, 0]                  # degenerate corners too
+    got = _face_edge_signs(faces)
+    want = edges_of(faces)[2]
+    assert got.dtype == want.dtype == np.int8 and np.array_equal(got, want)
+    assert set(np.unique(got)) == {-1, 1}
