@@ -197,6 +197,14 @@ def light_has_size(light) -> bool:
     return float(light.radius) > 0.0
 
 
+def _ray_size(light, samples: int) -> float:
+    """What spreads a light's shadow rays with `samples` per fragment: a sun's angle or a point or
+    spot light's radius for a light with a size and several samples, else 0 (one ray to the centre)."""
+    if samples <= 1 or not light_has_size(light):
+        return 0.0
+    return float(light.angle) if light.type == "SUN" else float(getattr(light, "radius", 0.0))
+
+
 def pilot_strata(k: int):
     """The strata (indices into stratified_points' k = m x m) cast first, or None to cast all at once:
     for m >= 4 the checkerboard of the sub-grid of every (m // 4)-th row and column (8 of 16 or of
@@ -478,7 +486,7 @@ class ShadowScene:
         # viewport's steps, may see one light hard and soft)
         key = (k, g, int(light_index), light.type, tuple(np.asarray(light.direction, dtype=np.float64).tolist()),
                tuple(np.asarray(light.position, dtype=np.float64).tolist()),
-               float(getattr(light, "angle", 0.0)) if self.samples > 1 else 0.0)
+               _ray_size(light, self.samples))
         with self._lock:
             if key in self._free:
                 return self._free[key]
@@ -535,7 +543,7 @@ class ShadowScene:
         toward = None
         if light.type == "SUN":
             toward = _unit(-np.asarray(light.direction, dtype=np.float64)[None, :])[0]
-            half = 0.5 * float(getattr(light, "angle", 0.0)) if self.samples > 1 else 0.0
+            half = 0.5 * _ray_size(light, self.samples)
             if not np.all(np.isfinite(toward)) or not 0.0 <= half < 0.25 * math.pi:
                 return None
             cos_nl = n @ toward
@@ -547,7 +555,7 @@ class ShadowScene:
         else:
             centre = np.asarray(light.position, dtype=np.float64) - self.origin
             # a point or spot light with a radius is sampled within that sphere
-            radius = float(light.radius) if light_has_size(light) and self.samples > 1 else 0.0
+            radius = _ray_size(light, self.samples)
             if not (np.all(np.isfinite(centre)) and np.isfinite(radius) and radius >= 0.0):
                 return None
             height = n @ centre - plane

@@ -562,3 +562,30 @@ def test_no_face_is_free_when_an_occluder_sits_just_above_its_plane(monkeypatch)
     np.testing.assert_array_equal(out[True][0], out[False][0])
     assert out[True][0][0] == 0.0 and out[True][0][1] == 1.0
     assert out[True][1] == 0
+
+
+def test_free_faces_follow_a_shared_scene_from_one_shadow_sample_to_many(monkeypatch):
+    """A scene shared by renders of other shadow samples (the viewport's steps, F12's preview:
+    effects.render's reuse) keeps free faces per light as its rays are spread: a floor beside a wall
+    and a point light of radius 0.3 whose centre is 0.1 short of the wall's plane.  With one ray to
+    the centre the wall's plane clears the floor (free); with the sphere sampled, rays to its far
+    side cross the plane and some hit the wall, so the floor is cast again: the answers of a fresh
+    scene with every ray cast, with a penumbra on the floor."""
+    floor = _grid("Floor", -2.0, 0.4, -1.0, 1.0, 0.0, n=4)
+    wall = _grid("Wall", 0.2, 3.0, -2.0, 2.0, 0.5, n=3)
+    wall.positions[:] = wall.positions[..., [2, 1, 0]]          # the plane x = 0.5, z from 0.2 to 3
+    light = Light("POINT", position=(0.4, 0.0, 1.5), energy=50.0, radius=0.3)
+    rng = np.random.default_rng(11)
+    xy = np.column_stack([rng.uniform(-1.9, 0.35, 400), rng.uniform(-0.9, 0.9, 400)])
+    fr = _frags(floor, xy)
+    fr.obj[:] = 0
+    origin = np.array([0.0, -4.0, 1.0])
+    sc = ShadowScene([(0, floor), (1, wall)], origin, 0.0, samples=1)
+    hard = sc.visibility(fr, 0, light)
+    assert sc.n_free == len(fr) and np.all(hard == 1.0)        # the centre: cleared by the wall's plane
+    sc.samples = 16
+    soft = sc.visibility(fr, 0, light)
+    monkeypatch.setattr(shadows, "FREE_FACES", False)
+    fresh = ShadowScene([(0, floor), (1, wall)], origin, 0.0, samples=16).visibility(fr, 0, light)
+    np.testing.assert_array_equal(soft, fresh)
+    assert np.any(fresh < 1.0)
