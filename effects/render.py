@@ -795,9 +795,11 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
     _cancelled(should_cancel)
     progress(0.9, "compositing")
     t0 = _time.perf_counter()
-    emitted = EmittedSet.concat(parts)
+    # one part (one object's effects) is the set as it is: no copy of every fragment's fields
+    busy = [p for p in parts if len(p)]
+    emitted = busy[0] if len(busy) == 1 else EmittedSet.concat(parts)
     held.add("emitted", _emitted_bytes(emitted))
-    del parts
+    del parts, busy
     held.drop("emitted")
     held.add("emitted", _emitted_bytes(emitted))
     emitted.sample = emitted.sample - p0          # the band's own sample numbers, from 0

@@ -141,9 +141,11 @@ def _emit(frags, idx, color, coverage) -> Emitted:
     coverage = np.clip(np.asarray(coverage, dtype=np.float64), 0.0, 1.0)
     keep = coverage > 0.0
     idx, color, coverage = idx[keep], np.asarray(color, dtype=np.float64)[keep], coverage[keep]
-    order = np.argsort(idx, kind="stable")
-    idx = idx[order]
-    return Emitted(index=idx, color=color[order], coverage=coverage[order], depth=frags.depth[idx].copy())
+    if idx.shape[0] > 1 and np.any(idx[1:] < idx[:-1]):
+        # in index order (stable): already so when idx came from np.nonzero (the blur's)
+        order = np.argsort(idx, kind="stable")
+        idx, color, coverage = idx[order], color[order], coverage[order]
+    return Emitted(index=idx, color=color, coverage=coverage, depth=frags.depth[idx])
 
 
 def _resolved(decl: EffectDecl, ctx: EffectContext, n: int) -> dict:
