@@ -270,6 +270,9 @@ class ShadowScene:
         self._free = {}             # (snap time, object, light) -> free faces or None (_free_faces)
         self._free_lock = threading.Lock()
         self._n_vertices = sum(int(m.n_vertices) for _, m in self.objects)      # the occluders' vertices
+        # the objects whose faces the plane tests can take (faces x occluder vertices within
+        # FREE_FACE_WORK): for none, visibility does not group its fragments for them
+        self._may_free = any(int(m.faces.shape[0]) * self._n_vertices <= FREE_FACE_WORK for _, m in self.objects)
         self.n_free = 0             # fragments whose rays were known to reach the light (free faces)
         self._boxed_held = 0
         self.n_rays = 0
@@ -449,6 +452,8 @@ class ShadowScene:
         known yet is tested only when its fragments here would cast more rays (rays_each per
         fragment) than the test costs (FREE_FACE_RAYS per face x occluder vertex): the same answers
         either way, only the time differs."""
+        if not self._may_free or idx.size == 0:
+            return None             # no object small enough for the plane tests (FREE_FACE_WORK)
         free = np.zeros(idx.size, bool)
         face = None
         for k, i, _, pick in _groups(k_time, obj, np.zeros(idx.size, np.int64)):
