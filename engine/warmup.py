@@ -83,11 +83,16 @@ def _texture(directory: str) -> str:
 
 
 def run():
-    """Render the tiny scene once (on this thread); the seconds it took."""
+    """Render the tiny scene (on this thread), then once more with one shadow ray per light as
+    the previews take them (engine/viewport.py's steps, F12's preview: the hard-shadow passes of
+    effects/shadowrays.py); the seconds it took."""
+    import dataclasses
     from ..effects.render import render
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="motion_effects_warmup_") as d:
-        render(tiny_scene(_texture(d)))
+        snap = tiny_scene(_texture(d))
+        render(snap)
+        render(dataclasses.replace(snap, settings=dataclasses.replace(snap.settings, shadow_samples=1)))
     return time.perf_counter() - t0
 
 

@@ -1,6 +1,6 @@
 """The warm-up (engine/warmup.py) makes ready every kernel a render uses: after it, rendering the demo
-scene (tools/demo_scene.py: textures, a deforming armature mesh, every built-in effect) compiles or
-loads no further numba specialisation.  Counted, not timed: the signatures of every numba dispatcher
+scene (tools/demo_scene.py: textures, a deforming armature mesh, every built-in effect) with F12's
+preview compiles or loads no further numba specialisation.  Counted, not timed: the signatures of every numba dispatcher
 in the package, in a fresh process."""
 import pathlib
 import subprocess
@@ -31,6 +31,8 @@ def signatures():
 tmp = pathlib.Path(tempfile.mkdtemp())
 scene = demo_scene.build_scene(tmp / 'demo', (96, 54))
 scene.frame_set(demo_scene.FRAME)
+from motion_effects.engine import final
+final.PREVIEW_MIN_PIXEL_SAMPLES = 0     # F12's preview too (one shadow ray per light), as at 960x540
 seconds = warmup.run()
 before = signatures()
 bpy.ops.render.render()
