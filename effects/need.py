@@ -48,6 +48,9 @@ TILE = 8
 # mask per band of rows); at most FINE_CELLS cells over the image, else a coarser tile
 FINE_TILE = 4
 FINE_CELLS = 1 << 25
+# the largest tile mask of one object's TAO intervals (tiles x intervals bytes; interval_mask): an
+# object sampled more densely than that gets the plan's regions instead
+MASK_BYTES = 1 << 26
 
 
 class NeedError(ValueError):
@@ -287,57 +290,108 @@ def trace_plan(needs: list, windows: list, camera, dt: float, block: float = BLO
     return regions
 
 
+class NeedGrid:
+    """A frame's needs (scene_needs) rasterised once over the whole image: tiles of `tile` pixels
+    (counted from the image's corner) times single time bins, as cumulative counts over the bins of
+    each tile, for needed_segments (every band reads its own rows) and interval_mask (the kernel's
+    tile mask).  usable is False when the cells would exceed FINE_CELLS even at the coarsest tile
+    (then needed_segments keeps everything and the plan's regions do the tracing)."""
+
+    def __init__(self, needs: list, camera, dt: float, tile: int = FINE_TILE):
+        self.dt = float(dt)
+        self.width, self.height, self.spp = camera.width, camera.height, camera.samples
+        self.every = merge_ranges([(lo, hi) for lo, hi, r in needs if r is None])
+        regional = [(lo, hi, r) for lo, hi, r in needs if r is not None and r.shape[0]]
+        self.regional = bool(regional)
+        self.usable = True
+        self.cum = None
+        self.tile = tile
+        if not regional:
+            return
+        W, H = self.width, self.height
+        k_lo = np.array([round(lo / dt) for lo, _, _ in regional], np.int64)
+        k_hi = np.array([max(round(hi / dt), round(lo / dt) + 1) for lo, hi, _ in regional], np.int64)
+        self.kmin, self.nb = int(k_lo.min()), int(k_hi.max() - k_lo.min())
+        nb = self.nb
+        while -(-H // tile) * -(-W // tile) * nb > FINE_CELLS and tile < max(W, H):
+            tile *= 2
+        self.tile = tile
+        if -(-H // tile) * -(-W // tile) * nb > FINE_CELLS:
+            self.usable = False
+            return
+        ty, tx = -(-H // tile), -(-W // tile)
+        self.tx, self.ty = tx, ty
+        mask = np.zeros((ty, tx, nb), bool)
+        for (lo, hi, rects), a, b in zip(regional, (k_lo - self.kmin).tolist(), (k_hi - self.kmin).tolist()):
+            r = np.asarray(rects, np.int64).copy()
+            np.clip(r[:, 0::2], 0, W, out=r[:, 0::2])
+            np.clip(r[:, 1::2], 0, H, out=r[:, 1::2])
+            r = r[(r[:, 2] > r[:, 0]) & (r[:, 3] > r[:, 1])]
+            for x0, y0, x1, y1 in r.tolist():
+                mask[y0 // tile:(y1 - 1) // tile + 1, x0 // tile:(x1 - 1) // tile + 1, a:b] = True
+        self.cum = np.zeros((ty * tx, nb + 1), np.uint16 if nb < 2 ** 16 else np.int32)
+        np.cumsum(mask.reshape(-1, nb), axis=1, out=self.cum[:, 1:])
+
+    @property
+    def nbytes(self) -> int:
+        return 0 if self.cum is None else int(self.cum.nbytes)
+
+    def mask_bytes(self, n_intervals: int) -> int:
+        """Bytes of an interval_mask over n_intervals TAO intervals."""
+        return 0 if self.cum is None else self.tx * self.ty * int(n_intervals)
+
+
 def needed_segments(needs: list, camera, dt: float, rows, sample: np.ndarray, t0: np.ndarray, t1: np.ndarray,
-                    tile: int = FINE_TILE):
+                    tile: int = FINE_TILE, grid: NeedGrid | None = None):
     """Which of the segments (pixel sample, times [t0, t1]) of the pixel rows rows = (r0, r1) touch a
     need (scene_needs: (lo, hi, rects) padded to bins, rects None for anywhere): a bool mask, or None
     when all do.  Rectangle needs are rasterised onto tiles of `tile` pixels (counted from the image's
     corner, so the answer for a segment does not depend on the band) and single time bins; a
     segment touching a needed bin of its tile, or a need anywhere, is kept, with a margin of a part
-    in 1e9 of its times (keeping more is always right: it is what the trace gave)."""
+    in 1e9 of its times (keeping more is always right: it is what the trace gave).  grid: the same
+    needs' NeedGrid, made once for every band (else made here)."""
     n = int(sample.shape[0])
     if n == 0:
         return None
-    every = merge_ranges([(lo, hi) for lo, hi, r in needs if r is None])
-    regional = [(lo, hi, r) for lo, hi, r in needs if r is not None and r.shape[0]]
+    if grid is None:
+        grid = NeedGrid(needs, camera, dt, tile)
     tol = 1e-9 * max(1.0, float(np.max(np.abs(t1))), float(np.max(np.abs(t0))))
     keep = np.zeros(n, bool)
-    for lo, hi in every:
+    for lo, hi in grid.every:
         keep |= (t0 <= hi + tol) & (t1 >= lo - tol)
-    if not regional or keep.all():
+    if not grid.regional or keep.all():
         return None if keep.all() else keep
-    W = camera.width
-    r0, r1 = int(rows[0]), int(rows[1])
-    k_lo = np.array([round(lo / dt) for lo, _, _ in regional], np.int64)
-    k_hi = np.array([max(round(hi / dt), round(lo / dt) + 1) for lo, hi, _ in regional], np.int64)
-    kmin, nb = int(k_lo.min()), int(k_hi.max() - k_lo.min())
-    # the tile is chosen for the whole image (the same in every band)
-    H = camera.height
-    while -(-H // tile) * -(-W // tile) * nb > FINE_CELLS and tile < max(W, H):
-        tile *= 2
-    if -(-H // tile) * -(-W // tile) * nb > FINE_CELLS:
+    if not grid.usable:
         return None
-    ty0, ty1 = r0 // tile, -(-r1 // tile)
-    tx = -(-W // tile)
-    mask = np.zeros((ty1 - ty0, tx, nb), bool)
-    for (lo, hi, rects), a, b in zip(regional, (k_lo - kmin).tolist(), (k_hi - kmin).tolist()):
-        r = np.asarray(rects, np.int64).copy()
-        np.clip(r[:, 0::2], 0, W, out=r[:, 0::2])
-        np.clip(r[:, 1::2], ty0 * tile, ty1 * tile, out=r[:, 1::2])    # whole tiles: as the whole image's
-        r = r[(r[:, 2] > r[:, 0]) & (r[:, 3] > r[:, 1])]
-        for x0, y0, x1, y1 in r.tolist():
-            mask[y0 // tile - ty0:(y1 - 1) // tile + 1 - ty0, x0 // tile:(x1 - 1) // tile + 1, a:b] = True
-    cum = np.zeros((mask.shape[0] * tx, nb + 1), np.int32)
-    np.cumsum(mask.reshape(-1, nb), axis=1, out=cum[:, 1:])
-    del mask
+    W, tile, tx, nb = grid.width, grid.tile, grid.tx, grid.nb
     # only the segments no need anywhere kept
     rest = np.flatnonzero(~keep)
     pix = sample[rest] // camera.samples
-    at = ((pix // W // tile - ty0) * tx + (pix % W) // tile) * (nb + 1)
+    at = ((pix // W // tile) * tx + (pix % W) // tile) * (nb + 1)
     del pix
-    flat = cum.reshape(-1)
-    b0 = np.clip(np.floor((t0[rest] - tol) / dt).astype(np.int64) - kmin, 0, nb)
-    b1 = np.clip(np.floor((t1[rest] + tol) / dt).astype(np.int64) - kmin + 1, 0, nb)
+    flat = grid.cum.reshape(-1)
+    b0 = np.clip(np.floor((t0[rest] - tol) / dt).astype(np.int64) - grid.kmin, 0, nb)
+    b1 = np.clip(np.floor((t1[rest] + tol) / dt).astype(np.int64) - grid.kmin + 1, 0, nb)
     keep[rest] = flat[at + b1] > flat[at + b0]
     return None if keep.all() else keep
 
+
+def interval_mask(grid: NeedGrid, times: np.ndarray):
+    """The kernel's tile mask (tao.kernel.trace_object(mask=)) of an object whose TAO samples are at
+    `times`: (M, tile), M[tile, g] = 1 where interval g = [times[g], times[g + 1]] (widened by a part in
+    1e9) touches a needed bin of that tile or a need anywhere, so that every segment needed_segments
+    keeps lies in needed intervals of its tile (a segment lies inside its intervals); None when the
+    grid is not usable, has no rectangle needs (then the windows are needed everywhere) or the mask
+    would take more than MASK_BYTES."""
+    if not grid.usable or grid.cum is None or grid.mask_bytes(np.shape(times)[0] - 1) > MASK_BYTES:
+        return None
+    t = np.asarray(times, np.float64)
+    tol = 1e-9 * max(1.0, float(np.max(np.abs(t))))
+    a, b = t[:-1], t[1:]
+    dt, nb = grid.dt, grid.nb
+    b0 = np.clip(np.floor((a - tol) / dt).astype(np.int64) - grid.kmin, 0, nb)
+    b1 = np.clip(np.floor((b + tol) / dt).astype(np.int64) - grid.kmin + 1, 0, nb)
+    M = (grid.cum[:, b1] > grid.cum[:, b0]).view(np.uint8)
+    for lo, hi in grid.every:
+        M[:, (a <= hi + tol) & (b >= lo - tol)] = 1
+    return np.ascontiguousarray(M), grid.tile

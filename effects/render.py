@@ -257,6 +257,11 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     budget = getattr(settings, "memory_budget", None)
     share_cap = (SHARED_KERNEL_BYTES if budget is None else min(budget // 16, SHARED_KERNEL_BYTES)) // max(len(prepared), 1)
     shared_bytes = sum(p.share(share_cap) for p in prepared)
+    # the needs rasterised once (effects.need.NeedGrid) and, per need-driven object, the kernel's
+    # tile mask of its TAO intervals: one trace per band instead of one per region of the plan
+    grids, masks = _need_masks(traced, plans, needs, prepared, camera, dt) if need_driven else ({}, {})
+    mask_bytes = sum(g.nbytes for g in grids.values()) + sum(m[0].nbytes for m in masks.values())
+    shared_bytes += mask_bytes
     clock.add("kernel", _time.perf_counter() - t0)
     if traced:
         stats["fragment_attributes"] = _fragment_attributes(traced)
@@ -338,7 +343,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                              out_bytes if on_band is None else out_bytes + (o1 - o0) * row_out,
                              budget if whole else band_budget, band_clock,
                              band_counts, band_k, seed_cache, pool.cancelled, failed, pool.progress, n_band,
-                             shadows=shadows, adapt=adapt, readers=readers)
+                             shadows=shadows, adapt=adapt, readers=readers, grids=grids, masks=masks)
             except _Overflow as err:
                 # a new one, without the traceback that holds the band's frame and so its arrays
                 return _Overflow(err.held), None, None, None, band_clock, t_0, _time.perf_counter()
@@ -423,6 +428,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
         clock.add("shadow_rays", shadows.seconds - shadow_base[2])
     stats["bands"] = n_bands
     stats["shared_bytes"] = shared_bytes
+    stats["mask_bytes"] = mask_bytes
     stats["peak_bytes"] = int(peak)
     if failed:
         stats["n_objects_traced"] -= len(failed)
@@ -578,7 +584,7 @@ class _BandPlanner:
 def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared, attributes, frag_chunk, inst_scene,
           instant_all, world, frame, dt, textures, warnings, layer_index, layer_names, layer_holdout, settings,
           out, out_bytes, budget, clock, counts, kstats, seed_cache, should_cancel, failed, report, band_no,
-          shadows=None, adapt=None, readers=None):
+          shadows=None, adapt=None, readers=None, grids=None, masks=None):
     """Render the output pixel rows o0 <= row < o1 into `out`, from the sample rows s0..s1 (reach rows
     more on either side, for the pixel filter): trace, fragments, effects, instant render,
     compositing, depth and filter.  Counts into `counts` and `kstats`, seconds into clock.  Returns
@@ -621,13 +627,17 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
         one: dict = {}
         regions = plans.get(ref, {}).get(i)
         held.add("directions", n_band * 24)
-        seg = trace_object(obj.motion, cam_rows, obj_index=i, windows=windows[ref][i], regions=regions,
+        mask = (masks or {}).get(k)
+        seg = trace_object(obj.motion, cam_rows, obj_index=i, windows=windows[ref][i],
+                           regions=None if mask is not None else regions, mask=mask,
                            should_cancel=should_cancel, progress=obj_progress, stats=one, end_attributes=False,
                            prepared=prepared[k], rows=rows)
         held.drop("directions")
         held.add("segments", seg.nbytes())
         segs.setdefault(ref, []).append(seg)
-        counts["n_trace_regions"] = counts.get("n_trace_regions", 0) + (1 if regions is None else len(regions))
+        counts["n_trace_regions"] = counts.get("n_trace_regions", 0) + (1 if regions is None or mask is not None
+                                                                        else len(regions))
+        counts["n_masked_traces"] = counts.get("n_masked_traces", 0) + (mask is not None)
         for key, value in one.items():
             if isinstance(value, (int, float)):
                 kstats[key] = kstats.get(key, 0) + value
@@ -660,7 +670,8 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
         kept = None
         if ref in needs and len(segments):
             from .need import needed_segments
-            mask = needed_segments(needs[ref], camera, dt, rows, segments.sample, segments.t0, segments.t1)
+            mask = needed_segments(needs[ref], camera, dt, rows, segments.sample, segments.t0, segments.t1,
+                                   grid=(grids or {}).get(ref))
             if mask is not None:
                 kept = np.flatnonzero(mask)
                 del mask
@@ -1425,6 +1436,26 @@ def _seeds(seed_cache, i, obj, inst, params):
         from .seeds import make_seed_fn
         seed_cache[key] = make_seed_fn(obj.motion, params, seed_vertices=obj.seed_vertices)
     return seed_cache[key]
+
+
+# trace need-driven objects with a tile mask of their TAO intervals (effects.need.interval_mask)
+# instead of the plan's regions: the same image, fewer segments (False: the regions, to compare)
+TRACE_MASK = True
+
+
+def _need_masks(traced, plans, needs, prepared, camera, dt) -> tuple:
+    """({frame of reference: its needs' NeedGrid}, {position in traced: the object's tile mask}) for
+    the objects whose plan has regions (TRACE_MASK; a moving object's, the grid usable)."""
+    from .need import NeedGrid, interval_mask
+    grids = {ref: NeedGrid(n, camera, dt) for ref, n in needs.items()}
+    masks = {}
+    if TRACE_MASK:
+        for k, (i, _, _, ref) in enumerate(traced):
+            if plans.get(ref, {}).get(i) is not None and ref in grids and not prepared[k].static:
+                m = interval_mask(grids[ref], prepared[k].times)
+                if m is not None:
+                    masks[k] = m
+    return grids, masks
 
 
 def _need_plans(traced, windows, camera, frame, dt, seed_cache, warnings) -> tuple:

@@ -78,12 +78,13 @@ def test_speed_lines_and_short_blur_trace_less_and_give_the_same_image():
     _assert_same(full, got)
     assert fs["n_emitted:SPEED_LINES"] > 30 and ns["n_emitted:SPEED_LINES"] == fs["n_emitted:SPEED_LINES"]
     assert ns["n_emitted"] == fs["n_emitted"]
-    assert ns["n_trace_regions"] > 1 and fs["n_trace_regions"] == 1
+    # traced once with a tile mask of its needed TAO intervals (effects.need.interval_mask)
+    assert ns["n_masked_traces"] == 1 and fs["n_trace_regions"] == 1 and fs.get("n_masked_traces", 0) == 0
     assert ns["n_segments"] < 0.5 * fs["n_segments"], (ns["n_segments"], fs["n_segments"])
     assert ns["kernel_stats"]["tests"] < 0.5 * fs["kernel_stats"]["tests"]
     # of what was traced, fragments are made only for the segments some effect can read
     # (effects.need.needed_segments: the needs on a grid of 4-pixel tiles and single bins)
-    assert fs["n_segments_read"] == fs["n_segments"] and ns["n_segments_read"] < 0.8 * ns["n_segments"]
+    assert fs["n_segments_read"] == fs["n_segments"] and ns["n_segments_read"] < ns["n_segments"]
 
 
 def test_a_speed_line_hidden_by_its_own_object_stays_hidden():

@@ -611,7 +611,8 @@ class _CandidateGrid:
         return self.rows[j[hit]], clipped[hit]
 
 
-def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_acc: dict, jobs=None):
+def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_acc: dict, jobs=None,
+                    mask_items=None):
     """One pass, band-major: per chunk of intervals the candidate boxes of its TVEs, binned into bands
     of pixel rows; tasks of consecutive bands run concurrently (numba nogil functions on a thread pool,
     each thread writing its segments once into a buffer of its own, reused from task to task), and
@@ -623,7 +624,8 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
     clip's windows, by clipping the candidate boxes of the TVEs of the intervals clip needs to each
     rectangle in turn (the kernel tests only a box's samples, and a sample's tests do not depend on
     the box, so its segments are the ones a whole-image trace over those windows gives it).
-    Returns (segments, traced): traced tells whether the trace ids are already set."""
+    mask_items: the tile mask's items (_mask_items, _no_mask), appended to the clip ranges the kernel
+    reads.  Returns (segments, traced): traced tells whether the trace ids are already set."""
     import threading
     from concurrent.futures import ThreadPoolExecutor
     from concurrent.futures import TimeoutError as FuturesTimeout
@@ -631,6 +633,8 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
 
     chunks = list(prep.chunks())
     inline_connect = len(chunks) == 1 and not prep.static
+    if mask_items is None:
+        mask_items = _no_mask()
     threads = max(1, thread_count())
     width, height, spp = prep.width, prep.height, prep.spp
     band_rows = _band_rows(width, spp)
@@ -799,6 +803,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
                 est_tasks = float(area.sum()) * spp
                 # (the rectangle's own estimate: est is a share of the whole image's tests)
                 _check_memory(prep.motion.name, sink.n + int(min(est, est_tasks) * ratio))
+            CM = C + mask_items
             P = (g0, f0, nf, spp, width, height, prep.ortho, prep.near, prep.ends, _ROW_SPANS, _DIRECT_HITS)
             G = (D, prep.frame, prep.faces, prep.face_edges, prep.face_sign, prep.H, prep.wT, prep.times,
                  Ns, N1, N2, tie)
@@ -822,7 +827,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             cap = int((est if rect is None else est_tasks) * ratio / len(edges_b)) + 1024
             n_fu = len(edges_b) - 1
             for lo, hi in zip(edges_b[:-1], edges_b[1:]):
-                inflight.append((pool.submit(work, task_index, int(lo), int(hi), cap, ptr, lst, boxes, P, G, C),
+                inflight.append((pool.submit(work, task_index, int(lo), int(hi), cap, ptr, lst, boxes, P, G, CM),
                                  est / n_fu, boxes))
                 task_index += 1
         drain(0)
@@ -889,7 +894,13 @@ def kernels_ready() -> bool:
     """Whether this process has the trace kernel ready (compiled, or loaded from numba's cache); before
     its first trace it has not: loading then takes a second or two, compiling (the first render after
     installing or updating the extension) about half a minute on 2 cores."""
-    return bool(_run_bands.signatures)   # (_tve, which it calls, is compiled or loaded with it)
+    global _READY
+    if not _READY:      # (numba's signatures list is rebuilt at every read: asked once per band task)
+        _READY = bool(_run_bands.signatures)   # (_tve, which it calls, is compiled or loaded with it)
+    return _READY
+
+
+_READY = False
 
 
 def prepare_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows: list | None = None,
@@ -911,7 +922,7 @@ def prepare_object(motion: MotionData, camera: Camera, obj_index: int = 0, windo
 def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows: list | None = None,
                  should_cancel=None, progress=None, stats: dict | None = None, merge: bool = True,
                  end_attributes: bool = True, regions=None, prepared: _Prepared | None = None,
-                 rows=None) -> Segments:
+                 rows=None, mask=None) -> Segments:
     """All trace segments of one object's TAO for every pixel sample of the camera (or of `regions`).
 
     windows: absolute (t_lo, t_hi) frame ranges (merged; clamped to the sampled range of a moving
@@ -941,7 +952,15 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     end_attributes are the prepared ones; regions still need their windows inside them).
     rows: (r0, r1): only the pixel rows r0 <= row < r1 are traced (regions, or the whole image,
     clipped to them), each sample getting the same segments as without rows; the kernel's
-    directions are made for those rows alone (Camera.sparse_rows)."""
+    directions are made for those rows alone (Camera.sparse_rows).
+    mask: None, or (M, tile) for a moving object: M a uint8 array (tiles, intervals), tiles of tile x
+    tile pixels counted row-major from the image's corner (row 0 at the bottom), intervals those of
+    the TAO's sample times; a pixel sample is traced over interval g (inside the windows and
+    regions) only where M[its tile, g] is not 0, and a piece starting or ending at a sample time
+    next to an interval the tile does not need ends at a window there: each sample gets exactly the
+    segments a region of its pixel over the windows made of its needed intervals would give it
+    (effects/need.py interval_mask; a need-driven render traces with one mask instead of thousands
+    of regions).  A static object ignores it."""
     from ..traces import connect_traces
 
     _check_inputs(motion, camera, obj_index)
@@ -983,9 +1002,10 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
             r0, r1 = int(rows[0]), int(rows[1]) - 1
             jobs = [(clip, [(c0, c1, max(a, r0), min(b, r1)) for c0, c1, a, b in rects
                             if max(a, r0) <= min(b, r1)]) for clip, rects in jobs]
+    mask_items = _no_mask() if (mask is None or prep.static) else _mask_items(mask, prep, camera, motion.name)
     acc["time_setup"] += time.perf_counter() - t0
     prog = _Progress(prep.per_int.sum(), progress, should_cancel)
-    seg, traced = _trace_prepared(prep, camera, D, prog, acc, jobs)
+    seg, traced = _trace_prepared(prep, camera, D, prog, acc, jobs, mask_items)
     t1 = time.perf_counter()
     if not traced:
         seg.trace = connect_traces(seg)
@@ -995,6 +1015,31 @@ def trace_object(motion: MotionData, camera: Camera, obj_index: int = 0, windows
     if stats is not None:
         stats.update(acc)
     return seg
+
+
+def _no_mask():
+    """The kernel's mask items (tao/kernel/tve.py) of a trace without a tile mask."""
+    return (_EMPTY_MASK, np.int64(1), np.int64(1), False)
+
+
+_EMPTY_MASK = np.zeros(1, np.uint8)
+
+
+def _mask_items(mask, prep, camera, name):
+    """(mask values, tile pixels, tiles per row, True) of trace_object's mask, checked."""
+    try:
+        M, tile = mask
+        tile = int(tile)
+    except (TypeError, ValueError):
+        raise ValueError(f"object '{name}': a trace mask must be (array, tile pixels), got {type(mask).__name__}") from None
+    M = np.asarray(M)
+    n_int = prep.times.shape[0] - 1
+    nx = -(-camera.width // max(tile, 1))
+    ny = -(-camera.height // max(tile, 1))
+    if tile < 1 or M.ndim != 2 or M.shape != (nx * ny, n_int):
+        raise ValueError(f"object '{name}': a trace mask of tiles of {tile} pixels must have shape "
+                         f"({nx * ny}, {n_int}) (tiles, TAO intervals), got {M.shape}")
+    return (np.ascontiguousarray(M, np.uint8).reshape(-1), np.int64(tile), np.int64(nx), True)
 
 
 def trace_scene(motions: list, camera: Camera, windows: list, should_cancel=None, progress=None,

@@ -331,7 +331,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
     docs/PERFORMANCE.md has the measurements."""
     g0, f0, nf, spp, width, height, ortho, near, ends, use_spans, direct = P
     D, frame, faces, face_edges, face_sign, H, w, times, Ns, N1, N2, tie = G
-    clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi = C
+    clip_ptr, clip_lo, clip_hi, clip_klo, clip_khi, clip_tlo, clip_thi, tmask, t_px, t_nx, use_mask = C
     (o_sample, o_face, o_interval, o_tau0, o_tau1, o_t0, o_t1, o_bary0, o_bary1,
      o_depth0, o_depth1, o_facing, o_kind0, o_kind1, o_edge0, o_edge1, o_interval1) = O
     s_loc = k // nf
@@ -416,6 +416,7 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
     # next, still evaluate one expression on the same numbers: the same bits
     ly = np.nan
     y00 = y01 = y02 = y03 = y10 = y11 = y12 = y13 = y20 = y21 = y22 = y23 = 0.0
+    n_all = clip_ptr.shape[0] - 1    # intervals of the whole TAO: the tile mask's row length
     for row in range(r0, r1 + 1):
         cs0 = c0
         cs1 = c1
@@ -431,7 +432,6 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
                 cs0 = int(lo)
             if hi < c1:
                 cs1 = int(hi)
-        ntest += (cs1 - cs0 + 1) * spp
         # one loop over the row's samples (p = (row * width + col) * spp + smp; q = p - rq:
         # col * spp + smp); the open-end maps are indexed from q
         rq = row * width * spp
@@ -440,206 +440,227 @@ def _tve(k, out, P, G, C, O, A3, B3, C3, E13, nr, rr, sg, cuts, seg, segk, segs,
         q_hi = (pc1 + 1) * spp
         prev_base = (row - pr0) * pcols * spp - q_lo
         cur_base = (row - r0) * ccols * spp - c0 * spp
-        for p in range(rq + cs0 * spp, rq + (cs1 + 1) * spp):
-            pu = np.uint64(p)  # unsigned indices here and at the stores: no wraparound code
-            dx = D[pu, 0]
-            dy = D[pu, 1]
-            if dy != ly:
-                ly = dy
-                y00 = fma(dy, n00y, -n00z)
-                y01 = fma(dy, n01y, -n01z)
-                y02 = fma(dy, n02y, -n02z)
-                y03 = fma(dy, n03y, -n03z)
-                y10 = fma(dy, n10y, -n10z)
-                y11 = fma(dy, n11y, -n11z)
-                y12 = fma(dy, n12y, -n12z)
-                y13 = fma(dy, n13y, -n13z)
-                y20 = fma(dy, n20y, -n20z)
-                y21 = fma(dy, n21y, -n21z)
-                y22 = fma(dy, n22y, -n22z)
-                y23 = fma(dy, n23y, -n23z)
-            # --- edge sign structures in registers, with early rejection on constant
-            # signs (most candidate pixels); only survivors are stored for the general path
-            cc0 = fma(dx, n00x, y00)
-            ce0 = fma(dx, n01x, y01)
-            cb0 = fma(dx, n02x, y02)
-            ca0 = fma(dx, n03x, y03)
-            k0, ra0, rb0, p00, p01, p02 = _edge_signs(ca0, cb0, cc0, ce0, tie0)
-            const_sign = 0
-            if k0 == 0:
-                const_sign = p00 * fs0
-                if const_sign == 0:
+        # with a tile mask (trace_object(mask=)): the row's span tile by tile, each tile's samples
+        # only where the mask needs this interval; where it needs not the interval before (after),
+        # a piece starting (ending) at the sample time ends at a window there, as a region's
+        # window ending at that sample time would end it
+        tc_lo = cs0 // t_px if use_mask else 0
+        tc_hi = cs1 // t_px if use_mask else 0
+        m_row = (row // t_px) * t_nx
+        for tc in range(tc_lo, tc_hi + 1):
+            a_col = cs0
+            b_col = cs1
+            m_lo = False
+            m_hi = False
+            if use_mask:
+                mi = (m_row + tc) * n_all + g
+                if tmask[mi] == 0:
                     continue
-            cc1 = fma(dx, n10x, y10)
-            ce1 = fma(dx, n11x, y11)
-            cb1 = fma(dx, n12x, y12)
-            ca1 = fma(dx, n13x, y13)
-            k1, ra1, rb1, p10, p11, p12 = _edge_signs(ca1, cb1, cc1, ce1, tie1)
-            if k1 == 0:
-                sf = p10 * fs1
-                if sf == 0 or (const_sign != 0 and sf != const_sign):
-                    continue
-                const_sign = sf
-            cc2 = fma(dx, n20x, y20)
-            ce2 = fma(dx, n21x, y21)
-            cb2 = fma(dx, n22x, y22)
-            ca2 = fma(dx, n23x, y23)
-            k2, ra2, rb2, p20, p21, p22 = _edge_signs(ca2, cb2, cc2, ce2, tie2)
-            if k2 == 0:
-                sf = p20 * fs2
-                if sf == 0 or (const_sign != 0 and sf != const_sign):
-                    continue
-                const_sign = sf
-            any_roots = k0 + k1 + k2 > 0
-            simple = not any_roots or (direct and k0 < 2 and k1 < 2 and k2 < 2 and
-                                       k0 + k1 + k2 <= 2)
-            # the scratch arrays only for what reads them: the general path, the near
-            # plane and the end attributes (30 stores a test otherwise)
-            if straddle or ends or not simple:
-                A3[0] = ca0
-                A3[1] = ca1
-                A3[2] = ca2
-                B3[0] = cb0
-                B3[1] = cb1
-                B3[2] = cb2
-                C3[0] = cc0
-                C3[1] = cc1
-                C3[2] = cc2
-                E13[0] = ce0
-                E13[1] = ce1
-                E13[2] = ce2
-                nr[0] = k0
-                nr[1] = k1
-                nr[2] = k2
-                rr[0, 0] = ra0
-                rr[0, 1] = rb0
-                rr[1, 0] = ra1
-                rr[1, 1] = rb1
-                rr[2, 0] = ra2
-                rr[2, 1] = rb2
-                sg[0, 0] = p00 * fs0
-                sg[0, 1] = p01 * fs0
-                sg[0, 2] = p02 * fs0
-                sg[1, 0] = p10 * fs1
-                sg[1, 1] = p11 * fs1
-                sg[1, 2] = p12 * fs1
-                sg[2, 0] = p20 * fs2
-                sg[2, 1] = p21 * fs2
-                sg[2, 2] = p22 * fs2
-            # --- hit pieces -> segments (lo, hi, kinds, crossing corners, sign)
-            # the one piece of the whole hit and of the simple path stays in registers (r_*:
-            # its ends, kinds and corners); the general path and the near plane build theirs
-            # in the scratch arrays
-            nseg = 0
-            kinds_done = False
-            in_regs = False
-            r_lo = 0.0
-            r_hi = 1.0
-            r_kl = CROSS_SAMPLE
-            r_kh = CROSS_SAMPLE
-            r_el = -1
-            r_eh = -1
-            if not any_roots:
-                nseg = 1
-                r_el = _first_zero(cc0, cc1, cc2)
-                r_eh = _first_zero(ce0, ce1, ce2)
-                kinds_done = True
-                in_regs = True
-            elif simple:
-                nseg, r_lo, r_hi, r_kl, r_kh, r_el, r_eh = _simple_piece(
-                    k0, k1, k2, ra0, ra1, ra2, p00, p01, p10, p11, p20, p21, fs0, fs1, fs2, const_sign,
-                    cc0, cc1, cc2, ce0, ce1, ce2)
-                kinds_done = True
-                in_regs = True
-            else:
-                nseg = _general_pieces(nr, rr, sg, cuts, seg, segs)
-            if nseg == 0:
-                continue
-            if not kinds_done:
-                _end_corners(nseg, seg, segk, C3, E13, nr, rr, sg)
-            # --- near plane (straddling TVEs only): keep depth > near
-            if straddle:
-                if in_regs:
-                    seg[0, 0] = r_lo
-                    seg[0, 1] = r_hi
-                    seg[0, 2] = r_el
-                    seg[0, 3] = r_eh
-                    segk[0, 0] = r_kl
-                    segk[0, 1] = r_kh
-                    segs[0] = const_sign
-                    in_regs = False
-                nseg = _near_plane_parts(nseg, seg, segk, segs, fsg, wv0, wv1, near, A3, B3, C3,
-                                         parts, cuts)
-            # --- window clip and output
-            # pieces times window ranges in one loop (usually one of each); each iteration takes
-            # its piece's ends, kinds and corners afresh (a window cut overwrites kinds and corners)
-            for j in range(nseg * ncl):
-                if ncl == 1:
-                    m = j
-                    ci = cp0
-                else:
-                    m = j // ncl
-                    ci = cp0 + j - m * ncl
-                if in_regs:
-                    p_lo, p_hi, kl, kh, el, eh, sgm = r_lo, r_hi, r_kl, r_kh, r_el, r_eh, const_sign
-                else:
-                    p_lo, p_hi, sgm = seg[m, 0], seg[m, 1], segs[m]
-                    kl, kh, el, eh = segk[m, 0], segk[m, 1], int(seg[m, 2]), int(seg[m, 3])
-                wlo = clip_lo[ci]
-                whi = clip_hi[ci]
-                if whi > wlo:
-                    lo = max(p_lo, wlo)
-                    hi = min(p_hi, whi)
-                    if not hi > lo:
+                a_col = max(cs0, tc * t_px)
+                b_col = min(cs1, tc * t_px + t_px - 1)
+                m_lo = g > 0 and tmask[mi - 1] == 0
+                m_hi = g + 1 < n_all and tmask[mi + 1] == 0
+            ntest += (b_col - a_col + 1) * spp
+            for p in range(rq + a_col * spp, rq + (b_col + 1) * spp):
+                pu = np.uint64(p)  # unsigned indices here and at the stores: no wraparound code
+                dx = D[pu, 0]
+                dy = D[pu, 1]
+                if dy != ly:
+                    ly = dy
+                    y00 = fma(dy, n00y, -n00z)
+                    y01 = fma(dy, n01y, -n01z)
+                    y02 = fma(dy, n02y, -n02z)
+                    y03 = fma(dy, n03y, -n03z)
+                    y10 = fma(dy, n10y, -n10z)
+                    y11 = fma(dy, n11y, -n11z)
+                    y12 = fma(dy, n12y, -n12z)
+                    y13 = fma(dy, n13y, -n13z)
+                    y20 = fma(dy, n20y, -n20z)
+                    y21 = fma(dy, n21y, -n21z)
+                    y22 = fma(dy, n22y, -n22z)
+                    y23 = fma(dy, n23y, -n23z)
+                # --- edge sign structures in registers, with early rejection on constant
+                # signs (most candidate pixels); only survivors are stored for the general path
+                cc0 = fma(dx, n00x, y00)
+                ce0 = fma(dx, n01x, y01)
+                cb0 = fma(dx, n02x, y02)
+                ca0 = fma(dx, n03x, y03)
+                k0, ra0, rb0, p00, p01, p02 = _edge_signs(ca0, cb0, cc0, ce0, tie0)
+                const_sign = 0
+                if k0 == 0:
+                    const_sign = p00 * fs0
+                    if const_sign == 0:
                         continue
-                else:
-                    # a point window: half-open so one face claims a crossing
-                    if not ((p_lo <= wlo < p_hi) or (wlo == 1.0 and p_hi == 1.0)):
+                cc1 = fma(dx, n10x, y10)
+                ce1 = fma(dx, n11x, y11)
+                cb1 = fma(dx, n12x, y12)
+                ca1 = fma(dx, n13x, y13)
+                k1, ra1, rb1, p10, p11, p12 = _edge_signs(ca1, cb1, cc1, ce1, tie1)
+                if k1 == 0:
+                    sf = p10 * fs1
+                    if sf == 0 or (const_sign != 0 and sf != const_sign):
                         continue
-                    lo = wlo
-                    hi = wlo
-                from_win_lo = (wlo >= p_lo and clip_klo[ci] == CROSS_WINDOW) or wlo > p_lo
-                from_win_hi = (whi <= p_hi and clip_khi[ci] == CROSS_WINDOW) or whi < p_hi
-                if from_win_lo:
-                    kl = CROSS_WINDOW
-                    el = -1
-                if from_win_hi:
-                    kh = CROSS_WINDOW
-                    eh = -1
-                front = 1 if sgm < 0 else 0
-                # a start at the sample time, inside the window and off every edge,
-                # continues this face's piece that ended there in the previous interval
-                o = -1
-                if row_prev and lo == 0.0 and kl == CROSS_SAMPLE and el < 0 and \
-                        q_lo <= p - rq < q_hi:
-                    v = prev_map[np.uint64(prev_base + p - rq)]
-                    if v >= 0 and (v & 1) == front:
-                        o = v >> 1
-                merged = o >= 0
-                if not merged:
-                    o = out + cnt
-                    cnt += 1
-                if hi == 1.0 and kh == CROSS_SAMPLE and eh < 0:
-                    cur_map[np.uint64(cur_base + p - rq)] = (o << 1) | front
-                tl = _end_time(from_win_lo, clip_tlo[ci], lo, tg0, tg1)
-                th = _end_time(from_win_hi, clip_thi[ci], hi, tg0, tg1)
-                uo = np.uint64(o)  # o >= 0
-                if not merged:
-                    o_sample[uo] = p
-                    o_face[uo] = f
-                    o_interval[uo] = g
-                    o_tau0[uo] = lo
-                    o_t0[uo] = tl
-                    o_facing[uo] = -sgm
-                    o_kind0[uo] = kl
-                    o_edge0[uo] = face_edges[f, el] if el >= 0 else -1
-                o_interval1[uo] = g
-                o_tau1[uo] = hi
-                o_t1[uo] = th
-                o_kind1[uo] = kh
-                o_edge1[uo] = face_edges[f, eh] if eh >= 0 else -1
-                if not ends:
+                    const_sign = sf
+                cc2 = fma(dx, n20x, y20)
+                ce2 = fma(dx, n21x, y21)
+                cb2 = fma(dx, n22x, y22)
+                ca2 = fma(dx, n23x, y23)
+                k2, ra2, rb2, p20, p21, p22 = _edge_signs(ca2, cb2, cc2, ce2, tie2)
+                if k2 == 0:
+                    sf = p20 * fs2
+                    if sf == 0 or (const_sign != 0 and sf != const_sign):
+                        continue
+                    const_sign = sf
+                any_roots = k0 + k1 + k2 > 0
+                simple = not any_roots or (direct and k0 < 2 and k1 < 2 and k2 < 2 and
+                                           k0 + k1 + k2 <= 2)
+                # the scratch arrays only for what reads them: the general path, the near
+                # plane and the end attributes (30 stores a test otherwise)
+                if straddle or ends or not simple:
+                    A3[0] = ca0
+                    A3[1] = ca1
+                    A3[2] = ca2
+                    B3[0] = cb0
+                    B3[1] = cb1
+                    B3[2] = cb2
+                    C3[0] = cc0
+                    C3[1] = cc1
+                    C3[2] = cc2
+                    E13[0] = ce0
+                    E13[1] = ce1
+                    E13[2] = ce2
+                    nr[0] = k0
+                    nr[1] = k1
+                    nr[2] = k2
+                    rr[0, 0] = ra0
+                    rr[0, 1] = rb0
+                    rr[1, 0] = ra1
+                    rr[1, 1] = rb1
+                    rr[2, 0] = ra2
+                    rr[2, 1] = rb2
+                    sg[0, 0] = p00 * fs0
+                    sg[0, 1] = p01 * fs0
+                    sg[0, 2] = p02 * fs0
+                    sg[1, 0] = p10 * fs1
+                    sg[1, 1] = p11 * fs1
+                    sg[1, 2] = p12 * fs1
+                    sg[2, 0] = p20 * fs2
+                    sg[2, 1] = p21 * fs2
+                    sg[2, 2] = p22 * fs2
+                # --- hit pieces -> segments (lo, hi, kinds, crossing corners, sign)
+                # the one piece of the whole hit and of the simple path stays in registers (r_*:
+                # its ends, kinds and corners); the general path and the near plane build theirs
+                # in the scratch arrays
+                nseg = 0
+                kinds_done = False
+                in_regs = False
+                r_lo = 0.0
+                r_hi = 1.0
+                r_kl = CROSS_SAMPLE
+                r_kh = CROSS_SAMPLE
+                r_el = -1
+                r_eh = -1
+                if not any_roots:
+                    nseg = 1
+                    r_el = _first_zero(cc0, cc1, cc2)
+                    r_eh = _first_zero(ce0, ce1, ce2)
+                    kinds_done = True
+                    in_regs = True
+                elif simple:
+                    nseg, r_lo, r_hi, r_kl, r_kh, r_el, r_eh = _simple_piece(
+                        k0, k1, k2, ra0, ra1, ra2, p00, p01, p10, p11, p20, p21, fs0, fs1, fs2, const_sign,
+                        cc0, cc1, cc2, ce0, ce1, ce2)
+                    kinds_done = True
+                    in_regs = True
+                else:
+                    nseg = _general_pieces(nr, rr, sg, cuts, seg, segs)
+                if nseg == 0:
                     continue
-                _end_attributes(o, merged, lo, hi, kl, kh, el, eh, sgm, fsg, A3, B3, C3, E13, wv0,
-                                wv1, o_bary0, o_bary1, o_depth0, o_depth1)
+                if not kinds_done:
+                    _end_corners(nseg, seg, segk, C3, E13, nr, rr, sg)
+                # --- near plane (straddling TVEs only): keep depth > near
+                if straddle:
+                    if in_regs:
+                        seg[0, 0] = r_lo
+                        seg[0, 1] = r_hi
+                        seg[0, 2] = r_el
+                        seg[0, 3] = r_eh
+                        segk[0, 0] = r_kl
+                        segk[0, 1] = r_kh
+                        segs[0] = const_sign
+                        in_regs = False
+                    nseg = _near_plane_parts(nseg, seg, segk, segs, fsg, wv0, wv1, near, A3, B3, C3,
+                                             parts, cuts)
+                # --- window clip and output
+                # pieces times window ranges in one loop (usually one of each); each iteration takes
+                # its piece's ends, kinds and corners afresh (a window cut overwrites kinds and corners)
+                for j in range(nseg * ncl):
+                    if ncl == 1:
+                        m = j
+                        ci = cp0
+                    else:
+                        m = j // ncl
+                        ci = cp0 + j - m * ncl
+                    if in_regs:
+                        p_lo, p_hi, kl, kh, el, eh, sgm = r_lo, r_hi, r_kl, r_kh, r_el, r_eh, const_sign
+                    else:
+                        p_lo, p_hi, sgm = seg[m, 0], seg[m, 1], segs[m]
+                        kl, kh, el, eh = segk[m, 0], segk[m, 1], int(seg[m, 2]), int(seg[m, 3])
+                    wlo = clip_lo[ci]
+                    whi = clip_hi[ci]
+                    if whi > wlo:
+                        lo = max(p_lo, wlo)
+                        hi = min(p_hi, whi)
+                        if not hi > lo:
+                            continue
+                    else:
+                        # a point window: half-open so one face claims a crossing
+                        if not ((p_lo <= wlo < p_hi) or (wlo == 1.0 and p_hi == 1.0)):
+                            continue
+                        lo = wlo
+                        hi = wlo
+                    from_win_lo = (wlo >= p_lo and clip_klo[ci] == CROSS_WINDOW) or wlo > p_lo
+                    from_win_hi = (whi <= p_hi and clip_khi[ci] == CROSS_WINDOW) or whi < p_hi
+                    if from_win_lo or (m_lo and lo == 0.0):
+                        kl = CROSS_WINDOW
+                        el = -1
+                    if from_win_hi or (m_hi and hi == 1.0):
+                        kh = CROSS_WINDOW
+                        eh = -1
+                    front = 1 if sgm < 0 else 0
+                    # a start at the sample time, inside the window and off every edge,
+                    # continues this face's piece that ended there in the previous interval
+                    o = -1
+                    if row_prev and lo == 0.0 and kl == CROSS_SAMPLE and el < 0 and \
+                            q_lo <= p - rq < q_hi:
+                        v = prev_map[np.uint64(prev_base + p - rq)]
+                        if v >= 0 and (v & 1) == front:
+                            o = v >> 1
+                    merged = o >= 0
+                    if not merged:
+                        o = out + cnt
+                        cnt += 1
+                    if hi == 1.0 and kh == CROSS_SAMPLE and eh < 0:
+                        cur_map[np.uint64(cur_base + p - rq)] = (o << 1) | front
+                    tl = _end_time(from_win_lo, clip_tlo[ci], lo, tg0, tg1)
+                    th = _end_time(from_win_hi, clip_thi[ci], hi, tg0, tg1)
+                    uo = np.uint64(o)  # o >= 0
+                    if not merged:
+                        o_sample[uo] = p
+                        o_face[uo] = f
+                        o_interval[uo] = g
+                        o_tau0[uo] = lo
+                        o_t0[uo] = tl
+                        o_facing[uo] = -sgm
+                        o_kind0[uo] = kl
+                        o_edge0[uo] = face_edges[f, el] if el >= 0 else -1
+                    o_interval1[uo] = g
+                    o_tau1[uo] = hi
+                    o_t1[uo] = th
+                    o_kind1[uo] = kh
+                    o_edge1[uo] = face_edges[f, eh] if eh >= 0 else -1
+                    if not ends:
+                        continue
+                    _end_attributes(o, merged, lo, hi, kl, kh, el, eh, sgm, fsg, A3, B3, C3, E13, wv0,
+                                    wv1, o_bary0, o_bary1, o_depth0, o_depth1)
     return cnt, ntest
