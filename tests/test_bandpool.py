@@ -86,8 +86,9 @@ def test_two_bands_at_once_give_the_one_band_image_and_plan(two_bands_at_once, m
     # (counts of work differ: each band also makes the filter's reach rows beside its own)
     for key in ("n_lean_objects", "n_adaptive_objects", "n_objects_traced", "n_objects_instant"):
         assert two.get(key) == one.get(key), key
-    # under a budget: each band keeps to half of it, so both at once keep to all of it
-    budget = one["peak_bytes"] // 4
+    # under a budget: each band keeps to half of it, so both at once keep to all of it (a third of
+    # the one band's peak: the output images and the shared kernel arrays are held whole by both)
+    budget = one["peak_bytes"] // 3
     got_b, banded = _render(sc, budget)
     assert banded["bands"] >= 6 and banded["peak_bytes"] <= budget
     _same(ref, got_b)
