@@ -379,7 +379,7 @@ def _draw(engine, state, image, scene):
     from gpu_extras.presets import draw_texture_2d
 
     flat, tw, th, dw, dh = viewport.texture_pixels(image)
-    key = (image.generation, image.scale)
+    key = viewport.texture_key(image)
     if state.texture_key != key:
         buf = gpu.types.Buffer("FLOAT", flat.size, flat)
         state.texture = gpu.types.GPUTexture((tw, th), format="RGBA16F", data=buf)

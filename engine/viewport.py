@@ -3,15 +3,16 @@
 engine/view_render.py is the Blender side: it reads the scene on the main thread and draws with the
 `gpu` module.  This module holds what can be tested without Blender's UI or a GPU:
 
-- FrameProducer: one background thread renders the latest request coarse to fine (1/16, 1/8, 1/4,
-  1/2 and full resolution with one pixel sample each, then full resolution with the scene's pixel
-  samples when it has more; every step a finished image); a new request cancels the running one (the renderer polls
+- FrameProducer: one background thread renders the latest request coarse to fine (1/16, 1/4 and
+  full resolution with one pixel sample each, then full resolution with the scene's pixel samples
+  when it has more; every step a finished image); a new request cancels the running one (the renderer polls
   should_cancel), so only the newest scene state is ever worked on.  The steps before the last are
   previews (coarse_snapshot): one shadow ray per light and fragment (hard shadows), the first step
   unshadowed; the last step is the snapshot exactly as given, F12's image.
 - view_camera: an engine Camera from a 3D view's matrices (view matrix, window matrix, region size).
 - scaled_camera: the camera of one coarse step (pixels a multiple of the region's, the same view).
-- texture_pixels: a finished image as the flat float32 RGBA a GPU texture is filled from.
+- texture_pixels: a finished image as the flat float32 RGBA a GPU texture is filled from;
+  texture_key: when that texture is filled again.
 - exclusive(): F12 and the viewport share one renderer; a final render waits for the viewport's
   current step to stop (it is cancelled) and runs alone.
 """
@@ -29,8 +30,12 @@ import numpy as np
 
 from ..tao.camera import Camera
 
-# Coarse to fine: every 16th pixel, every 8th, 4th, 2nd, then the region's full resolution.
-SCALES = (16, 8, 4, 2, 1)
+# Coarse to fine: every 16th pixel, every 4th, then the region's full resolution.  Each step delays
+# the full image by its own time: on the demo after a frame change (bench/bench_viewport.py) the
+# 1/8 and 1/2 steps of the former plan (16, 8, 4, 2, 1) cost 1.0 s and 4.2 s of the 17 s to the full
+# image, which then came 11 s earlier without them; 1/16 stays the first image (0.5 s), 1/4 the one
+# a user can judge while the full one renders (docs/PERFORMANCE.md).
+SCALES = (16, 4, 1)
 # Shadow rays per fragment and light of the preview steps (all but the last; the first has none):
 # shadows cost about half of a step's time at the default 16 (bench/bench_viewport.py).
 PREVIEW_SHADOW_SAMPLES = 1
@@ -350,6 +355,13 @@ def view_camera(view_matrix, window_matrix, width: int, height: int, samples: in
 
 
 # -- drawing ------------------------------------------------------------------------------------------
+
+def texture_key(image: Image):
+    """What tells one step's image from another's: the GPU texture is filled again when it changes
+    (the full-resolution 1-sample step and the last step at the scene's pixel samples share their
+    request and scale)."""
+    return (image.generation, image.scale, image.samples, image.final)
+
 
 def texture_pixels(image: Image):
     """(flat float32 RGBA in texture order, texture width, texture height, drawn width, drawn height)

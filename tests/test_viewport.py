@@ -49,14 +49,13 @@ def test_coarse_to_fine_ends_in_the_full_render():
     try:
         gen = p.request("update")
         assert p.wait(30)
-        assert [(im.scale, im.samples) for im in seen] == [(16, 1), (8, 1), (4, 1), (2, 1), (1, 1), (1, 4)]
-        assert [(im.pixels.shape[1], im.pixels.shape[0]) for im in seen] == [(3, 2), (5, 3), (10, 6), (19, 12),
-                                                                             (37, 23), (37, 23)]
+        assert [(im.scale, im.samples) for im in seen] == [(16, 1), (4, 1), (1, 1), (1, 4)]
+        assert [(im.pixels.shape[1], im.pixels.shape[0]) for im in seen] == [(3, 2), (10, 6), (37, 23), (37, 23)]
         assert all(im.generation == gen and im.reason == "update" for im in seen)
-        assert [im.final for im in seen] == [False] * 5 + [True]
+        assert [im.final for im in seen] == [False] * 3 + [True]
         assert np.array_equal(p.latest().pixels, _fake_render(snap, None))
         # the steps use one pixel sample, the last the snapshot's own
-        assert [float(im.pixels[0, 0, 2]) for im in seen] == [1.0, 1.0, 1.0, 1.0, 1.0, 4.0]
+        assert [float(im.pixels[0, 0, 2]) for im in seen] == [1.0, 1.0, 1.0, 4.0]
         assert not p.pending and p.error is None
     finally:
         p.close()
@@ -73,7 +72,7 @@ def test_preview_steps_lower_the_shadow_samples_and_the_last_step_is_the_snapsho
     finally:
         p.close()
     assert [(sn.settings.shadows, sn.settings.shadow_samples) for sn in seen] == \
-        [(False, 1)] + [(True, viewport.PREVIEW_SHADOW_SAMPLES)] * 4 + [(True, 9)]
+        [(False, 1)] + [(True, viewport.PREVIEW_SHADOW_SAMPLES)] * 2 + [(True, 9)]
     assert seen[-1] is snap and snap.settings.shadow_samples == 9        # the snapshot itself unchanged
     assert all(sn.objects is snap.objects for sn in seen)
     # settings without those fields (a test double): only the camera changes
@@ -167,6 +166,34 @@ def test_texture_pixels_size_and_order():
         viewport.texture_pixels(viewport.Image(px[..., :3], 1, 1, "", 0.0, 5, 3))
 
 
+def test_the_default_plan_is_three_scales_then_the_scene_samples():
+    """1/16 (the first image), 1/4, full resolution at one pixel sample, then the snapshot's own
+    samples (F12's image); a scene of one pixel sample ends with the full 1-sample step."""
+    p = viewport.FrameProducer(lambda reason: _snapshot(), _fake_render)
+    try:
+        assert viewport.SCALES == (16, 4, 1)
+        assert p.plan(4) == [(16, 1), (4, 1), (1, 1), (1, 4)]
+        assert p.plan(1) == [(16, 1), (4, 1), (1, 1)]
+    finally:
+        p.close()
+
+
+def test_every_step_of_a_request_gets_its_own_texture_key():
+    """The full-resolution 1-sample step and the last step (the scene's samples) have one request and
+    one scale: the drawn texture must still be filled again with the last one."""
+    snap = _snapshot()
+    seen = []
+    p = viewport.FrameProducer(lambda reason: snap, _fake_render, on_image=seen.append)
+    try:
+        p.request("update")
+        assert p.wait(30)
+    finally:
+        p.close()
+    keys = [viewport.texture_key(im) for im in seen]
+    assert [(im.scale, im.samples) for im in seen][-2:] == [(1, 1), (1, 4)]
+    assert len(set(keys)) == len(keys) == 4
+
+
 def test_a_new_request_cancels_the_stale_job():
     snaps = {"a": _snapshot(samples=1), "b": dataclasses.replace(_snapshot(samples=1), objects=[None])}
     started, polled = threading.Event(), []
@@ -194,7 +221,7 @@ def test_a_new_request_cancels_the_stale_job():
         assert np.array_equal(p.latest().pixels, _fake_render(snaps["b"], None) + 10.0)
         states = [(g, s, what) for g, s, what, _ in p.log]
         assert (gen_b - 1, 16, "cancelled") in states and not any(g == gen_b - 1 and w == "done" for g, _, w in states)
-        assert [s for g, s, w in states if g == gen_b and w == "done"] == [16, 8, 4, 2, 1]   # (1 sample: no 6th)
+        assert [s for g, s, w in states if g == gen_b and w == "done"] == [16, 4, 1]   # (1 sample: no 4th)
     finally:
         p.close()
 
@@ -203,7 +230,7 @@ def test_an_unchanged_snapshot_leaves_the_running_job_alone():
     started, release = threading.Event(), threading.Event()
 
     def render(snapshot, should_cancel):
-        if snapshot.camera.width == 5 and not release.is_set():
+        if snapshot.camera.width == 10 and not release.is_set():     # the 1/4 step
             started.set()
             while not release.is_set():
                 if should_cancel():
@@ -256,8 +283,8 @@ def test_a_final_render_stops_the_viewport_which_resumes_after_it():
             during.append(len(calls))                 # nothing of the viewport runs meanwhile
         assert during == [1]
         assert p.wait(10) and p.error is None
-        assert calls == [3, 3, 5, 10, 19, 37, 37]     # the stopped 1/16 step again, then the rest
-        assert [w for _, _, w, _ in p.log] == ["paused"] + ["done"] * 6
+        assert calls == [3, 3, 10, 37, 37]            # the stopped 1/16 step again, then the rest
+        assert [w for _, _, w, _ in p.log] == ["paused"] + ["done"] * 4
         assert p.latest().scale == 1
     finally:
         p.close()
@@ -510,7 +537,7 @@ def test_viewport_full_step_is_the_f12_image(empty_scene, tmp_path):
     state._read()
     try:
         assert state.producer.wait(120) and state.producer.error is None
-        assert [s for _, s, w, _ in state.producer.log if w == "done"][:5] == [16, 8, 4, 2, 1]
+        assert [s for _, s, w, _ in state.producer.log if w == "done"] == [16, 4, 1]
         assert np.array_equal(state.producer.latest().pixels, f12)       # 32-bit EXR: bit-identical
         # and through the view's own matrices (camera view): the same image up to float32 matrices
         state.source.camera_fn = state.camera
