@@ -1331,8 +1331,10 @@ def _object_effects(frags, traced, i, obj, effects, scene, camera, world, frame,
                     layer_index, clock, stats, seed_cache, should_cancel, shadows=None) -> list:
     """_run_effects for one traced object (index i)."""
     parts = []
-    # one traced object (the common case) needs no copy of its fragments
-    fo = frags if len(traced) == 1 else frags.take(frags.obj == i)
+    # one traced object (the common case) needs no copy of its fragments; of several, each object's
+    # fields are copied as its programs read them (take_lazy: the same values as take; nothing
+    # changes frags while its objects' programs run)
+    fo = frags if len(traced) == 1 else frags.take_lazy(frags.obj == i)
     shade_time = [0.0]
 
     def shade_fn(fr, obj=obj, shade_time=shade_time):
