@@ -212,7 +212,7 @@ def _bin_range(a, b, dt):
     return klo, khi
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _plan(pa, pb, pn, dt, start, kmin, kmax):
     """One parallel pass over the pieces: start[p] = first fragment row of piece p (start[n] = the
     total), and per block of pieces the smallest first bin (kmin) and largest last bin (kmax).  A
@@ -358,7 +358,7 @@ def _attributes(r, s, ds, ftime, i0, seg_interval, seg_interval1, seg_tau0, seg_
             uv[r, 1] = 0.0
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _fill(prows, pseg, pa, pb, pvis, pn, pstart, dt,
           seg_sample, seg_obj, seg_face, seg_trace, seg_facing, seg_interval, seg_interval1, seg_tau0, seg_tau1,
           seg_dir, dir_by_sample,
@@ -541,7 +541,7 @@ def _adapted(idx, a, b, pvis, pn, segments, adapt, grid, dt, object_data, motion
     return idx, a, b, pvis, pn
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _adaptive_counts(prows, pseg, pa, pb, dt, seg_sample, seg_face, seg_interval, seg_interval1, seg_tau0, seg_tau1,
                      seg_dir, dir_by_sample, times, cam, world, ortho, normals, has_normals, faces, signs,
                      texel_uvs, inv_angle, inv_length, pn):
@@ -871,7 +871,7 @@ _OFF_SHIFT = 45       # rec[:, 3] = sample offset in its tile << 45 | (bin - bmi
 _BIN_SHIFT = 23
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _tiled_runs(rstart, unit, sample, bins, obj, trace, segment, smin, bmin, tile, counts, tstart, rec):
     """Runs of fragment rows (run p: rows rstart[p] .. rstart[p + 1] - 1 with consecutive bins, all of
     one pixel sample and surface -- a piece; or row p alone when unit), counting-sorted by tile of
@@ -912,7 +912,7 @@ def _tiled_runs(rstart, unit, sample, bins, obj, trace, segment, smin, bmin, til
             rec[q, 3] = ((off - t * tile) << _OFF_SHIFT) | ((bins[r0] - bmin) << _BIN_SHIFT) | cnt
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _visible_tiled(rec, tstart, nb, depth, n_blocks, vis):
     """O(n) visibility from _tiled_runs' records: per tile, the nearest fragment of each (pixel
     sample, bin) in a scratch slot (with its run), then each fragment compares its run's surface and

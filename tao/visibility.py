@@ -90,7 +90,7 @@ _S, _O, _F, _IA, _IB = 0, 1, 2, 3, 4
 _A, _B, _T0, _T1 = 0, 1, 2, 3
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _depth(i, t, li, lf, dx, dy, dz, objinfo, times, cam, faces, signs, ortho):
     """Planar camera depth of local piece i's surface under the sample's ray at time t (frames).
     objinfo[o] = (first row of o's times, its sample count, first row of its positions, its vertex
@@ -146,7 +146,7 @@ def _depth(i, t, li, lf, dx, dy, dz, objinfo, times, cam, faces, signs, ortho):
     return -(e0 * z0 + e1 * z1 + e2 * z2) / esum
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _depth_bounds(i, li, objinfo, zt_lo, zt_hi):
     """(lo, hi) bounds of local piece i's depth over its whole span: the range of its face's vertex
     depths over the TAO samples its intervals touch (a point of a linearly moving triangle is a
@@ -187,7 +187,7 @@ def _strictly(dp, dq):
     return dp < dq - DEPTH_TIE * max(abs(dp), abs(dq))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _heapsort(idx, n, lf):
     """Sort idx[0:n] by (start lf[idx, 0], idx) in place, without allocating."""
     for start in range((n - 2) // 2, -1, -1):
@@ -204,7 +204,7 @@ def _less(lf, a, b):
     return lf[a, _A] < lf[b, _A] or (lf[a, _A] == lf[b, _A] and a < b)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _sift(idx, root, end, lf):
     while True:
         child = 2 * root + 1
@@ -236,7 +236,7 @@ def _emit(vp, vl, vr, nvis, wi, lo, hi):
     return nvis + 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _winner_at(t, act, nact, li, lf, dm, dx, dy, dz, objinfo, times, cam, faces, signs, ortho):
     """The act slot nearest at time t by the tie rule; dm[k] = each slot's depth at t."""
     best = 0
@@ -250,7 +250,7 @@ def _winner_at(t, act, nact, li, lf, dm, dx, dy, dz, objinfo, times, cam, faces,
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _crossing(ij, iw, x0, x1, g0, g1, tol, left, li, lf, dx, dy, dz, objinfo, times, cam, faces, signs, ortho):
     """Where local piece ij stops being strictly nearer than iw inside [x0, x1]: g = depth_j - depth_w
     is g0 at x0 and g1 at x1, strictly negative (below -tol) at x0 when `left`, else at x1, and not
@@ -294,7 +294,7 @@ def _crossing(ij, iw, x0, x1, g0, g1, tol, left, li, lf, dx, dy, dz, objinfo, ti
     return x1 if left else x0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _sweep(m, li, lf, pos, npos, act, dcur, dnext, dm, dlo, dhi, zlo, zhi, vp, vl, vr, st_lo, st_hi, st_w,
            dx, dy, dz, objinfo, times, cam, faces, signs, ortho, zt_lo, zt_hi):
     """The visible intervals (local piece vp[q], vl[q] .. vr[q]) of one sample in time order, from its
@@ -446,7 +446,7 @@ def _sweep(m, li, lf, pos, npos, act, dcur, dnext, dm, dlo, dhi, zlo, zhi, vp, v
         u = v
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _envelope(bstart, kstart, rp, ra, rb, rs,
               seg_obj, seg_face, seg_interval, seg_interval1, seg_tau0, seg_tau1, seg_sample, seg_dir,
               dir_by_sample, objinfo, times, cam, faces, signs, ortho, zt_lo, zt_hi,
@@ -629,7 +629,7 @@ def _envelope(bstart, kstart, rp, ra, rb, rs,
         overflow[blk] = bad
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _histogram(keys, kmin, counts):
     """counts[c, k] = how many of chunk c's pieces have key kmin + k (chunks: equal ranges of pieces)."""
     n = keys.shape[0]
@@ -639,7 +639,7 @@ def _histogram(keys, kmin, counts):
             counts[c, keys[i] - kmin] += 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _offsets(counts, kstart):
     """counts -> each chunk's first record per key (keys in order, chunks in order within a key: a
     stable sort whatever the number of chunks); kstart[k] = key k's first record."""
@@ -654,7 +654,7 @@ def _offsets(counts, kstart):
     kstart[n_keys] = acc
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _records(keys, kmin, counts, pa, pb, pseg, rp, ra, rb, rs):
     """The pieces as records in pixel-sample order (stable): reads in piece order, writes scattered."""
     n = keys.shape[0]
@@ -670,7 +670,7 @@ def _records(keys, kmin, counts, pa, pb, pseg, rp, ra, rb, rs):
             rs[q] = pseg[i]
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _runs(out_p, out_v, blk_base, blk_count, cnt, pv):
     """Per piece p (its sub-pieces are one run of rows in one block): cnt[p + 1] = how many, pv[p] =
     the first one's visibility (the piece's, when it was not cut)."""
@@ -687,7 +687,7 @@ def _runs(out_p, out_v, blk_base, blk_count, cnt, pv):
             r = e
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _regroup(out_p, out_a, out_b, out_v, blk_base, blk_count, start, pa, pb, pv, idx, na, nb, nv):
     """The sub-pieces in piece order (a piece's own in time order): piece p's at rows start[p] ..
     start[p + 1] - 1; idx[row] = p.  Uncut pieces are copied in order from pa, pb, pv; the few cut

@@ -235,3 +235,63 @@ def test_one_worker_runs_in_the_callers_thread_with_its_callbacks():
     assert pool.next() == ("x", (threading.get_ident(), False))
     assert seen == [(threading.get_ident(), 0.5)]
     pool.close()
+
+
+def test_the_fragment_and_visibility_passes_release_the_gil():
+    """Two bands run in two threads: a compiled pass that kept the GIL (tao/fragments.py and
+    tao/visibility.py did) would stop the other band's Python and numpy for its whole length.  Every
+    compiled entry point of the modules a band runs releases it (inlined helpers have no entry)."""
+    import importlib
+
+    from numba.core.registry import CPUDispatcher
+
+    checked = []
+    for name in ("motion_effects.tao.fragments", "motion_effects.tao.visibility", "motion_effects.effects.composite",
+                 "motion_effects.effects.shade_kernels", "motion_effects.effects.shadowrays"):
+        mod = importlib.import_module(name)
+        for attr, f in vars(mod).items():
+            if not isinstance(f, CPUDispatcher) or f.py_func.__module__ != name:
+                continue
+            if f.targetoptions.get("inline", "never") == "always":
+                continue
+            checked.append(f"{name}.{attr}")
+            assert f.targetoptions.get("nogil") is True, f"{name}.{attr} holds the GIL"
+    assert "motion_effects.tao.fragments._fill" in checked and "motion_effects.tao.visibility._envelope" in checked
+
+
+def test_each_objects_fragments_read_lazily_give_the_copied_ones_image(monkeypatch):
+    """Several traced objects in one frame of reference: each object's programs get its fragments
+    as a lazy take (fields copied as they are read, effects/render._object_effects); the image and
+    counts are those of a full copy per object, bit for bit (a time shift copies its input again;
+    SHADE reads a few fields)."""
+    from motion_effects.tao.soa import Fragments
+
+    sc = _ball(96, 54, spp=2)
+    still = sc.objects[1]
+    times = np.array([28.0, 30.0, 32.0])
+    moving = MotionData("Mover", still.motion.faces, times,
+                        still.motion.positions[0][None] + (times - 30.0)[:, None, None] * np.array([0.15, 0.0, 0.05]))
+    mover = dataclasses.replace(still, name="Mover", motion=moving,
+                                effects=[EffectInstance("TIME_SHIFT", window_past=1.0, window_future=1.0,
+                                                        params={"magnitude": -0.5}),
+                                         EffectInstance("MOTION_BLUR", window_past=2.0, name="Blur")])
+    sc = dataclasses.replace(sc, objects=[sc.objects[0], mover])
+    takes = []
+    real = Fragments.take_lazy
+
+    def counted(self, index):
+        takes.append(len(self))
+        return real(self, index)
+
+    monkeypatch.setattr(Fragments, "take_lazy", counted)
+    stats_lazy = {}
+    lazy = render(sc, stats=stats_lazy, dtype=np.float64)
+    assert stats_lazy["n_traces"] == 2 and takes            # two traced objects, lazily taken
+    monkeypatch.setattr(Fragments, "take_lazy", lambda self, index: self.take(index))
+    stats_copy = {}
+    copied = render(sc, stats=stats_copy, dtype=np.float64)
+    assert lazy.keys() == copied.keys()
+    for name in lazy:
+        assert np.array_equal(lazy[name], copied[name]), name
+    assert stats_lazy["n_emitted"] == stats_copy["n_emitted"] > 0
+    assert stats_lazy["n_fragments"] == stats_copy["n_fragments"]
