@@ -32,9 +32,9 @@ from ..tao.camera import Camera
 
 # Coarse to fine: every 16th pixel, every 4th, then the region's full resolution.  Each step delays
 # the full image by its own time: on the demo after a frame change (bench/bench_viewport.py) the
-# 1/8 and 1/2 steps of the former plan (16, 8, 4, 2, 1) cost 1.0 s and 4.2 s of the 17 s to the full
-# image, which then came 11 s earlier without them; 1/16 stays the first image (0.5 s), 1/4 the one
-# a user can judge while the full one renders (docs/PERFORMANCE.md).
+# 1/8 and 1/2 steps of the former plan (16, 8, 4, 2, 1) cost 0.9 s and 4.2 s of the 17 s to the full
+# image, which came 6 s earlier without them; 1/16 stays the first image (0.5 s), 1/4 the one a
+# user can judge while the full one renders (docs/PERFORMANCE.md).
 SCALES = (16, 4, 1)
 # Shadow rays per fragment and light of the preview steps (all but the last; the first has none):
 # shadows cost about half of a step's time at the default 16 (bench/bench_viewport.py).
