@@ -5,11 +5,13 @@ The code path of engine/view_render.py without the worker thread: ViewportSource
 step (engine/viewport.coarse_snapshot at scale 1/16), called here on the main thread so that cProfile
 sees them.  One warm-up frame (loads the kernels, fills the caches a frame change keeps), then
 --changes frame changes; prints per change the read's and the render's seconds, the render's stage
-seconds (effects.render.render's stats), and for the last change the --top functions by cumulative
-time.  Process CPU seconds beside wall seconds (the machine is shared).
+seconds (effects.render.render's stats), the render's user and system CPU seconds and minor page
+faults, and for the last change the --top functions by cumulative time.  Process CPU seconds beside
+wall seconds (the machine is shared).  --band-workers 1 renders one band at a time on this thread
+(effects.render.BAND_WORKERS), so that cProfile sees the bands' Python instead of lock waits.
 
     .venv/bin/python bench/profile_viewport.py [--region 960 540] [--changes 2] [--scale 16] [--step 0]
-                                               [--top 30] [--no-profile]
+                                               [--top 30] [--no-profile] [--band-workers N]
 """
 from __future__ import annotations
 
@@ -38,12 +40,17 @@ def main():
     ap.add_argument("--step", type=int, default=0, help="the step's index in the plan (0: the first, unshadowed)")
     ap.add_argument("--top", type=int, default=30)
     ap.add_argument("--no-profile", action="store_true", help="time every change, profile none")
+    ap.add_argument("--band-workers", type=int, default=None,
+                    help="effects.render.BAND_WORKERS (default: the renderer's own)")
     args = ap.parse_args()
     import benchutil
     benchutil.load_package()
     import bpy
     import demo_scene
     from motion_effects.engine import view_render, viewport
+    if args.band_workers is not None:
+        import motion_effects.effects.render as render_module
+        render_module.BAND_WORKERS = max(1, args.band_workers)
 
     print(f"machine: {benchutil.machine()}")
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="profile_viewport_"))
@@ -64,6 +71,7 @@ def main():
         t0, c0 = time.perf_counter(), time.process_time()
         snap = source.snapshot(reason)
         t1, c1 = time.perf_counter(), time.process_time()
+        ru = resource.getrusage(resource.RUSAGE_SELF)
         full = snap.camera
         coarse = viewport.coarse_snapshot(snap, viewport.scaled_camera(full, args.scale, samples=1),
                                           first=args.step == 0)
@@ -74,6 +82,8 @@ def main():
             profile.disable()
         stats = dict(getattr(source, "last_stats", {}))   # (older checkouts keep none)
         t2, c2 = time.perf_counter(), time.process_time()
+        ru2 = resource.getrusage(resource.RUSAGE_SELF)
+        stats["_rusage"] = (ru2.ru_utime - ru.ru_utime, ru2.ru_stime - ru.ru_stime, ru2.ru_minflt - ru.ru_minflt)
         return (t1 - t0, c1 - c0), (t2 - t1, c2 - c1), stats
 
     (rw, rc), (tw, tc), stats = step("update")
@@ -85,8 +95,10 @@ def main():
         prof = cProfile.Profile() if last else None
         (rw, rc), (tw, tc), stats = step("frame", prof)
         stages = ", ".join(f"{s} {stats[s]:.3f}" for s in STAGES if s in stats)
+        user, system, faults = stats["_rusage"]
         print(f"frame {demo_scene.FRAME + 1 + k}: read {rw:.3f} s (cpu {rc:.3f}), 1/{args.scale} render "
-              f"{tw:.3f} s (cpu {tc:.3f}); stages: {stages}")
+              f"{tw:.3f} s (cpu {tc:.3f}: user {user:.2f}, system {system:.2f}, {faults} minor page faults); "
+              f"stages: {stages}")
         if not last:
             timed.append((tw, tc))
         if last:
