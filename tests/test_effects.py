@@ -863,35 +863,50 @@ def test_culled_seed_search_equals_brute_force(span):
     assert np.allclose(s0[near], s1[near], rtol=0, atol=1e-12)
 
 
-def test_stable_order_is_argsort_stable():
-    rng = np.random.default_rng(3)
-    for bound in (1, 160, 1 << 15, 1 << 20):
-        keys = rng.integers(0, bound, 5000)
-        got = speed_lines._stable_order(keys, bound)
-        assert np.array_equal(got, np.argsort(keys, kind="stable")), bound
+def test_compiled_seed_search_keeps_closed_boxes_nan_points_ties_and_static_seeds():
+    from motion_effects.effects.seedpairs import nearest_seeds
+
+    # two seeds on the same path (a tie: the lower index wins), one elsewhere; a point on the grown
+    # box's closed corner is inside; a NaN point is outside every box
+    ts = np.array([0.0, 1.0, 2.0])
+    P = np.zeros((3, 3, 3))
+    P[:, 0] = P[:, 1] = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]
+    P[:, 2] = [[0.0, 5.0, 0.0], [1.0, 5.0, 0.0], [2.0, 5.0, 0.0]]
+    a = np.array([0.25, 0.25, 0.25, 0.5])
+    b = np.array([0.75, 0.75, 0.75, 1.5])       # the last part spans the sample time 1
+    pos = np.array([[0.5, 0.1, 0.0], [1.0, 0.5, 0.5], [np.nan, 0.0, 0.0], [1.0, 0.0, 0.25]])
+    j, d2, lam, spos = nearest_seeds(a, b, pos, P, ts, 0.5, 1e-12)
+    assert j.tolist() == [0, 0, -1, 0]
+    assert d2[0] == 0.1 * 0.1 and lam[0] == 0.5 and spos[0].tolist() == [0.5, 0.0, 0.0]
+    # (1.0, 0.5, 0.5): the box of interval 0 grown by 0.5 reaches x 1.5, y and z 0.5 exactly
+    assert d2[1] == 0.5 ** 2 + 0.25 ** 2 + 0.5 ** 2 and lam[1] == 1.0
+    assert d2[2] == np.inf and lam[2] == 0.0
+    assert d2[3] == 0.25 * 0.25 and lam[3] == 0.5 and spos[3].tolist() == [1.0, 0.0, 0.0]
+    # a static object: its seeds held at their one position
+    j, d2, lam, spos = nearest_seeds(a[:1], b[:1], np.array([[0.0, 4.8, 0.0]]), P[:1], ts[:1], 0.5, 0.0)
+    assert j.tolist() == [2] and d2[0] == (5.0 - 4.8) ** 2 and spos[0].tolist() == [0.0, 5.0, 0.0]
 
 
-def test_seed_box_pairs_are_the_grid_nonzero_in_order():
-    from motion_effects.effects.seedpairs import box_pairs
+def test_compiled_face_test_is_the_box_gap_test_of_every_stretch():
+    from motion_effects.effects.seedpairs import faces_near_seeds
 
-    rng = np.random.default_rng(11)
-    pos = rng.uniform(-1.0, 1.0, (500, 3))
-    pos[::37] = np.nan
-    lo = rng.uniform(-1.0, 0.3, (24, 3))
-    hi = lo + rng.uniform(0.0, 0.9, (24, 3))
-    pos[5] = lo[3]                      # on a box's closed corners
-    pos[6] = hi[7]
-    perm = rng.permutation(500)
-    rows = np.concatenate([[6, 5], perm[perm > 6][:398]])
-    inside = np.ones((rows.size, 24), bool)
-    for ax in range(3):
-        v = pos[rows, ax][:, None]
-        inside &= (v >= lo[None, :, ax]) & (v <= hi[None, :, ax])
-    fr, sj = np.nonzero(inside)
-    got_f, got_s = box_pairs(rows, pos, lo, hi)
-    assert fr.size > 50
-    assert np.array_equal(got_f, rows[fr]) and np.array_equal(got_s, sj)
-    assert ((got_f == 5) & (got_s == 3)).any() and ((got_f == 6) & (got_s == 7)).any()
+    rng = np.random.default_rng(4)
+    m, nf, k = 9, 1000, 12
+    # faces and seeds drifting a little around places of their own
+    f_lo = rng.uniform(-3.0, 3.0, (1, nf, 3)) + rng.normal(0.0, 0.05, (m, nf, 3))
+    f_hi = f_lo + rng.uniform(0.0, 0.4, (m, nf, 3))
+    S = rng.uniform(-3.0, 3.0, (1, k, 3)) + rng.normal(0.0, 0.05, (m, k, 3))
+    j0 = np.maximum(np.arange(m - 1) - 1, 0)
+    j1 = np.minimum(np.arange(m - 1) + 3, m)
+    reach2 = 0.3 ** 2
+    want = np.zeros(nf, bool)
+    for q in range(m - 1):
+        fl, fh = f_lo[j0[q]:j1[q]].min(axis=0), f_hi[j0[q]:j1[q]].max(axis=0)
+        sl, sh = S[j0[q]:j1[q]].min(axis=0), S[j0[q]:j1[q]].max(axis=0)
+        gap = np.maximum(np.maximum(fl[:, None, :] - sh[None], sl[None] - fh[:, None, :]), 0.0)
+        want |= (np.einsum("fkd,fkd->fk", gap, gap) <= reach2).any(axis=1)
+    got = faces_near_seeds(f_lo, f_hi, S, j0.astype(np.int64), j1.astype(np.int64), reach2)
+    assert 10 < want.sum() < nf and np.array_equal(got, want)
 
 
 def test_speed_lines_after_a_time_shift_compare_seeds_at_the_real_time():

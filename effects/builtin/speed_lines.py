@@ -180,15 +180,12 @@ def _speed_lines_faces(p: dict, inp):
     P = np.asarray(interpolate_positions(motion, times), np.float64)[:, motion.faces]  # (m, F, 3, 3)
     f_lo, f_hi = P.min(axis=2), P.max(axis=2)                    # (m, F, 3)
     del P
-    near = np.zeros(n_faces, bool)
-    for q in range(times.shape[0] - 1):
-        # the stretch: this step and a bin on either side, from the sample times around them
-        j0 = max(0, int(np.searchsorted(times, times[q] - dt, side="right")) - 1)
-        j1 = min(times.shape[0], int(np.searchsorted(times, times[q + 1] + dt, side="left")) + 1)
-        fl, fh = f_lo[j0:j1].min(axis=0), f_hi[j0:j1].max(axis=0)          # (F, 3)
-        sl, sh = S[j0:j1].min(axis=0), S[j0:j1].max(axis=0)                # (k, 3)
-        gap = np.maximum(np.maximum(fl[:, None, :] - sh[None], sl[None] - fh[:, None, :]), 0.0)
-        near |= (np.einsum("fkd,fkd->fk", gap, gap) <= reach * reach * (1.0 + 1e-9) + 1e-300).any(axis=1)
+    # the stretches: each step and a bin on either side, from the sample times around them
+    j0 = np.maximum(np.searchsorted(times, times[:-1] - dt, side="right") - 1, 0).astype(np.int64)
+    j1 = np.minimum(np.searchsorted(times, times[1:] + dt, side="left") + 1, times.shape[0]).astype(np.int64)
+    from ..seedpairs import faces_near_seeds   # here, not at import: numba stays out of add-on start-up
+    near = faces_near_seeds(np.ascontiguousarray(f_lo), np.ascontiguousarray(f_hi), np.ascontiguousarray(S), j0, j1,
+                            reach * reach * (1.0 + 1e-9) + 1e-300)
     return near, visible_only
 
 
@@ -240,82 +237,20 @@ def _nearest_seed_brute(seeds, a, b, pos):
     return j, d2, lam, spos
 
 
-def _stable_order(keys, bound):
-    """np.argsort(keys, kind="stable") of integer keys in [0, bound): as 16-bit keys when they fit,
-    which numpy sorts by radix (about 6x faster on millions of fragments); the same order."""
-    if bound <= 1 << 15:
-        keys = keys.astype(np.int16)
-    return np.argsort(keys, kind="stable")
-
-
 def _nearest_seed_culled(seeds, a, b, pos, margin):
     """The same answer as the brute force for every fragment with a seed closer than margin, from
-    (fragment, seed) pairs that survive a per-TAO-interval box test (seeds.SeedFn.interval_boxes);
-    fragments with no seed within margin get j = -1.  Cost: broadcast comparisons per interval
-    instead of n * k interpolations."""
-    n = a.shape[0]
-    j = np.full(n, -1, np.int64)
-    d2 = np.full(n, np.inf)
-    lam = np.zeros(n)
-    spos = np.zeros((n, 3))
-    ia = seeds.interval_of(0.5 * (a + b))
-    ts = seeds.times
-    if ts.shape[0] > 1:
-        # A part reaching past its interval's ends (beyond rounding) crosses a sample time, where the
-        # seed path bends; outside [t_0, t_n] positions are held, so the end intervals' boxes hold them.
-        tol = _tol(ts)
-        last = ts.shape[0] - 2
-        crosses = ((a < ts[ia] - tol) & (ia > 0)) | ((b > ts[ia + 1] + tol) & (ia < last))
-    else:
-        crosses = np.zeros(n, bool)
-    from ..seedpairs import box_pairs as _pairs   # here, not at import: numba stays out of add-on start-up
-
-    lo, hi = seeds.interval_boxes(margin)
-    pf, pj = [], []
-    pos_c = np.ascontiguousarray(pos, dtype=np.float64)
-
-    def box_pairs(rows, box_lo, box_hi):
-        # (fragment, seed) pairs with the fragment inside the seed's box (k, 3), fragment by fragment
-        fr, sj = _pairs(np.ascontiguousarray(rows, dtype=np.int64), pos_c,
-                        np.ascontiguousarray(box_lo, dtype=np.float64), np.ascontiguousarray(box_hi, dtype=np.float64))
-        pf.append(fr)
-        pj.append(sj)
-
-    order = _stable_order(ia, lo.shape[0])
-    bounds = np.searchsorted(ia[order], np.arange(lo.shape[0] + 1))
-    for i in range(lo.shape[0]):
-        rows = order[bounds[i]:bounds[i + 1]]
-        rows = rows[~crosses[rows]]
-        if rows.size:
-            box_pairs(rows, lo[i], hi[i])
-    # A fragment spanning TAO sample times (a segment may run over several intervals): its chord from
-    # the seed at a to the seed at b lies in the box of the spanned intervals' boxes.
-    span = np.nonzero(crosses)[0]
-    if span.size:
-        ja = seeds.interval_of(a[span])
-        jb = seeds.interval_of(b[span])
-        key = ja * lo.shape[0] + jb
-        k_order = _stable_order(key, lo.shape[0] ** 2)
-        k_sorted = key[k_order]
-        starts = np.flatnonzero(np.r_[True, k_sorted[1:] != k_sorted[:-1]])
-        for g, st in enumerate(starts):
-            en = starts[g + 1] if g + 1 < starts.size else k_sorted.size
-            rows = span[k_order[st:en]]
-            i0 = int(ja[k_order[st]])
-            i1 = int(jb[k_order[st]])
-            box_pairs(rows, lo[i0:i1 + 1].min(axis=0), hi[i0:i1 + 1].max(axis=0))
-    if not pf:
-        return j, d2, lam, spos
-    pf, pj = np.concatenate(pf), np.concatenate(pj)
-    if pf.size == 0:
-        return j, d2, lam, spos
-    Sa = seeds.positions_of(a[pf], pj)
-    Sb = seeds.positions_of(b[pf], pj)
-    lam_p, d2_p, c_p = _closest_on_chord(pos[pf], Sa, Sb)
-    best = _first_per_group(pf, (pj, d2_p))
-    f = pf[best]
-    j[f], d2[f], lam[f], spos[f] = pj[best], d2_p[best], lam_p[best], c_p[best]
-    return j, d2, lam, spos
+    the (fragment, seed) pairs whose per-TAO-interval box of the seed's path (grown by margin) holds
+    the fragment's point (seeds.SeedFn.interval_boxes; effects.seedpairs.nearest_seeds, compiled:
+    one pass over the fragments, the box tests and chords of the pairs that pass); fragments with
+    no seed within margin get j = -1.  A part reaching past its interval's ends (beyond rounding)
+    crosses a sample time, where the seed path bends: it is tested against the box of the intervals
+    it spans (outside [t_0, t_n] positions are held, so the end intervals' boxes hold them)."""
+    from ..seedpairs import nearest_seeds   # here, not at import: numba stays out of add-on start-up
+    ts = np.ascontiguousarray(seeds.times, dtype=np.float64)
+    tol = _tol(ts) if ts.shape[0] > 1 else 0.0
+    return nearest_seeds(np.ascontiguousarray(a, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64),
+                         np.ascontiguousarray(pos, dtype=np.float64),
+                         np.ascontiguousarray(seeds.at_samples, dtype=np.float64), ts, float(margin), float(tol))
 
 
 def _nearest_seed(seeds, a, b, pos, margin=None):
@@ -331,7 +266,7 @@ def _nearest_seed(seeds, a, b, pos, margin=None):
     seed's chord (n, 3)); with margin given and a seeds.SeedFn, fragments without a seed within margin get seed
     index -1 and distance inf.
     """
-    if margin is not None and hasattr(seeds, "interval_boxes"):
+    if margin is not None and hasattr(seeds, "at_samples") and hasattr(seeds, "times"):
         j, d2, lam, spos = _nearest_seed_culled(seeds, a, b, pos, float(margin))
     else:
         j, d2, lam, spos = _nearest_seed_brute(seeds, a, b, pos)
