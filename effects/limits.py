@@ -230,13 +230,16 @@ def estimate_fragments(motion, camera, windows, dt: float, segments: bool = Fals
     return (total, n_seg) if segments else total
 
 
-def row_estimates(motion, camera, windows, dt: float, regions=None, lean: bool = False):
+def row_estimates(motion, camera, windows, dt: float, regions=None, lean: bool = False, mask=None):
     """(fragments, segments): (H,) float arrays, about how many of each the object makes in each
     pixel row, the per-row form of estimate_fragments (the same per-interval screen boxes and time
     bins, a box spreading its width x samples over each row it reaches).  regions: the object's
     kernel regions (effects.need.trace_plan: a list of (windows_r, rects_r), rects_r None for the
     whole image) to count only what a need-driven trace makes; None: traced everywhere over
-    windows.  lean: the object gets lean fragments (as estimate_fragments)."""
+    windows.  lean: the object gets lean fragments (as estimate_fragments).  mask: the object's tile
+    mask (effects.need.interval_mask: (M, tile), traced with it instead of regions): per interval
+    only the rows of the needed tiles in its box, each needed tile as wide as the tile (at most the
+    box)."""
     H, W = camera.height, camera.width
     frags = np.zeros(H + 1)
     segs = np.zeros(H + 1)
@@ -255,6 +258,10 @@ def row_estimates(motion, camera, windows, dt: float, regions=None, lean: bool =
         b = np.concatenate([np.minimum(boxes[:-1, :2], boxes[1:, :2]), np.maximum(boxes[:-1, 2:], boxes[1:, 2:])],
                            axis=1)
         t_lo, t_hi = t[:-1], t[1:]
+    if mask is not None and t_lo is not None:
+        regions = []
+        tf, ns = _window_counts(b, t_lo, t_hi, merged, dt, lean)
+        _mask_rows(frags, segs, b, tf, ns, mask, W, H, spp)
     for w_r, rects in regions:
         tf = np.zeros(b.shape[0])
         ns = np.zeros(b.shape[0])
@@ -287,6 +294,48 @@ def row_estimates(motion, camera, windows, dt: float, regions=None, lean: bool =
         np.add.at(segs, lo_row, wv * ns[used][i])
         np.add.at(segs, hi_row, -wv * ns[used][i])
     return np.cumsum(frags)[:H], np.cumsum(segs)[:H]
+
+
+def _window_counts(b, t_lo, t_hi, windows, dt, lean):
+    """Per interval (its box b, times t_lo..t_hi) the fragments per covered sample (time bins of the
+    windows' overlap, or a lean object's new share) and the segments (windows touching it)."""
+    tf = np.zeros(b.shape[0])
+    ns = np.zeros(b.shape[0])
+    for lo, hi in windows:
+        overlap = np.minimum(t_hi, hi) - np.maximum(t_lo, lo)
+        touch = overlap >= 0.0
+        tf += np.where(touch, _new_share(b, touch) if lean else np.maximum(overlap / dt, 1.0), 0.0)
+        ns += touch
+    return tf, ns
+
+
+def _mask_rows(frags, segs, b, tf, ns, mask, W, H, spp):
+    """row_estimates' difference arrays frags, segs (H + 1) for a trace with a tile mask: interval g's
+    box b[g] over the tile rows it reaches, per tile row as many samples as its needed tiles in the
+    box cover (each a whole tile, at most the box's width)."""
+    M, tile = mask
+    tile = int(tile)
+    tx, ty = -(-W // tile), -(-H // tile)
+    Mg = np.asarray(M).reshape(ty, tx, -1)
+    for g in np.flatnonzero((ns > 0) & (b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1])).tolist():
+        x0, y0, x1, y1 = float(max(b[g, 0], 0.0)), float(max(b[g, 1], 0.0)), float(min(b[g, 2], W)), float(min(b[g, 3], H))
+        if not (x1 > x0 and y1 > y0):
+            continue
+        c0, c1 = int(x0) // tile, min(int(np.ceil(x1)) - 1, W - 1) // tile
+        r0, r1 = int(y0) // tile, min(int(np.ceil(y1)) - 1, H - 1) // tile
+        need = Mg[r0:r1 + 1, c0:c1 + 1, g].sum(axis=1).astype(np.float64)     # needed tiles per tile row
+        rows = np.flatnonzero(need)
+        if rows.shape[0] == 0:
+            continue
+        width = np.minimum(need[rows] * tile, x1 - x0) * spp
+        lo_row = np.clip((rows + r0) * tile, int(np.floor(y0)), H)
+        hi_row = np.clip((rows + r0 + 1) * tile, 0, int(np.ceil(y1)))
+        ok = hi_row > lo_row
+        lo_row, hi_row, width = lo_row[ok], hi_row[ok], width[ok]
+        np.add.at(frags, lo_row, width * tf[g])
+        np.add.at(frags, hi_row, -width * tf[g])
+        np.add.at(segs, lo_row, width * ns[g])
+        np.add.at(segs, hi_row, -width * ns[g])
 
 
 # Per segment a band holds (effects/render.py): its 63 bytes of fields (traced without end

@@ -287,9 +287,9 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     # what each traced object's effects read: the pieces none reads make no fragments
     readers = {ref: _piece_readers([t for t in traced if t[3] == ref], frame, dt, camera, seed_cache)
                for ref in windows}
-    for i, o, effs, ref in traced:
+    for k, (i, o, effs, ref) in enumerate(traced):
         f, s_ = row_estimates(o.motion, camera, windows[ref][i], dt, regions=plans.get(ref, {}).get(i),
-                              lean=lean[ref][i])
+                              lean=lean[ref][i], mask=masks.get(k))
         row_f += f
         row_s += s_
         row_p += f * pairs_per_fragment(effs, dt)
@@ -688,6 +688,9 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
         if ref_adapt is not None:
             counts["n_adaptive_objects"] = counts.get("n_adaptive_objects", 0) + sum(a is not None for a in ref_adapt)
             grid = _grid_parts(grid_needs, camera, dt, rows)
+            if grid is not None and "need grids" not in held.items:
+                # (made once for every band; counted in each band that reads them)
+                held.add("need grids", sum(r.nbytes for _, r in grid_needs.values()))
         t0 = _time.perf_counter()
         seg_sample = segments.sample if kept is None else segments.sample[kept]
         chunks = _sample_chunks(seg_sample, p0, p1, frag_chunk)
@@ -1179,7 +1182,7 @@ def _adapt_objects(group, n_objects: int, frame: float, dt: float, camera, textu
     them at snapped sample times) or a bin, whichever is longer."""
     from ..tao.fragments import Adapt
     from .adapt import NORMAL_TOLERANCE, texel_uvs
-    from .need import object_needs
+    from .need import NeedGrid, object_needs
     if not ADAPTIVE_FRAGMENTS:
         return None, {}
     out = [None] * n_objects
@@ -1218,7 +1221,8 @@ def _adapt_objects(group, n_objects: int, frame: float, dt: float, camera, textu
                                 lambda inst, params, i=i, obj=obj: _seeds(seed_cache, i, obj, inst, params), warnings)
             if need is None:
                 continue
-            grid_needs[i] = need
+            # with its NeedGrid, made once for every band (at most FINE_CELLS cells)
+            grid_needs[i] = (need, NeedGrid(need, camera, dt))
         out[i] = Adapt(texel_uvs=maps if maps.shape[0] else None, angle=NORMAL_TOLERANCE if "normal" in reads else 0.0,
                        max_length=np.inf if obj.material.emission_only else shadow_step,
                        cuts=[x for inst in on for x in effect_window(inst, frame, dt)],
@@ -1241,7 +1245,8 @@ def _grid_parts(grid_needs: dict, camera, dt: float, rows):
         need = grid_needs.get(int(o))
         if need is None or not sample.shape[0]:
             return np.zeros(sample.shape[0], bool)
-        m = needed_segments(need, camera, dt, rows, sample, a, b)
+        need, raster = need
+        m = needed_segments(need, camera, dt, rows, sample, a, b, grid=raster)
         return np.ones(sample.shape[0], bool) if m is None else m
     return grid
 

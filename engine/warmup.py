@@ -59,7 +59,13 @@ def tiny_scene(texture_path: str):
     # a still object with an effect, behind the moving square's path: traced too, so per pixel sample
     # the square hides part of its segment and the visibility sweep cuts it (tao/visibility.py)
     behind = MotionData("Behind", faces, times[:1], (local * 1.5 + np.array([0.0, 0.0, -0.25]))[None])
+    # speed lines on an object without a time shift: their declaration's face test runs (a time
+    # shift reads every fragment, effects/render.py _piece_readers)
+    lines = MotionData("WarmUpLines", faces, times, pos + np.array([0.0, 0.6, 0.1]), uvs=uvs, normals=normals)
+    lines_fx = [E("SPEED_LINES", window_past=3.0, params={"length": 2.0, "width": 0.05, "seed_count": 3},
+                  name="Lines")]
     return SceneSnapshot(cam, [ObjectSnapshot("WarmUp", motion, material=mat, effects=effects),
+                               ObjectSnapshot("WarmUpLines", lines, material=mat, effects=lines_fx),
                                ObjectSnapshot("Behind", behind, material=Material(),
                                               effects=[E("MOTION_BLUR", window_past=1.0, name="Blur")]),
                                ObjectSnapshot("Ground", still, material=Material(), effects=[])],

@@ -163,3 +163,31 @@ def test_a_mask_too_large_falls_back_to_the_plan(monkeypatch):
     assert st["mask_bytes"] > 0
     for name in masked:
         assert np.abs(masked[name] - got[name]).max() <= 1e-6, name
+
+
+def test_row_estimates_of_a_masked_trace_follow_its_segments():
+    # the issue's ball at 320x180: the estimate counts the needed tiles' rows only, within a small
+    # factor of what the masked trace makes there, and below the regions' estimate
+    from motion_effects.effects.limits import row_estimates
+    from motion_effects.effects.need import NeedGrid, interval_mask, scene_needs, object_needs, trace_plan
+    sc = scenes.fig1_ball(320, 180, 1, 160, 0.1)
+    obj, cam, dt = sc.objects[0], sc.camera, sc.settings.dt
+    frame = sc.settings.frame
+    window = [(0.0, frame)]
+    from motion_effects.effects.seeds import make_seed_fn
+    needs = object_needs(obj.name, obj.effects, frame, dt, cam, obj.motion,
+                         lambda inst, params: make_seed_fn(obj.motion, params), [])
+    needs = scene_needs([needs], [window], dt)
+    plan = trace_plan(needs, window, cam, dt)
+    mask = interval_mask(NeedGrid(needs, cam, dt), obj.motion.times)
+    f_m, s_m = row_estimates(obj.motion, cam, window, dt, mask=mask)
+    f_r, s_r = row_estimates(obj.motion, cam, window, dt, regions=plan)
+    seg = trace_object(obj.motion, cam, windows=window, end_attributes=False, mask=mask)
+    rows = np.bincount(seg.sample // cam.samples // cam.width, minlength=cam.height)
+    assert len(seg) > 1000
+    assert 0.5 * len(seg) < s_m.sum() < 4.0 * len(seg), (s_m.sum(), len(seg))
+    assert s_m.sum() < s_r.sum() and f_m.sum() < f_r.sum()
+    # no estimate where no tile row is needed
+    M, tile = mask
+    needed_rows = np.repeat(M.reshape(-(-cam.height // tile), -(-cam.width // tile), -1).any(axis=(1, 2)), tile)
+    assert np.all(s_m[~needed_rows[:cam.height]] == 0) and np.all(rows[~needed_rows[:cam.height]] == 0)
