@@ -119,6 +119,17 @@ def nearest_seeds(a, b, pos, P, ts, margin, tol):
     return j, d2, lam, spos
 
 
+@njit(cache=True, inline="always")
+def _stretch_box(lo_v, hi_v, t0, t1, i, d):
+    """(min of lo_v, max of hi_v) over samples t0 .. t1 - 1 of item i, axis d."""
+    lo = np.inf
+    hi = -np.inf
+    for t in range(t0, t1):
+        lo = min(lo, lo_v[t, i, d])
+        hi = max(hi, hi_v[t, i, d])
+    return lo, hi
+
+
 @njit(cache=True, nogil=True)
 def faces_near_seeds(f_lo, f_hi, S, j0, j1, reach2):
     """speed_lines._speed_lines_faces' test, compiled: face f is near when, for some stretch q (the
@@ -133,26 +144,14 @@ def faces_near_seeds(f_lo, f_hi, S, j0, j1, reach2):
     for q in range(m1):
         for s in range(k):
             for d in range(3):
-                lo = np.inf
-                hi = -np.inf
-                for t in range(j0[q], j1[q]):
-                    lo = min(lo, S[t, s, d])
-                    hi = max(hi, S[t, s, d])
-                sl[q, s, d] = lo
-                sh[q, s, d] = hi
+                sl[q, s, d], sh[q, s, d] = _stretch_box(S, S, j0[q], j1[q], s, d)
     near = np.zeros(nf, np.bool_)
     fl = np.empty(3)
     fh = np.empty(3)
     for f in range(nf):
         for q in range(m1):
             for d in range(3):
-                lo = np.inf
-                hi = -np.inf
-                for t in range(j0[q], j1[q]):
-                    lo = min(lo, f_lo[t, f, d])
-                    hi = max(hi, f_hi[t, f, d])
-                fl[d] = lo
-                fh[d] = hi
+                fl[d], fh[d] = _stretch_box(f_lo, f_hi, j0[q], j1[q], f, d)
             for s in range(k):
                 g2 = 0.0
                 for d in range(3):
