@@ -1,5 +1,6 @@
-"""Compiled per-fragment helpers of shading and compositing: a two-key stable sort, the strata
-sharing of soft shadows and the sRGB decode of texture lookups (DESIGN.md §5-6).
+"""Compiled per-fragment helpers of shading and compositing: a two-key stable sort, the four-key
+sort of a time shift's surfaces, the strata sharing of soft shadows and the sRGB decode of texture
+lookups (DESIGN.md §5-6).
 
 Each gives exactly what the numpy formula it replaces gives (tests/test_sorting.py compares them on
 random input with ties): the order is np.lexsort((minor, major)) itself, the same permutation, not
@@ -92,6 +93,97 @@ def lex_order(major: np.ndarray, minor: np.ndarray) -> np.ndarray:
         starts = np.concatenate([[0], np.flatnonzero(s[1:] != s[:-1]) + 1, [n]]).astype(np.int64)
     with serial_below(n):
         _sort_runs(order, minor, starts)
+    return order
+
+
+@njit(cache=True, inline="always")
+def _surface_lt(x, y, obj, surf, t):
+    """(obj, surf, t, position) of row x before that of row y (t in numpy's float order)."""
+    if obj[x] != obj[y]:
+        return obj[x] < obj[y]
+    if surf[x] != surf[y]:
+        return surf[x] < surf[y]
+    if _lt(t[x], t[y]):
+        return True
+    if _lt(t[y], t[x]):
+        return False
+    return x < y
+
+
+@njit(cache=True, parallel=True, nogil=True)
+def _sort_surface_runs(order, obj, surf, t, starts):
+    """Sort each run order[starts[g]:starts[g + 1]] by (obj, surf, t, position) in place: insertion
+    for short runs, a merge sort (its scratch per run) for longer ones."""
+    for g in prange(starts.shape[0] - 1):
+        a = starts[g]
+        b = starts[g + 1]
+        m = b - a
+        if m < 2:
+            continue
+        if m <= _INSERTION:
+            for i in range(a + 1, b):
+                x = order[i]
+                j = i - 1
+                while j >= a and _surface_lt(x, order[j], obj, surf, t):
+                    order[j + 1] = order[j]
+                    j -= 1
+                order[j + 1] = x
+            continue
+        src = order[a:b].copy()
+        dst = np.empty(m, np.int64)
+        width = 1
+        while width < m:
+            lo = 0
+            while lo < m:
+                mid = min(lo + width, m)
+                hi = min(lo + 2 * width, m)
+                i, j, k = lo, mid, lo
+                while i < mid and j < hi:
+                    if _surface_lt(src[j], src[i], obj, surf, t):
+                        dst[k] = src[j]
+                        j += 1
+                    else:
+                        dst[k] = src[i]
+                        i += 1
+                    k += 1
+                while i < mid:
+                    dst[k] = src[i]
+                    i += 1
+                    k += 1
+                while j < hi:
+                    dst[k] = src[j]
+                    j += 1
+                    k += 1
+                lo = hi
+            src, dst = dst, src
+            width *= 2
+        for i in range(m):
+            order[a + i] = src[i]
+
+
+def surface_order(sample: np.ndarray, obj: np.ndarray, surf: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """np.lexsort((t, surf, obj, sample)): rows by integer pixel sample, object and surface, then by
+    float time (NaN last), then input position; the same permutation.  The counting sort of lex_order
+    on the sample, then each sample's run sorted by the other three keys in one compiled pass."""
+    sample = np.ascontiguousarray(sample, dtype=np.int64)
+    n = sample.shape[0]
+    obj = np.ascontiguousarray(obj, dtype=np.int64)
+    surf = np.ascontiguousarray(surf, dtype=np.int64)
+    t = np.ascontiguousarray(t, dtype=np.float64)
+    if not (obj.shape[0] == surf.shape[0] == t.shape[0] == n):
+        raise ValueError(f"surface_order: keys of lengths {n}, {obj.shape[0]}, {surf.shape[0]}, {t.shape[0]}")
+    if n == 0:
+        return np.zeros(0, np.int64)
+    lo, hi = int(sample.min()), int(sample.max())
+    span = hi - lo + 1
+    if span <= 4 * n + 1024:
+        order, starts = _count_order(sample, lo, span)
+    else:
+        order = np.argsort(sample, kind="stable").astype(np.int64)
+        s = sample[order]
+        starts = np.concatenate([[0], np.flatnonzero(s[1:] != s[:-1]) + 1, [n]]).astype(np.int64)
+    with serial_below(n):
+        _sort_surface_runs(order, obj, surf, t, starts)
     return order
 
 

@@ -7,7 +7,7 @@ import pytest
 
 from motion_effects.effects import shadows
 from motion_effects.effects.composite import EmittedSet, front_to_back_order
-from motion_effects.effects.sorting import lex_order, share_counts, srgb_to_linear_inplace
+from motion_effects.effects.sorting import lex_order, share_counts, srgb_to_linear_inplace, surface_order
 from motion_effects.effects.textures import TextureCache, srgb_to_linear
 
 
@@ -42,6 +42,35 @@ def test_lex_order_empty_and_mismatch():
     assert lex_order(np.zeros(0, np.int64), np.zeros(0)).shape == (0,)
     with pytest.raises(ValueError):
         lex_order(np.zeros(3, np.int64), np.zeros(2))
+
+
+@pytest.mark.parametrize("n,n_sample,n_obj,n_surf,n_t,spread", [
+    (1, 1, 1, 1, 1, 0), (2, 1, 1, 1, 1, 0), (60, 3, 2, 3, 4, 0),
+    (6000, 40, 2, 5, 7, 0),            # runs far above the insertion size: the merge sort
+    (20000, 20000, 1, 3, 3, 0), (5000, 200, 3, 40, 1000, 0),
+    (4000, 300, 2, 4, 5, 1 << 40),     # a sample span far beyond n: numpy's stable sort first
+])
+def test_surface_order_is_lexsort(n, n_sample, n_obj, n_surf, n_t, spread):
+    rng = np.random.default_rng(n + n_sample + n_surf)
+    sample = (rng.integers(0, n_sample, n) * (spread or 1) - 3).astype(np.int64)
+    obj = rng.integers(0, n_obj, n).astype(np.int32)
+    surf = rng.integers(-n_surf, n_surf, n).astype(np.int64)     # negative: segments of no trace
+    t = rng.integers(0, n_t, n).astype(np.float64) * 0.125 - 2.0
+    np.testing.assert_array_equal(surface_order(sample, obj, surf, t), np.lexsort((t, surf, obj, sample)))
+
+
+def test_surface_order_special_floats_and_errors():
+    rng = np.random.default_rng(5)
+    vals = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 1.0, -1.0, 5e-324])
+    n = 4000
+    sample = rng.integers(0, 7, n).astype(np.int64)
+    obj = rng.integers(0, 2, n)
+    surf = rng.integers(0, 3, n)
+    t = vals[rng.integers(0, vals.size, n)]
+    np.testing.assert_array_equal(surface_order(sample, obj, surf, t), np.lexsort((t, surf, obj, sample)))
+    assert surface_order(np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0)).shape == (0,)
+    with pytest.raises(ValueError):
+        surface_order(np.zeros(3, np.int64), np.zeros(3), np.zeros(2), np.zeros(3))
 
 
 def _share_numpy(sample, time, k):

@@ -30,8 +30,9 @@ def _shift_at_ends(frags: Fragments, shift: np.ndarray, bound: float):
         return sa, sb
     a, b = _ends(frags)
     t = frags.time
+    from ..sorting import surface_order     # here, not at import: numba stays out of add-on start-up
     surf = np.where(frags.trace >= 0, frags.trace, -1 - frags.segment)
-    order = np.lexsort((t, surf, frags.obj, frags.sample))
+    order = surface_order(frags.sample, frags.obj, surf, t)     # np.lexsort((t, surf, obj, sample))
     k0, k1 = order[:-1], order[1:]
     link = (frags.sample[k0] == frags.sample[k1]) & (frags.obj[k0] == frags.obj[k1]) & (surf[k0] == surf[k1]) \
         & (np.abs(b[k0] - a[k1]) <= _tol(b))
@@ -81,7 +82,9 @@ def _join_silhouette_ends(frags: Fragments, ends: np.ndarray, t_end: np.ndarray,
     only where joining moves each end by less than its own estimate's error."""
     if ends.shape[0] < 2:
         return
-    e = ends[np.lexsort((t_end[ends], frags.obj[ends], frags.sample[ends]))]
+    from ..sorting import surface_order
+    # np.lexsort((t_end[ends], obj[ends], sample[ends]))
+    e = ends[surface_order(frags.sample[ends], frags.obj[ends], np.zeros(ends.shape[0], np.int64), t_end[ends])]
     i, j = e[:-1], e[1:]
     err = np.abs(s_end[i] - s_mid[i]) + np.abs(s_end[j] - s_mid[j])
     pair = (frags.sample[i] == frags.sample[j]) & (frags.obj[i] == frags.obj[j]) \
@@ -114,7 +117,9 @@ def time_shift_program(frags: Fragments, ctx: EffectContext) -> Fragments:
     compare positions in time (speed lines evaluate their seeds there).
     """
     p = _resolved(TIME_SHIFT, ctx, len(frags))
-    out = frags.take(np.arange(len(frags)))
+    # rows one-to-one with the input; a field is copied when first read (time, duration, bin and
+    # visible are replaced or re-marked here, most others are never read by the followers)
+    out = frags.take_lazy(np.arange(len(frags)))
     if len(frags) == 0:
         return out
     speed = np.linalg.norm(frags.velocity, axis=1)
