@@ -44,8 +44,19 @@ def _bh(x, width):
     return 0.35875 + 0.48829 * c + 0.14128 * c2 + 0.01168 * (c * (2.0 * c2 - 1.0))
 
 
-@njit(cache=True, parallel=True, nogil=True)
 def _splat(vals, pos, yoff, h, w, width, reach, o0, o1, gstart):
+    """(out, has) of _splat_into for the output rows o0..o1-1, its arrays allocated here."""
+    n, k, ng = vals.shape[0], 2 * reach + 1, gstart.shape[0] - 1
+    out = np.empty((o1 - o0, w, vals.shape[1]))
+    has = np.empty((o1 - o0, w), np.bool_)
+    _splat_into(vals, pos, yoff, h, w, width, reach, o0, o1, gstart,
+                np.empty(n, np.int64), np.empty(n, np.int64), np.empty((n, k)), np.empty((n, k)),
+                np.empty((n, ng), np.bool_), out, has)
+    return out, has
+
+
+@njit(cache=True, parallel=True, nogil=True)
+def _splat_into(vals, pos, yoff, h, w, width, reach, o0, o1, gstart, bx, by, wx, wy, busy, out, has):
     # Each sample's weights first (in parallel), then gathered by output pixel row, the rows o0..o1-1
     # in parallel: row py takes, in sample order, every sample whose splat reaches it, and is
     # normalised as soon as it is complete.  Each pixel's sums are accumulated in sample order, as
@@ -53,17 +64,15 @@ def _splat(vals, pos, yoff, h, w, width, reach, o0, o1, gstart):
     # threads).  The channels come in groups (gstart: a layer's columns): a sample's group whose
     # channels are all zero adds nothing to the sums (adding the +0.0 products changes no bit) and
     # is skipped.  Sample positions are taken yoff rows down (a band's rows counted from its first).
-    # Returns the rows' normalised values and whether each pixel received weight.
+    # Writes the rows' normalised values into out (o1 - o0, w, nc) and whether each pixel received
+    # weight into has; bx, by (n,), wx, wy (n, 2 reach + 1) and busy (n, groups) are its scratch.  The
+    # caller allocates all of them with numpy: an array numba allocates is faulted in 4 KiB page by
+    # page, numpy's large ones come on transparent huge pages where the system offers them.
     nc = vals.shape[1]
     n = vals.shape[0]
     k = 2 * reach + 1
     ng = gstart.shape[0] - 1
     per_row = n // h if h > 0 else 0
-    bx = np.empty(n, np.int64)
-    by = np.empty(n, np.int64)
-    wx = np.empty((n, k))
-    wy = np.empty((n, k))
-    busy = np.zeros((n, ng), np.bool_)
     for p in prange(n):
         y = pos[p, 1] - yoff
         bx[p] = int(np.floor(pos[p, 0]))
@@ -72,6 +81,7 @@ def _splat(vals, pos, yoff, h, w, width, reach, o0, o1, gstart):
             wx[p, j] = _bh(bx[p] + (j - reach) + 0.5 - pos[p, 0], width)
             wy[p, j] = _bh(by[p] + (j - reach) + 0.5 - y, width)
         for g in range(ng):
+            busy[p, g] = False
             for c in range(gstart[g], gstart[g + 1]):
                 if vals[p, c] != 0.0:       # NaN too
                     busy[p, g] = True
@@ -82,37 +92,40 @@ def _splat(vals, pos, yoff, h, w, width, reach, o0, o1, gstart):
         d = abs(by[p] - p // per_row)
         if d > dev:
             dev = d
-    out = np.zeros((o1 - o0, w, nc))
-    has = np.zeros((o1 - o0, w), np.bool_)
-    for py in prange(o0, o1):
-        num = np.zeros((w, nc))
-        den = np.zeros(w)
-        r0 = max(0, py - reach - dev)
-        r1 = min(h, py + reach + dev + 1)
-        for p in range(r0 * per_row, r1 * per_row):
-            ky = py - by[p] + reach
-            if ky < 0 or ky >= k:
-                continue
-            wyk = wy[p, ky]
-            if wyk == 0.0:
-                continue
-            for kx in range(k):
-                px = bx[p] + kx - reach
-                if px < 0 or px >= w or wx[p, kx] == 0.0:
+    # the rows in blocks, one pair of sum rows per block (allocated once, zeroed per row: a fresh
+    # pair per row was an allocation, and its page faults, per output row)
+    n_rows = o1 - o0
+    n_blk = min(n_rows, 64)
+    for blk in prange(n_blk):
+        num = np.empty((w, nc))
+        den = np.empty(w)
+        for py in range(o0 + blk * n_rows // n_blk, o0 + (blk + 1) * n_rows // n_blk):
+            num[:, :] = 0.0
+            den[:] = 0.0
+            r0 = max(0, py - reach - dev)
+            r1 = min(h, py + reach + dev + 1)
+            for p in range(r0 * per_row, r1 * per_row):
+                ky = py - by[p] + reach
+                if ky < 0 or ky >= k:
                     continue
-                wt = wx[p, kx] * wyk
-                den[px] += wt
-                for g in range(ng):
-                    if busy[p, g]:
-                        for c in range(gstart[g], gstart[g + 1]):
-                            num[px, c] += wt * vals[p, c]
-        r = py - o0
-        for px in range(w):
-            if den[px] > 0.0:
-                has[r, px] = True
+                wyk = wy[p, ky]
+                if wyk == 0.0:
+                    continue
+                for kx in range(k):
+                    px = bx[p] + kx - reach
+                    if px < 0 or px >= w or wx[p, kx] == 0.0:
+                        continue
+                    wt = wx[p, kx] * wyk
+                    den[px] += wt
+                    for g in range(ng):
+                        if busy[p, g]:
+                            for c in range(gstart[g], gstart[g + 1]):
+                                num[px, c] += wt * vals[p, c]
+            r = py - o0
+            for px in range(w):
+                has[r, px] = den[px] > 0.0
                 for c in range(nc):
-                    out[r, px, c] = num[px, c] / den[px]
-    return out, has
+                    out[r, px, c] = num[px, c] / den[px] if den[px] > 0.0 else 0.0
 
 
 def splat_bytes(reach: int) -> int:
