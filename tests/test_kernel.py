@@ -109,18 +109,32 @@ def test_bands_and_chunks_do_not_change_the_segments(monkeypatch):
     assert np.sum(merged.t1 - merged.t0) == pytest.approx(np.sum(ref[True].t1 - ref[True].t0), abs=1e-9)
 
 
+def test_numpy_output_buffers_have_the_compiled_types():
+    """The trace's buffers and result arrays are allocated by numpy (_alloc_out_numpy: huge pages
+    where the system offers them) in the types the compiled _alloc_out gives, so the compiled
+    kernel takes either without another specialisation."""
+    import numba
+    from motion_effects.tao.kernel.output import _alloc_out, _alloc_out_numpy
+    for ends in (False, True):
+        for n in (1, 1000):
+            a, b = _alloc_out(n, ends), _alloc_out_numpy(n, ends)
+            assert numba.typeof(a) == numba.typeof(b)
+            assert [x.shape for x in a] == [x.shape for x in b]
+
+
 def test_output_growth_mid_band_changes_nothing(monkeypatch):
     """Each task's output buffer starts at one row: the kernel stops before every TVE whose worst case
     does not fit, grows the buffer and resumes with the band's merge state (the previous visit's open
     ends) intact.  Same bits as the default capacity, merged or not, with and without end attributes."""
     from dataclasses import fields
     from motion_effects.tao.kernel import driver as kernel
+    from motion_effects.tao.kernel.output import _alloc_out
 
     m, cam = tumbling_cube(), grid_camera(24, half=0.45, clip_start=4.9)
     run = kernel._run_bands
 
     def one_row_buffer(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, O, P, G, C):
-        return run(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, kernel._alloc_out(1, P[8]), P, G, C)
+        return run(b_lo, b_hi, band_rows, ptr, lst, boxes, merge, _alloc_out(1, P[8]), P, G, C)
 
     for merge in (False, True):
         for ends in (False, True):

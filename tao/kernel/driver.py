@@ -19,7 +19,7 @@ from .bands import _run_bands as _run_bands_compiled
 from .boxes import _chunk_boxes, _interval_tests
 from .dispatch import FastCall
 from .edges import _edge_coeffs
-from .output import _SEGMENT_BYTES, _alloc_out, _empty_out, _out_fields, _skipped_ends
+from .output import _SEGMENT_BYTES, _alloc_out_numpy, _empty_out, _out_fields, _skipped_ends
 
 # the band tasks' compiled functions take tuples of many arrays (O, G, C), which numba's dispatcher
 # types in Python at every call (tao/kernel/dispatch.py): called through FastCall instead
@@ -663,7 +663,7 @@ def _trace_prepared(prep: _Prepared, camera: Camera, D, prog: _Progress, stats_a
             t0 = time.perf_counter()
             O = getattr(local, "buf", None)
             if O is None:
-                O = _alloc_out(max(cap, 1024), prep.ends)
+                O = _alloc_out_numpy(max(cap, 1024), prep.ends)
             n, O, tests, in_boxes, starts = _run_bands(b_lo, b_hi, band_rows, ptr, lst, boxes, prep.merge, O, P,
                                                        G, C)
             local.buf = O

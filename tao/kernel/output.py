@@ -20,6 +20,18 @@ def _alloc_out(n, ends):
             np.empty(n, np.int32), np.empty(n, np.int32))
 
 
+def _alloc_out_numpy(n, ends):
+    """_alloc_out's arrays (the same types, so the same compiled code takes them) allocated by numpy:
+    its large arrays come on transparent huge pages where the system offers them, where an array
+    numba allocates is faulted in 4 KiB page by page (a trace's result arrays and each thread's
+    buffer are written in full)."""
+    n = int(n)
+    m = n if ends else 0
+    e = np.empty
+    return (e(n, np.int64), e(n, np.int32), e(n, np.int32), e(n), e(n), e(n), e(n), e((m, 3)), e((m, 3)), e(m), e(m),
+            e(n, np.int8), e(n, np.int8), e(n, np.int8), e(n, np.int32), e(n, np.int32), e(n, np.int32))
+
+
 @njit(cache=True)
 def _grow_out(O, n, cap, ends):
     """A copy of the first n rows of the output arrays O in arrays of capacity cap."""
@@ -57,7 +69,7 @@ def _out_fields(ends):
 
 def _empty_out(n, ends=True):
     """The kernel's output arrays of the fields a trace fills, by name."""
-    arrays = _alloc_out(n, ends)
+    arrays = _alloc_out_numpy(n, ends)
     return {name: arrays[j] for j, name in _out_fields(ends)}
 
 
