@@ -17,20 +17,17 @@ def _interval(ts, t):
 
 
 @njit(cache=True, inline="always")
-def _seed_at(P, ts, t, s, out):
+def _seed_at(P, ts, t, s):
     """SeedFn.positions_of for one (time, seed): linear between the sample times, held outside."""
     if ts.shape[0] == 1:
-        for d in range(3):
-            out[d] = P[0, s, d]
-        return
+        return P[0, s, 0], P[0, s, 1], P[0, s, 2]
     i = _interval(ts, t)
     tau = min(max((t - ts[i]) / (ts[i + 1] - ts[i]), 0.0), 1.0)
-    for d in range(3):
-        a = P[i, s, d]
-        out[d] = a + tau * (P[i + 1, s, d] - a)
+    a0, a1, a2 = P[i, s, 0], P[i, s, 1], P[i, s, 2]
+    return (a0 + tau * (P[i + 1, s, 0] - a0), a1 + tau * (P[i + 1, s, 1] - a1),
+            a2 + tau * (P[i + 1, s, 2] - a2))
 
 
-@njit(cache=True, nogil=True)
 def nearest_seeds(a, b, pos, P, ts, margin, tol):
     """Per fragment r (part [a[r], b[r]], surface point pos[r]) the seed whose chord from its position
     at a to its position at b passes nearest pos, among the seeds whose path box over the part's TAO
@@ -38,16 +35,24 @@ def nearest_seeds(a, b, pos, P, ts, margin, tol):
     parameter, nearest chord point).  P (N_t, k, 3) the seeds at the sample times ts.  The same
     numbers as speed_lines._nearest_seed_culled's numpy passes (the interval of the part's middle,
     or, for a part reaching past that interval's ends by more than tol, the box of the intervals
-    from a's to b's; the smallest distance, ties to the lower seed index)."""
+    from a's to b's; the smallest distance, ties to the lower seed index).  The results are numpy's
+    arrays (large ones on transparent huge pages where the system offers them; numba's would be
+    faulted in page by page), filled by the compiled pass."""
     n = a.shape[0]
-    k = P.shape[1]
-    nt = ts.shape[0]
     j = np.full(n, -1, np.int64)
     d2 = np.full(n, np.inf)
     lam = np.zeros(n)
     spos = np.zeros((n, 3))
-    sa = np.empty(3)
-    sb = np.empty(3)
+    _nearest_into(a, b, pos, P, ts, float(margin), float(tol), j, d2, lam, spos)
+    return j, d2, lam, spos
+
+
+@njit(cache=True, nogil=True)
+def _nearest_into(a, b, pos, P, ts, margin, tol, j, d2, lam, spos):
+    """nearest_seeds' pass: j, d2, lam and spos (given as -1, inf, 0 and 0) filled in place."""
+    n = a.shape[0]
+    k = P.shape[1]
+    nt = ts.shape[0]
     last = nt - 2
     # per TAO interval and seed the box of its path, grown by margin (SeedFn.interval_boxes)
     ni = max(nt - 1, 1)
@@ -95,16 +100,16 @@ def nearest_seeds(a, b, pos, P, ts, margin, tol):
                         break
                 if not inside:
                     continue
-            _seed_at(P, ts, ar, s, sa)
-            _seed_at(P, ts, br, s, sb)
-            e0, e1, e2 = sb[0] - sa[0], sb[1] - sa[1], sb[2] - sa[2]
+            sa0, sa1, sa2 = _seed_at(P, ts, ar, s)
+            sb0, sb1, sb2 = _seed_at(P, ts, br, s)
+            e0, e1, e2 = sb0 - sa0, sb1 - sa1, sb2 - sa2
             ee = e0 * e0 + e1 * e1 + e2 * e2
-            q0, q1, q2 = x - sa[0], y - sa[1], z - sa[2]
+            q0, q1, q2 = x - sa0, y - sa1, z - sa2
             lm = (q0 * e0 + q1 * e1 + q2 * e2) / ee if ee > 0 else 0.0
             lm = min(max(lm, 0.0), 1.0)
-            c0 = sa[0] + lm * e0
-            c1 = sa[1] + lm * e1
-            c2 = sa[2] + lm * e2
+            c0 = sa0 + lm * e0
+            c1 = sa1 + lm * e1
+            c2 = sa2 + lm * e2
             f0, f1, f2 = x - c0, y - c1, z - c2
             dd = f0 * f0 + f1 * f1 + f2 * f2
             # lexsort's order: the smallest distance, NaN after every number, ties to the lower seed
@@ -116,7 +121,6 @@ def nearest_seeds(a, b, pos, P, ts, margin, tol):
                 spos[r, 1] = c1
                 spos[r, 2] = c2
         j[r] = best
-    return j, d2, lam, spos
 
 
 @njit(cache=True, inline="always")
