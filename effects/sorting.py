@@ -187,6 +187,44 @@ def surface_order(sample: np.ndarray, obj: np.ndarray, surf: np.ndarray, t: np.n
     return order
 
 
+@njit(cache=True, nogil=True)
+def surface_links(order, sample, obj, surf, t, a, b, shift, tol, sa, sb, has_next, has_prev):
+    """The time shift's ends along each surface (effects/builtin/time_shift.py _shift_at_ends), in one
+    pass over surface_order's `order`: each row and the next in it abut (the same sample, object
+    and surface; |b - a| <= tol) are linked, and get at their shared end the line through their two
+    midpoints (shift at time t; their mean when the midpoints coincide); sb of the first and sa of
+    the second are set, has_next / has_prev marked.  Then a surface's free first (last) end takes
+    the line of the link next to it, extended.  sa and sb come in as copies of shift; the same
+    floats as the numpy passes it replaces (tests/test_sorting.py)."""
+    n = order.shape[0]
+    prev_slope = np.zeros(n)
+    next_slope = np.zeros(n)
+    for q in range(n - 1):
+        i = order[q]
+        j = order[q + 1]
+        if not (sample[i] == sample[j] and obj[i] == obj[j] and surf[i] == surf[j]
+                and abs(b[i] - a[j]) <= tol):
+            continue
+        gap = t[j] - t[i]
+        if gap > 0:
+            slope = (shift[j] - shift[i]) / gap
+            s_mid = shift[i] + slope * (b[i] - t[i])
+        else:
+            slope = 0.0
+            s_mid = 0.5 * (shift[i] + shift[j])
+        sb[i] = s_mid
+        sa[j] = s_mid
+        has_next[i] = True
+        has_prev[j] = True
+        prev_slope[j] = slope
+        next_slope[i] = slope
+    for i in range(n):
+        if has_prev[i] and not has_next[i]:
+            sb[i] = shift[i] + prev_slope[i] * (b[i] - t[i])
+        if has_next[i] and not has_prev[i]:
+            sa[i] = shift[i] - next_slope[i] * (t[i] - a[i])
+
+
 @njit(cache=True)
 def _share(order, sample, k):
     n = order.shape[0]

@@ -7,7 +7,8 @@ import pytest
 
 from motion_effects.effects import shadows
 from motion_effects.effects.composite import EmittedSet, front_to_back_order
-from motion_effects.effects.sorting import lex_order, share_counts, srgb_to_linear_inplace, surface_order
+from motion_effects.effects.sorting import (lex_order, share_counts, srgb_to_linear_inplace, surface_links,
+                                            surface_order)
 from motion_effects.effects.textures import TextureCache, srgb_to_linear
 
 
@@ -71,6 +72,66 @@ def test_surface_order_special_floats_and_errors():
     assert surface_order(np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0)).shape == (0,)
     with pytest.raises(ValueError):
         surface_order(np.zeros(3, np.int64), np.zeros(3), np.zeros(2), np.zeros(3))
+
+
+def _links_numpy(order, sample, obj, surf, t, a, b, shift, tol):
+    """The time shift's link and free-end passes as they were (numpy), for surface_links."""
+    n = order.shape[0]
+    sa, sb = shift.copy(), shift.copy()
+    k0, k1 = order[:-1], order[1:]
+    link = (sample[k0] == sample[k1]) & (obj[k0] == obj[k1]) & (surf[k0] == surf[k1]) & (np.abs(b[k0] - a[k1]) <= tol)
+    k0, k1 = k0[link], k1[link]
+    gap = t[k1] - t[k0]
+    ok = gap > 0
+    slope = np.divide(shift[k1] - shift[k0], gap, out=np.zeros(gap.shape), where=ok)
+    s_mid = np.where(ok, shift[k0] + slope * (b[k0] - t[k0]), 0.5 * (shift[k0] + shift[k1]))
+    sb[k0] = s_mid
+    sa[k1] = s_mid
+    has_next = np.zeros(n, bool)
+    has_prev = np.zeros(n, bool)
+    has_next[k0] = True
+    has_prev[k1] = True
+    last = has_prev & ~has_next
+    first = has_next & ~has_prev
+    prev_slope = np.zeros(n)
+    next_slope = np.zeros(n)
+    prev_slope[k1] = slope
+    next_slope[k0] = slope
+    sb[last] = shift[last] + prev_slope[last] * (b[last] - t[last])
+    sa[first] = shift[first] - next_slope[first] * (t[first] - a[first])
+    return sa, sb, has_next, has_prev
+
+
+@pytest.mark.parametrize("n_surfaces", [1, 7, 400])
+def test_surface_links_are_the_numpy_passes(n_surfaces):
+    """Surfaces of abutting parts (a shared end is one float), some parts of zero length (equal
+    midpoints), gaps, NaN shifts; the same sa, sb and marks as the numpy passes."""
+    rng = np.random.default_rng(n_surfaces)
+    rows = []
+    for k in range(n_surfaces):
+        m = int(rng.integers(1, 9))
+        cuts = np.cumsum(rng.choice([0.0, 0.05, 0.1, 0.25], m + 1)) + rng.uniform(0, 3)
+        if rng.random() < 0.3:
+            cuts[m // 2 + 1:] += 0.01          # a gap: no link there
+        for i in range(m):
+            rows.append((k % 5, k % 2, k, cuts[i], cuts[i + 1]))
+    sample, obj, surf, a, b = (np.array(c) for c in zip(*rows))
+    perm = rng.permutation(sample.shape[0])
+    sample, obj, surf, a, b = (x[perm] for x in (sample, obj, surf, a, b))
+    sample, obj, surf = sample.astype(np.int64), obj.astype(np.int64), surf.astype(np.int64)
+    t = 0.5 * (a + b)
+    shift = rng.normal(0.0, 2.0, t.shape[0])
+    shift[rng.random(t.shape[0]) < 0.05] = np.nan
+    order = surface_order(sample, obj, surf, t)
+    tol = 1e-9
+    sa, sb = shift.copy(), shift.copy()
+    has_next = np.zeros(t.shape[0], bool)
+    has_prev = np.zeros(t.shape[0], bool)
+    surface_links(order, sample, obj, surf, t, a, b, shift, tol, sa, sb, has_next, has_prev)
+    want = _links_numpy(order, sample, obj, surf, t, a, b, shift, tol)
+    for got, ref in zip((sa, sb, has_next, has_prev), want):
+        np.testing.assert_array_equal(got, ref)
+    assert has_next.any() and (~has_next).any()
 
 
 def _share_numpy(sample, time, k):

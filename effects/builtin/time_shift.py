@@ -30,32 +30,15 @@ def _shift_at_ends(frags: Fragments, shift: np.ndarray, bound: float):
         return sa, sb
     a, b = _ends(frags)
     t = frags.time
-    from ..sorting import surface_order     # here, not at import: numba stays out of add-on start-up
+    from ..sorting import surface_links, surface_order   # here, not at import: numba stays out of add-on start-up
     surf = np.where(frags.trace >= 0, frags.trace, -1 - frags.segment)
     order = surface_order(frags.sample, frags.obj, surf, t)     # np.lexsort((t, surf, obj, sample))
-    k0, k1 = order[:-1], order[1:]
-    link = (frags.sample[k0] == frags.sample[k1]) & (frags.obj[k0] == frags.obj[k1]) & (surf[k0] == surf[k1]) \
-        & (np.abs(b[k0] - a[k1]) <= _tol(b))
-    k0, k1 = k0[link], k1[link]
-    gap = t[k1] - t[k0]
-    ok = gap > 0
-    slope = np.divide(shift[k1] - shift[k0], gap, out=np.zeros(gap.shape), where=ok)
-    s_mid = np.where(ok, shift[k0] + slope * (b[k0] - t[k0]), 0.5 * (shift[k0] + shift[k1]))
-    sb[k0] = s_mid
-    sa[k1] = s_mid
-    # free ends: continue the line of the link next to them
+    # links between abutting fragments of one surface, their shared ends and the free ends (compiled)
     has_next = np.zeros(n, bool)
     has_prev = np.zeros(n, bool)
-    has_next[k0] = True
-    has_prev[k1] = True
-    last = has_prev & ~has_next
-    first = has_next & ~has_prev
-    prev_slope = np.zeros(n)
-    next_slope = np.zeros(n)
-    prev_slope[k1] = slope
-    next_slope[k0] = slope
-    sb[last] = shift[last] + prev_slope[last] * (b[last] - t[last])
-    sa[first] = shift[first] - next_slope[first] * (t[first] - a[first])
+    c = np.ascontiguousarray
+    surface_links(order, c(frags.sample, np.int64), c(frags.obj, np.int64), c(surf, np.int64), c(t, np.float64),
+                  c(a, np.float64), c(b, np.float64), c(shift, np.float64), float(_tol(b)), sa, sb, has_next, has_prev)
     # A front and a back trace that end (or begin) at the same instant on one pixel sample meet at a
     # silhouette: the ray grazes the edge between them there, so both ends are one surface point and
     # have one shift; both get the mean of their two estimates.  Without it the back face's shifted
