@@ -47,7 +47,7 @@ def _lambda(a2, cos_n):
     return 0.5 * (np.sqrt(1.0 + a2 * t2) - 1.0)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def dielectric_setup(mu_in, base, curve_e, curve_s, fms, multiscatter, spec_f0, spec_w, w, mu, e, gain, diffuse):
     """Principled.__init__'s per-fragment part for a dielectric: mu = clip(mu_in), e = E(mu), the
     specular gain (n, 3) and the diffuse colour under the specular layer (n, 3); base (n, 3) or
@@ -82,7 +82,7 @@ def dielectric_setup(mu_in, base, curve_e, curve_s, fms, multiscatter, spec_f0, 
     return bad == 0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def dielectric_direct(cos_nl, cos_nh, cos_hv, mu, diffuse, gain, spec_f0, a2, glossy, eta2m1, f0_real, inv_f0, out):
     """Principled.direct for a dielectric (out (n, 3)); glossy: a2 above Cycles' mirror limit;
     eta2m1 = eta * eta - 1 and inv_f0 = 1 / (1 - f0_real) as numpy computes them (Python floats)."""
@@ -120,7 +120,7 @@ def dielectric_direct(cos_nl, cos_nh, cos_hv, mu, diffuse, gain, spec_f0, a2, gl
             out[r, c] = out[r, c] + gain[r, c] * (spec_f0[c] + (1.0 - spec_f0[c]) * s) * common
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def dielectric_ambient(mu, e, curve_es, gain, spec_f0, out):
     """Principled.ambient_parts' glossy part for a dielectric (out (n, 3))."""
     for r in prange(mu.shape[0]):

@@ -34,7 +34,7 @@ def box_filter(values: np.ndarray, camera, rows: int | None = None) -> np.ndarra
     return v.sum(axis=2) / s
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _bh(x, width):
     if abs(x) >= 0.5 * width:
         return 0.0

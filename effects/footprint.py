@@ -11,7 +11,7 @@ import numpy as np
 from ..tao._numba import njit, prange
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _footprint(face, i, w, cam_pos, faces, uvs, ortho, u0, v0, u1, v1, width, height, scale, out):
     """Per fragment: the screen -> UV Jacobian of its face posed at lerp(sample i, i + 1, w), in
     camera space (the camera map is affine, so posing there equals posing in the world and mapping),

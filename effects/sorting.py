@@ -24,7 +24,7 @@ def _lt(a, b):
     return a < b or (b != b and a == a)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _count_order(major, lo, span):
     """Counting sort of major - lo in [0, span): (order, starts), starts (span + 1,) the first
     position of each value in order; stable (equal values keep their input order)."""
@@ -43,7 +43,7 @@ def _count_order(major, lo, span):
     return order, starts
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def _sort_runs(order, minor, starts):
     """Sort each run order[starts[g]:starts[g + 1]] stably by minor[order[...]] (in place)."""
     for g in prange(starts.shape[0] - 1):
@@ -225,7 +225,7 @@ def surface_links(order, sample, obj, surf, t, a, b, shift, tol, sa, sb, has_nex
             sa[i] = shift[i] - next_slope[i] * (t[i] - a[i])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _share(order, sample, k):
     n = order.shape[0]
     n_strata = np.empty(n, np.int64)
@@ -253,7 +253,7 @@ def share_counts(sample: np.ndarray, time: np.ndarray, k: int):
     return _share(order, np.ascontiguousarray(sample, dtype=np.int64), int(k))
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def _srgb_rows(out, nc):
     for r in prange(out.shape[0]):
         for c in range(nc):

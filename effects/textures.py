@@ -132,7 +132,7 @@ def _texel_bilinear(flat, off, w, h, u, v, c):
     return a + fy * (b - a)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _trilinear(flat, offs, ws, hs, uv, duv, has_duv, out):
     """Per point: lod from the footprint (module doc), bilinear on levels floor(lod) and the next,
     mixed linearly; one compiled pass over the points."""

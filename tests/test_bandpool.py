@@ -247,7 +247,9 @@ def test_the_fragment_and_visibility_passes_release_the_gil():
 
     checked = []
     for name in ("motion_effects.tao.fragments", "motion_effects.tao.visibility", "motion_effects.effects.composite",
-                 "motion_effects.effects.shade_kernels", "motion_effects.effects.shadowrays"):
+                 "motion_effects.effects.shade_kernels", "motion_effects.effects.shadowrays",
+                 "motion_effects.effects.sorting", "motion_effects.effects.textures", "motion_effects.effects.bsdf_kernels",
+                 "motion_effects.effects.footprint", "motion_effects.effects.seedpairs", "motion_effects.effects.filter"):
         mod = importlib.import_module(name)
         for attr, f in vars(mod).items():
             if not isinstance(f, CPUDispatcher) or f.py_func.__module__ != name:
@@ -257,6 +259,7 @@ def test_the_fragment_and_visibility_passes_release_the_gil():
             checked.append(f"{name}.{attr}")
             assert f.targetoptions.get("nogil") is True, f"{name}.{attr} holds the GIL"
     assert "motion_effects.tao.fragments._fill" in checked and "motion_effects.tao.visibility._envelope" in checked
+    assert "motion_effects.effects.sorting._sort_runs" in checked and "motion_effects.effects.textures._trilinear" in checked
 
 
 def test_each_objects_fragments_read_lazily_give_the_copied_ones_image(monkeypatch):
