@@ -83,17 +83,24 @@ def lex_order(major: np.ndarray, minor: np.ndarray) -> np.ndarray:
         raise ValueError(f"lex_order: {n} major keys, {minor.shape[0]} minor keys")
     if n == 0:
         return np.zeros(0, np.int64)
-    lo, hi = int(major.min()), int(major.max())
-    span = hi - lo + 1
-    if span <= 4 * n + 1024:
-        order, starts = _count_order(major, lo, span)
-    else:
-        order = np.argsort(major, kind="stable").astype(np.int64)
-        s = major[order]
-        starts = np.concatenate([[0], np.flatnonzero(s[1:] != s[:-1]) + 1, [n]]).astype(np.int64)
+    order, starts = _major_runs(major)
     with serial_below(n):
         _sort_runs(order, minor, starts)
     return order
+
+
+def _major_runs(major: np.ndarray):
+    """(order, starts) of the stable order by the int64 keys `major` (at least one): a counting sort
+    when their range is within a few times their number (pixel sample numbers of a band), else
+    numpy's stable sort; starts (runs + 1,) the first position of each run of equal keys."""
+    n = major.shape[0]
+    lo, hi = int(major.min()), int(major.max())
+    span = hi - lo + 1
+    if span <= 4 * n + 1024:
+        return _count_order(major, lo, span)
+    order = np.argsort(major, kind="stable").astype(np.int64)
+    s = major[order]
+    return order, np.concatenate([[0], np.flatnonzero(s[1:] != s[:-1]) + 1, [n]]).astype(np.int64)
 
 
 @njit(cache=True, inline="always")
@@ -174,14 +181,7 @@ def surface_order(sample: np.ndarray, obj: np.ndarray, surf: np.ndarray, t: np.n
         raise ValueError(f"surface_order: keys of lengths {n}, {obj.shape[0]}, {surf.shape[0]}, {t.shape[0]}")
     if n == 0:
         return np.zeros(0, np.int64)
-    lo, hi = int(sample.min()), int(sample.max())
-    span = hi - lo + 1
-    if span <= 4 * n + 1024:
-        order, starts = _count_order(sample, lo, span)
-    else:
-        order = np.argsort(sample, kind="stable").astype(np.int64)
-        s = sample[order]
-        starts = np.concatenate([[0], np.flatnonzero(s[1:] != s[:-1]) + 1, [n]]).astype(np.int64)
+    order, starts = _major_runs(sample)
     with serial_below(n):
         _sort_surface_runs(order, obj, surf, t, starts)
     return order
