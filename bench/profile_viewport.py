@@ -11,7 +11,11 @@ wall seconds (the machine is shared).  --band-workers 1 renders one band at a ti
 (effects.render.BAND_WORKERS), so that cProfile sees the bands' Python instead of lock waits.
 
     .venv/bin/python bench/profile_viewport.py [--region 960 540] [--changes 2] [--scale 16] [--step 0]
-                                               [--top 30] [--no-profile] [--band-workers N]
+                                               [--top 30] [--no-profile] [--band-workers N] [--faults]
+
+--faults profiles minor page faults instead of seconds (cProfile's timer is the process's minor
+fault count: a function's "time" is the faults taken while it ran, all threads counted), to see
+which passes fault fresh memory in (docs/PERFORMANCE.md, 2026-12-24 19:10).
 """
 from __future__ import annotations
 
@@ -40,6 +44,8 @@ def main():
     ap.add_argument("--step", type=int, default=0, help="the step's index in the plan (0: the first, unshadowed)")
     ap.add_argument("--top", type=int, default=30)
     ap.add_argument("--no-profile", action="store_true", help="time every change, profile none")
+    ap.add_argument("--faults", action="store_true",
+                    help="profile minor page faults (all threads) instead of seconds")
     ap.add_argument("--band-workers", type=int, default=None,
                     help="effects.render.BAND_WORKERS (default: the renderer's own)")
     args = ap.parse_args()
@@ -92,7 +98,12 @@ def main():
     for k in range(args.changes):
         scene.frame_set(demo_scene.FRAME + 1 + k)
         last = k == args.changes - 1 and not args.no_profile
-        prof = cProfile.Profile() if last else None
+        if not last:
+            prof = None
+        elif args.faults:
+            prof = cProfile.Profile(timer=lambda: resource.getrusage(resource.RUSAGE_SELF).ru_minflt, timeunit=1.0)
+        else:
+            prof = cProfile.Profile()
         (rw, rc), (tw, tc), stats = step("frame", prof)
         stages = ", ".join(f"{s} {stats[s]:.3f}" for s in STAGES if s in stats)
         user, system, faults = stats["_rusage"]
