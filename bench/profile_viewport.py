@@ -12,10 +12,16 @@ wall seconds (the machine is shared).  --band-workers 1 renders one band at a ti
 
     .venv/bin/python bench/profile_viewport.py [--region 960 540] [--changes 2] [--scale 16] [--step 0]
                                                [--top 30] [--no-profile] [--band-workers N] [--faults]
+                                               [--budget MIB] [--bands] [--trim-min-free MIB]
+                                               [--texel-tolerance T]
 
 --faults profiles minor page faults instead of seconds (cProfile's timer is the process's minor
 fault count: a function's "time" is the faults taken while it ran, all threads counted), to see
-which passes fault fresh memory in (docs/PERFORMANCE.md, 2026-12-24 19:10).
+which passes fault fresh memory in (docs/PERFORMANCE.md, 2026-12-24 19:10).  --budget sets the
+scene's Memory Budget; --bands prints each band's rows, seconds and the renderer arrays it held at
+its peak (an overflowed band, planned again, is marked); --trim-min-free sets the free heap below
+which effects.limits.release_freed_memory skips its trim (a huge value: no trims); --texel-tolerance
+sets effects.adapt.TEXEL_TOLERANCE (adaptive fragments' texel travel).
 """
 from __future__ import annotations
 
@@ -48,15 +54,41 @@ def main():
                     help="profile minor page faults (all threads) instead of seconds")
     ap.add_argument("--band-workers", type=int, default=None,
                     help="effects.render.BAND_WORKERS (default: the renderer's own)")
+    ap.add_argument("--budget", type=int, default=None, help="the scene's Memory Budget, MiB")
+    ap.add_argument("--bands", action="store_true", help="print every band's rows, seconds and peak")
+    ap.add_argument("--trim-min-free", type=int, default=None,
+                    help="MiB of free heap below which the trim between bands is skipped")
+    ap.add_argument("--texel-tolerance", type=float, default=None, help="effects.adapt.TEXEL_TOLERANCE")
     args = ap.parse_args()
     import benchutil
     benchutil.load_package()
     import bpy
     import demo_scene
     from motion_effects.engine import view_render, viewport
+    import motion_effects.effects.render as render_module
     if args.band_workers is not None:
-        import motion_effects.effects.render as render_module
         render_module.BAND_WORKERS = max(1, args.band_workers)
+    if args.texel_tolerance is not None:
+        import motion_effects.effects.adapt as adapt_module
+        adapt_module.TEXEL_TOLERANCE = float(args.texel_tolerance)
+    if args.trim_min_free is not None:
+        from motion_effects.effects import limits
+        min_free = int(args.trim_min_free) << 20
+        render_module.release_freed_memory = lambda *a, **k: limits.release_freed_memory(min_free)
+    if args.bands:
+        band = render_module._band
+
+        def timed_band(o0, o1, *a, **k):
+            t = time.perf_counter()
+            try:
+                held = band(o0, o1, *a, **k)
+            except render_module._Overflow as err:
+                print(f"  band {o0}..{o1}: over its share after {time.perf_counter() - t:.2f} s "
+                      f"({err.held / 2**20:.0f} MiB), planned again", flush=True)
+                raise
+            print(f"  band {o0}..{o1}: {time.perf_counter() - t:.2f} s, peak {held.peak / 2**20:.0f} MiB", flush=True)
+            return held
+        render_module._band = timed_band
 
     print(f"machine: {benchutil.machine()}")
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="profile_viewport_"))
@@ -67,6 +99,8 @@ def main():
     cam = scene.camera
     vm, wm = cam.matrix_world.inverted(), cam.calc_matrix_camera(dgraph, x=w, y=h)
     st = scene.motion_effects
+    if args.budget is not None:
+        st.memory_budget = int(args.budget)
 
     def camera():
         return viewport.view_camera(vm, wm, w, h, samples=int(st.pixel_samples), seed=int(st.seed))
