@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import math
 
+import warnings
+
 import numpy as np
 
 from .api import get_effect
@@ -161,13 +163,78 @@ def check_tao_samples(obj_name: str, effects, windows, n_vertices: int, budget, 
 def _boxes(motion, camera) -> np.ndarray:
     """(N_t, 4) pixel box (x0, y0, x1, y1) of the object at each TAO sample, clipped to the image;
     a sample with a vertex at or behind the eye (perspective) gets the whole image."""
+    return _screen_motion(motion, camera)[0]
+
+
+def crossing_factors(motion, camera, cull_back: bool = False):
+    """(crossings, layers): per TAO interval (N_t - 1,) about how many trace segments a pixel sample
+    inside the object's screen box gets over the interval, per segment row_estimates counts (one per
+    box sample and interval), and the object's surface layers.  The kernel ends a segment where the
+    ray leaves a face, so a sample gets one segment per face edge that passes it, and one more, on
+    each layer of the surface.  The layers: the faces' summed screen area over their screen box's
+    area (a closed surface about 2 x its fill of the box; 1/8 to 64).  The edges passing: a line of
+    length d crosses on average over its directions (d / pi) x perimeter / area edges of a mesh of
+    faces (Cauchy-Crofton; each edge shared by two faces), and the faces of area A moving d pass
+    d x A of sample travel, spread here over the interval's box (the boxes of its two ends): per box
+    sample d x perimeter / (pi x box area), with d the median screen displacement of the vertices
+    over the interval (moving, turning or deforming), perimeter the faces' summed perimeters at the
+    middle TAO sample.  cull_back: the kernel culls the faces pointing away (a closed mesh,
+    tao.kernel.prepare_object): they are half its faces' screen area (a closed surface covers every
+    point it covers once facing each way), so half the layers and half the edges.  One sample, or no
+    visible faces: ones and one layer."""
+    n = motion.n_samples
+    if n < 2 or motion.faces.shape[0] == 0:
+        return np.ones(max(n - 1, 0)), 1.0
+    _, disp, raw = _screen_motion(motion, camera, displacement=True)
+    px = camera.project(camera.to_camera(motion.positions[n // 2]))
+    p = px[motion.faces]                                       # (F, k, 2)
+    q = np.roll(p, -1, axis=1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        area = 0.5 * np.abs(np.sum(p[..., 0] * q[..., 1] - q[..., 0] * p[..., 1], axis=1))
+        perim = np.sum(np.hypot(q[..., 0] - p[..., 0], q[..., 1] - p[..., 1]), axis=1)
+    ok = np.isfinite(area) & np.isfinite(perim)
+    total, edges = float(area[ok].sum()), float(perim[ok].sum())
+    if cull_back:
+        total, edges = 0.5 * total, 0.5 * edges
+    fin = np.all(np.isfinite(px), axis=1)
+    box_area = float(np.prod(px[fin].max(axis=0) - px[fin].min(axis=0))) if fin.any() else 0.0
+    if not (total > 0.0 and box_area > 0.0):
+        return np.ones(n - 1), 1.0
+    layers = min(max(total / box_area, 0.125), 64.0)
+    lo, hi = np.minimum(raw[:-1, :2], raw[1:, :2]), np.maximum(raw[:-1, 2:], raw[1:, 2:])
+    union = np.prod(np.maximum(hi - lo, 0.0), axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        passing = np.where(np.isfinite(disp) & (union > 0.0), disp * edges / (np.pi * union), 0.0)
+    return layers + passing, layers
+
+
+def _screen_motion(motion, camera, displacement: bool = False):
+    """(_boxes' boxes, per interval the median pixel displacement of the vertices, the boxes before
+    clipping to the image; both None unless displacement): one projection of every vertex at every
+    sample.  A vertex at or behind the eye has no displacement
+    (the median of those that have one; none: inf)."""
     W, H = float(camera.width), float(camera.height)
     out = np.empty((motion.n_samples, 4))
     pos = motion.positions
+    disp = np.empty(max(motion.n_samples - 1, 0)) if displacement else None
+    prev = None
     step = max(1, (1 << 22) // max(motion.n_vertices * 3, 1))      # bounded temporaries
     for s in range(0, motion.n_samples, step):
         cam = camera.to_camera(pos[s:s + step])
         px = camera.project(cam)
+        if displacement and px.shape[1]:
+            both = px if prev is None else np.concatenate([prev, px], axis=0)
+            with np.errstate(invalid="ignore", over="ignore"):
+                d = np.hypot(*(both[1:] - both[:-1]).transpose(2, 0, 1))
+            d = np.where(np.isfinite(d), d, np.nan)
+            with np.errstate(invalid="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)      # (all-NaN rows: inf below)
+                med = np.nanmedian(d, axis=1) if d.shape[0] else np.zeros(0)
+            start = s - (0 if prev is None else 1)
+            disp[start:start + med.shape[0]] = np.where(np.isfinite(med), med, np.inf)
+            prev = px[-1:]
+        elif displacement:
+            disp[:] = 0.0
         bad = ~np.all(np.isfinite(px), axis=(1, 2))
         if not camera.is_ortho:
             bad |= np.any(cam[..., 2] > -float(camera.clip_start), axis=1)
@@ -177,9 +244,10 @@ def _boxes(motion, camera) -> np.ndarray:
         box = np.concatenate([lo, hi], axis=1)
         box[bad] = (0.0, 0.0, W, H)
         out[s:s + step] = box
+    raw = out.copy() if displacement else None
     out[:, [0, 2]] = np.clip(out[:, [0, 2]], 0.0, W)
     out[:, [1, 3]] = np.clip(out[:, [1, 3]], 0.0, H)
-    return out
+    return out, disp, raw
 
 
 def _new_share(b: np.ndarray, touch: np.ndarray) -> np.ndarray:
@@ -230,7 +298,7 @@ def estimate_fragments(motion, camera, windows, dt: float, segments: bool = Fals
     return (total, n_seg) if segments else total
 
 
-def row_estimates(motion, camera, windows, dt: float, regions=None, lean: bool = False, mask=None):
+def row_estimates(motion, camera, windows, dt: float, regions=None, lean: bool = False, mask=None, crossings=None):
     """(fragments, segments): (H,) float arrays, about how many of each the object makes in each
     pixel row, the per-row form of estimate_fragments (the same per-interval screen boxes and time
     bins, a box spreading its width x samples over each row it reaches).  regions: the object's
@@ -258,10 +326,11 @@ def row_estimates(motion, camera, windows, dt: float, regions=None, lean: bool =
         b = np.concatenate([np.minimum(boxes[:-1, :2], boxes[1:, :2]), np.maximum(boxes[:-1, 2:], boxes[1:, 2:])],
                            axis=1)
         t_lo, t_hi = t[:-1], t[1:]
+    cross = None if crossings is None or t_lo is None else np.asarray(crossings, dtype=np.float64)
     if mask is not None and t_lo is not None:
         regions = []
         tf, ns = _window_counts(b, t_lo, t_hi, merged, dt, lean)
-        _mask_rows(frags, segs, b, tf, ns, mask, W, H, spp)
+        _mask_rows(frags, segs, b, tf, ns if cross is None else ns * cross, mask, W, H, spp)
     for w_r, rects in regions:
         tf = np.zeros(b.shape[0])
         ns = np.zeros(b.shape[0])
@@ -291,8 +360,9 @@ def row_estimates(motion, camera, windows, dt: float, regions=None, lean: bool =
         wv = width[i, j]
         np.add.at(frags, lo_row, wv * tf[used][i])
         np.add.at(frags, hi_row, -wv * tf[used][i])
-        np.add.at(segs, lo_row, wv * ns[used][i])
-        np.add.at(segs, hi_row, -wv * ns[used][i])
+        nsw = ns[used] if cross is None else ns[used] * cross[used]
+        np.add.at(segs, lo_row, wv * nsw[i])
+        np.add.at(segs, hi_row, -wv * nsw[i])
     return np.cumsum(frags)[:H], np.cumsum(segs)[:H]
 
 

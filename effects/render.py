@@ -53,7 +53,7 @@ from .filter import filter_planes, filter_reach, splat_bytes
 from .instant import InstantScene
 from .limits import (EMITTED_BYTES, FRAGMENT_BYTES, SEGMENT_BYTES, STROBE_PAIR_BYTES, LimitError, band_sample_bytes,
                      release_freed_memory,
-                     check_object, check_windows, pairs_per_fragment, row_estimates)
+                     check_object, check_windows, crossing_factors, pairs_per_fragment, row_estimates)
 from .passes import COMBINED, DEPTH, list_passes
 from .scripted import ScriptError
 from .scene import SceneSnapshot
@@ -70,6 +70,10 @@ NO_DEPTH = 1.0e10   # Blender's depth for pixels where nothing was hit
 # bounds the fragments (~180 bytes each, about 1.2 per segment) and the programs' temporaries to a
 # few hundred MB instead of all of a frame's at once (15.8 M fragments, 2.8 GB, on the bench ball).
 CHUNK_SEGMENTS = 1_000_000
+# With several band workers a band's estimated work (segments and fragments of its rows) is at most
+# 1 / (BALANCE_BANDS x workers) of the frame's, so that where the work gathers (a fast object's
+# strip) it is shared between the workers, and the last band alone is short
+BALANCE_BANDS = 3
 # The traced objects' candidate boxes, made once per frame for every band (tao.kernel.prepare_object
 # .share: 16 bytes per TVE, about 35 MB for the 37k-triangle wave over 59 intervals), at most this
 # and a sixteenth of the memory budget; an object whose boxes would take more makes them band by band.
@@ -287,10 +291,13 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     # what each traced object's effects read: the pieces none reads make no fragments
     readers = {ref: _piece_readers([t for t in traced if t[3] == ref], frame, dt, camera, seed_cache)
                for ref in windows}
+    # (segments: per face passing a sample, effects.limits.crossing_factors)
     for k, (i, o, effs, ref) in enumerate(traced):
         f, s_ = row_estimates(o.motion, camera, windows[ref][i], dt, regions=plans.get(ref, {}).get(i),
-                              lean=lean[ref][i], mask=masks.get(k))
-        row_f += f
+                              lean=lean[ref][i], mask=masks.get(k),
+                              crossings=crossing_factors(o.motion, camera, cull_back=bool(prepared[k].cull))[0])
+        # every segment some effect reads makes one fragment at least (a short one, in one time bin)
+        row_f += np.maximum(f, s_)
         row_s += s_
         row_p += f * pairs_per_fragment(effs, dt)
     # two bands at once in threads where that pays (_band_workers), each under its share of the
@@ -299,7 +306,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     band_budget = budget if budget is None or workers == 1 else out_bytes + max(budget - out_bytes, 0) // workers
     planner = _BandPlanner(row_f, row_s, row_p, W * camera.samples, band_sample_bytes(len(plane_names), reach), reach,
                            frag_chunk, out_bytes, band_budget, 0 if on_band is None else row_out,
-                           max_rows=H if workers == 1 else max(1, -(-H // (2 * workers))))
+                           max_rows=H if workers == 1 else max(1, -(-H // (2 * workers))),
+                           max_share=None if workers == 1 else 1.0 / (BALANCE_BANDS * workers))
 
     failed: dict = {}     # scene index of a traced object whose effects failed -> the warning given
     while True:
@@ -525,7 +533,9 @@ class _BandPlanner:
     1.25 times the largest ratio so far of what a band held to the estimate of what is counted in
     it (all but the strobe temporaries; starting at FIRST_SCALE), so estimates that count too much (box areas,
     segments not merged across TAO samples) give larger bands after the first, and a band that held
-    more than the budget (the renderer splits it) gives smaller ones.  Unbounded budget: one band."""
+    more than the budget (the renderer splits it) gives smaller ones.  Unbounded budget: one band.
+    max_rows caps a band's rows, max_share its estimated work (segments and fragments) as a share of
+    the frame's (several band workers: the work shared to the end)."""
 
     EMIT_SHARE = 0.1
     # the scale before any band was observed: the estimates counted 0.5 to 0.8 of what bands of the
@@ -534,7 +544,7 @@ class _BandPlanner:
     FIRST_SCALE = 1.5
 
     def __init__(self, row_f, row_s, row_p, samples_per_row, sample_bytes, reach, chunk, base, budget, row_out=0,
-                 max_rows=None):
+                 max_rows=None, max_share=None):
         self.cf = np.concatenate([[0.0], np.cumsum(row_f)])
         self.cs = np.concatenate([[0.0], np.cumsum(row_s)])
         self.cp = np.concatenate([[0.0], np.cumsum(row_p)])
@@ -548,6 +558,8 @@ class _BandPlanner:
         self.ratio = 0.0
         self.row_out = int(row_out)     # output bytes per row held by the band itself (on_band)
         self.max_rows = self.H if max_rows is None else max(1, int(max_rows))   # rows per band at most
+        # the estimated work of a band (its rows' segments and fragments) at most, a share of all
+        self.max_work = None if max_share is None else float(max_share) * float(self.cf[-1] + self.cs[-1])
 
     def _var(self, o0, o1, counted_only=False):
         """Estimated bytes (unscaled, without the base) of the bands [o0, o1) (arrays of o1)."""
@@ -566,6 +578,9 @@ class _BandPlanner:
         """The end of the band that starts at row o0 (under `budget`, default the planner's)."""
         budget = self.budget if budget is None else budget
         last = min(self.H, o0 + self.max_rows)
+        if self.max_work is not None and self.max_work > 0.0:
+            work = (self.cf[o0 + 1:last + 1] + self.cs[o0 + 1:last + 1]) - (self.cf[o0] + self.cs[o0])
+            last = o0 + max(1, int(np.searchsorted(work, self.max_work, side="right")))
         if budget is None:
             return last
         o1 = np.arange(o0 + 1, last + 1)
@@ -718,24 +733,31 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
             _cancelled(should_cancel)
             t0 = _time.perf_counter()
             a, b, sel = queue.pop(0)
-            # a band of several rows that does not fit is split (_Overflow); in one of one row the
-            # fragments get what is left of the budget (a quarter of it at least), and a range of
-            # pixel samples whose fragments need more is halved (built-in programs work per sample)
-            max_bytes = None if budget is None else \
-                max(budget - held.now, 0) if split else max(budget - held.now, budget // 4)
+            # a range of pixel samples whose fragments need more than the budget leaves is split into
+            # ranges that fit by the exact count (built-in programs work per sample), while a quarter
+            # of the budget at least is left; else a band of several rows is split (_Overflow: its
+            # rows are planned again, traced again), and in one of one row the fragments get a
+            # quarter of the budget at least.  In a band of several rows the fragments get half of
+            # what is left: the effects' temporaries and what they emit take about as much again
+            room = None if budget is None else budget - held.now
+            max_bytes = None if budget is None else max(room, 0) // 2 if split else max(room, budget // 4)
             try:
                 frags = make_fragments(segments, motions, cam_rows, dt, windows=windows[ref], rows=sel,
                                        attributes=attributes, max_bytes=max_bytes, spans=spans, adapt=ref_adapt,
                                        grid=grid, keep=(readers or {}).get(ref))
             except FragmentBudgetError as err:
+                parts_ = None
+                if frag_chunk is not None and b - a > 1 and room >= budget // 4:
+                    idx = np.arange(len(segments)) if sel is None else sel
+                    parts_ = _split_range(segments.sample, idx, a, b, err.nbytes, max_bytes)
+                    del idx
+                if parts_ is not None and len(parts_) > 1:
+                    queue[:0] = parts_
+                    counts["n_chunks"] += len(parts_) - 1
+                    continue
+                del parts_
                 if split:
                     raise _Overflow(held.now + err.nbytes) from None
-                if frag_chunk is not None and b - a > 1:
-                    idx = np.arange(len(segments)) if sel is None else sel
-                    low = segments.sample[idx] < (a + b) // 2
-                    queue[:0] = [(a, (a + b) // 2, idx[low]), ((a + b) // 2, b, idx[~low])]
-                    counts["n_chunks"] += 1
-                    continue
                 names = ", ".join(f"'{o.name}'" for _, o, _, _ in group)
                 raise RenderError(f"objects {names}: their effects' windows in time bins of Trace Spacing "
                                   f"{dt:g} frames make {err.n_fragments:,} fragments ({err.nbytes >> 20:,} MiB) in "
@@ -1262,6 +1284,21 @@ def _sample_local(effects) -> bool:
         if inst.type_id not in BUILTIN_TYPE_IDS:
             return False
     return True
+
+
+def _split_range(sample: np.ndarray, idx: np.ndarray, a: int, b: int, need: int, room: int) -> list:
+    """The range [a, b) of pixel samples whose segments idx make fragments of `need` bytes, where
+    `room` bytes are left, as queue entries (c, d, the segments of c..d-1) of ranges at least two,
+    each about 0.8 room of fragments (by their share of the segments), ranges without segments
+    left out; one range when its segments cannot be parted (all in one pixel sample)."""
+    k = min(max(2, -(-int(need) // max(int(0.8 * room), 1))), b - a)
+    s = sample[idx]
+    out = []
+    for c, d in _sample_chunks(s, a, b, -(-idx.shape[0] // k)):
+        sel = idx[(s >= c) & (s < d)]
+        if sel.shape[0]:
+            out.append((c, d, sel))
+    return out
 
 
 def _sample_chunks(sample: np.ndarray, p0: int, p1: int, budget: int | None) -> list:

@@ -345,3 +345,99 @@ def test_row_estimates_add_up_to_the_frame_estimate():
     lean = estimate_fragments(obj.motion, sc.camera, w, sc.settings.dt, lean=True)
     l_row, ls_row = row_estimates(obj.motion, sc.camera, w, sc.settings.dt, lean=True)
     assert 0 < lean < 0.25 * frags and lean <= l_row.sum() <= 1.3 * lean and np.array_equal(ls_row, s_row)
+
+
+def _moving_grid(n, side, step, samples=3, depth=-5.0):
+    """An n x n grid of squares (two triangles each) `side` pixels wide under an identity ortho
+    camera of one pixel per unit, moving `step` pixels along x per TAO sample."""
+    g = np.linspace(0.0, side, n + 1)
+    xs, ys = np.meshgrid(g, g, indexing="ij")
+    verts = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, depth)], axis=1)
+    faces = []
+    for i in range(n):
+        for j in range(n):
+            a, b, c, d = i * (n + 1) + j, (i + 1) * (n + 1) + j, (i + 1) * (n + 1) + j + 1, i * (n + 1) + j + 1
+            faces += [(a, b, c), (a, c, d)]
+    times = np.arange(samples, dtype=np.float64)
+    pos = np.stack([verts + [step * k + 4.0, 6.0, 0.0] for k in range(samples)])
+    return MotionData("Grid", np.array(faces), times, pos)
+
+
+def test_crossing_factors_of_a_moving_square_are_exact():
+    from motion_effects.effects.limits import crossing_factors
+    cam = Camera(np.eye(4), 64, 32, (0.0, 0.0, 64.0, 32.0), projection="ORTHO")
+    # one 4 px square of two triangles moving 3 px per sample: one layer (its faces fill its box),
+    # perimeters 2 x (4 + 4 + 4 sqrt 2) px, the box of an interval 7 x 4 px
+    cross, layers = crossing_factors(_moving_grid(1, 4.0, 3.0), cam)
+    assert layers == 1.0
+    np.testing.assert_allclose(cross, 1.0 + 3.0 * (16.0 + 8.0 * np.sqrt(2.0)) / (np.pi * 28.0), rtol=1e-12)
+    # still: one segment per interval; a static object: no intervals
+    cross, _ = crossing_factors(_moving_grid(1, 4.0, 0.0), cam)
+    np.testing.assert_array_equal(cross, [1.0, 1.0])
+    cross, layers = crossing_factors(_moving_grid(1, 4.0, 3.0, samples=1), cam)
+    assert cross.shape == (0,) and layers == 1.0
+
+
+def test_row_estimates_with_crossings_follow_the_kernels_segments():
+    # a fine grid moving many faces per interval: the kernel ends a segment at every face edge
+    from motion_effects.effects.limits import crossing_factors, row_estimates
+    cam = Camera(np.eye(4), 64, 32, (0.0, 0.0, 64.0, 32.0), projection="ORTHO")
+    motion = _moving_grid(8, 16.0, 12.0)
+    window = [(0.0, 2.0)]
+    seg = trace_object(motion, cam, obj_index=0, windows=window, end_attributes=False)
+    cross, _ = crossing_factors(motion, cam)
+    _, s_plain = row_estimates(motion, cam, window, 0.25)
+    _, s_cross = row_estimates(motion, cam, window, 0.25, crossings=cross)
+    actual = np.bincount(seg.sample // cam.width, minlength=cam.height)
+    print("segments", len(seg), "estimated", s_plain.sum(), "with crossings", s_cross.sum())
+    # one per box sample and interval counts a few of them; per face passing, about all (the boxes
+    # of both ends of an interval hold more samples than the faces sweep)
+    assert s_plain.sum() < 0.3 * len(seg)
+    assert len(seg) <= s_cross.sum() <= 1.5 * len(seg)
+    rows = actual > 0
+    assert np.all(s_cross[rows] >= 0.5 * actual[rows])
+
+
+def test_split_range_parts_a_range_of_samples_by_its_segments():
+    from motion_effects.effects.render import _split_range
+    sample = np.array([5, 5, 6, 7, 7, 7, 8, 9, 9, 9])
+    idx = np.arange(10)[::-1].copy()
+    parts = _split_range(sample, idx, 5, 10, need=300, room=100)
+    # 300 bytes where 100 are left: four parts of 2.5 segments wanted; whole pixel samples give
+    # samples 5-6 (3 segments), 7 (3) and 8-9 (4)
+    assert [(c, d) for c, d, _ in parts] == [(5, 7), (7, 8), (8, 10)]
+    got = np.sort(np.concatenate([p[2] for p in parts]))
+    np.testing.assert_array_equal(got, np.arange(10))
+    for c, d, sel in parts:
+        assert np.all((sample[sel] >= c) & (sample[sel] < d))
+    # all of it in one pixel sample: it cannot be parted
+    assert len(_split_range(np.full(4, 3), np.arange(4), 3, 5, need=300, room=100)) == 1
+
+
+def test_a_band_whose_fragments_outgrow_it_splits_its_samples_not_its_rows(monkeypatch):
+    # estimates that count far too little (scaled to a fifth, never corrected) give bands too large:
+    # their fragments are made in more ranges of pixel samples instead of tracing the band again,
+    # and the image is the untiled one
+    import motion_effects.effects.render as render_module
+    sc = _ball_scene()
+    ref, one = _render(sc, UNBOUNDED)
+    monkeypatch.setattr(render_module._BandPlanner, "FIRST_SCALE", 0.2)
+    monkeypatch.setattr(render_module._BandPlanner, "observe", lambda self, o0, o1, held: None)
+    calls = {"split": 0, "bands": 0}
+    split, band = render_module._split_range, render_module._band
+
+    def counted_split(*a, **k):
+        calls["split"] += 1
+        return split(*a, **k)
+
+    def counted_band(*a, **k):
+        calls["bands"] += 1
+        return band(*a, **k)
+    monkeypatch.setattr(render_module, "_split_range", counted_split)
+    monkeypatch.setattr(render_module, "_band", counted_band)
+    budget = one["peak_bytes"] // 3
+    got, many = _render(sc, budget)
+    print("bands", many["bands"], "calls", calls, "peak", many["peak_bytes"], "budget", budget)
+    assert calls["split"] >= 1
+    assert many["peak_bytes"] <= budget
+    _assert_bit_identical(ref, got)
