@@ -13,7 +13,7 @@ wall seconds (the machine is shared).  --band-workers 1 renders one band at a ti
     .venv/bin/python bench/profile_viewport.py [--region 960 540] [--changes 2] [--scale 16] [--step 0]
                                                [--top 30] [--no-profile] [--band-workers N] [--faults]
                                                [--budget MIB] [--bands] [--trim-min-free MIB]
-                                               [--texel-tolerance T]
+                                               [--texel-tolerance T] [--alternate-trim MIB]
 
 --faults profiles minor page faults instead of seconds (cProfile's timer is the process's minor
 fault count: a function's "time" is the faults taken while it ran, all threads counted), to see
@@ -21,7 +21,9 @@ which passes fault fresh memory in (docs/PERFORMANCE.md, 2026-12-24 19:10).  --b
 scene's Memory Budget; --bands prints each band's rows, seconds and the renderer arrays it held at
 its peak (an overflowed band, planned again, is marked); --trim-min-free sets the free heap below
 which effects.limits.release_freed_memory skips its trim (a huge value: no trims); --texel-tolerance
-sets effects.adapt.TEXEL_TOLERANCE (adaptive fragments' texel travel).
+sets effects.adapt.TEXEL_TOLERANCE (adaptive fragments' texel travel); --alternate-trim renders
+every second change with that --trim-min-free instead, in the same process (the machine's noise
+shared), and prints the medians per setting.
 """
 from __future__ import annotations
 
@@ -59,6 +61,8 @@ def main():
     ap.add_argument("--trim-min-free", type=int, default=None,
                     help="MiB of free heap below which the trim between bands is skipped")
     ap.add_argument("--texel-tolerance", type=float, default=None, help="effects.adapt.TEXEL_TOLERANCE")
+    ap.add_argument("--alternate-trim", type=int, default=None,
+                    help="every second change with this --trim-min-free (MiB); medians per setting")
     args = ap.parse_args()
     import benchutil
     benchutil.load_package()
@@ -71,10 +75,11 @@ def main():
     if args.texel_tolerance is not None:
         import motion_effects.effects.adapt as adapt_module
         adapt_module.TEXEL_TOLERANCE = float(args.texel_tolerance)
-    if args.trim_min_free is not None:
-        from motion_effects.effects import limits
-        min_free = int(args.trim_min_free) << 20
-        render_module.release_freed_memory = lambda *a, **k: limits.release_freed_memory(min_free)
+    from motion_effects.effects import limits
+    trim = {"min_free": limits.TRIM_MIN_FREE if args.trim_min_free is None else int(args.trim_min_free) << 20}
+    if args.trim_min_free is not None or args.alternate_trim is not None:
+        render_module.release_freed_memory = lambda *a, **k: limits.release_freed_memory(trim["min_free"])
+    trim_settings = [trim["min_free"]] if args.alternate_trim is None else [trim["min_free"], args.alternate_trim << 20]
     if args.bands:
         band = render_module._band
 
@@ -130,6 +135,7 @@ def main():
     print(f"warm-up (loads the kernels): read {rw:.2f} s, 1/{args.scale} render {tw:.2f} s")
     timed = []
     for k in range(args.changes):
+        trim["min_free"] = trim_settings[k % len(trim_settings)]
         scene.frame_set(demo_scene.FRAME + 1 + k)
         last = k == args.changes - 1 and not args.no_profile
         if not last:
@@ -141,11 +147,12 @@ def main():
         (rw, rc), (tw, tc), stats = step("frame", prof)
         stages = ", ".join(f"{s} {stats[s]:.3f}" for s in STAGES if s in stats)
         user, system, faults = stats["_rusage"]
-        print(f"frame {demo_scene.FRAME + 1 + k}: read {rw:.3f} s (cpu {rc:.3f}), 1/{args.scale} render "
+        trim_note = "" if args.alternate_trim is None else f" [trim min free {trim['min_free'] >> 20} MiB]"
+        print(f"frame {demo_scene.FRAME + 1 + k}{trim_note}: read {rw:.3f} s (cpu {rc:.3f}), 1/{args.scale} render "
               f"{tw:.3f} s (cpu {tc:.3f}: user {user:.2f}, system {system:.2f}, {faults} minor page faults); "
               f"stages: {stages}")
         if not last:
-            timed.append((tw, tc))
+            timed.append((tw, tc, faults, trim["min_free"]))
         if last:
             out = io.StringIO()
             pstats.Stats(prof, stream=out).sort_stats("cumulative").print_stats(args.top)
@@ -158,8 +165,14 @@ def main():
             print(out.getvalue())
     if timed:
         import statistics
-        print(f"median of {len(timed)} unprofiled changes: 1/{args.scale} render "
-              f"{statistics.median(t for t, _ in timed):.3f} s, process CPU {statistics.median(c for _, c in timed):.3f} s")
+        for setting in trim_settings:
+            mine = [x for x in timed if x[3] == setting]
+            if not mine:
+                continue
+            note = "" if args.alternate_trim is None else f" with trim min free {setting >> 20} MiB"
+            print(f"median of {len(mine)} unprofiled changes{note}: 1/{args.scale} render "
+                  f"{statistics.median(x[0] for x in mine):.3f} s, process CPU "
+                  f"{statistics.median(x[1] for x in mine):.3f} s, {statistics.median(x[2] for x in mine):.0f} faults")
     print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0:.0f} MiB")
     print(f"after: {benchutil.machine()}")
 

@@ -52,7 +52,7 @@ from .composite import Compositor, EmittedSet, over_background, rgba
 from .filter import filter_planes, filter_reach, splat_bytes
 from .instant import InstantScene
 from .limits import (EMITTED_BYTES, FRAGMENT_BYTES, SEGMENT_BYTES, STROBE_PAIR_BYTES, LimitError, band_sample_bytes,
-                     release_freed_memory,
+                     TRIM_MIN_FREE, release_freed_memory,
                      check_object, check_windows, crossing_factors, pairs_per_fragment, row_estimates)
 from .passes import COMBINED, DEPTH, list_passes
 from .scripted import ScriptError
@@ -152,7 +152,7 @@ def _check_scene(scene: SceneSnapshot, warnings: list) -> SceneSnapshot:
 
 def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict | None = None,
            layer_holdout: bool | None = None, dtype=np.float32, chunk_segments: int | None = None,
-           need_driven: bool = True, on_band=None, reuse: dict | None = None) -> dict | None:
+           need_driven: bool = True, on_band=None, reuse: dict | None = None, keep_free: int = 0) -> dict | None:
     """Render one frame of `scene` into {pass name: float32 (H, W, C)} for every pass in list_passes().
 
     progress(fraction, message) is called with the overall fraction done and the stage; should_cancel() is polled between
@@ -187,8 +187,13 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     the camera's resolution and pixel samples and the shadow samples may differ, as in the viewport's
     coarse-to-fine steps or a preview before a final render): the images read for textures and the
     shadow occluder scenes are kept in it and used again (the same image; the shadow counts and
-    seconds in stats are this render's own)."""
+    seconds in stats are this render's own).
+    keep_free: bytes of freed memory the C allocator may keep between bands (the trims of
+    effects.limits.release_freed_memory skip a heap holding less free; at least TRIM_MIN_FREE).
+    The viewport, rendering step after step and frame after frame, keeps up to its memory budget:
+    the next band reuses those pages instead of faulting fresh ones in (docs/PERFORMANCE.md)."""
     t_start = _time.perf_counter()
+    min_free = max(int(keep_free), TRIM_MIN_FREE)
     source_objects = scene.objects
     stats = {} if stats is None else stats
     clock = _Clock(stats)
@@ -351,12 +356,13 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                              out_bytes if on_band is None else out_bytes + (o1 - o0) * row_out,
                              budget if whole else band_budget, band_clock,
                              band_counts, band_k, seed_cache, pool.cancelled, failed, pool.progress, n_band,
-                             shadows=shadows, adapt=adapt, readers=readers, grids=grids, masks=masks)
+                             shadows=shadows, adapt=adapt, readers=readers, grids=grids, masks=masks,
+                             min_free=min_free)
             except _Overflow as err:
                 # a new one, without the traceback that holds the band's frame and so its arrays
                 return _Overflow(err.held), None, None, None, band_clock, t_0, _time.perf_counter()
             # what the band freed goes back to the system before the next one allocates
-            release_freed_memory()
+            release_freed_memory(min_free)
             return held, band_out, band_counts, band_k, band_clock, t_0, _time.perf_counter()
 
         try:
@@ -402,7 +408,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                     _cancelled(should_cancel)
                     on_band(o0, o1, band_out)
                 del band_out
-                release_freed_memory()      # the band's rows, handed over, and the writer's copies
+                release_freed_memory(min_free)      # the band's rows, handed over, and the writer's copies
                 planner.observe(o0, o1, held.peak)
                 if budget is not None and held.peak > budget and not any(
                         w.startswith("render: ") and " of renderer arrays, more than" in w for w in warnings):
@@ -599,10 +605,11 @@ class _BandPlanner:
 def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared, attributes, frag_chunk, inst_scene,
           instant_all, world, frame, dt, textures, warnings, layer_index, layer_names, layer_holdout, settings,
           out, out_bytes, budget, clock, counts, kstats, seed_cache, should_cancel, failed, report, band_no,
-          shadows=None, adapt=None, readers=None, grids=None, masks=None):
+          shadows=None, adapt=None, readers=None, grids=None, masks=None, min_free=TRIM_MIN_FREE):
     """Render the output pixel rows o0 <= row < o1 into `out`, from the sample rows s0..s1 (reach rows
     more on either side, for the pixel filter): trace, fragments, effects, instant render,
-    compositing, depth and filter.  Counts into `counts` and `kstats`, seconds into clock.  Returns
+    compositing, depth and filter (min_free: render's trims).  Counts into `counts` and `kstats`,
+    seconds into clock.  Returns
     the _Held of the band; raises _Overflow when a band of more than one row holds more than the
     budget (before anything is written)."""
     world_light = settings.world if getattr(settings, "world", None) is not None else world   # for SHADE
@@ -795,7 +802,7 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
         parts = [parts[k] for k in keep]
         shifted_parts = [shifted_parts[k] for k in keep]
     progress(0.85, "instant render")
-    release_freed_memory()      # the fragments' and effects' temporaries, before compositing allocates
+    release_freed_memory(min_free)      # the fragments' and effects' temporaries, before compositing allocates
 
     # -- instant render of objects without effects -------------------------------------------
     _cancelled(should_cancel)

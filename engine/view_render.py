@@ -35,6 +35,11 @@ from .sampling import SampleCache
 _READING = [False]          # a viewport read is moving the frame: its depsgraph updates are ours
 _STATES = weakref.WeakSet()  # live ViewStates (the poll timer tags redraws for them)
 POLL_SECONDS = 0.05
+# freed memory the viewport's renders keep between bands (effects.render.render keep_free): twice
+# the Memory Budget, this with an unbounded one (bytes).  On the demo's full 1-spp step (two band
+# workers) 768 MiB still trimmed in most frames: the bands' temporaries beside the arrays the budget
+# counts, in three heaps (docs/PERFORMANCE.md)
+VIEW_KEEP_FREE = 1536 << 20
 LAST_VIEW_STATS = {}        # the last viewport read: what bench/bench_viewport.py prints
 
 
@@ -210,7 +215,10 @@ class ViewportSource:
             if self.textures is None:
                 self.textures = TextureCache()
             self._reuse = (snapshot.objects, {"textures": self.textures})
-        layers = render(snapshot, should_cancel=should_cancel, stats=stats, reuse=self._reuse[1])
+        # (the memory a step's bands free kept for the next band and step, up to twice the budget)
+        budget = getattr(snapshot.settings, "memory_budget", None)
+        layers = render(snapshot, should_cancel=should_cancel, stats=stats, reuse=self._reuse[1],
+                        keep_free=VIEW_KEEP_FREE if budget is None else 2 * int(budget))
         self.render_warnings = list(stats.get("warnings", []))
         self.last_stats = stats
         return layers["Combined"]

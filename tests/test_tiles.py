@@ -441,3 +441,25 @@ def test_a_band_whose_fragments_outgrow_it_splits_its_samples_not_its_rows(monke
     assert calls["split"] >= 1
     assert many["peak_bytes"] <= budget
     _assert_bit_identical(ref, got)
+
+
+def test_keep_free_is_the_trims_least_free_heap(monkeypatch):
+    # every trim between bands skips a heap holding less free than keep_free (at least the default)
+    import motion_effects.effects.render as render_module
+    from motion_effects.effects.limits import TRIM_MIN_FREE
+    asked = []
+    monkeypatch.setattr(render_module, "release_freed_memory", lambda min_free=TRIM_MIN_FREE: asked.append(min_free))
+    sc = _ball_scene()
+    ref, one = _render(sc, UNBOUNDED)
+    budget = one["peak_bytes"] // 3
+    asked.clear()
+    _, many = _render(sc, budget)
+    assert many["bands"] >= 3 and len(asked) >= 2 * many["bands"] and set(asked) == {TRIM_MIN_FREE}
+    asked.clear()
+    sc.settings.memory_budget = budget
+    got = render(sc, stats={}, dtype=np.float64, keep_free=5 << 30)
+    assert len(asked) >= 2 * many["bands"] and set(asked) == {5 << 30}
+    _assert_bit_identical(ref, got)
+    asked.clear()
+    render(sc, stats={}, dtype=np.float64, keep_free=1)
+    assert set(asked) == {TRIM_MIN_FREE}

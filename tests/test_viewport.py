@@ -664,3 +664,21 @@ def test_freeing_an_engine_whose_blender_data_is_gone_says_nothing():
     state = types.SimpleNamespace(close=lambda: closed.append(True))
     view_render.free(types.SimpleNamespace(_motion_view=state))
     assert closed == [True]
+
+
+def test_the_viewport_keeps_twice_its_budget_of_freed_memory(empty_scene, monkeypatch):
+    # rendering step after step, the viewport's bands reuse freed pages instead of faulting fresh ones
+    import motion_effects.effects.render as render_module
+    _square_scene(empty_scene)
+    empty_scene.motion_effects.memory_budget = 300
+    asked = []
+    real = render_module.render
+
+    def spy(*a, **k):
+        asked.append(k.get("keep_free"))
+        return real(*a, **k)
+    monkeypatch.setattr(render_module, "render", spy)
+    src = view_render.ViewportSource(empty_scene.name, bpy.context.view_layer.name,
+                                     lambda: None)
+    src.render(src.snapshot("update"), lambda: False)
+    assert asked == [2 * (300 << 20)]
