@@ -14,6 +14,7 @@ wall seconds (the machine is shared).  --band-workers 1 renders one band at a ti
                                                [--top 30] [--no-profile] [--band-workers N] [--faults]
                                                [--budget MIB] [--bands] [--trim-min-free MIB]
                                                [--texel-tolerance T] [--alternate-trim MIB]
+                                               [--alternate-render NAME=VALUE]
 
 --faults profiles minor page faults instead of seconds (cProfile's timer is the process's minor
 fault count: a function's "time" is the faults taken while it ran, all threads counted), to see
@@ -23,7 +24,8 @@ its peak (an overflowed band, planned again, is marked); --trim-min-free sets th
 which effects.limits.release_freed_memory skips its trim (a huge value: no trims); --texel-tolerance
 sets effects.adapt.TEXEL_TOLERANCE (adaptive fragments' texel travel); --alternate-trim renders
 every second change with that --trim-min-free instead, in the same process (the machine's noise
-shared), and prints the medians per setting.
+shared), and prints the medians per setting; --alternate-render does so with a module constant of
+effects/render.py (BALANCE_BANDS=3, PARALLEL_MIN_SAMPLES=20000).
 """
 from __future__ import annotations
 
@@ -63,6 +65,9 @@ def main():
     ap.add_argument("--texel-tolerance", type=float, default=None, help="effects.adapt.TEXEL_TOLERANCE")
     ap.add_argument("--alternate-trim", type=int, default=None,
                     help="every second change with this --trim-min-free (MiB); medians per setting")
+    ap.add_argument("--alternate-render", default=None, metavar="NAME=VALUE",
+                    help="every second change with effects.render's module constant NAME set to VALUE "
+                         "(a number); medians per setting")
     args = ap.parse_args()
     import benchutil
     benchutil.load_package()
@@ -80,6 +85,14 @@ def main():
     if args.trim_min_free is not None or args.alternate_trim is not None:
         render_module.release_freed_memory = lambda *a, **k: limits.release_freed_memory(trim["min_free"])
     trim_settings = [trim["min_free"]] if args.alternate_trim is None else [trim["min_free"], args.alternate_trim << 20]
+    render_settings = [None]
+    if args.alternate_render is not None:
+        name, value = args.alternate_render.split("=", 1)
+        if not hasattr(render_module, name):
+            ap.error(f"effects.render has no {name}")
+        kind = type(getattr(render_module, name))
+        render_settings = [(name, getattr(render_module, name)), (name, kind(float(value)))]
+        trim_settings = [trim["min_free"]]
     if args.bands:
         band = render_module._band
 
@@ -136,6 +149,9 @@ def main():
     timed = []
     for k in range(args.changes):
         trim["min_free"] = trim_settings[k % len(trim_settings)]
+        setting = render_settings[k % len(render_settings)]
+        if setting is not None:
+            setattr(render_module, *setting)
         scene.frame_set(demo_scene.FRAME + 1 + k)
         last = k == args.changes - 1 and not args.no_profile
         if not last:
@@ -148,11 +164,13 @@ def main():
         stages = ", ".join(f"{s} {stats[s]:.3f}" for s in STAGES if s in stats)
         user, system, faults = stats["_rusage"]
         trim_note = "" if args.alternate_trim is None else f" [trim min free {trim['min_free'] >> 20} MiB]"
+        if setting is not None:
+            trim_note = f" [{setting[0]} = {setting[1]}]"
         print(f"frame {demo_scene.FRAME + 1 + k}{trim_note}: read {rw:.3f} s (cpu {rc:.3f}), 1/{args.scale} render "
               f"{tw:.3f} s (cpu {tc:.3f}: user {user:.2f}, system {system:.2f}, {faults} minor page faults); "
               f"stages: {stages}")
         if not last:
-            timed.append((tw, tc, faults, trim["min_free"]))
+            timed.append((tw, tc, faults, trim["min_free"] if setting is None else setting, stats.get("bands")))
         if last:
             out = io.StringIO()
             pstats.Stats(prof, stream=out).sort_stats("cumulative").print_stats(args.top)
@@ -165,14 +183,18 @@ def main():
             print(out.getvalue())
     if timed:
         import statistics
-        for setting in trim_settings:
+        for setting in (trim_settings if render_settings == [None] else render_settings):
             mine = [x for x in timed if x[3] == setting]
             if not mine:
                 continue
             note = "" if args.alternate_trim is None else f" with trim min free {setting >> 20} MiB"
+            if render_settings != [None]:
+                note = f" with {setting[0]} = {setting[1]}"
+            bands = sorted({x[4] for x in mine if x[4] is not None})
             print(f"median of {len(mine)} unprofiled changes{note}: 1/{args.scale} render "
                   f"{statistics.median(x[0] for x in mine):.3f} s, process CPU "
-                  f"{statistics.median(x[1] for x in mine):.3f} s, {statistics.median(x[2] for x in mine):.0f} faults")
+                  f"{statistics.median(x[1] for x in mine):.3f} s, {statistics.median(x[2] for x in mine):.0f} faults"
+                  + (f", bands {bands}" if bands else ""))
     print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0:.0f} MiB")
     print(f"after: {benchutil.machine()}")
 

@@ -70,10 +70,11 @@ NO_DEPTH = 1.0e10   # Blender's depth for pixels where nothing was hit
 # bounds the fragments (~180 bytes each, about 1.2 per segment) and the programs' temporaries to a
 # few hundred MB instead of all of a frame's at once (15.8 M fragments, 2.8 GB, on the bench ball).
 CHUNK_SEGMENTS = 1_000_000
-# With several band workers a band's estimated work (segments and fragments of its rows) is at most
-# 1 / (BALANCE_BANDS x workers) of the frame's, so that where the work gathers (a fast object's
-# strip) it is shared between the workers, and the last band alone is short
-BALANCE_BANDS = 3
+# With several band workers a band's estimated work (_work_weight) is at most 1 / (BALANCE_BANDS x
+# workers) of the frame's, so that where the work gathers (a fast object's strip) it is shared
+# between the workers, and the last band alone is short.  On the demo's full viewport step 3 gave 8
+# bands, 6 gave 14 (x0.72 wall, x0.81 CPU: smaller bands' arrays), 12 gave 26 (as 6)
+BALANCE_BANDS = 6
 # The traced objects' candidate boxes, made once per frame for every band (tao.kernel.prepare_object
 # .share: 16 bytes per TVE, about 35 MB for the 37k-triangle wave over 59 intervals), at most this
 # and a sixteenth of the memory budget; an object whose boxes would take more makes them band by band.
@@ -291,7 +292,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
             out[name] = np.empty((H, W, 4), dtype)
     out_bytes = (H * row_out if on_band is None else 0) + shared_bytes
     reach = filter_reach(settings.filter, settings.filter_width)
-    row_f, row_s, row_p = np.zeros(H), np.zeros(H), np.zeros(H)
+    row_f, row_s, row_p, row_w = np.zeros(H), np.zeros(H), np.zeros(H), np.zeros(H)
     lean = {ref: _lean_objects([t for t in traced if t[3] == ref], len(scene.objects), frame, dt) for ref in windows}
     # what each traced object's effects read: the pieces none reads make no fragments
     readers = {ref: _piece_readers([t for t in traced if t[3] == ref], frame, dt, camera, seed_cache)
@@ -303,6 +304,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                               crossings=crossing_factors(o.motion, camera, cull_back=bool(prepared[k].cull))[0])
         # every segment some effect reads makes one fragment at least (a short one, in one time bin)
         row_f += np.maximum(f, s_)
+        row_w += s_ + np.maximum(f, s_) * _work_weight(effs)
         row_s += s_
         row_p += f * pairs_per_fragment(effs, dt)
     # two bands at once in threads where that pays (_band_workers), each under its share of the
@@ -312,7 +314,7 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     planner = _BandPlanner(row_f, row_s, row_p, W * camera.samples, band_sample_bytes(len(plane_names), reach), reach,
                            frag_chunk, out_bytes, band_budget, 0 if on_band is None else row_out,
                            max_rows=H if workers == 1 else max(1, -(-H // (2 * workers))),
-                           max_share=None if workers == 1 else 1.0 / (BALANCE_BANDS * workers))
+                           max_share=None if workers == 1 else 1.0 / (BALANCE_BANDS * workers), row_w=row_w)
 
     failed: dict = {}     # scene index of a traced object whose effects failed -> the warning given
     while True:
@@ -540,8 +542,9 @@ class _BandPlanner:
     it (all but the strobe temporaries; starting at FIRST_SCALE), so estimates that count too much (box areas,
     segments not merged across TAO samples) give larger bands after the first, and a band that held
     more than the budget (the renderer splits it) gives smaller ones.  Unbounded budget: one band.
-    max_rows caps a band's rows, max_share its estimated work (segments and fragments) as a share of
-    the frame's (several band workers: the work shared to the end)."""
+    max_rows caps a band's rows, max_share its estimated work (row_w per row: segments and weighted
+    fragments, _work_weight; default segments and fragments) as a share of the frame's (several band
+    workers: the work shared to the end)."""
 
     EMIT_SHARE = 0.1
     # the scale before any band was observed: the estimates counted 0.5 to 0.8 of what bands of the
@@ -550,7 +553,7 @@ class _BandPlanner:
     FIRST_SCALE = 1.5
 
     def __init__(self, row_f, row_s, row_p, samples_per_row, sample_bytes, reach, chunk, base, budget, row_out=0,
-                 max_rows=None, max_share=None):
+                 max_rows=None, max_share=None, row_w=None):
         self.cf = np.concatenate([[0.0], np.cumsum(row_f)])
         self.cs = np.concatenate([[0.0], np.cumsum(row_s)])
         self.cp = np.concatenate([[0.0], np.cumsum(row_p)])
@@ -565,7 +568,8 @@ class _BandPlanner:
         self.row_out = int(row_out)     # output bytes per row held by the band itself (on_band)
         self.max_rows = self.H if max_rows is None else max(1, int(max_rows))   # rows per band at most
         # the estimated work of a band (its rows' segments and fragments) at most, a share of all
-        self.max_work = None if max_share is None else float(max_share) * float(self.cf[-1] + self.cs[-1])
+        self.cw = self.cf + self.cs if row_w is None else np.concatenate([[0.0], np.cumsum(row_w)])
+        self.max_work = None if max_share is None else float(max_share) * float(self.cw[-1])
 
     def _var(self, o0, o1, counted_only=False):
         """Estimated bytes (unscaled, without the base) of the bands [o0, o1) (arrays of o1)."""
@@ -585,7 +589,7 @@ class _BandPlanner:
         budget = self.budget if budget is None else budget
         last = min(self.H, o0 + self.max_rows)
         if self.max_work is not None and self.max_work > 0.0:
-            work = (self.cf[o0 + 1:last + 1] + self.cs[o0 + 1:last + 1]) - (self.cf[o0] + self.cs[o0])
+            work = self.cw[o0 + 1:last + 1] - self.cw[o0]
             last = o0 + max(1, int(np.searchsorted(work, self.max_work, side="right")))
         if budget is None:
             return last
@@ -1278,6 +1282,12 @@ def _grid_parts(grid_needs: dict, camera, dt: float, rows):
         m = needed_segments(need, camera, dt, rows, sample, a, b, grid=raster)
         return np.ones(sample.shape[0], bool) if m is None else m
     return grid
+
+
+def _work_weight(effects) -> float:
+    """The band planner's work per fragment of an object beside one per segment: 1 + its enabled
+    effects (each reads its fragments; most shade them)."""
+    return 1.0 + sum(1 for inst in effects if getattr(inst, "enabled", True))
 
 
 def _sample_local(effects) -> bool:

@@ -463,3 +463,25 @@ def test_keep_free_is_the_trims_least_free_heap(monkeypatch):
     asked.clear()
     render(sc, stats={}, dtype=np.float64, keep_free=1)
     assert set(asked) == {TRIM_MIN_FREE}
+
+
+def test_the_planner_caps_a_bands_work_where_the_work_gathers():
+    # unbounded memory, a cap of a quarter of the frame's work: a band ends where its rows' work
+    # (row_w) reaches the cap, however few rows that is; without row_w, segments and fragments count
+    from motion_effects.effects.render import _BandPlanner, _work_weight
+    H = 100
+    row_f = np.ones(H)
+    row_w = np.ones(H)
+    row_w[40:50] = 91.0          # 910 of the frame's 1000
+    planner = _BandPlanner(row_f, np.zeros(H), np.zeros(H), 10, 88, 0, None, 0, None, max_rows=H,
+                           max_share=0.25, row_w=row_w)
+    ends, a = [], 0
+    while a < H:
+        a = planner.next(a)
+        ends.append(a)
+    # 250 of work at most per band: rows 0..39 and two rows of the strip, then two rows at a time,
+    # the strip's last two and the 50 light rows after it (182 + 50)
+    assert ends == [42, 44, 46, 48, 100]
+    plain = _BandPlanner(row_f, row_f, np.zeros(H), 10, 88, 0, None, 0, None, max_rows=H, max_share=0.25)
+    assert plain.next(0) == 25
+    assert _work_weight([EffectInstance("MOTION_BLUR"), EffectInstance("INSTANT", enabled=False)]) == 2.0
