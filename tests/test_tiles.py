@@ -350,17 +350,9 @@ def test_row_estimates_add_up_to_the_frame_estimate():
 def _moving_grid(n, side, step, samples=3, depth=-5.0):
     """An n x n grid of squares (two triangles each) `side` pixels wide under an identity ortho
     camera of one pixel per unit, moving `step` pixels along x per TAO sample."""
-    g = np.linspace(0.0, side, n + 1)
-    xs, ys = np.meshgrid(g, g, indexing="ij")
-    verts = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, depth)], axis=1)
-    faces = []
-    for i in range(n):
-        for j in range(n):
-            a, b, c, d = i * (n + 1) + j, (i + 1) * (n + 1) + j, (i + 1) * (n + 1) + j + 1, i * (n + 1) + j + 1
-            faces += [(a, b, c), (a, c, d)]
-    times = np.arange(samples, dtype=np.float64)
-    pos = np.stack([verts + [step * k + 4.0, 6.0, 0.0] for k in range(samples)])
-    return MotionData("Grid", np.array(faces), times, pos)
+    from test_shadows import _grid
+    return _grid("Grid", 4.0, 4.0 + side, 6.0, 6.0 + side, depth, n=n, times=tuple(float(k) for k in range(samples)),
+                 dx=[step * k for k in range(samples)])
 
 
 def test_crossing_factors_of_a_moving_square_are_exact():
