@@ -166,7 +166,7 @@ def _boxes(motion, camera) -> np.ndarray:
     return _screen_motion(motion, camera)[0]
 
 
-def crossing_factors(motion, camera, cull_back: bool = False):
+def crossing_factors(motion, camera, cull_back: bool = False, screen=None):
     """(crossings, layers): per TAO interval (N_t - 1,) about how many trace segments a pixel sample
     inside the object's screen box gets over the interval, per segment row_estimates counts (one per
     box sample and interval), and the object's surface layers.  The kernel ends a segment where the
@@ -180,12 +180,13 @@ def crossing_factors(motion, camera, cull_back: bool = False):
     over the interval (moving, turning or deforming), perimeter the faces' summed perimeters at the
     middle TAO sample.  cull_back: the kernel culls the faces pointing away (a closed mesh,
     tao.kernel.prepare_object): they are half its faces' screen area (a closed surface covers every
-    point it covers once facing each way), so half the layers and half the edges.  One sample, or no
-    visible faces: ones and one layer."""
+    point it covers once facing each way), so half the layers and half the edges.  screen: this
+    motion's and camera's screen_motion(), when the caller has it (one projection of the TAO for
+    both).  One sample, or no visible faces: ones and one layer."""
     n = motion.n_samples
     if n < 2 or motion.faces.shape[0] == 0:
         return np.ones(max(n - 1, 0)), 1.0
-    _, disp, raw = _screen_motion(motion, camera, displacement=True)
+    _, disp, raw = screen_motion(motion, camera) if screen is None else screen
     px = camera.project(camera.to_camera(motion.positions[n // 2]))
     p = px[motion.faces]                                       # (F, k, 2)
     q = np.roll(p, -1, axis=1)
@@ -208,6 +209,13 @@ def crossing_factors(motion, camera, cull_back: bool = False):
     return layers + passing, layers
 
 
+def screen_motion(motion, camera):
+    """(_boxes' boxes, per TAO interval the median pixel displacement of the vertices, the boxes
+    before clipping to the image): what row_estimates (boxes=) and crossing_factors (screen=) read,
+    from one projection of every vertex at every sample."""
+    return _screen_motion(motion, camera, displacement=True)
+
+
 def _screen_motion(motion, camera, displacement: bool = False):
     """(_boxes' boxes, per interval the median pixel displacement of the vertices, the boxes before
     clipping to the image; both None unless displacement): one projection of every vertex at every
@@ -226,10 +234,15 @@ def _screen_motion(motion, camera, displacement: bool = False):
             both = px if prev is None else np.concatenate([prev, px], axis=0)
             with np.errstate(invalid="ignore", over="ignore"):
                 d = np.hypot(*(both[1:] - both[:-1]).transpose(2, 0, 1))
-            d = np.where(np.isfinite(d), d, np.nan)
-            with np.errstate(invalid="ignore"), warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)      # (all-NaN rows: inf below)
-                med = np.nanmedian(d, axis=1) if d.shape[0] else np.zeros(0)
+            if not d.shape[0]:
+                med = np.zeros(0)
+            elif np.isfinite(d).all():
+                med = np.median(d, axis=1)       # (np.nanmedian sorts each row in Python: 5x slower)
+            else:
+                d = np.where(np.isfinite(d), d, np.nan)
+                with np.errstate(invalid="ignore"), warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)      # (all-NaN rows: inf below)
+                    med = np.nanmedian(d, axis=1)
             start = s - (0 if prev is None else 1)
             disp[start:start + med.shape[0]] = np.where(np.isfinite(med), med, np.inf)
             prev = px[-1:]
@@ -298,7 +311,8 @@ def estimate_fragments(motion, camera, windows, dt: float, segments: bool = Fals
     return (total, n_seg) if segments else total
 
 
-def row_estimates(motion, camera, windows, dt: float, regions=None, lean: bool = False, mask=None, crossings=None):
+def row_estimates(motion, camera, windows, dt: float, regions=None, lean: bool = False, mask=None, crossings=None,
+                  boxes=None):
     """(fragments, segments): (H,) float arrays, about how many of each the object makes in each
     pixel row, the per-row form of estimate_fragments (the same per-interval screen boxes and time
     bins, a box spreading its width x samples over each row it reaches).  regions: the object's
@@ -307,14 +321,15 @@ def row_estimates(motion, camera, windows, dt: float, regions=None, lean: bool =
     windows.  lean: the object gets lean fragments (as estimate_fragments).  mask: the object's tile
     mask (effects.need.interval_mask: (M, tile), traced with it instead of regions): per interval
     only the rows of the needed tiles in its box, each needed tile as wide as the tile (at most the
-    box)."""
+    box).  crossings: per TAO interval the segments per box sample and interval (crossing_factors;
+    None: one).  boxes: _boxes(motion, camera) when the caller has them (screen_motion)."""
     H, W = camera.height, camera.width
     frags = np.zeros(H + 1)
     segs = np.zeros(H + 1)
     merged = merge_ranges(windows)
     if not merged:
         return frags[:H], segs[:H]
-    boxes = _boxes(motion, camera)
+    boxes = _boxes(motion, camera) if boxes is None else boxes
     spp = float(camera.samples)
     if regions is None:
         regions = [(merged, None)]

@@ -53,7 +53,8 @@ from .filter import filter_planes, filter_reach, splat_bytes
 from .instant import InstantScene
 from .limits import (EMITTED_BYTES, FRAGMENT_BYTES, SEGMENT_BYTES, STROBE_PAIR_BYTES, LimitError, band_sample_bytes,
                      TRIM_MIN_FREE, release_freed_memory,
-                     check_object, check_windows, crossing_factors, pairs_per_fragment, row_estimates)
+                     check_object, check_windows, crossing_factors, pairs_per_fragment, row_estimates,
+                     screen_motion)
 from .passes import COMBINED, DEPTH, list_passes
 from .scripted import ScriptError
 from .scene import SceneSnapshot
@@ -299,9 +300,10 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
                for ref in windows}
     # (segments: per face passing a sample, effects.limits.crossing_factors)
     for k, (i, o, effs, ref) in enumerate(traced):
+        screen = screen_motion(o.motion, camera)
         f, s_ = row_estimates(o.motion, camera, windows[ref][i], dt, regions=plans.get(ref, {}).get(i),
-                              lean=lean[ref][i], mask=masks.get(k),
-                              crossings=crossing_factors(o.motion, camera, cull_back=bool(prepared[k].cull))[0])
+                              lean=lean[ref][i], mask=masks.get(k), boxes=screen[0],
+                              crossings=crossing_factors(o.motion, camera, bool(prepared[k].cull), screen)[0])
         # every segment some effect reads makes one fragment at least (a short one, in one time bin)
         row_f += np.maximum(f, s_)
         row_w += s_ + np.maximum(f, s_) * _work_weight(effs)

@@ -368,6 +368,13 @@ def test_crossing_factors_of_a_moving_square_are_exact():
     np.testing.assert_array_equal(cross, [1.0, 1.0])
     cross, layers = crossing_factors(_moving_grid(1, 4.0, 3.0, samples=1), cam)
     assert cross.shape == (0,) and layers == 1.0
+    # a perspective view with the grid's corner behind the eye at the middle sample: the vertices
+    # that project give the displacement, the others none; every factor finite and at least a layer
+    persp = Camera(np.eye(4), 64, 32, perspective_frame(64, 32))
+    grid = _moving_grid(2, 1.0, 0.5)
+    grid.positions[1, 0, 2] = 1.0          # the corner at z = +1: behind the eye (it looks down -z)
+    cross, layers = crossing_factors(grid, persp)
+    assert cross.shape == (2,) and np.all(np.isfinite(cross)) and np.all(cross >= layers) and layers > 0
 
 
 def test_row_estimates_with_crossings_follow_the_kernels_segments():
