@@ -74,7 +74,7 @@ CHUNK_SEGMENTS = 1_000_000
 # With several band workers a band's estimated work (_work_weight) is at most 1 / (BALANCE_BANDS x
 # workers) of the frame's, so that where the work gathers (a fast object's strip) it is shared
 # between the workers, and the last band alone is short.  On the demo's full viewport step 3 gave 8
-# bands, 6 gave 14 (x0.72 wall, x0.81 CPU: smaller bands' arrays), 12 gave 26 (as 6)
+# bands, 6 gave 13-14 (x0.87 wall, x0.90 CPU), 12 gave 26 (x1.13 of 6; docs/PERFORMANCE.md)
 BALANCE_BANDS = 6
 # The traced objects' candidate boxes, made once per frame for every band (tao.kernel.prepare_object
 # .share: 16 bytes per TVE, about 35 MB for the 37k-triangle wave over 59 intervals), at most this
@@ -192,8 +192,8 @@ def render(scene: SceneSnapshot, progress=None, should_cancel=None, stats: dict 
     seconds in stats are this render's own).
     keep_free: bytes of freed memory the C allocator may keep between bands (the trims of
     effects.limits.release_freed_memory skip a heap holding less free; at least TRIM_MIN_FREE).
-    The viewport, rendering step after step and frame after frame, keeps up to its memory budget:
-    the next band reuses those pages instead of faulting fresh ones in (docs/PERFORMANCE.md)."""
+    The viewport, rendering step after step and frame after frame, keeps up to twice its memory
+    budget: the next band reuses those pages instead of faulting fresh ones in (docs/PERFORMANCE.md)."""
     t_start = _time.perf_counter()
     min_free = max(int(keep_free), TRIM_MIN_FREE)
     source_objects = scene.objects
