@@ -26,7 +26,6 @@ there is a warning and the object renders without effects (one bad object never 
 from __future__ import annotations
 
 import math
-
 import warnings
 
 import numpy as np
@@ -237,7 +236,7 @@ def _screen_motion(motion, camera, displacement: bool = False):
             if not d.shape[0]:
                 med = np.zeros(0)
             elif np.isfinite(d).all():
-                med = np.median(d, axis=1)       # (np.nanmedian sorts each row in Python: 5x slower)
+                med = np.median(d, axis=1)       # (np.nanmedian is slower: NaN handling per row)
             else:
                 d = np.where(np.isfinite(d), d, np.nan)
                 with np.errstate(invalid="ignore"), warnings.catch_warnings():
