@@ -757,7 +757,8 @@ def _band(o0, o1, reach, camera, scene, traced, plans, needs, windows, prepared,
             try:
                 frags = make_fragments(segments, motions, cam_rows, dt, windows=windows[ref], rows=sel,
                                        attributes=attributes, max_bytes=max_bytes, spans=spans, adapt=ref_adapt,
-                                       grid=grid, keep=(readers or {}).get(ref))
+                                       grid=grid, keep=(readers or {}).get(ref),
+                                       by_object=GROUP_BY_OBJECT and len(group) > 1)
             except FragmentBudgetError as err:
                 parts_ = None
                 if frag_chunk is not None and b - a > 1 and room >= budget // 4:
@@ -1086,6 +1087,9 @@ VISIBLE_ONLY = frozenset(("MOTION_BLUR", "INSTANT"))
 
 # make no fragments of the parts of traces no effect of the object reads (EffectDecl.faces)
 PIECE_READERS = True
+# a band's fragments of several objects grouped by object (make_fragments(by_object=)): each
+# object's programs read a slice of views; False: a lazy take per object (benchmarks compare)
+GROUP_BY_OBJECT = True
 
 
 # fragments per SHADE call at most (effects call ctx.shade with all they emit): a band's shading
@@ -1388,14 +1392,24 @@ def _run_effects(frags, traced, scene, camera, world, frame, dt, textures, warni
     return parts
 
 
+def _object_rows(frags, i: int):
+    """Object i's fragments of frags: a slice (views) when they are grouped by object, as
+    make_fragments(by_object=True) gives them; else a lazy take of obj == i."""
+    obj = frags.obj
+    lo = int(np.searchsorted(obj, i, side="left"))
+    hi = int(np.searchsorted(obj, i, side="right"))
+    if hi - lo == int(np.count_nonzero(obj == i)) and bool(np.all(obj[lo:hi] == i)):
+        return frags.take(slice(lo, hi))
+    return frags.take_lazy(obj == i)
+
+
 def _object_effects(frags, traced, i, obj, effects, scene, camera, world, frame, dt, textures, warnings,
                     layer_index, clock, stats, seed_cache, should_cancel, shadows=None) -> list:
     """_run_effects for one traced object (index i)."""
     parts = []
-    # one traced object (the common case) needs no copy of its fragments; of several, each object's
-    # fields are copied as its programs read them (take_lazy: the same values as take; nothing
-    # changes frags while its objects' programs run)
-    fo = frags if len(traced) == 1 else frags.take_lazy(frags.obj == i)
+    # one traced object (the common case) needs no copy of its fragments; several come grouped by
+    # object (make_fragments(by_object=)), each object's a slice of views
+    fo = frags if len(traced) == 1 else _object_rows(frags, i)
     shade_time = [0.0]
 
     def shade_fn(fr, obj=obj, shade_time=shade_time):

@@ -638,7 +638,7 @@ def _kept(keep, idx, a, b, pvis, segments, n_obj):
 def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
                    windows: list | None = None, rows: np.ndarray | None = None,
                    attributes=None, max_bytes: int | None = None, spans=None, adapt=None,
-                   grid=None, keep=None) -> Fragments:
+                   grid=None, keep=None, by_object: bool = False) -> Fragments:
     """Resample `segments` on the grid of spacing dt (frames); motions[o] is the MotionData of the
     segments with obj == o, windows[o] an optional list of (lo, hi) ranges the fragments are clipped
     to (None: the whole segment).  Visibility is exact across all objects (tao.visibility): pieces
@@ -677,15 +677,20 @@ def make_fragments(segments: Segments, motions: list, camera: Camera, dt: float,
     max_bytes: the fragments' memory limit (None: only MAX_FRAGMENTS); the exact count is known
     before anything is allocated, and more raises FragmentBudgetError.
 
+    by_object: the fragments grouped by object (increasing), each object's in the order they have
+    otherwise, so that one object's fragments are a slice (the same rows as a boolean take of
+    obj == o, without copying them).
+
     A small call (fewer segments than tao._numba.SERIAL_WORK) runs its compiled passes on the calling
     thread alone (serial_below): the same fragments."""
     from ._numba import serial_below
     with serial_below(len(segments) if rows is None else np.shape(rows)[0]):
         return _make_fragments(segments, motions, camera, dt, windows, rows, attributes, max_bytes, spans, adapt,
-                               grid, keep)
+                               grid, keep, by_object)
 
 
-def _make_fragments(segments, motions, camera, dt, windows, rows, attributes, max_bytes, spans, adapt, grid, keep):
+def _make_fragments(segments, motions, camera, dt, windows, rows, attributes, max_bytes, spans, adapt, grid, keep,
+                    by_object=False):
     want = _wanted(attributes)
     dt = float(dt)
     if not (np.isfinite(dt) and dt > 0.0):
@@ -793,6 +798,11 @@ def _make_fragments(segments, motions, camera, dt, windows, rows, attributes, ma
                                        seg_dir, dir_by_sample, ortho, n_obj)
         n_pieces = idx.shape[0]
         piece_obj = None if n_obj <= 1 else segments.obj[idx]
+    if by_object and piece_obj is not None and n_pieces:
+        # a stable partition by object (a pass per object: objects are few)
+        order = np.concatenate([np.flatnonzero(piece_obj == o) for o in range(n_obj)])
+        idx, a, b, pvis, pn, piece_obj = idx[order], a[order], b[order], pvis[order], pn[order], piece_obj[order]
+        del order
     start = np.empty(n_pieces + 1, np.int64)
     n_blocks = min(n_pieces, 64)
     kmin = np.empty(n_blocks)

@@ -732,3 +732,33 @@ def test_face_edge_signs_are_edges_of_signs():
     want = edges_of(faces)[2]
     assert got.dtype == want.dtype == np.int8 and np.array_equal(got, want)
     assert set(np.unique(got)) == {-1, 1}
+
+
+def test_fragments_grouped_by_object_are_the_same_rows_in_object_order():
+    """make_fragments(by_object=True): the fragments of the default call, stably partitioned by
+    object (each object's rows in their order), so the renderer takes an object's fragments as a
+    slice of views (effects.render._object_rows) instead of copying each field it reads."""
+    from motion_effects.effects.render import _object_rows
+    near = sliding_square(z=-5.0, name="Near")
+    far = MotionData("Far", FACES, [0.0], (SQ * (3, 3, 1) + (0, 0, -1))[None])
+    s_near = segments(SQUARE_SEGS, obj=0)
+    s_far = segments([(0, 0, 0.0, 0.0, 10.0, 11.5)], obj=1)
+    s_far.trace[:] = 8
+    seg = Segments.concat([s_far, s_near])
+    plain = make_fragments(seg, [near, far], ray_camera(), 0.25)
+    grouped = make_fragments(seg, [near, far], ray_camera(), 0.25, by_object=True)
+    # the default order interleaves the objects (by time on the sample), so the test means something
+    assert np.any(np.diff(plain.obj) < 0)
+    order = np.argsort(plain.obj, kind="stable")
+    assert np.all(np.diff(grouped.obj) >= 0)
+    for f in ("segment", "sample", "obj", "face", "trace", "facing", "bin", "time", "duration", "visible",
+              "bary", "depth", "position", "normal", "uv", "velocity"):
+        assert np.array_equal(getattr(grouped, f), getattr(plain, f)[order]), f
+    for o in (0, 1):
+        rows = _object_rows(grouped, o)
+        assert np.shares_memory(rows.time, grouped.time)           # a view, nothing copied
+        lazy = _object_rows(plain, o)                              # ungrouped: a lazy take
+        assert not np.shares_memory(lazy.time, plain.time)
+        for f in ("segment", "time", "duration", "visible", "depth", "bin"):
+            assert np.array_equal(getattr(rows, f), getattr(plain, f)[plain.obj == o]), f
+            assert np.array_equal(getattr(lazy, f), getattr(plain, f)[plain.obj == o]), f
