@@ -599,6 +599,15 @@ def test_time_shift_makes_the_tip_of_a_rotating_rod_lag():
     assert np.all(lead.time <= f.time)
     # bins follow the new times; visibility is per (sample, new bin)
     assert np.array_equal(shifted.bin, np.floor(shifted.time / 0.1).astype(np.int64))
+    # the input stays as it was: the fields the shift replaces are new arrays, the others are the
+    # input's own (views, nothing copied)
+    before = {name: getattr(f, name).copy() for name in ("time", "duration", "bin", "visible")}
+    again = builtin.time_shift_program(f, shift_ctx)
+    for name, value in before.items():
+        assert np.array_equal(getattr(f, name), value), name
+        assert not np.shares_memory(getattr(again, name), getattr(f, name)), name
+    for name in ("sample", "depth", "velocity", "segment"):
+        assert np.shares_memory(getattr(again, name), getattr(f, name)), name
 
 
 def _shift_chain(segs, dt, m=-1.0, max_shift=10.0):

@@ -100,9 +100,9 @@ def time_shift_program(frags: Fragments, ctx: EffectContext) -> Fragments:
     compare positions in time (speed lines evaluate their seeds there).
     """
     p = _resolved(TIME_SHIFT, ctx, len(frags))
-    # rows one-to-one with the input; a field is copied when first read (time, duration, bin and
-    # visible are replaced or re-marked here, most others are never read by the followers)
-    out = frags.take_lazy(np.arange(len(frags)))
+    # rows one-to-one with the input: the same arrays (views; a lazy input's rows stay lazy), time,
+    # duration, bin and visible replaced here by new ones, so the input's own stay as they were
+    out = frags.take_lazy(slice(None))
     if len(frags) == 0:
         return out
     speed = np.linalg.norm(frags.velocity, axis=1)
