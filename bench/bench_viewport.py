@@ -7,7 +7,8 @@ Headless there is no event loop: the view_update callback and the read timer are
 Blender would call them; the worker thread is the real one.  One warm-up request (the first image
 loads the kernels), then --changes frame changes (frame 10 -> 11 -> ...), each waited for.  Prints per
 change the seconds from the frame change to each step (the scene read on the main thread included),
-the medians, the read's depsgraph evaluations, and peak RSS.  --until full-1spp stops each change
+the medians, the read's depsgraph evaluations, the numpy baseline measured before each change
+(bench/benchutil.baseline_seconds: how fast the shared machine ran then), and peak RSS.  --until full-1spp stops each change
 after its full-resolution 1-spp step (the last step, at the scene's pixel samples, is F12's image
 and costs what F12 costs): a request whose scene read fails cancels the running job
 (FrameProducer.request), which is how the stop is made, with the producer's public calls only, so
@@ -123,17 +124,22 @@ def main():
     print(f"warm-up (first request, loads the kernels): read {t_read:.2f} s, last step {max(steps.values()):.2f} s, "
           + ", ".join(f"{_label(k)} {t:.2f} s" for k, t in sorted(steps.items(), key=_order)))
     rows = []
+    bases = []
     for k in range(args.changes):
+        # how fast the shared machine runs just now (benchutil.baseline_seconds, between changes)
+        bases.append(benchutil.baseline_seconds())
         scene.frame_set(demo_scene.FRAME + 1 + k)
         t_read, steps, stats = change()
         rows.append((t_read, steps))
         print(f"frame {demo_scene.FRAME + 1 + k}: read {t_read:.2f} s ({stats['frame_sets']} depsgraph evaluations, "
               f"{stats['cache_hits']} cached samples), "
-              + ", ".join(f"{_label(k)} {t:.2f} s" for k, t in sorted(steps.items(), key=_order)))
+              + ", ".join(f"{_label(k)} {t:.2f} s" for k, t in sorted(steps.items(), key=_order))
+              + f" (numpy baseline before it {bases[-1] * 1e3:.1f} ms)")
     med = {k: statistics.median(r[1][k] for r in rows) for k in rows[0][1]}
     print("median after a frame change: " + ", ".join(
         f"{_label(k)} {t:.2f} s" for k, t in sorted(med.items(), key=_order))
-        + f"; scene read on the main thread {statistics.median(r[0] for r in rows):.2f} s")
+        + f"; scene read on the main thread {statistics.median(r[0] for r in rows):.2f} s; numpy baseline "
+        f"{min(bases) * 1e3:.1f}-{max(bases) * 1e3:.1f} ms (median {statistics.median(bases) * 1e3:.1f})")
     print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0:.0f} MiB")
     print(f"after: {benchutil.machine()}")
     engine._motion_view.close()
