@@ -8,11 +8,11 @@ Blender would call them; the worker thread is the real one.  One warm-up request
 loads the kernels), then --changes frame changes (frame 10 -> 11 -> ...), each waited for.  Prints per
 change the seconds from the frame change to each step (the scene read on the main thread included),
 the medians, the read's depsgraph evaluations, the numpy baseline measured before each change
-(bench/benchutil.baseline_seconds: how fast the shared machine ran then), and peak RSS.  --until full-1spp stops each change
-after its full-resolution 1-spp step (the last step, at the scene's pixel samples, is F12's image
-and costs what F12 costs): a request whose scene read fails cancels the running job
-(FrameProducer.request), which is how the stop is made, with the producer's public calls only, so
-the same script measures an older checkout.
+(bench/benchutil.baseline_seconds: how fast the shared machine ran then), and peak RSS.
+--until full-1spp stops each change after its full-resolution 1-spp step (the last step, at the
+scene's pixel samples, is F12's image and costs what F12 costs): a request whose scene read fails
+cancels the running job (FrameProducer.request), which is how the stop is made, with the producer's
+public calls only, so the same script measures an older checkout.
 
 --scrub SECONDS measures scrubbing instead: per change a frame change, SECONDS later (the job is in
 a later step by then) the next frame, and the seconds from that second change to its first image
