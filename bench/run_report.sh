@@ -9,8 +9,9 @@ source tools/venv.sh
 _stamp=".venv/.requirements-bench.txt"
 if ! cmp -s bench/requirements-bench.txt "$_stamp"; then
   echo "bench/run_report.sh: installing bench/requirements-bench.txt into .venv ..." >&2
-  # requirements-test.txt as constraints: the plotting stack must not move numpy off its pin
-  python -m pip install -q -r bench/requirements-bench.txt -c requirements-test.txt
+  # requirements-test.txt as constraints: the plotting stack must not move numpy off its pin (pip
+  # takes no extras in a constraint, e.g. dask[distributed]: the pins without them)
+  python -m pip install -q -r bench/requirements-bench.txt -c <(sed -E 's/\[[^]]*\]//' requirements-test.txt)
   cp bench/requirements-bench.txt "$_stamp"
 fi
 t0=$(date +%s)
