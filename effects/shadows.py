@@ -246,6 +246,19 @@ def _groups(k_time: np.ndarray, obj: np.ndarray, n_strata: np.ndarray):
         yield kt[a], ob[a], ns[a], order[a:b]
 
 
+def _thinned(times: np.ndarray, m: int, frame: float) -> np.ndarray:
+    """At most m of the sorted snap times: the frame's own (exact shadows at the current frame) and
+    m - 1 others evenly spaced by index over the whole range, its ends included (m >= 3)."""
+    n = int(times.size)
+    if n <= m:
+        return times
+    at = int(np.argmin(np.abs(times - frame))) if np.isfinite(frame) else 0
+    if m <= 1:
+        return times[at:at + 1].copy()
+    keep = np.union1d(np.round(np.linspace(0, n - 1, m - 1)).astype(np.int64), [at])
+    return times[keep]
+
+
 class ShadowScene:
     """The scene's objects as occluders, posed at snapped sample times on demand (see the module doc).
 
@@ -254,15 +267,21 @@ class ShadowScene:
     to it); frame: the current frame (always one of the snap times); samples: the strata of a light
     with a size, shared by the fragments of a pixel sample (share_strata)."""
 
-    def __init__(self, objects, origin, frame: float, samples: int = 16, max_triangles: int = MAX_TRIANGLES):
+    def __init__(self, objects, origin, frame: float, samples: int = 16, max_triangles: int | None = None):
         self.objects = [(int(i), m) for i, m in objects]
         self.by_index = {i: k for k, (i, _) in enumerate(self.objects)}
         self.origin = np.asarray(origin, dtype=np.float64)
         self.samples = max(1, int(samples))
         times = [np.array([float(frame)])] + [np.asarray(m.times, dtype=np.float64) for _, m in self.objects]
         self.times = np.unique(np.concatenate(times))
+        self.max_triangles = int(MAX_TRIANGLES if max_triangles is None else max_triangles)
+        # a scene per snap time, all of them within the cache: else every SHADE call, walking the
+        # times in order, would rebuild each (a 122k-triangle wave sampled 60 times a frame built
+        # 960 scenes a frame); the times are thinned to what fits (_thinned)
+        n_tri = sum(int(m.faces.shape[0]) for _, m in self.objects)
+        if n_tri and self.times.size * n_tri > self.max_triangles:
+            self.times = _thinned(self.times, max(1, self.max_triangles // n_tri), float(frame))
         self._finite_times = bool(np.all(np.isfinite(self.times)))
-        self.max_triangles = int(max_triangles)
         self._cache: OrderedDict = OrderedDict()      # time index -> (EmbreeScene, posed rel positions, n_tri)
         # two bands of rows shade at once (effects/bandpool.py): the scenes and the counts are shared
         self._lock = threading.RLock()

@@ -589,3 +589,51 @@ def test_free_faces_follow_a_shared_scene_from_one_shadow_sample_to_many(monkeyp
     fresh = ShadowScene([(0, floor), (1, wall)], origin, 0.0, samples=16).visibility(fr, 0, light)
     np.testing.assert_array_equal(soft, fresh)
     assert np.any(fresh < 1.0)
+
+
+def test_thinned_snap_times_keep_the_frame_and_the_ends_within_the_count():
+    times = np.linspace(0.0, 6.0, 61)
+    for m, frame in ((10, 6.0), (10, 3.05), (3, 2.0), (2, 1.0), (1, 4.0), (61, 3.0), (100, 3.0)):
+        got = shadows._thinned(times, m, frame)
+        assert got.size <= m and np.all(np.isin(got, times)) and np.all(np.diff(got) > 0), (m, frame)
+        assert times[np.argmin(np.abs(times - frame))] in got, (m, frame)    # the frame's own time
+        if m >= 3:
+            assert got[0] == times[0] and got[-1] == times[-1], (m, frame)
+    assert np.array_equal(shadows._thinned(times, 61, 3.0), times)
+    assert np.array_equal(shadows._thinned(times, 1, 4.0), [4.0])
+
+
+def test_a_heavy_deforming_occluder_builds_each_snap_scene_once_a_frame(monkeypatch):
+    """Snap scenes (one per TAO sample time) that would not all fit the scene cache are thinned to
+    what fits, so SHADE's calls, each walking its fragments' snap times in order, reuse them instead
+    of rebuilding every one in every call (a 122k-triangle wave sampled 60 times in its frame built
+    960 scenes a frame, 50 of its 62 seconds; docs/PERFORMANCE.md).  Here a 128-triangle occluder
+    moving over 41 samples, the plane's blur shaded in several calls (chunks), the cache held to
+    10 scenes' worth."""
+    times = np.linspace(6.0, 10.0, 41)
+    occ = ObjectSnapshot("occluder", _grid("occluder", -4, 0, -4, 4, 1.0, n=8, times=tuple(times),
+                                           dx=np.linspace(-0.5, 0.5, 41)),
+                         material=GREY, effects=[EffectInstance("MOTION_BLUR", window_past=4.0)])
+    plane = ObjectSnapshot("plane", _grid("plane", -1, 1, -1, 1, 0.0, times=(5.0, 11.0)), material=GREY,
+                           effects=[EffectInstance("MOTION_BLUR", window_past=4.0)])
+    sc = _scene([plane, occ], [_sun(tilt=0.2)], frame=10.0)
+    n_tri = 2 * 8 * 8 * 2
+    full = {}
+    ref = render(sc, stats=full, dtype=np.float64, chunk_segments=16)["Combined"]
+    assert full["n_chunks"] > 2 and full["n_shadow_scenes"] <= 41      # every scene fits: built once
+    monkeypatch.setattr(shadows, "MAX_TRIANGLES", 10 * n_tri)
+    thinned = shadows._thinned
+    monkeypatch.setattr(shadows, "_thinned", lambda t, m, frame: t)      # as before: every sample time
+    before = {}
+    render(sc, stats=before, dtype=np.float64, chunk_segments=16)
+    assert before["n_shadow_scenes"] > 2 * 41                            # rebuilt call after call
+    monkeypatch.setattr(shadows, "_thinned", thinned)
+    thin = {}
+    img = render(sc, stats=thin, dtype=np.float64, chunk_segments=16)["Combined"]
+    assert thin["n_shadow_scenes"] <= 10
+    # the occluder posed at the nearest of 10 times instead of 41: at any instant its shadow is
+    # where it was at most half the wider spacing (0.45 of the window's 4 frames) away, so the
+    # blurred shadow moves a little (measured: 0.058 at most, 0.0037 on average, of a lit 0.45)
+    d = np.abs(_luma(img) - _luma(ref))
+    assert d.max() < 0.1 and d.mean() < 0.01, (d.max(), d.mean())
+    assert float(_luma(ref).max()) > 0.3
