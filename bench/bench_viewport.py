@@ -6,7 +6,8 @@ and projection matrices, as Blender's camera view gives them) over a region of -
 Headless there is no event loop: the view_update callback and the read timer are called directly, as
 Blender would call them; the worker thread is the real one.  One warm-up request (the first image
 loads the kernels), then --changes frame changes (frame 10 -> 11 -> ...), each waited for.  Prints per
-change the seconds from the frame change to each step (the scene read on the main thread included),
+change the seconds from the frame change to each step (the scene read on the main thread included)
+and to the first band of rows a full-resolution step shows before it ends,
 the medians, the read's depsgraph evaluations, the numpy baseline measured before each change
 (bench/benchutil.baseline_seconds: how fast the shared machine ran then), and peak RSS.
 --until full-1spp stops each change after its full-resolution 1-spp step (the last step, at the
@@ -39,13 +40,13 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 
 def _label(key):
-    scale, samples = key
-    return (f"1/{scale}" if scale > 1 else "full") + f" ({samples} spp)"
+    scale, samples, first_rows = key
+    return (f"1/{scale}" if scale > 1 else "full") + f" ({samples} spp)" + (" first rows" if first_rows else "")
 
 
 def _order(item):
-    (scale, samples), _ = item
-    return (-scale, samples)
+    (scale, samples, first_rows), _ = item
+    return (-scale, samples, not first_rows)
 
 
 def main():
@@ -95,8 +96,13 @@ def main():
         producer = state.producer
 
         def on_image(im):
-            marks.append(((im.scale, im.samples), time.perf_counter()))
-            if args.until == "full-1spp" and im.scale == 1 and im.samples == 1 and not im.final:
+            # a full-resolution step's bands of rows shown before it ends (engine/viewport.py): the
+            # first of them is marked apart (an older checkout's images have no such fields)
+            whole = getattr(im, "done", 1.0) >= 1.0 and getattr(im, "part", 0) == 0
+            key = (im.scale, im.samples, not whole)
+            if whole or not any(k == key for k, _ in marks):
+                marks.append((key, time.perf_counter()))
+            if args.until == "full-1spp" and whole and im.scale == 1 and im.samples == 1 and not im.final:
                 read, producer.snapshot_fn = producer.snapshot_fn, stop_read
                 try:
                     producer.request("stop")   # the read fails: the rest of the job is cancelled

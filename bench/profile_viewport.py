@@ -14,7 +14,7 @@ wall seconds (the machine is shared).  --band-workers 1 renders one band at a ti
                                                [--top 30] [--no-profile] [--band-workers N] [--faults]
                                                [--budget MIB] [--bands] [--trim-min-free MIB]
                                                [--texel-tolerance T] [--alternate-trim MIB]
-                                               [--alternate-render NAME=VALUE]
+                                               [--alternate-render NAME=VALUE] [--rows]
 
 --faults profiles minor page faults instead of seconds (cProfile's timer is the process's minor
 fault count: a function's "time" is the faults taken while it ran, all threads counted), to see
@@ -25,7 +25,8 @@ which effects.limits.release_freed_memory skips its trim (a huge value: no trims
 sets effects.adapt.TEXEL_TOLERANCE (adaptive fragments' texel travel); --alternate-trim renders
 every second change with that --trim-min-free instead, in the same process (the machine's noise
 shared), and prints the medians per setting; --alternate-render does so with a module constant of
-effects/render.py (BALANCE_BANDS=3, PARALLEL_MIN_SAMPLES=20000).
+effects/render.py (BALANCE_BANDS=3, PARALLEL_MIN_SAMPLES=20000).  --rows renders as the viewport's
+full-resolution steps do, each band of rows handed over as it finishes (effects.render on_band).
 """
 from __future__ import annotations
 
@@ -59,6 +60,9 @@ def main():
     ap.add_argument("--band-workers", type=int, default=None,
                     help="effects.render.BAND_WORKERS (default: the renderer's own)")
     ap.add_argument("--budget", type=int, default=None, help="the scene's Memory Budget, MiB")
+    ap.add_argument("--rows", action="store_true",
+                    help="render with on_rows (the bands handed over as they finish, as the viewport's "
+                         "full-resolution steps after the first are)")
     ap.add_argument("--bands", action="store_true", help="print every band's rows, seconds and peak")
     ap.add_argument("--trim-min-free", type=int, default=None,
                     help="MiB of free heap below which the trim between bands is skipped")
@@ -135,7 +139,10 @@ def main():
                                           first=args.step == 0)
         if profile is not None:
             profile.enable()
-        source.render(coarse, lambda: False)
+        if args.rows:
+            source.render(coarse, lambda: False, on_rows=lambda r0, r1, rows: None)
+        else:
+            source.render(coarse, lambda: False)
         if profile is not None:
             profile.disable()
         stats = dict(getattr(source, "last_stats", {}))   # (older checkouts keep none)

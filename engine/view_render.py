@@ -27,6 +27,7 @@ import time
 import weakref
 
 import bpy
+import numpy as np
 
 from . import depsgraph as dg
 from . import viewport
@@ -204,7 +205,9 @@ class ViewportSource:
         self.frame = snapshot.settings.frame
         return snapshot
 
-    def render(self, snapshot, should_cancel):
+    def render(self, snapshot, should_cancel, on_rows=None):
+        """The renderer's Combined (H, W, 4); on_rows(r0, r1, rows), when given, gets each band's rows
+        of it as they are done (engine/viewport.FrameProducer shows them)."""
         from ..effects.render import render
         stats = {}
         # the steps of one snapshot (the same objects list) share the texture images and shadow
@@ -217,11 +220,24 @@ class ViewportSource:
             self._reuse = (snapshot.objects, {"textures": self.textures})
         # (the memory a step's bands free kept for the next band and step, up to twice the budget)
         budget = getattr(snapshot.settings, "memory_budget", None)
-        layers = render(snapshot, should_cancel=should_cancel, stats=stats, reuse=self._reuse[1],
-                        keep_free=VIEW_KEEP_FREE if budget is None else 2 * int(budget))
+        keep_free = VIEW_KEEP_FREE if budget is None else 2 * int(budget)
+        if on_rows is None:
+            layers = render(snapshot, should_cancel=should_cancel, stats=stats, reuse=self._reuse[1],
+                            keep_free=keep_free)
+            combined = layers["Combined"]
+        else:
+            cam = snapshot.camera
+            combined = np.empty((cam.height, cam.width, 4), np.float32)
+
+            def band(r0, r1, layers):
+                combined[r0:r1] = layers["Combined"]
+                on_rows(r0, r1, combined[r0:r1])
+
+            render(snapshot, should_cancel=should_cancel, stats=stats, reuse=self._reuse[1],
+                   keep_free=keep_free, on_band=band)
         self.render_warnings = list(stats.get("warnings", []))
         self.last_stats = stats
-        return layers["Combined"]
+        return combined
 
 
 class ViewState:
@@ -232,7 +248,7 @@ class ViewState:
         self.samples, self.seed = 1, 0
         self.source = ViewportSource(scene.name, view_layer.name, self.camera)
         self.producer = viewport.FrameProducer(self.source.snapshot, self.source.render,
-                                               on_image=self._on_image)
+                                               on_image=self._on_image, rows=True)
         self.dirty = "update"         # a read is wanted (reason), None when not
         self.scheduled = False
         self.new_image = False
@@ -366,7 +382,8 @@ def _status(engine, state, image):
         text = "Motion Effects: rendering" + ("" if _kernels_ready() else " (loading the kernels)")
     else:
         step = (f"1/{image.scale} resolution" if image.scale > 1 else "full resolution") + \
-            f", {image.samples} pixel sample{'s' if image.samples > 1 else ''}"
+            f", {image.samples} pixel sample{'s' if image.samples > 1 else ''}" + \
+            ("" if image.done >= 1.0 else f", {100 * image.done:.0f} % of the rows")
         text = f"Motion Effects: {step}, {image.seconds:.2f} s" + (", refining" if p.pending else "")
     n = len(state.source.warnings) + len(state.source.render_warnings)
     if n:

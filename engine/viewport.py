@@ -3,10 +3,13 @@
 engine/view_render.py is the Blender side: it reads the scene on the main thread and draws with the
 `gpu` module.  This module holds what can be tested without Blender's UI or a GPU:
 
-- FrameProducer: one background thread renders the latest request coarse to fine (1/16, 1/4 and
-  full resolution with one pixel sample each, then full resolution with the scene's pixel samples
-  when it has more; every step a finished image); a new request cancels the running one (the renderer polls
-  should_cancel), so only the newest scene state is ever worked on.  The steps before the last are
+- FrameProducer: one background thread renders the latest request coarse to fine (1/16 and full
+  resolution with one pixel sample each, then full resolution with the scene's pixel samples when it
+  has more; every step a finished image, and a full-resolution step's bands of pixel rows shown over
+  the step before it as they finish); a new request cancels the running one (the renderer polls
+  should_cancel), so only the newest scene state is ever worked on, except that while requests come
+  faster than a first step takes (scrubbing, playback) the first step of a job is let finish once
+  the newest request has waited STARVE_SECONDS for an image.  The steps before the last are
   previews (coarse_snapshot): one shadow ray per light and fragment (hard shadows), the first step
   unshadowed; the last step is the snapshot exactly as given, F12's image.
 - view_camera: an engine Camera from a 3D view's matrices (view matrix, window matrix, region size).
@@ -30,12 +33,16 @@ import numpy as np
 
 from ..tao.camera import Camera
 
-# Coarse to fine: every 16th pixel, every 4th, then the region's full resolution.  Each step delays
-# the full image by its own time: on the demo after a frame change (bench/bench_viewport.py) the
-# 1/8 and 1/2 steps of the former plan (16, 8, 4, 2, 1) cost 0.9 s and 4.2 s of the 17 s to the full
-# image, which came 6 s earlier without them; 1/16 stays the first image (0.5 s), 1/4 the one a
-# user can judge while the full one renders (docs/PERFORMANCE.md).
-SCALES = (16, 4, 1)
+# Coarse to fine: every 16th pixel, then the region's full resolution, whose bands of pixel rows
+# replace the coarse image's as they finish.  Each step delays the full image by its own time: on the
+# demo after a frame change (bench/bench_viewport.py) the 1/8 and 1/2 steps of the plan (16, 8, 4, 2,
+# 1) cost 0.9 s and 4.2 s of the 17 s to the full image; the 1/4 step of (16, 4, 1) 1.0 s of 5.8 s,
+# where the full step's first band comes about 0.5 s after the first image (docs/PERFORMANCE.md).
+SCALES = (16, 1)
+# While requests come faster than a first step takes (scrubbing the timeline, playback), every one
+# would cancel the last before it shows anything: once the newest request has waited this long for
+# an image, the first step of a job runs to its end even when a newer request comes (seconds).
+STARVE_SECONDS = 0.5
 # Shadow rays per fragment and light of the preview steps (all but the last; the first has none):
 # shadows cost about half of a step's time at the default 16 (bench/bench_viewport.py).
 PREVIEW_SHADOW_SAMPLES = 1
@@ -81,6 +88,8 @@ class Image:
     height: int
     samples: int = 1        # pixel samples of this step
     final: bool = True      # the last step of its request (the snapshot exactly as requested)
+    done: float = 1.0       # the fraction of the step's pixel rows rendered (< 1: the rest are the
+    part: int = 0           # step before it, enlarged); part: the bands shown so far (a texture each)
 
 
 class FrameProducer:
@@ -94,16 +103,22 @@ class FrameProducer:
     scale s with n = coarse_samples pixel samples, and last the snapshot exactly as given (its own
     pixel samples: F12's image for that camera).  on_image(image), when given, is called on the worker
     thread after each finished step (the Blender side only sets a flag there).
+    rows: render_fn takes on_rows= too, for the full-resolution steps after the first step:
+    on_rows(r0, r1, rows) with rows r0..r1-1 of the step's image as each band of rows is done (a band
+    may come again; the image render_fn returns is the step's); each is shown at once (an Image of
+    done < 1 and its own part, on_image called) over the step before it, enlarged.
     """
 
     def __init__(self, snapshot_fn: Callable, render_fn: Callable, scales=SCALES,
-                 on_image: Optional[Callable] = None, coarse_samples: int = 1):
+                 on_image: Optional[Callable] = None, coarse_samples: int = 1, rows: bool = False):
         if not scales or scales[-1] != 1 or any(int(s) < 1 for s in scales):
             raise ValueError(f"viewport scales must be positive and end with 1, got {scales!r}")
         self.snapshot_fn, self.render_fn = snapshot_fn, render_fn
         self.scales = tuple(int(s) for s in scales)
         self.coarse_samples = int(coarse_samples)
         self.on_image = on_image
+        self.rows = bool(rows)
+        self._unanswered = None     # perf_counter of the oldest request no image has answered yet
         self._cond = threading.Condition()
         self._generation = 0
         self._job = None            # (generation, snapshot, reason, t0) waiting for the worker
@@ -141,6 +156,8 @@ class FrameProducer:
             self._generation += 1
             gen = self._generation
             self._requested = snapshot
+            if self._unanswered is None:
+                self._unanswered = t0
             if not self._closed:
                 self._job = (gen, snapshot, reason, t0)
                 self._cond.notify_all()
@@ -195,9 +212,34 @@ class FrameProducer:
     def _superseded(self, gen) -> bool:
         return self._closed or gen != self._generation
 
-    def _stale(self, gen) -> bool:
-        """What the renderer polls: a newer request, close, or a final render waiting."""
+    def _stale(self, gen, kept=False) -> bool:
+        """What the renderer polls: a newer request (unless the step is kept: _starved), close, or a
+        final render waiting."""
+        if kept:
+            return self._closed or final_waiting()
         return self._superseded(gen) or final_waiting()
+
+    def _starved(self) -> bool:
+        """The newest request has waited STARVE_SECONDS and no image came: requests come faster than a
+        first step takes, each cancelling the last (the first step of a job then runs to its end)."""
+        with self._cond:
+            return self._unanswered is not None and time.perf_counter() - self._unanswered >= STARVE_SECONDS
+
+    def _show(self, image, kept=False) -> bool:
+        """Make image the newest (worker thread); False when its request was superseded meanwhile and
+        it is not a kept first step.  An image of the newest request answers it; a kept step's image
+        of an older one leaves the newest waiting (its first step is kept too, while requests go on
+        coming faster: an image per first step)."""
+        with self._cond:
+            if self._closed or (self._superseded(image.generation) and not kept):
+                return False
+            self._latest = image
+            if image.generation == self._generation:
+                self._unanswered = None
+            self.error = None
+        if self.on_image is not None:
+            self.on_image(image)
+        return True
 
     def _run(self):
         while True:
@@ -223,6 +265,7 @@ class FrameProducer:
         full = snapshot.camera
         plan = self.plan(full.samples)
         k = 0
+        shown = None            # the last image of this request
         while k < len(plan):
             s, n = plan[k]
             last = k == len(plan) - 1
@@ -233,10 +276,14 @@ class FrameProducer:
                 if self._superseded(gen):
                     self.log.append((gen, s, "cancelled", time.perf_counter() - t0))
                     return
+                kept = k == 0 and self._starved()
+                kwargs = {}
+                if self.rows and s == 1 and shown is not None:
+                    kwargs["on_rows"] = _RowsShown(self, shown, gen, reason, t0, full, n, last, s).rows
                 try:
-                    pixels = self.render_fn(snap, lambda: self._stale(gen))
+                    pixels = self.render_fn(snap, lambda: self._stale(gen, kept), **kwargs)
                 except Exception as e:   # noqa: BLE001
-                    if self._superseded(gen):   # the renderer's own cancel exception (or one it caused)
+                    if self._superseded(gen) and not kept:   # the renderer's own cancel exception (or one it caused)
                         self.log.append((gen, s, "cancelled", time.perf_counter() - t0))
                         return
                     if final_waiting():         # F12 took over: this step again after it
@@ -249,16 +296,45 @@ class FrameProducer:
                     return
             image = Image(np.ascontiguousarray(pixels, dtype=np.float32), s, gen, reason,
                           time.perf_counter() - t0, full.width, full.height, n, last)
-            with self._cond:
-                if self._superseded(gen):
-                    self.log.append((gen, s, "cancelled", time.perf_counter() - t0))
-                    return
-                self._latest = image
-                self.error = None
-            self.log.append((gen, s, "done", image.seconds))
-            if self.on_image is not None:
-                self.on_image(image)
+            if not self._show(image, kept):
+                self.log.append((gen, s, "cancelled", time.perf_counter() - t0))
+                return
+            shown = image
+            self.log.append((gen, s, "kept" if kept and self._superseded(gen) else "done", image.seconds))
             k += 1
+
+
+class _RowsShown:
+    """on_rows of one full-resolution step: its bands of rows shown over the step before it."""
+
+    def __init__(self, producer, before, gen, reason, t0, full, samples, last, scale):
+        self.producer, self.gen, self.reason, self.t0 = producer, gen, reason, t0
+        self.full, self.samples, self.last, self.scale = full, samples, last, scale
+        self.canvas = enlarged(before, full.width, full.height)
+        self.filled = np.zeros(full.height, dtype=bool)
+        self.part = 0
+
+    def rows(self, r0, r1, rows):
+        if self.producer._superseded(self.gen):
+            return
+        self.canvas[r0:r1] = rows
+        self.filled[r0:r1] = True
+        self.part += 1
+        # (the canvas itself, not a copy: later bands write rows the drawn texture still shows
+        # enlarged from the step before, and each band's Image has its own texture key)
+        image = Image(self.canvas, self.scale, self.gen, self.reason, time.perf_counter() - self.t0,
+                      self.full.width, self.full.height, self.samples, self.last,
+                      done=float(self.filled.mean()), part=self.part)
+        self.producer._show(image)
+
+
+def enlarged(image: Image, width: int, height: int) -> np.ndarray:
+    """image's pixels at width x height: each of its pixels as the scale x scale full pixels it covers
+    (the sliver beyond the region cut off), a new float32 (height, width, 4) array."""
+    px = np.asarray(image.pixels, dtype=np.float32)
+    if image.scale > 1:
+        px = np.repeat(np.repeat(px, image.scale, axis=0), image.scale, axis=1)
+    return np.array(px[:height, :width], dtype=np.float32, order="C", copy=True)
 
 
 def coarse_snapshot(snapshot, camera, first: bool = False):
@@ -360,7 +436,7 @@ def texture_key(image: Image):
     """What tells one step's image from another's: the GPU texture is filled again when it changes
     (the full-resolution 1-sample step and the last step at the scene's pixel samples share their
     request and scale)."""
-    return (image.generation, image.scale, image.samples, image.final)
+    return (image.generation, image.scale, image.samples, image.final, image.part)
 
 
 def texture_pixels(image: Image):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import threading
+import time
 import types
 
 import numpy as np
@@ -49,13 +50,13 @@ def test_coarse_to_fine_ends_in_the_full_render():
     try:
         gen = p.request("update")
         assert p.wait(30)
-        assert [(im.scale, im.samples) for im in seen] == [(16, 1), (4, 1), (1, 1), (1, 4)]
-        assert [(im.pixels.shape[1], im.pixels.shape[0]) for im in seen] == [(3, 2), (10, 6), (37, 23), (37, 23)]
+        assert [(im.scale, im.samples) for im in seen] == [(16, 1), (1, 1), (1, 4)]
+        assert [(im.pixels.shape[1], im.pixels.shape[0]) for im in seen] == [(3, 2), (37, 23), (37, 23)]
         assert all(im.generation == gen and im.reason == "update" for im in seen)
-        assert [im.final for im in seen] == [False] * 3 + [True]
+        assert [im.final for im in seen] == [False] * 2 + [True]
         assert np.array_equal(p.latest().pixels, _fake_render(snap, None))
         # the steps use one pixel sample, the last the snapshot's own
-        assert [float(im.pixels[0, 0, 2]) for im in seen] == [1.0, 1.0, 1.0, 4.0]
+        assert [float(im.pixels[0, 0, 2]) for im in seen] == [1.0, 1.0, 4.0]
         assert not p.pending and p.error is None
     finally:
         p.close()
@@ -72,7 +73,7 @@ def test_preview_steps_lower_the_shadow_samples_and_the_last_step_is_the_snapsho
     finally:
         p.close()
     assert [(sn.settings.shadows, sn.settings.shadow_samples) for sn in seen] == \
-        [(False, 1)] + [(True, viewport.PREVIEW_SHADOW_SAMPLES)] * 2 + [(True, 9)]
+        [(False, 1)] + [(True, viewport.PREVIEW_SHADOW_SAMPLES)] + [(True, 9)]
     assert seen[-1] is snap and snap.settings.shadow_samples == 9        # the snapshot itself unchanged
     assert all(sn.objects is snap.objects for sn in seen)
     # settings without those fields (a test double): only the camera changes
@@ -166,14 +167,14 @@ def test_texture_pixels_size_and_order():
         viewport.texture_pixels(viewport.Image(px[..., :3], 1, 1, "", 0.0, 5, 3))
 
 
-def test_the_default_plan_is_three_scales_then_the_scene_samples():
-    """1/16 (the first image), 1/4, full resolution at one pixel sample, then the snapshot's own
-    samples (F12's image); a scene of one pixel sample ends with the full 1-sample step."""
+def test_the_default_plan_is_two_scales_then_the_scene_samples():
+    """1/16 (the first image), full resolution at one pixel sample, then the snapshot's own samples
+    (F12's image); a scene of one pixel sample ends with the full 1-sample step."""
     p = viewport.FrameProducer(lambda reason: _snapshot(), _fake_render)
     try:
-        assert viewport.SCALES == (16, 4, 1)
-        assert p.plan(4) == [(16, 1), (4, 1), (1, 1), (1, 4)]
-        assert p.plan(1) == [(16, 1), (4, 1), (1, 1)]
+        assert viewport.SCALES == (16, 1)
+        assert p.plan(4) == [(16, 1), (1, 1), (1, 4)]
+        assert p.plan(1) == [(16, 1), (1, 1)]
     finally:
         p.close()
 
@@ -191,7 +192,7 @@ def test_every_step_of_a_request_gets_its_own_texture_key():
         p.close()
     keys = [viewport.texture_key(im) for im in seen]
     assert [(im.scale, im.samples) for im in seen][-2:] == [(1, 1), (1, 4)]
-    assert len(set(keys)) == len(keys) == 4
+    assert len(set(keys)) == len(keys) == 3
 
 
 def test_a_new_request_cancels_the_stale_job():
@@ -221,7 +222,143 @@ def test_a_new_request_cancels_the_stale_job():
         assert np.array_equal(p.latest().pixels, _fake_render(snaps["b"], None) + 10.0)
         states = [(g, s, what) for g, s, what, _ in p.log]
         assert (gen_b - 1, 16, "cancelled") in states and not any(g == gen_b - 1 and w == "done" for g, _, w in states)
-        assert [s for g, s, w in states if g == gen_b and w == "done"] == [16, 4, 1]   # (1 sample: no 4th)
+        assert [s for g, s, w in states if g == gen_b and w == "done"] == [16, 1]   # (1 sample: no 3rd)
+    finally:
+        p.close()
+
+
+def _banded_render(bands=3):
+    """_fake_render that hands on_rows its rows in `bands` bands, top band first, before returning."""
+    def render(snapshot, should_cancel, on_rows=None):
+        img = _fake_render(snapshot, should_cancel)
+        if on_rows is not None:
+            edges = np.linspace(0, img.shape[0], bands + 1).astype(int)
+            for r0, r1 in list(zip(edges[:-1], edges[1:]))[::-1]:
+                on_rows(int(r0), int(r1), img[r0:r1])
+        return img
+    return render
+
+
+def test_full_resolution_bands_are_shown_over_the_step_before_as_they_finish():
+    snap = _snapshot()
+    seen = []
+    # (a band's Image shares the step's canvas, which later bands fill: what it showed is copied here,
+    # as the drawing fills its texture when it draws)
+    p = viewport.FrameProducer(lambda reason: snap, _banded_render(3), rows=True,
+                               on_image=lambda im: seen.append(dataclasses.replace(im, pixels=im.pixels.copy())))
+    try:
+        p.request("update")
+        assert p.wait(30)
+    finally:
+        p.close()
+    # the 1/16 step; the full 1-spp step's three bands, then its image; the same for 4 spp
+    assert [(im.scale, im.samples, im.part) for im in seen] == \
+        [(16, 1, 0)] + [(1, 1, k) for k in (1, 2, 3, 0)] + [(1, 4, k) for k in (1, 2, 3, 0)]
+    assert [round(im.done, 3) for im in seen] == [1.0, 0.348, 0.696, 1.0, 1.0, 0.348, 0.696, 1.0, 1.0]
+    assert [im.final for im in seen] == [False] * 5 + [True] * 4
+    coarse, one, four = (_fake_render(viewport.coarse_snapshot(snap, viewport.scaled_camera(snap.camera, 16, 1)), None),
+                         _fake_render(dataclasses.replace(snap, camera=viewport.scaled_camera(snap.camera, 1, 1)), None),
+                         _fake_render(snap, None))
+    big = np.repeat(np.repeat(coarse, 16, axis=0), 16, axis=1)[:23, :37]
+    first = seen[1].pixels                      # rows 15..22 rendered, the rest the 1/16 image enlarged
+    assert np.array_equal(first[15:], one[15:]) and np.array_equal(first[:15], big[:15])
+    assert np.array_equal(seen[3].pixels, one) and np.array_equal(seen[4].pixels, one)
+    second = seen[5].pixels                     # over the 1-spp full image
+    assert np.array_equal(second[15:], four[15:]) and np.array_equal(second[:15], one[:15])
+    assert np.array_equal(seen[-1].pixels, four)
+    keys = [viewport.texture_key(im) for im in seen]
+    assert len(set(keys)) == len(keys)          # every band fills the texture again
+
+
+def test_the_rows_of_a_stale_request_are_not_shown():
+    snaps = {"a": _snapshot(samples=1), "b": dataclasses.replace(_snapshot(samples=1), objects=[None])}
+    which = {"now": "a"}
+    p = None
+
+    def render(snapshot, should_cancel, on_rows=None):
+        img = _fake_render(snapshot, should_cancel)
+        if on_rows is not None and snapshot.objects == []:       # job 'a', full step: superseded mid-way
+            on_rows(0, 10, img[:10])
+            which["now"] = "b"
+            p.request("frame")
+            on_rows(10, 23, img[10:])
+            raise RuntimeError("cancelled")
+        return img
+
+    p = viewport.FrameProducer(lambda reason: snaps[which["now"]], render, rows=True)
+    try:
+        p.request("update")
+        assert p.wait(30)
+        shown = [(g, s, w) for g, s, w, _ in p.log]
+        assert shown == [(1, 16, "done"), (1, 1, "cancelled"), (2, 16, "done"), (2, 1, "done")]
+        assert p.latest().generation == 2 and p.latest().done == 1.0
+    finally:
+        p.close()
+
+
+def test_requests_faster_than_a_first_step_still_show_images():
+    """Scrubbing or playback: a request every 20 ms and a first step of 150 ms.  Cancelling each step
+    for the next would show nothing until the requests stop; once the newest has waited
+    STARVE_SECONDS, a job's first step runs to its end."""
+    frame = {"n": 0}
+
+    def snapshot(reason):
+        frame["n"] += 1
+        return dataclasses.replace(_snapshot(samples=1), settings=RenderSettings(frame=float(frame["n"])))
+
+    def render(snap, should_cancel):
+        if snap.camera.width == 3:              # the first step
+            end = time.perf_counter() + 0.15
+            while time.perf_counter() < end:
+                if should_cancel():
+                    raise RuntimeError("cancelled")
+                time.sleep(0.005)
+        return _fake_render(snap, should_cancel)
+
+    seen = []
+    p = viewport.FrameProducer(snapshot, render, on_image=seen.append)
+    try:
+        t_end = time.perf_counter() + 2.0
+        while time.perf_counter() < t_end:
+            p.request("frame")
+            time.sleep(0.02)
+        during = list(seen)
+        assert p.wait(30)
+        # about one image per first step after the first STARVE_SECONDS (1.5 s / 0.15 s): at least 3
+        assert len(during) >= 3 and all(im.scale == 16 for im in during)
+        kept = [g for g, s, w, _ in p.log if w == "kept"]
+        assert len(kept) >= 3 and all(g < p.generation for g in kept)
+        # the last request is rendered to its end
+        assert p.latest().generation == p.generation and p.latest().final
+    finally:
+        p.close()
+
+
+def test_a_single_change_cancels_a_first_step_at_once():
+    """A frame change that comes while the first step of the last one runs (within STARVE_SECONDS)
+    cancels it: that first step is not kept."""
+    started = threading.Event()
+    frame = {"n": 0}
+
+    def snapshot(reason):
+        frame["n"] += 1
+        return dataclasses.replace(_snapshot(samples=1), settings=RenderSettings(frame=float(frame["n"])))
+
+    def render(snap, should_cancel):
+        if snap.settings.frame == 1.0:
+            started.set()
+            while not should_cancel():
+                time.sleep(0.005)
+            raise RuntimeError("cancelled")
+        return _fake_render(snap, should_cancel)
+
+    p = viewport.FrameProducer(snapshot, render)
+    try:
+        p.request("frame")
+        assert started.wait(10)
+        p.request("frame")
+        assert p.wait(30)
+        assert [(g, w) for g, _, w, _ in p.log] == [(1, "cancelled"), (2, "done"), (2, "done")]
     finally:
         p.close()
 
@@ -230,7 +367,7 @@ def test_an_unchanged_snapshot_leaves_the_running_job_alone():
     started, release = threading.Event(), threading.Event()
 
     def render(snapshot, should_cancel):
-        if snapshot.camera.width == 10 and not release.is_set():     # the 1/4 step
+        if snapshot.camera.width == 37 and snapshot.camera.samples == 1 and not release.is_set():  # full, 1 spp
             started.set()
             while not release.is_set():
                 if should_cancel():
@@ -283,8 +420,8 @@ def test_a_final_render_stops_the_viewport_which_resumes_after_it():
             during.append(len(calls))                 # nothing of the viewport runs meanwhile
         assert during == [1]
         assert p.wait(10) and p.error is None
-        assert calls == [3, 3, 10, 37, 37]            # the stopped 1/16 step again, then the rest
-        assert [w for _, _, w, _ in p.log] == ["paused"] + ["done"] * 4
+        assert calls == [3, 3, 37, 37]                # the stopped 1/16 step again, then the rest
+        assert [w for _, _, w, _ in p.log] == ["paused"] + ["done"] * 3
         assert p.latest().scale == 1
     finally:
         p.close()
@@ -534,11 +671,16 @@ def test_viewport_full_step_is_the_f12_image(empty_scene, tmp_path):
     st = empty_scene.motion_effects
     state.source.camera_fn = lambda: read_camera(empty_scene.camera.evaluated_get(dgraph), empty_scene,
                                                     st.pixel_samples, st.seed)
+    seen = []
+    state.producer.on_image = seen.append
     state._read()
     try:
         assert state.producer.wait(120) and state.producer.error is None
-        assert [s for _, s, w, _ in state.producer.log if w == "done"] == [16, 4, 1]
+        assert [s for _, s, w, _ in state.producer.log if w == "done"] == [16, 1]
         assert np.array_equal(state.producer.latest().pixels, f12)       # 32-bit EXR: bit-identical
+        # the full step's band of rows was shown before its image (one band at this size)
+        assert [(im.scale, im.part, im.done) for im in seen] == [(16, 0, 1.0), (1, 1, 1.0), (1, 0, 1.0)]
+        assert np.array_equal(seen[1].pixels, f12)
         # and through the view's own matrices (camera view): the same image up to float32 matrices
         state.source.camera_fn = state.camera
         state.producer.request("view")
