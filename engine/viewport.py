@@ -4,7 +4,7 @@ engine/view_render.py is the Blender side: it reads the scene on the main thread
 `gpu` module.  This module holds what can be tested without Blender's UI or a GPU:
 
 - FrameProducer: one background thread renders the latest request coarse to fine (1/16 and full
-  resolution with one pixel sample each, then full resolution with the scene's pixel samples when it
+  resolution with one pixel sample each, a 1/4 step between for a large region, then full resolution with the scene's pixel samples when it
   has more; every step a finished image, and a full-resolution step's bands of pixel rows shown over
   the step before it as they finish); a new request cancels the running one (the renderer polls
   should_cancel), so only the newest scene state is ever worked on, except that while requests come
@@ -39,6 +39,11 @@ from ..tao.camera import Camera
 # 1) cost 0.9 s and 4.2 s of the 17 s to the full image; the 1/4 step of (16, 4, 1) 1.0 s of 5.8 s,
 # where the full step's first band comes about 0.5 s after the first image (docs/PERFORMANCE.md).
 SCALES = (16, 1)
+# A region of at least LARGE_REGION_PIXELS (a maximised view on a 1080p screen and up) gets a 1/4
+# step between: its 1/16 image is still coarse and its full step long, and the 1/4 step costs a
+# tenth of it instead of a fifth (the demo at 1920x1080: 1/4 at 1.9 s, full at 18.1 s).
+LARGE_SCALES = (16, 4, 1)
+LARGE_REGION_PIXELS = 1_500_000
 # While requests come faster than a first step takes (scrubbing the timeline, playback), every one
 # would cancel the last before it shows anything: once the newest request has waited this long for
 # an image, the first step of a job runs to its end even when a newer request comes (seconds).
@@ -109,12 +114,15 @@ class FrameProducer:
     done < 1 and its own part, on_image called) over the step before it, enlarged.
     """
 
-    def __init__(self, snapshot_fn: Callable, render_fn: Callable, scales=SCALES,
+    def __init__(self, snapshot_fn: Callable, render_fn: Callable, scales=None,
                  on_image: Optional[Callable] = None, coarse_samples: int = 1, rows: bool = False):
-        if not scales or scales[-1] != 1 or any(int(s) < 1 for s in scales):
-            raise ValueError(f"viewport scales must be positive and end with 1, got {scales!r}")
+        # scales: the steps' scales for every region (default: SCALES, LARGE_SCALES for a large one)
+        for sc in ((scales,) if scales is not None else (SCALES, LARGE_SCALES)):
+            if not sc or sc[-1] != 1 or any(int(s) < 1 for s in sc):
+                raise ValueError(f"viewport scales must be positive and end with 1, got {sc!r}")
         self.snapshot_fn, self.render_fn = snapshot_fn, render_fn
-        self.scales = tuple(int(s) for s in scales)
+        self.scales = tuple(int(s) for s in (SCALES if scales is None else scales))
+        self.large_scales = tuple(int(s) for s in (LARGE_SCALES if scales is None else scales))
         self.coarse_samples = int(coarse_samples)
         self.on_image = on_image
         self.rows = bool(rows)
@@ -200,11 +208,12 @@ class FrameProducer:
             self._thread.join(timeout)
 
     # -- worker thread ------------------------------------------------------------------------------
-    def plan(self, samples: int):
-        """[(scale, pixel samples)] of one request: every scale with coarse_samples (at most the
-        snapshot's samples), then, when the snapshot has more, the full resolution with its own."""
+    def plan(self, samples: int, pixels: int = 0):
+        """[(scale, pixel samples)] of one request for a region of `pixels` pixels: every scale
+        (large_scales from LARGE_REGION_PIXELS on) with coarse_samples (at most the snapshot's
+        samples), then, when the snapshot has more, the full resolution with its own."""
         n = min(self.coarse_samples, int(samples))
-        out = [(s, n) for s in self.scales]
+        out = [(s, n) for s in (self.large_scales if pixels >= LARGE_REGION_PIXELS else self.scales)]
         if n != samples:
             out.append((1, int(samples)))
         return out
@@ -263,7 +272,7 @@ class FrameProducer:
         runs again once the final render has released the renderer; one stopped by a newer request
         (or close) ends the job."""
         full = snapshot.camera
-        plan = self.plan(full.samples)
+        plan = self.plan(full.samples, full.width * full.height)
         k = 0
         shown = None            # the last image of this request
         while k < len(plan):

@@ -169,12 +169,26 @@ def test_texture_pixels_size_and_order():
 
 def test_the_default_plan_is_two_scales_then_the_scene_samples():
     """1/16 (the first image), full resolution at one pixel sample, then the snapshot's own samples
-    (F12's image); a scene of one pixel sample ends with the full 1-sample step."""
+    (F12's image); a scene of one pixel sample ends with the full 1-sample step; a large region has
+    a 1/4 step between."""
     p = viewport.FrameProducer(lambda reason: _snapshot(), _fake_render)
     try:
         assert viewport.SCALES == (16, 1)
         assert p.plan(4) == [(16, 1), (1, 1), (1, 4)]
         assert p.plan(1) == [(16, 1), (1, 1)]
+        assert p.plan(4, 960 * 540) == [(16, 1), (1, 1), (1, 4)]
+        # a large region (a maximised view on a 1080p screen) has a 1/4 step between
+        assert p.plan(4, 1920 * 1080) == [(16, 1), (4, 1), (1, 1), (1, 4)]
+        assert p.plan(1, viewport.LARGE_REGION_PIXELS) == [(16, 1), (4, 1), (1, 1)]
+        assert p.plan(1, viewport.LARGE_REGION_PIXELS - 1) == [(16, 1), (1, 1)]
+    finally:
+        p.close()
+    # scales given: for every region
+    p = viewport.FrameProducer(lambda reason: _snapshot(), _fake_render, scales=(8, 1))
+    try:
+        assert p.plan(1, 10 ** 7) == p.plan(1) == [(8, 1), (1, 1)]
+        with pytest.raises(ValueError, match="end with 1"):
+            viewport.FrameProducer(lambda reason: _snapshot(), _fake_render, scales=(4, 2))
     finally:
         p.close()
 
