@@ -175,7 +175,7 @@ def main():
             trim_note = f" [{setting[0]} = {setting[1]}]"
         print(f"frame {demo_scene.FRAME + 1 + k}{trim_note}: read {rw:.3f} s (cpu {rc:.3f}), 1/{args.scale} render "
               f"{tw:.3f} s (cpu {tc:.3f}: user {user:.2f}, system {system:.2f}, {faults} minor page faults); "
-              f"stages: {stages}")
+              f"stages: {stages}; {stats.get('n_segments', 0):,} segments, {stats.get('n_fragments', 0):,} fragments")
         if not last:
             timed.append((tw, tc, faults, trim["min_free"] if setting is None else setting, stats.get("bands")))
         if last:

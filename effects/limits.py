@@ -377,7 +377,17 @@ def row_estimates(motion, camera, windows, dt: float, regions=None, lean: bool =
         nsw = ns[used] if cross is None else ns[used] * cross[used]
         np.add.at(segs, lo_row, wv * nsw[i])
         np.add.at(segs, hi_row, -wv * nsw[i])
-    return np.cumsum(frags)[:H], np.cumsum(segs)[:H]
+    return _counts(frags, H), _counts(segs, H)
+
+
+def _counts(diff, H):
+    """The per-row counts of a difference array: its running sum, with what rounding leaves of
+    additions and subtractions that cancel (a few ulp of the largest partial sum, either sign) made
+    the zero it stands for."""
+    out = np.cumsum(diff)[:H]
+    tol = 1e-9 * float(np.abs(diff).sum()) if diff.size else 0.0
+    out[out <= tol] = 0.0
+    return out
 
 
 def _window_counts(b, t_lo, t_hi, windows, dt, lean):

@@ -2,8 +2,9 @@
 
 Each effect declares where it can emit (EffectDecl.emits): a list of needs (t_lo, t_hi, rects),
 rects an (m, 4) array of half-open pixel rectangles (x0, y0, x1, y1) or None for anywhere.
-INSTANT and MOTION_BLUR need their window anywhere, STROBOSCOPIC its strobe instants anywhere,
-SPEED_LINES thin boxes along its seeds' screen paths (effects.builtin).  An object whose effects do
+INSTANT and MOTION_BLUR need their window, STROBOSCOPIC its strobe instants, each where its own object
+is per TAO interval (effects.builtin.common.footprint_needs), SPEED_LINES thin boxes along its seeds'
+screen paths (effects.builtin).  An object whose effects do
 not all declare (a node or scripted program, an effect type without `emits`), whose list has a time
 modifier (TIME_SHIFT: the effects after it see shifted times), or that is static, needs everything:
 its windows anywhere (object_needs returns None).

@@ -98,7 +98,10 @@ def test_render_counts_the_shared_boxes_once_and_the_image_is_the_same(monkeypat
         st: dict = {}
         got = render(sc, stats=st, dtype=np.float64)
         assert st["bands"] >= 6
-        assert (st["shared_bytes"] == st_one["shared_bytes"]) if shared else st["shared_bytes"] == 0
+        # (shared_bytes counts the need masks too: the blur's footprint needs give the wave one)
+        assert st["mask_bytes"] == st_one["mask_bytes"] > 0
+        boxes = st["shared_bytes"] - st["mask_bytes"]
+        assert (boxes == st_one["shared_bytes"] - st_one["mask_bytes"] > 0) if shared else boxes == 0
         # counted once in what the bands held at once (the base), not once per band
         assert st["peak_bytes"] >= st["shared_bytes"]
         for name in ref:

@@ -3,6 +3,7 @@ image is the one a full trace gives."""
 import math
 
 import numpy as np
+import pytest
 
 from motion_effects.effects import need as need_module
 from motion_effects.effects.builtin import SPEED_LINES
@@ -200,6 +201,91 @@ def test_every_speed_line_fragment_of_a_full_render_lies_in_its_declared_region(
                 assert any(lo <= t <= hi and _inside(r, x, y) for lo, hi, r in needs), (x, y, t)
                 n += 1
     assert n > 50
+
+
+@pytest.mark.parametrize("effect", [
+    EffectInstance("MOTION_BLUR", window_past=6.0),
+    EffectInstance("INSTANT"),
+    EffectInstance("STROBOSCOPIC", window_past=12.0, params={"spacing": 3.0}),
+])
+def test_every_fragment_of_a_full_render_lies_in_its_own_footprint(monkeypatch, effect):
+    """Instant, Motion Blur and Stroboscopic emit their own object's fragments: each at a pixel
+    sample and time inside the rectangle its TAO interval declares (footprint_needs)."""
+    from motion_effects.effects import render as render_module
+    scene = _scene([ObjectSnapshot("ball", _rolling_ball(), material=LIT, effects=[effect])], dt=0.5)
+    seen, spy = _spy_emitted()
+    monkeypatch.setattr(render_module, "_run_effects", spy)
+    render(scene, dtype=np.float64, need_driven=False)
+    cam = scene.camera
+    obj = scene.objects[0]
+    needs = need_module.object_needs("ball", obj.effects, 30.0, 0.5, cam, obj.motion)
+    assert needs and all(r is not None for _, _, r in needs)
+    # a rectangle per TAO interval, far smaller than the image (the ball is 2 of 12 units wide)
+    assert max(int((r[:, 2] - r[:, 0]).max()) for _, _, r in needs) < cam.width // 3
+    n = 0
+    for parts in seen:
+        for em, _ in parts:
+            for s, t in zip(em.sample.tolist(), em.time.tolist()):
+                px = s // cam.samples
+                x, y = px % cam.width, px // cam.width
+                assert any(lo <= t <= hi and _inside(r, x, y) for lo, hi, r in needs), (x, y, t)
+                n += 1
+    assert n > 50
+
+
+def test_footprint_needs_are_the_vertex_boxes_of_each_tao_interval():
+    from motion_effects.effects.api import EmitInputs
+    from motion_effects.effects.builtin.common import footprint_needs
+    tri = np.array([(0.0, 0.0, -5.0), (1.0, 0.0, -5.0), (0.0, 1.0, -5.0)])
+    motion = MotionData("tri", np.array([[0, 1, 2]], np.int32), np.array([0.0, 1.0, 2.0]),
+                        np.stack([tri + (2.0 * k, 0.0, 0.0) for k in range(3)]))
+    # orthographic, 10 x 10 pixels over x, y in [-5, 5]: pixel x = world x + 5, y up
+    cam = Camera(np.eye(4), 10, 10, (-5.0, -5.0, 5.0, 5.0), projection="ORTHO", clip_start=0.1)
+
+    def needs(ranges, m=motion, c=cam):
+        return [(a, b, r.tolist()) for a, b, r in
+                footprint_needs(EmitInputs(current_time=1.0, window=(0.0, 2.0), camera=c, dt=0.5, motion=m), ranges)]
+
+    # samples' boxes [4, 4, 8, 8], [6, 4, 10, 8], [8, 4, 10 (12 clipped), 8]; each interval their union
+    assert needs([(0.5, 1.5)]) == [(0.5, 1.0, [[4, 4, 10, 8]]), (1.0, 1.5, [[6, 4, 10, 8]])]
+    assert needs([(1.0, 1.0)]) == [(1.0, 1.0, [[6, 4, 10, 8]])]          # an instant at a sample
+    assert needs([(0.0, 0.0), (2.0, 2.0)]) == [(0.0, 0.0, [[4, 4, 10, 8]]), (2.0, 2.0, [[6, 4, 10, 8]])]
+    assert needs([(3.0, 4.0), (-2.0, -1.0)]) == []                          # no surface then
+    # a vertex behind a perspective camera at one end: that interval anywhere on the image
+    persp = Camera(np.eye(4), 10, 10, (-1.0, -1.0, 1.0, 1.0), clip_start=0.1)
+    behind = MotionData("tri", motion.faces, motion.times,
+                        np.stack([tri, tri + (0.0, 0.0, 10.0), tri + (0.0, 0.0, 10.0)]))
+    got = needs([(0.25, 1.5)], behind, persp)
+    assert [(a, b) for a, b, _ in got] == [(0.25, 1.0), (1.0, 1.5)]
+    assert all(r == [[0, 0, 10, 10]] for _, _, r in got)
+    # a static (one-sample) or unknown motion: anywhere
+    assert footprint_needs(EmitInputs(current_time=1.0, window=(0.0, 2.0), camera=cam, dt=0.5), [(0.0, 2.0)]) \
+        == [(0.0, 2.0, None)]
+
+
+def test_a_long_blur_traces_another_object_only_where_it_passes():
+    """A ball blurred over 20 frames across the top of the image, and one with speed lines over 20
+    frames and a blur over 1 at the bottom: the second is traced over its lines' window only near
+    its lines and where the first passes (its footprint per TAO interval), not over the whole image,
+    and the image is a full trace's."""
+    from motion_effects.effects.builtin import common
+    top = ObjectSnapshot("top", _rolling_ball(x0=-6.0, x1=6.0, z=2.2), material=LIT,
+                         effects=[EffectInstance("MOTION_BLUR", window_past=20.0)])
+    bottom = ObjectSnapshot("bottom", _rolling_ball(x0=6.0, x1=-6.0, z=-2.2), material=Material(base_color=(0.2, 0.3, 0.9)),
+                            effects=[_lines(width=0.03, seed_count=2), EffectInstance("MOTION_BLUR", window_past=1.0)])
+    scene = _scene([top, bottom], width=192, height=108)
+    full, got, fs, ns = _both(scene)
+    _assert_same(full, got)
+    anywhere = {}
+    real = common.footprint_needs
+    try:
+        common.footprint_needs = lambda inp, ranges: [(float(a), float(b), None) for a, b in ranges]
+        before = render(scene, stats=anywhere, dtype=np.float64)
+    finally:
+        common.footprint_needs = real
+    _assert_same(full, before)
+    assert ns["n_segments"] < 0.8 * anywhere["n_segments"], (ns["n_segments"], anywhere["n_segments"])
+    assert ns["n_emitted"] == fs["n_emitted"] == anywhere["n_emitted"]
 
 
 def _inside(rects, x, y):

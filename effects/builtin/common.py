@@ -177,9 +177,65 @@ def _colors_reads(p: dict, shade: frozenset) -> frozenset:
 
 # ---------------------------------------------------------------------------------------------
 # Where the programs can emit (EffectDecl.emits, effects.need), read off the programs below like
-# `reads`: INSTANT and MOTION_BLUR anywhere over their window (the fragments they emit have their
-# times in it), STROBOSCOPIC only at its strobe instants, SPEED_LINES only near its seeds' screen
-# paths.  tests/test_need.py checks each against what a full render emits.
+# `reads`: INSTANT and MOTION_BLUR over their window (the fragments they emit have their times in
+# it), STROBOSCOPIC only at its strobe instants, each only where the object's own surface is then
+# (footprint_needs); SPEED_LINES only near its seeds' screen paths.  tests/test_need.py checks each
+# against what a full render emits.
+
+
+def footprint_needs(inp, ranges) -> list:
+    """Needs (t_lo, t_hi, rects) of an effect that emits only fragments of its own object at times in
+    `ranges` [(lo, hi)]: each range cut at the object's TAO sample times, and per TAO interval the
+    pixel rectangle its surface covers then.  Between two samples every vertex moves on a line (the
+    TAO's motion), which projects to a line in front of the camera, and a point of a face is a
+    convex combination of its vertices: so the surface over an interval lies in the hull of the
+    vertices' projections at its two ends, and a fragment there has its pixel sample in their
+    bounding box (plus a pixel, as the speed lines' rectangles).  An end with a vertex at or behind
+    the near plane, or not finite, gives the whole image; a static or unknown motion, every range
+    anywhere.  Times outside the samples hold no surface of the object: no need."""
+    m = inp.motion
+    n = int(getattr(m, "n_samples", 0) or 0) if m is not None else 0
+    if n < 2:
+        return [(float(lo), float(hi), None) for lo, hi in ranges]
+    t = np.asarray(m.times, dtype=np.float64)
+    cam = inp.camera
+    W, H = int(cam.width), int(cam.height)
+    whole = np.array([0, 0, W, H], np.int64)
+    boxes = {}
+    positions = []          # m.positions read once (a rigid TAO computes them on each read)
+
+    def box(k):
+        if k not in boxes:
+            if not positions:
+                positions.append(m.positions)
+            cc = cam.to_camera(np.asarray(positions[0][k], dtype=np.float64))
+            px = cam.project(cc)
+            if px.shape[0] == 0 or not np.all(np.isfinite(px)) or (
+                    not cam.is_ortho and float((-cc[:, 2]).min()) <= max(float(cam.clip_start), 0.0)):
+                boxes[k] = whole
+            else:
+                lo_, hi_ = px.min(axis=0), px.max(axis=0)
+                r = np.array([np.floor(lo_[0]) - 1, np.floor(lo_[1]) - 1, np.floor(hi_[0]) + 2,
+                              np.floor(hi_[1]) + 2])
+                boxes[k] = np.clip(r, 0, [W, H, W, H]).astype(np.int64)
+        return boxes[k]
+
+    out = []
+    for lo, hi in ranges:
+        lo, hi = float(lo), float(hi)
+        if hi < t[0] or lo > t[-1]:
+            continue
+        i0 = min(max(int(np.searchsorted(t, lo, side="right")) - 1, 0), n - 2)
+        i1 = min(max(int(np.searchsorted(t, hi, side="left")), i0 + 1), n - 1)
+        for i in range(i0, i1):
+            a, b = max(lo, t[i]), min(hi, t[i + 1])
+            if a > b:
+                continue
+            r0, r1 = box(i), box(i + 1)
+            r = np.array([[min(r0[0], r1[0]), min(r0[1], r1[1]), max(r0[2], r1[2]), max(r0[3], r1[3])]], np.int64)
+            if r[0, 2] > r[0, 0] and r[0, 3] > r[0, 1]:
+                out.append((a, b, r))
+    return out
 
 
 def _visible_faces(p: dict, inp) -> tuple:
@@ -188,8 +244,7 @@ def _visible_faces(p: dict, inp) -> tuple:
 
 
 def _window_emits(p: dict, inp) -> list:
-    lo, hi = inp.window
-    return [(float(lo), float(hi), None)]
+    return footprint_needs(inp, [inp.window])
 
 
 def _normalized(v):

@@ -7,7 +7,7 @@ from ...tao.soa import Fragments
 from ..api import EffectContext, EffectDecl, EffectParamError, Emitted, Param, register_effect
 from .common import (
     _opacity, _color_params, _TIME_TOL, _tol, _ends, _in_window, _first_per_group, _at, _any_pos,
-    _colors, _resolved, _colors_reads, _normalized
+    _colors, _resolved, _colors_reads, _normalized, footprint_needs
 )
 
 STROBOSCOPIC_PARAMS = (
@@ -44,12 +44,12 @@ def _stroboscopic_emits(p: dict, inp) -> list:
     # bins, so the fragments holding it and the visibility of their bins are traced
     c = float(inp.current_time)
     ks = strobe_numbers(c, inp.window, p["spacing"], p["include_current"], p["max_copies"])
-    out = []
+    ranges = []
     for k in ks.tolist():
         t = c + k * p["spacing"]
         tq = 4.0 * _TIME_TOL * max(1.0, abs(t))
-        out.append((t - tq, t + tq, None))
-    return out
+        ranges.append((t - tq, t + tq))
+    return footprint_needs(inp, ranges)
 
 
 def _stroboscopic_faces(p: dict, inp) -> tuple:
