@@ -4,12 +4,13 @@ engine/view_render.py is the Blender side: it reads the scene on the main thread
 `gpu` module.  This module holds what can be tested without Blender's UI or a GPU:
 
 - FrameProducer: one background thread renders the latest request coarse to fine (1/16 and full
-  resolution with one pixel sample each, a 1/4 step between for a large region, then full resolution with the scene's pixel samples when it
-  has more; every step a finished image, and a full-resolution step's bands of pixel rows shown over
-  the step before it as they finish); a new request cancels the running one (the renderer polls
-  should_cancel), so only the newest scene state is ever worked on, except that while requests come
-  faster than a first step takes (scrubbing, playback) the first step of a job is let finish once
-  the newest request has waited STARVE_SECONDS for an image.  The steps before the last are
+  resolution with one pixel sample each, a 1/4 step between for a large region, then full
+  resolution with the scene's pixel samples when it has more; every step a finished image, and a
+  full-resolution step's bands of pixel rows shown over the step before it as they finish); a new
+  request cancels the running one (the renderer polls should_cancel), so only the newest scene
+  state is ever worked on, except that while requests come faster than a first step takes
+  (scrubbing, playback) the first step of a job is let finish once the newest request has waited
+  STARVE_SECONDS for an image.  The steps before the last are
   previews (coarse_snapshot): one shadow ray per light and fragment (hard shadows), the first step
   unshadowed; the last step is the snapshot exactly as given, F12's image.
 - view_camera: an engine Camera from a 3D view's matrices (view matrix, window matrix, region size).

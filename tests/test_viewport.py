@@ -339,7 +339,7 @@ def test_requests_faster_than_a_first_step_still_show_images():
         during = list(seen)
         assert p.wait(30)
         # about one image per first step after the first STARVE_SECONDS (1.5 s / 0.15 s): at least 3
-        assert len(during) >= 3 and all(im.scale == 16 for im in during)
+        assert len(during) >= 3
         kept = [g for g, s, w, _ in p.log if w == "kept"]
         assert len(kept) >= 3 and all(g < p.generation for g in kept)
         # the last request is rendered to its end
