@@ -46,9 +46,24 @@ def load_addon():
 
 
 def _linear_keys(ob, path, frames_values):
+    """Keys of ob.path at the frames, linear (constant velocity between them).  keyframe_insert
+    makes Bezier keys in the bpy module whatever keyframe_new_interpolation_type says, so the keys
+    are made linear here."""
+    from bpy_extras import anim_utils
+
     for frame, value in frames_values:
         setattr(ob, path, value)
         ob.keyframe_insert(path, frame=frame)
+    ad = ob.animation_data
+    if hasattr(anim_utils, "action_get_channelbag_for_slot"):     # layered actions (Blender 4.4+)
+        fcurves = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot).fcurves
+    else:                                                         # Blender 4.2: the action's own
+        fcurves = ad.action.fcurves
+    for fc in fcurves:
+        if fc.data_path == path:
+            for kp in fc.keyframe_points:
+                kp.interpolation = "LINEAR"
+            fc.update()
 
 
 def checker_image(path: pathlib.Path, squares=(16, 8), size=(512, 256)):
@@ -110,7 +125,8 @@ def build_scene(out_base: pathlib.Path, resolution=(960, 540), fox: pathlib.Path
         bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
     else:
         bpy.ops.wm.read_factory_settings(use_empty=True)
-    # read_factory_settings resets preferences; keyframes must stay linear so velocities are constant.
+    # read_factory_settings resets preferences; keyframes must stay linear so velocities are constant
+    # (_linear_keys makes them so: the bpy module ignores this preference).
     bpy.context.preferences.edit.keyframe_new_interpolation_type = "LINEAR"
     scene = bpy.context.scene
     scene.render.engine = "MOTION_EFFECTS"
