@@ -724,6 +724,38 @@ class _Layout:
         pass
 
 
+def test_object_panel_says_when_only_the_effects_are_drawn(empty_scene):
+    """Speed Lines (or a Time Shift) alone draw no surface of the object: the panel says to add
+    Instant; with Instant, Motion Blur or Stroboscopic, or no effect, it says nothing."""
+    from types import SimpleNamespace
+
+    from motion_effects.ui import panels
+
+    hint = "Only the effects are drawn: add Instant to show the object itself"
+    ob = add_square(empty_scene)
+    ctx = SimpleNamespace(object=ob, scene=empty_scene, view_layer=empty_scene.view_layers[0],
+                          engine="MOTION_EFFECTS")
+
+    def labels():
+        log = []
+        panels.MOTIONEFFECTS_PT_object.draw(SimpleNamespace(layout=_Layout(log)), ctx)
+        return [x[1] for x in log if x[0] == "label"]
+
+    assert hint not in labels()                       # no effect: the object is drawn as usual
+    with bpy.context.temp_override(object=ob, active_object=ob):
+        bpy.ops.motion_effects.effect_add(type="TIME_SHIFT")
+        bpy.ops.motion_effects.effect_add(type="SPEED_LINES")
+    assert hint in labels()
+    with bpy.context.temp_override(object=ob, active_object=ob):
+        bpy.ops.motion_effects.effect_add(type="INSTANT")
+    assert hint not in labels()
+    ob.motion_effects.effects[2].enabled = False      # a disabled Instant draws nothing
+    assert hint in labels()
+    ob.motion_effects.effects[2].type = "MOTION_BLUR"
+    ob.motion_effects.effects[2].enabled = True
+    assert hint not in labels()
+
+
 def test_object_panel_draws_every_declared_param(empty_scene):
     from types import SimpleNamespace
 

@@ -135,6 +135,19 @@ def draw_params(layout, entry):
             layout.prop(group, p.name)
 
 
+# effects that draw the object's own surface (at the frame, over a window or at strobe instants);
+# a scripted one may or may not
+_DRAW_OBJECT = frozenset(("INSTANT", "MOTION_BLUR", "STROBOSCOPIC", "SCRIPTED"))
+
+
+def effects_hide_object(effects) -> bool:
+    """An object with effects is drawn only as its effects draw it (the paper's model): true when
+    some effect is enabled and none of them draws the object itself (Speed Lines or a Time Shift
+    alone), which a user adding speed lines to an object may not expect."""
+    enabled = [e for e in effects if getattr(e, "enabled", True)]
+    return bool(enabled) and not any(e.type in _DRAW_OBJECT for e in enabled)
+
+
 class MOTIONEFFECTS_PT_object(_EnginePanel, bpy.types.Panel):
     bl_label = "Motion Effects"
     bl_space_type = "PROPERTIES"
@@ -158,6 +171,8 @@ class MOTIONEFFECTS_PT_object(_EnginePanel, bpy.types.Panel):
         col.operator("motion_effects.effect_move", icon="TRIA_DOWN", text="").direction = "DOWN"
         if getattr(s, "node_tree", None) is not None:
             layout.label(text="A node tree is set: it replaces this list", icon="NODETREE")
+        elif effects_hide_object(s.effects):
+            layout.label(text="Only the effects are drawn: add Instant to show the object itself", icon="INFO")
         if not (0 <= s.active_index < len(s.effects)):
             return
         e = s.effects[s.active_index]
