@@ -297,6 +297,12 @@ class ViewState:
         if bpy.app.is_job_running("RENDER"):       # a final render owns the frame: try again later
             self.scheduled = True
             return 0.2
+        if self.producer.keeping:
+            # frames change faster than a first step takes (playback): the running one is kept to
+            # its end whatever is requested, so the read waits for it instead of evaluating the
+            # scene on the main thread at every frame for snapshots no step would start from
+            self.scheduled = True
+            return POLL_SECONDS
         try:
             _, depsgraph = self.source.depsgraph()
             depsgraph.update()        # pending edits reach view_update (and drop the cache) first

@@ -128,6 +128,7 @@ class FrameProducer:
         self.on_image = on_image
         self.rows = bool(rows)
         self._unanswered = None     # perf_counter of the oldest request no image has answered yet
+        self._keeping = False       # a kept first step is rendering (_starved)
         self._cond = threading.Condition()
         self._generation = 0
         self._job = None            # (generation, snapshot, reason, t0) waiting for the worker
@@ -180,6 +181,13 @@ class FrameProducer:
     @property
     def generation(self) -> int:
         return self._generation
+
+    @property
+    def keeping(self) -> bool:
+        """A kept first step is rendering: it ends whatever is requested meanwhile, so a caller can
+        leave its scene read until then (the Blender side does, to spare the main thread during
+        playback)."""
+        return self._keeping
 
     @property
     def pending(self) -> bool:
@@ -290,6 +298,7 @@ class FrameProducer:
                 kwargs = {}
                 if self.rows and s == 1 and shown is not None:
                     kwargs["on_rows"] = _RowsShown(self, shown, gen, reason, t0, full, n, last, s).rows
+                self._keeping = kept
                 try:
                     pixels = self.render_fn(snap, lambda: self._stale(gen, kept), **kwargs)
                 except Exception as e:   # noqa: BLE001
@@ -304,6 +313,8 @@ class FrameProducer:
                         self.error = str(e) or type(e).__name__
                     self.log.append((gen, s, "error", time.perf_counter() - t0))
                     return
+                finally:
+                    self._keeping = False
             image = Image(np.ascontiguousarray(pixels, dtype=np.float32), s, gen, reason,
                           time.perf_counter() - t0, full.width, full.height, n, last)
             if not self._show(image, kept):

@@ -320,8 +320,11 @@ def test_requests_faster_than_a_first_step_still_show_images():
         frame["n"] += 1
         return dataclasses.replace(_snapshot(samples=1), settings=RenderSettings(frame=float(frame["n"])))
 
+    keeping = []
+
     def render(snap, should_cancel):
         if snap.camera.width == 3:              # the first step
+            keeping.append(p.keeping)
             end = time.perf_counter() + 0.15
             while time.perf_counter() < end:
                 if should_cancel():
@@ -344,8 +347,33 @@ def test_requests_faster_than_a_first_step_still_show_images():
         assert len(kept) >= 3 and all(g < p.generation for g in kept)
         # the last request is rendered to its end
         assert p.latest().generation == p.generation and p.latest().final
+        # (keeping says so while a kept step renders: the first steps before STARVE_SECONDS are not)
+        assert keeping[0] is False and sum(keeping) >= 3 and not p.keeping
     finally:
         p.close()
+
+
+def test_a_read_waits_while_a_kept_first_step_runs(empty_scene):
+    """The Blender side: during playback a kept first step ends whatever is requested, so the read
+    timer leaves the scene unread (no frame_set on the main thread) until it has ended."""
+    _square_scene(empty_scene)
+    engine, ctx = _fake_view(empty_scene)
+    state = _update(engine, ctx, empty_scene)
+    real = state.producer
+    calls = []
+    stub = types.SimpleNamespace(keeping=True, pending=False, request=calls.append)
+    try:
+        state.producer = stub
+        empty_scene.frame_set(8)
+        view_render.view_update(engine, ctx, bpy.context.evaluated_depsgraph_get())
+        assert state.dirty == "frame"
+        assert state._read() == view_render.POLL_SECONDS          # the timer comes again
+        assert calls == [] and state.dirty == "frame" and state.scheduled
+        stub.keeping = False
+        assert state._read() is None and calls == ["frame"] and state.dirty is None
+    finally:
+        state.producer = real
+        state.close()
 
 
 def test_a_single_change_cancels_a_first_step_at_once():
