@@ -192,15 +192,7 @@ def test_every_speed_line_fragment_of_a_full_render_lies_in_its_declared_region(
     needs = need_module.object_needs("ball", obj.effects, 30.0, 0.5, cam, obj.motion,
                                      lambda inst, params: make_seed_fn(obj.motion, params))
     assert needs and all(r is not None for _, _, r in needs)
-    n = 0
-    for parts in seen:
-        for em, _ in parts:
-            for s, t in zip(em.sample.tolist(), em.time.tolist()):
-                px = s // cam.samples
-                x, y = px % cam.width, px // cam.width
-                assert any(lo <= t <= hi and _inside(r, x, y) for lo, hi, r in needs), (x, y, t)
-                n += 1
-    assert n > 50
+    assert _emitted_inside(seen, needs, cam) > 50
 
 
 @pytest.mark.parametrize("effect", [
@@ -222,15 +214,7 @@ def test_every_fragment_of_a_full_render_lies_in_its_own_footprint(monkeypatch, 
     assert needs and all(r is not None for _, _, r in needs)
     # a rectangle per TAO interval, far smaller than the image (the ball is 2 of 12 units wide)
     assert max(int((r[:, 2] - r[:, 0]).max()) for _, _, r in needs) < cam.width // 3
-    n = 0
-    for parts in seen:
-        for em, _ in parts:
-            for s, t in zip(em.sample.tolist(), em.time.tolist()):
-                px = s // cam.samples
-                x, y = px % cam.width, px // cam.width
-                assert any(lo <= t <= hi and _inside(r, x, y) for lo, hi, r in needs), (x, y, t)
-                n += 1
-    assert n > 50
+    assert _emitted_inside(seen, needs, cam) > 50
 
 
 def test_footprint_needs_are_the_vertex_boxes_of_each_tao_interval():
@@ -286,6 +270,20 @@ def test_a_long_blur_traces_another_object_only_where_it_passes():
     _assert_same(full, before)
     assert ns["n_segments"] < 0.8 * anywhere["n_segments"], (ns["n_segments"], anywhere["n_segments"])
     assert ns["n_emitted"] == fs["n_emitted"] == anywhere["n_emitted"]
+
+
+def _emitted_inside(seen, needs, cam) -> int:
+    """Check every fragment the spied programs emitted lies in a need (its time in [lo, hi], its
+    pixel in one of the need's rectangles); the number of fragments checked."""
+    n = 0
+    for parts in seen:
+        for em, _ in parts:
+            for s, t in zip(em.sample.tolist(), em.time.tolist()):
+                px = s // cam.samples
+                x, y = px % cam.width, px // cam.width
+                assert any(lo <= t <= hi and _inside(r, x, y) for lo, hi, r in needs), (x, y, t)
+                n += 1
+    return n
 
 
 def _inside(rects, x, y):
