@@ -19,7 +19,6 @@ import time
 import traceback
 
 import bpy
-import numpy as np
 from bpy.app.handlers import persistent
 
 from . import depsgraph as dg
@@ -152,8 +151,7 @@ def preview(snapshot, writer, should_cancel, reuse):
     except Exception:   # noqa: BLE001  (the render proper reports it)
         return False
     px = layers["Combined"]      # row 0 = bottom; the step's sliver lies right of and above the frame
-    big = np.repeat(np.repeat(px, s, axis=0), s, axis=1)[:cam.height, :cam.width]
-    writer.write(0, cam.height, {"Combined": big})
+    writer.write(0, cam.height, {"Combined": viewport.enlarge(px, s, cam.width, cam.height)})
     return True
 
 

@@ -297,7 +297,7 @@ class FrameProducer:
                 kept = k == 0 and self._starved()
                 kwargs = {}
                 if self.rows and s == 1 and shown is not None:
-                    kwargs["on_rows"] = _RowsShown(self, shown, gen, reason, t0, full, n, last, s).rows
+                    kwargs["on_rows"] = _RowsShown(self, shown, gen, reason, t0, full, n, last).rows
                 self._keeping = kept
                 try:
                     pixels = self.render_fn(snap, lambda: self._stale(gen, kept), **kwargs)
@@ -328,10 +328,10 @@ class FrameProducer:
 class _RowsShown:
     """on_rows of one full-resolution step: its bands of rows shown over the step before it."""
 
-    def __init__(self, producer, before, gen, reason, t0, full, samples, last, scale):
+    def __init__(self, producer, before, gen, reason, t0, full, samples, last):
         self.producer, self.gen, self.reason, self.t0 = producer, gen, reason, t0
-        self.full, self.samples, self.last, self.scale = full, samples, last, scale
-        self.canvas = enlarged(before, full.width, full.height)
+        self.full, self.samples, self.last = full, samples, last
+        self.canvas = enlarge(before.pixels, before.scale, full.width, full.height)
         self.filled = np.zeros(full.height, dtype=bool)
         self.part = 0
 
@@ -343,18 +343,18 @@ class _RowsShown:
         self.part += 1
         # (the canvas itself, not a copy: later bands write rows the drawn texture still shows
         # enlarged from the step before, and each band's Image has its own texture key)
-        image = Image(self.canvas, self.scale, self.gen, self.reason, time.perf_counter() - self.t0,
+        image = Image(self.canvas, 1, self.gen, self.reason, time.perf_counter() - self.t0,
                       self.full.width, self.full.height, self.samples, self.last,
                       done=float(self.filled.mean()), part=self.part)
         self.producer._show(image)
 
 
-def enlarged(image: Image, width: int, height: int) -> np.ndarray:
-    """image's pixels at width x height: each of its pixels as the scale x scale full pixels it covers
-    (the sliver beyond the region cut off), a new float32 (height, width, 4) array."""
-    px = np.asarray(image.pixels, dtype=np.float32)
-    if image.scale > 1:
-        px = np.repeat(np.repeat(px, image.scale, axis=0), image.scale, axis=1)
+def enlarge(pixels, scale: int, width: int, height: int) -> np.ndarray:
+    """A coarse step's pixels (row 0 = bottom) at width x height: each pixel as the scale x scale full
+    pixels it covers (the sliver beyond the frame cut off), a new float32 (height, width, C) array."""
+    px = np.asarray(pixels, dtype=np.float32)
+    if scale > 1:
+        px = np.repeat(np.repeat(px, scale, axis=0), scale, axis=1)
     return np.array(px[:height, :width], dtype=np.float32, order="C", copy=True)
 
 
